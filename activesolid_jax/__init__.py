@@ -1,0 +1,53 @@
+"""activesolid_jax: a JAX-differentiable simulator of active solids.
+
+Implements the continuum theory of "Emergent Elasticity and Quasiconformal Flow
+in Active Solids" (Claussen, Brauns, Shraiman): tension metric ``g`` → isothermal
+reference ``z`` (Beltrami solve) → force-balanced configuration ``w``.
+"""
+
+import importlib.metadata
+
+from ._beltrami import (
+    AbstractBeltramiSolver as AbstractBeltramiSolver,
+    BeltramiSolution as BeltramiSolution,
+    ConvergenceError as ConvergenceError,
+    GMRES as GMRES,
+    Neumann as Neumann,
+    beltrami_flow as beltrami_flow,
+    conformal_factor as conformal_factor,
+    isothermal_coordinates as isothermal_coordinates,
+    solve_beltrami as solve_beltrami,
+)
+from ._equilibrium import EquilibriumSolution as EquilibriumSolution, equilibrium as equilibrium
+from ._geometry import (
+    beltrami_coefficient as beltrami_coefficient,
+    complex_components as complex_components,
+    gaussian_curvature as gaussian_curvature,
+    jacobian_from_wirtinger as jacobian_from_wirtinger,
+    metric_from_beltrami as metric_from_beltrami,
+    pullback as pullback,
+    tensor_from_complex as tensor_from_complex,
+)
+from ._grid import PeriodicGrid as PeriodicGrid
+from ._linear import (
+    LinearSolution as LinearSolution,
+    airy_source as airy_source,
+    airy_stress as airy_stress,
+    linear_equilibrium as linear_equilibrium,
+    navier_displacement as navier_displacement,
+    solve_biharmonic as solve_biharmonic,
+)
+from ._maps import PeriodicMap as PeriodicMap
+from ._stress import (
+    LinearEOS as LinearEOS,
+    cauchy_stress as cauchy_stress,
+    physical_density as physical_density,
+    pressure as pressure,
+    tension_energy_density as tension_energy_density,
+    total_stress as total_stress,
+)
+
+try:
+    __version__ = importlib.metadata.version("activesolid_jax")
+except importlib.metadata.PackageNotFoundError:  # running from a source tree
+    __version__ = "0.1.0"

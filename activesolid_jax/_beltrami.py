@@ -1,0 +1,370 @@
+"""Spectral Beltrami solvers on the torus (paper eqs. beltrami_g and
+beltrami_flow_Eulerian).
+
+Both problems reduce to one linear equation for ``ω = ∂̄f`` (THEORY_NOTES §1):
+a map ``f = a ξ + b ξ̄ + h`` with periodic ``h`` has ``∂̄f = b + ∂̄h`` and
+``∂f = a + S(∂̄h)``, with ``S`` the Beurling transform (a unit-modulus Fourier
+multiplier). The equation ``∂̄f - μ ∂f = r`` becomes
+
+    (I - μ S₀) ω = r + a μ,        S₀ = S on non-zero modes, 0 on the mean,
+
+whose mean is the affine coefficient ``b``. Since ``‖μ S₀‖ = ‖μ‖∞ < 1`` the
+operator is a contraction perturbation of the identity.
+
+**Preconditioning.** Writing ``μ = c + δ`` for a constant ``c``, the Fourier-diagonal
+operator ``(I - c S₀)⁻¹`` is applied exactly and only ``δ`` is iterated on; the
+contraction bound becomes ``‖μ - c‖∞ / (1 - |c|)``. ``c`` is chosen on the segment
+``[0, mean μ]`` to minimise that bound, so the preconditioned iteration is never
+worse than the plain Neumann series. Every iteration costs one forward and one
+inverse FFT.
+
+**Solvers.** :class:`Neumann` (preconditioned Richardson) and :class:`GMRES`
+(restarted, left-preconditioned) both act on the same operator. The spectrum of
+``μ S₀`` fills discs of radius ``|μ(ξ)|``, for which GMRES cannot beat the
+Richardson polynomial by much: we measured (benchmarks/RESULTS.md) that Neumann
+is the faster default and GMRES helps only for ``‖μ‖∞ ≳ 0.9``.
+
+**Gradients.** The solve is wrapped in ``jax.lax.custom_linear_solve``: the
+backward pass is one adjoint solve with the transposed operator ``I - S₀ μ``
+(``S`` is even in ``k``, so ``S₀ᵀ = S₀``), never a trace of the iterations.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+from jax import lax
+from jaxtyping import Array, Complex, Float
+
+from ._geometry import beltrami_coefficient, det2
+from ._grid import PeriodicGrid
+from ._maps import PeriodicMap
+from ._validate import check_beltrami, check_metric, is_concrete
+
+
+class ConvergenceError(RuntimeError):
+    """A solver did not reach its tolerance."""
+
+
+class AbstractBeltramiSolver(eqx.Module):
+    """Base class of the linear solvers for ``(I - μ S₀) ω = r``."""
+
+    rtol: eqx.AbstractVar[float | None]
+    max_steps: eqx.AbstractVar[int]
+
+    def resolved_rtol(self, dtype) -> float:
+        if self.rtol is not None:
+            return self.rtol
+        return 1e-13 if jnp.finfo(dtype).bits == 64 else 2e-6
+
+
+class Neumann(AbstractBeltramiSolver):
+    """Preconditioned Neumann (Richardson) iteration ``ω ← P(r + δ S₀ ω)``.
+
+    Stops when the a-posteriori error estimate ``‖Δω‖ q/(1-q)`` (``q`` the
+    observed contraction, capped by the proven bound) falls below
+    ``rtol · ‖ω‖``. `rtol=None` picks ``1e-13`` in float64 and ``2e-6`` in float32.
+    """
+
+    rtol: float | None = None
+    max_steps: int = 5000
+
+
+class GMRES(AbstractBeltramiSolver):
+    """Restarted GMRES (modified Gram–Schmidt Arnoldi) on the left-preconditioned operator.
+
+    `max_steps` counts restarts; each restart does `restart` operator applications.
+    """
+
+    rtol: float | None = None
+    max_steps: int = 400
+    restart: int = 8
+
+
+def _preconditioner_constant(mu: Array) -> tuple[Array, Array]:
+    """Pick ``c`` on ``[0, mean μ]`` minimising ``‖μ - c‖∞/(1-|c|)``; return ``(c, bound)``."""
+    mbar = jnp.mean(mu)
+    ts = jnp.linspace(0.0, 1.0, 17)
+    cs = ts * mbar
+    bounds = jax.vmap(lambda c: jnp.max(jnp.abs(mu - c)) / (1 - jnp.abs(c)))(cs)
+    i = jnp.argmin(bounds)
+    return cs[i], bounds[i]
+
+
+def _norm(x):
+    return jnp.sqrt(jnp.sum(jnp.abs(x) ** 2))
+
+
+def _richardson(step, b_hat, rtol, atol, bound, max_steps):
+    """Iterate ``x ← P b + K x`` in Fourier space; ``step(x) = P b + K x``."""
+
+    def cond(c):
+        x, dx, q, k = c
+        est = dx * q / (1 - q)
+        return (est > rtol * _norm(x) + atol) & (k < max_steps)
+
+    def body(c):
+        x, dx_old, q, k = c
+        xn = step(x)
+        dx = _norm(xn - x)
+        q_obs = jnp.where(dx_old > 0, dx / dx_old, bound)
+        q_new = jnp.clip(jnp.where(k > 1, q_obs, bound), 0.0, jnp.minimum(bound, 0.999999))
+        return xn, dx, q_new, k + 1
+
+    x0 = step(jnp.zeros_like(b_hat))
+    init = (x0, _norm(x0), jnp.minimum(bound, 0.999999), jnp.array(1))
+    x, _, _, k = lax.while_loop(cond, body, init)
+    return x, k
+
+
+def _gmres(op, b, rtol, atol, restart, max_restarts):
+    """Restarted GMRES for ``op(x) = b`` (complex, flattened internally)."""
+    shape, dt = b.shape, b.dtype
+    bf = b.reshape(-1)
+    N = bf.size
+    tol = rtol * _norm(bf) + atol
+
+    def mv(v):
+        return op(v.reshape(shape)).reshape(-1)
+
+    def cycle(c):
+        x, _, k = c
+        r = bf - mv(x)
+        beta = _norm(r)
+        V = jnp.zeros((restart + 1, N), dt).at[0].set(r / jnp.where(beta > 0, beta, 1))
+        H = jnp.zeros((restart + 1, restart), dt)
+
+        def arnoldi(j, VH):
+            V, H = VH
+            w = mv(V[j])
+            h = jnp.conj(V) @ w  # classical Gram-Schmidt, then one re-orthogonalisation
+            h = jnp.where(jnp.arange(restart + 1) <= j, h, 0)
+            w = w - V.T @ h
+            h2 = jnp.where(jnp.arange(restart + 1) <= j, jnp.conj(V) @ w, 0)
+            w = w - V.T @ h2
+            h = h + h2
+            hn = _norm(w)
+            h = h.at[j + 1].set(hn)
+            V = V.at[j + 1].set(w / jnp.where(hn > 0, hn, 1))
+            return V, H.at[:, j].set(h)
+
+        V, H = lax.fori_loop(0, restart, arnoldi, (V, H))
+        e1 = jnp.zeros(restart + 1, dt).at[0].set(beta)
+        y = jnp.linalg.lstsq(H, e1)[0]
+        x = x + V[:restart].T @ y
+        return x, _norm(bf - mv(x)), k + 1
+
+    def cond(c):
+        _, rn, k = c
+        return (rn > tol) & (k < max_restarts)
+
+    x, rn, k = lax.while_loop(cond, cycle, (jnp.zeros_like(bf), _norm(bf), jnp.array(0)))
+    return x.reshape(shape), k * restart
+
+
+class _Operator(eqx.Module):
+    """``(I - μ S₀)`` (or its transpose) split as ``μ = c + δ`` for preconditioning."""
+
+    grid: PeriodicGrid
+    mu: Array
+
+    def apply(self, w):
+        g = self.grid
+        return w - self.mu * g.ifft(g.symbol_beurling() * g.fft(w))
+
+    def apply_transpose(self, w):
+        g = self.grid
+        return w - g.ifft(g.symbol_beurling() * g.fft(self.mu * w))
+
+
+def _make_solve(grid: PeriodicGrid, mu: Array, solver: AbstractBeltramiSolver, transpose: bool):
+    S = grid.symbol_beurling()
+    c, bound = _preconditioner_constant(lax.stop_gradient(mu))
+    delta = lax.stop_gradient(mu) - c
+    P = 1.0 / (1.0 - c * S)
+    rtol = solver.resolved_rtol(mu.dtype)
+    atol = 0.0
+
+    if not transpose:
+        def K(xh):  # δ S₀ ω, in Fourier space
+            return grid.fft(delta * grid.ifft(S * xh))
+    else:
+        def K(xh):  # S₀ δ y, in Fourier space
+            return S * grid.fft(delta * grid.ifft(xh))
+
+    def solve(matvec, b):
+        bh = grid.fft(b)
+        if isinstance(solver, Neumann):
+            Pb = P * bh
+            xh, steps = _richardson(lambda x: Pb + P * K(x), bh, rtol, atol, bound, solver.max_steps)
+        elif isinstance(solver, GMRES):
+            xh, steps = _gmres(lambda x: x - P * K(x), P * bh, rtol, atol, solver.restart, solver.max_steps)
+        else:
+            raise TypeError(f"`solver` must be Neumann() or GMRES(), got {type(solver).__name__}")
+        x = grid.ifft(xh)
+        return x, steps
+
+    return solve
+
+
+def _linear_solve(grid, mu, rhs, solver):
+    op = _Operator(grid, mu)
+    fwd = _make_solve(grid, mu, solver, transpose=False)
+    bwd = _make_solve(grid, mu, solver, transpose=True)
+    x, steps = lax.custom_linear_solve(
+        op.apply, rhs, solve=fwd, transpose_solve=bwd, has_aux=True
+    )
+    return x, steps
+
+
+class BeltramiSolution(eqx.Module):
+    """Result of a Beltrami solve.
+
+    **Fields:**
+
+    - `map`: the solution as a :class:`PeriodicMap` (affine part + periodic part).
+    - `result`: a ``lineax.RESULTS`` status; ``successful`` when the relative
+      residual of the linear system is below ``max(100·rtol, 1e-12)``.
+    - `num_steps`: operator applications (each one FFT pair).
+    - `residual`: relative residual ``‖(I - μS₀)ω - r‖/‖r‖``.
+    """
+
+    map: PeriodicMap
+    result: lx.RESULTS
+    num_steps: Array
+    residual: Array
+
+    @property
+    def values(self) -> Complex[Array, "n n"]:
+        return self.map.values
+
+    @property
+    def affine(self):
+        return self.map.affine
+
+
+def _finish(grid, mu, rhs, omega, steps, solver, a, throw, what) -> BeltramiSolution:
+    op = _Operator(grid, mu)
+    res = lax.stop_gradient(_norm(op.apply(omega) - rhs) / jnp.maximum(_norm(rhs), jnp.finfo(mu.real.dtype).tiny))
+    tol = max(100 * solver.resolved_rtol(mu.dtype), 1e-12 if jnp.finfo(mu.dtype).bits == 64 else 1e-4)
+    ok = jnp.isfinite(res) & (res <= tol)
+    result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
+    b = jnp.mean(omega)
+    h = grid.inverse_dbar(omega)
+    fmap = PeriodicMap(grid, jnp.asarray(a, omega.dtype), b, h)
+    if throw:
+        msg = (
+            f"{what}: the Beltrami solve did not converge (relative residual above {tol:.1e}); "
+            "max|μ| may be too close to 1, or raise `solver.max_steps`"
+        )
+        if is_concrete(ok):
+            if not bool(ok):
+                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(steps)}]")
+        else:
+            fmap = eqx.error_if(fmap, ~ok, msg)
+    return BeltramiSolution(fmap, result, steps, res)
+
+
+def solve_beltrami(
+    grid: PeriodicGrid,
+    mu: Complex[Array, "n n"],
+    rhs: Complex[Array, "n n"] | None = None,
+    *,
+    a: complex = 0.0,
+    solver: AbstractBeltramiSolver = Neumann(),
+    throw: bool = True,
+) -> BeltramiSolution:
+    """Solve the (inhomogeneous) Beltrami equation ``∂̄f - μ ∂f = rhs`` on the torus.
+
+    The solution is ``f = a ξ + b ξ̄ + h`` with the coefficient `a` of ξ fixed by the
+    caller and ``mean(h) = 0``; ``b`` and ``h`` are computed. The homogeneous
+    solutions are ``α z + β`` (``z`` the isothermal map), so this fixes the
+    solution uniquely.
+
+    **Arguments:**
+
+    - `grid`: the :class:`PeriodicGrid`.
+    - `mu`: complex Beltrami coefficient, ``max|μ| < 1``.
+    - `rhs`: complex right-hand side (default zero).
+    - `a`: coefficient of ξ in the solution.
+    - `solver`: :class:`Neumann` (default) or :class:`GMRES`.
+    - `throw`: raise :class:`ConvergenceError` (eager) or an ``EquinoxRuntimeError``
+      (under ``jit``) if the solve does not converge; otherwise inspect ``result``.
+    """
+    mu = check_beltrami(grid, jnp.asarray(mu), "mu")
+    if not jnp.iscomplexobj(mu):
+        mu = mu.astype(jnp.result_type(mu, 1j))
+    r = a * mu
+    if rhs is not None:
+        rhs = jnp.asarray(rhs, dtype=mu.dtype)
+        grid.check_field(rhs, "rhs")
+        r = r + rhs
+    omega, steps = _linear_solve(grid, mu, r, solver)
+    return _finish(grid, mu, r, omega, steps, solver, a, throw, "solve_beltrami")
+
+
+def isothermal_coordinates(
+    grid: PeriodicGrid,
+    g: Float[Array, "n n 2 2"],
+    *,
+    solver: AbstractBeltramiSolver = Neumann(),
+    throw: bool = True,
+) -> BeltramiSolution:
+    """The g-isothermal reference map ``z(ξ)`` on the torus (paper eq. beltrami_g).
+
+    Solves ``∂̄z = μ_g ∂z`` for ``z = ξ + b ξ̄ + h(ξ)``. **Normalisation:** the answer
+    is unique up to ``z → α z + β``; we fix the coefficient of ξ to 1 and the mean
+    of the periodic part to 0. In these coordinates ``g = λ_g² I`` (see
+    :func:`conformal_factor`).
+
+    **Arguments:**
+
+    - `grid`: the :class:`PeriodicGrid`.
+    - `g`: tension metric, shape ``(*grid.shape, 2, 2)``, SPD at every node.
+    - `solver`, `throw`: as in :func:`solve_beltrami`.
+
+    **Returns:** a :class:`BeltramiSolution`; ``.values`` are the node positions
+    ``z(ξ)`` and ``.affine`` the pair ``(1, b)``.
+    """
+    g = check_metric(grid, jnp.asarray(g), "g")
+    mu = beltrami_coefficient(g)
+    return solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
+
+
+def beltrami_flow(
+    grid: PeriodicGrid,
+    z: PeriodicMap,
+    f: Complex[Array, "n n"],
+    *,
+    solver: AbstractBeltramiSolver = Neumann(),
+    throw: bool = True,
+) -> BeltramiSolution:
+    """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian) on the torus.
+
+    `z` is the current isothermal map and `f` is sampled at the Lagrangian nodes
+    (``f[i, j] = f(z(ξ_ij))``). In ξ-coordinates the equation is the inhomogeneous
+    Beltrami equation ``∂̄_ξ ż - μ ∂_ξ ż = f · conj(∂_ξ z) (1 - |μ|²)``, ``μ = μ_z``,
+    solved by the same machinery as :func:`isothermal_coordinates`. The velocity
+    ``ż`` is unique up to adding ``α z + β``; we return the solution whose
+    coefficient of ξ is zero and whose periodic part has zero mean.
+    """
+    zz, zzb = z.wirtinger()
+    mu = zzb / zz
+    rhs = jnp.asarray(f) * jnp.conj(zz) * (1 - jnp.abs(mu) ** 2)
+    return solve_beltrami(grid, mu, rhs, a=0.0, solver=solver, throw=throw)
+
+
+def conformal_factor(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], z: PeriodicMap | None = None) -> Float[Array, "n n"]:
+    """Conformal factor ``λ_g`` with ``g = λ_g² I`` in the isothermal coordinates ``z``
+    (paper eq. g-isothermal): ``λ_g = (det g)^{1/4} / sqrt(det Dz)``.
+
+    If `z` is None it is computed with :func:`isothermal_coordinates`.
+    """
+    g = check_metric(grid, jnp.asarray(g), "g")
+    if z is None:
+        z = isothermal_coordinates(grid, g).map
+    zz, zzb = z.wirtinger()
+    jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
+    return det2(g) ** 0.25 / jnp.sqrt(jz)

@@ -1,0 +1,270 @@
+"""Nonlinear force balance on the torus (paper eq. div_sigma_tot).
+
+Force balance ``∂α σ^tot_αβ = 0`` is stationarity of the energy (THEORY_NOTES §3.2)
+
+    E[w] = ∫ [ W_t(Dw; g) + W_p(det Dw) ] dξ,
+
+with ``W_t = p0 sqrt(det g) ‖Dw g^{-1/2}‖_*`` and ``∂W_p/∂J = -P(n_ξ/J)``. The
+unknowns are the periodic displacement ``u`` and, with free periods, the
+macroscopic deformation gradient ``F̄`` (kept symmetric: that fixes the rotation
+gauge; the mean of ``u`` is fixed to zero, the translation gauge). The discrete
+gradient of E is ``-dA · div_ξ P`` at the nodes, so the Newton residual *is* the
+spectral force residual.
+
+We solve ``M⁻¹ ∇E = 0`` by Newton–Krylov (``optimistix.Newton`` with
+``lineax.GMRES``), where ``M`` is the exact Hessian at the flat, stress-free state
+(shear modulus ``p0/2``, bulk modulus ``(B - 1/2) p0``), diagonal in Fourier
+space. Gradients with respect to ``g``, ``density`` and the EOS parameters come
+from ``optimistix.ImplicitAdjoint``: one adjoint linear solve.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jax import lax
+from jaxtyping import Array, Float
+
+from ._beltrami import ConvergenceError, conformal_factor, isothermal_coordinates
+from ._geometry import det2
+from ._grid import PeriodicGrid
+from ._maps import PeriodicMap
+from ._stress import LinearEOS, first_piola, resolve_eos, stress_from_jacobian, tension_energy_density
+from ._validate import _fail, check_metric, check_scalar_field, is_concrete
+
+
+class EquilibriumSolution(eqx.Module):
+    """A force-balanced configuration on the torus.
+
+    **Fields:**
+
+    - `w`: the physical configuration, a :class:`PeriodicMap` (``w.values`` are the
+      node positions, ``w.affine_matrix`` the macroscopic deformation gradient F̄).
+    - `stress`: tensile Cauchy stress σ, ``(*grid.shape, 2, 2)``.
+    - `pressure`: ``p = P(n)``, ``grid.shape``.
+    - `total_stress`: ``σ - p I``.
+    - `mean_stress`: area-averaged total Cauchy stress over the physical cell (zero
+      with free periods; the homogenised stress when ``F̄`` is imposed).
+    - `density`: physical cell density ``n = n_ξ / det Dw`` in units of ``n0``.
+    - `residual`: ``max|div_ξ P| / (k₁ max|P_t|)``, the force residual relative to the
+      tensile stress scale (``k₁ = 2π/L``).
+    - `result`: an ``optimistix.RESULTS`` status; `num_steps`: Newton steps.
+    """
+
+    w: PeriodicMap
+    stress: Array
+    pressure: Array
+    total_stress: Array
+    mean_stress: Array
+    density: Array
+    residual: Array
+    result: optx.RESULTS
+    num_steps: Array
+
+
+def _sym(s):
+    return jnp.array([[s[0], s[1]], [s[1], s[2]]])
+
+
+def _affine_hessian_inverse(p_ref, B_ref, area):
+    # Hessian of area · p0 [-(a d - b²) + B (a + d)²/2] in (a, b, d) = (F11-1, F12, F22-1)
+    H = p_ref * area * jnp.array([[B_ref, 0.0, B_ref - 1.0], [0.0, 2.0, 0.0], [B_ref - 1.0, 0.0, B_ref]])
+    return jnp.linalg.inv(H)
+
+
+def _precondition_u(grid: PeriodicGrid, r: Array, u_mean: Array, p_ref, B_ref) -> Array:
+    """Apply the inverse flat Navier operator to a nodal force vector; fix the mean to ``u_mean``."""
+    k1, k2 = grid.wavenumbers
+    kk = k1**2 + k2**2
+    zero = kk == 0
+    kk_s = jnp.where(zero, 1.0, kk)
+    rh = grid.fft(r)
+    kr = (k1 * rh[..., 0] + k2 * rh[..., 1]) / kk_s  # longitudinal amplitude / |k|... (k·r)/|k|²
+    long1, long2 = k1 * kr, k2 * kr
+    tr1, tr2 = rh[..., 0] - long1, rh[..., 1] - long2
+    scale = 1.0 / (p_ref * grid.cell_area * kk_s)
+    x1 = scale * (2.0 * tr1 + long1 / B_ref)
+    x2 = scale * (2.0 * tr2 + long2 / B_ref)
+    x1 = jnp.where(zero, 0.0, x1)
+    x2 = jnp.where(zero, 0.0, x2)
+    out = jnp.real(grid.ifft(jnp.stack([x1, x2], -1)))
+    return out + u_mean
+
+
+def _deformation(grid, u, Fbar):
+    return Fbar + grid.jacobian(u)
+
+
+def _piola_field(grid, u, Fbar, g, density, eos, p0):
+    return first_piola(_deformation(grid, u, Fbar), g, density, eos, p0)
+
+
+def _initial_guess(grid, g, density, eos, p0, Fm):
+    """The isothermal reference ``z``, scaled to mean pressure balance (free periods)
+    or mapped onto the imposed macroscopic deformation ``Fm``. No gradient flows
+    through it: the solution does not depend on the starting point."""
+    g, density, p0 = lax.stop_gradient((g, density, p0))
+    dtype = g.dtype
+    z = isothermal_coordinates(grid, g, throw=False).map
+    lam = conformal_factor(grid, g, z)
+    zz, zzb = z.wirtinger()
+    Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
+    Az = jnp.real(z.affine_matrix)
+    hz = jnp.stack([z.periodic.real, z.periodic.imag], -1)
+    if Fm is None:
+        lam_bar, n_bar = jnp.mean(lam), jnp.mean(density / Jz)
+
+        def balance(s):
+            return s * eos(n_bar / s**2) - p0 * lam_bar
+
+        def newton_s(_, s):
+            f, df = jax.value_and_grad(balance)(s)
+            return jnp.clip(s - f / jnp.where(df == 0, 1.0, df), 0.2 * s, 5.0 * s)
+
+        s = lax.fori_loop(0, 30, newton_s, jnp.asarray(1.0, dtype))
+        F0, u0 = s * Az, s * hz
+    else:
+        F0 = Fm
+        u0 = jnp.einsum("ab,...b->...a", Fm @ jnp.linalg.inv(Az), hz)
+    u0 = u0 - jnp.mean(u0, axis=(0, 1))
+    return lax.stop_gradient(F0), lax.stop_gradient(u0)
+
+
+def equilibrium(
+    grid: PeriodicGrid,
+    g: Float[Array, "n n 2 2"],
+    *,
+    density: float | Float[Array, "n n"] = 1.0,
+    bulk_modulus: float | Array | None = None,
+    p0: float | Array = 1.0,
+    eos: Callable | None = None,
+    macro_deformation: Float[Array, "2 2"] | None = None,
+    rtol: float | None = None,
+    max_steps: int = 50,
+    gmres_restart: int = 40,
+    throw: bool = True,
+) -> EquilibriumSolution:
+    """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g` on the torus.
+
+    Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
+    stress-metric-relation, pressure_constitutive, div_sigma_tot) by Newton–Krylov
+    on the energy of THEORY_NOTES §3.2, starting from the isothermal reference
+    ``z`` scaled to mean pressure balance.
+
+    **Arguments:**
+
+    - `grid`: the :class:`PeriodicGrid`.
+    - `g`: tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``, see module docs).
+    - `density`: cell density per unit ξ-area in units of ``n0`` (scalar or field).
+    - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))``.
+    - `p0`: reference pressure ``P(n0)``.
+    - `eos`: instead of `bulk_modulus`, any callable ``n ↦ P(n)``.
+    - `macro_deformation`: impose the macroscopic deformation gradient ``F̄`` (2×2,
+      ``det > 0``); the periods are then fixed and ``mean_stress`` is the homogenised
+      stress. Default: free periods, zero macroscopic stress.
+    - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
+    - `max_steps`: Newton steps; `gmres_restart`: Krylov subspace size per step.
+    - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
+
+    **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
+    case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
+    modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
+    check uses ``B_eff = P'(n̄)/p0`` at the mean density.
+    """
+    g = check_metric(grid, jnp.asarray(g), "g")
+    dtype = g.dtype
+    density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
+    p0 = jnp.asarray(p0, dtype)
+    p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
+    eos = resolve_eos(eos, bulk_modulus, p0)
+    nbar = jnp.mean(density)
+    B_eff = jax.grad(lambda n: eos(n) / p0)(nbar)
+    free = macro_deformation is None
+    B_eff = _fail(B_eff, ~(B_eff > 0), "unstable equation of state: bulk modulus B must be > 0 "
+                  "(B = 0 makes the isogonal potential a soft mode, paper special case iv)")
+    if free:
+        B_eff = _fail(B_eff, ~(B_eff > 0.5), "unstable with free periods: B must be > 1/2 (the total bulk "
+                      "modulus (B - 1/2) p0 must be positive, paper special case iii); impose "
+                      "`macro_deformation` to fix the area instead")
+    else:
+        Fm = jnp.asarray(macro_deformation, dtype)
+        if Fm.shape != (2, 2):
+            raise ValueError(f"`macro_deformation` must have shape (2, 2), got {Fm.shape}")
+        Fm = _fail(Fm, ~jnp.all(jnp.isfinite(Fm)) | ~(det2(Fm) > 0), "`macro_deformation` must be finite with det > 0")
+    if rtol is None:
+        rtol = 1e-11 if jnp.finfo(dtype).bits == 64 else 1e-5
+
+    F0, u0 = _initial_guess(grid, g, density, eos, p0, None if free else Fm)
+
+    p_ref = lax.stop_gradient(eos(nbar))
+    B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
+    area = grid.length**2
+    HFinv = _affine_hessian_inverse(p_ref, B_ref, area)
+    dA = grid.cell_area
+
+    def residual(y, args):
+        g_, dens_, eos_, p0_, Fm_ = args
+        if free:
+            u, s_ = y
+            Fbar = _sym(s_)
+        else:
+            u = y
+            Fbar = Fm_
+        P = _piola_field(grid, u, Fbar, g_, dens_, eos_, p0_)
+        force = -dA * grid.tensor_divergence(P)  # = ∂E/∂u
+        ru = _precondition_u(grid, force, jnp.mean(u, axis=(0, 1)), p_ref, B_ref)
+        if not free:
+            return ru
+        Ptot = jnp.sum(P, axis=(0, 1)) * dA
+        gs = jnp.array([Ptot[0, 0], Ptot[0, 1] + Ptot[1, 0], Ptot[1, 1]])
+        return ru, HFinv @ gs
+
+    y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
+    args = (g, density, eos, p0, None if free else Fm)
+    newton = optx.Newton(
+        rtol=rtol,
+        atol=rtol,
+        linear_solver=lx.GMRES(rtol=rtol * 1e-1, atol=rtol * 1e-1, restart=gmres_restart, max_steps=50 * gmres_restart),
+    )
+    sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False)
+    if free:
+        u, s_ = sol.value
+        Fbar = _sym(s_)
+    else:
+        u, Fbar = sol.value, Fm
+
+    # ---- diagnostics
+    F = _deformation(grid, u, Fbar)
+    J = det2(F)
+    P = first_piola(F, g, density, eos, p0)
+    Pt = jax.vmap(jax.vmap(jax.grad(lambda F_, g_: tension_energy_density(F_, g_, p0))))(F, g)
+    div = grid.tensor_divergence(P)
+    kmin = 2 * jnp.pi / grid.length
+    res = jnp.max(jnp.abs(div)) / (kmin * jnp.max(jnp.abs(Pt)))
+    sigma = stress_from_jacobian(F, g, p0)
+    n_phys = density / J
+    p = eos(n_phys)
+    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
+    # mean Cauchy stress over the physical cell: (1/|Ω|) ∫ σ_tot J dξ
+    mean_stress = jnp.sum(sig_tot * J[..., None, None], axis=(0, 1)) / jnp.sum(J)
+    res_tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+    ok = (sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
+    result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
+    w = PeriodicMap.from_displacement(grid, Fbar, u)
+    if throw:
+        msg = ("equilibrium: Newton–Krylov force balance did not converge (force residual above "
+               f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")
+        if is_concrete(ok):
+            if not bool(ok):
+                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(sol.stats['num_steps'])}]")
+        else:
+            w = eqx.error_if(w, ~ok, msg)
+    return EquilibriumSolution(
+        w=w, stress=sigma, pressure=p, total_stress=sig_tot, mean_stress=mean_stress, density=n_phys,
+        residual=res, result=result, num_steps=sol.stats["num_steps"],
+    )

@@ -1,0 +1,207 @@
+"""Periodic grids and their spectral operators.
+
+Conventions (THEORY_NOTES §1): complex coordinate ``ξ = ξ1 + i ξ2``, Wirtinger
+derivatives ``∂ = (∂1 - i∂2)/2`` and ``∂̄ = (∂1 + i∂2)/2``, ``Δ = 4∂∂̄``. Fields are
+plain arrays: a scalar field has shape ``grid.shape``, a vector field
+``(*grid.shape, 2)`` and a tensor field ``(*grid.shape, 2, 2)`` in Cartesian
+components, axis 0 along ξ1 and axis 1 along ξ2 (``indexing="ij"``).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Complex, Float, Shaped
+
+
+class PeriodicGrid(eqx.Module):
+    """A square periodic cell ``[0, length)²`` with ``n × n`` equispaced nodes.
+
+    Node ``(i, j)`` sits at ``ξ = (i + i·j) · length / n`` (complex notation).
+    The grid is a static object: its fields are Python numbers, so it can be closed
+    over or passed to jitted functions without retracing for equal grids.
+
+    **Arguments:**
+
+    - `n`: nodes per side; an even integer ≥ 4.
+    - `length`: the period (side of the cell) in Lagrangian length units.
+    """
+
+    n: int = eqx.field(static=True)
+    length: float = eqx.field(static=True)
+
+    def __init__(self, n: int, length: float = 2 * np.pi):
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool):
+            raise TypeError(f"PeriodicGrid: `n` must be an int, got {type(n).__name__}")
+        if n < 4 or n % 2:
+            raise ValueError(f"PeriodicGrid: `n` must be an even integer >= 4, got {n}")
+        length = float(length)
+        if not np.isfinite(length) or length <= 0:
+            raise ValueError(f"PeriodicGrid: `length` must be positive and finite, got {length}")
+        self.n = int(n)
+        self.length = length
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n, self.n)
+
+    @property
+    def spacing(self) -> float:
+        return self.length / self.n
+
+    @property
+    def cell_area(self) -> float:
+        """Lagrangian area of one node's quadrature cell, ``(length/n)²``."""
+        return self.spacing**2
+
+    @property
+    def xi(self) -> Complex[Array, "n n"]:
+        """Complex node positions ξ."""
+        x = jnp.arange(self.n) * self.spacing
+        return x[:, None] + 1j * x[None, :]
+
+    @property
+    def wavenumbers(self) -> tuple[Float[Array, "n n"], Float[Array, "n n"]]:
+        """Angular wavenumbers ``(k1, k2)`` on the FFT layout, Nyquist mode set to 0.
+
+        Zeroing the Nyquist mode in derivatives keeps real fields real and makes
+        the discrete derivatives exact transposes of each other up to sign.
+        """
+        k = np.fft.fftfreq(self.n, d=1.0 / self.n)
+        k[self.n // 2] = 0.0
+        k = 2 * np.pi / self.length * k
+        return jnp.asarray(k[:, None] * np.ones(self.n)[None, :]), jnp.asarray(
+            np.ones(self.n)[:, None] * k[None, :]
+        )
+
+    # ----------------------------------------------------------------- operators
+    def symbol_d(self) -> Complex[Array, "n n"]:
+        """Fourier symbol of ``∂``: ``(i k1 + k2)/2``."""
+        k1, k2 = self.wavenumbers
+        return (1j * k1 + k2) / 2
+
+    def symbol_dbar(self) -> Complex[Array, "n n"]:
+        """Fourier symbol of ``∂̄``: ``(i k1 - k2)/2``."""
+        k1, k2 = self.wavenumbers
+        return (1j * k1 - k2) / 2
+
+    def symbol_beurling(self) -> Complex[Array, "n n"]:
+        """Fourier symbol of the Beurling transform ``S = ∂/∂̄``, set to 0 at k = 0.
+
+        Nyquist modes, where the derivative symbols are zeroed, also get 0.
+        """
+        d, db = self.symbol_d(), self.symbol_dbar()
+        zero = (jnp.abs(db) == 0) | ~self.resolved_mask()
+        return jnp.where(zero, 0.0, d / jnp.where(zero, 1.0, db))
+
+    def resolved_mask(self) -> Array:
+        """Boolean mask of the modes that are not Nyquist in either direction."""
+        idx = np.arange(self.n) != self.n // 2
+        return jnp.asarray(idx[:, None] & idx[None, :])
+
+    def fft(self, f: Shaped[Array, "n n *rest"]) -> Array:
+        return jnp.fft.fft2(f, axes=(0, 1))
+
+    def ifft(self, f: Shaped[Array, "n n *rest"]) -> Array:
+        return jnp.fft.ifft2(f, axes=(0, 1))
+
+    def _apply(self, symbol: Array, f: Array) -> Array:
+        extra = (None,) * (f.ndim - 2)
+        out = self.ifft(symbol[(...,) + extra] * self.fft(f))
+        return out
+
+    def d(self, f: Shaped[Array, "n n"]) -> Complex[Array, "n n"]:
+        """``∂f`` of a periodic (real or complex) field."""
+        return self._apply(self.symbol_d(), f)
+
+    def dbar(self, f: Shaped[Array, "n n"]) -> Complex[Array, "n n"]:
+        """``∂̄f`` of a periodic (real or complex) field."""
+        return self._apply(self.symbol_dbar(), f)
+
+    def partial(self, f: Float[Array, "n n *rest"], axis: int) -> Float[Array, "n n *rest"]:
+        """Real partial derivative ``∂f/∂ξ_{axis+1}`` of a real periodic field."""
+        k = self.wavenumbers[axis]
+        return jnp.real(self._apply(1j * k, f))
+
+    def gradient(self, f: Float[Array, "n n"]) -> Float[Array, "n n 2"]:
+        """Gradient of a real scalar field, shape ``(*grid.shape, 2)``."""
+        fh = self.fft(f)
+        k1, k2 = self.wavenumbers
+        return jnp.stack(
+            [jnp.real(self.ifft(1j * k1 * fh)), jnp.real(self.ifft(1j * k2 * fh))], axis=-1
+        )
+
+    def jacobian(self, u: Float[Array, "n n 2"]) -> Float[Array, "n n 2 2"]:
+        """Cartesian Jacobian ``J[..., a, b] = ∂u_a/∂ξ_b`` of a periodic vector field."""
+        uh = self.fft(u)
+        k1, k2 = self.wavenumbers
+        d1 = jnp.real(self.ifft(1j * k1[..., None] * uh))
+        d2 = jnp.real(self.ifft(1j * k2[..., None] * uh))
+        return jnp.stack([d1, d2], axis=-1)
+
+    def divergence(self, v: Float[Array, "n n 2"]) -> Float[Array, "n n"]:
+        """Divergence ``∂_a v_a`` of a real vector field."""
+        k1, k2 = self.wavenumbers
+        vh = self.fft(v)
+        return jnp.real(self.ifft(1j * k1 * vh[..., 0] + 1j * k2 * vh[..., 1]))
+
+    def tensor_divergence(self, t: Float[Array, "n n 2 2"]) -> Float[Array, "n n 2"]:
+        """Row divergence ``∂_b T_ab`` of a tensor field (force density of a stress)."""
+        k1, k2 = self.wavenumbers
+        th = self.fft(t)
+        return jnp.real(self.ifft(1j * k1[..., None] * th[..., 0] + 1j * k2[..., None] * th[..., 1]))
+
+    def laplacian(self, f: Shaped[Array, "n n"]) -> Array:
+        """``Δf``; keeps the dtype class (real in, real out)."""
+        k1, k2 = self.wavenumbers
+        out = self._apply(-(k1**2 + k2**2), f)
+        return out if jnp.iscomplexobj(f) else jnp.real(out)
+
+    def inverse_laplacian(self, f: Shaped[Array, "n n"]) -> Array:
+        """The zero-mean solution ``u`` of ``Δu = f - mean(f)``."""
+        k1, k2 = self.wavenumbers
+        k2sum = k1**2 + k2**2
+        sym = jnp.where(k2sum == 0, 0.0, -1.0 / jnp.where(k2sum == 0, 1.0, k2sum))
+        out = self._apply(sym, f)
+        return out if jnp.iscomplexobj(f) else jnp.real(out)
+
+    def inverse_dbar(self, f: Shaped[Array, "n n"]) -> Complex[Array, "n n"]:
+        """The zero-mean periodic ``h`` with ``∂̄h = f - mean(f)``."""
+        db = self.symbol_dbar()
+        zero = (jnp.abs(db) == 0) | ~self.resolved_mask()
+        return self._apply(jnp.where(zero, 0.0, 1.0 / jnp.where(zero, 1.0, db)), f)
+
+    def dealias(self, f: Shaped[Array, "n n *rest"]) -> Array:
+        """Apply the 2/3-rule filter: zero all modes with ``|k_i| > n/3`` (in index units).
+
+        Use it on a product of band-limited fields to remove the aliased part.
+        """
+        k = np.abs(np.fft.fftfreq(self.n, d=1.0 / self.n))
+        keep = k <= self.n / 3
+        mask = jnp.asarray(keep[:, None] & keep[None, :])
+        extra = (None,) * (f.ndim - 2)
+        out = self.ifft(mask[(...,) + extra] * self.fft(f))
+        return out if jnp.iscomplexobj(f) else jnp.real(out)
+
+    def product(self, a: Shaped[Array, "n n"], b: Shaped[Array, "n n"]) -> Array:
+        """Dealiased product ``a·b`` (2/3-rule)."""
+        return self.dealias(a * b)
+
+    def integrate(self, f: Shaped[Array, "n n *rest"]) -> Array:
+        """``∫ f dξ`` over the cell (trapezoidal rule, spectrally accurate)."""
+        return jnp.sum(f, axis=(0, 1)) * self.cell_area
+
+    def mean(self, f: Shaped[Array, "n n *rest"]) -> Array:
+        return jnp.mean(f, axis=(0, 1))
+
+    def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
+        """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
+        want = self.shape + tuple(trailing)
+        if tuple(jnp.shape(f)) != want:
+            hint = " (for batched use, vmap over the leading axis)" if jnp.ndim(f) > len(want) else ""
+            raise ValueError(
+                f"`{name}` must have shape {want} on this {self.n}x{self.n} grid, "
+                f"got {tuple(jnp.shape(f))}{hint}"
+            )

@@ -1,0 +1,123 @@
+"""Stress–metric relation, equations of state, and the force-balance energy.
+
+Units: lengths are Lagrangian/physical lengths, the tension metric ``g`` is
+non-dimensionalised by ``p0²`` (paper, below eq. metric_transform), so that
+``σ = p0 εᵀ sqrt(g_r) ε`` has units of ``p0`` (a 2-D pressure, force/length).
+Cell densities are in units of the reference density ``n0`` defined by
+``P(n0) = p0``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._geometry import EPSILON, det2, inv2, sqrtm_spd
+from ._grid import PeriodicGrid
+from ._maps import PeriodicMap
+from ._validate import _fail, check_metric, check_scalar_field
+
+
+class LinearEOS(eqx.Module):
+    """Linearised equation of state ``P(n) = p0 (1 + B (n/n0 - 1))`` (paper Sect. linearized).
+
+    `bulk_modulus` is the non-dimensional cellular bulk modulus ``B``; ``n`` is
+    measured in units of ``n0``. ``B = 1`` is the ideal gas ``p = p0 n/n0``.
+    """
+
+    bulk_modulus: float | Array
+    p0: float | Array = 1.0
+
+    def __call__(self, n):
+        return self.p0 * (1 + self.bulk_modulus * (n - 1))
+
+
+def physical_density(grid: PeriodicGrid, w: PeriodicMap, density=1.0) -> Float[Array, "n n"]:
+    """Cell density in the physical configuration, ``n(r) = n_ξ / det(∂r/∂ξ)`` (THEORY_NOTES §2)."""
+    density = check_scalar_field(grid, density, "density", positive=True)
+    return density / det2(w.jacobian())
+
+
+def pressure(grid: PeriodicGrid, w: PeriodicMap, eos: Callable, density=1.0) -> Float[Array, "n n"]:
+    """Pressure ``p = P(n)`` of the embedding `w` (paper eq. pressure_constitutive, corrected density)."""
+    return eos(physical_density(grid, w, density))
+
+
+def stress_from_jacobian(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"], p0=1.0) -> Float[Array, "... 2 2"]:
+    """Tensile Cauchy stress ``σ = p0 εᵀ sqrt(g_r) ε`` with ``g_r = F⁻ᵀ g F⁻¹`` (paper eq. stress-metric-relation)."""
+    Finv = inv2(F)
+    g_r = jnp.swapaxes(Finv, -1, -2) @ g @ Finv
+    s = sqrtm_spd(g_r)
+    eps = EPSILON.astype(F.dtype)
+    return p0 * (eps.T @ s @ eps)
+
+
+def cauchy_stress(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], w: PeriodicMap, p0=1.0) -> Float[Array, "n n 2 2"]:
+    """Tensile Cauchy stress of the embedding ``w(ξ)`` of the tension metric ``g``.
+
+    Implements the stress–metric relation ``σ² = p0² εᵀ g(r) ε`` (paper eq.
+    stress-metric-relation), with ``g(r)`` the metric pushed forward by ``w`` (eq.
+    metric_transform). Equivalent to the SVD form eq. stress_w_cartesian. The
+    result is in physical Cartesian components, at the Lagrangian nodes.
+
+    **Arguments:** `grid`; `g` of shape ``(*grid.shape, 2, 2)``; `w` a
+    :class:`PeriodicMap` (orientation preserving); `p0` the reference pressure.
+    """
+    g = check_metric(grid, jnp.asarray(g), "g")
+    F = w.jacobian()
+    F = _fail(F, jnp.any(det2(F) <= 0), "`w` folds: det Dw <= 0 at some node")
+    return stress_from_jacobian(F, g, p0)
+
+
+def total_stress(
+    grid: PeriodicGrid, g, w: PeriodicMap, *, eos: Callable | None = None, density=1.0, p0=1.0, bulk_modulus=None
+) -> Float[Array, "n n 2 2"]:
+    """Total stress ``σ^tot = σ - p I`` (paper eq. sigma_tot) with ``p = P(n)``.
+
+    Give either an `eos` callable or a `bulk_modulus` (then ``LinearEOS(B, p0)``).
+    """
+    eos = resolve_eos(eos, bulk_modulus, p0)
+    sig = cauchy_stress(grid, g, w, p0)
+    p = pressure(grid, w, eos, density)
+    return sig - p[..., None, None] * jnp.eye(2, dtype=sig.dtype)
+
+
+def resolve_eos(eos, bulk_modulus, p0):
+    if eos is not None and bulk_modulus is not None:
+        raise ValueError("give either `eos` or `bulk_modulus`, not both")
+    if eos is None:
+        if bulk_modulus is None:
+            raise ValueError("`bulk_modulus` (or an `eos` callable) is required")
+        return LinearEOS(bulk_modulus, p0)
+    if not callable(eos):
+        raise TypeError(f"`eos` must be callable n -> P(n), got {type(eos).__name__}")
+    return eos
+
+
+def tension_energy_density(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"], p0=1.0) -> Float[Array, "..."]:
+    """``W_t = p0 sqrt(det g) ‖F g^{-1/2}‖_*`` per unit ξ-area (THEORY_NOTES §3.2).
+
+    Uses ``‖A‖_* = sqrt(‖A‖_F² + 2 det A)`` and ``det g · g⁻¹ = εᵀ g ε``, so no matrix
+    square root is needed: ``W_t = p0 sqrt(tr(F εᵀgε Fᵀ) + 2 sqrt(det g) det F)``.
+    """
+    eps = EPSILON.astype(F.dtype)
+    adj = eps.T @ g @ eps
+    t = jnp.einsum("...ab,...bc,...ac->...", F, adj, F)
+    return p0 * jnp.sqrt(t + 2 * jnp.sqrt(det2(g)) * det2(F))
+
+
+def first_piola(F, g, density, eos: Callable, p0=1.0):
+    """First Piola stress ``∂W/∂F = ∂W_t/∂F - P(n_ξ/J) J F⁻ᵀ`` per unit ξ-area.
+
+    The pressure part is the derivative of ``W_p(J) = -∫ P(n_ξ/J) dJ``; it is formed
+    directly so any callable EOS works.
+    """
+    dWt = jax.grad(lambda F_: jnp.sum(tension_energy_density(F_, g, p0)))(F)
+    J = det2(F)
+    p = eos(density / J)
+    cof = jnp.swapaxes(inv2(F), -1, -2) * J[..., None, None]
+    return dWt - p[..., None, None] * cof

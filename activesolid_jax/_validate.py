@@ -1,0 +1,71 @@
+"""Input validation shared by the solvers.
+
+Shape errors are always raised eagerly as ``ValueError``. Value errors (NaN,
+non-SPD metric, ``|μ| ≥ 1``, ...) are raised as ``ValueError`` when the input is a
+concrete array, and through ``equinox.error_if`` (an ``EquinoxRuntimeError`` at
+run time) when the function is traced under ``jit``/``vmap``/``grad``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array
+
+
+def is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _fail(x: Array, bad, message: str) -> Array:
+    """Raise `message` if `bad` holds: eagerly when concrete, via ``eqx.error_if`` when traced."""
+    if is_concrete(bad):
+        if bool(np.asarray(bad)):
+            raise ValueError(message)
+        return x
+    return eqx.error_if(x, bad, message)
+
+
+def check_finite(x: Array, name: str) -> Array:
+    return _fail(x, ~jnp.all(jnp.isfinite(x)), f"`{name}` contains NaN or infinite values")
+
+
+def check_metric(grid, g: Array, name: str = "g") -> Array:
+    """Check that `g` is a finite, symmetric, positive definite tensor field on `grid`."""
+    grid.check_field(g, name, (2, 2))
+    if not jnp.issubdtype(jnp.result_type(g), jnp.floating):
+        raise TypeError(f"`{name}` must be a real floating-point array, got dtype {jnp.result_type(g)}")
+    g = check_finite(g, name)
+    scale = jnp.max(jnp.abs(g))
+    eps = 1e3 * jnp.finfo(jnp.result_type(g)).eps
+    asym = jnp.max(jnp.abs(g[..., 0, 1] - g[..., 1, 0]))
+    g = _fail(g, asym > eps * scale, f"`{name}` is not symmetric (max |{name}12 - {name}21| is too large)")
+    det = g[..., 0, 0] * g[..., 1, 1] - g[..., 0, 1] * g[..., 1, 0]
+    not_pd = jnp.any(g[..., 0, 0] <= 0) | jnp.any(det <= eps * scale**2)
+    return _fail(g, not_pd, f"`{name}` is not positive definite at some node (a metric must be SPD)")
+
+
+def check_beltrami(grid, mu: Array, name: str = "mu", bound: float = 1.0) -> Array:
+    """Check that `mu` is a finite complex field on `grid` with ``max |mu| < bound``."""
+    grid.check_field(mu, name)
+    mu = check_finite(mu, name)
+    return _fail(
+        mu,
+        jnp.max(jnp.abs(mu)) >= bound,
+        f"`{name}` must satisfy max|{name}| < {bound} (a Beltrami coefficient with |μ| >= 1 "
+        "describes a degenerate or orientation-reversing map)",
+    )
+
+
+def check_scalar_field(grid, x, name: str, positive: bool = False) -> Array:
+    """Broadcast a scalar or a ``grid.shape`` array; check finiteness (and positivity)."""
+    x = jnp.asarray(x)
+    if x.ndim == 0:
+        x = jnp.broadcast_to(x, grid.shape)
+    grid.check_field(x, name)
+    x = check_finite(x, name)
+    if positive:
+        x = _fail(x, jnp.any(x <= 0), f"`{name}` must be positive everywhere")
+    return x
