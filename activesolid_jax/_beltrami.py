@@ -241,19 +241,33 @@ class BeltramiSolution(eqx.Module):
         return self.map.values
 
     @property
+    def converged(self) -> Array:
+        """Boolean array: ``result == lineax.RESULTS.successful``."""
+        return self.result == lx.RESULTS.successful
+
+    @property
     def affine(self):
         return self.map.affine
 
 
-def _finish(grid, mu, rhs, omega, steps, solver, a, throw, what) -> BeltramiSolution:
+def _tolerance(solver, dtype):
+    return max(100 * solver.resolved_rtol(dtype), 1e-12 if jnp.finfo(dtype).bits == 64 else 1e-4)
+
+
+@eqx.filter_jit
+def _solve_core(grid, mu, r, solver, a):
+    omega, steps = _linear_solve(grid, mu, r, solver)
     op = _Operator(grid, mu)
-    res = lax.stop_gradient(_norm(op.apply(omega) - rhs) / jnp.maximum(_norm(rhs), jnp.finfo(mu.real.dtype).tiny))
-    tol = max(100 * solver.resolved_rtol(mu.dtype), 1e-12 if jnp.finfo(mu.dtype).bits == 64 else 1e-4)
-    ok = jnp.isfinite(res) & (res <= tol)
+    res = lax.stop_gradient(_norm(op.apply(omega) - r) / jnp.maximum(_norm(r), jnp.finfo(mu.real.dtype).tiny))
+    ok = jnp.isfinite(res) & (res <= _tolerance(solver, mu.dtype))
     result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
-    b = jnp.mean(omega)
-    h = grid.inverse_dbar(omega)
-    fmap = PeriodicMap(grid, jnp.asarray(a, omega.dtype), b, h)
+    fmap = PeriodicMap(grid, jnp.asarray(a, omega.dtype), jnp.mean(omega), grid.inverse_dbar(omega))
+    return fmap, ok, result, steps, res
+
+
+def _finish(grid, mu, r, solver, a, throw, what) -> BeltramiSolution:
+    fmap, ok, result, steps, res = _solve_core(grid, mu, r, solver, a)
+    tol = _tolerance(solver, mu.dtype)
     if throw:
         msg = (
             f"{what}: the Beltrami solve did not converge (relative residual above {tol:.1e}); "
@@ -301,8 +315,9 @@ def solve_beltrami(
         rhs = jnp.asarray(rhs, dtype=mu.dtype)
         grid.check_field(rhs, "rhs")
         r = r + rhs
-    omega, steps = _linear_solve(grid, mu, r, solver)
-    return _finish(grid, mu, r, omega, steps, solver, a, throw, "solve_beltrami")
+    if not isinstance(solver, AbstractBeltramiSolver):
+        raise TypeError(f"`solver` must be Neumann() or GMRES(), got {type(solver).__name__}")
+    return _finish(grid, mu, r, solver, complex(a), throw, "solve_beltrami")
 
 
 def isothermal_coordinates(

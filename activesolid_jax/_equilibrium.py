@@ -66,6 +66,11 @@ class EquilibriumSolution(eqx.Module):
     result: optx.RESULTS
     num_steps: Array
 
+    @property
+    def converged(self) -> Array:
+        """Boolean array: ``result == optimistix.RESULTS.successful``."""
+        return self.result == optx.RESULTS.successful
+
 
 def _sym(s):
     return jnp.array([[s[0], s[1]], [s[1], s[2]]])
@@ -135,6 +140,69 @@ def _initial_guess(grid, g, density, eos, p0, Fm):
     return lax.stop_gradient(F0), lax.stop_gradient(u0)
 
 
+@eqx.filter_jit
+def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart):
+    free = Fm is None
+    dtype = g.dtype
+    p_ref = lax.stop_gradient(eos(nbar))
+    B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
+    area = grid.length**2
+    HFinv = _affine_hessian_inverse(p_ref, B_ref, area)
+    dA = grid.cell_area
+
+    def residual(y, args):
+        g_, dens_, eos_, p0_, Fm_ = args
+        if free:
+            u, s_ = y
+            Fbar = _sym(s_)
+        else:
+            u = y
+            Fbar = Fm_
+        P = _piola_field(grid, u, Fbar, g_, dens_, eos_, p0_)
+        force = -dA * grid.tensor_divergence(P)  # = ∂E/∂u
+        ru = _precondition_u(grid, force, jnp.mean(u, axis=(0, 1)), p_ref, B_ref)
+        if not free:
+            return ru
+        Ptot = jnp.sum(P, axis=(0, 1)) * dA
+        gs = jnp.array([Ptot[0, 0], Ptot[0, 1] + Ptot[1, 0], Ptot[1, 1]])
+        return ru, HFinv @ gs
+
+    y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
+    args = (g, density, eos, p0, None if free else Fm)
+    newton = optx.Newton(
+        rtol=rtol,
+        atol=rtol,
+        linear_solver=lx.GMRES(rtol=rtol * 1e-1, atol=rtol * 1e-1, restart=gmres_restart, max_steps=50 * gmres_restart),
+    )
+    sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False)
+    if free:
+        u, s_ = sol.value
+        Fbar = _sym(s_)
+    else:
+        u, Fbar = sol.value, Fm
+
+    # ---- diagnostics
+    F = _deformation(grid, u, Fbar)
+    J = det2(F)
+    P = first_piola(F, g, density, eos, p0)
+    Pt = jax.vmap(jax.vmap(jax.grad(lambda F_, g_: tension_energy_density(F_, g_, p0))))(F, g)
+    div = grid.tensor_divergence(P)
+    kmin = 2 * jnp.pi / grid.length
+    res = jnp.max(jnp.abs(div)) / (kmin * jnp.max(jnp.abs(Pt)))
+    sigma = stress_from_jacobian(F, g, p0)
+    n_phys = density / J
+    p = eos(n_phys)
+    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
+    # mean Cauchy stress over the physical cell: (1/|Ω|) ∫ σ_tot J dξ
+    mean_stress = jnp.sum(sig_tot * J[..., None, None], axis=(0, 1)) / jnp.sum(J)
+    res_tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+    ok = (sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
+    result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
+    w = PeriodicMap.from_displacement(grid, Fbar, u)
+    fields = (sigma, p, sig_tot, mean_stress, n_phys, res, result, sol.stats["num_steps"])
+    return w, ok, res, res_tol, fields
+
+
 def equilibrium(
     grid: PeriodicGrid,
     g: Float[Array, "n n 2 2"],
@@ -201,70 +269,15 @@ def equilibrium(
 
     F0, u0 = _initial_guess(grid, g, density, eos, p0, None if free else Fm)
 
-    p_ref = lax.stop_gradient(eos(nbar))
-    B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
-    area = grid.length**2
-    HFinv = _affine_hessian_inverse(p_ref, B_ref, area)
-    dA = grid.cell_area
-
-    def residual(y, args):
-        g_, dens_, eos_, p0_, Fm_ = args
-        if free:
-            u, s_ = y
-            Fbar = _sym(s_)
-        else:
-            u = y
-            Fbar = Fm_
-        P = _piola_field(grid, u, Fbar, g_, dens_, eos_, p0_)
-        force = -dA * grid.tensor_divergence(P)  # = ∂E/∂u
-        ru = _precondition_u(grid, force, jnp.mean(u, axis=(0, 1)), p_ref, B_ref)
-        if not free:
-            return ru
-        Ptot = jnp.sum(P, axis=(0, 1)) * dA
-        gs = jnp.array([Ptot[0, 0], Ptot[0, 1] + Ptot[1, 0], Ptot[1, 1]])
-        return ru, HFinv @ gs
-
-    y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
-    args = (g, density, eos, p0, None if free else Fm)
-    newton = optx.Newton(
-        rtol=rtol,
-        atol=rtol,
-        linear_solver=lx.GMRES(rtol=rtol * 1e-1, atol=rtol * 1e-1, restart=gmres_restart, max_steps=50 * gmres_restart),
+    w, ok, res, res_tol, fields = _equilibrium_core(
+        grid, g, density, eos, p0, None if free else Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart
     )
-    sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False)
-    if free:
-        u, s_ = sol.value
-        Fbar = _sym(s_)
-    else:
-        u, Fbar = sol.value, Fm
-
-    # ---- diagnostics
-    F = _deformation(grid, u, Fbar)
-    J = det2(F)
-    P = first_piola(F, g, density, eos, p0)
-    Pt = jax.vmap(jax.vmap(jax.grad(lambda F_, g_: tension_energy_density(F_, g_, p0))))(F, g)
-    div = grid.tensor_divergence(P)
-    kmin = 2 * jnp.pi / grid.length
-    res = jnp.max(jnp.abs(div)) / (kmin * jnp.max(jnp.abs(Pt)))
-    sigma = stress_from_jacobian(F, g, p0)
-    n_phys = density / J
-    p = eos(n_phys)
-    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
-    # mean Cauchy stress over the physical cell: (1/|Ω|) ∫ σ_tot J dξ
-    mean_stress = jnp.sum(sig_tot * J[..., None, None], axis=(0, 1)) / jnp.sum(J)
-    res_tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
-    ok = (sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
-    result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
-    w = PeriodicMap.from_displacement(grid, Fbar, u)
     if throw:
         msg = ("equilibrium: Newton–Krylov force balance did not converge (force residual above "
                f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")
         if is_concrete(ok):
             if not bool(ok):
-                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(sol.stats['num_steps'])}]")
+                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(fields[-1])}]")
         else:
             w = eqx.error_if(w, ~ok, msg)
-    return EquilibriumSolution(
-        w=w, stress=sigma, pressure=p, total_stress=sig_tot, mean_stress=mean_stress, density=n_phys,
-        residual=res, result=result, num_steps=sol.stats["num_steps"],
-    )
+    return EquilibriumSolution(w, *fields)
