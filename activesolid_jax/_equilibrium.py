@@ -82,23 +82,27 @@ def _affine_hessian_inverse(p_ref, B_ref, area):
     return jnp.linalg.inv(H)
 
 
-def _precondition_u(grid: PeriodicGrid, r: Array, u_mean: Array, p_ref, B_ref) -> Array:
-    """Apply the inverse flat Navier operator to a nodal force vector; fix the mean to ``u_mean``."""
+def _precondition_u(grid: PeriodicGrid, r: Array, u: Array, p_ref, B_ref) -> Array:
+    """Apply the inverse flat Navier operator to a nodal force vector.
+
+    Modes the energy does not see (the mean, the translation gauge, and the
+    Nyquist modes, which spectral derivatives zero) are mapped to the identity on
+    ``u`` instead, so the preconditioned residual pins them to zero and the Newton
+    Jacobian stays non-singular.
+    """
     k1, k2 = grid.wavenumbers
     kk = k1**2 + k2**2
     zero = kk == 0
     kk_s = jnp.where(zero, 1.0, kk)
     rh = grid.fft(r)
-    kr = (k1 * rh[..., 0] + k2 * rh[..., 1]) / kk_s  # longitudinal amplitude / |k|... (k·r)/|k|²
+    uh = grid.fft(u)
+    kr = (k1 * rh[..., 0] + k2 * rh[..., 1]) / kk_s  # (k·r̂)/|k|²
     long1, long2 = k1 * kr, k2 * kr
     tr1, tr2 = rh[..., 0] - long1, rh[..., 1] - long2
     scale = 1.0 / (p_ref * grid.cell_area * kk_s)
-    x1 = scale * (2.0 * tr1 + long1 / B_ref)
-    x2 = scale * (2.0 * tr2 + long2 / B_ref)
-    x1 = jnp.where(zero, 0.0, x1)
-    x2 = jnp.where(zero, 0.0, x2)
-    out = jnp.real(grid.ifft(jnp.stack([x1, x2], -1)))
-    return out + u_mean
+    x1 = jnp.where(zero, uh[..., 0], scale * (2.0 * tr1 + long1 / B_ref))
+    x2 = jnp.where(zero, uh[..., 1], scale * (2.0 * tr2 + long2 / B_ref))
+    return jnp.real(grid.ifft(jnp.stack([x1, x2], -1)))
 
 
 def _deformation(grid, u, Fbar):
@@ -160,7 +164,7 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
             Fbar = Fm_
         P = _piola_field(grid, u, Fbar, g_, dens_, eos_, p0_)
         force = -dA * grid.tensor_divergence(P)  # = ∂E/∂u
-        ru = _precondition_u(grid, force, jnp.mean(u, axis=(0, 1)), p_ref, B_ref)
+        ru = _precondition_u(grid, force, u, p_ref, B_ref)
         if not free:
             return ru
         Ptot = jnp.sum(P, axis=(0, 1)) * dA
@@ -172,7 +176,9 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     newton = optx.Newton(
         rtol=rtol,
         atol=rtol,
-        linear_solver=lx.GMRES(rtol=rtol * 1e-1, atol=rtol * 1e-1, restart=gmres_restart, max_steps=50 * gmres_restart),
+        # inexact Newton: a moderate Krylov tolerance keeps GMRES from stagnating on stiff steps
+        # (lineax scales tolerances elementwise, so atol must be > 0; it is in units of length)
+        linear_solver=lx.GMRES(rtol=1e-7, atol=1e-3 * rtol * grid.length, restart=gmres_restart, max_steps=50 * gmres_restart),
     )
     sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False)
     if free:
