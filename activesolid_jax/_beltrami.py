@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import numpy as np
 import jax.numpy as jnp
 import lineax as lx
 from jax import lax
@@ -97,8 +98,8 @@ def _norm(x):
     return jnp.sqrt(jnp.sum(jnp.abs(x) ** 2))
 
 
-def _richardson(step, b_hat, rtol, atol, bound, max_steps):
-    """Iterate ``x ← P b + K x`` in Fourier space; ``step(x) = P b + K x``."""
+def _richardson(step, x_init, rtol, atol, bound, max_steps):
+    """Iterate ``x ← P b + K x`` in Fourier space from `x_init`; ``step(x) = P b + K x``."""
 
     def cond(c):
         x, dx, q, k = c
@@ -113,13 +114,13 @@ def _richardson(step, b_hat, rtol, atol, bound, max_steps):
         q_new = jnp.clip(jnp.where(k > 1, q_obs, bound), 0.0, jnp.minimum(bound, 0.999999))
         return xn, dx, q_new, k + 1
 
-    x0 = step(jnp.zeros_like(b_hat))
-    init = (x0, _norm(x0), jnp.minimum(bound, 0.999999), jnp.array(1))
+    x0 = step(x_init)
+    init = (x0, _norm(x0 - x_init), jnp.minimum(bound, 0.999999), jnp.array(1))
     x, _, _, k = lax.while_loop(cond, body, init)
     return x, k
 
 
-def _gmres(op, b, rtol, atol, restart, max_restarts):
+def _gmres(op, b, x_init, rtol, atol, restart, max_restarts):
     """Restarted GMRES for ``op(x) = b`` (complex, flattened internally)."""
     shape, dt = b.shape, b.dtype
     bf = b.reshape(-1)
@@ -160,12 +161,12 @@ def _gmres(op, b, rtol, atol, restart, max_restarts):
         _, rn, k = c
         return (rn > tol) & (k < max_restarts)
 
-    x, rn, k = lax.while_loop(cond, cycle, (jnp.zeros_like(bf), _norm(bf), jnp.array(0)))
+    x, rn, k = lax.while_loop(cond, cycle, (x_init.reshape(-1), jnp.array(jnp.inf, bf.real.dtype), jnp.array(0)))
     return x.reshape(shape), k * restart
 
 
 class _Operator(eqx.Module):
-    """``(I - μ S₀)`` (or its transpose) split as ``μ = c + δ`` for preconditioning."""
+    """The operator ``ω ↦ (I - μ S₀) ω`` in physical space."""
 
     grid: PeriodicGrid
     mu: Array
@@ -174,37 +175,93 @@ class _Operator(eqx.Module):
         g = self.grid
         return w - self.mu * g.ifft(g.symbol_beurling() * g.fft(w))
 
-    def apply_transpose(self, w):
-        g = self.grid
-        return w - g.ifft(g.symbol_beurling() * g.fft(self.mu * w))
+
+def _level_sizes(n: int) -> list[int]:
+    """Grid sizes of the nested iteration, finest first: divide by 4 while the result is ≥ 16."""
+    sizes = [n]
+    while sizes[-1] // 4 >= 16 and (sizes[-1] // 4) % 2 == 0:
+        sizes.append(sizes[-1] // 4)
+    return sizes
+
+
+def _fourier_indices(m: int, n: int) -> np.ndarray:
+    """Indices in an n-point FFT layout of the m-point modes, the m-point Nyquist mode excluded."""
+    f = np.fft.fftfreq(m, d=1.0 / m).astype(int)
+    f = f[np.abs(f) < m // 2]
+    return f % n, f % m
+
+
+def _restrict(xh, n: int, m: int):
+    """Fourier truncation from n to m points (same function values at the coarse nodes)."""
+    fi, ci = _fourier_indices(m, n)
+    out = jnp.zeros((m, m), xh.dtype)
+    return out.at[np.ix_(ci, ci)].set(xh[np.ix_(fi, fi)] * (m / n) ** 2)
+
+
+def _prolong(xh, m: int, n: int):
+    """Zero-padding from m to n points (spectral interpolation)."""
+    fi, ci = _fourier_indices(m, n)
+    out = jnp.zeros((n, n), xh.dtype)
+    return out.at[np.ix_(fi, fi)].set(xh[np.ix_(ci, ci)] * (n / m) ** 2)
 
 
 def _make_solve(grid: PeriodicGrid, mu: Array, solver: AbstractBeltramiSolver, transpose: bool):
-    S = grid.symbol_beurling()
-    c, bound = _preconditioner_constant(lax.stop_gradient(mu))
-    delta = lax.stop_gradient(mu) - c
-    P = 1.0 / (1.0 - c * S)
+    """Build ``solve(matvec, b)`` for ``lax.custom_linear_solve``.
+
+    **Nested iteration.** The problem is first solved on grids 4×, 16×, … coarser
+    (``μ`` and ``b`` truncated in Fourier space), and each coarse solution, zero-padded,
+    starts the iteration on the next finer grid. A level whose truncated ``δ`` loses
+    the contraction property (Gibbs overshoot) is skipped. The finest level is the
+    unchanged convergent iteration, so this changes the cost, not the answer.
+    """
+    mu = lax.stop_gradient(mu)
+    c, _ = _preconditioner_constant(mu)
     rtol = solver.resolved_rtol(mu.dtype)
     atol = 0.0
+    n = grid.n
+    sizes = _level_sizes(n)
+    delta_hat = grid.fft(mu - c)
+    levels = []
+    for m in sizes:
+        gm = PeriodicGrid(m, grid.length)
+        delta = gm.ifft(_restrict(delta_hat, n, m)) if m != n else mu - c
+        S = gm.symbol_beurling()
+        bound = jnp.max(jnp.abs(delta)) / (1 - jnp.abs(c))
+        levels.append((m, gm, delta, S, 1.0 / (1.0 - c * S), bound))
 
-    if not transpose:
-        def K(xh):  # δ S₀ ω, in Fourier space
-            return grid.fft(delta * grid.ifft(S * xh))
-    else:
-        def K(xh):  # S₀ δ y, in Fourier space
-            return S * grid.fft(delta * grid.ifft(xh))
+    def solve_level(level, bh, x_init):
+        m, gm, delta, S, P, bound = level
+        if not transpose:
+            def K(xh):  # δ S₀ ω, in Fourier space
+                return gm.fft(delta * gm.ifft(S * xh))
+        else:
+            def K(xh):  # S₀ δ y, in Fourier space
+                return S * gm.fft(delta * gm.ifft(xh))
+        if isinstance(solver, Neumann):
+            Pb = P * bh
+            return _richardson(lambda x: Pb + P * K(x), x_init, rtol, atol, bound, solver.max_steps)
+        return _gmres(lambda x: x - P * K(x), P * bh, x_init, rtol, atol, solver.restart, solver.max_steps)
 
     def solve(matvec, b):
         bh = grid.fft(b)
-        if isinstance(solver, Neumann):
-            Pb = P * bh
-            xh, steps = _richardson(lambda x: Pb + P * K(x), bh, rtol, atol, bound, solver.max_steps)
-        elif isinstance(solver, GMRES):
-            xh, steps = _gmres(lambda x: x - P * K(x), P * bh, rtol, atol, solver.restart, solver.max_steps)
-        else:
-            raise TypeError(f"`solver` must be Neumann() or GMRES(), got {type(solver).__name__}")
-        x = grid.ifft(xh)
-        return x, steps
+        x = jnp.zeros((sizes[-1], sizes[-1]), bh.dtype)
+        for i in range(len(levels) - 1, -1, -1):
+            m = sizes[i]
+            b_m = _restrict(bh, n, m) if m != n else bh
+            if i < len(levels) - 1:
+                x = _prolong(x, sizes[i + 1], m)
+            if i > 0:
+                # skip a coarse level that is not a contraction; its guess would not help
+                x = lax.cond(
+                    levels[i][5] < 0.99,
+                    lambda b_m, x: solve_level(levels[i], b_m, x)[0],
+                    lambda b_m, x: x,
+                    b_m,
+                    x,
+                )
+            else:
+                x, steps = solve_level(levels[0], b_m, x)
+        return grid.ifft(x), steps
 
     return solve
 
@@ -227,7 +284,8 @@ class BeltramiSolution(eqx.Module):
     - `map`: the solution as a :class:`PeriodicMap` (affine part + periodic part).
     - `result`: a ``lineax.RESULTS`` status; ``successful`` when the relative
       residual of the linear system is below ``max(100·rtol, 1e-12)``.
-    - `num_steps`: operator applications (each one FFT pair).
+    - `num_steps`: iterations on the finest grid (each one FFT pair), after the
+      nested coarse-grid start.
     - `residual`: relative residual ``‖(I - μS₀)ω - r‖/‖r‖``.
     """
 
