@@ -34,7 +34,7 @@ from ._beltrami import ConvergenceError, conformal_factor, isothermal_coordinate
 from ._geometry import det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
-from ._stress import LinearEOS, first_piola, resolve_eos, stress_from_jacobian, tension_energy_density
+from ._stress import first_piola, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -191,7 +191,7 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     F = _deformation(grid, u, Fbar)
     J = det2(F)
     P = first_piola(F, g, density, eos, p0)
-    Pt = jax.vmap(jax.vmap(jax.grad(lambda F_, g_: tension_energy_density(F_, g_, p0))))(F, g)
+    Pt = tension_piola(F, g, p0)
     div = grid.tensor_divergence(P)
     kmin = 2 * jnp.pi / grid.length
     res = jnp.max(jnp.abs(div)) / (kmin * jnp.max(jnp.abs(Pt)))

@@ -50,7 +50,7 @@ class LinearSolution(eqx.Module):
     total_stress: Array
 
 
-def _check_B(B, free=True):
+def _check_B(B):
     B = jnp.asarray(B)
     return _fail(B, ~(B > 0.5), "`bulk_modulus` must be > 1/2 for the free-period linear problem")
 
@@ -100,8 +100,8 @@ def airy_stress(grid: PeriodicGrid, theta, p0=1.0) -> Float[Array, "n n 2 2"]:
 def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0) -> LinearSolution:
     """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ``."""
     B = _check_B(bulk_modulus)
-    theta = solve_biharmonic(grid, airy_source(grid, log_lambda, delta_n, B))
     ll = check_scalar_field(grid, log_lambda, "log_lambda")
     dn = check_scalar_field(grid, delta_n, "delta_n")
+    theta = solve_biharmonic(grid, airy_source(grid, ll, dn, B))
     e = jnp.mean(B * dn - ll) / (2 * B - 1)
     return LinearSolution(e, grid.gradient(theta), theta, airy_stress(grid, theta, p0))

@@ -110,13 +110,18 @@ def tension_energy_density(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"
     return p0 * jnp.sqrt(t + 2 * jnp.sqrt(det2(g)) * det2(F))
 
 
+def tension_piola(F, g, p0=1.0):
+    """Tensile first Piola stress ``∂W_t/∂F`` per unit ξ-area."""
+    return jax.grad(lambda F_: jnp.sum(tension_energy_density(F_, g, p0)))(F)
+
+
 def first_piola(F, g, density, eos: Callable, p0=1.0):
     """First Piola stress ``∂W/∂F = ∂W_t/∂F - P(n_ξ/J) J F⁻ᵀ`` per unit ξ-area.
 
     The pressure part is the derivative of ``W_p(J) = -∫ P(n_ξ/J) dJ``; it is formed
     directly so any callable EOS works.
     """
-    dWt = jax.grad(lambda F_: jnp.sum(tension_energy_density(F_, g, p0)))(F)
+    dWt = tension_piola(F, g, p0)
     J = det2(F)
     p = eos(density / J)
     cof = jnp.swapaxes(inv2(F), -1, -2) * J[..., None, None]
