@@ -54,11 +54,23 @@ class AbstractBeltramiSolver(eqx.Module):
 
     rtol: eqx.AbstractVar[float | None]
     max_steps: eqx.AbstractVar[int]
+    adjoint_rtol: eqx.AbstractVar[float | None]
 
     def resolved_rtol(self, dtype) -> float:
         if self.rtol is not None:
             return self.rtol
         return 1e-13 if jnp.finfo(dtype).bits == 64 else 2e-6
+
+    def resolved_adjoint_rtol(self, dtype) -> float:
+        """Tolerance of the transposed (adjoint) solve of the backward pass.
+
+        Default ``max(rtol, 1e-10)``: the gradient's relative error follows the
+        adjoint residual linearly, and 1e-10 is far below what finite differences or
+        an optimiser can see, while saving about a third of the adjoint iterations.
+        """
+        if self.adjoint_rtol is not None:
+            return self.adjoint_rtol
+        return max(self.resolved_rtol(dtype), 1e-10)
 
 
 class Neumann(AbstractBeltramiSolver):
@@ -66,11 +78,13 @@ class Neumann(AbstractBeltramiSolver):
 
     Stops when the a-posteriori error estimate ``‖Δω‖ q/(1-q)`` (``q`` the
     observed contraction, capped by the proven bound) falls below
-    ``rtol · ‖ω‖``. `rtol=None` picks ``1e-13`` in float64 and ``2e-6`` in float32.
+    ``rtol · ‖ω‖``. `rtol=None` picks ``1e-13`` in float64 and ``2e-6`` in float32;
+    `adjoint_rtol` is the backward-pass tolerance (see ``resolved_adjoint_rtol``).
     """
 
     rtol: float | None = None
     max_steps: int = 5000
+    adjoint_rtol: float | None = None
 
 
 class GMRES(AbstractBeltramiSolver):
@@ -82,6 +96,7 @@ class GMRES(AbstractBeltramiSolver):
     rtol: float | None = None
     max_steps: int = 400
     restart: int = 8
+    adjoint_rtol: float | None = None
 
 
 def _preconditioner_constant(mu: Array) -> tuple[Array, Array]:
@@ -205,7 +220,23 @@ def _prolong(xh, m: int, n: int):
     return out.at[np.ix_(fi, fi)].set(xh[np.ix_(ci, ci)] * (n / m) ** 2)
 
 
-def _make_solve(grid: PeriodicGrid, mu: Array, solver: AbstractBeltramiSolver, transpose: bool):
+def _setup_levels(grid: PeriodicGrid, mu: Array):
+    """Preconditioner constant and per-level coefficients, shared by the solve and its transpose."""
+    mu = lax.stop_gradient(mu)
+    c, _ = _preconditioner_constant(mu)
+    n = grid.n
+    delta_hat = grid.fft(mu - c)
+    levels = []
+    for m in _level_sizes(n):
+        gm = PeriodicGrid(m, grid.length)
+        delta = gm.ifft(_restrict(delta_hat, n, m)) if m != n else mu - c
+        S = gm.symbol_beurling()
+        bound = jnp.max(jnp.abs(delta)) / (1 - jnp.abs(c))
+        levels.append((m, gm, delta, S, 1.0 / (1.0 - c * S), bound))
+    return levels
+
+
+def _make_solve(grid: PeriodicGrid, levels, solver: AbstractBeltramiSolver, transpose: bool):
     """Build ``solve(matvec, b)`` for ``lax.custom_linear_solve``.
 
     **Nested iteration.** The problem is first solved on grids 4×, 16×, … coarser
@@ -214,20 +245,11 @@ def _make_solve(grid: PeriodicGrid, mu: Array, solver: AbstractBeltramiSolver, t
     the contraction property (Gibbs overshoot) is skipped. The finest level is the
     unchanged convergent iteration, so this changes the cost, not the answer.
     """
-    mu = lax.stop_gradient(mu)
-    c, _ = _preconditioner_constant(mu)
-    rtol = solver.resolved_rtol(mu.dtype)
+    dtype = levels[0][2].dtype
+    rtol = solver.resolved_adjoint_rtol(dtype) if transpose else solver.resolved_rtol(dtype)
     atol = 0.0
     n = grid.n
-    sizes = _level_sizes(n)
-    delta_hat = grid.fft(mu - c)
-    levels = []
-    for m in sizes:
-        gm = PeriodicGrid(m, grid.length)
-        delta = gm.ifft(_restrict(delta_hat, n, m)) if m != n else mu - c
-        S = gm.symbol_beurling()
-        bound = jnp.max(jnp.abs(delta)) / (1 - jnp.abs(c))
-        levels.append((m, gm, delta, S, 1.0 / (1.0 - c * S), bound))
+    sizes = [lev[0] for lev in levels]
 
     def solve_level(level, bh, x_init):
         m, gm, delta, S, P, bound = level
@@ -268,8 +290,9 @@ def _make_solve(grid: PeriodicGrid, mu: Array, solver: AbstractBeltramiSolver, t
 
 def _linear_solve(grid, mu, rhs, solver):
     op = _Operator(grid, mu)
-    fwd = _make_solve(grid, mu, solver, transpose=False)
-    bwd = _make_solve(grid, mu, solver, transpose=True)
+    levels = _setup_levels(grid, mu)
+    fwd = _make_solve(grid, levels, solver, transpose=False)
+    bwd = _make_solve(grid, levels, solver, transpose=True)
     x, steps = lax.custom_linear_solve(
         op.apply, rhs, solve=fwd, transpose_solve=bwd, has_aux=True
     )

@@ -28,6 +28,29 @@ def timeit(f, *args, reps=5):
     return best
 
 
+def median_time(f, *args, reps=10):
+    jax.block_until_ready(f(*args))
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        ts.append(time.perf_counter() - t)
+    return sorted(ts)[reps // 2]
+
+
+def interleaved_medians(calls, reps=15):
+    """Median times of several calls measured alternately, so machine drift hits all alike."""
+    for f, a in calls:
+        jax.block_until_ready(f(a))
+    ts = [[] for _ in calls]
+    for _ in range(reps):
+        for i, (f, a) in enumerate(calls):
+            t = time.perf_counter()
+            jax.block_until_ready(f(a))
+            ts[i].append(time.perf_counter() - t)
+    return [sorted(t)[reps // 2] for t in ts]
+
+
 def main():
     print("| n | max|μ| | solver | steps | error | time [ms] | FFT pair [ms] | FFT-equivalents |")
     print("|---|---|---|---|---|---|---|---|")
@@ -56,9 +79,13 @@ def main():
         return jnp.sum(wgt * jnp.abs(asj.isothermal_coordinates(grid, g).map.periodic) ** 2)
 
     fwd = jax.jit(loss)
-    vjp = jax.jit(jax.grad(loss))
-    tf, tg = timeit(fwd, g), timeit(vjp, g)
-    print(f"\ngradient at n=256, max|μ|=0.6: forward {tf * 1e3:.1f} ms, value+VJP {tg * 1e3:.1f} ms, ratio {tg / tf:.2f}")
+    grad = jax.jit(jax.grad(loss))
+    _, pullback = jax.vjp(loss, g)
+    pull = jax.jit(lambda c: pullback(c))
+    tf, tg, tp = interleaved_medians([(fwd, g), (grad, g), (pull, jnp.asarray(1.0))])
+    print(f"\ngradient at n=256, max|μ|=0.6 (interleaved medians of 15): forward {tf * 1e3:.1f} ms; "
+          f"VJP pullback alone {tp * 1e3:.1f} ms (ratio {tp / tf:.2f}); "
+          f"jax.grad = forward + pullback {tg * 1e3:.1f} ms (ratio {tg / tf:.2f})")
 
 
 if __name__ == "__main__":
