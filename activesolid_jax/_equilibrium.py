@@ -173,12 +173,17 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
 
     y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
     args = (g, density, eos, p0, None if free else Fm)
+    # lineax scales tolerances per element, so the absolute floor must sit above roundoff
+    lin_rtol = 1e-7 if jnp.finfo(dtype).bits == 64 else 1e-3
+    lin_atol = max(1e-3 * rtol, 50 * float(jnp.finfo(dtype).eps)) * grid.length
     newton = optx.Newton(
         rtol=rtol,
         atol=rtol,
         # inexact Newton: a moderate Krylov tolerance keeps GMRES from stagnating on stiff steps
         # (lineax scales tolerances elementwise, so atol must be > 0; it is in units of length)
-        linear_solver=lx.GMRES(rtol=1e-7, atol=1e-3 * rtol * grid.length, restart=gmres_restart, max_steps=50 * gmres_restart),
+        linear_solver=lx.GMRES(
+            rtol=lin_rtol, atol=lin_atol, restart=gmres_restart, max_steps=50 * gmres_restart
+        ),
     )
     sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False)
     if free:
