@@ -113,6 +113,7 @@ def _piola_field(grid, u, Fbar, g, density, eos, p0):
     return first_piola(_deformation(grid, u, Fbar), g, density, eos, p0)
 
 
+@eqx.filter_jit
 def _initial_guess(grid, g, density, eos, p0, Fm):
     """The isothermal reference ``z``, scaled to mean pressure balance (free periods)
     or mapped onto the imposed macroscopic deformation ``Fm``. No gradient flows
