@@ -18,24 +18,33 @@ contraction bound becomes ``‖μ - c‖∞ / (1 - |c|)``. ``c`` is chosen on th
 worse than the plain Neumann series. Every iteration costs one forward and one
 inverse FFT.
 
+**Nested iteration.** Smooth coefficients are resolved on coarse grids, so the
+solve first runs on grids 4× and 16× coarser (``μ`` and the right-hand side
+truncated in Fourier space) and zero-pads each solution as the starting point of
+the next finer level. The finest level is the same convergent iteration, so this
+changes the cost, not the answer. At n = 256 and max|μ| = 0.6 it cuts the fine-grid
+iterations from 31 to 12.
+
 **Solvers.** :class:`Neumann` (preconditioned Richardson) and :class:`GMRES`
 (restarted, left-preconditioned) both act on the same operator. The spectrum of
 ``μ S₀`` fills discs of radius ``|μ(ξ)|``, for which GMRES cannot beat the
 Richardson polynomial by much: we measured (benchmarks/RESULTS.md) that Neumann
-is the faster default and GMRES helps only for ``‖μ‖∞ ≳ 0.9``.
+is the faster default; GMRES saves iterations only for ``‖μ‖∞ ≳ 0.9`` and is still
+slower in time.
 
 **Gradients.** The solve is wrapped in ``jax.lax.custom_linear_solve``: the
 backward pass is one adjoint solve with the transposed operator ``I - S₀ μ``
-(``S`` is even in ``k``, so ``S₀ᵀ = S₀``), never a trace of the iterations.
+(``S`` is even in ``k``, so ``S₀ᵀ = S₀``), never a trace of the iterations. Its
+tolerance is ``adjoint_rtol``, by default ``max(rtol, 1e-10)``.
 """
 
 from __future__ import annotations
 
 import equinox as eqx
 import jax
-import numpy as np
 import jax.numpy as jnp
 import lineax as lx
+import numpy as np
 from jax import lax
 from jaxtyping import Array, Complex, Float
 
