@@ -18,6 +18,14 @@ from ._beltrami import (
     isothermal_coordinates as isothermal_coordinates,
     solve_beltrami as solve_beltrami,
 )
+from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
+from ._disk_beltrami import (
+    DiskNormalization as DiskNormalization,
+    disk_normalization as disk_normalization,
+    greens_flow as greens_flow,
+    harmonic_extension as harmonic_extension,
+    log_conformal_factor as log_conformal_factor,
+)
 from ._equilibrium import EquilibriumSolution as EquilibriumSolution, equilibrium as equilibrium
 from ._geometry import (
     beltrami_coefficient as beltrami_coefficient,

@@ -54,6 +54,12 @@ from ._maps import PeriodicMap
 from ._validate import check_beltrami, check_metric, is_concrete
 
 
+def _is_disk(grid) -> bool:
+    from ._disk import DiskGrid
+
+    return isinstance(grid, DiskGrid)
+
+
 class ConvergenceError(RuntimeError):
     """A solver did not reach its tolerance."""
 
@@ -416,8 +422,9 @@ def isothermal_coordinates(
     *,
     solver: AbstractBeltramiSolver = Neumann(),
     throw: bool = True,
+    normalization: str = "natural",
 ) -> BeltramiSolution:
-    """The g-isothermal reference map ``z(ξ)`` on the torus (paper eq. beltrami_g).
+    """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
 
     Solves ``∂̄z = μ_g ∂z`` for ``z = ξ + b ξ̄ + h(ξ)``. **Normalisation:** the answer
     is unique up to ``z → α z + β``; we fix the coefficient of ξ to 1 and the mean
@@ -432,7 +439,21 @@ def isothermal_coordinates(
 
     **Returns:** a :class:`BeltramiSolution`; ``.values`` are the node positions
     ``z(ξ)`` and ``.affine`` the pair ``(1, b)``.
+
+    **On a** :class:`DiskGrid` the map is a :class:`DiskMap` and `normalization` picks
+    the boundary condition: ``"natural"`` (default, paper eq. natural_bcs:
+    ``λ_g = 1`` on the boundary; gauge ``z(0) = 0``, ``arg ∂_ξ z(0) = 0``; the
+    physical domain ``Ω = z(D)`` is an output, ``map.boundary()``) or ``"disk"``
+    (onto the unit disk, ``z(0) = 0``, rotation fixed by the Riemann map ``h: Ω → D``
+    having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` is unused there:
+    the disk solves are dense spectral collocation (LU), see ``_disk_beltrami``.
     """
+    if _is_disk(grid):
+        from ._disk_beltrami import disk_isothermal_coordinates
+
+        return disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw)
+    if normalization != "natural":
+        raise ValueError("`normalization` applies to DiskGrid only (on the torus z = ξ + b ξ̄ + periodic)")
     g = check_metric(grid, jnp.asarray(g), "g")
     mu = beltrami_coefficient(g)
     return solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
@@ -442,11 +463,13 @@ def beltrami_flow(
     grid: PeriodicGrid,
     z: PeriodicMap,
     f: Complex[Array, "n n"],
+    trace_rate=0.0,
     *,
     solver: AbstractBeltramiSolver = Neumann(),
     throw: bool = True,
+    boundary: str = "natural",
 ) -> BeltramiSolution:
-    """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian) on the torus.
+    """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian).
 
     `z` is the current isothermal map and `f` is sampled at the Lagrangian nodes
     (``f[i, j] = f(z(ξ_ij))``). In ξ-coordinates the equation is the inhomogeneous
@@ -454,7 +477,18 @@ def beltrami_flow(
     solved by the same machinery as :func:`isothermal_coordinates`. The velocity
     ``ż`` is unique up to adding ``α z + β``; we return the solution whose
     coefficient of ξ is zero and whose periodic part has zero mean.
+
+    **On a** :class:`DiskGrid` it returns the velocity ``ż`` at the nodes (an array).
+    ``boundary="natural"`` imposes ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``trace_rate =
+    m_zz̄/4`` at the boundary nodes; the corrected form of the paper's boundary
+    condition, the rate of ``λ_g|∂Ω = 1``); ``boundary="disk"`` keeps the unit disk
+    invariant (``z`` disk-normalised). See ``_disk_beltrami`` for the method.
+    `trace_rate` is unused on the torus.
     """
+    if _is_disk(grid):
+        from ._disk_beltrami import disk_beltrami_flow
+
+        return disk_beltrami_flow(grid, z, f, trace_rate, boundary=boundary)
     zz, zzb = z.wirtinger()
     mu = zzb / zz
     rhs = jnp.asarray(f) * jnp.conj(zz) * (1 - jnp.abs(mu) ** 2)
