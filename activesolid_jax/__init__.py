@@ -19,6 +19,20 @@ from ._beltrami import (
     solve_beltrami as solve_beltrami,
 )
 from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
+from ._disk_equilibrium import (
+    AbstractBoundary as AbstractBoundary,
+    Clamped as Clamped,
+    DiskEquilibriumSolution as DiskEquilibriumSolution,
+    DiskLinearSolution as DiskLinearSolution,
+    Free as Free,
+    Mixed as Mixed,
+    StressTraction as StressTraction,
+    Traction as Traction,
+    airy_stress_disk as airy_stress_disk,
+    conformal_isogonal_decomposition as conformal_isogonal_decomposition,
+    linear_disk_equilibrium as linear_disk_equilibrium,
+    linear_stress as linear_stress,
+)
 from ._disk_beltrami import (
     DiskNormalization as DiskNormalization,
     disk_normalization as disk_normalization,

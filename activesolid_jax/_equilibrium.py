@@ -228,6 +228,7 @@ def equilibrium(
     max_steps: int = 50,
     gmres_restart: int = 40,
     throw: bool = True,
+    boundary=None,
 ) -> EquilibriumSolution:
     """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g` on the torus.
 
@@ -251,11 +252,30 @@ def equilibrium(
     - `max_steps`: Newton steps; `gmres_restart`: Krylov subspace size per step.
     - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
 
+    **On a** :class:`DiskGrid` this dispatches to the disk solver (spectral
+    collocation, dense Newton) and returns a :class:`DiskEquilibriumSolution`.
+    `boundary` is ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
+    (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
+    ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`;
+    `macro_deformation` and `gmres_restart` do not apply. ``B > 1/2`` is required
+    unless part of the boundary is clamped.
+
     **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
     case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
     modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
     check uses ``B_eff = P'(n̄)/p0`` at the mean density.
     """
+    from ._disk import DiskGrid
+
+    if isinstance(grid, DiskGrid):
+        if macro_deformation is not None:
+            raise ValueError("`macro_deformation` applies to PeriodicGrid only; on the disk use `boundary`")
+        from ._disk_equilibrium import disk_equilibrium
+
+        return disk_equilibrium(grid, g, density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
+                                boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw)
+    if boundary not in (None, "free"):
+        raise ValueError("`boundary` applies to DiskGrid only (the torus has no boundary)")
     g = check_metric(grid, jnp.asarray(g), "g")
     dtype = g.dtype
     density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)

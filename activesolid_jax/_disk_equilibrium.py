@@ -1,0 +1,506 @@
+"""Force balance on the disk: nonlinear equilibrium with free, traction, clamped
+and mixed boundaries; the linearised Navier and Airy forms; the
+conformal–isogonal decomposition (paper eqs. div_sigma_tot, navier,
+PN_condition, Airy_linear, Airy_stress_continuum; appendices "Boundary
+conditions" and "The isogonal-conformal decomposition").
+
+**Formulation.** As on the torus (THEORY_NOTES §3.2) force balance is
+``Div_ξ P = 0`` for the first Piola stress ``P = ∂W/∂F`` of the energy density
+``W_t + W_p`` (per unit ξ-area), ``F = ∂w/∂ξ``. On the disk it is solved in
+strong form by spectral collocation: the force balance at every interior node
+and one vector boundary condition at every boundary node,
+
+- free:      ``P·N = 0``;
+- traction:  ``P·N = t`` — a dead load ``t`` per unit *Lagrangian* arc length
+  (:class:`Traction`), or the follower load ``σ̄·n`` per unit *physical* length of
+  a uniform Cauchy stress σ̄ (:class:`StressTraction`, by Nanson ``P·N = J σ̄ F⁻ᵀ N``);
+- clamped:   ``w = w_b`` (:class:`Clamped`);
+- mixed:     clamped where a mask holds, traction elsewhere (:class:`Mixed`).
+
+``N = e^{iθ}`` is the Lagrangian outward normal. With no clamped node the
+solution is unique up to a rigid motion; three Lagrange multipliers border the
+system with the gauge ``∫ w dA = 0`` and ``∫ (ξ1 w2 - ξ2 w1) dA = 0`` (no net
+translation or rotation relative to ξ). The multipliers vanish exactly when the
+loads are balanced; unbalanced tractions are an error.
+
+The nonlinear system is solved by Newton's method (``optimistix.Newton``) with a
+dense LU of the collocation Jacobian (``lineax.LU``): ``2 n_r n_θ`` unknowns, so
+this is meant for ``n_r n_θ ≲ 4000``. Gradients with respect to ``g``, the
+density, the EOS and the loads are implicit (``optimistix.ImplicitAdjoint``).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jax import lax
+from jaxtyping import Array, Bool, Complex, Float
+
+from ._beltrami import ConvergenceError
+from ._disk import DiskGrid, DiskMap
+from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
+from ._geometry import det2, inv2
+from ._stress import first_piola, resolve_eos, stress_from_jacobian, tension_piola
+from ._validate import _fail, check_metric, check_scalar_field, is_concrete
+
+
+# ------------------------------------------------------------ boundary conditions
+def _boundary_field(grid: DiskGrid, value, name, trailing, dtype):
+    if callable(value):
+        value = value(grid.theta)
+    value = jnp.asarray(value)
+    if trailing == (2,) and (jnp.iscomplexobj(value) or value.ndim == 1):  # complex positions / loads
+        value = jnp.stack([value.real, value.imag], -1)
+    value = jnp.broadcast_to(value, (grid.n_theta,) + trailing) if value.ndim < 1 + len(trailing) else value
+    if value.shape != (grid.n_theta,) + trailing:
+        raise ValueError(f"`{name}` must have shape {(grid.n_theta,) + trailing} (one value per boundary node), "
+                         f"got {value.shape}")
+    value = value.astype(dtype)
+    return _fail(value, ~jnp.all(jnp.isfinite(value)), f"`{name}` contains NaN or infinite values")
+
+
+class AbstractBoundary(eqx.Module):
+    """A mechanical boundary condition on the disk's rim."""
+
+    def resolve(self, grid: DiskGrid, dtype):
+        """Return ``(clamped_mask, w_b, traction_fn)``; ``traction_fn(F_b)`` is the nominal load."""
+        raise NotImplementedError
+
+
+class Free(AbstractBoundary):
+    """Traction-free boundary, ``σ^tot·n = 0`` (the default)."""
+
+    def resolve(self, grid, dtype):
+        zero = jnp.zeros((grid.n_theta, 2), dtype)
+        return np.zeros(grid.n_theta, bool), zero, lambda F: zero
+
+
+class Traction(AbstractBoundary):
+    """Dead load ``t(θ)``: force per unit Lagrangian arc length on the boundary node at angle θ.
+
+    `traction`: array ``(n_theta, 2)`` (Cartesian) or complex ``(n_theta,)``, or a callable of
+    the node angles. Units: ``p0 × (Lagrangian length)``. Must have zero net force and torque.
+    """
+
+    traction: object
+
+    def resolve(self, grid, dtype):
+        t = _boundary_field(grid, self.traction, "traction", (2,), dtype)
+        return np.zeros(grid.n_theta, bool), jnp.zeros((grid.n_theta, 2), dtype), lambda F: t
+
+
+class StressTraction(AbstractBoundary):
+    """Follower load ``σ̄·n`` of a uniform symmetric Cauchy stress `stress` (2×2, units ``p0``)
+    on the current boundary; the exact solution for uniform ``g`` is a homogeneous deformation."""
+
+    stress: object
+
+    def resolve(self, grid, dtype):
+        s = jnp.asarray(self.stress, dtype)
+        if s.shape != (2, 2):
+            raise ValueError(f"`stress` must have shape (2, 2), got {s.shape}")
+        s = _fail(s, jnp.abs(s[0, 1] - s[1, 0]) > 1e-12 * (1 + jnp.max(jnp.abs(s))), "`stress` must be symmetric")
+        N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(dtype)
+
+        def t(F):
+            J = det2(F)
+            return J[:, None] * jnp.einsum("ab,kcb,kc->ka", s, inv2(F), N)  # J σ̄ F⁻ᵀ N
+
+        return np.zeros(grid.n_theta, bool), jnp.zeros((grid.n_theta, 2), dtype), t
+
+
+class Clamped(AbstractBoundary):
+    """Prescribed boundary positions ``w = w_b`` (complex ``(n_theta,)`` or callable of θ)."""
+
+    position: object
+
+    def resolve(self, grid, dtype):
+        wb = _boundary_field(grid, self.position, "position", (2,), dtype)
+        zero = jnp.zeros((grid.n_theta, 2), dtype)
+        return np.ones(grid.n_theta, bool), wb, lambda F: zero
+
+
+class Mixed(AbstractBoundary):
+    """Clamped (``w = position``) where `clamped` holds, traction `traction` (dead load, default
+    zero) elsewhere.
+
+    `clamped` is a boolean ``(n_theta,)`` mask, or weights ``c ∈ [0, 1]`` (array or callable
+    of θ). With weights the boundary row is ``c·(w - w_b)·p0 + (1 - c)·(P·N - t) = 0``, a
+    smooth clamped-to-free transition (an elastic-foundation blend). A sharp mask gives
+    the classical mixed problem, whose stresses are singular where clamped meets free:
+    the collocation system is still solved exactly, but spectral accuracy is lost near
+    those points (``residual`` reports it; ``converged`` uses the collocation residual).
+    """
+
+    clamped: object
+    position: object
+    traction: object = None
+
+    def resolve(self, grid, dtype):
+        c = self.clamped(np.asarray(grid.theta)) if callable(self.clamped) else self.clamped
+        c = np.asarray(c)
+        if c.shape != (grid.n_theta,):
+            raise ValueError(f"`clamped` must be a mask or weights of shape ({grid.n_theta},), got {c.shape}")
+        c = c.astype(float)
+        if np.any(~np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
+            raise ValueError("`clamped` weights must lie in [0, 1]")
+        wb = _boundary_field(grid, self.position, "position", (2,), dtype)
+        t = (jnp.zeros((grid.n_theta, 2), dtype) if self.traction is None
+             else _boundary_field(grid, self.traction, "traction", (2,), dtype))
+        return c, wb, lambda F: t
+
+
+def _resolve_boundary(boundary):
+    if boundary is None or boundary == "free":
+        return Free()
+    if not isinstance(boundary, AbstractBoundary):
+        raise TypeError("`boundary` must be 'free' or one of Free(), Traction(t), StressTraction(σ), "
+                        f"Clamped(w_b), Mixed(mask, w_b, t); got {boundary!r}")
+    return boundary
+
+
+# --------------------------------------------------------------- solution type
+class DiskEquilibriumSolution(eqx.Module):
+    """A force-balanced configuration of the disk.
+
+    **Fields:** `w` (:class:`DiskMap`, physical node positions; ``w.boundary()`` is the
+    tissue boundary), `stress` (tensile Cauchy σ), `pressure`, `total_stress` (σ - pI),
+    `density` (physical, units ``n0``), `residual` (max interior ``|Div P|`` relative to
+    the tensile stress scale), `boundary_residual` (max error of the boundary condition,
+    in the same units; clamped rows in units of length × stress scale), `multipliers`
+    (gauge multipliers, zero for balanced loads), `result`, `num_steps`.
+    """
+
+    w: DiskMap
+    stress: Array
+    pressure: Array
+    total_stress: Array
+    density: Array
+    residual: Array
+    boundary_residual: Array
+    multipliers: Array
+    result: optx.RESULTS
+    num_steps: Array
+
+    @property
+    def converged(self) -> Array:
+        return self.result == optx.RESULTS.successful
+
+
+def _vec(c):
+    return jnp.stack([jnp.real(c), jnp.imag(c)], -1)
+
+
+def _rigid_modes(grid: DiskGrid, dtype):
+    xi = grid.xi
+    one = jnp.ones(grid.shape, dtype)
+    zero = jnp.zeros(grid.shape, dtype)
+    t1 = jnp.stack([one, zero], -1)
+    t2 = jnp.stack([zero, one], -1)
+    rot = jnp.stack([-xi.imag, xi.real], -1).astype(dtype)
+    return t1, t2, rot
+
+
+def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale):
+    """Interior ``Div P`` (+ rigid-mode multipliers), boundary rows, gauge rows.
+
+    The θ-Nyquist checkerboard ``(-1)^k`` is invisible to first derivatives, so on
+    the interior rings its component of the force balance is replaced by the
+    condition that the checkerboard component of ``w`` vanish there (spectrally
+    small for a resolved solution). The boundary rows are imposed in full.
+    """
+    F = grid.jacobian(w)
+    P = P_fn(F)
+    div = grid.tensor_divergence(P)
+    dtype = w.dtype
+    N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(dtype)
+    PN = jnp.einsum("kab,kb->ka", P[0], N)
+    trac = PN - traction_fn(F[0])
+    clamp = scale * (w[0] - wb)
+    c = jnp.asarray(mask, dtype)[:, None]  # clamped weight per boundary node (0 or 1 unless blended)
+    rb = c * clamp + (1 - c) * trac
+    if free:
+        modes = _rigid_modes(grid, dtype)
+        div = div + sum(l * m for l, m in zip(lam, modes))
+        wts = grid.weights.astype(dtype)
+        gauge = jnp.stack([jnp.sum(wts[..., None] * m * w) for m in modes])
+    else:
+        gauge = lam  # unused multipliers pinned to zero
+    interior = div - grid.nyquist(div) + scale * grid.nyquist(w)
+    res = interior.at[0].set(rb)
+    return res, gauge, div, rb
+
+
+def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn):
+    def fn(y, a):
+        w, lam = y
+        P_fn, mask, wb, tfn = P_fn_args(a)
+        res, gauge, _, _ = _collocation_residual(grid, P_fn, w, lam, mask, wb, tfn, free, scale_fn(a))
+        return res, gauge
+
+    solver = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lx.LU())
+    return optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=False)
+
+
+@eqx.filter_jit
+def _initial_guess(grid, g, density, eos, p0):
+    g, density, p0 = lax.stop_gradient((g, density, p0))
+    z, u, _ = _natural_jit(grid, g)
+    zm = DiskMap(grid, z)
+    zz, zzb = zm.wirtinger()
+    Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
+    lam_bar = grid.mean(jnp.exp(u))
+    n_bar = grid.mean(density / Jz)
+
+    def balance(s):
+        return s * eos(n_bar / s**2) - p0 * lam_bar
+
+    def newton_s(_, s):
+        f, df = jax.value_and_grad(balance)(s)
+        return jnp.clip(s - f / jnp.where(df == 0, 1.0, df), 0.2 * s, 5.0 * s)
+
+    s = lax.fori_loop(0, 30, newton_s, jnp.asarray(1.0, g.dtype))
+    return lax.stop_gradient(s * z)
+
+
+@eqx.filter_jit
+def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps):
+    dtype = g.dtype
+
+    def P_args(a):
+        g_, dens_, eos_, p0_, wb_, tp_ = a
+        return (lambda F: first_piola(F, g_, dens_, eos_, p0_)), mask, wb_, (lambda F: _load(grid, follower, tp_, F))
+
+    args = (g, density, eos, p0, wb, tparams)
+    y0 = (_vec(w0), jnp.zeros(3, dtype))
+    sol = _newton_solve(grid, P_args, y0, args, free, rtol, max_steps, lambda a: a[3])
+    w, lam = sol.value
+    F = grid.jacobian(w)
+    J = det2(F)
+    Pt = tension_piola(F, g, p0)
+    scale = jnp.max(jnp.abs(Pt))
+    _, _, div, rb = _collocation_residual(grid, lambda F_: first_piola(F_, g, density, eos, p0), w, lam,
+                                          mask, wb, lambda F_: _load(grid, follower, tparams, F_), free, p0)
+    res = jnp.max(jnp.abs(div[1:])) / scale
+    res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
+    bres = jnp.max(jnp.abs(rb)) / scale
+    sigma = stress_from_jacobian(F, g, p0)
+    n_phys = density / J
+    p = eos(n_phys)
+    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
+    tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+    lam_rel = jnp.max(jnp.abs(lam)) / scale
+    ok = ((sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol)
+          & (lax.stop_gradient(bres) <= tol))
+    result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
+    wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
+    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, sol.stats["num_steps"])
+    return out, ok, lam_rel, tol
+
+
+def disk_equilibrium(
+    grid: DiskGrid,
+    g,
+    *,
+    density=1.0,
+    bulk_modulus=None,
+    p0=1.0,
+    eos: Callable | None = None,
+    boundary: AbstractBoundary | str = "free",
+    initial=None,
+    rtol: float | None = None,
+    max_steps: int = 40,
+    throw: bool = True,
+) -> DiskEquilibriumSolution:
+    """Nonlinear force balance of a disk tissue. See :func:`equilibrium`."""
+    g = check_metric(grid, jnp.asarray(g), "g")
+    dtype = g.dtype
+    density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
+    p0 = jnp.asarray(p0, dtype)
+    p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
+    eos = resolve_eos(eos, bulk_modulus, p0)
+    bc = _resolve_boundary(boundary)
+    mask, wb, tfn = bc.resolve(grid, dtype)
+    free = not bool(np.any(np.asarray(mask) > 0))
+    nbar = grid.mean(density)
+    B_eff = jax.grad(lambda n: eos(n) / p0)(nbar)
+    B_eff = _fail(B_eff, ~(B_eff > 0), "unstable equation of state: bulk modulus B must be > 0 "
+                  "(B = 0 makes the isogonal potential a soft mode, paper special case iv)")
+    if free:
+        B_eff = _fail(B_eff, ~(B_eff > 0.5), "unstable with a free (or traction) boundary: B must be > 1/2 "
+                      "(the total bulk modulus (B - 1/2) p0 must be positive, paper special case iii); "
+                      "clamp part of the boundary instead")
+    if rtol is None:
+        rtol = 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-5
+    if initial is None:
+        w0 = _initial_guess(grid, g, density, eos, p0)
+        if not free:  # move the clamped part of the guess onto its prescribed positions
+            from ._disk_beltrami import harmonic_extension
+
+            wbc = wb[:, 0] + 1j * wb[:, 1]
+            w0 = w0 + harmonic_extension(grid, jnp.asarray(mask) * (wbc - w0[0]))
+    else:
+        w0 = jnp.asarray(initial.values if isinstance(initial, DiskMap) else initial).astype(jnp.result_type(dtype, 1j))
+        grid.check_field(w0, "initial")
+    # the load enters the jitted core as data: a dead load array, or σ̄ for a follower load
+    follower = isinstance(bc, StressTraction)
+    tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
+    out, ok, lam_rel, tol = _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams,
+                                                   w0, free, rtol, max_steps)
+    if throw:
+        msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
+               f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "
+               "or check the boundary data")
+        if is_concrete(ok):
+            if not bool(ok):
+                raise ConvergenceError(msg + f" [residual={float(out.residual):.3e}, boundary="
+                                       f"{float(out.boundary_residual):.3e}, steps={int(out.num_steps)}]")
+            if free and float(lam_rel) > 1e-6:
+                raise ValueError("`boundary`: the applied tractions are not balanced (net force or torque "
+                                 f"≠ 0; relative gauge multiplier {float(lam_rel):.2e})")
+        else:
+            out = eqx.error_if(out, ~ok, msg)
+    return out
+
+
+def _load(grid, follower, tp, F):
+    """Nominal boundary load: `tp` itself (dead load) or ``J σ̄ F⁻ᵀ N`` for σ̄ = `tp` (follower)."""
+    if not follower:
+        return tp
+    N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(F.dtype)
+    return det2(F)[:, None] * jnp.einsum("ab,kcb,kc->ka", tp, inv2(F), N)
+
+
+# ---------------------------------------------------------------- linear theory
+class DiskLinearSolution(eqx.Module):
+    """Linearised response on the disk, in reference coordinates ``z ≈ ξ``.
+
+    **Fields:** `displacement` ``u`` ``(n_r, n_theta, 2)``, `total_stress` (linear,
+    eq. effective_hooke corrected), `airy` (isogonal potential θ from the
+    conformal–isogonal decomposition of ``u``), `conformal` (the conformal part ``ν``,
+    complex), `residual`, `result`.
+    """
+
+    displacement: Array
+    total_stress: Array
+    airy: Array
+    conformal: Array
+    residual: Array
+    result: optx.RESULTS
+
+
+def linear_stress(grid: DiskGrid, u, log_lambda, delta_n, bulk_modulus, p0=1.0):
+    """Linearised total stress ``p0 [½(∇u + ∇uᵀ - ∇·u I) + ((B - ½)∇·u - Bδn + log λ) I]``.
+
+    Paper eq. effective_hooke with the corrected sign of ``δn`` (see ``_linear``); its
+    divergence is the corrected Navier operator ``(p0/2)[Δu + (2B-1)∇∇·u - 2∇(Bδn - log λ)]``.
+    """
+    H = grid.jacobian(u)
+    return _linear_stress_from_grad(H, log_lambda, delta_n, bulk_modulus, p0)
+
+
+def _linear_stress_from_grad(H, log_lambda, delta_n, B, p0):
+    div = H[..., 0, 0] + H[..., 1, 1]
+    eye = jnp.eye(2, dtype=H.dtype)
+    sym = 0.5 * (H + jnp.swapaxes(H, -1, -2)) - 0.5 * div[..., None, None] * eye
+    iso = (B - 0.5) * div - B * delta_n + log_lambda
+    return p0 * (sym + iso[..., None, None] * eye)
+
+
+@eqx.filter_jit
+def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free):
+    dtype = ll.dtype
+
+    def P_args(a):
+        ll_, dn_, B_, p0_, wb_, t_ = a
+        return (lambda H: _linear_stress_from_grad(H - jnp.eye(2, dtype=dtype), ll_, dn_, B_, p0_)), mask, wb_, \
+            (lambda F: t_)
+
+    # unknown w = ξ + u, so F - I = ∇u and clamped rows read ξ + u = w_b
+    xi = grid.xi
+    args = (ll, dn, B, p0, wb, tdata)
+    y0 = (_vec(xi).astype(dtype), jnp.zeros(3, dtype))
+    sol = _newton_solve(grid, P_args, y0, args, free, 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-5, 6,
+                        lambda a: a[3])
+    w, lam = sol.value
+    u = w - _vec(xi).astype(dtype)
+    sig = linear_stress(grid, u, ll, dn, B, p0)
+    div = grid.tensor_divergence(sig)
+    res = jnp.max(jnp.abs(div[1:])) / jnp.maximum(jnp.max(jnp.abs(sig)), jnp.finfo(dtype).tiny)
+    return u, sig, res, sol.result
+
+
+def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
+                            boundary: AbstractBoundary | str = "free") -> DiskLinearSolution:
+    """Linearised equilibrium on the disk: the Navier form (corrected eq. navier)
+
+        ``Δu + (2B-1)∇(∇·u) = 2∇(Bδn - log λ_g)``
+
+    with the boundary conditions of :func:`equilibrium` (tractions of the linear stress
+    :func:`linear_stress`; clamped rows ``u = w_b - ξ``). Sources are functions of the
+    reference coordinates, taken equal to ξ (the linear theory's ``z ≈ ξ``). The Airy
+    function is the isogonal potential of ``u`` (:func:`conformal_isogonal_decomposition`),
+    so ``σ^tot = p0(∂α∂βθ - Δθ δαβ)`` up to a uniform isotropic stress.
+    """
+    ll = check_scalar_field(grid, log_lambda, "log_lambda")
+    dtype = ll.dtype
+    dn = check_scalar_field(grid, jnp.asarray(delta_n, dtype), "delta_n")
+    B = jnp.asarray(bulk_modulus, dtype)
+    bc = _resolve_boundary(boundary)
+    if isinstance(bc, StressTraction):
+        s = jnp.asarray(bc.stress, dtype)
+        N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(dtype)
+        bc = Traction(N @ s.T)  # linear theory: current normal = Lagrangian normal
+    mask, wb, tfn = bc.resolve(grid, dtype)
+    free = not bool(np.any(np.asarray(mask) > 0))
+    B = _fail(B, ~(B > (0.5 if free else 0.0)), "`bulk_modulus` must be > 1/2 for a free or traction boundary "
+              "(> 0 with clamping)")
+    tdata = tfn(None)
+    u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free)
+    theta, nu, _ = conformal_isogonal_decomposition(grid, u)
+    return DiskLinearSolution(u, sig, theta, nu, res, result)
+
+
+def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_theta 2"]):
+    """Split a displacement ``u = ∇θ + ν`` with ``ν`` conformal (paper appendix
+    "The isogonal-conformal decomposition").
+
+    In complex notation ``u = 2∂̄θ + ν(z)`` with ``ν`` analytic, so ``Im ∂u = Im ν'`` and
+    ``Re ∂u = Δθ/2 + Re ν'``. The solvability condition is that ``Im ∂u`` (half the
+    vorticity, with a sign) is harmonic. We complete ``ν'`` from its imaginary part
+    (harmonic conjugate, the same algebraic step as the isothermal solver, with
+    ``μ = 0``), integrate ``ν``, then ``θ`` from ``∇θ = u - ν``.
+
+    **Gauge:** ``ν(0) = 0`` and ``Re ν'(0) = 0`` (a uniform dilation ``c z = ∇(c|z|²/2)``
+    belongs to both parts; we put it in θ); θ has zero mean.
+
+    **Returns** ``(theta, nu, defect)``, `defect` the relative residual of ``u - ∇θ - ν``
+    (large when the solvability condition fails).
+    """
+    grid.check_field(u, "u", (2,))
+    uc = u[..., 0] + 1j * u[..., 1]
+    im_dp = jnp.imag(grid.d(uc))
+    zero = jnp.zeros(grid.shape, jnp.result_type(uc))
+    # i ν' has real part -Im ν'; complete its imaginary part (= Re ν')
+    re_nup, _ = _mu_analytic_completion(grid, zero, -im_dp, zero)
+    re_nup = re_nup - jnp.real(_value_at_origin(grid, re_nup))
+    nup = re_nup + 1j * im_dp
+    nu, _ = _integrate_gradient(grid, nup, 1j * nup)
+    nu = nu - _value_at_origin(grid, nu)
+    rest = uc - nu
+    theta, _ = _integrate_gradient(grid, jnp.real(rest), jnp.imag(rest))
+    defect = jnp.max(jnp.abs(_vec(rest) - grid.gradient(theta))) / jnp.maximum(jnp.max(jnp.abs(u)), 1e-300)
+    return theta, nu, defect
+
+
+def airy_stress_disk(grid: DiskGrid, theta, p0=1.0):
+    """``σ^tot = p0 (∂α∂βθ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed Δ²θ)."""
+    H = grid.jacobian(grid.gradient(theta))
+    lap = H[..., 0, 0] + H[..., 1, 1]
+    return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))
