@@ -224,7 +224,7 @@ class DiskGrid(eqx.Module):
         """Values on the boundary circle (the ring ``r = 1``), shape ``(n_theta, *rest)``."""
         return f[0]
 
-    def boundary_integrate(self, f: Shaped[Array, "n_theta *rest"]) -> Array:
+    def boundary_integrate(self, f: Shaped[Array, "n_theta ..."]) -> Array:
         """``∮ f dθ`` over the Lagrangian boundary circle (trapezoidal)."""
         return jnp.sum(f, axis=0) * (2 * np.pi / self.n_theta)
 

@@ -40,7 +40,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 from jax import lax
-from jaxtyping import Array, Bool, Complex, Float
+from jaxtyping import Array, Float
 
 from ._beltrami import ConvergenceError
 from ._disk import DiskGrid, DiskMap

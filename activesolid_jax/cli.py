@@ -1,7 +1,7 @@
 """The ``activesolid`` command line (the edge of the package; physics never imports it).
 
-Subcommands: ``demo`` (the richest statics example until the dynamics land) and
-``info``.
+Subcommands: ``demo`` (the richest statics example until the dynamics land: a free
+disk tissue with a curved, banded-anisotropic tension metric) and ``info``.
 """
 
 from __future__ import annotations
@@ -26,46 +26,66 @@ def _demo(args) -> int:
     import numpy as np
 
     import activesolid_jax as asj
-    from activesolid_jax.plotting import plot_statics
+    from activesolid_jax.plotting import plot_disk_statics
 
     out = os.path.abspath(args.out)
     if os.path.exists(os.path.join(out, "summary.json")) and not args.force:
         print(f"error: {out} already holds a result; pass --force to overwrite", file=sys.stderr)
         return 2
     os.makedirs(out, exist_ok=True)
-    n = 32 if args.quick else 64
+    nr, nt = (16, 32) if args.quick else (24, 48)
     t0 = time.perf_counter()
-    grid = asj.PeriodicGrid(n)
-    X, Y = grid.xi.real, grid.xi.imag
-    # curved, anisotropic tension metric: a smooth shear field times a curved conformal factor
-    mu = 0.35 * jnp.exp(1j * jnp.sin(X)) * (1 + 0.3 * jnp.cos(Y))
-    lam = jnp.exp(0.15 * jnp.cos(X) * jnp.sin(Y))
-    g = asj.metric_from_beltrami(mu, lam)
-    print(f"[1/3] isothermal coordinates on a {n}x{n} torus ...", flush=True)
+    grid = asj.DiskGrid(nr, nt)
+    xi = grid.xi
+    # a curved tension manifold (spherical cap, K = 1/R²) with an anisotropic band along ξ1,
+    # as in a germband: tension anisotropy s(ξ) = 0.3 exp(-(ξ2/0.6)²)
+    R = 1.6
+    zeta = jnp.stack([xi.real, xi.imag], -1)
+    g_cap = jnp.eye(2) + zeta[..., :, None] * zeta[..., None, :] / (R**2 - jnp.abs(xi) ** 2)[..., None, None]
+    band = 0.3 * jnp.exp(-((xi.imag / 0.6) ** 2))
+    S = jnp.stack([jnp.sqrt(1 + band), jnp.sqrt(1 - band)], -1)
+    g = S[..., :, None] * g_cap * S[..., None, :]
+    print(f"[1/3] natural isothermal coordinates on a {nr}x{nt} disk grid ...", flush=True)
     z = asj.isothermal_coordinates(grid, g)
-    print(f"      converged in {int(z.num_steps)} steps, residual {float(z.residual):.1e}", flush=True)
-    print("[2/3] nonlinear force balance (B = 2, free periods) ...", flush=True)
+    print(f"      Beltrami residual {float(z.residual):.1e}", flush=True)
+    print("[2/3] nonlinear force balance (B = 2, free boundary) ...", flush=True)
     eq = asj.equilibrium(grid, g, bulk_modulus=2.0)
-    print(f"      {int(eq.num_steps)} Newton steps, force residual {float(eq.residual):.1e}", flush=True)
-    F = np.asarray(eq.w.affine_matrix)
-    sv = np.linalg.svd(F, compute_uv=False)
-    aspect = float(sv[0] / sv[1])
+    print(f"      {int(eq.num_steps)} Newton steps, force residual {float(eq.residual):.1e}, "
+          f"traction residual {float(eq.boundary_residual):.1e}", flush=True)
+    aspect = _aspect_ratio(np.asarray(eq.w.boundary_curve(256)))
     print("[3/3] writing figure and arrays ...", flush=True)
     png = os.path.join(out, "statics.png")
-    plot_statics(z.values, eq.w.values, eq.pressure, eq.total_stress, png)
+    plot_disk_statics(z.values, eq.w.values, eq.pressure, eq.total_stress, png)
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".npz")
     os.close(fd)
     np.savez(tmp, z=np.asarray(z.values), w=np.asarray(eq.w.values), pressure=np.asarray(eq.pressure),
-             total_stress=np.asarray(eq.total_stress), g=np.asarray(g))
+             total_stress=np.asarray(eq.total_stress), g=np.asarray(g), xi=np.asarray(xi))
     os.replace(tmp, os.path.join(out, "statics.npz"))
     elapsed = time.perf_counter() - t0
-    summary = {"n": n, "cell_aspect_ratio": aspect, "force_residual": float(eq.residual),
-               "beltrami_steps": int(z.num_steps), "newton_steps": int(eq.num_steps), "seconds": elapsed}
+    summary = {"grid": [nr, nt], "aspect_ratio": aspect, "force_residual": float(eq.residual),
+               "traction_residual": float(eq.boundary_residual), "newton_steps": int(eq.num_steps),
+               "seconds": elapsed}
     with open(os.path.join(out, "summary.json.tmp"), "w") as f:
         json.dump(summary, f, indent=2)
     os.replace(os.path.join(out, "summary.json.tmp"), os.path.join(out, "summary.json"))
-    print(f"done in {elapsed:.1f} s: periodic cell aspect ratio {aspect:.4f}; wrote {png}")
+    print(f"done in {elapsed:.1f} s: final shape aspect ratio {aspect:.4f}; wrote {png}")
     return 0
+
+
+def _aspect_ratio(curve) -> float:
+    """Aspect ratio of a closed curve from the principal axes of its enclosed area's second moment."""
+    import numpy as np
+
+    x, y = curve.real, curve.imag
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    A = cr.sum() / 2
+    cx, cy = ((x + xn) * cr).sum() / (6 * A), ((y + yn) * cr).sum() / (6 * A)
+    Ixx = ((y**2 + y * yn + yn**2) * cr).sum() / 12 - A * cy**2
+    Iyy = ((x**2 + x * xn + xn**2) * cr).sum() / 12 - A * cx**2
+    Ixy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cr).sum() / 24 - A * cx * cy
+    ev = np.linalg.eigvalsh(np.array([[Iyy, Ixy], [Ixy, Ixx]]))
+    return float(np.sqrt(ev[1] / ev[0]))
 
 
 def _info(args) -> int:
@@ -83,7 +103,7 @@ def main(argv=None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="run the built-in statics demo and write a figure")
     d.add_argument("--out", default="activesolid-demo", help="output directory")
-    d.add_argument("--quick", action="store_true", help="small grid (32x32)")
+    d.add_argument("--quick", action="store_true", help="small grid (16x32 instead of 24x48)")
     d.add_argument("--force", action="store_true", help="overwrite an existing result")
     d.set_defaults(func=_demo)
     i = sub.add_parser("info", help="version, JAX devices and precision")

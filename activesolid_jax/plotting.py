@@ -40,3 +40,56 @@ def plot_statics(z_positions, w_positions, pressure, total_stress, path, *, p0=1
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_disk_mesh(ax, positions, *, ring_stride: int = 1, spoke_stride: int = 2, color="k", lw=0.5):
+    """Draw the image of the Lagrangian polar mesh (rings and spokes) and the tissue boundary.
+
+    `positions` are complex node positions on a :class:`DiskGrid` (axis 0 radial, ring 0
+    the boundary); rings are closed, spokes run through the centre.
+    """
+    p = np.asarray(positions)
+    for row in p[::ring_stride]:
+        ring = np.append(row, row[0])
+        ax.plot(ring.real, ring.imag, color=color, lw=lw)
+    nt = p.shape[1]
+    for k in range(0, nt // 2, spoke_stride):
+        spoke = np.concatenate([p[:, k], p[::-1, k + nt // 2]])
+        ax.plot(spoke.real, spoke.imag, color=color, lw=lw)
+    b = np.append(p[0], p[0, 0])
+    ax.plot(b.real, b.imag, color=color, lw=2 * lw + 0.5)
+    ax.set_aspect("equal")
+
+
+def plot_stress_crosses(ax, positions, stress, *, stride: int = 2, scale: float | None = None):
+    """Principal-stress crosses of a symmetric tensor field at the nodes (red: tension, blue: compression)."""
+    p = np.asarray(positions)[::stride, ::stride].ravel()
+    s = np.asarray(stress)[::stride, ::stride].reshape(-1, 2, 2)
+    vals, vecs = np.linalg.eigh(s)
+    if scale is None:
+        span = np.ptp(p.real) + np.ptp(p.imag)
+        scale = 0.04 * span / max(np.max(np.abs(vals)), 1e-300)
+    for pos, lam, vec in zip(p, vals, vecs):
+        for j in range(2):
+            d = 0.5 * scale * lam[j] * (vec[0, j] + 1j * vec[1, j])
+            ax.plot([pos.real - d.real, pos.real + d.real], [pos.imag - d.imag, pos.imag + d.imag],
+                    color="tab:red" if lam[j] > 0 else "tab:blue", lw=1.0)
+    ax.set_aspect("equal")
+
+
+def plot_disk_statics(z_positions, w_positions, pressure, total_stress, path, *, p0=1.0):
+    """Reference ``z``, physical ``w`` coloured by pressure, and total-stress crosses; saved to `path`."""
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    plot_disk_mesh(axes[0], z_positions, color="tab:blue")
+    axes[0].set_title("isothermal reference z (natural BCs)")
+    w = np.asarray(w_positions)
+    im = axes[1].scatter(w.real.ravel(), w.imag.ravel(), c=np.asarray(pressure).ravel() / p0, s=8, cmap="viridis")
+    plot_disk_mesh(axes[1], w_positions, color="0.4", lw=0.3)
+    fig.colorbar(im, ax=axes[1], label="pressure p / p0")
+    axes[1].set_title("physical configuration w")
+    plot_disk_mesh(axes[2], w_positions, color="0.8", lw=0.3)
+    plot_stress_crosses(axes[2], w_positions, np.asarray(total_stress) / p0)
+    axes[2].set_title("total stress σ - pI (red: tension)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

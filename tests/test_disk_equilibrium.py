@@ -215,3 +215,31 @@ def test_gradients_through_disk_solvers_match_finite_differences():
         ad = float(jax.grad(f)(x0))
         fd = float((f(x0 + h) - f(x0 - h)) / (2 * h))
         assert abs(ad - fd) <= 1e-6 * max(abs(fd), 1.0), (ad, fd)
+
+
+def test_curved_cap_residual_stress_matches_consistent_linear_theory():
+    """App. "Statics: non-flat tension metric", consistent version (see notebooks/disk_statics).
+
+    Spherical cap of radius R over the unit disk, Euclidean adjacency (uniform cell
+    density n_ξ = 1). In the natural reference z the sources of the linear theory are
+    log λ_g (Δ_g log λ = -K_g, zero on the rim) and δn = 1/det Dz - 1; the curvature
+    K_g = 1/R² sets ε. The nonlinear displacement w - z must approach the linear one
+    as O(ε²), and the total stress is tangential at the rim and non-zero inside.
+    """
+    grid = GRID
+    B = 3.0
+    errs, serrs = [], []
+    for R in (4.0, 8.0, 16.0):
+        g = cap_metric(grid, R)
+        z = asj.isothermal_coordinates(grid, g).map
+        ll = asj.log_conformal_factor(grid, g)
+        dn = 1.0 / jnp.linalg.det(z.jacobian()) - 1.0
+        nl = asj.equilibrium(grid, g, bulk_modulus=B)
+        lin = asj.linear_disk_equilibrium(grid, ll, dn, B)
+        u_lin = lin.displacement[..., 0] + 1j * lin.displacement[..., 1]
+        errs.append(float(jnp.max(jnp.abs(nl.w.values - z.values - u_lin))))
+        serrs.append(float(jnp.max(jnp.abs(nl.total_stress - lin.total_stress))))
+        assert float(jnp.max(jnp.abs(lin.total_stress))) > 0.05 / R**2  # residual stress ∝ K_g
+    for e in (errs, serrs):
+        rates = np.log(np.array(e[:-1]) / np.array(e[1:])) / np.log(4.0)  # ε = 1/R² falls 4x per step
+        assert np.all(rates > 1.8), (e, rates)

@@ -1,0 +1,22 @@
+"""Execute the notebooks' code cells (small grids) so that they cannot rot."""
+
+import json
+import os
+import pathlib
+
+import pytest
+
+NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_runs(path, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    nb = json.loads(path.read_text())
+    ns: dict = {}
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "code":
+            src = cell["source"] if isinstance(cell["source"], str) else "".join(cell["source"])
+            exec(compile(src, f"{path.name}", "exec"), ns)
+    pngs = [p for p in os.listdir(tmp_path) if p.endswith(".png")]
+    assert pngs, "a notebook should write at least one figure"
