@@ -28,6 +28,7 @@ from ._disk_equilibrium import (
     Mixed as Mixed,
     StressTraction as StressTraction,
     Traction as Traction,
+    airy_disk as airy_disk,
     airy_stress_disk as airy_stress_disk,
     conformal_isogonal_decomposition as conformal_isogonal_decomposition,
     linear_disk_equilibrium as linear_disk_equilibrium,

@@ -504,3 +504,79 @@ def airy_stress_disk(grid: DiskGrid, theta, p0=1.0):
     H = grid.jacobian(grid.gradient(theta))
     lap = H[..., 0, 0] + H[..., 1, 1]
     return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))
+
+
+def _antiderivative(f):
+    """Periodic antiderivative in θ of a zero-mean periodic sample (spectral); the mean of f is dropped."""
+    n = f.shape[0]
+    fh = jnp.fft.fft(f)
+    k = np.fft.fftfreq(n, 1.0 / n)
+    inv = np.zeros(n, complex)
+    keep = (k != 0) & (np.abs(k) != n // 2)
+    inv[keep] = 1.0 / (1j * k[keep])
+    return jnp.real(jnp.fft.ifft(fh * inv))
+
+
+@eqx.filter_jit
+def _airy_core(grid, src, theta_b, dtheta_b):
+    """``Δ²θ = src`` with ``θ`` and ``∂_rθ`` on the rim, as the coupled pair ``Δθ = ψ``,
+    ``Δψ = src``: both Dirichlet and Neumann data go on θ's boundary rows (one set in
+    each equation), ψ's boundary values are unknowns (influence-matrix formulation)."""
+    dtype = src.dtype
+    th = grid.theta
+    c, s = jnp.cos(th).astype(dtype), jnp.sin(th).astype(dtype)
+
+    def op(x):
+        u, psi = x
+        un, pn = grid.nyquist(u), grid.nyquist(psi)
+        u, psi = u - un, psi - pn
+        r1 = (grid.laplacian(u) - psi).at[0].set(u[0])
+        r2 = grid.laplacian(psi).at[0].set(c * grid.partial(u, 0)[0] + s * grid.partial(u, 1)[0])
+        return r1 - grid.nyquist(r1) + un, r2 - grid.nyquist(r2) + pn
+
+    b1 = jnp.zeros(grid.shape, dtype).at[0].set(theta_b)
+    b2 = src.at[0].set(dtheta_b)
+    b1, b2 = b1 - grid.nyquist(b1), b2 - grid.nyquist(b2)
+    struct = (jax.ShapeDtypeStruct(grid.shape, dtype),) * 2
+    sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), (b1, b2), lx.LU(), throw=False)
+    return sol.value[0], sol.result
+
+
+def airy_disk(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
+              boundary: AbstractBoundary | str = "free"):
+    """Solve the Airy form directly: ``Δ²θ = Δδn - Δ log λ_g / B`` (corrected eq. Airy_linear)
+    on the disk with a free or traction boundary; returns ``(theta, total_stress)``.
+
+    Boundary data: with ``σ^tot = p0(∂α∂βθ - Δθ δαβ)`` the traction ``t = σ·n`` on the unit
+    circle integrates to ``∇θ = -(1/p0) ∫ (-t2, t1) dθ`` along the boundary (the classical
+    Airy boundary integral; the loads must be balanced), which gives the Dirichlet data ``θ``
+    and the Neumann data ``∂_nθ``. The biharmonic is solved as ``Δθ = ψ``, ``Δψ = src`` with
+    both boundary conditions on θ (ψ's rim values are unknowns). Clamped boundaries do
+    not close on θ alone (the conformal part enters); use :func:`linear_disk_equilibrium`,
+    whose `airy` field is the isogonal potential of the Navier solution, for those.
+    """
+    ll = check_scalar_field(grid, log_lambda, "log_lambda")
+    dtype = ll.dtype
+    dn = check_scalar_field(grid, jnp.asarray(delta_n, dtype), "delta_n")
+    B = jnp.asarray(bulk_modulus, dtype)
+    p0 = jnp.asarray(p0, dtype)
+    bc = _resolve_boundary(boundary)
+    th = grid.theta
+    N = jnp.stack([jnp.cos(th), jnp.sin(th)], -1).astype(dtype)
+    if isinstance(bc, StressTraction):
+        t = N @ jnp.asarray(bc.stress, dtype).T
+    elif isinstance(bc, (Free, Traction)):
+        t = bc.resolve(grid, dtype)[2](None)
+    else:
+        raise ValueError("`boundary`: the Airy form takes Free(), Traction or StressTraction; for clamped "
+                         "or mixed boundaries use linear_disk_equilibrium (its `airy` field)")
+    # standard Airy φ = -p0 θ: ∇φ(s) = ∫ (-t2, t1) ds
+    net = jnp.sum(t, axis=0) * (2 * np.pi / grid.n_theta)
+    t = _fail(t, jnp.max(jnp.abs(net)) > 1e-8 * (1 + jnp.max(jnp.abs(t))), "`boundary`: tractions are not balanced")
+    gphi = jnp.stack([_antiderivative(-t[:, 1]), _antiderivative(t[:, 0])], -1)
+    tangent = jnp.stack([-N[:, 1], N[:, 0]], -1)
+    phi_b = _antiderivative(jnp.sum(gphi * tangent, -1))
+    dphi_b = jnp.sum(gphi * N, -1)
+    src = grid.laplacian(dn) - grid.laplacian(ll) / B
+    theta, _ = _airy_core(grid, src, -phi_b / p0, -dphi_b / p0)
+    return theta, airy_stress_disk(grid, theta, p0)

@@ -181,6 +181,22 @@ def test_linear_clamped_and_airy_biharmonic():
                                0.01 * jnp.exp(2j * grid.theta), atol=1e-12)
 
 
+def test_direct_airy_solve_matches_navier_form():
+    grid = GRID
+    X, Y = grid.xi.real, grid.xi.imag
+    ll = 0.01 * (1 - X**2 - Y**2) * (1 + X)
+    dn = 0.02 * X * Y
+    th = grid.theta
+    bcs = (asj.Free(), asj.Traction(jnp.stack([0 * th, 0.05 * jnp.sin(th)], -1)),
+           asj.StressTraction(jnp.array([[0.02, 0.01], [0.01, -0.03]])))
+    for bc in bcs:
+        lin = asj.linear_disk_equilibrium(grid, ll, dn, 1.3, boundary=bc)
+        theta, sig = asj.airy_disk(grid, ll, dn, 1.3, boundary=bc)
+        assert float(jnp.max(jnp.abs(sig - lin.total_stress))) < 1e-8 * float(jnp.max(jnp.abs(sig)))
+    with pytest.raises(ValueError, match="Airy form"):
+        asj.airy_disk(grid, ll, dn, 1.3, boundary=asj.Clamped(grid.xi[0]))
+
+
 def test_conformal_isogonal_decomposition_recovers_parts():
     grid = asj.DiskGrid(16, 32)
     xi = grid.xi
@@ -209,8 +225,18 @@ def test_gradients_through_disk_solvers_match_finite_differences():
         sol = asj.equilibrium(grid, g0 + e * dg, density=rho, bulk_modulus=2.0, throw=False)
         return jnp.sum(jnp.abs(sol.w.boundary()) ** 2) + jnp.sum(sol.pressure * grid.weights)
 
+    def flow_loss(a):
+        z = asj.isothermal_coordinates(grid, g0).map
+        zdot = asj.beltrami_flow(grid, z, a * (0.2 + 0.1j * X), a * 0.05 * jnp.cos(grid.theta)).values
+        return jnp.sum(jnp.abs(zdot) ** 2 * grid.weights) * (1 + a)
+
+    def lin_loss(B):
+        lin = asj.linear_disk_equilibrium(grid, 0.01 * (1 - X**2 - Y**2) * X, 0.02 * Y, B)
+        return jnp.sum(lin.displacement**2) + jnp.sum(lin.total_stress**2)
+
     h = 1e-5
-    cases = [(iso_loss, 0.05), (lambda e: eq_loss(e, 1.0), 0.05), (lambda r: eq_loss(0.0, r), 1.1)]
+    cases = [(iso_loss, 0.05), (lambda e: eq_loss(e, 1.0), 0.05), (lambda r: eq_loss(0.0, r), 1.1),
+             (flow_loss, 0.7), (lin_loss, 1.4)]
     for f, x0 in cases:
         ad = float(jax.grad(f)(x0))
         fd = float((f(x0 + h) - f(x0 - h)) / (2 * h))
