@@ -337,7 +337,7 @@ def disk_equilibrium(
                       "(the total bulk modulus (B - 1/2) p0 must be positive, paper special case iii); "
                       "clamp part of the boundary instead")
     if rtol is None:
-        rtol = 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-5
+        rtol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4  # Newton step size; acceptance is the residual check
     if initial is None:
         w0 = _initial_guess(grid, g, density, eos, p0)
         if not free:  # move the clamped part of the guess onto its prescribed positions
