@@ -41,6 +41,18 @@ from ._disk_beltrami import (
     harmonic_extension as harmonic_extension,
     log_conformal_factor as log_conformal_factor,
 )
+from ._dynamics import (
+    ActiveSolid as ActiveSolid,
+    Fields as Fields,
+    SimulationError as SimulationError,
+    Trajectory as Trajectory,
+    eulerian_qc_rate as eulerian_qc_rate,
+    load_trajectory as load_trajectory,
+    rate_from_complex as rate_from_complex,
+    save_trajectory as save_trajectory,
+    shear_rate_tensor as shear_rate_tensor,
+    simulate as simulate,
+)
 from ._equilibrium import EquilibriumSolution as EquilibriumSolution, equilibrium as equilibrium
 from ._geometry import (
     beltrami_coefficient as beltrami_coefficient,

@@ -46,7 +46,7 @@ from ._beltrami import ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
 from ._geometry import det2, inv2
-from ._stress import first_piola, resolve_eos, stress_from_jacobian, tension_piola
+from ._stress import first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -258,14 +258,7 @@ def _initial_guess(grid, g, density, eos, p0):
     lam_bar = grid.mean(jnp.exp(u))
     n_bar = grid.mean(density / Jz)
 
-    def balance(s):
-        return s * eos(n_bar / s**2) - p0 * lam_bar
-
-    def newton_s(_, s):
-        f, df = jax.value_and_grad(balance)(s)
-        return jnp.clip(s - f / jnp.where(df == 0, 1.0, df), 0.2 * s, 5.0 * s)
-
-    s = lax.fori_loop(0, 30, newton_s, jnp.asarray(1.0, g.dtype))
+    s = pressure_balance_scale(eos, n_bar, lam_bar, p0, g.dtype)
     return lax.stop_gradient(s * z)
 
 

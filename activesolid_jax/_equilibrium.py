@@ -34,7 +34,7 @@ from ._beltrami import ConvergenceError, conformal_factor, isothermal_coordinate
 from ._geometry import det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
-from ._stress import first_piola, resolve_eos, stress_from_jacobian, tension_piola
+from ._stress import first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -129,14 +129,7 @@ def _initial_guess(grid, g, density, eos, p0, Fm):
     if Fm is None:
         lam_bar, n_bar = jnp.mean(lam), jnp.mean(density / Jz)
 
-        def balance(s):
-            return s * eos(n_bar / s**2) - p0 * lam_bar
-
-        def newton_s(_, s):
-            f, df = jax.value_and_grad(balance)(s)
-            return jnp.clip(s - f / jnp.where(df == 0, 1.0, df), 0.2 * s, 5.0 * s)
-
-        s = lax.fori_loop(0, 30, newton_s, jnp.asarray(1.0, dtype))
+        s = pressure_balance_scale(eos, n_bar, lam_bar, p0, dtype)
         F0, u0 = s * Az, s * hz
     else:
         F0 = Fm

@@ -198,10 +198,6 @@ class PeriodicGrid(eqx.Module):
 
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
-        want = self.shape + tuple(trailing)
-        if tuple(jnp.shape(f)) != want:
-            hint = " (for batched use, vmap over the leading axis)" if jnp.ndim(f) > len(want) else ""
-            raise ValueError(
-                f"`{name}` must have shape {want} on this {self.n}x{self.n} grid, "
-                f"got {tuple(jnp.shape(f))}{hint}"
-            )
+        from ._validate import check_field_shape
+
+        check_field_shape(self.shape, f, name, trailing, f"{self.n}x{self.n} grid")

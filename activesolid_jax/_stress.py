@@ -126,3 +126,19 @@ def first_piola(F, g, density, eos: Callable, p0=1.0):
     p = eos(density / J)
     cof = jnp.swapaxes(inv2(F), -1, -2) * J[..., None, None]
     return dWt - p[..., None, None] * cof
+
+
+def pressure_balance_scale(eos: Callable, n_bar, lam_bar, p0, dtype):
+    """Uniform scale ``s`` of the isothermal reference at which mean pressure balances
+    mean tension, ``s P(n̄/s²) = p0 λ̄`` (a few safeguarded Newton steps); the starting
+    point of the nonlinear force-balance solvers."""
+    from jax import lax
+
+    def balance(s):
+        return s * eos(n_bar / s**2) - p0 * lam_bar
+
+    def newton_s(_, s):
+        f, df = jax.value_and_grad(balance)(s)
+        return jnp.clip(s - f / jnp.where(df == 0, 1.0, df), 0.2 * s, 5.0 * s)
+
+    return lax.fori_loop(0, 30, newton_s, jnp.asarray(1.0, dtype))

@@ -69,3 +69,11 @@ def check_scalar_field(grid, x, name: str, positive: bool = False) -> Array:
     if positive:
         x = _fail(x, jnp.any(x <= 0), f"`{name}` must be positive everywhere")
     return x
+
+
+def check_field_shape(grid_shape, f, name: str, trailing, label: str) -> None:
+    """Raise a ``ValueError`` naming `name` if ``shape(f) != grid_shape + trailing``."""
+    want = tuple(grid_shape) + tuple(trailing)
+    if tuple(jnp.shape(f)) != want:
+        hint = " (for batched use, vmap over the leading axis)" if jnp.ndim(f) > len(want) else ""
+        raise ValueError(f"`{name}` must have shape {want} on this {label}, got {tuple(jnp.shape(f))}{hint}")

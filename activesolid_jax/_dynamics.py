@@ -1,0 +1,417 @@
+"""Adiabatic dynamics of the tension and adjacency metrics (paper Sects. "Active tension
+dynamics: Quasiconformal flow" and "Topological rearrangement"; THEORY_NOTES §3.3).
+
+**State.** The tension metric ``g`` and the adjacency metric ``a`` on the fixed
+Lagrangian grid. At every evaluation the static solvers give ``z`` (g-isothermal),
+``ζ`` (a-isothermal) and, when the model needs mechanics, ``w`` (force balance).
+The paper's Eulerian flow equations are then *checks* on the trajectory.
+
+**Equations.** With ``m`` the mixed rate ``g⁻¹∂_t g`` given as a symmetric tensor in
+the current isothermal frame ``z`` (Cartesian components, units 1/time):
+
+    ∂_t g = Dzᵀ λ_g² [m + T(R_pass)] Dz - β K_g g          (eqs. m_definition, T1_g_change; Ricci flow)
+    ∂_t a = Dζᵀ λ_a² T(R) Dζ                                 (eqs. T1_rate_definition, Beltrami_flow_a)
+    R = γ μ_{ζ|w},  R_pass = γ μ_{z|w}                       (eqs. T1_rate, T1_rate_pass)
+
+``T(R) = 2[[Re R, Im R], [Im R, -Re R]]`` is the trace-free tensor whose Beltrami
+coefficient rate is ``R``. The Beltrami coefficients are computed exactly from composed
+Jacobians (``D_ζ w = D_ξ w (D_ξ ζ)⁻¹``, eq. Beltrami_composition without linearisation).
+``λ_a`` is unchanged by T1s, so the cell density ``n = n0 √det a`` (per unit ξ-area) is
+conserved by them. A smooth yield threshold multiplies γ by
+``1/(1 + exp(-(|μ| - μ_y)/δ))``.
+
+**Frames.** `m` is given in the g-isothermal frame ``z`` (equivalently, to the order the
+paper works, the physical frame ``w``: ``Dz`` and ``Dw`` differ by the elastic strain).
+A constant `m` therefore means "constant in the tissue's current tension frame", and
+``m_zz/4`` is the Beltrami rate that drives the QC flow ``∂̄_z ż = m_zz/4``.
+
+**Time integration.** ``diffrax.diffeqsolve`` with an adaptive solver (default
+``Tsit5`` with a PID controller), run segment by segment between the saved times so
+that a run can be checkpointed and resumed bit-for-bit (each segment restarts the
+controller from the segment's state).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time as _time
+from typing import Callable
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Complex, Float
+
+from ._beltrami import ConvergenceError, isothermal_coordinates
+from ._disk import DiskGrid
+from ._equilibrium import equilibrium
+from ._geometry import (
+    det2,
+    gaussian_curvature,
+    inv2,
+    tensor_from_complex,
+    wirtinger_from_jacobian,
+)
+from ._grid import PeriodicGrid
+from ._validate import check_metric
+
+
+class SimulationError(RuntimeError):
+    """A run stopped early (a static solve failed or the integrator gave up).
+
+    ``.trajectory`` holds the states saved up to the failure; ``.time`` the time at
+    which the failing segment started.
+    """
+
+    def __init__(self, message, trajectory=None, time=None):
+        super().__init__(message)
+        self.trajectory = trajectory
+        self.time = time
+
+
+def shear_rate_tensor(R: Complex[Array, "..."]) -> Float[Array, "... 2 2"]:
+    """``T(R) = 2[[Re R, Im R], [Im R, -Re R]]``: trace-free, Beltrami-coefficient rate ``R``."""
+    return tensor_from_complex(jnp.zeros(jnp.shape(R), jnp.real(R).dtype), 4 * R)
+
+
+def rate_from_complex(m_zz, m_zzbar=0.0) -> Float[Array, "... 2 2"]:
+    """Symmetric rate tensor from its complex components (``m_zz̄ = Tr m``, ``m_zz = m11 - m22 + 2i m12``)."""
+    m_zz = jnp.asarray(m_zz)
+    return tensor_from_complex(jnp.broadcast_to(jnp.asarray(m_zzbar, jnp.real(m_zz).dtype), m_zz.shape), m_zz)
+
+
+def _relative_beltrami(J_from, J_to):
+    """μ of the map from frame A to frame B given both Jacobians w.r.t. ξ: ``D_A B = J_to J_from⁻¹``."""
+    fz, fzb = wirtinger_from_jacobian(J_to @ inv2(J_from))
+    return fzb / fz
+
+
+class Fields(eqx.Module):
+    """Everything derived from the state ``(g, a)`` at one time (passed to feedback rules).
+
+    `z`, `zeta`, `w` are complex node positions; `stress`, `total_stress` are Cauchy
+    stresses at the nodes (zero-filled when mechanics is off); `pressure`, `density`
+    (physical, units n0); `mu_zeta_z` (tension anisotropy), `mu_z_w` (elastic shear),
+    `mu_zeta_w` (total); `curvature` ``K_g``; `boundary` the tissue boundary (disk) or the
+    two periods (torus); `dz`, `dzbar` the Wirtinger derivatives of ``z`` w.r.t. ξ; `ok`
+    whether all static solves converged.
+    """
+
+    t: Array
+    g: Array
+    a: Array
+    z: Array
+    zeta: Array
+    w: Array
+    stress: Array
+    total_stress: Array
+    pressure: Array
+    density: Array
+    mu_zeta_z: Array
+    mu_z_w: Array
+    mu_zeta_w: Array
+    curvature: Array
+    boundary: Array
+    dz: Array
+    dzbar: Array
+    ok: Array
+
+
+class ActiveSolid(eqx.Module):
+    """Model parameters of the adiabatic dynamics.
+
+    **Fields:**
+
+    - `m`: the active tension rate in the isothermal frame: a constant Cartesian tensor
+      field ``(*grid.shape, 2, 2)`` or ``(2, 2)``, or a callable ``m(t, fields) ->`` tensor
+      field, where `fields` is a :class:`Fields` (mechanical feedback: stress, anisotropy,
+      pressure, position are available). Units 1/time.
+    - `gamma_t1`: T1 rate coefficient γ (1/time); 0 switches T1s off.
+    - `t1_yield`, `t1_width`: optional smooth yield threshold on ``|μ|``.
+    - `passive_t1`: include ``R_pass`` in the tension dynamics (eq. T1_g_change).
+    - `beta`: Ricci-flow pressure feedback ``∂_t g = -β K_g g`` (Discussion).
+    - `bulk_modulus`, `p0`, `n0`: equation of state ``P(n) = p0(1 + B(n/n0 - 1))``.
+    - `mechanics`: compute the force balance ``w`` at every evaluation. Needed for T1s and
+      for stress feedback; when False (and γ = 0) ``w`` is taken equal to ``z``.
+    - `boundary` (disk) / `macro_deformation` (torus): mechanical boundary conditions of
+      :func:`equilibrium` (a fixed ``macro_deformation`` pins the cells on average).
+    """
+
+    m: object = None
+    gamma_t1: float = 0.0
+    t1_yield: float | None = None
+    t1_width: float = 0.02
+    passive_t1: bool = True
+    beta: float = 0.0
+    bulk_modulus: float = 2.0
+    p0: float = 1.0
+    n0: float = 1.0
+    mechanics: bool | None = None
+    boundary: object = None
+    macro_deformation: object = None
+
+    def needs_mechanics(self) -> bool:
+        if self.mechanics is not None:
+            return bool(self.mechanics)
+        return bool(self.gamma_t1 != 0.0)
+
+
+def _yield(model: ActiveSolid, mu):
+    if model.t1_yield is None:
+        return 1.0
+    return jax.nn.sigmoid((jnp.abs(mu) - model.t1_yield) / model.t1_width)
+
+
+def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
+    """Static solves for the state ``(g, a)``: ``z``, ``ζ``, ``w`` and the derived fields."""
+    zs = isothermal_coordinates(grid, g, throw=False)
+    zetas = isothermal_coordinates(grid, a, throw=False)
+    ok = zs.converged & zetas.converged
+    Jz = zs.map.jacobian()
+    Jzeta = zetas.map.jacobian()
+    density = model.n0 * jnp.sqrt(det2(a))
+    dtype = g.dtype
+    if model.needs_mechanics():
+        kw = {} if isinstance(grid, DiskGrid) else {"macro_deformation": model.macro_deformation}
+        if isinstance(grid, DiskGrid) and model.boundary is not None:
+            kw["boundary"] = model.boundary
+        eq = equilibrium(grid, g, density=density / model.n0, bulk_modulus=model.bulk_modulus, p0=model.p0,
+                         throw=False, **kw)
+        ok = ok & eq.converged
+        wmap = eq.w
+        Jw = wmap.jacobian()
+        stress, tot, p, n_phys = eq.stress, eq.total_stress, eq.pressure, eq.density
+    else:
+        wmap = zs.map
+        Jw = Jz
+        zero = jnp.zeros(grid.shape + (2, 2), dtype)
+        stress, tot = zero, zero
+        n_phys = density / model.n0 / det2(Jz)
+        p = model.p0 * (1 + model.bulk_modulus * (n_phys - 1))
+    boundary = wmap.boundary() if isinstance(grid, DiskGrid) else jnp.stack(wmap.periods)
+    return Fields(
+        t=jnp.asarray(t, dtype), g=g, a=a, z=zs.values, zeta=zetas.values, w=wmap.values,
+        stress=stress, total_stress=tot, pressure=p, density=n_phys,
+        mu_zeta_z=_relative_beltrami(Jzeta, Jz), mu_z_w=_relative_beltrami(Jz, Jw),
+        mu_zeta_w=_relative_beltrami(Jzeta, Jw), curvature=gaussian_curvature(grid, g),
+        boundary=boundary, dz=zs.map.wirtinger()[0], dzbar=zs.map.wirtinger()[1], ok=ok,
+    )
+
+
+def _rate_field(grid, model, t, fields):
+    m = model.m
+    if m is None:
+        return jnp.zeros(grid.shape + (2, 2), fields.g.dtype)
+    m = m(t, fields) if callable(m) else jnp.asarray(m, fields.g.dtype)
+    return jnp.broadcast_to(m, grid.shape + (2, 2)).astype(fields.g.dtype)
+
+
+def _vector_field(grid, model):
+    def rhs(t, y, args):
+        g, a = y
+        f = derive_fields(grid, model, t, g, a)
+        Jz = jnp.asarray(isothermal_coordinates(grid, g, throw=False).map.jacobian())
+        Jzeta = jnp.asarray(isothermal_coordinates(grid, a, throw=False).map.jacobian())
+        lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
+        lam2_a = jnp.sqrt(det2(a)) / det2(Jzeta)
+        m = _rate_field(grid, model, t, f)
+        if model.gamma_t1 != 0.0:
+            R = model.gamma_t1 * _yield(model, f.mu_zeta_w) * f.mu_zeta_w
+            if model.passive_t1:
+                m = m + shear_rate_tensor(model.gamma_t1 * _yield(model, f.mu_z_w) * f.mu_z_w)
+            da = lam2_a[..., None, None] * (jnp.swapaxes(Jzeta, -1, -2) @ shear_rate_tensor(R) @ Jzeta)
+        else:
+            da = jnp.zeros_like(a)
+        dg = lam2_g[..., None, None] * (jnp.swapaxes(Jz, -1, -2) @ m @ Jz)
+        if model.beta != 0.0:
+            dg = dg - model.beta * f.curvature[..., None, None] * g
+        bad = ~f.ok
+        nan = jnp.asarray(jnp.nan, g.dtype)
+        return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)
+
+    return rhs
+
+
+class Trajectory(eqx.Module):
+    """A simulated trajectory: every field of :class:`Fields` stacked over the saved times `ts`,
+    plus solver statistics (`num_steps` and `num_rejected` per segment)."""
+
+    grid: object
+    ts: Array
+    fields: Fields
+    num_steps: Array
+    num_rejected: Array
+
+    def __getattr__(self, name):
+        if name in Fields.__dataclass_fields__:
+            return getattr(self.fields, name)
+        raise AttributeError(name)
+
+
+@eqx.filter_jit
+def _segment(grid, model, solver, controller, t0, t1, y0, max_steps, rtol):
+    term = diffrax.ODETerm(_vector_field(grid, model))
+    sol = diffrax.diffeqsolve(term, solver, t0, t1, None, y0, stepsize_controller=controller,
+                              saveat=diffrax.SaveAt(t1=True), max_steps=max_steps, throw=False)
+    y1 = jax.tree_util.tree_map(lambda x: x[-1], sol.ys)
+    return y1, sol.result == diffrax.RESULTS.successful, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+
+
+@eqx.filter_jit
+def _derive_jit(grid, model, t, g, a):
+    return derive_fields(grid, model, t, g, a)
+
+
+def _stack(items):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
+
+
+def simulate(
+    grid: PeriodicGrid | DiskGrid,
+    g0: Float[Array, "... 2 2"],
+    a0: Float[Array, "... 2 2"] | None = None,
+    *,
+    model: ActiveSolid,
+    ts: Float[Array, " T"],
+    solver: diffrax.AbstractSolver | None = None,
+    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_steps: int = 4096,
+    progress: bool = True,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    max_segments: int | None = None,
+) -> Trajectory:
+    """Integrate the adiabatic dynamics of ``(g, a)`` and return the :class:`Trajectory`.
+
+    **Arguments:**
+
+    - `grid`: :class:`PeriodicGrid` or :class:`DiskGrid`.
+    - `g0`, `a0`: initial tension and adjacency metrics (default ``a0 = g0``, a foam).
+    - `model`: an :class:`ActiveSolid`.
+    - `ts`: increasing saved times (the first is the initial time). The run is integrated
+      segment by segment between them.
+    - `solver`, `stepsize_controller`: any diffrax solver and controller (default
+      ``Tsit5()`` with ``PIDController(rtol, atol)``).
+    - `progress`: print one line per segment to stderr.
+    - `checkpoint`: a ``.npz`` path written atomically after every segment; with
+      ``resume=True`` the run continues from it and reproduces an uninterrupted run.
+    - `max_segments`: stop (returning the partial trajectory) after this many segments,
+      e.g. to fit a wall-clock budget; resume later from the checkpoint.
+
+    **Errors.** If a static solve fails (e.g. tension triangles degenerate, ``|μ| → 1``)
+    the integrator rejects the step; when it gives up, :class:`SimulationError` names the
+    time and carries the states saved so far (``.trajectory``); the checkpoint survives.
+    """
+    g0 = check_metric(grid, jnp.asarray(g0), "g0")
+    a0 = g0 if a0 is None else check_metric(grid, jnp.asarray(a0, g0.dtype), "a0")
+    if not isinstance(model, ActiveSolid):
+        raise TypeError(f"`model` must be an ActiveSolid, got {type(model).__name__}")
+    ts = np.asarray(ts, dtype=float)
+    if ts.ndim != 1 or ts.size < 2 or np.any(np.diff(ts) <= 0) or not np.all(np.isfinite(ts)):
+        raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")
+    solver = diffrax.Tsit5() if solver is None else solver
+    controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
+    y = (g0, a0)
+    saved, steps, rejected = [], [], []
+    start = 0
+    if resume:
+        if checkpoint is None or not os.path.exists(checkpoint):
+            raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
+        with np.load(checkpoint) as ck:
+            if not np.array_equal(ck["ts"], ts):
+                raise ValueError("`resume`: the checkpoint was written for different `ts`")
+            start = int(ck["index"])
+            y = (jnp.asarray(ck["g"]), jnp.asarray(ck["a"]))
+            prev_g, prev_a = ck["saved_g"], ck["saved_a"]
+            steps, rejected = list(ck["steps"]), list(ck["rejected"])
+        saved = [_derive_jit(grid, model, ts[i], jnp.asarray(prev_g[i]), jnp.asarray(prev_a[i])) for i in range(start + 1)]
+    else:
+        saved.append(_derive_jit(grid, model, ts[0], *y))
+        if not bool(saved[0].ok):
+            raise SimulationError(f"simulate: the static solves fail for the initial state at t={ts[0]:g}")
+    t_wall = _time.perf_counter()
+    stop = ts.size - 1 if max_segments is None else min(ts.size - 1, start + int(max_segments))
+    for i in range(start, stop):
+        try:
+            y1, ok, ns, nr = _segment(grid, model, solver, controller, ts[i], ts[i + 1], y, max_steps, rtol)
+            ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1[0])))
+        except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
+            ok, ns, nr, y1 = False, 0, 0, y
+            del err
+        if not ok:
+            traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
+            raise SimulationError(
+                f"simulate: integration failed in [{ts[i]:g}, {ts[i + 1]:g}] (a static solve did not converge, "
+                "e.g. tension triangles degenerate with |μ| → 1, or the step size collapsed); the states saved "
+                f"up to t={ts[i]:g} are in `.trajectory`", traj, float(ts[i]))
+        y = y1
+        steps.append(int(ns))
+        rejected.append(int(nr))
+        saved.append(_derive_jit(grid, model, ts[i + 1], *y))
+        if checkpoint is not None:
+            _write_checkpoint(checkpoint, ts, i + 1, y, saved, steps, rejected)
+        if progress:
+            print(f"  t = {ts[i + 1]:.4g} / {ts[-1]:.4g}  ({int(ns)} steps, {_time.perf_counter() - t_wall:.1f} s)",
+                  file=sys.stderr, flush=True)
+    return Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
+
+
+def _atomic_savez(path, **arrays):
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _write_checkpoint(path, ts, index, y, saved, steps, rejected):
+    _atomic_savez(path, ts=ts, index=index, g=np.asarray(y[0]), a=np.asarray(y[1]),
+                  saved_g=np.stack([np.asarray(s.g) for s in saved]),
+                  saved_a=np.stack([np.asarray(s.a) for s in saved]),
+                  steps=np.asarray(steps, int), rejected=np.asarray(rejected, int))
+
+
+def save_trajectory(path, traj: Trajectory) -> None:
+    """Write a trajectory losslessly to ``.npz`` (atomic: write, then rename)."""
+    grid = traj.grid
+    meta = (["disk", grid.n_r, grid.n_theta] if isinstance(grid, DiskGrid) else ["torus", grid.n, grid.length])
+    arrays = {f"field_{k}": np.asarray(getattr(traj.fields, k)) for k in Fields.__dataclass_fields__}
+    _atomic_savez(path, grid=np.asarray(meta, dtype=object).astype(str), ts=np.asarray(traj.ts),
+                  num_steps=np.asarray(traj.num_steps), num_rejected=np.asarray(traj.num_rejected), **arrays)
+
+
+def load_trajectory(path) -> Trajectory:
+    """Read a trajectory written by :func:`save_trajectory` (exact round trip)."""
+    with np.load(path) as f:
+        kind, p1, p2 = (str(x) for x in f["grid"])
+        grid = DiskGrid(int(p1), int(p2)) if kind == "disk" else PeriodicGrid(int(p1), float(p2))
+        fields = Fields(**{k: jnp.asarray(f[f"field_{k}"]) for k in Fields.__dataclass_fields__})
+        return Trajectory(grid, jnp.asarray(f["ts"]), fields, jnp.asarray(f["num_steps"]), jnp.asarray(f["num_rejected"]))
+
+
+def eulerian_qc_rate(traj: Trajectory):
+    """``∂̄_z ż`` along a trajectory, to compare with ``m_zz/4`` (eq. beltrami_flow_Eulerian).
+
+    ``ż`` is the central finite difference of ``z`` in time; its ξ-derivatives are the
+    finite differences of the saved Wirtinger derivatives of ``z`` (differentiation
+    commutes with the difference quotient), converted to current z-coordinates by
+    ``∂̄_z = (∂z ∂̄_ξ - ∂̄z ∂_ξ)/J``. Returns ``(rate, times)`` at the interior saved times.
+    """
+    ts = np.asarray(traj.ts)
+    dt = (ts[2:] - ts[:-2]).reshape((-1,) + (1,) * (traj.dz.ndim - 1))
+    a_, b_ = traj.dz[1:-1], traj.dzbar[1:-1]
+    ddz = (traj.dz[2:] - traj.dz[:-2]) / dt
+    ddzb = (traj.dzbar[2:] - traj.dzbar[:-2]) / dt
+    J = jnp.abs(a_) ** 2 - jnp.abs(b_) ** 2
+    return (a_ * ddzb - b_ * ddz) / J, ts[1:-1]

@@ -1,0 +1,103 @@
+"""Adiabatic dynamics: QC flow, uniform drive, T1 saturation, Maxwell relaxation, Ricci flow, I/O."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+
+GRID = asj.PeriodicGrid(8)
+
+
+def uniform(grid, M):
+    return jnp.broadcast_to(jnp.asarray(M, float), grid.shape + (2, 2))
+
+
+def test_trajectory_satisfies_eulerian_qc_flow():
+    grid = asj.PeriodicGrid(32)
+    X, Y = grid.xi.real, grid.xi.imag
+    g0 = asj.metric_from_beltrami(0.2 * jnp.exp(1j * jnp.sin(X)), jnp.exp(0.1 * jnp.cos(Y)))
+    m_zz = 0.6 * (1 + 0.3 * jnp.cos(X)) + 0.2j * jnp.sin(Y)
+    model = asj.ActiveSolid(m=asj.rate_from_complex(m_zz, 0.1))
+    h = 1e-4
+    tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.3 - h, 0.3, 0.3 + h], progress=False, rtol=1e-12, atol=1e-13)
+    rate, _ = asj.eulerian_qc_rate(tr)
+    assert float(jnp.max(jnp.abs(rate[1] - m_zz / 4))) < 1e-6
+
+
+def test_uniform_drive_gives_exponential_extension():
+    r = 0.4
+    model = asj.ActiveSolid(m=jnp.diag(jnp.array([r, -r])), mechanics=True)
+    ts = np.linspace(0.0, 1.0, 5)
+    tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, ts=ts, progress=False)
+    periods = np.asarray(tr.boundary)  # physical periods (w)
+    aspect = np.abs(periods[:, 0]) / np.abs(periods[:, 1])
+    np.testing.assert_allclose(np.log(aspect), r * ts, atol=1e-7)
+    assert float(jnp.max(jnp.abs(tr.total_stress))) < 1e-9  # adiabatic flow stays stress-free
+
+
+@pytest.mark.parametrize("gamma", [0.0, 2.0])
+def test_t1s_bound_tension_anisotropy(gamma):
+    r = 0.8  # m_zz = 2r = 1.6: saturation m_zz/(4γ) = 0.2, beyond the linear regime
+    model = asj.ActiveSolid(m=jnp.diag(jnp.array([r, -r])), gamma_t1=gamma)
+    ts = np.array([0.0, 2.0, 10.0])
+    tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, ts=ts, progress=False)
+    mu = np.asarray(tr.mu_zeta_z[:, 0, 0])
+    if gamma == 0:
+        np.testing.assert_allclose(mu, np.tanh(r * ts / 2), atol=1e-7)  # grows towards 1 without T1s
+    else:
+        # exact steady state of the uniform model (Ṁ = (m - T(γμ))M/2 has a fixed point where
+        # T(γμ) = m): μ* = m_zz/(4γ), reached exponentially
+        assert abs(mu[-1] - 2 * r / (4 * gamma)) < 1e-6
+        assert float(jnp.max(jnp.abs(tr.mu_z_w))) < 1e-9  # free: no elastic shear, only active T1s
+
+
+def test_maxwell_relaxation_with_pinned_cells():
+    gamma, s = 1.5, 0.02
+    g0 = uniform(GRID, jnp.diag(jnp.array([1 + s, 1 - s])))
+    model = asj.ActiveSolid(gamma_t1=gamma, macro_deformation=jnp.eye(2), bulk_modulus=2.0)
+    ts = np.linspace(0.0, 2.0, 5)
+    tr = asj.simulate(GRID, g0, model=model, ts=ts, progress=False)
+    st = np.asarray(tr.total_stress[:, 0, 0])
+    dev = np.hypot((st[:, 0, 0] - st[:, 1, 1]) / 2, st[:, 0, 1])
+    slope = np.polyfit(ts, np.log(dev), 1)[0]
+    assert abs(slope + gamma) < 0.03 * gamma, slope  # eq. maxwell_relax: decay at rate γ_T1
+
+
+def test_ricci_flow_flattens_tension_metric():
+    grid = asj.PeriodicGrid(16)
+    X, Y = grid.xi.real, grid.xi.imag
+    g0 = jnp.exp(0.4 * jnp.cos(X) * jnp.sin(Y))[..., None, None] * jnp.eye(2)
+    model = asj.ActiveSolid(beta=1.0)
+    ts = np.linspace(0.0, 1.0, 6)
+    tr = asj.simulate(grid, g0, model=model, ts=ts, progress=False)
+    K2 = np.sqrt(np.mean(np.asarray(tr.curvature) ** 2, axis=(1, 2)))
+    assert np.all(np.diff(K2) < 0) and K2[-1] < 0.5 * K2[0], K2
+
+
+def test_save_load_checkpoint_resume_and_failure(tmp_path):
+    model = asj.ActiveSolid(m=jnp.diag(jnp.array([0.3, -0.3])), gamma_t1=0.5)
+    g0 = uniform(GRID, jnp.diag(jnp.array([1.1, 0.9])))
+    ts = np.linspace(0.0, 1.0, 5)
+    full = asj.simulate(GRID, g0, model=model, ts=ts, progress=False)
+    path = tmp_path / "traj.npz"
+    asj.save_trajectory(path, full)
+    back = asj.load_trajectory(path)
+    for a, b in zip(jax.tree_util.tree_leaves(full.fields), jax.tree_util.tree_leaves(back.fields)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    ck = tmp_path / "ck.npz"
+    part = asj.simulate(GRID, g0, model=model, ts=ts, progress=False, checkpoint=ck, max_segments=2)
+    assert part.ts.shape == (3,)
+    resumed = asj.simulate(GRID, g0, model=model, ts=ts, progress=False, checkpoint=ck, resume=True)
+    assert float(jnp.max(jnp.abs(resumed.g - full.g))) <= 1e-12
+    assert float(jnp.max(jnp.abs(resumed.a - full.a))) <= 1e-12
+    # a drive that degenerates the tension triangles (|μ| → 1) fails with the time named
+    bad = asj.ActiveSolid(m=jnp.diag(jnp.array([8.0, -8.0])))
+    with pytest.raises(asj.SimulationError, match=r"failed in \[") as err:
+        asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=bad, ts=[0.0, 0.5, 5.0], progress=False, max_steps=200)
+    assert err.value.trajectory.ts.shape == (2,)
+    with pytest.raises(ValueError, match="`ts`"):
+        asj.simulate(GRID, g0, model=model, ts=[0.0, 0.0])
+    with pytest.raises(TypeError, match="`model`"):
+        asj.simulate(GRID, g0, model="fast", ts=[0.0, 1.0])
