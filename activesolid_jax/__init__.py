@@ -19,6 +19,7 @@ from ._beltrami import (
     solve_beltrami as solve_beltrami,
 )
 from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
+from ._examples import convergent_extension as convergent_extension, shape_aspect_ratio as shape_aspect_ratio
 from ._disk_equilibrium import (
     AbstractBoundary as AbstractBoundary,
     Clamped as Clamped,

@@ -229,6 +229,8 @@ def _vector_field(grid, model):
         dg = lam2_g[..., None, None] * (jnp.swapaxes(Jz, -1, -2) @ m @ Jz)
         if model.beta != 0.0:
             dg = dg - model.beta * f.curvature[..., None, None] * g
+        if isinstance(grid, DiskGrid):  # keep Chebyshev/Fourier truncation noise from accumulating
+            dg, da = grid.filter(dg), grid.filter(da)
         bad = ~f.ok
         nan = jnp.asarray(jnp.nan, g.dtype)
         return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)

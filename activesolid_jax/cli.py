@@ -1,7 +1,7 @@
 """The ``activesolid`` command line (the edge of the package; physics never imports it).
 
-Subcommands: ``demo`` (the richest statics example until the dynamics land: a free
-disk tissue with a curved, banded-anisotropic tension metric) and ``info``.
+Subcommands: ``demo`` (convergent extension of a disk tissue with and without T1s;
+``--statics`` for the free curved disk statics example) and ``info``.
 """
 
 from __future__ import annotations
@@ -21,6 +21,67 @@ def _enable_x64():
 
 
 def _demo(args) -> int:
+    if args.statics:
+        return _demo_statics(args)
+    return _demo_convergent_extension(args)
+
+
+def _prepare_out(args):
+    out = os.path.abspath(args.out)
+    if os.path.exists(os.path.join(out, "summary.json")) and not args.force:
+        print(f"error: {out} already holds a result; pass --force to overwrite", file=sys.stderr)
+        return None
+    os.makedirs(out, exist_ok=True)
+    return out
+
+
+def _write_summary(out, summary):
+    with open(os.path.join(out, "summary.json.tmp"), "w") as f:
+        json.dump(summary, f, indent=2)
+    os.replace(os.path.join(out, "summary.json.tmp"), os.path.join(out, "summary.json"))
+
+
+def _demo_convergent_extension(args) -> int:
+    """Convergent extension of a disk tissue with and without T1s (the default demo)."""
+    _enable_x64()
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import animate_boundary, plot_convergent_extension
+
+    out = _prepare_out(args)
+    if out is None:
+        return 2
+    nr, nt = (16, 32) if args.quick else (20, 40)
+    t_end = 1.5 if args.quick else 3.0
+    ts = np.linspace(0.0, t_end, 4 if args.quick else 7)
+    grid = asj.DiskGrid(nr, nt)
+    t0 = time.perf_counter()
+    runs = {}
+    for k, (name, gamma) in enumerate((("t1", 1.0), ("no_t1", 0.0))):
+        print(f"[{k + 1}/3] convergent extension on a {nr}x{nt} disk, gamma_T1 = {gamma} ...", flush=True)
+        g0, a0, model = asj.convergent_extension(grid, rate=0.5, gamma_t1=gamma)
+        runs[name] = asj.simulate(grid, g0, a0, model=model, ts=ts, progress=True)
+        asj.save_trajectory(os.path.join(out, f"trajectory_{name}.npz"), runs[name])
+    print("[3/3] writing figures ...", flush=True)
+    png = os.path.join(out, "convergent_extension.png")
+    plot_convergent_extension(runs["t1"], runs["no_t1"], png)
+    gif = os.path.join(out, "convergent_extension.gif")
+    animate_boundary(runs["t1"], gif)
+    elapsed = time.perf_counter() - t0
+    aspect = asj.shape_aspect_ratio(np.asarray(runs["t1"].w[-1][0]))
+    mu_t1 = float(np.max(np.abs(np.asarray(runs["t1"].mu_zeta_z[-1]))))
+    mu_no = float(np.max(np.abs(np.asarray(runs["no_t1"].mu_zeta_z[-1]))))
+    summary = {"grid": [nr, nt], "t_end": t_end, "aspect_ratio": aspect, "tension_anisotropy_with_t1": mu_t1,
+               "tension_anisotropy_without_t1": mu_no, "steps": [int(x) for x in np.asarray(runs["t1"].num_steps)],
+               "seconds": elapsed}
+    _write_summary(out, summary)
+    print(f"done in {elapsed:.1f} s: final shape aspect ratio {aspect:.3f}; max tension anisotropy "
+          f"{mu_t1:.3f} with T1s, {mu_no:.3f} without; wrote {png}, {gif}")
+    return 0
+
+
+def _demo_statics(args) -> int:
     _enable_x64()
     import jax.numpy as jnp
     import numpy as np
@@ -28,11 +89,9 @@ def _demo(args) -> int:
     import activesolid_jax as asj
     from activesolid_jax.plotting import plot_disk_statics
 
-    out = os.path.abspath(args.out)
-    if os.path.exists(os.path.join(out, "summary.json")) and not args.force:
-        print(f"error: {out} already holds a result; pass --force to overwrite", file=sys.stderr)
+    out = _prepare_out(args)
+    if out is None:
         return 2
-    os.makedirs(out, exist_ok=True)
     nr, nt = (16, 32) if args.quick else (24, 48)
     t0 = time.perf_counter()
     grid = asj.DiskGrid(nr, nt)
@@ -52,7 +111,7 @@ def _demo(args) -> int:
     eq = asj.equilibrium(grid, g, bulk_modulus=2.0)
     print(f"      {int(eq.num_steps)} Newton steps, force residual {float(eq.residual):.1e}, "
           f"traction residual {float(eq.boundary_residual):.1e}", flush=True)
-    aspect = _aspect_ratio(np.asarray(eq.w.boundary_curve(256)))
+    aspect = asj.shape_aspect_ratio(np.asarray(eq.w.boundary_curve(256)))
     print("[3/3] writing figure and arrays ...", flush=True)
     png = os.path.join(out, "statics.png")
     plot_disk_statics(z.values, eq.w.values, eq.pressure, eq.total_stress, png)
@@ -65,27 +124,9 @@ def _demo(args) -> int:
     summary = {"grid": [nr, nt], "aspect_ratio": aspect, "force_residual": float(eq.residual),
                "traction_residual": float(eq.boundary_residual), "newton_steps": int(eq.num_steps),
                "seconds": elapsed}
-    with open(os.path.join(out, "summary.json.tmp"), "w") as f:
-        json.dump(summary, f, indent=2)
-    os.replace(os.path.join(out, "summary.json.tmp"), os.path.join(out, "summary.json"))
+    _write_summary(out, summary)
     print(f"done in {elapsed:.1f} s: final shape aspect ratio {aspect:.4f}; wrote {png}")
     return 0
-
-
-def _aspect_ratio(curve) -> float:
-    """Aspect ratio of a closed curve from the principal axes of its enclosed area's second moment."""
-    import numpy as np
-
-    x, y = curve.real, curve.imag
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    cr = x * yn - xn * y
-    A = cr.sum() / 2
-    cx, cy = ((x + xn) * cr).sum() / (6 * A), ((y + yn) * cr).sum() / (6 * A)
-    Ixx = ((y**2 + y * yn + yn**2) * cr).sum() / 12 - A * cy**2
-    Iyy = ((x**2 + x * xn + xn**2) * cr).sum() / 12 - A * cx**2
-    Ixy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cr).sum() / 24 - A * cx * cy
-    ev = np.linalg.eigvalsh(np.array([[Iyy, Ixy], [Ixy, Ixx]]))
-    return float(np.sqrt(ev[1] / ev[0]))
 
 
 def _info(args) -> int:
@@ -101,10 +142,11 @@ def _info(args) -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="activesolid", description="Active-solid statics with JAX")
     sub = parser.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="run the built-in statics demo and write a figure")
+    d = sub.add_parser("demo", help="run the built-in demo (convergent extension with/without T1s)")
     d.add_argument("--out", default="activesolid-demo", help="output directory")
     d.add_argument("--quick", action="store_true", help="small grid (16x32 instead of 24x48)")
     d.add_argument("--force", action="store_true", help="overwrite an existing result")
+    d.add_argument("--statics", action="store_true", help="the statics demo instead (free curved disk)")
     d.set_defaults(func=_demo)
     i = sub.add_parser("info", help="version, JAX devices and precision")
     i.set_defaults(func=_info)

@@ -93,3 +93,55 @@ def plot_disk_statics(z_positions, w_positions, pressure, total_stress, path, *,
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_convergent_extension(traj_t1, traj_no, path, *, labels=("with T1s", "without T1s")):
+    """Shape sequence, aspect ratio against time and tension anisotropy of two disk runs; saved to `path`."""
+    from activesolid_jax import shape_aspect_ratio
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.3))
+    ts = np.asarray(traj_t1.ts)
+    cmap = plt.get_cmap("viridis")
+    plot_disk_mesh(axes[0], traj_t1.w[-1], color="0.8", lw=0.3, spoke_stride=4)
+    for k, t in enumerate(ts):
+        b = np.asarray(traj_t1.w[k][0])
+        b = np.append(b, b[0])
+        axes[0].plot(b.real, b.imag, color=cmap(0.9 * k / max(len(ts) - 1, 1)), lw=1.5, label=f"t = {t:.2g}")
+    axes[0].set_title("tissue boundary over time (" + labels[0] + ")")
+    axes[0].legend(fontsize=7, loc="upper right")
+    for tr, lab, style in ((traj_t1, labels[0], "-"), (traj_no, labels[1], "--")):
+        t = np.asarray(tr.ts)
+        ar = [shape_aspect_ratio(np.asarray(tr.w[k][0])) for k in range(t.size)]
+        axes[1].plot(t, ar, style, marker="o", label=lab)
+        mu = np.max(np.abs(np.asarray(tr.mu_zeta_z)), axis=(1, 2))
+        axes[2].plot(t, mu, style, marker="o", label=lab)
+    axes[1].set_xlabel("time (1/rate units)")
+    axes[1].set_ylabel("aspect ratio")
+    axes[1].legend()
+    axes[2].set_xlabel("time (1/rate units)")
+    axes[2].set_ylabel("max |μ_ζ|z| (tension anisotropy)")
+    axes[2].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def animate_boundary(traj, path, *, fps: int = 4):
+    """Animate the deformed mesh over the saved times to a GIF (pillow) or, for ``.mp4``, ffmpeg."""
+    from matplotlib import animation
+
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    w = np.asarray(traj.w)
+    lim = 1.1 * np.max(np.abs(w))
+
+    def frame(k):
+        ax.clear()
+        plot_disk_mesh(ax, w[k], color="tab:blue", lw=0.4, spoke_stride=2)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.set_title(f"t = {float(traj.ts[k]):.3g}")
+
+    anim = animation.FuncAnimation(fig, frame, frames=w.shape[0])
+    writer = animation.FFMpegWriter(fps=fps) if str(path).endswith(".mp4") else animation.PillowWriter(fps=fps)
+    anim.save(path, writer=writer)
+    plt.close(fig)

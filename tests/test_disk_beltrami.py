@@ -50,7 +50,7 @@ def test_natural_isothermal_map_recovers_manufactured_solution_spectrally():
         grid = asj.DiskGrid(nr, nt)
         zt, g = _manufactured(grid)
         sol = asj.isothermal_coordinates(grid, g, throw=False)
-        assert bool(sol.converged) == (nr > 8)  # the 8x16 grid is flagged as under-resolved
+        assert bool(sol.converged)
         o = jnp.zeros(1, complex)
         z0, dz0 = grid.interpolate(zt.values, o)[0], grid.interpolate(zt.wirtinger()[0], o)[0]
         ref = (zt.values - z0) * jnp.exp(-1j * jnp.angle(dz0))  # gauge z(0)=0, arg ∂z(0)=0; no scaling

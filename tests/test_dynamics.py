@@ -101,3 +101,39 @@ def test_save_load_checkpoint_resume_and_failure(tmp_path):
         asj.simulate(GRID, g0, model=model, ts=[0.0, 0.0])
     with pytest.raises(TypeError, match="`model`"):
         asj.simulate(GRID, g0, model="fast", ts=[0.0, 1.0])
+
+
+def test_disk_dynamics_follow_the_natural_bc_qc_flow():
+    grid = asj.DiskGrid(12, 24)
+    X, Y = grid.xi.real, grid.xi.imag
+    m_zz = 0.5 * (1 + 0.3 * X) + 0.1j * Y
+    m_zzbar = 0.2 + 0.1 * X
+    model = asj.ActiveSolid(m=asj.rate_from_complex(m_zz, m_zzbar))
+    g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    h = 1e-4
+    tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.2 - h, 0.2, 0.2 + h], progress=False, rtol=1e-12, atol=1e-13)
+    rate, _ = asj.eulerian_qc_rate(tr)
+    # m is a function of ξ, so compare at the same material points
+    assert float(jnp.max(jnp.abs(rate[1] - m_zz / 4))) < 1e-6
+    # the natural BC stays satisfied: λ_g = 1 on the boundary at every saved time
+    for k in range(tr.ts.shape[0]):
+        lam = asj.conformal_factor(grid, tr.g[k], asj.DiskMap(grid, tr.z[k]))
+        assert float(jnp.max(jnp.abs(lam[0] - 1))) < 1e-8
+    assert float(jnp.abs(tr.boundary[-1]).max()) > 1.0  # the boundary is an output that moves
+
+
+def test_mechanical_feedback_and_smooth_yield():
+    # feedback: m responds to the current tension anisotropy (a saturating self-reinforcement)
+    def m_feedback(t, f):
+        return asj.rate_from_complex(2.0 * (1 - 2 * f.mu_zeta_z), 0.0)
+
+    model = asj.ActiveSolid(m=m_feedback, gamma_t1=0.0)
+    tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, ts=[0.0, 4.0, 12.0], progress=False)
+    mu = np.asarray(tr.mu_zeta_z[:, 0, 0]).real
+    assert abs(mu[-1] - 0.5) < 1e-3 and mu[1] < mu[2]  # the fixed point of the feedback, μ = 1/2
+    # a smooth yield threshold: no T1s below it, relaxation above it
+    for mu_y, expect_relax in ((0.5, False), (0.05, True)):
+        model = asj.ActiveSolid(m=jnp.diag(jnp.array([0.4, -0.4])), gamma_t1=2.0, t1_yield=mu_y, t1_width=0.01)
+        tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, ts=[0.0, 1.0], progress=False)
+        mu1 = float(jnp.abs(tr.mu_zeta_z[-1, 0, 0]))
+        assert (mu1 < 0.15) == expect_relax, (mu_y, mu1)  # tanh(0.2) ≈ 0.197 without T1s
