@@ -37,7 +37,6 @@ import os
 import sys
 import tempfile
 import time as _time
-from typing import Callable
 
 import diffrax
 import equinox as eqx
@@ -278,7 +277,8 @@ def simulate(
     a0: Float[Array, "... 2 2"] | None = None,
     *,
     model: ActiveSolid,
-    ts: Float[Array, " T"],
+    ts: Float[Array, " T"] | None = None,
+    saveat: diffrax.SaveAt | None = None,
     solver: diffrax.AbstractSolver | None = None,
     stepsize_controller: diffrax.AbstractStepSizeController | None = None,
     rtol: float = 1e-8,
@@ -297,7 +297,8 @@ def simulate(
     - `g0`, `a0`: initial tension and adjacency metrics (default ``a0 = g0``, a foam).
     - `model`: an :class:`ActiveSolid`.
     - `ts`: increasing saved times (the first is the initial time). The run is integrated
-      segment by segment between them.
+      segment by segment between them. Alternatively pass ``saveat=diffrax.SaveAt(ts=...)``
+      (only its `ts` is used; the fields saved are always those of :class:`Fields`).
     - `solver`, `stepsize_controller`: any diffrax solver and controller (default
       ``Tsit5()`` with ``PIDController(rtol, atol)``).
     - `progress`: print one line per segment to stderr.
@@ -314,6 +315,14 @@ def simulate(
     a0 = g0 if a0 is None else check_metric(grid, jnp.asarray(a0, g0.dtype), "a0")
     if not isinstance(model, ActiveSolid):
         raise TypeError(f"`model` must be an ActiveSolid, got {type(model).__name__}")
+    if saveat is not None:
+        if ts is not None:
+            raise ValueError("give either `ts` or `saveat`, not both")
+        ts = getattr(saveat.subs, "ts", None)
+        if ts is None:
+            raise ValueError("`saveat` must be diffrax.SaveAt(ts=...) with explicit times")
+    if ts is None:
+        raise ValueError("`ts` (or `saveat=diffrax.SaveAt(ts=...)`) is required")
     ts = np.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.size < 2 or np.any(np.diff(ts) <= 0) or not np.all(np.isfinite(ts)):
         raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")

@@ -1,5 +1,6 @@
 """Adiabatic dynamics: QC flow, uniform drive, T1 saturation, Maxwell relaxation, Ricci flow, I/O."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,7 +31,8 @@ def test_uniform_drive_gives_exponential_extension():
     r = 0.4
     model = asj.ActiveSolid(m=jnp.diag(jnp.array([r, -r])), mechanics=True)
     ts = np.linspace(0.0, 1.0, 5)
-    tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, ts=ts, progress=False)
+    tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, saveat=diffrax.SaveAt(ts=ts), progress=False,
+                      solver=diffrax.Dopri8())
     periods = np.asarray(tr.boundary)  # physical periods (w)
     aspect = np.abs(periods[:, 0]) / np.abs(periods[:, 1])
     np.testing.assert_allclose(np.log(aspect), r * ts, atol=1e-7)
