@@ -31,6 +31,7 @@ density, the EOS and the loads are implicit (``optimistix.ImplicitAdjoint``).
 
 from __future__ import annotations
 
+import abc
 from typing import Callable
 
 import equinox as eqx
@@ -68,9 +69,9 @@ def _boundary_field(grid: DiskGrid, value, name, trailing, dtype):
 class AbstractBoundary(eqx.Module):
     """A mechanical boundary condition on the disk's rim."""
 
+    @abc.abstractmethod
     def resolve(self, grid: DiskGrid, dtype):
         """Return ``(clamped_mask, w_b, traction_fn)``; ``traction_fn(F_b)`` is the nominal load."""
-        raise NotImplementedError
 
 
 class Free(AbstractBoundary):

@@ -156,7 +156,14 @@ class ActiveSolid(eqx.Module):
     def needs_mechanics(self) -> bool:
         if self.mechanics is not None:
             return bool(self.mechanics)
-        return bool(self.gamma_t1 != 0.0)
+        return not _is_zero(self.gamma_t1)
+
+
+def _is_zero(x) -> bool:
+    """True only for a concrete zero (a traced parameter, e.g. under ``jax.grad``, counts as on)."""
+    if isinstance(x, jax.core.Tracer):
+        return False
+    return bool(np.all(np.asarray(x) == 0))
 
 
 def _yield(model: ActiveSolid, mu):
@@ -167,6 +174,11 @@ def _yield(model: ActiveSolid, mu):
 
 def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
     """Static solves for the state ``(g, a)``: ``z``, ``ζ``, ``w`` and the derived fields."""
+    return _derive(grid, model, t, g, a)[0]
+
+
+def _derive(grid, model, t, g, a):
+    """:func:`derive_fields` plus the Jacobians ``Dz``, ``Dζ`` the rates need (one solve each)."""
     zs = isothermal_coordinates(grid, g, throw=False)
     zetas = isothermal_coordinates(grid, a, throw=False)
     ok = zs.converged & zetas.converged
@@ -198,7 +210,7 @@ def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
         mu_zeta_z=_relative_beltrami(Jzeta, Jz), mu_z_w=_relative_beltrami(Jz, Jw),
         mu_zeta_w=_relative_beltrami(Jzeta, Jw), curvature=gaussian_curvature(grid, g),
         boundary=boundary, dz=zs.map.wirtinger()[0], dzbar=zs.map.wirtinger()[1], ok=ok,
-    )
+    ), Jz, Jzeta
 
 
 def _rate_field(grid, model, t, fields):
@@ -212,13 +224,11 @@ def _rate_field(grid, model, t, fields):
 def _vector_field(grid, model):
     def rhs(t, y, args):
         g, a = y
-        f = derive_fields(grid, model, t, g, a)
-        Jz = jnp.asarray(isothermal_coordinates(grid, g, throw=False).map.jacobian())
-        Jzeta = jnp.asarray(isothermal_coordinates(grid, a, throw=False).map.jacobian())
+        f, Jz, Jzeta = _derive(grid, model, t, g, a)
         lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
         lam2_a = jnp.sqrt(det2(a)) / det2(Jzeta)
         m = _rate_field(grid, model, t, f)
-        if model.gamma_t1 != 0.0:
+        if not _is_zero(model.gamma_t1):
             R = model.gamma_t1 * _yield(model, f.mu_zeta_w) * f.mu_zeta_w
             if model.passive_t1:
                 m = m + shear_rate_tensor(model.gamma_t1 * _yield(model, f.mu_z_w) * f.mu_z_w)
@@ -226,7 +236,7 @@ def _vector_field(grid, model):
         else:
             da = jnp.zeros_like(a)
         dg = lam2_g[..., None, None] * (jnp.swapaxes(Jz, -1, -2) @ m @ Jz)
-        if model.beta != 0.0:
+        if not _is_zero(model.beta):
             dg = dg - model.beta * f.curvature[..., None, None] * g
         if isinstance(grid, DiskGrid):  # keep Chebyshev/Fourier truncation noise from accumulating
             dg, da = grid.filter(dg), grid.filter(da)
@@ -235,6 +245,27 @@ def _vector_field(grid, model):
         return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)
 
     return rhs
+
+
+def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_controller=None,
+              rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 4096, adjoint=None):
+    """Pure, jittable and differentiable core of :func:`simulate`: the states ``(g, a)`` at `ts`.
+
+    One ``diffeqsolve`` with ``SaveAt(ts=ts)``. Reverse-mode gradients go through diffrax's
+    `adjoint` (default ``RecursiveCheckpointAdjoint()``: memory grows like the log of the
+    number of steps, or set ``checkpoints=`` to bound it explicitly) and, inside each
+    evaluation, through the implicit gradients of the static solvers (one adjoint linear
+    solve each, never an unrolled iteration). Parameters of `model` (the drive, γ, β, B)
+    may be traced arrays. Failures surface as non-finite outputs (``throw=False``).
+    """
+    solver = diffrax.Tsit5() if solver is None else solver
+    controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
+    adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
+    ts = jnp.asarray(ts)
+    term = diffrax.ODETerm(_vector_field(grid, model))
+    sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], None, (g0, a0), stepsize_controller=controller,
+                              saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps, adjoint=adjoint, throw=False)
+    return sol.ys
 
 
 class Trajectory(eqx.Module):
@@ -263,8 +294,12 @@ def _segment(grid, model, solver, controller, t0, t1, y0, max_steps, rtol):
 
 
 @eqx.filter_jit
-def _derive_jit(grid, model, t, g, a):
+def _derive_core(grid, model, t, g, a):
     return derive_fields(grid, model, t, g, a)
+
+
+def _derive_jit(grid, model, t, g, a):
+    return _derive_core(grid, model, jnp.asarray(t, dtype=g.dtype), g, a)
 
 
 def _stack(items):
@@ -350,7 +385,9 @@ def simulate(
     stop = ts.size - 1 if max_segments is None else min(ts.size - 1, start + int(max_segments))
     for i in range(start, stop):
         try:
-            y1, ok, ns, nr = _segment(grid, model, solver, controller, ts[i], ts[i + 1], y, max_steps, rtol)
+            # times travel as arrays: filter_jit would treat Python floats as static and recompile
+            y1, ok, ns, nr = _segment(grid, model, solver, controller, jnp.asarray(ts[i]), jnp.asarray(ts[i + 1]),
+                                      y, max_steps, rtol)
             ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1[0])))
         except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
             ok, ns, nr, y1 = False, 0, 0, y

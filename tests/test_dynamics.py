@@ -139,3 +139,26 @@ def test_mechanical_feedback_and_smooth_yield():
         tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=model, ts=[0.0, 1.0], progress=False)
         mu1 = float(jnp.abs(tr.mu_zeta_z[-1, 0, 0]))
         assert (mu1 < 0.15) == expect_relax, (mu_y, mu1)  # tanh(0.2) ≈ 0.197 without T1s
+
+
+@pytest.mark.slow
+def test_gradients_through_integrate_match_finite_differences():
+    """Reverse mode through diffrax (RecursiveCheckpointAdjoint) and the implicit static solves,
+    with T1s and force balance on, w.r.t. the drive amplitude and γ_T1."""
+    X, Y = GRID.xi.real, GRID.xi.imag
+    g0 = asj.metric_from_beltrami(0.1 * jnp.exp(1j * jnp.sin(X)), jnp.exp(0.05 * jnp.cos(Y)))
+
+    def loss(p):
+        amp, gamma = p
+        m = asj.rate_from_complex(amp * (1 + 0.3 * jnp.cos(X)) + 0j * X, 0.0)
+        model = asj.ActiveSolid(m=m, gamma_t1=gamma, mechanics=True, bulk_modulus=2.0)
+        g, a = asj.integrate(GRID, g0, g0, model=model, ts=jnp.linspace(0, 0.5, 3), rtol=1e-10, atol=1e-12)
+        f = asj.derive_fields(GRID, model, 0.5, g[-1], a[-1])
+        return jnp.mean(jnp.abs(f.w) ** 2) + jnp.mean(jnp.abs(f.mu_zeta_w) ** 2)
+
+    p = jnp.array([0.6, 0.8])
+    grad = jax.grad(loss)(p)
+    h = 1e-5
+    for i in range(2):
+        fd = (loss(p.at[i].add(h)) - loss(p.at[i].add(-h))) / (2 * h)
+        assert abs(float(grad[i] - fd)) <= 1e-6 * max(abs(float(fd)), 1e-2), (i, grad, fd)
