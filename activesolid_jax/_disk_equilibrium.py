@@ -47,7 +47,7 @@ from ._beltrami import ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
 from ._geometry import det2, inv2
-from ._stress import first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
+from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -323,13 +323,7 @@ def disk_equilibrium(
     mask, wb, tfn = bc.resolve(grid, dtype)
     free = not bool(np.any(np.asarray(mask) > 0))
     nbar = grid.mean(density)
-    B_eff = jax.grad(lambda n: eos(n) / p0)(nbar)
-    B_eff = _fail(B_eff, ~(B_eff > 0), "unstable equation of state: bulk modulus B must be > 0 "
-                  "(B = 0 makes the isogonal potential a soft mode, paper special case iv)")
-    if free:
-        B_eff = _fail(B_eff, ~(B_eff > 0.5), "unstable with a free (or traction) boundary: B must be > 1/2 "
-                      "(the total bulk modulus (B - 1/2) p0 must be positive, paper special case iii); "
-                      "clamp part of the boundary instead")
+    check_eos_stability(eos, p0, nbar, free, "with a free (or traction) boundary, clamp part of the rim instead")
     if rtol is None:
         rtol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4  # Newton step size; acceptance is the residual check
     if initial is None:

@@ -23,7 +23,6 @@ from __future__ import annotations
 from typing import Callable
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
@@ -34,7 +33,7 @@ from ._beltrami import ConvergenceError, conformal_factor, isothermal_coordinate
 from ._geometry import det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
-from ._stress import first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
+from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -276,15 +275,9 @@ def equilibrium(
     p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
     eos = resolve_eos(eos, bulk_modulus, p0)
     nbar = jnp.mean(density)
-    B_eff = jax.grad(lambda n: eos(n) / p0)(nbar)
     free = macro_deformation is None
-    B_eff = _fail(B_eff, ~(B_eff > 0), "unstable equation of state: bulk modulus B must be > 0 "
-                  "(B = 0 makes the isogonal potential a soft mode, paper special case iv)")
-    if free:
-        B_eff = _fail(B_eff, ~(B_eff > 0.5), "unstable with free periods: B must be > 1/2 (the total bulk "
-                      "modulus (B - 1/2) p0 must be positive, paper special case iii); impose "
-                      "`macro_deformation` to fix the area instead")
-    else:
+    B_eff = check_eos_stability(eos, p0, nbar, free, "with free periods; impose `macro_deformation` to fix the area instead")
+    if not free:
         Fm = jnp.asarray(macro_deformation, dtype)
         if Fm.shape != (2, 2):
             raise ValueError(f"`macro_deformation` must have shape (2, 2), got {Fm.shape}")

@@ -142,3 +142,21 @@ def pressure_balance_scale(eos: Callable, n_bar, lam_bar, p0, dtype):
         return jnp.clip(s - f / jnp.where(df == 0, 1.0, df), 0.2 * s, 5.0 * s)
 
     return lax.fori_loop(0, 30, newton_s, jnp.asarray(1.0, dtype))
+
+
+def check_eos_stability(eos: Callable, p0, n_bar, free: bool, remedy: str):
+    """Return ``B_eff = P'(n̄)/p0``, failing with a clear message when the EOS is unstable.
+
+    ``B ≤ 0`` is always rejected (the isogonal potential is a soft mode, paper special
+    case iv); ``B ≤ 1/2`` is rejected when the total area is free (the total bulk modulus
+    ``(B - 1/2) p0`` is not positive, case iii). `remedy` completes the second message.
+    """
+    from ._validate import _fail
+
+    B_eff = jax.grad(lambda n: eos(n) / p0)(n_bar)
+    B_eff = _fail(B_eff, ~(B_eff > 0), "unstable equation of state: bulk modulus B must be > 0 "
+                  "(B = 0 makes the isogonal potential a soft mode, paper special case iv)")
+    if free:
+        B_eff = _fail(B_eff, ~(B_eff > 0.5), "unstable: B must be > 1/2 (the total bulk modulus (B - 1/2) p0 "
+                      f"must be positive, paper special case iii); {remedy}")
+    return B_eff
