@@ -1,7 +1,8 @@
 """The ``activesolid`` command line (the edge of the package; physics never imports it).
 
 Subcommands: ``demo`` (convergent extension of a disk tissue with and without T1s;
-``--statics`` for the free curved disk statics example) and ``info``.
+``--statics`` for the free curved disk statics example), ``plot`` (re-plot a saved
+result) and ``info``.
 """
 
 from __future__ import annotations
@@ -129,6 +130,37 @@ def _demo_statics(args) -> int:
     return 0
 
 
+def _plot(args) -> int:
+    """Re-plot a saved trajectory (``trajectory_*.npz``) or a demo directory."""
+    _enable_x64()
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import animate_boundary, plot_convergent_extension
+
+    src = os.path.abspath(args.result)
+    if os.path.isdir(src):
+        files = [os.path.join(src, f"trajectory_{k}.npz") for k in ("t1", "no_t1")]
+    else:
+        files = [src]
+    missing = [f for f in files if not os.path.exists(f)]
+    if missing:
+        print(f"error: no saved trajectory at {missing[0]} (give a trajectory .npz or a demo output "
+              "directory)", file=sys.stderr)
+        return 2
+    trajs = [asj.load_trajectory(f) for f in files]
+    if not isinstance(trajs[0].grid, asj.DiskGrid):
+        print("error: `plot` draws disk trajectories; this one lives on a torus", file=sys.stderr)
+        return 2
+    out = os.path.abspath(args.out) if args.out else (src if os.path.isdir(src) else os.path.dirname(src))
+    os.makedirs(out, exist_ok=True)
+    png = os.path.join(out, "replot.png")
+    plot_convergent_extension(trajs[0], trajs[-1], png,
+                              labels=("with T1s", "without T1s") if len(trajs) == 2 else ("run", "run"))
+    gif = os.path.join(out, "replot.gif")
+    animate_boundary(trajs[0], gif)
+    print(f"wrote {png} and {gif}")
+    return 0
+
+
 def _info(args) -> int:
     import jax
 
@@ -148,6 +180,10 @@ def main(argv=None) -> int:
     d.add_argument("--force", action="store_true", help="overwrite an existing result")
     d.add_argument("--statics", action="store_true", help="the statics demo instead (free curved disk)")
     d.set_defaults(func=_demo)
+    pl = sub.add_parser("plot", help="re-plot a saved trajectory (.npz) or a demo output directory")
+    pl.add_argument("result", help="trajectory_*.npz written by save_trajectory, or a demo directory")
+    pl.add_argument("--out", default=None, help="where to write replot.png / replot.gif (default: beside it)")
+    pl.set_defaults(func=_plot)
     i = sub.add_parser("info", help="version, JAX devices and precision")
     i.set_defaults(func=_info)
     args = parser.parse_args(argv)

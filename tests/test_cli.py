@@ -21,6 +21,11 @@ def test_demo_quick_convergent_extension(tmp_path, capsys):
     # an existing result is not overwritten without --force
     assert main(["demo", "--quick", "--out", str(out)]) == 2
     assert "aspect ratio" in capsys.readouterr().out
+    # the saved result re-plots
+    assert main(["plot", str(out), "--out", str(tmp_path / "re")]) == 0
+    img = mpimg.imread(tmp_path / "re" / "replot.png")
+    assert img.shape[1] > 1000 and img.std() > 0.01
+    assert main(["plot", str(tmp_path / "nothing.npz")]) == 2
 
 
 def test_statics_demo(tmp_path):
