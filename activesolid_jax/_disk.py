@@ -278,7 +278,6 @@ class DiskGrid(eqx.Module):
 
         v_pos = trig(th)
         v_neg = trig(th + np.pi)
-        N = 2 * self.n_r - 1
         vals = jnp.concatenate([v_pos, v_neg[:, ::-1]], axis=1)  # ordered like x_0..x_N
         x = jnp.asarray(t["x"], dtype=_real_dtype(f))
         bw = jnp.asarray(t["bary"], dtype=_real_dtype(f))
@@ -289,7 +288,6 @@ class DiskGrid(eqx.Module):
         interp = jnp.sum(c * vals, axis=1) / jnp.sum(c, axis=1)
         exact = jnp.sum(jnp.where(hit, vals, 0.0), axis=1)
         out = jnp.where(jnp.any(hit, axis=1), exact, interp)
-        del N
         out = out if jnp.iscomplexobj(f) else jnp.real(out)
         return out.reshape(shape)
 

@@ -147,8 +147,6 @@ def _natural_core(grid: DiskGrid, g):
 
 def _disk_core(grid: DiskGrid, g, z):
     mu = beltrami_coefficient(g).astype(jnp.result_type(g.dtype, 1j))
-    sq = jnp.sqrt(det2(g))
-    del sq
     reG, r1 = _laplace_beltrami_dirichlet(grid, g, jnp.zeros(grid.shape, g.dtype), -jnp.log(jnp.abs(z[0])))
     imG, r2 = _mu_analytic_completion(grid, mu, reG, jnp.zeros_like(mu))
     imG = imG - jnp.real(_value_at_origin(grid, imG))

@@ -285,7 +285,7 @@ class Trajectory(eqx.Module):
 
 
 @eqx.filter_jit
-def _segment(grid, model, solver, controller, t0, t1, y0, max_steps, rtol):
+def _segment(grid, model, solver, controller, t0, t1, y0, max_steps):
     term = diffrax.ODETerm(_vector_field(grid, model))
     sol = diffrax.diffeqsolve(term, solver, t0, t1, None, y0, stepsize_controller=controller,
                               saveat=diffrax.SaveAt(t1=True), max_steps=max_steps, throw=False)
@@ -387,7 +387,7 @@ def simulate(
         try:
             # times travel as arrays: filter_jit would treat Python floats as static and recompile
             y1, ok, ns, nr = _segment(grid, model, solver, controller, jnp.asarray(ts[i]), jnp.asarray(ts[i + 1]),
-                                      y, max_steps, rtol)
+                                      y, max_steps)
             ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1[0])))
         except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
             ok, ns, nr, y1 = False, 0, 0, y
