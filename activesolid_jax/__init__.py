@@ -18,8 +18,37 @@ from ._beltrami import (
     isothermal_coordinates as isothermal_coordinates,
     solve_beltrami as solve_beltrami,
 )
+from ._bases import (
+    AbstractRateBasis as AbstractRateBasis,
+    BoundRate as BoundRate,
+    FourierRate as FourierRate,
+    ZernikeRate as ZernikeRate,
+    squash_shear as squash_shear,
+)
+from ._design import (
+    DesignResult as DesignResult,
+    DesignState as DesignState,
+    design as design,
+    load_design_state as load_design_state,
+    save_design_state as save_design_state,
+)
 from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
-from ._examples import convergent_extension as convergent_extension, shape_aspect_ratio as shape_aspect_ratio
+from ._losses import (
+    area_centroid as area_centroid,
+    bean_curve as bean_curve,
+    boundary_error as boundary_error,
+    boundary_loss as boundary_loss,
+    ellipse_curve as ellipse_curve,
+    field_loss as field_loss,
+    landmark_loss as landmark_loss,
+    upsample_closed_curve as upsample_closed_curve,
+)
+from ._examples import (
+    FlowInference as FlowInference,
+    ShapeDesign as ShapeDesign,
+    convergent_extension as convergent_extension,
+    shape_aspect_ratio as shape_aspect_ratio,
+)
 from ._disk_equilibrium import (
     AbstractBoundary as AbstractBoundary,
     Clamped as Clamped,
@@ -56,6 +85,7 @@ from ._dynamics import (
     shear_rate_tensor as shear_rate_tensor,
     simulate as simulate,
 )
+from ._sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
 from ._equilibrium import EquilibriumSolution as EquilibriumSolution, equilibrium as equilibrium
 from ._geometry import (
     beltrami_coefficient as beltrami_coefficient,

@@ -51,7 +51,7 @@ from jaxtyping import Array, Complex, Float
 from ._geometry import beltrami_coefficient, det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
-from ._validate import check_beltrami, check_metric, is_concrete
+from ._validate import check_beltrami, check_metric, is_concrete, sanitize_metric
 
 
 def _is_disk(grid) -> bool:
@@ -423,6 +423,7 @@ def isothermal_coordinates(
     solver: AbstractBeltramiSolver = Neumann(),
     throw: bool = True,
     normalization: str = "natural",
+    residual_tol: float | None = None,
 ) -> BeltramiSolution:
     """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
 
@@ -447,16 +448,37 @@ def isothermal_coordinates(
     (onto the unit disk, ``z(0) = 0``, rotation fixed by the Riemann map ``h: Ω → D``
     having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` is unused there:
     the disk solves are dense spectral collocation (LU), see ``_disk_beltrami``.
+    `residual_tol` (disk only) is the acceptance threshold on the relative Beltrami
+    residual, which includes the grid's truncation error (default 1e-4 in float64, 1e-2
+    in float32; the dynamics use 1e-2 so that an under-resolved step is not a failure).
+
+    With ``throw=False`` under a transformation (jit, grad, an ODE step), an invalid
+    metric (NaN, not SPD) gives ``converged == False`` and NaN values, not an error.
     """
+    good = None
+    if not throw and not is_concrete(g):
+        # traced, non-throwing use (inside an ODE step or a line search): an invalid trial
+        # metric gives converged=False and NaN values instead of a run-time error
+        grid.check_field(g, "g", (2, 2))
+        g, good = sanitize_metric(jnp.asarray(g))
     if _is_disk(grid):
         from ._disk_beltrami import disk_isothermal_coordinates
 
-        return disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw)
-    if normalization != "natural":
-        raise ValueError("`normalization` applies to DiskGrid only (on the torus z = ξ + b ξ̄ + periodic)")
-    g = check_metric(grid, jnp.asarray(g), "g")
-    mu = beltrami_coefficient(g)
-    return solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
+        sol = disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw,
+                                          residual_tol=residual_tol)
+    else:
+        if normalization != "natural" or residual_tol is not None:
+            raise ValueError("`normalization` and `residual_tol` apply to DiskGrid only (on the torus z = ξ + b ξ̄ + periodic)")
+        g = check_metric(grid, jnp.asarray(g), "g")
+        mu = beltrami_coefficient(g)
+        sol = solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
+    if good is None:
+        return sol
+    nan = jnp.asarray(jnp.nan, sol.residual.dtype)
+    flagged = jax.tree_util.tree_map(
+        lambda x: jnp.where(good, x, nan.astype(x.dtype)) if eqx.is_inexact_array(x) else x, sol.map)
+    result = lx.RESULTS.where(good, sol.result, lx.RESULTS.singular)
+    return BeltramiSolution(flagged, result, sol.num_steps, jnp.where(good, sol.residual, nan))
 
 
 def beltrami_flow(

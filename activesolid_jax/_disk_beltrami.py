@@ -203,16 +203,18 @@ def _disk_jit(grid, g):
 
 
 def disk_isothermal_coordinates(
-    grid: DiskGrid, g: Float[Array, "n_r n_theta 2 2"], *, normalization: str = "natural", throw: bool = True
+    grid: DiskGrid, g: Float[Array, "n_r n_theta 2 2"], *, normalization: str = "natural", throw: bool = True,
+    residual_tol: float | None = None,
 ):
     """g-isothermal coordinates on the disk. See :func:`isothermal_coordinates`."""
     g = check_metric(grid, jnp.asarray(g), "g")
+    tol = _tol(g.dtype) if residual_tol is None else float(residual_tol)
     if normalization == "natural":
         z, _, result = _natural_jit(grid, g)
-        return _finish(grid, g, z, result, throw, "isothermal_coordinates", _tol(g.dtype))
+        return _finish(grid, g, z, result, throw, "isothermal_coordinates", tol)
     if normalization == "disk":
         z, zhat, result = _disk_jit(grid, g)
-        return _finish(grid, g, zhat, result, throw, "isothermal_coordinates", _tol(g.dtype))
+        return _finish(grid, g, zhat, result, throw, "isothermal_coordinates", tol)
     raise ValueError(f"`normalization` must be 'natural' or 'disk', got {normalization!r}")
 
 

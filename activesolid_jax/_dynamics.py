@@ -56,7 +56,7 @@ from ._geometry import (
     wirtinger_from_jacobian,
 )
 from ._grid import PeriodicGrid
-from ._validate import check_metric
+from ._validate import check_metric, sanitize_metric as _sanitize
 
 
 class SimulationError(RuntimeError):
@@ -177,11 +177,21 @@ def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
     return _derive(grid, model, t, g, a)[0]
 
 
+DYNAMICS_RESIDUAL_TOL = 1e-2  # disk Beltrami residual (truncation included) that counts as a failed solve
+
+
+def _iso(grid, g):
+    kw = {"residual_tol": DYNAMICS_RESIDUAL_TOL} if isinstance(grid, DiskGrid) else {}
+    return isothermal_coordinates(grid, g, throw=False, **kw)
+
+
 def _derive(grid, model, t, g, a):
     """:func:`derive_fields` plus the Jacobians ``Dz``, ``Dζ`` the rates need (one solve each)."""
-    zs = isothermal_coordinates(grid, g, throw=False)
-    zetas = isothermal_coordinates(grid, a, throw=False)
-    ok = zs.converged & zetas.converged
+    g, good_g = _sanitize(g)
+    a, good_a = _sanitize(a)
+    zs = _iso(grid, g)
+    zetas = _iso(grid, a)
+    ok = zs.converged & zetas.converged & good_g & good_a
     Jz = zs.map.jacobian()
     Jzeta = zetas.map.jacobian()
     density = model.n0 * jnp.sqrt(det2(a))
@@ -221,9 +231,39 @@ def _rate_field(grid, model, t, fields):
     return jnp.broadcast_to(m, grid.shape + (2, 2)).astype(fields.g.dtype)
 
 
+def _uses_fields(m) -> bool:
+    """Whether a callable drive reads the derived fields (a rate basis declares it does not)."""
+    return callable(m) and getattr(m, "uses_fields", True)
+
+
+def _lean_rhs(grid, model, t, g, a):
+    """Right-hand side without T1s or field feedback: one isothermal solve (``z``) per evaluation."""
+    g, good = _sanitize(g)
+    zs = _iso(grid, g)
+    Jz = zs.map.jacobian()
+    lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
+    m = model.m
+    if m is None:
+        m = jnp.zeros(grid.shape + (2, 2), g.dtype)
+    m = m(t, None) if callable(m) else jnp.asarray(m, g.dtype)
+    m = jnp.broadcast_to(m, grid.shape + (2, 2)).astype(g.dtype)
+    dg = lam2_g[..., None, None] * (jnp.swapaxes(Jz, -1, -2) @ m @ Jz)
+    if not _is_zero(model.beta):
+        dg = dg - model.beta * gaussian_curvature(grid, g)[..., None, None] * g
+    da = jnp.zeros_like(a)
+    if isinstance(grid, DiskGrid):
+        dg = grid.filter(dg)
+    nan = jnp.asarray(jnp.nan, g.dtype)
+    return jnp.where(zs.converged & good, dg, nan), da
+
+
 def _vector_field(grid, model):
+    lean = _is_zero(model.gamma_t1) and not _uses_fields(model.m) and not model.needs_mechanics()
+
     def rhs(t, y, args):
         g, a = y
+        if lean:
+            return _lean_rhs(grid, model, t, g, a)
         f, Jz, Jzeta = _derive(grid, model, t, g, a)
         lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
         lam2_a = jnp.sqrt(det2(a)) / det2(Jzeta)
@@ -248,7 +288,7 @@ def _vector_field(grid, model):
 
 
 def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_controller=None,
-              rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 4096, adjoint=None):
+              rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 4096, adjoint=None, dt0=None):
     """Pure, jittable and differentiable core of :func:`simulate`: the states ``(g, a)`` at `ts`.
 
     One ``diffeqsolve`` with ``SaveAt(ts=ts)``. Reverse-mode gradients go through diffrax's
@@ -263,7 +303,7 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     ts = jnp.asarray(ts)
     term = diffrax.ODETerm(_vector_field(grid, model))
-    sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], None, (g0, a0), stepsize_controller=controller,
+    sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], dt0, (g0, a0), stepsize_controller=controller,
                               saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps, adjoint=adjoint, throw=False)
     return sol.ys
 

@@ -47,6 +47,19 @@ def check_metric(grid, g: Array, name: str = "g") -> Array:
     return _fail(g, not_pd, f"`{name}` is not positive definite at some node (a metric must be SPD)")
 
 
+def sanitize_metric(g: Array) -> tuple[Array, Array]:
+    """``(g_safe, good)``: `g` where it is a finite SPD field, else the identity, and the flag.
+
+    Used on the ``throw=False`` paths (inside ODE steps and line searches), where a failed
+    trial state must give a "not converged" result rather than a run-time error.
+    """
+    good = jnp.all(jnp.isfinite(g)) & jnp.all(g[..., 0, 0] > 0)
+    good = good & jnp.all(g[..., 0, 0] * g[..., 1, 1] - g[..., 0, 1] * g[..., 1, 0] > 0)
+    good = good & jnp.all(jnp.abs(g[..., 0, 1] - g[..., 1, 0]) <= 1e-8 * jnp.max(jnp.abs(g)))
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=g.dtype), g.shape)
+    return jnp.where(good, g, eye), good
+
+
 def check_beltrami(grid, mu: Array, name: str = "mu", bound: float = 1.0) -> Array:
     """Check that `mu` is a finite complex field on `grid` with ``max |mu| < bound``."""
     grid.check_field(mu, name)

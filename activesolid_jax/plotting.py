@@ -145,3 +145,34 @@ def animate_boundary(traj, path, *, fps: int = 4):
     writer = animation.FFMpegWriter(fps=fps) if str(path).endswith(".mp4") else animation.PillowWriter(fps=fps)
     anim.save(path, writer=writer)
     plt.close(fig)
+
+
+def plot_phase_diagram(ds, var: str, path=None, *, x: str | None = None, y: str | None = None, ax=None,
+                       label: str | None = None, cmap: str = "viridis"):
+    """Colour map of the sweep observable `var` over two swept parameters `x`, `y` (an
+    ``xarray.Dataset`` from :func:`activesolid_jax.sweep`), e.g. the final aspect ratio
+    against ``gamma_t1`` and the drive amplitude. Saved to `path` when given."""
+    if var not in ds:
+        raise KeyError(f"`var` {var!r} is not in the dataset (variables: {list(ds.data_vars)})")
+    da = ds[var]
+    dims = list(da.dims)
+    x = dims[1] if x is None else x
+    y = dims[0] if y is None else y
+    if len(dims) != 2 or set(dims) != {x, y}:
+        raise ValueError(f"`{var}` must be a 2-D function of ({x!r}, {y!r}), it has dimensions {dims}")
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(5.2, 4.2))
+    else:
+        fig = ax.figure
+    vals = np.asarray(da.transpose(y, x))
+    im = ax.pcolormesh(np.asarray(ds[x]), np.asarray(ds[y]), vals, shading="nearest", cmap=cmap)
+    fig.colorbar(im, ax=ax, label=label or var)
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    if path is not None:
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+    if own and path is not None:
+        plt.close(fig)
+    return fig

@@ -1,0 +1,221 @@
+"""Gradient-based inverse design: a small driver around optax.
+
+``design(loss, params0)`` minimises a scalar ``loss(params)`` (typically a simulation
+through :func:`integrate` followed by a loss of :mod:`._losses`) with Adam or L-BFGS
+(``optax.lbfgs`` with its zoom line search). One optimizer step, including the line
+search, is a single jitted function compiled once; the Python loop around it logs the
+loss and gradient norm, stops early, and can checkpoint and resume the optimizer state
+exactly.
+
+Gradients of a simulation loss go through diffrax's ``RecursiveCheckpointAdjoint``
+and the implicit (adjoint linear solve) gradients of the static solvers; nothing is
+unrolled. See :func:`integrate` for the memory each adjoint choice costs.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time as _time
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+Array = jax.Array
+
+
+class DesignState(eqx.Module):
+    """Everything needed to continue an optimisation exactly: parameters, optimizer state,
+    iteration count and the loss / gradient-norm history so far."""
+
+    params: object
+    opt_state: object
+    iteration: Array
+    losses: Array
+    grad_norms: Array
+
+
+class DesignResult(eqx.Module):
+    """Outcome of :func:`design`.
+
+    `params` (best iterate: the last one, since L-BFGS and the stopping rules only accept
+    decreases for L-BFGS; for Adam the lowest loss seen), `loss`, `losses` and
+    `grad_norms` (per iteration, evaluated at the iterate *before* the step), `reason`
+    (why it stopped), `converged` (a tolerance was met), `state` (pass back as
+    ``design(..., state=...)`` to continue), `seconds` (wall time).
+    """
+
+    params: object
+    loss: float
+    losses: np.ndarray
+    grad_norms: np.ndarray
+    reason: str
+    converged: bool
+    state: DesignState
+    seconds: float
+
+
+def _make_optimizer(optimizer, learning_rate, memory_size, max_linesearch_steps):
+    if isinstance(optimizer, optax.GradientTransformation):
+        return optimizer, False
+    if optimizer == "adam":
+        return optax.adam(1e-2 if learning_rate is None else learning_rate), False
+    if optimizer == "lbfgs":
+        ls = optax.scale_by_zoom_linesearch(max_linesearch_steps=max_linesearch_steps)
+        return optax.lbfgs(learning_rate=learning_rate, memory_size=memory_size, linesearch=ls), True
+    raise ValueError(f"`optimizer` must be 'adam', 'lbfgs' or an optax.GradientTransformation, got {optimizer!r}")
+
+
+def _tree_norm(t):
+    return jnp.sqrt(sum(jnp.sum(jnp.abs(x) ** 2) for x in jax.tree_util.tree_leaves(t)))
+
+
+def design(
+    loss: Callable,
+    params0,
+    *,
+    optimizer: str | optax.GradientTransformation = "lbfgs",
+    learning_rate: float | None = None,
+    max_iter: int = 100,
+    gtol: float = 1e-8,
+    ftol: float | None = None,
+    rtol: float = 1e-9,
+    patience: int = 5,
+    memory_size: int = 10,
+    max_linesearch_steps: int = 20,
+    state: DesignState | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    resume: bool = False,
+    log: bool | Callable = True,
+    log_every: int = 1,
+) -> DesignResult:
+    """Minimise ``loss(params)`` with optax; see the module docstring.
+
+    **Arguments:**
+
+    - `loss`: a jittable scalar function of the parameter pytree (real arrays).
+    - `params0`: the initial parameters.
+    - `optimizer`: ``"lbfgs"`` (default; ``optax.lbfgs`` + zoom line search),
+      ``"adam"`` (``learning_rate`` default 1e-2) or any ``optax.GradientTransformation``.
+    - `max_iter`: iterations in this call (a resumed run continues the count).
+    - Stopping: ``|∇L| < gtol``; ``L < ftol`` (a target value); or a relative decrease
+      below `rtol` for `patience` consecutive iterations.
+    - `state`: a :class:`DesignState` from a previous result, to continue exactly.
+    - `checkpoint`: a file the state is written to after every iteration (atomically);
+      with ``resume=True`` an existing checkpoint is loaded first.
+    - `log`: ``True`` prints ``iter, loss, |grad|`` to stderr every `log_every`
+      iterations; a callable receives ``(iteration, loss, grad_norm)`` instead.
+    """
+    opt, is_lbfgs = _make_optimizer(optimizer, learning_rate, memory_size, max_linesearch_steps)
+    params0 = jax.tree_util.tree_map(jnp.asarray, params0)
+    for leaf in jax.tree_util.tree_leaves(params0):
+        if not jnp.issubdtype(leaf.dtype, jnp.floating):
+            raise TypeError(f"`params0` leaves must be real floating arrays, got dtype {leaf.dtype}")
+        if not bool(jnp.all(jnp.isfinite(leaf))):
+            raise ValueError("`params0` contains NaN or inf")
+    if int(max_iter) < 0:
+        raise ValueError(f"`max_iter` must be >= 0, got {max_iter}")
+    if state is None:
+        state = DesignState(params0, opt.init(params0), jnp.asarray(0), jnp.zeros(0), jnp.zeros(0))
+        if resume:
+            if checkpoint is None or not os.path.exists(checkpoint):
+                raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
+            state = load_design_state(checkpoint, state)
+    elif resume:
+        raise ValueError("give either `state` or `resume=True`, not both")
+
+    value_and_grad = optax.value_and_grad_from_state(loss) if is_lbfgs else jax.value_and_grad(loss)
+
+    @jax.jit
+    def step(params, opt_state):
+        if is_lbfgs:
+            value, grad = value_and_grad(params, state=opt_state)
+            updates, opt_state = opt.update(grad, opt_state, params, value=value, grad=grad, value_fn=loss)
+        else:
+            value, grad = value_and_grad(params)
+            updates, opt_state = opt.update(grad, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, value, _tree_norm(grad)
+
+    params, opt_state = state.params, state.opt_state
+    losses, gnorms = list(np.asarray(state.losses)), list(np.asarray(state.grad_norms))
+    best = (np.inf, params)
+    reason, converged, stall, last_value = "max_iter reached", False, 0, None
+    t0 = _time.perf_counter()
+    it0 = int(state.iteration)
+    for it in range(it0, it0 + int(max_iter)):
+        new_params, new_opt_state, value, gnorm = step(params, opt_state)
+        value, gnorm = float(value), float(gnorm)
+        if not np.isfinite(value) or not np.isfinite(gnorm):
+            reason = (f"non-finite loss or gradient at iteration {it} (loss={value}, |grad|={gnorm}): the "
+                      "simulation probably failed for these parameters; try a bounded basis or a smaller step")
+            break
+        losses.append(value)
+        gnorms.append(gnorm)
+        if value < best[0]:
+            best = (value, params)
+        if log is True and (it % max(1, log_every) == 0):
+            print(f"  design iter {it:4d}  loss {value:.6e}  |grad| {gnorm:.3e}  ({_time.perf_counter() - t0:.1f} s)",
+                  file=sys.stderr, flush=True)
+        elif callable(log):
+            log(it, value, gnorm)
+        if gnorm < gtol:
+            reason, converged = f"gradient norm {gnorm:.3e} < gtol", True
+            break
+        if ftol is not None and value < ftol:
+            reason, converged = f"loss {value:.3e} < ftol", True
+            break
+        if len(losses) > 1 and abs(losses[-2] - value) <= rtol * max(abs(losses[-2]), 1e-300):
+            stall += 1
+            if stall >= patience:
+                reason, converged = f"relative decrease below rtol for {patience} iterations", True
+                break
+        else:
+            stall = 0
+        params, opt_state = new_params, new_opt_state
+        if checkpoint is not None:
+            save_design_state(checkpoint, DesignState(params, opt_state, jnp.asarray(it + 1),
+                                                      jnp.asarray(losses), jnp.asarray(gnorms)))
+    else:
+        if is_lbfgs and int(max_iter) > 0:
+            # the loop ended on an applied step; the line search stored the loss there
+            last_value = float(optax.tree_utils.tree_get(opt_state, "value"))
+    n_done = len(losses) - len(np.asarray(state.losses))
+    final_state = DesignState(params, opt_state, jnp.asarray(it0 + n_done), jnp.asarray(losses), jnp.asarray(gnorms))
+    out_params = params if (is_lbfgs or not np.isfinite(best[0])) else best[1]
+    final_loss = losses[-1] if losses else float("nan")
+    if last_value is not None:
+        final_loss = last_value
+    if not is_lbfgs and np.isfinite(best[0]):
+        final_loss = best[0]
+    return DesignResult(out_params, float(final_loss), np.asarray(losses), np.asarray(gnorms), reason, converged,
+                        final_state, _time.perf_counter() - t0)
+
+
+def save_design_state(path, state: DesignState) -> None:
+    """Write a :class:`DesignState` (atomic: write, then rename)."""
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=d, suffix=".eqx")
+    os.close(fd)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(np.asarray(state.losses.shape[0], np.int64).tobytes())
+            eqx.tree_serialise_leaves(f, state)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_design_state(path, like: DesignState) -> DesignState:
+    """Read a state written by :func:`save_design_state`; `like` gives the structure (the
+    initial state for the same parameters and optimizer)."""
+    with open(path, "rb") as f:
+        n = int(np.frombuffer(f.read(8), np.int64)[0])
+        like = eqx.tree_at(lambda s: (s.losses, s.grad_norms), like, (jnp.zeros(n), jnp.zeros(n)))
+        return eqx.tree_deserialise_leaves(f, like)

@@ -1,0 +1,162 @@
+"""Batch parameter sweeps: ``vmap`` on one device, ``shard_map`` + ``vmap`` across many.
+
+``sweep(fn, {"gamma_t1": [...], "rate": [...]})`` evaluates a pure function of one
+parameter set over a whole table and returns a labelled ``xarray.Dataset`` (parameters
+as coordinates, the observables `fn` returns as variables).
+
+**Devices.** The batch axis is split over the devices with ``jax.shard_map``; each
+device runs ``vmap(fn)`` on its share. Adaptive time stepping inside `fn` (a diffrax
+``while_loop``) therefore runs in lock-step only within a device: a stiff sample slows its
+own device's share, never the other devices. The function is compiled once per
+``(fn, parameter names, devices, chunk size)``, never per batch element or chunk.
+
+**Multi-host (e.g. Slurm).** Call ``jax.distributed.initialize()`` first in every process;
+``jax.devices()`` then lists all devices of all hosts and :func:`sweep` shards over them
+(every process passes the same parameter table and receives the whole result)::
+
+    #!/bin/bash
+    #SBATCH --nodes=4 --ntasks-per-node=1 --gpus-per-task=4
+    srun python my_sweep.py
+
+    # my_sweep.py
+    import jax; jax.distributed.initialize()   # reads the Slurm environment
+    import activesolid_jax as asj
+    ds = asj.sweep(observables, {"gamma_t1": gammas, "rate": rates})
+    if jax.process_index() == 0:
+        ds.to_netcdf("sweep.nc")
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+_CACHE: dict = {}
+
+
+def _compiled(fn, names, devices):
+    key = (fn, tuple(names), tuple(d.id for d in devices))
+    if key not in _CACHE:
+        vf = jax.vmap(fn)
+        if len(devices) > 1:
+            mesh = Mesh(np.asarray(devices), ("batch",))
+            f = jax.jit(jax.shard_map(vf, mesh=mesh, in_specs=(P("batch"),), out_specs=P("batch"), check_vma=False))
+            sharding = NamedSharding(mesh, P("batch"))
+        else:
+            f = jax.jit(vf)
+            sharding = jax.sharding.SingleDeviceSharding(devices[0])
+        _CACHE[key] = (f, sharding)
+    return _CACHE[key]
+
+
+def _place(x, sharding):
+    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def sweep(
+    fn: Callable[[dict], Mapping[str, jax.Array]],
+    params: Mapping[str, object],
+    *,
+    product: bool = True,
+    devices=None,
+    chunk_size: int | None = None,
+    progress: bool = True,
+):
+    """Evaluate ``fn`` over a table of parameters; returns an ``xarray.Dataset``.
+
+    **Arguments:**
+
+    - `fn`: a pure, jittable function of one parameter set, a dict ``{name: scalar}``,
+      returning a dict ``{observable: array}`` with fixed shapes (e.g. final aspect ratio,
+      max anisotropy, a boundary curve). Simulations inside use :func:`integrate`.
+    - `params`: ``{name: 1-D values}``. With ``product=True`` (default) the sweep covers
+      the Cartesian product and each name becomes a dimension; with ``product=False`` all
+      arrays have one length and are zipped along a ``"sample"`` dimension.
+    - `devices`: devices to shard over (default all of ``jax.devices()``).
+    - `chunk_size`: samples per device per call (bounds memory; default the whole batch
+      in one call). The last chunk is padded by repeating the last sample.
+    - `progress`: one line per chunk to stderr.
+
+    Output variables with extra axes get dimensions ``<name>_0, <name>_1, ...``. The
+    attributes record the number of devices, chunks and seconds.
+    """
+    import xarray as xr
+
+    if not callable(fn):
+        raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
+    if not isinstance(params, Mapping) or not params:
+        raise ValueError("`params` must be a non-empty mapping {name: 1-D array of values}")
+    names = list(params)
+    values = {}
+    for k in names:
+        v = np.asarray(params[k], dtype=float)
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"`params[{k!r}]` must be a non-empty 1-D array, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"`params[{k!r}]` contains NaN or inf")
+        values[k] = v
+    if product:
+        shape = tuple(values[k].size for k in names)
+        mesh_vals = np.meshgrid(*(values[k] for k in names), indexing="ij")
+        flat = {k: m.reshape(-1) for k, m in zip(names, mesh_vals)}
+        dims = tuple(names)
+    else:
+        sizes = {values[k].size for k in names}
+        if len(sizes) != 1:
+            raise ValueError(f"with product=False all `params` arrays need one length, got "
+                             f"{ {k: values[k].size for k in names} }")
+        shape = (sizes.pop(),)
+        flat = values
+        dims = ("sample",)
+    total = int(np.prod(shape))
+    devices = list(jax.devices() if devices is None else devices)
+    if not devices:
+        raise ValueError("`devices` is empty")
+    n_dev = len(devices)
+    per_dev = math.ceil(total / n_dev) if chunk_size is None else int(chunk_size)
+    if per_dev < 1:
+        raise ValueError(f"`chunk_size` must be >= 1, got {chunk_size}")
+    chunk = per_dev * n_dev
+    n_chunks = math.ceil(total / chunk)
+    padded = n_chunks * chunk
+    dtype = jnp.result_type(float)
+    flat = {k: np.concatenate([v, np.repeat(v[-1:], padded - total)]).astype(dtype) for k, v in flat.items()}
+    f, sharding = _compiled(fn, names, devices)
+    outs = []
+    t0 = _time.perf_counter()
+    for c in range(n_chunks):
+        batch = {k: _place(v[c * chunk:(c + 1) * chunk], sharding) for k, v in flat.items()}
+        res = f(batch)
+        if not isinstance(res, Mapping):
+            raise TypeError(f"`fn` must return a dict of observables, got {type(res).__name__}")
+        if jax.process_count() > 1:  # pragma: no cover - multi-host only
+            from jax.experimental import multihost_utils
+
+            res = multihost_utils.process_allgather(res, tiled=True)
+        outs.append({k: np.asarray(v) for k, v in res.items()})
+        if progress:
+            print(f"  sweep chunk {c + 1}/{n_chunks} ({min((c + 1) * chunk, total)}/{total} samples, "
+                  f"{_time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
+    seconds = _time.perf_counter() - t0
+    data = {}
+    for k in outs[0]:
+        arr = np.concatenate([o[k] for o in outs])[:total]
+        extra = arr.shape[1:]
+        data[k] = (dims + tuple(f"{k}_{i}" for i in range(len(extra))), arr.reshape(shape + extra))
+    if product:
+        coords = {k: values[k] for k in names}
+    else:
+        coords = {k: ("sample", values[k]) for k in names}
+    return xr.Dataset(data, coords=coords, attrs={"n_devices": n_dev, "n_chunks": n_chunks, "seconds": seconds})
+
+
+def sweep_cache_size(fn) -> int:
+    """How many compiled variants :func:`sweep` holds for `fn` (one per device set / names)."""
+    return sum(entry[0]._cache_size() for key, entry in _CACHE.items() if key[0] is fn)
