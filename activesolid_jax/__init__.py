@@ -38,6 +38,7 @@ from ._losses import (
     bean_curve as bean_curve,
     boundary_error as boundary_error,
     boundary_loss as boundary_loss,
+    curve_aspect_ratio as curve_aspect_ratio,
     ellipse_curve as ellipse_curve,
     field_loss as field_loss,
     landmark_loss as landmark_loss,
@@ -84,6 +85,12 @@ from ._dynamics import (
     save_trajectory as save_trajectory,
     shear_rate_tensor as shear_rate_tensor,
     simulate as simulate,
+)
+from ._io import (
+    load_trajectory_netcdf as load_trajectory_netcdf,
+    save_trajectory_netcdf as save_trajectory_netcdf,
+    trajectory_from_dataset as trajectory_from_dataset,
+    trajectory_to_dataset as trajectory_to_dataset,
 )
 from ._sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
 from ._equilibrium import EquilibriumSolution as EquilibriumSolution, equilibrium as equilibrium

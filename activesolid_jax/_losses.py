@@ -63,6 +63,22 @@ def area_centroid(curve: Complex[Array, " n"]) -> Complex[Array, ""]:
     return (jnp.sum((x + xn) * cr) + 1j * jnp.sum((y + yn) * cr)) / (6 * A)
 
 
+def curve_aspect_ratio(curve: Complex[Array, " n"]) -> Float[Array, ""]:
+    """Aspect ratio of a closed polygon from the principal second moments of its area
+    (jittable; 1 for a circle, a/b for an ellipse)."""
+    x, y = jnp.real(curve), jnp.imag(curve)
+    xn, yn = jnp.roll(x, -1), jnp.roll(y, -1)
+    cr = x * yn - xn * y
+    A = jnp.sum(cr) / 2
+    cx, cy = jnp.sum((x + xn) * cr) / (6 * A), jnp.sum((y + yn) * cr) / (6 * A)
+    Ixx = jnp.sum((y**2 + y * yn + yn**2) * cr) / 12 - A * cy**2
+    Iyy = jnp.sum((x**2 + x * xn + xn**2) * cr) / 12 - A * cx**2
+    Ixy = jnp.sum((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cr) / 24 - A * cx * cy
+    tr, det = Ixx + Iyy, Ixx * Iyy - Ixy**2
+    disc = jnp.sqrt(jnp.maximum(tr**2 / 4 - det, 0.0))
+    return jnp.sqrt((tr / 2 + disc) / (tr / 2 - disc))
+
+
 def _symmetric_distance(c, target):
     d1 = jnp.sum(_arclength_weights(c) * _segment_distance2(c, target))
     d2 = jnp.sum(_arclength_weights(target) * _segment_distance2(target, c))

@@ -1,8 +1,16 @@
 """The ``activesolid`` command line (the edge of the package; physics never imports it).
 
 Subcommands: ``demo`` (convergent extension of a disk tissue with and without T1s;
-``--statics`` for the free curved disk statics example), ``plot`` (re-plot a saved
-result) and ``info``.
+``--statics`` for the free curved disk statics example), ``run CONFIG.toml`` (a forward
+simulation), ``design CONFIG.toml`` (inverse design or flow inference), ``sweep
+CONFIG.toml`` (a batch sweep and phase diagram), ``examples`` (the shipped configs),
+``plot`` (re-plot a saved result) and ``info``.
+
+A result directory holds the data (netCDF through xarray, plus ``.npz``), the resolved
+config (``config.json``), provenance (package version, git revision, JAX version and
+devices) and the figures. Files are written atomically and an existing result is
+never overwritten without ``--force``. Ctrl-C during ``run`` leaves a valid partial
+result (the states saved so far), marked ``"partial": true`` in ``summary.json``.
 """
 
 from __future__ import annotations
@@ -130,6 +138,271 @@ def _demo_statics(args) -> int:
     return 0
 
 
+def _provenance():
+    import subprocess
+
+    import jax
+
+    import activesolid_jax as asj
+
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=os.path.dirname(__file__), capture_output=True,
+                             text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):  # pragma: no cover
+        rev = None
+    return {"activesolid_jax": asj.__version__, "git_revision": rev, "jax": jax.__version__,
+            "devices": [str(d) for d in jax.devices()], "x64": bool(jax.config.jax_enable_x64)}
+
+
+def _load(args, command):
+    from activesolid_jax._config import ConfigError, example_dir, load_config
+
+    if args.config is None:
+        print(f"error: `activesolid {command}` needs a CONFIG.toml; the shipped examples are in {example_dir()} "
+              "(`activesolid examples` lists them; copy one and edit it)", file=sys.stderr)
+        return None
+    try:
+        cfg = load_config(args.config, command)
+    except ConfigError as err:
+        print(f"error: {args.config}: {err}", file=sys.stderr)
+        return None
+    if cfg["precision"]["dtype"] == "float64":
+        _enable_x64()
+    return cfg
+
+
+def _out_dir(args, cfg, default):
+    out = args.out or cfg["output"]["dir"] or default
+    args.out = out
+    return _prepare_out(args)
+
+
+def _make_grid(cfg):
+    import activesolid_jax as asj
+
+    g = cfg["grid"]
+    return asj.DiskGrid(g["n_r"], g["n_theta"]) if g["kind"] == "disk" else asj.PeriodicGrid(g["n"], g["length"])
+
+
+def _make_model(cfg, grid, rate=None, gamma_t1=None):
+    import jax.numpy as jnp
+
+    import activesolid_jax as asj
+
+    d, m = cfg["drive"], cfg["model"]
+    rate = d["rate"] if rate is None else rate
+    gamma = m["gamma_t1"] if gamma_t1 is None else gamma_t1
+    if d["kind"] == "convergent_extension":
+        band = jnp.exp(-((grid.xi.imag / d["band_width"]) ** 2))
+        mfield = asj.rate_from_complex(2 * rate * band + 0j * grid.xi.real, 0.0)
+    else:
+        mfield = jnp.diag(jnp.stack([jnp.asarray(rate, float), -jnp.asarray(rate, float)]))
+    return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
+                           passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
+                           mechanics=m["mechanics"])
+
+
+def _write_json(out, name, obj):
+    tmp = os.path.join(out, name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, os.path.join(out, name))
+
+
+def _run(args) -> int:
+    cfg = _load(args, "run")
+    if cfg is None:
+        return 2
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import animate_boundary, plot_trajectory
+
+    if cfg["drive"]["kind"] == "convergent_extension" and cfg["grid"]["kind"] != "disk":
+        print("error: `drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk'", file=sys.stderr)
+        return 2
+    out = _out_dir(args, cfg, "activesolid-run")
+    if out is None:
+        return 2
+    grid = _make_grid(cfg)
+    model = _make_model(cfg, grid)
+    t = cfg["time"]
+    ts = np.linspace(0.0, t["t_end"], t["n_saves"])
+    g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    ck = os.path.join(out, "checkpoint.npz")
+    t0 = time.perf_counter()
+    partial = False
+    print(f"run: {cfg['grid']['kind']} grid {grid.shape}, t_end = {t['t_end']} ...", flush=True)
+    try:
+        traj = asj.simulate(grid, g0, model=model, ts=ts, rtol=t["rtol"], atol=t["atol"], checkpoint=ck,
+                            progress=True)
+    except KeyboardInterrupt:
+        partial = True
+        print("interrupted: writing the states saved so far", file=sys.stderr, flush=True)
+        if not os.path.exists(ck):
+            print("error: interrupted before the first saved time; nothing to write", file=sys.stderr)
+            return 130
+        traj = asj.simulate(grid, g0, model=model, ts=ts, checkpoint=ck, resume=True, max_segments=0,
+                            progress=False)
+    except asj.SimulationError as err:
+        partial = True
+        print(f"error: {err}", file=sys.stderr)
+        traj = err.trajectory
+    asj.save_trajectory_netcdf(os.path.join(out, "trajectory.nc"), traj, {"partial": int(partial)})
+    asj.save_trajectory(os.path.join(out, "trajectory.npz"), traj)
+    _write_json(out, "config.json", cfg)
+    _write_json(out, "provenance.json", _provenance())
+    png = os.path.join(out, "trajectory.png")
+    plot_trajectory(traj, png)
+    files = [png]
+    if cfg["output"]["animation"] and isinstance(grid, asj.DiskGrid):
+        gif = os.path.join(out, "boundary.gif")
+        animate_boundary(traj, gif)
+        files.append(gif)
+    if os.path.exists(ck) and not partial:
+        os.remove(ck)
+    summary = {"partial": partial, "t_reached": float(np.asarray(traj.ts)[-1]),
+               "seconds": time.perf_counter() - t0, "steps": [int(x) for x in np.asarray(traj.num_steps)]}
+    if isinstance(grid, asj.DiskGrid):
+        summary["aspect_ratio"] = asj.shape_aspect_ratio(np.asarray(asj.upsample_closed_curve(traj.boundary[-1], 256)))
+    else:
+        per = np.asarray(traj.boundary[-1])
+        summary["aspect_ratio"] = float(abs(per[0]) / abs(per[1]))
+    summary["max_tension_anisotropy"] = float(np.max(np.abs(np.asarray(traj.mu_zeta_z[-1]))))
+    _write_json(out, "summary.json", summary)
+    print(f"{'partial result' if partial else 'done'} in {summary['seconds']:.1f} s: aspect ratio "
+          f"{summary['aspect_ratio']:.3f}; wrote {', '.join(files)} and trajectory.nc")
+    return 130 if partial and not os.path.exists(os.path.join(out, "trajectory.nc")) else (1 if partial else 0)
+
+
+def _design_cmd(args) -> int:
+    cfg = _load(args, "design")
+    if cfg is None:
+        return 2
+    import equinox as eqx
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import plot_design
+
+    out = _out_dir(args, cfg, "activesolid-design")
+    if out is None:
+        return 2
+    d = cfg["design"]
+    grid = _make_grid(cfg)
+    t0 = time.perf_counter()
+    kw = dict(optimizer=d["optimizer"], learning_rate=d["learning_rate"], max_iter=d["max_iter"], ftol=d["ftol"],
+              gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log_every=5)
+    if d["problem"] == "shape":
+        target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
+            asj.bean_curve(d["dent"], d["elongation"])
+        prob = asj.ShapeDesign(grid, target, max_order=d["max_order"], T=d["T"], n_steps=d["n_steps"],
+                               rigid=d["rigid"])
+        print(f"design: disk {grid.shape} -> {d['target']} by T = {d['T']}, {prob.basis.shape} coefficients ...",
+              flush=True)
+        res = asj.design(prob.loss, prob.basis.zeros(), **kw)
+        err = prob.error(res.params)
+        boundary = np.asarray(asj.upsample_closed_curve(eqx.filter_jit(prob.boundary)(res.params), 256))
+        summary = {"problem": "shape", "target": d["target"], "boundary_error_over_diameter": err,
+                   "aspect_ratio": asj.shape_aspect_ratio(boundary)}
+        plot_design(boundary, np.asarray(target), os.path.join(out, "design.png"), rigid=d["rigid"],
+                    title=f"{d['target']}: Hausdorff error {100 * err:.2f}% of the diameter")
+    else:
+        basis = asj.FourierRate(grid, d["max_order"])
+        p_true = _twin_truth(basis)
+        prob = asj.FlowInference(grid, basis, ts=[0.0, 0.5, 1.0], gamma_t1=cfg["model"]["gamma_t1"],
+                                 bulk_modulus=cfg["model"]["bulk_modulus"], n_steps=d["n_steps"])
+        prob = prob.with_twin_data(p_true, noise=d["noise"], seed=d["seed"])
+        print(f"flow inference: torus {grid.shape}, {basis.shape} coefficients, noise {d['noise']} ...", flush=True)
+        res = asj.design(prob.loss, basis.zeros(), **kw)
+        m_err, u_err = prob.errors(res.params, p_true)
+        summary = {"problem": "flow_inference", "relative_error_m": m_err, "relative_error_flow": u_err}
+        plot_design(None, None, os.path.join(out, "design.png"), losses=res.losses,
+                    title=f"flow inference: |m - m*|/|m*| = {100 * m_err:.1f}%")
+    np.save(os.path.join(out, "params.npy"), np.asarray(res.params))
+    summary.update({"loss": res.loss, "iterations": int(len(res.losses)), "reason": res.reason,
+                    "seconds": time.perf_counter() - t0})
+    _write_json(out, "config.json", cfg)
+    _write_json(out, "provenance.json", _provenance())
+    _write_json(out, "summary.json", summary)
+    print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in summary.items()))
+    return 0
+
+
+def _twin_truth(basis):
+    """The known drive of the twin experiment: a few low Fourier modes."""
+    p = basis.zeros()
+    idx = [(0, 0, 0.6), (1, 1, 0.3), (min(5, basis.n_modes - 1), 0, -0.25), (min(6, basis.n_modes - 1), 1, 0.2)]
+    for mode, comp, v in idx:
+        p = p.at[0, mode, comp].set(v)
+    return p
+
+
+def _sweep_cmd(args) -> int:
+    cfg = _load(args, "sweep")
+    if cfg is None:
+        return 2
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import plot_phase_diagram
+
+    if cfg["drive"]["kind"] == "convergent_extension" and cfg["grid"]["kind"] != "disk":
+        print("error: `drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk'", file=sys.stderr)
+        return 2
+    out = _out_dir(args, cfg, "activesolid-sweep")
+    if out is None:
+        return 2
+    grid = _make_grid(cfg)
+    t_end, rtol, atol = cfg["time"]["t_end"], cfg["time"]["rtol"], cfg["time"]["atol"]
+    g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+
+    def observables(p):
+        model = _make_model(cfg, grid, rate=p["rate"], gamma_t1=p["gamma_t1"])
+        g, a = asj.integrate(grid, g0, g0, model=model, ts=jnp.array([0.0, t_end]), rtol=rtol, atol=atol)
+        f = asj.derive_fields(grid, model, t_end, g[-1], a[-1])
+        if isinstance(grid, asj.DiskGrid):
+            aspect = asj.curve_aspect_ratio(asj.upsample_closed_curve(f.boundary, 128))
+        else:
+            aspect = jnp.abs(f.boundary[0]) / jnp.abs(f.boundary[1])
+        return {"aspect_ratio": aspect, "max_tension_anisotropy": jnp.max(jnp.abs(f.mu_zeta_z)),
+                "ok": f.ok.astype(float)}
+
+    sw = cfg["sweep"]
+    t0 = time.perf_counter()
+    print(f"sweep: {len(sw['gamma_t1'])} x {len(sw['rate'])} runs on {grid.shape} ...", flush=True)
+    ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"])
+    fd, tmp = tempfile.mkstemp(dir=out, suffix=".nc")
+    os.close(fd)
+    ds.to_netcdf(tmp)
+    os.replace(tmp, os.path.join(out, "sweep.nc"))
+    png = os.path.join(out, "phase_diagram.png")
+    plot_phase_diagram(ds, "aspect_ratio", png, x="rate", y="gamma_t1", label=f"aspect ratio at t = {t_end:g}")
+    _write_json(out, "config.json", cfg)
+    _write_json(out, "provenance.json", _provenance())
+    summary = {"samples": int(ds["aspect_ratio"].size), "seconds": time.perf_counter() - t0,
+               "all_ok": bool(np.all(ds["ok"].values == 1)),
+               "aspect_ratio": ds["aspect_ratio"].values.tolist()}
+    _write_json(out, "summary.json", summary)
+    print(f"done in {summary['seconds']:.1f} s: {summary['samples']} runs; wrote {png} and sweep.nc")
+    return 0
+
+
+def _examples(args) -> int:
+    from activesolid_jax._config import example_dir, examples
+
+    d = example_dir()
+    print(f"example configs in {d}:")
+    for name in examples():
+        with open(os.path.join(d, name)) as f:
+            first = f.readline().lstrip("# ").strip()
+        print(f"  {name:32s} {first}")
+    print("run one with e.g. `activesolid run <path>/run_convergent_extension.toml --out DIR`")
+    return 0
+
+
 def _plot(args) -> int:
     """Re-plot a saved trajectory (``trajectory_*.npz``) or a demo directory."""
     _enable_x64()
@@ -172,7 +445,7 @@ def _info(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="activesolid", description="Active-solid statics with JAX")
+    parser = argparse.ArgumentParser(prog="activesolid", description="activesolid_jax: simulate, design and sweep active solids")
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="run the built-in demo (convergent extension with/without T1s)")
     d.add_argument("--out", default="activesolid-demo", help="output directory")
@@ -180,6 +453,16 @@ def main(argv=None) -> int:
     d.add_argument("--force", action="store_true", help="overwrite an existing result")
     d.add_argument("--statics", action="store_true", help="the statics demo instead (free curved disk)")
     d.set_defaults(func=_demo)
+    for name, func, helptext in (("run", _run, "a forward simulation from a TOML config"),
+                                 ("design", _design_cmd, "inverse design / flow inference from a TOML config"),
+                                 ("sweep", _sweep_cmd, "a batch parameter sweep from a TOML config")):
+        c = sub.add_parser(name, help=helptext)
+        c.add_argument("config", nargs="?", default=None, help="CONFIG.toml (see `activesolid examples`)")
+        c.add_argument("--out", default=None, help="output directory (default: output.dir or activesolid-NAME)")
+        c.add_argument("--force", action="store_true", help="overwrite an existing result")
+        c.set_defaults(func=func)
+    e = sub.add_parser("examples", help="list the example configs shipped with the package")
+    e.set_defaults(func=_examples)
     pl = sub.add_parser("plot", help="re-plot a saved trajectory (.npz) or a demo output directory")
     pl.add_argument("result", help="trajectory_*.npz written by save_trajectory, or a demo directory")
     pl.add_argument("--out", default=None, help="where to write replot.png / replot.gif (default: beside it)")

@@ -176,3 +176,53 @@ def plot_phase_diagram(ds, var: str, path=None, *, x: str | None = None, y: str 
     if own and path is not None:
         plt.close(fig)
     return fig
+
+
+def plot_trajectory(traj, path):
+    """Overview of a saved or fresh trajectory: the physical configuration at the first and
+    last saved times, and the tension anisotropy ``|μ_ζ|z|`` and pressure at the end."""
+    w = np.asarray(traj.w)
+    disk = w.shape[1] != w.shape[2] or getattr(traj.grid, "n_r", None) is not None
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    for k, color in ((0, "0.6"), (-1, "tab:blue")):
+        if disk:
+            plot_disk_mesh(axes[0], w[k], color=color, lw=0.4)
+        else:
+            plot_mesh(axes[0], w[k], color=color, lw=0.4)
+    axes[0].set_title(f"w at t = {float(traj.ts[0]):.3g} (grey) and t = {float(traj.ts[-1]):.3g} (blue)")
+    axes[0].set_xlabel("x (ξ units)")
+    axes[0].set_ylabel("y")
+    for ax, field, label, cmap in ((axes[1], np.abs(np.asarray(traj.mu_zeta_z[-1])), "tension anisotropy |μ_ζ|z|",
+                                    "viridis"),
+                                   (axes[2], np.asarray(traj.pressure[-1]) / 1.0, "pressure p / p0", "magma")):
+        im = ax.scatter(w[-1].real.ravel(), w[-1].imag.ravel(), c=field.ravel(), s=8, cmap=cmap)
+        fig.colorbar(im, ax=ax, label=label)
+        ax.set_aspect("equal")
+        ax.set_title(label + " (final)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = ""):
+    """Designed boundary against the target (centred when `rigid`), or the loss history."""
+    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    if boundary is not None:
+        b, t = np.asarray(boundary), np.asarray(target)
+        if rigid:
+            b, t = b - b.mean(), t - t.mean()
+        ax.plot(np.append(t.real, t.real[0]), np.append(t.imag, t.imag[0]), "k--", lw=1.5, label="target")
+        ax.plot(np.append(b.real, b.real[0]), np.append(b.imag, b.imag[0]), color="tab:red", lw=1.2,
+                label="designed tissue at T")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (ξ units)")
+        ax.set_ylabel("y")
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.semilogy(np.asarray(losses))
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("loss")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

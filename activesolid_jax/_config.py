@@ -1,0 +1,206 @@
+"""TOML configuration files for the ``activesolid run | design | sweep`` commands.
+
+A config is read with ``tomllib`` and validated against a schema into plain typed
+settings. Every error names the offending key: unknown keys or tables, wrong types,
+values out of range, unknown choices, missing required keys, and an unstable equation
+of state (``B <= 1/2``: the total bulk modulus ``(B - 1/2) p0`` of a free tissue is not
+positive, paper special case iii). Example configs ship in ``activesolid_jax/configs/`` (``activesolid
+examples`` lists them).
+
+The physics never imports this module.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ConfigError(ValueError):
+    """A configuration file is invalid; the message names the key."""
+
+
+@dataclass(frozen=True)
+class Key:
+    type: type | tuple
+    default: object = None
+    required: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple | None = None
+    doc: str = ""
+
+
+def _num(default=None, lo=None, hi=None, lo_open=False, required=False, doc=""):
+    return Key((int, float), default, required, lo, hi, lo_open, None, doc)
+
+
+def _int(default=None, lo=None, hi=None, required=False, doc=""):
+    return Key(int, default, required, lo, hi, False, None, doc)
+
+
+def _choice(default, choices, doc=""):
+    return Key(str, default, False, None, None, False, tuple(choices), doc)
+
+
+GRID = {
+    "kind": _choice("disk", ("disk", "torus"), "Lagrangian domain"),
+    "n_r": _int(16, lo=4, doc="disk: radial nodes"),
+    "n_theta": _int(32, lo=8, doc="disk: angular nodes (even)"),
+    "n": _int(16, lo=4, doc="torus: nodes per side (even)"),
+    "length": _num(6.283185307179586, lo=0, lo_open=True, doc="torus: period L (length units)"),
+}
+MODEL = {
+    "gamma_t1": _num(1.0, lo=0, doc="T1 rate γ (1/time)"),
+    "t1_yield": _num(None, lo=0, hi=1, doc="yield threshold on |μ| (none by default)"),
+    "t1_width": _num(0.02, lo=0, lo_open=True),
+    "passive_t1": Key(bool, True),
+    "beta": _num(0.0, lo=0, doc="Ricci-flow feedback β"),
+    "bulk_modulus": _num(2.0, lo=0, lo_open=True, doc="B (units of p0)"),
+    "p0": _num(1.0, lo=0, lo_open=True, doc="reference pressure"),
+    "mechanics": Key(bool, False, doc="solve force balance at every evaluation"),
+}
+DRIVE = {
+    "kind": _choice("convergent_extension", ("convergent_extension", "uniform"), "tension-rate pattern"),
+    "rate": _num(0.5, doc="drive amplitude r (1/time): m = r b(ξ) diag(1, -1)"),
+    "band_width": _num(0.6, lo=0, lo_open=True, doc="convergent extension: band half-width (ξ units)"),
+}
+TIME = {
+    "t_end": _num(1.5, lo=0, lo_open=True, doc="final time"),
+    "n_saves": _int(4, lo=2, doc="saved times, including t = 0"),
+    "rtol": _num(1e-8, lo=0, lo_open=True),
+    "atol": _num(1e-10, lo=0, lo_open=True),
+}
+OUTPUT = {
+    "dir": Key(str, None, doc="result directory (overridden by --out)"),
+    "animation": Key(bool, True, doc="write a GIF of the boundary"),
+}
+PRECISION = {"dtype": _choice("float64", ("float64", "float32"))}
+DESIGN = {
+    "problem": _choice("shape", ("shape", "flow_inference")),
+    "target": _choice("ellipse", ("ellipse", "bean"), "shape problem: target curve"),
+    "aspect_ratio": _num(2.0, lo=0, lo_open=True),
+    "dent": _num(0.5, lo=0, hi=0.9),
+    "elongation": _num(0.3, lo=0, hi=0.9),
+    "rigid": Key(bool, False, doc="shape loss modulo rigid motion"),
+    "max_order": _int(4, lo=0, doc="Zernike order (shape) or Fourier max mode (flow)"),
+    "T": _num(1.0, lo=0, lo_open=True, doc="time by which the shape is reached"),
+    "n_steps": _int(10, lo=1, doc="fixed integrator steps"),
+    "optimizer": _choice("lbfgs", ("lbfgs", "adam")),
+    "learning_rate": _num(None, lo=0, lo_open=True),
+    "max_iter": _int(80, lo=0),
+    "ftol": _num(1e-6, lo=0),
+    "gtol": _num(1e-9, lo=0),
+    "noise": _num(0.01, lo=0, doc="flow inference: relative noise of the twin data"),
+    "seed": _int(0),
+}
+SWEEP = {
+    "gamma_t1": Key(list, [0.0, 1.0, 2.0], doc="values of γ_T1"),
+    "rate": Key(list, [0.25, 0.5], doc="values of the drive amplitude"),
+    "chunk_size": _int(None, lo=1),
+}
+SCHEMAS = {
+    "run": {"grid": GRID, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT, "precision": PRECISION},
+    "design": {"grid": GRID, "design": DESIGN, "model": MODEL, "output": OUTPUT, "precision": PRECISION},
+    "sweep": {"grid": GRID, "model": MODEL, "drive": DRIVE, "time": TIME, "sweep": SWEEP, "output": OUTPUT,
+              "precision": PRECISION},
+}
+
+
+def _check_value(where: str, key: Key, value):
+    if key.type is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"`{where}` must be true or false, got {value!r}")
+        return value
+    if key.type == (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"`{where}` must be a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+    elif key.type is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"`{where}` must be an integer, got {type(value).__name__} {value!r}")
+    elif key.type is list:
+        if not isinstance(value, list) or not value or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f"`{where}` must be a non-empty list of numbers, got {value!r}")
+        return [float(v) for v in value]
+    elif not isinstance(value, key.type):
+        raise ConfigError(f"`{where}` must be a {key.type.__name__}, got {type(value).__name__} {value!r}")
+    if key.choices is not None and value not in key.choices:
+        raise ConfigError(f"`{where}` must be one of {', '.join(map(repr, key.choices))}, got {value!r}")
+    if key.lo is not None and (value <= key.lo if key.lo_open else value < key.lo):
+        raise ConfigError(f"`{where}` = {value!r} is out of range: must be {'>' if key.lo_open else '>='} {key.lo}")
+    if key.hi is not None and value > key.hi:
+        raise ConfigError(f"`{where}` = {value!r} is out of range: must be <= {key.hi}")
+    return value
+
+
+def validate(raw: dict, command: str) -> dict:
+    """Check a parsed TOML document against the schema of `command`; fill in defaults."""
+    schema = SCHEMAS[command]
+    out = {}
+    for table in raw:
+        if table not in schema:
+            raise ConfigError(f"unknown table `[{table}]` for `activesolid {command}` (allowed: "
+                              f"{', '.join(schema)})")
+        if not isinstance(raw[table], dict):
+            raise ConfigError(f"`{table}` must be a table `[{table}]`, got {raw[table]!r}")
+    for table, keys in schema.items():
+        given = raw.get(table, {})
+        for k in given:
+            if k not in keys:
+                raise ConfigError(f"unknown key `{table}.{k}` (allowed: {', '.join(keys)})")
+        section = {}
+        for k, spec in keys.items():
+            if k in given:
+                section[k] = _check_value(f"{table}.{k}", spec, given[k])
+            elif spec.required:
+                raise ConfigError(f"missing required key `{table}.{k}`")
+            else:
+                section[k] = spec.default
+        out[table] = section
+    g = out["grid"]
+    if g["kind"] == "disk" and g["n_theta"] % 2:
+        raise ConfigError(f"`grid.n_theta` must be even, got {g['n_theta']}")
+    if g["kind"] == "torus" and g["n"] % 2:
+        raise ConfigError(f"`grid.n` must be even, got {g['n']}")
+    m = out.get("model")
+    if m is not None and m["bulk_modulus"] <= 0.5:
+        raise ConfigError(f"`model.bulk_modulus` = {m['bulk_modulus']} is unstable: the total bulk modulus "
+                          "(B - 1/2) p0 must be positive, so B > 1/2 (paper special case iii); use e.g. 2.0")
+    if command == "design":
+        d = out["design"]
+        if d["problem"] == "shape" and g["kind"] != "disk":
+            raise ConfigError("`design.problem` = 'shape' needs `grid.kind` = 'disk'")
+        if d["problem"] == "flow_inference" and g["kind"] != "torus":
+            raise ConfigError("`design.problem` = 'flow_inference' needs `grid.kind` = 'torus'")
+    return out
+
+
+def load_config(path, command: str) -> dict:
+    """Read and validate a TOML config for `command` (``run``, ``design`` or ``sweep``)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ConfigError(f"config file {path!r} does not exist (see `activesolid examples`)")
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return validate(raw, command)
+
+
+def example_dir() -> str:
+    return os.path.join(os.path.dirname(__file__), "configs")
+
+
+def examples() -> list[str]:
+    d = example_dir()
+    return sorted(f for f in os.listdir(d) if f.endswith(".toml"))

@@ -1,0 +1,98 @@
+"""Trajectories as labelled ``xarray`` datasets and netCDF files.
+
+``trajectory_to_dataset`` gives dimensions ``t`` (saved times), ``i``, ``j`` (the grid
+indices: ``(x, y)`` on the torus, ``(ring, angle)`` on the disk, ring 0 the rim) and
+``a``, ``b`` for tensor components; coordinates ``t`` and the labels ``xi_x``, ``xi_y``.
+Complex fields (positions ``z``, ``zeta``, ``w``, Beltrami coefficients, ...) are stored
+as ``<name>_re`` and ``<name>_im`` so that the file is plain netCDF3 (scipy engine) or
+netCDF4. ``load_trajectory_netcdf`` rebuilds exactly the :class:`Trajectory` that
+:func:`simulate` returned (float64 round trip is bit-exact).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._disk import DiskGrid
+from ._dynamics import Fields, Trajectory
+from ._grid import PeriodicGrid
+
+
+def _dims(name, arr):
+    if name == "boundary":
+        return ("t", "boundary_k")
+    return (("t",), None, ("t", "i", "j"), ("t", "i", "j", "a"), ("t", "i", "j", "a", "b"))[arr.ndim - 1]
+
+
+def trajectory_to_dataset(traj: Trajectory, attrs: dict | None = None):
+    """The trajectory as an ``xarray.Dataset`` (see the module docstring)."""
+    import xarray as xr
+
+    grid = traj.grid
+    data = {}
+    for k in Fields.__dataclass_fields__:
+        if k == "t":  # the coordinate
+            continue
+        arr = np.asarray(getattr(traj.fields, k))
+        dims = _dims(k, arr)
+        if np.iscomplexobj(arr):
+            data[f"{k}_re"] = (dims, arr.real)
+            data[f"{k}_im"] = (dims, arr.imag)
+        elif arr.dtype == bool:
+            data[k] = (dims, arr.astype(np.int8))
+        else:
+            data[k] = (dims, arr)
+    steps = np.asarray(traj.num_steps, dtype=np.int32)
+    data["num_steps"] = (("segment",), steps)
+    data["num_rejected"] = (("segment",), np.asarray(traj.num_rejected, dtype=np.int32))
+    xi = np.asarray(grid.xi)
+    coords = {"t": np.asarray(traj.ts), "xi_x": (("i", "j"), xi.real), "xi_y": (("i", "j"), xi.imag)}
+    meta = {"grid_kind": "disk", "n_r": grid.n_r, "n_theta": grid.n_theta} if isinstance(grid, DiskGrid) else \
+        {"grid_kind": "torus", "n": grid.n, "length": float(grid.length)}
+    meta.update(attrs or {})
+    return xr.Dataset(data, coords=coords, attrs=meta)
+
+
+def trajectory_from_dataset(ds) -> Trajectory:
+    """Rebuild the :class:`Trajectory` from :func:`trajectory_to_dataset` output."""
+    a = ds.attrs
+    grid = DiskGrid(int(a["n_r"]), int(a["n_theta"])) if a["grid_kind"] == "disk" else \
+        PeriodicGrid(int(a["n"]), float(a["length"]))
+    vals = {}
+    for k in Fields.__dataclass_fields__:
+        if k == "t":
+            vals[k] = jnp.asarray(ds["t"].values)
+        elif f"{k}_re" in ds:
+            vals[k] = jnp.asarray(ds[f"{k}_re"].values + 1j * ds[f"{k}_im"].values)
+        elif k == "ok":
+            vals[k] = jnp.asarray(ds[k].values.astype(bool))
+        else:
+            vals[k] = jnp.asarray(ds[k].values)
+    return Trajectory(grid, jnp.asarray(ds["t"].values), Fields(**vals), jnp.asarray(ds["num_steps"].values),
+                      jnp.asarray(ds["num_rejected"].values))
+
+
+def save_trajectory_netcdf(path, traj: Trajectory, attrs: dict | None = None) -> None:
+    """Write the trajectory to netCDF (atomic: write to a temporary file, then rename)."""
+    ds = trajectory_to_dataset(traj, attrs)
+    path = os.fspath(path)
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".nc")
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def load_trajectory_netcdf(path) -> Trajectory:
+    """Read a trajectory written by :func:`save_trajectory_netcdf`."""
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        return trajectory_from_dataset(ds.load())

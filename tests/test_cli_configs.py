@@ -1,0 +1,154 @@
+"""`activesolid run | design | sweep | examples` on tiny TOML configs, and config errors."""
+
+import json
+import os
+
+import jax.tree_util as jtu
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax import cli
+from activesolid_jax._config import ConfigError, example_dir, examples, load_config
+
+TINY_RUN = """
+[grid]
+kind = "torus"
+n = 8
+[model]
+gamma_t1 = 1.0
+[drive]
+kind = "uniform"
+rate = 0.3
+[time]
+t_end = 0.6
+n_saves = 4
+"""
+
+
+def _write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+def test_run_writes_a_complete_result_that_reloads_exactly(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert cli.main(["run", _write(tmp_path, TINY_RUN), "--out", str(out)]) == 0
+    for f in ("trajectory.nc", "trajectory.npz", "config.json", "provenance.json", "summary.json", "trajectory.png"):
+        assert (out / f).exists(), f
+    a = asj.load_trajectory_netcdf(out / "trajectory.nc")
+    b = asj.load_trajectory(out / "trajectory.npz")
+    assert all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jtu.tree_leaves(a), jtu.tree_leaves(b)))
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["partial"] and abs(np.log(s["aspect_ratio"]) - 0.3 * 0.6) < 1e-6
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["jax"] and prov["activesolid_jax"]
+    assert json.loads((out / "config.json").read_text())["drive"]["rate"] == 0.3
+    # never overwrite without --force
+    assert cli.main(["run", _write(tmp_path, TINY_RUN), "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+
+
+def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch):
+    from activesolid_jax import _dynamics
+
+    real, calls = _dynamics._segment, []
+
+    def interrupt_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(_dynamics, "_segment", interrupt_second)
+    out = tmp_path / "part"
+    assert cli.main(["run", _write(tmp_path, TINY_RUN), "--out", str(out)]) == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] and s["t_reached"] == pytest.approx(0.2)
+    tr = asj.load_trajectory_netcdf(out / "trajectory.nc")
+    assert tr.ts.shape == (2,) and bool(np.all(np.asarray(tr.ok)))
+
+
+def test_design_subcommand_on_a_tiny_config(tmp_path):
+    design = """
+[grid]
+kind = "disk"
+n_r = 6
+n_theta = 12
+[design]
+target = "ellipse"
+aspect_ratio = 1.5
+max_order = 0
+n_steps = 2
+optimizer = "adam"
+learning_rate = 0.05
+max_iter = 3
+"""
+    out = tmp_path / "d"
+    assert cli.main(["design", _write(tmp_path, design), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["problem"] == "shape" and s["iterations"] >= 1 and (out / "design.png").exists()
+    assert (out / "params.npy").exists() and (out / "design_state.eqx").exists()
+
+
+def test_sweep_subcommand_on_a_tiny_config(tmp_path):
+    sweep = """
+[grid]
+kind = "torus"
+n = 8
+[drive]
+kind = "uniform"
+[time]
+t_end = 0.5
+[sweep]
+gamma_t1 = [0.0, 1.0]
+rate = [0.2, 0.4]
+"""
+    out = tmp_path / "s"
+    assert cli.main(["sweep", _write(tmp_path, sweep, "s.toml"), "--out", str(out)]) == 0
+    import xarray as xr
+
+    with xr.open_dataset(out / "sweep.nc") as ds:
+        np.testing.assert_allclose(np.log(ds["aspect_ratio"].values), 0.5 * np.array([[0.2, 0.4]] * 2), atol=1e-6)
+    assert (out / "phase_diagram.png").exists()
+
+
+def test_examples_are_shipped_and_valid(capsys):
+    names = examples()
+    assert {"run_convergent_extension.toml", "design_ellipse.toml", "design_bean.toml",
+            "design_flow_inference.toml", "sweep_t1_phase.toml"} <= set(names)
+    for n in names:
+        load_config(os.path.join(example_dir(), n), n.split("_")[0])
+    assert cli.main(["examples"]) == 0
+    assert "run_convergent_extension.toml" in capsys.readouterr().out
+    assert cli.main(["run"]) == 2
+    assert "examples" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, match", [
+    ("[grid]\nkind = 'disk'\nnr = 8\n", "unknown key `grid.nr`"),
+    ("[grids]\nkind = 'disk'\n", r"unknown table `\[grids\]`"),
+    ("[grid]\nn_r = 'eight'\n", "`grid.n_r` must be an integer"),
+    ("[grid]\nn_r = 2\n", "`grid.n_r` = 2 is out of range"),
+    ("[grid]\nkind = 'sphere'\n", "`grid.kind` must be one of"),
+    ("[model]\nbulk_modulus = 0.4\n", "`model.bulk_modulus` = 0.4 is unstable"),
+    ("[model]\nmechanics = 1\n", "`model.mechanics` must be true or false"),
+    ("[grid]\nn_theta = 31\n", "`grid.n_theta` must be even"),
+    ("[time]\nt_end = -1.0\n", "`time.t_end` = -1.0 is out of range"),
+    ("[grid\n", "not valid TOML"),
+])
+def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=match):
+        load_config(path, "run")
+    assert cli.main(["run", path, "--out", str(tmp_path / "x")]) == 2
+    assert "error" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "summary.json").exists()
+
+
+def test_design_config_cross_checks(tmp_path):
+    with pytest.raises(ConfigError, match="flow_inference"):
+        load_config(_write(tmp_path, "[design]\nproblem = 'flow_inference'\n"), "design")
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.toml", "run")
