@@ -71,6 +71,18 @@ def _make_optimizer(optimizer, learning_rate, memory_size, max_linesearch_steps)
     raise ValueError(f"`optimizer` must be 'adam', 'lbfgs' or an optax.GradientTransformation, got {optimizer!r}")
 
 
+def _strong(tree):
+    """Drop weak types from the array leaves, so that the optimizer state returned by a jitted
+    step has the same avals as the initial one (otherwise the step compiles twice)."""
+    def f(x):
+        if isinstance(x, jax.Array) or isinstance(x, np.ndarray):
+            x = jnp.asarray(x)
+            return x + jnp.zeros((), x.dtype) if x.dtype != bool else x
+        return x
+
+    return jax.tree_util.tree_map(f, tree)
+
+
 def _tree_norm(t):
     return jnp.sqrt(sum(jnp.sum(jnp.abs(x) ** 2) for x in jax.tree_util.tree_leaves(t)))
 
@@ -121,7 +133,7 @@ def design(
     if int(max_iter) < 0:
         raise ValueError(f"`max_iter` must be >= 0, got {max_iter}")
     if state is None:
-        state = DesignState(params0, opt.init(params0), jnp.asarray(0), jnp.zeros(0), jnp.zeros(0))
+        state = DesignState(params0, _strong(opt.init(params0)), jnp.asarray(0), jnp.zeros(0), jnp.zeros(0))
         if resume:
             if checkpoint is None or not os.path.exists(checkpoint):
                 raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")

@@ -291,12 +291,25 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
               rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 4096, adjoint=None, dt0=None):
     """Pure, jittable and differentiable core of :func:`simulate`: the states ``(g, a)`` at `ts`.
 
-    One ``diffeqsolve`` with ``SaveAt(ts=ts)``. Reverse-mode gradients go through diffrax's
-    `adjoint` (default ``RecursiveCheckpointAdjoint()``: memory grows like the log of the
-    number of steps, or set ``checkpoints=`` to bound it explicitly) and, inside each
-    evaluation, through the implicit gradients of the static solvers (one adjoint linear
-    solve each, never an unrolled iteration). Parameters of `model` (the drive, γ, β, B)
+    One ``diffeqsolve`` with ``SaveAt(ts=ts)``; use it inside losses, ``jax.grad``,
+    ``vmap`` and :func:`sweep`. Parameters of `model` (the drive, e.g. a
+    :class:`FourierRate` bound to traced coefficients, γ_T1, β, B) and the initial metrics
     may be traced arrays. Failures surface as non-finite outputs (``throw=False``).
+
+    **Gradients.** Reverse mode goes through diffrax's `adjoint` and, inside every
+    evaluation, through the implicit gradients of the static solvers (one adjoint linear
+    solve each; no solver iteration is unrolled). Memory of ``jax.grad`` (measured by
+    ``benchmarks/bench_design.py``, torus 16², see ``benchmarks/RESULTS.md``):
+
+    - ``RecursiveCheckpointAdjoint(checkpoints=n_steps)`` stores every step: memory
+      linear in the steps (1.0 MiB at 100 steps, 3.4 MiB at 400), no recomputation;
+    - ``RecursiveCheckpointAdjoint(checkpoints=c)`` stores `c` states and recomputes:
+      with ``c = √n`` memory grows like √n (0.46 → 0.62 MiB from 100 to 400 steps);
+    - the default ``RecursiveCheckpointAdjoint()`` (binomial checkpointing, about
+      log n states when `max_steps` bounds the steps): 0.51 → 0.73 MiB.
+
+    With a fixed step (``stepsize_controller=ConstantStepSize()``, `dt0`) set
+    ``max_steps`` to the number of steps so the checkpoint schedule fits it.
     """
     solver = diffrax.Tsit5() if solver is None else solver
     controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller

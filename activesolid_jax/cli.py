@@ -217,7 +217,7 @@ def _run(args) -> int:
     import numpy as np
 
     import activesolid_jax as asj
-    from activesolid_jax.plotting import animate_boundary, plot_trajectory
+    from activesolid_jax.plotting import animate_boundary, plot_state, plot_trajectory
 
     if cfg["drive"]["kind"] == "convergent_extension" and cfg["grid"]["kind"] != "disk":
         print("error: `drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk'", file=sys.stderr)
@@ -255,8 +255,10 @@ def _run(args) -> int:
     _write_json(out, "provenance.json", _provenance())
     png = os.path.join(out, "trajectory.png")
     plot_trajectory(traj, png)
-    files = [png]
-    if cfg["output"]["animation"] and isinstance(grid, asj.DiskGrid):
+    state_png = os.path.join(out, "state.png")
+    plot_state(traj, state_png)
+    files = [png, state_png]
+    if cfg["output"]["animation"]:
         gif = os.path.join(out, "boundary.gif")
         animate_boundary(traj, gif)
         files.append(gif)

@@ -1,4 +1,13 @@
-"""Matplotlib figures of statics results (headless: the Agg backend).
+"""Matplotlib figures of statics, dynamics, design and sweep results (headless: the Agg backend).
+
+Public functions: meshes (`plot_mesh`, `plot_disk_mesh`), principal-stress crosses
+(`plot_stress_crosses`), tension-anisotropy nematic bars (`plot_nematic`), scalar colour
+maps with labelled colour bars (`plot_scalar_field`: pressure, curvature, density),
+velocity arrows (`plot_velocity`), whole-state panels (`plot_state`: z, ζ and w side by
+side plus the fields; `plot_trajectory`, `plot_statics`, `plot_disk_statics`), the
+convergent-extension summary, design results (`plot_design`), phase diagrams
+(`plot_phase_diagram`) and animations to GIF (pillow) or MP4 (ffmpeg, when present)
+(`animate_boundary`).
 
 This module sits at the edge of the package; the physics never imports it.
 """
@@ -127,18 +136,24 @@ def plot_convergent_extension(traj_t1, traj_no, path, *, labels=("with T1s", "wi
 
 
 def animate_boundary(traj, path, *, fps: int = 4):
-    """Animate the deformed mesh over the saved times to a GIF (pillow) or, for ``.mp4``, ffmpeg."""
+    """Animate the deformed mesh over the saved times to a GIF (pillow) or, for ``.mp4``,
+    ffmpeg (raises ``RuntimeError`` when ffmpeg is not installed)."""
     from matplotlib import animation
 
+    if str(path).endswith(".mp4") and not animation.FFMpegWriter.isAvailable():
+        raise RuntimeError("MP4 output needs ffmpeg on the PATH; write a .gif instead")
     fig, ax = plt.subplots(figsize=(4.5, 4.5))
     w = np.asarray(traj.w)
-    lim = 1.1 * np.max(np.abs(w))
+    disk = getattr(traj.grid, "n_r", None) is not None
+    lo = np.array([w.real.min(), w.imag.min()])
+    hi = np.array([w.real.max(), w.imag.max()])
+    pad = 0.05 * float(np.max(hi - lo))
 
     def frame(k):
         ax.clear()
-        plot_disk_mesh(ax, w[k], color="tab:blue", lw=0.4, spoke_stride=2)
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim, lim)
+        _draw_mesh(ax, w[k], disk=disk, color="tab:blue", lw=0.4, spoke_stride=2)
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.set_title(f"t = {float(traj.ts[k]):.3g}")
 
     anim = animation.FuncAnimation(fig, frame, frames=w.shape[0])
@@ -225,4 +240,84 @@ def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, tit
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _draw_mesh(ax, positions, **kw):
+    p = np.asarray(positions)
+    if kw.pop("disk", None):
+        plot_disk_mesh(ax, p, **kw)
+    else:
+        kw.pop("spoke_stride", None)
+        plot_mesh(ax, p, **kw)
+
+
+def plot_nematic(ax, positions, mu, *, stride: int = 2, scale: float | None = None, color="tab:green"):
+    """Tension-anisotropy nematic bars: at each node a bar along the axis of largest
+    tension, of length ``∝ |μ|`` (``μ`` a Beltrami coefficient such as ``mu_zeta_z``; the
+    director angle is ``arg(μ)/2``, headless)."""
+    p = np.asarray(positions)[::stride, ::stride].ravel()
+    m = np.asarray(mu)[::stride, ::stride].ravel()
+    if scale is None:
+        span = np.ptp(p.real) + np.ptp(p.imag)
+        scale = 0.05 * span / max(np.max(np.abs(m)), 1e-300)
+    d = 0.5 * scale * np.abs(m) * np.exp(0.5j * np.angle(m))
+    for pos, dd in zip(p, d):
+        ax.plot([pos.real - dd.real, pos.real + dd.real], [pos.imag - dd.imag, pos.imag + dd.imag], color=color,
+                lw=1.4, solid_capstyle="round")
+    ax.set_aspect("equal")
+
+
+def plot_scalar_field(ax, positions, field, *, label: str, cmap: str = "viridis", s: float = 10):
+    """A scalar field (pressure, curvature, density, ...) at the deformed node positions,
+    with a colour bar labelled `label` (include the units, e.g. ``"pressure p / p0"``)."""
+    p = np.asarray(positions).ravel()
+    im = ax.scatter(p.real, p.imag, c=np.asarray(field).ravel(), s=s, cmap=cmap)
+    ax.figure.colorbar(im, ax=ax, label=label)
+    ax.set_aspect("equal")
+    return im
+
+
+def plot_velocity(ax, positions, velocity, *, stride: int = 1, color="k", label: str = "speed (length/time)"):
+    """The velocity field (complex ``ẇ`` at the nodes) as arrows coloured by speed."""
+    p = np.asarray(positions)[::stride, ::stride].ravel()
+    v = np.asarray(velocity)[::stride, ::stride].ravel()
+    q = ax.quiver(p.real, p.imag, v.real, v.imag, np.abs(v), cmap="plasma", angles="xy")
+    ax.figure.colorbar(q, ax=ax, label=label)
+    ax.set_aspect("equal")
+    return q
+
+
+def trajectory_velocity(traj, k: int):
+    """Central-difference physical velocity ``ẇ`` at saved index `k` (one-sided at the ends)."""
+    w, ts = np.asarray(traj.w), np.asarray(traj.ts)
+    lo, hi = max(k - 1, 0), min(k + 1, ts.size - 1)
+    return (w[hi] - w[lo]) / (ts[hi] - ts[lo])
+
+
+def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
+    """The reference ``z``, adjacency ``ζ`` and physical ``w`` configurations side by side,
+    then tension-anisotropy bars, pressure, curvature, cell density and the velocity field,
+    at saved time `index` of a trajectory (disk or torus). Saved to `path`."""
+    disk = getattr(traj.grid, "n_r", None) is not None
+    k = index % int(np.asarray(traj.ts).size)
+    fig, axes = plt.subplots(2, 4, figsize=(17, 8.2))
+    for ax, name, color in zip(axes[0, :3], ("z", "zeta", "w"), ("tab:blue", "tab:orange", "k")):
+        _draw_mesh(ax, getattr(traj, name)[k], disk=disk, color=color, lw=0.4)
+        ax.set_title({"z": "tension reference z", "zeta": "adjacency reference ζ", "w": "physical w"}[name])
+        ax.set_xlabel("x (ξ units)")
+    w = np.asarray(traj.w[k])
+    _draw_mesh(axes[0, 3], w, disk=disk, color="0.8", lw=0.3)
+    plot_nematic(axes[0, 3], w, np.asarray(traj.mu_zeta_z[k]))
+    axes[0, 3].set_title("tension anisotropy μ_ζ|z (nematic)")
+    plot_scalar_field(axes[1, 0], w, np.asarray(traj.pressure[k]) / p0, label="pressure p / p0")
+    plot_scalar_field(axes[1, 1], w, np.asarray(traj.curvature[k]), label="curvature K_g (1/length²)",
+                      cmap="coolwarm")
+    plot_scalar_field(axes[1, 2], w, np.asarray(traj.density[k]), label="cell density n / n0", cmap="cividis")
+    if np.asarray(traj.ts).size > 1:
+        plot_velocity(axes[1, 3], w, trajectory_velocity(traj, k), stride=2)
+    axes[1, 3].set_title("velocity ẇ")
+    fig.suptitle(f"t = {float(np.asarray(traj.ts)[k]):.3g}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -1,0 +1,33 @@
+site_name: activesolid_jax
+site_description: A JAX-differentiable simulator of active solids
+strict: true
+nav:
+  - Home: index.md
+  - Concepts: concepts.md
+  - Conventions and units: conventions.md
+  - Command line: cli.md
+  - Notebooks:
+      - Rectangular foam (torus statics): notebooks/torus_rectangular_foam.ipynb
+      - Disk statics: notebooks/disk_statics.ipynb
+      - QC flow and convergent extension: notebooks/qc_flow_convergent_extension.ipynb
+      - Inverse design and flow inference: notebooks/inverse_design.ipynb
+      - Parameter sweep: notebooks/parameter_sweep.ipynb
+  - API reference: api.md
+theme:
+  name: mkdocs
+plugins:
+  - search
+  - mkdocs-jupyter:
+      execute: false
+      include: ["*.ipynb"]
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: null
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            heading_level: 3
+not_in_nav: |
+  notebooks/README.md
