@@ -26,6 +26,11 @@ def test_rate_bases_shapes_values_and_errors():
     modes = np.asarray(zb.modes)
     # R_n^k(1) = 1 on the rim; at θ = 0 the cos modes are 1 and the sin modes 0
     np.testing.assert_allclose(modes[:, 0, 0], [1.0 if k >= 0 else 0.0 for (n, k) in zb.orders], atol=1e-12)
+    # regularisers: a uniform drive has amplitude |m|² and no gradient; a mode k has |∇m|² = k² |m|²
+    u = fb.zeros().at[0, 0, 0].set(0.5)
+    assert abs(float(fb.amplitude(u)) - 2 * 0.25**2) < 1e-12 and abs(float(fb.smoothness(u))) < 1e-20
+    c = fb.zeros().at[0, 5, 0].set(0.5)  # cos(x): mean over space of |m|² halves, k = 1
+    assert abs(float(fb.smoothness(c)) - float(fb.amplitude(c))) < 1e-12 and float(fb.amplitude(c)) > 0
     with pytest.raises(ValueError, match="params"):
         fb(jnp.zeros((1, 9, 3)), 0.0)
     with pytest.raises(ValueError, match="t_span"):
