@@ -66,6 +66,12 @@ MODEL = {
     "bulk_modulus": _num(2.0, lo=0, lo_open=True, doc="B (units of p0)"),
     "p0": _num(1.0, lo=0, lo_open=True, doc="reference pressure"),
     "mechanics": Key(bool, False, doc="solve force balance at every evaluation"),
+    "boundary": _choice("free", ("free", "clamped"), "disk rim with mechanics: free, or clamped at the unit circle"),
+}
+METRICS = {
+    "g0": _choice("identity", ("identity", "anisotropic"), "initial tension metric"),
+    "anisotropy": _num(0.0, lo=0, hi=0.9, doc="g0 = diag(1 + s, 1 - s) when g0 = 'anisotropic'"),
+    "a0": _choice("same", ("same", "identity"), "initial adjacency metric: a0 = g0 (a foam) or Euclidean"),
 }
 DRIVE = {
     "kind": _choice("convergent_extension", ("convergent_extension", "uniform"), "tension-rate pattern"),
@@ -82,7 +88,8 @@ OUTPUT = {
     "dir": Key(str, None, doc="result directory (overridden by --out)"),
     "animation": Key(bool, True, doc="write a GIF of the boundary"),
 }
-PRECISION = {"dtype": _choice("float64", ("float64", "float32"))}
+PRECISION = {"dtype": _choice("float64", ("float64", "float32")),
+             "device": _choice("default", ("default", "cpu", "gpu"), "where to run")}
 DESIGN = {
     "problem": _choice("shape", ("shape", "flow_inference")),
     "target": _choice("ellipse", ("ellipse", "bean"), "shape problem: target curve"),
@@ -107,9 +114,11 @@ SWEEP = {
     "chunk_size": _int(None, lo=1),
 }
 SCHEMAS = {
-    "run": {"grid": GRID, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT, "precision": PRECISION},
+    "run": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT,
+            "precision": PRECISION},
     "design": {"grid": GRID, "design": DESIGN, "model": MODEL, "output": OUTPUT, "precision": PRECISION},
-    "sweep": {"grid": GRID, "model": MODEL, "drive": DRIVE, "time": TIME, "sweep": SWEEP, "output": OUTPUT,
+    "sweep": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "sweep": SWEEP,
+              "output": OUTPUT,
               "precision": PRECISION},
 }
 

@@ -168,7 +168,27 @@ def _load(args, command):
         return None
     if cfg["precision"]["dtype"] == "float64":
         _enable_x64()
+    dev = cfg["precision"]["device"]
+    if dev != "default":
+        import jax
+
+        try:
+            jax.config.update("jax_default_device", jax.devices(dev)[0])
+        except RuntimeError:
+            print(f"error: {args.config}: `precision.device` = {dev!r} is not available here "
+                  f"(devices: {jax.devices()})", file=sys.stderr)
+            return None
     return cfg
+
+
+def _initial_metrics(cfg, grid):
+    import jax.numpy as jnp
+
+    m = cfg["metrics"]
+    s = m["anisotropy"] if m["g0"] == "anisotropic" else 0.0
+    g0 = jnp.broadcast_to(jnp.diag(jnp.array([1.0 + s, 1.0 - s])), grid.shape + (2, 2))
+    a0 = g0 if m["a0"] == "same" else jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    return g0, a0
 
 
 def _out_dir(args, cfg, default):
@@ -197,9 +217,12 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
         mfield = asj.rate_from_complex(2 * rate * band + 0j * grid.xi.real, 0.0)
     else:
         mfield = jnp.diag(jnp.stack([jnp.asarray(rate, float), -jnp.asarray(rate, float)]))
+    boundary = None
+    if isinstance(grid, asj.DiskGrid) and m["boundary"] == "clamped":
+        boundary = asj.Clamped(grid.xi[0])
     return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
                            passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
-                           mechanics=m["mechanics"])
+                           mechanics=m["mechanics"], boundary=boundary)
 
 
 def _write_json(out, name, obj):
@@ -213,7 +236,6 @@ def _run(args) -> int:
     cfg = _load(args, "run")
     if cfg is None:
         return 2
-    import jax.numpy as jnp
     import numpy as np
 
     import activesolid_jax as asj
@@ -229,13 +251,13 @@ def _run(args) -> int:
     model = _make_model(cfg, grid)
     t = cfg["time"]
     ts = np.linspace(0.0, t["t_end"], t["n_saves"])
-    g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    g0, a0 = _initial_metrics(cfg, grid)
     ck = os.path.join(out, "checkpoint.npz")
     t0 = time.perf_counter()
     partial = False
     print(f"run: {cfg['grid']['kind']} grid {grid.shape}, t_end = {t['t_end']} ...", flush=True)
     try:
-        traj = asj.simulate(grid, g0, model=model, ts=ts, rtol=t["rtol"], atol=t["atol"], checkpoint=ck,
+        traj = asj.simulate(grid, g0, a0, model=model, ts=ts, rtol=t["rtol"], atol=t["atol"], checkpoint=ck,
                             progress=True)
     except KeyboardInterrupt:
         partial = True
@@ -243,7 +265,7 @@ def _run(args) -> int:
         if not os.path.exists(ck):
             print("error: interrupted before the first saved time; nothing to write", file=sys.stderr)
             return 130
-        traj = asj.simulate(grid, g0, model=model, ts=ts, checkpoint=ck, resume=True, max_segments=0,
+        traj = asj.simulate(grid, g0, a0, model=model, ts=ts, checkpoint=ck, resume=True, max_segments=0,
                             progress=False)
     except asj.SimulationError as err:
         partial = True
@@ -359,11 +381,11 @@ def _sweep_cmd(args) -> int:
         return 2
     grid = _make_grid(cfg)
     t_end, rtol, atol = cfg["time"]["t_end"], cfg["time"]["rtol"], cfg["time"]["atol"]
-    g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    g0, a0 = _initial_metrics(cfg, grid)
 
     def observables(p):
         model = _make_model(cfg, grid, rate=p["rate"], gamma_t1=p["gamma_t1"])
-        g, a = asj.integrate(grid, g0, g0, model=model, ts=jnp.array([0.0, t_end]), rtol=rtol, atol=atol)
+        g, a = asj.integrate(grid, g0, a0, model=model, ts=jnp.array([0.0, t_end]), rtol=rtol, atol=atol)
         f = asj.derive_fields(grid, model, t_end, g[-1], a[-1])
         if isinstance(grid, asj.DiskGrid):
             aspect = asj.curve_aspect_ratio(asj.upsample_closed_curve(f.boundary, 128))

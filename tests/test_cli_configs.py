@@ -137,6 +137,8 @@ def test_examples_are_shipped_and_valid(capsys):
     ("[grid]\nn_theta = 31\n", "`grid.n_theta` must be even"),
     ("[time]\nt_end = -1.0\n", "`time.t_end` = -1.0 is out of range"),
     ("[grid\n", "not valid TOML"),
+    ("[metrics]\ng0 = 'anisotropic'\nanisotropy = 1.5\n", "`metrics.anisotropy` = 1.5 is out of range"),
+    ("[precision]\ndevice = 'tpu'\n", "`precision.device` must be one of"),
 ])
 def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
     path = _write(tmp_path, text)
