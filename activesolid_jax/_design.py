@@ -122,6 +122,9 @@ def design(
       with ``resume=True`` an existing checkpoint is loaded first.
     - `log`: ``True`` prints ``iter, loss, |grad|`` to stderr every `log_every`
       iterations; a callable receives ``(iteration, loss, grad_norm)`` instead.
+
+    Ctrl-C (``KeyboardInterrupt``) stops the loop and returns the last completed iterate,
+    with ``reason`` saying so; its `state` (and the checkpoint) continue exactly.
     """
     opt, is_lbfgs = _make_optimizer(optimizer, learning_rate, memory_size, max_linesearch_steps)
     params0 = jax.tree_util.tree_map(jnp.asarray, params0)
@@ -159,42 +162,50 @@ def design(
     reason, converged, stall, last_value = "max_iter reached", False, 0, None
     t0 = _time.perf_counter()
     it0 = int(state.iteration)
-    for it in range(it0, it0 + int(max_iter)):
-        new_params, new_opt_state, value, gnorm = step(params, opt_state)
-        value, gnorm = float(value), float(gnorm)
-        if not np.isfinite(value) or not np.isfinite(gnorm):
-            reason = (f"non-finite loss or gradient at iteration {it} (loss={value}, |grad|={gnorm}): the "
-                      "simulation probably failed for these parameters; try a bounded basis or a smaller step")
-            break
-        losses.append(value)
-        gnorms.append(gnorm)
-        if value < best[0]:
-            best = (value, params)
-        if log is True and (it % max(1, log_every) == 0):
-            print(f"  design iter {it:4d}  loss {value:.6e}  |grad| {gnorm:.3e}  ({_time.perf_counter() - t0:.1f} s)",
-                  file=sys.stderr, flush=True)
-        elif callable(log):
-            log(it, value, gnorm)
-        if gnorm < gtol:
-            reason, converged = f"gradient norm {gnorm:.3e} < gtol", True
-            break
-        if ftol is not None and value < ftol:
-            reason, converged = f"loss {value:.3e} < ftol", True
-            break
-        if len(losses) > 1 and abs(losses[-2] - value) <= rtol * max(abs(losses[-2]), 1e-300):
-            stall += 1
-            if stall >= patience:
-                reason, converged = f"relative decrease below rtol for {patience} iterations", True
+    it, n_prev, n_applied = it0, len(losses), 0
+    try:
+        for it in range(it0, it0 + int(max_iter)):
+            new_params, new_opt_state, value, gnorm = step(params, opt_state)
+            value, gnorm = float(value), float(gnorm)
+            if not np.isfinite(value) or not np.isfinite(gnorm):
+                reason = (f"non-finite loss or gradient at iteration {it} (loss={value}, |grad|={gnorm}): the "
+                          "simulation probably failed for these parameters; try a bounded basis or a smaller step")
                 break
+            losses.append(value)
+            gnorms.append(gnorm)
+            if value < best[0]:
+                best = (value, params)
+            if log is True and (it % max(1, log_every) == 0):
+                print(f"  design iter {it:4d}  loss {value:.6e}  |grad| {gnorm:.3e}  "
+                      f"({_time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
+            elif callable(log):
+                log(it, value, gnorm)
+            if gnorm < gtol:
+                reason, converged = f"gradient norm {gnorm:.3e} < gtol", True
+                break
+            if ftol is not None and value < ftol:
+                reason, converged = f"loss {value:.3e} < ftol", True
+                break
+            if len(losses) > 1 and abs(losses[-2] - value) <= rtol * max(abs(losses[-2]), 1e-300):
+                stall += 1
+                if stall >= patience:
+                    reason, converged = f"relative decrease below rtol for {patience} iterations", True
+                    break
+            else:
+                stall = 0
+            params, opt_state = new_params, new_opt_state
+            n_applied += 1
+            if checkpoint is not None:
+                save_design_state(checkpoint, DesignState(params, opt_state, jnp.asarray(it + 1),
+                                                          jnp.asarray(losses), jnp.asarray(gnorms)))
         else:
-            stall = 0
-        params, opt_state = new_params, new_opt_state
-        if checkpoint is not None:
-            save_design_state(checkpoint, DesignState(params, opt_state, jnp.asarray(it + 1),
-                                                      jnp.asarray(losses), jnp.asarray(gnorms)))
-    else:
-        if is_lbfgs and int(max_iter) > 0:
-            # the loop ended on an applied step; the line search stored the loss there
+            if is_lbfgs and int(max_iter) > 0:
+                # the loop ended on an applied step; the line search stored the loss there
+                last_value = float(optax.tree_utils.tree_get(opt_state, "value"))
+    except KeyboardInterrupt:
+        reason = f"interrupted at iteration {it} (the result holds the last completed iterate)"
+        del losses[n_prev + n_applied:], gnorms[n_prev + n_applied:]  # only the applied steps count
+        if is_lbfgs and n_applied > 0:
             last_value = float(optax.tree_utils.tree_get(opt_state, "value"))
     n_done = len(losses) - len(np.asarray(state.losses))
     final_state = DesignState(params, opt_state, jnp.asarray(it0 + n_done), jnp.asarray(losses), jnp.asarray(gnorms))

@@ -85,7 +85,8 @@ def sweep(
     - `progress`: one line per chunk to stderr.
 
     Output variables with extra axes get dimensions ``<name>_0, <name>_1, ...``. The
-    attributes record the number of devices, chunks and seconds.
+    attributes record the number of devices, chunks and seconds. Ctrl-C after the first
+    chunk returns the finished chunks (the rest NaN) with ``attrs["partial"] = 1``.
     """
     import xarray as xr
 
@@ -131,9 +132,16 @@ def sweep(
     f, sharding = _compiled(fn, names, devices)
     outs = []
     t0 = _time.perf_counter()
+    interrupted = False
     for c in range(n_chunks):
-        batch = {k: _place(v[c * chunk:(c + 1) * chunk], sharding) for k, v in flat.items()}
-        res = f(batch)
+        try:
+            batch = {k: _place(v[c * chunk:(c + 1) * chunk], sharding) for k, v in flat.items()}
+            res = jax.block_until_ready(f(batch))
+        except KeyboardInterrupt:
+            if not outs:
+                raise
+            interrupted = True  # keep the finished chunks; the rest is NaN
+            break
         if not isinstance(res, Mapping):
             raise TypeError(f"`fn` must return a dict of observables, got {type(res).__name__}")
         if jax.process_count() > 1:  # pragma: no cover - multi-host only
@@ -145,6 +153,8 @@ def sweep(
             print(f"  sweep chunk {c + 1}/{n_chunks} ({min((c + 1) * chunk, total)}/{total} samples, "
                   f"{_time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
     seconds = _time.perf_counter() - t0
+    if interrupted:
+        outs.append({k: np.full((padded - len(outs) * chunk,) + v.shape[1:], np.nan) for k, v in outs[0].items()})
     data = {}
     for k in outs[0]:
         arr = np.concatenate([o[k] for o in outs])[:total]
@@ -154,7 +164,8 @@ def sweep(
         coords = {k: values[k] for k in names}
     else:
         coords = {k: ("sample", values[k]) for k in names}
-    return xr.Dataset(data, coords=coords, attrs={"n_devices": n_dev, "n_chunks": n_chunks, "seconds": seconds})
+    return xr.Dataset(data, coords=coords, attrs={"n_devices": n_dev, "n_chunks": n_chunks, "seconds": seconds,
+                                                  "partial": int(interrupted)})
 
 
 def sweep_cache_size(fn) -> int:

@@ -72,6 +72,7 @@ def _demo_convergent_extension(args) -> int:
         g0, a0, model = asj.convergent_extension(grid, rate=0.5, gamma_t1=gamma)
         runs[name] = asj.simulate(grid, g0, a0, model=model, ts=ts, progress=True)
         asj.save_trajectory(os.path.join(out, f"trajectory_{name}.npz"), runs[name])
+        asj.save_trajectory_netcdf(os.path.join(out, f"trajectory_{name}.nc"), runs[name])
     print("[3/3] writing figures ...", flush=True)
     png = os.path.join(out, "convergent_extension.png")
     plot_convergent_extension(runs["t1"], runs["no_t1"], png)
@@ -345,7 +346,8 @@ def _design_cmd(args) -> int:
         plot_design(None, None, os.path.join(out, "design.png"), losses=res.losses,
                     title=f"flow inference: |m - m*|/|m*| = {100 * m_err:.1f}%")
     np.save(os.path.join(out, "params.npy"), np.asarray(res.params))
-    summary.update({"loss": res.loss, "iterations": int(len(res.losses)), "reason": res.reason,
+    summary.update({"partial": res.reason.startswith("interrupted"), "loss": res.loss,
+                    "iterations": int(len(res.losses)), "reason": res.reason,
                     "seconds": time.perf_counter() - t0})
     _write_json(out, "config.json", cfg)
     _write_json(out, "provenance.json", _provenance())
@@ -406,7 +408,8 @@ def _sweep_cmd(args) -> int:
     plot_phase_diagram(ds, "aspect_ratio", png, x="rate", y="gamma_t1", label=f"aspect ratio at t = {t_end:g}")
     _write_json(out, "config.json", cfg)
     _write_json(out, "provenance.json", _provenance())
-    summary = {"samples": int(ds["aspect_ratio"].size), "seconds": time.perf_counter() - t0,
+    summary = {"samples": int(ds["aspect_ratio"].size), "partial": bool(ds.attrs["partial"]),
+               "seconds": time.perf_counter() - t0,
                "all_ok": bool(np.all(ds["ok"].values == 1)),
                "aspect_ratio": ds["aspect_ratio"].values.tolist()}
     _write_json(out, "summary.json", summary)

@@ -113,6 +113,15 @@ def test_design_lbfgs_adam_early_stopping_and_exact_resume(tmp_path):
     cont = asj.design(_quadratic, jnp.zeros(3), max_iter=3, gtol=0.0, log=False,
                       state=asj.design(_quadratic, jnp.zeros(3), max_iter=3, gtol=0.0, log=False).state)
     np.testing.assert_array_equal(np.asarray(cont.params), np.asarray(full.params))
+    # Ctrl-C: the result holds the last completed iterate, and its state continues exactly
+    def interrupt(it, value, gnorm):
+        if it == 3:
+            raise KeyboardInterrupt
+
+    cut = asj.design(_quadratic, jnp.zeros(3), max_iter=6, gtol=0.0, log=interrupt)
+    assert cut.reason.startswith("interrupted") and len(cut.losses) == 3
+    rest = asj.design(_quadratic, jnp.zeros(3), max_iter=3, gtol=0.0, log=False, state=cut.state)
+    np.testing.assert_array_equal(np.asarray(rest.params), np.asarray(full.params))
     with pytest.raises(ValueError, match="optimizer"):
         asj.design(_quadratic, jnp.zeros(3), optimizer="sgd")
     with pytest.raises(ValueError, match="NaN"):

@@ -55,6 +55,24 @@ def test_sweep_labelled_dataset_single_compilation_and_physics(tmp_path):
         np.testing.assert_array_equal(back["anisotropy"].values, ds["anisotropy"].values)
 
 
+def test_interrupted_sweep_keeps_finished_chunks(monkeypatch):
+    from activesolid_jax import _sweep
+
+    real, calls = _sweep._place, []
+
+    def place(x, sharding):
+        calls.append(1)
+        if len(calls) > 2:  # two parameters per chunk: interrupt while placing the second chunk
+            raise KeyboardInterrupt
+        return real(x, sharding)
+
+    monkeypatch.setattr(_sweep, "_place", place)
+    ds = asj.sweep(observables, {"rate": [0.2, 0.5], "gamma_t1": [0.0, 1.0, 3.0]}, progress=False, chunk_size=2)
+    assert ds.attrs["partial"] == 1
+    flat = ds["anisotropy"].values.reshape(-1)
+    assert np.all(np.isfinite(flat[:2])) and np.all(np.isnan(flat[2:]))
+
+
 def test_sweep_bad_input():
     with pytest.raises(ValueError, match="params"):
         asj.sweep(observables, {})
