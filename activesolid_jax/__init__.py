@@ -42,6 +42,7 @@ from ._losses import (
     ellipse_curve as ellipse_curve,
     field_loss as field_loss,
     landmark_loss as landmark_loss,
+    rigid_align as rigid_align,
     upsample_closed_curve as upsample_closed_curve,
 )
 from ._examples import (

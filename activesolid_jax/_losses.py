@@ -109,6 +109,17 @@ def _best_rotation(c, target, n_angles=48, n_golden=40):
     return jax.lax.stop_gradient(0.5 * (lo + hi))
 
 
+def rigid_align(boundary, target, *, n_points: int = 256):
+    """``(aligned boundary, centred target)``: both centred at their area centroids and the
+    boundary rotated by the angle that minimises :func:`boundary_loss` (for plotting and
+    reporting with ``rigid=True``)."""
+    target = jnp.asarray(target)
+    c = upsample_closed_curve(jnp.asarray(boundary), n_points)
+    c = c - area_centroid(c)
+    t = target - area_centroid(target)
+    return c * jnp.exp(1j * _best_rotation(c, t)), t
+
+
 def boundary_loss(boundary: Complex[Array, " n"], target: Complex[Array, " m"], *, rigid: bool = False,
                   n_points: int = 256) -> Float[Array, ""]:
     """Symmetric mean squared distance between the tissue boundary and a target curve.

@@ -220,12 +220,15 @@ def plot_trajectory(traj, path):
 
 
 def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = ""):
-    """Designed boundary against the target (centred when `rigid`), or the loss history."""
+    """Designed boundary against the target (aligned by the best rigid motion when `rigid`,
+    as in ``boundary_loss(..., rigid=True)``), or the loss history when `boundary` is None."""
     fig, ax = plt.subplots(figsize=(5.2, 4.6))
     if boundary is not None:
         b, t = np.asarray(boundary), np.asarray(target)
         if rigid:
-            b, t = b - b.mean(), t - t.mean()
+            from activesolid_jax import rigid_align
+
+            b, t = (np.asarray(x) for x in rigid_align(b, t))
         ax.plot(np.append(t.real, t.real[0]), np.append(t.imag, t.imag[0]), "k--", lw=1.5, label="target")
         ax.plot(np.append(b.real, b.real[0]), np.append(b.imag, b.imag[0]), color="tab:red", lw=1.2,
                 label="designed tissue at T")
