@@ -184,6 +184,8 @@ def validate(raw: dict, command: str) -> dict:
     if m is not None and m["bulk_modulus"] <= 0.5:
         raise ConfigError(f"`model.bulk_modulus` = {m['bulk_modulus']} is unstable: the total bulk modulus "
                           "(B - 1/2) p0 must be positive, so B > 1/2 (paper special case iii); use e.g. 2.0")
+    if "drive" in out and out["drive"]["kind"] == "convergent_extension" and g["kind"] != "disk":
+        raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
     if command == "design":
         d = out["design"]
         if d["problem"] == "shape" and g["kind"] != "disk":

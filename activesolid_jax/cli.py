@@ -242,9 +242,6 @@ def _run(args) -> int:
     import activesolid_jax as asj
     from activesolid_jax.plotting import animate_boundary, plot_state, plot_trajectory
 
-    if cfg["drive"]["kind"] == "convergent_extension" and cfg["grid"]["kind"] != "disk":
-        print("error: `drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk'", file=sys.stderr)
-        return 2
     out = _out_dir(args, cfg, "activesolid-run")
     if out is None:
         return 2
@@ -375,9 +372,6 @@ def _sweep_cmd(args) -> int:
     import activesolid_jax as asj
     from activesolid_jax.plotting import plot_phase_diagram
 
-    if cfg["drive"]["kind"] == "convergent_extension" and cfg["grid"]["kind"] != "disk":
-        print("error: `drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk'", file=sys.stderr)
-        return 2
     out = _out_dir(args, cfg, "activesolid-sweep")
     if out is None:
         return 2

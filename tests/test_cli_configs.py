@@ -152,5 +152,7 @@ def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
 def test_design_config_cross_checks(tmp_path):
     with pytest.raises(ConfigError, match="flow_inference"):
         load_config(_write(tmp_path, "[design]\nproblem = 'flow_inference'\n"), "design")
+    with pytest.raises(ConfigError, match="convergent_extension"):
+        load_config(_write(tmp_path, "[grid]\nkind = 'torus'\n[drive]\nkind = 'convergent_extension'\n"), "run")
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "missing.toml", "run")
