@@ -41,10 +41,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 _CACHE: dict = {}
 
 
-def _compiled(fn, names, devices):
-    key = (fn, tuple(names), tuple(d.id for d in devices))
+def _compiled(fn, names, devices, inner):
+    key = (fn, tuple(names), tuple(d.id for d in devices), inner)
     if key not in _CACHE:
-        vf = jax.vmap(fn)
+        vf = jax.vmap(fn) if inner == "vmap" else (lambda batch: jax.lax.map(fn, batch))
         if len(devices) > 1:
             mesh = Mesh(np.asarray(devices), ("batch",))
             f = jax.jit(jax.shard_map(vf, mesh=mesh, in_specs=(P("batch"),), out_specs=P("batch"), check_vma=False))
@@ -68,6 +68,7 @@ def sweep(
     devices=None,
     chunk_size: int | None = None,
     progress: bool = True,
+    inner: str = "vmap",
 ):
     """Evaluate ``fn`` over a table of parameters; returns an ``xarray.Dataset``.
 
@@ -83,6 +84,13 @@ def sweep(
     - `chunk_size`: samples per device per call (bounds memory; default the whole batch
       in one call). The last chunk is padded by repeating the last sample.
     - `progress`: one line per chunk to stderr.
+    - `inner`: how each device runs its share: ``"vmap"`` (default; one batched program,
+      the fast choice on accelerators) or ``"map"`` (``lax.map``, one sample after the
+      other; same numbers). **Known issue:** on the CPU backend of jax 0.10, a vmapped disk
+      simulation with T1s (two dense LU solves per evaluation inside the ODE loop) can
+      hang inside XLA; use ``inner="map"`` there (``activesolid sweep`` does so for disk
+      grids). On a single CPU device ``vmap`` brings no speed-up anyway (see
+      ``benchmarks/RESULTS.md``).
 
     Output variables with extra axes get dimensions ``<name>_0, <name>_1, ...``. The
     attributes record the number of devices, chunks and seconds. Ctrl-C after the first
@@ -92,6 +100,8 @@ def sweep(
 
     if not callable(fn):
         raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
+    if inner not in ("vmap", "map"):
+        raise ValueError(f"`inner` must be 'vmap' or 'map', got {inner!r}")
     if not isinstance(params, Mapping) or not params:
         raise ValueError("`params` must be a non-empty mapping {name: 1-D array of values}")
     names = list(params)
@@ -129,7 +139,7 @@ def sweep(
     padded = n_chunks * chunk
     dtype = jnp.result_type(float)
     flat = {k: np.concatenate([v, np.repeat(v[-1:], padded - total)]).astype(dtype) for k, v in flat.items()}
-    f, sharding = _compiled(fn, names, devices)
+    f, sharding = _compiled(fn, names, devices, inner)
     outs = []
     t0 = _time.perf_counter()
     interrupted = False

@@ -45,7 +45,11 @@ def test_sweep_labelled_dataset_single_compilation_and_physics(tmp_path):
     dz = asj.sweep(observables, {"rate": [0.3, 0.4], "gamma_t1": [1.0, 1.0]}, product=False, progress=False,
                    chunk_size=2)
     assert dz["anisotropy"].dims == ("sample",) and len(TRACES) == 1
-    assert asj.sweep_cache_size(observables) == 1
+    # lax.map inside the device instead of vmap: same numbers
+    dm = asj.sweep(observables, {"rate": [0.3, 0.4], "gamma_t1": [1.0, 1.0]}, product=False, progress=False,
+                   chunk_size=2, inner="map")
+    np.testing.assert_allclose(dm["anisotropy"].values, dz["anisotropy"].values, rtol=1e-12)
+    assert asj.sweep_cache_size(observables) == 2  # the vmap and the map variants
     # save and reload the labelled dataset (netCDF through xarray, scipy engine)
     path = tmp_path / "sweep.nc"
     ds.to_netcdf(path)
