@@ -403,7 +403,10 @@ def _sweep_cmd(args) -> int:
     ds.to_netcdf(tmp)
     os.replace(tmp, os.path.join(out, "sweep.nc"))
     png = os.path.join(out, "phase_diagram.png")
-    plot_phase_diagram(ds, "aspect_ratio", png, x="rate", y="gamma_t1", label=f"aspect ratio at t = {t_end:g}")
+    plot_phase_diagram(ds, "max_tension_anisotropy", png, x="rate", y="gamma_t1",
+                       label=f"max tension anisotropy |μ_ζ|z| at t = {t_end:g}")
+    plot_phase_diagram(ds, "aspect_ratio", os.path.join(out, "phase_aspect_ratio.png"), x="rate", y="gamma_t1",
+                       label=f"aspect ratio at t = {t_end:g}")
     _write_json(out, "config.json", cfg)
     _write_json(out, "provenance.json", _provenance())
     summary = {"samples": int(ds["aspect_ratio"].size), "partial": bool(ds.attrs["partial"]),
