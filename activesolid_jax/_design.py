@@ -43,8 +43,8 @@ class DesignState(eqx.Module):
 class DesignResult(eqx.Module):
     """Outcome of :func:`design`.
 
-    `params` (best iterate: the last one, since L-BFGS and the stopping rules only accept
-    decreases for L-BFGS; for Adam the lowest loss seen), `loss`, `losses` and
+    `params` (for L-BFGS, whose line search only accepts decreases, the last iterate; for
+    Adam or a custom optimizer the iterate with the lowest loss seen), `loss`, `losses` and
     `grad_norms` (per iteration, evaluated at the iterate *before* the step), `reason`
     (why it stopped), `converged` (a tolerance was met), `state` (pass back as
     ``design(..., state=...)`` to continue), `seconds` (wall time).

@@ -157,7 +157,10 @@ def boundary_error(boundary, target, *, rigid: bool = False, n_points: int = 102
     if rigid:
         c = c - area_centroid(c)
         t = t - area_centroid(t)
-        c = c * jnp.exp(1j * _best_rotation(c, t))
+        coarse_c = upsample_closed_curve(jnp.asarray(boundary), 256)
+        coarse_c = coarse_c - area_centroid(coarse_c)
+        coarse_t = t[:: max(1, t.shape[-1] // 256)]
+        c = c * jnp.exp(1j * _best_rotation(coarse_c, coarse_t))
     h = jnp.sqrt(jnp.maximum(jnp.max(_segment_distance2(c, t)), jnp.max(_segment_distance2(t, c))))
     diameter = jnp.max(jnp.abs(t[:, None] - t[None, :]))
     return float(h / diameter)
