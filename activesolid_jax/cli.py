@@ -44,12 +44,6 @@ def _prepare_out(args):
     return out
 
 
-def _write_summary(out, summary):
-    with open(os.path.join(out, "summary.json.tmp"), "w") as f:
-        json.dump(summary, f, indent=2)
-    os.replace(os.path.join(out, "summary.json.tmp"), os.path.join(out, "summary.json"))
-
-
 def _demo_convergent_extension(args) -> int:
     """Convergent extension of a disk tissue with and without T1s (the default demo)."""
     _enable_x64()
@@ -85,7 +79,7 @@ def _demo_convergent_extension(args) -> int:
     summary = {"grid": [nr, nt], "t_end": t_end, "aspect_ratio": aspect, "tension_anisotropy_with_t1": mu_t1,
                "tension_anisotropy_without_t1": mu_no, "steps": [int(x) for x in np.asarray(runs["t1"].num_steps)],
                "seconds": elapsed}
-    _write_summary(out, summary)
+    _write_json(out, "summary.json", summary)
     print(f"done in {elapsed:.1f} s: final shape aspect ratio {aspect:.3f}; max tension anisotropy "
           f"{mu_t1:.3f} with T1s, {mu_no:.3f} without; wrote {png}, {gif}")
     return 0
@@ -134,7 +128,7 @@ def _demo_statics(args) -> int:
     summary = {"grid": [nr, nt], "aspect_ratio": aspect, "force_residual": float(eq.residual),
                "traction_residual": float(eq.boundary_residual), "newton_steps": int(eq.num_steps),
                "seconds": elapsed}
-    _write_summary(out, summary)
+    _write_json(out, "summary.json", summary)
     print(f"done in {elapsed:.1f} s: final shape aspect ratio {aspect:.4f}; wrote {png}")
     return 0
 
