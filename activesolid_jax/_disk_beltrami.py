@@ -13,9 +13,13 @@ Then ``|∂_ξ z| = (Tr √g / 2) e^{-u}`` and ``L = log ∂_ξ z = ρ + iφ`` o
 ``∂̄L - μ∂L = ∂μ``. For a real unknown ``φ`` this equation is *algebraic* in
 ``∂φ``: with ``q = -i(∂μ - ∂̄ρ + μ∂ρ)``, ``∂φ = (q̄ + μ̄ q)/(1 - |μ|²)``. Both
 ``φ`` and finally ``z`` (from ``∂z = e^L``, ``∂̄z = μ e^L``) are recovered by
-integrating a gradient field (a Neumann problem for the flat Laplacian). All
-three solves are dense spectral collocation systems solved by LU (lineax), so
-gradients are implicit (one transposed solve each).
+integrating a gradient field (a Neumann problem for the flat Laplacian). The
+flat solves are exact per-Fourier-mode block solves (``_disk_modes``); the ``Δ_g``
+Dirichlet problem is solved by GMRES preconditioned by the flat per-mode Dirichlet
+solve (:class:`KrylovCollocation`, the default), or, with
+``solver=DenseCollocation()``, every system by a dense LU (the small-grid
+reference). Gradients are implicit: one transposed solve each, never an unrolled
+iteration.
 
 **Gauge.** ``z`` is unique up to a rigid motion; we fix ``z(0) = 0`` and
 ``arg ∂_ξ z(0) = 0``. There is no scaling freedom: natural BCs fix the size of
@@ -50,17 +54,26 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Complex, Float
 
 from ._beltrami import BeltramiSolution, ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
+from ._disk_modes import AbstractDiskSolver, KrylovCollocation, check_disk_solver, dirichlet_solve, neumann_solve
 from ._validate import check_metric, is_concrete
+
+_KRYLOV = KrylovCollocation()
 
 
 # ----------------------------------------------------------------- linear solves
-def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc):
-    """Solve ``∂_a(√det g g^{ab} ∂_b u) = rhs_int`` inside, ``u = bc`` on the boundary ring."""
+def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: AbstractDiskSolver = _KRYLOV):
+    """Solve ``∂_a(√det g g^{ab} ∂_b u) = rhs_int`` inside, ``u = bc`` on the boundary ring.
+
+    Krylov backend: GMRES on the operator left-preconditioned by the flat per-mode
+    Dirichlet solve (scaled by the mean of ``tr(√det g g⁻¹)/2``); the preconditioner is
+    part of the operator, so the transposed (adjoint) solve is preconditioned too.
+    """
     A = jnp.sqrt(det2(g))[..., None, None] * inv2(g)
 
     def op(u):
@@ -74,11 +87,23 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc):
     b = rhs_int.at[0].set(bc)
     b = b - grid.nyquist(b)
     struct = jax.ShapeDtypeStruct(grid.shape, rhs_int.dtype)
-    sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), b, lx.LU(), throw=False)
+    if solver.is_dense():
+        sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), b, lx.LU(), throw=False)
+        return sol.value, sol.result
+    c = lax.stop_gradient(jnp.mean(0.5 * (A[..., 0, 0] + A[..., 1, 1])))
+    row_scale = jnp.ones(grid.n_r, rhs_int.dtype).at[1:].set(1.0 / c)[:, None]
+
+    def pre(v):
+        return dirichlet_solve(grid, v * row_scale)
+
+    pb = pre(b)
+    scale = lax.stop_gradient(jnp.maximum(jnp.max(jnp.abs(pb)), jnp.finfo(rhs_int.dtype).tiny))
+    sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: pre(op(u)), struct), pb,
+                          solver.gmres(rhs_int.dtype, scale), throw=False)
     return sol.value, sol.result
 
 
-def _integrate_gradient(grid: DiskGrid, v1, v2):
+def _integrate_gradient(grid: DiskGrid, v1, v2, solver: AbstractDiskSolver = _KRYLOV):
     """Find ``f`` with ``∇f = (v1, v2)`` (Neumann problem, bordered for the constant).
 
     Rows: ``Δf = ∂1v1 + ∂2v2`` inside, ``∂_r f = v·e_r`` on the boundary; a Lagrange
@@ -87,8 +112,8 @@ def _integrate_gradient(grid: DiskGrid, v1, v2):
     Real fields; complex fields are handled as two real solves.
     """
     if jnp.iscomplexobj(v1) or jnp.iscomplexobj(v2):
-        fr = _integrate_gradient(grid, jnp.real(v1), jnp.real(v2))
-        fi = _integrate_gradient(grid, jnp.imag(v1), jnp.imag(v2))
+        fr = _integrate_gradient(grid, jnp.real(v1), jnp.real(v2), solver)
+        fi = _integrate_gradient(grid, jnp.imag(v1), jnp.imag(v2), solver)
         return (fr[0] + 1j * fi[0], lx.RESULTS.where(fr[1] == lx.RESULTS.successful, fi[1], fr[1]))
     th = grid.theta
     c, s = jnp.cos(th).astype(v1.dtype), jnp.sin(th).astype(v1.dtype)
@@ -105,6 +130,9 @@ def _integrate_gradient(grid: DiskGrid, v1, v2):
     rhs = grid.partial(v1, 0) + grid.partial(v2, 1)
     rhs = rhs.at[0].set(c * v1[0] + s * v2[0])
     rhs = rhs - grid.nyquist(rhs)
+    if not solver.is_dense():  # exact per-mode solve of the same collocation system
+        f, _ = neumann_solve(grid, rhs, jnp.zeros((), v1.dtype))
+        return f, lx.RESULTS.successful
     struct = (jax.ShapeDtypeStruct(grid.shape, v1.dtype), jax.ShapeDtypeStruct((), v1.dtype))
     sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), (rhs, jnp.zeros((), v1.dtype)), lx.LU(), throw=False)
     return sol.value[0], sol.result
@@ -114,12 +142,12 @@ def _value_at_origin(grid: DiskGrid, f):
     return grid.interpolate(f, jnp.zeros((1,), dtype=jnp.result_type(f, 1j)))[0]
 
 
-def _mu_analytic_completion(grid: DiskGrid, mu, re_part, rhs):
+def _mu_analytic_completion(grid: DiskGrid, mu, re_part, rhs, solver: AbstractDiskSolver = _KRYLOV):
     """Real ``φ`` with ``(∂̄ - μ∂)(re_part + iφ) = rhs``: ``∂φ`` is algebraic, then integrate."""
     Q = rhs - grid.dbar(re_part) + mu * grid.d(re_part)
     q = -1j * Q
     c = (jnp.conj(q) + jnp.conj(mu) * q) / (1 - jnp.abs(mu) ** 2)  # ∂φ
-    return _integrate_gradient(grid, 2 * jnp.real(c), -2 * jnp.imag(c))
+    return _integrate_gradient(grid, 2 * jnp.real(c), -2 * jnp.imag(c), solver)
 
 
 def _worst(*results):
@@ -129,26 +157,26 @@ def _worst(*results):
     return out
 
 
-def _natural_core(grid: DiskGrid, g):
+def _natural_core(grid: DiskGrid, g, solver: AbstractDiskSolver = _KRYLOV):
     mu = beltrami_coefficient(g).astype(jnp.result_type(g.dtype, 1j))
     trs = jnp.sqrt(g[..., 0, 0] + g[..., 1, 1] + 2 * jnp.sqrt(det2(g))) / 2  # Tr √g / 2
     K = gaussian_curvature(grid, g)
     sq = jnp.sqrt(det2(g))
-    u, r1 = _laplace_beltrami_dirichlet(grid, g, -K * sq, jnp.zeros(grid.n_theta, g.dtype))
+    u, r1 = _laplace_beltrami_dirichlet(grid, g, -K * sq, jnp.zeros(grid.n_theta, g.dtype), solver)
     rho = jnp.log(trs) - u
-    phi, r2 = _mu_analytic_completion(grid, mu, rho, grid.d(mu))
+    phi, r2 = _mu_analytic_completion(grid, mu, rho, grid.d(mu), solver)
     phi = phi - jnp.real(_value_at_origin(grid, phi))
     dz = jnp.exp(rho + 1j * phi)
     dzb = mu * dz
-    z, r3 = _integrate_gradient(grid, dz + dzb, 1j * (dz - dzb))
+    z, r3 = _integrate_gradient(grid, dz + dzb, 1j * (dz - dzb), solver)
     z = z - _value_at_origin(grid, z)
     return z, u, _worst(r1, r2, r3)
 
 
-def _disk_core(grid: DiskGrid, g, z):
+def _disk_core(grid: DiskGrid, g, z, solver: AbstractDiskSolver = _KRYLOV):
     mu = beltrami_coefficient(g).astype(jnp.result_type(g.dtype, 1j))
-    reG, r1 = _laplace_beltrami_dirichlet(grid, g, jnp.zeros(grid.shape, g.dtype), -jnp.log(jnp.abs(z[0])))
-    imG, r2 = _mu_analytic_completion(grid, mu, reG, jnp.zeros_like(mu))
+    reG, r1 = _laplace_beltrami_dirichlet(grid, g, jnp.zeros(grid.shape, g.dtype), -jnp.log(jnp.abs(z[0])), solver)
+    imG, r2 = _mu_analytic_completion(grid, mu, reG, jnp.zeros_like(mu), solver)
     imG = imG - jnp.real(_value_at_origin(grid, imG))
     zhat = z * jnp.exp(reG + 1j * imG)
     return zhat, _worst(r1, r2)
@@ -191,29 +219,30 @@ def _tol(dtype):
 
 
 @eqx.filter_jit
-def _natural_jit(grid, g):
-    return _natural_core(grid, g)
+def _natural_jit(grid, g, solver: AbstractDiskSolver = _KRYLOV):
+    return _natural_core(grid, g, solver)
 
 
 @eqx.filter_jit
-def _disk_jit(grid, g):
-    z, _, r1 = _natural_core(grid, g)
-    zhat, r2 = _disk_core(grid, g, z)
+def _disk_jit(grid, g, solver: AbstractDiskSolver = _KRYLOV):
+    z, _, r1 = _natural_core(grid, g, solver)
+    zhat, r2 = _disk_core(grid, g, z, solver)
     return z, zhat, _worst(r1, r2)
 
 
 def disk_isothermal_coordinates(
     grid: DiskGrid, g: Float[Array, "n_r n_theta 2 2"], *, normalization: str = "natural", throw: bool = True,
-    residual_tol: float | None = None,
+    residual_tol: float | None = None, solver: AbstractDiskSolver | None = None,
 ):
     """g-isothermal coordinates on the disk. See :func:`isothermal_coordinates`."""
+    solver = check_disk_solver(solver)
     g = check_metric(grid, jnp.asarray(g), "g")
     tol = _tol(g.dtype) if residual_tol is None else float(residual_tol)
     if normalization == "natural":
-        z, _, result = _natural_jit(grid, g)
+        z, _, result = _natural_jit(grid, g, solver)
         return _finish(grid, g, z, result, throw, "isothermal_coordinates", tol)
     if normalization == "disk":
-        z, zhat, result = _disk_jit(grid, g)
+        z, zhat, result = _disk_jit(grid, g, solver)
         return _finish(grid, g, zhat, result, throw, "isothermal_coordinates", tol)
     raise ValueError(f"`normalization` must be 'natural' or 'disk', got {normalization!r}")
 

@@ -46,6 +46,7 @@ from jaxtyping import Array, Float
 from ._beltrami import ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
+from ._disk_modes import AbstractDiskSolver, NavierPreconditioner, airy_solve, check_disk_solver
 from ._geometry import det2, inv2
 from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
@@ -238,21 +239,52 @@ def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale
     return res, gauge, div, rb
 
 
-def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn):
+def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, solver, pre=None):
+    """Newton on the collocation residual.
+
+    Krylov backend: Newton–Krylov on the residual left-preconditioned by the Navier pair
+    blocks `pre` (the exact inverse of the flat linearised operator), so each Newton step
+    and the implicit adjoint are matrix-free GMRES solves whose iteration count does not
+    grow with the grid; the preconditioner is part of the residual, so the transposed
+    solve of the adjoint is preconditioned too. Dense backend: Newton with an LU of the
+    assembled Jacobian (the small-grid reference).
+    """
     def fn(y, a):
+        a, pre_ = a
         w, lam = y
         P_fn, mask, wb, tfn = P_fn_args(a)
         res, gauge, _, _ = _collocation_residual(grid, P_fn, w, lam, mask, wb, tfn, free, scale_fn(a))
-        return res, gauge
+        if pre_ is None:
+            return res, gauge
+        return pre_.apply(res, gauge)
 
-    solver = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lx.LU())
-    return optx.root_find(fn, solver, y0, args, max_steps=max_steps, throw=False)
+    if solver.is_dense():
+        newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lx.LU())
+        return optx.root_find(fn, newton, y0, (args, None), max_steps=max_steps, throw=False)
+    dtype = y0[0].dtype
+    wscale = float(np.sqrt(np.pi))  # the unknowns are positions of an O(1) disk
+    lin = solver.gmres(dtype, wscale, rtol=1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4)
+    newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lin)
+    adjoint = optx.ImplicitAdjoint(linear_solver=solver.gmres(dtype, wscale))
+    pre = lax.stop_gradient(pre)
+    return optx.root_find(fn, newton, y0, (args, pre), max_steps=max_steps, throw=False, adjoint=adjoint)
+
+
+def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype):
+    """Navier pair blocks at a flat uniform state; a non-uniform clamping mask is replaced
+    by its mean weight `cbar` (the preconditioner is then approximate and GMRES absorbs the
+    difference in the boundary rows)."""
+    return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype)
+
+
+def _mean_clamp(mask) -> float:
+    return float(np.mean(np.asarray(mask, float)))
 
 
 @eqx.filter_jit
-def _initial_guess(grid, g, density, eos, p0):
+def _initial_guess(grid, g, density, eos, p0, solver):
     g, density, p0 = lax.stop_gradient((g, density, p0))
-    z, u, _ = _natural_jit(grid, g)
+    z, u, _ = _natural_jit(grid, g, solver)
     zm = DiskMap(grid, z)
     zz, zzb = zm.wirtinger()
     Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
@@ -264,8 +296,14 @@ def _initial_guess(grid, g, density, eos, p0):
 
 
 @eqx.filter_jit
-def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps):
+def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
+                           solver, B_eff, nbar, cbar):
     dtype = g.dtype
+    pre = None
+    if not solver.is_dense():
+        p_ref = lax.stop_gradient(eos(nbar))
+        B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
+        pre = _preconditioner(grid, cbar, free, B_ref, p_ref, dtype)
 
     def P_args(a):
         g_, dens_, eos_, p0_, wb_, tp_ = a
@@ -273,7 +311,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
 
     args = (g, density, eos, p0, wb, tparams)
     y0 = (_vec(w0), jnp.zeros(3, dtype))
-    sol = _newton_solve(grid, P_args, y0, args, free, rtol, max_steps, lambda a: a[3])
+    sol = _newton_solve(grid, P_args, y0, args, free, rtol, max_steps, lambda a: a[3], solver, pre)
     w, lam = sol.value
     F = grid.jacobian(w)
     J = det2(F)
@@ -311,8 +349,14 @@ def disk_equilibrium(
     rtol: float | None = None,
     max_steps: int = 40,
     throw: bool = True,
+    solver: AbstractDiskSolver | None = None,
 ) -> DiskEquilibriumSolution:
-    """Nonlinear force balance of a disk tissue. See :func:`equilibrium`."""
+    """Nonlinear force balance of a disk tissue. See :func:`equilibrium`.
+
+    `solver`: :class:`KrylovCollocation` (default; Newton–Krylov preconditioned by the
+    per-mode Navier blocks) or :class:`DenseCollocation` (Newton with dense LU).
+    """
+    solver = check_disk_solver(solver)
     g = check_metric(grid, jnp.asarray(g), "g")
     dtype = g.dtype
     density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
@@ -323,11 +367,12 @@ def disk_equilibrium(
     mask, wb, tfn = bc.resolve(grid, dtype)
     free = not bool(np.any(np.asarray(mask) > 0))
     nbar = grid.mean(density)
-    check_eos_stability(eos, p0, nbar, free, "with a free (or traction) boundary, clamp part of the rim instead")
+    B_eff = check_eos_stability(eos, p0, nbar, free, "with a free (or traction) boundary, clamp part of the rim "
+                                "instead")
     if rtol is None:
         rtol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4  # Newton step size; acceptance is the residual check
     if initial is None:
-        w0 = _initial_guess(grid, g, density, eos, p0)
+        w0 = _initial_guess(grid, g, density, eos, p0, solver)
         if not free:  # move the clamped part of the guess onto its prescribed positions
             from ._disk_beltrami import harmonic_extension
 
@@ -340,7 +385,8 @@ def disk_equilibrium(
     follower = isinstance(bc, StressTraction)
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
     out, ok, lam_rel, tol = _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams,
-                                                   w0, free, rtol, max_steps)
+                                                   w0, free, rtol, max_steps, solver, B_eff, nbar,
+                                                   _mean_clamp(mask))
     if throw:
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "
@@ -402,8 +448,10 @@ def _linear_stress_from_grad(H, log_lambda, delta_n, B, p0):
 
 
 @eqx.filter_jit
-def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free):
+def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free, solver, cbar):
     dtype = ll.dtype
+    pre = None if solver.is_dense() else _preconditioner(grid, cbar, free, lax.stop_gradient(B),
+                                                         lax.stop_gradient(p0), dtype)
 
     def P_args(a):
         ll_, dn_, B_, p0_, wb_, t_ = a
@@ -415,7 +463,7 @@ def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free):
     args = (ll, dn, B, p0, wb, tdata)
     y0 = (_vec(xi).astype(dtype), jnp.zeros(3, dtype))
     sol = _newton_solve(grid, P_args, y0, args, free, 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-5, 6,
-                        lambda a: a[3])
+                        lambda a: a[3], solver, pre)
     w, lam = sol.value
     u = w - _vec(xi).astype(dtype)
     sig = linear_stress(grid, u, ll, dn, B, p0)
@@ -425,7 +473,8 @@ def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free):
 
 
 def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
-                            boundary: AbstractBoundary | str = "free") -> DiskLinearSolution:
+                            boundary: AbstractBoundary | str = "free",
+                            solver: AbstractDiskSolver | None = None) -> DiskLinearSolution:
     """Linearised equilibrium on the disk: the Navier form (corrected eq. navier)
 
         ``Δu + (2B-1)∇(∇·u) = 2∇(Bδn - log λ_g)``
@@ -436,6 +485,7 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     function is the isogonal potential of ``u`` (:func:`conformal_isogonal_decomposition`),
     so ``σ^tot = p0(∂α∂βθ - Δθ δαβ)`` up to a uniform isotropic stress.
     """
+    solver = check_disk_solver(solver)
     ll = check_scalar_field(grid, log_lambda, "log_lambda")
     dtype = ll.dtype
     dn = check_scalar_field(grid, jnp.asarray(delta_n, dtype), "delta_n")
@@ -450,12 +500,14 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     B = _fail(B, ~(B > (0.5 if free else 0.0)), "`bulk_modulus` must be > 1/2 for a free or traction boundary "
               "(> 0 with clamping)")
     tdata = tfn(None)
-    u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free)
-    theta, nu, _ = conformal_isogonal_decomposition(grid, u)
+    u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free, solver,
+                                       _mean_clamp(mask))
+    theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
     return DiskLinearSolution(u, sig, theta, nu, res, result)
 
 
-def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_theta 2"]):
+def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_theta 2"], *,
+                                     solver: AbstractDiskSolver | None = None):
     """Split a displacement ``u = ∇θ + ν`` with ``ν`` conformal (paper appendix
     "The isogonal-conformal decomposition").
 
@@ -471,18 +523,19 @@ def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_thet
     **Returns** ``(theta, nu, defect)``, `defect` the relative residual of ``u - ∇θ - ν``
     (large when the solvability condition fails).
     """
+    solver = check_disk_solver(solver)
     grid.check_field(u, "u", (2,))
     uc = u[..., 0] + 1j * u[..., 1]
     im_dp = jnp.imag(grid.d(uc))
     zero = jnp.zeros(grid.shape, jnp.result_type(uc))
     # i ν' has real part -Im ν'; complete its imaginary part (= Re ν')
-    re_nup, _ = _mu_analytic_completion(grid, zero, -im_dp, zero)
+    re_nup, _ = _mu_analytic_completion(grid, zero, -im_dp, zero, solver)
     re_nup = re_nup - jnp.real(_value_at_origin(grid, re_nup))
     nup = re_nup + 1j * im_dp
-    nu, _ = _integrate_gradient(grid, nup, 1j * nup)
+    nu, _ = _integrate_gradient(grid, nup, 1j * nup, solver)
     nu = nu - _value_at_origin(grid, nu)
     rest = uc - nu
-    theta, _ = _integrate_gradient(grid, jnp.real(rest), jnp.imag(rest))
+    theta, _ = _integrate_gradient(grid, jnp.real(rest), jnp.imag(rest), solver)
     defect = jnp.max(jnp.abs(_vec(rest) - grid.gradient(theta))) / jnp.maximum(jnp.max(jnp.abs(u)), 1e-300)
     return theta, nu, defect
 
@@ -506,7 +559,7 @@ def _antiderivative(f):
 
 
 @eqx.filter_jit
-def _airy_core(grid, src, theta_b, dtheta_b):
+def _airy_core(grid, src, theta_b, dtheta_b, solver):
     """``Δ²θ = src`` with ``θ`` and ``∂_rθ`` on the rim, as the coupled pair ``Δθ = ψ``,
     ``Δψ = src``: both Dirichlet and Neumann data go on θ's boundary rows (one set in
     each equation), ψ's boundary values are unknowns (influence-matrix formulation)."""
@@ -525,13 +578,15 @@ def _airy_core(grid, src, theta_b, dtheta_b):
     b1 = jnp.zeros(grid.shape, dtype).at[0].set(theta_b)
     b2 = src.at[0].set(dtheta_b)
     b1, b2 = b1 - grid.nyquist(b1), b2 - grid.nyquist(b2)
+    if not solver.is_dense():  # exact per-mode solve of the same collocation system
+        return airy_solve(grid, b1, b2)[0], lx.RESULTS.successful
     struct = (jax.ShapeDtypeStruct(grid.shape, dtype),) * 2
     sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), (b1, b2), lx.LU(), throw=False)
     return sol.value[0], sol.result
 
 
 def airy_disk(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
-              boundary: AbstractBoundary | str = "free"):
+              boundary: AbstractBoundary | str = "free", solver: AbstractDiskSolver | None = None):
     """Solve the Airy form directly: ``Δ²θ = Δδn - Δ log λ_g / B`` (corrected eq. Airy_linear)
     on the disk with a free or traction boundary; returns ``(theta, total_stress)``.
 
@@ -566,5 +621,5 @@ def airy_disk(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
     phi_b = _antiderivative(jnp.sum(gphi * tangent, -1))
     dphi_b = jnp.sum(gphi * N, -1)
     src = grid.laplacian(dn) - grid.laplacian(ll) / B
-    theta, _ = _airy_core(grid, src, -phi_b / p0, -dphi_b / p0)
+    theta, _ = _airy_core(grid, src, -phi_b / p0, -dphi_b / p0, check_disk_solver(solver))
     return theta, airy_stress_disk(grid, theta, p0)

@@ -178,7 +178,15 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
             rtol=lin_rtol, atol=lin_atol, restart=gmres_restart, max_steps=50 * gmres_restart
         ),
     )
-    sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False)
+    # The implicit adjoint solves with the transposed Jacobian of the *preconditioned*
+    # residual, matrix-free by GMRES (optimistix's default would materialise the dense
+    # Jacobian and LU-factor it: 45x the forward solve at n = 64, 8.6 GB at n = 128).
+    adj_rtol = 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-4
+    adjoint = optx.ImplicitAdjoint(
+        linear_solver=lx.GMRES(rtol=adj_rtol, atol=adj_rtol * grid.length, restart=gmres_restart,
+                               max_steps=50 * gmres_restart)
+    )
+    sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False, adjoint=adjoint)
     if free:
         u, s_ = sol.value
         Fbar = _sym(s_)

@@ -1,0 +1,337 @@
+"""Per-Fourier-mode solvers for the flat (constant-coefficient) collocation operators of
+:class:`DiskGrid`.
+
+**Why they decouple.** On the Fourier–Chebyshev grid every discrete Cartesian
+derivative is a composition of the discrete Wirtinger operators
+
+    ∂̄ (a(r) e^{ikθ}) = ½ (D_k - k̃/r) a · e^{i(k+1)θ},
+    ∂  (a(r) e^{ikθ}) = ½ (D_k + k̃/r) a · e^{i(k-1)θ},
+
+where ``D_k = E1 + (-1)^k E2`` is the parity-folded Chebyshev derivative seen by
+mode ``k`` (the fold ``θ → θ + π`` multiplies mode ``k`` by ``(-1)^k``) and ``k̃`` the
+signed wavenumber with the Nyquist mode zeroed, as in ``DiskGrid.partial_theta``.
+Multiplying by ``e^{±iθ}`` is an exact cyclic shift of the discrete Fourier index, so
+the discrete identities ``∂1 = ∂ + ∂̄``, ``∂2 = i(∂ - ∂̄)`` hold exactly and:
+
+- the flat Laplacian ``4∂∂̄`` (discretely ``2(∂∂̄ + ∂̄∂)``) maps mode ``k`` to mode ``k``:
+  an ``n_r × n_r`` real block per mode; the Dirichlet, Neumann (bordered for the
+  constant) and biharmonic (Airy) systems are block diagonal;
+- the Navier operator of a displacement ``U = u1 + i u2``,
+  ``p0[2∂∂̄U + (2B-1)(∂̄∂U + ∂̄∂̄Ū)]`` (the linearised force balance, paper eq. navier),
+  and its traction ``p0[e^{-iθ}∂̄U + (B-½)e^{iθ}(∂U + ∂̄Ū)]`` couple mode ``m`` of
+  ``U`` with mode ``2 - m`` of ``Ū``: a real ``2 n_r`` block per pair ``{m, 2 - m}``,
+  bordered by the rigid-motion multipliers in the pairs ``{0, 2}`` and ``{1}``.
+
+The blocks are assembled from a few ``n_r × n_r`` matrices (``O(n_θ n_r²)``), never by
+probing the dense operator; the scalar ones are inverted once per grid, the Navier
+blocks (which depend on the bulk modulus) are LU-factored at run time. Applying a solve
+costs one FFT in θ and a batched ``n_r × n_r`` matrix product per mode; JAX transposes
+it exactly (FFTs and matrix products), so adjoint solves reuse the same blocks.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._disk import DiskGrid, _disk_tables
+
+
+# ------------------------------------------------------------------ radial pieces
+@functools.lru_cache(maxsize=16)
+def _radial(n_r: int, n_theta: int):
+    t = _disk_tables(n_r, n_theta)
+    Dp = np.stack([t["E1"] + t["E2"], t["E1"] - t["E2"]])  # parity 0 (even k), 1 (odd k)
+    return Dp, 1.0 / t["r"], np.asarray(t["kd"]), t["weights"][:, 0]
+
+
+def _wirtinger_blocks(n_r: int, n_theta: int, ks: np.ndarray):
+    """``(Dbar_k, Dd_k)`` for the Fourier indices `ks` (taken mod n_theta), numpy ``(K, n_r, n_r)``."""
+    Dp, rinv, kd, _ = _radial(n_r, n_theta)
+    ks = np.asarray(ks) % n_theta
+    D = Dp[ks % 2]
+    kr = kd[ks][:, None, None] * np.diag(rinv)[None]
+    return 0.5 * (D - kr), 0.5 * (D + kr)
+
+
+def _laplacian_blocks(n_r: int, n_theta: int, ks: np.ndarray) -> np.ndarray:
+    """Blocks of ``DiskGrid.laplacian`` (``2(∂∂̄ + ∂̄∂)``) for the modes `ks`."""
+    ks = np.asarray(ks)
+    dbar_k, dd_k = _wirtinger_blocks(n_r, n_theta, ks)
+    dbar_m, _ = _wirtinger_blocks(n_r, n_theta, ks - 1)
+    _, dd_p = _wirtinger_blocks(n_r, n_theta, ks + 1)
+    return 2.0 * (dd_p @ dbar_k + dbar_m @ dd_k)
+
+
+# --------------------------------------------------------------- scalar solvers
+def _rmodes(n_theta):
+    return np.arange(n_theta // 2 + 1)
+
+
+@functools.lru_cache(maxsize=16)
+def _dirichlet_inverse(n_r: int, n_theta: int) -> np.ndarray:
+    """Inverse blocks of the flat Dirichlet system (interior Δ, boundary ring = value)."""
+    ks = _rmodes(n_theta)
+    L = _laplacian_blocks(n_r, n_theta, ks)
+    L[:, 0, :] = 0.0
+    L[:, 0, 0] = 1.0
+    L[-1] = np.eye(n_r)  # Nyquist: pinned (identity on its coefficient)
+    return np.linalg.inv(L)
+
+
+@functools.lru_cache(maxsize=16)
+def _neumann_inverse(n_r: int, n_theta: int) -> np.ndarray:
+    """Inverse blocks of the bordered Neumann system: interior Δf + λ, boundary ∂_r f + λ,
+    gauge ``Σ w f = 0`` (mode 0 only; other modes have λ pinned by an identity row)."""
+    ks = _rmodes(n_theta)
+    Dp, _, _, wr = _radial(n_r, n_theta)
+    L = _laplacian_blocks(n_r, n_theta, ks)
+    L[:, 0, :] = Dp[ks % 2][:, 0, :]
+    M = np.zeros((ks.size, n_r + 1, n_r + 1))
+    M[:, :n_r, :n_r] = L
+    M[:, n_r, n_r] = 1.0
+    M[0, :n_r, n_r] = n_theta  # λ enters every row of mode 0 (rfft of a constant)
+    M[0, n_r, n_r] = 0.0
+    M[0, n_r, :n_r] = wr  # Σ_{r,θ} w f = Σ_r w_r f̂_0(r)
+    M[-1, :n_r, :n_r] = np.eye(n_r)
+    return np.linalg.inv(M)
+
+
+@functools.lru_cache(maxsize=16)
+def _airy_inverse(n_r: int, n_theta: int) -> np.ndarray:
+    """Inverse blocks of ``Δθ = ψ``, ``Δψ = s`` with ``θ`` and ``∂_rθ`` on the rim (``2 n_r`` per mode)."""
+    ks = _rmodes(n_theta)
+    Dp, _, _, _ = _radial(n_r, n_theta)
+    L = _laplacian_blocks(n_r, n_theta, ks)
+    K = ks.size
+    M = np.zeros((K, 2 * n_r, 2 * n_r))
+    M[:, :n_r, :n_r] = L
+    M[:, :n_r, n_r:] = -np.eye(n_r)
+    M[:, n_r:, n_r:] = L
+    M[:, 0, :] = 0.0
+    M[:, 0, 0] = 1.0
+    M[:, n_r, :] = 0.0
+    M[:, n_r, :n_r] = Dp[ks % 2][:, 0, :]
+    M[-1] = np.eye(2 * n_r)
+    return np.linalg.inv(M)
+
+
+def _solve_modes(Minv, rhs_hat):
+    """``x̂_k = M_k⁻¹ b̂_k`` for every mode; `rhs_hat` ``(rows, K)`` complex."""
+    Minv = jnp.asarray(Minv, dtype=jnp.real(rhs_hat).dtype)
+    return jnp.einsum("kij,jk->ik", Minv, rhs_hat)
+
+
+def dirichlet_solve(grid: DiskGrid, rhs: Float[Array, "n_r n_theta"]) -> Float[Array, "n_r n_theta"]:
+    """Inverse of the flat Dirichlet collocation operator of ``_disk_beltrami`` (``A = I``):
+    ring 0 holds the boundary values, the other rings ``Δu``, the θ-Nyquist mode is pinned."""
+    Minv = _dirichlet_inverse(grid.n_r, grid.n_theta)
+    bh = jnp.fft.rfft(rhs, axis=1)
+    return jnp.fft.irfft(_solve_modes(Minv, bh), n=grid.n_theta, axis=1)
+
+
+def neumann_solve(grid: DiskGrid, rhs: Float[Array, "n_r n_theta"], gauge) -> tuple[Array, Array]:
+    """Inverse of the bordered flat Neumann operator of ``_integrate_gradient``: returns ``(f, λ)``."""
+    n_r, n = grid.n_r, grid.n_theta
+    Minv = _neumann_inverse(n_r, n)
+    bh = jnp.fft.rfft(rhs, axis=1)
+    extra = jnp.zeros((1, bh.shape[1]), bh.dtype).at[0, 0].set(gauge)
+    xh = _solve_modes(Minv, jnp.concatenate([bh, extra], axis=0))
+    f = jnp.fft.irfft(xh[:n_r], n=n, axis=1)
+    return f, jnp.real(xh[n_r, 0])
+
+
+def airy_solve(grid: DiskGrid, b1, b2) -> tuple[Array, Array]:
+    """Inverse of the coupled flat biharmonic operator of ``_airy_core``: returns ``(θ, ψ)``."""
+    n_r, n = grid.n_r, grid.n_theta
+    Minv = _airy_inverse(n_r, n)
+    bh = jnp.concatenate([jnp.fft.rfft(b1, axis=1), jnp.fft.rfft(b2, axis=1)], axis=0)
+    xh = _solve_modes(Minv, bh)
+    return jnp.fft.irfft(xh[:n_r], n=n, axis=1), jnp.fft.irfft(xh[n_r:], n=n, axis=1)
+
+
+# ---------------------------------------------------------------- solver objects
+class AbstractDiskSolver(eqx.Module):
+    """How the disk's collocation systems are solved (:class:`KrylovCollocation` or
+    :class:`DenseCollocation`). Pass as ``solver=`` to the disk statics."""
+
+    def is_dense(self) -> bool:
+        return False
+
+
+class KrylovCollocation(AbstractDiskSolver):
+    """The scalable disk backend (the default).
+
+    - flat (constant-coefficient) problems: exact per-Fourier-mode block solves
+      (gradient integration, the conformal–isogonal decomposition, Airy);
+    - variable-coefficient problems (``Δ_g`` of the natural-BC map): GMRES
+      left-preconditioned by the flat per-mode Dirichlet solver;
+    - nonlinear force balance: Newton–Krylov, the residual preconditioned by the
+      per-mode blocks of the flat linearised (Navier) operator, so that every Newton
+      step and every implicit adjoint is a matrix-free GMRES solve.
+
+    **Arguments:** `rtol` (relative tolerance of the GMRES solves; default ``1e-11`` in
+    float64, ``1e-5`` in float32), `restart` (Krylov subspace size), `max_restarts`.
+    """
+
+    rtol: float | None = None
+    restart: int = 40
+    max_restarts: int = 25
+
+    def resolved_rtol(self, dtype) -> float:
+        if self.rtol is not None:
+            return float(self.rtol)
+        return 1e-11 if jnp.finfo(dtype).bits == 64 else 1e-5
+
+    def gmres(self, dtype, scale: float = 1.0, rtol: float | None = None):
+        import lineax as lx
+
+        rt = self.resolved_rtol(dtype) if rtol is None else rtol
+        return lx.GMRES(rtol=rt, atol=rt * scale, restart=self.restart, max_steps=self.max_restarts)
+
+
+class DenseCollocation(AbstractDiskSolver):
+    """Dense spectral collocation: every system assembled and LU-factored (lineax ``LU``).
+
+    Cost ``O((n_r n_θ)³)`` and memory ``O((n_r n_θ)²)``: for small grids (``n_r n_θ ≲ 2000``)
+    and as the reference the Krylov backend is tested and benchmarked against.
+    """
+
+    def is_dense(self) -> bool:
+        return True
+
+
+def check_disk_solver(solver) -> AbstractDiskSolver:
+    if solver is None:
+        return KrylovCollocation()
+    if not isinstance(solver, AbstractDiskSolver):
+        raise TypeError("`solver`: on a DiskGrid give KrylovCollocation() or DenseCollocation(), got "
+                        f"{type(solver).__name__} (Neumann() and GMRES() are the torus Beltrami solvers)")
+    return solver
+
+
+# ------------------------------------------------------------- Navier pair blocks
+def _pairs(n_theta: int):
+    """Representatives ``m = 1 … n/2 + 1`` of the pairs ``{m, 2 - m}`` (mod n) and their partners."""
+    reps = np.arange(1, n_theta // 2 + 2)
+    return reps, (2 - reps) % n_theta
+
+
+@functools.lru_cache(maxsize=16)
+def _navier_pieces(n_r: int, n_theta: int):
+    """Constant pieces of the Navier pair blocks: for each representative ``m`` and its
+    partner ``m'``, the interior and boundary-row blocks as ``c0 + B c1`` (real, ``p0 = 1``).
+
+    Returns numpy arrays ``(K, n_r, n_r)`` for ``A_m``, ``B_m``, ``A_{m'}``, ``B_{m'}``: each
+    split into interior-shear, interior-bulk (coefficient of ``2B - 1``), boundary traction
+    shear-part and bulk-part (coefficient of ``B - ½``) rows.
+    """
+    reps, parts = _pairs(n_theta)
+    out = {}
+    for name, ks in (("m", reps), ("p", parts)):
+        dbar, dd = _wirtinger_blocks(n_r, n_theta, ks)
+        dbar_m1, _ = _wirtinger_blocks(n_r, n_theta, ks - 1)
+        dbar_m2, _ = _wirtinger_blocks(n_r, n_theta, ks - 2)
+        _, dd_p1 = _wirtinger_blocks(n_r, n_theta, ks + 1)
+        nyq = (ks % n_theta) == n_theta // 2
+        a_shear = 2.0 * dd_p1 @ dbar  # 2∂∂̄U
+        a_bulk = dbar_m1 @ dd  # (2B-1) ∂̄∂U
+        b_bulk = dbar_m1 @ dbar_m2  # (2B-1) ∂̄∂̄Ū
+        a_shear[nyq] = np.eye(n_r)  # interior Nyquist rows pin the checkerboard of w
+        a_bulk[nyq] = 0.0
+        b_bulk[nyq] = 0.0
+        out[name] = dict(
+            a_shear=a_shear, a_bulk=a_bulk, b_bulk=b_bulk,
+            ta_shear=dbar[:, 0, :], ta_bulk=dd[:, 0, :], tb_bulk=dbar_m2[:, 0, :],  # traction rows
+        )
+    return reps, parts, out
+
+
+def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype):
+    """The real ``(K, 2 n_r + 1, 2 n_r + 1)`` pair blocks of the linear Navier collocation
+    operator of ``linear_disk_equilibrium`` (interior ``div σ`` with the checkerboard rows,
+    boundary rows ``c·p0·(w - w_b) + (1 - c)·σ·N`` with a uniform weight ``c``, and for a free
+    rim the rigid-motion multipliers and gauge rows), in the unknowns
+    ``[Û_m, conj Û_{2-m}, multiplier]``."""
+    n_r, n = grid.n_r, grid.n_theta
+    reps, parts, pc = _navier_pieces(n_r, n)
+    K = reps.size
+    Bm = B - 0.5
+
+    def side(d):
+        A = p0 * (jnp.asarray(d["a_shear"], dtype) + (2 * B - 1) * jnp.asarray(d["a_bulk"], dtype))
+        Bb = p0 * (2 * B - 1) * jnp.asarray(d["b_bulk"], dtype)
+        ta = p0 * (jnp.asarray(d["ta_shear"], dtype) + Bm * jnp.asarray(d["ta_bulk"], dtype))
+        tb = p0 * Bm * jnp.asarray(d["tb_bulk"], dtype)
+        e0 = jnp.zeros((n_r,), dtype).at[0].set(1.0)
+        A = A.at[:, 0, :].set(clamp_weight * p0 * e0 + (1 - clamp_weight) * ta)
+        Bb = Bb.at[:, 0, :].set((1 - clamp_weight) * tb)
+        return A, Bb
+
+    Am, Bmm = side(pc["m"])
+    Ap, Bp = side(pc["p"])
+    M = jnp.zeros((K, 2 * n_r + 1, 2 * n_r + 1), dtype)
+    M = M.at[:, :n_r, :n_r].set(Am).at[:, :n_r, n_r:2 * n_r].set(Bmm)
+    M = M.at[:, n_r:2 * n_r, :n_r].set(Bp).at[:, n_r:2 * n_r, n_r:2 * n_r].set(Ap)
+    M = M.at[:, 2 * n_r, 2 * n_r].set(1.0)
+    if free:
+        _, _, _, W = _radial(n_r, n)
+        r = grid._t["r"]
+        col = np.full(n_r, float(n))
+        col[0] = 0.0  # the multipliers act on the interior rows only
+        # pair {2, 0} (index 1): conj(R̂_0) += n Λ', gauge Σ W conj(Û_0) = conj(g1 + i g2)
+        M = M.at[1, n_r:2 * n_r, 2 * n_r].set(jnp.asarray(col, dtype))
+        M = M.at[1, 2 * n_r, 2 * n_r].set(0.0).at[1, 2 * n_r, n_r:2 * n_r].set(jnp.asarray(W, dtype))
+        # pair {1} (index 0): R̂_1 += n r λ', conj(R̂_1) -= n r λ' (λ' = i λ3); gauge (Wr·Û - Wr·V)/2 = i g3
+        M = M.at[0, :n_r, 2 * n_r].set(jnp.asarray(col * r, dtype))
+        M = M.at[0, n_r:2 * n_r, 2 * n_r].set(jnp.asarray(-col * r, dtype))
+        M = M.at[0, 2 * n_r, 2 * n_r].set(0.0)
+        M = M.at[0, 2 * n_r, :n_r].set(jnp.asarray(0.5 * W * r, dtype))
+        M = M.at[0, 2 * n_r, n_r:2 * n_r].set(jnp.asarray(-0.5 * W * r, dtype))
+    return M
+
+
+class NavierPreconditioner(eqx.Module):
+    """LU factors of the Navier pair blocks; ``apply(res, gauge)`` solves the flat linear
+    collocation system for ``(w, λ)`` (the inverse of the operator at a flat, uniform state)."""
+
+    lu: Array
+    piv: Array
+    free: bool = eqx.field(static=True)
+    n_r: int = eqx.field(static=True)
+    n_theta: int = eqx.field(static=True)
+
+    @classmethod
+    def build(cls, grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype):
+        M = navier_blocks(grid, B, p0, clamp_weight, free, dtype)
+        lu, piv = jax.scipy.linalg.lu_factor(M)
+        return cls(lu, piv, free, grid.n_r, grid.n_theta)
+
+    def apply(self, res: Float[Array, "n_r n_theta 2"], gauge: Float[Array, " 3"]):
+        n_r, n = self.n_r, self.n_theta
+        reps, parts = _pairs(n)
+        R = jnp.fft.fft(res[..., 0] + 1j * res[..., 1], axis=1)  # (n_r, n)
+        top = R[:, reps].T  # (K, n_r)
+        bot = jnp.conj(R[:, parts]).T
+        extra = jnp.zeros((reps.size, 1), R.dtype)
+        if self.free:
+            extra = extra.at[1, 0].set(jnp.conj(gauge[0] + 1j * gauge[1])).at[0, 0].set(1j * gauge[2])
+        rhs = jnp.concatenate([top, bot, extra], axis=1)  # (K, 2n_r+1) complex
+        solve = jax.vmap(lambda lu, piv, b: jax.scipy.linalg.lu_solve((lu, piv), b))
+        x = solve(self.lu, self.piv, jnp.real(rhs)) + 1j * solve(self.lu, self.piv, jnp.imag(rhs))
+        U = jnp.zeros((n_r, n), R.dtype)
+        U = U.at[:, parts[1:-1]].set(jnp.conj(x[1:-1, n_r:2 * n_r]).T)  # partners of the non-self pairs
+        U = U.at[:, reps].set(x[:, :n_r].T)
+        u = jnp.fft.ifft(U, axis=1)
+        w = jnp.stack([jnp.real(u), jnp.imag(u)], -1)
+        if self.free:
+            lam12 = jnp.conj(x[1, 2 * n_r])
+            lam = jnp.stack([jnp.real(lam12), jnp.imag(lam12), jnp.real(-1j * x[0, 2 * n_r])])
+        else:
+            lam = gauge
+        return w, lam.astype(gauge.dtype)
