@@ -33,6 +33,11 @@ from ._design import (
     save_design_state as save_design_state,
 )
 from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
+from ._disk_modes import (
+    AbstractDiskSolver as AbstractDiskSolver,
+    DenseCollocation as DenseCollocation,
+    KrylovCollocation as KrylovCollocation,
+)
 from ._losses import (
     area_centroid as area_centroid,
     bean_curve as bean_curve,

@@ -420,7 +420,7 @@ def isothermal_coordinates(
     grid: PeriodicGrid,
     g: Float[Array, "n n 2 2"],
     *,
-    solver: AbstractBeltramiSolver = Neumann(),
+    solver=None,
     throw: bool = True,
     normalization: str = "natural",
     residual_tol: float | None = None,
@@ -446,8 +446,10 @@ def isothermal_coordinates(
     ``λ_g = 1`` on the boundary; gauge ``z(0) = 0``, ``arg ∂_ξ z(0) = 0``; the
     physical domain ``Ω = z(D)`` is an output, ``map.boundary()``) or ``"disk"``
     (onto the unit disk, ``z(0) = 0``, rotation fixed by the Riemann map ``h: Ω → D``
-    having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` is unused there:
-    the disk solves are dense spectral collocation (LU), see ``_disk_beltrami``.
+    having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` there is a disk
+    backend: :class:`KrylovCollocation` (default: per-Fourier-mode flat solves and a
+    preconditioned GMRES for ``Δ_g``) or :class:`DenseCollocation` (dense LU, the
+    small-grid reference); a torus solver on a disk (or the reverse) is a ``TypeError``.
     `residual_tol` (disk only) is the acceptance threshold on the relative Beltrami
     residual, which includes the grid's truncation error (default 1e-4 in float64, 1e-2
     in float32; the dynamics use 1e-2 so that an under-resolved step is not a failure).
@@ -465,8 +467,9 @@ def isothermal_coordinates(
         from ._disk_beltrami import disk_isothermal_coordinates
 
         sol = disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw,
-                                          residual_tol=residual_tol)
+                                          residual_tol=residual_tol, solver=solver)
     else:
+        solver = Neumann() if solver is None else solver
         if normalization != "natural" or residual_tol is not None:
             raise ValueError("`normalization` and `residual_tol` apply to DiskGrid only (on the torus z = ξ + b ξ̄ + periodic)")
         g = check_metric(grid, jnp.asarray(g), "g")
@@ -487,7 +490,7 @@ def beltrami_flow(
     f: Complex[Array, "n n"],
     trace_rate=0.0,
     *,
-    solver: AbstractBeltramiSolver = Neumann(),
+    solver=None,
     throw: bool = True,
     boundary: str = "natural",
 ) -> BeltramiSolution:
@@ -510,7 +513,8 @@ def beltrami_flow(
     if _is_disk(grid):
         from ._disk_beltrami import disk_beltrami_flow
 
-        return disk_beltrami_flow(grid, z, f, trace_rate, boundary=boundary)
+        return disk_beltrami_flow(grid, z, f, trace_rate, boundary=boundary, solver=solver)
+    solver = Neumann() if solver is None else solver
     zz, zzb = z.wirtinger()
     mu = zzb / zz
     rhs = jnp.asarray(f) * jnp.conj(zz) * (1 - jnp.abs(mu) ** 2)

@@ -387,6 +387,7 @@ def disk_beltrami_flow(
     trace_rate: Float[Array, " n_theta"] | float = 0.0,
     *,
     boundary: str = "natural",
+    solver: AbstractDiskSolver | None = None,
 ):
     """The flow form on the disk: a :class:`BeltramiSolution` whose map holds ``ż`` at the nodes.
 
@@ -402,10 +403,11 @@ def disk_beltrami_flow(
     g0 = jnp.swapaxes(z.jacobian(), -1, -2) @ z.jacobian()  # z is its natural map (λ = 1)
     h = harmonic_extension(grid, jnp.broadcast_to(jnp.asarray(trace_rate, dtype), (grid.n_theta,)))
     gdot = rate_tensor(grid, z, 4 * jnp.asarray(f), 4 * h)
+    solver = check_disk_solver(solver)
     if boundary == "natural":
-        fun = lambda g_: _natural_jit(grid, g_)[0]  # noqa: E731
+        fun = lambda g_: _natural_jit(grid, g_, solver)[0]  # noqa: E731
     elif boundary == "disk":
-        fun = lambda g_: _disk_jit(grid, g_)[1]  # noqa: E731
+        fun = lambda g_: _disk_jit(grid, g_, solver)[1]  # noqa: E731
     else:
         raise ValueError(f"`boundary` must be 'natural' or 'disk', got {boundary!r}")
     _, zdot = jax.jvp(fun, (g0,), (gdot.astype(dtype),))

@@ -263,7 +263,7 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
         return optx.root_find(fn, newton, y0, (args, None), max_steps=max_steps, throw=False)
     dtype = y0[0].dtype
     wscale = float(np.sqrt(np.pi))  # the unknowns are positions of an O(1) disk
-    lin = solver.gmres(dtype, wscale, rtol=1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4)
+    lin = solver.gmres(dtype, wscale)
     newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lin)
     adjoint = optx.ImplicitAdjoint(linear_solver=solver.gmres(dtype, wscale))
     pre = lax.stop_gradient(pre)
@@ -326,7 +326,11 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     n_phys = density / J
     p = eos(n_phys)
     sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
-    tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+    # acceptance: 1e-9 (1e-4 in float32), or the roundoff floor of the collocated residual,
+    # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
+    # r ≈ π/(4 n_r)): measured 1.9e-10 at 32×64, 2.9e-9 at 64×128
+    eps = float(jnp.finfo(dtype).eps)
+    tol = max(1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4, 10 * eps * grid.n_r**4)
     lam_rel = jnp.max(jnp.abs(lam)) / scale
     ok = ((sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol)
           & (lax.stop_gradient(bres) <= tol))

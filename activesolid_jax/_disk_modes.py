@@ -297,11 +297,16 @@ def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype)
 
 
 class NavierPreconditioner(eqx.Module):
-    """LU factors of the Navier pair blocks; ``apply(res, gauge)`` solves the flat linear
-    collocation system for ``(w, λ)`` (the inverse of the operator at a flat, uniform state)."""
+    """Inverses of the Navier pair blocks; ``apply(res, gauge)`` solves the flat linear
+    collocation system for ``(w, λ)`` (the inverse of the operator at a flat, uniform state).
 
-    lu: Array
-    piv: Array
+    The blocks are inverted once, outside every loop, and applied as batched matrix
+    products: a triangular solve inside the Newton–GMRES loops deadlocked XLA:CPU's
+    thread pool at 96×192 and larger (the solve is only a preconditioner, so an explicit
+    inverse costs no accuracy in the answer).
+    """
+
+    inv: Array
     free: bool = eqx.field(static=True)
     n_r: int = eqx.field(static=True)
     n_theta: int = eqx.field(static=True)
@@ -309,8 +314,7 @@ class NavierPreconditioner(eqx.Module):
     @classmethod
     def build(cls, grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype):
         M = navier_blocks(grid, B, p0, clamp_weight, free, dtype)
-        lu, piv = jax.scipy.linalg.lu_factor(M)
-        return cls(lu, piv, free, grid.n_r, grid.n_theta)
+        return cls(jnp.linalg.inv(M), free, grid.n_r, grid.n_theta)
 
     def apply(self, res: Float[Array, "n_r n_theta 2"], gauge: Float[Array, " 3"]):
         n_r, n = self.n_r, self.n_theta
@@ -322,8 +326,7 @@ class NavierPreconditioner(eqx.Module):
         if self.free:
             extra = extra.at[1, 0].set(jnp.conj(gauge[0] + 1j * gauge[1])).at[0, 0].set(1j * gauge[2])
         rhs = jnp.concatenate([top, bot, extra], axis=1)  # (K, 2n_r+1) complex
-        solve = jax.vmap(lambda lu, piv, b: jax.scipy.linalg.lu_solve((lu, piv), b))
-        x = solve(self.lu, self.piv, jnp.real(rhs)) + 1j * solve(self.lu, self.piv, jnp.imag(rhs))
+        x = jnp.einsum("kij,kj->ki", self.inv, jnp.real(rhs)) + 1j * jnp.einsum("kij,kj->ki", self.inv, jnp.imag(rhs))
         U = jnp.zeros((n_r, n), R.dtype)
         U = U.at[:, parts[1:-1]].set(jnp.conj(x[1:-1, n_r:2 * n_r]).T)  # partners of the non-self pairs
         U = U.at[:, reps].set(x[:, :n_r].T)

@@ -229,6 +229,7 @@ def equilibrium(
     gmres_restart: int = 40,
     throw: bool = True,
     boundary=None,
+    solver=None,
 ) -> EquilibriumSolution:
     """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g` on the torus.
 
@@ -258,7 +259,9 @@ def equilibrium(
     (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
     ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`;
     `macro_deformation` and `gmres_restart` do not apply. ``B > 1/2`` is required
-    unless part of the boundary is clamped.
+    unless part of the boundary is clamped. `solver` (disk only) picks the backend:
+    :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the per-mode
+    Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
 
     **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
     case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
@@ -273,7 +276,10 @@ def equilibrium(
         from ._disk_equilibrium import disk_equilibrium
 
         return disk_equilibrium(grid, g, density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
-                                boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw)
+                                boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw, solver=solver)
+    if solver is not None:
+        raise TypeError("`solver` (KrylovCollocation/DenseCollocation) applies to DiskGrid only; the torus "
+                        "force balance is always Newton–Krylov (tune it with `gmres_restart`)")
     if boundary not in (None, "free"):
         raise ValueError("`boundary` applies to DiskGrid only (the torus has no boundary)")
     g = check_metric(grid, jnp.asarray(g), "g")

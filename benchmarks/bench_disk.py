@@ -1,14 +1,23 @@
-"""Disk statics: accuracy and time of the natural isothermal map and of the free equilibrium.
+"""Disk statics at scale: the Krylov backend against a dense LU baseline, and gradient costs.
 
-Baseline measured in the same run: one dense LU solve (jnp.linalg.solve) of the size of the
-collocation system (N = n_r n_theta for the scalar solves, 2N for equilibrium); the isothermal
-map does three such solves (Dirichlet Δ_g, two gradient integrations), a Newton step of the
-equilibrium one of size 2N plus a Jacobian assembly.
+Every time is the best of a few warm runs (compiled once), float64, and is printed beside
+its ratio to a baseline measured in the same run:
 
-Run: python benchmarks/bench_disk.py
+- ``LU(2048)``: one dense ``jnp.linalg.solve`` of size 2048, the node count of a 32×64 disk
+  (what one collocation solve of the dense backend costs there);
+- the dense backend (``DenseCollocation``) itself at 16×32 and 32×64, with the difference
+  between the two backends' answers;
+- for gradients, the forward solve of the same problem.
+
+Problems: the manufactured natural-BC map of ``tests/test_disk_beltrami.py`` and the free
+equilibrium of the curved spherical-cap metric (R = 1.5) with a density gradient, B = 2.
+
+Run: ``python benchmarks/bench_disk.py`` (``--quick`` skips 128×256 and the dynamics rows).
 """
 
+import argparse
 import os
+import resource
 import sys
 import time
 
@@ -20,6 +29,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
+from helpers import manufactured_metric, map_with_max_mu  # noqa: E402
 from test_disk_beltrami import _manufactured  # noqa: E402
 from test_disk_equilibrium import cap_metric, density_field  # noqa: E402
 
@@ -38,30 +48,104 @@ def lu_time(n):
     b = jnp.ones(n)
     solve = jax.jit(jnp.linalg.solve)
     jax.block_until_ready(solve(A, b))
-    return best(lambda: solve(A, b))
+    return best(lambda: solve(A, b), 5)
 
 
-def main():
-    print("| grid | N | map error | map [s] | LU(N) [s] | map / LU(N) | eq. Newton steps | eq. residual | "
-          "equilibrium [s] | LU(2N) [s] | eq. / LU(2N) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for nr, nt in [(12, 24), (16, 32), (24, 48), (32, 64)]:
+def peak_gib():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def map_error(grid, sol, zt):
+    o = jnp.zeros(1, complex)
+    z0, dz0 = grid.interpolate(zt.values, o)[0], grid.interpolate(zt.wirtinger()[0], o)[0]
+    return float(jnp.max(jnp.abs(sol.values - (zt.values - z0) * jnp.exp(-1j * jnp.angle(dz0)))))
+
+
+def statics(grids, lu):
+    print("\n### Statics (Krylov backend)\n")
+    print("| grid | N | map error | map [s] | map / LU(2048) | eq. Newton steps | eq. residual | eq. [s] | "
+          "eq. / LU(2048) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for nr, nt in grids:
         grid = asj.DiskGrid(nr, nt)
-        N = grid.size
         zt, g = _manufactured(grid)
         sol = asj.isothermal_coordinates(grid, g)
-        o = jnp.zeros(1, complex)
-        z0, dz0 = grid.interpolate(zt.values, o)[0], grid.interpolate(zt.wirtinger()[0], o)[0]
-        err = float(jnp.max(jnp.abs(sol.values - (zt.values - z0) * jnp.exp(-1j * jnp.angle(dz0)))))
+        err = map_error(grid, sol, zt)
         t_map = best(lambda: asj.isothermal_coordinates(grid, g).values)
-        t_lu = lu_time(N)
         gc, rho = cap_metric(grid), density_field(grid)
         eq = asj.equilibrium(grid, gc, density=rho, bulk_modulus=2.0)
         t_eq = best(lambda: asj.equilibrium(grid, gc, density=rho, bulk_modulus=2.0).w.values, k=2)
-        t_lu2 = lu_time(2 * N)
-        print(f"| {nr}x{nt} | {N} | {err:.1e} | {t_map:.3f} | {t_lu:.4f} | {t_map / t_lu:.1f} | "
-              f"{int(eq.num_steps)} | {float(eq.residual):.1e} | {t_eq:.2f} | {t_lu2:.4f} | {t_eq / t_lu2:.1f} |",
-              flush=True)
+        rows.append((grid.size, t_map, t_eq))
+        print(f"| {nr}x{nt} | {grid.size} | {err:.1e} | {t_map:.3f} | {t_map / lu:.2f} | {int(eq.num_steps)} | "
+              f"{float(eq.residual):.1e} | {t_eq:.2f} | {t_eq / lu:.1f} |", flush=True)
+    if len(rows) >= 2:
+        (n0, m0, e0), (n1, m1, e1) = rows[0], rows[-1]
+        print(f"\ncost growth from {grids[0][0]}x{grids[0][1]} to {grids[-1][0]}x{grids[-1][1]}: map N^"
+              f"{np.log(m1 / m0) / np.log(n1 / n0):.2f}, equilibrium N^{np.log(e1 / e0) / np.log(n1 / n0):.2f}")
+
+
+def dense_reference(grids, lu):
+    print("\n### Against the dense backend (DenseCollocation, the previous default)\n")
+    print("| grid | map: dense [s] | Krylov [s] | max |Δz| | eq.: dense [s] | Krylov [s] | max |Δw| |")
+    print("|---|---|---|---|---|---|---|")
+    K, D = asj.KrylovCollocation(), asj.DenseCollocation()
+    for nr, nt in grids:
+        grid = asj.DiskGrid(nr, nt)
+        _, g = _manufactured(grid)
+        zk = asj.isothermal_coordinates(grid, g, solver=K).values
+        zd = asj.isothermal_coordinates(grid, g, solver=D).values
+        tk = best(lambda: asj.isothermal_coordinates(grid, g, solver=K).values)
+        td = best(lambda: asj.isothermal_coordinates(grid, g, solver=D).values, 2)
+        gc, rho = cap_metric(grid), density_field(grid)
+
+        def eq(s):
+            return asj.equilibrium(grid, gc, density=rho, bulk_modulus=2.0, solver=s).w.values
+
+        wk, wd = eq(K), eq(D)
+        ek, ed = best(lambda: eq(K), 2), best(lambda: eq(D), 1)
+        print(f"| {nr}x{nt} | {td:.3f} | {tk:.3f} | {float(jnp.max(jnp.abs(zk - zd))):.1e} | {ed:.2f} | {ek:.2f} | "
+              f"{float(jnp.max(jnp.abs(wk - wd))):.1e} |", flush=True)
+
+
+def gradients(torus_ns, disk_grids):
+    print("\n### Gradient through `equilibrium` against the forward solve\n")
+    print("| problem | forward [s] | jax.grad [s] | grad / forward |")
+    print("|---|---|---|---|")
+    for n in torus_ns:
+        grid = asj.PeriodicGrid(n)
+        g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.3), lam_amp=0.1)
+
+        def loss(g):
+            return jnp.sum(asj.equilibrium(grid, g, bulk_modulus=2.0).w.periodic.real ** 2)
+
+        f, gf = jax.jit(loss), jax.jit(jax.grad(loss))
+        jax.block_until_ready(gf(g))
+        tf, tg = best(lambda: f(g)), best(lambda: gf(g))
+        print(f"| torus {n}² | {tf:.3f} | {tg:.3f} | {tg / tf:.2f} |", flush=True)
+    for nr, nt in disk_grids:
+        grid = asj.DiskGrid(nr, nt)
+        gc, rho = cap_metric(grid), density_field(grid)
+
+        def loss(g):
+            return jnp.sum(jnp.abs(asj.equilibrium(grid, g, density=rho, bulk_modulus=2.0, throw=False).w.values) ** 2)
+
+        f, gf = jax.jit(loss), jax.jit(jax.grad(loss))
+        jax.block_until_ready(gf(gc))
+        tf, tg = best(lambda: f(gc), 2), best(lambda: gf(gc), 2)
+        print(f"| disk {nr}x{nt} | {tf:.3f} | {tg:.3f} | {tg / tf:.2f} |", flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    lu = lu_time(2048)
+    print(f"baseline LU(2048): {lu * 1e3:.1f} ms")
+    statics([(32, 64), (64, 128)] if args.quick else [(32, 64), (64, 128), (128, 256)], lu)
+    dense_reference([(16, 32), (32, 64)], lu)
+    gradients([64] if args.quick else [64, 128], [(32, 64)] if args.quick else [(32, 64), (64, 128)])
+    print(f"\npeak memory (max RSS of the whole run): {peak_gib():.2f} GiB")
 
 
 if __name__ == "__main__":
