@@ -46,7 +46,7 @@ from jaxtyping import Array, Float
 from ._beltrami import ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
-from ._disk_modes import AbstractDiskSolver, NavierPreconditioner, airy_solve, check_disk_solver
+from ._disk_modes import AbstractDiskSolver, FloorGMRES, NavierPreconditioner, airy_solve, check_disk_solver
 from ._geometry import det2, inv2
 from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
@@ -262,10 +262,20 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
         newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lx.LU())
         return optx.root_find(fn, newton, y0, (args, None), max_steps=max_steps, throw=False)
     dtype = y0[0].dtype
-    wscale = float(np.sqrt(np.pi))  # the unknowns are positions of an O(1) disk
-    lin = solver.gmres(dtype, wscale)
+    f64 = jnp.finfo(dtype).bits == 64
+    # Newton steps and the adjoint: GMRES to the roundoff floor of the collocation operator
+    # (see FloorGMRES); the unknowns are positions of an O(1) disk
+    # (see FloorGMRES; its tolerances are relative to max|b|). Newton steps are inexact
+    # (1e-8: the outer iteration still converges to the floor), adjoints tight.
+    accept = 1e-7 if f64 else 1e-3
+    newton_tol = 1e-8 if f64 else 1e-4
+    lin = FloorGMRES(rtol=newton_tol, atol=newton_tol, restart=solver.restart, max_steps=solver.max_restarts,
+                     accept=accept)
+    adj_tol = solver.resolved_rtol(dtype)
+    adj = FloorGMRES(rtol=adj_tol, atol=adj_tol, restart=solver.restart, max_steps=solver.max_restarts,
+                     accept=accept)
     newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lin)
-    adjoint = optx.ImplicitAdjoint(linear_solver=solver.gmres(dtype, wscale))
+    adjoint = optx.ImplicitAdjoint(linear_solver=adj)
     pre = lax.stop_gradient(pre)
     return optx.root_find(fn, newton, y0, (args, pre), max_steps=max_steps, throw=False, adjoint=adjoint)
 

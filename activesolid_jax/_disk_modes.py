@@ -35,6 +35,7 @@ import functools
 
 import equinox as eqx
 import jax
+import lineax as lx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -180,8 +181,8 @@ class KrylovCollocation(AbstractDiskSolver):
     """
 
     rtol: float | None = None
-    restart: int = 40
-    max_restarts: int = 25
+    restart: int = 20
+    max_restarts: int = 50
 
     def resolved_rtol(self, dtype) -> float:
         if self.rtol is not None:
@@ -338,3 +339,53 @@ class NavierPreconditioner(eqx.Module):
         else:
             lam = gauge
         return w, lam.astype(gauge.dtype)
+
+
+# ------------------------------------------------------------ a floor-aware GMRES
+class FloorGMRES(lx.AbstractLinearSolver):
+    """lineax GMRES on a right-hand side normalised to unit max-norm, which accepts the
+    roundoff floor.
+
+    Spectral collocation operators amplify roundoff by ``~n_r⁴``, so the residual of a
+    Krylov solve stagnates near ``1e-10`` (32×64) instead of reaching an elementwise
+    ``rtol`` (lineax's criterion). This solver stops after `stagnation_iters` restarts
+    without progress and reports success when the true relative residual
+    ``max|b - A x| / max|b|`` is below `accept`; otherwise it keeps lineax's failure code
+    (so an implicit adjoint that truly fails still raises). Used for the Newton steps
+    and the implicit adjoints of the disk force balance.
+    """
+
+    rtol: float
+    atol: float
+    restart: int = 40
+    max_steps: int = 25
+    stagnation_iters: int = 3
+    accept: float = 1e-7
+
+    def _inner(self):
+        return lx.GMRES(rtol=self.rtol, atol=self.atol, restart=self.restart, max_steps=self.max_steps,
+                        stagnation_iters=self.stagnation_iters)
+
+    def init(self, operator, options):
+        return self._inner().init(operator, options)
+
+    def compute(self, state, vector, options):
+        leaves = jax.tree_util.tree_leaves(vector)
+        s = jnp.max(jnp.stack([jnp.max(jnp.abs(x)) for x in leaves]))
+        s = jnp.where(s > 0, s, 1.0)
+        v = jax.tree_util.tree_map(lambda x: x / s.astype(x.dtype), vector)
+        x, result, stats = self._inner().compute(state, v, options)
+        r = jax.tree_util.tree_map(lambda a, b: a - b, state.mv(x), v)
+        rn = jnp.max(jnp.stack([jnp.max(jnp.abs(y)) for y in jax.tree_util.tree_leaves(r)]))
+        result = lx.RESULTS.where(jnp.isfinite(rn) & (rn <= self.accept), lx.RESULTS.successful, result)
+        x = jax.tree_util.tree_map(lambda y: y * s.astype(y.dtype), x)
+        return x, result, stats
+
+    def transpose(self, state, options):
+        return self._inner().transpose(state, options)
+
+    def conj(self, state, options):
+        return self._inner().conj(state, options)
+
+    def assume_full_rank(self):
+        return True
