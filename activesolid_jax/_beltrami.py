@@ -412,7 +412,8 @@ def solve_beltrami(
         grid.check_field(rhs, "rhs")
         r = r + rhs
     if not isinstance(solver, AbstractBeltramiSolver):
-        raise TypeError(f"`solver` must be Neumann() or GMRES(), got {type(solver).__name__}")
+        raise TypeError(f"`solver` must be Neumann() or GMRES() on a PeriodicGrid, got {type(solver).__name__}"
+                        " (KrylovCollocation/DenseCollocation are the DiskGrid backends)")
     return _finish(grid, mu, r, solver, complex(a), throw, "solve_beltrami")
 
 

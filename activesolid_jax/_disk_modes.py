@@ -76,18 +76,18 @@ def _rmodes(n_theta):
 
 @functools.lru_cache(maxsize=16)
 def _dirichlet_inverse(n_r: int, n_theta: int) -> np.ndarray:
-    """Inverse blocks of the flat Dirichlet system (interior Δ, boundary ring = value)."""
+    """Blocks and inverse blocks of the flat Dirichlet system (interior Δ, boundary ring = value)."""
     ks = _rmodes(n_theta)
     L = _laplacian_blocks(n_r, n_theta, ks)
     L[:, 0, :] = 0.0
     L[:, 0, 0] = 1.0
     L[-1] = np.eye(n_r)  # Nyquist: pinned (identity on its coefficient)
-    return np.linalg.inv(L)
+    return L, np.linalg.inv(L)
 
 
 @functools.lru_cache(maxsize=16)
 def _neumann_inverse(n_r: int, n_theta: int) -> np.ndarray:
-    """Inverse blocks of the bordered Neumann system: interior Δf + λ, boundary ∂_r f + λ,
+    """Blocks and inverse blocks of the bordered Neumann system: interior Δf + λ, boundary ∂_r f + λ,
     gauge ``Σ w f = 0`` (mode 0 only; other modes have λ pinned by an identity row)."""
     ks = _rmodes(n_theta)
     Dp, _, _, wr = _radial(n_r, n_theta)
@@ -100,12 +100,12 @@ def _neumann_inverse(n_r: int, n_theta: int) -> np.ndarray:
     M[0, n_r, n_r] = 0.0
     M[0, n_r, :n_r] = wr  # Σ_{r,θ} w f = Σ_r w_r f̂_0(r)
     M[-1, :n_r, :n_r] = np.eye(n_r)
-    return np.linalg.inv(M)
+    return M, np.linalg.inv(M)
 
 
 @functools.lru_cache(maxsize=16)
 def _airy_inverse(n_r: int, n_theta: int) -> np.ndarray:
-    """Inverse blocks of ``Δθ = ψ``, ``Δψ = s`` with ``θ`` and ``∂_rθ`` on the rim (``2 n_r`` per mode)."""
+    """Blocks and inverse blocks of ``Δθ = ψ``, ``Δψ = s`` with ``θ`` and ``∂_rθ`` on the rim (``2 n_r`` per mode)."""
     ks = _rmodes(n_theta)
     Dp, _, _, _ = _radial(n_r, n_theta)
     L = _laplacian_blocks(n_r, n_theta, ks)
@@ -119,13 +119,17 @@ def _airy_inverse(n_r: int, n_theta: int) -> np.ndarray:
     M[:, n_r, :] = 0.0
     M[:, n_r, :n_r] = Dp[ks % 2][:, 0, :]
     M[-1] = np.eye(2 * n_r)
-    return np.linalg.inv(M)
+    return M, np.linalg.inv(M)
 
 
-def _solve_modes(Minv, rhs_hat):
-    """``x̂_k = M_k⁻¹ b̂_k`` for every mode; `rhs_hat` ``(rows, K)`` complex."""
-    Minv = jnp.asarray(Minv, dtype=jnp.real(rhs_hat).dtype)
-    return jnp.einsum("kij,jk->ik", Minv, rhs_hat)
+def _solve_modes(blocks, rhs_hat):
+    """``x̂_k = M_k⁻¹ b̂_k`` for every mode, `rhs_hat` ``(rows, K)`` complex; `blocks` is
+    ``(M, M⁻¹)``. One step of iterative refinement with ``M`` makes the explicit inverse
+    as accurate as a backward-stable solve (the dense LU it replaces)."""
+    dt = jnp.real(rhs_hat).dtype
+    M, Minv = (jnp.asarray(b, dtype=dt) for b in blocks)
+    x = jnp.einsum("kij,jk->ik", Minv, rhs_hat)
+    return x + jnp.einsum("kij,jk->ik", Minv, rhs_hat - jnp.einsum("kij,jk->ik", M, x))
 
 
 def dirichlet_solve(grid: DiskGrid, rhs: Float[Array, "n_r n_theta"]) -> Float[Array, "n_r n_theta"]:
@@ -328,9 +332,11 @@ class NavierPreconditioner(eqx.Module):
             extra = extra.at[1, 0].set(jnp.conj(gauge[0] + 1j * gauge[1])).at[0, 0].set(1j * gauge[2])
         rhs = jnp.concatenate([top, bot, extra], axis=1)  # (K, 2n_r+1) complex
         x = jnp.einsum("kij,kj->ki", self.inv, jnp.real(rhs)) + 1j * jnp.einsum("kij,kj->ki", self.inv, jnp.imag(rhs))
-        U = jnp.zeros((n_r, n), R.dtype)
-        U = U.at[:, parts[1:-1]].set(jnp.conj(x[1:-1, n_r:2 * n_r]).T)  # partners of the non-self pairs
-        U = U.at[:, reps].set(x[:, :n_r].T)
+        # columns: the representatives' modes, then the partners of the non-self pairs; a static
+        # gather puts them in FFT order (gathers transpose cleanly, scatters do not)
+        cols = jnp.concatenate([x[:, :n_r], jnp.conj(x[1:-1, n_r:2 * n_r])], axis=0)  # (n, n_r)
+        order = np.argsort(np.concatenate([reps, parts[1:-1]]))
+        U = cols[order].T
         u = jnp.fft.ifft(U, axis=1)
         w = jnp.stack([jnp.real(u), jnp.imag(u)], -1)
         if self.free:

@@ -36,3 +36,20 @@ def map_with_max_mu(grid, target, b=0.1 + 0.05j):
         else:
             hi = mid
     return manufactured_map(grid, 0.5 * (lo + hi), b)
+
+
+def disk_metric_with_max_mu(grid, target, lam_amp=0.1):
+    """A smooth disk metric with μ_g = c (0.6 + 0.3 ξ + 0.25 i ξ̄² + 0.2 |ξ|²) e^{i ξ1} scaled so that
+    max|μ_g| = `target` over the closed disk (evaluated on a fine polar sample), and
+    λ = exp(lam_amp ξ1 ξ2)."""
+    import numpy as np
+
+    def pattern(xi):
+        return (0.6 + 0.3 * xi + 0.25j * jnp.conj(xi) ** 2 + 0.2 * jnp.abs(xi) ** 2) * jnp.exp(1j * xi.real)
+
+    r, t = np.meshgrid(np.linspace(0, 1, 81), np.linspace(0, 2 * np.pi, 160, endpoint=False))
+    peak = float(jnp.max(jnp.abs(pattern(jnp.asarray(r * np.exp(1j * t))))))
+    xi = grid.xi
+    mu = target / peak * pattern(xi)
+    lam = jnp.exp(lam_amp * xi.real * xi.imag)
+    return asj.metric_from_beltrami(mu, lam)

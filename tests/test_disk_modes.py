@@ -1,0 +1,140 @@
+"""The scalable disk backend: per-mode flat solves, Navier pair blocks, Krylov map and
+Newton–Krylov equilibrium against the dense collocation reference."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax import _disk_beltrami as db
+from activesolid_jax import _disk_equilibrium as de
+from activesolid_jax._disk_modes import NavierPreconditioner, airy_solve, dirichlet_solve
+
+from helpers import disk_metric_with_max_mu
+
+K, D = asj.KrylovCollocation(), asj.DenseCollocation()
+
+
+def _rel(a, b):
+    return float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
+
+
+@pytest.mark.parametrize("shape", [(8, 16), (16, 32)])
+def test_per_mode_flat_solves_reproduce_the_dense_collocation_solves(shape):
+    grid = asj.DiskGrid(*shape)
+    rng = np.random.default_rng(0)
+    v1, v2, rhs = (jnp.asarray(rng.standard_normal(grid.shape)) for _ in range(3))
+    bc = jnp.asarray(rng.standard_normal(grid.n_theta))
+    # Neumann (gradient integration, bordered for the constant)
+    assert _rel(db._integrate_gradient(grid, v1, v2, K)[0], db._integrate_gradient(grid, v1, v2, D)[0]) < 1e-12
+    # flat Dirichlet: the g = I case of the Laplace–Beltrami operator, solved densely
+    eye = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    ud, _ = db._laplace_beltrami_dirichlet(grid, eye, rhs, bc, D)
+    b = rhs.at[0].set(bc)
+    assert _rel(dirichlet_solve(grid, b - grid.nyquist(b)), ud) < 1e-12
+    # biharmonic (Airy) pair: its collocation system is far worse conditioned (two nested
+    # Laplacians), so the two solves agree to its conditioning and the per-mode one leaves
+    # no larger a residual in the collocation operator than the dense LU
+    th_b, dth_b = jnp.asarray(rng.standard_normal(grid.n_theta)), jnp.asarray(rng.standard_normal(grid.n_theta))
+    tk, _ = de._airy_core(grid, rhs, th_b, dth_b, K)
+    td, _ = de._airy_core(grid, rhs, th_b, dth_b, D)
+    assert _rel(tk, td) < 1e-12 if grid.n_r <= 8 else _rel(tk, td) < 1e-11
+
+    def airy_residual(t):
+        r = grid.laplacian(grid.laplacian(t))[1:] - rhs[1:]
+        return float(jnp.max(jnp.abs(r - grid.nyquist(r))))
+
+    assert airy_residual(tk) <= 10 * airy_residual(td) + 1e-9
+    # the per-mode Airy solve is the exact inverse of its collocation operator
+    t2, p2 = airy_solve(grid, jnp.zeros(grid.shape).at[0].set(th_b), rhs.at[0].set(dth_b))
+    assert float(jnp.max(jnp.abs(t2[0] - th_b))) < 1e-12  # the Nyquist block is the identity
+
+
+@pytest.mark.parametrize("shape", [(6, 12), (16, 32)])
+@pytest.mark.parametrize("clamp,free", [(0.0, True), (1.0, False), (0.4, False)])
+def test_navier_pair_blocks_invert_the_linear_collocation_operator(shape, clamp, free):
+    """The Navier operator couples mode m of U = u1 + i u2 with mode 2 - m of Ū; the blocks,
+    bordered by the rigid-motion multipliers, are the exact inverse of the collocation system."""
+    grid = asj.DiskGrid(*shape)
+    B, p0 = 1.7, 1.3
+    xi = de._vec(grid.xi)
+    P_fn = lambda H: de._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
+    mask = np.full(grid.n_theta, clamp)
+    tfn = lambda F: jnp.zeros((grid.n_theta, 2))  # noqa: E731
+    rng = np.random.default_rng(1)
+    u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
+    lam = jnp.asarray(rng.standard_normal(3)) if free else jnp.zeros(3)
+    res, gauge, _, _ = de._collocation_residual(grid, P_fn, xi + u, lam, mask, xi[0], tfn, free, p0)
+    pre = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64)
+    u2, lam2 = pre.apply(res, gauge)
+    assert float(jnp.max(jnp.abs(u2 - u))) < 1e-10
+    assert float(jnp.max(jnp.abs(lam2 - lam))) < 1e-10
+    # transposable (the implicit adjoints use its transpose)
+    ct = jax.linear_transpose(lambda r, gg: pre.apply(r, gg), res, gauge)((u, lam))
+    assert all(bool(jnp.all(jnp.isfinite(c))) for c in ct)
+
+
+@pytest.mark.parametrize("shape", [(8, 16), (16, 32)])
+@pytest.mark.parametrize("max_mu", [0.3, 0.6, 0.9])
+def test_krylov_isothermal_map_matches_the_dense_path(shape, max_mu):
+    grid = asj.DiskGrid(*shape)
+    g = disk_metric_with_max_mu(grid, max_mu)
+    zk = asj.isothermal_coordinates(grid, g, solver=K, throw=False)
+    zd = asj.isothermal_coordinates(grid, g, solver=D, throw=False)
+    assert float(jnp.max(jnp.abs(zk.values - zd.values))) < 1e-10
+    # the same truncation-limited Beltrami residual, or smaller (the dense LU loses digits at 32×64)
+    assert float(zk.residual) <= 1.01 * float(zd.residual) + 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("max_mu", [0.3, 0.6, 0.9])
+def test_krylov_isothermal_map_matches_the_dense_path_at_32x64(max_mu):
+    test_krylov_isothermal_map_matches_the_dense_path((32, 64), max_mu)
+
+
+@pytest.mark.parametrize("shape,max_mu", [((8, 16), 0.3), ((8, 16), 0.6), ((16, 32), 0.3)])
+def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
+    """Random-pattern metrics where both backends converge (max|μ| = 0.6 at 16×32 and 0.9
+    diverge with both: robust solves are a separate issue)."""
+    grid = asj.DiskGrid(*shape)
+    g = disk_metric_with_max_mu(grid, max_mu)
+    # throw=False: 8×16 does not resolve max|μ| = 0.6 (the gauge multipliers pick up the
+    # truncation error); the claim here is that both backends solve the same discrete system
+    ek = asj.equilibrium(grid, g, bulk_modulus=2.0, solver=K, throw=False)
+    ed = asj.equilibrium(grid, g, bulk_modulus=2.0, solver=D, throw=False)
+    assert bool(ek.converged) and bool(ed.converged)
+    assert float(jnp.max(jnp.abs(ek.w.values - ed.w.values))) < 1e-10
+    assert float(jnp.max(jnp.abs(ek.stress - ed.stress))) < 1e-9
+
+
+@pytest.mark.slow
+def test_newton_krylov_equilibrium_matches_the_dense_path_at_32x64():
+    test_newton_krylov_equilibrium_matches_the_dense_path((32, 64), 0.3)
+
+
+def test_mixed_boundary_newton_krylov_matches_dense():
+    grid = asj.DiskGrid(8, 16)
+    g = disk_metric_with_max_mu(grid, 0.3)
+    # a sharp clamped/free mask: the preconditioner uses the mean clamping weight, GMRES
+    # absorbs the rest; stresses are singular where clamped meets free (see Mixed), so the
+    # spectral residual is O(1) while both backends solve the same collocation system
+    bc = asj.Mixed(np.cos(np.asarray(grid.theta)) > 0, lambda th: 0.9 * jnp.exp(1j * th))
+    ek = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, solver=K)
+    ed = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, solver=D)
+    assert float(jnp.max(jnp.abs(ek.w.values - ed.w.values))) < 1e-10
+    assert float(ek.boundary_residual) < 1e-9
+
+
+def test_solver_objects_belong_to_their_grid():
+    disk, torus = asj.DiskGrid(8, 16), asj.PeriodicGrid(16)
+    gd = jnp.broadcast_to(jnp.eye(2), disk.shape + (2, 2))
+    gt = jnp.broadcast_to(jnp.eye(2), torus.shape + (2, 2))
+    with pytest.raises(TypeError, match="solver"):
+        asj.isothermal_coordinates(disk, gd, solver=asj.Neumann())
+    with pytest.raises(TypeError, match="solver"):
+        asj.equilibrium(disk, gd, bulk_modulus=2.0, solver=asj.GMRES())
+    with pytest.raises(TypeError, match="solver"):
+        asj.isothermal_coordinates(torus, gt, solver=asj.KrylovCollocation())
+    with pytest.raises(TypeError, match="solver"):
+        asj.equilibrium(torus, gt, bulk_modulus=2.0, solver=asj.DenseCollocation())
