@@ -236,6 +236,36 @@ class DiskGrid(eqx.Module):
         back = jnp.fft.ifft(c * sr, axis=0)[: self.n_r]
         return back if jnp.iscomplexobj(f) else jnp.real(back)
 
+    def dealias(self, f: Shaped[Array, "n_r n_theta *rest"], fraction: float = 2.0 / 3.0) -> Array:
+        """Sharp spectral projection: keep the θ-modes ``|k| < fraction · n_theta/2`` and the
+        Chebyshev degrees ``< fraction · (2 n_r - 1)`` along the diameter, drop the rest.
+
+        The 2/3 rule: a quadratic product of two projected fields is then free of aliasing
+        on the grid. Idempotent (``dealias(dealias(f)) == dealias(f)`` to roundoff), unlike
+        :meth:`filter`; the dynamics apply it to the metric rates.
+        """
+        n, N = self.n_theta, 2 * self.n_r - 1
+        kt = np.abs(np.fft.fftfreq(n, 1.0 / n))
+        keep_t = (kt < fraction * n / 2).astype(float)
+        kr = np.arange(2 * N)
+        kr = np.minimum(kr, 2 * N - kr)
+        keep_r = (kr < fraction * N).astype(float)
+        return self._spectral_weights(f, keep_t, keep_r)
+
+    def _spectral_weights(self, f, wt, wr):
+        """Multiply the θ-Fourier coefficients by `wt` and the Chebyshev coefficients along the
+        full diameter (DCT-I by FFT of the even extension) by `wr`."""
+        extra = (1,) * (f.ndim - 2)
+        dt = _real_dtype(f)
+        fh = jnp.fft.fft(f, axis=1) * jnp.asarray(wt, dt).reshape((1, -1) + extra)
+        f1 = jnp.fft.ifft(fh, axis=1)
+        f1 = f1 if jnp.iscomplexobj(f) else jnp.real(f1)
+        full = jnp.concatenate([f1, self._shift(f1)[::-1]], axis=0)  # (N+1, n_theta, ...)
+        ext = jnp.concatenate([full, full[-2:0:-1]], axis=0)  # even extension, length 2N
+        c = jnp.fft.fft(ext, axis=0)
+        back = jnp.fft.ifft(c * jnp.asarray(wr, dt).reshape((-1, 1) + extra), axis=0)[: self.n_r]
+        return back if jnp.iscomplexobj(f) else jnp.real(back)
+
     # --------------------------------------------------------------- quadrature
     def integrate(self, f: Shaped[Array, "n_r n_theta *rest"]) -> Array:
         """``∫_D f dA`` (Clenshaw–Curtis-type in r, trapezoidal in θ)."""
