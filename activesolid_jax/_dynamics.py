@@ -252,7 +252,7 @@ def _lean_rhs(grid, model, t, g, a):
         dg = dg - model.beta * gaussian_curvature(grid, g)[..., None, None] * g
     da = jnp.zeros_like(a)
     if isinstance(grid, DiskGrid):
-        dg = grid.filter(dg)
+        dg = grid.dealias(dg)
     nan = jnp.asarray(jnp.nan, g.dtype)
     return jnp.where(zs.converged & good, dg, nan), da
 
@@ -279,7 +279,7 @@ def _vector_field(grid, model):
         if not _is_zero(model.beta):
             dg = dg - model.beta * f.curvature[..., None, None] * g
         if isinstance(grid, DiskGrid):  # keep Chebyshev/Fourier truncation noise from accumulating
-            dg, da = grid.filter(dg), grid.filter(da)
+            dg, da = grid.dealias(dg), grid.dealias(da)
         bad = ~f.ok
         nan = jnp.asarray(jnp.nan, g.dtype)
         return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)

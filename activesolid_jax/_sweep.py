@@ -86,11 +86,10 @@ def sweep(
     - `progress`: one line per chunk to stderr.
     - `inner`: how each device runs its share: ``"vmap"`` (default; one batched program,
       the fast choice on accelerators) or ``"map"`` (``lax.map``, one sample after the
-      other; same numbers). **Known issue:** on the CPU backend of jax 0.10, a vmapped disk
-      simulation with T1s (two dense LU solves per evaluation inside the ODE loop) can
-      hang inside XLA; use ``inner="map"`` there (``activesolid sweep`` does so for disk
-      grids). On a single CPU device ``vmap`` brings no speed-up anyway (see
-      ``benchmarks/RESULTS.md``).
+      other; same numbers). Vmapped disk simulations with T1s and force balance run on the
+      CPU (tested): the disk solvers have no triangular (LU) solve inside a loop, which is
+      what deadlocked XLA:CPU's thread pool with the former dense backend. On a single
+      CPU device ``vmap`` brings little speed-up (see ``benchmarks/RESULTS.md``).
 
     Output variables with extra axes get dimensions ``<name>_0, <name>_1, ...``. The
     attributes record the number of devices, chunks and seconds. Ctrl-C after the first

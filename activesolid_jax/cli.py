@@ -388,10 +388,7 @@ def _sweep_cmd(args) -> int:
     sw = cfg["sweep"]
     t0 = time.perf_counter()
     print(f"sweep: {len(sw['gamma_t1'])} x {len(sw['rate'])} runs on {grid.shape} ...", flush=True)
-    # vmapped disk dynamics with T1s can hang in XLA:CPU (see asj.sweep); map there
-    inner = "map" if isinstance(grid, asj.DiskGrid) and jax.default_backend() == "cpu" else "vmap"
-    ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"],
-                   inner=inner)
+    ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"])
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".nc")
     os.close(fd)
     ds.to_netcdf(tmp)

@@ -87,7 +87,7 @@ def statics(grids, lu):
 
 def dense_reference(grids, lu):
     print("\n### Against the dense backend (DenseCollocation, the previous default)\n")
-    print("| grid | map: dense [s] | Krylov [s] | max |Δz| | eq.: dense [s] | Krylov [s] | max |Δw| |")
+    print("| grid | map: dense [s] | Krylov [s] | max abs Δz | eq.: dense [s] | Krylov [s] | max abs Δw |")
     print("|---|---|---|---|---|---|---|")
     K, D = asj.KrylovCollocation(), asj.DenseCollocation()
     for nr, nt in grids:
@@ -143,9 +143,12 @@ def main():
     lu = lu_time(2048)
     print(f"baseline LU(2048): {lu * 1e3:.1f} ms")
     statics([(32, 64), (64, 128)] if args.quick else [(32, 64), (64, 128), (128, 256)], lu)
-    dense_reference([(16, 32), (32, 64)], lu)
+    print(f"\npeak memory so far (max RSS): {peak_gib():.2f} GiB")
     gradients([64] if args.quick else [64, 128], [(32, 64)] if args.quick else [(32, 64), (64, 128)])
-    print(f"\npeak memory (max RSS of the whole run): {peak_gib():.2f} GiB")
+    print(f"\npeak memory so far (max RSS): {peak_gib():.2f} GiB")
+    # last: the dense reference materialises collocation matrices on purpose
+    dense_reference([(16, 32), (32, 64)], lu)
+    print(f"\npeak memory of the whole run (max RSS, dense reference included): {peak_gib():.2f} GiB")
 
 
 if __name__ == "__main__":

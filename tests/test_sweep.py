@@ -135,3 +135,25 @@ def test_sharded_sweep_on_four_fake_cpu_devices_matches_unsharded():
     out = subprocess.run([sys.executable, "-c", SHARDED], cwd=root, env=env, capture_output=True, text=True,
                          timeout=900)
     assert "SHARDED-OK" in out.stdout, out.stdout + out.stderr
+
+
+def test_vmapped_disk_sweep_with_t1s_and_force_balance_runs_on_cpu():
+    """Formerly hung XLA:CPU (dense LU solves inside the vmapped ODE loop); now one batched
+    program. T1s relax the tension anisotropy: it falls as γ_T1 grows."""
+    import equinox as eqx
+
+    from activesolid_jax._examples import convergent_extension
+
+    grid = asj.DiskGrid(8, 16)
+
+    def obs(p):
+        g0, a0, model = convergent_extension(grid, rate=0.5, gamma_t1=1.0, mechanics=True)
+        model = eqx.tree_at(lambda m: m.gamma_t1, model, p["gamma_t1"])
+        g, a = asj.integrate(grid, g0, a0, model=model, ts=jnp.array([0.0, 0.5]), rtol=1e-6, atol=1e-8)
+        f = asj.derive_fields(grid, model, 0.5, g[-1], a[-1])
+        return {"anisotropy": jnp.max(jnp.abs(f.mu_zeta_z)), "ok": f.ok.astype(float)}
+
+    ds = asj.sweep(obs, {"gamma_t1": np.array([0.5, 1.0, 2.0, 4.0])}, inner="vmap", progress=False)
+    assert np.all(ds["ok"].values == 1.0)
+    an = ds["anisotropy"].values
+    assert np.all(np.isfinite(an)) and np.all(np.diff(an) < 0), an
