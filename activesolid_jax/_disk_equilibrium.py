@@ -23,10 +23,16 @@ system with the gauge ``∫ w dA = 0`` and ``∫ (ξ1 w2 - ξ2 w1) dA = 0`` (no 
 translation or rotation relative to ξ). The multipliers vanish exactly when the
 loads are balanced; unbalanced tractions are an error.
 
-The nonlinear system is solved by Newton's method (``optimistix.Newton``) with a
-dense LU of the collocation Jacobian (``lineax.LU``): ``2 n_r n_θ`` unknowns, so
-this is meant for ``n_r n_θ ≲ 4000``. Gradients with respect to ``g``, the
-density, the EOS and the loads are implicit (``optimistix.ImplicitAdjoint``).
+The nonlinear system is solved by Newton–Krylov (``optimistix.Newton`` with GMRES,
+:class:`KrylovCollocation`, the default): the residual is left-preconditioned by the
+exact inverse of the flat linearised (Navier) collocation operator, which decouples
+into real blocks for the Fourier pairs ``{m, 2 - m}`` (``_disk_modes``), so the GMRES
+count per Newton step does not grow with the grid and the cost grows like ``N^1.1``
+(benchmarks/RESULTS.md). ``solver=DenseCollocation()`` uses a dense LU of the assembled
+Jacobian instead (``2 n_r n_θ`` unknowns: small grids, and the reference). Gradients
+with respect to ``g``, the density, the EOS and the loads are implicit
+(``optimistix.ImplicitAdjoint``), by a matrix-free GMRES solve with the transposed
+preconditioned Jacobian on the Krylov backend.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ its ratio to a baseline measured in the same run:
 Problems: the manufactured natural-BC map of ``tests/test_disk_beltrami.py`` and the free
 equilibrium of the curved spherical-cap metric (R = 1.5) with a density gradient, B = 2.
 
-Run: ``python benchmarks/bench_disk.py`` (``--quick`` skips 128×256 and the dynamics rows).
+Run: ``python benchmarks/bench_disk.py`` (``--quick`` skips 128×256, the second gradient sizes
+and the dynamics rows; ``--dynamics`` runs only the dynamics rows).
 """
 
 import argparse
@@ -136,10 +137,60 @@ def gradients(torus_ns, disk_grids):
         print(f"| disk {nr}x{nt} | {tf:.3f} | {tg:.3f} | {tg / tf:.2f} |", flush=True)
 
 
+def dynamics():
+    """Convergent extension (20×40, t = 3) with force balance and passive T1s against the same
+    run with ``mechanics=False``; a vmapped sweep of 8 disk samples with T1s."""
+    import equinox as eqx
+
+    from activesolid_jax._examples import convergent_extension
+
+    print("\n### Disk dynamics\n")
+    print("| run | cold [s] | warm [s] | final aspect ratio |")
+    print("|---|---|---|---|")
+    grid = asj.DiskGrid(20, 40)
+    warm = {}
+    for mech in (False, True):
+        g0, a0, model = convergent_extension(grid, mechanics=mech)
+        f = jax.jit(lambda g0, a0, model=model: asj.integrate(grid, g0, a0, model=model, ts=jnp.array([0.0, 3.0]),
+                                                              rtol=1e-6, atol=1e-8))
+        t = time.perf_counter()
+        g, a = f(g0, a0)
+        jax.block_until_ready(g)
+        cold = time.perf_counter() - t
+        warm[mech] = best(lambda: f(g0, a0)[0], 2)
+        fl = asj.derive_fields(grid, model, 3.0, g[-1], a[-1])
+        ar = float(asj.curve_aspect_ratio(asj.upsample_closed_curve(fl.boundary, 128)))
+        name = "force balance + passive T1s" if mech else "mechanics=False (active T1s)"
+        print(f"| {name} | {cold:.1f} | {warm[mech]:.2f} | {ar:.4f} |", flush=True)
+    print(f"\nforce balance / mechanics=False (warm): {warm[True] / warm[False]:.1f}")
+    small = asj.DiskGrid(10, 20)
+    print("\n| vmapped sweep, 8 samples of γ_T1, 10x20 disk, t = 1 | cold [s] | warm [s] |")
+    print("|---|---|---|")
+    for mech in (False, True):
+        def obs(p, mech=mech):
+            g0, a0, model = convergent_extension(small, rate=0.5, gamma_t1=1.0, mechanics=mech)
+            model = eqx.tree_at(lambda m: m.gamma_t1, model, p["gamma_t1"])
+            g, a = asj.integrate(small, g0, a0, model=model, ts=jnp.array([0.0, 1.0]), rtol=1e-6, atol=1e-8)
+            return {"amax": jnp.max(jnp.abs(a[-1]))}
+
+        ts = []
+        for _ in range(2):
+            t = time.perf_counter()
+            ds = asj.sweep(obs, {"gamma_t1": np.linspace(0.5, 2.0, 8)}, inner="vmap", progress=False)
+            ts.append(time.perf_counter() - t)
+        assert np.all(np.isfinite(ds["amax"].values))
+        print(f"| {'force balance + passive T1s' if mech else 'mechanics=False'} | {ts[0]:.1f} | {ts[1]:.1f} |",
+              flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--dynamics", action="store_true", help="only the dynamics rows")
     args = ap.parse_args()
+    if args.dynamics:
+        dynamics()
+        return
     lu = lu_time(2048)
     print(f"baseline LU(2048): {lu * 1e3:.1f} ms")
     statics([(32, 64), (64, 128)] if args.quick else [(32, 64), (64, 128), (128, 256)], lu)
@@ -149,6 +200,8 @@ def main():
     # last: the dense reference materialises collocation matrices on purpose
     dense_reference([(16, 32), (32, 64)], lu)
     print(f"\npeak memory of the whole run (max RSS, dense reference included): {peak_gib():.2f} GiB")
+    if not args.quick:
+        dynamics()
 
 
 if __name__ == "__main__":
