@@ -185,7 +185,7 @@ class KrylovCollocation(AbstractDiskSolver):
     """
 
     rtol: float | None = None
-    restart: int = 20
+    restart: int = 10
     max_restarts: int = 50
 
     def resolved_rtol(self, dtype) -> float:
