@@ -216,25 +216,14 @@ class DiskGrid(eqx.Module):
         Chebyshev degree along the diameter.
 
         Leaves resolved fields untouched to about ``exp(-strength (1/2)^order)`` ≈ 1e-3·δ
-        for the upper half of the spectrum only; the dynamics apply it to the rates to
-        keep truncation noise from accumulating near the rim.
+        for the upper half of the spectrum only. Not idempotent; the dynamics use the sharp
+        projection :meth:`dealias` instead (this filter was their former stabiliser).
         """
         n, N = self.n_theta, 2 * self.n_r - 1
         kt = np.abs(np.fft.fftfreq(n, 1.0 / n)) / (n / 2)
-        st = jnp.asarray(np.exp(-strength * kt**order), dtype=_real_dtype(f))
-        extra = (1,) * (f.ndim - 2)
-        fh = jnp.fft.fft(f, axis=1) * st.reshape((1, -1) + extra)
-        f1 = jnp.fft.ifft(fh, axis=1)
-        f1 = f1 if jnp.iscomplexobj(f) else jnp.real(f1)
-        # full diameter: x_0..x_N with the negative half from θ + π, then DCT-I via FFT
-        full = jnp.concatenate([f1, self._shift(f1)[::-1]], axis=0)  # (N+1, n_theta, ...)
-        ext = jnp.concatenate([full, full[-2:0:-1]], axis=0)  # even extension, length 2N
-        c = jnp.fft.fft(ext, axis=0)
         kr = np.arange(2 * N)
         kr = np.minimum(kr, 2 * N - kr) / N
-        sr = jnp.asarray(np.exp(-strength * kr**order), dtype=_real_dtype(f)).reshape((-1, 1) + extra)
-        back = jnp.fft.ifft(c * sr, axis=0)[: self.n_r]
-        return back if jnp.iscomplexobj(f) else jnp.real(back)
+        return self._spectral_weights(f, np.exp(-strength * kt**order), np.exp(-strength * kr**order))
 
     def dealias(self, f: Shaped[Array, "n_r n_theta *rest"], fraction: float = 2.0 / 3.0) -> Array:
         """Sharp spectral projection: keep the θ-modes ``|k| < fraction · n_theta/2`` and the

@@ -138,3 +138,17 @@ def test_solver_objects_belong_to_their_grid():
         asj.isothermal_coordinates(torus, gt, solver=asj.KrylovCollocation())
     with pytest.raises(TypeError, match="solver"):
         asj.equilibrium(torus, gt, bulk_modulus=2.0, solver=asj.DenseCollocation())
+
+
+def test_dealias_is_an_idempotent_projection_that_keeps_resolved_fields():
+    grid = asj.DiskGrid(12, 24)
+    rng = np.random.default_rng(3)
+    f = jnp.asarray(rng.standard_normal(grid.shape))
+    d = grid.dealias(f)
+    assert float(jnp.max(jnp.abs(grid.dealias(d) - d))) < 1e-13
+    assert float(jnp.max(jnp.abs(d - f))) > 0.1  # it does remove the top third of a random field
+    X, Y = grid.xi.real, grid.xi.imag
+    smooth = 1 + 0.3 * X - 0.2 * X * Y + 0.1 * Y**3  # low degree: exactly in the kept space
+    assert float(jnp.max(jnp.abs(grid.dealias(smooth) - smooth))) < 1e-13
+    t = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2)) * smooth[..., None, None]  # tensor fields too
+    assert float(jnp.max(jnp.abs(grid.dealias(t) - t))) < 1e-13
