@@ -60,7 +60,8 @@ from jaxtyping import Array, Complex, Float
 from ._beltrami import BeltramiSolution, ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
-from ._disk_modes import AbstractDiskSolver, KrylovCollocation, check_disk_solver, dirichlet_solve, neumann_solve
+from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
+                          neumann_solve)
 from ._validate import check_metric, is_concrete
 
 _KRYLOV = KrylovCollocation()
@@ -96,10 +97,10 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: Abstract
     def pre(v):
         return dirichlet_solve(grid, v * row_scale)
 
-    pb = pre(b)
-    scale = lax.stop_gradient(jnp.maximum(jnp.max(jnp.abs(pb)), jnp.finfo(rhs_int.dtype).tiny))
-    sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: pre(op(u)), struct), pb,
-                          solver.gmres(rhs_int.dtype, scale), throw=False)
+    rt = solver.resolved_rtol(rhs_int.dtype)
+    lin = FloorGMRES(rtol=rt, atol=rt, restart=solver.restart, max_steps=solver.max_restarts,
+                     accept=1e-9 if jnp.finfo(rhs_int.dtype).bits == 64 else 1e-4)
+    sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: pre(op(u)), struct), pre(b), lin, throw=False)
     return sol.value, sol.result
 
 

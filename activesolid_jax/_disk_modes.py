@@ -193,11 +193,6 @@ class KrylovCollocation(AbstractDiskSolver):
             return float(self.rtol)
         return 1e-11 if jnp.finfo(dtype).bits == 64 else 1e-5
 
-    def gmres(self, dtype, scale: float = 1.0, rtol: float | None = None):
-        import lineax as lx
-
-        rt = self.resolved_rtol(dtype) if rtol is None else rtol
-        return lx.GMRES(rtol=rt, atol=rt * scale, restart=self.restart, max_steps=self.max_restarts)
 
 
 class DenseCollocation(AbstractDiskSolver):
