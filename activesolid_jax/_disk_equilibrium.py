@@ -270,7 +270,6 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
     dtype = y0[0].dtype
     f64 = jnp.finfo(dtype).bits == 64
     # Newton steps and the adjoint: GMRES to the roundoff floor of the collocation operator
-    # (see FloorGMRES); the unknowns are positions of an O(1) disk
     # (see FloorGMRES; its tolerances are relative to max|b|). Newton steps are inexact
     # (1e-8: the outer iteration still converges to the floor), adjoints tight.
     accept = 1e-7 if f64 else 1e-3
