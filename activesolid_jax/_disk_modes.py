@@ -26,7 +26,8 @@ The blocks are assembled from a few ``n_r × n_r`` matrices (``O(n_θ n_r²)``),
 probing the dense operator; the scalar ones are inverted once per grid, the Navier
 blocks (which depend on the bulk modulus) are inverted at run time, once per solve and
 outside every loop. Applying a solve costs one FFT in θ and a batched ``n_r × n_r``
-matrix product per mode; JAX transposes it exactly (FFTs and matrix products), so adjoint solves reuse the same blocks.
+matrix product per mode; JAX transposes it exactly (FFTs and matrix products), so
+adjoint solves reuse the same blocks.
 """
 
 from __future__ import annotations
