@@ -157,9 +157,7 @@ class DiskGrid(eqx.Module):
         out = jnp.fft.ifft(1j * k * jnp.fft.fft(f, axis=1), axis=1)
         return out if jnp.iscomplexobj(f) else jnp.real(out)
 
-    def partial(self, f: Shaped[Array, "n_r n_theta *rest"], axis: int) -> Array:
-        """Cartesian partial derivative ``∂f/∂ξ_{axis+1}``."""
-        fr, ft = self.partial_r(f), self.partial_theta(f)
+    def _polar_to_cartesian(self, fr, ft, axis: int, ndim: int):
         t = self._t
         th = 2 * np.pi * np.arange(self.n_theta) / self.n_theta
         c, s = np.cos(th)[None, :], np.sin(th)[None, :]
@@ -170,9 +168,18 @@ class DiskGrid(eqx.Module):
             a, b = s, c * inv_r
         else:
             raise ValueError(f"`axis` must be 0 or 1, got {axis}")
-        extra = (None,) * (f.ndim - 2)
-        dt = _real_dtype(f)
+        extra = (None,) * (ndim - 2)
+        dt = _real_dtype(fr)
         return jnp.asarray(a, dt)[(...,) + extra] * fr + jnp.asarray(b, dt)[(...,) + extra] * ft
+
+    def partial(self, f: Shaped[Array, "n_r n_theta *rest"], axis: int) -> Array:
+        """Cartesian partial derivative ``∂f/∂ξ_{axis+1}``."""
+        return self._polar_to_cartesian(self.partial_r(f), self.partial_theta(f), axis, f.ndim)
+
+    def _both_partials(self, f):
+        """``(∂1 f, ∂2 f)`` sharing one radial and one angular derivative."""
+        fr, ft = self.partial_r(f), self.partial_theta(f)
+        return self._polar_to_cartesian(fr, ft, 0, f.ndim), self._polar_to_cartesian(fr, ft, 1, f.ndim)
 
     def d(self, f: Shaped[Array, "n_r n_theta"]) -> Complex[Array, "n_r n_theta"]:
         """``∂f = (∂1 f - i ∂2 f)/2``."""
@@ -183,18 +190,19 @@ class DiskGrid(eqx.Module):
         return 0.5 * (self.partial(f, 0) + 1j * self.partial(f, 1))
 
     def gradient(self, f: Float[Array, "n_r n_theta"]) -> Float[Array, "n_r n_theta 2"]:
-        return jnp.stack([self.partial(f, 0), self.partial(f, 1)], axis=-1)
+        return jnp.stack(self._both_partials(f), axis=-1)
 
     def jacobian(self, u: Float[Array, "n_r n_theta 2"]) -> Float[Array, "n_r n_theta 2 2"]:
         """``J[..., a, b] = ∂u_a/∂ξ_b``."""
-        return jnp.stack([self.partial(u, 0), self.partial(u, 1)], axis=-1)
+        return jnp.stack(self._both_partials(u), axis=-1)
 
     def divergence(self, v: Float[Array, "n_r n_theta 2"]) -> Float[Array, "n_r n_theta"]:
         return self.partial(v[..., 0], 0) + self.partial(v[..., 1], 1)
 
     def tensor_divergence(self, t: Float[Array, "n_r n_theta 2 2"]) -> Float[Array, "n_r n_theta 2"]:
         """Row divergence ``∂_b T_ab``."""
-        return self.partial(t[..., 0], 0) + self.partial(t[..., 1], 1)
+        p1, p2 = self._both_partials(t)
+        return p1[..., 0] + p2[..., 1]
 
     def laplacian(self, f: Shaped[Array, "n_r n_theta"]) -> Array:
         return self.partial(self.partial(f, 0), 0) + self.partial(self.partial(f, 1), 1)

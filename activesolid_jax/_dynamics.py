@@ -185,8 +185,25 @@ def _iso(grid, g):
     return isothermal_coordinates(grid, g, throw=False, **kw)
 
 
-def _derive(grid, model, t, g, a):
-    """:func:`derive_fields` plus the Jacobians ``Dz``, ``Dζ`` the rates need (one solve each)."""
+def _tracks(grid, model) -> bool:
+    """Whether the ODE state carries the force-balanced ``w`` (disk with mechanics): the
+    equilibrium is then integrated along the run (its tangent, one GMRES solve per
+    evaluation) instead of re-solved from scratch by Newton at every evaluation."""
+    return isinstance(grid, DiskGrid) and model.needs_mechanics()
+
+
+def _n(a):
+    return jnp.sqrt(det2(a))  # cell density per unit ξ-area, units n0 (conserved by T1s)
+
+
+def _derive(grid, model, t, g, a, wy=None, warm=None):
+    """:func:`derive_fields` plus the Jacobians ``Dz``, ``Dζ`` the rates need (one solve each).
+
+    `wy`: a tracked force-balanced state ``(w, multipliers)`` (inside the ODE right-hand
+    side on the disk): ``w`` is taken from it and not re-solved. `warm`: a starting guess
+    for the disk force balance (the tracked state at a saved time: Newton then takes one
+    or two steps).
+    """
     g, good_g = _sanitize(g)
     a, good_a = _sanitize(a)
     zs = _iso(grid, g)
@@ -194,14 +211,26 @@ def _derive(grid, model, t, g, a):
     ok = zs.converged & zetas.converged & good_g & good_a
     Jz = zs.map.jacobian()
     Jzeta = zetas.map.jacobian()
-    density = model.n0 * jnp.sqrt(det2(a))
+    density = _n(a)
     dtype = g.dtype
-    if model.needs_mechanics():
-        kw = {} if isinstance(grid, DiskGrid) else {"macro_deformation": model.macro_deformation}
-        if isinstance(grid, DiskGrid) and model.boundary is not None:
-            kw["boundary"] = model.boundary
-        eq = equilibrium(grid, g, density=density / model.n0, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                         throw=False, **kw)
+    if wy is not None:
+        from ._disk import DiskMap
+        from ._disk_equilibrium import _fields_from_w
+
+        wv = wy[0][..., 0] + 1j * wy[0][..., 1]
+        wmap = DiskMap(grid, wv)
+        Jw, stress, p, tot, n_phys = _fields_from_w(grid, g, density, model.bulk_modulus, model.p0, wv)
+        ok = ok & jnp.all(det2(Jw) > 0) & jnp.all(jnp.isfinite(wy[0]))
+    elif model.needs_mechanics():
+        if isinstance(grid, DiskGrid):
+            from ._disk_equilibrium import disk_equilibrium
+
+            kw = {} if model.boundary is None else {"boundary": model.boundary}
+            eq = disk_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
+                                  throw=False, initial=warm, **kw)
+        else:
+            eq = equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
+                             throw=False, macro_deformation=model.macro_deformation)
         ok = ok & eq.converged
         wmap = eq.w
         Jw = wmap.jacobian()
@@ -211,7 +240,7 @@ def _derive(grid, model, t, g, a):
         Jw = Jz
         zero = jnp.zeros(grid.shape + (2, 2), dtype)
         stress, tot = zero, zero
-        n_phys = density / model.n0 / det2(Jz)
+        n_phys = density / det2(Jz)
         p = model.p0 * (1 + model.bulk_modulus * (n_phys - 1))
     boundary = wmap.boundary() if isinstance(grid, DiskGrid) else jnp.stack(wmap.periods)
     return Fields(
@@ -221,6 +250,30 @@ def _derive(grid, model, t, g, a):
         mu_zeta_w=_relative_beltrami(Jzeta, Jw), curvature=gaussian_curvature(grid, g),
         boundary=boundary, dz=zs.map.wirtinger()[0], dzbar=zs.map.wirtinger()[1], ok=ok,
     ), Jz, Jzeta
+
+
+def _initial_state(grid, model, g0, a0):
+    """ODE state at the initial time: ``(g, a)``, plus the force-balanced ``(w, multipliers)``
+    when the run tracks the equilibrium (a failed solve gives NaNs, which stop the run)."""
+    if not _tracks(grid, model):
+        return (g0, a0)
+    from ._disk_equilibrium import _vec, disk_equilibrium
+
+    kw = {} if model.boundary is None else {"boundary": model.boundary}
+    eq = disk_equilibrium(grid, g0, density=_n(a0), bulk_modulus=model.bulk_modulus, p0=model.p0, throw=False,
+                          **kw)
+    nan = jnp.asarray(jnp.nan, g0.dtype)
+    return (g0, a0, (jnp.where(eq.converged, _vec(eq.w.values), nan), jnp.where(eq.converged, eq.multipliers, nan)))
+
+
+def _ode_args(grid, model, y0):
+    """The right-hand side's ``args``: the tracked force balance's preconditioner, or None."""
+    if len(y0) < 3:
+        return None
+    from ._disk_equilibrium import _tracking_preconditioner
+
+    return _tracking_preconditioner(grid, _n(y0[1]), bulk_modulus=model.bulk_modulus, p0=model.p0,
+                                    boundary=model.boundary, dtype=y0[0].dtype)
 
 
 def _rate_field(grid, model, t, fields):
@@ -259,12 +312,14 @@ def _lean_rhs(grid, model, t, g, a):
 
 def _vector_field(grid, model):
     lean = _is_zero(model.gamma_t1) and not _uses_fields(model.m) and not model.needs_mechanics()
+    tracked = _tracks(grid, model)
 
     def rhs(t, y, args):
-        g, a = y
+        g, a = y[0], y[1]
         if lean:
             return _lean_rhs(grid, model, t, g, a)
-        f, Jz, Jzeta = _derive(grid, model, t, g, a)
+        wy = y[2] if tracked else None
+        f, Jz, Jzeta = _derive(grid, model, t, g, a, wy=wy)
         lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
         lam2_a = jnp.sqrt(det2(a)) / det2(Jzeta)
         m = _rate_field(grid, model, t, f)
@@ -282,9 +337,27 @@ def _vector_field(grid, model):
             dg, da = grid.dealias(dg), grid.dealias(da)
         bad = ~f.ok
         nan = jnp.asarray(jnp.nan, g.dtype)
-        return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)
+        if not tracked:
+            return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)
+        from ._disk_equilibrium import _tracking_rate
+
+        dn = jax.jvp(_n, (a,), (da,))[1]
+        # stabilisation rate: the current rate of change of the metrics, so the correction
+        # never makes the ODE stiffer than the dynamics it follows
+        relax = jax.lax.stop_gradient(_rate_scale(g, dg) + _rate_scale(a, da))
+        dwy, ok_w = _tracking_rate(grid, g, _n(a), wy, dg, dn, bulk_modulus=model.bulk_modulus, p0=model.p0,
+                                   boundary=model.boundary, relax=relax, pre=args)
+        bad = bad | ~ok_w
+        dwy = jax.tree_util.tree_map(lambda x: jnp.where(bad, nan, x), dwy)
+        return jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy
 
     return rhs
+
+
+def _rate_scale(g, dg):
+    """``max_ξ |g⁻¹ ∂_t g|`` (Frobenius), the inverse time scale of the metric's change."""
+    r = inv2(g) @ dg
+    return jnp.max(jnp.sqrt(jnp.sum(r**2, axis=(-1, -2))))
 
 
 def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_controller=None,
@@ -316,9 +389,11 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     ts = jnp.asarray(ts)
     term = diffrax.ODETerm(_vector_field(grid, model))
-    sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], dt0, (g0, a0), stepsize_controller=controller,
-                              saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps, adjoint=adjoint, throw=False)
-    return sol.ys
+    y0 = _initial_state(grid, model, g0, a0)
+    sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], dt0, y0, args=_ode_args(grid, model, y0),
+                              stepsize_controller=controller, saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps,
+                              adjoint=adjoint, throw=False)
+    return sol.ys[0], sol.ys[1]
 
 
 class Trajectory(eqx.Module):
@@ -340,19 +415,28 @@ class Trajectory(eqx.Module):
 @eqx.filter_jit
 def _segment(grid, model, solver, controller, t0, t1, y0, max_steps):
     term = diffrax.ODETerm(_vector_field(grid, model))
-    sol = diffrax.diffeqsolve(term, solver, t0, t1, None, y0, stepsize_controller=controller,
-                              saveat=diffrax.SaveAt(t1=True), max_steps=max_steps, throw=False)
+    sol = diffrax.diffeqsolve(term, solver, t0, t1, None, y0, args=_ode_args(grid, model, y0),
+                              stepsize_controller=controller, saveat=diffrax.SaveAt(t1=True), max_steps=max_steps,
+                              throw=False)
     y1 = jax.tree_util.tree_map(lambda x: x[-1], sol.ys)
     return y1, sol.result == diffrax.RESULTS.successful, sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
 
 
 @eqx.filter_jit
-def _derive_core(grid, model, t, g, a):
-    return derive_fields(grid, model, t, g, a)
+def _derive_core(grid, model, t, g, a, warm):
+    return _derive(grid, model, t, g, a, warm=warm)[0]
 
 
-def _derive_jit(grid, model, t, g, a):
-    return _derive_core(grid, model, jnp.asarray(t, dtype=g.dtype), g, a)
+def _derive_jit(grid, model, t, y):
+    """Fields at a saved state `y` (a tracked ``w`` warm-starts the force balance)."""
+    g, a = y[0], y[1]
+    warm = None if len(y) < 3 else y[2][0][..., 0] + 1j * y[2][0][..., 1]
+    return _derive_core(grid, model, jnp.asarray(t, dtype=g.dtype), g, a, warm)
+
+
+@eqx.filter_jit
+def _initial_state_jit(grid, model, g0, a0):
+    return _initial_state(grid, model, g0, a0)
 
 
 def _stack(items):
@@ -416,8 +500,7 @@ def simulate(
         raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")
     solver = diffrax.Tsit5() if solver is None else solver
     controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
-    y = (g0, a0)
-    saved, steps, rejected = [], [], []
+    saved, states, steps, rejected = [], [], [], []
     start = 0
     if resume:
         if checkpoint is None or not os.path.exists(checkpoint):
@@ -426,12 +509,22 @@ def simulate(
             if not np.array_equal(ck["ts"], ts):
                 raise ValueError("`resume`: the checkpoint was written for different `ts`")
             start = int(ck["index"])
-            y = (jnp.asarray(ck["g"]), jnp.asarray(ck["a"]))
-            prev_g, prev_a = ck["saved_g"], ck["saved_a"]
+            tracked = "saved_w" in ck.files
+            for i in range(start + 1):
+                y_i = (jnp.asarray(ck["saved_g"][i]), jnp.asarray(ck["saved_a"][i]))
+                if tracked:
+                    y_i = y_i + ((jnp.asarray(ck["saved_w"][i]), jnp.asarray(ck["saved_multipliers"][i])),)
+                states.append(y_i)
             steps, rejected = list(ck["steps"]), list(ck["rejected"])
-        saved = [_derive_jit(grid, model, ts[i], jnp.asarray(prev_g[i]), jnp.asarray(prev_a[i])) for i in range(start + 1)]
+        if not tracked and _tracks(grid, model):
+            raise ValueError("`resume`: the checkpoint has no force-balanced state `w` but `model` needs "
+                             "mechanics on the disk (it was written by a run with a different model)")
+        saved = [_derive_jit(grid, model, ts[i], y_i) for i, y_i in enumerate(states)]
+        y = states[-1]
     else:
-        saved.append(_derive_jit(grid, model, ts[0], *y))
+        y = _initial_state_jit(grid, model, g0, a0)
+        states.append(y)
+        saved.append(_derive_jit(grid, model, ts[0], y))
         if not bool(saved[0].ok):
             raise SimulationError(f"simulate: the static solves fail for the initial state at t={ts[0]:g}")
     t_wall = _time.perf_counter()
@@ -454,9 +547,10 @@ def simulate(
         y = y1
         steps.append(int(ns))
         rejected.append(int(nr))
-        saved.append(_derive_jit(grid, model, ts[i + 1], *y))
+        states.append(y)
+        saved.append(_derive_jit(grid, model, ts[i + 1], y))
         if checkpoint is not None:
-            _write_checkpoint(checkpoint, ts, i + 1, y, saved, steps, rejected)
+            _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected)
         if progress:
             print(f"  t = {ts[i + 1]:.4g} / {ts[-1]:.4g}  ({int(ns)} steps, {_time.perf_counter() - t_wall:.1f} s)",
                   file=sys.stderr, flush=True)
@@ -476,11 +570,15 @@ def _atomic_savez(path, **arrays):
             os.remove(tmp)
 
 
-def _write_checkpoint(path, ts, index, y, saved, steps, rejected):
-    _atomic_savez(path, ts=ts, index=index, g=np.asarray(y[0]), a=np.asarray(y[1]),
-                  saved_g=np.stack([np.asarray(s.g) for s in saved]),
-                  saved_a=np.stack([np.asarray(s.a) for s in saved]),
-                  steps=np.asarray(steps, int), rejected=np.asarray(rejected, int))
+def _write_checkpoint(path, ts, index, states, steps, rejected):
+    """The ODE states at every saved time (a resumed run re-derives its fields from them)."""
+    arrays = {"saved_g": np.stack([np.asarray(y[0]) for y in states]),
+              "saved_a": np.stack([np.asarray(y[1]) for y in states])}
+    if len(states[0]) > 2:  # the tracked force balance (disk with mechanics)
+        arrays["saved_w"] = np.stack([np.asarray(y[2][0]) for y in states])
+        arrays["saved_multipliers"] = np.stack([np.asarray(y[2][1]) for y in states])
+    _atomic_savez(path, ts=ts, index=index, steps=np.asarray(steps, int), rejected=np.asarray(rejected, int),
+                  **arrays)
 
 
 def save_trajectory(path, traj: Trajectory) -> None:
