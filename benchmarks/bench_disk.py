@@ -13,7 +13,10 @@ Problems: the manufactured natural-BC map of ``tests/test_disk_beltrami.py`` and
 equilibrium of the curved spherical-cap metric (R = 1.5) with a density gradient, B = 2.
 
 Run: ``python benchmarks/bench_disk.py`` (``--quick`` skips 128×256, the second gradient sizes
-and the dynamics rows; ``--dynamics`` runs only the dynamics rows).
+and the dynamics rows; ``--dynamics`` runs only the dynamics rows, ``--dense`` only the dense
+reference). The dense reference and the dynamics run in child processes, so each part's
+peak memory (max RSS) is reported on its own: the dense backend materialises collocation
+Jacobians by design, the Krylov solvers do not.
 """
 
 import argparse
@@ -183,25 +186,38 @@ def dynamics():
               flush=True)
 
 
+def _child(flag):
+    """Run one part of the benchmark in a fresh process (its own compile caches and peak memory)."""
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-u", __file__, flag], check=True, capture_output=True, text=True)
+    print(out.stdout, end="", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="32x64 and 64x128 only")
     ap.add_argument("--dynamics", action="store_true", help="only the dynamics rows")
+    ap.add_argument("--dense", action="store_true", help="only the dense-reference rows")
     args = ap.parse_args()
     if args.dynamics:
         dynamics()
+        print(f"\npeak memory of the dynamics process (max RSS): {peak_gib():.2f} GiB")
         return
     lu = lu_time(2048)
+    if args.dense:
+        print(f"\nbaseline LU(2048) in this process: {lu * 1e3:.1f} ms")
+        # the dense reference materialises collocation Jacobians on purpose (its own process)
+        dense_reference([(16, 32), (32, 64)], lu)
+        print(f"\npeak memory of the dense-reference process (max RSS): {peak_gib():.2f} GiB")
+        return
     print(f"baseline LU(2048): {lu * 1e3:.1f} ms")
     statics([(32, 64), (64, 128)] if args.quick else [(32, 64), (64, 128), (128, 256)], lu)
-    print(f"\npeak memory so far (max RSS): {peak_gib():.2f} GiB")
     gradients([64] if args.quick else [64, 128], [(32, 64)] if args.quick else [(32, 64), (64, 128)])
-    print(f"\npeak memory so far (max RSS): {peak_gib():.2f} GiB")
-    # last: the dense reference materialises collocation matrices on purpose
-    dense_reference([(16, 32), (32, 64)], lu)
-    print(f"\npeak memory of the whole run (max RSS, dense reference included): {peak_gib():.2f} GiB")
+    print(f"\npeak memory of the Krylov statics and gradients (max RSS, no dense Jacobian): {peak_gib():.2f} GiB")
+    _child("--dense")
     if not args.quick:
-        dynamics()
+        _child("--dynamics")
 
 
 if __name__ == "__main__":
