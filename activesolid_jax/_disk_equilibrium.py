@@ -54,6 +54,7 @@ from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
 from ._disk_modes import AbstractDiskSolver, FloorGMRES, NavierPreconditioner, airy_solve, check_disk_solver
 from ._geometry import det2, inv2
+from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
@@ -246,7 +247,8 @@ def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale
 
 
 def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, solver, pre=None):
-    """Newton on the collocation residual.
+    """Newton on the collocation residual, globalised by a backtracking line search on
+    ``½‖R‖²`` (:class:`~activesolid_jax._newton.DampedNewton`).
 
     Krylov backend: Newton–Krylov on the residual left-preconditioned by the Navier pair
     blocks `pre` (the exact inverse of the flat linearised operator), so each Newton step
@@ -265,7 +267,7 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
         return pre_.apply(res, gauge)
 
     if solver.is_dense():
-        newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lx.LU())
+        newton = DampedNewton(rtol, rtol, lx.LU())
         return optx.root_find(fn, newton, y0, (args, None), max_steps=max_steps, throw=False)
     dtype = y0[0].dtype
     f64 = jnp.finfo(dtype).bits == 64
@@ -274,12 +276,12 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
     # (1e-8: the outer iteration still converges to the floor), adjoints tight.
     accept = 1e-7 if f64 else 1e-3
     newton_tol = 1e-8 if f64 else 1e-4
-    lin = FloorGMRES(rtol=newton_tol, atol=newton_tol, restart=solver.restart, max_steps=solver.max_restarts,
-                     accept=accept)
+    lin = FloorGMRES(rtol=newton_tol, restart=solver.restart, max_steps=solver.max_restarts,
+                     accept=_NEWTON_STEP_ACCEPT)
     adj_tol = solver.resolved_rtol(dtype)
     adj = FloorGMRES(rtol=adj_tol, atol=adj_tol, restart=solver.restart, max_steps=solver.max_restarts,
                      accept=accept)
-    newton = optx.Newton(rtol=rtol, atol=rtol, linear_solver=lin)
+    newton = DampedNewton(rtol, rtol, lin)
     adjoint = optx.ImplicitAdjoint(linear_solver=adj)
     pre = lax.stop_gradient(pre)
     return optx.root_find(fn, newton, y0, (args, pre), max_steps=max_steps, throw=False, adjoint=adjoint)

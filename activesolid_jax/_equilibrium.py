@@ -33,6 +33,8 @@ from ._beltrami import ConvergenceError, conformal_factor, isothermal_coordinate
 from ._geometry import det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
+from ._krylov import FloorGMRES
+from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
@@ -166,18 +168,11 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
 
     y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
     args = (g, density, eos, p0, None if free else Fm)
-    # lineax scales tolerances per element, so the absolute floor must sit above roundoff
+    # globalised (line-searched) inexact Newton: each step's GMRES aims at a relative residual
+    # of 1e-7 (relative to max|R|, FloorGMRES) and is used if it reached 1e-2
     lin_rtol = 1e-7 if jnp.finfo(dtype).bits == 64 else 1e-3
-    lin_atol = max(1e-3 * rtol, 50 * float(jnp.finfo(dtype).eps)) * grid.length
-    newton = optx.Newton(
-        rtol=rtol,
-        atol=rtol,
-        # inexact Newton: a moderate Krylov tolerance keeps GMRES from stagnating on stiff steps
-        # (lineax scales tolerances elementwise, so atol must be > 0; it is in units of length)
-        linear_solver=lx.GMRES(
-            rtol=lin_rtol, atol=lin_atol, restart=gmres_restart, max_steps=50 * gmres_restart
-        ),
-    )
+    newton = DampedNewton(rtol, rtol, FloorGMRES(rtol=lin_rtol, restart=gmres_restart, max_steps=50,
+                                                 accept=_NEWTON_STEP_ACCEPT))
     # The implicit adjoint solves with the transposed Jacobian of the *preconditioned*
     # residual, matrix-free by GMRES (optimistix's default would materialise the dense
     # Jacobian and LU-factor it: 45x the forward solve at n = 64, 8.6 GB at n = 128).

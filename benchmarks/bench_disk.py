@@ -160,7 +160,7 @@ def dynamics():
         g, a = f(g0, a0)
         jax.block_until_ready(g)
         cold = time.perf_counter() - t
-        warm[mech] = best(lambda: f(g0, a0)[0], 2)
+        warm[mech] = best(lambda: f(g0, a0)[0], 3)
         fl = asj.derive_fields(grid, model, 3.0, g[-1], a[-1])
         ar = float(asj.curve_aspect_ratio(asj.upsample_closed_curve(fl.boundary, 128)))
         name = "force balance + passive T1s" if mech else "mechanics=False (active T1s)"

@@ -53,3 +53,64 @@ def disk_metric_with_max_mu(grid, target, lam_amp=0.1):
     mu = target / peak * pattern(xi)
     lam = jnp.exp(lam_amp * xi.real * xi.imag)
     return asj.metric_from_beltrami(mu, lam)
+
+
+def random_torus_metric(grid, seed, max_mu, lam_amp=0.2, n_modes=4, kmax=3):
+    """A random smooth torus metric: μ a sum of `n_modes` random Fourier modes with
+    ``|k_i| ≤ kmax`` scaled to max|μ| = `max_mu`, and ``log λ`` a sum of three random real
+    modes scaled to max|log λ| = `lam_amp` (the issue's "random smooth metrics")."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    rng = np.random.default_rng(seed)
+    X, Y = grid.xi.real * (2 * np.pi / grid.length), grid.xi.imag * (2 * np.pi / grid.length)
+
+    def modes(n, complex_):
+        ks = [k for k in rng.integers(-kmax, kmax + 1, size=(4 * n, 2)) if k[0] or k[1]][:n]
+        f = 0
+        for k in ks:
+            c = rng.standard_normal() + (1j * rng.standard_normal() if complex_ else 0)
+            ph = rng.uniform(0, 2 * np.pi)
+            f = f + c * (jnp.exp(1j * (k[0] * X + k[1] * Y + ph)) if complex_ else jnp.cos(k[0] * X + k[1] * Y + ph))
+        return f
+
+    mu = modes(n_modes, True)
+    mu = max_mu * mu / jnp.max(jnp.abs(mu))
+    ll = modes(3, False)
+    ll = lam_amp * ll / jnp.max(jnp.abs(ll))
+    return asj.metric_from_beltrami(mu, jnp.exp(ll))
+
+
+def random_disk_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, degree=3):
+    """A random smooth disk metric: μ a sum of `n_terms` random monomials ``ξ^a ξ̄^b``
+    (``a + b ≤ degree``) and ``log λ`` of three random real polynomials, scaled to
+    max|μ| = `max_mu` and max|log λ| = `lam_amp` over the closed disk (fine polar sample)."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    rng = np.random.default_rng(seed)
+    r, t = np.meshgrid(np.linspace(0, 1, 65), np.linspace(0, 2 * np.pi, 128, endpoint=False))
+    fine = jnp.asarray(r * np.exp(1j * t))
+
+    def poly(n, complex_):
+        terms = []
+        for _ in range(n):
+            a, b = rng.integers(0, degree + 1, size=2)
+            while a + b > degree:
+                a, b = rng.integers(0, degree + 1, size=2)
+            c = rng.standard_normal() + 1j * rng.standard_normal()
+            terms.append((int(a), int(b), c))
+
+        def f(xi):
+            v = sum(c * xi**a * jnp.conj(xi) ** b for a, b, c in terms)
+            return v if complex_ else jnp.real(v)
+
+        return f
+
+    pm, pl = poly(n_terms, True), poly(3, False)
+    mu = max_mu * pm(grid.xi) / float(jnp.max(jnp.abs(pm(fine))))
+    ll_fine = pl(fine)
+    ll = lam_amp * (pl(grid.xi) - jnp.mean(ll_fine)) / float(jnp.max(jnp.abs(ll_fine - jnp.mean(ll_fine))))
+    return asj.metric_from_beltrami(mu, jnp.exp(ll))
