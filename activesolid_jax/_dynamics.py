@@ -6,6 +6,18 @@ Lagrangian grid. At every evaluation the static solvers give ``z`` (g-isothermal
 ``ζ`` (a-isothermal) and, when the model needs mechanics, ``w`` (force balance).
 The paper's Eulerian flow equations are then *checks* on the trajectory.
 
+**Tracked force balance (disk).** With mechanics on a :class:`DiskGrid` the ODE state is
+``(g, a, (w, multipliers))``: ``w`` starts from a Newton solve and then follows the tangent
+of the force balance ``R(w; g, n) = 0``, ``∂_w R ẇ = -∂_g R ġ - ∂_n R ṅ - κ R`` (one
+matrix-free GMRES solve per evaluation, preconditioned by the per-mode Navier blocks,
+instead of a Newton solve from scratch). ``κ = max|g⁻¹ġ| + max|a⁻¹ȧ|`` is a Baumgarte
+rate that pulls ``w`` back onto ``R = 0`` without making the ODE stiffer than the dynamics.
+The tracked ``w`` is accurate to the integration tolerance; the fields saved by
+:func:`simulate` come from a Newton solve warm-started from it (one or two steps).
+:func:`integrate` still returns ``(g, a)``. Measured cost, convergent extension on 20×40:
+force balance 1.5–2× the run without it (8.8× when every evaluation re-solved; see
+benchmarks/RESULTS.md).
+
 **Equations.** With ``m`` the mixed rate ``g⁻¹∂_t g`` given as a symmetric tensor in
 the current isothermal frame ``z`` (Cartesian components, units 1/time):
 

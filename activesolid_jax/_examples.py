@@ -31,7 +31,7 @@ def convergent_extension(grid: DiskGrid, *, rate: float = 0.5, band_width: float
     ``m_zz/(4 γ)``; without T1s it grows until tension triangles degenerate. By default
     ``mechanics=False``: the free tissue follows its reference (``w = z``, no external
     forces) and T1s are active ones, ``R = γ μ_{ζ|z}``; ``mechanics=True`` adds the force
-    balance and passive T1s at about ten times the cost on the disk.
+    balance and passive T1s (tracked along the run, at 1.5–2 times the cost on the disk).
 
     Returns ``(g0, a0, model)``: isotropic, uniform initial metrics and the model.
     """

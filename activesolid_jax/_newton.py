@@ -38,14 +38,9 @@ def _silent(**kwargs):
     del kwargs
 
 
-class DampedNewton(optx.AbstractGaussNewton):
-    """Newton's method with a backtracking Armijo line search on ``½‖R‖²``.
-
-    **Arguments:** `rtol`, `atol` (optimistix's Cauchy termination on the step and on the
-    residual), `linear_solver` (the Krylov solver of each Newton step), `max_backtracks`
-    (consecutive rejected trial steps before the solve is declared divergent),
-    `norm` (default max-norm).
-    """
+class _ArmijoGaussNewton(optx.AbstractGaussNewton):
+    """The iteration: optimistix's Gauss–Newton machinery with a Newton descent (a square
+    system, so the Gauss–Newton step is the Newton step) and a backtracking Armijo search."""
 
     rtol: float
     atol: float
@@ -53,20 +48,48 @@ class DampedNewton(optx.AbstractGaussNewton):
     descent: optx.NewtonDescent
     search: optx.BacktrackingArmijo
     verbose: Any
+
+
+class DampedNewton(optx.AbstractRootFinder):
+    """Newton's method with a backtracking Armijo line search on ``½‖R‖²``.
+
+    **Arguments:** `rtol`, `atol` (optimistix's Cauchy termination on the step and on the
+    residual), `linear_solver` (the Krylov solver of each Newton step), `max_backtracks`
+    (consecutive rejected trial steps before the solve is declared divergent),
+    `norm` (default max-norm).
+
+    A root finder (not a least-squares solver), so ``optimistix.root_find`` differentiates
+    it through the root condition ``R(y) = 0``: the implicit adjoint is one transposed
+    Krylov solve with ``∂R/∂y``, not with the normal equations (which would square the
+    condition number: measured 33× the forward solve for the torus at 128²).
+    """
+
+    rtol: float
+    atol: float
+    norm: Callable
     max_backtracks: int
+    _gn: _ArmijoGaussNewton
 
     def __init__(self, rtol: float, atol: float, linear_solver: lx.AbstractLinearSolver, *,
                  max_backtracks: int = 10, norm: Callable = optx.max_norm):
         self.rtol = rtol
         self.atol = atol
         self.norm = norm
-        self.descent = optx.NewtonDescent(linear_solver=linear_solver)
-        self.search = optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4)
-        self.verbose = _silent
         self.max_backtracks = max_backtracks
+        self._gn = _ArmijoGaussNewton(rtol, atol, norm, optx.NewtonDescent(linear_solver=linear_solver),
+                                      optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4), _silent)
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        return self._gn.init(fn, y, args, options, f_struct, aux_struct, tags)
+
+    def step(self, fn, y, args, options, state, tags):
+        return self._gn.step(fn, y, args, options, state, tags)
 
     def terminate(self, fn, y, args, options, state, tags):
-        done, result = super().terminate(fn, y, args, options, state, tags)
+        done, result = self._gn.terminate(fn, y, args, options, state, tags)
         stuck = state.num_steps_since_acceptance >= self.max_backtracks
         result = optx.RESULTS.where(stuck & jnp.invert(done), optx.RESULTS.nonlinear_divergence, result)
         return done | stuck, result
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return self._gn.postprocess(fn, y, aux, args, options, state, tags, result)
