@@ -10,8 +10,9 @@ trial steps cost one residual evaluation each, not a Krylov solve. Far from the 
 the iteration moves along the Newton direction by a safe fraction; near it the full step
 is accepted and convergence is quadratic, as for plain Newton. A run that rejects
 `max_backtracks` trial steps in a row (a step shorter than ``2^-max_backtracks`` of the
-Newton step) stops at once with ``nonlinear_divergence`` instead of running to
-``max_steps``.
+Newton step) stops at once instead of running to ``max_steps``; the caller's residual
+test then decides between "converged to the roundoff floor" and divergence (the
+force-balance solvers report ``nonlinear_divergence`` for the latter).
 
 It is an ``optimistix.AbstractGaussNewton`` (``NewtonDescent`` + ``BacktrackingArmijo``),
 so ``optimistix.root_find`` drives it and ``ImplicitAdjoint`` differentiates the root as
@@ -55,7 +56,7 @@ class DampedNewton(optx.AbstractRootFinder):
 
     **Arguments:** `rtol`, `atol` (optimistix's Cauchy termination on the step and on the
     residual), `linear_solver` (the Krylov solver of each Newton step), `max_backtracks`
-    (consecutive rejected trial steps before the solve is declared divergent),
+    (consecutive rejected trial steps before the iteration stops; see the module docs),
     `norm` (default max-norm).
 
     A root finder (not a least-squares solver), so ``optimistix.root_find`` differentiates
@@ -86,9 +87,12 @@ class DampedNewton(optx.AbstractRootFinder):
         return self._gn.step(fn, y, args, options, state, tags)
 
     def terminate(self, fn, y, args, options, state, tags):
+        # A stalled line search stops the iteration at once. It is reported as success:
+        # at the roundoff floor no trial step can decrease the merit either, so only the
+        # caller's own residual test (both force-balance cores apply one) can tell "converged
+        # to the floor" from "stuck far from a root"; the cores then report divergence.
         done, result = self._gn.terminate(fn, y, args, options, state, tags)
         stuck = state.num_steps_since_acceptance >= self.max_backtracks
-        result = optx.RESULTS.where(stuck & jnp.invert(done), optx.RESULTS.nonlinear_divergence, result)
         return done | stuck, result
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
