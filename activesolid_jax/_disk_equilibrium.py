@@ -439,7 +439,9 @@ def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype
 
 
 def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, boundary, relax, pre):
-    """Rate ``ẏ`` of a force-balanced state ``y = (w, multipliers)`` as ``g`` and the density move.
+    """Rate ``ẏ`` of a force-balanced state ``y = (w, multipliers)`` as ``g`` and the density move:
+    the time derivative of the force balance (paper eq. div_sigma_tot with its boundary
+    conditions) along the adiabatic dynamics.
 
     The adiabatic dynamics keep ``w`` in the ODE state and integrate the tangent of the
     force balance instead of re-solving it at every evaluation: with ``R(y; g, n)`` the
