@@ -114,3 +114,15 @@ def random_disk_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, degree=3):
     ll_fine = pl(fine)
     ll = lam_amp * (pl(grid.xi) - jnp.mean(ll_fine)) / float(jnp.max(jnp.abs(ll_fine - jnp.mean(ll_fine))))
     return asj.metric_from_beltrami(mu, jnp.exp(ll))
+
+
+def assert_grad_matches_central_fd(loss, p, h=1e-5, rtol=1e-6, floor=1e-2):
+    """``jax.grad(loss)(p)`` against central differences of step `h`, component by component:
+    ``|grad_i - fd_i| ≤ rtol · max(|fd_i|, floor)``. Returns the gradient."""
+    import jax
+
+    grad = jax.grad(loss)(p)
+    for i in range(p.shape[0]):
+        fd = (loss(p.at[i].add(h)) - loss(p.at[i].add(-h))) / (2 * h)
+        assert abs(float(grad[i] - fd)) <= rtol * max(abs(float(fd)), floor), (i, grad, fd)
+    return grad

@@ -2,11 +2,10 @@
 integrated along its tangent (``_disk_equilibrium._tracking_rate``); checked against fresh
 Newton solves, central finite differences and an uninterrupted run."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import disk_metric_with_max_mu
+from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu
 
 import activesolid_jax as asj
 from activesolid_jax import _dynamics
@@ -102,12 +101,7 @@ def test_gradient_through_tracked_disk_dynamics_matches_finite_differences():
         f = asj.derive_fields(grid, model, 0.3, g[-1], a[-1])
         return jnp.mean(jnp.abs(f.w) ** 2) + jnp.mean(jnp.abs(f.mu_zeta_w) ** 2)
 
-    p = jnp.array([0.6, 0.8])
-    grad = jax.grad(loss)(p)
-    h = 1e-5
-    for i in range(2):
-        fd = (loss(p.at[i].add(h)) - loss(p.at[i].add(-h))) / (2 * h)
-        assert abs(float(grad[i] - fd)) <= 1e-6 * max(abs(float(fd)), 1e-2), (i, grad, fd)
+    assert_grad_matches_central_fd(loss, jnp.array([0.6, 0.8]))
 
 
 def test_tracking_state_is_internal_to_integrate():

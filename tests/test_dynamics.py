@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
+from helpers import assert_grad_matches_central_fd
 
 GRID = asj.PeriodicGrid(8)
 
@@ -156,9 +157,4 @@ def test_gradients_through_integrate_match_finite_differences():
         f = asj.derive_fields(GRID, model, 0.5, g[-1], a[-1])
         return jnp.mean(jnp.abs(f.w) ** 2) + jnp.mean(jnp.abs(f.mu_zeta_w) ** 2)
 
-    p = jnp.array([0.6, 0.8])
-    grad = jax.grad(loss)(p)
-    h = 1e-5
-    for i in range(2):
-        fd = (loss(p.at[i].add(h)) - loss(p.at[i].add(-h))) / (2 * h)
-        assert abs(float(grad[i] - fd)) <= 1e-6 * max(abs(float(fd)), 1e-2), (i, grad, fd)
+    assert_grad_matches_central_fd(loss, jnp.array([0.6, 0.8]))
