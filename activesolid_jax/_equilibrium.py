@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Callable
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
@@ -35,7 +36,8 @@ from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
 from ._krylov import FloorGMRES
 from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
-from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
+from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
+                      stress_from_jacobian, tension_energy_density, tension_piola)
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -54,7 +56,9 @@ class EquilibriumSolution(eqx.Module):
     - `density`: physical cell density ``n = n_ξ / det Dw`` in units of ``n0``.
     - `residual`: ``max|div_ξ P| / (k₁ max|P_t|)``, the force residual relative to the
       tensile stress scale (``k₁ = 2π/L``).
-    - `result`: an ``optimistix.RESULTS`` status; `num_steps`: Newton steps.
+    - `result`: an ``optimistix.RESULTS`` status; `num_steps`: Newton steps (both attempts).
+    - `descent_steps`: L-BFGS steps of the energy-descent fallback (0 when Newton from the
+      isothermal reference converged; see :func:`equilibrium`).
     """
 
     w: PeriodicMap
@@ -66,6 +70,7 @@ class EquilibriumSolution(eqx.Module):
     residual: Array
     result: optx.RESULTS
     num_steps: Array
+    descent_steps: Array
 
     @property
     def converged(self) -> Array:
@@ -104,6 +109,68 @@ def _precondition_u(grid: PeriodicGrid, r: Array, u: Array, p_ref, B_ref) -> Arr
     x1 = jnp.where(zero, uh[..., 0], scale * (2.0 * tr1 + long1 / B_ref))
     x2 = jnp.where(zero, uh[..., 1], scale * (2.0 * tr2 + long2 / B_ref))
     return jnp.real(grid.ifft(jnp.stack([x1, x2], -1)))
+
+
+def _precondition_half(grid: PeriodicGrid, v: Array, p_ref, B_ref) -> Array:
+    """``M^{-1/2} v``: the symmetric square root of :func:`_precondition_u` on the modes the
+    energy sees (zero on the others). The energy descent works in ``v = M^{1/2} u``, where
+    the Hessian at the flat state is the identity."""
+    k1, k2 = grid.wavenumbers
+    kk = k1**2 + k2**2
+    zero = kk == 0
+    kk_s = jnp.where(zero, 1.0, kk)
+    vh = grid.fft(v)
+    kr = (k1 * vh[..., 0] + k2 * vh[..., 1]) / kk_s
+    long1, long2 = k1 * kr, k2 * kr
+    tr1, tr2 = vh[..., 0] - long1, vh[..., 1] - long2
+    scale = jnp.sqrt(1.0 / (p_ref * grid.cell_area * kk_s))
+    r2, rb = jnp.sqrt(2.0), 1.0 / jnp.sqrt(B_ref)
+    x1 = jnp.where(zero, 0.0, scale * (r2 * tr1 + rb * long1))
+    x2 = jnp.where(zero, 0.0, scale * (r2 * tr2 + rb * long2))
+    return jnp.real(grid.ifft(jnp.stack([x1, x2], -1)))
+
+
+def _energy_descent(grid, g, density, eos, p0, Fm, y0, p_ref, B_ref, HFinv, max_steps):
+    """Minimise the discrete energy ``E = Σ (W_t + W_p) dA`` (module docs) by L-BFGS in the
+    preconditioned variables ``v = M^{1/2}(u - u₀)`` (and ``L⁻¹(s - s₀)`` for the affine part,
+    ``HFinv = L Lᵀ``), from ``y0``; configurations that fold (``det F ≤ 0``) have infinite energy.
+
+    The fallback start of the Newton solve: on strongly anisotropic metrics the Hessian at the
+    isothermal reference is indefinite (measured: 55 negative eigenvalues at 32², max|μ| 0.6),
+    so Newton's direction is not a descent direction of E and the iteration stalls, while a
+    descent method on E goes downhill into the basin of the minimum, where Newton converges
+    quadratically. No gradient flows through it (the caller stops it)."""
+    free = Fm is None
+    dA = grid.cell_area
+    u_start = y0[0] if free else y0
+    L = jnp.linalg.cholesky(HFinv)
+
+    def unpack(x):
+        if free:
+            v, t = x
+            return u_start + _precondition_half(grid, v, p_ref, B_ref), _sym(y0[1] + L @ t)
+        return u_start + _precondition_half(grid, x, p_ref, B_ref), Fm
+
+    def energy(x, _):
+        u, Fbar = unpack(x)
+        F = _deformation(grid, u, Fbar)
+        J = det2(F)
+        folded = ~jnp.all(J > 0)
+        Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
+        W = tension_energy_density(Fs, g, p0) + pressure_energy_density(det2(Fs), density, eos)
+        return jnp.where(folded, jnp.inf, jnp.sum(W) * dA)
+
+    x0 = (jnp.zeros_like(u_start), jnp.zeros(3, u_start.dtype)) if free else jnp.zeros_like(u_start)
+    tol = 1e-8 if jnp.finfo(u_start.dtype).bits == 64 else 1e-5
+    sol = optx.minimise(energy, optx.LBFGS(rtol=tol, atol=tol), x0, max_steps=max_steps, throw=False)
+    u, Fbar = unpack(sol.value)
+    y = (u, jnp.array([Fbar[0, 0], Fbar[0, 1], Fbar[1, 1]])) if free else u
+    return y, sol.stats["num_steps"]
+
+
+def _stop(tree):
+    """``lax.stop_gradient`` on the array leaves of a pytree (an EOS may hold callables)."""
+    return jax.tree_util.tree_map(lambda x: lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
 
 
 def _deformation(grid, u, Fbar):
@@ -181,12 +248,37 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
         linear_solver=lx.GMRES(rtol=adj_rtol, atol=adj_rtol * grid.length, restart=gmres_restart,
                                max_steps=50 * gmres_restart)
     )
-    sol = optx.root_find(residual, newton, y0, args, max_steps=max_steps, throw=False, adjoint=adjoint)
-    if free:
-        u, s_ = sol.value
-        Fbar = _sym(s_)
-    else:
-        u, Fbar = sol.value, Fm
+    res_tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+    kmin = 2 * jnp.pi / grid.length
+
+    def unpack(y):
+        return (y[0], _sym(y[1])) if free else (y, Fm)
+
+    def force_residual(u, Fbar):
+        F = _deformation(grid, u, Fbar)
+        P = first_piola(F, g, density, eos, p0)
+        Pt = tension_piola(F, g, p0)
+        res = jnp.max(jnp.abs(grid.tensor_divergence(P))) / (kmin * jnp.max(jnp.abs(Pt)))
+        return res, jnp.all(det2(F) > 0)
+
+    def solve(y_start):
+        sol = optx.root_find(residual, newton, y_start, args, max_steps=max_steps, throw=False, adjoint=adjoint)
+        res, unfolded = force_residual(*unpack(lax.stop_gradient(sol.value)))
+        ok = (sol.result == optx.RESULTS.successful) & unfolded & (res <= res_tol)
+        return sol.value, ok, sol.stats["num_steps"]
+
+    # Newton from the isothermal reference; if it fails, descend the energy first (the
+    # globalisation of the robust-solves issue) and run Newton again from there.
+    y1, ok1, steps1 = solve(y0)
+
+    def fallback():
+        start, descent_steps = _energy_descent(grid, *_stop((g, density, eos, p0, Fm, y0)), p_ref, B_ref, HFinv,
+                                               50 * max_steps)
+        y2, ok2, steps2 = solve(lax.stop_gradient(start))
+        return y2, ok2, steps1 + steps2, jnp.asarray(descent_steps, steps1.dtype)
+
+    y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: (y1, ok1, steps1, jnp.zeros_like(steps1)), fallback)
+    u, Fbar = unpack(y)
 
     # ---- diagnostics
     F = _deformation(grid, u, Fbar)
@@ -194,7 +286,6 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     P = first_piola(F, g, density, eos, p0)
     Pt = tension_piola(F, g, p0)
     div = grid.tensor_divergence(P)
-    kmin = 2 * jnp.pi / grid.length
     res = jnp.max(jnp.abs(div)) / (kmin * jnp.max(jnp.abs(Pt)))
     sigma = stress_from_jacobian(F, g, p0)
     n_phys = density / J
@@ -202,11 +293,10 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
     # mean Cauchy stress over the physical cell: (1/|Ω|) ∫ σ_tot J dξ
     mean_stress = jnp.sum(sig_tot * J[..., None, None], axis=(0, 1)) / jnp.sum(J)
-    res_tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
-    ok = (sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
+    ok = ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     w = PeriodicMap.from_displacement(grid, Fbar, u)
-    fields = (sigma, p, sig_tot, mean_stress, n_phys, res, result, sol.stats["num_steps"])
+    fields = (sigma, p, sig_tot, mean_stress, n_phys, res, result, steps, descent_steps)
     return w, ok, res, res_tol, fields
 
 

@@ -14,6 +14,7 @@ from typing import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._geometry import EPSILON, det2, inv2, sqrtm_spd
@@ -108,6 +109,25 @@ def tension_energy_density(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"
     adj = eps.T @ g @ eps
     t = jnp.einsum("...ab,...bc,...ac->...", F, adj, F)
     return p0 * jnp.sqrt(t + 2 * jnp.sqrt(det2(g)) * det2(F))
+
+
+# Gauss–Legendre nodes and weights on [0, 1] for the pressure energy (exact to degree 47)
+_GL_X, _GL_WX = np.polynomial.legendre.leggauss(24)
+_GL_T, _GL_W = (_GL_X + 1) / 2, _GL_WX / 2
+
+
+def pressure_energy_density(J: Float[Array, "..."], density, eos: Callable) -> Float[Array, "..."]:
+    """``W_p(J) = -∫₁ᴶ P(n_ξ/j) dj`` per unit ξ-area (THEORY_NOTES §3.2), for any callable EOS.
+
+    A 24-point Gauss–Legendre rule on ``[1, J]``; ``∂W_p/∂J = -P(n_ξ/J)`` holds to the rule's
+    accuracy (relative error below 1e-13 for the linear EOS with ``J`` in [0.2, 5]). Used only by the
+    energy-descent start of the force-balance solvers, whose line search needs energy values;
+    the Newton residual uses ``P`` itself.
+    """
+    t = jnp.asarray(_GL_T, J.dtype)
+    wq = jnp.asarray(_GL_W, J.dtype)
+    j = 1.0 + (J[..., None] - 1.0) * t
+    return -(J - 1.0) * jnp.sum(wq * eos(jnp.asarray(density, J.dtype)[..., None] / j), axis=-1)
 
 
 def tension_piola(F, g, p0=1.0):
