@@ -52,10 +52,13 @@ from jaxtyping import Array, Float
 from ._beltrami import ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
-from ._disk_modes import AbstractDiskSolver, FloorGMRES, NavierPreconditioner, airy_solve, check_disk_solver
+from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, NavierPreconditioner, airy_solve, check_disk_solver,
+                          gradient_energy_sqrt_inverse_apply)
 from ._geometry import det2, inv2
 from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
-from ._stress import check_eos_stability, first_piola, pressure_balance_scale, resolve_eos, stress_from_jacobian, tension_piola
+from ._equilibrium import _check_reference, _stop
+from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
+                      stress_from_jacobian, tension_energy_density, tension_piola)
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -183,7 +186,9 @@ class DiskEquilibriumSolution(eqx.Module):
     `density` (physical, units ``n0``), `residual` (max interior ``|Div P|`` relative to
     the tensile stress scale), `boundary_residual` (max error of the boundary condition,
     in the same units; clamped rows in units of length × stress scale), `multipliers`
-    (gauge multipliers, zero for balanced loads), `result`, `num_steps`.
+    (gauge multipliers, zero for balanced loads), `result`, `num_steps` (Newton steps,
+    both attempts), `descent_steps` (L-BFGS steps of the energy-descent fallback; 0 when
+    Newton from the isothermal reference converged, see :func:`equilibrium`).
     """
 
     w: DiskMap
@@ -196,6 +201,7 @@ class DiskEquilibriumSolution(eqx.Module):
     multipliers: Array
     result: optx.RESULTS
     num_steps: Array
+    descent_steps: Array
 
     @property
     def converged(self) -> Array:
@@ -287,6 +293,34 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
     return optx.root_find(fn, newton, y0, (args, pre), max_steps=max_steps, throw=False, adjoint=adjoint)
 
 
+_FALLBACK_RESTART = 60
+
+
+def _energy_descent(grid, g, density, eos, p0, w0, max_steps):
+    """Minimise the quadrature energy ``Σ weights (W_t + W_p)(Dw)`` of a traction-free disk
+    (THEORY_NOTES §3.2, as on the torus) by L-BFGS in the variables ``v = A^{1/2}(w - w0)``,
+    ``A`` the per-mode quadrature Dirichlet energy (:func:`gradient_energy_sqrt_inverse_apply`);
+    configurations that fold have infinite energy. The fallback start of the Newton solve:
+    its minimiser differs from the collocation solution by the truncation error, and Newton
+    converges from there. No gradient flows through it (the caller stops it)."""
+    wts = grid.weights.astype(w0.dtype)
+
+    def unpack(v):
+        return w0 + gradient_energy_sqrt_inverse_apply(grid, v)
+
+    def energy(v, _):
+        F = grid.jacobian(unpack(v))
+        J = det2(F)
+        Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
+        W = tension_energy_density(Fs, g, p0) + pressure_energy_density(det2(Fs), density, eos)
+        return jnp.where(jnp.all(J > 0), jnp.sum(wts * W), jnp.inf)
+
+    tol = 1e-8 if jnp.finfo(w0.dtype).bits == 64 else 1e-5
+    sol = optx.minimise(energy, optx.LBFGS(rtol=tol, atol=tol), jnp.zeros_like(w0), max_steps=max_steps,
+                        throw=False)
+    return unpack(sol.value), sol.stats["num_steps"]
+
+
 def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype):
     """Navier pair blocks at a flat uniform state; a non-uniform clamping mask is replaced
     by its mean weight `cbar` (the preconditioner is then approximate and GMRES absorbs the
@@ -314,7 +348,7 @@ def _initial_guess(grid, g, density, eos, p0, solver):
 
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
-                           solver, B_eff, nbar, cbar):
+                           solver, B_eff, nbar, cbar, descend=False):
     dtype = g.dtype
     pre = None
     if not solver.is_dense():
@@ -328,32 +362,57 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
 
     args = (g, density, eos, p0, wb, tparams)
     y0 = (_vec(w0), jnp.zeros(3, dtype))
-    sol = _newton_solve(grid, P_args, y0, args, free, rtol, max_steps, lambda a: a[3], solver, pre)
-    w, lam = sol.value
-    F = grid.jacobian(w)
-    J = det2(F)
-    Pt = tension_piola(F, g, p0)
-    scale = jnp.max(jnp.abs(Pt))
-    _, _, div, rb = _collocation_residual(grid, lambda F_: first_piola(F_, g, density, eos, p0), w, lam,
-                                          mask, wb, lambda F_: _load(grid, follower, tparams, F_), free, p0)
-    res = jnp.max(jnp.abs(div[1:])) / scale
-    res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
-    bres = jnp.max(jnp.abs(rb)) / scale
-    sigma = stress_from_jacobian(F, g, p0)
-    n_phys = density / J
-    p = eos(n_phys)
-    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
     # acceptance: 1e-9 (1e-4 in float32), or the roundoff floor of the collocated residual,
     # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
     # r ≈ π/(4 n_r)): measured 1.9e-10 at 32×64, 2.9e-9 at 64×128
     eps = float(jnp.finfo(dtype).eps)
     tol = max(1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4, 10 * eps * grid.n_r**4)
+
+    def diagnose(w, lam):
+        F = grid.jacobian(w)
+        scale = jnp.max(jnp.abs(tension_piola(F, g, p0)))
+        _, _, div, rb = _collocation_residual(grid, lambda F_: first_piola(F_, g, density, eos, p0), w, lam,
+                                              mask, wb, lambda F_: _load(grid, follower, tparams, F_), free, p0)
+        res = jnp.max(jnp.abs(div[1:])) / scale
+        res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
+        bres = jnp.max(jnp.abs(rb)) / scale
+        return F, scale, res, res_coll, bres
+
+    def solve(y_start, solver_):
+        sol = _newton_solve(grid, P_args, y_start, args, free, rtol, max_steps, lambda a: a[3], solver_, pre)
+        F, _, _, res_coll, bres = diagnose(*lax.stop_gradient(sol.value))
+        ok = ((sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res_coll <= tol) & (bres <= tol))
+        return sol.value, ok, sol.stats["num_steps"]
+
+    y1, ok1, steps1 = solve(y0, solver)
+    if descend:
+        # Newton from the isothermal reference failed: descend the energy, then Newton again,
+        # with Krylov subspaces of at least _FALLBACK_RESTART (at max|μ| 0.9 the flat Navier
+        # preconditioner leaves GMRES(10) stagnating above the Newton-step acceptance)
+        solver2 = solver if solver.is_dense() else KrylovCollocation(
+            solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
+
+        def fallback():
+            start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps)
+            y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
+            return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps1.dtype)
+
+        y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: (y1, ok1, steps1, jnp.zeros_like(steps1)),
+                                                      fallback)
+    else:
+        y, ok_newton, steps, descent_steps = y1, ok1, steps1, jnp.zeros_like(steps1)
+    w, lam = y
+    F, scale, res, res_coll, bres = diagnose(w, lam)
+    J = det2(F)
+    sigma = stress_from_jacobian(F, g, p0)
+    n_phys = density / J
+    p = eos(n_phys)
+    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
     lam_rel = jnp.max(jnp.abs(lam)) / scale
-    ok = ((sol.result == optx.RESULTS.successful) & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol)
-          & (lax.stop_gradient(bres) <= tol))
+    ok = (ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol) & (lax.stop_gradient(bres) <= tol))
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
-    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, sol.stats["num_steps"])
+    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, steps, descent_steps)
     return out, ok, lam_rel, tol
 
 
@@ -394,6 +453,7 @@ def disk_equilibrium(
         rtol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4  # Newton step size; acceptance is the residual check
     if initial is None:
         w0 = _initial_guess(grid, g, density, eos, p0, solver)
+        w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
         if not free:  # move the clamped part of the guess onto its prescribed positions
             from ._disk_beltrami import harmonic_extension
 
@@ -407,7 +467,7 @@ def disk_equilibrium(
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
     out, ok, lam_rel, tol = _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams,
                                                    w0, free, rtol, max_steps, solver, B_eff, nbar,
-                                                   _mean_clamp(mask))
+                                                   _mean_clamp(mask), isinstance(bc, Free))
     if throw:
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "

@@ -124,6 +124,36 @@ def _airy_inverse(n_r: int, n_theta: int) -> np.ndarray:
     return M, np.linalg.inv(M)
 
 
+@functools.lru_cache(maxsize=16)
+def _gradient_energy_sqrt_inverse(n_r: int, n_theta: int) -> np.ndarray:
+    """``A_k^{-1/2}`` for every Fourier mode ``k`` (``(n_theta, n_r, n_r)``), where
+    ``A_k = Ddᵀ W Dd + D̄ᵀ W D̄`` is the mode-``k`` block of the quadrature Dirichlet energy
+    ``Σ weights (|∂U|² + |∂̄U|²) = ¼ Σ weights |∇u|²`` of a displacement ``U = u1 + i u2``
+    (mode-diagonal: ``∂`` and ``∂̄`` shift every mode by the same amount, and Parseval turns
+    the θ-sum into a sum over modes). Null directions (the translations in mode 0, and what
+    the Nyquist fold hides) map to zero. The change of variables of the energy descent."""
+    ks = np.arange(n_theta)
+    dbar, dd = _wirtinger_blocks(n_r, n_theta, ks)
+    wr = _radial(n_r, n_theta)[3]
+    W = np.abs(wr)[None, :, None]
+    A = np.swapaxes(dd, 1, 2) @ (W * dd) + np.swapaxes(dbar, 1, 2) @ (W * dbar)
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))
+    ev, V = np.linalg.eigh(A)
+    keep = ev > 1e-10 * ev.max()
+    isq = np.where(keep, 1.0 / np.sqrt(np.where(keep, ev, 1.0)), 0.0)
+    return (V * isq[:, None, :]) @ np.swapaxes(V, 1, 2)
+
+
+def gradient_energy_sqrt_inverse_apply(grid: DiskGrid, v: Float[Array, "n_r n_theta 2"]) -> Float[Array, "n_r n_theta 2"]:
+    """``U = A^{-1/2} V`` mode by mode (see :func:`_gradient_energy_sqrt_inverse`), on real
+    Cartesian components: FFT in θ, one ``n_r × n_r`` product per mode, inverse FFT."""
+    S = jnp.asarray(_gradient_energy_sqrt_inverse(grid.n_r, grid.n_theta), v.dtype)
+    Vh = jnp.fft.fft(v[..., 0] + 1j * v[..., 1], axis=1)
+    Uh = jnp.einsum("kij,jk->ik", S, jnp.real(Vh)) + 1j * jnp.einsum("kij,jk->ik", S, jnp.imag(Vh))
+    U = jnp.fft.ifft(Uh, axis=1)
+    return jnp.stack([jnp.real(U), jnp.imag(U)], -1)
+
+
 def _solve_modes(blocks, rhs_hat):
     """``x̂_k = M_k⁻¹ b̂_k`` for every mode, `rhs_hat` ``(rows, K)`` complex; `blocks` is
     ``(M, M⁻¹)``. One step of iterative refinement with ``M`` makes the explicit inverse

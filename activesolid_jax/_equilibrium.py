@@ -168,6 +168,19 @@ def _energy_descent(grid, g, density, eos, p0, Fm, y0, p_ref, B_ref, HFinv, max_
     return y, sol.stats["num_steps"]
 
 
+def _check_reference(x, finite):
+    """Raise (eagerly) or ``error_if`` (under jit) when the starting configuration is not finite:
+    the discrete isothermal reference of `g` folds (``det Dz ≤ 0`` at a node), which happens when
+    the grid does not resolve `g` (e.g. a random metric with max|μ| = 0.9 on 16²)."""
+    msg = ("equilibrium: the isothermal reference z of `g` folds on this grid (det Dz <= 0 at some node, so the "
+           "conformal factor is undefined): the grid does not resolve `g`; use a finer grid or a smoother `g`")
+    if is_concrete(finite):
+        if not bool(finite):
+            raise ConvergenceError(msg)
+        return x
+    return eqx.error_if(x, ~finite, msg)
+
+
 def _stop(tree):
     """``lax.stop_gradient`` on the array leaves of a pytree (an EOS may hold callables)."""
     return jax.tree_util.tree_map(lambda x: lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
@@ -385,6 +398,7 @@ def equilibrium(
         rtol = 1e-11 if jnp.finfo(dtype).bits == 64 else 1e-5
 
     F0, u0 = _initial_guess(grid, g, density, eos, p0, None if free else Fm)
+    u0 = _check_reference(u0, jnp.all(jnp.isfinite(F0)) & jnp.all(jnp.isfinite(u0)))
 
     w, ok, res, res_tol, fields = _equilibrium_core(
         grid, g, density, eos, p0, None if free else Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart
@@ -394,7 +408,7 @@ def equilibrium(
                f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")
         if is_concrete(ok):
             if not bool(ok):
-                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(fields[-1])}]")
+                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(fields[-2])}, descent steps={int(fields[-1])}]")
         else:
             w = eqx.error_if(w, ~ok, msg)
     return EquilibriumSolution(w, *fields)

@@ -93,11 +93,12 @@ def test_krylov_isothermal_map_matches_the_dense_path_at_32x64(max_mu):
     test_krylov_isothermal_map_matches_the_dense_path((32, 64), max_mu)
 
 
-@pytest.mark.parametrize("shape,max_mu", [((8, 16), 0.3), ((8, 16), 0.6), ((16, 32), 0.3), ((16, 32), 0.6)])
+@pytest.mark.parametrize("shape,max_mu", [((8, 16), 0.3), ((8, 16), 0.6), ((8, 16), 0.9), ((16, 32), 0.3),
+                                           ((16, 32), 0.6)])
 def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
-    """Random-pattern metrics where both backends converge. max|μ| = 0.6 at 16×32 needs the
-    line search (plain Newton diverged with both backends); at 0.9 the Krylov backend still
-    stalls (the dense one converges at 8×16 only): robust solves are a separate issue."""
+    """max|μ| = 0.6 at 16×32 needs the line search (plain Newton diverged with both
+    backends); at 0.9 Newton from the isothermal reference fails with the Krylov backend and
+    the energy-descent fallback (then Newton–Krylov with GMRES(60)) finds the dense root."""
     grid = asj.DiskGrid(*shape)
     g = disk_metric_with_max_mu(grid, max_mu)
     # throw=False: 8×16 does not resolve max|μ| = 0.6 (the gauge multipliers pick up the
@@ -110,8 +111,9 @@ def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
 
 
 @pytest.mark.slow
-def test_newton_krylov_equilibrium_matches_the_dense_path_at_32x64():
-    test_newton_krylov_equilibrium_matches_the_dense_path((32, 64), 0.3)
+@pytest.mark.parametrize("shape,max_mu", [((16, 32), 0.9), ((32, 64), 0.3), ((32, 64), 0.6), ((32, 64), 0.9)])
+def test_newton_krylov_equilibrium_matches_the_dense_path_on_larger_grids(shape, max_mu):
+    test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu)
 
 
 def test_mixed_boundary_newton_krylov_matches_dense():

@@ -1,0 +1,92 @@
+"""Globalised force balance: the energy-descent fallback on strongly anisotropic random metrics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax._geometry import det2, inv2
+from activesolid_jax._stress import pressure_energy_density, resolve_eos
+from helpers import assert_grad_matches_central_fd, random_disk_metric, random_torus_metric
+
+
+def test_pressure_energy_is_the_antiderivative_of_minus_the_pressure():
+    eos = resolve_eos(None, 2.0, jnp.asarray(1.0))
+    J = jnp.linspace(0.2, 5.0, 9)
+    n, B = 1.3, 2.0
+    exact = -((1 - B) * (J - 1) + B * n * jnp.log(J))  # closed form for the linear EOS
+    assert float(jnp.max(jnp.abs(pressure_energy_density(J, n, eos) - exact))) < 1e-13
+    dW = jax.vmap(jax.grad(lambda j: pressure_energy_density(j, n, eos)))(J)
+    assert float(jnp.max(jnp.abs(dW + eos(n / J)))) < 1e-12
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_torus_equilibrium_solves_random_metrics_at_max_mu_0p9(seed):
+    """Plain Newton stalls on these (indefinite Hessian at the isothermal reference); the
+    L-BFGS descent of the energy brings it into Newton's basin."""
+    grid = asj.PeriodicGrid(32)
+    g = random_torus_metric(grid, seed, 0.9)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0)  # throws on failure
+    assert int(e.descent_steps) > 0
+    # independent check of the force balance: div of the total Cauchy stress in physical
+    # coordinates, via the Piola identity Div P = 0 with P = J σ_tot F^{-T}
+    F = e.w.jacobian()
+    J = det2(F)
+    P = J[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
+    div = grid.tensor_divergence(P)
+    assert float(jnp.max(jnp.abs(div))) < 1e-8 * float(jnp.max(jnp.abs(P)))
+    assert float(jnp.min(J)) > 0
+
+
+def test_an_unresolved_metric_whose_reference_folds_gets_a_clear_error():
+    grid = asj.PeriodicGrid(16)
+    g = random_torus_metric(grid, 0, 0.9)  # the discrete isothermal map folds at one node
+    with pytest.raises(asj.ConvergenceError, match="folds on this grid"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0)
+    with pytest.raises(Exception, match="folds on this grid"):
+        jax.jit(lambda g_: asj.equilibrium(grid, g_, bulk_modulus=2.0).w.values)(g)
+
+
+def test_torus_fallback_is_not_taken_when_newton_converges():
+    grid = asj.PeriodicGrid(16)
+    g = random_torus_metric(grid, 2, 0.2)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    assert int(e.descent_steps) == 0
+
+
+def test_torus_gradient_through_the_fallback_matches_central_differences():
+    """The fallback only moves the starting point: the implicit adjoint at the root is the
+    same, so the gradient is exact whichever branch found the root."""
+    grid = asj.PeriodicGrid(16)
+    g = random_torus_metric(grid, 2, 0.9)
+    assert int(asj.equilibrium(grid, g, bulk_modulus=2.0).descent_steps) > 0
+    X = grid.xi.real
+
+    def loss(p):
+        e = asj.equilibrium(grid, g, bulk_modulus=p[0], density=1.0 + p[1] * jnp.cos(X))
+        return jnp.sum(jnp.sin(X) * e.w.values.real) * grid.cell_area
+
+    grad = assert_grad_matches_central_fd(loss, jnp.array([2.0, 0.05]), h=1e-5, rtol=1e-6)
+    assert float(jnp.max(jnp.abs(grad))) > 1e-2  # a gradient that is not trivially zero
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_disk_equilibrium_solves_random_metrics_at_max_mu_0p6(seed):
+    """16×32 free disk: Newton from the isothermal reference diverged on these before the
+    fallback (0/6 at max|μ| 0.3 in the fifth session)."""
+    grid = asj.DiskGrid(16, 32)
+    g = random_disk_metric(grid, seed, 0.6)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0)  # throws on failure
+    assert float(e.boundary_residual) < 1e-9
+    assert float(jnp.min(det2(e.w.jacobian()))) > 0
+
+
+def test_disk_descent_only_for_the_free_rim():
+    """Clamped, traction and follower rims keep plain damped Newton (no energy is formed for
+    their loads): the field says so."""
+    grid = asj.DiskGrid(8, 16)
+    g = random_disk_metric(grid, 0, 0.2)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(lambda th: 0.9 * jnp.exp(1j * th)))
+    assert int(e.descent_steps) == 0
+    assert np.isfinite(float(e.residual))
