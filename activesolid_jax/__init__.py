@@ -33,6 +33,7 @@ from ._design import (
     save_design_state as save_design_state,
 )
 from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
+from ._resolution import ResolutionError as ResolutionError, ResolutionWarning as ResolutionWarning
 from ._disk_modes import (
     AbstractDiskSolver as AbstractDiskSolver,
     DenseCollocation as DenseCollocation,

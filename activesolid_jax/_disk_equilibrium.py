@@ -59,6 +59,7 @@ from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from ._equilibrium import _check_reference, _stop
 from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
+from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -188,7 +189,9 @@ class DiskEquilibriumSolution(eqx.Module):
     in the same units; clamped rows in units of length × stress scale), `multipliers`
     (gauge multipliers, zero for balanced loads), `result`, `num_steps` (Newton steps,
     both attempts), `descent_steps` (L-BFGS steps of the energy-descent fallback; 0 when
-    Newton from the isothermal reference converged, see :func:`equilibrium`).
+    Newton from the isothermal reference converged, see :func:`equilibrium`), `resolution`
+    (spectral-tail estimate of the truncation error of ``w``) and `resolution_tol`;
+    :attr:`converged` and :attr:`resolved` are the two verdicts.
     """
 
     w: DiskMap
@@ -202,10 +205,18 @@ class DiskEquilibriumSolution(eqx.Module):
     result: optx.RESULTS
     num_steps: Array
     descent_steps: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
 
     @property
     def converged(self) -> Array:
+        """The collocated force balance and boundary condition hold to tolerance."""
         return self.result == optx.RESULTS.successful
+
+    @property
+    def resolved(self) -> Array:
+        """``resolution <= resolution_tol``: the grid resolves ``w``."""
+        return self.resolution <= self.resolution_tol
 
 
 def _vec(c):
@@ -348,7 +359,7 @@ def _initial_guess(grid, g, density, eos, p0, solver):
 
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
-                           solver, B_eff, nbar, cbar, descend=False):
+                           solver, B_eff, nbar, cbar, descend=False, resolution_tol=1e-6):
     dtype = g.dtype
     pre = None
     if not solver.is_dense():
@@ -412,7 +423,8 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     ok = (ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol) & (lax.stop_gradient(bres) <= tol))
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
-    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, steps, descent_steps)
+    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, steps, descent_steps,
+                                  spectral_tail(grid, wmap.values), resolution_tol)
     return out, ok, lam_rel, tol
 
 
@@ -430,6 +442,8 @@ def disk_equilibrium(
     max_steps: int = 40,
     throw: bool = True,
     solver: AbstractDiskSolver | None = None,
+    resolution_tol: float | None = None,
+    require_resolved: bool = False,
 ) -> DiskEquilibriumSolution:
     """Nonlinear force balance of a disk tissue. See :func:`equilibrium`.
 
@@ -451,6 +465,8 @@ def disk_equilibrium(
                                 "instead")
     if rtol is None:
         rtol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4  # Newton step size; acceptance is the residual check
+    if resolution_tol is None:
+        resolution_tol = default_resolution_tol(dtype)
     if initial is None:
         w0 = _initial_guess(grid, g, density, eos, p0, solver)
         w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
@@ -467,7 +483,7 @@ def disk_equilibrium(
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
     out, ok, lam_rel, tol = _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams,
                                                    w0, free, rtol, max_steps, solver, B_eff, nbar,
-                                                   _mean_clamp(mask), isinstance(bc, Free))
+                                                   _mean_clamp(mask), isinstance(bc, Free), float(resolution_tol))
     if throw:
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "
@@ -481,6 +497,7 @@ def disk_equilibrium(
                                  f"≠ 0; relative gauge multiplier {float(lam_rel):.2e})")
         else:
             out = eqx.error_if(out, ~ok, msg)
+    report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved)
     return out
 
 

@@ -38,6 +38,7 @@ from ._krylov import FloorGMRES
 from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
+from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, check_metric, check_scalar_field, is_concrete
 
 
@@ -59,6 +60,8 @@ class EquilibriumSolution(eqx.Module):
     - `result`: an ``optimistix.RESULTS`` status; `num_steps`: Newton steps (both attempts).
     - `descent_steps`: L-BFGS steps of the energy-descent fallback (0 when Newton from the
       isothermal reference converged; see :func:`equilibrium`).
+    - `resolution`: spectral-tail estimate of the truncation error of ``w`` (relative to the
+      size of ``w``; see :attr:`resolved`), `resolution_tol` its threshold.
     """
 
     w: PeriodicMap
@@ -71,11 +74,20 @@ class EquilibriumSolution(eqx.Module):
     result: optx.RESULTS
     num_steps: Array
     descent_steps: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
 
     @property
     def converged(self) -> Array:
-        """Boolean array: ``result == optimistix.RESULTS.successful``."""
+        """Boolean array: ``result == optimistix.RESULTS.successful`` (the discrete force
+        balance holds to tolerance)."""
         return self.result == optx.RESULTS.successful
+
+    @property
+    def resolved(self) -> Array:
+        """Boolean array: ``resolution <= resolution_tol`` (the grid resolves the solution;
+        the top third of the spectrum of ``w`` is below the threshold)."""
+        return self.resolution <= self.resolution_tol
 
 
 def _sym(s):
@@ -309,7 +321,8 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     ok = ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     w = PeriodicMap.from_displacement(grid, Fbar, u)
-    fields = (sigma, p, sig_tot, mean_stress, n_phys, res, result, steps, descent_steps)
+    resolution = spectral_tail(grid, u[..., 0] + 1j * u[..., 1], jnp.max(jnp.abs(w.values - jnp.mean(w.values))))
+    fields = (sigma, p, sig_tot, mean_stress, n_phys, res, result, steps, descent_steps, resolution)
     return w, ok, res, res_tol, fields
 
 
@@ -326,6 +339,8 @@ def equilibrium(
     max_steps: int = 50,
     gmres_restart: int = 40,
     throw: bool = True,
+    resolution_tol: float | None = None,
+    require_resolved: bool = False,
     boundary=None,
     solver=None,
 ) -> EquilibriumSolution:
@@ -350,6 +365,16 @@ def equilibrium(
     - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
     - `max_steps`: Newton steps; `gmres_restart`: Krylov subspace size per step.
     - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
+    - `resolution_tol`: threshold of the ``resolved`` verdict (default ``1e-6`` in float64,
+      ``1e-4`` in float32). A solve that converged but is not resolved emits a
+      :class:`ResolutionWarning` naming the estimate and a finer grid; with
+      `require_resolved` it raises :class:`ResolutionError` instead.
+
+    **Robustness.** Newton from the isothermal reference fails on strongly anisotropic
+    metrics (the energy's Hessian there is indefinite). When it does, the solver descends the
+    energy by L-BFGS in flat-Navier-preconditioned variables and runs Newton again from
+    there (`descent_steps` counts the L-BFGS steps); the gradient is the same implicit
+    adjoint at the root either way. On the disk this fallback applies to the free rim.
 
     **On a** :class:`DiskGrid` this dispatches to the disk solver (spectral
     collocation, dense Newton) and returns a :class:`DiskEquilibriumSolution`.
@@ -374,7 +399,8 @@ def equilibrium(
         from ._disk_equilibrium import disk_equilibrium
 
         return disk_equilibrium(grid, g, density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
-                                boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw, solver=solver)
+                                boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw, solver=solver,
+                                resolution_tol=resolution_tol, require_resolved=require_resolved)
     if solver is not None:
         raise TypeError("`solver` (KrylovCollocation/DenseCollocation) applies to DiskGrid only; the torus "
                         "force balance is always Newton–Krylov (tune it with `gmres_restart`)")
@@ -411,4 +437,7 @@ def equilibrium(
                 raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(fields[-2])}, descent steps={int(fields[-1])}]")
         else:
             w = eqx.error_if(w, ~ok, msg)
-    return EquilibriumSolution(w, *fields)
+    if resolution_tol is None:
+        resolution_tol = default_resolution_tol(dtype)
+    report_resolution("equilibrium", grid, ok, fields[-1], resolution_tol, require_resolved)
+    return EquilibriumSolution(w, *fields, float(resolution_tol))

@@ -101,6 +101,15 @@ class PeriodicGrid(eqx.Module):
         idx = np.arange(self.n) != self.n // 2
         return jnp.asarray(idx[:, None] & idx[None, :])
 
+    def dealias(self, f: Shaped[Array, "n n *rest"], fraction: float = 2.0 / 3.0) -> Array:
+        """Sharp spectral projection: keep the modes with ``|k_i| < fraction · n/2`` in both
+        directions, drop the rest (the 2/3 rule, as :meth:`DiskGrid.dealias`)."""
+        k = np.abs(np.fft.fftfreq(self.n, 1.0 / self.n))
+        keep1 = k < fraction * self.n / 2
+        keep = jnp.asarray((keep1[:, None] & keep1[None, :]).astype(float))
+        out = self._apply(keep.astype(jnp.real(f).dtype), f)
+        return out if jnp.iscomplexobj(f) else jnp.real(out)
+
     def fft(self, f: Shaped[Array, "n n *rest"]) -> Array:
         return jnp.fft.fft2(f, axes=(0, 1))
 

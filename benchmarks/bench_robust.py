@@ -1,0 +1,150 @@
+"""Robust solves on random smooth metrics: success rates, silent failures, two-grid check.
+
+For each grid and anisotropy level, draws random smooth tension metrics (the test helpers
+``random_torus_metric`` / ``random_disk_metric``: μ a sum of random Fourier modes or
+monomials; ``log λ`` random with amplitude uniform in (0, 0.3]), with max|μ| uniform in
+(0, 0.6] ("mild") or (0.6, 0.9] ("strong"), and runs, as a user would:
+
+- ``isothermal_coordinates(grid, g)``;
+- ``equilibrium(grid, g, bulk_modulus=2.0, throw=False)``, then an independent residual
+  check (the divergence of the total Piola stress ``J σ_tot F⁻ᵀ`` recomputed from ``w``
+  and the returned stresses): a *silent failure* is a finite result reported converged
+  whose independent residual exceeds 1e-8 of the stress scale, or a NaN;
+- with ``--two-grid``: the same metric on the doubled grid; the two-grid error is
+  ``max|w_n - w_2n| / max|w_2n|`` at the coarse nodes (spectral interpolation on the disk).
+  ``resolved`` agrees with it when both say "≤ resolution_tol" or both say "above".
+
+Prints one table row per (grid, level) and the failures. The baseline of the ratio column
+is the median warm solve of the cases whose first Newton attempt converged (no fallback).
+
+Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-grid
+     python benchmarks/bench_robust.py --grid disk --n 32 --count 200 --two-grid
+"""
+
+import argparse
+import os
+import sys
+import time
+import warnings
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+import activesolid_jax as asj  # noqa: E402
+from activesolid_jax._geometry import det2, inv2  # noqa: E402
+from helpers import random_disk_metric, random_torus_metric  # noqa: E402
+
+
+def make_grid(kind, n):
+    return asj.PeriodicGrid(n) if kind == "torus" else asj.DiskGrid(n, 2 * n)
+
+
+def metric(kind, grid, seed, mm, lam):
+    return (random_torus_metric if kind == "torus" else random_disk_metric)(grid, seed, mm, lam_amp=lam)
+
+
+def independent_residual(grid, e):
+    F = e.w.jacobian()
+    P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
+    div = grid.tensor_divergence(P)
+    if isinstance(grid, asj.DiskGrid):
+        div = (div - grid.nyquist(div))[1:]  # interior rows the collocation solves
+    return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
+
+
+def two_grid_error(kind, grid, e, seed, mm, lam):
+    fine = make_grid(kind, 2 * grid.shape[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ef = asj.equilibrium(fine, metric(kind, fine, seed, mm, lam), bulk_modulus=2.0, throw=False)
+    if not bool(ef.converged):
+        return float("nan")
+    if kind == "torus":
+        wf = ef.w.values[::2, ::2]
+    else:
+        wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
+    return float(jnp.max(jnp.abs(e.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
+
+
+def run(kind, n, count, two_grid, levels):
+    grid = make_grid(kind, n)
+    rng = np.random.default_rng(12345)
+    rows = []
+    for level in levels:
+        lo, hi = (0.0, 0.6) if level == "mild" else (0.6, 0.9)
+        stats = dict(map_ok=0, eq_ok=0, silent=0, fallback=0, agree=0, compared=0, t_plain=[], t_all=[])
+        fails = []
+        for i in range(count):
+            seed = 1000 * (level == "strong") + i
+            mm = float(rng.uniform(lo, hi)) if lo > 0 else float(rng.uniform(0.02, hi))
+            lam = float(rng.uniform(0.0, 0.3))
+            g = metric(kind, grid, seed, mm, lam)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    asj.isothermal_coordinates(grid, g)
+                    stats["map_ok"] += 1
+                except Exception as err:  # noqa: BLE001 - tallied and printed
+                    fails.append((seed, mm, "map", type(err).__name__))
+                t = time.perf_counter()
+                try:
+                    e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
+                    jax.block_until_ready(e.w.values)
+                except Exception as err:  # noqa: BLE001 - a clear error is an allowed outcome
+                    fails.append((seed, mm, "equilibrium raised", type(err).__name__))
+                    continue
+                dt = time.perf_counter() - t
+            conv = bool(e.converged)
+            finite = bool(jnp.all(jnp.isfinite(e.w.values)))
+            if conv:
+                stats["eq_ok"] += 1
+                stats["t_all"].append(dt)
+                if int(e.descent_steps) == 0:
+                    stats["t_plain"].append(dt)
+                else:
+                    stats["fallback"] += 1
+                r = independent_residual(grid, e)
+                if not finite or not r <= 1e-8:
+                    stats["silent"] += 1
+                    fails.append((seed, mm, "SILENT", f"residual {r:.1e}"))
+                if two_grid:
+                    err2 = two_grid_error(kind, grid, e, seed, mm, lam)
+                    if np.isfinite(err2):
+                        stats["compared"] += 1
+                        stats["agree"] += int(bool(e.resolved) == (err2 <= e.resolution_tol))
+            else:
+                if not finite and bool(jnp.any(jnp.isnan(e.w.values))):
+                    pass  # reported as not converged: not silent
+                fails.append((seed, mm, "not converged", f"res {float(e.residual):.1e}"))
+        rows.append((level, stats, fails))
+        t_plain = np.median(stats["t_plain"][1:]) if len(stats["t_plain"]) > 1 else float("nan")
+        t_all = np.median(stats["t_all"][1:]) if len(stats["t_all"]) > 1 else float("nan")
+        agree = f"{stats['agree']}/{stats['compared']}" if two_grid else "-"
+        print(f"| {kind} {grid.shape[0]}×{grid.shape[1]} | {level} | {count} | {stats['map_ok']}/{count} | "
+              f"{stats['eq_ok']}/{count} | {stats['fallback']} | {stats['silent']} | {agree} | "
+              f"{t_plain:.2f} | {t_all:.2f} ({t_all / t_plain:.1f}×) |", flush=True)
+        for f in fails:
+            print("   ", f, flush=True)
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--grid", choices=["torus", "disk"], default="torus")
+    ap.add_argument("--n", type=int, default=64)
+    ap.add_argument("--count", type=int, default=200)
+    ap.add_argument("--levels", default="mild,strong")
+    ap.add_argument("--two-grid", action="store_true")
+    a = ap.parse_args()
+    print("| grid | level | metrics | isothermal map | equilibrium converged | via fallback | silent failures | "
+          "resolved agrees with two-grid | median warm solve, no fallback [s] | median, all converged [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","))
+
+
+if __name__ == "__main__":
+    main()
