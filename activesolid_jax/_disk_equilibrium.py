@@ -424,7 +424,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
     out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, steps, descent_steps,
-                                  spectral_tail(grid, wmap.values), resolution_tol)
+                                  jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol)
     return out, ok, lam_rel, tol
 
 

@@ -101,15 +101,6 @@ class PeriodicGrid(eqx.Module):
         idx = np.arange(self.n) != self.n // 2
         return jnp.asarray(idx[:, None] & idx[None, :])
 
-    def dealias(self, f: Shaped[Array, "n n *rest"], fraction: float = 2.0 / 3.0) -> Array:
-        """Sharp spectral projection: keep the modes with ``|k_i| < fraction · n/2`` in both
-        directions, drop the rest (the 2/3 rule, as :meth:`DiskGrid.dealias`)."""
-        k = np.abs(np.fft.fftfreq(self.n, 1.0 / self.n))
-        keep1 = k < fraction * self.n / 2
-        keep = jnp.asarray((keep1[:, None] & keep1[None, :]).astype(float))
-        out = self._apply(keep.astype(jnp.real(f).dtype), f)
-        return out if jnp.iscomplexobj(f) else jnp.real(out)
-
     def fft(self, f: Shaped[Array, "n n *rest"]) -> Array:
         return jnp.fft.fft2(f, axes=(0, 1))
 
@@ -182,13 +173,14 @@ class PeriodicGrid(eqx.Module):
         zero = (jnp.abs(db) == 0) | ~self.resolved_mask()
         return self._apply(jnp.where(zero, 0.0, 1.0 / jnp.where(zero, 1.0, db)), f)
 
-    def dealias(self, f: Shaped[Array, "n n *rest"]) -> Array:
-        """Apply the 2/3-rule filter: zero all modes with ``|k_i| > n/3`` (in index units).
+    def dealias(self, f: Shaped[Array, "n n *rest"], fraction: float = 2.0 / 3.0) -> Array:
+        """Apply the 2/3-rule filter: zero all modes with ``|k_i| > fraction · n/2`` (in index
+        units; default ``n/3``).
 
         Use it on a product of band-limited fields to remove the aliased part.
         """
         k = np.abs(np.fft.fftfreq(self.n, d=1.0 / self.n))
-        keep = k <= self.n / 3
+        keep = k <= fraction * self.n / 2
         mask = jnp.asarray(keep[:, None] & keep[None, :])
         extra = (None,) * (f.ndim - 2)
         out = self.ifft(mask[(...,) + extra] * self.fft(f))

@@ -9,14 +9,19 @@ separately on every equilibrium:
 - ``resolved``: the spectral-tail estimate ``resolution`` of the truncation error is at most
   ``resolution_tol``.
 
-The estimate is the relative size of the top third of the spectrum of the solution,
+The estimate is the relative size of the top fifth of the spectrum of the solution (on the
+torus, of its periodic part),
 
-    resolution = max|w - P_{2/3} w| / max|w - mean(w)|,
+    resolution = max|w - P_{0.8} w| / max|w - mean(w)|,
 
-with ``P_{2/3}`` the 2/3-rule projection of the grid (``grid.dealias``). For a spectrally
-converging solution the discarded band decays like the truncation error, so the estimate is
-a conservative (larger) stand-in for ``max|w_n - w_∞| / max|w|``; the benchmarks compare it
-with a two-grid check (``benchmarks/bench_robust.py``, recorded in ``benchmarks/RESULTS.md``).
+with ``P_{0.8}`` the sharp spectral projection of the grid that keeps the modes below 0.8 of
+the Nyquist wavenumber (``grid.dealias(f, 0.8)``; on the disk, Chebyshev degrees below 0.8 of
+the maximum as well). For a spectrally converging solution the last band decays like the
+truncation error, so the estimate is a conservative (larger) stand-in for
+``max|w_n - w_∞| / max|w|``: against a two-grid check on random torus metrics at 64² it was
+3-160× the two-grid error, never smaller (``benchmarks/bench_robust.py``, recorded in
+``benchmarks/RESULTS.md``). On the disk the rigid-motion multipliers of the free rim (a net
+force that only truncation can create) enter the estimate too.
 """
 
 from __future__ import annotations
@@ -44,11 +49,14 @@ class ResolutionError(ValueError):
     """Raised with ``require_resolved=True`` when a converged solve is not resolved."""
 
 
+TAIL_FRACTION = 0.8
+
+
 def spectral_tail(grid, values: Shaped[Array, "*grid"], scale=None) -> Array:
-    """``max|f - P_{2/3} f| / scale`` of a (real or complex) nodal field, ``scale`` defaulting
+    """``max|f - P_{0.8} f| / scale`` of a (real or complex) nodal field, ``scale`` defaulting
     to ``max|f - mean f|`` (on the torus pass the periodic part of ``w`` and the size of ``w``)."""
     f = jnp.asarray(values)
-    tail = f - grid.dealias(f)
+    tail = f - grid.dealias(f, TAIL_FRACTION)
     if scale is None:
         scale = jnp.max(jnp.abs(f - jnp.mean(f)))
     return jnp.max(jnp.abs(tail)) / jnp.where(scale > 0, scale, 1.0)

@@ -44,7 +44,14 @@ def make_grid(kind, n):
 
 
 def metric(kind, grid, seed, mm, lam):
-    return (random_torus_metric if kind == "torus" else random_disk_metric)(grid, seed, mm, lam_amp=lam)
+    """The same smooth function on every grid: the torus helper scales μ by its maximum over
+    the nodes, so it is built on a 256² reference grid and subsampled (the disk helper
+    already scales over a fixed fine polar sample)."""
+    if kind == "disk":
+        return random_disk_metric(grid, seed, mm, lam_amp=lam)
+    ref = asj.PeriodicGrid(256, grid.length)
+    step = 256 // grid.n
+    return random_torus_metric(ref, seed, mm, lam_amp=lam)[::step, ::step]
 
 
 def independent_residual(grid, e):
