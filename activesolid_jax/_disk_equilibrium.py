@@ -60,7 +60,7 @@ from ._equilibrium import _check_reference, _stop
 from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from ._resolution import default_resolution_tol, report_resolution, spectral_tail
-from ._validate import _fail, check_metric, check_scalar_field, is_concrete
+from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
 
 
 # ------------------------------------------------------------ boundary conditions
@@ -359,7 +359,8 @@ def _initial_guess(grid, g, density, eos, p0, solver):
 
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
-                           solver, B_eff, nbar, cbar, descend=False, resolution_tol=1e-6):
+                           solver, B_eff, nbar, cbar, descend=False, resolution_tol=1e-6,
+                           mode="cond"):
     dtype = g.dtype
     pre = None
     if not solver.is_dense():
@@ -395,23 +396,27 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         ok = ((sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res_coll <= tol) & (bres <= tol))
         return sol.value, ok, sol.stats["num_steps"]
 
-    y1, ok1, steps1 = solve(y0, solver)
-    if descend:
-        # Newton from the isothermal reference failed: descend the energy, then Newton again,
-        # with Krylov subspaces of at least _FALLBACK_RESTART (at max|μ| 0.9 the flat Navier
-        # preconditioner leaves GMRES(10) stagnating above the Newton-step acceptance)
-        solver2 = solver if solver.is_dense() else KrylovCollocation(
-            solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
+    # Newton from the isothermal reference; if it fails (free rim only), descend the energy,
+    # then Newton again with Krylov subspaces of at least _FALLBACK_RESTART (at max|μ| 0.9
+    # the flat Navier preconditioner leaves GMRES(10) stagnating above the Newton-step
+    # acceptance). `mode` as in the torus core: "cond" (traced callers), "newton", "fallback".
+    solver2 = solver if solver.is_dense() else KrylovCollocation(
+        solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
 
-        def fallback():
-            start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps)
-            y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
-            return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps1.dtype)
+    def fallback(steps1):
+        start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps)
+        y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
+        return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
 
-        y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: (y1, ok1, steps1, jnp.zeros_like(steps1)),
-                                                      fallback)
+    if descend and mode == "fallback":
+        y, ok_newton, steps, descent_steps = fallback(0)
     else:
-        y, ok_newton, steps, descent_steps = y1, ok1, steps1, jnp.zeros_like(steps1)
+        y1, ok1, steps1 = solve(y0, solver)
+        none = (y1, ok1, steps1, jnp.zeros_like(steps1))
+        if descend and mode == "cond":
+            y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: none, lambda: fallback(steps1))
+        else:
+            y, ok_newton, steps, descent_steps = none
     w, lam = y
     F, scale, res, res_coll, bres = diagnose(w, lam)
     J = det2(F)
@@ -481,9 +486,19 @@ def disk_equilibrium(
     # the load enters the jitted core as data: a dead load array, or σ̄ for a follower load
     follower = isinstance(bc, StressTraction)
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
-    out, ok, lam_rel, tol = _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams,
-                                                   w0, free, rtol, max_steps, solver, B_eff, nbar,
-                                                   _mean_clamp(mask), isinstance(bc, Free), float(resolution_tol))
+    def core(mode):
+        return _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol,
+                                      max_steps, solver, B_eff, nbar, _mean_clamp(mask), isinstance(bc, Free),
+                                      float(resolution_tol), mode)
+
+    if all_concrete(g, density, p0, eos, wb, tparams, w0):
+        out, ok, lam_rel, tol = core("newton")
+        if not bool(ok) and isinstance(bc, Free):
+            first_steps = out.num_steps
+            out, ok, lam_rel, tol = core("fallback")
+            out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first_steps)
+    else:
+        out, ok, lam_rel, tol = core("cond")
     if throw:
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "

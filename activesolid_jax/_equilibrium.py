@@ -39,7 +39,7 @@ from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from ._resolution import default_resolution_tol, report_resolution, spectral_tail
-from ._validate import _fail, check_metric, check_scalar_field, is_concrete
+from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
 
 
 class EquilibriumSolution(eqx.Module):
@@ -232,7 +232,8 @@ def _initial_guess(grid, g, density, eos, p0, Fm):
 
 
 @eqx.filter_jit
-def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart):
+def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart,
+                      mode="cond"):
     free = Fm is None
     dtype = g.dtype
     p_ref = lax.stop_gradient(eos(nbar))
@@ -293,16 +294,25 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
         return sol.value, ok, sol.stats["num_steps"]
 
     # Newton from the isothermal reference; if it fails, descend the energy first (the
-    # globalisation of the robust-solves issue) and run Newton again from there.
-    y1, ok1, steps1 = solve(y0)
-
-    def fallback():
+    # globalisation of the robust-solves issue) and run Newton again from there. `mode`
+    # (static): "cond" does both under lax.cond (traced callers); "newton" only the first
+    # attempt and "fallback" only the second (eager callers, so that the fallback is compiled
+    # only when a solve needs it).
+    def fallback(steps1):
         start, descent_steps = _energy_descent(grid, *_stop((g, density, eos, p0, Fm, y0)), p_ref, B_ref, HFinv,
                                                50 * max_steps)
         y2, ok2, steps2 = solve(lax.stop_gradient(start))
-        return y2, ok2, steps1 + steps2, jnp.asarray(descent_steps, steps1.dtype)
+        return y2, ok2, steps1 + steps2, jnp.asarray(descent_steps, steps2.dtype)
 
-    y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: (y1, ok1, steps1, jnp.zeros_like(steps1)), fallback)
+    if mode == "fallback":
+        y, ok_newton, steps, descent_steps = fallback(0)
+    else:
+        y1, ok1, steps1 = solve(y0)
+        none = (y1, ok1, steps1, jnp.zeros_like(steps1))
+        if mode == "newton":
+            y, ok_newton, steps, descent_steps = none
+        else:
+            y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: none, lambda: fallback(steps1))
     u, Fbar = unpack(y)
 
     # ---- diagnostics
@@ -426,9 +436,18 @@ def equilibrium(
     F0, u0 = _initial_guess(grid, g, density, eos, p0, None if free else Fm)
     u0 = _check_reference(u0, jnp.all(jnp.isfinite(F0)) & jnp.all(jnp.isfinite(u0)))
 
-    w, ok, res, res_tol, fields = _equilibrium_core(
-        grid, g, density, eos, p0, None if free else Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart
-    )
+    def core(mode):
+        return _equilibrium_core(grid, g, density, eos, p0, None if free else Fm, F0, u0, B_eff, nbar, rtol,
+                                 max_steps, gmres_restart, mode)
+
+    if all_concrete(g, density, p0, eos, None if free else Fm):
+        w, ok, res, res_tol, fields = core("newton")
+        if not bool(ok):
+            first_steps = fields[7]
+            w, ok, res, res_tol, fields = core("fallback")
+            fields = fields[:7] + (fields[7] + first_steps,) + fields[8:]
+    else:
+        w, ok, res, res_tol, fields = core("cond")
     if throw:
         msg = ("equilibrium: Newton–Krylov force balance did not converge (force residual above "
                f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")

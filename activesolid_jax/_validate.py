@@ -19,6 +19,11 @@ def is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def all_concrete(*trees) -> bool:
+    """No array leaf of `trees` is a tracer (the caller runs eagerly)."""
+    return all(is_concrete(x) for x in jax.tree_util.tree_leaves(trees))
+
+
 def _fail(x: Array, bad, message: str) -> Array:
     """Raise `message` if `bad` holds: eagerly when concrete, via ``eqx.error_if`` when traced."""
     if is_concrete(bad):

@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
+from activesolid_jax._disk_equilibrium import _rigid_modes
 from activesolid_jax._geometry import det2, inv2  # noqa: E402
 from helpers import random_disk_metric, random_torus_metric  # noqa: E402
 
@@ -59,6 +60,9 @@ def independent_residual(grid, e):
     P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
     div = grid.tensor_divergence(P)
     if isinstance(grid, asj.DiskGrid):
+        # the free rim's rigid-motion multipliers: the net force that truncation leaves
+        # (part of the resolution estimate, zero in the continuum)
+        div = div + sum(lam * m for lam, m in zip(e.multipliers, _rigid_modes(grid, div.dtype)))
         div = (div - grid.nyquist(div))[1:]  # interior rows the collocation solves
     return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
 

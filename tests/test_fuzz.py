@@ -14,6 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import activesolid_jax as asj
+from activesolid_jax._disk_equilibrium import _rigid_modes
 from activesolid_jax._geometry import det2, inv2
 from helpers import random_disk_metric, random_torus_metric
 
@@ -42,6 +43,9 @@ def _piola_residual(grid, e):
     P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
     div = grid.tensor_divergence(P)
     if isinstance(grid, asj.DiskGrid):
+        # the free rim's rigid-motion multipliers: the net force that truncation leaves
+        # (part of the resolution estimate, zero in the continuum)
+        div = div + sum(lam * m for lam, m in zip(e.multipliers, _rigid_modes(grid, div.dtype)))
         div = (div - grid.nyquist(div))[1:]
     return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
 

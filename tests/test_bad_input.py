@@ -1,0 +1,123 @@
+"""Every bad-input kind on both grids, eagerly and under ``jit``: a clear error that names the
+argument and what is wrong, never a silent NaN."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+
+GRIDS = {"torus": asj.PeriodicGrid(8), "disk": asj.DiskGrid(6, 12)}
+
+
+def _eye(grid):
+    return jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+
+
+def _bad_metric(grid, kind):
+    g = _eye(grid)
+    i, j = 2, 3
+    if kind == "nan":
+        return g.at[i, j, 0, 0].set(jnp.nan), "NaN"
+    if kind == "inf":
+        return g.at[i, j, 1, 1].set(jnp.inf), "(NaN|Inf|finite)"
+    if kind == "not_spd":
+        return g.at[i, j].set(jnp.array([[1.0, 2.0], [2.0, 1.0]])), "positive definite"
+    if kind == "asymmetric":
+        return g.at[i, j, 0, 1].set(0.3), "symmetric"
+    if kind == "mu_one":  # degenerate: rank one, |μ_g| = 1
+        return g.at[i, j].set(jnp.array([[1.0, 1.0], [1.0, 1.0]])), "positive definite"
+    raise AssertionError(kind)
+
+
+KINDS = ["nan", "inf", "not_spd", "asymmetric", "mu_one"]
+
+# one compiled function per grid, shared by the bad-input kinds (compile once per shape)
+JIT_MAP = {k: jax.jit(lambda g_, grid=grid: asj.isothermal_coordinates(grid, g_).values) for k, grid in GRIDS.items()}
+JIT_EQ = {k: jax.jit(lambda g_, B, d, grid=grid: asj.equilibrium(grid, g_, bulk_modulus=B, density=d).w.values)
+          for k, grid in GRIDS.items()}
+RUNTIME = (ValueError, asj.ConvergenceError, Exception)  # jit: XLA/Equinox runtime errors carry the message
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+@pytest.mark.parametrize("kind", KINDS)
+def test_bad_metric_eager(grid_name, kind):
+    grid = GRIDS[grid_name]
+    g, match = _bad_metric(grid, kind)
+    with pytest.raises(ValueError, match=match):
+        asj.isothermal_coordinates(grid, g)
+    with pytest.raises(ValueError, match=match):
+        asj.equilibrium(grid, g, bulk_modulus=2.0)
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+@pytest.mark.parametrize("kind", ["nan", "inf", "not_spd"])
+def test_bad_metric_under_jit(grid_name, kind):
+    grid = GRIDS[grid_name]
+    g, match = _bad_metric(grid, kind)
+    f, h = JIT_MAP[grid_name], JIT_EQ[grid_name]
+    ones = jnp.ones(grid.shape)
+    with pytest.raises(RUNTIME, match=match):
+        jax.block_until_ready(f(g))
+    with pytest.raises(RUNTIME, match=match):
+        jax.block_until_ready(h(g, 2.0, ones))
+    assert bool(jnp.all(jnp.isfinite(f(_eye(grid)))))  # the same jitted function on good input
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+@pytest.mark.parametrize("scale", [1e12, 1e-12])
+def test_extreme_metric_scale_is_solved_or_refused_clearly(grid_name, scale):
+    """A flat metric scaled by 1e±12 is valid input (tension 1e±6 p0): the map is the flat one
+    and the equilibrium either converges to a finite, force-balanced state or raises a
+    ConvergenceError; never a NaN."""
+    grid = GRIDS[grid_name]
+    g = scale * _eye(grid)
+    z = asj.isothermal_coordinates(grid, g)
+    assert bool(z.converged) and bool(jnp.all(jnp.isfinite(z.values)))
+    mu = z.map.beltrami_coefficient()
+    assert float(jnp.max(jnp.abs(mu))) < 1e-10
+    try:
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    except asj.ConvergenceError as err:
+        assert "did not converge" in str(err)
+    else:
+        assert bool(e.converged) and bool(jnp.all(jnp.isfinite(e.w.values)))
+        assert float(e.residual) < 1e-6
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+def test_unstable_bulk_modulus_eager_and_jit(grid_name):
+    grid = GRIDS[grid_name]
+    g = _eye(grid)
+    with pytest.raises(ValueError, match="B must be > 1/2"):
+        asj.equilibrium(grid, g, bulk_modulus=0.3)
+    with pytest.raises(ValueError, match="B"):
+        asj.equilibrium(grid, g, bulk_modulus=-1.0)
+    with pytest.raises(Exception, match="B must be > 1/2"):
+        jax.block_until_ready(JIT_EQ[grid_name](g, 0.3, jnp.ones(grid.shape)))
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+def test_bad_density_eager_and_jit(grid_name):
+    grid = GRIDS[grid_name]
+    g = _eye(grid)
+    bad = jnp.ones(grid.shape).at[1, 1].set(jnp.nan)
+    with pytest.raises(ValueError, match="`density`"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, density=bad)
+    with pytest.raises(ValueError, match="`density` must be positive"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, density=-1.0)
+    with pytest.raises(Exception, match="density"):
+        jax.block_until_ready(JIT_EQ[grid_name](g, 2.0, bad))
+
+
+def test_degenerate_disk_boundary_data():
+    grid = GRIDS["disk"]
+    g = _eye(grid)
+    wb = np.exp(1j * np.asarray(grid.theta))
+    wb[3] = np.nan
+    with pytest.raises(ValueError, match="Clamped|position|NaN|finite"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(jnp.asarray(wb)))
+    collapsed = jnp.zeros(grid.n_theta, complex)  # every rim node at one point
+    with pytest.raises((ValueError, asj.ConvergenceError)):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(collapsed))
