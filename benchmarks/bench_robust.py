@@ -126,7 +126,11 @@ def run(kind, n, count, two_grid, levels):
                     err2 = two_grid_error(kind, grid, e, seed, mm, lam)
                     if np.isfinite(err2):
                         stats["compared"] += 1
-                        stats["agree"] += int(bool(e.resolved) == (err2 <= e.resolution_tol))
+                        agree = bool(e.resolved) == (err2 <= e.resolution_tol)
+                        stats["agree"] += int(agree)
+                        if not agree:
+                            fails.append((seed, mm, "resolved disagrees with two-grid",
+                                          f"estimate {float(e.resolution):.1e}, two-grid {err2:.1e}"))
             else:
                 if not finite and bool(jnp.any(jnp.isnan(e.w.values))):
                     pass  # reported as not converged: not silent
