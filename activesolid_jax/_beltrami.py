@@ -345,6 +345,19 @@ class BeltramiSolution(eqx.Module):
     def affine(self):
         return self.map.affine
 
+    @property
+    def resolution(self) -> Array:
+        """Spectral-tail estimate of the truncation error of the map (``map.resolution()``)."""
+        return self.map.resolution()
+
+    @property
+    def resolved(self) -> Array:
+        """``resolution <= resolution_tol`` at the default tolerance (1e-6 in float64,
+        1e-4 in float32); :func:`isothermal_coordinates` warns when this fails."""
+        from ._resolution import default_resolution_tol
+
+        return self.resolution <= default_resolution_tol(self.residual.dtype)
+
 
 def _tolerance(solver, dtype):
     return max(100 * solver.resolved_rtol(dtype), 1e-12 if jnp.finfo(dtype).bits == 64 else 1e-4)
@@ -425,6 +438,8 @@ def isothermal_coordinates(
     throw: bool = True,
     normalization: str = "natural",
     residual_tol: float | None = None,
+    resolution_tol: float | None = None,
+    require_resolved: bool = False,
 ) -> BeltramiSolution:
     """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
 
@@ -438,6 +453,10 @@ def isothermal_coordinates(
     - `grid`: the :class:`PeriodicGrid`.
     - `g`: tension metric, shape ``(*grid.shape, 2, 2)``, SPD at every node.
     - `solver`, `throw`: as in :func:`solve_beltrami`.
+    - `resolution_tol`, `require_resolved`: a converged map whose spectral-tail estimate
+      ``.resolution`` exceeds `resolution_tol` (default ``1e-6`` in float64) emits a
+      :class:`ResolutionWarning`, or raises :class:`ResolutionError` with `require_resolved`
+      (eager calls only; the verdict is also ``.resolved``).
 
     **Returns:** a :class:`BeltramiSolution`; ``.values`` are the node positions
     ``z(ξ)`` and ``.affine`` the pair ``(1, b)``.
@@ -477,6 +496,10 @@ def isothermal_coordinates(
         mu = beltrami_coefficient(g)
         sol = solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
     if good is None:
+        from ._resolution import default_resolution_tol, report_resolution
+
+        tol = default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol
+        report_resolution("isothermal_coordinates", grid, sol.converged, sol.resolution, tol, require_resolved)
         return sol
     nan = jnp.asarray(jnp.nan, sol.residual.dtype)
     flagged = jax.tree_util.tree_map(

@@ -358,6 +358,13 @@ class DiskMap(eqx.Module):
     def wirtinger(self) -> tuple[Complex[Array, "n_r n_theta"], Complex[Array, "n_r n_theta"]]:
         return self.grid.d(self.values), self.grid.dbar(self.values)
 
+    def resolution(self) -> Array:
+        """Spectral-tail estimate of the truncation error: the top fifth of the θ-Fourier and
+        Chebyshev spectrum of the node positions, relative to the size of the map."""
+        from ._resolution import spectral_tail
+
+        return spectral_tail(self.grid, self.values)
+
     def jacobian(self) -> Float[Array, "n_r n_theta 2 2"]:
         from ._geometry import jacobian_from_wirtinger
 

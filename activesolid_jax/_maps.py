@@ -43,6 +43,15 @@ class PeriodicMap(eqx.Module):
     def affine(self) -> tuple[Complex[Array, ""], Complex[Array, ""]]:
         return self.a, self.b
 
+    def resolution(self) -> Array:
+        """Spectral-tail estimate of the truncation error: the top fifth of the spectrum of
+        the periodic part, relative to the size of the map (see the docs, "Converged is not
+        resolved")."""
+        from ._resolution import spectral_tail
+
+        vals = self.values
+        return spectral_tail(self.grid, self.periodic, jnp.max(jnp.abs(vals - jnp.mean(vals))))
+
     @property
     def affine_matrix(self) -> Float[Array, "2 2"]:
         """Cartesian matrix of the affine part (the mean deformation gradient)."""

@@ -18,9 +18,10 @@ with ``P_{0.8}`` the sharp spectral projection of the grid that keeps the modes 
 the Nyquist wavenumber (``grid.dealias(f, 0.8)``; on the disk, Chebyshev degrees below 0.8 of
 the maximum as well). For a spectrally converging solution the last band decays like the
 truncation error, so the estimate is a conservative (larger) stand-in for
-``max|w_n - w_∞| / max|w|``: against a two-grid check on random torus metrics at 64² it was
-3-160× the two-grid error, never smaller (``benchmarks/bench_robust.py``, recorded in
-``benchmarks/RESULTS.md``). On the disk the rigid-motion multipliers of the free rim (a net
+``max|w_n - w_∞| / max|w|``. Against a two-grid check on random metrics (torus 64², disk
+32×64), it agreed on about 9 cases in 10, and every listed disagreement was on the
+safe side: "not resolved" where the two-grid error was just below the tolerance
+(``benchmarks/bench_robust.py``, tables in ``benchmarks/RESULTS.md``). On the disk the rigid-motion multipliers of the free rim (a net
 force that only truncation can create) enter the estimate too.
 """
 

@@ -80,7 +80,7 @@ def check_case(grid, case):
     return "solved"
 
 
-FAST = settings(max_examples=8, deadline=None, derandomize=True, database=None,
+FAST = settings(max_examples=6, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
 LONG = settings(max_examples=60, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])

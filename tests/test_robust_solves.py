@@ -90,3 +90,36 @@ def test_disk_descent_only_for_the_free_rim():
     e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(lambda th: 0.9 * jnp.exp(1j * th)))
     assert int(e.descent_steps) == 0
     assert np.isfinite(float(e.residual))
+
+
+def test_converged_but_unresolved_warns_and_require_resolved_raises():
+    """`converged` and `resolved` are separate verdicts with one policy on both grids; the
+    estimate falls spectrally as the grid is refined."""
+    est = []
+    for n in (16, 32, 64):
+        grid = asj.PeriodicGrid(n)
+        g = random_torus_metric(grid, 2, 0.3)
+        if n < 64:
+            with pytest.warns(asj.ResolutionWarning, match=f"try a {2 * n}×{2 * n} grid"):
+                e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+            assert bool(e.converged) and not bool(e.resolved)
+        else:
+            e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+            assert bool(e.resolved)
+        est.append(float(e.resolution))
+    assert est[1] < est[0] / 10 and est[2] < est[1] / 100
+    grid = asj.PeriodicGrid(16)
+    g = random_torus_metric(grid, 2, 0.3)
+    with pytest.raises(asj.ResolutionError, match="spectral-tail estimate"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, require_resolved=True)
+    with pytest.warns(asj.ResolutionWarning, match="isothermal_coordinates"):
+        z = asj.isothermal_coordinates(grid, g)
+    assert bool(z.converged) and not bool(z.resolved)
+
+    disk = asj.DiskGrid(8, 16)
+    gd = random_disk_metric(disk, 1, 0.3)
+    with pytest.warns(asj.ResolutionWarning, match="try a 16×32 grid"):
+        ed = asj.equilibrium(disk, gd, bulk_modulus=2.0, throw=False)
+    assert bool(ed.converged) and not bool(ed.resolved)
+    with pytest.raises(asj.ResolutionError):
+        asj.equilibrium(disk, gd, bulk_modulus=2.0, throw=False, require_resolved=True)
