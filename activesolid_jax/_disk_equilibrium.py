@@ -449,6 +449,7 @@ def disk_equilibrium(
     solver: AbstractDiskSolver | None = None,
     resolution_tol: float | None = None,
     require_resolved: bool = False,
+    fallback: bool | None = None,
 ) -> DiskEquilibriumSolution:
     """Nonlinear force balance of a disk tissue. See :func:`equilibrium`.
 
@@ -493,12 +494,12 @@ def disk_equilibrium(
 
     if all_concrete(g, density, p0, eos, wb, tparams, w0):
         out, ok, lam_rel, tol = core("newton")
-        if not bool(ok) and isinstance(bc, Free):
+        if not bool(ok) and isinstance(bc, Free) and fallback is not False:
             first_steps = out.num_steps
             out, ok, lam_rel, tol = core("fallback")
             out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first_steps)
     else:
-        out, ok, lam_rel, tol = core("cond")
+        out, ok, lam_rel, tol = core("cond" if fallback else "newton")
     if throw:
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "

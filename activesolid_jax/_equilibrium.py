@@ -351,6 +351,7 @@ def equilibrium(
     throw: bool = True,
     resolution_tol: float | None = None,
     require_resolved: bool = False,
+    fallback: bool | None = None,
     boundary=None,
     solver=None,
 ) -> EquilibriumSolution:
@@ -385,6 +386,9 @@ def equilibrium(
     energy by L-BFGS in flat-Navier-preconditioned variables and runs Newton again from
     there (`descent_steps` counts the L-BFGS steps); the gradient is the same implicit
     adjoint at the root either way. On the disk this fallback applies to the free rim.
+    `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under
+    ``jit``/``grad``/``vmap`` (both branches are then compiled into a ``lax.cond``: a larger
+    program, so the dynamics do not use it); ``False`` never.
 
     **On a** :class:`DiskGrid` this dispatches to the disk solver (spectral
     collocation, dense Newton) and returns a :class:`DiskEquilibriumSolution`.
@@ -410,7 +414,7 @@ def equilibrium(
 
         return disk_equilibrium(grid, g, density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
                                 boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw, solver=solver,
-                                resolution_tol=resolution_tol, require_resolved=require_resolved)
+                                resolution_tol=resolution_tol, require_resolved=require_resolved, fallback=fallback)
     if solver is not None:
         raise TypeError("`solver` (KrylovCollocation/DenseCollocation) applies to DiskGrid only; the torus "
                         "force balance is always Newton–Krylov (tune it with `gmres_restart`)")
@@ -442,12 +446,12 @@ def equilibrium(
 
     if all_concrete(g, density, p0, eos, None if free else Fm):
         w, ok, res, res_tol, fields = core("newton")
-        if not bool(ok):
+        if not bool(ok) and fallback is not False:
             first_steps = fields[7]
             w, ok, res, res_tol, fields = core("fallback")
             fields = fields[:7] + (fields[7] + first_steps,) + fields[8:]
     else:
-        w, ok, res, res_tol, fields = core("cond")
+        w, ok, res, res_tol, fields = core("cond" if fallback else "newton")
     if throw:
         msg = ("equilibrium: Newton–Krylov force balance did not converge (force residual above "
                f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")

@@ -48,6 +48,16 @@ def test_an_unresolved_metric_whose_reference_folds_gets_a_clear_error():
         jax.jit(lambda g_: asj.equilibrium(grid, g_, bulk_modulus=2.0).w.values)(g)
 
 
+def test_traced_calls_without_fallback_report_failure():
+    """Under jit the default is plain damped Newton (no lax.cond); a metric that needs the
+    fallback is then a clear runtime error, not a silent result."""
+    grid = asj.PeriodicGrid(16)
+    g = random_torus_metric(grid, 2, 0.9)
+    f = jax.jit(lambda g_: asj.equilibrium(grid, g_, bulk_modulus=2.0, throw=False).converged)
+    assert not bool(f(g))
+    assert int(asj.equilibrium(grid, g, bulk_modulus=2.0).descent_steps) > 0  # eager: the fallback runs
+
+
 def test_torus_fallback_is_not_taken_when_newton_converges():
     grid = asj.PeriodicGrid(16)
     g = random_torus_metric(grid, 2, 0.2)
@@ -57,14 +67,15 @@ def test_torus_fallback_is_not_taken_when_newton_converges():
 
 def test_torus_gradient_through_the_fallback_matches_central_differences():
     """The fallback only moves the starting point: the implicit adjoint at the root is the
-    same, so the gradient is exact whichever branch found the root."""
+    same, so the gradient is exact whichever branch found the root. Under ``grad`` the
+    fallback is opt-in (``fallback=True``: both branches in a ``lax.cond``)."""
     grid = asj.PeriodicGrid(16)
     g = random_torus_metric(grid, 2, 0.9)
     assert int(asj.equilibrium(grid, g, bulk_modulus=2.0).descent_steps) > 0
     X = grid.xi.real
 
     def loss(p):
-        e = asj.equilibrium(grid, g, bulk_modulus=p[0], density=1.0 + p[1] * jnp.cos(X))
+        e = asj.equilibrium(grid, g, bulk_modulus=p[0], density=1.0 + p[1] * jnp.cos(X), fallback=True)
         return jnp.sum(jnp.sin(X) * e.w.values.real) * grid.cell_area
 
     grad = assert_grad_matches_central_fd(loss, jnp.array([2.0, 0.05]), h=1e-5, rtol=1e-6)
