@@ -35,9 +35,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
-from activesolid_jax._disk_equilibrium import _rigid_modes
-from activesolid_jax._geometry import det2, inv2  # noqa: E402
-from helpers import random_disk_metric, random_torus_metric  # noqa: E402
+from helpers import independent_force_residual, random_disk_metric, random_torus_metric  # noqa: E402
 
 
 def make_grid(kind, n):
@@ -53,18 +51,6 @@ def metric(kind, grid, seed, mm, lam):
     ref = asj.PeriodicGrid(256, grid.length)
     step = 256 // grid.n
     return random_torus_metric(ref, seed, mm, lam_amp=lam)[::step, ::step]
-
-
-def independent_residual(grid, e):
-    F = e.w.jacobian()
-    P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
-    div = grid.tensor_divergence(P)
-    if isinstance(grid, asj.DiskGrid):
-        # the free rim's rigid-motion multipliers: the net force that truncation leaves
-        # (part of the resolution estimate, zero in the continuum)
-        div = div + sum(lam * m for lam, m in zip(e.multipliers, _rigid_modes(grid, div.dtype)))
-        div = (div - grid.nyquist(div))[1:]  # interior rows the collocation solves
-    return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
 
 
 def two_grid_error(kind, grid, e, seed, mm, lam):
@@ -118,7 +104,7 @@ def run(kind, n, count, two_grid, levels):
                     stats["t_plain"].append(dt)
                 else:
                     stats["fallback"] += 1
-                r = independent_residual(grid, e)
+                r = independent_force_residual(grid, e)
                 if not finite or not r <= 1e-8:
                     stats["silent"] += 1
                     fails.append((seed, mm, "SILENT", f"residual {r:.1e}"))

@@ -126,3 +126,22 @@ def assert_grad_matches_central_fd(loss, p, h=1e-5, rtol=1e-6, floor=1e-2):
         fd = (loss(p.at[i].add(h)) - loss(p.at[i].add(-h))) / (2 * h)
         assert abs(float(grad[i] - fd)) <= rtol * max(abs(float(fd)), floor), (i, grad, fd)
     return grad
+
+
+def independent_force_residual(grid, e):
+    """Force residual of an equilibrium recomputed from its outputs, not from the solver's own
+    residual: ``Div(J σ_tot F⁻ᵀ)`` from ``e.w`` and ``e.total_stress``, relative to max|σ|. On
+    the disk the free rim's rigid-motion multipliers (the net force that truncation leaves; part
+    of the resolution estimate, zero in the continuum) are added, and only the interior rows
+    the collocation solves are kept."""
+    import activesolid_jax as asj
+    from activesolid_jax._disk_equilibrium import _rigid_modes
+    from activesolid_jax._geometry import det2, inv2
+
+    F = e.w.jacobian()
+    P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
+    div = grid.tensor_divergence(P)
+    if isinstance(grid, asj.DiskGrid):
+        div = div + sum(lam * m for lam, m in zip(e.multipliers, _rigid_modes(grid, div.dtype)))
+        div = (div - grid.nyquist(div))[1:]
+    return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))

@@ -14,9 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import activesolid_jax as asj
-from activesolid_jax._disk_equilibrium import _rigid_modes
-from activesolid_jax._geometry import det2, inv2
-from helpers import random_disk_metric, random_torus_metric
+from activesolid_jax._geometry import det2
+from helpers import independent_force_residual, random_disk_metric, random_torus_metric
 
 CASES = st.tuples(
     st.integers(0, 10_000),  # seed of the random modes
@@ -36,18 +35,6 @@ def _density(grid, seed, amp):
         X, Y = X * (2 * np.pi / grid.length), Y * (2 * np.pi / grid.length)
     a, b, ph = rng.integers(-2, 3), rng.integers(-2, 3), rng.uniform(0, 2 * np.pi)
     return 1.0 + amp * jnp.cos(a * X + b * Y + ph)
-
-
-def _piola_residual(grid, e):
-    F = e.w.jacobian()
-    P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
-    div = grid.tensor_divergence(P)
-    if isinstance(grid, asj.DiskGrid):
-        # the free rim's rigid-motion multipliers: the net force that truncation leaves
-        # (part of the resolution estimate, zero in the continuum)
-        div = div + sum(lam * m for lam, m in zip(e.multipliers, _rigid_modes(grid, div.dtype)))
-        div = (div - grid.nyquist(div))[1:]
-    return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
 
 
 def check_case(grid, case):
@@ -75,7 +62,7 @@ def check_case(grid, case):
     assert bool(jnp.all(jnp.isfinite(e.w.values)))
     assert float(jnp.min(det2(e.w.jacobian()))) > 0
     tol = 1e-9 if isinstance(grid, asj.PeriodicGrid) else 1e-8
-    assert _piola_residual(grid, e) < tol, (case, _piola_residual(grid, e))
+    assert independent_force_residual(grid, e) < tol, (case, independent_force_residual(grid, e))
     assert np.isfinite(float(e.resolution))
     return "solved"
 
