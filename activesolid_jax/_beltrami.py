@@ -470,9 +470,13 @@ def isothermal_coordinates(
     backend: :class:`KrylovCollocation` (default: per-Fourier-mode flat solves and a
     preconditioned GMRES for ``Δ_g``) or :class:`DenseCollocation` (dense LU, the
     small-grid reference); a torus solver on a disk (or the reverse) is a ``TypeError``.
-    `residual_tol` (disk only) is the acceptance threshold on the relative Beltrami
-    residual, which includes the grid's truncation error (default 1e-4 in float64, 1e-2
-    in float32; the dynamics use 1e-2 so that an under-resolved step is not a failure).
+    `residual_tol` (disk only) is the gross-failure threshold on the relative Beltrami
+    residual, which includes the grid's truncation error (default 1e-1). **One policy on
+    both grids:** ``converged`` says the discrete equations were solved (and, on the disk,
+    the map does not fold and that residual is below `residual_tol`); ``resolved`` says the
+    grid resolves the map. A converged map that is not resolved warns
+    (:class:`ResolutionWarning`) and does not raise unless ``require_resolved=True``;
+    ``throw=True`` raises :class:`ConvergenceError` only when the solve failed.
 
     With ``throw=False`` under a transformation (jit, grad, an ODE step), an invalid
     metric (NaN, not SPD) gives ``converged == False`` and NaN values, not an error.

@@ -103,6 +103,13 @@ class DiskGrid(eqx.Module):
         return _disk_tables(self.n_r, self.n_theta)
 
     @property
+    def spectral_modes(self) -> int:
+        """Resolved wavenumbers along the least-resolved direction: ``min(n_theta // 2,
+        2 n_r - 1)`` (θ-Fourier, Chebyshev along the diameter); sets the bands of the
+        resolution estimate."""
+        return min(self.n_theta // 2, 2 * self.n_r - 1)
+
+    @property
     def shape(self) -> tuple[int, int]:
         return (self.n_r, self.n_theta)
 
@@ -359,8 +366,9 @@ class DiskMap(eqx.Module):
         return self.grid.d(self.values), self.grid.dbar(self.values)
 
     def resolution(self) -> Array:
-        """Spectral-tail estimate of the truncation error: the top fifth of the θ-Fourier and
-        Chebyshev spectrum of the node positions, relative to the size of the map."""
+        """Spectral-tail estimate of the truncation error: the decay of the top of the
+        θ-Fourier and Chebyshev spectrum of the node positions, extrapolated to the grid's
+        edge, relative to the size of the map (see the docs, "Converged is not resolved")."""
         from ._resolution import spectral_tail
 
         return spectral_tail(self.grid, self.values)

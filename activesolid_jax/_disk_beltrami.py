@@ -209,14 +209,23 @@ def _finish(grid, g, zvals, result, throw, name, tol):
     return sol
 
 
-def _tol(dtype):
-    """Acceptance threshold on the relative Beltrami residual ``|∂̄z - μ∂z|/|∂z|``.
+#: default ``residual_tol`` of the disk isothermal map (both dtypes)
+MAP_RESIDUAL_TOL = 1e-1
 
-    The residual is measured with spectral derivatives, so it reports the truncation
+
+def _tol(dtype):
+    """Gross-failure threshold on the relative Beltrami residual ``|∂̄z - μ∂z|/|∂z|``.
+
+    The residual is measured with spectral derivatives, so it carries the truncation
     error of the grid as well as solver failures (folds, singular systems give O(1)).
-    It is a sanity check, not the accuracy: resolved problems reach 1e-9 to 1e-12.
+    It only separates "the solve failed" from "the solve worked": ``converged`` means the
+    collocation systems were solved, the map does not fold, and this residual is below
+    1e-1. Whether the grid *resolves* the map is the separate verdict
+    ``BeltramiSolution.resolved`` (the spectral-tail estimate against ``resolution_tol``),
+    the same policy as on the torus; resolved problems reach residuals of 1e-9 to 1e-12.
     """
-    return 1e-4 if jnp.finfo(dtype).bits == 64 else 1e-2
+    del dtype
+    return MAP_RESIDUAL_TOL
 
 
 @eqx.filter_jit

@@ -109,7 +109,9 @@ class Fields(eqx.Module):
     (physical, units n0); `mu_zeta_z` (tension anisotropy), `mu_z_w` (elastic shear),
     `mu_zeta_w` (total); `curvature` ``K_g``; `boundary` the tissue boundary (disk) or the
     two periods (torus); `dz`, `dzbar` the Wirtinger derivatives of ``z`` w.r.t. ξ; `ok`
-    whether all static solves converged.
+    whether all static solves converged; `resolution` the worst spectral-tail estimate of
+    the truncation error over the maps ``z``, ``ζ`` and ``w`` (relative; see the docs,
+    "Converged is not resolved").
     """
 
     t: Array
@@ -130,6 +132,7 @@ class Fields(eqx.Module):
     dz: Array
     dzbar: Array
     ok: Array
+    resolution: Array
 
 
 class ActiveSolid(eqx.Module):
@@ -221,6 +224,7 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
     zs = _iso(grid, g)
     zetas = _iso(grid, a)
     ok = zs.converged & zetas.converged & good_g & good_a
+    resolution = jnp.maximum(zs.resolution, zetas.resolution)
     Jz = zs.map.jacobian()
     Jzeta = zetas.map.jacobian()
     density = _n(a)
@@ -233,6 +237,7 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
         wmap = DiskMap(grid, wv)
         Jw, stress, p, tot, n_phys = _fields_from_w(grid, g, density, model.bulk_modulus, model.p0, wv)
         ok = ok & jnp.all(det2(Jw) > 0) & jnp.all(jnp.isfinite(wy[0]))
+        resolution = jnp.maximum(resolution, wmap.resolution())
     elif model.needs_mechanics():
         if isinstance(grid, DiskGrid):
             from ._disk_equilibrium import disk_equilibrium
@@ -244,6 +249,7 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
             eq = equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
                              throw=False, macro_deformation=model.macro_deformation)
         ok = ok & eq.converged
+        resolution = jnp.maximum(resolution, eq.resolution)
         wmap = eq.w
         Jw = wmap.jacobian()
         stress, tot, p, n_phys = eq.stress, eq.total_stress, eq.pressure, eq.density
@@ -261,6 +267,7 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
         mu_zeta_z=_relative_beltrami(Jzeta, Jz), mu_z_w=_relative_beltrami(Jz, Jw),
         mu_zeta_w=_relative_beltrami(Jzeta, Jw), curvature=gaussian_curvature(grid, g),
         boundary=boundary, dz=zs.map.wirtinger()[0], dzbar=zs.map.wirtinger()[1], ok=ok,
+        resolution=resolution.astype(dtype),
     ), Jz, Jzeta
 
 
@@ -410,13 +417,37 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
 
 class Trajectory(eqx.Module):
     """A simulated trajectory: every field of :class:`Fields` stacked over the saved times `ts`,
-    plus solver statistics (`num_steps` and `num_rejected` per segment)."""
+    plus solver statistics (`num_steps` and `num_rejected` per segment).
+
+    Every saved state converged (otherwise :func:`simulate` raises); whether the grid
+    resolved them is `worst_resolution` (the largest spectral-tail estimate over the saved
+    times, attained at `worst_resolution_time`) against `resolution_tol` (`resolved`).
+    """
 
     grid: object
     ts: Array
     fields: Fields
     num_steps: Array
     num_rejected: Array
+    resolution_tol: float | None = eqx.field(default=None, static=True)
+
+    @property
+    def worst_resolution(self) -> Array:
+        """Largest spectral-tail estimate of the truncation error over the saved times."""
+        return jnp.max(self.fields.resolution)
+
+    @property
+    def worst_resolution_time(self) -> float:
+        """The saved time at which `worst_resolution` is attained."""
+        return float(np.asarray(self.ts)[int(jnp.argmax(self.fields.resolution))])
+
+    @property
+    def resolved(self) -> Array:
+        """``worst_resolution <= resolution_tol`` (default ``1e-6`` in float64, ``1e-4`` in float32)."""
+        from ._resolution import default_resolution_tol
+
+        tol = default_resolution_tol(self.fields.g.dtype) if self.resolution_tol is None else self.resolution_tol
+        return self.worst_resolution <= tol
 
     def __getattr__(self, name):
         if name in Fields.__dataclass_fields__:
@@ -472,6 +503,8 @@ def simulate(
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     max_segments: int | None = None,
+    resolution_tol: float | None = None,
+    require_resolved: bool = False,
 ) -> Trajectory:
     """Integrate the adiabatic dynamics of ``(g, a)`` and return the :class:`Trajectory`.
 
@@ -490,6 +523,12 @@ def simulate(
       ``resume=True`` the run continues from it and reproduces an uninterrupted run.
     - `max_segments`: stop (returning the partial trajectory) after this many segments,
       e.g. to fit a wall-clock budget; resume later from the checkpoint.
+    - `resolution_tol`, `require_resolved`: the run reports the worst spectral-tail
+      estimate of the truncation error over its saved states
+      (``Trajectory.worst_resolution``, per state ``Trajectory.resolution``). If it exceeds
+      `resolution_tol` (default ``1e-6`` in float64, ``1e-4`` in float32) the run emits one
+      :class:`ResolutionWarning` naming the estimate, the time and a finer grid, or raises
+      :class:`ResolutionError` with `require_resolved` (after the checkpoint is written).
 
     **Errors.** If a static solve fails (e.g. tension triangles degenerate, ``|μ| → 1``)
     the integrator rejects the step; when it gives up, :class:`SimulationError` names the
@@ -566,7 +605,14 @@ def simulate(
         if progress:
             print(f"  t = {ts[i + 1]:.4g} / {ts[-1]:.4g}  ({int(ns)} steps, {_time.perf_counter() - t_wall:.1f} s)",
                   file=sys.stderr, flush=True)
-    return Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
+    from ._resolution import default_resolution_tol, report_resolution
+
+    tol = default_resolution_tol(g0.dtype) if resolution_tol is None else float(resolution_tol)
+    traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected),
+                      tol)
+    report_resolution(f"simulate (worst saved state, t={traj.worst_resolution_time:g})", grid, True,
+                      traj.worst_resolution, tol, require_resolved)
+    return traj
 
 
 def _atomic_savez(path, **arrays):
@@ -598,8 +644,10 @@ def save_trajectory(path, traj: Trajectory) -> None:
     grid = traj.grid
     meta = (["disk", grid.n_r, grid.n_theta] if isinstance(grid, DiskGrid) else ["torus", grid.n, grid.length])
     arrays = {f"field_{k}": np.asarray(getattr(traj.fields, k)) for k in Fields.__dataclass_fields__}
+    tol = np.nan if traj.resolution_tol is None else float(traj.resolution_tol)
     _atomic_savez(path, grid=np.asarray(meta, dtype=object).astype(str), ts=np.asarray(traj.ts),
-                  num_steps=np.asarray(traj.num_steps), num_rejected=np.asarray(traj.num_rejected), **arrays)
+                  num_steps=np.asarray(traj.num_steps), num_rejected=np.asarray(traj.num_rejected),
+                  resolution_tol=np.asarray(tol), **arrays)
 
 
 def load_trajectory(path) -> Trajectory:
@@ -607,8 +655,18 @@ def load_trajectory(path) -> Trajectory:
     with np.load(path) as f:
         kind, p1, p2 = (str(x) for x in f["grid"])
         grid = DiskGrid(int(p1), int(p2)) if kind == "disk" else PeriodicGrid(int(p1), float(p2))
-        fields = Fields(**{k: jnp.asarray(f[f"field_{k}"]) for k in Fields.__dataclass_fields__})
-        return Trajectory(grid, jnp.asarray(f["ts"]), fields, jnp.asarray(f["num_steps"]), jnp.asarray(f["num_rejected"]))
+        fields = Fields(**{k: jnp.asarray(f[f"field_{k}"]) if f"field_{k}" in f.files else _missing(k, f["ts"])
+                           for k in Fields.__dataclass_fields__})
+        tol = float(f["resolution_tol"]) if "resolution_tol" in f.files else np.nan
+        return Trajectory(grid, jnp.asarray(f["ts"]), fields, jnp.asarray(f["num_steps"]), jnp.asarray(f["num_rejected"]),
+                          None if np.isnan(tol) else tol)
+
+
+def _missing(name, ts):
+    """A field absent from a file written before it existed: only ``resolution`` (NaN: unknown)."""
+    if name != "resolution":
+        raise ValueError(f"the trajectory file has no field {name!r}: it was not written by save_trajectory")
+    return jnp.full(np.shape(ts), jnp.nan)
 
 
 def eulerian_qc_rate(traj: Trajectory):

@@ -44,6 +44,12 @@ class PeriodicGrid(eqx.Module):
 
     # ------------------------------------------------------------------ geometry
     @property
+    def spectral_modes(self) -> int:
+        """Resolved wavenumbers along the least-resolved direction (``n // 2``); sets the
+        bands of the resolution estimate."""
+        return self.n // 2
+
+    @property
     def shape(self) -> tuple[int, int]:
         return (self.n, self.n)
 

@@ -53,6 +53,8 @@ def trajectory_to_dataset(traj: Trajectory, attrs: dict | None = None):
     coords = {"t": np.asarray(traj.ts), "xi_x": (("i", "j"), xi.real), "xi_y": (("i", "j"), xi.imag)}
     meta = {"grid_kind": "disk", "n_r": grid.n_r, "n_theta": grid.n_theta} if isinstance(grid, DiskGrid) else \
         {"grid_kind": "torus", "n": grid.n, "length": float(grid.length)}
+    if traj.resolution_tol is not None:
+        meta["resolution_tol"] = float(traj.resolution_tol)
     meta.update(attrs or {})
     return xr.Dataset(data, coords=coords, attrs=meta)
 
@@ -70,10 +72,13 @@ def trajectory_from_dataset(ds) -> Trajectory:
             vals[k] = jnp.asarray(ds[f"{k}_re"].values + 1j * ds[f"{k}_im"].values)
         elif k == "ok":
             vals[k] = jnp.asarray(ds[k].values.astype(bool))
+        elif k not in ds and k == "resolution":  # written before the field existed: unknown
+            vals[k] = jnp.full(ds["t"].shape, jnp.nan)
         else:
             vals[k] = jnp.asarray(ds[k].values)
+    tol = a.get("resolution_tol")
     return Trajectory(grid, jnp.asarray(ds["t"].values), Fields(**vals), jnp.asarray(ds["num_steps"].values),
-                      jnp.asarray(ds["num_rejected"].values))
+                      jnp.asarray(ds["num_rejected"].values), None if tol is None else float(tol))
 
 
 def save_trajectory_netcdf(path, traj: Trajectory, attrs: dict | None = None) -> None:

@@ -44,9 +44,9 @@ class PeriodicMap(eqx.Module):
         return self.a, self.b
 
     def resolution(self) -> Array:
-        """Spectral-tail estimate of the truncation error: the top fifth of the spectrum of
-        the periodic part, relative to the size of the map (see the docs, "Converged is not
-        resolved")."""
+        """Spectral-tail estimate of the truncation error: the decay of the top of the
+        spectrum of the periodic part, extrapolated to the grid's edge, relative to the size
+        of the map (see the docs, "Converged is not resolved")."""
         from ._resolution import spectral_tail
 
         vals = self.values

@@ -9,20 +9,25 @@ separately on every equilibrium:
 - ``resolved``: the spectral-tail estimate ``resolution`` of the truncation error is at most
   ``resolution_tol``.
 
-The estimate is the relative size of the top fifth of the spectrum of the solution (on the
-torus, of its periodic part),
+The estimate extrapolates the decay of the solution's spectrum (on the torus, of its
+periodic part) to the edge of the grid. With ``P_a`` the sharp spectral projection that keeps
+the modes below the fraction ``a`` of the grid's wavenumbers (``grid.dealias(f, a)``; on the
+disk, θ-modes and Chebyshev degrees alike), the tail above ``a`` is
+``b(a) = max|f - P_a f| / max|f - mean f|``. For two cuts ``a_lo < a_hi`` near the top of the
+spectrum (0.8 and 0.9 of ``grid.spectral_modes``, moved down on coarse grids so that each
+band holds a mode below Nyquist), the band ratio ``r = b(a_hi)/b(a_lo) ≤ 1`` is the decay per
+band, and
 
-    resolution = max|w - P_{0.8} w| / max|w - mean(w)|,
+    resolution = 2 b(a_hi) √r,
 
-with ``P_{0.8}`` the sharp spectral projection of the grid that keeps the modes below 0.8 of
-the Nyquist wavenumber (``grid.dealias(f, 0.8)``; on the disk, Chebyshev degrees below 0.8 of
-the maximum as well). For a spectrally converging solution the last band decays like the
-truncation error, so the estimate is a conservative (larger) stand-in for
-``max|w_n - w_∞| / max|w|``. Against a two-grid check on random metrics (torus 64², disk
-32×64), it agreed on about 9 cases in 10, and every listed disagreement was on the
-safe side: "not resolved" where the two-grid error was just below the tolerance
-(``benchmarks/bench_robust.py``, tables in ``benchmarks/RESULTS.md``). On the disk the rigid-motion multipliers of the free rim (a net
-force that only truncation can create) enter the estimate too.
+the top band extrapolated half a band further, with a safety factor 2: a stand-in for the
+truncation error ``max|w_n - w_∞| / max|w|``. A spectrum that does not decay (``r ≈ 1``)
+gives ``2 b(a_hi)``. Against a two-grid check (the same metric solved at ``n`` and ``2n``)
+on random metrics, torus 64² and disk 32×64, the estimate is typically within a factor 3
+of the two-grid error and on the larger side on the torus; the tables are in
+``benchmarks/RESULTS.md`` (``benchmarks/bench_robust.py``). On the disk the rigid-motion
+multipliers of the free rim (a net force that only truncation can create) enter the
+estimate too.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from __future__ import annotations
 import warnings
 
 import jax.numpy as jnp
+from jax import lax
 from jaxtyping import Array, Shaped
 
 from ._validate import is_concrete
@@ -50,17 +56,28 @@ class ResolutionError(ValueError):
     """Raised with ``require_resolved=True`` when a converged solve is not resolved."""
 
 
-TAIL_FRACTION = 0.8
+def tail_fractions(grid) -> tuple[float, float]:
+    """The two spectral cuts ``(a_lo, a_hi)`` of the estimate: 0.8 and 0.9 of the grid's
+    wavenumbers, lowered on coarse grids so that the top band keeps a mode below Nyquist."""
+    m = grid.spectral_modes
+    hi = min(0.9, 1.0 - 1.5 / m)
+    return hi - max(0.1, 1.0 / m), hi
 
 
 def spectral_tail(grid, values: Shaped[Array, "*grid"], scale=None) -> Array:
-    """``max|f - P_{0.8} f| / scale`` of a (real or complex) nodal field, ``scale`` defaulting
-    to ``max|f - mean f|`` (on the torus pass the periodic part of ``w`` and the size of ``w``)."""
-    f = jnp.asarray(values)
-    tail = f - grid.dealias(f, TAIL_FRACTION)
+    """The resolution estimate of a (real or complex) nodal field: ``2 b_hi √(b_hi/b_lo)``
+    (module docstring), relative to `scale` (default ``max|f - mean f|``; on the torus pass
+    the periodic part of ``w`` and the size of ``w``). A diagnostic: no gradient flows
+    through it."""
+    f = lax.stop_gradient(jnp.asarray(values))
+    lo, hi = tail_fractions(grid)
+    b_lo = jnp.max(jnp.abs(f - grid.dealias(f, lo)))
+    b_hi = jnp.max(jnp.abs(f - grid.dealias(f, hi)))
+    ratio = jnp.where(b_lo > 0, jnp.minimum(b_hi / jnp.where(b_lo > 0, b_lo, 1.0), 1.0), 1.0)
     if scale is None:
         scale = jnp.max(jnp.abs(f - jnp.mean(f)))
-    return jnp.max(jnp.abs(tail)) / jnp.where(scale > 0, scale, 1.0)
+    scale = lax.stop_gradient(scale)
+    return 2.0 * b_hi * jnp.sqrt(ratio) / jnp.where(scale > 0, scale, 1.0)
 
 
 def report_resolution(where: str, grid, converged, estimate, tol, require_resolved: bool) -> None:

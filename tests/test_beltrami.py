@@ -35,7 +35,7 @@ def test_accuracy_n64_mu06(solver):
     np.testing.assert_allclose(sol.affine[0], 1.0)
 
 
-@pytest.mark.parametrize("target", [0.9, 0.95])
+@pytest.mark.parametrize("target", [0.9, 0.95, 0.97])
 @pytest.mark.parametrize("solver", SOLVERS, ids=["neumann", "gmres"])
 def test_converges_at_large_mu(target, solver):
     grid = asj.PeriodicGrid(64)

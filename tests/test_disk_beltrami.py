@@ -157,3 +157,33 @@ def test_greens_function_matches_flow_form_on_the_disk():
     assert float(jnp.max(jnp.abs(d - 1j * omega * pts))) < 1e-8
     # the disk stays a disk: ż is tangent to the circle at the boundary nodes
     assert float(jnp.max(jnp.abs(jnp.real(jnp.conj(xi[0]) * zdot[0])))) < 1e-11
+
+
+@pytest.mark.slow
+def test_disk_isothermal_map_at_max_mu_0p97_converges_spectrally():
+    """max|μ_g| = 0.97 (eigenvalue ratio of g about 4000): the default Krylov backend converges
+    on every grid; the error against a 64×128 solution falls spectrally, and the coarse grids
+    are reported converged-but-unresolved (a warning, not an error)."""
+    import warnings
+
+    from helpers import disk_metric_with_max_mu
+
+    sols = {}
+    for nr in (16, 24, 32, 48, 64):
+        grid = asj.DiskGrid(nr, 2 * nr)
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            sol = asj.isothermal_coordinates(grid, disk_metric_with_max_mu(grid, 0.97))
+        assert bool(sol.converged)
+        assert (not bool(sol.resolved)) == any(issubclass(w.category, asj.ResolutionWarning) for w in rec)
+        sols[nr] = (grid, sol)
+    fine = sols[64][1].map
+    errs = []
+    for nr in (16, 24, 32, 48):
+        grid, sol = sols[nr]
+        ref = fine.interpolate(grid.xi.ravel()).reshape(grid.shape)
+        errs.append(float(jnp.max(jnp.abs(sol.values - ref))))
+    assert errs[0] > 10 * errs[1] > 100 * errs[2] > 1000 * errs[3], errs
+    assert errs[3] < 1e-7
+    assert not bool(sols[16][1].resolved) and bool(sols[64][1].resolved)
+    assert float(sols[64][1].residual) < 1e-6

@@ -1,5 +1,6 @@
 """Adiabatic dynamics: QC flow, uniform drive, T1 saturation, Maxwell relaxation, Ricci flow, I/O."""
 
+import warnings
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from helpers import assert_grad_matches_central_fd
+from helpers import assert_grad_matches_central_fd, random_torus_metric
 
 GRID = asj.PeriodicGrid(8)
 
@@ -104,6 +105,37 @@ def test_save_load_checkpoint_resume_and_failure(tmp_path):
         asj.simulate(GRID, g0, model=model, ts=[0.0, 0.0])
     with pytest.raises(TypeError, match="`model`"):
         asj.simulate(GRID, g0, model="fast", ts=[0.0, 1.0])
+
+
+def test_trajectory_reports_its_worst_resolution():
+    """Every saved state carries its spectral-tail estimate; the run warns once with the
+    worst (and its time) when it exceeds the tolerance, and the estimate falls as the grid
+    is refined."""
+    worst = []
+    for n in (8, 16):
+        grid = asj.PeriodicGrid(n)
+        g0 = random_torus_metric(grid, 2, 0.3)
+        model = asj.ActiveSolid(m=jnp.diag(jnp.array([0.3, -0.3])))
+        if n == 8:
+            with pytest.warns(asj.ResolutionWarning, match=r"simulate \(worst saved state, t=.*try a 16×16 grid"):
+                tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.25, 0.5], progress=False)
+            assert not bool(tr.resolved)
+            with pytest.raises(asj.ResolutionError):
+                asj.simulate(grid, g0, model=model, ts=[0.0, 0.25, 0.5], progress=False, require_resolved=True)
+        else:
+            tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.25, 0.5], progress=False, resolution_tol=1e-3)
+            assert bool(tr.resolved)
+        assert tr.resolution.shape == (3,)
+        assert float(tr.worst_resolution) == float(jnp.max(tr.resolution))
+        assert tr.worst_resolution_time in (0.0, 0.25, 0.5)
+        # the per-state estimate is the worst of the static solves at the saved state (here
+        # the maps z of g and ζ of a; no mechanics)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", asj.ResolutionWarning)
+            each = [float(asj.isothermal_coordinates(grid, m[-1]).resolution) for m in (tr.g, tr.a)]
+        assert abs(float(tr.resolution[-1]) - max(each)) <= 1e-9 * max(each)
+        worst.append(float(tr.worst_resolution))
+    assert worst[1] < worst[0] / 100
 
 
 def test_disk_dynamics_follow_the_natural_bc_qc_flow():

@@ -134,3 +134,20 @@ def test_converged_but_unresolved_warns_and_require_resolved_raises():
     assert bool(ed.converged) and not bool(ed.resolved)
     with pytest.raises(asj.ResolutionError):
         asj.equilibrium(disk, gd, bulk_modulus=2.0, throw=False, require_resolved=True)
+
+
+def test_disk_isothermal_map_has_the_torus_policy():
+    """A disk map whose Beltrami residual is truncation (above the old 1e-4 acceptance,
+    below the 1e-2 gross-failure bound) is converged-but-unresolved: a warning, not a
+    ConvergenceError; ``require_resolved`` raises; a refined grid is resolved."""
+    disk = asj.DiskGrid(8, 16)
+    g = random_disk_metric(disk, 0, 0.6)
+    with pytest.warns(asj.ResolutionWarning, match="isothermal_coordinates.*try a 16×32 grid"):
+        z = asj.isothermal_coordinates(disk, g)  # throw=True: raises only when the solve fails
+    assert bool(z.converged) and not bool(z.resolved)
+    assert 1e-4 < float(z.residual) < 1e-2
+    with pytest.raises(asj.ResolutionError):
+        asj.isothermal_coordinates(disk, g, require_resolved=True)
+    fine = asj.DiskGrid(32, 64)
+    zf = asj.isothermal_coordinates(fine, random_disk_metric(fine, 0, 0.6))
+    assert bool(zf.resolved) and float(zf.residual) < 1e-6
