@@ -19,6 +19,7 @@ is the median warm solve of the cases whose first Newton attempt converged (no f
 
 Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-grid
      python benchmarks/bench_robust.py --grid disk --n 32 --count 200 --two-grid
+(``--two-grid-count N`` limits the two-grid check to the first N metrics of each level.)
 """
 
 import argparse
@@ -67,7 +68,7 @@ def two_grid_error(kind, grid, e, seed, mm, lam):
     return float(jnp.max(jnp.abs(e.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
 
 
-def run(kind, n, count, two_grid, levels):
+def run(kind, n, count, two_grid, levels, two_grid_count=None):
     grid = make_grid(kind, n)
     rng = np.random.default_rng(12345)
     rows = []
@@ -108,7 +109,7 @@ def run(kind, n, count, two_grid, levels):
                 if not finite or not r <= 1e-8:
                     stats["silent"] += 1
                     fails.append((seed, mm, "SILENT", f"residual {r:.1e}"))
-                if two_grid:
+                if two_grid and (two_grid_count is None or i < two_grid_count):
                     err2 = two_grid_error(kind, grid, e, seed, mm, lam)
                     if np.isfinite(err2):
                         stats["compared"] += 1
@@ -140,11 +141,15 @@ def main():
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--levels", default="mild,strong")
     ap.add_argument("--two-grid", action="store_true")
+    ap.add_argument("--two-grid-count", type=int, default=None,
+                    help="run the two-grid check on the first N metrics of each level only")
     a = ap.parse_args()
     print("| grid | level | metrics | isothermal map | equilibrium converged | via fallback | silent failures | "
           "resolved agrees with two-grid | median warm solve, no fallback [s] | median, all converged [s] |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","))
+    t0 = time.perf_counter()
+    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count)
+    print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
 
 
 if __name__ == "__main__":
