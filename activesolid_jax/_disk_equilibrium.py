@@ -307,24 +307,62 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
 _FALLBACK_RESTART = 60
 
 
-def _energy_descent(grid, g, density, eos, p0, w0, max_steps):
-    """Minimise the quadrature energy ``Σ weights (W_t + W_p)(Dw)`` of a traction-free disk
-    (THEORY_NOTES §3.2, as on the torus) by L-BFGS in the variables ``v = A^{1/2}(w - w0)``,
-    ``A`` the per-mode quadrature Dirichlet energy (:func:`gradient_energy_sqrt_inverse_apply`);
-    configurations that fold have infinite energy. The fallback start of the Newton solve:
-    its minimiser differs from the collocation solution by the truncation error, and Newton
-    converges from there. No gradient flows through it (the caller stops it)."""
-    wts = grid.weights.astype(w0.dtype)
+#: rims whose load derives from a potential, so that the force balance minimises an energy
+#: (the energy-descent fallback applies): "dead" (Free, Traction), "clamped" (Clamped),
+#: "follower" (StressTraction with an isotropic σ̄ = s I, potential ``s ∫ J``)
+_CONSERVATIVE = ("dead", "clamped", "follower")
 
+
+def _descent_kind(bc) -> str:
+    """Which energy the rim `bc` has (see :data:`_CONSERVATIVE`), or "" when its load is
+    not conservative (a blended or partial clamp, an anisotropic follower load, or a traced
+    σ̄): those keep the globalised Newton solve alone."""
+    if isinstance(bc, (Free, Traction)):
+        return "dead"
+    if isinstance(bc, Clamped):
+        return "clamped"
+    if isinstance(bc, StressTraction) and is_concrete(bc.stress):
+        s = np.asarray(bc.stress, float)
+        if s.shape == (2, 2) and s[0, 1] == 0 and s[1, 0] == 0 and s[0, 0] == s[1, 1]:
+            return "follower"
+    return ""
+
+
+_CLAMP_SPRING = 4.0
+
+
+def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=None):
+    """Minimise the quadrature energy of the disk (THEORY_NOTES §3.2, as on the torus),
+
+        E(w) = Σ weights (W_t + W_p)(Dw) - (load potential),
+
+    by L-BFGS in the variables ``v = A^{1/2}(w - w0)``, ``A`` the per-mode quadrature
+    Dirichlet energy (:func:`gradient_energy_sqrt_inverse_apply`); configurations that fold
+    have infinite energy. The load potential by `kind`: "dead" ``∮ t·w dθ`` (trapezoidal,
+    `load` the nominal traction ``(n_theta, 2)``; zero for a free rim), "follower"
+    ``s Σ weights det Dw`` (`load` ``σ̄ = s I``: ``δ ∫ J = ∮ cof(F) N·δw``), "clamped" none,
+    with the correction multiplied by ``1 - r²`` so that the rim keeps ``w0 = w_b``. The
+    fallback start of the Newton solve: its minimiser differs from the collocation solution
+    by the truncation error, and Newton converges from there. No gradient flows through it
+    (the caller stops it)."""
+    wts = grid.weights.astype(w0.dtype)
     def unpack(v):
         return w0 + gradient_energy_sqrt_inverse_apply(grid, v)
 
     def energy(v, _):
-        F = grid.jacobian(unpack(v))
+        w = unpack(v)
+        F = grid.jacobian(w)
         J = det2(F)
         Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
         W = tension_energy_density(Fs, g, p0) + pressure_energy_density(det2(Fs), density, eos)
-        return jnp.where(jnp.all(J > 0), jnp.sum(wts * W), jnp.inf)
+        E = jnp.sum(wts * W)
+        if kind == "dead":
+            E = E - (2 * np.pi / grid.n_theta) * jnp.sum(load * w[0])
+        elif kind == "follower":
+            E = E - load[0, 0] * jnp.sum(wts * J)
+        elif kind == "clamped":  # a stiff spring to the prescribed rim w_b = w0[0]; Newton then imposes it exactly
+            E = E + _CLAMP_SPRING * p0 * grid.n_r * (np.pi / grid.n_theta) * jnp.sum((w[0] - w0[0]) ** 2)
+        return jnp.where(jnp.all(J > 0), E, jnp.inf)
 
     tol = 1e-8 if jnp.finfo(w0.dtype).bits == 64 else 1e-5
     sol = optx.minimise(energy, optx.LBFGS(rtol=tol, atol=tol), jnp.zeros_like(w0), max_steps=max_steps,
@@ -359,7 +397,7 @@ def _initial_guess(grid, g, density, eos, p0, solver):
 
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
-                           solver, B_eff, nbar, cbar, descend=False, resolution_tol=1e-6,
+                           solver, B_eff, nbar, cbar, descend="", resolution_tol=1e-6,
                            mode="cond"):
     dtype = g.dtype
     pre = None
@@ -396,7 +434,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         ok = ((sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res_coll <= tol) & (bres <= tol))
         return sol.value, ok, sol.stats["num_steps"]
 
-    # Newton from the isothermal reference; if it fails (free rim only), descend the energy,
+    # Newton from the isothermal reference; if it fails (conservative rims), descend the energy,
     # then Newton again with Krylov subspaces of at least _FALLBACK_RESTART (at max|μ| 0.9
     # the flat Navier preconditioner leaves GMRES(10) stagnating above the Newton-step
     # acceptance). `mode` as in the torus core: "cond" (traced callers), "newton", "fallback".
@@ -404,7 +442,8 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
 
     def fallback(steps1):
-        start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps)
+        start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps, descend,
+                                        _stop(tparams))
         y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
         return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
 
@@ -487,14 +526,16 @@ def disk_equilibrium(
     # the load enters the jitted core as data: a dead load array, or σ̄ for a follower load
     follower = isinstance(bc, StressTraction)
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
+    kind = _descent_kind(bc)
+
     def core(mode):
         return _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol,
-                                      max_steps, solver, B_eff, nbar, _mean_clamp(mask), isinstance(bc, Free),
+                                      max_steps, solver, B_eff, nbar, _mean_clamp(mask), kind,
                                       float(resolution_tol), mode)
 
     if all_concrete(g, density, p0, eos, wb, tparams, w0):
         out, ok, lam_rel, tol = core("newton")
-        if not bool(ok) and isinstance(bc, Free) and fallback is not False:
+        if not bool(ok) and kind and fallback is not False:
             first_steps = out.num_steps
             out, ok, lam_rel, tol = core("fallback")
             out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first_steps)

@@ -385,7 +385,9 @@ def equilibrium(
     metrics (the energy's Hessian there is indefinite). When it does, the solver descends the
     energy by L-BFGS in flat-Navier-preconditioned variables and runs Newton again from
     there (`descent_steps` counts the L-BFGS steps); the gradient is the same implicit
-    adjoint at the root either way. On the disk this fallback applies to the free rim.
+    adjoint at the root either way. On the disk it applies to the rims whose load has a
+    potential: free, clamped, dead-load traction, and isotropic follower loads (a blended
+    clamp or an anisotropic follower load keeps the damped Newton solve alone).
     `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under
     ``jit``/``grad``/``vmap`` (both branches are then compiled into a ``lax.cond``: a larger
     program, so the dynamics do not use it); ``False`` never.

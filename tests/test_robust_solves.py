@@ -8,7 +8,7 @@ import pytest
 import activesolid_jax as asj
 from activesolid_jax._geometry import det2, inv2
 from activesolid_jax._stress import pressure_energy_density, resolve_eos
-from helpers import assert_grad_matches_central_fd, random_disk_metric, random_torus_metric
+from helpers import assert_grad_matches_central_fd, independent_force_residual, random_disk_metric, random_torus_metric
 
 
 def test_pressure_energy_is_the_antiderivative_of_minus_the_pressure():
@@ -93,14 +93,49 @@ def test_disk_equilibrium_solves_random_metrics_at_max_mu_0p6(seed):
     assert float(jnp.min(det2(e.w.jacobian()))) > 0
 
 
-def test_disk_descent_only_for_the_free_rim():
-    """Clamped, traction and follower rims keep plain damped Newton (no energy is formed for
-    their loads): the field says so."""
+RIMS = {
+    "clamped": (asj.Clamped(lambda th: 0.8 * jnp.exp(1j * th)), 0.6),
+    "traction": (asj.Traction(lambda th: 0.05 * jnp.stack([jnp.cos(2 * th), -jnp.sin(2 * th)], -1)), 0.7),
+    "isotropic-follower": (asj.StressTraction(0.1 * jnp.eye(2)), 0.7),
+}
+
+
+@pytest.mark.parametrize("rim", [
+    "clamped", pytest.param("traction", marks=pytest.mark.slow), pytest.param("isotropic-follower", marks=pytest.mark.slow)])
+def test_disk_descent_for_conservative_rims(rim):
+    """Clamped rims, dead loads and isotropic follower loads derive from a potential, so the
+    energy-descent fallback applies to them as to the free rim: on these 16×32 metrics Newton
+    from the isothermal reference fails, the fallback converges and the result passes the
+    independent residual check."""
+    bc, max_mu = RIMS[rim]
+    grid = asj.DiskGrid(16, 32)
+    g = random_disk_metric(grid, 1, max_mu)
+    plain = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, throw=False, fallback=False)
+    assert not bool(plain.converged)
+    # throw=False: a dead load on a deforming rim exerts a small torque about the current
+    # shape, which throw=True reports as an unbalanced load; converged is checked here
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, throw=False)
+    assert bool(e.converged)
+    assert int(e.descent_steps) > 0
+    assert float(e.boundary_residual) < 1e-9
+    assert independent_force_residual(grid, e) < 1e-8
+    assert float(jnp.min(det2(e.w.jacobian()))) > 0
+
+
+def test_disk_descent_only_for_conservative_rims():
+    """A blended clamp and an anisotropic follower load have no energy: they keep the
+    globalised Newton solve alone (the field says so)."""
+    from activesolid_jax._disk_equilibrium import _descent_kind
+
+    assert _descent_kind(asj.Free()) == "dead" and _descent_kind(asj.Clamped(lambda th: jnp.exp(1j * th))) == "clamped"
+    assert _descent_kind(asj.StressTraction(0.1 * jnp.eye(2))) == "follower"
+    assert _descent_kind(asj.StressTraction(jnp.diag(jnp.array([0.1, 0.2])))) == ""
     grid = asj.DiskGrid(8, 16)
     g = random_disk_metric(grid, 0, 0.2)
-    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(lambda th: 0.9 * jnp.exp(1j * th)))
+    mixed = asj.Mixed(lambda th: 0.5 + 0.5 * np.cos(th), lambda th: 0.9 * jnp.exp(1j * th))
+    assert _descent_kind(mixed) == ""
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=mixed, throw=False)
     assert int(e.descent_steps) == 0
-    assert np.isfinite(float(e.residual))
 
 
 def test_converged_but_unresolved_warns_and_require_resolved_raises():
