@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import warnings
 
+import equinox as eqx
 import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Shaped
@@ -64,6 +65,7 @@ def tail_fractions(grid) -> tuple[float, float]:
     return hi - max(0.1, 1.0 / m), hi
 
 
+@eqx.filter_jit
 def spectral_tail(grid, values: Shaped[Array, "*grid"], scale=None) -> Array:
     """The resolution estimate of a (real or complex) nodal field: ``2 b_hi √(b_hi/b_lo)``
     (module docstring), relative to `scale` (default ``max|f - mean f|``; on the torus pass

@@ -1,0 +1,117 @@
+"""Cost of the robust-solve changes on the cases that converged before them (issue 12).
+
+Measures, for this checkout and for a baseline commit checked out in another directory, in
+the same run and on the same machine, the warm time of:
+
+- ``equilibrium`` on the torus, 64², the curved metric of ``bench_equilibrium.py``
+  (max|μ| 0.4, ``log λ`` 0.15), eager;
+- its gradient (``jax.grad`` of a linear functional of ``w`` through the implicit adjoint),
+  jitted;
+- ``equilibrium`` on the free disk, 32×64, ``disk_metric_with_max_mu(0.3)``, eager;
+- ``isothermal_coordinates`` on that disk, eager;
+- ``simulate`` of the convergent-extension drive on a 16×32 disk with force balance and T1s
+  (two saved times, ``t = 0.5``).
+
+Each case runs in a fresh subprocess per tree (cold compile excluded: one warm-up call,
+then the median of `--repeat` calls). The baseline and the current tree alternate case by
+case so that machine drift hits both. Prints the table with the ratio current / baseline.
+
+Run (the baseline is the commit before the robust-solve work, 2550fb4):
+
+    git worktree add /tmp/base 2550fb4
+    python benchmarks/bench_cost.py --baseline /tmp/base
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+CASES = {
+    "torus 64² equilibrium": """
+grid = asj.PeriodicGrid(64)
+g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.4), lam_amp=0.15)
+def run():
+    jax.block_until_ready(asj.equilibrium(grid, g, bulk_modulus=2.0).w.periodic)
+""",
+    "torus 64² gradient": """
+grid = asj.PeriodicGrid(64)
+g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.4), lam_amp=0.15)
+X = grid.xi.real
+f = jax.jit(jax.grad(lambda B: jnp.sum(jnp.sin(X) * asj.equilibrium(grid, g, bulk_modulus=B).w.values.real)))
+def run():
+    jax.block_until_ready(f(2.0))
+""",
+    "disk 32×64 equilibrium": """
+grid = asj.DiskGrid(32, 64)
+g = disk_metric_with_max_mu(grid, 0.3)
+def run():
+    jax.block_until_ready(asj.equilibrium(grid, g, bulk_modulus=2.0).w.values)
+""",
+    "disk 32×64 isothermal map": """
+grid = asj.DiskGrid(32, 64)
+g = disk_metric_with_max_mu(grid, 0.3)
+def run():
+    jax.block_until_ready(asj.isothermal_coordinates(grid, g).values)
+""",
+    "disk 16×32 simulate (force balance, T1s)": """
+grid = asj.DiskGrid(16, 32)
+g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+band = jnp.exp(-(grid.xi.imag / 0.4) ** 2)
+m = 0.5 * band[..., None, None] * jnp.diag(jnp.array([1.0, -1.0]))
+model = asj.ActiveSolid(m=m, gamma_t1=1.0, mechanics=True)
+def run():
+    tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.25, 0.5], progress=False)
+    jax.block_until_ready(tr.w)
+""",
+}
+
+PRELUDE = """
+import json, statistics, sys, time, warnings
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+sys.path.insert(0, {tests!r})
+import activesolid_jax as asj
+from helpers import disk_metric_with_max_mu, manufactured_metric, map_with_max_mu
+warnings.simplefilter("ignore")
+"""
+
+TAIL = """
+run()
+ts = []
+for _ in range({repeat}):
+    t = time.perf_counter()
+    run()
+    ts.append(time.perf_counter() - t)
+print("RESULT", json.dumps(statistics.median(ts)))
+"""
+
+
+def measure(tree, case, repeat):
+    code = PRELUDE.format(tests=os.path.join(tree, "tests")) + CASES[case] + TAIL.format(repeat=repeat)
+    env = dict(os.environ, PYTHONPATH=tree)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tree)
+    for line in out.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise RuntimeError(f"{case} in {tree} failed:\n{out.stderr[-2000:]}")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--baseline", required=True, help="a checkout of the baseline commit")
+    ap.add_argument("--repeat", type=int, default=5)
+    a = ap.parse_args()
+    here = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+    print("| case | baseline warm [s] | current warm [s] | current / baseline |")
+    print("|---|---|---|---|")
+    for case in CASES:
+        base = measure(os.path.abspath(a.baseline), case, a.repeat)
+        cur = measure(here, case, a.repeat)
+        print(f"| {case} | {base:.3f} | {cur:.3f} | {cur / base:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
