@@ -174,6 +174,50 @@ class ActiveSolid(eqx.Module):
         return not _is_zero(self.gamma_t1)
 
 
+def check_model(grid, model: ActiveSolid) -> None:
+    """Clear errors for bad model parameters (concrete values only; traced ones, e.g. under
+    ``jax.grad`` in a design loop, are left to the solvers): finite scalars in their ranges,
+    a constant rate `m` of shape ``(2, 2)`` or ``(*grid.shape, 2, 2)``, finite and symmetric,
+    and a stable equation of state when the model needs mechanics."""
+
+    def scalar(name, ok, what):
+        v = getattr(model, name)
+        if v is None or isinstance(v, jax.core.Tracer):
+            return
+        a = np.asarray(v)
+        if a.shape != () or not np.isfinite(a) or not ok(float(a)):
+            raise ValueError(f"`model.{name}` must be {what}, got {v!r}")
+
+    scalar("gamma_t1", lambda x: x >= 0, "a finite T1 rate >= 0")
+    scalar("beta", lambda x: x >= 0, "a finite Ricci-flow rate >= 0")
+    scalar("t1_width", lambda x: x > 0, "a positive width")
+    scalar("t1_yield", lambda x: 0 <= x < 1, "None or a threshold on |μ| in [0, 1)")
+    scalar("p0", lambda x: x > 0, "a positive pressure scale")
+    scalar("n0", lambda x: x > 0, "a positive reference density")
+    scalar("bulk_modulus", lambda x: True, "a finite bulk modulus")
+    m = model.m
+    if m is not None and not callable(m) and not isinstance(m, jax.core.Tracer):
+        a = np.asarray(m)
+        if a.shape not in ((2, 2), tuple(grid.shape) + (2, 2)):
+            raise ValueError(f"`model.m` must have shape (2, 2) or {tuple(grid.shape) + (2, 2)} (a rate tensor, "
+                             f"constant or per node), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("`model.m` contains NaN or infinite values")
+        if np.max(np.abs(a[..., 0, 1] - a[..., 1, 0])) > 1e-12 * (1 + np.max(np.abs(a))):
+            raise ValueError("`model.m` must be symmetric (a rate of the symmetric tension metric)")
+    B = model.bulk_modulus
+    if model.needs_mechanics() and B is not None and not isinstance(B, jax.core.Tracer):
+        from ._disk_equilibrium import Free
+
+        bc = model.boundary
+        free = (model.macro_deformation is None if isinstance(grid, PeriodicGrid)
+                else bc is None or isinstance(bc, Free) or (isinstance(bc, str) and bc == "free"))
+        if float(B) <= 0 or (free and float(B) <= 0.5):
+            raise ValueError(f"`model.bulk_modulus` = {float(B):g} is unstable: B must be > 0, and > 1/2 when "
+                             "the tissue's area is free (the total bulk modulus (B - 1/2) p0 must be positive, "
+                             "paper special cases iii-iv)")
+
+
 def _is_zero(x) -> bool:
     """True only for a concrete zero (a traced parameter, e.g. under ``jax.grad``, counts as on)."""
     if isinstance(x, jax.core.Tracer):
@@ -538,6 +582,7 @@ def simulate(
     a0 = g0 if a0 is None else check_metric(grid, jnp.asarray(a0, g0.dtype), "a0")
     if not isinstance(model, ActiveSolid):
         raise TypeError(f"`model` must be an ActiveSolid, got {type(model).__name__}")
+    check_model(grid, model)
     if saveat is not None:
         if ts is not None:
             raise ValueError("give either `ts` or `saveat`, not both")

@@ -121,3 +121,42 @@ def test_degenerate_disk_boundary_data():
     collapsed = jnp.zeros(grid.n_theta, complex)  # every rim node at one point
     with pytest.raises((ValueError, asj.ConvergenceError)):
         asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(collapsed))
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+def test_bad_metric_under_vmap_and_in_simulate(grid_name):
+    """Every bad-metric kind: under ``vmap`` (one bad member of a batch) the runtime error
+    names it; ``simulate`` names `g0` / `a0`; asymmetric and rank-one metrics under ``jit``."""
+    grid = GRIDS[grid_name]
+    batched = jax.vmap(lambda g_: asj.isothermal_coordinates(grid, g_).values)
+    for kind in KINDS:
+        g, match = _bad_metric(grid, kind)
+        with pytest.raises(RUNTIME, match=match):
+            jax.block_until_ready(batched(jnp.stack([_eye(grid), g])))
+        with pytest.raises(ValueError, match="`g0`.*" + match if kind != "inf" else "`g0`"):
+            asj.simulate(grid, g, model=asj.ActiveSolid(), ts=[0.0, 0.1], progress=False)
+        with pytest.raises(ValueError, match="`a0`"):
+            asj.simulate(grid, _eye(grid), g, model=asj.ActiveSolid(), ts=[0.0, 0.1], progress=False)
+        if kind in ("asymmetric", "mu_one"):
+            with pytest.raises(RUNTIME, match=match):
+                jax.block_until_ready(JIT_MAP[grid_name](g))
+
+
+@pytest.mark.parametrize("grid_name", list(GRIDS))
+def test_bad_model_parameters_in_simulate(grid_name):
+    grid = GRIDS[grid_name]
+    g = _eye(grid)
+    cases = [
+        (dict(m=jnp.array([[jnp.nan, 0.0], [0.0, 0.0]])), "`model.m` contains NaN"),
+        (dict(m=jnp.ones((3, 3))), "`model.m` must have shape"),
+        (dict(m=jnp.array([[0.1, 0.2], [0.0, -0.1]])), "`model.m` must be symmetric"),
+        (dict(gamma_t1=jnp.nan), "`model.gamma_t1`"),
+        (dict(gamma_t1=-1.0), "`model.gamma_t1`"),
+        (dict(beta=jnp.inf), "`model.beta`"),
+        (dict(t1_yield=1.5, gamma_t1=1.0), "`model.t1_yield`"),
+        (dict(p0=0.0), "`model.p0`"),
+        (dict(bulk_modulus=0.2, mechanics=True), "`model.bulk_modulus` = 0.2 is unstable"),
+    ]
+    for kw, match in cases:
+        with pytest.raises(ValueError, match=match):
+            asj.simulate(grid, g, model=asj.ActiveSolid(**kw), ts=[0.0, 0.1], progress=False)
