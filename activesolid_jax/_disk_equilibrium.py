@@ -669,7 +669,9 @@ class DiskLinearSolution(eqx.Module):
     **Fields:** `displacement` ``u`` ``(n_r, n_theta, 2)``, `total_stress` (linear,
     eq. effective_hooke corrected), `airy` (isogonal potential θ from the
     conformal–isogonal decomposition of ``u``), `conformal` (the conformal part ``ν``,
-    complex), `residual`, `result`.
+    complex), `residual`, `result`, `resolution` (spectral-tail estimate of the truncation
+    error of ``u``) and `resolution_tol`; ``converged`` and ``resolved`` as on every
+    static solution (see the docs, "Converged is not resolved").
     """
 
     displacement: Array
@@ -678,6 +680,18 @@ class DiskLinearSolution(eqx.Module):
     conformal: Array
     residual: Array
     result: optx.RESULTS
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
+
+    @property
+    def converged(self) -> Array:
+        """The collocated Newton–Krylov (or dense) solve succeeded."""
+        return self.result == optx.RESULTS.successful
+
+    @property
+    def resolved(self) -> Array:
+        """``resolution <= resolution_tol``."""
+        return self.resolution <= self.resolution_tol
 
 
 def linear_stress(grid: DiskGrid, u, log_lambda, delta_n, bulk_modulus, p0=1.0):
@@ -725,7 +739,8 @@ def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free, solver, cbar):
 
 def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
                             boundary: AbstractBoundary | str = "free",
-                            solver: AbstractDiskSolver | None = None) -> DiskLinearSolution:
+                            solver: AbstractDiskSolver | None = None, resolution_tol: float | None = None,
+                            require_resolved: bool = False) -> DiskLinearSolution:
     """Linearised equilibrium on the disk: the Navier form (corrected eq. navier)
 
         ``Δu + (2B-1)∇(∇·u) = 2∇(Bδn - log λ_g)``
@@ -754,7 +769,12 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free, solver,
                                        _mean_clamp(mask))
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
-    return DiskLinearSolution(u, sig, theta, nu, res, result)
+    tol = default_resolution_tol(dtype) if resolution_tol is None else float(resolution_tol)
+    uc = u[..., 0] + 1j * u[..., 1]
+    sol = DiskLinearSolution(u, sig, theta, nu, res, result,
+                             spectral_tail(grid, uc, jnp.max(jnp.abs(uc - jnp.mean(uc)))), tol)
+    report_resolution("linear_equilibrium", grid, sol.converged, sol.resolution, tol, require_resolved)
+    return sol
 
 
 def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_theta 2"], *,

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._grid import PeriodicGrid
+from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, check_scalar_field
 
 
@@ -41,13 +42,26 @@ class LinearSolution(eqx.Module):
 
     **Fields:** `dilation` (the uniform strain ``e``), `displacement`
     ``(*grid.shape, 2)`` (periodic part), `airy` (θ, zero mean), `total_stress`
-    ``(*grid.shape, 2, 2)`` (to linear order).
+    ``(*grid.shape, 2, 2)`` (to linear order), `resolution` (spectral-tail estimate of the
+    truncation error of the displacement, see the docs, "Converged is not resolved") and
+    `resolution_tol`. The solve is a direct spectral inversion, so ``converged`` is True.
     """
 
     dilation: Array
     displacement: Array
     airy: Array
     total_stress: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
+
+    @property
+    def converged(self) -> Array:
+        return jnp.asarray(True)
+
+    @property
+    def resolved(self) -> Array:
+        """``resolution <= resolution_tol``."""
+        return self.resolution <= self.resolution_tol
 
 
 def _check_B(B):
@@ -97,11 +111,20 @@ def airy_stress(grid: PeriodicGrid, theta, p0=1.0) -> Float[Array, "n n 2 2"]:
     return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))
 
 
-def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0) -> LinearSolution:
-    """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ``."""
+def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
+                       resolution_tol: float | None = None, require_resolved: bool = False) -> LinearSolution:
+    """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ``.
+
+    `resolution_tol`, `require_resolved`: as in :func:`equilibrium` (a displacement the
+    grid does not resolve warns, or raises with `require_resolved`)."""
     B = _check_B(bulk_modulus)
     ll = check_scalar_field(grid, log_lambda, "log_lambda")
     dn = check_scalar_field(grid, delta_n, "delta_n")
     theta = solve_biharmonic(grid, airy_source(grid, ll, dn, B))
     e = jnp.mean(B * dn - ll) / (2 * B - 1)
-    return LinearSolution(e, grid.gradient(theta), theta, airy_stress(grid, theta, p0))
+    u = grid.gradient(theta)
+    tol = default_resolution_tol(u.dtype) if resolution_tol is None else float(resolution_tol)
+    sol = LinearSolution(e, u, theta, airy_stress(grid, theta, p0), spectral_tail(grid, u[..., 0] + 1j * u[..., 1]),
+                         tol)
+    report_resolution("linear_equilibrium", grid, True, sol.resolution, tol, require_resolved)
+    return sol

@@ -186,3 +186,33 @@ def test_disk_isothermal_map_has_the_torus_policy():
     fine = asj.DiskGrid(32, 64)
     zf = asj.isothermal_coordinates(fine, random_disk_metric(fine, 0, 0.6))
     assert bool(zf.resolved) and float(zf.residual) < 1e-6
+
+
+def test_linear_solutions_report_both_verdicts():
+    """The linearised solvers carry `converged`, `resolution` and `resolved` as every static
+    solution does; the estimate falls spectrally with the grid, on both grids."""
+    import warnings
+
+    est = {}
+    for n in (8, 16, 32):
+        grid = asj.PeriodicGrid(n)
+        X, Y = grid.xi.real, grid.xi.imag
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", asj.ResolutionWarning)
+            lin = asj.linear_equilibrium(grid, 0.05 * jnp.exp(jnp.sin(X) * jnp.cos(Y)), 0.0, 2.0)
+        assert bool(lin.converged)
+        est[n] = float(lin.resolution)
+    assert est[16] < est[8] / 100 and est[32] < max(est[16] / 100, 1e-14) and bool(lin.resolved)
+    with pytest.raises(asj.ResolutionError):
+        asj.linear_equilibrium(asj.PeriodicGrid(8), 0.05 * jnp.exp(jnp.sin(asj.PeriodicGrid(8).xi.real)), 0.0, 2.0,
+                               require_resolved=True)
+    dest = []
+    for nr in (8, 16):
+        disk = asj.DiskGrid(nr, 2 * nr)
+        X, Y = disk.xi.real, disk.xi.imag
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", asj.ResolutionWarning)
+            dl = asj.linear_disk_equilibrium(disk, 0.02 * jnp.exp(X) * jnp.cos(3 * Y), 0.01 * Y, 2.0)
+        assert bool(dl.converged)
+        dest.append(float(dl.resolution))
+    assert dest[1] < dest[0] / 100
