@@ -5,6 +5,7 @@ nav:
   - Home: index.md
   - Concepts: concepts.md
   - Conventions and units: conventions.md
+  - Theory notes: theory.md
   - Command line: cli.md
   - Notebooks:
       - Rectangular foam (torus statics): notebooks/torus_rectangular_foam.ipynb

@@ -1,7 +1,7 @@
 """Spectral Beltrami solvers on the torus (paper eqs. beltrami_g and
 beltrami_flow_Eulerian).
 
-Both problems reduce to one linear equation for ``ω = ∂̄f`` (THEORY_NOTES §1):
+Both problems reduce to one linear equation for ``ω = ∂̄f`` (docs/theory.md §1):
 a map ``f = a ξ + b ξ̄ + h`` with periodic ``h`` has ``∂̄f = b + ∂̄h`` and
 ``∂f = a + S(∂̄h)``, with ``S`` the Beurling transform (a unit-modulus Fourier
 multiplier). The equation ``∂̄f - μ ∂f = r`` becomes

@@ -13,7 +13,7 @@ Layout: a scalar field has shape ``(n_r, n_theta)``; axis 0 is the radius,
 *decreasing* from ``r[0] = 1`` (the boundary ring) towards the centre; axis 1 is
 ``θ_k = 2π k / n_theta``. Vector and tensor fields add trailing axes ``(2,)`` and
 ``(2, 2)`` of Cartesian components, as on :class:`PeriodicGrid`. Conventions for
-``∂``, ``∂̄`` are those of THEORY_NOTES §1.
+``∂``, ``∂̄`` are those of docs/theory.md §1.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 beltrami_g, natural_bcs, beltrami_flow_Eulerian, Greens_complex; appendix
 "Integrating the quasiconformal flow via Green's functions").
 
-**Natural boundary conditions (default).** We follow THEORY_NOTES §3.1. With
+**Natural boundary conditions (default).** We follow docs/theory.md §3.1. With
 ``u = log λ_g`` the metric ``e^{-2u} g`` is flat, which is the linear Dirichlet
 problem
 
@@ -44,7 +44,7 @@ isothermal map along ``∂_t g = g m``. We compute it as the exact linearisation
 the second condition being the time derivative of ``λ_g|∂Ω = 1``. The paper's
 eq. beltrami_flow_Eulerian prints ``Re[∂̄_z ż] = m_zz̄`` for it; ``∂̄_z ż`` is fixed
 in the bulk by the first equation, and differentiating ``λ_g = 1`` gives the
-``∂_z``, ``1/4`` form (THEORY_NOTES-style correction, tested).
+``∂_z``, ``1/4`` form (a correction of the paper's form, tested; docs/theory.md §2).
 """
 
 from __future__ import annotations
@@ -258,7 +258,7 @@ def disk_isothermal_coordinates(
 
 
 def log_conformal_factor(grid: DiskGrid, g) -> Float[Array, "n_r n_theta"]:
-    """``log λ_g`` for natural BCs: the solution of ``Δ_g u = -K_g``, ``u|∂D = 0`` (THEORY_NOTES §3.1)."""
+    """``log λ_g`` for natural BCs: the solution of ``Δ_g u = -K_g``, ``u|∂D = 0`` (docs/theory.md §3.1)."""
     g = check_metric(grid, jnp.asarray(g), "g")
     return _natural_jit(grid, g)[1]
 
@@ -373,7 +373,7 @@ def disk_normalization(grid: DiskGrid, g, *, throw: bool = True) -> DiskNormaliz
 
 # ------------------------------------------------------------------ flow form
 def rate_tensor(grid: DiskGrid, z: DiskMap, m_zz, m_zzbar) -> Float[Array, "n_r n_theta 2 2"]:
-    """``∂_t g`` in ξ for a mixed rate ``m`` given in the isothermal frame of `z` (THEORY_NOTES §3.3),
+    """``∂_t g`` in ξ for a mixed rate ``m`` given in the isothermal frame of `z` (docs/theory.md §3.3),
     up to the conformal factor: ``Dzᵀ m Dz`` with ``m = T(m_zz̄, m_zz)``."""
     m = tensor_from_complex(jnp.broadcast_to(m_zzbar, grid.shape), jnp.broadcast_to(m_zz, grid.shape))
     Dz = z.jacobian()

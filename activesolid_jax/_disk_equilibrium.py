@@ -4,7 +4,7 @@ conformal–isogonal decomposition (paper eqs. div_sigma_tot, navier,
 PN_condition, Airy_linear, Airy_stress_continuum; appendices "Boundary
 conditions" and "The isogonal-conformal decomposition").
 
-**Formulation.** As on the torus (THEORY_NOTES §3.2) force balance is
+**Formulation.** As on the torus (docs/theory.md §3.2) force balance is
 ``Div_ξ P = 0`` for the first Piola stress ``P = ∂W/∂F`` of the energy density
 ``W_t + W_p`` (per unit ξ-area), ``F = ∂w/∂ξ``. On the disk it is solved in
 strong form by spectral collocation: the force balance at every interior node
@@ -332,7 +332,7 @@ _CLAMP_SPRING = 4.0
 
 
 def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=None):
-    """Minimise the quadrature energy of the disk (THEORY_NOTES §3.2, as on the torus),
+    """Minimise the quadrature energy of the disk (docs/theory.md §3.2, as on the torus),
 
         E(w) = Σ weights (W_t + W_p)(Dw) - (load potential),
 

@@ -1,5 +1,5 @@
 """Adiabatic dynamics of the tension and adjacency metrics (paper Sects. "Active tension
-dynamics: Quasiconformal flow" and "Topological rearrangement"; THEORY_NOTES §3.3).
+dynamics: Quasiconformal flow" and "Topological rearrangement"; docs/theory.md §3.3).
 
 **State.** The tension metric ``g`` and the adjacency metric ``a`` on the fixed
 Lagrangian grid. At every evaluation the static solvers give ``z`` (g-isothermal),

@@ -1,6 +1,6 @@
 """Nonlinear force balance on the torus (paper eq. div_sigma_tot).
 
-Force balance ``∂α σ^tot_αβ = 0`` is stationarity of the energy (THEORY_NOTES §3.2)
+Force balance ``∂α σ^tot_αβ = 0`` is stationarity of the energy (docs/theory.md §3.2)
 
     E[w] = ∫ [ W_t(Dw; g) + W_p(det Dw) ] dξ,
 
@@ -359,7 +359,7 @@ def equilibrium(
 
     Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
     stress-metric-relation, pressure_constitutive, div_sigma_tot) by Newton–Krylov
-    on the energy of THEORY_NOTES §3.2, starting from the isothermal reference
+    on the energy of docs/theory.md §3.2, starting from the isothermal reference
     ``z`` scaled to mean pressure balance.
 
     **Arguments:**

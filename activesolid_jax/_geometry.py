@@ -56,7 +56,7 @@ def beltrami_coefficient(q: Float[Array, "... 2 2"]) -> Complex[Array, "..."]:
     """Beltrami coefficient ``μ_q = q_zz / (Tr q + 2 sqrt(det q))`` of an SPD tensor.
 
     For a map ``f``, ``μ`` of the pulled-back metric ``Df^T Df`` equals
-    ``∂̄f/∂f`` (THEORY_NOTES §1). ``|μ_q| < 1`` exactly when ``q`` is positive definite.
+    ``∂̄f/∂f`` (docs/theory.md §1). ``|μ_q| < 1`` exactly when ``q`` is positive definite.
     """
     tr, qzz = complex_components(q)
     return qzz / (tr + 2 * jnp.sqrt(det2(q)))

@@ -1,6 +1,6 @@
 """Periodic grids and their spectral operators.
 
-Conventions (THEORY_NOTES §1): complex coordinate ``ξ = ξ1 + i ξ2``, Wirtinger
+Conventions (docs/theory.md §1): complex coordinate ``ξ = ξ1 + i ξ2``, Wirtinger
 derivatives ``∂ = (∂1 - i∂2)/2`` and ``∂̄ = (∂1 + i∂2)/2``, ``Δ = 4∂∂̄``. Fields are
 plain arrays: a scalar field has shape ``grid.shape``, a vector field
 ``(*grid.shape, 2)`` and a tensor field ``(*grid.shape, 2, 2)`` in Cartesian

@@ -6,7 +6,7 @@ Fields are functions of the isothermal reference coordinates ``z``, sampled on a
 :class:`PeriodicGrid` whose coordinates are taken to be ``z``. Sources are
 ``log λ_g`` and the density excess ``δn = n(z)/n0 - 1``.
 
-**Sign conventions (corrected, see THEORY_NOTES §2).** With the physical density
+**Sign conventions (corrected, see docs/theory.md §2).** With the physical density
 ``n(r) = n_ξ/det(∂r/∂ξ)`` a density excess *raises* the pressure, and the
 linearised force balance derived from the stress–metric relation is
 

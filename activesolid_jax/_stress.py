@@ -38,7 +38,7 @@ class LinearEOS(eqx.Module):
 
 
 def physical_density(grid: PeriodicGrid, w: PeriodicMap, density=1.0) -> Float[Array, "n n"]:
-    """Cell density in the physical configuration, ``n(r) = n_ξ / det(∂r/∂ξ)`` (THEORY_NOTES §2)."""
+    """Cell density in the physical configuration, ``n(r) = n_ξ / det(∂r/∂ξ)`` (docs/theory.md §2)."""
     density = check_scalar_field(grid, density, "density", positive=True)
     return density / det2(w.jacobian())
 
@@ -100,7 +100,7 @@ def resolve_eos(eos, bulk_modulus, p0):
 
 
 def tension_energy_density(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"], p0=1.0) -> Float[Array, "..."]:
-    """``W_t = p0 sqrt(det g) ‖F g^{-1/2}‖_*`` per unit ξ-area (THEORY_NOTES §3.2).
+    """``W_t = p0 sqrt(det g) ‖F g^{-1/2}‖_*`` per unit ξ-area (docs/theory.md §3.2).
 
     Uses ``‖A‖_* = sqrt(‖A‖_F² + 2 det A)`` and ``det g · g⁻¹ = εᵀ g ε``, so no matrix
     square root is needed: ``W_t = p0 sqrt(tr(F εᵀgε Fᵀ) + 2 sqrt(det g) det F)``.
@@ -117,7 +117,7 @@ _GL_T, _GL_W = (_GL_X + 1) / 2, _GL_WX / 2
 
 
 def pressure_energy_density(J: Float[Array, "..."], density, eos: Callable) -> Float[Array, "..."]:
-    """``W_p(J) = -∫₁ᴶ P(n_ξ/j) dj`` per unit ξ-area (THEORY_NOTES §3.2), for any callable EOS.
+    """``W_p(J) = -∫₁ᴶ P(n_ξ/j) dj`` per unit ξ-area (docs/theory.md §3.2), for any callable EOS.
 
     A 24-point Gauss–Legendre rule on ``[1, J]``; ``∂W_p/∂J = -P(n_ξ/J)`` holds to the rule's
     accuracy (relative error below 1e-13 for the linear EOS with ``J`` in [0.2, 5]). Used only by the

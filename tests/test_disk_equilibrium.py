@@ -69,7 +69,7 @@ def test_uniform_anisotropic_free_disk_is_stress_free_and_conformal_to_reference
     sol = asj.equilibrium(GRID, g, bulk_modulus=1.5, p0=2.0)
     assert float(jnp.max(jnp.abs(sol.total_stress))) < 1e-11
     z = asj.isothermal_coordinates(GRID, g).values
-    np.testing.assert_allclose(z[0, 0].real, np.sqrt(1 + s), rtol=1e-11)  # THEORY_NOTES §2 exact map
+    np.testing.assert_allclose(z[0, 0].real, np.sqrt(1 + s), rtol=1e-11)  # docs/theory.md §2 exact map
     ratio = sol.w.values / z
     assert float(jnp.max(jnp.abs(ratio - ratio[0, 0]))) < 1e-10  # w = c z: conformal to z
     assert float(jnp.max(jnp.abs(sol.w.beltrami_coefficient() - s / (1 + np.sqrt(1 - s**2))))) < 1e-10

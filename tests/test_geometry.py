@@ -13,7 +13,7 @@ def test_beltrami_coefficient_of_affine_map():
 
 
 def test_flat_anisotropic_example_corrected():
-    # THEORY_NOTES §2: μ_g = s / (1 + sqrt(1 - s²)) for g = diag(1+s, 1-s)
+    # docs/theory.md §2: μ_g = s / (1 + sqrt(1 - s²)) for g = diag(1+s, 1-s)
     s = 0.3
     g = jnp.diag(jnp.array([1 + s, 1 - s]))
     np.testing.assert_allclose(asj.beltrami_coefficient(g), s / (1 + np.sqrt(1 - s**2)), rtol=1e-14)

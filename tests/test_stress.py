@@ -35,7 +35,7 @@ def test_svd_form_and_energy_form_agree():
     U, L, _ = jnp.linalg.svd(Dwz)
     svd = p0 * (U * L[:, None, :]) @ jnp.swapaxes(U, -1, -2) / (L[:, 0] * L[:, 1])[:, None, None]
     np.testing.assert_allclose(sig, svd, rtol=1e-11, atol=1e-12)
-    # σ = J⁻¹ ∂W_t/∂F Fᵀ (THEORY_NOTES §3.2); zero pressure EOS isolates the tensile part
+    # σ = J⁻¹ ∂W_t/∂F Fᵀ (docs/theory.md §3.2); zero pressure EOS isolates the tensile part
     P = first_piola(F, g, jnp.ones(20), lambda n: 0.0 * n, p0)
     np.testing.assert_allclose(P @ jnp.swapaxes(F, -1, -2) / jnp.linalg.det(F)[:, None, None], sig, rtol=1e-10, atol=1e-12)
 
