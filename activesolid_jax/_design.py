@@ -103,7 +103,7 @@ def design(
     state: DesignState | None = None,
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
-    log: bool | Callable = True,
+    log: bool | Callable = False,
     log_every: int = 1,
 ) -> DesignResult:
     """Minimise ``loss(params)`` with optax; see the module docstring.
@@ -121,7 +121,8 @@ def design(
     - `checkpoint`: a file the state is written to after every iteration (atomically);
       with ``resume=True`` an existing checkpoint is loaded first.
     - `log`: ``True`` prints ``iter, loss, |grad|`` to stderr every `log_every`
-      iterations; a callable receives ``(iteration, loss, grad_norm)`` instead.
+      iterations; a callable receives ``(iteration, loss, grad_norm)`` instead (off by
+      default; the command line turns it on).
 
     Ctrl-C (``KeyboardInterrupt``) stops the loop and returns the last completed iterate,
     with ``reason`` saying so; its `state` (and the checkpoint) continue exactly.

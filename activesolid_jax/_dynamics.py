@@ -543,7 +543,7 @@ def simulate(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     max_steps: int = 4096,
-    progress: bool = True,
+    progress: bool = False,
     checkpoint: str | os.PathLike | None = None,
     resume: bool = False,
     max_segments: int | None = None,
@@ -562,7 +562,8 @@ def simulate(
       (only its `ts` is used; the fields saved are always those of :class:`Fields`).
     - `solver`, `stepsize_controller`: any diffrax solver and controller (default
       ``Tsit5()`` with ``PIDController(rtol, atol)``).
-    - `progress`: print one line per segment to stderr.
+    - `progress`: print one line per segment to stderr (off by default in library calls;
+      the command line turns it on).
     - `checkpoint`: a ``.npz`` path written atomically after every segment; with
       ``resume=True`` the run continues from it and reproduces an uninterrupted run.
     - `max_segments`: stop (returning the partial trajectory) after this many segments,

@@ -67,7 +67,7 @@ def sweep(
     product: bool = True,
     devices=None,
     chunk_size: int | None = None,
-    progress: bool = True,
+    progress: bool = False,
     inner: str = "vmap",
 ):
     """Evaluate ``fn`` over a table of parameters; returns an ``xarray.Dataset``.
@@ -83,7 +83,7 @@ def sweep(
     - `devices`: devices to shard over (default all of ``jax.devices()``).
     - `chunk_size`: samples per device per call (bounds memory; default the whole batch
       in one call). The last chunk is padded by repeating the last sample.
-    - `progress`: one line per chunk to stderr.
+    - `progress`: one line per chunk to stderr (off by default; the command line turns it on).
     - `inner`: how each device runs its share: ``"vmap"`` (default; one batched program,
       the fast choice on accelerators) or ``"map"`` (``lax.map``, one sample after the
       other; same numbers). Vmapped disk simulations with T1s and force balance run on the

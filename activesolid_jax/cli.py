@@ -309,7 +309,7 @@ def _design_cmd(args) -> int:
     grid = _make_grid(cfg)
     t0 = time.perf_counter()
     kw = dict(optimizer=d["optimizer"], learning_rate=d["learning_rate"], max_iter=d["max_iter"], ftol=d["ftol"],
-              gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log_every=5)
+              gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log=True, log_every=5)
     if d["problem"] == "shape":
         target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
             asj.bean_curve(d["dent"], d["elongation"])
@@ -388,7 +388,8 @@ def _sweep_cmd(args) -> int:
     sw = cfg["sweep"]
     t0 = time.perf_counter()
     print(f"sweep: {len(sw['gamma_t1'])} x {len(sw['rate'])} runs on {grid.shape} ...", flush=True)
-    ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"])
+    ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"],
+                   progress=True)
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".nc")
     os.close(fd)
     ds.to_netcdf(tmp)

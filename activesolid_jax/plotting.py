@@ -1,4 +1,8 @@
-"""Matplotlib figures of statics, dynamics, design and sweep results (headless: the Agg backend).
+"""Matplotlib figures of statics, dynamics, design and sweep results, written to files.
+
+Figures are built with ``matplotlib.figure.Figure`` directly (not ``pyplot``), so importing or
+using this module neither selects a backend nor opens windows; the caller's matplotlib set-up
+is left alone.
 
 Public functions: meshes (`plot_mesh`, `plot_disk_mesh`), principal-stress crosses
 (`plot_stress_crosses`), tension-anisotropy nematic bars (`plot_nematic`), scalar colour
@@ -15,10 +19,14 @@ This module sits at the edge of the package; the physics never imports it.
 from __future__ import annotations
 
 import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def _subplots(*args, figsize=None, **kwargs):
+    """``(fig, axes)`` of a pyplot-free figure (see the module docstring)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def plot_mesh(ax, positions, *, stride: int = 1, color="k", lw=0.5):
@@ -33,7 +41,7 @@ def plot_mesh(ax, positions, *, stride: int = 1, color="k", lw=0.5):
 
 def plot_statics(z_positions, w_positions, pressure, total_stress, path, *, p0=1.0, stride=2):
     """Reference ``z`` and physical ``w`` configurations, pressure and shear-stress maps; saved to `path`."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    fig, axes = _subplots(1, 3, figsize=(13, 4.2))
     plot_mesh(axes[0], z_positions, stride=stride, color="tab:blue")
     axes[0].set_title("isothermal reference z")
     w = np.asarray(w_positions)
@@ -48,7 +56,6 @@ def plot_statics(z_positions, w_positions, pressure, total_stress, path, *, p0=1
     axes[2].set_title("residual shear stress (Lagrangian grid)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_disk_mesh(ax, positions, *, ring_stride: int = 1, spoke_stride: int = 2, color="k", lw=0.5):
@@ -88,7 +95,7 @@ def plot_stress_crosses(ax, positions, stress, *, stride: int = 2, scale: float 
 
 def plot_disk_statics(z_positions, w_positions, pressure, total_stress, path, *, p0=1.0):
     """Reference ``z``, physical ``w`` coloured by pressure, and total-stress crosses; saved to `path`."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    fig, axes = _subplots(1, 3, figsize=(13, 4.4))
     plot_disk_mesh(axes[0], z_positions, color="tab:blue")
     axes[0].set_title("isothermal reference z (natural BCs)")
     w = np.asarray(w_positions)
@@ -101,16 +108,15 @@ def plot_disk_statics(z_positions, w_positions, pressure, total_stress, path, *,
     axes[2].set_title("total stress σ - pI (red: tension)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_convergent_extension(traj_t1, traj_no, path, *, labels=("with T1s", "without T1s")):
     """Shape sequence, aspect ratio against time and tension anisotropy of two disk runs; saved to `path`."""
     from activesolid_jax import shape_aspect_ratio
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.3))
+    fig, axes = _subplots(1, 3, figsize=(14, 4.3))
     ts = np.asarray(traj_t1.ts)
-    cmap = plt.get_cmap("viridis")
+    cmap = matplotlib.colormaps.get_cmap("viridis")
     plot_disk_mesh(axes[0], traj_t1.w[-1], color="0.8", lw=0.3, spoke_stride=4)
     for k, t in enumerate(ts):
         b = np.asarray(traj_t1.w[k][0])
@@ -132,7 +138,6 @@ def plot_convergent_extension(traj_t1, traj_no, path, *, labels=("with T1s", "wi
     axes[2].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def animate_boundary(traj, path, *, fps: int = 4):
@@ -142,7 +147,7 @@ def animate_boundary(traj, path, *, fps: int = 4):
 
     if str(path).endswith(".mp4") and not animation.FFMpegWriter.isAvailable():
         raise RuntimeError("MP4 output needs ffmpeg on the PATH; write a .gif instead")
-    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    fig, ax = _subplots(figsize=(4.5, 4.5))
     w = np.asarray(traj.w)
     disk = getattr(traj.grid, "n_r", None) is not None
     lo = np.array([w.real.min(), w.imag.min()])
@@ -159,7 +164,6 @@ def animate_boundary(traj, path, *, fps: int = 4):
     anim = animation.FuncAnimation(fig, frame, frames=w.shape[0])
     writer = animation.FFMpegWriter(fps=fps) if str(path).endswith(".mp4") else animation.PillowWriter(fps=fps)
     anim.save(path, writer=writer)
-    plt.close(fig)
 
 
 def plot_phase_diagram(ds, var: str, path=None, *, x: str | None = None, y: str | None = None, ax=None,
@@ -177,7 +181,7 @@ def plot_phase_diagram(ds, var: str, path=None, *, x: str | None = None, y: str 
         raise ValueError(f"`{var}` must be a 2-D function of ({x!r}, {y!r}), it has dimensions {dims}")
     own = ax is None
     if own:
-        fig, ax = plt.subplots(figsize=(5.2, 4.2))
+        fig, ax = _subplots(figsize=(5.2, 4.2))
     else:
         fig = ax.figure
     vals = np.asarray(da.transpose(y, x))
@@ -188,8 +192,6 @@ def plot_phase_diagram(ds, var: str, path=None, *, x: str | None = None, y: str 
     if path is not None:
         fig.tight_layout()
         fig.savefig(path, dpi=110)
-    if own and path is not None:
-        plt.close(fig)
     return fig
 
 
@@ -198,7 +200,7 @@ def plot_trajectory(traj, path):
     last saved times, and the tension anisotropy ``|μ_ζ|z|`` and pressure at the end."""
     w = np.asarray(traj.w)
     disk = w.shape[1] != w.shape[2] or getattr(traj.grid, "n_r", None) is not None
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    fig, axes = _subplots(1, 3, figsize=(13, 4.2))
     for k, color in ((0, "0.6"), (-1, "tab:blue")):
         if disk:
             plot_disk_mesh(axes[0], w[k], color=color, lw=0.4)
@@ -216,13 +218,12 @@ def plot_trajectory(traj, path):
         ax.set_title(label + " (final)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = ""):
     """Designed boundary against the target (aligned by the best rigid motion when `rigid`,
     as in ``boundary_loss(..., rigid=True)``), or the loss history when `boundary` is None."""
-    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    fig, ax = _subplots(figsize=(5.2, 4.6))
     if boundary is not None:
         b, t = np.asarray(boundary), np.asarray(target)
         if rigid:
@@ -243,7 +244,6 @@ def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, tit
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _draw_mesh(ax, positions, **kw):
@@ -304,7 +304,7 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     at saved time `index` of a trajectory (disk or torus). Saved to `path`."""
     disk = getattr(traj.grid, "n_r", None) is not None
     k = index % int(np.asarray(traj.ts).size)
-    fig, axes = plt.subplots(2, 4, figsize=(17, 8.2))
+    fig, axes = _subplots(2, 4, figsize=(17, 8.2))
     for ax, name, color in zip(axes[0, :3], ("z", "zeta", "w"), ("tab:blue", "tab:orange", "k")):
         _draw_mesh(ax, getattr(traj, name)[k], disk=disk, color=color, lw=0.4)
         ax.set_title({"z": "tension reference z", "zeta": "adjacency reference ζ", "w": "physical w"}[name])
@@ -323,4 +323,3 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     fig.suptitle(f"t = {float(np.asarray(traj.ts)[k]):.3g}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)

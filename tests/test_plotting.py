@@ -41,7 +41,10 @@ def test_state_panel_and_overview(trajectories, tmp_path, name):
 
 def test_individual_plot_functions(trajectories, tmp_path):
     tr = trajectories["disk"]
-    fig, axes = plotting.plt.subplots(1, 4, figsize=(16, 4))
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(16, 4))
+    axes = fig.subplots(1, 4)
     plotting.plot_nematic(axes[0], tr.w[-1], tr.mu_zeta_z[-1])
     plotting.plot_scalar_field(axes[1], tr.w[-1], tr.pressure[-1], label="pressure p / p0")
     plotting.plot_velocity(axes[2], tr.w[-1], plotting.trajectory_velocity(tr, 2))
@@ -53,6 +56,17 @@ def test_individual_plot_functions(trajectories, tmp_path):
     b = np.asarray(asj.upsample_closed_curve(tr.boundary[-1], 128))
     plotting.plot_design(b, np.asarray(asj.ellipse_curve(1.5)), tmp_path / "design.png", title="t")
     _check_png(tmp_path / "design.png", 400, 500)
+
+
+def test_importing_plotting_leaves_the_backend_alone():
+    import subprocess
+    import sys
+
+    # no pyplot, and the backend still unresolved (rcParams' backend untouched)
+    code = ("import sys, matplotlib; before = dict.__getitem__(matplotlib.rcParams, 'backend'); "
+            "import activesolid_jax.plotting; assert 'matplotlib.pyplot' not in sys.modules; "
+            "assert dict.__getitem__(matplotlib.rcParams, 'backend') is before")
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_mp4_needs_ffmpeg(trajectories, tmp_path):
