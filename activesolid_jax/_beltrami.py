@@ -536,12 +536,16 @@ def beltrami_flow(
     m_zz̄/4`` at the boundary nodes; the corrected form of the paper's boundary
     condition, the rate of ``λ_g|∂Ω = 1``); ``boundary="disk"`` keeps the unit disk
     invariant (``z`` disk-normalised). See ``_disk_beltrami`` for the method.
-    `trace_rate` is unused on the torus.
+    `trace_rate` and `boundary` apply to the disk only (a ``TypeError`` on the torus).
     """
     if _is_disk(grid):
         from ._disk_beltrami import disk_beltrami_flow
 
         return disk_beltrami_flow(grid, z, f, trace_rate, boundary=boundary, solver=solver)
+    if not (isinstance(boundary, str) and boundary == "natural"):
+        raise TypeError("`boundary` applies to DiskGrid only (the torus flow has no boundary condition)")
+    if not (is_concrete(trace_rate) and np.all(np.asarray(trace_rate) == 0)):
+        raise TypeError("`trace_rate` applies to DiskGrid only (the boundary condition Re ∂_z ż = trace_rate)")
     solver = Neumann() if solver is None else solver
     zz, zzb = z.wirtinger()
     mu = zzb / zz

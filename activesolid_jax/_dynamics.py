@@ -188,6 +188,10 @@ def check_model(grid, model: ActiveSolid) -> None:
         if a.shape != () or not np.isfinite(a) or not ok(float(a)):
             raise ValueError(f"`model.{name}` must be {what}, got {v!r}")
 
+    if isinstance(grid, PeriodicGrid) and model.boundary is not None:
+        raise TypeError("`model.boundary` applies to DiskGrid only; on the torus use `model.macro_deformation`")
+    if isinstance(grid, DiskGrid) and model.macro_deformation is not None:
+        raise TypeError("`model.macro_deformation` applies to PeriodicGrid only; on the disk use `model.boundary`")
     scalar("gamma_t1", lambda x: x >= 0, "a finite T1 rate >= 0")
     scalar("beta", lambda x: x >= 0, "a finite Ricci-flow rate >= 0")
     scalar("t1_width", lambda x: x > 0, "a positive width")

@@ -347,7 +347,7 @@ def equilibrium(
     macro_deformation: Float[Array, "2 2"] | None = None,
     rtol: float | None = None,
     max_steps: int = 50,
-    gmres_restart: int = 40,
+    gmres_restart: int | None = None,
     throw: bool = True,
     resolution_tol: float | None = None,
     require_resolved: bool = False,
@@ -374,7 +374,8 @@ def equilibrium(
       ``det > 0``); the periods are then fixed and ``mean_stress`` is the homogenised
       stress. Default: free periods, zero macroscopic stress.
     - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
-    - `max_steps`: Newton steps; `gmres_restart`: Krylov subspace size per step.
+    - `max_steps`: Newton steps; `gmres_restart` (torus only): Krylov subspace size per
+      step (default 40).
     - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
     - `resolution_tol`: threshold of the ``resolved`` verdict (default ``1e-6`` in float64,
       ``1e-4`` in float32). A solve that converged but is not resolved emits a
@@ -397,7 +398,8 @@ def equilibrium(
     `boundary` is ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
     (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
     ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`;
-    `macro_deformation` and `gmres_restart` do not apply. ``B > 1/2`` is required
+    `macro_deformation` and `gmres_restart` do not apply there (passing them is a
+    ``TypeError``, as is `boundary` or `solver` on the torus). ``B > 1/2`` is required
     unless part of the boundary is clamped. `solver` (disk only) picks the backend:
     :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the per-mode
     Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
@@ -411,7 +413,10 @@ def equilibrium(
 
     if isinstance(grid, DiskGrid):
         if macro_deformation is not None:
-            raise ValueError("`macro_deformation` applies to PeriodicGrid only; on the disk use `boundary`")
+            raise TypeError("`macro_deformation` applies to PeriodicGrid only; on the disk use `boundary`")
+        if gmres_restart is not None:
+            raise TypeError("`gmres_restart` applies to PeriodicGrid only; on the disk pass "
+                            "`solver=KrylovCollocation(restart=...)`")
         from ._disk_equilibrium import disk_equilibrium
 
         return disk_equilibrium(grid, g, density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
@@ -420,8 +425,10 @@ def equilibrium(
     if solver is not None:
         raise TypeError("`solver` (KrylovCollocation/DenseCollocation) applies to DiskGrid only; the torus "
                         "force balance is always Newton–Krylov (tune it with `gmres_restart`)")
-    if boundary not in (None, "free"):
-        raise ValueError("`boundary` applies to DiskGrid only (the torus has no boundary)")
+    if boundary is not None and not (isinstance(boundary, str) and boundary == "free"):
+        raise TypeError("`boundary` applies to DiskGrid only (the torus has no boundary; fix the periods "
+                        "with `macro_deformation`)")
+    gmres_restart = 40 if gmres_restart is None else int(gmres_restart)
     g = check_metric(grid, jnp.asarray(g), "g")
     dtype = g.dtype
     density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)

@@ -160,3 +160,27 @@ def test_bad_model_parameters_in_simulate(grid_name):
     for kw, match in cases:
         with pytest.raises(ValueError, match=match):
             asj.simulate(grid, g, model=asj.ActiveSolid(**kw), ts=[0.0, 0.1], progress=False)
+
+
+def test_options_for_the_other_grid_are_type_errors():
+    """An option of one domain passed on the other is refused with its name, not ignored."""
+    torus, disk = GRIDS["torus"], GRIDS["disk"]
+    gt, gd = _eye(torus), _eye(disk)
+    with pytest.raises(TypeError, match="`boundary`"):
+        asj.equilibrium(torus, gt, bulk_modulus=2.0, boundary=asj.Clamped(lambda th: jnp.exp(1j * th)))
+    with pytest.raises(TypeError, match="`solver`"):
+        asj.equilibrium(torus, gt, bulk_modulus=2.0, solver=asj.KrylovCollocation())
+    with pytest.raises(TypeError, match="`macro_deformation`"):
+        asj.equilibrium(disk, gd, bulk_modulus=2.0, macro_deformation=jnp.eye(2))
+    with pytest.raises(TypeError, match="`gmres_restart`"):
+        asj.equilibrium(disk, gd, bulk_modulus=2.0, gmres_restart=20)
+    z = asj.isothermal_coordinates(torus, gt).map
+    f = jnp.zeros(torus.shape, complex)
+    with pytest.raises(TypeError, match="`boundary`"):
+        asj.beltrami_flow(torus, z, f, boundary="disk")
+    with pytest.raises(TypeError, match="`trace_rate`"):
+        asj.beltrami_flow(torus, z, f, 0.3)
+    with pytest.raises(TypeError, match="`model.boundary`"):
+        asj.simulate(torus, gt, model=asj.ActiveSolid(boundary=asj.Free()), ts=[0.0, 0.1])
+    with pytest.raises(TypeError, match="`model.macro_deformation`"):
+        asj.simulate(disk, gd, model=asj.ActiveSolid(macro_deformation=jnp.eye(2)), ts=[0.0, 0.1])
