@@ -547,7 +547,9 @@ def beltrami_flow(
     if not (is_concrete(trace_rate) and np.all(np.asarray(trace_rate) == 0)):
         raise TypeError("`trace_rate` applies to DiskGrid only (the boundary condition Re ∂_z ż = trace_rate)")
     solver = Neumann() if solver is None else solver
-    zz, zzb = z.wirtinger()
+    from ._maps import as_map
+
+    zz, zzb = as_map(grid, z, "z").wirtinger()
     mu = zzb / zz
     rhs = jnp.asarray(f) * jnp.conj(zz) * (1 - jnp.abs(mu) ** 2)
     return solve_beltrami(grid, mu, rhs, a=0.0, solver=solver, throw=throw)
@@ -557,11 +559,14 @@ def conformal_factor(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], z: Periodic
     """Conformal factor ``λ_g`` with ``g = λ_g² I`` in the isothermal coordinates ``z``
     (paper eq. g-isothermal): ``λ_g = (det g)^{1/4} / sqrt(det Dz)``.
 
-    If `z` is None it is computed with :func:`isothermal_coordinates`.
+    If `z` is None it is computed with :func:`isothermal_coordinates`; it may be a map or its
+    node positions (e.g. ``traj.z[k]``).
     """
     g = check_metric(grid, jnp.asarray(g), "g")
     if z is None:
         z = isothermal_coordinates(grid, g).map
-    zz, zzb = z.wirtinger()
+    from ._maps import as_map
+
+    zz, zzb = as_map(grid, z, "z").wirtinger()
     jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
     return det2(g) ** 0.25 / jnp.sqrt(jz)

@@ -102,6 +102,12 @@ class DiskGrid(eqx.Module):
     def _t(self):
         return _disk_tables(self.n_r, self.n_theta)
 
+    def map(self, values: Complex[Array, "n_r n_theta"]) -> "DiskMap":
+        """The :class:`DiskMap` whose node positions are `values` (e.g. ``traj.w[k]``)."""
+        v = jnp.asarray(values)
+        self.check_field(v, "values")
+        return DiskMap(self, v.astype(jnp.result_type(v.dtype, 1j)))
+
     @property
     def spectral_modes(self) -> int:
         """Resolved wavenumbers along the least-resolved direction: ``min(n_theta // 2,

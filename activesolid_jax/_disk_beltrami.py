@@ -406,8 +406,11 @@ def disk_beltrami_flow(
     on the boundary nodes); the rigid gauge is ``ż(0) = 0``, ``Im(∂_ξ ż/∂_ξ z)(0) = 0``.
     For ``boundary="disk"`` the domain is the unit disk (`z` must be disk-normalised)
     and ż is tangent to the circle (``trace_rate`` unused); gauge ``ż(0) = 0`` and
-    the rotation of :class:`DiskNormalization`.
+    the rotation of :class:`DiskNormalization`. `z` may be a map or its node positions.
     """
+    from ._maps import as_map
+
+    z = as_map(grid, z, "z")
     zv = jnp.asarray(z.values)
     dtype = jnp.real(zv).dtype
     g0 = jnp.swapaxes(z.jacobian(), -1, -2) @ z.jacobian()  # z is its natural map (λ = 1)

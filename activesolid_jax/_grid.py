@@ -203,6 +203,41 @@ class PeriodicGrid(eqx.Module):
     def mean(self, f: Shaped[Array, "n n *rest"]) -> Array:
         return jnp.mean(f, axis=(0, 1))
 
+    def map(self, values: Complex[Array, "n n"], periods=None):
+        """The :class:`PeriodicMap` whose node positions are `values` (e.g. ``traj.w[k]`` of a
+        trajectory): ``values = a ξ + b ξ̄ + periodic``.
+
+        The affine part is exact from `periods` ``(P1, P2)``, the images of the lattice
+        vectors ``L`` and ``iL`` (``traj.boundary[k]`` on the torus): ``a + b = P1/L``,
+        ``a - b = P2/(iL)``. Without them it is the least-squares fit that leaves the
+        periodic part with the least content on the Nyquist lines, where the sawtooth of the
+        non-periodic ``ξ`` is and a resolved map is not: exact for the solvers' maps (whose
+        Nyquist content is zero), and to the truncation error for other data.
+        """
+        from ._maps import PeriodicMap
+
+        v = jnp.asarray(values)
+        self.check_field(v, "values")
+        v = v.astype(jnp.result_type(v.dtype, 1j))
+        xi = self.xi.astype(v.dtype)
+        if periods is not None:
+            P = jnp.asarray(periods, v.dtype)
+            if P.shape != (2,):
+                raise ValueError(f"`periods` must be the two complex periods (P1, P2), got shape {P.shape}")
+            s, d = P[0] / self.length, P[1] / (1j * self.length)
+            a, b = (s + d) / 2, (s - d) / 2
+        else:
+            def high(f):  # the Nyquist lines: the sawtooth of ξ is there, a resolved map is not
+                return f - self.dealias(f, 1.0 - 1.0 / self.n)
+
+            basis = [xi, 1j * xi, jnp.conj(xi), 1j * jnp.conj(xi)]
+            hb = jnp.stack([high(f).ravel() for f in basis])
+            A = jnp.real(jnp.conj(hb) @ hb.T)
+            r = jnp.real(jnp.conj(hb) @ high(v).ravel())
+            x = jnp.linalg.solve(A, r)
+            a, b = x[0] + 1j * x[1], x[2] + 1j * x[3]
+        return PeriodicMap(self, a, b, v - a * xi - b * jnp.conj(xi))
+
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
         from ._validate import check_field_shape

@@ -101,3 +101,15 @@ class PeriodicMap(eqx.Module):
         a = pa * self.a + pb * jnp.conj(self.b)
         b = pa * self.b + pb * jnp.conj(self.a)
         return PeriodicMap(self.grid, a, b, lin(self.periodic))
+
+
+def as_map(grid, w, name: str = "w"):
+    """`w` itself if it is a map object (:class:`PeriodicMap`, :class:`DiskMap`), else the map
+    of `grid` with node positions `w` (``grid.map(w)``), so that arrays from trajectories and
+    fields plug into the statics."""
+    if isinstance(w, eqx.Module):
+        return w
+    try:
+        return grid.map(w)
+    except ValueError as err:
+        raise ValueError(f"`{name}`: {err}") from None

@@ -19,7 +19,7 @@ from jaxtyping import Array, Float
 
 from ._geometry import EPSILON, det2, inv2, sqrtm_spd
 from ._grid import PeriodicGrid
-from ._maps import PeriodicMap
+from ._maps import PeriodicMap, as_map
 from ._validate import _fail, check_metric, check_scalar_field
 
 
@@ -40,7 +40,7 @@ class LinearEOS(eqx.Module):
 def physical_density(grid: PeriodicGrid, w: PeriodicMap, density=1.0) -> Float[Array, "n n"]:
     """Cell density in the physical configuration, ``n(r) = n_ξ / det(∂r/∂ξ)`` (docs/theory.md §2)."""
     density = check_scalar_field(grid, density, "density", positive=True)
-    return density / det2(w.jacobian())
+    return density / det2(as_map(grid, w).jacobian())
 
 
 def pressure(grid: PeriodicGrid, w: PeriodicMap, eos: Callable, density=1.0) -> Float[Array, "n n"]:
@@ -66,10 +66,11 @@ def cauchy_stress(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], w: PeriodicMap
     result is in physical Cartesian components, at the Lagrangian nodes.
 
     **Arguments:** `grid`; `g` of shape ``(*grid.shape, 2, 2)``; `w` a
-    :class:`PeriodicMap` (orientation preserving); `p0` the reference pressure.
+    :class:`PeriodicMap` or :class:`DiskMap` (orientation preserving), or its node positions
+    (an array such as ``traj.w[k]``: see ``grid.map``); `p0` the reference pressure.
     """
     g = check_metric(grid, jnp.asarray(g), "g")
-    F = w.jacobian()
+    F = as_map(grid, w).jacobian()
     F = _fail(F, jnp.any(det2(F) <= 0), "`w` folds: det Dw <= 0 at some node")
     return stress_from_jacobian(F, g, p0)
 

@@ -216,3 +216,30 @@ def test_linear_solutions_report_both_verdicts():
         assert bool(dl.converged)
         dest.append(float(dl.resolution))
     assert dest[1] < dest[0] / 100
+
+
+def test_trajectory_arrays_plug_into_the_statics():
+    """``total_stress(grid, g, traj.w[-1], ...)`` and friends accept node positions on both
+    grids (``grid.map``): the torus affine part is exact from the periods and, without them,
+    recovered by the spectral least-squares fit."""
+    import warnings
+
+    for grid in (asj.PeriodicGrid(16), asj.DiskGrid(8, 16)):
+        g = (random_torus_metric if isinstance(grid, asj.PeriodicGrid) else random_disk_metric)(grid, 1, 0.2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", asj.ResolutionWarning)
+            e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+        ref = asj.total_stress(grid, g, e.w, bulk_modulus=2.0)
+        got = asj.total_stress(grid, g, e.w.values, bulk_modulus=2.0)
+        assert float(jnp.max(jnp.abs(got - ref))) < 1e-10 * float(jnp.max(jnp.abs(ref)))
+        z = asj.isothermal_coordinates(grid, g, throw=False).map
+        lam = asj.conformal_factor(grid, g, z.values)
+        assert float(jnp.max(jnp.abs(lam - asj.conformal_factor(grid, g, z)))) < 1e-10
+        if isinstance(grid, asj.PeriodicGrid):
+            exact = grid.map(e.w.values, periods=jnp.stack(e.w.periods))
+            assert abs(complex(exact.a - e.w.a)) < 1e-12 and abs(complex(exact.b - e.w.b)) < 1e-12
+            fit = grid.map(e.w.values)
+            assert abs(complex(fit.a - e.w.a)) < 1e-9 and abs(complex(fit.b - e.w.b)) < 1e-9
+    with pytest.raises(ValueError, match="`w`"):
+        asj.total_stress(asj.PeriodicGrid(16), random_torus_metric(asj.PeriodicGrid(16), 1, 0.2),
+                         jnp.zeros((8, 8), complex), bulk_modulus=2.0)
