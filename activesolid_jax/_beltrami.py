@@ -52,6 +52,7 @@ from ._geometry import beltrami_coefficient, det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
 from ._validate import check_beltrami, check_metric, is_concrete, sanitize_metric
+from ._tolerances import tolerance
 
 
 def _is_disk(grid) -> bool:
@@ -74,7 +75,7 @@ class AbstractBeltramiSolver(eqx.Module):
     def resolved_rtol(self, dtype) -> float:
         if self.rtol is not None:
             return self.rtol
-        return 1e-13 if jnp.finfo(dtype).bits == 64 else 2e-6
+        return tolerance("beltrami_rtol", dtype)
 
     def resolved_adjoint_rtol(self, dtype) -> float:
         """Tolerance of the transposed (adjoint) solve of the backward pass.
@@ -360,7 +361,7 @@ class BeltramiSolution(eqx.Module):
 
 
 def _tolerance(solver, dtype):
-    return max(100 * solver.resolved_rtol(dtype), 1e-12 if jnp.finfo(dtype).bits == 64 else 1e-4)
+    return max(100 * solver.resolved_rtol(dtype), tolerance("beltrami_residual_floor", dtype))
 
 
 @eqx.filter_jit

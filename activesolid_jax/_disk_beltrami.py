@@ -63,6 +63,7 @@ from ._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, ten
 from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
                           neumann_solve)
 from ._validate import check_metric, is_concrete
+from ._tolerances import tolerance
 
 _KRYLOV = KrylovCollocation()
 
@@ -99,7 +100,7 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: Abstract
 
     rt = solver.resolved_rtol(rhs_int.dtype)
     lin = FloorGMRES(rtol=rt, atol=rt, restart=solver.restart, max_steps=solver.max_restarts,
-                     accept=1e-9 if jnp.finfo(rhs_int.dtype).bits == 64 else 1e-4)
+                     accept=tolerance("disk_integrate_accept", rhs_int.dtype))
     sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: pre(op(u)), struct), pre(b), lin, throw=False)
     return sol.value, sol.result
 

@@ -61,6 +61,7 @@ from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, 
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from ._tolerances import tolerance
 
 
 # ------------------------------------------------------------ boundary conditions
@@ -287,12 +288,11 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
         newton = DampedNewton(rtol, rtol, lx.LU())
         return optx.root_find(fn, newton, y0, (args, None), max_steps=max_steps, throw=False)
     dtype = y0[0].dtype
-    f64 = jnp.finfo(dtype).bits == 64
     # Newton steps and the adjoint: GMRES to the roundoff floor of the collocation operator
     # (see FloorGMRES; its tolerances are relative to max|b|). Newton steps are inexact
     # (1e-8: the outer iteration still converges to the floor), adjoints tight.
-    accept = 1e-7 if f64 else 1e-3
-    newton_tol = 1e-8 if f64 else 1e-4
+    accept = tolerance("disk_adjoint_accept", dtype)
+    newton_tol = tolerance("disk_newton_step_rtol", dtype)
     lin = FloorGMRES(rtol=newton_tol, restart=solver.restart, max_steps=solver.max_restarts,
                      accept=_NEWTON_STEP_ACCEPT)
     adj_tol = solver.resolved_rtol(dtype)
@@ -364,7 +364,7 @@ def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=
             E = E + _CLAMP_SPRING * p0 * grid.n_r * (np.pi / grid.n_theta) * jnp.sum((w[0] - w0[0]) ** 2)
         return jnp.where(jnp.all(J > 0), E, jnp.inf)
 
-    tol = 1e-8 if jnp.finfo(w0.dtype).bits == 64 else 1e-5
+    tol = tolerance("descent_tol", w0.dtype)
     sol = optx.minimise(energy, optx.LBFGS(rtol=tol, atol=tol), jnp.zeros_like(w0), max_steps=max_steps,
                         throw=False)
     return unpack(sol.value), sol.stats["num_steps"]
@@ -416,7 +416,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
     # r ≈ π/(4 n_r)): measured 1.9e-10 at 32×64, 2.9e-9 at 64×128
     eps = float(jnp.finfo(dtype).eps)
-    tol = max(1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4, 10 * eps * grid.n_r**4)
+    tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_r**4)
 
     def diagnose(w, lam):
         F = grid.jacobian(w)
@@ -509,7 +509,7 @@ def disk_equilibrium(
     B_eff = check_eos_stability(eos, p0, nbar, free, "with a free (or traction) boundary, clamp part of the rim "
                                 "instead")
     if rtol is None:
-        rtol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4  # Newton step size; acceptance is the residual check
+        rtol = tolerance("disk_newton_rtol", dtype)  # Newton step size; acceptance is the residual check
     if resolution_tol is None:
         resolution_tol = default_resolution_tol(dtype)
     if initial is None:
@@ -623,7 +623,7 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
 
     op = lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y))
     b = jax.tree_util.tree_map(lambda u, v: -(u + relax * v), rdot, r)
-    tol = 1e-8 if jnp.finfo(dtype).bits == 64 else 1e-4
+    tol = tolerance("disk_tracking_tol", dtype)
     sol = lx.linear_solve(op, b, FloorGMRES(rtol=tol, restart=20, max_steps=25, accept=10 * tol), throw=False)
     return sol.value, sol.result == lx.RESULTS.successful
 
@@ -727,7 +727,7 @@ def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free, solver, cbar):
     xi = grid.xi
     args = (ll, dn, B, p0, wb, tdata)
     y0 = (_vec(xi).astype(dtype), jnp.zeros(3, dtype))
-    sol = _newton_solve(grid, P_args, y0, args, free, 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-5, 6,
+    sol = _newton_solve(grid, P_args, y0, args, free, tolerance("disk_linear_rtol", dtype), 6,
                         lambda a: a[3], solver, pre)
     w, lam = sol.value
     u = w - _vec(xi).astype(dtype)

@@ -43,6 +43,7 @@ from jaxtyping import Array, Float
 
 from ._disk import DiskGrid, _disk_tables
 from ._krylov import FloorGMRES  # noqa: F401  (re-exported for the disk solvers)
+from ._tolerances import tolerance
 
 
 # ------------------------------------------------------------------ radial pieces
@@ -223,7 +224,7 @@ class KrylovCollocation(AbstractDiskSolver):
     def resolved_rtol(self, dtype) -> float:
         if self.rtol is not None:
             return float(self.rtol)
-        return 1e-11 if jnp.finfo(dtype).bits == 64 else 1e-5
+        return tolerance("disk_krylov_rtol", dtype)
 
 
 

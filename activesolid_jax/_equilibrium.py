@@ -40,6 +40,7 @@ from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, 
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from ._tolerances import tolerance
 
 
 class EquilibriumSolution(eqx.Module):
@@ -173,7 +174,7 @@ def _energy_descent(grid, g, density, eos, p0, Fm, y0, p_ref, B_ref, HFinv, max_
         return jnp.where(folded, jnp.inf, jnp.sum(W) * dA)
 
     x0 = (jnp.zeros_like(u_start), jnp.zeros(3, u_start.dtype)) if free else jnp.zeros_like(u_start)
-    tol = 1e-8 if jnp.finfo(u_start.dtype).bits == 64 else 1e-5
+    tol = tolerance("descent_tol", u_start.dtype)
     sol = optx.minimise(energy, optx.LBFGS(rtol=tol, atol=tol), x0, max_steps=max_steps, throw=False)
     u, Fbar = unpack(sol.value)
     y = (u, jnp.array([Fbar[0, 0], Fbar[0, 1], Fbar[1, 1]])) if free else u
@@ -263,18 +264,18 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     args = (g, density, eos, p0, None if free else Fm)
     # globalised (line-searched) inexact Newton: each step's GMRES aims at a relative residual
     # of 1e-7 (relative to max|R|, FloorGMRES) and is used if it reached 1e-2
-    lin_rtol = 1e-7 if jnp.finfo(dtype).bits == 64 else 1e-3
+    lin_rtol = tolerance("torus_newton_step_rtol", dtype)
     newton = DampedNewton(rtol, rtol, FloorGMRES(rtol=lin_rtol, restart=gmres_restart, max_steps=50,
                                                  accept=_NEWTON_STEP_ACCEPT))
     # The implicit adjoint solves with the transposed Jacobian of the *preconditioned*
     # residual, matrix-free by GMRES (optimistix's default would materialise the dense
     # Jacobian and LU-factor it: 45x the forward solve at n = 64, 8.6 GB at n = 128).
-    adj_rtol = 1e-10 if jnp.finfo(dtype).bits == 64 else 1e-4
+    adj_rtol = tolerance("torus_adjoint_rtol", dtype)
     adjoint = optx.ImplicitAdjoint(
         linear_solver=lx.GMRES(rtol=adj_rtol, atol=adj_rtol * grid.length, restart=gmres_restart,
                                max_steps=50 * gmres_restart)
     )
-    res_tol = 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+    res_tol = tolerance("torus_force_tol", dtype)
     kmin = 2 * jnp.pi / grid.length
 
     def unpack(y):
@@ -444,7 +445,7 @@ def equilibrium(
             raise ValueError(f"`macro_deformation` must have shape (2, 2), got {Fm.shape}")
         Fm = _fail(Fm, ~jnp.all(jnp.isfinite(Fm)) | ~(det2(Fm) > 0), "`macro_deformation` must be finite with det > 0")
     if rtol is None:
-        rtol = 1e-11 if jnp.finfo(dtype).bits == 64 else 1e-5
+        rtol = tolerance("torus_newton_rtol", dtype)
 
     F0, u0 = _initial_guess(grid, g, density, eos, p0, None if free else Fm)
     u0 = _check_reference(u0, jnp.all(jnp.isfinite(F0)) & jnp.all(jnp.isfinite(u0)))

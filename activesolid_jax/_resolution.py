@@ -39,10 +39,11 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Shaped
 
+from ._tolerances import TOLERANCES
 from ._validate import is_concrete
 
-#: default ``resolution_tol``: float64, float32
-RESOLUTION_TOL = {64: 1e-6, 32: 1e-4}
+#: default ``resolution_tol``: float64, float32 (``_tolerances.TOLERANCES["resolution"]``)
+RESOLUTION_TOL = {64: TOLERANCES["resolution"][0], 32: TOLERANCES["resolution"][1]}
 
 
 class ResolutionWarning(UserWarning):

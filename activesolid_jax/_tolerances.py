@@ -1,0 +1,49 @@
+"""Every default tolerance of the solvers, per dtype, in one place.
+
+``tolerance(name, dtype)`` returns the float64 or the float32 entry of :data:`TOLERANCES`.
+Relative tolerances unless noted. The float32 entries sit a few decades above float32's
+roundoff (``1.2e-7``); the float64 ones above the roundoff floors measured on the tests'
+grids. Options that a user passes explicitly (``rtol=``, ``solver=GMRES(rtol=...)``,
+``resolution_tol=``) override these.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+#: name: (float64, float32, what it is)
+TOLERANCES: dict[str, tuple[float, float, str]] = {
+    # resolution verdict (all static solutions and trajectories)
+    "resolution": (1e-6, 1e-4, "default resolution_tol: largest spectral-tail estimate that counts as resolved"),
+    # torus Beltrami solves
+    "beltrami_rtol": (1e-13, 2e-6, "torus Neumann/GMRES Beltrami iteration"),
+    "beltrami_residual_floor": (1e-12, 1e-4, "torus Beltrami acceptance floor (100 × the iteration's rtol above it)"),
+    # disk Beltrami solves
+    "disk_krylov_rtol": (1e-11, 1e-5, "KrylovCollocation linear solves (disk Beltrami and Newton adjoints)"),
+    "disk_integrate_accept": (1e-9, 1e-4, "disk gradient integration: accepted GMRES floor"),
+    # torus force balance
+    "torus_newton_rtol": (1e-11, 1e-5, "torus Newton step size"),
+    "torus_newton_step_rtol": (1e-7, 1e-3, "torus inexact Newton step (GMRES)"),
+    "torus_adjoint_rtol": (1e-10, 1e-4, "torus implicit adjoint (GMRES)"),
+    "torus_force_tol": (1e-9, 1e-4, "torus acceptance: relative force residual"),
+    # disk force balance
+    "disk_newton_rtol": (1e-8, 1e-4, "disk Newton step size"),
+    "disk_newton_step_rtol": (1e-8, 1e-4, "disk inexact Newton step (FloorGMRES)"),
+    "disk_adjoint_accept": (1e-7, 1e-3, "disk implicit adjoint: accepted GMRES floor"),
+    "disk_force_tol": (1e-9, 1e-4, "disk acceptance: relative collocation residual (or 10 eps n_r^4)"),
+    "disk_linear_rtol": (1e-10, 1e-5, "disk linearised equilibrium (Newton on a linear problem)"),
+    "disk_tracking_tol": (1e-8, 1e-4, "disk tracked force balance (GMRES per ODE evaluation)"),
+    # energy-descent fallback (both grids)
+    "descent_tol": (1e-8, 1e-5, "L-BFGS energy descent (rtol = atol)"),
+}
+
+
+def is_double(dtype) -> bool:
+    """Whether `dtype` is a 64-bit (float64 / complex128) type."""
+    return jnp.finfo(dtype).bits == 64
+
+
+def tolerance(name: str, dtype) -> float:
+    """The default tolerance `name` (a key of :data:`TOLERANCES`) for `dtype`."""
+    f64, f32, _ = TOLERANCES[name]
+    return f64 if is_double(dtype) else f32
