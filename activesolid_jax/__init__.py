@@ -10,7 +10,6 @@ import importlib.metadata
 from ._beltrami import (
     AbstractBeltramiSolver as AbstractBeltramiSolver,
     BeltramiSolution as BeltramiSolution,
-    ConvergenceError as ConvergenceError,
     GMRES as GMRES,
     Neumann as Neumann,
     beltrami_flow as beltrami_flow,
@@ -33,7 +32,13 @@ from ._design import (
     save_design_state as save_design_state,
 )
 from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
-from ._resolution import ResolutionError as ResolutionError, ResolutionWarning as ResolutionWarning
+from ._errors import (
+    ConfigError as ConfigError,
+    ConvergenceError as ConvergenceError,
+    ResolutionError as ResolutionError,
+    ResolutionWarning as ResolutionWarning,
+    SimulationError as SimulationError,
+)
 from ._disk_modes import (
     AbstractDiskSolver as AbstractDiskSolver,
     DenseCollocation as DenseCollocation,
@@ -82,7 +87,6 @@ from ._disk_beltrami import (
 from ._dynamics import (
     ActiveSolid as ActiveSolid,
     Fields as Fields,
-    SimulationError as SimulationError,
     Trajectory as Trajectory,
     derive_fields as derive_fields,
     eulerian_qc_rate as eulerian_qc_rate,

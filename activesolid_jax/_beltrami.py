@@ -52,6 +52,7 @@ from ._geometry import beltrami_coefficient, det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
 from ._validate import check_beltrami, check_metric, is_concrete, sanitize_metric
+from ._errors import ConvergenceError  # noqa: F401  (re-exported)
 from ._tolerances import tolerance
 
 
@@ -59,10 +60,6 @@ def _is_disk(grid) -> bool:
     from ._disk import DiskGrid
 
     return isinstance(grid, DiskGrid)
-
-
-class ConvergenceError(RuntimeError):
-    """A solver did not reach its tolerance."""
 
 
 class AbstractBeltramiSolver(eqx.Module):

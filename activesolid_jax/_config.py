@@ -22,8 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
-class ConfigError(ValueError):
-    """A configuration file is invalid; the message names the key."""
+from ._errors import ConfigError  # noqa: E402,F401  (re-exported)
 
 
 @dataclass(frozen=True)

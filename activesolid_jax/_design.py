@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 import time as _time
 from collections.abc import Callable
 
@@ -222,18 +221,11 @@ def design(
 
 def save_design_state(path, state: DesignState) -> None:
     """Write a :class:`DesignState` (atomic: write, then rename)."""
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".eqx")
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as f:
-            f.write(np.asarray(state.losses.shape[0], np.int64).tobytes())
-            eqx.tree_serialise_leaves(f, state)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    from ._atomic import atomic_path
+
+    with atomic_path(path, ".eqx") as tmp, open(tmp, "wb") as f:
+        f.write(np.asarray(state.losses.shape[0], np.int64).tobytes())
+        eqx.tree_serialise_leaves(f, state)
 
 
 def load_design_state(path, like: DesignState) -> DesignState:

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 import time as _time
 
 import diffrax
@@ -57,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from ._beltrami import ConvergenceError, isothermal_coordinates
+from ._beltrami import isothermal_coordinates
+from ._errors import ConvergenceError, SimulationError  # noqa: F401  (re-exported)
 from ._disk import DiskGrid
 from ._equilibrium import equilibrium
 from ._geometry import (
@@ -69,19 +69,6 @@ from ._geometry import (
 )
 from ._grid import PeriodicGrid
 from ._validate import check_metric, sanitize_metric as _sanitize
-
-
-class SimulationError(RuntimeError):
-    """A run stopped early (a static solve failed or the integrator gave up).
-
-    ``.trajectory`` holds the states saved up to the failure; ``.time`` the time at
-    which the failing segment started.
-    """
-
-    def __init__(self, message, trajectory=None, time=None):
-        super().__init__(message)
-        self.trajectory = trajectory
-        self.time = time
 
 
 def shear_rate_tensor(R: Complex[Array, "..."]) -> Float[Array, "... 2 2"]:
@@ -666,16 +653,10 @@ def simulate(
 
 
 def _atomic_savez(path, **arrays):
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz")
-    os.close(fd)
-    try:
+    from ._atomic import atomic_path
+
+    with atomic_path(path, ".npz") as tmp:
         np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def _write_checkpoint(path, ts, index, states, steps, rejected):

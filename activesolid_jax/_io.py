@@ -11,12 +11,11 @@ netCDF4. ``load_trajectory_netcdf`` rebuilds exactly the :class:`Trajectory` tha
 
 from __future__ import annotations
 
-import os
-import tempfile
 
 import jax.numpy as jnp
 import numpy as np
 
+from ._atomic import atomic_path
 from ._disk import DiskGrid
 from ._dynamics import Fields, Trajectory
 from ._grid import PeriodicGrid
@@ -84,15 +83,8 @@ def trajectory_from_dataset(ds) -> Trajectory:
 def save_trajectory_netcdf(path, traj: Trajectory, attrs: dict | None = None) -> None:
     """Write the trajectory to netCDF (atomic: write to a temporary file, then rename)."""
     ds = trajectory_to_dataset(traj, attrs)
-    path = os.fspath(path)
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".nc")
-    os.close(fd)
-    try:
+    with atomic_path(path, ".nc") as tmp:
         ds.to_netcdf(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def load_trajectory_netcdf(path) -> Trajectory:

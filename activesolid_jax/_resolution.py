@@ -39,6 +39,7 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Shaped
 
+from ._errors import ResolutionError, ResolutionWarning  # noqa: F401  (re-exported)
 from ._tolerances import TOLERANCES
 from ._validate import is_concrete
 
@@ -46,16 +47,8 @@ from ._validate import is_concrete
 RESOLUTION_TOL = {64: TOLERANCES["resolution"][0], 32: TOLERANCES["resolution"][1]}
 
 
-class ResolutionWarning(UserWarning):
-    """A solve converged but its spectral-tail estimate exceeds ``resolution_tol``."""
-
-
 def default_resolution_tol(dtype) -> float:
     return RESOLUTION_TOL[jnp.finfo(dtype).bits]
-
-
-class ResolutionError(ValueError):
-    """Raised with ``require_resolved=True`` when a converged solve is not resolved."""
 
 
 def tail_fractions(grid) -> tuple[float, float]:

@@ -19,8 +19,9 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
+
+from ._atomic import atomic_path
 
 
 def _enable_x64():
@@ -119,11 +120,9 @@ def _demo_statics(args) -> int:
     print("[3/3] writing figure and arrays ...", flush=True)
     png = os.path.join(out, "statics.png")
     plot_disk_statics(z.values, eq.w.values, eq.pressure, eq.total_stress, png)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".npz")
-    os.close(fd)
-    np.savez(tmp, z=np.asarray(z.values), w=np.asarray(eq.w.values), pressure=np.asarray(eq.pressure),
-             total_stress=np.asarray(eq.total_stress), g=np.asarray(g), xi=np.asarray(xi))
-    os.replace(tmp, os.path.join(out, "statics.npz"))
+    with atomic_path(os.path.join(out, "statics.npz"), ".npz") as tmp:
+        np.savez(tmp, z=np.asarray(z.values), w=np.asarray(eq.w.values), pressure=np.asarray(eq.pressure),
+                 total_stress=np.asarray(eq.total_stress), g=np.asarray(g), xi=np.asarray(xi))
     elapsed = time.perf_counter() - t0
     summary = {"grid": [nr, nt], "aspect_ratio": aspect, "force_residual": float(eq.residual),
                "traction_residual": float(eq.boundary_residual), "newton_steps": int(eq.num_steps),
@@ -221,10 +220,8 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
 
 
 def _write_json(out, name, obj):
-    tmp = os.path.join(out, name + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_path(os.path.join(out, name), ".json") as tmp, open(tmp, "w") as f:
         json.dump(obj, f, indent=2)
-    os.replace(tmp, os.path.join(out, name))
 
 
 def _run(args) -> int:
@@ -390,10 +387,8 @@ def _sweep_cmd(args) -> int:
     print(f"sweep: {len(sw['gamma_t1'])} x {len(sw['rate'])} runs on {grid.shape} ...", flush=True)
     ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"],
                    progress=True)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".nc")
-    os.close(fd)
-    ds.to_netcdf(tmp)
-    os.replace(tmp, os.path.join(out, "sweep.nc"))
+    with atomic_path(os.path.join(out, "sweep.nc"), ".nc") as tmp:
+        ds.to_netcdf(tmp)
     png = os.path.join(out, "phase_diagram.png")
     plot_phase_diagram(ds, "max_tension_anisotropy", png, x="rate", y="gamma_t1",
                        label=f"max tension anisotropy |μ_ζ|z| at t = {t_end:g}")

@@ -1,0 +1,42 @@
+"""The package's exceptions and warnings, in one module.
+
+- :class:`ConvergenceError`: a solver did not reach its tolerance (``throw=True``).
+- :class:`SimulationError`: a run stopped early; carries the states saved so far.
+- :class:`ResolutionWarning` / :class:`ResolutionError`: a solve converged on a grid too
+  coarse for its data (see the docs, "Converged is not resolved").
+- :class:`ConfigError`: a configuration file is invalid; the message names the key.
+
+Bad arguments raise ``ValueError`` (or ``TypeError`` for an option of the other domain)
+naming the argument; under ``jit`` they surface as Equinox runtime errors with the same text.
+"""
+
+from __future__ import annotations
+
+
+class ConvergenceError(RuntimeError):
+    """A solver did not reach its tolerance."""
+
+
+class SimulationError(RuntimeError):
+    """A run stopped early (a static solve failed or the integrator gave up).
+
+    ``.trajectory`` holds the states saved up to the failure; ``.time`` the time at
+    which the failing segment started.
+    """
+
+    def __init__(self, message, trajectory=None, time=None):
+        super().__init__(message)
+        self.trajectory = trajectory
+        self.time = time
+
+
+class ResolutionWarning(UserWarning):
+    """A solve converged but its spectral-tail estimate exceeds ``resolution_tol``."""
+
+
+class ResolutionError(ValueError):
+    """Raised with ``require_resolved=True`` when a converged solve is not resolved."""
+
+
+class ConfigError(ValueError):
+    """A configuration file is invalid; the message names the key."""
