@@ -102,6 +102,10 @@ class DiskGrid(eqx.Module):
     def _t(self):
         return _disk_tables(self.n_r, self.n_theta)
 
+    def metadata(self) -> dict:
+        """The grid as plain data (the one format of every file: ``grid_from_metadata``)."""
+        return {"grid_kind": "disk", "n_r": int(self.n_r), "n_theta": int(self.n_theta)}
+
     def map(self, values: Complex[Array, "n_r n_theta"]) -> "DiskMap":
         """The :class:`DiskMap` whose node positions are `values` (e.g. ``traj.w[k]``)."""
         v = jnp.asarray(values)

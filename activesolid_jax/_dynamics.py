@@ -673,10 +673,12 @@ def _write_checkpoint(path, ts, index, states, steps, rejected):
 def save_trajectory(path, traj: Trajectory) -> None:
     """Write a trajectory losslessly to ``.npz`` (atomic: write, then rename)."""
     grid = traj.grid
-    meta = (["disk", grid.n_r, grid.n_theta] if isinstance(grid, DiskGrid) else ["torus", grid.n, grid.length])
+    import json
+
+    meta = json.dumps(grid.metadata())
     arrays = {f"field_{k}": np.asarray(getattr(traj.fields, k)) for k in Fields.__dataclass_fields__}
     tol = np.nan if traj.resolution_tol is None else float(traj.resolution_tol)
-    _atomic_savez(path, grid=np.asarray(meta, dtype=object).astype(str), ts=np.asarray(traj.ts),
+    _atomic_savez(path, grid_metadata=np.asarray(meta), ts=np.asarray(traj.ts),
                   num_steps=np.asarray(traj.num_steps), num_rejected=np.asarray(traj.num_rejected),
                   resolution_tol=np.asarray(tol), **arrays)
 
@@ -684,13 +686,26 @@ def save_trajectory(path, traj: Trajectory) -> None:
 def load_trajectory(path) -> Trajectory:
     """Read a trajectory written by :func:`save_trajectory` (exact round trip)."""
     with np.load(path) as f:
-        kind, p1, p2 = (str(x) for x in f["grid"])
-        grid = DiskGrid(int(p1), int(p2)) if kind == "disk" else PeriodicGrid(int(p1), float(p2))
+        grid = _grid_of_file(f)
         fields = Fields(**{k: jnp.asarray(f[f"field_{k}"]) if f"field_{k}" in f.files else _missing(k, f["ts"])
                            for k in Fields.__dataclass_fields__})
         tol = float(f["resolution_tol"]) if "resolution_tol" in f.files else np.nan
         return Trajectory(grid, jnp.asarray(f["ts"]), fields, jnp.asarray(f["num_steps"]), jnp.asarray(f["num_rejected"]),
                           None if np.isnan(tol) else tol)
+
+
+def _grid_of_file(f):
+    """The grid of a trajectory file: JSON ``grid_metadata`` (the one format, as in netCDF), or
+    the ``grid`` string triple of files written before it."""
+    import json
+
+    from ._grid import grid_from_metadata
+
+    if "grid_metadata" in f.files:
+        return grid_from_metadata(json.loads(str(f["grid_metadata"])))
+    kind, p1, p2 = (str(x) for x in f["grid"])
+    old = {"grid_kind": kind, "n_r": p1, "n_theta": p2} if kind == "disk" else {"grid_kind": kind, "n": p1, "length": p2}
+    return grid_from_metadata(old)
 
 
 def _missing(name, ts):

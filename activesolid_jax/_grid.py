@@ -203,6 +203,10 @@ class PeriodicGrid(eqx.Module):
     def mean(self, f: Shaped[Array, "n n *rest"]) -> Array:
         return jnp.mean(f, axis=(0, 1))
 
+    def metadata(self) -> dict:
+        """The grid as plain data (the one format of every file: ``grid_from_metadata``)."""
+        return {"grid_kind": "torus", "n": int(self.n), "length": float(self.length)}
+
     def map(self, values: Complex[Array, "n n"], periods=None):
         """The :class:`PeriodicMap` whose node positions are `values` (e.g. ``traj.w[k]`` of a
         trajectory): ``values = a ξ + b ξ̄ + periodic``.
@@ -243,3 +247,15 @@ class PeriodicGrid(eqx.Module):
         from ._validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n}x{self.n} grid")
+
+
+def grid_from_metadata(meta: dict):
+    """Rebuild a grid from :meth:`PeriodicGrid.metadata` / :meth:`DiskGrid.metadata`."""
+    from ._disk import DiskGrid
+
+    kinds = {"torus": lambda m: PeriodicGrid(int(m["n"]), float(m["length"])),
+             "disk": lambda m: DiskGrid(int(m["n_r"]), int(m["n_theta"]))}
+    kind = meta.get("grid_kind")
+    if kind not in kinds:
+        raise ValueError(f"unknown `grid_kind` {kind!r} in the file's grid metadata (expected one of {sorted(kinds)})")
+    return kinds[kind](meta)

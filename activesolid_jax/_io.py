@@ -16,9 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._atomic import atomic_path
-from ._disk import DiskGrid
 from ._dynamics import Fields, Trajectory
-from ._grid import PeriodicGrid
+from ._grid import grid_from_metadata
 
 
 def _dims(name, arr):
@@ -50,8 +49,7 @@ def trajectory_to_dataset(traj: Trajectory, attrs: dict | None = None):
     data["num_rejected"] = (("segment",), np.asarray(traj.num_rejected, dtype=np.int32))
     xi = np.asarray(grid.xi)
     coords = {"t": np.asarray(traj.ts), "xi_x": (("i", "j"), xi.real), "xi_y": (("i", "j"), xi.imag)}
-    meta = {"grid_kind": "disk", "n_r": grid.n_r, "n_theta": grid.n_theta} if isinstance(grid, DiskGrid) else \
-        {"grid_kind": "torus", "n": grid.n, "length": float(grid.length)}
+    meta = grid.metadata()
     if traj.resolution_tol is not None:
         meta["resolution_tol"] = float(traj.resolution_tol)
     meta.update(attrs or {})
@@ -61,8 +59,7 @@ def trajectory_to_dataset(traj: Trajectory, attrs: dict | None = None):
 def trajectory_from_dataset(ds) -> Trajectory:
     """Rebuild the :class:`Trajectory` from :func:`trajectory_to_dataset` output."""
     a = ds.attrs
-    grid = DiskGrid(int(a["n_r"]), int(a["n_theta"])) if a["grid_kind"] == "disk" else \
-        PeriodicGrid(int(a["n"]), float(a["length"]))
+    grid = grid_from_metadata(a)
     vals = {}
     for k in Fields.__dataclass_fields__:
         if k == "t":

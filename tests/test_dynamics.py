@@ -190,3 +190,25 @@ def test_gradients_through_integrate_match_finite_differences():
         return jnp.mean(jnp.abs(f.w) ** 2) + jnp.mean(jnp.abs(f.mu_zeta_w) ** 2)
 
     assert_grad_matches_central_fd(loss, jnp.array([0.6, 0.8]))
+
+
+def test_one_grid_metadata_format_and_old_files(tmp_path):
+    """npz and netCDF carry the same grid metadata (``grid.metadata()``); a trajectory file
+    of the older format (a ``grid`` string triple, no ``resolution`` field) still loads."""
+    from activesolid_jax._grid import grid_from_metadata
+
+    for grid in (asj.PeriodicGrid(8, 3.0), asj.DiskGrid(6, 12)):
+        assert grid_from_metadata(grid.metadata()) == grid
+    with pytest.raises(ValueError, match="grid_kind"):
+        grid_from_metadata({"grid_kind": "sphere"})
+    tr = asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=asj.ActiveSolid(m=jnp.diag(jnp.array([0.1, -0.1]))),
+                      ts=[0.0, 0.1])
+    path = tmp_path / "new.npz"
+    asj.save_trajectory(path, tr)
+    with np.load(path) as f:
+        arrays = {k: f[k] for k in f.files if k not in ("grid_metadata", "field_resolution", "resolution_tol")}
+    old = tmp_path / "old.npz"
+    np.savez(old, grid=np.asarray(["torus", str(GRID.n), str(GRID.length)]), **arrays)
+    back = asj.load_trajectory(old)
+    assert back.grid == GRID and np.array_equal(np.asarray(back.w), np.asarray(tr.w))
+    assert bool(jnp.all(jnp.isnan(back.resolution)))  # unknown for the old file
