@@ -812,10 +812,11 @@ def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_thet
 
 
 def airy_stress_disk(grid: DiskGrid, theta, p0=1.0):
-    """``σ^tot = p0 (∂α∂βθ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed Δ²θ)."""
-    H = grid.jacobian(grid.gradient(theta))
-    lap = H[..., 0, 0] + H[..., 1, 1]
-    return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))
+    """``σ^tot = p0 (∂α∂βθ - Δθ δαβ)``: the same function as :func:`airy_stress`, which takes
+    either grid (kept as an alias)."""
+    from ._linear import airy_stress
+
+    return airy_stress(grid, theta, p0)
 
 
 def _antiderivative(f):

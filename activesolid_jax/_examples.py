@@ -45,17 +45,9 @@ def convergent_extension(grid: DiskGrid, *, rate: float = 0.5, band_width: float
 def shape_aspect_ratio(curve) -> float:
     """Aspect ratio of a closed curve (complex points, counter-clockwise): ratio of the
     principal axes of the second moment of the enclosed area (1 for a circle, a/b for an ellipse)."""
-    c = np.asarray(curve)
-    x, y = c.real, c.imag
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    cr = x * yn - xn * y
-    A = cr.sum() / 2
-    cx, cy = ((x + xn) * cr).sum() / (6 * A), ((y + yn) * cr).sum() / (6 * A)
-    Ixx = ((y**2 + y * yn + yn**2) * cr).sum() / 12 - A * cy**2
-    Iyy = ((x**2 + x * xn + xn**2) * cr).sum() / 12 - A * cx**2
-    Ixy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cr).sum() / 24 - A * cx * cy
-    ev = np.linalg.eigvalsh(np.array([[Iyy, Ixy], [Ixy, Ixx]]))
-    return float(np.sqrt(ev[1] / ev[0]))
+    from ._losses import curve_aspect_ratio
+
+    return float(curve_aspect_ratio(jnp.asarray(curve)))
 
 
 class ShapeDesign(eqx.Module):

@@ -104,19 +104,37 @@ def solve_biharmonic(grid: PeriodicGrid, source) -> Float[Array, "n n"]:
     return grid.inverse_laplacian(grid.inverse_laplacian(source))
 
 
-def airy_stress(grid: PeriodicGrid, theta, p0=1.0) -> Float[Array, "n n 2 2"]:
-    """``σ^tot_αβ = p0 (∂α∂β θ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed Δ²θ)."""
+def airy_stress(grid, theta, p0=1.0) -> Float[Array, "*grid 2 2"]:
+    """``σ^tot_αβ = p0 (∂α∂β θ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed
+    Δ²θ), on a :class:`PeriodicGrid` or a :class:`DiskGrid` (spectral derivatives of either)."""
     H = grid.jacobian(grid.gradient(theta))
     lap = H[..., 0, 0] + H[..., 1, 1]
     return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))
 
 
 def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
-                       resolution_tol: float | None = None, require_resolved: bool = False) -> LinearSolution:
+                       resolution_tol: float | None = None, require_resolved: bool = False, boundary=None,
+                       solver=None) -> LinearSolution:
     """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ``.
 
     `resolution_tol`, `require_resolved`: as in :func:`equilibrium` (a displacement the
-    grid does not resolve warns, or raises with `require_resolved`)."""
+    grid does not resolve warns, or raises with `require_resolved`).
+
+    **On a** :class:`DiskGrid` this is :func:`linear_disk_equilibrium` (`boundary`, `solver`
+    apply there; on the torus they are a ``TypeError``) and returns a
+    :class:`DiskLinearSolution`."""
+    from ._disk import DiskGrid
+
+    if isinstance(grid, DiskGrid):
+        from ._disk_equilibrium import linear_disk_equilibrium
+
+        return linear_disk_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0=p0,
+                                       boundary="free" if boundary is None else boundary, solver=solver,
+                                       resolution_tol=resolution_tol, require_resolved=require_resolved)
+    if boundary is not None:
+        raise TypeError("`boundary` applies to DiskGrid only (the torus has no boundary)")
+    if solver is not None:
+        raise TypeError("`solver` applies to DiskGrid only (the torus linear problem is a direct spectral solve)")
     B = _check_B(bulk_modulus)
     ll = check_scalar_field(grid, log_lambda, "log_lambda")
     dn = check_scalar_field(grid, delta_n, "delta_n")

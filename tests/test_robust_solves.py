@@ -243,3 +243,20 @@ def test_trajectory_arrays_plug_into_the_statics():
     with pytest.raises(ValueError, match="`w`"):
         asj.total_stress(asj.PeriodicGrid(16), random_torus_metric(asj.PeriodicGrid(16), 1, 0.2),
                          jnp.zeros((8, 8), complex), bulk_modulus=2.0)
+
+
+def test_one_name_per_problem_on_both_grids():
+    """`linear_equilibrium` and `airy_stress` take either grid (the disk names stay as aliases)."""
+    import warnings
+
+    disk = asj.DiskGrid(8, 16)
+    X, Y = disk.xi.real, disk.xi.imag
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        a = asj.linear_equilibrium(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
+        b = asj.linear_disk_equilibrium(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
+    assert float(jnp.max(jnp.abs(a.displacement - b.displacement))) == 0.0
+    th = X**2 * Y
+    assert float(jnp.max(jnp.abs(asj.airy_stress(disk, th) - asj.airy_stress_disk(disk, th)))) == 0.0
+    with pytest.raises(TypeError, match="`boundary`"):
+        asj.linear_equilibrium(asj.PeriodicGrid(8), 0.0, 0.0, 2.0, boundary=asj.Free())
