@@ -52,7 +52,7 @@ from ._geometry import beltrami_coefficient, det2
 from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
 from ._validate import check_beltrami, check_metric, is_concrete, sanitize_metric
-from ._errors import ConvergenceError  # noqa: F401  (re-exported)
+from ._errors import ConvergenceError, check_converged  # noqa: F401  (re-exported)
 from ._tolerances import tolerance
 
 
@@ -380,11 +380,7 @@ def _finish(grid, mu, r, solver, a, throw, what) -> BeltramiSolution:
             f"{what}: the Beltrami solve did not converge (relative residual above {tol:.1e}); "
             "max|μ| may be too close to 1, or raise `solver.max_steps`"
         )
-        if is_concrete(ok):
-            if not bool(ok):
-                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(steps)}]")
-        else:
-            fmap = eqx.error_if(fmap, ~ok, msg)
+        fmap = check_converged(fmap, ok, msg, lambda: f"residual={float(res):.3e}, steps={int(steps)}")
     return BeltramiSolution(fmap, result, steps, res)
 
 

@@ -63,6 +63,7 @@ from ._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, ten
 from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
                           neumann_solve)
 from ._validate import check_metric, is_concrete
+from ._errors import check_converged
 from ._tolerances import tolerance
 
 _KRYLOV = KrylovCollocation()
@@ -202,11 +203,7 @@ def _finish(grid, g, zvals, result, throw, name, tol):
     if throw:
         msg = (f"{name}: the disk isothermal map failed (Beltrami residual above {tol:.0e}, a singular "
                "collocation system, or a folded map); refine the grid or check that g is smooth")
-        if is_concrete(ok):
-            if not bool(ok):
-                raise ConvergenceError(msg + f" [residual={float(res):.3e}]")
-        else:
-            sol = eqx.error_if(sol, ~ok, msg)
+        sol = check_converged(sol, ok, msg, lambda: f"residual={float(res):.3e}")
     return sol
 
 

@@ -61,6 +61,7 @@ from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, 
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from ._errors import check_converged
 from ._tolerances import tolerance
 
 
@@ -545,15 +546,12 @@ def disk_equilibrium(
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "
                "or check the boundary data")
+        out = check_converged(out, ok, msg, lambda: f"residual={float(out.residual):.3e}, boundary="
+                              f"{float(out.boundary_residual):.3e}, steps={int(out.num_steps)}")
         if is_concrete(ok):
-            if not bool(ok):
-                raise ConvergenceError(msg + f" [residual={float(out.residual):.3e}, boundary="
-                                       f"{float(out.boundary_residual):.3e}, steps={int(out.num_steps)}]")
             if free and float(lam_rel) > 1e-6:
                 raise ValueError("`boundary`: the applied tractions are not balanced (net force or torque "
                                  f"≠ 0; relative gauge multiplier {float(lam_rel):.2e})")
-        else:
-            out = eqx.error_if(out, ~ok, msg)
     report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved)
     return out
 

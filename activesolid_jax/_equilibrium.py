@@ -40,6 +40,7 @@ from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, 
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from ._resolution import default_resolution_tol, report_resolution, spectral_tail
 from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from ._errors import check_converged
 from ._tolerances import tolerance
 
 
@@ -187,11 +188,7 @@ def _check_reference(x, finite):
     the grid does not resolve `g` (e.g. a random metric with max|μ| = 0.9 on 16²)."""
     msg = ("equilibrium: the isothermal reference z of `g` folds on this grid (det Dz <= 0 at some node, so the "
            "conformal factor is undefined): the grid does not resolve `g`; use a finer grid or a smoother `g`")
-    if is_concrete(finite):
-        if not bool(finite):
-            raise ConvergenceError(msg)
-        return x
-    return eqx.error_if(x, ~finite, msg)
+    return check_converged(x, finite, msg)
 
 
 def _stop(tree):
@@ -465,11 +462,8 @@ def equilibrium(
     if throw:
         msg = ("equilibrium: Newton–Krylov force balance did not converge (force residual above "
                f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")
-        if is_concrete(ok):
-            if not bool(ok):
-                raise ConvergenceError(msg + f" [residual={float(res):.3e}, steps={int(fields[-2])}, descent steps={int(fields[-1])}]")
-        else:
-            w = eqx.error_if(w, ~ok, msg)
+        w = check_converged(w, ok, msg, lambda: f"residual={float(res):.3e}, steps={int(fields[-3])}, "
+                            f"descent steps={int(fields[-2])}")
     if resolution_tol is None:
         resolution_tol = default_resolution_tol(dtype)
     report_resolution("equilibrium", grid, ok, fields[-1], resolution_tol, require_resolved)

@@ -40,3 +40,18 @@ class ResolutionError(ValueError):
 
 class ConfigError(ValueError):
     """A configuration file is invalid; the message names the key."""
+
+
+def check_converged(x, ok, message: str, detail=None):
+    """The one throw policy of the solvers: return `x` when `ok`; otherwise raise
+    :class:`ConvergenceError` with `message` (plus ``detail()``, the measured residuals) when
+    `ok` is concrete (an eager call), or attach a runtime error with `message` to `x`
+    (``equinox.error_if``) when it is traced (under ``jit``/``vmap``)."""
+    import equinox as eqx
+    import jax
+
+    if not isinstance(ok, jax.core.Tracer):
+        if not bool(ok):
+            raise ConvergenceError(message + ("" if detail is None else f" [{detail()}]"))
+        return x
+    return eqx.error_if(x, ~ok, message)
