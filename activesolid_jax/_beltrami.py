@@ -53,6 +53,7 @@ from ._grid import PeriodicGrid
 from ._maps import PeriodicMap
 from ._validate import check_beltrami, check_metric, is_concrete, sanitize_metric
 from ._errors import ConvergenceError, check_converged  # noqa: F401  (re-exported)
+from ._solutions import BeltramiSolution  # noqa: F401  (re-exported)
 from ._tolerances import tolerance
 
 
@@ -310,51 +311,6 @@ def _linear_solve(grid, mu, rhs, solver):
         op.apply, rhs, solve=fwd, transpose_solve=bwd, has_aux=True
     )
     return x, steps
-
-
-class BeltramiSolution(eqx.Module):
-    """Result of a Beltrami solve.
-
-    **Fields:**
-
-    - `map`: the solution as a :class:`PeriodicMap` (affine part + periodic part).
-    - `result`: a ``lineax.RESULTS`` status; ``successful`` when the relative
-      residual of the linear system is below ``max(100·rtol, 1e-12)``.
-    - `num_steps`: iterations on the finest grid (each one FFT pair), after the
-      nested coarse-grid start.
-    - `residual`: relative residual ``‖(I - μS₀)ω - r‖/‖r‖``.
-    """
-
-    map: PeriodicMap
-    result: lx.RESULTS
-    num_steps: Array
-    residual: Array
-
-    @property
-    def values(self) -> Complex[Array, "n n"]:
-        return self.map.values
-
-    @property
-    def converged(self) -> Array:
-        """Boolean array: ``result == lineax.RESULTS.successful``."""
-        return self.result == lx.RESULTS.successful
-
-    @property
-    def affine(self):
-        return self.map.affine
-
-    @property
-    def resolution(self) -> Array:
-        """Spectral-tail estimate of the truncation error of the map (``map.resolution()``)."""
-        return self.map.resolution()
-
-    @property
-    def resolved(self) -> Array:
-        """``resolution <= resolution_tol`` at the default tolerance (1e-6 in float64,
-        1e-4 in float32); :func:`isothermal_coordinates` warns when this fails."""
-        from ._resolution import default_resolution_tol
-
-        return self.resolution <= default_resolution_tol(self.residual.dtype)
 
 
 def _tolerance(solver, dtype):

@@ -57,13 +57,13 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Complex, Float
 
-from ._beltrami import BeltramiSolution, ConvergenceError
 from ._disk import DiskGrid, DiskMap
 from ._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
 from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
                           neumann_solve)
 from ._validate import check_metric, is_concrete
-from ._errors import check_converged
+from ._errors import ConvergenceError, check_converged  # noqa: F401
+from ._solutions import BeltramiSolution
 from ._tolerances import tolerance
 
 _KRYLOV = KrylovCollocation()

@@ -49,7 +49,7 @@ import optimistix as optx
 from jax import lax
 from jaxtyping import Array, Float
 
-from ._beltrami import ConvergenceError
+from ._errors import ConvergenceError  # noqa: F401
 from ._disk import DiskGrid, DiskMap
 from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
 from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, NavierPreconditioner, airy_solve, check_disk_solver,
