@@ -25,9 +25,19 @@ from ._atomic import atomic_path
 
 
 def _enable_x64():
+    """float64, and JAX's persistent compilation cache under the user's cache directory
+    (``$XDG_CACHE_HOME/activesolid_jax/jax``, default ``~/.cache/...``; the environment variable
+    ``ACTIVESOLID_JAX_CACHE`` names another directory, or switches it off when empty): a second
+    run of the same command loads its compiled programs instead of compiling them again."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    default = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+                           "activesolid_jax", "jax")
+    cache = os.environ.get("ACTIVESOLID_JAX_CACHE", default)
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def _demo(args) -> int:
