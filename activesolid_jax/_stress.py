@@ -94,7 +94,9 @@ def resolve_eos(eos, bulk_modulus, p0):
     if eos is None:
         if bulk_modulus is None:
             raise ValueError("`bulk_modulus` (or an `eos` callable) is required")
-        return LinearEOS(bulk_modulus, p0)
+        # an array, not a Python float: jitted solvers would otherwise compile once per value of B
+        dtype = jnp.result_type(p0) if jnp.issubdtype(jnp.result_type(p0), jnp.floating) else None
+        return LinearEOS(jnp.asarray(bulk_modulus, dtype), p0)
     if not callable(eos):
         raise TypeError(f"`eos` must be callable n -> P(n), got {type(eos).__name__}")
     return eos

@@ -3,10 +3,13 @@ import json
 import matplotlib.image as mpimg
 import numpy as np
 
+import pytest
+
 import activesolid_jax as asj
 from activesolid_jax.cli import main
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_demo_quick_convergent_extension(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out)]) == 0
@@ -28,6 +31,7 @@ def test_demo_quick_convergent_extension(tmp_path, capsys):
     assert main(["plot", str(tmp_path / "nothing.npz")]) == 2
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_statics_demo(tmp_path):
     out = tmp_path / "statics"
     assert main(["demo", "--statics", "--quick", "--out", str(out)]) == 0

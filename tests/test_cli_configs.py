@@ -70,6 +70,7 @@ def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch)
     assert tr.ts.shape == (2,) and bool(np.all(np.asarray(tr.ok)))
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_design_subcommand_on_a_tiny_config(tmp_path):
     design = """
 [grid]

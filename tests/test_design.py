@@ -131,6 +131,7 @@ def test_design_lbfgs_adam_early_stopping_and_exact_resume(tmp_path):
 
 
 # ------------------------------------------------------------------ demos
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_shape_design_disk_to_ellipse_of_aspect_ratio_two():
     target = asj.ellipse_curve(2.0)
     prob = asj.ShapeDesign(DISK, target, max_order=2)
@@ -176,6 +177,7 @@ def _fd_check(loss, p, h=1e-5, rtol=1e-5):
     return grad
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_50_step_gradients_on_the_torus_with_t1s_and_force_balance():
     """d/d(drive coefficients, γ_T1, B, β, initial anisotropy) of a 50-step Heun simulation."""
     basis = asj.FourierRate(TORUS, 1)
@@ -194,6 +196,7 @@ def test_50_step_gradients_on_the_torus_with_t1s_and_force_balance():
     assert np.all(np.abs(grad) > 0)
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_50_step_gradients_on_the_disk_with_t1s():
     """d/d(drive coefficients, γ_T1, β, initial anisotropy) of a 50-step Heun simulation on the disk."""
     basis = asj.ZernikeRate(DISK, 2, components=("shear", "trace"), bound=3.0)

@@ -97,6 +97,7 @@ def test_flat_anisotropic_metric_with_top_bottom_traction():
     assert float(jnp.max(jnp.abs(d - d[0, 0, 0, 0] * jnp.eye(2)))) < 1e-9  # up to a uniform pressure
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_dead_load_clamped_and_mixed_boundaries():
     g = cap_metric(GRID)
     th = GRID.theta
@@ -140,6 +141,7 @@ def test_unbalanced_traction_and_bad_boundary_input():
         asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary=asj.Clamped(jnp.full(GRID.n_theta, jnp.nan)))
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_nonlinear_approaches_linear_theory_quadratically_on_the_disk():
     # g = e^{2εφ} I with φ = 0 on the rim has natural z = ξ and log λ_g = εφ
     grid = GRID
@@ -211,6 +213,7 @@ def test_conformal_isogonal_decomposition_recovers_parts():
     assert float(jnp.max(jnp.abs(d - grid.mean(d)))) < 1e-8
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_gradients_through_disk_solvers_match_finite_differences():
     grid = asj.DiskGrid(8, 16)
     g0 = cap_metric(grid)

@@ -56,6 +56,7 @@ def test_tracking_rate_is_the_derivative_of_the_equilibrium(boundary):
     assert float(err) <= 1e-2 * float(jnp.max(jnp.abs(shifted[0] - y[0])))  # a Newton step: O(δ²) left
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_tracked_run_matches_fresh_solves_and_resumes_bit_for_bit(tmp_path):
     grid = GRID
     g0, a0, model = convergent_extension(grid, rate=0.5, gamma_t1=1.0, mechanics=True)
@@ -104,6 +105,7 @@ def test_gradient_through_tracked_disk_dynamics_matches_finite_differences():
     assert_grad_matches_central_fd(loss, jnp.array([0.6, 0.8]))
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_tracking_state_is_internal_to_integrate():
     """``integrate`` still returns ``(g, a)`` on the disk with mechanics."""
     g0, a0, model = convergent_extension(GRID, mechanics=True)

@@ -157,6 +157,7 @@ def test_disk_dynamics_follow_the_natural_bc_qc_flow():
     assert float(jnp.abs(tr.boundary[-1]).max()) > 1.0  # the boundary is an output that moves
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_mechanical_feedback_and_smooth_yield():
     # feedback: m responds to the current tension anisotropy (a saturating self-reinforcement)
     def m_feedback(t, f):

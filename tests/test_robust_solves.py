@@ -65,6 +65,7 @@ def test_torus_fallback_is_not_taken_when_newton_converges():
     assert int(e.descent_steps) == 0
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_torus_gradient_through_the_fallback_matches_central_differences():
     """The fallback only moves the starting point: the implicit adjoint at the root is the
     same, so the gradient is exact whichever branch found the root. Under ``grad`` the

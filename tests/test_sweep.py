@@ -129,6 +129,7 @@ SHARDED = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_sharded_sweep_on_four_fake_cpu_devices_matches_unsharded():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -137,6 +138,7 @@ def test_sharded_sweep_on_four_fake_cpu_devices_matches_unsharded():
     assert "SHARDED-OK" in out.stdout, out.stdout + out.stderr
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
 def test_vmapped_disk_sweep_with_t1s_and_force_balance_runs_on_cpu():
     """Formerly hung XLA:CPU (dense LU solves inside the vmapped ODE loop); now one batched
     program. T1s relax the tension anisotropy: it falls as γ_T1 grows."""
