@@ -53,6 +53,7 @@ def test_free_curved_disk_force_balance_and_residual_stress():
     assert float(jnp.max(jnp.abs(jnp.einsum("kab,kb->ka", sol.total_stress[0], n)))) < 1e-9
 
 
+@pytest.mark.slow  # long: runs in CI's slow phase (the map's spectral convergence stays in the default suite)
 def test_spectral_convergence_of_disk_equilibrium():
     vals = []
     for nr, nt in [(6, 12), (8, 16), (12, 24), (16, 32)]:

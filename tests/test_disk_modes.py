@@ -93,8 +93,9 @@ def test_krylov_isothermal_map_matches_the_dense_path_at_32x64(max_mu):
     test_krylov_isothermal_map_matches_the_dense_path((32, 64), max_mu)
 
 
-@pytest.mark.parametrize("shape,max_mu", [((8, 16), 0.3), ((8, 16), 0.6), ((8, 16), 0.9), ((16, 32), 0.3),
-                                           ((16, 32), 0.6)])
+@pytest.mark.parametrize("shape,max_mu", [((8, 16), 0.3), ((8, 16), 0.6), ((8, 16), 0.9),
+                                           pytest.param((16, 32), 0.3, marks=pytest.mark.slow),
+                                           pytest.param((16, 32), 0.6, marks=pytest.mark.slow)])
 def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
     """max|μ| = 0.6 at 16×32 needs the line search (plain Newton diverged with both
     backends); at 0.9 Newton from the isothermal reference fails with the Krylov backend and

@@ -191,7 +191,8 @@ def test_disk_isothermal_map_has_the_torus_policy():
 
 def test_linear_solutions_report_both_verdicts():
     """The linearised solvers carry `converged`, `resolution` and `resolved` as every static
-    solution does; the estimate falls spectrally with the grid, on both grids."""
+    solution does; the estimate falls spectrally with the grid (torus; the disk in the slow
+    test below)."""
     import warnings
 
     est = {}
@@ -207,6 +208,12 @@ def test_linear_solutions_report_both_verdicts():
     with pytest.raises(asj.ResolutionError):
         asj.linear_equilibrium(asj.PeriodicGrid(8), 0.05 * jnp.exp(jnp.sin(asj.PeriodicGrid(8).xi.real)), 0.0, 2.0,
                                require_resolved=True)
+
+
+@pytest.mark.slow
+def test_disk_linear_solution_reports_both_verdicts():
+    import warnings
+
     dest = []
     for nr in (8, 16):
         disk = asj.DiskGrid(nr, 2 * nr)
