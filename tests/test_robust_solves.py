@@ -21,7 +21,7 @@ def test_pressure_energy_is_the_antiderivative_of_minus_the_pressure():
     assert float(jnp.max(jnp.abs(dW + eos(n / J)))) < 1e-12
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_torus_equilibrium_solves_random_metrics_at_max_mu_0p9(seed):
     """Plain Newton stalls on these (indefinite Hessian at the isothermal reference); the
     L-BFGS descent of the energy brings it into Newton's basin."""
@@ -83,7 +83,7 @@ def test_torus_gradient_through_the_fallback_matches_central_differences():
     assert float(jnp.max(jnp.abs(grad))) > 1e-2  # a gradient that is not trivially zero
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_disk_equilibrium_solves_random_metrics_at_max_mu_0p6(seed):
     """16×32 free disk: Newton from the isothermal reference diverged on these before the
     fallback (0/6 at max|μ| 0.3 in the fifth session)."""
