@@ -93,7 +93,8 @@ def test_krylov_isothermal_map_matches_the_dense_path_at_32x64(max_mu):
     test_krylov_isothermal_map_matches_the_dense_path((32, 64), max_mu)
 
 
-@pytest.mark.parametrize("shape,max_mu", [((8, 16), 0.3), ((8, 16), 0.6), ((8, 16), 0.9),
+@pytest.mark.parametrize("shape,max_mu", [pytest.param((8, 16), 0.3, marks=pytest.mark.slow),
+                                           pytest.param((8, 16), 0.6, marks=pytest.mark.slow), ((8, 16), 0.9),
                                            pytest.param((16, 32), 0.3, marks=pytest.mark.slow),
                                            pytest.param((16, 32), 0.6, marks=pytest.mark.slow)])
 def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
