@@ -89,7 +89,8 @@ def _demo_convergent_extension(args) -> int:
     mu_no = float(np.max(np.abs(np.asarray(runs["no_t1"].mu_zeta_z[-1]))))
     summary = {"grid": [nr, nt], "t_end": t_end, "aspect_ratio": aspect, "tension_anisotropy_with_t1": mu_t1,
                "tension_anisotropy_without_t1": mu_no, "steps": [int(x) for x in np.asarray(runs["t1"].num_steps)],
-               "seconds": elapsed}
+               "seconds": elapsed,
+               "worst_resolution": max(float(r.worst_resolution) for r in runs.values())}
     _write_json(out, "summary.json", summary)
     print(f"done in {elapsed:.1f} s: final shape aspect ratio {aspect:.3f}; max tension anisotropy "
           f"{mu_t1:.3f} with T1s, {mu_no:.3f} without; wrote {png}, {gif}")
@@ -293,6 +294,7 @@ def _run(args) -> int:
         per = np.asarray(traj.boundary[-1])
         summary["aspect_ratio"] = float(abs(per[0]) / abs(per[1]))
     summary["max_tension_anisotropy"] = float(np.max(np.abs(np.asarray(traj.mu_zeta_z[-1]))))
+    summary["worst_resolution"] = float(traj.worst_resolution)
     _write_json(out, "summary.json", summary)
     print(f"{'partial result' if partial else 'done'} in {summary['seconds']:.1f} s: aspect ratio "
           f"{summary['aspect_ratio']:.3f}; wrote {', '.join(files)} and trajectory.nc")
@@ -495,7 +497,22 @@ def main(argv=None) -> int:
     i = sub.add_parser("info", help="version, JAX devices and precision")
     i.set_defaults(func=_info)
     args = parser.parse_args(argv)
-    return args.func(args)
+    import warnings
+
+    shown = warnings.showwarning
+
+    def one_line(message, category, filename, lineno, file=None, line=None):
+        """Warnings of the package (e.g. a ResolutionWarning) as one line on stderr."""
+        if category.__module__.startswith("activesolid_jax"):
+            print(f"warning: {message}", file=sys.stderr, flush=True)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = one_line
+    try:
+        return args.func(args)
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ def test_run_writes_a_complete_result_that_reloads_exactly(tmp_path, capsys):
     assert all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jtu.tree_leaves(a), jtu.tree_leaves(b)))
     s = json.loads((out / "summary.json").read_text())
     assert not s["partial"] and abs(np.log(s["aspect_ratio"]) - 0.3 * 0.6) < 1e-6
+    assert s["worst_resolution"] == float(b.worst_resolution)  # the run's resolution verdict is recorded
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["jax"] and prov["activesolid_jax"]
     assert json.loads((out / "config.json").read_text())["drive"]["rate"] == 0.3
