@@ -18,8 +18,8 @@ case so that machine drift hits both. Prints the table with the ratio current / 
 
 Run (the baseline is the commit before the robust-solve work, 2550fb4):
 
-    git worktree add /tmp/base 2550fb4
-    python benchmarks/bench_cost.py --baseline /tmp/base
+    git worktree add ../base 2550fb4
+    python benchmarks/bench_cost.py --baseline ../base
 """
 
 import argparse
