@@ -6,22 +6,12 @@ reference ``z`` (Beltrami solve) → force-balanced configuration ``w``.
 """
 
 import importlib.metadata
+import warnings as _warnings
 
-from ._beltrami import (
-    AbstractBeltramiSolver as AbstractBeltramiSolver,
-    BeltramiSolution as BeltramiSolution,
-    GMRES as GMRES,
-    Neumann as Neumann,
-    beltrami_flow as beltrami_flow,
-    conformal_factor as conformal_factor,
-    isothermal_coordinates as isothermal_coordinates,
-    solve_beltrami as solve_beltrami,
-)
+from . import disk as disk, torus as torus  # the domains (importing them registers them)
 from ._bases import (
     AbstractRateBasis as AbstractRateBasis,
     BoundRate as BoundRate,
-    FourierRate as FourierRate,
-    ZernikeRate as ZernikeRate,
     squash_shear as squash_shear,
 )
 from ._design import (
@@ -31,58 +21,11 @@ from ._design import (
     load_design_state as load_design_state,
     save_design_state as save_design_state,
 )
-from ._disk import DiskGrid as DiskGrid, DiskMap as DiskMap
-from ._errors import (
-    ConfigError as ConfigError,
-    ConvergenceError as ConvergenceError,
-    ResolutionError as ResolutionError,
-    ResolutionWarning as ResolutionWarning,
-    SimulationError as SimulationError,
-)
-from ._disk_modes import (
-    AbstractDiskSolver as AbstractDiskSolver,
-    DenseCollocation as DenseCollocation,
-    KrylovCollocation as KrylovCollocation,
-)
-from ._losses import (
-    area_centroid as area_centroid,
-    bean_curve as bean_curve,
-    boundary_error as boundary_error,
-    boundary_loss as boundary_loss,
-    curve_aspect_ratio as curve_aspect_ratio,
-    ellipse_curve as ellipse_curve,
-    field_loss as field_loss,
-    landmark_loss as landmark_loss,
-    rigid_align as rigid_align,
-    upsample_closed_curve as upsample_closed_curve,
-)
-from ._examples import (
-    FlowInference as FlowInference,
-    ShapeDesign as ShapeDesign,
-    convergent_extension as convergent_extension,
-    shape_aspect_ratio as shape_aspect_ratio,
-)
-from ._disk_equilibrium import (
-    AbstractBoundary as AbstractBoundary,
-    Clamped as Clamped,
-    DiskEquilibriumSolution as DiskEquilibriumSolution,
-    DiskLinearSolution as DiskLinearSolution,
-    Free as Free,
-    Mixed as Mixed,
-    StressTraction as StressTraction,
-    Traction as Traction,
-    airy_disk as airy_disk,
-    airy_stress_disk as airy_stress_disk,
-    conformal_isogonal_decomposition as conformal_isogonal_decomposition,
-    linear_disk_equilibrium as linear_disk_equilibrium,
-    linear_stress as linear_stress,
-)
-from ._disk_beltrami import (
-    DiskNormalization as DiskNormalization,
-    disk_normalization as disk_normalization,
-    greens_flow as greens_flow,
-    harmonic_extension as harmonic_extension,
-    log_conformal_factor as log_conformal_factor,
+from ._domain import (
+    AbstractDomain as AbstractDomain,
+    AbstractGrid as AbstractGrid,
+    AbstractMap as AbstractMap,
+    grid_from_metadata as grid_from_metadata,
 )
 from ._dynamics import (
     ActiveSolid as ActiveSolid,
@@ -97,14 +40,17 @@ from ._dynamics import (
     shear_rate_tensor as shear_rate_tensor,
     simulate as simulate,
 )
-from ._io import (
-    load_trajectory_netcdf as load_trajectory_netcdf,
-    save_trajectory_netcdf as save_trajectory_netcdf,
-    trajectory_from_dataset as trajectory_from_dataset,
-    trajectory_to_dataset as trajectory_to_dataset,
+from ._errors import (
+    ConfigError as ConfigError,
+    ConvergenceError as ConvergenceError,
+    ResolutionError as ResolutionError,
+    ResolutionWarning as ResolutionWarning,
+    SimulationError as SimulationError,
 )
-from ._sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
-from ._equilibrium import EquilibriumSolution as EquilibriumSolution, equilibrium as equilibrium
+from ._examples import (
+    convergent_extension as convergent_extension,
+    shape_aspect_ratio as shape_aspect_ratio,
+)
 from ._geometry import (
     beltrami_coefficient as beltrami_coefficient,
     complex_components as complex_components,
@@ -114,24 +60,98 @@ from ._geometry import (
     pullback as pullback,
     tensor_from_complex as tensor_from_complex,
 )
-from ._grid import PeriodicGrid as PeriodicGrid
-from ._linear import (
-    LinearSolution as LinearSolution,
-    airy_source as airy_source,
-    airy_stress as airy_stress,
-    linear_equilibrium as linear_equilibrium,
-    navier_displacement as navier_displacement,
-    solve_biharmonic as solve_biharmonic,
+from ._io import (
+    load_trajectory_netcdf as load_trajectory_netcdf,
+    save_trajectory_netcdf as save_trajectory_netcdf,
+    trajectory_from_dataset as trajectory_from_dataset,
+    trajectory_to_dataset as trajectory_to_dataset,
 )
-from ._maps import PeriodicMap as PeriodicMap
+from ._losses import (
+    area_centroid as area_centroid,
+    bean_curve as bean_curve,
+    boundary_error as boundary_error,
+    boundary_loss as boundary_loss,
+    curve_aspect_ratio as curve_aspect_ratio,
+    ellipse_curve as ellipse_curve,
+    field_loss as field_loss,
+    landmark_loss as landmark_loss,
+    rigid_align as rigid_align,
+    upsample_closed_curve as upsample_closed_curve,
+)
+from ._solutions import BeltramiSolution as BeltramiSolution
+from ._statics import (
+    beltrami_flow as beltrami_flow,
+    conformal_factor as conformal_factor,
+    equilibrium as equilibrium,
+    isothermal_coordinates as isothermal_coordinates,
+    linear_equilibrium as linear_equilibrium,
+)
 from ._stress import (
     LinearEOS as LinearEOS,
+    airy_stress as airy_stress,
     cauchy_stress as cauchy_stress,
     physical_density as physical_density,
     pressure as pressure,
     tension_energy_density as tension_energy_density,
     total_stress as total_stress,
 )
+from ._sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
+from .disk import (
+    AbstractBoundary as AbstractBoundary,
+    AbstractDiskSolver as AbstractDiskSolver,
+    Clamped as Clamped,
+    DenseCollocation as DenseCollocation,
+    DiskEquilibriumSolution as DiskEquilibriumSolution,
+    DiskGrid as DiskGrid,
+    DiskLinearSolution as DiskLinearSolution,
+    DiskMap as DiskMap,
+    DiskNormalization as DiskNormalization,
+    Free as Free,
+    KrylovCollocation as KrylovCollocation,
+    Mixed as Mixed,
+    StressTraction as StressTraction,
+    Traction as Traction,
+    airy_disk as airy_disk,
+    conformal_isogonal_decomposition as conformal_isogonal_decomposition,
+    disk_normalization as disk_normalization,
+    greens_flow as greens_flow,
+    harmonic_extension as harmonic_extension,
+    linear_stress as linear_stress,
+    log_conformal_factor as log_conformal_factor,
+)
+from .disk._bases import ZernikeRate as ZernikeRate
+from .disk._examples import ShapeDesign as ShapeDesign
+from .torus import (
+    GMRES as GMRES,
+    AbstractBeltramiSolver as AbstractBeltramiSolver,
+    EquilibriumSolution as EquilibriumSolution,
+    LinearSolution as LinearSolution,
+    Neumann as Neumann,
+    PeriodicGrid as PeriodicGrid,
+    PeriodicMap as PeriodicMap,
+    airy_source as airy_source,
+    navier_displacement as navier_displacement,
+    solve_beltrami as solve_beltrami,
+    solve_biharmonic as solve_biharmonic,
+)
+from .torus._bases import FourierRate as FourierRate
+from .torus._examples import FlowInference as FlowInference
+
+# Old disk-only names, kept for one release: each is the grid-generic function of the same problem.
+_DEPRECATED = {
+    "linear_disk_equilibrium": ("linear_equilibrium", linear_equilibrium),
+    "airy_stress_disk": ("airy_stress", airy_stress),
+}
+
+
+def __getattr__(name: str):
+    if name in _DEPRECATED:
+        new, fn = _DEPRECATED[name]
+        _warnings.warn(f"`activesolid_jax.{name}` is deprecated and will be removed in the next release; use "
+                       f"`activesolid_jax.{new}`, which takes either grid", DeprecationWarning, stacklevel=2)
+        return fn
+    raise AttributeError(f"module 'activesolid_jax' has no attribute {name!r}")
+
 
 try:
     __version__ = importlib.metadata.version("activesolid_jax")

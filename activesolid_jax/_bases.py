@@ -40,9 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._disk import DiskGrid
 from ._dynamics import rate_from_complex
-from ._grid import PeriodicGrid
 
 _COMPONENTS = {"shear": (0, 1), "trace": (2,)}
 
@@ -179,81 +177,3 @@ def _check_common(n_time, t_span, components, bound):
     if bound is not None and not float(bound) > 0:
         raise ValueError(f"`bound` must be positive (a bound on |m_zz|), got {bound}")
     return int(n_time), (t0, t1), components, None if bound is None else float(bound)
-
-
-class FourierRate(AbstractRateBasis):
-    """Fourier modes on the torus: ``1, cos(k·ξ), sin(k·ξ)`` for ``|k_x|, |k_y| ≤ max_mode``
-    (wavenumbers ``2π k/L``, one of each ``±k`` pair), ``(2 max_mode + 1)²`` real modes."""
-
-    grid: PeriodicGrid
-    modes: Array
-    n_time: int
-    t_span: tuple[float, float]
-    components: tuple[str, ...]
-    bound: float | None
-    wavevectors: tuple = eqx.field(static=True)
-
-    def __init__(self, grid: PeriodicGrid, max_mode: int = 1, *, n_time: int = 1, t_span=(0.0, 1.0),
-                 components=("shear",), bound: float | None = None):
-        if not isinstance(grid, PeriodicGrid):
-            raise TypeError(f"FourierRate needs a PeriodicGrid, got {type(grid).__name__}")
-        if int(max_mode) < 0 or 2 * int(max_mode) >= grid.n:
-            raise ValueError(f"`max_mode` must be in [0, n/2) = [0, {grid.n // 2}), got {max_mode}")
-        self.n_time, self.t_span, self.components, self.bound = _check_common(n_time, t_span, components, bound)
-        self.grid = grid
-        K = int(max_mode)
-        X, Y = np.real(np.asarray(grid.xi)), np.imag(np.asarray(grid.xi))
-        q = 2 * np.pi / grid.length
-        modes, ks = [np.ones(grid.shape)], [(0, 0, 0)]
-        for kx in range(-K, K + 1):
-            for ky in range(-K, K + 1):
-                if not (kx > 0 or (kx == 0 and ky > 0)):  # one of each ±k pair
-                    continue
-                ph = q * (kx * X + ky * Y)
-                modes += [np.cos(ph), np.sin(ph)]
-                ks += [(kx, ky, 0), (kx, ky, 1)]
-        self.modes = jnp.asarray(np.stack(modes))
-        self.wavevectors = tuple(ks)
-
-
-def _zernike_radial(n: int, k: int, r):
-    k = abs(k)
-    out = np.zeros_like(r)
-    for s in range((n - k) // 2 + 1):
-        c = (-1) ** s * math.factorial(n - s) / (
-            math.factorial(s) * math.factorial((n + k) // 2 - s) * math.factorial((n - k) // 2 - s))
-        out = out + c * r ** (n - 2 * s)
-    return out
-
-
-class ZernikeRate(AbstractRateBasis):
-    """Zernike polynomials on the unit disk, ``R_n^k(r) cos kθ`` and ``R_n^k(r) sin kθ`` for
-    ``n ≤ max_order`` (``(N+1)(N+2)/2`` real modes, smooth at the centre)."""
-
-    grid: DiskGrid
-    modes: Array
-    n_time: int
-    t_span: tuple[float, float]
-    components: tuple[str, ...]
-    bound: float | None
-    orders: tuple = eqx.field(static=True)
-
-    def __init__(self, grid: DiskGrid, max_order: int = 2, *, n_time: int = 1, t_span=(0.0, 1.0),
-                 components=("shear",), bound: float | None = None):
-        if not isinstance(grid, DiskGrid):
-            raise TypeError(f"ZernikeRate needs a DiskGrid, got {type(grid).__name__}")
-        if int(max_order) < 0 or int(max_order) >= min(2 * grid.n_r, grid.n_theta // 2):
-            raise ValueError(f"`max_order` must be in [0, {min(2 * grid.n_r, grid.n_theta // 2)}) for this grid, "
-                             f"got {max_order}")
-        self.n_time, self.t_span, self.components, self.bound = _check_common(n_time, t_span, components, bound)
-        self.grid = grid
-        r = np.asarray(grid.r)[:, None] * np.ones(grid.shape)
-        th = np.asarray(grid.theta)[None, :] * np.ones(grid.shape)
-        modes, orders = [], []
-        for n in range(int(max_order) + 1):
-            for k in range(-n, n + 1, 2):
-                R = _zernike_radial(n, k, r)
-                modes.append(R * (np.cos(k * th) if k >= 0 else np.sin(-k * th)))
-                orders.append((n, k))
-        self.modes = jnp.asarray(np.stack(modes))
-        self.orders = tuple(orders)

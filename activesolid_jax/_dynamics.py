@@ -56,10 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from ._beltrami import isothermal_coordinates
+from ._domain import AbstractGrid, domain_of
 from ._errors import ConvergenceError, SimulationError  # noqa: F401  (re-exported)
-from ._disk import DiskGrid
-from ._equilibrium import equilibrium
 from ._geometry import (
     det2,
     gaussian_curvature,
@@ -67,7 +65,7 @@ from ._geometry import (
     tensor_from_complex,
     wirtinger_from_jacobian,
 )
-from ._grid import PeriodicGrid
+from ._statics import isothermal_coordinates
 from ._validate import check_metric, sanitize_metric as _sanitize
 
 
@@ -175,10 +173,7 @@ def check_model(grid, model: ActiveSolid) -> None:
         if a.shape != () or not np.isfinite(a) or not ok(float(a)):
             raise ValueError(f"`model.{name}` must be {what}, got {v!r}")
 
-    if isinstance(grid, PeriodicGrid) and model.boundary is not None:
-        raise TypeError("`model.boundary` applies to DiskGrid only; on the torus use `model.macro_deformation`")
-    if isinstance(grid, DiskGrid) and model.macro_deformation is not None:
-        raise TypeError("`model.macro_deformation` applies to PeriodicGrid only; on the disk use `model.boundary`")
+    free = domain_of(grid, "grid").check_model_options(model)
     scalar("gamma_t1", lambda x: x >= 0, "a finite T1 rate >= 0")
     scalar("beta", lambda x: x >= 0, "a finite Ricci-flow rate >= 0")
     scalar("t1_width", lambda x: x > 0, "a positive width")
@@ -198,11 +193,6 @@ def check_model(grid, model: ActiveSolid) -> None:
             raise ValueError("`model.m` must be symmetric (a rate of the symmetric tension metric)")
     B = model.bulk_modulus
     if model.needs_mechanics() and B is not None and not isinstance(B, jax.core.Tracer):
-        from ._disk_equilibrium import Free
-
-        bc = model.boundary
-        free = (model.macro_deformation is None if isinstance(grid, PeriodicGrid)
-                else bc is None or isinstance(bc, Free) or (isinstance(bc, str) and bc == "free"))
         if float(B) <= 0 or (free and float(B) <= 0.5):
             raise ValueError(f"`model.bulk_modulus` = {float(B):g} is unstable: B must be > 0, and > 1/2 when "
                              "the tissue's area is free (the total bulk modulus (B - 1/2) p0 must be positive, "
@@ -227,19 +217,15 @@ def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
     return _derive(grid, model, t, g, a)[0]
 
 
-DYNAMICS_RESIDUAL_TOL = 1e-2  # disk Beltrami residual (truncation included) that counts as a failed solve
-
-
 def _iso(grid, g):
-    kw = {"residual_tol": DYNAMICS_RESIDUAL_TOL} if isinstance(grid, DiskGrid) else {}
-    return isothermal_coordinates(grid, g, throw=False, **kw)
+    return isothermal_coordinates(grid, g, throw=False, **domain_of(grid).dynamics_isothermal_options())
 
 
 def _tracks(grid, model) -> bool:
     """Whether the ODE state carries the force-balanced ``w`` (disk with mechanics): the
     equilibrium is then integrated along the run (its tangent, one GMRES solve per
     evaluation) instead of re-solved from scratch by Newton at every evaluation."""
-    return isinstance(grid, DiskGrid) and model.needs_mechanics()
+    return domain_of(grid).tracks_equilibrium(model)
 
 
 def _n(a):
@@ -264,25 +250,13 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
     Jzeta = zetas.map.jacobian()
     density = _n(a)
     dtype = g.dtype
+    dom = domain_of(grid)
     if wy is not None:
-        from ._disk import DiskMap
-        from ._disk_equilibrium import _fields_from_w
-
-        wv = wy[0][..., 0] + 1j * wy[0][..., 1]
-        wmap = DiskMap(grid, wv)
-        Jw, stress, p, tot, n_phys = _fields_from_w(grid, g, density, model.bulk_modulus, model.p0, wv)
+        wmap, Jw, stress, p, tot, n_phys = dom.tracked_fields(grid, g, density, model, wy)
         ok = ok & jnp.all(det2(Jw) > 0) & jnp.all(jnp.isfinite(wy[0]))
         resolution = jnp.maximum(resolution, wmap.resolution())
     elif model.needs_mechanics():
-        if isinstance(grid, DiskGrid):
-            from ._disk_equilibrium import disk_equilibrium
-
-            kw = {} if model.boundary is None else {"boundary": model.boundary}
-            eq = disk_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                  throw=False, initial=warm, **kw)
-        else:
-            eq = equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                             throw=False, macro_deformation=model.macro_deformation)
+        eq = dom.mechanics(grid, g, density, model, warm)
         ok = ok & eq.converged
         resolution = jnp.maximum(resolution, eq.resolution)
         wmap = eq.w
@@ -295,7 +269,7 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
         stress, tot = zero, zero
         n_phys = density / det2(Jz)
         p = model.p0 * (1 + model.bulk_modulus * (n_phys - 1))
-    boundary = wmap.boundary() if isinstance(grid, DiskGrid) else jnp.stack(wmap.periods)
+    boundary = wmap.outline()
     return Fields(
         t=jnp.asarray(t, dtype), g=g, a=a, z=zs.values, zeta=zetas.values, w=wmap.values,
         stress=stress, total_stress=tot, pressure=p, density=n_phys,
@@ -311,23 +285,14 @@ def _initial_state(grid, model, g0, a0):
     when the run tracks the equilibrium (a failed solve gives NaNs, which stop the run)."""
     if not _tracks(grid, model):
         return (g0, a0)
-    from ._disk_equilibrium import _vec, disk_equilibrium
-
-    kw = {} if model.boundary is None else {"boundary": model.boundary}
-    eq = disk_equilibrium(grid, g0, density=_n(a0), bulk_modulus=model.bulk_modulus, p0=model.p0, throw=False,
-                          **kw)
-    nan = jnp.asarray(jnp.nan, g0.dtype)
-    return (g0, a0, (jnp.where(eq.converged, _vec(eq.w.values), nan), jnp.where(eq.converged, eq.multipliers, nan)))
+    return (g0, a0, domain_of(grid).tracked_initial(grid, g0, _n(a0), model))
 
 
 def _ode_args(grid, model, y0):
     """The right-hand side's ``args``: the tracked force balance's preconditioner, or None."""
     if len(y0) < 3:
         return None
-    from ._disk_equilibrium import _tracking_preconditioner
-
-    return _tracking_preconditioner(grid, _n(y0[1]), bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                    boundary=model.boundary, dtype=y0[0].dtype)
+    return domain_of(grid).tracked_preconditioner(grid, _n(y0[1]), model, y0[0].dtype)
 
 
 def _rate_field(grid, model, t, fields):
@@ -358,8 +323,7 @@ def _lean_rhs(grid, model, t, g, a):
     if not _is_zero(model.beta):
         dg = dg - model.beta * gaussian_curvature(grid, g)[..., None, None] * g
     da = jnp.zeros_like(a)
-    if isinstance(grid, DiskGrid):
-        dg = grid.dealias(dg)
+    dg = domain_of(grid).filter_rate(grid, dg)
     nan = jnp.asarray(jnp.nan, g.dtype)
     return jnp.where(zs.converged & good, dg, nan), da
 
@@ -367,6 +331,7 @@ def _lean_rhs(grid, model, t, g, a):
 def _vector_field(grid, model):
     lean = _is_zero(model.gamma_t1) and not _uses_fields(model.m) and not model.needs_mechanics()
     tracked = _tracks(grid, model)
+    dom = domain_of(grid)
 
     def rhs(t, y, args):
         g, a = y[0], y[1]
@@ -387,25 +352,52 @@ def _vector_field(grid, model):
         dg = lam2_g[..., None, None] * (jnp.swapaxes(Jz, -1, -2) @ m @ Jz)
         if not _is_zero(model.beta):
             dg = dg - model.beta * f.curvature[..., None, None] * g
-        if isinstance(grid, DiskGrid):  # keep Chebyshev/Fourier truncation noise from accumulating
-            dg, da = grid.dealias(dg), grid.dealias(da)
+        dg, da = dom.filter_rate(grid, dg), dom.filter_rate(grid, da)
         bad = ~f.ok
         nan = jnp.asarray(jnp.nan, g.dtype)
         if not tracked:
             return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)
-        from ._disk_equilibrium import _tracking_rate
-
         dn = jax.jvp(_n, (a,), (da,))[1]
         # stabilisation rate: the current rate of change of the metrics, so the correction
         # never makes the ODE stiffer than the dynamics it follows
         relax = jax.lax.stop_gradient(_rate_scale(g, dg) + _rate_scale(a, da))
-        dwy, ok_w = _tracking_rate(grid, g, _n(a), wy, dg, dn, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                   boundary=model.boundary, relax=relax, pre=args)
+        dwy, ok_w = dom.tracked_rate(grid, g, _n(a), wy, dg, dn, model, relax, args)
         bad = bad | ~ok_w
         dwy = jax.tree_util.tree_map(lambda x: jnp.where(bad, nan, x), dwy)
         return jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy
 
     return rhs
+
+
+class _ProgressMeter:
+    """Progress of :func:`simulate` over the saved times: nothing, one line per segment, or a
+    tqdm bar over the simulated time (``progress="bar"``)."""
+
+    def __init__(self, progress, t0: float, t1: float):
+        if progress not in (False, True, "bar", None):
+            raise ValueError(f"`progress` must be False, True or 'bar', got {progress!r}")
+        self.mode, self.t0, self.t1, self.bar = progress or False, t0, t1, None
+        if self.mode == "bar":
+            try:
+                from tqdm.auto import tqdm
+            except ImportError:  # pragma: no cover - tqdm is a dependency
+                self.mode = True
+            else:
+                self.bar = tqdm(total=t1 - t0, desc="simulate", unit="t", file=sys.stderr, leave=True,
+                                bar_format="{desc}: {percentage:3.0f}%|{bar}| t = {postfix} [{elapsed}<{remaining}]")
+                self.bar.set_postfix_str(f"{t0:.4g} / {t1:.4g}")
+
+    def update(self, t: float, steps: int, seconds: float) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{t:.4g} / {self.t1:.4g}, {steps} steps", refresh=False)
+            self.bar.update(t - self.t0 - self.bar.n)
+        elif self.mode:
+            print(f"  t = {t:.4g} / {self.t1:.4g}  ({steps} steps, {seconds:.1f} s)", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def _rate_scale(g, dg):
@@ -522,7 +514,7 @@ def _stack(items):
 
 
 def simulate(
-    grid: PeriodicGrid | DiskGrid,
+    grid: AbstractGrid,
     g0: Float[Array, "... 2 2"],
     a0: Float[Array, "... 2 2"] | None = None,
     *,
@@ -553,8 +545,9 @@ def simulate(
       (only its `ts` is used; the fields saved are always those of :class:`Fields`).
     - `solver`, `stepsize_controller`: any diffrax solver and controller (default
       ``Tsit5()`` with ``PIDController(rtol, atol)``).
-    - `progress`: print one line per segment to stderr (off by default in library calls;
-      the command line turns it on).
+    - `progress`: ``False`` (default in library calls: quiet), ``True`` (one line per segment
+      on stderr) or ``"bar"`` (a tqdm progress bar over the simulated time, on stderr; the
+      command line uses it), as diffrax's progress meters.
     - `checkpoint`: a ``.npz`` path written atomically after every segment; with
       ``resume=True`` the run continues from it and reproduces an uninterrupted run.
     - `max_segments`: stop (returning the partial trajectory) after this many segments,
@@ -586,6 +579,7 @@ def simulate(
     ts = np.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.size < 2 or np.any(np.diff(ts) <= 0) or not np.all(np.isfinite(ts)):
         raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")
+    meter = _ProgressMeter(progress, float(ts[0]), float(ts[-1]))
     solver = diffrax.Tsit5() if solver is None else solver
     controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
     saved, states, steps, rejected = [], [], [], []
@@ -627,6 +621,7 @@ def simulate(
             ok, ns, nr, y1 = False, 0, 0, y
             del err
         if not ok:
+            meter.close()
             traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
             raise SimulationError(
                 f"simulate: integration failed in [{ts[i]:g}, {ts[i + 1]:g}] (a static solve did not converge, "
@@ -639,9 +634,8 @@ def simulate(
         saved.append(_derive_jit(grid, model, ts[i + 1], y))
         if checkpoint is not None:
             _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected)
-        if progress:
-            print(f"  t = {ts[i + 1]:.4g} / {ts[-1]:.4g}  ({int(ns)} steps, {_time.perf_counter() - t_wall:.1f} s)",
-                  file=sys.stderr, flush=True)
+        meter.update(float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
+    meter.close()
     from ._resolution import default_resolution_tol, report_resolution
 
     tol = default_resolution_tol(g0.dtype) if resolution_tol is None else float(resolution_tol)
@@ -699,7 +693,7 @@ def _grid_of_file(f):
     the ``grid`` string triple of files written before it."""
     import json
 
-    from ._grid import grid_from_metadata
+    from ._domain import grid_from_metadata
 
     if "grid_metadata" in f.files:
         return grid_from_metadata(json.loads(str(f["grid_metadata"])))

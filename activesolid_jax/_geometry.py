@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
-from ._grid import PeriodicGrid
+from ._domain import AbstractGrid
 
 
 EPSILON = jnp.array([[0.0, 1.0], [-1.0, 0.0]])
@@ -97,7 +97,7 @@ def pullback(jac: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"] | None = N
     return jt @ jac if g is None else jt @ g @ jac
 
 
-def gaussian_curvature(grid: PeriodicGrid, g: Float[Array, "n n 2 2"]) -> Float[Array, "n n"]:
+def gaussian_curvature(grid: AbstractGrid, g: Float[Array, "n n 2 2"]) -> Float[Array, "n n"]:
     """Gaussian curvature ``K_g`` of a metric field in Lagrangian coordinates (Brioschi formula).
 
     With ``E = g11, F = g12, G = g22`` and subscripts for spectral ξ-derivatives,

@@ -17,7 +17,7 @@ import numpy as np
 
 from ._atomic import atomic_path
 from ._dynamics import Fields, Trajectory
-from ._grid import grid_from_metadata
+from ._domain import grid_from_metadata
 
 
 def _dims(name, arr):

@@ -23,9 +23,13 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-import jax.numpy as jnp
+import equinox as eqx
+import jax
 import lineax as lx
 import optimistix as optx
+from jax import lax
+
+from ._errors import check_converged
 
 
 # An inexact Newton step is accepted when its Krylov solve reduced the linear residual to
@@ -97,3 +101,17 @@ class DampedNewton(optx.AbstractRootFinder):
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return self._gn.postprocess(fn, y, aux, args, options, state, tags, result)
+
+
+def _check_reference(x, finite):
+    """Raise (eagerly) or ``error_if`` (under jit) when the starting configuration is not finite:
+    the discrete isothermal reference of `g` folds (``det Dz ≤ 0`` at a node), which happens when
+    the grid does not resolve `g` (e.g. a random metric with max|μ| = 0.9 on 16²)."""
+    msg = ("equilibrium: the isothermal reference z of `g` folds on this grid (det Dz <= 0 at some node, so the "
+           "conformal factor is undefined): the grid does not resolve `g`; use a finer grid or a smoother `g`")
+    return check_converged(x, finite, msg)
+
+
+def _stop(tree):
+    """``lax.stop_gradient`` on the array leaves of a pytree (an EOS may hold callables)."""
+    return jax.tree_util.tree_map(lambda x: lax.stop_gradient(x) if eqx.is_array(x) else x, tree)

@@ -18,8 +18,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._geometry import EPSILON, det2, inv2, sqrtm_spd
-from ._grid import PeriodicGrid
-from ._maps import PeriodicMap, as_map
+from ._domain import AbstractGrid, AbstractMap, as_map
 from ._validate import _fail, check_metric, check_scalar_field
 
 
@@ -37,13 +36,13 @@ class LinearEOS(eqx.Module):
         return self.p0 * (1 + self.bulk_modulus * (n - 1))
 
 
-def physical_density(grid: PeriodicGrid, w: PeriodicMap, density=1.0) -> Float[Array, "n n"]:
+def physical_density(grid: AbstractGrid, w: AbstractMap, density=1.0) -> Float[Array, "n n"]:
     """Cell density in the physical configuration, ``n(r) = n_ξ / det(∂r/∂ξ)`` (docs/theory.md §2)."""
     density = check_scalar_field(grid, density, "density", positive=True)
     return density / det2(as_map(grid, w).jacobian())
 
 
-def pressure(grid: PeriodicGrid, w: PeriodicMap, eos: Callable, density=1.0) -> Float[Array, "n n"]:
+def pressure(grid: AbstractGrid, w: AbstractMap, eos: Callable, density=1.0) -> Float[Array, "n n"]:
     """Pressure ``p = P(n)`` of the embedding `w` (paper eq. pressure_constitutive, corrected density)."""
     return eos(physical_density(grid, w, density))
 
@@ -57,7 +56,7 @@ def stress_from_jacobian(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"],
     return p0 * (eps.T @ s @ eps)
 
 
-def cauchy_stress(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], w: PeriodicMap, p0=1.0) -> Float[Array, "n n 2 2"]:
+def cauchy_stress(grid: AbstractGrid, g: Float[Array, "n n 2 2"], w: AbstractMap, p0=1.0) -> Float[Array, "n n 2 2"]:
     """Tensile Cauchy stress of the embedding ``w(ξ)`` of the tension metric ``g``.
 
     Implements the stress–metric relation ``σ² = p0² εᵀ g(r) ε`` (paper eq.
@@ -76,7 +75,7 @@ def cauchy_stress(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], w: PeriodicMap
 
 
 def total_stress(
-    grid: PeriodicGrid, g, w: PeriodicMap, *, eos: Callable | None = None, density=1.0, p0=1.0, bulk_modulus=None
+    grid: AbstractGrid, g, w: AbstractMap, *, eos: Callable | None = None, density=1.0, p0=1.0, bulk_modulus=None
 ) -> Float[Array, "n n 2 2"]:
     """Total stress ``σ^tot = σ - p I`` (paper eq. sigma_tot) with ``p = P(n)``.
 
@@ -183,3 +182,11 @@ def check_eos_stability(eos: Callable, p0, n_bar, free: bool, remedy: str):
         B_eff = _fail(B_eff, ~(B_eff > 0.5), "unstable: B must be > 1/2 (the total bulk modulus (B - 1/2) p0 "
                       f"must be positive, paper special case iii); {remedy}")
     return B_eff
+
+
+def airy_stress(grid, theta, p0=1.0) -> Float[Array, "*grid 2 2"]:
+    """``σ^tot_αβ = p0 (∂α∂β θ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed
+    Δ²θ), on a :class:`PeriodicGrid` or a :class:`DiskGrid` (spectral derivatives of either)."""
+    H = grid.jacobian(grid.gradient(theta))
+    lap = H[..., 0, 0] + H[..., 1, 1]
+    return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))

@@ -75,7 +75,7 @@ def _demo_convergent_extension(args) -> int:
     for k, (name, gamma) in enumerate((("t1", 1.0), ("no_t1", 0.0))):
         print(f"[{k + 1}/3] convergent extension on a {nr}x{nt} disk, gamma_T1 = {gamma} ...", flush=True)
         g0, a0, model = asj.convergent_extension(grid, rate=0.5, gamma_t1=gamma)
-        runs[name] = asj.simulate(grid, g0, a0, model=model, ts=ts, progress=True)
+        runs[name] = asj.simulate(grid, g0, a0, model=model, ts=ts, progress="bar")
         asj.save_trajectory(os.path.join(out, f"trajectory_{name}.npz"), runs[name])
         asj.save_trajectory_netcdf(os.path.join(out, f"trajectory_{name}.nc"), runs[name])
     print("[3/3] writing figures ...", flush=True)
@@ -171,6 +171,10 @@ def _load(args, command):
     except ConfigError as err:
         print(f"error: {args.config}: {err}", file=sys.stderr)
         return None
+    if cfg.get("model", {}).get("boundary") == "clamped" and cfg.get("grid", {}).get("kind") != "disk":
+        print(f"error: {args.config}: `model.boundary` = 'clamped' needs a grid with a boundary "
+              "(`grid.kind` = 'disk'); the torus has none", file=sys.stderr)
+        return None
     if cfg["precision"]["dtype"] == "float64":
         _enable_x64()
     dev = cfg["precision"]["device"]
@@ -223,7 +227,7 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
     else:
         mfield = jnp.diag(jnp.stack([jnp.asarray(rate, float), -jnp.asarray(rate, float)]))
     boundary = None
-    if isinstance(grid, asj.DiskGrid) and m["boundary"] == "clamped":
+    if m["boundary"] == "clamped":
         boundary = asj.Clamped(grid.xi[0])
     return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
                            passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
@@ -258,7 +262,7 @@ def _run(args) -> int:
     print(f"run: {cfg['grid']['kind']} grid {grid.shape}, t_end = {t['t_end']} ...", flush=True)
     try:
         traj = asj.simulate(grid, g0, a0, model=model, ts=ts, rtol=t["rtol"], atol=t["atol"], checkpoint=ck,
-                            progress=True)
+                            progress="bar")
     except KeyboardInterrupt:
         partial = True
         print("interrupted: writing the states saved so far", file=sys.stderr, flush=True)
@@ -288,11 +292,7 @@ def _run(args) -> int:
         os.remove(ck)
     summary = {"partial": partial, "t_reached": float(np.asarray(traj.ts)[-1]),
                "seconds": time.perf_counter() - t0, "steps": [int(x) for x in np.asarray(traj.num_steps)]}
-    if isinstance(grid, asj.DiskGrid):
-        summary["aspect_ratio"] = asj.shape_aspect_ratio(np.asarray(asj.upsample_closed_curve(traj.boundary[-1], 256)))
-    else:
-        per = np.asarray(traj.boundary[-1])
-        summary["aspect_ratio"] = float(abs(per[0]) / abs(per[1]))
+    summary["aspect_ratio"] = float(grid.aspect_ratio(np.asarray(traj.boundary[-1])))
     summary["max_tension_anisotropy"] = float(np.max(np.abs(np.asarray(traj.mu_zeta_z[-1]))))
     summary["worst_resolution"] = float(traj.worst_resolution)
     _write_json(out, "summary.json", summary)
@@ -387,10 +387,7 @@ def _sweep_cmd(args) -> int:
         model = _make_model(cfg, grid, rate=p["rate"], gamma_t1=p["gamma_t1"])
         g, a = asj.integrate(grid, g0, a0, model=model, ts=jnp.array([0.0, t_end]), rtol=rtol, atol=atol)
         f = asj.derive_fields(grid, model, t_end, g[-1], a[-1])
-        if isinstance(grid, asj.DiskGrid):
-            aspect = asj.curve_aspect_ratio(asj.upsample_closed_curve(f.boundary, 128))
-        else:
-            aspect = jnp.abs(f.boundary[0]) / jnp.abs(f.boundary[1])
+        aspect = grid.aspect_ratio(f.boundary, n_points=128)
         return {"aspect_ratio": aspect, "max_tension_anisotropy": jnp.max(jnp.abs(f.mu_zeta_z)),
                 "ok": f.ok.astype(float)}
 
@@ -447,7 +444,7 @@ def _plot(args) -> int:
               "directory)", file=sys.stderr)
         return 2
     trajs = [asj.load_trajectory(f) for f in files]
-    if not isinstance(trajs[0].grid, asj.DiskGrid):
+    if not trajs[0].grid.has_boundary:
         print("error: `plot` draws disk trajectories; this one lives on a torus", file=sys.stderr)
         return 2
     out = os.path.abspath(args.out) if args.out else (src if os.path.isdir(src) else os.path.dirname(src))

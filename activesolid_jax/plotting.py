@@ -149,7 +149,7 @@ def animate_boundary(traj, path, *, fps: int = 4):
         raise RuntimeError("MP4 output needs ffmpeg on the PATH; write a .gif instead")
     fig, ax = _subplots(figsize=(4.5, 4.5))
     w = np.asarray(traj.w)
-    disk = getattr(traj.grid, "n_r", None) is not None
+    disk = traj.grid.has_boundary
     lo = np.array([w.real.min(), w.imag.min()])
     hi = np.array([w.real.max(), w.imag.max()])
     pad = 0.05 * float(np.max(hi - lo))
@@ -199,7 +199,7 @@ def plot_trajectory(traj, path):
     """Overview of a saved or fresh trajectory: the physical configuration at the first and
     last saved times, and the tension anisotropy ``|μ_ζ|z|`` and pressure at the end."""
     w = np.asarray(traj.w)
-    disk = w.shape[1] != w.shape[2] or getattr(traj.grid, "n_r", None) is not None
+    disk = traj.grid.has_boundary
     fig, axes = _subplots(1, 3, figsize=(13, 4.2))
     for k, color in ((0, "0.6"), (-1, "tab:blue")):
         if disk:
@@ -302,7 +302,7 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     """The reference ``z``, adjacency ``ζ`` and physical ``w`` configurations side by side,
     then tension-anisotropy bars, pressure, curvature, cell density and the velocity field,
     at saved time `index` of a trajectory (disk or torus). Saved to `path`."""
-    disk = getattr(traj.grid, "n_r", None) is not None
+    disk = traj.grid.has_boundary
     k = index % int(np.asarray(traj.ts).size)
     fig, axes = _subplots(2, 4, figsize=(17, 8.2))
     for ax, name, color in zip(axes[0, :3], ("z", "zeta", "w"), ("tab:blue", "tab:orange", "k")):

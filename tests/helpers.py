@@ -135,7 +135,7 @@ def independent_force_residual(grid, e):
     of the resolution estimate, zero in the continuum) are added, and only the interior rows
     the collocation solves are kept."""
     import activesolid_jax as asj
-    from activesolid_jax._disk_equilibrium import _rigid_modes
+    from activesolid_jax.disk._equilibrium import _rigid_modes
     from activesolid_jax._geometry import det2, inv2
 
     F = e.w.jacobian()

@@ -91,9 +91,9 @@ def test_flat_anisotropic_metric_with_top_bottom_traction():
     # tissue elongates along the pulled direction
     assert float(F[0, 0, 1, 1]) > float(asj.isothermal_coordinates(GRID, g).map.jacobian()[0, 0, 1, 1])
     # linear theory: the same uniform stress, and Airy θ = b Re[z]²/2 up to the gauge
-    lin = asj.linear_disk_equilibrium(GRID, 0.0, 0.0, B, boundary=asj.StressTraction(sig))
+    lin = asj.linear_equilibrium(GRID, 0.0, 0.0, B, boundary=asj.StressTraction(sig))
     assert float(jnp.max(jnp.abs(lin.total_stress - sig))) < 1e-11
-    airy = asj.airy_stress_disk(GRID, lin.airy)
+    airy = asj.airy_stress(GRID, lin.airy)
     d = airy - lin.total_stress
     assert float(jnp.max(jnp.abs(d - d[0, 0, 0, 0] * jnp.eye(2)))) < 1e-9  # up to a uniform pressure
 
@@ -154,7 +154,7 @@ def test_nonlinear_approaches_linear_theory_quadratically_on_the_disk():
     for eps in (4e-3, 2e-3, 1e-3):
         g = jnp.exp(2 * eps * phi)[..., None, None] * jnp.eye(2)
         nl = asj.equilibrium(grid, g, density=1 + eps * psi, bulk_modulus=B)
-        lin = asj.linear_disk_equilibrium(grid, eps * phi, eps * psi, B)
+        lin = asj.linear_equilibrium(grid, eps * phi, eps * psi, B)
         u_nl = nl.w.values - grid.xi
         u_lin = lin.displacement[..., 0] + 1j * lin.displacement[..., 1]
         errs.append(float(jnp.max(jnp.abs(u_nl - u_lin))))
@@ -172,13 +172,13 @@ def test_linear_clamped_and_airy_biharmonic():
     dn = 0.02 * X * Y
     B = 1.3
     for bc in (asj.Free(), asj.Clamped(grid.xi[0] + 0.01 * jnp.exp(2j * grid.theta))):
-        lin = asj.linear_disk_equilibrium(grid, ll, dn, B, boundary=bc)
+        lin = asj.linear_equilibrium(grid, ll, dn, B, boundary=bc)
         assert float(lin.residual) < 1e-9
         # Airy: Δ²θ = Δδn - Δ log λ / B (corrected eq. Airy_linear), away from the rim
         lhs = grid.laplacian(grid.laplacian(lin.airy))
         rhs = grid.laplacian(dn) - grid.laplacian(ll) / B
         assert float(jnp.max(jnp.abs(lhs - rhs)[2:])) < 1e-7
-        d = asj.airy_stress_disk(grid, lin.airy) - lin.total_stress
+        d = asj.airy_stress(grid, lin.airy) - lin.total_stress
         assert float(jnp.max(jnp.abs(d - d[0, 0, 0, 0] * jnp.eye(2)))) < 1e-9
     np.testing.assert_allclose(lin.displacement[0, :, 0] + 1j * lin.displacement[0, :, 1],
                                0.01 * jnp.exp(2j * grid.theta), atol=1e-12)
@@ -193,7 +193,7 @@ def test_direct_airy_solve_matches_navier_form():
     bcs = (asj.Free(), asj.Traction(jnp.stack([0 * th, 0.05 * jnp.sin(th)], -1)),
            asj.StressTraction(jnp.array([[0.02, 0.01], [0.01, -0.03]])))
     for bc in bcs:
-        lin = asj.linear_disk_equilibrium(grid, ll, dn, 1.3, boundary=bc)
+        lin = asj.linear_equilibrium(grid, ll, dn, 1.3, boundary=bc)
         theta, sig = asj.airy_disk(grid, ll, dn, 1.3, boundary=bc)
         assert float(jnp.max(jnp.abs(sig - lin.total_stress))) < 1e-8 * float(jnp.max(jnp.abs(sig)))
     with pytest.raises(ValueError, match="Airy form"):
@@ -235,7 +235,7 @@ def test_gradients_through_disk_solvers_match_finite_differences():
         return jnp.sum(jnp.abs(zdot) ** 2 * grid.weights) * (1 + a)
 
     def lin_loss(B):
-        lin = asj.linear_disk_equilibrium(grid, 0.01 * (1 - X**2 - Y**2) * X, 0.02 * Y, B)
+        lin = asj.linear_equilibrium(grid, 0.01 * (1 - X**2 - Y**2) * X, 0.02 * Y, B)
         return jnp.sum(lin.displacement**2) + jnp.sum(lin.total_stress**2)
 
     h = 1e-5
@@ -265,7 +265,7 @@ def test_curved_cap_residual_stress_matches_consistent_linear_theory():
         ll = asj.log_conformal_factor(grid, g)
         dn = 1.0 / jnp.linalg.det(z.jacobian()) - 1.0
         nl = asj.equilibrium(grid, g, bulk_modulus=B)
-        lin = asj.linear_disk_equilibrium(grid, ll, dn, B)
+        lin = asj.linear_equilibrium(grid, ll, dn, B)
         u_lin = lin.displacement[..., 0] + 1j * lin.displacement[..., 1]
         errs.append(float(jnp.max(jnp.abs(nl.w.values - z.values - u_lin))))
         serrs.append(float(jnp.max(jnp.abs(nl.total_stress - lin.total_stress))))

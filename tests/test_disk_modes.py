@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax import _disk_beltrami as db
-from activesolid_jax import _disk_equilibrium as de
-from activesolid_jax._disk_modes import NavierPreconditioner, airy_solve, dirichlet_solve
+from activesolid_jax.disk import _beltrami as db
+from activesolid_jax.disk import _equilibrium as de
+from activesolid_jax.disk._modes import NavierPreconditioner, airy_solve, dirichlet_solve
 
 from helpers import disk_metric_with_max_mu
 

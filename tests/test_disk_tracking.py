@@ -1,5 +1,5 @@
 """Disk dynamics with force balance: the equilibrium ``w`` is carried in the ODE state and
-integrated along its tangent (``_disk_equilibrium._tracking_rate``); checked against fresh
+integrated along its tangent (``activesolid_jax.disk._equilibrium._tracking_rate``); checked against fresh
 Newton solves, central finite differences and an uninterrupted run."""
 
 import jax.numpy as jnp
@@ -9,7 +9,7 @@ from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu
 
 import activesolid_jax as asj
 from activesolid_jax import _dynamics
-from activesolid_jax._disk_equilibrium import _tracking_preconditioner, _tracking_rate, _vec
+from activesolid_jax.disk._equilibrium import _tracking_preconditioner, _tracking_rate, _vec
 from activesolid_jax._examples import convergent_extension
 
 GRID = asj.DiskGrid(8, 16)

@@ -126,7 +126,7 @@ def test_disk_descent_for_conservative_rims(rim):
 def test_disk_descent_only_for_conservative_rims():
     """A blended clamp and an anisotropic follower load have no energy: they keep the
     globalised Newton solve alone (the field says so)."""
-    from activesolid_jax._disk_equilibrium import _descent_kind
+    from activesolid_jax.disk._equilibrium import _descent_kind
 
     assert _descent_kind(asj.Free()) == "dead" and _descent_kind(asj.Clamped(lambda th: jnp.exp(1j * th))) == "clamped"
     assert _descent_kind(asj.StressTraction(0.1 * jnp.eye(2))) == "follower"
@@ -220,7 +220,7 @@ def test_disk_linear_solution_reports_both_verdicts():
         X, Y = disk.xi.real, disk.xi.imag
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", asj.ResolutionWarning)
-            dl = asj.linear_disk_equilibrium(disk, 0.02 * jnp.exp(X) * jnp.cos(3 * Y), 0.01 * Y, 2.0)
+            dl = asj.linear_equilibrium(disk, 0.02 * jnp.exp(X) * jnp.cos(3 * Y), 0.01 * Y, 2.0)
         assert bool(dl.converged)
         dest.append(float(dl.resolution))
     assert dest[1] < dest[0] / 100
@@ -262,9 +262,13 @@ def test_one_name_per_problem_on_both_grids():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", asj.ResolutionWarning)
         a = asj.linear_equilibrium(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
-        b = asj.linear_disk_equilibrium(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
+        with pytest.warns(DeprecationWarning, match="linear_equilibrium"):
+            old_name = asj.linear_disk_equilibrium
+        b = old_name(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
     assert float(jnp.max(jnp.abs(a.displacement - b.displacement))) == 0.0
     th = X**2 * Y
-    assert float(jnp.max(jnp.abs(asj.airy_stress(disk, th) - asj.airy_stress_disk(disk, th)))) == 0.0
+    with pytest.warns(DeprecationWarning, match="airy_stress"):
+        old_airy = asj.airy_stress_disk
+    assert float(jnp.max(jnp.abs(asj.airy_stress(disk, th) - old_airy(disk, th)))) == 0.0
     with pytest.raises(TypeError, match="`boundary`"):
         asj.linear_equilibrium(asj.PeriodicGrid(8), 0.0, 0.0, 2.0, boundary=asj.Free())

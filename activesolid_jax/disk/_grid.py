@@ -19,11 +19,14 @@ Layout: a scalar field has shape ``(n_r, n_theta)``; axis 0 is the radius,
 from __future__ import annotations
 
 import functools
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
+
+from .._domain import AbstractGrid, AbstractMap
 
 
 @functools.lru_cache(maxsize=32)
@@ -66,7 +69,7 @@ def _disk_tables(n_r: int, n_theta: int):
     return dict(x=x, r=r, E1=E1, E2=E2, bary=bw, weights=weights, k=k, kd=kd)
 
 
-class DiskGrid(eqx.Module):
+class DiskGrid(AbstractGrid):
     """The closed unit disk ``|ξ| ≤ 1`` with ``n_r × n_theta`` Fourier–Chebyshev nodes.
 
     Node ``(i, k)`` sits at ``ξ = r_i e^{iθ_k}`` with ``r_i = cos(π i / (2 n_r - 1))``
@@ -85,6 +88,7 @@ class DiskGrid(eqx.Module):
 
     n_r: int = eqx.field(static=True)
     n_theta: int = eqx.field(static=True)
+    has_boundary: ClassVar[bool] = True
 
     def __init__(self, n_r: int, n_theta: int):
         for name, v in (("n_r", n_r), ("n_theta", n_theta)):
@@ -346,9 +350,16 @@ class DiskGrid(eqx.Module):
         out = (jnp.exp(1j * k[None, :] * th[..., None]) * wk) @ fh + jnp.cos(nyq * th) * fh[nyq]
         return out if jnp.iscomplexobj(f_b) else jnp.real(out)
 
+    def aspect_ratio(self, outline: Complex[Array, " n_theta"], n_points: int = 256) -> Array:
+        """Principal-axis ratio of the boundary curve `outline` (``map.outline()``,
+        ``traj.boundary[k]``), resampled spectrally to `n_points` (jittable; 1 for a circle)."""
+        from .._losses import curve_aspect_ratio, upsample_closed_curve
+
+        return curve_aspect_ratio(upsample_closed_curve(outline, n_points))
+
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
-        from ._validate import check_field_shape
+        from .._validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n_r}x{self.n_theta} disk grid (n_r x n_theta)")
 
@@ -362,7 +373,7 @@ def _real_dtype(f):
     return jnp.result_type(float)
 
 
-class DiskMap(eqx.Module):
+class DiskMap(AbstractMap):
     """A map of the Lagrangian unit disk into the plane, sampled at the nodes.
 
     **Fields:** `grid` (a :class:`DiskGrid`) and `values` (complex node positions,
@@ -379,12 +390,12 @@ class DiskMap(eqx.Module):
         """Spectral-tail estimate of the truncation error: the decay of the top of the
         θ-Fourier and Chebyshev spectrum of the node positions, extrapolated to the grid's
         edge, relative to the size of the map (see the docs, "Converged is not resolved")."""
-        from ._resolution import spectral_tail
+        from .._resolution import spectral_tail
 
         return spectral_tail(self.grid, self.values)
 
     def jacobian(self) -> Float[Array, "n_r n_theta 2 2"]:
-        from ._geometry import jacobian_from_wirtinger
+        from .._geometry import jacobian_from_wirtinger
 
         return jacobian_from_wirtinger(*self.wirtinger())
 
@@ -394,6 +405,10 @@ class DiskMap(eqx.Module):
 
     def boundary(self) -> Complex[Array, " n_theta"]:
         """Images of the boundary nodes ``e^{iθ_k}``: the tissue boundary curve."""
+        return self.values[0]
+
+    def outline(self) -> Complex[Array, " n_theta"]:
+        """The boundary curve (:meth:`boundary`): what ``fields.boundary`` saves on the disk."""
         return self.values[0]
 
     def boundary_curve(self, n_points: int = 256) -> Complex[Array, " m"]:

@@ -33,35 +33,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._grid import PeriodicGrid
-from ._resolution import default_resolution_tol, report_resolution, spectral_tail
-from ._validate import _fail, check_scalar_field
+from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._solutions import LinearSolution
+from .._stress import airy_stress
+from .._validate import _fail, check_scalar_field
 
 
-class LinearSolution(eqx.Module):
-    """Linearised response: displacement ``u = e z + ∇θ``, Airy function and stress.
 
-    **Fields:** `dilation` (the uniform strain ``e``), `displacement`
-    ``(*grid.shape, 2)`` (periodic part), `airy` (θ, zero mean), `total_stress`
-    ``(*grid.shape, 2, 2)`` (to linear order), `resolution` (spectral-tail estimate of the
-    truncation error of the displacement, see the docs, "Converged is not resolved") and
-    `resolution_tol`. The solve is a direct spectral inversion, so ``converged`` is True.
-    """
-
-    dilation: Array
-    displacement: Array
-    airy: Array
-    total_stress: Array
-    resolution: Array
-    resolution_tol: float = eqx.field(static=True)
-
-    @property
-    def converged(self) -> Array:
-        return jnp.asarray(True)
-
-    @property
-    def resolved(self) -> Array:
-        """``resolution <= resolution_tol``."""
-        return self.resolution <= self.resolution_tol
 
 
 def _check_B(B):
@@ -104,15 +82,7 @@ def solve_biharmonic(grid: PeriodicGrid, source) -> Float[Array, "n n"]:
     return grid.inverse_laplacian(grid.inverse_laplacian(source))
 
 
-def airy_stress(grid, theta, p0=1.0) -> Float[Array, "*grid 2 2"]:
-    """``σ^tot_αβ = p0 (∂α∂β θ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed
-    Δ²θ), on a :class:`PeriodicGrid` or a :class:`DiskGrid` (spectral derivatives of either)."""
-    H = grid.jacobian(grid.gradient(theta))
-    lap = H[..., 0, 0] + H[..., 1, 1]
-    return p0 * (H - lap[..., None, None] * jnp.eye(2, dtype=H.dtype))
-
-
-def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
+def torus_linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
                        resolution_tol: float | None = None, require_resolved: bool = False, boundary=None,
                        solver=None) -> LinearSolution:
     """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ``.
@@ -123,14 +93,6 @@ def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0
     **On a** :class:`DiskGrid` this is :func:`linear_disk_equilibrium` (`boundary`, `solver`
     apply there; on the torus they are a ``TypeError``) and returns a
     :class:`DiskLinearSolution`."""
-    from ._disk import DiskGrid
-
-    if isinstance(grid, DiskGrid):
-        from ._disk_equilibrium import linear_disk_equilibrium
-
-        return linear_disk_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0=p0,
-                                       boundary="free" if boundary is None else boundary, solver=solver,
-                                       resolution_tol=resolution_tol, require_resolved=require_resolved)
     if boundary is not None:
         raise TypeError("`boundary` applies to DiskGrid only (the torus has no boundary)")
     if solver is not None:
@@ -142,7 +104,7 @@ def linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0
     e = jnp.mean(B * dn - ll) / (2 * B - 1)
     u = grid.gradient(theta)
     tol = default_resolution_tol(u.dtype) if resolution_tol is None else float(resolution_tol)
-    sol = LinearSolution(e, u, theta, airy_stress(grid, theta, p0), spectral_tail(grid, u[..., 0] + 1j * u[..., 1]),
-                         tol)
+    sol = LinearSolution(u, airy_stress(grid, theta, p0), theta, spectral_tail(grid, u[..., 0] + 1j * u[..., 1]),
+                         tol, dilation=e)
     report_resolution("linear_equilibrium", grid, True, sol.resolution, tol, require_resolved)
     return sol

@@ -9,13 +9,18 @@ components, axis 0 along ξ1 and axis 1 along ξ2 (``indexing="ij"``).
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
 
+from .._domain import AbstractGrid, AbstractMap
+from .._geometry import jacobian_from_wirtinger, wirtinger_from_jacobian
 
-class PeriodicGrid(eqx.Module):
+
+class PeriodicGrid(AbstractGrid):
     """A square periodic cell ``[0, length)²`` with ``n × n`` equispaced nodes.
 
     Node ``(i, j)`` sits at ``ξ = (i + i·j) · length / n`` (complex notation).
@@ -29,6 +34,7 @@ class PeriodicGrid(eqx.Module):
     """
 
     n: int = eqx.field(static=True)
+    has_boundary: ClassVar[bool] = False
     length: float = eqx.field(static=True)
 
     def __init__(self, n: int, length: float = 2 * np.pi):
@@ -218,8 +224,6 @@ class PeriodicGrid(eqx.Module):
         non-periodic ``ξ`` is and a resolved map is not: exact for the solvers' maps (whose
         Nyquist content is zero), and to the truncation error for other data.
         """
-        from ._maps import PeriodicMap
-
         v = jnp.asarray(values)
         self.check_field(v, "values")
         v = v.astype(jnp.result_type(v.dtype, 1j))
@@ -242,20 +246,105 @@ class PeriodicGrid(eqx.Module):
             a, b = x[0] + 1j * x[1], x[2] + 1j * x[3]
         return PeriodicMap(self, a, b, v - a * xi - b * jnp.conj(xi))
 
+    def aspect_ratio(self, outline: Complex[Array, " 2"], n_points: int | None = None) -> Array:
+        """``|P1| / |P2|``, the ratio of the lengths of the two periods `outline`
+        (``map.outline()``, ``traj.boundary[k]``) of the deformed cell (jittable). The periods
+        are exact: `n_points` (the resampling of a boundary curve on the disk) has no role here."""
+        per = jnp.asarray(outline)
+        return jnp.abs(per[0]) / jnp.abs(per[1])
+
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
-        from ._validate import check_field_shape
+        from .._validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n}x{self.n} grid")
 
 
-def grid_from_metadata(meta: dict):
-    """Rebuild a grid from :meth:`PeriodicGrid.metadata` / :meth:`DiskGrid.metadata`."""
-    from ._disk import DiskGrid
 
-    kinds = {"torus": lambda m: PeriodicGrid(int(m["n"]), float(m["length"])),
-             "disk": lambda m: DiskGrid(int(m["n_r"]), int(m["n_theta"]))}
-    kind = meta.get("grid_kind")
-    if kind not in kinds:
-        raise ValueError(f"unknown `grid_kind` {kind!r} in the file's grid metadata (expected one of {sorted(kinds)})")
-    return kinds[kind](meta)
+class PeriodicMap(AbstractMap):
+    """``f(ξ) = a ξ + b ξ̄ + periodic(ξ)`` sampled on a :class:`PeriodicGrid`.
+
+    **Fields:**
+
+    - `grid`: the Lagrangian grid.
+    - `a`, `b`: complex scalars, the affine part (coefficients of ξ and ξ̄).
+    - `periodic`: complex array of shape ``grid.shape``.
+    """
+
+    grid: PeriodicGrid
+    a: Complex[Array, ""]
+    b: Complex[Array, ""]
+    periodic: Complex[Array, "n n"]
+
+    @property
+    def values(self) -> Complex[Array, "n n"]:
+        """Node positions ``f(ξ)`` (complex)."""
+        xi = self.grid.xi
+        return self.a * xi + self.b * jnp.conj(xi) + self.periodic
+
+    @property
+    def affine(self) -> tuple[Complex[Array, ""], Complex[Array, ""]]:
+        return self.a, self.b
+
+    def resolution(self) -> Array:
+        """Spectral-tail estimate of the truncation error: the decay of the top of the
+        spectrum of the periodic part, extrapolated to the grid's edge, relative to the size
+        of the map (see the docs, "Converged is not resolved")."""
+        from .._resolution import spectral_tail
+
+        vals = self.values
+        return spectral_tail(self.grid, self.periodic, jnp.max(jnp.abs(vals - jnp.mean(vals))))
+
+    @property
+    def affine_matrix(self) -> Float[Array, "2 2"]:
+        """Cartesian matrix of the affine part (the mean deformation gradient)."""
+        return jacobian_from_wirtinger(self.a, self.b)
+
+    def outline(self) -> Complex[Array, " 2"]:
+        """The two periods ``(P1, P2)`` (:attr:`periods`): what ``fields.boundary`` saves on the torus."""
+        return jnp.stack(self.periods)
+
+    @property
+    def periods(self) -> tuple[Complex[Array, ""], Complex[Array, ""]]:
+        """Images of the two lattice vectors: ``f(ξ+L) - f(ξ)`` and ``f(ξ+iL) - f(ξ)``."""
+        L = self.grid.length
+        return (self.a + self.b) * L, 1j * (self.a - self.b) * L
+
+    def wirtinger(self) -> tuple[Complex[Array, "n n"], Complex[Array, "n n"]]:
+        """``(∂f, ∂̄f)`` at the nodes (spectral)."""
+        return self.a + self.grid.d(self.periodic), self.b + self.grid.dbar(self.periodic)
+
+    def jacobian(self) -> Float[Array, "n n 2 2"]:
+        """Cartesian Jacobian ``∂f_a/∂ξ_b`` at the nodes."""
+        return jacobian_from_wirtinger(*self.wirtinger())
+
+    def beltrami_coefficient(self) -> Complex[Array, "n n"]:
+        """``μ_f = ∂̄f / ∂f``."""
+        fz, fzb = self.wirtinger()
+        return fzb / fz
+
+    @classmethod
+    def from_affine_matrix(cls, grid: PeriodicGrid, F: Float[Array, "2 2"], periodic=None) -> "PeriodicMap":
+        a, b = wirtinger_from_jacobian(jnp.asarray(F))
+        if periodic is None:
+            periodic = jnp.zeros(grid.shape, dtype=jnp.result_type(a))
+        return cls(grid, a, b, periodic)
+
+    @classmethod
+    def from_displacement(
+        cls, grid: PeriodicGrid, F: Float[Array, "2 2"], u: Float[Array, "n n 2"]
+    ) -> "PeriodicMap":
+        """``w(ξ) = F ξ + u(ξ)`` with a periodic real displacement ``u``."""
+        return cls.from_affine_matrix(grid, F, u[..., 0] + 1j * u[..., 1])
+
+    def compose_linear(self, A: Float[Array, "2 2"]) -> "PeriodicMap":
+        """The map ``ξ ↦ A f(ξ)`` for a constant real 2×2 matrix ``A``."""
+        pa, pb = wirtinger_from_jacobian(jnp.asarray(A))  # A v = pa v + pb v̄
+
+        def lin(v):
+            return pa * v + pb * jnp.conj(v)
+
+        # A(aξ + bξ̄) = (pa a + pb b̄) ξ + (pa b + pb ā) ξ̄
+        a = pa * self.a + pb * jnp.conj(self.b)
+        b = pa * self.b + pb * jnp.conj(self.a)
+        return PeriodicMap(self.grid, a, b, lin(self.periodic))

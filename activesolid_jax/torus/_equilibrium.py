@@ -23,73 +23,29 @@ from __future__ import annotations
 from typing import Callable
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 from jax import lax
 from jaxtyping import Array, Float
 
-from ._beltrami import ConvergenceError, conformal_factor, isothermal_coordinates
-from ._geometry import det2
+from .._errors import ConvergenceError  # noqa: F401  (re-exported)
+from ._beltrami import torus_isothermal
+from .._geometry import det2
 from ._grid import PeriodicGrid
-from ._maps import PeriodicMap
-from ._krylov import FloorGMRES
-from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
-from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
+from ._grid import PeriodicMap
+from .._krylov import FloorGMRES
+from .._solutions import EquilibriumSolution
+from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
+from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
-from ._resolution import default_resolution_tol, report_resolution, spectral_tail
-from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
-from ._errors import check_converged
-from ._tolerances import tolerance
+from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from .._errors import check_converged
+from .._tolerances import tolerance
 
 
-class EquilibriumSolution(eqx.Module):
-    """A force-balanced configuration on the torus.
 
-    **Fields:**
-
-    - `w`: the physical configuration, a :class:`PeriodicMap` (``w.values`` are the
-      node positions, ``w.affine_matrix`` the macroscopic deformation gradient F̄).
-    - `stress`: tensile Cauchy stress σ, ``(*grid.shape, 2, 2)``.
-    - `pressure`: ``p = P(n)``, ``grid.shape``.
-    - `total_stress`: ``σ - p I``.
-    - `mean_stress`: area-averaged total Cauchy stress over the physical cell (zero
-      with free periods; the homogenised stress when ``F̄`` is imposed).
-    - `density`: physical cell density ``n = n_ξ / det Dw`` in units of ``n0``.
-    - `residual`: ``max|div_ξ P| / (k₁ max|P_t|)``, the force residual relative to the
-      tensile stress scale (``k₁ = 2π/L``).
-    - `result`: an ``optimistix.RESULTS`` status; `num_steps`: Newton steps (both attempts).
-    - `descent_steps`: L-BFGS steps of the energy-descent fallback (0 when Newton from the
-      isothermal reference converged; see :func:`equilibrium`).
-    - `resolution`: spectral-tail estimate of the truncation error of ``w`` (relative to the
-      size of ``w``; see :attr:`resolved`), `resolution_tol` its threshold.
-    """
-
-    w: PeriodicMap
-    stress: Array
-    pressure: Array
-    total_stress: Array
-    mean_stress: Array
-    density: Array
-    residual: Array
-    result: optx.RESULTS
-    num_steps: Array
-    descent_steps: Array
-    resolution: Array
-    resolution_tol: float = eqx.field(static=True)
-
-    @property
-    def converged(self) -> Array:
-        """Boolean array: ``result == optimistix.RESULTS.successful`` (the discrete force
-        balance holds to tolerance)."""
-        return self.result == optx.RESULTS.successful
-
-    @property
-    def resolved(self) -> Array:
-        """Boolean array: ``resolution <= resolution_tol`` (the grid resolves the solution;
-        the top third of the spectrum of ``w`` is below the threshold)."""
-        return self.resolution <= self.resolution_tol
 
 
 def _sym(s):
@@ -182,20 +138,6 @@ def _energy_descent(grid, g, density, eos, p0, Fm, y0, p_ref, B_ref, HFinv, max_
     return y, sol.stats["num_steps"]
 
 
-def _check_reference(x, finite):
-    """Raise (eagerly) or ``error_if`` (under jit) when the starting configuration is not finite:
-    the discrete isothermal reference of `g` folds (``det Dz ≤ 0`` at a node), which happens when
-    the grid does not resolve `g` (e.g. a random metric with max|μ| = 0.9 on 16²)."""
-    msg = ("equilibrium: the isothermal reference z of `g` folds on this grid (det Dz <= 0 at some node, so the "
-           "conformal factor is undefined): the grid does not resolve `g`; use a finer grid or a smoother `g`")
-    return check_converged(x, finite, msg)
-
-
-def _stop(tree):
-    """``lax.stop_gradient`` on the array leaves of a pytree (an EOS may hold callables)."""
-    return jax.tree_util.tree_map(lambda x: lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
-
-
 def _deformation(grid, u, Fbar):
     return Fbar + grid.jacobian(u)
 
@@ -211,10 +153,10 @@ def _initial_guess(grid, g, density, eos, p0, Fm):
     through it: the solution does not depend on the starting point."""
     g, density, p0 = lax.stop_gradient((g, density, p0))
     dtype = g.dtype
-    z = isothermal_coordinates(grid, g, throw=False).map
-    lam = conformal_factor(grid, g, z)
+    z = torus_isothermal(grid, g, throw=False).map
     zz, zzb = z.wirtinger()
     Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
+    lam = det2(g) ** 0.25 / jnp.sqrt(Jz)  # the conformal factor (paper eq. g-isothermal)
     Az = jnp.real(z.affine_matrix)
     hz = jnp.stack([z.periodic.real, z.periodic.imag], -1)
     if Fm is None:
@@ -334,7 +276,7 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     return w, ok, res, res_tol, fields
 
 
-def equilibrium(
+def torus_equilibrium(
     grid: PeriodicGrid,
     g: Float[Array, "n n 2 2"],
     *,
@@ -353,73 +295,10 @@ def equilibrium(
     boundary=None,
     solver=None,
 ) -> EquilibriumSolution:
-    """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g` on the torus.
-
-    Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
-    stress-metric-relation, pressure_constitutive, div_sigma_tot) by Newton–Krylov
-    on the energy of docs/theory.md §3.2, starting from the isothermal reference
-    ``z`` scaled to mean pressure balance.
-
-    **Arguments:**
-
-    - `grid`: the :class:`PeriodicGrid`.
-    - `g`: tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``, see module docs).
-    - `density`: cell density per unit ξ-area in units of ``n0`` (scalar or field).
-    - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))``.
-    - `p0`: reference pressure ``P(n0)``.
-    - `eos`: instead of `bulk_modulus`, any callable ``n ↦ P(n)``.
-    - `macro_deformation`: impose the macroscopic deformation gradient ``F̄`` (2×2,
-      ``det > 0``); the periods are then fixed and ``mean_stress`` is the homogenised
-      stress. Default: free periods, zero macroscopic stress.
-    - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
-    - `max_steps`: Newton steps; `gmres_restart` (torus only): Krylov subspace size per
-      step (default 40).
-    - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
-    - `resolution_tol`: threshold of the ``resolved`` verdict (default ``1e-6`` in float64,
-      ``1e-4`` in float32). A solve that converged but is not resolved emits a
-      :class:`ResolutionWarning` naming the estimate and a finer grid; with
-      `require_resolved` it raises :class:`ResolutionError` instead.
-
-    **Robustness.** Newton from the isothermal reference fails on strongly anisotropic
-    metrics (the energy's Hessian there is indefinite). When it does, the solver descends the
-    energy by L-BFGS in flat-Navier-preconditioned variables and runs Newton again from
-    there (`descent_steps` counts the L-BFGS steps); the gradient is the same implicit
-    adjoint at the root either way. On the disk it applies to the rims whose load has a
-    potential: free, clamped, dead-load traction, and isotropic follower loads (a blended
-    clamp or an anisotropic follower load keeps the damped Newton solve alone).
-    `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under
-    ``jit``/``grad``/``vmap`` (both branches are then compiled into a ``lax.cond``: a larger
-    program, so the dynamics do not use it); ``False`` never.
-
-    **On a** :class:`DiskGrid` this dispatches to the disk solver (spectral
-    collocation, dense Newton) and returns a :class:`DiskEquilibriumSolution`.
-    `boundary` is ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
-    (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
-    ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`;
-    `macro_deformation` and `gmres_restart` do not apply there (passing them is a
-    ``TypeError``, as is `boundary` or `solver` on the torus). ``B > 1/2`` is required
-    unless part of the boundary is clamped. `solver` (disk only) picks the backend:
-    :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the per-mode
-    Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
-
-    **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
-    case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
-    modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
-    check uses ``B_eff = P'(n̄)/p0`` at the mean density.
-    """
-    from ._disk import DiskGrid
-
-    if isinstance(grid, DiskGrid):
-        if macro_deformation is not None:
-            raise TypeError("`macro_deformation` applies to PeriodicGrid only; on the disk use `boundary`")
-        if gmres_restart is not None:
-            raise TypeError("`gmres_restart` applies to PeriodicGrid only; on the disk pass "
-                            "`solver=KrylovCollocation(restart=...)`")
-        from ._disk_equilibrium import disk_equilibrium
-
-        return disk_equilibrium(grid, g, density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
-                                boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw, solver=solver,
-                                resolution_tol=resolution_tol, require_resolved=require_resolved, fallback=fallback)
+    """Force balance on the torus (the implementation behind :func:`equilibrium`):
+    Newton–Krylov on the energy of docs/theory.md §3.2 with the energy-descent fallback.
+    Torus options: `macro_deformation`, `gmres_restart`; `boundary` (other than "free") and
+    `solver` belong to the disk and raise ``TypeError``."""
     if solver is not None:
         raise TypeError("`solver` (KrylovCollocation/DenseCollocation) applies to DiskGrid only; the torus "
                         "force balance is always Newton–Krylov (tune it with `gmres_restart`)")
@@ -467,4 +346,6 @@ def equilibrium(
     if resolution_tol is None:
         resolution_tol = default_resolution_tol(dtype)
     report_resolution("equilibrium", grid, ok, fields[-1], resolution_tol, require_resolved)
-    return EquilibriumSolution(w, *fields, float(resolution_tol))
+    sigma, p, sig_tot, mean_stress, n_phys, res_, result, steps, descent_steps, resolution = fields
+    return EquilibriumSolution(w, sigma, p, sig_tot, n_phys, res_, result, steps, descent_steps, resolution,
+                               float(resolution_tol), mean_stress=mean_stress)

@@ -49,20 +49,22 @@ import optimistix as optx
 from jax import lax
 from jaxtyping import Array, Float
 
-from ._errors import ConvergenceError  # noqa: F401
-from ._disk import DiskGrid, DiskMap
-from ._disk_beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
-from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, NavierPreconditioner, airy_solve, check_disk_solver,
+from .._errors import ConvergenceError  # noqa: F401
+from ._grid import DiskGrid, DiskMap
+from ._beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
+from ._modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, NavierPreconditioner, airy_solve, check_disk_solver,
                           gradient_energy_sqrt_inverse_apply)
-from ._geometry import det2, inv2
-from ._newton import _NEWTON_STEP_ACCEPT, DampedNewton
-from ._equilibrium import _check_reference, _stop
-from ._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
+from .._geometry import det2, inv2
+from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton
+from .._newton import _check_reference, _stop
+from .._solutions import EquilibriumSolution, LinearSolution
+from .._stress import airy_stress
+from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
-from ._resolution import default_resolution_tol, report_resolution, spectral_tail
-from ._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
-from ._errors import check_converged
-from ._tolerances import tolerance
+from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from .._errors import check_converged
+from .._tolerances import tolerance
 
 
 # ------------------------------------------------------------ boundary conditions
@@ -181,44 +183,7 @@ def _resolve_boundary(boundary):
 
 
 # --------------------------------------------------------------- solution type
-class DiskEquilibriumSolution(eqx.Module):
-    """A force-balanced configuration of the disk.
-
-    **Fields:** `w` (:class:`DiskMap`, physical node positions; ``w.boundary()`` is the
-    tissue boundary), `stress` (tensile Cauchy σ), `pressure`, `total_stress` (σ - pI),
-    `density` (physical, units ``n0``), `residual` (max interior ``|Div P|`` relative to
-    the tensile stress scale), `boundary_residual` (max error of the boundary condition,
-    in the same units; clamped rows in units of length × stress scale), `multipliers`
-    (gauge multipliers, zero for balanced loads), `result`, `num_steps` (Newton steps,
-    both attempts), `descent_steps` (L-BFGS steps of the energy-descent fallback; 0 when
-    Newton from the isothermal reference converged, see :func:`equilibrium`), `resolution`
-    (spectral-tail estimate of the truncation error of ``w``) and `resolution_tol`;
-    :attr:`converged` and :attr:`resolved` are the two verdicts.
-    """
-
-    w: DiskMap
-    stress: Array
-    pressure: Array
-    total_stress: Array
-    density: Array
-    residual: Array
-    boundary_residual: Array
-    multipliers: Array
-    result: optx.RESULTS
-    num_steps: Array
-    descent_steps: Array
-    resolution: Array
-    resolution_tol: float = eqx.field(static=True)
-
-    @property
-    def converged(self) -> Array:
-        """The collocated force balance and boundary condition hold to tolerance."""
-        return self.result == optx.RESULTS.successful
-
-    @property
-    def resolved(self) -> Array:
-        """``resolution <= resolution_tol``: the grid resolves ``w``."""
-        return self.resolution <= self.resolution_tol
+DiskEquilibriumSolution = EquilibriumSolution  # the one solution type (old name)
 
 
 def _vec(c):
@@ -468,8 +433,9 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     ok = (ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol) & (lax.stop_gradient(bres) <= tol))
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
-    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, bres, lam, result, steps, descent_steps,
-                                  jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol)
+    out = EquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, result, steps, descent_steps,
+                              jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol,
+                              boundary_residual=bres, multipliers=lam)
     return out, ok, lam_rel, tol
 
 
@@ -484,7 +450,7 @@ def disk_equilibrium(
     boundary: AbstractBoundary | str = "free",
     initial=None,
     rtol: float | None = None,
-    max_steps: int = 40,
+    max_steps: int = 50,
     throw: bool = True,
     solver: AbstractDiskSolver | None = None,
     resolution_tol: float | None = None,
@@ -517,7 +483,7 @@ def disk_equilibrium(
         w0 = _initial_guess(grid, g, density, eos, p0, solver)
         w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
         if not free:  # move the clamped part of the guess onto its prescribed positions
-            from ._disk_beltrami import harmonic_extension
+            from ._beltrami import harmonic_extension
 
             wbc = wb[:, 0] + 1j * wb[:, 1]
             w0 = w0 + harmonic_extension(grid, jnp.asarray(mask) * (wbc - w0[0]))
@@ -661,35 +627,7 @@ def _load(grid, follower, tp, F):
 
 
 # ---------------------------------------------------------------- linear theory
-class DiskLinearSolution(eqx.Module):
-    """Linearised response on the disk, in reference coordinates ``z ≈ ξ``.
-
-    **Fields:** `displacement` ``u`` ``(n_r, n_theta, 2)``, `total_stress` (linear,
-    eq. effective_hooke corrected), `airy` (isogonal potential θ from the
-    conformal–isogonal decomposition of ``u``), `conformal` (the conformal part ``ν``,
-    complex), `residual`, `result`, `resolution` (spectral-tail estimate of the truncation
-    error of ``u``) and `resolution_tol`; ``converged`` and ``resolved`` as on every
-    static solution (see the docs, "Converged is not resolved").
-    """
-
-    displacement: Array
-    total_stress: Array
-    airy: Array
-    conformal: Array
-    residual: Array
-    result: optx.RESULTS
-    resolution: Array
-    resolution_tol: float = eqx.field(static=True)
-
-    @property
-    def converged(self) -> Array:
-        """The collocated Newton–Krylov (or dense) solve succeeded."""
-        return self.result == optx.RESULTS.successful
-
-    @property
-    def resolved(self) -> Array:
-        """``resolution <= resolution_tol``."""
-        return self.resolution <= self.resolution_tol
+DiskLinearSolution = LinearSolution  # the one solution type (old name)
 
 
 def linear_stress(grid: DiskGrid, u, log_lambda, delta_n, bulk_modulus, p0=1.0):
@@ -769,8 +707,8 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
     tol = default_resolution_tol(dtype) if resolution_tol is None else float(resolution_tol)
     uc = u[..., 0] + 1j * u[..., 1]
-    sol = DiskLinearSolution(u, sig, theta, nu, res, result,
-                             spectral_tail(grid, uc, jnp.max(jnp.abs(uc - jnp.mean(uc)))), tol)
+    sol = LinearSolution(u, sig, theta, spectral_tail(grid, uc, jnp.max(jnp.abs(uc - jnp.mean(uc)))), tol,
+                         conformal=nu, residual=res, result=result)
     report_resolution("linear_equilibrium", grid, sol.converged, sol.resolution, tol, require_resolved)
     return sol
 
@@ -812,8 +750,6 @@ def conformal_isogonal_decomposition(grid: DiskGrid, u: Float[Array, "n_r n_thet
 def airy_stress_disk(grid: DiskGrid, theta, p0=1.0):
     """``σ^tot = p0 (∂α∂βθ - Δθ δαβ)``: the same function as :func:`airy_stress`, which takes
     either grid (kept as an alias)."""
-    from ._linear import airy_stress
-
     return airy_stress(grid, theta, p0)
 
 

@@ -41,9 +41,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._disk import DiskGrid, _disk_tables
-from ._krylov import FloorGMRES  # noqa: F401  (re-exported for the disk solvers)
-from ._tolerances import tolerance
+from ._grid import DiskGrid, _disk_tables
+from .._krylov import FloorGMRES  # noqa: F401  (re-exported for the disk solvers)
+from .._tolerances import tolerance
 
 
 # ------------------------------------------------------------------ radial pieces

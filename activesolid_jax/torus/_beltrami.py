@@ -40,6 +40,8 @@ tolerance is ``adjoint_rtol``, by default ``max(rtol, 1e-10)``.
 
 from __future__ import annotations
 
+import abc
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -48,19 +50,13 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Complex, Float
 
-from ._geometry import beltrami_coefficient, det2
-from ._grid import PeriodicGrid
-from ._maps import PeriodicMap
-from ._validate import check_beltrami, check_metric, is_concrete, sanitize_metric
-from ._errors import ConvergenceError, check_converged  # noqa: F401  (re-exported)
-from ._solutions import BeltramiSolution  # noqa: F401  (re-exported)
-from ._tolerances import tolerance
-
-
-def _is_disk(grid) -> bool:
-    from ._disk import DiskGrid
-
-    return isinstance(grid, DiskGrid)
+from .._geometry import beltrami_coefficient
+from .._domain import as_map
+from ._grid import PeriodicGrid, PeriodicMap
+from .._validate import check_beltrami, check_metric
+from .._errors import ConvergenceError, check_converged  # noqa: F401  (re-exported)
+from .._solutions import BeltramiSolution  # noqa: F401  (re-exported)
+from .._tolerances import tolerance
 
 
 class AbstractBeltramiSolver(eqx.Module):
@@ -86,6 +82,12 @@ class AbstractBeltramiSolver(eqx.Module):
             return self.adjoint_rtol
         return max(self.resolved_rtol(dtype), 1e-10)
 
+    @abc.abstractmethod
+    def iterate(self, P, K, bh, x_init, rtol, atol, bound):
+        """Solve ``(I - P K) x = P bh`` from `x_init` (Fourier space): ``P`` the exact
+        constant-coefficient inverse, ``K`` the residual coupling ``δ S₀`` (or its transpose),
+        `bound` the proven contraction bound of ``P K``. Returns ``(x, steps)``."""
+
 
 class Neumann(AbstractBeltramiSolver):
     """Preconditioned Neumann (Richardson) iteration ``ω ← P(r + δ S₀ ω)``.
@@ -100,6 +102,10 @@ class Neumann(AbstractBeltramiSolver):
     max_steps: int = 5000
     adjoint_rtol: float | None = None
 
+    def iterate(self, P, K, bh, x_init, rtol, atol, bound):
+        Pb = P * bh
+        return _richardson(lambda x: Pb + P * K(x), x_init, rtol, atol, bound, self.max_steps)
+
 
 class GMRES(AbstractBeltramiSolver):
     """Restarted GMRES (modified Gram–Schmidt Arnoldi) on the left-preconditioned operator.
@@ -111,6 +117,9 @@ class GMRES(AbstractBeltramiSolver):
     max_steps: int = 400
     restart: int = 8
     adjoint_rtol: float | None = None
+
+    def iterate(self, P, K, bh, x_init, rtol, atol, bound):
+        return _gmres(lambda x: x - P * K(x), P * bh, x_init, rtol, atol, self.restart, self.max_steps)
 
 
 def _preconditioner_constant(mu: Array) -> tuple[Array, Array]:
@@ -273,10 +282,7 @@ def _make_solve(grid: PeriodicGrid, levels, solver: AbstractBeltramiSolver, tran
         else:
             def K(xh):  # S₀ δ y, in Fourier space
                 return S * gm.fft(delta * gm.ifft(xh))
-        if isinstance(solver, Neumann):
-            Pb = P * bh
-            return _richardson(lambda x: Pb + P * K(x), x_init, rtol, atol, bound, solver.max_steps)
-        return _gmres(lambda x: x - P * K(x), P * bh, x_init, rtol, atol, solver.restart, solver.max_steps)
+        return solver.iterate(P, K, bh, x_init, rtol, atol, bound)
 
     def solve(matvec, b):
         bh = grid.fft(b)
@@ -380,143 +386,23 @@ def solve_beltrami(
     return _finish(grid, mu, r, solver, complex(a), throw, "solve_beltrami")
 
 
-def isothermal_coordinates(
-    grid: PeriodicGrid,
-    g: Float[Array, "n n 2 2"],
-    *,
-    solver=None,
-    throw: bool = True,
-    normalization: str = "natural",
-    residual_tol: float | None = None,
-    resolution_tol: float | None = None,
-    require_resolved: bool = False,
-) -> BeltramiSolution:
-    """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
-
-    Solves ``∂̄z = μ_g ∂z`` for ``z = ξ + b ξ̄ + h(ξ)``. **Normalisation:** the answer
-    is unique up to ``z → α z + β``; we fix the coefficient of ξ to 1 and the mean
-    of the periodic part to 0. In these coordinates ``g = λ_g² I`` (see
-    :func:`conformal_factor`).
-
-    **Arguments:**
-
-    - `grid`: the :class:`PeriodicGrid`.
-    - `g`: tension metric, shape ``(*grid.shape, 2, 2)``, SPD at every node.
-    - `solver`, `throw`: as in :func:`solve_beltrami`.
-    - `resolution_tol`, `require_resolved`: a converged map whose spectral-tail estimate
-      ``.resolution`` exceeds `resolution_tol` (default ``1e-6`` in float64) emits a
-      :class:`ResolutionWarning`, or raises :class:`ResolutionError` with `require_resolved`
-      (eager calls only; the verdict is also ``.resolved``).
-
-    **Returns:** a :class:`BeltramiSolution`; ``.values`` are the node positions
-    ``z(ξ)`` and ``.affine`` the pair ``(1, b)``.
-
-    **On a** :class:`DiskGrid` the map is a :class:`DiskMap` and `normalization` picks
-    the boundary condition: ``"natural"`` (default, paper eq. natural_bcs:
-    ``λ_g = 1`` on the boundary; gauge ``z(0) = 0``, ``arg ∂_ξ z(0) = 0``; the
-    physical domain ``Ω = z(D)`` is an output, ``map.boundary()``) or ``"disk"``
-    (onto the unit disk, ``z(0) = 0``, rotation fixed by the Riemann map ``h: Ω → D``
-    having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` there is a disk
-    backend: :class:`KrylovCollocation` (default: per-Fourier-mode flat solves and a
-    preconditioned GMRES for ``Δ_g``) or :class:`DenseCollocation` (dense LU, the
-    small-grid reference); a torus solver on a disk (or the reverse) is a ``TypeError``.
-    `residual_tol` (disk only) is the gross-failure threshold on the relative Beltrami
-    residual, which includes the grid's truncation error (default 1e-1). **One policy on
-    both grids:** ``converged`` says the discrete equations were solved (and, on the disk,
-    the map does not fold and that residual is below `residual_tol`); ``resolved`` says the
-    grid resolves the map. A converged map that is not resolved warns
-    (:class:`ResolutionWarning`) and does not raise unless ``require_resolved=True``;
-    ``throw=True`` raises :class:`ConvergenceError` only when the solve failed.
-
-    With ``throw=False`` under a transformation (jit, grad, an ODE step), an invalid
-    metric (NaN, not SPD) gives ``converged == False`` and NaN values, not an error.
-    """
-    good = None
-    if not throw and not is_concrete(g):
-        # traced, non-throwing use (inside an ODE step or a line search): an invalid trial
-        # metric gives converged=False and NaN values instead of a run-time error
-        grid.check_field(g, "g", (2, 2))
-        g, good = sanitize_metric(jnp.asarray(g))
-    if _is_disk(grid):
-        from ._disk_beltrami import disk_isothermal_coordinates
-
-        sol = disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw,
-                                          residual_tol=residual_tol, solver=solver)
-    else:
-        solver = Neumann() if solver is None else solver
-        if normalization != "natural" or residual_tol is not None:
-            raise ValueError("`normalization` and `residual_tol` apply to DiskGrid only (on the torus z = ξ + b ξ̄ + periodic)")
-        g = check_metric(grid, jnp.asarray(g), "g")
-        mu = beltrami_coefficient(g)
-        sol = solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
-    if good is None:
-        from ._resolution import default_resolution_tol, report_resolution
-
-        tol = default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol
-        report_resolution("isothermal_coordinates", grid, sol.converged, sol.resolution, tol, require_resolved)
-        return sol
-    nan = jnp.asarray(jnp.nan, sol.residual.dtype)
-    flagged = jax.tree_util.tree_map(
-        lambda x: jnp.where(good, x, nan.astype(x.dtype)) if eqx.is_inexact_array(x) else x, sol.map)
-    result = lx.RESULTS.where(good, sol.result, lx.RESULTS.singular)
-    return BeltramiSolution(flagged, result, sol.num_steps, jnp.where(good, sol.residual, nan))
-
-
-def beltrami_flow(
-    grid: PeriodicGrid,
-    z: PeriodicMap,
-    f: Complex[Array, "n n"],
-    trace_rate=0.0,
-    *,
-    solver=None,
-    throw: bool = True,
-    boundary: str = "natural",
-) -> BeltramiSolution:
-    """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian).
-
-    `z` is the current isothermal map and `f` is sampled at the Lagrangian nodes
-    (``f[i, j] = f(z(ξ_ij))``). In ξ-coordinates the equation is the inhomogeneous
-    Beltrami equation ``∂̄_ξ ż - μ ∂_ξ ż = f · conj(∂_ξ z) (1 - |μ|²)``, ``μ = μ_z``,
-    solved by the same machinery as :func:`isothermal_coordinates`. The velocity
-    ``ż`` is unique up to adding ``α z + β``; we return the solution whose
-    coefficient of ξ is zero and whose periodic part has zero mean.
-
-    **On a** :class:`DiskGrid` it returns the velocity ``ż`` at the nodes (an array).
-    ``boundary="natural"`` imposes ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``trace_rate =
-    m_zz̄/4`` at the boundary nodes; the corrected form of the paper's boundary
-    condition, the rate of ``λ_g|∂Ω = 1``); ``boundary="disk"`` keeps the unit disk
-    invariant (``z`` disk-normalised). See ``_disk_beltrami`` for the method.
-    `trace_rate` and `boundary` apply to the disk only (a ``TypeError`` on the torus).
-    """
-    if _is_disk(grid):
-        from ._disk_beltrami import disk_beltrami_flow
-
-        return disk_beltrami_flow(grid, z, f, trace_rate, boundary=boundary, solver=solver)
-    if not (isinstance(boundary, str) and boundary == "natural"):
-        raise TypeError("`boundary` applies to DiskGrid only (the torus flow has no boundary condition)")
-    if not (is_concrete(trace_rate) and np.all(np.asarray(trace_rate) == 0)):
-        raise TypeError("`trace_rate` applies to DiskGrid only (the boundary condition Re ∂_z ż = trace_rate)")
+def torus_isothermal(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], *, solver=None,
+                     throw: bool = True) -> BeltramiSolution:
+    """The g-isothermal map ``z = ξ + b ξ̄ + h(ξ)`` on the torus (paper eq. beltrami_g): the
+    Beltrami equation ``∂̄z = μ_g ∂z`` solved by :func:`solve_beltrami` with ``a = 1``."""
     solver = Neumann() if solver is None else solver
-    from ._maps import as_map
+    g = check_metric(grid, jnp.asarray(g), "g")
+    mu = beltrami_coefficient(g)
+    return solve_beltrami(grid, mu, None, a=1.0, solver=solver, throw=throw)
 
+
+def torus_beltrami_flow(grid: PeriodicGrid, z, f: Complex[Array, "n n"], *, solver=None,
+                        throw: bool = True) -> BeltramiSolution:
+    """The flow form ``∂̄_z ż = f`` on the torus (paper eq. beltrami_flow_Eulerian): in
+    ξ-coordinates ``∂̄_ξ ż - μ ∂_ξ ż = f · conj(∂_ξ z) (1 - |μ|²)``, ``μ = μ_z``, the velocity
+    with zero coefficient of ξ and zero-mean periodic part."""
+    solver = Neumann() if solver is None else solver
     zz, zzb = as_map(grid, z, "z").wirtinger()
     mu = zzb / zz
     rhs = jnp.asarray(f) * jnp.conj(zz) * (1 - jnp.abs(mu) ** 2)
     return solve_beltrami(grid, mu, rhs, a=0.0, solver=solver, throw=throw)
-
-
-def conformal_factor(grid: PeriodicGrid, g: Float[Array, "n n 2 2"], z: PeriodicMap | None = None) -> Float[Array, "n n"]:
-    """Conformal factor ``λ_g`` with ``g = λ_g² I`` in the isothermal coordinates ``z``
-    (paper eq. g-isothermal): ``λ_g = (det g)^{1/4} / sqrt(det Dz)``.
-
-    If `z` is None it is computed with :func:`isothermal_coordinates`; it may be a map or its
-    node positions (e.g. ``traj.z[k]``).
-    """
-    g = check_metric(grid, jnp.asarray(g), "g")
-    if z is None:
-        z = isothermal_coordinates(grid, g).map
-    from ._maps import as_map
-
-    zz, zzb = as_map(grid, z, "z").wirtinger()
-    jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
-    return det2(g) ** 0.25 / jnp.sqrt(jz)

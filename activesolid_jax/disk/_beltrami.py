@@ -57,14 +57,15 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Complex, Float
 
-from ._disk import DiskGrid, DiskMap
-from ._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
-from ._disk_modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
+from ._grid import DiskGrid, DiskMap
+from .._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
+from ._modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
                           neumann_solve)
-from ._validate import check_metric, is_concrete
-from ._errors import ConvergenceError, check_converged  # noqa: F401
-from ._solutions import BeltramiSolution
-from ._tolerances import tolerance
+from .._domain import as_map
+from .._validate import check_metric, is_concrete
+from .._errors import ConvergenceError, check_converged  # noqa: F401
+from .._solutions import BeltramiSolution
+from .._tolerances import tolerance
 
 _KRYLOV = KrylovCollocation()
 
@@ -406,8 +407,6 @@ def disk_beltrami_flow(
     and ż is tangent to the circle (``trace_rate`` unused); gauge ``ż(0) = 0`` and
     the rotation of :class:`DiskNormalization`. `z` may be a map or its node positions.
     """
-    from ._maps import as_map
-
     z = as_map(grid, z, "z")
     zv = jnp.asarray(z.values)
     dtype = jnp.real(zv).dtype

@@ -1,0 +1,237 @@
+"""The public statics: each validates its common arguments once and dispatches once, to the
+domain of its grid (the torus and the disk implement them in
+their subpackages). Paper eqs. beltrami_g, beltrami_flow_Eulerian, g-isothermal,
+stress-metric-relation, div_sigma_tot and Airy_linear; docs/theory.md §§1–3."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+from jaxtyping import Array, Complex, Float
+
+from ._domain import AbstractGrid, AbstractMap, as_map, domain_of
+from ._geometry import det2
+from ._resolution import default_resolution_tol, report_resolution
+from ._solutions import BeltramiSolution
+from ._validate import check_metric, is_concrete, sanitize_metric
+
+
+def isothermal_coordinates(
+    grid: AbstractGrid,
+    g: Float[Array, "*grid 2 2"],
+    *,
+    solver=None,
+    throw: bool = True,
+    normalization: str = "natural",
+    residual_tol: float | None = None,
+    resolution_tol: float | None = None,
+    require_resolved: bool = False,
+) -> BeltramiSolution:
+    """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
+
+    Solves ``∂̄z = μ_g ∂z`` for ``z = ξ + b ξ̄ + h(ξ)``. **Normalisation:** the answer
+    is unique up to ``z → α z + β``; we fix the coefficient of ξ to 1 and the mean
+    of the periodic part to 0. In these coordinates ``g = λ_g² I`` (see
+    :func:`conformal_factor`).
+
+    **Arguments:**
+
+    - `grid`: a :class:`PeriodicGrid` or a :class:`DiskGrid`.
+    - `g`: tension metric, shape ``(*grid.shape, 2, 2)``, SPD at every node.
+    - `solver`, `throw`: as in :func:`solve_beltrami`.
+    - `resolution_tol`, `require_resolved`: a converged map whose spectral-tail estimate
+      ``.resolution`` exceeds `resolution_tol` (default ``1e-6`` in float64) emits a
+      :class:`ResolutionWarning`, or raises :class:`ResolutionError` with `require_resolved`
+      (eager calls only; the verdict is also ``.resolved``).
+
+    **Returns:** a :class:`BeltramiSolution`; ``.values`` are the node positions
+    ``z(ξ)`` and ``.affine`` the pair ``(1, b)``.
+
+    **On a** :class:`DiskGrid` the map is a :class:`DiskMap` and `normalization` picks
+    the boundary condition: ``"natural"`` (default, paper eq. natural_bcs:
+    ``λ_g = 1`` on the boundary; gauge ``z(0) = 0``, ``arg ∂_ξ z(0) = 0``; the
+    physical domain ``Ω = z(D)`` is an output, ``map.boundary()``) or ``"disk"``
+    (onto the unit disk, ``z(0) = 0``, rotation fixed by the Riemann map ``h: Ω → D``
+    having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` there is a disk
+    backend: :class:`KrylovCollocation` (default: per-Fourier-mode flat solves and a
+    preconditioned GMRES for ``Δ_g``) or :class:`DenseCollocation` (dense LU, the
+    small-grid reference); a torus solver on a disk (or the reverse) is a ``TypeError``.
+    `residual_tol` (disk only) is the gross-failure threshold on the relative Beltrami
+    residual, which includes the grid's truncation error (default 1e-1). **One policy on
+    both grids:** ``converged`` says the discrete equations were solved (and, on the disk,
+    the map does not fold and that residual is below `residual_tol`); ``resolved`` says the
+    grid resolves the map. A converged map that is not resolved warns
+    (:class:`ResolutionWarning`) and does not raise unless ``require_resolved=True``;
+    ``throw=True`` raises :class:`ConvergenceError` only when the solve failed.
+
+    With ``throw=False`` under a transformation (jit, grad, an ODE step), an invalid
+    metric (NaN, not SPD) gives ``converged == False`` and NaN values, not an error.
+    """
+    dom = domain_of(grid)
+    good = None
+    if not throw and not is_concrete(g):
+        # traced, non-throwing use (inside an ODE step or a line search): an invalid trial
+        # metric gives converged=False and NaN values instead of a run-time error
+        grid.check_field(g, "g", (2, 2))
+        g, good = sanitize_metric(jnp.asarray(g))
+    sol = dom.isothermal(grid, g, solver=solver, throw=throw, normalization=normalization,
+                         residual_tol=residual_tol)
+    if good is None:
+        tol = default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol
+        report_resolution("isothermal_coordinates", grid, sol.converged, sol.resolution, tol, require_resolved)
+        return sol
+    nan = jnp.asarray(jnp.nan, sol.residual.dtype)
+    flagged = jax.tree_util.tree_map(
+        lambda x: jnp.where(good, x, nan.astype(x.dtype)) if eqx.is_inexact_array(x) else x, sol.map)
+    result = lx.RESULTS.where(good, sol.result, lx.RESULTS.singular)
+    return BeltramiSolution(flagged, result, sol.num_steps, jnp.where(good, sol.residual, nan))
+
+
+def beltrami_flow(
+    grid: AbstractGrid,
+    z: AbstractMap | Complex[Array, "..."],
+    f: Complex[Array, "*grid"],
+    trace_rate=0.0,
+    *,
+    solver=None,
+    throw: bool = True,
+    boundary: str = "natural",
+) -> BeltramiSolution:
+    """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian).
+
+    `z` is the current isothermal map and `f` is sampled at the Lagrangian nodes
+    (``f[i, j] = f(z(ξ_ij))``). In ξ-coordinates the equation is the inhomogeneous
+    Beltrami equation ``∂̄_ξ ż - μ ∂_ξ ż = f · conj(∂_ξ z) (1 - |μ|²)``, ``μ = μ_z``,
+    solved by the same machinery as :func:`isothermal_coordinates`. The velocity
+    ``ż`` is unique up to adding ``α z + β``; we return the solution whose
+    coefficient of ξ is zero and whose periodic part has zero mean.
+
+    **On a** :class:`DiskGrid` the solution's map holds the velocity ``ż`` at the nodes.
+    ``boundary="natural"`` imposes ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``trace_rate =
+    m_zz̄/4`` at the boundary nodes; the corrected form of the paper's boundary
+    condition, the rate of ``λ_g|∂Ω = 1``); ``boundary="disk"`` keeps the unit disk
+    invariant (``z`` disk-normalised); the method is the jvp of the natural map (docs/theory.md §3.1).
+    `trace_rate` and `boundary` apply to the disk only (a ``TypeError`` on the torus).
+    """
+    return domain_of(grid).beltrami_flow(grid, z, f, solver=solver, throw=throw, trace_rate=trace_rate,
+                                         boundary=boundary)
+
+
+def conformal_factor(grid: AbstractGrid, g: Float[Array, "*grid 2 2"], z=None) -> Float[Array, "*grid"]:
+    """Conformal factor ``λ_g`` with ``g = λ_g² I`` in the isothermal coordinates ``z``
+    (paper eq. g-isothermal): ``λ_g = (det g)^{1/4} / sqrt(det Dz)``.
+
+    If `z` is None it is computed with :func:`isothermal_coordinates`; it may be a map or its
+    node positions (e.g. ``traj.z[k]``).
+    """
+    g = check_metric(grid, jnp.asarray(g), "g")
+    if z is None:
+        z = isothermal_coordinates(grid, g).map
+    zz, zzb = as_map(grid, z, "z").wirtinger()
+    jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
+    return det2(g) ** 0.25 / jnp.sqrt(jz)
+
+
+def equilibrium(
+    grid: AbstractGrid,
+    g: Float[Array, "*grid 2 2"],
+    *,
+    density: float | Float[Array, "*grid"] = 1.0,
+    bulk_modulus: float | Array | None = None,
+    p0: float | Array = 1.0,
+    eos: Callable | None = None,
+    macro_deformation: Float[Array, "2 2"] | None = None,
+    rtol: float | None = None,
+    max_steps: int = 50,
+    gmres_restart: int | None = None,
+    throw: bool = True,
+    resolution_tol: float | None = None,
+    require_resolved: bool = False,
+    fallback: bool | None = None,
+    boundary=None,
+    solver=None,
+):
+    """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus or the disk.
+
+    Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
+    stress-metric-relation, pressure_constitutive, div_sigma_tot) by Newton–Krylov
+    on the energy of docs/theory.md §3.2, starting from the isothermal reference
+    ``z`` scaled to mean pressure balance.
+
+    **Arguments:**
+
+    - `grid`: a :class:`PeriodicGrid` or a :class:`DiskGrid`.
+    - `g`: tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``, see module docs).
+    - `density`: cell density per unit ξ-area in units of ``n0`` (scalar or field).
+    - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))``.
+    - `p0`: reference pressure ``P(n0)``.
+    - `eos`: instead of `bulk_modulus`, any callable ``n ↦ P(n)``.
+    - `macro_deformation`: impose the macroscopic deformation gradient ``F̄`` (2×2,
+      ``det > 0``); the periods are then fixed and ``mean_stress`` is the homogenised
+      stress. Default: free periods, zero macroscopic stress.
+    - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
+    - `max_steps`: Newton steps; `gmres_restart` (torus only): Krylov subspace size per
+      step (default 40).
+    - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
+    - `resolution_tol`: threshold of the ``resolved`` verdict (default ``1e-6`` in float64,
+      ``1e-4`` in float32). A solve that converged but is not resolved emits a
+      :class:`ResolutionWarning` naming the estimate and a finer grid; with
+      `require_resolved` it raises :class:`ResolutionError` instead.
+
+    **Robustness.** Newton from the isothermal reference fails on strongly anisotropic
+    metrics (the energy's Hessian there is indefinite). When it does, the solver descends the
+    energy by L-BFGS in flat-Navier-preconditioned variables and runs Newton again from
+    there (`descent_steps` counts the L-BFGS steps); the gradient is the same implicit
+    adjoint at the root either way. On the disk it applies to the rims whose load has a
+    potential: free, clamped, dead-load traction, and isotropic follower loads (a blended
+    clamp or an anisotropic follower load keeps the damped Newton solve alone).
+    `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under
+    ``jit``/``grad``/``vmap`` (both branches are then compiled into a ``lax.cond``: a larger
+    program, so the dynamics do not use it); ``False`` never.
+
+    **On a** :class:`DiskGrid` this dispatches to the disk solver (spectral
+    collocation, dense Newton) and returns a :class:`DiskEquilibriumSolution`.
+    `boundary` is ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
+    (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
+    ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`;
+    `macro_deformation` and `gmres_restart` do not apply there (passing them is a
+    ``TypeError``, as is `boundary` or `solver` on the torus). ``B > 1/2`` is required
+    unless part of the boundary is clamped. `solver` (disk only) picks the backend:
+    :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the per-mode
+    Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
+
+    **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
+    case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
+    modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
+    check uses ``B_eff = P'(n̄)/p0`` at the mean density.
+    """
+    kwargs = dict(density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos, rtol=rtol, max_steps=max_steps,
+                  throw=throw, resolution_tol=resolution_tol, require_resolved=require_resolved, fallback=fallback)
+    for name, value in (("macro_deformation", macro_deformation), ("gmres_restart", gmres_restart),
+                        ("boundary", boundary), ("solver", solver)):
+        if value is not None:
+            kwargs[name] = value
+    return domain_of(grid).equilibrium(grid, g, **kwargs)
+
+
+def linear_equilibrium(grid: AbstractGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
+                       resolution_tol: float | None = None, require_resolved: bool = False, boundary=None,
+                       solver=None):
+    """Linearised equilibrium (paper Sect. "Linearized theory"; corrections in docs/theory.md §2).
+
+    On the torus (free periods) it solves the Airy biharmonic: ``u = e z + ∇θ`` with
+    ``Δ²θ = Δδn - Δ log λ_g / B`` (corrected eq. Airy_linear) and returns a
+    :class:`LinearSolution`. On a :class:`DiskGrid` it solves the Navier form
+    ``Δu + (2B-1)∇(∇·u) = 2∇(Bδn - log λ_g)`` with the `boundary` condition (default
+    ``"free"``; `solver` picks the disk backend) and returns a :class:`DiskLinearSolution`;
+    `boundary` and `solver` on the torus are a ``TypeError``.
+
+    `resolution_tol`, `require_resolved`: as in :func:`equilibrium` (a displacement the
+    grid does not resolve warns, or raises with `require_resolved`)."""
+    return domain_of(grid).linear_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0, boundary=boundary,
+                                              solver=solver, resolution_tol=resolution_tol,
+                                              require_resolved=require_resolved)

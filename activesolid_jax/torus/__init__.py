@@ -1,0 +1,18 @@
+"""The torus domain: a periodic cell ``[0, L)²`` of a large tissue, with Fourier spectral
+solvers. Importing it registers the domain (see ``activesolid_jax._domain``)."""
+
+from ._beltrami import (
+    AbstractBeltramiSolver as AbstractBeltramiSolver,
+    GMRES as GMRES,
+    Neumann as Neumann,
+    solve_beltrami as solve_beltrami,
+)
+from ._domain import TorusDomain as TorusDomain
+from ._equilibrium import EquilibriumSolution as EquilibriumSolution
+from ._grid import PeriodicGrid as PeriodicGrid, PeriodicMap as PeriodicMap
+from ._linear import (
+    LinearSolution as LinearSolution,
+    airy_source as airy_source,
+    navier_displacement as navier_displacement,
+    solve_biharmonic as solve_biharmonic,
+)

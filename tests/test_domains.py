@@ -1,0 +1,255 @@
+"""The domain interface: both grids behind the same abstractions (``activesolid_jax._domain``).
+
+Architecture checks (no grid type tests outside the domain subpackages, no import cycles),
+dispatch errors, and the shared behaviour parametrised over both domains, the way diffrax
+parametrises over its solvers: options of the other domain, arrays for maps, I/O, gradients.
+"""
+
+import ast
+import pathlib
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax._domain import AbstractDomain, domain_of
+
+PACKAGE = pathlib.Path(asj.__file__).parent
+DOMAIN_PACKAGES = ("torus", "disk")
+GRID_NAMES = {"PeriodicGrid", "DiskGrid", "PeriodicMap", "DiskMap"}
+GRIDS = {"torus": asj.PeriodicGrid(8), "disk": asj.DiskGrid(6, 12)}
+
+
+def _modules():
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE.parent).with_suffix("")
+        parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+        yield ".".join(parts), path
+
+
+def _names(node):
+    if isinstance(node, ast.Name):
+        return {node.id}
+    if isinstance(node, ast.Attribute):
+        return {node.attr}
+    if isinstance(node, ast.Tuple):
+        return set().union(*(_names(e) for e in node.elts))
+    if isinstance(node, ast.BinOp):  # X | Y
+        return _names(node.left) | _names(node.right)
+    return set()
+
+
+def test_no_grid_type_tests_outside_the_domain_packages():
+    """No ``isinstance(…, DiskGrid|PeriodicGrid|…)``, ``_is_disk`` or ``getattr(grid, "n_r")``
+    duck typing outside ``activesolid_jax.torus`` and ``activesolid_jax.disk``."""
+    offenders = []
+    for name, path in _modules():
+        if any(name.startswith(f"activesolid_jax.{d}") for d in DOMAIN_PACKAGES):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Call):
+                continue
+            fn = _names(node.func)
+            if fn & {"isinstance", "issubclass"} and len(node.args) == 2 and _names(node.args[1]) & GRID_NAMES:
+                offenders.append(f"{name}:{node.lineno} isinstance")
+            if fn & {"getattr", "hasattr"} and len(node.args) >= 2 and isinstance(node.args[1], ast.Constant) \
+                    and node.args[1].value in ("n_r", "n_theta", "length", "periods"):
+                offenders.append(f"{name}:{node.lineno} {node.args[1].value!r} duck typing")
+            if fn & {"_is_disk", "_is_torus"}:
+                offenders.append(f"{name}:{node.lineno} {fn}")
+    assert not offenders, offenders
+
+
+def test_no_import_cycles():
+    """The module graph, function-level imports included, has no cycle."""
+    mods = dict(_modules())
+    graph = {m: set() for m in mods}
+    for m, path in mods.items():
+        pkg = m if path.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                cands = [target] + [f"{target}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                cands = [a.name for a in node.names]
+            else:
+                continue
+            # the package root only re-exports; importing it from a submodule would be a cycle
+            graph[m] |= {c for c in cands if c in mods and c != m}
+    state, cycle = {}, []
+
+    def visit(v, stack):
+        state[v] = 1
+        for w in graph[v]:
+            if state.get(w) == 1:
+                cycle.append(stack[stack.index(w):] + [w])
+            elif w not in state:
+                visit(w, stack + [w])
+        state[v] = 2
+
+    for v in graph:
+        if v not in state:
+            visit(v, [v])
+    assert not cycle, cycle[:3]
+
+
+def test_dispatch_is_by_registered_domain():
+    assert domain_of(GRIDS["torus"]).name == "torus" and domain_of(GRIDS["disk"]).name == "disk"
+    assert all(isinstance(domain_of(g), AbstractDomain) for g in GRIDS.values())
+    assert isinstance(GRIDS["torus"], asj.AbstractGrid) and isinstance(GRIDS["disk"], asj.AbstractGrid)
+    with pytest.raises(TypeError, match="`grid` must be a grid"):
+        asj.isothermal_coordinates("not a grid", jnp.eye(2))
+    with pytest.raises(TypeError, match="`grid` must be a grid"):
+        asj.equilibrium(object(), jnp.eye(2), bulk_modulus=2.0)
+    with pytest.raises(ValueError, match="unknown `grid_kind`"):
+        asj.grid_from_metadata({"grid_kind": "annulus"})
+    for grid in GRIDS.values():
+        assert asj.grid_from_metadata(grid.metadata()) == grid
+
+
+def test_deprecated_disk_names_warn_and_still_work():
+    with pytest.warns(DeprecationWarning, match="use `activesolid_jax.linear_equilibrium`"):
+        assert asj.linear_disk_equilibrium is asj.linear_equilibrium
+    with pytest.warns(DeprecationWarning, match="use `activesolid_jax.airy_stress`"):
+        assert asj.airy_stress_disk is asj.airy_stress
+    with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
+        asj.not_a_name  # noqa: B018
+
+
+# ---- shared behaviour, parametrised over both domains ----
+def _eye(grid):
+    return jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+
+
+def _smooth_metric(grid, eps):
+    X, Y = grid.xi.real, grid.xi.imag
+    if grid.has_boundary:
+        s = eps * (1 - X**2 - Y**2) * X
+    else:
+        s = eps * jnp.sin(2 * jnp.pi * X / grid.length) * jnp.cos(2 * jnp.pi * Y / grid.length)
+    e = jnp.exp(s)
+    return jnp.stack([jnp.stack([e, 0.3 * s], -1), jnp.stack([0.3 * s, 1 / e + 0.09 * s**2 * e], -1)], -2)
+
+
+OTHER_OPTIONS = {
+    # options of the disk, given on the torus
+    "torus": [
+        ("isothermal_coordinates", dict(normalization="disk"), "`normalization`"),
+        ("isothermal_coordinates", dict(residual_tol=1e-3), "`residual_tol`"),
+        ("isothermal_coordinates", dict(solver=asj.KrylovCollocation()), "solver"),
+        ("equilibrium", dict(boundary=asj.Free()), "`boundary`"),
+        ("equilibrium", dict(solver=asj.DenseCollocation()), "`solver`"),
+        ("linear_equilibrium", dict(boundary=asj.Free()), "`boundary`"),
+        ("linear_equilibrium", dict(solver=asj.KrylovCollocation()), "`solver`"),
+        ("beltrami_flow", dict(boundary="disk"), "`boundary`"),
+        ("beltrami_flow", dict(trace_rate=0.2), "`trace_rate`"),
+        ("simulate", dict(boundary=asj.Free()), "`model.boundary`"),
+    ],
+    # options of the torus, given on the disk
+    "disk": [
+        ("isothermal_coordinates", dict(solver=asj.Neumann()), "solver"),
+        ("equilibrium", dict(macro_deformation=jnp.eye(2)), "`macro_deformation`"),
+        ("equilibrium", dict(gmres_restart=20), "`gmres_restart`"),
+        ("equilibrium", dict(solver=asj.GMRES()), "solver"),
+        ("simulate", dict(macro_deformation=jnp.eye(2)), "`model.macro_deformation`"),
+    ],
+}
+
+
+def _call(name, grid, **kw):
+    g = _eye(grid)
+    if name == "isothermal_coordinates":
+        return asj.isothermal_coordinates(grid, g, **kw)
+    if name == "equilibrium":
+        return asj.equilibrium(grid, g, bulk_modulus=2.0, **kw)
+    if name == "linear_equilibrium":
+        return asj.linear_equilibrium(grid, jnp.zeros(grid.shape), jnp.zeros(grid.shape), 2.0, **kw)
+    if name == "beltrami_flow":
+        return asj.beltrami_flow(grid, grid.xi + 0j, jnp.zeros(grid.shape, complex), **kw)
+    if name == "simulate":
+        return asj.simulate(grid, g, model=asj.ActiveSolid(**kw), ts=[0.0, 0.1])
+    raise AssertionError(name)
+
+
+@pytest.mark.parametrize("domain", list(GRIDS))
+def test_options_of_the_other_domain_are_type_errors(domain):
+    grid = GRIDS[domain]
+    for name, kw, match in OTHER_OPTIONS[domain]:
+        with pytest.raises(TypeError, match=match):
+            _call(name, grid, **kw)
+    # a keyword no domain has is refused by name, too
+    for name in ("isothermal_coordinates", "equilibrium", "beltrami_flow"):
+        with pytest.raises(TypeError, match="not_an_option"):
+            _call(name, grid, not_an_option=1)
+
+
+@pytest.mark.parametrize("domain", list(GRIDS))
+def test_map_interface_and_arrays_for_maps(domain):
+    """Every map has the same interface; node arrays (e.g. ``traj.w[k]``) work where maps do."""
+    grid = GRIDS[domain]
+    g = _smooth_metric(grid, 0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        sol = asj.isothermal_coordinates(grid, g)
+    z = sol.map
+    assert isinstance(z, asj.AbstractMap) and z.values.shape == grid.shape
+    assert z.jacobian().shape == grid.shape + (2, 2)
+    assert (sol.affine is None) == grid.has_boundary
+    outline = z.outline()
+    assert outline.shape == ((grid.n_theta,) if grid.has_boundary else (2,))
+    assert float(grid.aspect_ratio(outline)) > 0
+    rebuilt = grid.map(z.values)
+    np.testing.assert_allclose(np.asarray(rebuilt.jacobian()), np.asarray(z.jacobian()), atol=1e-9)
+    lam_map = asj.conformal_factor(grid, g, z)
+    lam_arr = asj.conformal_factor(grid, g, z.values)
+    np.testing.assert_allclose(np.asarray(lam_arr), np.asarray(lam_map), atol=1e-9)
+    p = asj.pressure(grid, z.values, asj.LinearEOS(2.0))
+    assert p.shape == grid.shape and bool(jnp.all(jnp.isfinite(p)))
+
+
+@pytest.mark.parametrize("domain", list(GRIDS))
+def test_trajectory_io_round_trip(domain, tmp_path):
+    """npz and netCDF round trips keep the grid and every field, on both domains."""
+    grid = GRIDS[domain]
+    g0 = _eye(grid)
+    m = asj.rate_from_complex(0.2 + 0j * grid.xi.real, 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        traj = asj.simulate(grid, g0, model=asj.ActiveSolid(m=m), ts=jnp.linspace(0.0, 0.2, 3))
+    asj.save_trajectory(tmp_path / "t.npz", traj)
+    back = asj.load_trajectory(tmp_path / "t.npz")
+    assert back.grid == grid
+    np.testing.assert_array_equal(np.asarray(back.w), np.asarray(traj.w))
+    np.testing.assert_array_equal(np.asarray(back.boundary), np.asarray(traj.boundary))
+    pytest.importorskip("xarray")
+    asj.save_trajectory_netcdf(tmp_path / "t.nc", traj)
+    nc = asj.load_trajectory_netcdf(tmp_path / "t.nc")
+    assert nc.grid == grid
+    np.testing.assert_allclose(np.asarray(nc.w), np.asarray(traj.w), rtol=0, atol=1e-14)
+    # the arrays of a loaded trajectory plug into the statics
+    tot = asj.total_stress(grid, traj.g[-1], nc.w[-1], bulk_modulus=2.0)
+    assert tot.shape == grid.shape + (2, 2)
+
+
+@pytest.mark.parametrize("domain", list(GRIDS))
+def test_isothermal_gradient_matches_central_differences(domain):
+    """The implicit gradient of the isothermal map matches central differences (float64)."""
+    grid = GRIDS[domain]
+
+    def loss(eps):
+        z = asj.isothermal_coordinates(grid, _smooth_metric(grid, eps), throw=False)
+        return jnp.sum(jnp.abs(z.values - jnp.mean(z.values)) ** 2)
+
+    eps, h = 0.2, 1e-5
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        grad = float(jax.grad(loss)(eps))
+        fd = (float(loss(eps + h)) - float(loss(eps - h))) / (2 * h)
+    assert abs(grad - fd) <= 1e-6 * max(1.0, abs(fd)), (grad, fd)
