@@ -66,7 +66,7 @@ from ._geometry import (
     wirtinger_from_jacobian,
 )
 from ._statics import isothermal_coordinates
-from ._validate import check_metric, sanitize_metric as _sanitize
+from ._validate import check_metric, sanitize_metric as _sanitize, trusted_inputs
 
 
 def shear_rate_tensor(R: Complex[Array, "..."]) -> Float[Array, "... 2 2"]:
@@ -238,13 +238,19 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
     `wy`: a tracked force-balanced state ``(w, multipliers)`` (inside the ODE right-hand
     side on the disk): ``w`` is taken from it and not re-solved. `warm`: a starting guess
     for the disk force balance (the tracked state at a saved time: Newton then takes one
-    or two steps).
+    or two steps). The metrics are checked once, here (an invalid trial state gives
+    ``ok = False``).
     """
     g, good_g = _sanitize(g)
     a, good_a = _sanitize(a)
+    with trusted_inputs():  # validated once here: the solves below do not re-check g and a
+        return _derive_sanitized(grid, model, t, g, a, good_g & good_a, wy, warm)
+
+
+def _derive_sanitized(grid, model, t, g, a, good, wy, warm):
     zs = _iso(grid, g)
     zetas = _iso(grid, a)
-    ok = zs.converged & zetas.converged & good_g & good_a
+    ok = zs.converged & zetas.converged & good
     resolution = jnp.maximum(zs.resolution, zetas.resolution)
     Jz = zs.map.jacobian()
     Jzeta = zetas.map.jacobian()
@@ -311,7 +317,9 @@ def _uses_fields(m) -> bool:
 def _lean_rhs(grid, model, t, g, a):
     """Right-hand side without T1s or field feedback: one isothermal solve (``z``) per evaluation."""
     g, good = _sanitize(g)
-    zs = _iso(grid, g)
+    with trusted_inputs():  # g is checked once, by the sanitiser above
+        zs = _iso(grid, g)
+        curvature = None if _is_zero(model.beta) else gaussian_curvature(grid, g)
     Jz = zs.map.jacobian()
     lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
     m = model.m
@@ -320,8 +328,8 @@ def _lean_rhs(grid, model, t, g, a):
     m = m(t, None) if callable(m) else jnp.asarray(m, g.dtype)
     m = jnp.broadcast_to(m, grid.shape + (2, 2)).astype(g.dtype)
     dg = lam2_g[..., None, None] * (jnp.swapaxes(Jz, -1, -2) @ m @ Jz)
-    if not _is_zero(model.beta):
-        dg = dg - model.beta * gaussian_curvature(grid, g)[..., None, None] * g
+    if curvature is not None:
+        dg = dg - model.beta * curvature[..., None, None] * g
     da = jnp.zeros_like(a)
     dg = domain_of(grid).filter_rate(grid, dg)
     nan = jnp.asarray(jnp.nan, g.dtype)

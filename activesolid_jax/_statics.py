@@ -17,7 +17,7 @@ from ._domain import AbstractGrid, AbstractMap, as_map, domain_of
 from ._geometry import det2
 from ._resolution import default_resolution_tol, report_resolution
 from ._solutions import BeltramiSolution
-from ._validate import check_metric, is_concrete, sanitize_metric
+from ._validate import check_metric, is_concrete, sanitize_metric, trusted
 
 
 def isothermal_coordinates(
@@ -73,7 +73,7 @@ def isothermal_coordinates(
     """
     dom = domain_of(grid)
     good = None
-    if not throw and not is_concrete(g):
+    if not throw and not is_concrete(g) and not trusted(g):
         # traced, non-throwing use (inside an ODE step or a line search): an invalid trial
         # metric gives converged=False and NaN values instead of a run-time error
         grid.check_field(g, "g", (2, 2))

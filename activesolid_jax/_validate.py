@@ -8,11 +8,35 @@ run time) when the function is traced under ``jit``/``vmap``/``grad``.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
+
+
+_TRUSTED = contextvars.ContextVar("activesolid_jax_trusted_inputs", default=False)
+
+
+@contextlib.contextmanager
+def trusted_inputs():
+    """Inside the ODE right-hand side, whose metrics were sanitised once on entry (invalid
+    trial states replaced and flagged, ``sanitize_metric``), the solvers skip re-checking the
+    values of traced metrics and Beltrami coefficients (shape checks stay): the checks would
+    repeat the same reductions in every solve of every evaluation."""
+    token = _TRUSTED.set(True)
+    try:
+        yield
+    finally:
+        _TRUSTED.reset(token)
+
+
+def trusted(x) -> bool:
+    """`x` is traced inside :func:`trusted_inputs` (its values were validated upstream)."""
+    return _TRUSTED.get() and isinstance(x, jax.core.Tracer)
 
 
 def is_concrete(x) -> bool:
@@ -42,6 +66,8 @@ def check_metric(grid, g: Array, name: str = "g") -> Array:
     grid.check_field(g, name, (2, 2))
     if not jnp.issubdtype(jnp.result_type(g), jnp.floating):
         raise TypeError(f"`{name}` must be a real floating-point array, got dtype {jnp.result_type(g)}")
+    if trusted(g):
+        return g
     g = check_finite(g, name)
     scale = jnp.max(jnp.abs(g))
     eps = 1e3 * jnp.finfo(jnp.result_type(g)).eps
@@ -68,6 +94,8 @@ def sanitize_metric(g: Array) -> tuple[Array, Array]:
 def check_beltrami(grid, mu: Array, name: str = "mu", bound: float = 1.0) -> Array:
     """Check that `mu` is a finite complex field on `grid` with ``max |mu| < bound``."""
     grid.check_field(mu, name)
+    if trusted(mu):
+        return mu
     mu = check_finite(mu, name)
     return _fail(
         mu,
@@ -83,6 +111,8 @@ def check_scalar_field(grid, x, name: str, positive: bool = False) -> Array:
     if x.ndim == 0:
         x = jnp.broadcast_to(x, grid.shape)
     grid.check_field(x, name)
+    if trusted(x):
+        return x
     x = check_finite(x, name)
     if positive:
         x = _fail(x, jnp.any(x <= 0), f"`{name}` must be positive everywhere")

@@ -253,3 +253,32 @@ def test_isothermal_gradient_matches_central_differences(domain):
         grad = float(jax.grad(loss)(eps))
         fd = (float(loss(eps + h)) - float(loss(eps - h))) / (2 * h)
     assert abs(grad - fd) <= 1e-6 * max(1.0, abs(fd)), (grad, fd)
+
+
+@pytest.mark.parametrize("domain", list(GRIDS))
+def test_metric_checked_once_per_ode_evaluation(domain, monkeypatch):
+    """The right-hand side sanitises ``(g, a)`` once on entry; the solves inside it do not
+    repeat the value checks (they ran 3–9 times per evaluation before)."""
+    from activesolid_jax import _dynamics, _validate
+
+    grid = GRIDS[domain]
+    count = {"n": 0}
+    orig = _validate.check_finite
+
+    def counting(x, name):
+        count["n"] += 1
+        return orig(x, name)
+
+    monkeypatch.setattr(_validate, "check_finite", counting)
+    g0 = _eye(grid)
+    model = asj.ActiveSolid(m=asj.rate_from_complex(0.2 + 0j * grid.xi.real, 0.0), gamma_t1=1.0, mechanics=True,
+                            bulk_modulus=2.0, beta=0.1)
+    y0 = _dynamics._initial_state(grid, model, g0, g0)
+    rhs = _dynamics._vector_field(grid, model)
+    args = _dynamics._ode_args(grid, model, y0)
+    count["n"] = 0
+    jax.make_jaxpr(lambda y: rhs(0.0, y, args))(y0)
+    assert count["n"] == 0
+    # outside the right-hand side the public functions still check their inputs
+    with pytest.raises(ValueError, match="NaN"):
+        asj.isothermal_coordinates(grid, g0.at[0, 0, 0, 0].set(jnp.nan))
