@@ -1,6 +1,7 @@
 site_name: activesolid_jax
 site_description: A JAX-differentiable simulator of active solids
 strict: true
+use_directory_urls: false  # notebook pages sit beside notebooks/figures, which their images link to
 nav:
   - Home: index.md
   - Concepts: concepts.md

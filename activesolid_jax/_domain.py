@@ -102,6 +102,10 @@ class AbstractMap(eqx.Module):
         """What bounds the configuration: the boundary curve (disk nodes ``e^{iθ_k}``) or the
         two lattice periods ``(P1, P2)`` (torus). Saved per state as ``fields.boundary``."""
 
+    @abc.abstractmethod
+    def interpolate(self, points: Complex[Array, "..."]) -> Complex[Array, "..."]:
+        """The map at arbitrary Lagrangian labels (spectral interpolation; differentiable)."""
+
     def beltrami_coefficient(self) -> Complex[Array, "..."]:
         """``μ_f = ∂̄f / ∂f``."""
         fz, fzb = self.wirtinger()

@@ -1,4 +1,5 @@
-"""Cost of the robust-solve changes on the cases that converged before them (issue 12).
+"""Same-run cost against a baseline commit: the robust-solve changes (issue 12) and the
+domain-interface refactor (issue 13) on cases that converged before them.
 
 Measures, for this checkout and for a baseline commit checked out in another directory, in
 the same run and on the same machine, the warm time of:
@@ -16,9 +17,10 @@ Each case runs in a fresh subprocess per tree (cold compile excluded: one warm-u
 then the median of `--repeat` calls). The baseline and the current tree alternate case by
 case so that machine drift hits both. Prints the table with the ratio current / baseline.
 
-Run (the baseline is the commit before the robust-solve work, 2550fb4):
+Run (the baseline is the commit before the robust-solve work, 2550fb4, or the one before
+the domain interface, b34a9bd):
 
-    git worktree add ../base 2550fb4
+    git worktree add ../base b34a9bd
     python benchmarks/bench_cost.py --baseline ../base
 """
 
@@ -42,6 +44,22 @@ X = grid.xi.real
 f = jax.jit(jax.grad(lambda B: jnp.sum(jnp.sin(X) * asj.equilibrium(grid, g, bulk_modulus=B).w.values.real)))
 def run():
     jax.block_until_ready(f(2.0))
+""",
+    "torus 128² isothermal map": """
+grid = asj.PeriodicGrid(128)
+g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.6), lam_amp=0.15)
+def run():
+    jax.block_until_ready(asj.isothermal_coordinates(grid, g).values)
+""",
+    "torus 32² simulate (T1s, no force balance)": """
+grid = asj.PeriodicGrid(32)
+g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+X = grid.xi.real
+m = 0.5 * jnp.cos(X)[..., None, None] * jnp.diag(jnp.array([1.0, -1.0]))
+model = asj.ActiveSolid(m=m, gamma_t1=1.0)
+def run():
+    tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.25, 0.5], progress=False)
+    jax.block_until_ready(tr.w)
 """,
     "disk 32×64 equilibrium": """
 grid = asj.DiskGrid(32, 64)

@@ -5,6 +5,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent(
     """
     import sys
@@ -32,3 +34,55 @@ def test_beltrami_float32_accuracy():
     tag, err, steps, converged = out.stdout.split()[-4:]
     assert tag == "ERR" and converged == "True"
     assert float(err) < 2e-5  # float32 round-off level for O(1) positions
+
+
+DOMAIN_SCRIPT = textwrap.dedent(
+    """
+    import sys, warnings
+    import jax.numpy as jnp
+    import numpy as np
+    import activesolid_jax as asj
+    warnings.simplefilter("ignore", asj.ResolutionWarning)
+    grid = asj.PeriodicGrid(16) if {domain!r} == "torus" else asj.DiskGrid(8, 16)
+    X, Y = grid.xi.real, grid.xi.imag
+    s = 0.2 * ((1 - X**2 - Y**2) * X if grid.has_boundary else jnp.sin(X) * jnp.cos(Y))
+    e = jnp.exp(s)
+    g = jnp.stack([jnp.stack([e, 0.3 * s], -1), jnp.stack([0.3 * s, 1 / e + 0.09 * s**2 * e], -1)], -2)
+    assert g.dtype == jnp.float32, g.dtype
+    z = asj.isothermal_coordinates(grid, g)
+    eq = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    assert z.values.dtype == jnp.complex64 and eq.w.values.dtype == jnp.complex64
+    np.savez({out!r}, z=np.asarray(z.values), w=np.asarray(eq.w.values), ok=bool(z.converged) and bool(eq.converged))
+    """
+)
+
+
+@pytest.mark.parametrize("domain", ["torus", "disk"])
+def test_statics_float32_on_both_domains(domain, tmp_path):
+    """float32 isothermal map and force balance on both domains converge and agree with the
+    float64 solution to float32 accuracy."""
+    import warnings
+
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    out = tmp_path / "f32.npz"
+    res = subprocess.run([sys.executable, "-c", DOMAIN_SCRIPT.format(domain=domain, out=str(out))],
+                         capture_output=True, text=True, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    f32 = np.load(out)
+    assert bool(f32["ok"])
+    grid = asj.PeriodicGrid(16) if domain == "torus" else asj.DiskGrid(8, 16)
+    X, Y = grid.xi.real, grid.xi.imag
+    s = 0.2 * ((1 - X**2 - Y**2) * X if grid.has_boundary else jnp.sin(X) * jnp.cos(Y))
+    e = jnp.exp(s)
+    g = jnp.stack([jnp.stack([e, 0.3 * s], -1), jnp.stack([0.3 * s, 1 / e + 0.09 * s**2 * e], -1)], -2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        z64 = np.asarray(asj.isothermal_coordinates(grid, g).values)
+        w64 = np.asarray(asj.equilibrium(grid, g, bulk_modulus=2.0).w.values)
+    assert np.max(np.abs(f32["z"] - z64)) < 1e-4 * np.max(np.abs(z64))
+    assert np.max(np.abs(f32["w"] - w64)) < 1e-3 * np.max(np.abs(w64))

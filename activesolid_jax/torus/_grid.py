@@ -246,6 +246,31 @@ class PeriodicGrid(AbstractGrid):
             a, b = x[0] + 1j * x[1], x[2] + 1j * x[3]
         return PeriodicMap(self, a, b, v - a * xi - b * jnp.conj(xi))
 
+    def interpolate(self, f: Shaped[Array, "n n"], points: Complex[Array, "..."]) -> Array:
+        """Spectral (trigonometric) interpolation of a periodic field to arbitrary points ``ξ``
+        (complex; any shape, periodic images allowed): the Fourier series of the node values,
+        the Nyquist modes split symmetrically so that a real field interpolates to real values.
+        Exact at the nodes; differentiable in `f` and in `points`."""
+        f = jnp.asarray(f)
+        self.check_field(f, "f")
+        pts = jnp.asarray(points)
+        shape = pts.shape
+        pts = pts.reshape(-1)
+        rdt = jnp.real(f).dtype
+        fh = jnp.fft.fft2(f) / (self.n * self.n)
+        k = jnp.asarray(np.fft.fftfreq(self.n, 1.0 / self.n), rdt)
+        nyq = self.n // 2
+        q = 2 * np.pi / self.length
+
+        def waves(x):  # (m, n) with the Nyquist column as cos(nyq q x)
+            e = jnp.exp(1j * q * x[:, None] * k[None, :])
+            return e.at[:, nyq].set(jnp.cos(nyq * q * x))
+
+        ex, ey = waves(jnp.real(pts).astype(rdt)), waves(jnp.imag(pts).astype(rdt))
+        out = jnp.einsum("ab,ma,mb->m", fh, ex, ey)
+        out = out if jnp.iscomplexobj(f) else jnp.real(out)
+        return out.reshape(shape)
+
     def aspect_ratio(self, outline: Complex[Array, " 2"], n_points: int | None = None) -> Array:
         """``|P1| / |P2|``, the ratio of the lengths of the two periods `outline`
         (``map.outline()``, ``traj.boundary[k]``) of the deformed cell (jittable). The periods
@@ -299,6 +324,12 @@ class PeriodicMap(AbstractMap):
     def affine_matrix(self) -> Float[Array, "2 2"]:
         """Cartesian matrix of the affine part (the mean deformation gradient)."""
         return jacobian_from_wirtinger(self.a, self.b)
+
+    def interpolate(self, points: Complex[Array, "..."]) -> Complex[Array, "..."]:
+        """The map at arbitrary labels ``ξ`` (complex, any shape): the affine part exactly and the
+        periodic part by spectral interpolation (:meth:`PeriodicGrid.interpolate`)."""
+        pts = jnp.asarray(points)
+        return self.a * pts + self.b * jnp.conj(pts) + self.grid.interpolate(self.periodic, pts)
 
     def outline(self) -> Complex[Array, " 2"]:
         """The two periods ``(P1, P2)`` (:attr:`periods`): what ``fields.boundary`` saves on the torus."""
