@@ -60,6 +60,11 @@ from ._geometry import (
     pullback as pullback,
     tensor_from_complex as tensor_from_complex,
 )
+from ._inference import (
+    InferenceResult as InferenceResult,
+    ObservedTracks as ObservedTracks,
+    TrackInference as TrackInference,
+)
 from ._io import (
     load_trajectory_netcdf as load_trajectory_netcdf,
     save_trajectory_netcdf as save_trajectory_netcdf,
@@ -77,6 +82,16 @@ from ._losses import (
     landmark_loss as landmark_loss,
     rigid_align as rigid_align,
     upsample_closed_curve as upsample_closed_curve,
+)
+from ._observations import (
+    DataError as DataError,
+    Outline as Outline,
+    PIVField as PIVField,
+    Tracks as Tracks,
+    Units as Units,
+    read_outline as read_outline,
+    read_piv as read_piv,
+    read_tracks as read_tracks,
 )
 from ._solutions import BeltramiSolution as BeltramiSolution
 from ._statics import (

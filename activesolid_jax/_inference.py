@@ -1,0 +1,283 @@
+"""Inference of the tension dynamics ``m(ξ, t)`` from observed cell tracks.
+
+The forward model is the adiabatic dynamics of :func:`integrate` (paper Sects. "Active
+tension dynamics: Quasiconformal flow" and "Topological rearrangement"; docs/theory.md §3.3)
+driven by ``m`` in a low-dimensional basis (space × Legendre in time, ``_bases``), with T1s
+and force balance optional. The physical map ``w(ξ, t_k)`` at each observed frame is
+evaluated at the tracked cells' Lagrangian labels by spectral interpolation
+(:meth:`AbstractMap.interpolate`), and the labels come from inverting the map at each track's
+first observation: ``w(ξ_i, t_first) = x_i``, a 2×2 Newton root find per track (optimistix,
+vmapped) whose gradient is implicit (one adjoint solve), not unrolled.
+
+**Objective.** With noise level σ (simulation length units) the weighted residuals are
+``r_ik = (x̂_ik - x_ik)/σ`` at the observed (track, frame) pairs after each track's first,
+with the per-frame mean residual removed (the observation window's mean motion is a gauge
+of the data, not a prediction of the model). The fit minimises
+
+    Φ(c) = ½ Σ |r_ik|² + ½ N_obs (λ_s S(c) + λ_a A(c))
+
+with ``S`` the space-time mean of ``|∇m|²`` and ``A`` that of ``|m|²`` (``basis.smoothness``,
+``basis.amplitude``), by L-BFGS through :func:`design`.
+
+**Uncertainty (Laplace / Gauss–Newton).** Near the optimum ``Φ ≈ Φ* + ½ δcᵀ H δc`` with
+``H = JᵀJ + ∇²(regulariser)``, ``J = ∂r/∂c`` (forward-mode Jacobian, one JVP of the forward
+model per coefficient). The posterior covariance of the coefficients is ``H⁻¹`` (times
+``σ̂²/σ²`` when σ is estimated from the residuals), propagated linearly to the standard
+deviation of every component of ``m`` on the grid. It is trustworthy when the residuals are
+small and Gaussian, the model is right (same physics, resolved grid), and ``m`` depends
+linearly on the coefficients (a basis without ``bound``): then ``r`` is close to linear in
+``c`` over the posterior width. It under-reports the error when the basis cannot represent
+the true drive (a model error, not noise), and it ignores the uncertainty of the labels'
+first positions beyond their effect through ``J``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, Bool, Complex, Float, Int
+
+from ._bases import AbstractRateBasis
+from ._domain import AbstractGrid, domain_of
+from ._dynamics import ActiveSolid, derive_fields, integrate
+from ._observations import DataError, Tracks, Units
+
+
+class ObservedTracks(eqx.Module):
+    """Tracks in simulation units on a common set of frames.
+
+    **Fields:** `times` (n_frames,) increasing, ``times[0]`` the start of the run;
+    `positions` (n_tracks, n_frames) complex; `mask` (n_tracks, n_frames) True where
+    observed; `first` (n_tracks,) the index of each track's first observation.
+    """
+
+    times: Float[Array, " n_frames"]
+    positions: Complex[Array, "n_tracks n_frames"]
+    mask: Bool[Array, "n_tracks n_frames"]
+    first: Int[Array, " n_tracks"]
+    n_obs: int = eqx.field(static=True)
+    """Observations that enter the residual (each track's first one fixes its label)."""
+
+    @classmethod
+    def from_tracks(cls, tracks: Tracks, units: Units, *, origin: complex = 0j, t0: float | None = None):
+        """Convert `tracks` (data units) into simulation units: positions ``(x + i y - origin) /
+        length_scale`` and times ``(t - t0) / time_scale`` (`t0` default: the first frame)."""
+        _, frames, pos, mask = tracks.as_grid()
+        t0 = frames[0] if t0 is None else float(t0)
+        times = units.time(frames - t0)
+        positions = np.where(mask, units.length(pos.real - np.real(origin)) + 1j * units.length(
+            pos.imag - np.imag(origin)), 0.0)
+        return cls.from_arrays(times, positions, mask)
+
+    @classmethod
+    def from_arrays(cls, times, positions, mask):
+        times = np.asarray(times, float)
+        positions, mask = np.asarray(positions, complex), np.asarray(mask, bool)
+        if times.ndim != 1 or np.any(np.diff(times) <= 0):
+            raise DataError("`times` must be a strictly increasing 1-D array")
+        if positions.shape != (positions.shape[0], times.size) or mask.shape != positions.shape:
+            raise DataError(f"`positions` and `mask` must have shape (n_tracks, {times.size})")
+        counts = mask.sum(axis=1)
+        if np.any(counts < 2):
+            raise DataError(f"track {int(np.argmax(counts < 2))} has fewer than two observations")
+        first = np.argmax(mask, axis=1)
+        return cls(jnp.asarray(times), jnp.asarray(np.where(mask, positions, 0.0)), jnp.asarray(mask),
+                   jnp.asarray(first), int(mask.sum()) - int(mask.shape[0]))
+
+
+def _invert(grid, values, target, guess):
+    """The label ξ with ``map(values)(ξ) = target``: Newton on the spectral interpolant."""
+    wmap = grid.map(values)
+
+    def fn(y, args):
+        xi = y[0] + 1j * y[1]
+        r = wmap.interpolate(xi) - target
+        return jnp.stack([jnp.real(r), jnp.imag(r)])
+
+    y0 = jnp.stack([jnp.real(guess), jnp.imag(guess)])
+    dtype = y0.dtype
+    tol = 1e-12 if dtype == jnp.float64 else 1e-5
+    sol = optx.root_find(fn, optx.Newton(rtol=tol, atol=tol), y0, max_steps=50, throw=False)
+    return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
+
+
+class TrackInference(eqx.Module):
+    """The fit of a drive ``m`` in `basis` to observed tracks (see the module docs).
+
+    **Arguments:** `grid`; `basis` (a rate basis on `grid`, e.g. :class:`FourierRate`,
+    :class:`ZernikeRate`; its ``t_span`` should cover the frames); `data` an
+    :class:`ObservedTracks`; `noise` σ in simulation length units (None: estimated from the
+    residuals after the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model; `smoothness`
+    and `amplitude`: the regulariser weights λ_s, λ_a; `rtol`, `atol`: the adaptive
+    integration tolerances; `g0`: the initial tension metric (default flat, ``a0 = g0``).
+    """
+
+    grid: AbstractGrid
+    basis: AbstractRateBasis
+    data: ObservedTracks
+    noise: float | None
+    gamma_t1: float
+    mechanics: bool
+    bulk_modulus: float
+    smoothness: float
+    amplitude: float
+    rtol: float
+    atol: float
+    g0: Array
+
+    def __init__(self, grid, basis, data: ObservedTracks, *, noise: float | None = None, gamma_t1: float = 0.0,
+                 mechanics: bool = False, bulk_modulus: float = 2.0, smoothness: float = 1e-4,
+                 amplitude: float = 0.0, rtol: float = 1e-7, atol: float = 1e-9, g0=None):
+        domain_of(grid)
+        if basis.grid != grid:
+            raise ValueError("`basis` must be built on `grid`")
+        if noise is not None and not float(noise) > 0:
+            raise ValueError(f"`noise` must be a positive length (simulation units) or None, got {noise!r}")
+        self.grid, self.basis, self.data = grid, basis, data
+        self.noise = None if noise is None else float(noise)
+        self.gamma_t1, self.mechanics, self.bulk_modulus = float(gamma_t1), bool(mechanics), float(bulk_modulus)
+        self.smoothness, self.amplitude = float(smoothness), float(amplitude)
+        self.rtol, self.atol = float(rtol), float(atol)
+        eye = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+        self.g0 = eye if g0 is None else jnp.asarray(g0)
+
+    def model(self, params) -> ActiveSolid:
+        return ActiveSolid(m=self.basis.rate(params), gamma_t1=self.gamma_t1, mechanics=self.mechanics,
+                           bulk_modulus=self.bulk_modulus)
+
+    def maps(self, params, forward_mode: bool = False) -> Complex[Array, "n_frames *grid"]:
+        """Node positions of the physical map ``w`` at every frame (`forward_mode`: integrate
+        with ``diffrax.ForwardMode`` so that ``jax.jacfwd`` applies)."""
+        model = self.model(params)
+        adjoint = diffrax.ForwardMode() if forward_mode else None  # jacfwd needs forward mode
+        gs, as_ = integrate(self.grid, self.g0, self.g0, model=model, ts=self.data.times, rtol=self.rtol,
+                            atol=self.atol, adjoint=adjoint)
+        return jax.vmap(lambda t, g, a: derive_fields(self.grid, model, t, g, a).w)(self.data.times, gs, as_)
+
+    def labels(self, params, maps=None):
+        """Lagrangian labels of the tracks: each track's first observation mapped back."""
+        W = self.maps(params) if maps is None else maps
+        d = self.data
+        x0 = jnp.take_along_axis(d.positions, d.first[:, None], axis=1)[:, 0]
+        return jax.vmap(lambda k, x: _invert(self.grid, W[k], x, x))(d.first, x0)
+
+    def predict(self, params, forward_mode: bool = False):
+        """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked cells."""
+        W = self.maps(params, forward_mode)
+        xi, ok = self.labels(params, W)
+        pred = jax.vmap(lambda w: self.grid.map(w).interpolate(xi))(W).T
+        return pred, xi, ok
+
+    def _weights(self):
+        d = self.data
+        k = jnp.arange(d.mask.shape[1])[None, :]
+        return d.mask & (k != d.first[:, None])
+
+    def raw_residuals(self, params, forward_mode: bool = False) -> Complex[Array, "n_tracks n_frames"]:
+        """``x̂ - x`` at the used observations (zero elsewhere), per-frame mean removed."""
+        pred, _, ok = self.predict(params, forward_mode)
+        wts = self._weights()
+        r = jnp.where(wts, pred - self.data.positions, 0.0)
+        n = jnp.maximum(jnp.sum(wts, axis=0), 1)
+        r = jnp.where(wts, r - jnp.sum(r, axis=0) / n, 0.0)
+        return jnp.where(jnp.all(ok), r, jnp.nan)
+
+    def residuals(self, params, forward_mode: bool = False) -> Float[Array, " 2*n_tracks*n_frames"]:
+        """Weighted real residual vector ``r / σ`` (σ = 1 when `noise` is None)."""
+        r = self.raw_residuals(params, forward_mode) / (1.0 if self.noise is None else self.noise)
+        return jnp.concatenate([jnp.real(r).ravel(), jnp.imag(r).ravel()])
+
+    def regulariser(self, params) -> Array:
+        """``½ N_obs (λ_s S + λ_a A)``: the prior part of Φ."""
+        reg = 0.0
+        if self.smoothness:
+            reg = reg + self.smoothness * self.basis.smoothness(params)
+        if self.amplitude:
+            reg = reg + self.amplitude * self.basis.amplitude(params)
+        return 0.5 * self.data.n_obs * reg
+
+    def objective(self, params) -> Array:
+        """Φ(c) of the module docs."""
+        return 0.5 * jnp.sum(self.residuals(params) ** 2) + self.regulariser(params)
+
+    def loss(self, params) -> Array:
+        """``Φ / N_obs`` (the scale the optimiser sees)."""
+        return self.objective(params) / self.data.n_obs
+
+    def fit(self, params0=None, *, max_iter: int = 200, log=False, **design_options) -> "InferenceResult":
+        """L-BFGS fit (:func:`design`), then the Gauss–Newton covariance."""
+        from ._design import design
+
+        params0 = self.basis.zeros() if params0 is None else jnp.asarray(params0)
+        res = design(self.loss, params0, max_iter=max_iter, log=log, **design_options)
+        return self.uncertainty(res.params, design_result=res)
+
+    def uncertainty(self, params, design_result=None) -> "InferenceResult":
+        """Laplace (Gauss–Newton) covariance of the coefficients at `params` and the standard
+        deviation of ``m`` on the grid at the frames."""
+        shape = self.basis.shape
+        flat0 = jnp.ravel(params)
+
+        J = eqx.filter_jit(jax.jacfwd(lambda c: self.residuals(c.reshape(shape), forward_mode=True)))(flat0)
+        R = jax.hessian(lambda c: self.regulariser(c.reshape(shape)))(flat0)
+        r = eqx.filter_jit(self.residuals)(params)
+        n_obs, P = self.data.n_obs, flat0.size
+        if self.noise is None:
+            dof = max(2 * n_obs - P, 1)
+            scale = float(jnp.sum(r**2)) / dof  # σ̂² (residuals unweighted)
+            noise = float(np.sqrt(scale))
+        else:
+            scale, noise = 1.0, self.noise
+        H = J.T @ J + R / scale
+        cov = jnp.linalg.inv(H) * scale
+        m_mean, m_std = self.rate_statistics(params, cov)
+        return InferenceResult(params=np.asarray(params), covariance=np.asarray(cov),
+                               std=np.asarray(jnp.sqrt(jnp.diag(cov))).reshape(shape), noise=noise,
+                               times=np.asarray(self.data.times), m=np.asarray(m_mean), m_std=np.asarray(m_std),
+                               loss=float(self.loss(params)), design=design_result)
+
+    def rate_statistics(self, params, cov):
+        """``(m, std m)`` on the grid at the frames, shape ``(n_frames, *grid.shape, 2, 2)``; the
+        standard deviation propagates `cov` linearly (exact for a basis without ``bound``)."""
+        shape = self.basis.shape
+
+        def m_at(c, t):
+            return self.basis(c.reshape(shape), t)
+
+        flat = jnp.ravel(params)
+
+        def one(t):
+            A = jax.jacfwd(m_at)(flat, t)  # (*grid, 2, 2, P)
+            var = jnp.einsum("...p,pq,...q->...", A, cov, A)
+            return m_at(flat, t), jnp.sqrt(jnp.maximum(var, 0.0))
+
+        out = [one(t) for t in np.asarray(self.data.times)]
+        return jnp.stack([o[0] for o in out]), jnp.stack([o[1] for o in out])
+
+
+@dataclasses.dataclass(frozen=True)
+class InferenceResult:
+    """Outcome of :meth:`TrackInference.fit` (simulation units).
+
+    `params` and `std` (coefficients and their standard deviations, the basis's shape),
+    `covariance` (flattened coefficients), `noise` (σ used, or estimated), `times` (frames),
+    `m` and `m_std` (the inferred rate tensor field and its standard deviation per component,
+    ``(n_frames, *grid.shape, 2, 2)``, units 1/time), `loss`, `design` (the optimiser's
+    :class:`DesignResult`, or None).
+    """
+
+    params: np.ndarray
+    covariance: np.ndarray
+    std: np.ndarray
+    noise: float
+    times: np.ndarray
+    m: np.ndarray
+    m_std: np.ndarray
+    loss: float
+    design: object = None

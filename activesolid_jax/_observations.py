@@ -1,0 +1,417 @@
+"""Observed tissue motion: readers for cell tracks, PIV fields and tissue outlines, and the
+units they are measured in.
+
+Data come in the units of the microscope (µm and minutes, say) on irregular points, with
+gaps. Everything here is plain NumPy: the readers validate the files (errors name the file,
+the row and the column), and :class:`Units` converts once into the simulation's
+dimensionless units (lengths in units of `length_scale`, times in units of `time_scale`) and
+back. Inference (``activesolid_jax._inference``) works in simulation units only.
+
+**Formats.**
+
+- Tracks, CSV: a header row with the columns ``track_id, t, x, y`` (any order, extra
+  columns ignored, names case-insensitive), or TrackMate's spot-table export
+  (``TRACK_ID, POSITION_T, POSITION_X, POSITION_Y``, whose three extra header rows of names
+  and units are skipped). The same columns in ``.npz`` or netCDF (``.nc``) files.
+- PIV, ``.npz`` or netCDF: ``x`` (nx,), ``y`` (ny,), ``t`` (nt,), ``u`` and ``v`` of shape
+  ``(nt, ny, nx)`` and an optional boolean ``mask`` (True where a vector is valid).
+- Outlines, CSV with columns ``t, x, y`` (the vertices of one closed polygon per time, in
+  order, counter-clockwise or not), or ``.npz`` with ``t`` (nt,) and ``x``, ``y`` of shape
+  ``(nt, n_vertices)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+
+import numpy as np
+
+#: lengths in micrometres per unit
+LENGTH_UNITS = {"nm": 1e-3, "um": 1.0, "µm": 1.0, "μm": 1.0, "micron": 1.0, "microns": 1.0, "micrometre": 1.0,
+                "micrometer": 1.0, "mm": 1e3, "cm": 1e4, "m": 1e6}
+#: times in minutes per unit
+TIME_UNITS = {"s": 1 / 60, "sec": 1 / 60, "second": 1 / 60, "seconds": 1 / 60, "min": 1.0, "minute": 1.0,
+              "minutes": 1.0, "h": 60.0, "hour": 60.0, "hours": 60.0}
+
+
+class DataError(ValueError):
+    """Observed data are invalid; the message names the file, and the row and column where they apply."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Units:
+    """The data's units and the scales that make them dimensionless.
+
+    A length ``x`` in `length_unit` is ``x / length_scale`` in simulation units (so
+    `length_scale` is the simulation's unit length, in `length_unit`: e.g. the tissue's
+    radius on the disk, the side of the periodic cell on the torus); a time ``t`` in
+    `time_unit` is ``t / time_scale``. Velocities scale by ``time_scale / length_scale``.
+    """
+
+    length_unit: str
+    time_unit: str
+    length_scale: float
+    time_scale: float
+
+    def __post_init__(self):
+        for name, table in (("length_unit", LENGTH_UNITS), ("time_unit", TIME_UNITS)):
+            v = getattr(self, name)
+            if not isinstance(v, str) or not v:
+                raise DataError(f"`{name}` is missing (give one of {', '.join(sorted(table))})")
+            if v not in table:
+                raise DataError(f"`{name}` = {v!r} is not a known unit (known: {', '.join(sorted(table))})")
+        for name in ("length_scale", "time_scale"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not np.isfinite(v) or v <= 0:
+                raise DataError(f"`{name}` must be a positive number (in `{name[:-6]}_unit`), got {v!r}")
+
+    def length(self, x):
+        """Data lengths → simulation lengths."""
+        return np.asarray(x, float) / self.length_scale
+
+    def time(self, t):
+        """Data times → simulation times."""
+        return np.asarray(t, float) / self.time_scale
+
+    def velocity(self, v):
+        """Data velocities (`length_unit` per `time_unit`) → simulation velocities."""
+        return np.asarray(v, float) * self.time_scale / self.length_scale
+
+    def to_length(self, x):
+        """Simulation lengths → data lengths."""
+        return np.asarray(x) * self.length_scale
+
+    def to_time(self, t):
+        """Simulation times → data times."""
+        return np.asarray(t) * self.time_scale
+
+    def to_rate(self, r):
+        """Simulation rates (1/time) → data rates (1/`time_unit`)."""
+        return np.asarray(r) / self.time_scale
+
+
+@dataclasses.dataclass(frozen=True)
+class Tracks:
+    """Cell (or nucleus) tracks: one row per observation, in the data's units.
+
+    `track_id` (int), `t`, `x`, `y` are 1-D arrays of the same length; `source` names the file.
+    """
+
+    track_id: np.ndarray
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    source: str = "<arrays>"
+
+    def __post_init__(self):
+        n = np.shape(self.track_id)[0] if np.ndim(self.track_id) == 1 else -1
+        for name in ("track_id", "t", "x", "y"):
+            a = np.asarray(getattr(self, name))
+            if a.ndim != 1 or a.shape[0] != n:
+                raise DataError(f"{self.source}: `{name}` must be a 1-D array of the same length as `track_id`")
+        _check_rows(self.source, np.asarray(self.track_id), np.asarray(self.t, float), np.asarray(self.x, float),
+                    np.asarray(self.y, float), rows=None)
+
+    @property
+    def frames(self) -> np.ndarray:
+        """The sorted distinct observation times (irregular spacing allowed)."""
+        return np.unique(np.asarray(self.t, float))
+
+    @property
+    def ids(self) -> np.ndarray:
+        return np.unique(np.asarray(self.track_id))
+
+    def as_grid(self):
+        """``(ids, frames, positions, mask)``: complex positions of shape ``(n_tracks, n_frames)``
+        with ``mask`` False where a track has no observation at a frame (a gap: skipped by the
+        fit, never interpolated)."""
+        ids, frames = self.ids, self.frames
+        ii = np.searchsorted(ids, np.asarray(self.track_id))
+        kk = np.searchsorted(frames, np.asarray(self.t, float))
+        pos = np.zeros((ids.size, frames.size), complex)
+        mask = np.zeros((ids.size, frames.size), bool)
+        pos[ii, kk] = np.asarray(self.x, float) + 1j * np.asarray(self.y, float)
+        mask[ii, kk] = True
+        return ids, frames, pos, mask
+
+
+def _check_rows(source, tid, t, x, y, rows):
+    def where(i):
+        return f"row {rows[i]}" if rows is not None else f"entry {i}"
+
+    for name, a in (("t", t), ("x", x), ("y", y)):
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise DataError(f"{source}: {where(bad[0])}, column `{name}`: NaN or infinite value")
+    order = np.lexsort((t, tid))
+    dup = np.flatnonzero((np.diff(tid[order]) == 0) & (np.diff(t[order]) == 0))
+    if dup.size:
+        i = order[dup[0] + 1]
+        raise DataError(f"{source}: {where(i)}: duplicated (track, time) = ({tid[i]}, {t[i]:g}); each track has "
+                        "at most one position per time")
+    ids, counts = np.unique(tid, return_counts=True)
+    if np.any(counts < 2):
+        raise DataError(f"{source}: track {ids[np.argmax(counts < 2)]} has a single point; a track needs at least "
+                        "two observations")
+
+
+_TRACK_COLUMNS = {"track_id": ("track_id", "track", "trackid"), "t": ("t", "time", "frame_time"),
+                  "x": ("x",), "y": ("y",)}
+_TRACKMATE = {"track_id": "TRACK_ID", "t": "POSITION_T", "x": "POSITION_X", "y": "POSITION_Y"}
+
+
+def read_tracks(path: str | os.PathLike) -> Tracks:
+    """Read tracks from CSV (generic or TrackMate spot table), ``.npz`` or netCDF; see the module docs."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise DataError(f"{path}: no such file")
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".csv":
+        return _read_tracks_csv(path)
+    if ext in (".npz", ".nc"):
+        cols = _read_arrays(path, ("track_id", "t", "x", "y"))
+        return Tracks(np.asarray(cols["track_id"]).astype(int), *(np.asarray(cols[k], float) for k in "txy"),
+                      source=path)
+    raise DataError(f"{path}: unknown track format {ext!r} (expected .csv, .npz or .nc)")
+
+
+def _read_arrays(path, names, optional=()):
+    if path.lower().endswith(".npz"):
+        with np.load(path) as f:
+            data = {k: f[k] for k in f.files}
+    else:
+        try:
+            import xarray as xr
+        except ImportError as err:  # pragma: no cover - xarray is a dependency
+            raise DataError(f"{path}: reading netCDF needs xarray") from err
+        with xr.open_dataset(path) as ds:
+            data = {k: np.asarray(ds[k].values) for k in list(ds.variables)}
+    missing = [k for k in names if k not in data]
+    if missing:
+        raise DataError(f"{path}: missing {'column' if len(missing) == 1 else 'columns'} "
+                        f"{', '.join(f'`{k}`' for k in missing)} (has: {', '.join(sorted(data))})")
+    return {k: data[k] for k in tuple(names) + tuple(optional) if k in data}
+
+
+def _read_tracks_csv(path):
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise DataError(f"{path}: empty file")
+    header = [h.strip() for h in rows[0]]
+    lower = [h.lower() for h in header]
+    if all(v in header for v in _TRACKMATE.values()):
+        col = {k: header.index(v) for k, v in _TRACKMATE.items()}
+        skip = 3  # TrackMate's rows of names, short names and units
+    else:
+        col = {}
+        for k, names in _TRACK_COLUMNS.items():
+            hit = [i for i, h in enumerate(lower) if h in names]
+            if hit:
+                col[k] = hit[0]
+        missing = [k for k in _TRACK_COLUMNS if k not in col]
+        if missing:
+            raise DataError(f"{path}: row 1 (header): missing {'column' if len(missing) == 1 else 'columns'} "
+                            f"{', '.join(f'`{k}`' for k in missing)}; expected track_id, t, x, y (or TrackMate's "
+                            "TRACK_ID, POSITION_T, POSITION_X, POSITION_Y)")
+        skip = 0
+    body, numbers = rows[1:], []
+    first = 1 + _leading_text_rows(body, col, skip)
+    for r, row in enumerate(rows[first:], start=first + 1):
+        if not any(c.strip() for c in row):
+            continue
+        vals = []
+        for k in ("track_id", "t", "x", "y"):
+            i = col[k]
+            cell = row[i].strip() if i < len(row) else ""
+            try:
+                vals.append(float(cell))
+            except ValueError:
+                raise DataError(f"{path}: row {r}, column `{header[i]}`: not a number ({cell!r})") from None
+        numbers.append((r, *vals))
+    if not numbers:
+        raise DataError(f"{path}: no data rows")
+    a = np.asarray(numbers, float)
+    tid = a[:, 1]
+    if np.any(tid != np.round(tid)):
+        i = int(np.flatnonzero(tid != np.round(tid))[0])
+        raise DataError(f"{path}: row {int(a[i, 0])}, column `{header[col['track_id']]}`: a track id must be an "
+                        f"integer, got {tid[i]:g}")
+    tracks_rows = a[:, 0].astype(int)
+    _check_rows(path, tid.astype(int), a[:, 2], a[:, 3], a[:, 4], rows=tracks_rows)
+    return Tracks(tid.astype(int), a[:, 2], a[:, 3], a[:, 4], source=path)
+
+
+def _leading_text_rows(body, col, at_most):
+    """How many rows after the header are non-numeric header rows (TrackMate: three)."""
+    n = 0
+    for row in body[:at_most]:
+        try:
+            float(row[col["x"]])
+            break
+        except (ValueError, IndexError):
+            n += 1
+    return n
+
+
+@dataclasses.dataclass(frozen=True)
+class PIVField:
+    """A PIV velocity field in the data's units: `x` (nx,), `y` (ny,), `t` (nt,), `u`, `v` and
+    `mask` of shape ``(nt, ny, nx)`` (`mask` True where the vector is valid)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    t: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    mask: np.ndarray
+    source: str = "<arrays>"
+
+    def __post_init__(self):
+        nt, ny, nx = np.size(self.t), np.size(self.y), np.size(self.x)
+        for name in ("x", "y", "t"):
+            a = np.asarray(getattr(self, name), float)
+            if a.ndim != 1 or not np.all(np.isfinite(a)):
+                raise DataError(f"{self.source}: `{name}` must be a 1-D array of finite coordinates")
+            if name == "t" and np.any(np.diff(a) <= 0):
+                raise DataError(f"{self.source}: `t` must be strictly increasing")
+        for name in ("u", "v", "mask"):
+            if np.shape(getattr(self, name)) != (nt, ny, nx):
+                raise DataError(f"{self.source}: `{name}` must have shape (nt, ny, nx) = {(nt, ny, nx)}, got "
+                                f"{np.shape(getattr(self, name))}")
+        m = np.asarray(self.mask, bool)
+        for name in ("u", "v"):
+            bad = np.argwhere(m & ~np.isfinite(np.asarray(getattr(self, name), float)))
+            if bad.size:
+                k, j, i = bad[0]
+                raise DataError(f"{self.source}: `{name}`[{k}, {j}, {i}] is NaN or infinite where `mask` is True "
+                                "(mask the vector instead)")
+
+    def samples(self):
+        """``(t, points, velocity)`` of the valid vectors: times (m,), complex positions (m,)
+        and complex velocities ``u + i v`` (m,), masked vectors skipped."""
+        k, j, i = np.nonzero(np.asarray(self.mask, bool))
+        X, Y, T = np.asarray(self.x, float), np.asarray(self.y, float), np.asarray(self.t, float)
+        vel = np.asarray(self.u, float)[k, j, i] + 1j * np.asarray(self.v, float)[k, j, i]
+        return T[k], X[i] + 1j * Y[j], vel
+
+
+def read_piv(path: str | os.PathLike) -> PIVField:
+    """Read a PIV field from ``.npz`` or netCDF (``x, y, t, u, v`` and optional ``mask``)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise DataError(f"{path}: no such file")
+    if os.path.splitext(path)[1].lower() not in (".npz", ".nc"):
+        raise DataError(f"{path}: unknown PIV format (expected .npz or .nc)")
+    d = _read_arrays(path, ("x", "y", "t", "u", "v"), optional=("mask",))
+    u = np.asarray(d["u"], float)
+    mask = np.asarray(d["mask"], bool) if "mask" in d else np.isfinite(u) & np.isfinite(np.asarray(d["v"], float))
+    return PIVField(np.asarray(d["x"], float), np.asarray(d["y"], float), np.asarray(d["t"], float), u,
+                    np.asarray(d["v"], float), mask, source=path)
+
+
+@dataclasses.dataclass(frozen=True)
+class Outline:
+    """Tissue outlines: closed polygons ``vertices[k]`` (complex, data units) at times ``t[k]``."""
+
+    t: np.ndarray
+    vertices: tuple
+    source: str = "<arrays>"
+
+    def __post_init__(self):
+        if len(self.vertices) != np.size(self.t):
+            raise DataError(f"{self.source}: one polygon per time is needed")
+        for k, poly in enumerate(self.vertices):
+            p = np.asarray(poly, complex)
+            if p.ndim != 1 or p.size < 3 or not np.all(np.isfinite(p)):
+                raise DataError(f"{self.source}: outline at t = {self.t[k]:g}: a closed polygon needs at least "
+                                "3 finite vertices")
+            hit = self_intersection(p)
+            if hit is not None:
+                raise DataError(f"{self.source}: outline at t = {self.t[k]:g} intersects itself (edges {hit[0]} "
+                                f"and {hit[1]}); give a simple closed polygon")
+
+    def check_inside(self, points, what: str, frame: int = 0) -> None:
+        """``DataError`` if any of the complex `points` lies outside the outline of `frame`."""
+        inside = points_in_polygon(np.asarray(points, complex), np.asarray(self.vertices[frame], complex))
+        if not np.all(inside):
+            i = int(np.flatnonzero(~inside)[0])
+            raise DataError(f"{self.source}: {what} {i} at {complex(points[i]):.4g} lies outside the tissue outline "
+                            f"at t = {self.t[frame]:g}")
+
+
+def read_outline(path: str | os.PathLike) -> Outline:
+    """Read outlines from CSV (``t, x, y`` vertex rows) or ``.npz`` (``t``, ``x``, ``y``)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise DataError(f"{path}: no such file")
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".npz":
+        d = _read_arrays(path, ("t", "x", "y"))
+        t = np.atleast_1d(np.asarray(d["t"], float))
+        x, y = np.atleast_2d(d["x"]), np.atleast_2d(d["y"])
+        return Outline(t, tuple(x[k] + 1j * y[k] for k in range(t.size)), source=path)
+    if ext != ".csv":
+        raise DataError(f"{path}: unknown outline format {ext!r} (expected .csv or .npz)")
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        rows = list(csv.reader(fh))
+    header = [h.strip().lower() for h in rows[0]] if rows else []
+    missing = [k for k in ("t", "x", "y") if k not in header]
+    if missing:
+        raise DataError(f"{path}: row 1 (header): missing columns {', '.join(f'`{k}`' for k in missing)}")
+    col = [header.index(k) for k in ("t", "x", "y")]
+    vals = []
+    for r, row in enumerate(rows[1:], start=2):
+        if not any(c.strip() for c in row):
+            continue
+        rec = []
+        for name, i in zip("txy", col):
+            cell = row[i].strip() if i < len(row) else ""
+            try:
+                v = float(cell)
+            except ValueError:
+                raise DataError(f"{path}: row {r}, column `{name}`: not a number ({cell!r})") from None
+            if not np.isfinite(v):
+                raise DataError(f"{path}: row {r}, column `{name}`: NaN or infinite value")
+            rec.append(v)
+        vals.append(rec)
+    a = np.asarray(vals, float).reshape(-1, 3)
+    ts = np.unique(a[:, 0])
+    return Outline(ts, tuple(a[a[:, 0] == t, 1] + 1j * a[a[:, 0] == t, 2] for t in ts), source=path)
+
+
+def self_intersection(p: np.ndarray):
+    """The first pair of non-adjacent edges of the closed polygon `p` that cross, or None."""
+    a, b = p, np.roll(p, -1)
+    n = p.size
+
+    def cross(u, v):
+        return u.real * v.imag - u.imag * v.real
+
+    for i in range(n):
+        j = np.arange(i + 2, n)
+        if i == 0:
+            j = j[j != n - 1]
+        if j.size == 0:
+            continue
+        d1 = cross(b[i] - a[i], a[j] - a[i])
+        d2 = cross(b[i] - a[i], b[j] - a[i])
+        d3 = cross(b[j] - a[j], a[i] - a[j])
+        d4 = cross(b[j] - a[j], b[i] - a[j])
+        hit = (d1 * d2 < 0) & (d3 * d4 < 0)
+        if np.any(hit):
+            return i, int(j[np.argmax(hit)])
+    return None
+
+
+def points_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even–odd rule: which complex `points` lie inside the closed polygon `poly`."""
+    x, y = points.real[:, None], points.imag[:, None]
+    a, b = poly[None, :], np.roll(poly, -1)[None, :]
+    crosses = (a.imag > y) != (b.imag > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = a.real + (y - a.imag) * (b.real - a.real) / (b.imag - a.imag)
+    return np.sum(crosses & (x < xint), axis=1) % 2 == 1
