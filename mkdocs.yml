@@ -14,6 +14,7 @@ nav:
       - QC flow and convergent extension: notebooks/qc_flow_convergent_extension.ipynb
       - Inverse design and flow inference: notebooks/inverse_design.ipynb
       - Parameter sweep: notebooks/parameter_sweep.ipynb
+      - Inference from cell tracks: notebooks/track_inference.ipynb
   - API reference: api.md
 theme:
   name: mkdocs

@@ -1,4 +1,4 @@
-"""TOML configuration files for the ``activesolid run | design | sweep`` commands.
+"""TOML configuration files for the ``activesolid run | design | sweep | infer`` commands.
 
 A config is read with ``tomllib`` and validated against a schema into plain typed
 settings. Every error names the offending key: unknown keys or tables, wrong types,
@@ -112,12 +112,37 @@ SWEEP = {
     "rate": Key(list, [0.25, 0.5], doc="values of the drive amplitude"),
     "chunk_size": _int(None, lo=1),
 }
+DATA = {
+    "tracks": Key(str, None, required=True, doc="tracks file (CSV, TrackMate CSV, .npz, .nc), relative to the config"),
+    "length_unit": Key(str, None, required=True, doc="unit of the positions, e.g. 'um'"),
+    "time_unit": Key(str, None, required=True, doc="unit of the times, e.g. 'min'"),
+    "length_scale": _num(None, lo=0, lo_open=True, required=True,
+                         doc="the simulation's unit length in length_unit (disk: the tissue radius)"),
+    "time_scale": _num(None, lo=0, lo_open=True, required=True, doc="the simulation's unit time in time_unit"),
+    "origin_x": _num(0.0, doc="disk: the tissue centre (length_unit); torus: the window's corner"),
+    "origin_y": _num(0.0),
+    "noise": _num(None, lo=0, lo_open=True, doc="position noise (length_unit); estimated when absent"),
+}
+BASIS = {
+    "max_order": _int(2, lo=0, doc="Zernike order (disk) or Fourier max mode (torus)"),
+    "n_time": _int(1, lo=1, doc="Legendre polynomials in time"),
+    "components": _choice("shear", ("shear", "shear+trace"), "which parts of m are fitted"),
+}
+FIT = {
+    "max_iter": _int(100, lo=0),
+    "smoothness": _num(0.0, lo=0, doc="weight of the |grad m|^2 regulariser"),
+    "amplitude": _num(0.0, lo=0, doc="weight of the |m|^2 regulariser"),
+    "rtol": _num(1e-7, lo=0, lo_open=True),
+    "atol": _num(1e-9, lo=0, lo_open=True),
+}
 SCHEMAS = {
     "run": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT,
             "precision": PRECISION},
     "design": {"grid": GRID, "design": DESIGN, "model": MODEL, "output": OUTPUT, "precision": PRECISION},
     "sweep": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "sweep": SWEEP,
               "output": OUTPUT,
+              "precision": PRECISION},
+    "infer": {"grid": GRID, "data": DATA, "basis": BASIS, "model": MODEL, "fit": FIT, "output": OUTPUT,
               "precision": PRECISION},
 }
 

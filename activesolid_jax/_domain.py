@@ -145,6 +145,11 @@ class AbstractDomain(abc.ABC):
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, **kwargs):
         """The linearised force balance through the Airy function (corrected eq. Airy_linear)."""
 
+    @abc.abstractmethod
+    def rate_basis(self, grid, order: int, **kwargs):
+        """The domain's low-dimensional basis for the drive ``m`` up to `order` (Fourier modes
+        ``|k| ≤ order`` on the torus, Zernike polynomials ``n ≤ order`` on the disk)."""
+
     # ---- hooks of the dynamics (docs/theory.md §3.3) ----
     @abc.abstractmethod
     def check_model_options(self, model) -> bool:

@@ -181,7 +181,15 @@ class TrackInference(eqx.Module):
 
     def raw_residuals(self, params, forward_mode: bool = False) -> Complex[Array, "n_tracks n_frames"]:
         """``x̂ - x`` at the used observations (zero elsewhere), per-frame mean removed."""
-        pred, _, ok = self.predict(params, forward_mode)
+        return self._residuals_of(self.predict(params, forward_mode))
+
+    def predict_and_residuals(self, params):
+        """``(predicted positions, labels, raw residuals)`` in one pass (see :meth:`predict`)."""
+        pred, xi, ok = self.predict(params)
+        return pred, xi, self._residuals_of((pred, xi, ok))
+
+    def _residuals_of(self, predicted):
+        pred, _, ok = predicted
         wts = self._weights()
         r = jnp.where(wts, pred - self.data.positions, 0.0)
         n = jnp.maximum(jnp.sum(wts, axis=0), 1)
@@ -224,9 +232,13 @@ class TrackInference(eqx.Module):
         shape = self.basis.shape
         flat0 = jnp.ravel(params)
 
-        J = eqx.filter_jit(jax.jacfwd(lambda c: self.residuals(c.reshape(shape), forward_mode=True)))(flat0)
+        def res(c):
+            r = self.residuals(c.reshape(shape), forward_mode=True)
+            return r, r
+
+        # one compiled forward-mode pass gives the Jacobian and the residuals
+        J, r = eqx.filter_jit(jax.jacfwd(res, has_aux=True))(flat0)
         R = jax.hessian(lambda c: self.regulariser(c.reshape(shape)))(flat0)
-        r = eqx.filter_jit(self.residuals)(params)
         n_obs, P = self.data.n_obs, flat0.size
         if self.noise is None:
             dof = max(2 * n_obs - P, 1)

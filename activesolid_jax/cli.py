@@ -468,6 +468,104 @@ def _info(args) -> int:
     return 0
 
 
+def _infer_cmd(args) -> int:
+    """``activesolid infer CONFIG.toml``: fit the drive m(ξ, t) to observed tracks (the data's
+    units in, the data's units out)."""
+    cfg = _load(args, "infer")
+    if cfg is None:
+        return 2
+    import equinox as eqx
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax._atomic import atomic_path
+    from activesolid_jax._domain import domain_of
+    from activesolid_jax.plotting import plot_inference
+
+    d, b, f, m = cfg["data"], cfg["basis"], cfg["fit"], cfg["model"]
+    base = os.path.dirname(os.path.abspath(args.config))
+    path = d["tracks"] if os.path.isabs(d["tracks"]) else os.path.join(base, d["tracks"])
+    grid = _make_grid(cfg)
+    try:
+        units = asj.Units(d["length_unit"], d["time_unit"], d["length_scale"], d["time_scale"])
+        tracks = asj.read_tracks(path)
+        data = asj.ObservedTracks.from_tracks(tracks, units, origin=complex(d["origin_x"], d["origin_y"]))
+        first = np.asarray(data.positions)[np.arange(data.first.size), np.asarray(data.first)]
+        if grid.has_boundary and np.any(np.abs(first) > 1.0):
+            i = int(np.argmax(np.abs(first) > 1.0))
+            raise asj.DataError(f"{path}: track {int(tracks.ids[i])} starts outside the tissue (the disk of radius "
+                                f"`data.length_scale` = {d['length_scale']:g} {d['length_unit']} around the origin)")
+    except asj.DataError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = _out_dir(args, cfg, "activesolid-infer")
+    if out is None:
+        return 2
+    comps = ("shear",) if b["components"] == "shear" else ("shear", "trace")
+    basis = domain_of(grid).rate_basis(grid, b["max_order"], n_time=b["n_time"],
+                                       t_span=(0.0, float(data.times[-1])), components=comps)
+    noise = None if d["noise"] is None else float(units.length(d["noise"]))
+    inf = asj.TrackInference(grid, basis, data, noise=noise, gamma_t1=m["gamma_t1"], mechanics=m["mechanics"],
+                             bulk_modulus=m["bulk_modulus"], smoothness=f["smoothness"], amplitude=f["amplitude"],
+                             rtol=f["rtol"], atol=f["atol"])
+    print(f"infer: {tracks.ids.size} tracks x {data.times.size} frames ({data.n_obs} positions) on a "
+          f"{cfg['grid']['kind']} grid {grid.shape}, {basis.shape} coefficients ...", flush=True)
+    t0 = time.perf_counter()
+    res = inf.fit(max_iter=f["max_iter"], log=True, log_every=5)
+    pred, labels, raw = eqx.filter_jit(inf.predict_and_residuals)(jnp.asarray(res.params))
+    raw = np.asarray(raw)
+    seconds = time.perf_counter() - t0
+    used = np.asarray(inf._weights())
+    mask = np.asarray(data.mask)
+    obs = np.where(mask, np.asarray(data.positions), np.nan)
+    origin = complex(d["origin_x"], d["origin_y"])
+
+    def to_data(z):
+        return units.to_length(np.real(z)) + origin.real, units.to_length(np.imag(z)) + origin.imag
+
+    ox, oy = to_data(obs)
+    px, py = to_data(np.asarray(pred))
+    times = units.to_time(np.asarray(data.times)) + float(tracks.frames[0])
+    rate_unit = f"1/{d['time_unit']}"
+    import xarray as xr
+
+    ds = xr.Dataset(
+        {"m": (("t", "i", "j", "a", "b"), units.to_rate(res.m), {"units": rate_unit,
+                                                                 "long_name": "inferred tension rate tensor m"}),
+         "m_std": (("t", "i", "j", "a", "b"), units.to_rate(res.m_std), {"units": rate_unit,
+                                                                         "long_name": "standard deviation of m"}),
+         "observed_x": (("track", "t"), ox, {"units": d["length_unit"]}),
+         "observed_y": (("track", "t"), oy, {"units": d["length_unit"]}),
+         "predicted_x": (("track", "t"), px, {"units": d["length_unit"]}),
+         "predicted_y": (("track", "t"), py, {"units": d["length_unit"]}),
+         "residual_x": (("track", "t"), np.where(used, units.to_length(raw.real), np.nan), {"units": d["length_unit"]}),
+         "residual_y": (("track", "t"), np.where(used, units.to_length(raw.imag), np.nan), {"units": d["length_unit"]}),
+         "coefficients": (("time_mode", "mode", "component"), res.params),
+         "coefficient_std": (("time_mode", "mode", "component"), res.std)},
+        coords={"t": ("t", times, {"units": d["time_unit"]}), "track": ("track", tracks.ids)},
+        attrs={"grid": json.dumps(grid.metadata()), "length_unit": d["length_unit"], "time_unit": d["time_unit"],
+               "length_scale": d["length_scale"], "time_scale": d["time_scale"], "tracks": os.path.basename(path)})
+    with atomic_path(os.path.join(out, "inference.nc"), ".nc") as tmp:
+        ds.to_netcdf(tmp)
+    rms = float(np.sqrt(np.nanmean(np.where(used, np.abs(raw) ** 2, np.nan))))
+    summary = {"tracks": int(tracks.ids.size), "frames": int(data.times.size), "positions_fitted": data.n_obs,
+               "coefficients": res.params.tolist(), "coefficient_std": res.std.tolist(),
+               f"noise_{d['length_unit']}": float(units.to_length(res.noise)),
+               f"rms_residual_{d['length_unit']}": float(units.to_length(rms)), "loss": res.loss,
+               "iterations": int(len(res.design.losses)), "stopped": res.design.reason, "seconds": seconds}
+    _write_json(out, "summary.json", summary)
+    _write_json(out, "config.json", cfg)
+    png = os.path.join(out, "inference.png")
+    plot_inference(ox + 1j * oy, px + 1j * py, mask, np.asarray(grid.xi) * units.length_scale + origin,
+                   units.to_rate(res.m[-1]), units.to_rate(res.m_std[-1]), times,
+                   np.where(used, units.to_length(np.abs(raw)), np.nan), png, length_unit=d["length_unit"],
+                   rate_unit=rate_unit)
+    print(f"done in {seconds:.1f} s: rms residual {units.to_length(rms):.3g} {d['length_unit']} "
+          f"(noise {units.to_length(res.noise):.3g}); wrote inference.nc, summary.json, inference.png")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="activesolid", description="activesolid_jax: simulate, design and sweep active solids")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -479,7 +577,8 @@ def main(argv=None) -> int:
     d.set_defaults(func=_demo)
     for name, func, helptext in (("run", _run, "a forward simulation from a TOML config"),
                                  ("design", _design_cmd, "inverse design / flow inference from a TOML config"),
-                                 ("sweep", _sweep_cmd, "a batch parameter sweep from a TOML config")):
+                                 ("sweep", _sweep_cmd, "a batch parameter sweep from a TOML config"),
+                                 ("infer", _infer_cmd, "fit the tension dynamics m to observed cell tracks")):
         c = sub.add_parser(name, help=helptext)
         c.add_argument("config", nargs="?", default=None, help="CONFIG.toml (see `activesolid examples`)")
         c.add_argument("--out", default=None, help="output directory (default: output.dir or activesolid-NAME)")

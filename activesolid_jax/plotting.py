@@ -323,3 +323,49 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     fig.suptitle(f"t = {float(np.asarray(traj.ts)[k]):.3g}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+
+
+def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, path, *, length_unit="",
+                   rate_unit=""):
+    """Three panels of an ``activesolid infer`` result, in the data's units: observed (dots)
+    against predicted (lines) tracks; the inferred tension-rate nematic (the principal axis of
+    the trace-free part of `m` at the nodes, length ∝ its magnitude) coloured by its standard
+    deviation; and the residual magnitude against time (median and 90th percentile).
+
+    `observed`, `predicted`, `mask`, `residual`: ``(n_tracks, n_frames)``; `nodes`: complex node
+    positions of the grid in the data's frame; `m`, `m_std`: ``(*grid, 2, 2)`` at one time."""
+    fig, axes = _subplots(1, 3, figsize=(15, 4.6))
+    ax = axes[0]
+    obs, pred, mask = np.asarray(observed), np.asarray(predicted), np.asarray(mask, bool)
+    for i in range(obs.shape[0]):
+        ax.plot(pred[i].real, pred[i].imag, "-", color="tab:blue", lw=0.6)
+        ax.plot(obs[i, mask[i]].real, obs[i, mask[i]].imag, ".", color="k", ms=1.5)
+    ax.set_aspect("equal")
+    ax.set_title("tracks: observed (dots), predicted (lines)")
+    ax.set_xlabel(f"x [{length_unit}]")
+    ax.set_ylabel(f"y [{length_unit}]")
+    ax = axes[1]
+    m = np.asarray(m)
+    shear = 0.5 * (m[..., 0, 0] - m[..., 1, 1]) + 1j * m[..., 0, 1]
+    mag = np.abs(shear)
+    ang = 0.5 * np.angle(shear)
+    std = np.sqrt(0.5 * (np.asarray(m_std)[..., 0, 0] ** 2 + np.asarray(m_std)[..., 1, 1] ** 2)
+                  + np.asarray(m_std)[..., 0, 1] ** 2)
+    nodes = np.asarray(nodes)
+    q = ax.quiver(nodes.real, nodes.imag, mag * np.cos(ang), mag * np.sin(ang), std, headwidth=0, headlength=0,
+                  headaxislength=0, pivot="middle", cmap="viridis")
+    fig.colorbar(q, ax=ax, label=f"std of m [{rate_unit}]")
+    ax.set_aspect("equal")
+    ax.set_title(f"inferred tension-rate nematic (final frame, {rate_unit})")
+    ax = axes[2]
+    res = np.asarray(residual)
+    ok = np.any(np.isfinite(res), axis=0)
+    t = np.asarray(times)[ok]
+    ax.plot(t, np.nanmedian(res[:, ok], axis=0), "o-", label="median")
+    ax.plot(t, np.nanpercentile(res[:, ok], 90, axis=0), "s--", label="90th percentile")
+    ax.set_xlabel("time")
+    ax.set_ylabel(f"|residual| [{length_unit}]")
+    ax.legend()
+    ax.set_title("residuals against time")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)

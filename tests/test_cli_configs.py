@@ -94,6 +94,68 @@ max_iter = 3
     assert (out / "params.npy").exists() and (out / "design_state.eqx").exists()
 
 
+INFER = """
+[grid]
+kind = "disk"
+n_r = 6
+n_theta = 12
+[data]
+tracks = "tracks.csv"
+length_unit = "um"
+time_unit = "min"
+length_scale = 150.0
+time_scale = 60.0
+origin_x = 250.0
+origin_y = 180.0
+[basis]
+max_order = 1
+[model]
+gamma_t1 = 0.0
+[fit]
+max_iter = 3
+"""
+
+
+def test_infer_bad_data_are_refused_before_anything_is_written(tmp_path, capsys):
+    """Bad data or units: a clear error naming the file, row and column (or the key), exit
+    status 2, and no output directory."""
+    (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,0,250,180\n1,5,250,abc\n")
+    assert cli.main(["infer", _write(tmp_path, INFER), "--out", str(tmp_path / "bad")]) == 2
+    assert "row 3, column `y`: not a number" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,0,250,180\n1,5,250,181\n2,0,900,180\n2,5,901,180\n")
+    assert cli.main(["infer", _write(tmp_path, INFER), "--out", str(tmp_path / "bad")]) == 2
+    assert "track 2 starts outside the tissue" in capsys.readouterr().err
+    assert cli.main(["infer", _write(tmp_path, INFER.replace('length_unit = "um"', 'length_unit = "parsec"')),
+                     "--out", str(tmp_path / "bad2")]) == 2
+    assert "`length_unit` = 'parsec' is not a known unit" in capsys.readouterr().err
+    assert cli.main(["infer", _write(tmp_path, INFER.replace('tracks = "tracks.csv"', 'tracks = "none.csv"')),
+                     "--out", str(tmp_path / "bad3")]) == 2
+    assert "none.csv: no such file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_infer_subcommand_on_the_example_tracks(tmp_path, capsys):
+    """``activesolid infer`` on the shipped example tracks (a tiny grid and few iterations):
+    the data's units in and out, a complete result."""
+    import shutil
+
+    import xarray as xr
+
+    shutil.copy(os.path.join(example_dir(), "tracks_disk_example.csv"), tmp_path / "tracks.csv")
+    cfg = INFER
+    out = tmp_path / "inf"
+    assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["tracks"] == 80 and s["frames"] == 12 and s["iterations"] >= 1 and "rms_residual_um" in s
+    ds = xr.open_dataset(out / "inference.nc")
+    assert ds["m"].attrs["units"] == "1/min" and ds["t"].attrs["units"] == "min"
+    assert ds["m"].shape == (12, 6, 12, 2, 2) and ds["observed_x"].shape == (80, 12)
+    assert float(ds["t"][0]) == 5.0  # times written back in the data's clock
+    assert np.isfinite(ds["m_std"].values).all() and (out / "inference.png").exists()
+    ds.close()
+
+
 def test_sweep_subcommand_on_a_tiny_config(tmp_path):
     sweep = """
 [grid]
@@ -118,7 +180,7 @@ rate = [0.2, 0.4]
 
 def test_examples_are_shipped_and_valid(capsys):
     names = examples()
-    assert {"run_convergent_extension.toml", "design_ellipse.toml", "design_bean.toml",
+    assert {"run_convergent_extension.toml", "design_ellipse.toml", "design_bean.toml", "infer_disk_tracks.toml",
             "design_flow_inference.toml", "sweep_t1_phase.toml"} <= set(names)
     for n in names:
         load_config(os.path.join(example_dir(), n), n.split("_")[0])

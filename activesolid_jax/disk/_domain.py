@@ -58,6 +58,11 @@ class DiskDomain(AbstractDomain):
                                        boundary="free" if boundary is None else boundary, solver=solver,
                                        resolution_tol=resolution_tol, require_resolved=require_resolved)
 
+    def rate_basis(self, grid, order: int, **kwargs):
+        from ._bases import ZernikeRate
+
+        return ZernikeRate(grid, order, **kwargs)
+
     # ---- dynamics ----
     def check_model_options(self, model) -> bool:
         if model.macro_deformation is not None:

@@ -52,6 +52,11 @@ class TorusDomain(AbstractDomain):
                                         solver=solver, resolution_tol=resolution_tol,
                                         require_resolved=require_resolved)
 
+    def rate_basis(self, grid, order: int, **kwargs):
+        from ._bases import FourierRate
+
+        return FourierRate(grid, order, **kwargs)
+
     def check_model_options(self, model) -> bool:
         if model.boundary is not None:
             raise TypeError("`model.boundary` applies to DiskGrid only; on the torus use `model.macro_deformation`")

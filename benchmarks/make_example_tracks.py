@@ -1,0 +1,65 @@
+"""Make the shipped example dataset of ``activesolid infer``: cell tracks of a disk tissue
+(300 µm across, followed for 120 min) driven by a known tension-rate pattern, with T1s.
+
+The tracks come from a finer grid (16×32) than the example fit (10×20), integrated with
+adaptive steps; the cells sit at random off-grid positions, the frames at irregular times,
+20% of the samples are missing and the positions carry 1% Gaussian noise (relative to the
+displacement RMS). Positions are in µm about a tissue centre at (250, 180) µm, times in
+minutes from 5 min. The true coefficients are written beside the data (``*_truth.json``).
+
+Run from the repository root: ``python benchmarks/make_example_tracks.py``.
+"""
+
+import json
+import os
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+import activesolid_jax as asj  # noqa: E402
+
+OUT = os.path.join(os.path.dirname(__file__), "..", "activesolid_jax", "configs")
+RADIUS_UM, MINUTES, TIME_SCALE = 150.0, 120.0, 60.0
+CENTRE = 250.0 + 180.0j
+
+
+def main(seed: int = 0, n_tracks: int = 80, n_frames: int = 12):
+    rng = np.random.default_rng(seed)
+    fine = asj.DiskGrid(16, 32)
+    T = MINUTES / TIME_SCALE
+    basis = asj.ZernikeRate(fine, 2, t_span=(0.0, T))
+    p_true = np.zeros(basis.shape)
+    p_true[0, :, 0] = [0.0, 0.25, -0.15, 0.1, 0.0, 0.2]   # Re m_zz per Zernike mode
+    p_true[0, :, 1] = [0.1, 0.0, 0.05, -0.1, 0.15, 0.0]   # Im m_zz
+    model = asj.ActiveSolid(m=basis.rate(jnp.asarray(p_true)), gamma_t1=1.0)
+    times = np.sort(np.concatenate([[0.0], rng.uniform(0.03 * T, T, n_frames - 1)]))
+    g0 = jnp.broadcast_to(jnp.eye(2), fine.shape + (2, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        traj = asj.simulate(fine, g0, model=model, ts=times, rtol=1e-10, atol=1e-12)
+    labels = 0.9 * np.sqrt(rng.uniform(size=n_tracks)) * np.exp(2j * np.pi * rng.uniform(size=n_tracks))
+    pos = np.stack([np.asarray(fine.map(traj.w[k]).interpolate(jnp.asarray(labels))) for k in range(times.size)], 1)
+    mask = rng.uniform(size=pos.shape) > 0.2
+    mask[mask.sum(axis=1) < 2, :2] = True
+    rms = np.sqrt(np.mean(np.abs(pos[:, 1:] - pos[:, :1]) ** 2))
+    noise = 0.01 * rms
+    obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape)) / np.sqrt(2)
+    obs_um = RADIUS_UM * obs + CENTRE
+    t_min = TIME_SCALE * times + 5.0
+    lines = ["track_id,t,x,y"]
+    for i, k in zip(*np.nonzero(mask)):
+        lines.append(f"{i + 1},{t_min[k]:.4f},{obs_um[i, k].real:.5f},{obs_um[i, k].imag:.5f}")
+    with open(os.path.join(OUT, "tracks_disk_example.csv"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    with open(os.path.join(OUT, "tracks_disk_example_truth.json"), "w") as fh:
+        json.dump({"coefficients": p_true.tolist(), "basis": "ZernikeRate(max_order=2, n_time=1)",
+                   "t_span_min": [5.0, 5.0 + MINUTES], "noise_um": float(RADIUS_UM * noise), "gamma_t1": 1.0,
+                   "grid": fine.metadata()}, fh, indent=1)
+    print(f"wrote {int(mask.sum())} positions of {n_tracks} tracks; noise {RADIUS_UM * noise:.3f} µm")
+
+
+if __name__ == "__main__":
+    main()
