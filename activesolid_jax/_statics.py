@@ -99,7 +99,8 @@ def beltrami_flow(
     *,
     solver=None,
     throw: bool = True,
-    boundary: str = "natural",
+    normalization: str = "natural",
+    boundary: str | None = None,
 ) -> BeltramiSolution:
     """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian).
 
@@ -111,14 +112,23 @@ def beltrami_flow(
     coefficient of ξ is zero and whose periodic part has zero mean.
 
     **On a** :class:`DiskGrid` the solution's map holds the velocity ``ż`` at the nodes.
-    ``boundary="natural"`` imposes ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``trace_rate =
+    ``normalization="natural"`` imposes ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``trace_rate =
     m_zz̄/4`` at the boundary nodes; the corrected form of the paper's boundary
-    condition, the rate of ``λ_g|∂Ω = 1``); ``boundary="disk"`` keeps the unit disk
+    condition, the rate of ``λ_g|∂Ω = 1``); ``normalization="disk"`` keeps the unit disk
     invariant (``z`` disk-normalised); the method is the jvp of the natural map (docs/theory.md §3.1).
-    `trace_rate` and `boundary` apply to the disk only (a ``TypeError`` on the torus).
+    `trace_rate` and `normalization` apply to the disk only (a ``TypeError`` on the torus); the
+    names are those of :func:`isothermal_coordinates`, whose map `z` is. `boundary` is the old,
+    deprecated name of `normalization` ("boundary" is kept for mechanical boundary conditions).
     """
+    if boundary is not None:
+        import warnings
+
+        warnings.warn("`beltrami_flow(boundary=...)` is deprecated: it is the normalisation of `z` ('natural' or "
+                      "'disk'), as in `isothermal_coordinates`; pass `normalization=` instead", DeprecationWarning,
+                      stacklevel=2)
+        normalization = boundary
     return domain_of(grid).beltrami_flow(grid, z, f, solver=solver, throw=throw, trace_rate=trace_rate,
-                                         boundary=boundary)
+                                         normalization=normalization)
 
 
 def conformal_factor(grid: AbstractGrid, g: Float[Array, "*grid 2 2"], z=None) -> Float[Array, "*grid"]:

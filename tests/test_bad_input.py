@@ -111,6 +111,7 @@ def test_bad_density_eager_and_jit(grid_name):
         jax.block_until_ready(JIT_EQ[grid_name](g, 2.0, bad))
 
 
+@pytest.mark.slow
 def test_degenerate_disk_boundary_data():
     grid = GRIDS["disk"]
     g = _eye(grid)
@@ -176,7 +177,9 @@ def test_options_for_the_other_grid_are_type_errors():
         asj.equilibrium(disk, gd, bulk_modulus=2.0, gmres_restart=20)
     z = asj.isothermal_coordinates(torus, gt).map
     f = jnp.zeros(torus.shape, complex)
-    with pytest.raises(TypeError, match="`boundary`"):
+    with pytest.raises(TypeError, match="`normalization`"):
+        asj.beltrami_flow(torus, z, f, normalization="disk")
+    with pytest.warns(DeprecationWarning, match="pass `normalization=`"), pytest.raises(TypeError):
         asj.beltrami_flow(torus, z, f, boundary="disk")
     with pytest.raises(TypeError, match="`trace_rate`"):
         asj.beltrami_flow(torus, z, f, 0.3)

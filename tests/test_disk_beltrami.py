@@ -147,7 +147,7 @@ def test_greens_function_matches_flow_form_on_the_disk():
     xi = grid.xi
     X, Y = xi.real, xi.imag
     nu = 0.1 * (1 + X + 0.5j * Y - 0.3 * X * Y)
-    zdot = asj.beltrami_flow(grid, asj.DiskMap(grid, xi), nu, boundary="disk").values
+    zdot = asj.beltrami_flow(grid, asj.DiskMap(grid, xi), nu, normalization="disk").values
     pts = np.array([0.3 + 0.2j, -0.4 + 0.1j, 0.1 - 0.5j, 0.6j, -0.2 - 0.2j])
     gf = asj.greens_flow(grid, nu, pts)
     d = gf - grid.interpolate(zdot, jnp.asarray(pts))

@@ -148,7 +148,7 @@ OTHER_OPTIONS = {
         ("equilibrium", dict(solver=asj.DenseCollocation()), "`solver`"),
         ("linear_equilibrium", dict(boundary=asj.Free()), "`boundary`"),
         ("linear_equilibrium", dict(solver=asj.KrylovCollocation()), "`solver`"),
-        ("beltrami_flow", dict(boundary="disk"), "`boundary`"),
+        ("beltrami_flow", dict(normalization="disk"), "`normalization`"),
         ("beltrami_flow", dict(trace_rate=0.2), "`trace_rate`"),
         ("simulate", dict(boundary=asj.Free()), "`model.boundary`"),
     ],
@@ -238,7 +238,7 @@ def test_trajectory_io_round_trip(domain, tmp_path):
     assert tot.shape == grid.shape + (2, 2)
 
 
-@pytest.mark.parametrize("domain", list(GRIDS))
+@pytest.mark.parametrize("domain", ["torus", pytest.param("disk", marks=pytest.mark.slow)])
 def test_isothermal_gradient_matches_central_differences(domain):
     """The implicit gradient of the isothermal map matches central differences (float64)."""
     grid = GRIDS[domain]
@@ -255,7 +255,7 @@ def test_isothermal_gradient_matches_central_differences(domain):
     assert abs(grad - fd) <= 1e-6 * max(1.0, abs(fd)), (grad, fd)
 
 
-@pytest.mark.parametrize("domain", list(GRIDS))
+@pytest.mark.parametrize("domain", ["torus", pytest.param("disk", marks=pytest.mark.slow)])
 def test_metric_checked_once_per_ode_evaluation(domain, monkeypatch):
     """The right-hand side sanitises ``(g, a)`` once on entry; the solves inside it do not
     repeat the value checks (they ran 3–9 times per evaluation before)."""

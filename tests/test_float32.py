@@ -57,7 +57,7 @@ DOMAIN_SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize("domain", ["torus", "disk"])
+@pytest.mark.parametrize("domain", ["torus", pytest.param("disk", marks=pytest.mark.slow)])
 def test_statics_float32_on_both_domains(domain, tmp_path):
     """float32 isothermal map and force balance on both domains converge and agree with the
     float64 solution to float32 accuracy."""

@@ -197,6 +197,7 @@ def test_torus_twin_in_micrometres_and_minutes(tmp_path):
     assert rate_per_min.shape == (data.times.size,) + coarse.shape + (2, 2)
 
 
+@pytest.mark.slow
 def test_inference_loss_gradient_matches_central_differences():
     """The gradient of the fit's loss (through the dynamics, the maps, the label inversion and
     the interpolation) matches central differences in float64."""

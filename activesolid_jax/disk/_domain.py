@@ -31,9 +31,9 @@ class DiskDomain(AbstractDomain):
         return disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw,
                                            residual_tol=residual_tol, solver=solver)
 
-    def beltrami_flow(self, grid, z, f, *, solver, throw, trace_rate=0.0, boundary="natural", **options):
+    def beltrami_flow(self, grid, z, f, *, solver, throw, trace_rate=0.0, normalization="natural", **options):
         reject_options("beltrami_flow", grid, options)
-        sol = disk_beltrami_flow(grid, z, f, trace_rate, boundary=boundary, solver=solver)
+        sol = disk_beltrami_flow(grid, z, f, trace_rate, boundary=normalization, solver=solver)
         if throw:
             msg = ("beltrami_flow: the disk flow solve failed (residual of ∂̄_z ż = f above its tolerance, or "
                    "non-finite values); refine the grid or check that z and f are smooth")

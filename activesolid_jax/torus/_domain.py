@@ -30,10 +30,10 @@ class TorusDomain(AbstractDomain):
             raise TypeError("`residual_tol` applies to DiskGrid only (the torus solve is judged by its linear residual)")
         return torus_isothermal(grid, g, solver=solver, throw=throw)
 
-    def beltrami_flow(self, grid, z, f, *, solver, throw, trace_rate=0.0, boundary="natural", **options):
+    def beltrami_flow(self, grid, z, f, *, solver, throw, trace_rate=0.0, normalization="natural", **options):
         reject_options("beltrami_flow", grid, options)
-        if not (isinstance(boundary, str) and boundary == "natural"):
-            raise TypeError("`boundary` applies to DiskGrid only (the torus flow has no boundary condition)")
+        if not (isinstance(normalization, str) and normalization == "natural"):
+            raise TypeError("`normalization` applies to DiskGrid only (the torus flow has no boundary condition)")
         if not (is_concrete(trace_rate) and np.all(np.asarray(trace_rate) == 0)):
             raise TypeError("`trace_rate` applies to DiskGrid only (the boundary condition Re ∂_z ż = trace_rate)")
         return torus_beltrami_flow(grid, z, f, solver=solver, throw=throw)

@@ -1,0 +1,75 @@
+"""Twin experiments of the track inference (issue 14): accuracy, calibration on one seed and
+wall time.
+
+Data: a known drive (Fourier modes |k| ≤ 1 on the torus, Zernike n ≤ 2 on the disk, shear,
+constant in time) integrated with adaptive steps on a grid twice as fine as the fit's; 100
+cells at random off-grid labels; 10 frames at irregular times in [0, 1]; 20% of the samples
+missing; complex Gaussian noise of 1% (or ``--noise``) of the displacement RMS. The fit runs
+on the coarse grid with the noise level given, no regulariser, L-BFGS from zero.
+
+Prints the relative L2 error of m, the fraction of coefficients within 2 reported standard
+deviations, the fit's wall time, and for scale the time of one loss evaluation (warm).
+
+Run: ``python benchmarks/bench_inference.py [--grid torus|disk|both] [--noise 0.01] [--seed 0]``.
+"""
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+import activesolid_jax as asj  # noqa: E402
+from test_inference import _twin  # noqa: E402
+
+
+def run(kind, noise, seed, n_tracks, n_frames):
+    if kind == "torus":
+        fine, coarse = asj.PeriodicGrid(32), asj.PeriodicGrid(16)
+        bf, bc = asj.FourierRate(fine, 1), asj.FourierRate(coarse, 1)
+        p_true = jnp.asarray(0.4 * np.random.default_rng(0).standard_normal(bf.shape))
+    else:
+        fine, coarse = asj.DiskGrid(16, 32), asj.DiskGrid(10, 20)
+        bf, bc = asj.ZernikeRate(fine, 2), asj.ZernikeRate(coarse, 2)
+        p_true = jnp.asarray(0.3 * np.random.default_rng(100).standard_normal(bf.shape))
+    data, sigma = _twin(fine, coarse, bf, bc, p_true, n_tracks=n_tracks, n_frames=n_frames, noise_level=noise,
+                        seed=seed)
+    inf = asj.TrackInference(coarse, bc, data, noise=sigma, smoothness=0.0)
+    import equinox as eqx
+
+    loss = eqx.filter_jit(inf.loss)
+    loss(p_true).block_until_ready()
+    t = time.perf_counter()
+    loss(p_true).block_until_ready()
+    t_loss = time.perf_counter() - t
+    t = time.perf_counter()
+    res = inf.fit(max_iter=100)
+    t_fit = time.perf_counter() - t
+    err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
+    inside = float(np.mean(np.abs(res.params - np.asarray(p_true)) <= 2 * res.std))
+    print(f"| {kind} {coarse.shape} from {fine.shape} | {n_tracks} × {n_frames} | {noise:.0%} | {100 * err:.2f}% | "
+          f"{inside:.2f} ({res.params.size} coefficients) | {len(res.design.losses)} | {t_fit:.1f} | "
+          f"{t_loss:.3f} |", flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--grid", default="both", choices=("torus", "disk", "both"))
+    ap.add_argument("--noise", type=float, default=0.01)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tracks", type=int, default=100)
+    ap.add_argument("--frames", type=int, default=10)
+    a = ap.parse_args()
+    print("| fit grid | tracks × frames | noise | error in m | within 2σ | iterations | fit wall [s] | loss [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for kind in (("torus", "disk") if a.grid == "both" else (a.grid,)):
+        run(kind, a.noise, a.seed, a.tracks, a.frames)
+
+
+if __name__ == "__main__":
+    main()
