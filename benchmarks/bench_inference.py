@@ -10,7 +10,8 @@ on the coarse grid with the noise level given, no regulariser, L-BFGS from zero.
 Prints the relative L2 error of m, the fraction of coefficients within 2 reported standard
 deviations, the fit's wall time, and for scale the time of one loss evaluation (warm).
 
-Run: ``python benchmarks/bench_inference.py [--grid torus|disk|both] [--noise 0.01] [--seed 0]``.
+Run: ``python benchmarks/bench_inference.py [--grid torus|disk|both] [--noise 0.01] [--seed 0]``;
+``--calibration 20`` instead checks the reported standard deviations over 20 noise seeds.
 """
 
 import argparse
@@ -57,6 +58,25 @@ def run(kind, noise, seed, n_tracks, n_frames):
           f"{t_loss:.3f} |", flush=True)
 
 
+def calibration(seeds):
+    """Fraction of the true coefficients within two reported standard deviations over `seeds`
+    noise seeds (torus 8² fit of data made on 16², 30 cells × 4 frames, 2% noise)."""
+    fine, coarse = asj.PeriodicGrid(16), asj.PeriodicGrid(8)
+    bf, bc = asj.FourierRate(fine, 1), asj.FourierRate(coarse, 1)
+    p_true = jnp.asarray(0.3 * np.random.default_rng(11).standard_normal(bf.shape))
+    inside, errs = [], []
+    for seed in range(seeds):
+        data, sigma = _twin(fine, coarse, bf, bc, p_true, n_tracks=30, n_frames=4, noise_level=0.02, seed=seed)
+        res = asj.TrackInference(coarse, bc, data, noise=sigma, smoothness=0.0).fit(max_iter=60)
+        z = np.abs(res.params - np.asarray(p_true)) / res.std
+        inside.append(z <= 2)
+        errs.append(z)
+        print(f"seed {seed}: within 2σ {np.mean(z <= 2):.2f}, max |error|/σ {z.max():.2f}", flush=True)
+    z = np.concatenate([e.ravel() for e in errs])
+    print(f"calibration over {seeds} seeds: {np.mean(z <= 2):.3f} of {z.size} coefficients within 2σ "
+          f"(Gaussian: 0.954); RMS of error/σ {np.sqrt(np.mean(z**2)):.2f} (Gaussian: 1)")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", default="both", choices=("torus", "disk", "both"))
@@ -64,7 +84,10 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tracks", type=int, default=100)
     ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--calibration", type=int, default=0, help="run the calibration over this many seeds instead")
     a = ap.parse_args()
+    if a.calibration:
+        return calibration(a.calibration)
     print("| fit grid | tracks × frames | noise | error in m | within 2σ | iterations | fit wall [s] | loss [s] |")
     print("|---|---|---|---|---|---|---|---|")
     for kind in (("torus", "disk") if a.grid == "both" else (a.grid,)):

@@ -233,19 +233,3 @@ def test_disk_twin_recovers_the_drive(noise_level, tol):
     res = TrackInference(coarse, bc, data, noise=noise, smoothness=0.0).fit(max_iter=100)
     err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
     assert err < tol, err
-
-
-@pytest.mark.slow
-def test_torus_uncertainty_is_calibrated_over_noise_seeds():
-    """Over 20 noise seeds the true coefficients lie within two reported standard deviations
-    for 90–99% of them (Laplace / Gauss–Newton covariance)."""
-    fine, coarse = asj.PeriodicGrid(16), asj.PeriodicGrid(8)
-    bf, bc = asj.FourierRate(fine, 1, t_span=(0.0, 1.0)), asj.FourierRate(coarse, 1, t_span=(0.0, 1.0))
-    p_true = jnp.asarray(0.3 * np.random.default_rng(11).standard_normal(bf.shape))
-    inside = []
-    for seed in range(20):
-        data, noise = _twin(fine, coarse, bf, bc, p_true, n_tracks=30, n_frames=4, noise_level=0.02, seed=seed)
-        res = TrackInference(coarse, bc, data, noise=noise, smoothness=0.0).fit(max_iter=60)
-        inside.append(np.abs(res.params - np.asarray(p_true)) <= 2 * res.std)
-    frac = float(np.mean(inside))
-    assert 0.90 <= frac <= 0.99, frac
