@@ -121,11 +121,14 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--baseline", required=True, help="a checkout of the baseline commit")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--case", action="append", default=None, help="run only this case (repeatable)")
     a = ap.parse_args()
     here = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
     print("| case | baseline warm [s] | current warm [s] | current / baseline |")
     print("|---|---|---|---|")
-    for case in CASES:
+    for case in a.case or CASES:
+        if case not in CASES:
+            raise SystemExit(f"unknown case {case!r}; cases: {', '.join(CASES)}")
         base = measure(os.path.abspath(a.baseline), case, a.repeat)
         cur = measure(here, case, a.repeat)
         print(f"| {case} | {base:.3f} | {cur:.3f} | {cur / base:.2f} |", flush=True)

@@ -1,5 +1,5 @@
 """Make the shipped example dataset of ``activesolid infer``: cell tracks of a disk tissue
-(300 µm across, followed for 120 min) driven by a known tension-rate pattern, with T1s.
+(300 µm across, followed for 120 min) driven by a known tension-rate pattern.
 
 The tracks come from a finer grid (16×32) than the example fit (10×20), integrated with
 adaptive steps; the cells sit at random off-grid positions, the frames at irregular times,
@@ -24,6 +24,9 @@ import activesolid_jax as asj  # noqa: E402
 OUT = os.path.join(os.path.dirname(__file__), "..", "activesolid_jax", "configs")
 RADIUS_UM, MINUTES, TIME_SCALE = 150.0, 120.0, 60.0
 CENTRE = 250.0 + 180.0j
+# T1s off: with gamma_t1 = 1 the fit from zero stops in a local minimum (about 20% error in m;
+# see the issue note), so the shipped example is the case the fit handles today
+GAMMA_T1 = 0.0
 
 
 def main(seed: int = 0, n_tracks: int = 80, n_frames: int = 12):
@@ -32,9 +35,9 @@ def main(seed: int = 0, n_tracks: int = 80, n_frames: int = 12):
     T = MINUTES / TIME_SCALE
     basis = asj.ZernikeRate(fine, 2, t_span=(0.0, T))
     p_true = np.zeros(basis.shape)
-    p_true[0, :, 0] = [0.0, 0.25, -0.15, 0.1, 0.0, 0.2]   # Re m_zz per Zernike mode
-    p_true[0, :, 1] = [0.1, 0.0, 0.05, -0.1, 0.15, 0.0]   # Im m_zz
-    model = asj.ActiveSolid(m=basis.rate(jnp.asarray(p_true)), gamma_t1=1.0)
+    p_true[0, :, 0] = [0.0, 0.12, -0.08, 0.05, 0.0, 0.1]   # Re m_zz per Zernike mode (1/time)
+    p_true[0, :, 1] = [0.05, 0.0, 0.03, -0.05, 0.08, 0.0]  # Im m_zz
+    model = asj.ActiveSolid(m=basis.rate(jnp.asarray(p_true)), gamma_t1=GAMMA_T1)
     times = np.sort(np.concatenate([[0.0], rng.uniform(0.03 * T, T, n_frames - 1)]))
     g0 = jnp.broadcast_to(jnp.eye(2), fine.shape + (2, 2))
     with warnings.catch_warnings():
@@ -56,7 +59,7 @@ def main(seed: int = 0, n_tracks: int = 80, n_frames: int = 12):
         fh.write("\n".join(lines) + "\n")
     with open(os.path.join(OUT, "tracks_disk_example_truth.json"), "w") as fh:
         json.dump({"coefficients": p_true.tolist(), "basis": "ZernikeRate(max_order=2, n_time=1)",
-                   "t_span_min": [5.0, 5.0 + MINUTES], "noise_um": float(RADIUS_UM * noise), "gamma_t1": 1.0,
+                   "t_span_min": [5.0, 5.0 + MINUTES], "noise_um": float(RADIUS_UM * noise), "gamma_t1": GAMMA_T1,
                    "grid": fine.metadata()}, fh, indent=1)
     print(f"wrote {int(mask.sum())} positions of {n_tracks} tracks; noise {RADIUS_UM * noise:.3f} µm")
 
