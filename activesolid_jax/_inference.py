@@ -246,7 +246,9 @@ class TrackInference(eqx.Module):
             noise = float(np.sqrt(scale))
         else:
             scale, noise = 1.0, self.noise
-        H = J.T @ J + R / scale
+        # Φ is the negative log posterior in units of the noise variance (σ = 1 when it is
+        # estimated): its Hessian, scaled back by σ̂², is the posterior precision
+        H = J.T @ J + R
         cov = jnp.linalg.inv(H) * scale
         m_mean, m_std = self.rate_statistics(params, cov)
         return InferenceResult(params=np.asarray(params), covariance=np.asarray(cov),
