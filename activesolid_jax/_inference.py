@@ -93,7 +93,11 @@ class ObservedTracks(eqx.Module):
 
 def _invert(grid, values, target, guess):
     """The label ξ with ``map(values)(ξ) = target``: Newton on the spectral interpolant."""
-    wmap = grid.map(values)
+    return _invert_map(grid.map(values), target, guess)
+
+
+def _invert_map(wmap, target, guess):
+    """The label ξ with ``wmap(ξ) = target`` (2×2 Newton, implicit gradient), and its status."""
 
     def fn(y, args):
         xi = y[0] + 1j * y[1]
@@ -162,16 +166,27 @@ class TrackInference(eqx.Module):
 
     def labels(self, params, maps=None):
         """Lagrangian labels of the tracks: each track's first observation mapped back."""
-        W = self.maps(params) if maps is None else maps
+        frames = self._frame_maps(self.maps(params) if maps is None else maps)
+        return self._labels(frames)
+
+    def _frame_maps(self, W):
+        """The map objects of the frames, built once per frame (batched leaves)."""
+        return jax.vmap(self.grid.map)(W)
+
+    def _labels(self, frames):
         d = self.data
         x0 = jnp.take_along_axis(d.positions, d.first[:, None], axis=1)[:, 0]
-        return jax.vmap(lambda k, x: _invert(self.grid, W[k], x, x))(d.first, x0)
+
+        def one(k, x):
+            return _invert_map(jax.tree_util.tree_map(lambda leaf: leaf[k], frames), x, x)
+
+        return jax.vmap(one)(d.first, x0)
 
     def predict(self, params, forward_mode: bool = False):
         """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked cells."""
-        W = self.maps(params, forward_mode)
-        xi, ok = self.labels(params, W)
-        pred = jax.vmap(lambda w: self.grid.map(w).interpolate(xi))(W).T
+        frames = self._frame_maps(self.maps(params, forward_mode))
+        xi, ok = self._labels(frames)
+        pred = jax.vmap(lambda m: m.interpolate(xi))(frames).T
         return pred, xi, ok
 
     def _weights(self):
