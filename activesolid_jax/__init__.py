@@ -35,6 +35,7 @@ from ._dynamics import (
     eulerian_qc_rate as eulerian_qc_rate,
     integrate as integrate,
     load_trajectory as load_trajectory,
+    map_velocity as map_velocity,
     rate_from_complex as rate_from_complex,
     save_trajectory as save_trajectory,
     shear_rate_tensor as shear_rate_tensor,
@@ -63,7 +64,9 @@ from ._geometry import (
 from ._inference import (
     InferenceResult as InferenceResult,
     ObservedTracks as ObservedTracks,
+    ObservedVelocities as ObservedVelocities,
     TrackInference as TrackInference,
+    VelocityInference as VelocityInference,
 )
 from ._io import (
     load_trajectory_netcdf as load_trajectory_netcdf,
@@ -124,6 +127,7 @@ from .disk import (
     Free as Free,
     KrylovCollocation as KrylovCollocation,
     Mixed as Mixed,
+    OutlineMap as OutlineMap,
     StressTraction as StressTraction,
     Traction as Traction,
     airy_disk as airy_disk,
@@ -133,6 +137,7 @@ from .disk import (
     harmonic_extension as harmonic_extension,
     linear_stress as linear_stress,
     log_conformal_factor as log_conformal_factor,
+    riemann_map as riemann_map,
 )
 from .disk._bases import ZernikeRate as ZernikeRate
 from .disk._examples import ShapeDesign as ShapeDesign

@@ -113,7 +113,8 @@ SWEEP = {
     "chunk_size": _int(None, lo=1),
 }
 DATA = {
-    "tracks": Key(str, None, required=True, doc="tracks file (CSV, TrackMate CSV, .npz, .nc), relative to the config"),
+    "tracks": Key(str, None, doc="tracks file (CSV, TrackMate CSV, .npz, .nc), relative to the config"),
+    "piv": Key(str, None, doc="PIV file (.npz, .nc: x, y, t, u, v, optional mask) instead of tracks"),
     "length_unit": Key(str, None, required=True, doc="unit of the positions, e.g. 'um'"),
     "time_unit": Key(str, None, required=True, doc="unit of the times, e.g. 'min'"),
     "length_scale": _num(None, lo=0, lo_open=True, required=True,
@@ -121,7 +122,8 @@ DATA = {
     "time_scale": _num(None, lo=0, lo_open=True, required=True, doc="the simulation's unit time in time_unit"),
     "origin_x": _num(0.0, doc="disk: the tissue centre (length_unit); torus: the window's corner"),
     "origin_y": _num(0.0),
-    "noise": _num(None, lo=0, lo_open=True, doc="position noise (length_unit); estimated when absent"),
+    "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
+                  "(length_unit/time_unit); estimated when absent"),
 }
 BASIS = {
     "max_order": _int(2, lo=0, doc="Zernike order (disk) or Fourier max mode (torus)"),
@@ -210,6 +212,8 @@ def validate(raw: dict, command: str) -> dict:
                           "(B - 1/2) p0 must be positive, so B > 1/2 (paper special case iii); use e.g. 2.0")
     if "drive" in out and out["drive"]["kind"] == "convergent_extension" and g["kind"] != "disk":
         raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
+    if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
+        raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
     if command == "design":
         d = out["design"]
         if d["problem"] == "shape" and g["kind"] != "disk":

@@ -336,9 +336,11 @@ def _lean_rhs(grid, model, t, g, a):
     return jnp.where(zs.converged & good, dg, nan), da
 
 
-def _vector_field(grid, model):
+def _vector_field(grid, model, tracked: bool | None = None):
+    """The ODE right-hand side ``(t, y, args) -> dy/dt`` (`tracked`: whether the state carries
+    the force-balanced map; default, as the integration does)."""
     lean = _is_zero(model.gamma_t1) and not _uses_fields(model.m) and not model.needs_mechanics()
-    tracked = _tracks(grid, model)
+    tracked = _tracks(grid, model) if tracked is None else tracked
     dom = domain_of(grid)
 
     def rhs(t, y, args):
@@ -375,6 +377,21 @@ def _vector_field(grid, model):
         return jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy
 
     return rhs
+
+
+def map_velocity(grid, model: ActiveSolid, t, g, a):
+    """``(w, ∂_t w)`` at the nodes: the physical map and its rate of change along the
+    adiabatic dynamics (docs/theory.md §3.3), the tangent of ``(t, g, a) ↦ w`` along
+    ``(1, ġ, ȧ)`` with ``(ġ, ȧ)`` the tension and T1 dynamics (one JVP, no finite
+    difference). Eulerian velocities at an observed point ``x`` are ``∂_t w`` at the label
+    that maps to ``x``."""
+    t = jnp.asarray(t, g.dtype)
+    dg, da = _vector_field(grid, model, tracked=False)(t, (g, a), None)
+
+    def w_of(t, g, a):
+        return derive_fields(grid, model, t, g, a).w
+
+    return jax.jvp(w_of, (t, g, a), (jnp.ones_like(t), dg, da))
 
 
 class _ProgressMeter:

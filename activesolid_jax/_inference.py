@@ -5,14 +5,18 @@ tension dynamics: Quasiconformal flow" and "Topological rearrangement"; docs/the
 driven by ``m`` in a low-dimensional basis (space × Legendre in time, ``_bases``), with T1s
 and force balance optional. The physical map ``w(ξ, t_k)`` at each observed frame is
 evaluated at the tracked cells' Lagrangian labels by spectral interpolation
-(:meth:`AbstractMap.interpolate`), and the labels come from inverting the map at each track's
-first observation: ``w(ξ_i, t_first) = x_i``, a 2×2 Newton root find per track (optimistix,
-vmapped) whose gradient is implicit (one adjoint solve), not unrolled.
+(:meth:`AbstractMap.interpolate`). Each track's label is a nuisance parameter, profiled out:
+``ξ_i(c) = argmin_ξ Σ_k |w(ξ, t_k; c) - x_ik|²`` over all of the track's observations, a
+two-parameter Gauss–Newton least-squares solve per track (optimistix, vmapped, started from
+the inversion ``w(ξ, t_first) = x_first`` by Newton), whose gradient is implicit (one adjoint
+solve), not unrolled. Profiling rather than pinning each label to the track's first (noisy)
+position keeps the residuals of one track independent, which the covariance below assumes.
 
-**Objective.** With noise level σ (simulation length units) the weighted residuals are
-``r_ik = (x̂_ik - x_ik)/σ`` at the observed (track, frame) pairs after each track's first,
-with the per-frame mean residual removed (the observation window's mean motion is a gauge
-of the data, not a prediction of the model). The fit minimises
+**Objective.** With noise level σ (the standard deviation of each coordinate, x and y, of an
+observed position; simulation length units) the weighted residuals are
+``r_ik = (x̂_ik - x_ik)/σ`` at all observed (track, frame) pairs, with the per-frame mean
+residual removed (the observation window's mean motion is a gauge of the data, not a
+prediction of the model). The fit minimises
 
     Φ(c) = ½ Σ |r_ik|² + ½ N_obs (λ_s S(c) + λ_a A(c))
 
@@ -23,16 +27,19 @@ with ``S`` the space-time mean of ``|∇m|²`` and ``A`` that of ``|m|²`` (``ba
 ``H = JᵀJ + ∇²(regulariser)``, ``J = ∂r/∂c`` (forward-mode Jacobian, one JVP of the forward
 model per coefficient). The posterior covariance of the coefficients is ``H⁻¹`` (times
 ``σ̂²/σ²`` when σ is estimated from the residuals), propagated linearly to the standard
-deviation of every component of ``m`` on the grid. It is trustworthy when the residuals are
-small and Gaussian, the model is right (same physics, resolved grid), and ``m`` depends
-linearly on the coefficients (a basis without ``bound``): then ``r`` is close to linear in
-``c`` over the posterior width. It under-reports the error when the basis cannot represent
-the true drive (a model error, not noise), and it ignores the uncertainty of the labels'
-first positions beyond their effect through ``J``.
+deviation of every component of ``m`` on the grid. Because ``J`` is the total derivative
+through the profiled labels, ``JᵀJ`` is the Schur complement of the joint (coefficients,
+labels) Gauss–Newton Hessian: the covariance is marginal over the labels. It is trustworthy
+when the noise is Gaussian and independent between observations, the model is right (same
+physics, resolved grid), and ``r`` is close to linear in ``c`` over the posterior width
+(small noise; a basis without ``bound``). It under-reports the error when the basis or the
+grid cannot represent the true motion (a model error, not noise): compare the estimated noise
+(``noise=None``) with the known measurement error to detect it.
 """
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 
 import diffrax
@@ -45,8 +52,8 @@ from jaxtyping import Array, Bool, Complex, Float, Int
 
 from ._bases import AbstractRateBasis
 from ._domain import AbstractGrid, domain_of
-from ._dynamics import ActiveSolid, derive_fields, integrate
-from ._observations import DataError, Tracks, Units
+from ._dynamics import ActiveSolid, derive_fields, integrate, map_velocity
+from ._observations import DataError, PIVField, Tracks, Units
 
 
 class ObservedTracks(eqx.Module):
@@ -62,7 +69,7 @@ class ObservedTracks(eqx.Module):
     mask: Bool[Array, "n_tracks n_frames"]
     first: Int[Array, " n_tracks"]
     n_obs: int = eqx.field(static=True)
-    """Observations that enter the residual (each track's first one fixes its label)."""
+    """Observed positions less one per track (the degrees of freedom its label takes)."""
 
     @classmethod
     def from_tracks(cls, tracks: Tracks, units: Units, *, origin: complex = 0j, t0: float | None = None):
@@ -91,6 +98,65 @@ class ObservedTracks(eqx.Module):
                    jnp.asarray(first), int(mask.sum()) - int(mask.shape[0]))
 
 
+class ObservedVelocities(eqx.Module):
+    """A PIV field in simulation units on its frames (Eulerian: the points are fixed in the
+    lab frame, the tissue moves through them).
+
+    **Fields:** `times` (n_frames,) increasing, ``times[0]`` the start of the run; `points`
+    (n_points,) complex positions of the vectors; `velocities` (n_frames, n_points) complex
+    ``u + i v``; `mask` (n_frames, n_points) True where the vector is valid (masked vectors
+    are skipped, not interpolated).
+    """
+
+    times: Float[Array, " n_frames"]
+    points: Complex[Array, " n_points"]
+    velocities: Complex[Array, "n_frames n_points"]
+    mask: Bool[Array, "n_frames n_points"]
+    n_obs: int = eqx.field(static=True)
+    """Valid vectors."""
+
+    @classmethod
+    def from_piv(cls, piv: PIVField, units: Units, *, origin: complex = 0j, t0: float | None = None):
+        """Convert `piv` (data units) into simulation units: points ``(x + i y - origin) /
+        length_scale``, velocities ``(u + i v) time_scale / length_scale``, times ``(t - t0) /
+        time_scale`` (`t0` default: the first frame; an earlier `t0` adds an unobserved first
+        frame, the start of the run)."""
+        t = np.asarray(piv.t, float)
+        t0 = t[0] if t0 is None else float(t0)
+        if t0 > t[0]:
+            raise DataError(f"{piv.source}: `t0` = {t0:g} is after the first PIV frame ({t[0]:g})")
+        X, Y = np.meshgrid(np.asarray(piv.x, float) - np.real(origin), np.asarray(piv.y, float) - np.imag(origin))
+        points = units.length(X.ravel()) + 1j * units.length(Y.ravel())
+        vel = (units.velocity(np.asarray(piv.u, float)) + 1j * units.velocity(np.asarray(piv.v, float)))
+        vel = vel.reshape(t.size, -1)
+        mask = np.asarray(piv.mask, bool).reshape(t.size, -1)
+        times = units.time(t - t0)
+        if t0 < t[0]:
+            times = np.concatenate([[0.0], times])
+            vel = np.concatenate([np.zeros_like(vel[:1]), vel])
+            mask = np.concatenate([np.zeros_like(mask[:1]), mask])
+        return cls.from_arrays(times, points, vel, mask)
+
+    @classmethod
+    def from_arrays(cls, times, points, velocities, mask):
+        times = np.asarray(times, float)
+        points, vel, mask = np.asarray(points, complex), np.asarray(velocities, complex), np.asarray(mask, bool)
+        if times.ndim != 1 or np.any(np.diff(times) <= 0):
+            raise DataError("`times` must be a strictly increasing 1-D array")
+        if points.ndim != 1 or vel.shape != (times.size, points.size) or mask.shape != vel.shape:
+            raise DataError(f"`velocities` and `mask` must have shape (n_frames, n_points) = "
+                            f"{(times.size, points.size)}, `points` shape (n_points,)")
+        if not np.all(np.isfinite(points)):
+            raise DataError("`points` must be finite")
+        bad = np.argwhere(mask & ~np.isfinite(vel))
+        if bad.size:
+            raise DataError(f"`velocities`[{bad[0][0]}, {bad[0][1]}] is NaN or infinite where `mask` is True")
+        if not mask.any():
+            raise DataError("no valid vector: `mask` is False everywhere")
+        return cls(jnp.asarray(times), jnp.asarray(points), jnp.asarray(np.where(mask, vel, 0.0)),
+                   jnp.asarray(mask), int(mask.sum()))
+
+
 def _invert(grid, values, target, guess):
     """The label ξ with ``map(values)(ξ) = target``: Newton on the spectral interpolant."""
     return _invert_map(grid.map(values), target, guess)
@@ -111,20 +177,30 @@ def _invert_map(wmap, target, guess):
     return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
 
 
-class TrackInference(eqx.Module):
-    """The fit of a drive ``m`` in `basis` to observed tracks (see the module docs).
+def _fit_label(frames, targets, used, guess):
+    """The label ξ minimising ``Σ_k |frames_k(ξ) - targets_k|²`` over the `used` frames
+    (Gauss–Newton least squares, implicit gradient), and its status."""
 
-    **Arguments:** `grid`; `basis` (a rate basis on `grid`, e.g. :class:`FourierRate`,
-    :class:`ZernikeRate`; its ``t_span`` should cover the frames); `data` an
-    :class:`ObservedTracks`; `noise` σ in simulation length units (None: estimated from the
-    residuals after the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model; `smoothness`
-    and `amplitude`: the regulariser weights λ_s, λ_a; `rtol`, `atol`: the adaptive
-    integration tolerances; `g0`: the initial tension metric (default flat, ``a0 = g0``).
-    """
+    def fn(y, args):
+        xi = y[0] + 1j * y[1]
+        r = jnp.where(used, jax.vmap(lambda m: m.interpolate(xi))(frames) - targets, 0.0)
+        return jnp.concatenate([jnp.real(r), jnp.imag(r)])
+
+    guess = jax.lax.stop_gradient(guess)
+    y0 = jnp.stack([jnp.real(guess), jnp.imag(guess)])
+    tol = 1e-12 if y0.dtype == jnp.float64 else 1e-5
+    sol = optx.least_squares(fn, optx.GaussNewton(rtol=tol, atol=tol), y0, max_steps=50, throw=False)
+    return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
+
+
+class _AbstractInference(eqx.Module):
+    """What the track and the PIV fits share: the model, the forward integration, the
+    regulariser, the L-BFGS fit and the Laplace covariance (module docs). A subclass gives
+    :meth:`raw_residuals` (complex, zero where unobserved) and :meth:`_frames_observed`."""
 
     grid: AbstractGrid
     basis: AbstractRateBasis
-    data: ObservedTracks
+    data: eqx.Module
     noise: float | None
     gamma_t1: float
     mechanics: bool
@@ -135,14 +211,14 @@ class TrackInference(eqx.Module):
     atol: float
     g0: Array
 
-    def __init__(self, grid, basis, data: ObservedTracks, *, noise: float | None = None, gamma_t1: float = 0.0,
+    def __init__(self, grid, basis, data, *, noise: float | None = None, gamma_t1: float = 0.0,
                  mechanics: bool = False, bulk_modulus: float = 2.0, smoothness: float = 1e-4,
                  amplitude: float = 0.0, rtol: float = 1e-7, atol: float = 1e-9, g0=None):
         domain_of(grid)
         if basis.grid != grid:
             raise ValueError("`basis` must be built on `grid`")
         if noise is not None and not float(noise) > 0:
-            raise ValueError(f"`noise` must be a positive length (simulation units) or None, got {noise!r}")
+            raise ValueError(f"`noise` must be a positive number (simulation units) or None, got {noise!r}")
         self.grid, self.basis, self.data = grid, basis, data
         self.noise = None if noise is None else float(noise)
         self.gamma_t1, self.mechanics, self.bulk_modulus = float(gamma_t1), bool(mechanics), float(bulk_modulus)
@@ -155,63 +231,32 @@ class TrackInference(eqx.Module):
         return ActiveSolid(m=self.basis.rate(params), gamma_t1=self.gamma_t1, mechanics=self.mechanics,
                            bulk_modulus=self.bulk_modulus)
 
-    def maps(self, params, forward_mode: bool = False) -> Complex[Array, "n_frames *grid"]:
-        """Node positions of the physical map ``w`` at every frame (`forward_mode`: integrate
-        with ``diffrax.ForwardMode`` so that ``jax.jacfwd`` applies)."""
+    def _states(self, params, forward_mode):
         model = self.model(params)
         adjoint = diffrax.ForwardMode() if forward_mode else None  # jacfwd needs forward mode
         gs, as_ = integrate(self.grid, self.g0, self.g0, model=model, ts=self.data.times, rtol=self.rtol,
                             atol=self.atol, adjoint=adjoint)
-        return jax.vmap(lambda t, g, a: derive_fields(self.grid, model, t, g, a).w)(self.data.times, gs, as_)
+        return model, gs, as_
 
-    def labels(self, params, maps=None):
-        """Lagrangian labels of the tracks: each track's first observation mapped back."""
-        frames = self._frame_maps(self.maps(params) if maps is None else maps)
-        return self._labels(frames)
+    def maps(self, params, forward_mode: bool = False) -> Complex[Array, "n_frames *grid"]:
+        """Node positions of the physical map ``w`` at every frame (`forward_mode`: integrate
+        with ``diffrax.ForwardMode`` so that ``jax.jacfwd`` applies)."""
+        model, gs, as_ = self._states(params, forward_mode)
+        return jax.vmap(lambda t, g, a: derive_fields(self.grid, model, t, g, a).w)(self.data.times, gs, as_)
 
     def _frame_maps(self, W):
         """The map objects of the frames, built once per frame (batched leaves)."""
         return jax.vmap(self.grid.map)(W)
 
-    def _labels(self, frames):
-        d = self.data
-        x0 = jnp.take_along_axis(d.positions, d.first[:, None], axis=1)[:, 0]
+    @abc.abstractmethod
+    def raw_residuals(self, params, forward_mode: bool = False) -> Array:
+        """Model minus data, complex, zero where unobserved, per-frame mean removed."""
 
-        def one(k, x):
-            return _invert_map(jax.tree_util.tree_map(lambda leaf: leaf[k], frames), x, x)
+    @abc.abstractmethod
+    def _frames_observed(self) -> int:
+        """Frames whose mean residual is removed (each takes 2 degrees of freedom)."""
 
-        return jax.vmap(one)(d.first, x0)
-
-    def predict(self, params, forward_mode: bool = False):
-        """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked cells."""
-        frames = self._frame_maps(self.maps(params, forward_mode))
-        xi, ok = self._labels(frames)
-        pred = jax.vmap(lambda m: m.interpolate(xi))(frames).T
-        return pred, xi, ok
-
-    def _weights(self):
-        d = self.data
-        k = jnp.arange(d.mask.shape[1])[None, :]
-        return d.mask & (k != d.first[:, None])
-
-    def raw_residuals(self, params, forward_mode: bool = False) -> Complex[Array, "n_tracks n_frames"]:
-        """``x̂ - x`` at the used observations (zero elsewhere), per-frame mean removed."""
-        return self._residuals_of(self.predict(params, forward_mode))
-
-    def predict_and_residuals(self, params):
-        """``(predicted positions, labels, raw residuals)`` in one pass (see :meth:`predict`)."""
-        pred, xi, ok = self.predict(params)
-        return pred, xi, self._residuals_of((pred, xi, ok))
-
-    def _residuals_of(self, predicted):
-        pred, _, ok = predicted
-        wts = self._weights()
-        r = jnp.where(wts, pred - self.data.positions, 0.0)
-        n = jnp.maximum(jnp.sum(wts, axis=0), 1)
-        r = jnp.where(wts, r - jnp.sum(r, axis=0) / n, 0.0)
-        return jnp.where(jnp.all(ok), r, jnp.nan)
-
-    def residuals(self, params, forward_mode: bool = False) -> Float[Array, " 2*n_tracks*n_frames"]:
+    def residuals(self, params, forward_mode: bool = False) -> Float[Array, " n_residuals"]:
         """Weighted real residual vector ``r / σ`` (σ = 1 when `noise` is None)."""
         r = self.raw_residuals(params, forward_mode) / (1.0 if self.noise is None else self.noise)
         return jnp.concatenate([jnp.real(r).ravel(), jnp.imag(r).ravel()])
@@ -256,7 +301,8 @@ class TrackInference(eqx.Module):
         R = jax.hessian(lambda c: self.regulariser(c.reshape(shape)))(flat0)
         n_obs, P = self.data.n_obs, flat0.size
         if self.noise is None:
-            dof = max(2 * n_obs - P, 1)
+            # 2 coordinates per observation, less 2 per label (in n_obs), per frame mean and coefficient
+            dof = max(2 * n_obs - 2 * self._frames_observed() - P, 1)
             scale = float(jnp.sum(r**2)) / dof  # σ̂² (residuals unweighted)
             noise = float(np.sqrt(scale))
         else:
@@ -290,6 +336,65 @@ class TrackInference(eqx.Module):
         return jnp.stack([o[0] for o in out]), jnp.stack([o[1] for o in out])
 
 
+class TrackInference(_AbstractInference):
+    """The fit of a drive ``m`` in `basis` to observed tracks (see the module docs).
+
+    **Arguments:** `grid`; `basis` (a rate basis on `grid`, e.g. :class:`FourierRate`,
+    :class:`ZernikeRate`; its ``t_span`` should cover the frames); `data` an
+    :class:`ObservedTracks`; `noise` σ, the standard deviation of each coordinate of an
+    observed position, in simulation length units (None: estimated from the residuals after
+    the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model; `smoothness`
+    and `amplitude`: the regulariser weights λ_s, λ_a; `rtol`, `atol`: the adaptive
+    integration tolerances; `g0`: the initial tension metric (default flat, ``a0 = g0``).
+    """
+
+    def _frames_observed(self) -> int:
+        return int(np.sum(np.any(np.asarray(self.data.mask), axis=0)))
+
+    def labels(self, params, maps=None):
+        """Lagrangian labels of the tracks: the least-squares label of each track (module docs)."""
+        frames = self._frame_maps(self.maps(params) if maps is None else maps)
+        return self._labels(frames)
+
+    def _labels(self, frames):
+        d = self.data
+        x0 = jnp.take_along_axis(d.positions, d.first[:, None], axis=1)[:, 0]
+
+        def one(k, x, targets, used):
+            guess, ok0 = _invert_map(jax.tree_util.tree_map(lambda leaf: leaf[k], frames), x, x)
+            xi, ok = _fit_label(frames, targets, used, guess)
+            return xi, ok0 & ok
+
+        return jax.vmap(one)(d.first, x0, d.positions, d.mask)
+
+    def predict(self, params, forward_mode: bool = False):
+        """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked cells."""
+        frames = self._frame_maps(self.maps(params, forward_mode))
+        xi, ok = self._labels(frames)
+        pred = jax.vmap(lambda m: m.interpolate(xi))(frames).T
+        return pred, xi, ok
+
+    def _weights(self):
+        return self.data.mask
+
+    def raw_residuals(self, params, forward_mode: bool = False) -> Complex[Array, "n_tracks n_frames"]:
+        """``x̂ - x`` at the observations (zero elsewhere), per-frame mean removed."""
+        return self._residuals_of(self.predict(params, forward_mode))
+
+    def predict_and_residuals(self, params):
+        """``(predicted positions, labels, raw residuals)`` in one pass (see :meth:`predict`)."""
+        pred, xi, ok = self.predict(params)
+        return pred, xi, self._residuals_of((pred, xi, ok))
+
+    def _residuals_of(self, predicted):
+        pred, _, ok = predicted
+        wts = self._weights()
+        r = jnp.where(wts, pred - self.data.positions, 0.0)
+        n = jnp.maximum(jnp.sum(wts, axis=0), 1)
+        r = jnp.where(wts, r - jnp.sum(r, axis=0) / n, 0.0)
+        return jnp.where(jnp.all(ok), r, jnp.nan)
+
+
 @dataclasses.dataclass(frozen=True)
 class InferenceResult:
     """Outcome of :meth:`TrackInference.fit` (simulation units).
@@ -310,3 +415,53 @@ class InferenceResult:
     m_std: np.ndarray
     loss: float
     design: object = None
+
+
+class VelocityInference(_AbstractInference):
+    """The fit of a drive ``m`` in `basis` to an observed PIV field (Eulerian velocities).
+
+    The model velocity at an observed point ``x`` and frame ``t_k`` is ``∂_t w(ξ, t_k)`` at
+    the label with ``w(ξ, t_k) = x`` (Newton on the interpolant, implicit gradient), with
+    ``∂_t w`` from :func:`map_velocity`; the weighted residuals ``(v̂ - v)/σ`` have the
+    per-frame mean removed (the window's mean motion), and the objective, the fit and the
+    covariance are those of the module docs. Arguments as :class:`TrackInference`, with `data`
+    an :class:`ObservedVelocities` and `noise` σ the standard deviation of each velocity
+    component (simulation units, length/time; None: estimated).
+    """
+
+    def _frames_observed(self) -> int:
+        return int(np.sum(np.any(np.asarray(self.data.mask), axis=1)))
+
+    def node_velocities(self, params, forward_mode: bool = False):
+        """``(w, ∂_t w)`` at the nodes at every frame, each ``(n_frames, *grid.shape)``."""
+        model, gs, as_ = self._states(params, forward_mode)
+        return jax.vmap(lambda t, g, a: map_velocity(self.grid, model, t, g, a))(self.data.times, gs, as_)
+
+    def predict(self, params, forward_mode: bool = False):
+        """``(velocities, labels, ok)`` at the observed points, each ``(n_frames, n_points)``."""
+        W, V = self.node_velocities(params, forward_mode)
+        pts = self.data.points
+
+        def one(w, v):
+            wmap, vmap_ = self.grid.map(w), self.grid.map(v)
+            xi, ok = jax.vmap(lambda x: _invert_map(wmap, x, x))(pts)
+            return vmap_.interpolate(xi), xi, ok
+
+        return jax.vmap(one)(W, V)
+
+    def raw_residuals(self, params, forward_mode: bool = False) -> Complex[Array, "n_frames n_points"]:
+        """``v̂ - v`` at the valid vectors (zero elsewhere), per-frame mean removed."""
+        return self._residuals_of(self.predict(params, forward_mode))
+
+    def predict_and_residuals(self, params):
+        """``(predicted velocities, labels, raw residuals)`` in one pass."""
+        pred, xi, ok = self.predict(params)
+        return pred, xi, self._residuals_of((pred, xi, ok))
+
+    def _residuals_of(self, predicted):
+        pred, _, ok = predicted
+        wts = self.data.mask
+        r = jnp.where(wts, pred - self.data.velocities, 0.0)
+        n = jnp.maximum(jnp.sum(wts, axis=1, keepdims=True), 1)
+        r = jnp.where(wts, r - jnp.sum(r, axis=1, keepdims=True) / n, 0.0)
+        return jnp.where(jnp.all(ok | ~wts), r, jnp.nan)

@@ -307,10 +307,13 @@ def read_piv(path: str | os.PathLike) -> PIVField:
     if os.path.splitext(path)[1].lower() not in (".npz", ".nc"):
         raise DataError(f"{path}: unknown PIV format (expected .npz or .nc)")
     d = _read_arrays(path, ("x", "y", "t", "u", "v"), optional=("mask",))
-    u = np.asarray(d["u"], float)
-    mask = np.asarray(d["mask"], bool) if "mask" in d else np.isfinite(u) & np.isfinite(np.asarray(d["v"], float))
-    return PIVField(np.asarray(d["x"], float), np.asarray(d["y"], float), np.asarray(d["t"], float), u,
-                    np.asarray(d["v"], float), mask, source=path)
+    u, v = np.asarray(d["u"], float), np.asarray(d["v"], float)
+    if "mask" in d:
+        mask = np.asarray(d["mask"], bool)
+    else:  # valid where finite; mismatched shapes are reported by PIVField
+        mask = np.isfinite(u) & np.isfinite(v) if u.shape == v.shape else np.isfinite(u)
+    return PIVField(np.asarray(d["x"], float), np.asarray(d["y"], float), np.asarray(d["t"], float), u, v, mask,
+                    source=path)
 
 
 @dataclasses.dataclass(frozen=True)

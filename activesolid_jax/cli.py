@@ -469,8 +469,8 @@ def _info(args) -> int:
 
 
 def _infer_cmd(args) -> int:
-    """``activesolid infer CONFIG.toml``: fit the drive m(ξ, t) to observed tracks (the data's
-    units in, the data's units out)."""
+    """``activesolid infer CONFIG.toml``: fit the drive m(ξ, t) to observed cell tracks or a
+    PIV field (the data's units in, the data's units out)."""
     cfg = _load(args, "infer")
     if cfg is None:
         return 2
@@ -481,21 +481,34 @@ def _infer_cmd(args) -> int:
     import activesolid_jax as asj
     from activesolid_jax._atomic import atomic_path
     from activesolid_jax._domain import domain_of
-    from activesolid_jax.plotting import plot_inference
+    from activesolid_jax.plotting import plot_inference, plot_velocity_inference
 
     d, b, f, m = cfg["data"], cfg["basis"], cfg["fit"], cfg["model"]
+    piv_mode = d["piv"] is not None
     base = os.path.dirname(os.path.abspath(args.config))
-    path = d["tracks"] if os.path.isabs(d["tracks"]) else os.path.join(base, d["tracks"])
+    name = d["piv"] if piv_mode else d["tracks"]
+    path = name if os.path.isabs(name) else os.path.join(base, name)
     grid = _make_grid(cfg)
+    origin = complex(d["origin_x"], d["origin_y"])
+    outside = (f"outside the tissue (the disk of radius `data.length_scale` = {d['length_scale']:g} "
+               f"{d['length_unit']} around the origin)")
     try:
         units = asj.Units(d["length_unit"], d["time_unit"], d["length_scale"], d["time_scale"])
-        tracks = asj.read_tracks(path)
-        data = asj.ObservedTracks.from_tracks(tracks, units, origin=complex(d["origin_x"], d["origin_y"]))
-        first = np.asarray(data.positions)[np.arange(data.first.size), np.asarray(data.first)]
-        if grid.has_boundary and np.any(np.abs(first) > 1.0):
-            i = int(np.argmax(np.abs(first) > 1.0))
-            raise asj.DataError(f"{path}: track {int(tracks.ids[i])} starts outside the tissue (the disk of radius "
-                                f"`data.length_scale` = {d['length_scale']:g} {d['length_unit']} around the origin)")
+        if piv_mode:
+            piv = asj.read_piv(path)
+            data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
+            pts0 = np.asarray(data.points)[np.asarray(data.mask)[0]]
+            if grid.has_boundary and np.any(np.abs(pts0) > 1.0):
+                j = int(np.flatnonzero(np.asarray(data.mask)[0])[np.argmax(np.abs(pts0) > 1.0)])
+                raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies {outside}; "
+                                    "mask it")
+        else:
+            tracks = asj.read_tracks(path)
+            data = asj.ObservedTracks.from_tracks(tracks, units, origin=origin)
+            first = np.asarray(data.positions)[np.arange(data.first.size), np.asarray(data.first)]
+            if grid.has_boundary and np.any(np.abs(first) > 1.0):
+                i = int(np.argmax(np.abs(first) > 1.0))
+                raise asj.DataError(f"{path}: track {int(tracks.ids[i])} starts {outside}")
     except asj.DataError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -505,64 +518,89 @@ def _infer_cmd(args) -> int:
     comps = ("shear",) if b["components"] == "shear" else ("shear", "trace")
     basis = domain_of(grid).rate_basis(grid, b["max_order"], n_time=b["n_time"],
                                        t_span=(0.0, float(data.times[-1])), components=comps)
-    noise = None if d["noise"] is None else float(units.length(d["noise"]))
-    inf = asj.TrackInference(grid, basis, data, noise=noise, gamma_t1=m["gamma_t1"], mechanics=m["mechanics"],
-                             bulk_modulus=m["bulk_modulus"], smoothness=f["smoothness"], amplitude=f["amplitude"],
-                             rtol=f["rtol"], atol=f["atol"])
-    print(f"infer: {tracks.ids.size} tracks x {data.times.size} frames ({data.n_obs} positions) on a "
-          f"{cfg['grid']['kind']} grid {grid.shape}, {basis.shape} coefficients ...", flush=True)
+    # noise: a length (tracks) or a velocity (PIV) in the data's units
+    noise = None if d["noise"] is None else float(
+        units.velocity(d["noise"]) if piv_mode else units.length(d["noise"]))
+    cls = asj.VelocityInference if piv_mode else asj.TrackInference
+    inf = cls(grid, basis, data, noise=noise, gamma_t1=m["gamma_t1"], mechanics=m["mechanics"],
+              bulk_modulus=m["bulk_modulus"], smoothness=f["smoothness"], amplitude=f["amplitude"],
+              rtol=f["rtol"], atol=f["atol"])
+    what = (f"{data.n_obs} PIV vectors x {data.times.size} frames" if piv_mode else
+            f"{tracks.ids.size} tracks x {data.times.size} frames ({data.n_obs} positions)")
+    print(f"infer: {what} on a {cfg['grid']['kind']} grid {grid.shape}, {basis.shape} coefficients ...", flush=True)
     t0 = time.perf_counter()
     res = inf.fit(max_iter=f["max_iter"], log=True, log_every=5)
     pred, labels, raw = eqx.filter_jit(inf.predict_and_residuals)(jnp.asarray(res.params))
-    raw = np.asarray(raw)
+    pred, raw = np.asarray(pred), np.asarray(raw)
     seconds = time.perf_counter() - t0
-    used = np.asarray(inf._weights())
     mask = np.asarray(data.mask)
-    obs = np.where(mask, np.asarray(data.positions), np.nan)
-    origin = complex(d["origin_x"], d["origin_y"])
-
-    def to_data(z):
-        return units.to_length(np.real(z)) + origin.real, units.to_length(np.imag(z)) + origin.imag
-
-    ox, oy = to_data(obs)
-    px, py = to_data(np.asarray(pred))
-    times = units.to_time(np.asarray(data.times)) + float(tracks.frames[0])
-    rate_unit = f"1/{d['time_unit']}"
+    frame0 = float(piv.t[0]) if piv_mode else float(tracks.frames[0])
+    times = units.to_time(np.asarray(data.times)) + frame0
+    lu, rate_unit = d["length_unit"], f"1/{d['time_unit']}"
+    vu = f"{lu}/{d['time_unit']}"
     import xarray as xr
 
-    ds = xr.Dataset(
-        {"m": (("t", "i", "j", "a", "b"), units.to_rate(res.m), {"units": rate_unit,
-                                                                 "long_name": "inferred tension rate tensor m"}),
-         "m_std": (("t", "i", "j", "a", "b"), units.to_rate(res.m_std), {"units": rate_unit,
-                                                                         "long_name": "standard deviation of m"}),
-         "observed_x": (("track", "t"), ox, {"units": d["length_unit"]}),
-         "observed_y": (("track", "t"), oy, {"units": d["length_unit"]}),
-         "predicted_x": (("track", "t"), px, {"units": d["length_unit"]}),
-         "predicted_y": (("track", "t"), py, {"units": d["length_unit"]}),
-         "residual_x": (("track", "t"), np.where(used, units.to_length(raw.real), np.nan), {"units": d["length_unit"]}),
-         "residual_y": (("track", "t"), np.where(used, units.to_length(raw.imag), np.nan), {"units": d["length_unit"]}),
-         "coefficients": (("time_mode", "mode", "component"), res.params),
-         "coefficient_std": (("time_mode", "mode", "component"), res.std)},
-        coords={"t": ("t", times, {"units": d["time_unit"]}), "track": ("track", tracks.ids)},
-        attrs={"grid": json.dumps(grid.metadata()), "length_unit": d["length_unit"], "time_unit": d["time_unit"],
-               "length_scale": d["length_scale"], "time_scale": d["time_scale"], "tracks": os.path.basename(path)})
+    fields = {
+        "m": (("t", "i", "j", "a", "b"), units.to_rate(res.m), {"units": rate_unit,
+                                                               "long_name": "inferred tension rate tensor m"}),
+        "m_std": (("t", "i", "j", "a", "b"), units.to_rate(res.m_std), {"units": rate_unit,
+                                                                       "long_name": "standard deviation of m"}),
+        "coefficients": (("time_mode", "mode", "component"), res.params),
+        "coefficient_std": (("time_mode", "mode", "component"), res.std)}
+    attrs = {"grid": json.dumps(grid.metadata()), "length_unit": lu, "time_unit": d["time_unit"],
+             "length_scale": d["length_scale"], "time_scale": d["time_scale"], "data": os.path.basename(path)}
+    to_vel = units.to_length(1.0) / units.to_time(1.0)  # simulation velocity -> data units
+    if piv_mode:
+        obs_v = np.where(mask, np.asarray(data.velocities) * to_vel, np.nan)
+        pred_v = pred * to_vel
+        res_v = np.where(mask, raw * to_vel, np.nan)
+        pts = units.to_length(np.asarray(data.points).real) + origin.real + 1j * (
+            units.to_length(np.asarray(data.points).imag) + origin.imag)
+        for key, val in (("observed", obs_v), ("predicted", pred_v), ("residual", res_v)):
+            fields[f"{key}_u"] = (("t", "point"), val.real, {"units": vu})
+            fields[f"{key}_v"] = (("t", "point"), val.imag, {"units": vu})
+        fields["point_x"] = (("point",), pts.real, {"units": lu})
+        fields["point_y"] = (("point",), pts.imag, {"units": lu})
+        coords = {"t": ("t", times, {"units": d["time_unit"]})}
+        resid_abs, unit = np.abs(res_v), vu
+    else:
+        obs = np.where(mask, np.asarray(data.positions), np.nan)
+
+        def to_data(z):
+            return units.to_length(np.real(z)) + origin.real, units.to_length(np.imag(z)) + origin.imag
+
+        ox, oy = to_data(obs)
+        px, py = to_data(pred)
+        rx, ry = (np.where(mask, units.to_length(c), np.nan) for c in (raw.real, raw.imag))
+        for key, val in (("observed_x", ox), ("observed_y", oy), ("predicted_x", px), ("predicted_y", py),
+                         ("residual_x", rx), ("residual_y", ry)):
+            fields[key] = (("track", "t"), val, {"units": lu})
+        coords = {"t": ("t", times, {"units": d["time_unit"]}), "track": ("track", tracks.ids)}
+        resid_abs, unit = np.hypot(rx, ry), lu
+    ds = xr.Dataset(fields, coords=coords, attrs=attrs)
     with atomic_path(os.path.join(out, "inference.nc"), ".nc") as tmp:
         ds.to_netcdf(tmp)
-    rms = float(np.sqrt(np.nanmean(np.where(used, np.abs(raw) ** 2, np.nan))))
-    summary = {"tracks": int(tracks.ids.size), "frames": int(data.times.size), "positions_fitted": data.n_obs,
+    rms = float(np.sqrt(np.nanmean(resid_abs**2)))
+    noise_out = float(res.noise * to_vel if piv_mode else units.to_length(res.noise))
+    counts = ({"piv_vectors": data.n_obs} if piv_mode else
+              {"tracks": int(tracks.ids.size), "positions_fitted": data.n_obs})
+    summary = {**counts, "frames": int(data.times.size),
                "coefficients": res.params.tolist(), "coefficient_std": res.std.tolist(),
-               f"noise_{d['length_unit']}": float(units.to_length(res.noise)),
-               f"rms_residual_{d['length_unit']}": float(units.to_length(rms)), "loss": res.loss,
+               f"noise_{unit}": noise_out, f"rms_residual_{unit}": rms, "loss": res.loss,
                "iterations": int(len(res.design.losses)), "stopped": res.design.reason, "seconds": seconds}
     _write_json(out, "summary.json", summary)
     _write_json(out, "config.json", cfg)
     png = os.path.join(out, "inference.png")
-    plot_inference(ox + 1j * oy, px + 1j * py, mask, np.asarray(grid.xi) * units.length_scale + origin,
-                   units.to_rate(res.m[-1]), units.to_rate(res.m_std[-1]), times,
-                   np.where(used, units.to_length(np.abs(raw)), np.nan), png, length_unit=d["length_unit"],
-                   rate_unit=rate_unit)
-    print(f"done in {seconds:.1f} s: rms residual {units.to_length(rms):.3g} {d['length_unit']} "
-          f"(noise {units.to_length(res.noise):.3g}); wrote inference.nc, summary.json, inference.png")
+    nodes = np.asarray(grid.xi) * units.length_scale + origin
+    if piv_mode:
+        plot_velocity_inference(pts, obs_v, pred_v, mask, nodes, units.to_rate(res.m[-1]),
+                                units.to_rate(res.m_std[-1]), times, resid_abs, png, length_unit=lu,
+                                velocity_unit=vu, rate_unit=rate_unit)
+    else:
+        plot_inference(ox + 1j * oy, px + 1j * py, mask, nodes, units.to_rate(res.m[-1]),
+                       units.to_rate(res.m_std[-1]), times, resid_abs, png, length_unit=lu, rate_unit=rate_unit)
+    print(f"done in {seconds:.1f} s: rms residual {rms:.3g} {unit} (noise {noise_out:.3g}); wrote inference.nc, "
+          "summary.json, inference.png")
     return 0
 
 
@@ -578,7 +616,7 @@ def main(argv=None) -> int:
     for name, func, helptext in (("run", _run, "a forward simulation from a TOML config"),
                                  ("design", _design_cmd, "inverse design / flow inference from a TOML config"),
                                  ("sweep", _sweep_cmd, "a batch parameter sweep from a TOML config"),
-                                 ("infer", _infer_cmd, "fit the tension dynamics m to observed cell tracks")):
+                                 ("infer", _infer_cmd, "fit the tension dynamics m to observed cell tracks or PIV")):
         c = sub.add_parser(name, help=helptext)
         c.add_argument("config", nargs="?", default=None, help="CONFIG.toml (see `activesolid examples`)")
         c.add_argument("--out", default=None, help="output directory (default: output.dir or activesolid-NAME)")

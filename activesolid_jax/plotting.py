@@ -344,7 +344,42 @@ def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, 
     ax.set_title("tracks: observed (dots), predicted (lines)")
     ax.set_xlabel(f"x [{length_unit}]")
     ax.set_ylabel(f"y [{length_unit}]")
-    ax = axes[1]
+    _nematic_panel(fig, axes[1], nodes, m, m_std, rate_unit)
+    _residual_panel(axes[2], times, residual, f"|residual| [{length_unit}]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def plot_velocity_inference(points, observed, predicted, mask, nodes, m, m_std, times, residual, path, *,
+                            length_unit="", velocity_unit="", rate_unit=""):
+    """Three panels of an ``activesolid infer`` result on PIV data, in the data's units: the
+    observed (black) and predicted (blue) velocity vectors at the last observed frame; the
+    inferred tension-rate nematic coloured by its standard deviation (as
+    :func:`plot_inference`); and the residual magnitude against time.
+
+    `points`: ``(n_points,)`` complex; `observed`, `predicted`, `mask`, `residual`:
+    ``(n_frames, n_points)``; `nodes`, `m`, `m_std` as :func:`plot_inference`."""
+    fig, axes = _subplots(1, 3, figsize=(15, 4.6))
+    ax = axes[0]
+    mask = np.asarray(mask, bool)
+    k = int(np.flatnonzero(mask.any(axis=1))[-1])
+    p, o, q = np.asarray(points)[mask[k]], np.asarray(observed)[k, mask[k]], np.asarray(predicted)[k, mask[k]]
+    scale = np.max(np.abs(o)) if o.size else 1.0
+    kw = dict(angles="xy", scale_units="xy", scale=scale / (0.08 * np.ptp(p.real) + 1e-300), width=0.004)
+    ax.quiver(p.real, p.imag, o.real, o.imag, color="k", label="observed", **kw)
+    ax.quiver(p.real, p.imag, q.real, q.imag, color="tab:blue", alpha=0.7, label="predicted", **kw)
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"velocity at t = {np.asarray(times)[k]:.3g} [{velocity_unit}]")
+    ax.set_xlabel(f"x [{length_unit}]")
+    ax.set_ylabel(f"y [{length_unit}]")
+    _nematic_panel(fig, axes[1], nodes, m, m_std, rate_unit)
+    _residual_panel(axes[2], times, np.asarray(residual).T, f"|residual| [{velocity_unit}]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def _nematic_panel(fig, ax, nodes, m, m_std, rate_unit):
     m = np.asarray(m)
     shear = 0.5 * (m[..., 0, 0] - m[..., 1, 1]) + 1j * m[..., 0, 1]
     mag = np.abs(shear)
@@ -357,15 +392,16 @@ def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, 
     fig.colorbar(q, ax=ax, label=f"std of m [{rate_unit}]")
     ax.set_aspect("equal")
     ax.set_title(f"inferred tension-rate nematic (final frame, {rate_unit})")
-    ax = axes[2]
+
+
+def _residual_panel(ax, times, residual, ylabel):
+    """Median and 90th percentile of `residual` ``(n_items, n_frames)`` against time."""
     res = np.asarray(residual)
     ok = np.any(np.isfinite(res), axis=0)
     t = np.asarray(times)[ok]
     ax.plot(t, np.nanmedian(res[:, ok], axis=0), "o-", label="median")
     ax.plot(t, np.nanpercentile(res[:, ok], 90, axis=0), "s--", label="90th percentile")
     ax.set_xlabel("time")
-    ax.set_ylabel(f"|residual| [{length_unit}]")
+    ax.set_ylabel(ylabel)
     ax.legend()
     ax.set_title("residuals against time")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)

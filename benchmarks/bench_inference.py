@@ -60,18 +60,22 @@ def run(kind, noise, seed, n_tracks, n_frames):
 
 def calibration(seeds):
     """Fraction of the true coefficients within two reported standard deviations over `seeds`
-    noise seeds (torus 8² fit of data made on 16², 30 cells × 4 frames, 2% noise)."""
+    noise seeds (torus 8² fit of data made on 16², 30 cells × 4 frames, 2% noise; the same
+    cells, one noise draw per seed)."""
     fine, coarse = asj.PeriodicGrid(16), asj.PeriodicGrid(8)
     bf, bc = asj.FourierRate(fine, 1), asj.FourierRate(coarse, 1)
     p_true = jnp.asarray(0.3 * np.random.default_rng(11).standard_normal(bf.shape))
     inside, errs = [], []
-    for seed in range(seeds):
-        data, sigma = _twin(fine, coarse, bf, bc, p_true, n_tracks=30, n_frames=4, noise_level=0.02, seed=seed)
+    draws = _twin(fine, coarse, bf, bc, p_true, n_tracks=30, n_frames=4, noise_level=0.02, seed=0,
+                  noise_seeds=range(seeds))
+    for seed, (data, sigma) in enumerate(draws):
+        t = time.perf_counter()
         res = asj.TrackInference(coarse, bc, data, noise=sigma, smoothness=0.0).fit(max_iter=60)
         z = np.abs(res.params - np.asarray(p_true)) / res.std
         inside.append(z <= 2)
         errs.append(z)
-        print(f"seed {seed}: within 2σ {np.mean(z <= 2):.2f}, max |error|/σ {z.max():.2f}", flush=True)
+        print(f"seed {seed}: within 2σ {np.mean(z <= 2):.2f}, max |error|/σ {z.max():.2f} "
+              f"({time.perf_counter() - t:.1f} s)", flush=True)
     z = np.concatenate([e.ravel() for e in errs])
     print(f"calibration over {seeds} seeds: {np.mean(z <= 2):.3f} of {z.size} coefficients within 2σ "
           f"(Gaussian: 0.954); RMS of error/σ {np.sqrt(np.mean(z**2)):.2f} (Gaussian: 1)")

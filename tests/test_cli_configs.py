@@ -156,6 +156,67 @@ def test_infer_subcommand_on_the_example_tracks(tmp_path, capsys):
     ds.close()
 
 
+PIV_INFER = """
+[grid]
+kind = "torus"
+n = 8
+[data]
+piv = "piv.npz"
+length_unit = "um"
+time_unit = "min"
+length_scale = 30.0
+time_scale = 60.0
+[basis]
+max_order = 1
+[fit]
+max_iter = 4
+"""
+
+
+def _piv_file(path, disk_outside=False):
+    x = y = np.linspace(0.0, 180.0, 6)
+    t = np.array([0.0, 30.0, 60.0])
+    X, Y = np.meshgrid(x, y)
+    u = np.broadcast_to(0.01 * (Y - 90.0), (3, 6, 6)).copy()  # µm/min, a shear flow
+    np.savez(path, x=x - (600.0 if disk_outside else 0.0), y=y, t=t, u=u, v=0 * u)
+
+
+def test_infer_piv_config_checks_and_bad_piv_data(tmp_path, capsys):
+    """`data.tracks` xor `data.piv`; bad PIV arrays and vectors outside the disk are refused
+    before anything is written."""
+    with pytest.raises(ConfigError, match="exactly one of `data.tracks` and `data.piv`"):
+        load_config(_write(tmp_path, PIV_INFER.replace('piv = "piv.npz"', 'piv = "piv.npz"\ntracks = "t.csv"')),
+                    "infer")
+    np.savez(tmp_path / "piv.npz", x=np.arange(3.0), y=np.arange(2.0), t=np.array([0.0, 1.0]),
+             u=np.zeros((2, 2, 3)), v=np.zeros((2, 3, 2)))
+    assert cli.main(["infer", _write(tmp_path, PIV_INFER), "--out", str(tmp_path / "bad")]) == 2
+    assert "`v` must have shape (nt, ny, nx) = (2, 2, 3)" in capsys.readouterr().err
+    _piv_file(tmp_path / "piv.npz", disk_outside=True)
+    disk = PIV_INFER.replace('kind = "torus"\nn = 8', 'kind = "disk"\nn_r = 6\nn_theta = 12')
+    assert cli.main(["infer", _write(tmp_path, disk), "--out", str(tmp_path / "bad")]) == 2
+    assert "lies outside the tissue" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.slow
+def test_infer_subcommand_on_a_piv_field(tmp_path):
+    """``activesolid infer`` on a PIV file (torus window, µm and minutes): velocities in the
+    data's units in and out, a complete result."""
+    import xarray as xr
+
+    _piv_file(tmp_path / "piv.npz")
+    out = tmp_path / "inf"
+    assert cli.main(["infer", _write(tmp_path, PIV_INFER), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["piv_vectors"] == 108 and s["frames"] == 3 and "rms_residual_um/min" in s
+    with xr.open_dataset(out / "inference.nc") as ds:
+        assert ds["observed_u"].attrs["units"] == "um/min" and ds["observed_u"].shape == (3, 36)
+        np.testing.assert_allclose(ds["observed_u"].values[1], 0.01 * (np.meshgrid(
+            np.linspace(0, 180, 6), np.linspace(0, 180, 6))[1].ravel() - 90.0))
+        assert np.isfinite(ds["m_std"].values).all() and ds["m"].attrs["units"] == "1/min"
+    assert (out / "inference.png").exists()
+
+
 def test_sweep_subcommand_on_a_tiny_config(tmp_path):
     sweep = """
 [grid]

@@ -138,10 +138,12 @@ def test_label_inversion_and_its_implicit_gradient():
 
 # ---------------------------------------------------------------- twin experiments
 def _twin(fine, coarse, basis_fine, basis_coarse, p_true, *, n_tracks, n_frames, noise_level, seed, units=None,
-          tmp_path=None):
+          tmp_path=None, noise_seeds=None):
     """Tracks of `n_tracks` random cells, made on `fine` with adaptive steps, at irregular
-    frame times, 20% of the samples missing, complex Gaussian noise of `noise_level` times the
-    displacement RMS; optionally written to a CSV in µm and minutes and read back."""
+    frame times, 20% of the samples missing, Gaussian noise on each coordinate of standard
+    deviation `noise_level` times the displacement RMS; optionally written to a CSV in µm and
+    minutes and read back. With `noise_seeds` (a list), the same cells with one noise draw per
+    seed: a list of ``(data, noise)``."""
     rng = np.random.default_rng(seed)
     T = basis_fine.t_span[1]
     times = np.sort(np.concatenate([[0.0], rng.uniform(0.05 * T, T, n_frames - 1)]))
@@ -161,7 +163,11 @@ def _twin(fine, coarse, basis_fine, basis_coarse, p_true, *, n_tracks, n_frames,
     mask[mask.sum(axis=1) < 2, :2] = True
     rms = np.sqrt(np.mean(np.abs(pos[:, 1:] - pos[:, :1]) ** 2))
     noise = noise_level * rms
-    obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape)) / np.sqrt(2)
+    if noise_seeds is not None:
+        draws = [np.random.default_rng(1000 + s) for s in noise_seeds]
+        return [(ObservedTracks.from_arrays(times, pos + noise * (r.standard_normal(pos.shape) + 1j * r.standard_normal(
+            pos.shape)), mask), noise) for r in draws]
+    obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape))
     if units is None:
         return ObservedTracks.from_arrays(times, obs, mask), noise
     # in the data's units, through a file, and back
@@ -174,6 +180,41 @@ def _twin(fine, coarse, basis_fine, basis_coarse, p_true, *, n_tracks, n_frames,
     path.write_text("\n".join(lines) + "\n")
     data = ObservedTracks.from_tracks(asj.read_tracks(path), units, origin=100.0 - 40.0j)
     return data, noise
+
+
+def _piv_twin(fine, basis_fine, p_true, *, n_side, n_frames, noise_level, seed):
+    """A PIV field made on `fine` with adaptive steps: an ``n_side²`` lattice of fixed lab
+    points, irregular frame times, the velocity ``∂_t w`` at the labels under each point,
+    20% of the valid vectors masked (and, on the disk, the points outside the tissue),
+    Gaussian noise on each component of `noise_level` times the velocity RMS."""
+    from activesolid_jax._inference import ObservedVelocities, _invert_map
+
+    rng = np.random.default_rng(seed)
+    T = basis_fine.t_span[1]
+    times = np.sort(np.concatenate([[0.0], rng.uniform(0.05 * T, T, n_frames - 1)]))
+    model = asj.ActiveSolid(m=basis_fine.rate(p_true))
+    g0 = jnp.broadcast_to(jnp.eye(2), fine.shape + (2, 2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        traj = asj.simulate(fine, g0, model=model, ts=times, rtol=1e-10, atol=1e-12)
+    s = (np.arange(n_side) + 0.5) / n_side
+    if fine.has_boundary:
+        s = 2.4 * s - 1.2
+    else:
+        s = fine.length * s
+    pts = jnp.asarray((s[None, :] + 1j * s[:, None]).ravel())
+    vel, mask = [], []
+    for k in range(times.size):
+        w, v = asj.map_velocity(fine, model, times[k], traj.g[k], traj.a[k])
+        wmap = fine.map(w)
+        xi, ok = jax.vmap(lambda x: _invert_map(wmap, x, x))(pts)
+        inside = np.asarray(ok) & (np.abs(np.asarray(xi)) < 0.9 if fine.has_boundary else True)
+        vel.append(np.asarray(fine.map(v).interpolate(xi)))
+        mask.append(inside & (rng.uniform(size=pts.shape) > 0.2))
+    vel, mask = np.stack(vel), np.stack(mask)
+    noise = noise_level * float(np.sqrt(np.mean(np.abs(vel[mask]) ** 2)))
+    obs = np.where(mask, vel + noise * (rng.standard_normal(vel.shape) + 1j * rng.standard_normal(vel.shape)), 0.0)
+    return ObservedVelocities.from_arrays(times, np.asarray(pts), obs, mask), noise
 
 
 @pytest.mark.slow
@@ -233,3 +274,120 @@ def test_disk_twin_recovers_the_drive(noise_level, tol):
     res = TrackInference(coarse, bc, data, noise=noise, smoothness=0.0).fit(max_iter=100)
     err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
     assert err < tol, err
+
+
+# ---------------------------------------------------------------- PIV (Eulerian velocities)
+@pytest.mark.parametrize("mechanics", [False, True])
+def test_map_velocity_matches_central_differences_in_time(mechanics):
+    """``∂_t w`` of :func:`map_velocity` (one JVP along the dynamics) against the central
+    difference of the simulated map in time, with T1s on."""
+    grid = asj.PeriodicGrid(8)
+    basis = asj.FourierRate(grid, 1, t_span=(0.0, 1.0))
+    p = jnp.asarray(0.3 * np.random.default_rng(4).standard_normal(basis.shape))
+    model = asj.ActiveSolid(m=basis.rate(p), gamma_t1=0.5, mechanics=mechanics)
+    g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    t, h = 0.5, 1e-3
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        traj = asj.simulate(grid, g0, model=model, ts=[0.0, t - h, t, t + h], rtol=1e-12, atol=1e-13)
+        w, v = asj.map_velocity(grid, model, t, traj.g[2], traj.a[2])
+    assert float(jnp.max(jnp.abs(w - traj.w[2]))) < 1e-9
+    fd = (traj.w[3] - traj.w[1]) / (2 * h)
+    scale = float(jnp.max(jnp.abs(fd)))
+    assert scale > 1e-2 and float(jnp.max(jnp.abs(v - fd))) < 1e-5 * scale
+
+
+def test_piv_units_and_bad_piv_data():
+    """PIV in µm and minutes becomes simulation units once; bad arrays get named errors."""
+    from activesolid_jax._inference import ObservedVelocities
+
+    x, y, t = np.array([0.0, 30.0]), np.array([0.0, 15.0, 30.0]), np.array([10.0, 20.0, 40.0])
+    u = np.full((3, 3, 2), 1.5)  # µm/min
+    mask = np.ones((3, 3, 2), bool)
+    mask[2, 0, 0] = False
+    piv = asj.PIVField(x, y, t, u, 0 * u, mask)
+    units = asj.Units(length_unit="µm", time_unit="min", length_scale=30.0, time_scale=10.0)
+    d = ObservedVelocities.from_piv(piv, units, origin=15.0 + 15.0j, t0=0.0)
+    assert np.allclose(d.times, [0.0, 1.0, 2.0, 4.0]) and not bool(d.mask[0].any())  # t0 adds a frame
+    assert np.allclose(d.velocities[d.mask], 0.5) and d.n_obs == 17
+    assert np.isclose(complex(d.points[0]), -0.5 - 0.5j) and np.isclose(complex(d.points[-1]), 0.5 + 0.5j)
+    with pytest.raises(asj.DataError, match="`t0` = 15 is after the first PIV frame"):
+        ObservedVelocities.from_piv(piv, units, t0=15.0)
+    with pytest.raises(asj.DataError, match=r"`velocities`\[0, 1\] is NaN"):
+        ObservedVelocities.from_arrays([0.0, 1.0], [0j, 1j], [[0, np.nan], [0, 0]], np.ones((2, 2), bool))
+    with pytest.raises(asj.DataError, match="no valid vector"):
+        ObservedVelocities.from_arrays([0.0, 1.0], [0j, 1j], np.zeros((2, 2)), np.zeros((2, 2), bool))
+    with pytest.raises(asj.DataError, match="must have shape"):
+        ObservedVelocities.from_arrays([0.0, 1.0], [0j, 1j], np.zeros((3, 2)), np.ones((3, 2), bool))
+
+
+@pytest.mark.slow
+def test_piv_twin_on_the_torus_agrees_with_the_track_fit():
+    """Torus: the PIV fit recovers m within 5% at 1% noise, and agrees with the track fit of
+    the same drive within 10%."""
+    fine, coarse = asj.PeriodicGrid(16), asj.PeriodicGrid(8)
+    bf, bc = asj.FourierRate(fine, 1), asj.FourierRate(coarse, 1)
+    p_true = jnp.asarray(0.4 * np.random.default_rng(0).standard_normal(bf.shape))
+    data, sigma = _piv_twin(fine, bf, p_true, n_side=10, n_frames=4, noise_level=0.01, seed=0)
+    res = asj.VelocityInference(coarse, bc, data, noise=sigma, smoothness=0.0).fit(max_iter=80)
+    err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
+    assert err < 0.05, err
+    assert res.m_std.shape == res.m.shape and np.all(res.m_std > 0)
+    tracks, noise = _twin(fine, coarse, bf, bc, p_true, n_tracks=60, n_frames=4, noise_level=0.01, seed=1)
+    res_t = TrackInference(coarse, bc, tracks, noise=noise, smoothness=0.0).fit(max_iter=80)
+    diff = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params - res_t.params)) / bc.amplitude(res_t.params)))
+    assert diff < 0.10, diff
+
+
+@pytest.mark.slow
+def test_piv_twin_on_the_disk():
+    """Disk: PIV vectors inside the moving tissue only; m within 5% at 1% noise."""
+    fine, coarse = asj.DiskGrid(16, 32), asj.DiskGrid(10, 20)
+    bf, bc = asj.ZernikeRate(fine, 2), asj.ZernikeRate(coarse, 2)
+    p_true = jnp.asarray(0.3 * np.random.default_rng(100).standard_normal(bf.shape))
+    data, sigma = _piv_twin(fine, bf, p_true, n_side=12, n_frames=5, noise_level=0.01, seed=0)
+    res = asj.VelocityInference(coarse, bc, data, noise=sigma, smoothness=0.0).fit(max_iter=100)
+    err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
+    assert err < 0.05, err
+
+
+# ---------------------------------------------------------------- the initial shape from an outline
+def test_riemann_map_onto_an_outline_converges_spectrally():
+    """The Riemann map onto the image of ``f(ξ) = ξ + 0.2ξ² + 0.05ξ³`` (closed form, sampled
+    as a fine polygon): the error falls by orders of magnitude with the modes kept; the flat
+    metric ``|f'|² 𝟙`` has ``f`` as its natural-BC isothermal map (the tissue starts in the
+    observed shape); an ellipse's map converges as the grid doubles."""
+    th = np.linspace(0, 2 * np.pi, 20000, endpoint=False)
+
+    def exact(x):
+        return x + 0.2 * x**2 + 0.05 * x**3
+
+    grid = asj.DiskGrid(16, 32)
+    errs = []
+    for k in (4, 8, 16):
+        om = asj.riemann_map(grid, exact(np.exp(1j * th)), centre=0.0, n_modes=k)
+        errs.append(float(jnp.max(jnp.abs(om.values - exact(grid.xi)))))
+    assert errs[2] < 1e-7 and errs[1] < errs[0] / 30 and errs[2] < errs[1] / 100, errs
+    assert om.map_error < 1e-7 and om.misfit_max < 1e-5 and abs(complex(om(0.3j)) - exact(0.3j)) < 1e-7
+    iso = asj.isothermal_coordinates(grid, om.g0)
+    assert float(jnp.max(jnp.abs(iso.map.values - exact(grid.xi)))) < 1e-7
+    assert float(jnp.max(jnp.abs(asj.gaussian_curvature(grid, om.g0)))) < 1e-4  # flat: stress-free
+    ellipse = 1.3 * np.cos(th[::20]) + 1j * np.sin(th[::20]) + (2.0 - 1.0j)
+    mis = [asj.riemann_map(asj.DiskGrid(n, 2 * n), ellipse).misfit_max for n in (8, 16)]
+    assert mis[1] < 2e-4 and mis[1] < mis[0] / 10, mis
+    om = asj.riemann_map(asj.DiskGrid(8, 16), ellipse)
+    assert abs(om.centre - (2.0 - 1.0j)) < 1e-9  # the area centroid
+
+
+def test_riemann_map_bad_outlines():
+    grid = asj.DiskGrid(8, 16)
+    th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    star = (1 + 0.7 * np.cos(5 * th)) * np.exp(1j * th)
+    with pytest.raises(asj.DataError, match="intersects itself"):
+        asj.riemann_map(grid, np.exp(2j * th))
+    with pytest.raises(asj.DataError, match="at least 8 finite vertices"):
+        asj.riemann_map(grid, [0, 1, 1j])
+    with pytest.raises(asj.DataError, match="not star-shaped"):
+        asj.riemann_map(grid, star, centre=0.9)
+    with pytest.raises(TypeError, match="DiskGrid"):
+        asj.riemann_map(asj.PeriodicGrid(8), star)

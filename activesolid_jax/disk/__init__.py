@@ -24,6 +24,7 @@ from ._equilibrium import (
     linear_stress as linear_stress,
 )
 from ._grid import DiskGrid as DiskGrid, DiskMap as DiskMap
+from ._riemann import OutlineMap as OutlineMap, riemann_map as riemann_map
 from ._modes import (
     AbstractDiskSolver as AbstractDiskSolver,
     DenseCollocation as DenseCollocation,
