@@ -115,12 +115,16 @@ SWEEP = {
 DATA = {
     "tracks": Key(str, None, doc="tracks file (CSV, TrackMate CSV, .npz, .nc), relative to the config"),
     "piv": Key(str, None, doc="PIV file (.npz, .nc: x, y, t, u, v, optional mask) instead of tracks"),
+    "outline": Key(str, None, doc="disk: tissue outline file (CSV t,x,y or .npz); the first outline is the "
+                   "initial shape (Riemann map), its centroid the centre"),
+    "outline_modes": _int(24, lo=1, doc="Fourier modes of the outline's polar radius kept"),
     "length_unit": Key(str, None, required=True, doc="unit of the positions, e.g. 'um'"),
     "time_unit": Key(str, None, required=True, doc="unit of the times, e.g. 'min'"),
     "length_scale": _num(None, lo=0, lo_open=True, required=True,
                          doc="the simulation's unit length in length_unit (disk: the tissue radius)"),
     "time_scale": _num(None, lo=0, lo_open=True, required=True, doc="the simulation's unit time in time_unit"),
-    "origin_x": _num(0.0, doc="disk: the tissue centre (length_unit); torus: the window's corner"),
+    "origin_x": _num(0.0, doc="disk: the tissue centre (length_unit; with an outline, its centroid is used); "
+                     "torus: the window's corner"),
     "origin_y": _num(0.0),
     "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
                   "(length_unit/time_unit); estimated when absent"),
@@ -214,6 +218,8 @@ def validate(raw: dict, command: str) -> dict:
         raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
+    if command == "infer" and out["data"]["outline"] is not None and g["kind"] != "disk":
+        raise ConfigError("`data.outline` needs `grid.kind` = 'disk' (a torus window has no outline)")
     if command == "design":
         d = out["design"]
         if d["problem"] == "shape" and g["kind"] != "disk":

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import sys
 
 import diffrax
 import equinox as eqx
@@ -203,7 +204,7 @@ class _AbstractInference(eqx.Module):
     data: eqx.Module
     noise: float | None
     gamma_t1: float
-    mechanics: bool
+    mechanics: bool | None
     bulk_modulus: float
     smoothness: float
     amplitude: float
@@ -212,7 +213,7 @@ class _AbstractInference(eqx.Module):
     g0: Array
 
     def __init__(self, grid, basis, data, *, noise: float | None = None, gamma_t1: float = 0.0,
-                 mechanics: bool = False, bulk_modulus: float = 2.0, smoothness: float = 1e-4,
+                 mechanics: bool | None = None, bulk_modulus: float = 2.0, smoothness: float = 1e-4,
                  amplitude: float = 0.0, rtol: float = 1e-7, atol: float = 1e-9, g0=None):
         domain_of(grid)
         if basis.grid != grid:
@@ -221,7 +222,8 @@ class _AbstractInference(eqx.Module):
             raise ValueError(f"`noise` must be a positive number (simulation units) or None, got {noise!r}")
         self.grid, self.basis, self.data = grid, basis, data
         self.noise = None if noise is None else float(noise)
-        self.gamma_t1, self.mechanics, self.bulk_modulus = float(gamma_t1), bool(mechanics), float(bulk_modulus)
+        self.gamma_t1, self.bulk_modulus = float(gamma_t1), float(bulk_modulus)
+        self.mechanics = None if mechanics is None else bool(mechanics)
         self.smoothness, self.amplitude = float(smoothness), float(amplitude)
         self.rtol, self.atol = float(rtol), float(atol)
         eye = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
@@ -278,11 +280,25 @@ class _AbstractInference(eqx.Module):
         """``Φ / N_obs`` (the scale the optimiser sees)."""
         return self.objective(params) / self.data.n_obs
 
-    def fit(self, params0=None, *, max_iter: int = 200, log=False, **design_options) -> "InferenceResult":
-        """L-BFGS fit (:func:`design`), then the Gauss–Newton covariance."""
+    def fit(self, params0=None, *, max_iter: int = 200, log=False, continuation: bool = True,
+            **design_options) -> "InferenceResult":
+        """L-BFGS fit (:func:`design`), then the Gauss–Newton covariance.
+
+        With T1s on and `continuation` (the default), the fit starts from that of the model
+        without T1s and without force balance (``w = z``): a cheap first stage that brings
+        the drive close, before the expensive full model refines it
+        (`max_iter` bounds each stage; the result's ``design`` is that of the second)."""
         from ._design import design
 
         params0 = self.basis.zeros() if params0 is None else jnp.asarray(params0)
+        if continuation and self.gamma_t1 > 0:
+            first = eqx.tree_at(lambda s: (s.gamma_t1, s.mechanics), self, (0.0, False),
+                                is_leaf=lambda x: x is None)
+            if log:
+                print("  fit: stage 1 of 2, without T1s", file=sys.stderr, flush=True)
+            params0 = design(first.loss, params0, max_iter=max_iter, log=log, **design_options).params
+            if log:
+                print("  fit: stage 2 of 2, with T1s", file=sys.stderr, flush=True)
         res = design(self.loss, params0, max_iter=max_iter, log=log, **design_options)
         return self.uncertainty(res.params, design_result=res)
 
@@ -343,7 +359,9 @@ class TrackInference(_AbstractInference):
     :class:`ZernikeRate`; its ``t_span`` should cover the frames); `data` an
     :class:`ObservedTracks`; `noise` σ, the standard deviation of each coordinate of an
     observed position, in simulation length units (None: estimated from the residuals after
-    the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model; `smoothness`
+    the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model, as :class:`ActiveSolid`
+    (`mechanics` None: force balance on exactly when T1s are on, so that the T1s see the
+    physical map ``w``); `smoothness`
     and `amplitude`: the regulariser weights λ_s, λ_a; `rtol`, `atol`: the adaptive
     integration tolerances; `g0`: the initial tension metric (default flat, ``a0 = g0``).
     """

@@ -481,6 +481,7 @@ def _infer_cmd(args) -> int:
     import activesolid_jax as asj
     from activesolid_jax._atomic import atomic_path
     from activesolid_jax._domain import domain_of
+    from activesolid_jax._observations import points_in_polygon
     from activesolid_jax.plotting import plot_inference, plot_velocity_inference
 
     d, b, f, m = cfg["data"], cfg["basis"], cfg["fit"], cfg["model"]
@@ -492,24 +493,50 @@ def _infer_cmd(args) -> int:
     origin = complex(d["origin_x"], d["origin_y"])
     outside = (f"outside the tissue (the disk of radius `data.length_scale` = {d['length_scale']:g} "
                f"{d['length_unit']} around the origin)")
+    shape = None  # the Riemann map onto the first outline, when one is given
     try:
         units = asj.Units(d["length_unit"], d["time_unit"], d["length_scale"], d["time_scale"])
+        if d["outline"] is not None:
+            opath = d["outline"] if os.path.isabs(d["outline"]) else os.path.join(base, d["outline"])
+            outline = asj.read_outline(opath)
+            verts = np.asarray(outline.vertices[0], complex)
+            try:
+                shape = asj.riemann_map(grid, (verts - origin) / units.length_scale, n_modes=d["outline_modes"])
+            except asj.DataError as err:
+                raise asj.DataError(f"{opath}: {err}") from None
+            origin = origin + shape.centre * units.length_scale  # positions about the outline's centre
         if piv_mode:
             piv = asj.read_piv(path)
             data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
-            pts0 = np.asarray(data.points)[np.asarray(data.mask)[0]]
-            if grid.has_boundary and np.any(np.abs(pts0) > 1.0):
-                j = int(np.flatnonzero(np.asarray(data.mask)[0])[np.argmax(np.abs(pts0) > 1.0)])
+            valid0 = np.flatnonzero(np.asarray(data.mask)[0])
+            pts0 = np.asarray(data.points)[valid0]
+            if shape is not None:
+                inside = points_in_polygon(pts0 * units.length_scale + origin, verts)
+                if not inside.all():
+                    j = int(valid0[np.argmax(~inside)])
+                    raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies outside "
+                                        f"the tissue outline of {opath}; mask it")
+            elif grid.has_boundary and np.any(np.abs(pts0) > 1.0):
+                j = int(valid0[np.argmax(np.abs(pts0) > 1.0)])
                 raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies {outside}; "
                                     "mask it")
         else:
             tracks = asj.read_tracks(path)
             data = asj.ObservedTracks.from_tracks(tracks, units, origin=origin)
             first = np.asarray(data.positions)[np.arange(data.first.size), np.asarray(data.first)]
-            if grid.has_boundary and np.any(np.abs(first) > 1.0):
+            if shape is not None:
+                inside = points_in_polygon(first * units.length_scale + origin, verts)
+                if not inside.all():
+                    i = int(np.argmax(~inside))
+                    raise asj.DataError(f"{path}: track {int(tracks.ids[i])} starts outside the tissue outline of "
+                                        f"{opath} (t = {outline.t[0]:g})")
+            elif grid.has_boundary and np.any(np.abs(first) > 1.0):
                 i = int(np.argmax(np.abs(first) > 1.0))
                 raise asj.DataError(f"{path}: track {int(tracks.ids[i])} starts {outside}")
     except asj.DataError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:  # the Riemann map did not converge or is not resolved
         print(f"error: {err}", file=sys.stderr)
         return 2
     out = _out_dir(args, cfg, "activesolid-infer")
@@ -524,7 +551,11 @@ def _infer_cmd(args) -> int:
     cls = asj.VelocityInference if piv_mode else asj.TrackInference
     inf = cls(grid, basis, data, noise=noise, gamma_t1=m["gamma_t1"], mechanics=m["mechanics"],
               bulk_modulus=m["bulk_modulus"], smoothness=f["smoothness"], amplitude=f["amplitude"],
-              rtol=f["rtol"], atol=f["atol"])
+              rtol=f["rtol"], atol=f["atol"], g0=None if shape is None else shape.g0)
+    if shape is not None:
+        print(f"infer: initial shape from the outline (Riemann map, {d['outline_modes']} modes): misfit "
+              f"{shape.misfit_rms * units.length_scale:.3g} {d['length_unit']} RMS, "
+              f"{shape.misfit_max * units.length_scale:.3g} max", flush=True)
     what = (f"{data.n_obs} PIV vectors x {data.times.size} frames" if piv_mode else
             f"{tracks.ids.size} tracks x {data.times.size} frames ({data.n_obs} positions)")
     print(f"infer: {what} on a {cfg['grid']['kind']} grid {grid.shape}, {basis.shape} coefficients ...", flush=True)
@@ -584,6 +615,10 @@ def _infer_cmd(args) -> int:
     noise_out = float(res.noise * to_vel if piv_mode else units.to_length(res.noise))
     counts = ({"piv_vectors": data.n_obs} if piv_mode else
               {"tracks": int(tracks.ids.size), "positions_fitted": data.n_obs})
+    if shape is not None:
+        counts[f"outline_misfit_rms_{lu}"] = shape.misfit_rms * units.length_scale
+        counts[f"outline_misfit_max_{lu}"] = shape.misfit_max * units.length_scale
+        counts[f"centre_{lu}"] = [origin.real, origin.imag]
     summary = {**counts, "frames": int(data.times.size),
                "coefficients": res.params.tolist(), "coefficient_std": res.std.tolist(),
                f"noise_{unit}": noise_out, f"rms_residual_{unit}": rms, "loss": res.loss,
@@ -591,7 +626,7 @@ def _infer_cmd(args) -> int:
     _write_json(out, "summary.json", summary)
     _write_json(out, "config.json", cfg)
     png = os.path.join(out, "inference.png")
-    nodes = np.asarray(grid.xi) * units.length_scale + origin
+    nodes = np.asarray(grid.xi if shape is None else shape.values) * units.length_scale + origin
     if piv_mode:
         plot_velocity_inference(pts, obs_v, pred_v, mask, nodes, units.to_rate(res.m[-1]),
                                 units.to_rate(res.m_std[-1]), times, resid_abs, png, length_unit=lu,

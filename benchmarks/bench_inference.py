@@ -11,7 +11,8 @@ Prints the relative L2 error of m, the fraction of coefficients within 2 reporte
 deviations, the fit's wall time, and for scale the time of one loss evaluation (warm).
 
 Run: ``python benchmarks/bench_inference.py [--grid torus|disk|both] [--noise 0.01] [--seed 0]``;
-``--calibration 20`` instead checks the reported standard deviations over 20 noise seeds.
+``--calibration 20`` instead checks the reported standard deviations over 20 noise seeds;
+``--perf`` times the 16×32 disk fit to 500 tracks × 30 frames.
 """
 
 import argparse
@@ -81,6 +82,36 @@ def calibration(seeds):
           f"(Gaussian: 0.954); RMS of error/σ {np.sqrt(np.mean(z**2)):.2f} (Gaussian: 1)")
 
 
+def perf(n_tracks=500, n_frames=30):
+    """Wall time of a 16×32 disk fit to `n_tracks` × `n_frames` (data made on 20×40, 1% noise),
+    with the progress log, against one warm loss evaluation and one warm gradient."""
+    import equinox as eqx
+
+    fine, coarse = asj.DiskGrid(20, 40), asj.DiskGrid(16, 32)
+    bf, bc = asj.ZernikeRate(fine, 2), asj.ZernikeRate(coarse, 2)
+    p_true = jnp.asarray(0.3 * np.random.default_rng(100).standard_normal(bf.shape))
+    t = time.perf_counter()
+    data, sigma = _twin(fine, coarse, bf, bc, p_true, n_tracks=n_tracks, n_frames=n_frames, noise_level=0.01, seed=0)
+    print(f"data: {data.n_obs} positions ({time.perf_counter() - t:.1f} s)", flush=True)
+    inf = asj.TrackInference(coarse, bc, data, noise=sigma, smoothness=0.0)
+    t = time.perf_counter()
+    res = inf.fit(max_iter=100, log=True, log_every=5)
+    t_fit = time.perf_counter() - t
+    loss, grad = eqx.filter_jit(inf.loss), eqx.filter_jit(eqx.filter_grad(inf.loss))
+    loss(p_true).block_until_ready()
+    jax.block_until_ready(grad(p_true))
+    t = time.perf_counter()
+    loss(p_true).block_until_ready()
+    t_loss = time.perf_counter() - t
+    t = time.perf_counter()
+    jax.block_until_ready(grad(p_true))
+    t_grad = time.perf_counter() - t
+    err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
+    print(f"16×32 disk fit, {n_tracks} tracks × {n_frames} frames: {t_fit:.1f} s wall (compile included, "
+          f"{len(res.design.losses)} iterations, covariance included); error in m {100 * err:.2f}%; warm loss "
+          f"{t_loss:.3f} s, warm gradient {t_grad:.3f} s (ratio {t_grad / t_loss:.1f})", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", default="both", choices=("torus", "disk", "both"))
@@ -89,9 +120,12 @@ def main():
     ap.add_argument("--tracks", type=int, default=100)
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--calibration", type=int, default=0, help="run the calibration over this many seeds instead")
+    ap.add_argument("--perf", action="store_true", help="time the 16×32 disk fit to 500 tracks × 30 frames instead")
     a = ap.parse_args()
     if a.calibration:
         return calibration(a.calibration)
+    if a.perf:
+        return perf()
     print("| fit grid | tracks × frames | noise | error in m | within 2σ | iterations | fit wall [s] | loss [s] |")
     print("|---|---|---|---|---|---|---|---|")
     for kind in (("torus", "disk") if a.grid == "both" else (a.grid,)):

@@ -134,6 +134,44 @@ def test_infer_bad_data_are_refused_before_anything_is_written(tmp_path, capsys)
     assert "none.csv: no such file" in capsys.readouterr().err
 
 
+def _circle_outline(path, n=48):
+    th = 2 * np.pi * np.arange(n) / n
+    rows = [f"5.0,{250 + 150 * float(np.cos(t))!r},{180 + 150 * float(np.sin(t))!r}" for t in th]
+    path.write_text("t,x,y\n" + "\n".join(rows) + "\n")
+
+
+def test_infer_outline_checks(tmp_path, capsys):
+    """With `data.outline`: tracks starting outside it are refused before anything is written;
+    an outline on a torus, a self-intersecting one, are config or data errors."""
+    _circle_outline(tmp_path / "outline.csv")
+    cfg = INFER.replace('tracks = "tracks.csv"', 'tracks = "tracks.csv"\noutline = "outline.csv"')
+    (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,5,250,180\n1,10,250,181\n2,5,390,230\n2,10,391,230\n")
+    assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
+    assert "track 2 starts outside the tissue outline" in capsys.readouterr().err
+    (tmp_path / "outline.csv").write_text("t,x,y\n5,0,0\n5,300,300\n5,300,0\n5,0,300\n")
+    assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
+    assert "intersects itself" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(ConfigError, match="`data.outline` needs `grid.kind` = 'disk'"):
+        load_config(_write(tmp_path, PIV_INFER.replace('piv = "piv.npz"', 'piv = "piv.npz"\noutline = "o.csv"')),
+                    "infer")
+
+
+@pytest.mark.slow
+def test_infer_from_the_outline_of_the_example(tmp_path):
+    """The example tracks with their first outline (a circle of 150 µm): the initial shape
+    from the Riemann map, its misfit reported in µm."""
+    import shutil
+
+    shutil.copy(os.path.join(example_dir(), "tracks_disk_example.csv"), tmp_path / "tracks.csv")
+    _circle_outline(tmp_path / "outline.csv", n=200)
+    cfg = INFER.replace('tracks = "tracks.csv"', 'tracks = "tracks.csv"\noutline = "outline.csv"')
+    out = tmp_path / "inf"
+    assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outline_misfit_max_um"] < 0.5 and np.allclose(s["centre_um"], [250.0, 180.0], atol=0.01)
+
+
 @pytest.mark.slow
 def test_infer_subcommand_on_the_example_tracks(tmp_path, capsys):
     """``activesolid infer`` on the shipped example tracks (a tiny grid and few iterations):
