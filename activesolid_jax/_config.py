@@ -124,7 +124,8 @@ DATA = {
                          doc="the simulation's unit length in length_unit (disk: the tissue radius)"),
     "time_scale": _num(None, lo=0, lo_open=True, required=True, doc="the simulation's unit time in time_unit"),
     "origin_x": _num(0.0, doc="disk: the tissue centre (length_unit; with an outline, its centroid is used); "
-                     "torus: the window's corner"),
+                     "torus: the corner of the observation window, the square of side "
+                     "2π length_scale mapped onto the periodic cell"),
     "origin_y": _num(0.0),
     "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
                   "(length_unit/time_unit); estimated when absent"),

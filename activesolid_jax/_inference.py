@@ -213,7 +213,7 @@ class _AbstractInference(eqx.Module):
     g0: Array
 
     def __init__(self, grid, basis, data, *, noise: float | None = None, gamma_t1: float = 0.0,
-                 mechanics: bool | None = None, bulk_modulus: float = 2.0, smoothness: float = 1e-4,
+                 mechanics: bool | None = None, bulk_modulus: float = 2.0, smoothness: float = 0.0,
                  amplitude: float = 0.0, rtol: float = 1e-7, atol: float = 1e-9, g0=None):
         domain_of(grid)
         if basis.grid != grid:
@@ -362,7 +362,9 @@ class TrackInference(_AbstractInference):
     the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model, as :class:`ActiveSolid`
     (`mechanics` None: force balance on exactly when T1s are on, so that the T1s see the
     physical map ``w``); `smoothness`
-    and `amplitude`: the regulariser weights λ_s, λ_a; `rtol`, `atol`: the adaptive
+    and `amplitude`: the regulariser weights λ_s, λ_a (default 0; they weigh against the
+    misfit per observation in units of σ², so with `noise` None, σ = 1 simulation length, a
+    weight must be scaled by the expected σ²); `rtol`, `atol`: the adaptive
     integration tolerances; `g0`: the initial tension metric (default flat, ``a0 = g0``).
     """
 

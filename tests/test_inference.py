@@ -218,22 +218,33 @@ def _piv_twin(fine, basis_fine, p_true, *, n_side, n_frames, noise_level, seed):
 
 
 @pytest.mark.slow
-def test_torus_twin_in_micrometres_and_minutes(tmp_path):
-    """A torus twin in µm and minutes (a 300 µm window over 120 min), 1% noise: m recovered to
-    better than 5% (L2), the data's units in and out."""
-    units = asj.Units(length_unit="µm", time_unit="min", length_scale=300.0 / (2 * np.pi), time_scale=60.0)
-    fine, coarse = asj.PeriodicGrid(24), asj.PeriodicGrid(12)
-    bf, bc = asj.FourierRate(fine, 1, t_span=(0.0, 2.0)), asj.FourierRate(coarse, 1, t_span=(0.0, 2.0))
-    p_true = jnp.asarray(0.3 * np.random.default_rng(7).standard_normal(bf.shape))
-    data, noise = _twin(fine, coarse, bf, bc, p_true, n_tracks=60, n_frames=6, noise_level=0.01, seed=3,
-                        units=units, tmp_path=tmp_path)
+@pytest.mark.parametrize("domain,noise_level,tol", [("torus", 0.01, 0.05), ("torus", 0.03, 0.10),
+                                                    ("disk", 0.01, 0.05), ("disk", 0.03, 0.10)])
+def test_twin_in_micrometres_and_minutes(tmp_path, domain, noise_level, tol):
+    """Twins in µm and minutes (a 300 µm tissue, or window, over 120 min; data on a finer grid
+    with adaptive steps, random off-grid cells, irregular frames, 20% missing, written to CSV
+    and read back): m recovered within 5% (L2) at 1% noise and 10% at 3%, on both domains."""
+    if domain == "torus":
+        units = asj.Units(length_unit="µm", time_unit="min", length_scale=300.0 / (2 * np.pi), time_scale=60.0)
+        fine, coarse = asj.PeriodicGrid(24), asj.PeriodicGrid(12)
+        bf, bc = asj.FourierRate(fine, 1, t_span=(0.0, 2.0)), asj.FourierRate(coarse, 1, t_span=(0.0, 2.0))
+        p_true = jnp.asarray(0.3 * np.random.default_rng(7).standard_normal(bf.shape))
+        n_tracks, n_frames = 60, 6
+    else:
+        units = asj.Units(length_unit="µm", time_unit="min", length_scale=150.0, time_scale=60.0)
+        fine, coarse = asj.DiskGrid(16, 32), asj.DiskGrid(10, 20)
+        bf, bc = asj.ZernikeRate(fine, 2, t_span=(0.0, 2.0)), asj.ZernikeRate(coarse, 2, t_span=(0.0, 2.0))
+        p_true = jnp.asarray(0.15 * np.random.default_rng(100).standard_normal(bf.shape))
+        n_tracks, n_frames = 100, 10
+    data, noise = _twin(fine, coarse, bf, bc, p_true, n_tracks=n_tracks, n_frames=n_frames, noise_level=noise_level,
+                        seed=3, units=units, tmp_path=tmp_path)
     assert abs(float(data.times[-1]) - 2.0) < 0.4  # 120 min in units of 60 min
     inf = TrackInference(coarse, bc, data, noise=noise, smoothness=0.0)
-    res = inf.fit(max_iter=80)
+    res = inf.fit(max_iter=100)
     err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
-    assert err < 0.05, err
+    assert err < tol, err
     z = np.abs(res.params - np.asarray(p_true)) / res.std
-    assert np.mean(z < 3) >= 0.8  # one seed: the calibration over seeds is a slow test
+    assert np.mean(z < 3) >= 0.8  # one seed: the calibration over seeds is a benchmark
     rate_per_min = units.to_rate(res.m)
     assert rate_per_min.shape == (data.times.size,) + coarse.shape + (2, 2)
 
@@ -262,22 +273,8 @@ def eqx_jit(f):
     return eqx.filter_jit(f)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("noise_level,tol", [(0.01, 0.05), (0.03, 0.10)])
-def test_disk_twin_recovers_the_drive(noise_level, tol):
-    """Disk twin (data on 16×32 with adaptive steps, fit on 10×20): m within 5% at 1% noise and
-    10% at 3% noise."""
-    fine, coarse = asj.DiskGrid(16, 32), asj.DiskGrid(10, 20)
-    bf, bc = asj.ZernikeRate(fine, 2, t_span=(0.0, 1.0)), asj.ZernikeRate(coarse, 2, t_span=(0.0, 1.0))
-    p_true = jnp.asarray(0.3 * np.random.default_rng(100).standard_normal(bf.shape))
-    data, noise = _twin(fine, coarse, bf, bc, p_true, n_tracks=100, n_frames=10, noise_level=noise_level, seed=0)
-    res = TrackInference(coarse, bc, data, noise=noise, smoothness=0.0).fit(max_iter=100)
-    err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
-    assert err < tol, err
-
-
 # ---------------------------------------------------------------- PIV (Eulerian velocities)
-@pytest.mark.parametrize("mechanics", [False, True])
+@pytest.mark.parametrize("mechanics", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_map_velocity_matches_central_differences_in_time(mechanics):
     """``∂_t w`` of :func:`map_velocity` (one JVP along the dynamics) against the central
     difference of the simulated map in time, with T1s on."""
@@ -340,8 +337,9 @@ def test_piv_twin_on_the_torus_agrees_with_the_track_fit():
 
 
 @pytest.mark.slow
-def test_piv_twin_on_the_disk():
-    """Disk: PIV vectors inside the moving tissue only; m within 5% at 1% noise."""
+def test_piv_twin_on_the_disk_agrees_with_the_track_fit():
+    """Disk: PIV vectors inside the moving tissue only; m within 5% at 1% noise, and within
+    10% of the track fit of the same drive."""
     fine, coarse = asj.DiskGrid(16, 32), asj.DiskGrid(10, 20)
     bf, bc = asj.ZernikeRate(fine, 2), asj.ZernikeRate(coarse, 2)
     p_true = jnp.asarray(0.3 * np.random.default_rng(100).standard_normal(bf.shape))
@@ -349,6 +347,10 @@ def test_piv_twin_on_the_disk():
     res = asj.VelocityInference(coarse, bc, data, noise=sigma, smoothness=0.0).fit(max_iter=100)
     err = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params) - p_true) / bc.amplitude(p_true)))
     assert err < 0.05, err
+    tracks, noise = _twin(fine, coarse, bf, bc, p_true, n_tracks=100, n_frames=5, noise_level=0.01, seed=1)
+    res_t = TrackInference(coarse, bc, tracks, noise=noise, smoothness=0.0).fit(max_iter=100)
+    diff = float(jnp.sqrt(bc.amplitude(jnp.asarray(res.params - res_t.params)) / bc.amplitude(res_t.params)))
+    assert diff < 0.10, diff
 
 
 # ---------------------------------------------------------------- the initial shape from an outline
