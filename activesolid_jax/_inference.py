@@ -1,4 +1,4 @@
-"""Inference of the tension dynamics ``m(ξ, t)`` from observed cell tracks.
+"""Inference of the tension dynamics ``m(ξ, t)`` from observed cell tracks and PIV fields.
 
 The forward model is the adiabatic dynamics of :func:`integrate` (paper Sects. "Active
 tension dynamics: Quasiconformal flow" and "Topological rearrangement"; docs/theory.md §3.3)

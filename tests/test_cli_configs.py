@@ -145,7 +145,7 @@ def test_infer_outline_checks(tmp_path, capsys):
     an outline on a torus, a self-intersecting one, are config or data errors."""
     _circle_outline(tmp_path / "outline.csv")
     cfg = INFER.replace('tracks = "tracks.csv"', 'tracks = "tracks.csv"\noutline = "outline.csv"')
-    (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,5,250,180\n1,10,250,181\n2,5,390,230\n2,10,391,230\n")
+    (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,5,250,180\n1,10,250,181\n2,5,405,230\n2,10,406,230\n")
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
     assert "track 2 starts outside the tissue outline" in capsys.readouterr().err
     (tmp_path / "outline.csv").write_text("t,x,y\n5,0,0\n5,300,300\n5,300,0\n5,0,300\n")

@@ -22,7 +22,6 @@ import functools
 from typing import ClassVar
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
@@ -307,18 +306,12 @@ class DiskGrid(AbstractGrid):
         """Spectral interpolation of a scalar field to arbitrary points ``|ξ| ≤ 1``.
 
         Trigonometric interpolation in θ at ``θ`` and ``θ + π``, then barycentric
-        Chebyshev interpolation on the full diameter. The polar angle is singular at the
-        centre: points within ``δ = √ε`` (ε the float resolution) of it are evaluated at
-        ``ξ + 2δ`` (an error of order ``δ |∇f|``), so that values and derivatives stay finite
-        there (a tracked cell exactly at the centre).
+        Chebyshev interpolation on the full diameter.
         """
         t = self._t
         pts = jnp.asarray(points)
         shape = pts.shape
         pts = pts.reshape(-1)
-        delta = float(np.sqrt(np.finfo(_real_dtype(f)).eps))
-        near = jax.lax.stop_gradient(jnp.real(pts) ** 2 + jnp.imag(pts) ** 2) < delta**2
-        pts = jnp.where(near, pts + 2 * delta, pts)
         rr = jnp.abs(pts)
         th = jnp.angle(pts)
         fh = jnp.fft.fft(f, axis=1) / self.n_theta  # (n_r, n_theta)
