@@ -62,6 +62,7 @@ from ._geometry import (
     tensor_from_complex as tensor_from_complex,
 )
 from ._inference import (
+    FitHistory as FitHistory,
     InferenceResult as InferenceResult,
     ObservedTracks as ObservedTracks,
     ObservedVelocities as ObservedVelocities,
@@ -73,6 +74,11 @@ from ._io import (
     save_trajectory_netcdf as save_trajectory_netcdf,
     trajectory_from_dataset as trajectory_from_dataset,
     trajectory_to_dataset as trajectory_to_dataset,
+)
+from ._lsq import (
+    FitError as FitError,
+    LMState as LMState,
+    levenberg_marquardt as levenberg_marquardt,
 )
 from ._losses import (
     area_centroid as area_centroid,
@@ -95,6 +101,10 @@ from ._observations import (
     read_outline as read_outline,
     read_piv as read_piv,
     read_tracks as read_tracks,
+)
+from ._screening import (
+    ScreeningReport as ScreeningReport,
+    screen_tracks as screen_tracks,
 )
 from ._solutions import BeltramiSolution as BeltramiSolution
 from ._statics import (

@@ -129,6 +129,11 @@ DATA = {
     "origin_y": _num(0.0),
     "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
                   "(length_unit/time_unit); estimated when absent"),
+    "max_speed": _num(None, lo=0, lo_open=True, doc="screening: the largest speed of a tracked cell between two "
+                      "observations (length_unit/time_unit); default length_scale/time_scale (the tissue "
+                      "crossing its own size in one time unit)"),
+    "outline_margin": _num(0.05, lo=0, doc="screening: how far outside the outline (or the disk) an observation "
+                           "may lie, as a fraction of length_scale"),
 }
 BASIS = {
     "max_order": _int(2, lo=0, doc="Zernike order (disk) or Fourier max mode (torus)"),
@@ -141,6 +146,12 @@ FIT = {
     "amplitude": _num(0.0, lo=0, doc="weight of the |m|^2 regulariser"),
     "rtol": _num(1e-7, lo=0, lo_open=True),
     "atol": _num(1e-9, lo=0, lo_open=True),
+    "method": _choice("lm", ("lm", "lbfgs"), "Levenberg-Marquardt (forward-mode Jacobian) or L-BFGS"),
+    "robust": _num(None, lo=0, lo_open=True, doc="Huber threshold in units of the noise (none: least squares)"),
+    "holdout": _num(0.0, lo=0, hi=0.9, doc="fraction of the tracks held out of the fit for a predictive check"),
+    "seed": _int(0, doc="seed of the held-out tracks' draw"),
+    "watchdog": _num(600.0, lo=0, doc="seconds without progress after which the fit is stopped with an error "
+                     "(0: off)"),
 }
 SCHEMAS = {
     "run": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT,

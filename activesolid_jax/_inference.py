@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import os
 import sys
 
 import diffrax
@@ -70,7 +71,11 @@ class ObservedTracks(eqx.Module):
     mask: Bool[Array, "n_tracks n_frames"]
     first: Int[Array, " n_tracks"]
     n_obs: int = eqx.field(static=True)
-    """Observed positions less one per track (the degrees of freedom its label takes)."""
+    """Observed positions of the fitted tracks less one per track (the degrees of freedom its
+    label takes)."""
+    fitted: Bool[Array, " n_tracks"] | None = None
+    """Which tracks enter the objective (None: all); the others (held out for a predictive
+    check) get their labels and predictions, but no weight."""
 
     @classmethod
     def from_tracks(cls, tracks: Tracks, units: Units, *, origin: complex = 0j, t0: float | None = None):
@@ -84,7 +89,7 @@ class ObservedTracks(eqx.Module):
         return cls.from_arrays(times, positions, mask)
 
     @classmethod
-    def from_arrays(cls, times, positions, mask):
+    def from_arrays(cls, times, positions, mask, fitted=None):
         times = np.asarray(times, float)
         positions, mask = np.asarray(positions, complex), np.asarray(mask, bool)
         if times.ndim != 1 or np.any(np.diff(times) <= 0):
@@ -95,8 +100,16 @@ class ObservedTracks(eqx.Module):
         if np.any(counts < 2):
             raise DataError(f"track {int(np.argmax(counts < 2))} has fewer than two observations")
         first = np.argmax(mask, axis=1)
+        if fitted is None:
+            n_obs = int(mask.sum()) - int(mask.shape[0])
+        else:
+            fitted = np.asarray(fitted, bool)
+            if fitted.shape != (mask.shape[0],) or not fitted.any():
+                raise DataError(f"`fitted` must be a boolean array of shape ({mask.shape[0]},) with a True entry")
+            n_obs = int(mask[fitted].sum()) - int(fitted.sum())
+            fitted = jnp.asarray(fitted)
         return cls(jnp.asarray(times), jnp.asarray(np.where(mask, positions, 0.0)), jnp.asarray(mask),
-                   jnp.asarray(first), int(mask.sum()) - int(mask.shape[0]))
+                   jnp.asarray(first), n_obs, fitted)
 
 
 class ObservedVelocities(eqx.Module):
@@ -194,6 +207,48 @@ def _fit_label(frames, targets, used, guess):
     return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
 
 
+@eqx.filter_jit
+def _residuals_and_jacobian(inf, flat):
+    """``(r, J, predicted)``: the weighted residuals of `inf` at the flat coefficients, their
+    Jacobian, in one forward-mode pass (``jax.jacfwd``; compiled once per model and shape),
+    and the predictions they came from (:meth:`predict`)."""
+    shape = inf.basis.shape
+
+    def res(c):
+        r, predicted = inf.residuals_and_predictions(c.reshape(shape), forward_mode=True)
+        return r, (r, predicted)
+
+    J, (r, predicted) = jax.jacfwd(res, has_aux=True)(flat)
+    return r, J, predicted
+
+
+@eqx.filter_jit
+def _prior_terms(inf, flat):
+    """``(R, ∇R, ∇²R)`` of the regulariser at the flat coefficients."""
+    shape = inf.basis.shape
+
+    def reg(c):
+        return inf.regulariser(c.reshape(shape))
+
+    return reg(flat), jax.grad(reg)(flat), jax.hessian(reg)(flat)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitHistory:
+    """How a fit went: the objective Φ/N_obs after every accepted step (all stages), the
+    stop `reason` of the last stage, whether it `converged` or was `interrupted` (Ctrl-C:
+    the result holds the best iterate so far), the iterations of all stages and how many
+    `stages` the continuation had."""
+
+    losses: list
+    reason: str
+    converged: bool
+    interrupted: bool
+    iterations: int
+    stages: int
+
+
+
 class _AbstractInference(eqx.Module):
     """What the track and the PIV fits share: the model, the forward integration, the
     regulariser, the L-BFGS fit and the Laplace covariance (module docs). A subclass gives
@@ -260,8 +315,13 @@ class _AbstractInference(eqx.Module):
 
     def residuals(self, params, forward_mode: bool = False) -> Float[Array, " n_residuals"]:
         """Weighted real residual vector ``r / σ`` (σ = 1 when `noise` is None)."""
-        r = self.raw_residuals(params, forward_mode) / (1.0 if self.noise is None else self.noise)
-        return jnp.concatenate([jnp.real(r).ravel(), jnp.imag(r).ravel()])
+        return self.residuals_and_predictions(params, forward_mode)[0]
+
+    def residuals_and_predictions(self, params, forward_mode: bool = False):
+        """``(r / σ, predicted)``: :meth:`residuals` and the :meth:`predict` output they came from."""
+        predicted = self.predict(params, forward_mode)
+        r = self._residuals_of(predicted) / (1.0 if self.noise is None else self.noise)
+        return jnp.concatenate([jnp.real(r).ravel(), jnp.imag(r).ravel()]), predicted
 
     def regulariser(self, params) -> Array:
         """``½ N_obs (λ_s S + λ_a A)``: the prior part of Φ."""
@@ -280,41 +340,185 @@ class _AbstractInference(eqx.Module):
         """``Φ / N_obs`` (the scale the optimiser sees)."""
         return self.objective(params) / self.data.n_obs
 
-    def fit(self, params0=None, *, max_iter: int = 200, log=False, continuation: bool = True,
-            **design_options) -> "InferenceResult":
-        """L-BFGS fit (:func:`design`), then the Gauss–Newton covariance.
+    def fit(self, params0=None, *, max_iter: int = 50, log=False, continuation: bool = True, method: str = "lm",
+            robust: float | None = None, checkpoint=None, resume: bool = False, callback=None,
+            on_stage=None, **design_options) -> "InferenceResult":
+        """Fit the coefficients, then the Gauss–Newton covariance.
 
-        With T1s on and `continuation` (the default), the fit starts from that of the model
-        without T1s and without force balance (``w = z``): a cheap first stage that brings
-        the drive close, before the expensive full model refines it
-        (`max_iter` bounds each stage; the result's ``design`` is that of the second)."""
+        - `method` ``"lm"`` (default): Levenberg–Marquardt over the forward-mode Jacobian
+          (``_lsq``; one compiled evaluation of the residuals and their Jacobian per
+          iteration, typically 5–15 iterations); ``"lbfgs"``: L-BFGS through :func:`design`
+          (`design_options` go to it).
+        - With T1s on and `continuation` (the default), the fit starts from that of the model
+          without T1s and without force balance (``w = z``): a cheap first stage that brings
+          the drive close, before the expensive full model refines it (`max_iter` bounds each
+          stage).
+        - `robust`: Huber's threshold k in units of σ (``"lm"`` only): observations whose
+          residual exceeds ``k σ`` weigh linearly, not quadratically (outliers that passed
+          screening). With `noise` None, σ is the robust (median absolute deviation) scale
+          of the residuals at the start of the robust stage; without continuation a least
+          squares stage runs first.
+        - `checkpoint`: a ``.npz`` file the state is written to after every accepted step;
+          `resume`: continue from it (same data and model).
+        - `log`: True prints one line per iteration to stderr; `callback(info)` receives a
+          dict per iteration (``stage, n_stages, iteration, loss, step, lam, accepted,
+          seconds``; ``loss`` is Φ/N_obs); `on_stage(message)` is told when a stage starts
+          (its first evaluation compiles the model).
+
+        Raises :class:`FitError` (naming the failing frames or tracks) when the model is not
+        finite at the starting point. Ctrl-C stops at once; the result then holds the best
+        iterate so far and ``history.interrupted`` is True.
+        """
         from ._design import design
 
         params0 = self.basis.zeros() if params0 is None else jnp.asarray(params0)
+        if method not in ("lm", "lbfgs"):
+            raise ValueError(f"`method` must be 'lm' or 'lbfgs', got {method!r}")
+        if robust is not None and not (method == "lm" and float(robust) > 0):
+            raise ValueError(f"`robust` must be a positive Huber threshold (units of σ) with method='lm', "
+                             f"got {robust!r}")
+        stages = []
         if continuation and self.gamma_t1 > 0:
-            first = eqx.tree_at(lambda s: (s.gamma_t1, s.mechanics), self, (0.0, False),
-                                is_leaf=lambda x: x is None)
-            if log:
-                print("  fit: stage 1 of 2, without T1s", file=sys.stderr, flush=True)
-            params0 = design(first.loss, params0, max_iter=max_iter, log=log, **design_options).params
-            if log:
-                print("  fit: stage 2 of 2, with T1s", file=sys.stderr, flush=True)
-        res = design(self.loss, params0, max_iter=max_iter, log=log, **design_options)
-        return self.uncertainty(res.params, design_result=res)
+            stages.append((eqx.tree_at(lambda s: (s.gamma_t1, s.mechanics), self, (0.0, False),
+                                       is_leaf=lambda x: x is None), None))
+        elif robust is not None:
+            stages.append((self, None))
+        stages.append((self, None if robust is None else float(robust)))
+        if method == "lbfgs":
+            for k, (inf, _) in enumerate(stages):
+                if log:
+                    print(f"  fit: stage {k + 1} of {len(stages)}", file=sys.stderr, flush=True)
+                res = design(inf.loss, params0, max_iter=max_iter, log=log, **design_options)
+                params0 = res.params
+            history = FitHistory(losses=list(np.asarray(res.losses, float)), reason=res.reason,
+                                 converged=bool(res.converged), interrupted="interrupted" in res.reason,
+                                 iterations=len(res.losses), stages=len(stages))
+            return self.uncertainty(res.params, design_result=res, history=history)
+        return self._fit_lm(stages, params0, max_iter, log, checkpoint, resume, callback, on_stage)
 
-    def uncertainty(self, params, design_result=None) -> "InferenceResult":
+    def _fit_lm(self, stages, params0, max_iter, log, checkpoint, resume, callback, on_stage):
+        from ._lsq import FitError, LMState, levenberg_marquardt
+
+        shape = self.basis.shape
+        flat = np.asarray(jnp.ravel(params0), float)
+        k0, state = 0, None
+        if resume:
+            if checkpoint is None or not os.path.exists(checkpoint):
+                raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
+            state, extra = LMState.load(checkpoint)
+            k0 = int(extra.get("stage", 0))
+            if state.params.size != flat.size:
+                raise ValueError(f"`checkpoint` {checkpoint} holds {state.params.size} coefficients, the basis has "
+                                 f"{flat.size}: it belongs to another fit")
+            flat = state.params
+        losses, total, reason, converged, interrupted = [], 0, "", False, False
+        hessian, resid, predicted = None, None, None
+        for k in range(k0, len(stages)):
+            inf, robust = stages[k]
+            n_obs = inf.data.n_obs
+            k_eff = None
+            if robust is not None:
+                k_eff = robust
+                if inf.noise is None:  # σ̂ by the median absolute deviation of the residuals
+                    r0 = np.asarray(_residuals_and_jacobian(inf, jnp.asarray(flat))[0])  # compiled anyway
+                    n = r0.size // 2
+                    s = np.hypot(r0[:n], r0[n:])[np.asarray(inf._weights_flat())]
+                    k_eff = robust * max(1.4826 * float(np.median(s)) / np.sqrt(2.0), 1e-300)
+
+            def rj(c, inf=inf):
+                r, J, predicted = _residuals_and_jacobian(inf, jnp.asarray(c))
+                return np.asarray(r), np.asarray(J), predicted
+
+            prior = None
+            if inf.smoothness or inf.amplitude:
+                def prior(c, inf=inf):
+                    v, g, h = _prior_terms(inf, jnp.asarray(c))
+                    return float(v), np.asarray(g), np.asarray(h)
+
+            def report(info, k=k, n_obs=n_obs):
+                info = {**info, "loss": info["loss"] / n_obs, "stage": k + 1, "n_stages": len(stages)}
+                if log:
+                    print(f"  fit: stage {k + 1}/{len(stages)} iter {info['iteration']:3d}  loss "
+                          f"{info['loss']:.6e}  step {info['step']:.2e}  ({info['seconds']:.1f} s)",
+                          file=sys.stderr, flush=True)
+                if callback is not None:
+                    callback(info)
+
+            msg = (f"fit: stage {k + 1} of {len(stages)}"
+                   f"{' (without T1s and force balance)' if inf.gamma_t1 == 0 and self.gamma_t1 > 0 else ''}"
+                   f"{' (robust)' if robust is not None else ''}: compiling the model (first run only) ...")
+            if on_stage is not None:
+                on_stage(msg)
+            elif log:
+                print(f"  {msg}", file=sys.stderr, flush=True)
+            try:
+                out = levenberg_marquardt(rj, flat, prior=prior, robust=k_eff, max_iter=max_iter, state=state,
+                                          callback=report, checkpoint=checkpoint, checkpoint_extra={"stage": k})
+            except FitError as err:
+                details = inf.diagnose(flat.reshape(shape), as_dict=True)
+                raise FitError(f"{err} (stage {k + 1} of {len(stages)}): {inf._explain(details)}", details) from None
+            state = None
+            flat = out.params
+            losses += [v / n_obs for v in out.state.losses]
+            total += out.state.iteration
+            reason, converged, interrupted = out.reason, out.converged, out.interrupted
+            hessian, resid, predicted = out.hessian, out.residuals, out.aux
+            if interrupted:
+                break
+        history = FitHistory(losses=losses, reason=reason, converged=converged, interrupted=interrupted,
+                             iterations=total, stages=len(stages))
+        out = self.uncertainty(flat.reshape(shape), history=history, hessian=hessian, residuals=resid)
+        if predicted is not None and stages[-1][0] is self and not interrupted:
+            out = dataclasses.replace(out, predicted=jax.tree_util.tree_map(np.asarray, predicted))
+        return out
+
+    def _weights_flat(self):
+        return jnp.ravel(self._weights())
+
+    def _weights(self):
+        return self.data.mask
+
+    def diagnose(self, params, as_dict: bool = False):
+        """Why the model is not finite at `params`: the frames at which the forward map is
+        not finite, or the tracks (row indices of the data) whose labels cannot be found."""
+        W = np.asarray(eqx.filter_jit(lambda s, p: s.maps(p))(self, jnp.asarray(params)))
+        bad_frames = [int(k) for k in np.flatnonzero(~np.all(np.isfinite(W.reshape(W.shape[0], -1)), axis=1))]
+        out = {"frames": bad_frames, "times": [float(self.data.times[k]) for k in bad_frames], "tracks": []}
+        if not bad_frames:
+            out["tracks"] = self._bad_labels(params)
+        return out if as_dict else self._explain(out)
+
+    @staticmethod
+    def _explain(out) -> str:
+        bad_frames = out["frames"]
+        if bad_frames:
+            return (f"the forward model fails from frame {bad_frames[0]} (simulation time "
+                    f"{out['times'][0]:.4g}) on: the drive is too strong or the grid too coarse")
+        if out["tracks"]:
+            return (f"no label found for {len(out['tracks'])} observation set(s) (data rows {out['tracks'][:10]}"
+                    f"{' ...' if len(out['tracks']) > 10 else ''}): their positions lie outside the modelled tissue")
+        return "the residuals are not finite although every frame and label is"
+
+    def _bad_labels(self, params):
+        """Indices (rows of the data) whose label inversion fails at `params`."""
+        _, _, ok = eqx.filter_jit(lambda s, p: s.predict(p))(self, jnp.asarray(params))
+        ok = np.asarray(ok)
+        return [int(i) for i in np.unique(np.argwhere(~ok)[:, -1] if ok.ndim > 1 else np.flatnonzero(~ok))]
+
+    def uncertainty(self, params, design_result=None, history=None, hessian=None,
+                    residuals=None) -> "InferenceResult":
         """Laplace (Gauss–Newton) covariance of the coefficients at `params` and the standard
-        deviation of ``m`` on the grid at the frames."""
+        deviation of ``m`` on the grid at the frames (`hessian` ``JᵀJ + ∇²R`` and `residuals`
+        at `params`, when the fit has them, save one Jacobian evaluation)."""
         shape = self.basis.shape
         flat0 = jnp.ravel(params)
-
-        def res(c):
-            r = self.residuals(c.reshape(shape), forward_mode=True)
-            return r, r
-
-        # one compiled forward-mode pass gives the Jacobian and the residuals
-        J, r = eqx.filter_jit(jax.jacfwd(res, has_aux=True))(flat0)
-        R = jax.hessian(lambda c: self.regulariser(c.reshape(shape)))(flat0)
+        if hessian is None or residuals is None:
+            # one compiled forward-mode pass gives the Jacobian and the residuals
+            r, J, _ = _residuals_and_jacobian(self, flat0)
+            R = jax.hessian(lambda c: self.regulariser(c.reshape(shape)))(flat0)
+            H = J.T @ J + R
+        else:
+            r, H = jnp.asarray(residuals), jnp.asarray(hessian)
         n_obs, P = self.data.n_obs, flat0.size
         if self.noise is None:
             # 2 coordinates per observation, less 2 per label (in n_obs), per frame mean and coefficient
@@ -325,31 +529,33 @@ class _AbstractInference(eqx.Module):
             scale, noise = 1.0, self.noise
         # Φ is the negative log posterior in units of the noise variance (σ = 1 when it is
         # estimated): its Hessian, scaled back by σ̂², is the posterior precision
-        H = J.T @ J + R
         cov = jnp.linalg.inv(H) * scale
         m_mean, m_std = self.rate_statistics(params, cov)
         return InferenceResult(params=np.asarray(params), covariance=np.asarray(cov),
                                std=np.asarray(jnp.sqrt(jnp.diag(cov))).reshape(shape), noise=noise,
                                times=np.asarray(self.data.times), m=np.asarray(m_mean), m_std=np.asarray(m_std),
-                               loss=float(self.loss(params)), design=design_result)
+                               loss=float((0.5 * jnp.sum(r**2) + self.regulariser(params)) / n_obs),
+                               design=design_result, history=history)
 
     def rate_statistics(self, params, cov):
         """``(m, std m)`` on the grid at the frames, shape ``(n_frames, *grid.shape, 2, 2)``; the
         standard deviation propagates `cov` linearly (exact for a basis without ``bound``)."""
-        shape = self.basis.shape
+        return _rate_statistics(self.basis, jnp.ravel(params), jnp.asarray(cov), self.data.times)
 
-        def m_at(c, t):
-            return self.basis(c.reshape(shape), t)
 
-        flat = jnp.ravel(params)
+@eqx.filter_jit
+def _rate_statistics(basis, flat, cov, times):
+    shape = basis.shape
 
-        def one(t):
-            A = jax.jacfwd(m_at)(flat, t)  # (*grid, 2, 2, P)
-            var = jnp.einsum("...p,pq,...q->...", A, cov, A)
-            return m_at(flat, t), jnp.sqrt(jnp.maximum(var, 0.0))
+    def m_at(c, t):
+        return basis(c.reshape(shape), t)
 
-        out = [one(t) for t in np.asarray(self.data.times)]
-        return jnp.stack([o[0] for o in out]), jnp.stack([o[1] for o in out])
+    def one(t):
+        A = jax.jacfwd(m_at)(flat, t)  # (*grid, 2, 2, P)
+        var = jnp.einsum("...p,pq,...q->...", A, cov, A)
+        return m_at(flat, t), jnp.sqrt(jnp.maximum(var, 0.0))
+
+    return jax.lax.map(one, times)
 
 
 class TrackInference(_AbstractInference):
@@ -369,7 +575,7 @@ class TrackInference(_AbstractInference):
     """
 
     def _frames_observed(self) -> int:
-        return int(np.sum(np.any(np.asarray(self.data.mask), axis=0)))
+        return int(np.sum(np.any(np.asarray(self._weights()), axis=0)))
 
     def labels(self, params, maps=None):
         """Lagrangian labels of the tracks: the least-squares label of each track (module docs)."""
@@ -395,7 +601,9 @@ class TrackInference(_AbstractInference):
         return pred, xi, ok
 
     def _weights(self):
-        return self.data.mask
+        if self.data.fitted is None:
+            return self.data.mask
+        return self.data.mask & self.data.fitted[:, None]
 
     def raw_residuals(self, params, forward_mode: bool = False) -> Complex[Array, "n_tracks n_frames"]:
         """``x̂ - x`` at the observations (zero elsewhere), per-frame mean removed."""
@@ -423,7 +631,8 @@ class InferenceResult:
     `covariance` (flattened coefficients), `noise` (σ used, or estimated), `times` (frames),
     `m` and `m_std` (the inferred rate tensor field and its standard deviation per component,
     ``(n_frames, *grid.shape, 2, 2)``, units 1/time), `loss`, `design` (the optimiser's
-    :class:`DesignResult`, or None).
+    :class:`DesignResult` with ``method="lbfgs"``, else None), `history` (a
+    :class:`FitHistory`).
     """
 
     params: np.ndarray
@@ -435,6 +644,9 @@ class InferenceResult:
     m_std: np.ndarray
     loss: float
     design: object = None
+    history: FitHistory | None = None
+    predicted: tuple | None = None
+    """The model's :meth:`predict` output at `params` (from the fit's last evaluation), or None."""
 
 
 class VelocityInference(_AbstractInference):

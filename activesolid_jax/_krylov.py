@@ -43,8 +43,8 @@ class FloorGMRES(lx.AbstractLinearSolver):
         def mx(tree):
             return jnp.max(jnp.stack([jnp.max(jnp.abs(x)) for x in jax.tree_util.tree_leaves(tree)]))
 
-        s = mx(vector)
-        s = jnp.where(s > 0, s, 1.0)
+        s0 = mx(vector)
+        s = jnp.where(s0 > 0, s0, 1.0)
         v = jax.tree_util.tree_map(lambda x: x / s.astype(x.dtype), vector)
         inner = self._inner()
         opts = dict(options)
@@ -66,7 +66,11 @@ class FloorGMRES(lx.AbstractLinearSolver):
 
         x0 = jax.tree_util.tree_map(jnp.zeros_like, v)
         one = jnp.asarray(1.0, s.dtype)
-        x, rn, _, _, k = jax.lax.while_loop(cond, body, (x0, one, one, jnp.asarray(0), jnp.asarray(0)))
+        # a zero right-hand side (e.g. the tangent of a solve along a direction it does not
+        # depend on, under jax.linearize) has the solution zero: no GMRES cycle, whose Arnoldi
+        # normalisation would divide by zero
+        rn0 = jnp.where(s0 > 0, one, jnp.zeros_like(one))
+        x, rn, _, _, k = jax.lax.while_loop(cond, body, (x0, rn0, one, jnp.asarray(0), jnp.asarray(0)))
         ok = jnp.isfinite(rn) & (rn <= max(self.rtol, self.accept))
         result = lx.RESULTS.where(ok, lx.RESULTS.successful,
                                   lx.RESULTS.where(k >= self.max_steps, lx.RESULTS.max_steps_reached,

@@ -12,7 +12,13 @@ back. Inference (``activesolid_jax._inference``) works in simulation units only.
 - Tracks, CSV: a header row with the columns ``track_id, t, x, y`` (any order, extra
   columns ignored, names case-insensitive), or TrackMate's spot-table export
   (``TRACK_ID, POSITION_T, POSITION_X, POSITION_Y``, whose three extra header rows of names
-  and units are skipped). The same columns in ``.npz`` or netCDF (``.nc``) files.
+  and units are read: the units row sets :attr:`Tracks.length_unit` and
+  :attr:`Tracks.time_unit`; spots with an empty ``TRACK_ID`` belong to no track and are
+  skipped and counted). TrackMate's native XML export (``.xml``: spots, the edges of the
+  kept tracks, the model's units; branched tracks skipped and counted). A Cell Tracking
+  Challenge result (a folder with ``res_track.txt`` and ``mask*.tif`` label images, or
+  ``man_track.txt`` and ``man_track*.tif``: centroids in pixels, times in frames). The same
+  columns as the CSV in ``.npz`` or netCDF (``.nc``) files.
 - PIV, ``.npz`` or netCDF: ``x`` (nx,), ``y`` (ny,), ``t`` (nt,), ``u`` and ``v`` of shape
   ``(nt, ny, nx)`` and an optional boolean ``mask`` (True where a vector is valid).
 - Outlines, CSV with columns ``t, x, y`` (the vertices of one closed polygon per time, in
@@ -105,6 +111,15 @@ class Tracks:
     x: np.ndarray
     y: np.ndarray
     source: str = "<arrays>"
+    rows: np.ndarray | None = None
+    """The file's row (or, for XML, spot ID) of each observation, for messages; None: entry index."""
+    length_unit: str | None = None
+    """The unit of `x`, `y` the file declares (TrackMate's units row or XML attributes; CTC:
+    'pixel'), or None when it declares none."""
+    time_unit: str | None = None
+    """The unit of `t` the file declares (CTC: 'frame'), or None."""
+    skipped: int = 0
+    """Spots the reader skipped because they belong to no track (or to a branched track)."""
 
     def __post_init__(self):
         n = np.shape(self.track_id)[0] if np.ndim(self.track_id) == 1 else -1
@@ -113,7 +128,22 @@ class Tracks:
             if a.ndim != 1 or a.shape[0] != n:
                 raise DataError(f"{self.source}: `{name}` must be a 1-D array of the same length as `track_id`")
         _check_rows(self.source, np.asarray(self.track_id), np.asarray(self.t, float), np.asarray(self.x, float),
-                    np.asarray(self.y, float), rows=None)
+                    np.asarray(self.y, float), rows=self.rows)
+
+    def where(self, i: int) -> str:
+        """``"row R"`` (or ``"entry i"``) of observation `i`, for messages."""
+        return f"row {int(self.rows[i])}" if self.rows is not None else f"entry {i}"
+
+    def subset(self, keep) -> "Tracks":
+        """The observations where the boolean array `keep` is True (tracks left with fewer
+        than two observations are dropped too)."""
+        keep = np.asarray(keep, bool).copy()
+        tid = np.asarray(self.track_id)
+        ids, counts = np.unique(tid[keep], return_counts=True)
+        keep &= np.isin(tid, ids[counts >= 2])
+        rows = None if self.rows is None else np.asarray(self.rows)[keep]
+        return dataclasses.replace(self, track_id=tid[keep], t=np.asarray(self.t)[keep], x=np.asarray(self.x)[keep],
+                                   y=np.asarray(self.y)[keep], rows=rows)
 
     @property
     def frames(self) -> np.ndarray:
@@ -143,9 +173,16 @@ def _check_rows(source, tid, t, x, y, rows):
         return f"row {rows[i]}" if rows is not None else f"entry {i}"
 
     for name, a in (("t", t), ("x", x), ("y", y)):
+        big = np.flatnonzero(np.isfinite(a) & (np.abs(a) > 1e12))
+        if big.size:
+            raise DataError(f"{source}: {where(big[0])} (track {tid[big[0]]}), column `{name}`: {a[big[0]]:g} is not a "
+                            "plausible coordinate (|value| > 1e12)")
+
+    for name, a in (("t", t), ("x", x), ("y", y)):
         bad = np.flatnonzero(~np.isfinite(a))
         if bad.size:
-            raise DataError(f"{source}: {where(bad[0])}, column `{name}`: NaN or infinite value")
+            raise DataError(f"{source}: {where(bad[0])} (track {tid[bad[0]]}), column `{name}`: NaN or infinite "
+                            "value")
     order = np.lexsort((t, tid))
     dup = np.flatnonzero((np.diff(tid[order]) == 0) & (np.diff(t[order]) == 0))
     if dup.size:
@@ -164,18 +201,24 @@ _TRACKMATE = {"track_id": "TRACK_ID", "t": "POSITION_T", "x": "POSITION_X", "y":
 
 
 def read_tracks(path: str | os.PathLike) -> Tracks:
-    """Read tracks from CSV (generic or TrackMate spot table), ``.npz`` or netCDF; see the module docs."""
+    """Read tracks from CSV (generic or TrackMate spot table), TrackMate XML, a Cell Tracking
+    Challenge result (folder or ``res_track.txt``), ``.npz`` or netCDF; see the module docs."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise DataError(f"{path}: no such file")
+    if os.path.isdir(path) or os.path.basename(path).lower() in ("res_track.txt", "man_track.txt"):
+        return _read_ctc(path)
     ext = os.path.splitext(path)[1].lower()
     if ext == ".csv":
         return _read_tracks_csv(path)
+    if ext == ".xml":
+        return _read_trackmate_xml(path)
     if ext in (".npz", ".nc"):
         cols = _read_arrays(path, ("track_id", "t", "x", "y"))
         return Tracks(np.asarray(cols["track_id"]).astype(int), *(np.asarray(cols[k], float) for k in "txy"),
                       source=path)
-    raise DataError(f"{path}: unknown track format {ext!r} (expected .csv, .npz or .nc)")
+    raise DataError(f"{path}: unknown track format {ext!r} (expected .csv, TrackMate .xml, .npz, .nc, or a Cell "
+                    "Tracking Challenge folder / res_track.txt)")
 
 
 def _read_arrays(path, names, optional=()):
@@ -196,6 +239,12 @@ def _read_arrays(path, names, optional=()):
     return {k: data[k] for k in tuple(names) + tuple(optional) if k in data}
 
 
+def _unit_of(cell: str) -> str | None:
+    """A unit cell of TrackMate's units row: ``"(micron)"`` → ``"micron"``; None if empty."""
+    u = cell.strip().strip("()").strip()
+    return u or None
+
+
 def _read_tracks_csv(path):
     with open(path, newline="", encoding="utf-8-sig") as fh:
         rows = list(csv.reader(fh))
@@ -203,7 +252,8 @@ def _read_tracks_csv(path):
         raise DataError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]
     lower = [h.lower() for h in header]
-    if all(v in header for v in _TRACKMATE.values()):
+    trackmate = all(v in header for v in _TRACKMATE.values())
+    if trackmate:
         col = {k: header.index(v) for k, v in _TRACKMATE.items()}
         skip = 3  # TrackMate's rows of names, short names and units
     else:
@@ -219,9 +269,21 @@ def _read_tracks_csv(path):
                             "TRACK_ID, POSITION_T, POSITION_X, POSITION_Y)")
         skip = 0
     body, numbers = rows[1:], []
-    first = 1 + _leading_text_rows(body, col, skip)
+    n_text = _leading_text_rows(body, col, skip)
+    length_unit = time_unit = None
+    for row in body[:n_text]:  # TrackMate's units row: "(micron)", "(sec)", ...
+        cells = {k: (row[i].strip() if i < len(row) else "") for k, i in col.items()}
+        if cells["x"].startswith("(") or cells["t"].startswith("("):
+            length_unit, time_unit = _unit_of(cells["x"]), _unit_of(cells["t"])
+    first = 1 + n_text
+    skipped = 0
     for r, row in enumerate(rows[first:], start=first + 1):
         if not any(c.strip() for c in row):
+            continue
+        i_tid = col["track_id"]
+        cell_tid = row[i_tid].strip() if i_tid < len(row) else ""
+        if trackmate and cell_tid in ("", "None", "NaN", "nan"):
+            skipped += 1  # a spot that belongs to no track
             continue
         vals = []
         for k in ("track_id", "t", "x", "y"):
@@ -233,7 +295,7 @@ def _read_tracks_csv(path):
                 raise DataError(f"{path}: row {r}, column `{header[i]}`: not a number ({cell!r})") from None
         numbers.append((r, *vals))
     if not numbers:
-        raise DataError(f"{path}: no data rows")
+        raise DataError(f"{path}: no data rows" + (f" ({skipped} spots belong to no track)" if skipped else ""))
     a = np.asarray(numbers, float)
     tid = a[:, 1]
     if np.any(tid != np.round(tid)):
@@ -241,8 +303,117 @@ def _read_tracks_csv(path):
         raise DataError(f"{path}: row {int(a[i, 0])}, column `{header[col['track_id']]}`: a track id must be an "
                         f"integer, got {tid[i]:g}")
     tracks_rows = a[:, 0].astype(int)
-    _check_rows(path, tid.astype(int), a[:, 2], a[:, 3], a[:, 4], rows=tracks_rows)
-    return Tracks(tid.astype(int), a[:, 2], a[:, 3], a[:, 4], source=path)
+    return Tracks(tid.astype(int), a[:, 2], a[:, 3], a[:, 4], source=path, rows=tracks_rows,
+                  length_unit=length_unit, time_unit=time_unit, skipped=skipped)
+
+
+def _read_trackmate_xml(path):
+    """TrackMate's native XML export: the spots of ``AllSpots``, their tracks from the edges
+    of ``AllTracks`` (kept: ``FilteredTracks``), units from the ``Model`` attributes. Spots in
+    no track are skipped and counted; so are the spots of a branched track (a division or a
+    merge gives two spots of one track in one frame)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise DataError(f"{path}: not valid XML ({err})") from None
+    model = root.find("Model") if root.tag != "Model" else root
+    if model is None or model.find("AllSpots") is None:
+        raise DataError(f"{path}: not a TrackMate file (no <Model> with <AllSpots>)")
+    spots = {}
+    for sp in model.find("AllSpots").iter("Spot"):
+        try:
+            sid = int(sp.get("ID"))
+            spots[sid] = tuple(float(sp.get(k)) for k in ("POSITION_T", "POSITION_X", "POSITION_Y"))
+        except (TypeError, ValueError):
+            raise DataError(f"{path}: spot {sp.get('ID')!r}: missing or non-numeric ID, POSITION_T, POSITION_X or "
+                            "POSITION_Y") from None
+    kept = None
+    ft = model.find("FilteredTracks")
+    if ft is not None:
+        kept = {int(t.get("TRACK_ID")) for t in ft.iter("TrackID")}
+    member = {}
+    tracks_el = model.find("AllTracks")
+    for tr in ([] if tracks_el is None else tracks_el.iter("Track")):
+        tid = int(tr.get("TRACK_ID"))
+        if kept is not None and tid not in kept:
+            continue
+        for e in tr.iter("Edge"):
+            for k in ("SPOT_SOURCE_ID", "SPOT_TARGET_ID"):
+                member[int(e.get(k))] = tid
+    sids = np.array(sorted(s for s in member if s in spots), int)
+    skipped = len(spots) - sids.size
+    if sids.size == 0:
+        raise DataError(f"{path}: no spot belongs to a track ({len(spots)} spots)")
+    tid = np.array([member[s] for s in sids], int)
+    txy = np.array([spots[s] for s in sids], float)
+    # branched tracks (two spots of one track at one time): skipped, counted
+    order = np.lexsort((txy[:, 0], tid))
+    dup = (np.diff(tid[order]) == 0) & (np.diff(txy[order, 0]) == 0)
+    branched = np.unique(tid[order][1:][dup])
+    if branched.size:
+        keep = ~np.isin(tid, branched)
+        skipped += int((~keep).sum())
+        sids, tid, txy = sids[keep], tid[keep], txy[keep]
+    lu, tu = model.get("spatialunits"), model.get("timeunits")
+    return Tracks(tid, txy[:, 0], txy[:, 1], txy[:, 2], source=path, rows=sids, length_unit=lu, time_unit=tu,
+                  skipped=skipped)
+
+
+def _read_ctc(path):
+    """A Cell Tracking Challenge result: ``res_track.txt`` (or ``man_track.txt``), one line
+    ``L B E P`` per track (label, first and last frame, parent), and the label images
+    ``mask%03d.tif`` (``man_track%03d.tif``) beside it; a cell's position in a frame is the
+    centroid of its label there (pixels, x = column, y = row), its time the frame index.
+    Daughters are tracks of their own (the parent link is not used)."""
+    from PIL import Image
+
+    folder = path if os.path.isdir(path) else os.path.dirname(path)
+    txt = path if not os.path.isdir(path) else next(
+        (os.path.join(folder, n) for n in ("res_track.txt", "man_track.txt") if os.path.exists(os.path.join(folder, n))),
+        None)
+    if txt is None:
+        raise DataError(f"{path}: no res_track.txt or man_track.txt (Cell Tracking Challenge format)")
+    prefix = "mask" if os.path.basename(txt) == "res_track.txt" else "man_track"
+    table = []
+    with open(txt) as fh:
+        for r, line in enumerate(fh, start=1):
+            if not line.strip():
+                continue
+            parts = line.split()
+            try:
+                L, B, E, P = (int(v) for v in parts)
+            except ValueError:
+                raise DataError(f"{txt}: row {r}: expected four integers `L B E P`, got {line.strip()!r}") from None
+            if E < B or L <= 0:
+                raise DataError(f"{txt}: row {r}: track {L} ends (frame {E}) before it begins (frame {B})")
+            table.append((L, B, E, r))
+    if not table:
+        raise DataError(f"{txt}: no tracks")
+    frames = sorted({k for _, B, E, _ in table for k in range(B, E + 1)})
+    out = []
+    for k in frames:
+        name = next((os.path.join(folder, f"{prefix}{k:0{w}d}.tif") for w in (3, 4)
+                     if os.path.exists(os.path.join(folder, f"{prefix}{k:0{w}d}.tif"))), None)
+        if name is None:
+            raise DataError(f"{folder}: the label image of frame {k} ({prefix}{k:03d}.tif) is missing")
+        lab = np.asarray(Image.open(name))
+        if lab.ndim != 2:
+            raise DataError(f"{name}: a 2-D label image is needed, got shape {lab.shape}")
+        lab = lab.astype(np.int64).ravel()
+        n = int(lab.max()) + 1
+        yy, xx = np.divmod(np.arange(lab.size), np.asarray(Image.open(name)).shape[1])
+        cnt = np.bincount(lab, minlength=n)
+        cx, cy = np.bincount(lab, xx, minlength=n), np.bincount(lab, yy, minlength=n)
+        for L, B, E, r in table:
+            if B <= k <= E:
+                if L >= n or cnt[L] == 0:
+                    raise DataError(f"{txt}: row {r}: track {L} has no pixel in frame {k} ({name})")
+                out.append((L, k, cx[L] / cnt[L], cy[L] / cnt[L], r))
+    a = np.asarray(out, float)
+    return Tracks(a[:, 0].astype(int), a[:, 1], a[:, 2], a[:, 3], source=txt, rows=a[:, 4].astype(int),
+                  length_unit="pixel", time_unit="frame")
 
 
 def _leading_text_rows(body, col, at_most):

@@ -326,26 +326,69 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
 
 
 def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, path, *, length_unit="",
-                   rate_unit=""):
-    """Three panels of an ``activesolid infer`` result, in the data's units: observed (dots)
-    against predicted (lines) tracks; the inferred tension-rate nematic (the principal axis of
-    the trace-free part of `m` at the nodes, length ∝ its magnitude) coloured by its standard
-    deviation; and the residual magnitude against time (median and 90th percentile).
+                   rate_unit="", time_unit="", outline=None, held_out=None, holdout=None):
+    """Three panels of an ``activesolid infer`` result, in the data's units.
 
-    `observed`, `predicted`, `mask`, `residual`: ``(n_tracks, n_frames)``; `nodes`: complex node
-    positions of the grid in the data's frame; `m`, `m_std`: ``(*grid, 2, 2)`` at one time."""
-    fig, axes = _subplots(1, 3, figsize=(15, 4.6))
+    1. The tracks as displacement arrows from each track's first observation to its last,
+       observed (black) and predicted (orange; dashed for the held-out tracks of a
+       predictive check), magnified by a stated factor so that they can be compared; the
+       tissue outline (`outline`, complex vertices) and the grid's node cloud behind them.
+    2. The inferred tension-rate nematic (the principal axis of the trace-free part of `m`
+       at the nodes, length ∝ its magnitude) coloured by its standard deviation.
+    3. The residual magnitude against time (median and 90th percentile of the fitted
+       tracks; the held-out tracks' median when there are any, with the `holdout` summary).
+
+    `observed`, `predicted`, `mask`, `residual`: ``(n_tracks, n_frames)``; `nodes`: complex
+    node positions of the grid in the data's frame; `m`, `m_std`: ``(*grid, 2, 2)`` at one
+    time; `held_out`: ``(n_tracks,)`` bool or None."""
+    fig, axes = _subplots(1, 3, figsize=(16, 5.0))
     ax = axes[0]
     obs, pred, mask = np.asarray(observed), np.asarray(predicted), np.asarray(mask, bool)
-    for i in range(obs.shape[0]):
-        ax.plot(pred[i].real, pred[i].imag, "-", color="tab:blue", lw=0.6)
-        ax.plot(obs[i, mask[i]].real, obs[i, mask[i]].imag, ".", color="k", ms=1.5)
+    held = np.zeros(obs.shape[0], bool) if held_out is None else np.asarray(held_out, bool)
+    first = np.argmax(mask, axis=1)
+    last = mask.shape[1] - 1 - np.argmax(mask[:, ::-1], axis=1)
+    rows = np.arange(obs.shape[0])
+    x0, x1 = obs[rows, first], obs[rows, last]
+    p0, p1 = pred[rows, first], pred[rows, last]
+    d_obs, d_pred = x1 - x0, p1 - p0
+    nodes_ = np.asarray(nodes)
+    size = float(np.ptp(nodes_.real)) if nodes_.size else 1.0
+    typical = float(np.nanmedian(np.abs(d_obs))) if np.any(np.isfinite(d_obs)) else 0.0
+    mag = 1.0 if typical <= 0 else 10 ** np.floor(np.log10(0.06 * size / typical))
+    if outline is not None:
+        ol = np.asarray(outline)
+        ax.fill(ol.real, ol.imag, color="0.93", zorder=0)
+        ax.plot(np.r_[ol.real, ol.real[:1]], np.r_[ol.imag, ol.imag[:1]], "-", color="0.4", lw=1.0, label="outline")
+    ax.plot(nodes_.real.ravel(), nodes_.imag.ravel(), ".", color="0.75", ms=1.5, zorder=1)
+    kw = dict(angles="xy", scale_units="xy", scale=1.0 / mag, width=0.003)
+    ax.quiver(x0.real, x0.imag, d_obs.real, d_obs.imag, color="k", label="observed", zorder=3,
+              **{**kw, "width": 0.0065})
+    fit = ~held
+    ax.quiver(x0.real[fit], x0.imag[fit], d_pred.real[fit], d_pred.imag[fit], color="tab:orange", alpha=0.8,
+              label="predicted", zorder=4, **kw)
+    if held.any():
+        ax.quiver(x0.real[held], x0.imag[held], d_pred.real[held], d_pred.imag[held], color="tab:purple",
+                  alpha=0.9, label="predicted, held out", zorder=4, **kw)
     ax.set_aspect("equal")
-    ax.set_title("tracks: observed (dots), predicted (lines)")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(f"displacement, first to last observation (x{mag:g})", fontsize=10)
     ax.set_xlabel(f"x [{length_unit}]")
     ax.set_ylabel(f"y [{length_unit}]")
     _nematic_panel(fig, axes[1], nodes, m, m_std, rate_unit)
-    _residual_panel(axes[2], times, residual, f"|residual| [{length_unit}]")
+    axes[1].set_xlabel(f"x [{length_unit}]")
+    axes[1].set_ylabel(f"y [{length_unit}]")
+    res = np.asarray(residual, float)
+    _residual_panel(axes[2], times, res[~held], f"|residual| [{length_unit}]", time_unit=time_unit)
+    if held.any():
+        ok = np.any(np.isfinite(res[held]), axis=0)
+        axes[2].plot(np.asarray(times)[ok], np.nanmedian(res[held][:, ok], axis=0), "^:", color="tab:purple",
+                     label="held out, median")
+        axes[2].legend()
+    if holdout:
+        lu = length_unit
+        axes[2].set_title(f"held-out error {holdout[f'rms_prediction_error_{lu}']:.3g} {lu} = "
+                          f"{holdout['error_over_noise']:.2f} x noise, {holdout['error_over_baseline']:.2g} x no-drive",
+                          fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -394,14 +437,14 @@ def _nematic_panel(fig, ax, nodes, m, m_std, rate_unit):
     ax.set_title(f"inferred tension-rate nematic (final frame, {rate_unit})")
 
 
-def _residual_panel(ax, times, residual, ylabel):
+def _residual_panel(ax, times, residual, ylabel, time_unit=""):
     """Median and 90th percentile of `residual` ``(n_items, n_frames)`` against time."""
     res = np.asarray(residual)
     ok = np.any(np.isfinite(res), axis=0)
     t = np.asarray(times)[ok]
     ax.plot(t, np.nanmedian(res[:, ok], axis=0), "o-", label="median")
     ax.plot(t, np.nanpercentile(res[:, ok], 90, axis=0), "s--", label="90th percentile")
-    ax.set_xlabel("time")
+    ax.set_xlabel(f"time [{time_unit}]" if time_unit else "time")
     ax.set_ylabel(ylabel)
     ax.legend()
     ax.set_title("residuals against time")

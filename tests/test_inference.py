@@ -52,7 +52,8 @@ def test_track_readers_csv_trackmate_npz(tmp_path):
 @pytest.mark.parametrize("text,match", [
     ("track_id,t,x\n1,0,0\n1,1,1\n", "missing column `y`"),
     ("track_id,t,x,y\n1,0,0,0\n1,1,abc,1\n", r"row 3, column `x`: not a number \('abc'\)"),
-    ("track_id,t,x,y\n1,0,0,0\n1,1,nan,1\n", "row 3, column `x`: NaN"),
+    ("track_id,t,x,y\n1,0,0,0\n1,1,nan,1\n", r"row 3 \(track 1\), column `x`: NaN"),
+    ("track_id,t,x,y\n1,0,0,0\n1,1,1e300,1\n", r"row 3 \(track 1\), column `x`: 1e\+300 is not a plausible"),
     ("track_id,t,x,y\n1,0,0,0\n1,0,1,1\n", r"duplicated \(track, time\) = \(1, 0\)"),
     ("track_id,t,x,y\n1,0,0,0\n1,1,1,1\n2,0,5,5\n", "track 2 has a single point"),
     ("track_id,t,x,y\n1.5,0,0,0\n1.5,1,1,1\n", "a track id must be an integer"),

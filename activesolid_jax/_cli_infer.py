@@ -1,0 +1,270 @@
+"""``activesolid infer``: the command line's inference, in steps (the edge of the package;
+physics never imports it).
+
+1. :func:`load_data`: read the tracks or the PIV field and the outline, check the file's
+   units against the config, screen every observation (``_screening``), and convert into
+   simulation units. Nothing is written before this step has passed.
+2. :func:`fit`: build the inference, fit it under a :class:`Supervisor` (progress lines,
+   Ctrl-C, the watchdog), with a checkpoint in the output folder (``--resume``).
+3. :func:`write_results`: ``inference.nc`` (coordinates on every dimension),
+   ``summary.json``, ``config.json``, ``provenance.json`` and ``inference.png``; with
+   ``fit.holdout`` the predictive check on the held-out tracks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+
+
+class CommandError(Exception):
+    """A one-line error of the command (exit code `code`)."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclasses.dataclass
+class Prepared:
+    """What :func:`load_data` returns (data units and simulation units)."""
+
+    piv: bool
+    path: str
+    units: object
+    origin: complex
+    shape: object  # the Riemann map onto the first outline, or None
+    outline: object
+    tracks: object = None  # Tracks (after screening) or None
+    piv_field: object = None
+    data: object = None  # ObservedTracks / ObservedVelocities of the fit
+    held_rows: np.ndarray | None = None  # which tracks are held out of the fit (None: no holdout)
+    screening: dict = dataclasses.field(default_factory=dict)
+    notes: list = dataclasses.field(default_factory=list)
+
+
+def _file_units(cfg, tracks, path):
+    """Check the units the file declares against the config (TrackMate's units row, XML, CTC)."""
+    from activesolid_jax._observations import LENGTH_UNITS, TIME_UNITS
+
+    d = cfg["data"]
+    for kind, declared, given, table, scale in (("length", tracks.length_unit, d["length_unit"], LENGTH_UNITS,
+                                                 "length_scale"),
+                                                ("time", tracks.time_unit, d["time_unit"], TIME_UNITS, "time_scale")):
+        if declared is None:
+            continue
+        if declared.lower() in ("pixel", "pixels", "px", "frame", "frames"):
+            raise CommandError(f"{path}: the file's {kind}s are in {declared} (an uncalibrated export); calibrate it "
+                               f"in the tracking software, or convert the {kind}s to `data.{kind}_unit` = {given!r}")
+        key = declared if declared in table else declared.lower()
+        if key not in table:
+            raise CommandError(f"{path}: the file declares the {kind} unit {declared!r}, which is not known "
+                               f"(known: {', '.join(sorted(table))})")
+        if table[key] != table[given]:
+            factor = table[given] / table[key]
+            raise CommandError(f"{path}: the file's {kind}s are in {declared!r} but `data.{kind}_unit` = {given!r}; "
+                               f"set `data.{kind}_unit` = {declared!r} and `data.{scale}` = "
+                               f"{d[scale] * factor:g} (the same {d[scale]:g} {given})")
+
+
+def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepared:
+    """Step 1 (module docs). Raises :class:`CommandError` with a one-line message."""
+    import activesolid_jax as asj
+    from activesolid_jax._observations import points_in_polygon
+    from activesolid_jax._screening import screen_tracks
+
+    d = cfg["data"]
+    piv_mode = d["piv"] is not None
+    base = os.path.dirname(os.path.abspath(config_path))
+    name = d["piv"] if piv_mode else d["tracks"]
+    path = name if os.path.isabs(name) else os.path.join(base, name)
+    origin = complex(d["origin_x"], d["origin_y"])
+    outside = (f"outside the tissue (the disk of radius `data.length_scale` = {d['length_scale']:g} "
+               f"{d['length_unit']} around the origin)")
+    try:
+        units = asj.Units(d["length_unit"], d["time_unit"], d["length_scale"], d["time_scale"])
+        shape = outline = opath = verts = None
+        if d["outline"] is not None:
+            opath = d["outline"] if os.path.isabs(d["outline"]) else os.path.join(base, d["outline"])
+            outline = asj.read_outline(opath)
+            verts = np.asarray(outline.vertices[0], complex)
+            try:
+                shape = asj.riemann_map(grid, (verts - origin) / units.length_scale, n_modes=d["outline_modes"])
+            except asj.DataError as err:
+                raise asj.DataError(f"{opath}: {err}") from None
+            origin = origin + shape.centre * units.length_scale  # positions about the outline's centre
+        prep = Prepared(piv_mode, path, units, origin, shape, outline)
+        if piv_mode:
+            piv = asj.read_piv(path)
+            data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
+            valid0 = np.flatnonzero(np.asarray(data.mask)[0])
+            pts0 = np.asarray(data.points)[valid0]
+            if shape is not None:
+                inside = points_in_polygon(pts0 * units.length_scale + origin, verts)
+                if not inside.all():
+                    j = int(valid0[np.argmax(~inside)])
+                    raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies outside "
+                                        f"the tissue outline of {opath}; mask it")
+            elif grid.has_boundary and np.any(np.abs(pts0) > 1.0):
+                j = int(valid0[np.argmax(np.abs(pts0) > 1.0)])
+                raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies {outside}; "
+                                    "mask it")
+            prep.piv_field, prep.data = piv, data
+            return prep
+        tracks = asj.read_tracks(path)
+        _file_units(cfg, tracks, path)
+        if tracks.skipped:
+            prep.notes.append(f"{tracks.skipped} spots that belong to no track were skipped")
+        max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
+        margin = d["outline_margin"] * d["length_scale"]
+        centre = radius = None
+        if grid.has_boundary:
+            centre, radius = complex(d["origin_x"], d["origin_y"]), d["length_scale"]
+            if shape is not None:
+                centre = origin
+                radius = float(np.max(np.abs(verts - origin)))
+        report = screen_tracks(tracks, max_speed=max_speed, length_unit=d["length_unit"], time_unit=d["time_unit"],
+                               outline=outline, centre=centre, radius=radius, margin=margin)
+        prep.screening = {"checked": report.checked, "refused" if not drop_outliers else "dropped":
+                          len(report.offences), f"max_speed_{d['length_unit']}_per_{d['time_unit']}": max_speed,
+                          f"outline_margin_{d['length_unit']}": margin, "spots_without_track": int(tracks.skipped)}
+        if not report.ok:
+            if not drop_outliers:
+                raise CommandError(report.message() + "; refused (fix the tracks, raise `data.max_speed`, or pass "
+                                   "--drop-outliers)")
+            prep.notes.append(f"dropped {len(report.offences)} observations that failed screening "
+                              f"({report.message(at_most=2)})")
+            prep.screening["dropped_rows"] = [o.where for o in report.offences]
+            n_before = np.unique(tracks.track_id).size
+            tracks = tracks.subset(report.keep(report.checked))
+            prep.screening["tracks_dropped"] = int(n_before - np.unique(tracks.track_id).size)
+        prep.tracks = tracks
+        full = asj.ObservedTracks.from_tracks(tracks, units, origin=origin)
+        h = cfg["fit"]["holdout"]
+        if h > 0:
+            n = full.positions.shape[0]
+            rng = np.random.default_rng(cfg["fit"]["seed"])
+            n_hold = max(1, int(round(h * n)))
+            held = np.zeros(n, bool)
+            held[rng.choice(n, n_hold, replace=False)] = True
+            prep.held_rows = held
+            # every track is in the data (labels and predictions), the held-out ones with no weight
+            prep.data = asj.ObservedTracks.from_arrays(np.asarray(full.times), np.asarray(full.positions),
+                                                       np.asarray(full.mask), fitted=~held)
+        else:
+            prep.data = full
+        return prep
+    except asj.DataError as err:
+        raise CommandError(str(err)) from None
+    except RuntimeError as err:  # the Riemann map did not converge or is not resolved
+        raise CommandError(str(err)) from None
+
+
+class Supervisor:
+    """Progress, Ctrl-C and the watchdog of a long command.
+
+    - :meth:`beat` records progress (a stage name and a line to print); the watchdog thread
+      ends the process with a clear error naming the stage when no beat came for `watchdog`
+      seconds (0: off), after `on_stall` had a chance to write what it can.
+    - Ctrl-C: SIGINT is taken by a helper thread (``sigwait``), so it is seen even while the
+      main thread is inside a long compiled call; the main thread gets a KeyboardInterrupt
+      as soon as it runs Python again. If it has not acknowledged (:meth:`acknowledge`)
+      within `grace` seconds, `on_stall` writes what it can and the process exits with 130.
+    """
+
+    def __init__(self, watchdog: float, on_stall, grace: float = 4.0):
+        self.watchdog, self.on_stall, self.grace = float(watchdog), on_stall, float(grace)
+        self.stage, self.last = "starting", time.monotonic()
+        self.interrupted = threading.Event()
+        self.acknowledged = threading.Event()
+        self.done = threading.Event()
+        self._threads = []
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            try:
+                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                t = threading.Thread(target=self._sigint, daemon=True)
+                t.start()
+                self._threads.append(t)
+            except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+                pass
+        if self.watchdog > 0:
+            t = threading.Thread(target=self._watch, daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def __exit__(self, *exc):
+        self.done.set()
+        try:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        except (AttributeError, ValueError, OSError):  # pragma: no cover
+            pass
+        return False
+
+    def beat(self, stage: str, line: str | None = None) -> None:
+        self.stage, self.last = stage, time.monotonic()
+        if line:
+            print(line, file=sys.stderr, flush=True)
+
+    def acknowledge(self) -> None:
+        self.acknowledged.set()
+
+    def _sigint(self):
+        while not self.done.is_set():
+            try:
+                sig = signal.sigtimedwait({signal.SIGINT}, 0.5)
+            except (AttributeError, OSError):  # pragma: no cover
+                return
+            if sig is None or self.done.is_set():
+                continue
+            if self.interrupted.is_set():  # a second Ctrl-C: stop now
+                os._exit(130)
+            self.interrupted.set()
+            print(f"\ninterrupted ({self.stage}): stopping ...", file=sys.stderr, flush=True)
+            import _thread
+
+            _thread.interrupt_main()
+            if not self.acknowledged.wait(self.grace) and not self.done.is_set():
+                self._give_up(130, f"interrupted while {self.stage}")
+
+    def _watch(self):
+        while not self.done.wait(1.0):
+            if self.interrupted.is_set():
+                continue
+            idle = time.monotonic() - self.last
+            if idle > self.watchdog:
+                self._give_up(3, f"no progress for {idle:.0f} s while {self.stage} (the watchdog, "
+                                 f"`fit.watchdog` = {self.watchdog:g} s): stopped")
+
+    def _give_up(self, code, message):
+        try:
+            written = self.on_stall(message) if self.on_stall is not None else None
+        except Exception as err:  # pragma: no cover - best effort
+            written = f"(could not write the partial result: {err})"
+        print(f"error: {message}{'; ' + written if written else ''}", file=sys.stderr, flush=True)
+        os._exit(code)
+
+
+def write_partial_from_checkpoint(out, checkpoint, message, extra=None):
+    """What a stalled or interrupted run leaves when the main thread cannot write: the
+    coefficients of the checkpoint in ``summary.json`` with ``partial: true``."""
+    from activesolid_jax._atomic import atomic_path
+    from activesolid_jax._lsq import LMState
+
+    summary = {"partial": True, "reason": message, **(extra or {})}
+    if os.path.exists(checkpoint):
+        state, stage = LMState.load(checkpoint)
+        summary.update({"coefficients_flat": state.params.tolist(), "iterations": state.iteration,
+                        "stage": int(stage.get("stage", 0)) + 1, "resume": "rerun with --resume"})
+    with atomic_path(os.path.join(out, "summary.json"), ".json") as tmp, open(tmp, "w") as f:
+        json.dump(summary, f, indent=2)
+    return f"wrote summary.json (partial: true){'; resume with --resume' if os.path.exists(checkpoint) else ''}"
