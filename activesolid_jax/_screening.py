@@ -94,7 +94,11 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
     t = np.asarray(tracks.t, float)
     z = np.asarray(tracks.x, float) + 1j * np.asarray(tracks.y, float)
     n = t.size
-    flagged: dict[int, str] = {}
+    flagged: dict[int, list] = {}
+
+    def flag(i, reason):
+        flagged.setdefault(int(i), []).append(reason)
+
     lu, tu = f" {length_unit}" if length_unit else "", f" {time_unit}" if time_unit else ""
     frames = np.unique(t)
     dt_frame = float(np.min(np.diff(frames))) if frames.size > 1 else 0.0
@@ -111,8 +115,7 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
             if out.size:
                 d = _distance_to_polygon(z[out], poly)
                 for i, di in zip(out[d > margin], d[d > margin]):
-                    flagged[int(i)] = (f"{di:.3g}{lu} outside the tissue outline at t = {ot[k]:g} (margin "
-                                       f"{margin:.3g}{lu})")
+                    flag(i, f"{di:.3g}{lu} outside the tissue outline at t = {ot[k]:g} (margin {margin:.3g}{lu})")
         if centre is None:
             verts = np.concatenate([np.asarray(v, complex) for v in outline.vertices])
             centre = complex(np.mean(verts))
@@ -122,12 +125,12 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
         starts = order[np.r_[True, np.diff(tid[order]) != 0]]
         d = np.abs(z[starts] - centre)
         for i, di in zip(starts[d > radius + margin], d[d > radius + margin]):
-            flagged[int(i)] = (f"the track starts {di:.3g}{lu} from the centre, outside the tissue disk of radius "
-                               f"{radius:.3g}{lu} (margin {margin:.3g}{lu})")
+            flag(i, f"the track starts {di:.3g}{lu} from the centre, outside the tissue disk of radius "
+                    f"{radius:.3g}{lu} (margin {margin:.3g}{lu})")
     if centre is not None and radius is not None:
         d = np.abs(z - centre)
         for i in np.flatnonzero(d > 3 * radius):
-            flagged.setdefault(int(i), f"{d[i]:.3g}{lu} from the tissue centre (more than 3 tissue radii)")
+            flag(i, f"{d[i]:.3g}{lu} from the tissue centre (more than 3 tissue radii)")
     # speed between consecutive observations of each track
     order = np.lexsort((t, tid))
     same = np.diff(tid[order]) == 0
@@ -146,8 +149,8 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
             med = np.median(z[members].real) + 1j * np.median(z[members].imag)
             i = i1 if abs(z[i1] - med) >= abs(z[i0] - med) else i0
         jump = abs(z[i1] - z[i0])
-        flagged.setdefault(i, f"jump of {jump:.3g}{lu} in {t[i1] - t[i0]:.3g}{tu} ({step[j]:.3g}{lu}/{tu.strip()} > "
-                              f"max_speed = {max_speed:.3g}{lu}/{tu.strip()})")
-    offences = tuple(Offence(i, tracks.where(i), int(tid[i]), float(t[i]), flagged[i])
+        flag(i, f"jump of {jump:.3g}{lu} in {t[i1] - t[i0]:.3g}{tu} ({step[j]:.3g}{lu}/{tu.strip()} > "
+                f"max_speed = {max_speed:.3g}{lu}/{tu.strip()})")
+    offences = tuple(Offence(i, tracks.where(i), int(tid[i]), float(t[i]), "; ".join(flagged[i]))
                      for i in sorted(flagged, key=lambda i: (tracks.rows[i] if tracks.rows is not None else i)))
     return ScreeningReport(tracks.source, offences, n, float(max_speed), float(margin))

@@ -125,7 +125,9 @@ def test_infer_bad_data_are_refused_before_anything_is_written(tmp_path, capsys)
     assert not (tmp_path / "bad").exists()
     (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,0,250,180\n1,5,250,181\n2,0,900,180\n2,5,901,180\n")
     assert cli.main(["infer", _write(tmp_path, INFER), "--out", str(tmp_path / "bad")]) == 2
-    assert "track 2 starts outside the tissue" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "tracks.csv: 2 of 4 observations fail screening: row 4 (track 2, t = 0): the track starts" in err
+    assert "outside the tissue disk" in err and "--drop-outliers" in err
     assert cli.main(["infer", _write(tmp_path, INFER.replace('length_unit = "um"', 'length_unit = "parsec"')),
                      "--out", str(tmp_path / "bad2")]) == 2
     assert "`length_unit` = 'parsec' is not a known unit" in capsys.readouterr().err
@@ -147,7 +149,7 @@ def test_infer_outline_checks(tmp_path, capsys):
     cfg = INFER.replace('tracks = "tracks.csv"', 'tracks = "tracks.csv"\noutline = "outline.csv"')
     (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,5,250,180\n1,10,250,181\n2,5,405,230\n2,10,406,230\n")
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
-    assert "track 2 starts outside the tissue outline" in capsys.readouterr().err
+    assert "row 4 (track 2, t = 5): 12.9 um outside the tissue outline at t = 5" in capsys.readouterr().err
     (tmp_path / "outline.csv").write_text("t,x,y\n5,0,0\n5,300,300\n5,300,0\n5,0,300\n")
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
     assert "intersects itself" in capsys.readouterr().err

@@ -32,7 +32,9 @@ def test_per_mode_flat_solves_reproduce_the_dense_collocation_solves(shape):
     eye = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
     ud, _ = db._laplace_beltrami_dirichlet(grid, eye, rhs, bc, D)
     b = rhs.at[0].set(bc)
-    assert _rel(dirichlet_solve(grid, b - grid.nyquist(b)), ud) < 1e-12
+    # both are direct solves of a collocation operator whose condition grows like n_r⁴: on
+    # 16×32 they agree to ~1e-12, the last digits depending on the BLAS and XLA build
+    assert _rel(dirichlet_solve(grid, b - grid.nyquist(b)), ud) < 5e-12
     # biharmonic (Airy) pair: its collocation system is far worse conditioned (two nested
     # Laplacians), so the two solves agree to its conditioning and the per-mode one leaves
     # no larger a residual in the collocation operator than the dense LU
