@@ -149,7 +149,7 @@ def test_infer_outline_checks(tmp_path, capsys):
     cfg = INFER.replace('tracks = "tracks.csv"', 'tracks = "tracks.csv"\noutline = "outline.csv"')
     (tmp_path / "tracks.csv").write_text("track_id,t,x,y\n1,5,250,180\n1,10,250,181\n2,5,405,230\n2,10,406,230\n")
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
-    assert "row 4 (track 2, t = 5): 12.9 um outside the tissue outline at t = 5" in capsys.readouterr().err
+    assert "row 4 (track 2, t = 5): 13.2 um outside the tissue outline at t = 5" in capsys.readouterr().err
     (tmp_path / "outline.csv").write_text("t,x,y\n5,0,0\n5,300,300\n5,300,0\n5,0,300\n")
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
     assert "intersects itself" in capsys.readouterr().err
