@@ -8,6 +8,10 @@ reference ``z`` (Beltrami solve) → force-balanced configuration ``w``.
 import importlib.metadata
 import warnings as _warnings
 
+from ._xla import configure as _configure_xla
+
+_configure_xla()  # before JAX's CPU backend starts: see _xla (the thread-pool deadlock)
+
 from . import disk as disk, torus as torus  # the domains (importing them registers them)
 from ._bases import (
     AbstractRateBasis as AbstractRateBasis,

@@ -131,9 +131,10 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
                 centre = origin
                 radius = float(np.max(np.abs(verts - origin)))
         report = screen_tracks(tracks, max_speed=max_speed, length_unit=d["length_unit"], time_unit=d["time_unit"],
-                               outline=outline, centre=centre, radius=radius, margin=margin)
+                               outline=outline, centre=centre, radius=radius, margin=margin, max_jump=d["max_jump"])
         prep.screening = {"checked": report.checked, "refused" if not drop_outliers else "dropped":
                           len(report.offences), f"max_speed_{d['length_unit']}_per_{d['time_unit']}": max_speed,
+                          f"max_jump_{d['length_unit']}": report.max_jump,
                           f"outline_margin_{d['length_unit']}": margin, "spots_without_track": int(tracks.skipped)}
         if not report.ok:
             if not drop_outliers:

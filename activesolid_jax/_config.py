@@ -132,6 +132,8 @@ DATA = {
     "max_speed": _num(None, lo=0, lo_open=True, doc="screening: the largest speed of a tracked cell between two "
                       "observations (length_unit/time_unit); default length_scale/time_scale (the tissue "
                       "crossing its own size in one time unit)"),
+    "max_jump": _num(None, lo=0, doc="screening: the allowance for localisation noise in one step of a track "
+                     "(length_unit), added to max_speed x dt; default ten times the median step"),
     "outline_margin": _num(0.05, lo=0, doc="screening: how far outside the outline (or the disk) an observation "
                            "may lie, as a fraction of length_scale"),
 }

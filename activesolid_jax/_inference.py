@@ -48,6 +48,7 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Complex, Float, Int
@@ -176,6 +177,45 @@ def _invert(grid, values, target, guess):
     return _invert_map(grid.map(values), target, guess)
 
 
+class _TwoByTwo(lx.AbstractLinearSolver):
+    """Direct solve of a linear operator with two unknowns, in closed form (Cramer's rule):
+    a 2×2 system, the normal equations of a tall one (least squares), or the minimum-norm
+    solution of a wide one (its transpose, in an adjoint).
+
+    The labels' Newton and Gauss–Newton solves run inside while loops, vmapped over the
+    tracks; lineax's default LU or QR there is a LAPACK custom call inside a loop, the kind
+    that has deadlocked XLA:CPU's thread pool (benchmarks/RESULTS.md). Closed form keeps the
+    whole compiled fit free of them."""
+
+    def init(self, operator, options):
+        return operator.as_matrix()
+
+    def compute(self, state, vector, options):
+        A, b = state, vector
+        if A.shape[0] > 2:  # tall: normal equations
+            M, rhs = A.T @ A, A.T @ b
+        elif A.shape[1] > 2:  # wide: x = Aᵀ (A Aᵀ)⁻¹ b
+            M, rhs = A @ A.T, b
+        else:
+            M, rhs = A, b
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        ok = jnp.isfinite(det) & (det != 0)
+        safe = jnp.where(ok, det, 1.0)
+        x = jnp.stack([M[1, 1] * rhs[0] - M[0, 1] * rhs[1], M[0, 0] * rhs[1] - M[1, 0] * rhs[0]]) / safe
+        if A.shape[1] > 2:
+            x = A.T @ x
+        return x, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular), {}
+
+    def transpose(self, state, options):
+        return state.T, options
+
+    def conj(self, state, options):
+        return jnp.conj(state), options
+
+    def assume_full_rank(self):
+        return True
+
+
 def _invert_map(wmap, target, guess):
     """The label ξ with ``wmap(ξ) = target`` (2×2 Newton, implicit gradient), and its status."""
 
@@ -187,7 +227,8 @@ def _invert_map(wmap, target, guess):
     y0 = jnp.stack([jnp.real(guess), jnp.imag(guess)])
     dtype = y0.dtype
     tol = 1e-12 if dtype == jnp.float64 else 1e-5
-    sol = optx.root_find(fn, optx.Newton(rtol=tol, atol=tol), y0, max_steps=50, throw=False)
+    sol = optx.root_find(fn, optx.Newton(rtol=tol, atol=tol, linear_solver=_TwoByTwo()), y0, max_steps=50,
+                         throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=_TwoByTwo()))
     return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
 
 
@@ -203,7 +244,8 @@ def _fit_label(frames, targets, used, guess):
     guess = jax.lax.stop_gradient(guess)
     y0 = jnp.stack([jnp.real(guess), jnp.imag(guess)])
     tol = 1e-12 if y0.dtype == jnp.float64 else 1e-5
-    sol = optx.least_squares(fn, optx.GaussNewton(rtol=tol, atol=tol), y0, max_steps=50, throw=False)
+    sol = optx.least_squares(fn, optx.GaussNewton(rtol=tol, atol=tol, linear_solver=_TwoByTwo()), y0, max_steps=50,
+                             throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=_TwoByTwo()))
     return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
 
 
@@ -452,7 +494,8 @@ class _AbstractInference(eqx.Module):
             elif log:
                 print(f"  {msg}", file=sys.stderr, flush=True)
             try:
-                out = levenberg_marquardt(rj, flat, prior=prior, robust=k_eff, max_iter=max_iter, state=state,
+                dof = max(2 * n_obs - 2 * inf._frames_observed() - flat.size, 1)
+                out = levenberg_marquardt(rj, flat, prior=prior, robust=k_eff, max_iter=max_iter, state=state, dof=dof,
                                           callback=report, checkpoint=checkpoint, checkpoint_extra={"stage": k})
             except FitError as err:
                 details = inf.diagnose(flat.reshape(shape), as_dict=True)

@@ -114,7 +114,8 @@ def robust_objective(r: np.ndarray, k: float | None) -> float:
 
 def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Callable | None = None,
                         robust: float | None = None, max_iter: int = 50, ftol: float = 1e-10,
-                        xtol: float = 1e-9, gtol: float = 1e-10, state: LMState | None = None,
+                        xtol: float = 1e-9, gtol: float = 1e-10, dof: int | None = None,
+                        stat_tol: float = 1e-2, state: LMState | None = None,
                         callback: Callable | None = None, checkpoint: str | None = None,
                         checkpoint_extra: dict | None = None) -> LMResult:
     """Minimise ``Φ(c) = Σ ρ(|r_i(c)|) + R(c)`` (module docs).
@@ -124,6 +125,10 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
       ``J`` marks a point where the model failed.
     - `prior(c)`: ``(R, ∇R, ∇²R)`` or None.
     - `robust`: Huber's threshold ``k`` in units of the weighted residuals (None: least squares).
+    - `dof`: the residual degrees of freedom; with it the fit also stops when an accepted
+      step is below `stat_tol` posterior standard deviations, ``δᵀ A δ / σ̂² < stat_tol²``
+      with ``σ̂² = 2Φ/dof`` (iterating further moves the estimate by less than a hundredth of
+      its error bar).
     - Stops when the relative decrease of Φ over an accepted step is below `ftol`, the step
       is below ``xtol (|c| + xtol)``, or the scaled gradient is below `gtol`; after
       `max_iter` iterations (accepted or rejected) in this call otherwise.
@@ -205,6 +210,12 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
                 if step <= xtol * (np.linalg.norm(c) + xtol):
                     reason, converged = f"step below xtol = {xtol:g}", True
                     break
+                if dof is not None and old > 0:
+                    mahal = float(delta @ A @ delta) * dof / (2 * old)
+                    if mahal < stat_tol**2:
+                        reason, converged = (f"step below {stat_tol:g} standard deviations of the estimate "
+                                             f"({np.sqrt(mahal):.2g})"), True
+                        break
             elif st.lam > 1e16 * max(float(np.max(np.diag(A))), 1.0):
                 reason = "no decrease found (the damping grew without bound)"
                 converged = bool(np.max(np.abs(g)) <= 1e-6 * max(abs(phi), 1.0))

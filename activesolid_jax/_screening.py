@@ -11,8 +11,10 @@ make the model non-finite. :func:`screen_tracks` checks, in the data's units:
   radius ``(1 + margin) radius`` about `centre`; every observation must lie within
   ``3 radius`` of the centre (a tissue that grows three-fold is outside the adiabatic
   model's reach in any case);
-- **speed**: the speed between consecutive observations of a track must not exceed
-  `max_speed`. A point that jumps away and back offends on both of its steps and is the
+- **jump**: the step between consecutive observations of a track, ``|Δx|``, must not
+  exceed ``max_jump + max_speed Δt``: a speed limit for real motion, plus an allowance for
+  the localisation noise of the two positions, which does not shrink with ``Δt`` (default
+  `max_jump`: ten times the median step of all tracks). A point that jumps away and back offends on both of its steps and is the
   one reported; an isolated offending step reports the one of its two points farther from
   the track's median position.
 
@@ -45,13 +47,14 @@ class Offence:
 @dataclasses.dataclass(frozen=True)
 class ScreeningReport:
     """What :func:`screen_tracks` found: the `offences`, the number of observations
-    `checked`, and the thresholds used (`max_speed`, `margin` in length units)."""
+    `checked`, and the thresholds used (`max_speed`, `max_jump`, `margin`)."""
 
     source: str
     offences: tuple
     checked: int
     max_speed: float
     margin: float
+    max_jump: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -81,10 +84,11 @@ def _distance_to_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
 def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", time_unit: str = "",
                   outline: Outline | None = None, centre: complex | None = None, radius: float | None = None,
-                  margin: float = 0.0) -> ScreeningReport:
+                  margin: float = 0.0, max_jump: float | None = None) -> ScreeningReport:
     """Screen every observation of `tracks` (data units; module docs).
 
-    `max_speed`: the largest allowed speed (length/time); `outline`: tissue outlines (data
+    `max_speed`: the largest allowed speed (length/time); `max_jump`: the allowance for the
+    localisation noise of a step (length; None: ten times the median step); `outline`: tissue outlines (data
     units) or None; `centre`, `radius`: the tissue disk when there is no outline (None on a
     periodic domain: no position test); `margin`: the dilation, a length.
     """
@@ -134,8 +138,11 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
     # speed between consecutive observations of each track
     order = np.lexsort((t, tid))
     same = np.diff(tid[order]) == 0
-    step = np.abs(np.diff(z[order])) / np.maximum(np.diff(t[order]), 1e-300)
-    bad = same & (step > max_speed)
+    dz, dt = np.abs(np.diff(z[order])), np.diff(t[order])
+    if max_jump is None:
+        max_jump = 10.0 * float(np.median(dz[same])) if same.any() else 0.0
+    step = dz / np.maximum(dt, 1e-300)
+    bad = same & (dz > max_jump + max_speed * dt)
     for j in np.flatnonzero(bad):
         i0, i1 = int(order[j]), int(order[j + 1])
         both_prev = j > 0 and bad[j - 1] and same[j - 1]
@@ -149,8 +156,8 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
             med = np.median(z[members].real) + 1j * np.median(z[members].imag)
             i = i1 if abs(z[i1] - med) >= abs(z[i0] - med) else i0
         jump = abs(z[i1] - z[i0])
-        flag(i, f"jump of {jump:.3g}{lu} in {t[i1] - t[i0]:.3g}{tu} ({step[j]:.3g}{lu}/{tu.strip()} > "
-                f"max_speed = {max_speed:.3g}{lu}/{tu.strip()})")
+        flag(i, f"jump of {jump:.3g}{lu} in {t[i1] - t[i0]:.3g}{tu} (more than max_jump + max_speed dt = "
+                f"{max_jump:.3g}{lu} + {max_speed:.3g}{lu}/{tu.strip()} x {t[i1] - t[i0]:.3g}{tu})")
     offences = tuple(Offence(i, tracks.where(i), int(tid[i]), float(t[i]), "; ".join(flagged[i]))
                      for i in sorted(flagged, key=lambda i: (tracks.rows[i] if tracks.rows is not None else i)))
-    return ScreeningReport(tracks.source, offences, n, float(max_speed), float(margin))
+    return ScreeningReport(tracks.source, offences, n, float(max_speed), float(margin), float(max_jump))

@@ -1,6 +1,10 @@
 import os
 
-import jax
+from activesolid_jax._xla import configure as _configure_xla
+
+_configure_xla()  # before JAX's CPU backend starts (the thread-pool deadlock; activesolid_jax._xla)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -352,3 +352,35 @@ def test_holdout_prediction_error_within_noise_on_the_example(tmp_path):
     assert oct(os.stat(tmp_path / "o" / "summary.json").st_mode & 0o777) in ("0o644", "0o664", "0o666")
     conf = json.loads((tmp_path / "o" / "config.json").read_text())
     assert "n" not in conf["grid"] and "length" not in conf["grid"]
+
+
+@pytest.mark.slow
+def test_ctrl_c_writes_a_partial_result_and_resume_finishes_it(tmp_path):
+    """``activesolid infer`` in a subprocess: Ctrl-C at the first iteration stops within a few
+    seconds, exits 130 and leaves ``summary.json`` with ``partial: true``; ``--resume`` then
+    continues from the checkpoint to a complete result."""
+    import signal
+    import subprocess
+    import sys
+
+    cfg = _example_copy(tmp_path)
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "activesolid_jax.cli", "infer", cfg, "--out", str(out), "--quick"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if "iter   1" in line:
+            break
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=120)
+    waited = time.perf_counter() - t0
+    assert proc.returncode == 130, "".join(lines) + rest
+    assert waited < 30, waited
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is True and (out / "checkpoint.npz").exists()
+    done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] is False and s["converged"] and not (out / "checkpoint.npz").exists()
