@@ -185,7 +185,14 @@ class _TwoByTwo(lx.AbstractLinearSolver):
     The labels' Newton and Gauss–Newton solves run inside while loops, vmapped over the
     tracks; lineax's default LU or QR there is a LAPACK custom call inside a loop, the kind
     that has deadlocked XLA:CPU's thread pool (benchmarks/RESULTS.md). Closed form keeps the
-    whole compiled fit free of them."""
+    whole compiled fit free of them.
+
+    `lenient` (for the implicit adjoints): a singular or non-finite system gives the solution
+    zero, reported as successful, so that a label that was not found (its residuals are
+    NaN, which the fit reports by name) does not stop a whole Jacobian evaluation with a
+    runtime error from inside the derivative."""
+
+    lenient: bool = False
 
     def init(self, operator, options):
         return operator.as_matrix()
@@ -204,6 +211,9 @@ class _TwoByTwo(lx.AbstractLinearSolver):
         x = jnp.stack([M[1, 1] * rhs[0] - M[0, 1] * rhs[1], M[0, 0] * rhs[1] - M[1, 0] * rhs[0]]) / safe
         if A.shape[1] > 2:
             x = A.T @ x
+        if self.lenient:
+            good = ok & jnp.all(jnp.isfinite(x))
+            return jnp.where(good, x, 0.0), lx.RESULTS.successful, {}
         return x, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular), {}
 
     def transpose(self, state, options):
@@ -228,7 +238,7 @@ def _invert_map(wmap, target, guess):
     dtype = y0.dtype
     tol = 1e-12 if dtype == jnp.float64 else 1e-5
     sol = optx.root_find(fn, optx.Newton(rtol=tol, atol=tol, linear_solver=_TwoByTwo()), y0, max_steps=50,
-                         throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=_TwoByTwo()))
+                         throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=_TwoByTwo(lenient=True)))
     return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
 
 
@@ -245,7 +255,7 @@ def _fit_label(frames, targets, used, guess):
     y0 = jnp.stack([jnp.real(guess), jnp.imag(guess)])
     tol = 1e-12 if y0.dtype == jnp.float64 else 1e-5
     sol = optx.least_squares(fn, optx.GaussNewton(rtol=tol, atol=tol, linear_solver=_TwoByTwo()), y0, max_steps=50,
-                             throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=_TwoByTwo()))
+                             throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=_TwoByTwo(lenient=True)))
     return sol.value[0] + 1j * sol.value[1], sol.result == optx.RESULTS.successful
 
 

@@ -265,6 +265,8 @@ def _run(args) -> int:
     cfg = _load(args, "run")
     if cfg is None:
         return 2
+    if args.quick:
+        _quick(cfg, "run")
     import numpy as np
 
     import activesolid_jax as asj
@@ -283,7 +285,11 @@ def _run(args) -> int:
     partial = False
     print(f"run: {cfg['grid']['kind']} grid {grid.shape}, t_end = {t['t_end']} ...", flush=True)
     try:
+        resume = bool(args.resume) and os.path.exists(ck)
+        if args.resume and not resume:
+            print(f"run: --resume: no checkpoint in {out}; starting from t = 0", file=sys.stderr, flush=True)
         traj = asj.simulate(grid, g0, a0, model=model, ts=ts, rtol=t["rtol"], atol=t["atol"], checkpoint=ck,
+                            resume=resume,
                             progress="bar")
     except KeyboardInterrupt:
         partial = True
@@ -327,6 +333,8 @@ def _design_cmd(args) -> int:
     cfg = _load(args, "design")
     if cfg is None:
         return 2
+    if args.quick:
+        _quick(cfg, "design")
     import equinox as eqx
     import numpy as np
 
@@ -340,7 +348,8 @@ def _design_cmd(args) -> int:
     grid = _make_grid(cfg)
     t0 = time.perf_counter()
     kw = dict(optimizer=d["optimizer"], learning_rate=d["learning_rate"], max_iter=d["max_iter"], ftol=d["ftol"],
-              gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log=True, log_every=5)
+              gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log=True, log_every=5,
+              resume=bool(args.resume) and os.path.exists(os.path.join(out, "design_state.eqx")))
     if d["problem"] == "shape":
         target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
             asj.bean_curve(d["dent"], d["elongation"])
@@ -354,7 +363,8 @@ def _design_cmd(args) -> int:
         summary = {"problem": "shape", "target": d["target"], "boundary_error_over_diameter": err,
                    "aspect_ratio": asj.shape_aspect_ratio(boundary)}
         plot_design(boundary, np.asarray(target), os.path.join(out, "design.png"), rigid=d["rigid"],
-                    title=f"{d['target']}: Hausdorff error {100 * err:.2f}% of the diameter")
+                    title=f"{d['target']}: Hausdorff error {100 * err:.2f}% of the diameter",
+                    m=_designed_m(prob, res.params), nodes=grid.xi)
     else:
         basis = asj.FourierRate(grid, d["max_order"])
         p_true = _twin_truth(basis)
@@ -391,6 +401,8 @@ def _sweep_cmd(args) -> int:
     cfg = _load(args, "sweep")
     if cfg is None:
         return 2
+    if args.quick:
+        _quick(cfg, "sweep")
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -450,33 +462,167 @@ def _examples(args) -> int:
 
 
 def _plot(args) -> int:
-    """Re-plot a saved trajectory (``trajectory_*.npz``) or a demo directory."""
+    """Re-plot any result the command line writes: a result directory of ``demo``, ``run``,
+    ``design``, ``sweep`` or ``infer``, or one of their files (``trajectory*.npz``/``.nc``,
+    ``sweep.nc``, ``inference.nc``); disk and torus runs alike."""
     _enable_x64()
+    src = os.path.abspath(args.result)
+    if not os.path.exists(src):
+        print(f"error: {args.result}: no such file or directory", file=sys.stderr)
+        return 2
+    out = os.path.abspath(args.out) if args.out else (src if os.path.isdir(src) else os.path.dirname(src))
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as err:
+        print(f"error: --out {args.out}: cannot create the directory ({err.strerror})", file=sys.stderr)
+        return 2
+
+    def has(name):
+        return os.path.isdir(src) and os.path.exists(os.path.join(src, name))
+
+    try:
+        if has("trajectory_t1.npz") and has("trajectory_no_t1.npz"):
+            return _plot_demo(src, out)
+        if has("inference.nc") or (src.endswith(".nc") and _nc_kind(src) == "inference"):
+            return _plot_inference_file(os.path.join(src, "inference.nc") if os.path.isdir(src) else src, out)
+        if has("sweep.nc") or (src.endswith(".nc") and _nc_kind(src) == "sweep"):
+            return _plot_sweep_file(os.path.join(src, "sweep.nc") if os.path.isdir(src) else src, out)
+        if has("params.npy") and has("config.json"):
+            return _plot_design_dir(src, out)
+        for name in ("trajectory.npz", "trajectory.nc"):
+            if has(name):
+                return _plot_run_file(os.path.join(src, name), out)
+        if os.path.isfile(src) and (src.endswith(".npz") or src.endswith(".nc")):
+            return _plot_run_file(src, out)
+    except (OSError, KeyError, ValueError) as err:
+        print(f"error: {args.result}: cannot be re-plotted ({err})", file=sys.stderr)
+        return 2
+    print(f"error: {args.result}: not a result of the command line (expected a result directory, a trajectory "
+          ".npz/.nc, sweep.nc or inference.nc)", file=sys.stderr)
+    return 2
+
+
+def _nc_kind(path):
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        if "m" in ds and ("observed_x" in ds or "observed_u" in ds):
+            return "inference"
+        if "g" in ds and ("w_re" in ds or "w" in ds):
+            return "trajectory"
+    return "sweep"
+
+
+def _plot_demo(src, out):
     import activesolid_jax as asj
     from activesolid_jax.plotting import animate_boundary, plot_convergent_extension
 
-    src = os.path.abspath(args.result)
-    if os.path.isdir(src):
-        files = [os.path.join(src, f"trajectory_{k}.npz") for k in ("t1", "no_t1")]
-    else:
-        files = [src]
-    missing = [f for f in files if not os.path.exists(f)]
-    if missing:
-        print(f"error: no saved trajectory at {missing[0]} (give a trajectory .npz or a demo output "
-              "directory)", file=sys.stderr)
-        return 2
-    trajs = [asj.load_trajectory(f) for f in files]
-    if not trajs[0].grid.has_boundary:
-        print("error: `plot` draws disk trajectories; this one lives on a torus", file=sys.stderr)
-        return 2
-    out = os.path.abspath(args.out) if args.out else (src if os.path.isdir(src) else os.path.dirname(src))
-    os.makedirs(out, exist_ok=True)
-    png = os.path.join(out, "replot.png")
-    plot_convergent_extension(trajs[0], trajs[-1], png,
-                              labels=("with T1s", "without T1s") if len(trajs) == 2 else ("run", "run"))
-    gif = os.path.join(out, "replot.gif")
+    trajs = [asj.load_trajectory(os.path.join(src, f"trajectory_{k}.npz")) for k in ("t1", "no_t1")]
+    png, gif = os.path.join(out, "replot.png"), os.path.join(out, "replot.gif")
+    plot_convergent_extension(trajs[0], trajs[1], png)
     animate_boundary(trajs[0], gif)
     print(f"wrote {png} and {gif}")
+    return 0
+
+
+def _plot_run_file(path, out):
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import animate_boundary, plot_state, plot_trajectory
+
+    traj = asj.load_trajectory(path) if path.endswith(".npz") else asj.load_trajectory_netcdf(path)
+    png, state = os.path.join(out, "replot.png"), os.path.join(out, "replot_state.png")
+    plot_trajectory(traj, png)
+    plot_state(traj, state)
+    files = [png, state]
+    if traj.grid.has_boundary:
+        gif = os.path.join(out, "replot.gif")
+        animate_boundary(traj, gif)
+        files.append(gif)
+    print(f"wrote {', '.join(files)}")
+    return 0
+
+
+def _plot_sweep_file(path, out):
+    import xarray as xr
+
+    from activesolid_jax.plotting import plot_phase_diagram
+
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    var = "max_tension_anisotropy" if "max_tension_anisotropy" in ds else next(iter(ds.data_vars))
+    dims = [d for d in ds[var].dims]
+    png = os.path.join(out, "replot.png")
+    plot_phase_diagram(ds, var, png, x=dims[-1] if len(dims) > 1 else None, y=dims[0] if len(dims) > 1 else None)
+    print(f"wrote {png}")
+    return 0
+
+
+def _plot_design_dir(src, out):
+    with open(os.path.join(src, "config.json")) as f:
+        cfg = json.load(f)
+    params = np.load(os.path.join(src, "params.npy"))
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import plot_design
+
+    d = cfg["design"]
+    png = os.path.join(out, "replot.png")
+    if d["problem"] != "shape":
+        summary = json.load(open(os.path.join(src, "summary.json")))
+        plot_design(None, None, png, losses=summary.get("losses", [summary.get("loss", np.nan)]),
+                    title="flow inference")
+        print(f"wrote {png}")
+        return 0
+    g = cfg["grid"]
+    grid = asj.DiskGrid(g["n_r"], g["n_theta"])
+    target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
+        asj.bean_curve(d["dent"], d["elongation"])
+    prob = asj.ShapeDesign(grid, target, max_order=d["max_order"], T=d["T"], n_steps=d["n_steps"], rigid=d["rigid"])
+    boundary = np.asarray(asj.upsample_closed_curve(eqx.filter_jit(prob.boundary)(jnp.asarray(params)), 256))
+    plot_design(boundary, np.asarray(target), png, rigid=d["rigid"], m=_designed_m(prob, params), nodes=grid.xi)
+    print(f"wrote {png}")
+    return 0
+
+
+def _designed_m(prob, params):
+    """The designed drive ``m`` on the grid at the start (for the map in ``design.png``)."""
+    import jax.numpy as jnp
+
+    return np.asarray(prob.basis(jnp.asarray(params), 0.0))
+
+
+def _plot_inference_file(path, out):
+    import xarray as xr
+
+    from activesolid_jax.plotting import plot_inference, plot_velocity_inference
+
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    lu, tu = ds.attrs.get("length_unit", ""), ds.attrs.get("time_unit", "")
+    nodes = ds["node_x"].values + 1j * ds["node_y"].values
+    times = ds["t"].values
+    png = os.path.join(out, "replot.png")
+    summary_path = os.path.join(os.path.dirname(path), "summary.json")
+    holdout = json.load(open(summary_path)).get("holdout") if os.path.exists(summary_path) else None
+    if "observed_x" in ds:
+        obs = ds["observed_x"].values + 1j * ds["observed_y"].values
+        pred = ds["predicted_x"].values + 1j * ds["predicted_y"].values
+        res = np.hypot(ds["residual_x"].values, ds["residual_y"].values)
+        outline = (ds["outline_x"].values + 1j * ds["outline_y"].values) if "outline_x" in ds else None
+        held = ds["held_out"].values if "held_out" in ds.coords else None
+        plot_inference(obs, pred, np.isfinite(obs), nodes, ds["m"].values[-1], ds["m_std"].values[-1], times, res,
+                       png, length_unit=lu, rate_unit=f"1/{tu}", time_unit=tu, outline=outline, held_out=held,
+                       holdout=holdout)
+    else:
+        pts = ds["point_x"].values + 1j * ds["point_y"].values
+        obs = ds["observed_u"].values + 1j * ds["observed_v"].values
+        pred = ds["predicted_u"].values + 1j * ds["predicted_v"].values
+        res = np.hypot(ds["residual_u"].values, ds["residual_v"].values)
+        plot_velocity_inference(pts, obs, pred, np.isfinite(obs), nodes, ds["m"].values[-1], ds["m_std"].values[-1],
+                                times, res, png, length_unit=lu, velocity_unit=f"{lu}/{tu}", rate_unit=f"1/{tu}")
+    print(f"wrote {png}")
     return 0
 
 
@@ -738,6 +884,11 @@ def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
                 base_raw = _gauge_residuals(base_pred, obs_all, mask_all, train)
                 summary_extra["holdout"] = _holdout_summary(raw, base_raw, mask_all, train, units, res, lu,
                                                             cfg["fit"]["holdout"])
+    if prep.outline is not None:
+        ol = np.asarray(prep.outline.vertices[0], complex)
+        coords["outline_vertex"] = ("outline_vertex", np.arange(ol.size))
+        fields["outline_x"] = (("outline_vertex",), ol.real, {"units": lu, "long_name": "first tissue outline"})
+        fields["outline_y"] = (("outline_vertex",), ol.imag, {"units": lu})
     ds = xr.Dataset(fields, coords=coords, attrs=attrs)
     from activesolid_jax._atomic import atomic_path
 
@@ -864,13 +1015,19 @@ def main(argv=None) -> int:
         c.set_defaults(func=func)
     e = sub.add_parser("examples", help="list the example configs shipped with the package")
     e.set_defaults(func=_examples)
-    pl = sub.add_parser("plot", help="re-plot a saved trajectory (.npz) or a demo output directory")
-    pl.add_argument("result", help="trajectory_*.npz written by save_trajectory, or a demo directory")
+    pl = sub.add_parser("plot", help="re-plot any result: a result directory or a .npz/.nc file the CLI wrote")
+    pl.add_argument("result", help="a result directory (demo, run, design, sweep, infer), a trajectory .npz/.nc, "
+                    "sweep.nc or inference.nc")
     pl.add_argument("--out", default=None, help="where to write replot.png / replot.gif (default: beside it)")
     pl.set_defaults(func=_plot)
     i = sub.add_parser("info", help="version, JAX devices and precision")
     i.set_defaults(func=_info)
     args = parser.parse_args(argv)
+    if args.command == "infer" and "equinox" not in sys.modules:
+        # equinox's runtime checks become NaNs, which the fit reports by name, instead of host
+        # callbacks: a program with a host callback is never stored in JAX's persistent
+        # compilation cache, and the inference's would then compile again on every run
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
     import warnings
 
     shown = warnings.showwarning

@@ -220,10 +220,28 @@ def plot_trajectory(traj, path):
     fig.savefig(path, dpi=110)
 
 
-def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = ""):
+def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = "", m=None,
+                nodes=None, rate_unit: str = "1/time"):
     """Designed boundary against the target (aligned by the best rigid motion when `rigid`,
-    as in ``boundary_loss(..., rigid=True)``), or the loss history when `boundary` is None."""
-    fig, ax = _subplots(figsize=(5.2, 4.6))
+    as in ``boundary_loss(..., rigid=True)``), or the loss history when `boundary` is None;
+    with `m` (``(*grid, 2, 2)``, the designed drive) and `nodes` (complex labels), a second
+    panel maps the drive: its trace-free part as a nematic, coloured by its magnitude, over
+    the Lagrangian labels."""
+    if m is not None:
+        fig, (ax, ax_m) = _subplots(1, 2, figsize=(10.4, 4.6))
+        mm = np.asarray(m)
+        shear = 0.5 * (mm[..., 0, 0] - mm[..., 1, 1]) + 1j * mm[..., 0, 1]
+        mag, ang = np.abs(shear), 0.5 * np.angle(shear)
+        nd = np.asarray(nodes)
+        q = ax_m.quiver(nd.real, nd.imag, mag * np.cos(ang), mag * np.sin(ang), mag, headwidth=0, headlength=0,
+                        headaxislength=0, pivot="middle", cmap="magma")
+        fig.colorbar(q, ax=ax_m, label=f"|trace-free m| [{rate_unit}]")
+        ax_m.set_aspect("equal")
+        ax_m.set_xlabel("ξ_x (labels)")
+        ax_m.set_ylabel("ξ_y")
+        ax_m.set_title("designed drive m at t = 0 (principal axis)", fontsize=9)
+    else:
+        fig, ax = _subplots(figsize=(5.2, 4.6))
     if boundary is not None:
         b, t = np.asarray(boundary), np.asarray(target)
         if rigid:

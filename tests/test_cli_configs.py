@@ -49,6 +49,11 @@ def test_run_writes_a_complete_result_that_reloads_exactly(tmp_path, capsys):
     # never overwrite without --force
     assert cli.main(["run", _write(tmp_path, TINY_RUN), "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
+    # `activesolid plot` re-plots a torus run, from the folder and from the netCDF file
+    assert cli.main(["plot", str(out), "--out", str(tmp_path / "re")]) == 0
+    assert (tmp_path / "re" / "replot.png").exists() and (tmp_path / "re" / "replot_state.png").exists()
+    assert cli.main(["plot", str(out / "trajectory.nc"), "--out", str(tmp_path / "re2")]) == 0
+    assert cli.main(["plot", str(tmp_path / "missing")]) == 2
 
 
 def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch):
@@ -92,6 +97,7 @@ max_iter = 3
     s = json.loads((out / "summary.json").read_text())
     assert s["problem"] == "shape" and s["iterations"] >= 1 and (out / "design.png").exists()
     assert (out / "params.npy").exists() and (out / "design_state.eqx").exists()
+    assert cli.main(["plot", str(out), "--out", str(tmp_path / "re")]) == 0 and (tmp_path / "re" / "replot.png").exists()
 
 
 INFER = """
@@ -277,6 +283,7 @@ rate = [0.2, 0.4]
     with xr.open_dataset(out / "sweep.nc") as ds:
         np.testing.assert_allclose(np.log(ds["aspect_ratio"].values), 0.5 * np.array([[0.2, 0.4]] * 2), atol=1e-6)
     assert (out / "phase_diagram.png").exists()
+    assert cli.main(["plot", str(out), "--out", str(tmp_path / "re")]) == 0 and (tmp_path / "re" / "replot.png").exists()
 
 
 def test_examples_are_shipped_and_valid(capsys):

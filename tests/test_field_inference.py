@@ -352,6 +352,8 @@ def test_holdout_prediction_error_within_noise_on_the_example(tmp_path):
     assert oct(os.stat(tmp_path / "o" / "summary.json").st_mode & 0o777) in ("0o644", "0o664", "0o666")
     conf = json.loads((tmp_path / "o" / "config.json").read_text())
     assert "n" not in conf["grid"] and "length" not in conf["grid"]
+    assert cli.main(["plot", str(tmp_path / "o"), "--out", str(tmp_path / "re")]) == 0
+    assert (tmp_path / "re" / "replot.png").exists()
 
 
 @pytest.mark.slow
@@ -384,3 +386,54 @@ def test_ctrl_c_writes_a_partial_result_and_resume_finishes_it(tmp_path):
     assert done.returncode == 0, done.stderr
     s = json.loads((out / "summary.json").read_text())
     assert s["partial"] is False and s["converged"] and not (out / "checkpoint.npz").exists()
+
+
+@pytest.mark.slow
+def test_held_back_twin_fits_under_the_watchdog(tmp_path):
+    """The case that hung and that came back as zeros: tracks made on a 32×64 disk with T1s
+    and force balance (500 off-grid cells out to radius 0.95, 31 irregular frames, 20%
+    missing, 1.5 µm noise), fitted on 16×32 by ``activesolid infer`` under the watchdog: it
+    completes, and the coefficients agree with the truth within 3 standard deviations."""
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    from make_twin_tracks import make_twin
+
+    cfg = make_twin(tmp_path / "twin")
+    with open(cfg, "a") as fh:
+        fh.write("watchdog = 400.0\n")
+    out = tmp_path / "o"
+    assert cli.main(["infer", cfg, "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    truth = np.asarray(json.loads((tmp_path / "twin" / "truth.json").read_text())["coefficients"])
+    z = (np.asarray(s["coefficients"]) - truth) / np.asarray(s["coefficient_std"])
+    assert s["converged"] and np.all(np.isfinite(z)) and np.max(np.abs(z)) < 3.0, z
+    assert 1.2 < s["noise_um"] < 1.8  # the estimated noise: 1.5 µm per coordinate
+
+
+def test_a_failed_fit_exits_non_zero_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    """The command's side of a fit that cannot start (FitError): exit 1, a message naming the
+    file and the failing tracks, and no result directory."""
+    cfg = _example_copy(tmp_path)
+
+    def failing(self, *a, **k):
+        raise asj.FitError("the model is not finite at the starting point of the fit (stage 1 of 2): no label",
+                           {"frames": [], "times": [], "tracks": [0, 3]})
+
+    monkeypatch.setattr(asj.TrackInference, "fit", failing)
+    assert cli.main(["infer", cfg, "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "tracks.csv" in err and "tracks 1, 4" in err and "nothing written" in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_labels_that_cannot_be_found_raise_a_fit_error_naming_the_track():
+    grid = asj.DiskGrid(6, 12)
+    basis = asj.ZernikeRate(grid, 1, t_span=(0.0, 1.0))
+    pos = np.array([[0.1 + 0.1j, 0.11 + 0.1j, 0.12 + 0.1j], [40.0 + 0j, 40.1 + 0j, 40.2 + 0j]])
+    data = asj.ObservedTracks.from_arrays([0.0, 0.5, 1.0], pos, np.ones(pos.shape, bool))
+    inf = asj.TrackInference(grid, basis, data)
+    with pytest.raises(asj.FitError, match="no label found") as info:
+        inf.fit(max_iter=2)
+    assert info.value.details["tracks"] == [1]
