@@ -102,7 +102,7 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
             origin = origin + shape.centre * units.length_scale  # positions about the outline's centre
         prep = Prepared(piv_mode, path, units, origin, shape, outline)
         if piv_mode:
-            piv = asj.read_piv(path)
+            piv = asj.read_piv(path, frame_interval=d["frame_interval"])
             data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
             valid0 = np.flatnonzero(np.asarray(data.mask)[0])
             pts0 = np.asarray(data.points)[valid0]

@@ -114,7 +114,8 @@ SWEEP = {
 }
 DATA = {
     "tracks": Key(str, None, doc="tracks file (CSV, TrackMate CSV, .npz, .nc), relative to the config"),
-    "piv": Key(str, None, doc="PIV file (.npz, .nc: x, y, t, u, v, optional mask) instead of tracks"),
+    "piv": Key(str, None, doc="PIV file (.npz, .nc: x, y, t, u, v, optional mask; a PIVlab .mat; OpenPIV .txt "
+               "files as a folder or a glob) instead of tracks"),
     "outline": Key(str, None, doc="disk: tissue outline file (CSV t,x,y or .npz); the first outline is the "
                    "initial shape (Riemann map), its centroid the centre"),
     "outline_modes": _int(24, lo=1, doc="Fourier modes of the outline's polar radius kept"),
@@ -129,6 +130,8 @@ DATA = {
     "origin_y": _num(0.0),
     "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
                   "(length_unit/time_unit); estimated when absent"),
+    "frame_interval": _num(None, lo=0, lo_open=True, doc="PIVlab .mat / OpenPIV text PIV: the time between "
+                           "frames (time_unit); these formats carry no times"),
     "max_speed": _num(None, lo=0, lo_open=True, doc="screening: the largest speed of a tracked cell between two "
                       "observations (length_unit/time_unit); default length_scale/time_scale (the tissue "
                       "crossing its own size in one time unit)"),

@@ -20,7 +20,10 @@ back. Inference (``activesolid_jax._inference``) works in simulation units only.
   ``man_track.txt`` and ``man_track*.tif``: centroids in pixels, times in frames). The same
   columns as the CSV in ``.npz`` or netCDF (``.nc``) files.
 - PIV, ``.npz`` or netCDF: ``x`` (nx,), ``y`` (ny,), ``t`` (nt,), ``u`` and ``v`` of shape
-  ``(nt, ny, nx)`` and an optional boolean ``mask`` (True where a vector is valid).
+  ``(nt, ny, nx)`` and an optional boolean ``mask`` (True where a vector is valid). PIVlab's
+  MAT export (cell arrays ``x, y, u_filtered, v_filtered, typevector_filtered``, or the
+  ``_original`` ones) and OpenPIV's text files (``# x y u v flags mask``, one file per frame)
+  carry no times: frame ``k`` is at ``k * frame_interval``.
 - Outlines, CSV with columns ``t, x, y`` (the vertices of one closed polygon per time, in
   order, counter-clockwise or not), or ``.npz`` with ``t`` (nt,) and ``x``, ``y`` of shape
   ``(nt, n_vertices)``.
@@ -470,13 +473,22 @@ class PIVField:
         return T[k], X[i] + 1j * Y[j], vel
 
 
-def read_piv(path: str | os.PathLike) -> PIVField:
-    """Read a PIV field from ``.npz`` or netCDF (``x, y, t, u, v`` and optional ``mask``)."""
+def read_piv(path: str | os.PathLike, *, frame_interval: float | None = None) -> PIVField:
+    """Read a PIV field: ``.npz`` or netCDF (``x, y, t, u, v`` and optional ``mask``), a
+    PIVlab ``.mat`` export, or OpenPIV text files (a folder of them, or a glob such as
+    ``piv/*.txt``). The last two carry no times: frame ``k`` is at ``k * frame_interval``."""
     path = os.fspath(path)
+    if any(c in path for c in "*?[") or os.path.isdir(path):
+        return _read_openpiv(path, frame_interval)
     if not os.path.exists(path):
         raise DataError(f"{path}: no such file")
-    if os.path.splitext(path)[1].lower() not in (".npz", ".nc"):
-        raise DataError(f"{path}: unknown PIV format (expected .npz or .nc)")
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".mat":
+        return _read_pivlab(path, frame_interval)
+    if ext in (".txt", ".vec", ".dat"):
+        return _read_openpiv(path, frame_interval)
+    if ext not in (".npz", ".nc"):
+        raise DataError(f"{path}: unknown PIV format (expected .npz, .nc, a PIVlab .mat or OpenPIV .txt files)")
     d = _read_arrays(path, ("x", "y", "t", "u", "v"), optional=("mask",))
     u, v = np.asarray(d["u"], float), np.asarray(d["v"], float)
     if "mask" in d:
@@ -485,6 +497,88 @@ def read_piv(path: str | os.PathLike) -> PIVField:
         mask = np.isfinite(u) & np.isfinite(v) if u.shape == v.shape else np.isfinite(u)
     return PIVField(np.asarray(d["x"], float), np.asarray(d["y"], float), np.asarray(d["t"], float), u, v, mask,
                     source=path)
+
+
+def _need_interval(path, frame_interval, fmt):
+    if frame_interval is None or not float(frame_interval) > 0:
+        raise DataError(f"{path}: {fmt} files carry no times; give the time between frames "
+                        "(`data.frame_interval`, in `time_unit`)")
+    return float(frame_interval)
+
+
+def _read_pivlab(path, frame_interval):
+    """PIVlab's MAT export: cell arrays (one cell per frame) ``x``, ``y`` (meshgrids),
+    ``u_filtered``/``v_filtered`` (or ``u_original``/``v_original``) and ``typevector_*``
+    (1 valid, 0 masked, 2 interpolated: only 1 is kept)."""
+    import scipy.io
+
+    dt = _need_interval(path, frame_interval, "PIVlab")
+    try:
+        m = scipy.io.loadmat(path)
+    except (ValueError, OSError, NotImplementedError) as err:
+        raise DataError(f"{path}: not a readable MAT file ({err})") from None
+    kind = "filtered" if "u_filtered" in m and np.size(m["u_filtered"]) and np.size(np.ravel(m["u_filtered"])[0]) \
+        else "original"
+    need = ("x", "y", f"u_{kind}", f"v_{kind}")
+    missing = [k for k in need if k not in m]
+    if missing:
+        raise DataError(f"{path}: not a PIVlab export: missing {', '.join(missing)}")
+
+    def cells(name):
+        a = m[name]
+        return [np.asarray(c, float) for c in np.ravel(a)] if a.dtype == object else [np.asarray(a, float)]
+
+    X, Y, U, V = (cells(k) for k in need)
+    tv = cells(f"typevector_{kind}") if f"typevector_{kind}" in m else [np.ones_like(u) for u in U]
+    nt = len(U)
+    x, y = X[0][0, :], Y[0][:, 0]
+    for k in range(nt):
+        if U[k].shape != (y.size, x.size) or V[k].shape != U[k].shape:
+            raise DataError(f"{path}: frame {k + 1}: u and v must have the grid's shape {(y.size, x.size)}")
+    u, v = np.stack(U), np.stack(V)
+    mask = np.stack(tv) == 1
+    mask &= np.isfinite(u) & np.isfinite(v)
+    return PIVField(x, y, dt * np.arange(nt), np.where(mask, u, 0.0), np.where(mask, v, 0.0), mask, source=path)
+
+
+def _read_openpiv(path, frame_interval):
+    """OpenPIV's text output (``openpiv.tools.save``): a header ``# x y u v flags mask`` and
+    one row per vector, one file per frame (sorted by name); vectors with a non-zero flag or
+    mask are invalid."""
+    import glob
+
+    files = sorted(glob.glob(os.path.join(path, "*.txt")) if os.path.isdir(path) else glob.glob(path))
+    if not files:
+        raise DataError(f"{path}: no OpenPIV files")
+    dt = _need_interval(path, frame_interval, "OpenPIV")
+    frames = []
+    for f in files:
+        with open(f) as fh:
+            head = fh.readline().lstrip("#").replace(",", " ").split()
+        cols = [h.strip().lower() for h in head]
+        if not {"x", "y", "u", "v"} <= set(cols):
+            raise DataError(f"{f}: row 1: expected OpenPIV's header `# x y u v [flags mask]`, got {' '.join(head)!r}")
+        try:
+            a = np.loadtxt(f, comments="#", delimiter=None if "," not in open(f).read(4096) else ",", ndmin=2)
+        except ValueError as err:
+            raise DataError(f"{f}: not a table of numbers ({err})") from None
+        frames.append((f, {c: a[:, i] for i, c in enumerate(cols) if i < a.shape[1]}))
+    x, y = np.unique(frames[0][1]["x"]), np.unique(frames[0][1]["y"])
+    nt = len(frames)
+    u = np.zeros((nt, y.size, x.size))
+    v = np.zeros_like(u)
+    mask = np.zeros(u.shape, bool)
+    for k, (f, d) in enumerate(frames):
+        if not (np.array_equal(np.unique(d["x"]), x) and np.array_equal(np.unique(d["y"]), y)):
+            raise DataError(f"{f}: the vectors are not on the grid of {frames[0][0]}")
+        i, j = np.searchsorted(x, d["x"]), np.searchsorted(y, d["y"])
+        ok = np.ones(i.size, bool)
+        for key in ("flags", "mask"):
+            if key in d:
+                ok &= d[key] == 0
+        ok &= np.isfinite(d["u"]) & np.isfinite(d["v"])
+        u[k, j, i], v[k, j, i], mask[k, j, i] = np.where(ok, d["u"], 0), np.where(ok, d["v"], 0), ok
+    return PIVField(x, y, dt * np.arange(nt), u, v, mask, source=path)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -437,3 +437,49 @@ def test_labels_that_cannot_be_found_raise_a_fit_error_naming_the_track():
     with pytest.raises(asj.FitError, match="no label found") as info:
         inf.fit(max_iter=2)
     assert info.value.details["tracks"] == [1]
+
+
+def _piv_truth():
+    x, y = np.linspace(0.0, 90.0, 5), np.linspace(0.0, 60.0, 4)
+    X, Y = np.meshgrid(x, y)
+    u = np.stack([0.01 * (Y - 30.0) * (1 + k) for k in range(3)])
+    v = np.stack([0.02 * (X - 45.0) for k in range(3)])
+    return x, y, X, Y, u, v
+
+
+def test_pivlab_mat_and_openpiv_text_readers(tmp_path):
+    """PIVlab's MAT export (cell arrays per frame, typevector 0 = masked) and OpenPIV's text
+    files (``# x y u v flags mask``, one per frame), as their tools write them."""
+    import scipy.io
+
+    x, y, X, Y, u, v = _piv_truth()
+    tv = np.ones(u.shape)
+    tv[1, 2, 3] = 0  # a masked vector
+
+    def cell(arrs):  # a 1 x n MATLAB cell array
+        c = np.empty((1, len(arrs)), dtype=object)
+        for k, a in enumerate(arrs):
+            c[0, k] = np.asarray(a, float)
+        return c
+
+    scipy.io.savemat(tmp_path / "PIVlab.mat", {"x": cell([X] * 3), "y": cell([Y] * 3), "u_original": cell(u),
+                                               "v_original": cell(v), "typevector_original": cell(tv),
+                                               "u_filtered": cell(u), "v_filtered": cell(v),
+                                               "typevector_filtered": cell(tv)})
+    piv = asj.read_piv(tmp_path / "PIVlab.mat", frame_interval=5.0)
+    assert np.allclose(piv.x, x) and np.allclose(piv.y, y) and np.allclose(piv.t, [0.0, 5.0, 10.0])
+    assert np.allclose(piv.u[piv.mask], u[tv == 1]) and not piv.mask[1, 2, 3] and piv.mask.sum() == u.size - 1
+    with pytest.raises(asj.DataError, match="frame_interval"):
+        asj.read_piv(tmp_path / "PIVlab.mat")
+    d = tmp_path / "openpiv"
+    d.mkdir()
+    for k in range(3):
+        flags = np.zeros(X.size)
+        if k == 2:
+            flags[5] = 1  # an outlier flagged by OpenPIV's validation
+        rows = np.stack([X.ravel(), Y.ravel(), u[k].ravel(), v[k].ravel(), flags, np.zeros(X.size)], 1)
+        np.savetxt(d / f"frame_{k:04d}.txt", rows, fmt="%8.4f", delimiter="\t", header="x\ty\tu\tv\tflags\tmask")
+    op = asj.read_piv(d, frame_interval=2.0)
+    assert np.allclose(op.t, [0, 2, 4]) and op.mask.sum() == u.size - 1
+    assert np.allclose(op.u[op.mask], u[op.mask], atol=1e-4)
+    assert np.allclose(asj.read_piv(str(d / "*.txt"), frame_interval=2.0).v, op.v)
