@@ -133,7 +133,8 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
       is below ``xtol (|c| + xtol)``, or the scaled gradient is below `gtol`; after
       `max_iter` iterations (accepted or rejected) in this call otherwise.
     - `state`: resume from an :class:`LMState`; `checkpoint`: write the state there after
-      every accepted step (with the arrays of `checkpoint_extra`); `callback(info)`: called after every iteration with a dict
+      every accepted step (with the arrays of `checkpoint_extra`); `callback(info)`: called
+      after every iteration with a dict
       (``iteration, loss, step, lam, accepted, seconds``).
 
     Raises :class:`FitError` when the model is not finite at the starting point. Ctrl-C

@@ -374,7 +374,8 @@ def _read_ctc(path):
 
     folder = path if os.path.isdir(path) else os.path.dirname(path)
     txt = path if not os.path.isdir(path) else next(
-        (os.path.join(folder, n) for n in ("res_track.txt", "man_track.txt") if os.path.exists(os.path.join(folder, n))),
+        (os.path.join(folder, n) for n in ("res_track.txt", "man_track.txt")
+         if os.path.exists(os.path.join(folder, n))),
         None)
     if txt is None:
         raise DataError(f"{path}: no res_track.txt or man_track.txt (Cell Tracking Challenge format)")

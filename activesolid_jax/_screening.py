@@ -14,9 +14,9 @@ make the model non-finite. :func:`screen_tracks` checks, in the data's units:
 - **jump**: the step between consecutive observations of a track, ``|Δx|``, must not
   exceed ``max_jump + max_speed Δt``: a speed limit for real motion, plus an allowance for
   the localisation noise of the two positions, which does not shrink with ``Δt`` (default
-  `max_jump`: ten times the median step of all tracks). A point that jumps away and back offends on both of its steps and is the
-  one reported; an isolated offending step reports the one of its two points farther from
-  the track's median position.
+  `max_jump`: ten times the median step of all tracks). A point that jumps away and back
+  offends on both of its steps and is the one reported; an isolated offending step reports
+  the one of its two points farther from the track's median position.
 
 Finite values are checked by the readers. The result lists the offending observations by
 file, row and track; the command line refuses them (the default) or drops them
@@ -141,7 +141,6 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
     dz, dt = np.abs(np.diff(z[order])), np.diff(t[order])
     if max_jump is None:
         max_jump = 10.0 * float(np.median(dz[same])) if same.any() else 0.0
-    step = dz / np.maximum(dt, 1e-300)
     bad = same & (dz > max_jump + max_speed * dt)
     for j in np.flatnonzero(bad):
         i0, i1 = int(order[j]), int(order[j + 1])

@@ -305,7 +305,7 @@ def _run(args) -> int:
         traj = err.trajectory
     asj.save_trajectory_netcdf(os.path.join(out, "trajectory.nc"), traj, {"partial": int(partial)})
     asj.save_trajectory(os.path.join(out, "trajectory.npz"), traj)
-    _write_json(out, "config.json", cfg)
+    _write_json(out, "config.json", _resolved_config(cfg))
     _write_json(out, "provenance.json", _provenance())
     png = os.path.join(out, "trajectory.png")
     plot_trajectory(traj, png)
@@ -381,7 +381,7 @@ def _design_cmd(args) -> int:
     summary.update({"partial": res.reason.startswith("interrupted"), "loss": res.loss,
                     "iterations": int(len(res.losses)), "reason": res.reason,
                     "seconds": time.perf_counter() - t0})
-    _write_json(out, "config.json", cfg)
+    _write_json(out, "config.json", _resolved_config(cfg))
     _write_json(out, "provenance.json", _provenance())
     _write_json(out, "summary.json", summary)
     print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in summary.items()))
@@ -437,7 +437,7 @@ def _sweep_cmd(args) -> int:
                        label=f"max tension anisotropy |μ_ζ|z| at t = {t_end:g}")
     plot_phase_diagram(ds, "aspect_ratio", os.path.join(out, "phase_aspect_ratio.png"), x="rate", y="gamma_t1",
                        label=f"aspect ratio at t = {t_end:g}")
-    _write_json(out, "config.json", cfg)
+    _write_json(out, "config.json", _resolved_config(cfg))
     _write_json(out, "provenance.json", _provenance())
     summary = {"samples": int(ds["aspect_ratio"].size), "partial": bool(ds.attrs["partial"]),
                "seconds": time.perf_counter() - t0,
@@ -667,9 +667,7 @@ def _infer_cmd(args) -> int:
         return 2
     if not args.resume and os.path.exists(ck):
         os.remove(ck)
-        print(f"infer: --force: discarded the checkpoint of an earlier fit in {out}", file=sys.stderr, flush=True)
-    import jax.numpy as jnp
-
+        print(f"infer: discarded the checkpoint of an earlier fit in {out} (start over)", file=sys.stderr, flush=True)
     import activesolid_jax as asj
     from activesolid_jax._domain import domain_of
 
@@ -700,7 +698,7 @@ def _infer_cmd(args) -> int:
         return write_partial_from_checkpoint(out, ck, message, extra)
 
     eta = _EtaMeter(f["max_iter"])
-    with Supervisor(f["watchdog"], on_stall) as sup:
+    with Supervisor(f["watchdog"], on_stall) as sup, _runtime_checks_as_nan():
         sup.beat("compiling the model (first run only)")
 
         def progress(info):
@@ -745,6 +743,30 @@ def _infer_cmd(args) -> int:
     print(f"done in {summary['seconds']:.1f} s: rms residual {summary['rms']:.3g} {unit} (noise "
           f"{summary['noise']:.3g}); wrote inference.nc, summary.json, inference.png")
     return 0
+
+
+class _runtime_checks_as_nan:
+    """Equinox's runtime checks (``eqx.error_if``, used by lineax and optimistix) return NaN
+    inside this context instead of raising through a host callback. A compiled program that
+    holds a host callback is never written to JAX's persistent compilation cache, so with the
+    callbacks every ``infer`` compiled its model again; with NaNs the fit reports the failing
+    tracks or frames by name (``FitError``). Equinox reads ``EQX_ON_ERROR`` once, at import,
+    into ``equinox._errors.EQX_ON_ERROR``, which its checks consult when they are traced; the
+    context sets and restores that value (``EQX_ON_ERROR`` set by the user wins)."""
+
+    def __enter__(self):
+        import equinox._errors as errors
+
+        self.errors = errors
+        self.old = getattr(errors, "EQX_ON_ERROR", None)
+        if self.old == "raise" and "EQX_ON_ERROR" not in os.environ:
+            errors.EQX_ON_ERROR = "nan"
+        return self
+
+    def __exit__(self, *exc):
+        if self.old is not None:
+            self.errors.EQX_ON_ERROR = self.old
+        return False
 
 
 class _EtaMeter:
@@ -796,7 +818,6 @@ def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
     import jax.numpy as jnp
     import xarray as xr
 
-    import activesolid_jax as asj
     from activesolid_jax.plotting import plot_inference, plot_velocity_inference
 
     d = cfg["data"]
@@ -981,7 +1002,8 @@ def _quick(cfg, command):
         cfg["design"]["max_iter"] = min(cfg["design"]["max_iter"], 10)
     elif command in ("run", "sweep"):
         cfg["time"]["t_end"] = 0.5 * cfg["time"]["t_end"]
-    print(f"{command}: --quick: grid {'x'.join(str(g[k]) for k in (('n_r', 'n_theta') if g['kind'] == 'disk' else ('n',)))}"
+    sizes = "x".join(str(g[k]) for k in (("n_r", "n_theta") if g["kind"] == "disk" else ("n",)))
+    print(f"{command}: --quick: grid {sizes}"
           f"{', at most ' + str(cfg['fit']['max_iter']) + ' iterations per stage' if command == 'infer' else ''}",
           file=sys.stderr, flush=True)
 
@@ -1023,11 +1045,6 @@ def main(argv=None) -> int:
     i = sub.add_parser("info", help="version, JAX devices and precision")
     i.set_defaults(func=_info)
     args = parser.parse_args(argv)
-    if args.command == "infer" and "equinox" not in sys.modules:
-        # equinox's runtime checks become NaNs, which the fit reports by name, instead of host
-        # callbacks: a program with a host callback is never stored in JAX's persistent
-        # compilation cache, and the inference's would then compile again on every run
-        os.environ.setdefault("EQX_ON_ERROR", "nan")
     import warnings
 
     shown = warnings.showwarning

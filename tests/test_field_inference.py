@@ -59,8 +59,8 @@ def _trackmate_xml(path, tracks, branched=False):
     by_frame = {}
     for k, s, t, x, y in spots:
         by_frame.setdefault(k, []).append(
-            f'<Spot ID="{s}" name="ID{s}" QUALITY="1.0" POSITION_T="{float(t)!r}" POSITION_X="{float(x)!r}" POSITION_Y="{float(y)!r}" '
-            f'POSITION_Z="0.0" FRAME="{k}" RADIUS="2.0" VISIBILITY="1" />')
+            f'<Spot ID="{s}" name="ID{s}" QUALITY="1.0" POSITION_T="{float(t)!r}" POSITION_X="{float(x)!r}" '
+            f'POSITION_Y="{float(y)!r}" POSITION_Z="0.0" FRAME="{k}" RADIUS="2.0" VISIBILITY="1" />')
     xml = ['<?xml version="1.0" encoding="UTF-8"?>\n<TrackMate version="7.11.1">',
            '<Model spatialunits="micron" timeunits="min"><FeatureDeclarations /><AllSpots nspots="%d">' % len(spots)]
     for k in sorted(by_frame):
