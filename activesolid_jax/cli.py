@@ -644,6 +644,11 @@ def _infer_cmd(args) -> int:
     cfg = _load(args, "infer")
     if cfg is None:
         return 2
+    with _runtime_checks_as_nan():
+        return _infer(args, cfg, t_start)
+
+
+def _infer(args, cfg, t_start) -> int:
     from activesolid_jax._cli_infer import CommandError, Supervisor, load_data, write_partial_from_checkpoint
 
     if args.quick:
@@ -698,7 +703,7 @@ def _infer_cmd(args) -> int:
         return write_partial_from_checkpoint(out, ck, message, extra)
 
     eta = _EtaMeter(f["max_iter"])
-    with Supervisor(f["watchdog"], on_stall) as sup, _runtime_checks_as_nan():
+    with Supervisor(f["watchdog"], on_stall) as sup:
         sup.beat("compiling the model (first run only)")
 
         def progress(info):
@@ -752,7 +757,9 @@ class _runtime_checks_as_nan:
     callbacks every ``infer`` compiled its model again; with NaNs the fit reports the failing
     tracks or frames by name (``FitError``). Equinox reads ``EQX_ON_ERROR`` once, at import,
     into ``equinox._errors.EQX_ON_ERROR``, which its checks consult when they are traced; the
-    context sets and restores that value (``EQX_ON_ERROR`` set by the user wins)."""
+    context sets and restores that value (``EQX_ON_ERROR`` set by the user wins). It covers the
+    whole command: equinox caches its compiled check per shape, so a check traced before the
+    switch (e.g. by the Riemann map of the outline) would keep its callback."""
 
     def __enter__(self):
         import equinox._errors as errors
