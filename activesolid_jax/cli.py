@@ -376,15 +376,18 @@ def _design_cmd(args) -> int:
         m_err, u_err = prob.errors(res.params, p_true)
         summary = {"problem": "flow_inference", "relative_error_m": m_err, "relative_error_flow": u_err}
         plot_design(None, None, os.path.join(out, "design.png"), losses=res.losses,
-                    title=f"flow inference: |m - m*|/|m*| = {100 * m_err:.1f}%")
+                    title=f"flow inference: |m - m*|/|m*| = {100 * m_err:.1f}%",
+                    m=np.asarray(basis(res.params, 0.0)), nodes=grid.xi)
     np.save(os.path.join(out, "params.npy"), np.asarray(res.params))
     summary.update({"partial": res.reason.startswith("interrupted"), "loss": res.loss,
+                    "losses": [float(v) for v in np.asarray(res.losses)],
                     "iterations": int(len(res.losses)), "reason": res.reason,
                     "seconds": time.perf_counter() - t0})
     _write_json(out, "config.json", _resolved_config(cfg))
     _write_json(out, "provenance.json", _provenance())
     _write_json(out, "summary.json", summary)
-    print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in summary.items()))
+    print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+                               for k, v in summary.items() if k != "losses"))
     return 0
 
 
@@ -570,9 +573,12 @@ def _plot_design_dir(src, out):
     d = cfg["design"]
     png = os.path.join(out, "replot.png")
     if d["problem"] != "shape":
+        g = cfg["grid"]
+        grid = asj.PeriodicGrid(g["n"], g["length"])
+        basis = asj.FourierRate(grid, d["max_order"])
         summary = json.load(open(os.path.join(src, "summary.json")))
         plot_design(None, None, png, losses=summary.get("losses", [summary.get("loss", np.nan)]),
-                    title="flow inference")
+                    title="flow inference", m=np.asarray(basis(jnp.asarray(params), 0.0)), nodes=grid.xi)
         print(f"wrote {png}")
         return 0
     g = cfg["grid"]
