@@ -127,8 +127,8 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
     - `robust`: Huber's threshold ``k`` in units of the weighted residuals (None: least squares).
     - `dof`: the residual degrees of freedom; with it the fit also stops when an accepted
       step is below `stat_tol` posterior standard deviations, ``δᵀ A δ / σ̂² < stat_tol²``
-      with ``σ̂² = 2Φ/dof`` (iterating further moves the estimate by less than a hundredth of
-      its error bar).
+      with ``σ̂² = 2Φ/dof``, and Φ fell by less than 1e-4 of itself (iterating further moves
+      the estimate by less than a hundredth of its error bar).
     - Stops when the relative decrease of Φ over an accepted step is below `ftol`, the step
       is below ``xtol (|c| + xtol)``, or the scaled gradient is below `gtol`; after
       `max_iter` iterations (accepted or rejected) in this call otherwise.
@@ -166,7 +166,7 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
             raise FitError("the model is not finite at the starting point of the fit")
         phi, g, A, r_cur, aux_cur = cur
         if st.lam < 0:
-            st.lam = 1e-3 * float(np.max(np.diag(A))) if np.max(np.diag(A)) > 0 else 1e-3
+            st.lam = 1e-3  # dimensionless: the damping is λ diag(A) (Marquardt's scaling)
         if not st.losses:
             st.losses.append(phi)
         for _ in range(int(max_iter)):
@@ -211,13 +211,15 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
                 if step <= xtol * (np.linalg.norm(c) + xtol):
                     reason, converged = f"step below xtol = {xtol:g}", True
                     break
-                if dof is not None and old > 0:
+                if dof is not None and old > 0 and old - phi <= 1e-4 * old:
+                    # near convergence only (the loss no longer falls): far from it σ̂ holds the
+                    # misfit, not the noise, and a damped first step can look small
                     mahal = float(delta @ A @ delta) * dof / (2 * old)
                     if mahal < stat_tol**2:
                         reason, converged = (f"step below {stat_tol:g} standard deviations of the estimate "
                                              f"({np.sqrt(mahal):.2g})"), True
                         break
-            elif st.lam > 1e16 * max(float(np.max(np.diag(A))), 1.0):
+            elif st.lam > 1e16:
                 reason = "no decrease found (the damping grew without bound)"
                 converged = bool(np.max(np.abs(g)) <= 1e-6 * max(abs(phi), 1.0))
                 break

@@ -331,7 +331,9 @@ def test_drop_outliers_recovers_the_clean_fit_and_seconds_equal_minutes(tmp_path
     assert cli.main(["infer", _example_copy(sec, tracks="spots.csv", tu="s", ts=3600.0),
                      "--out", str(sec / "o")]) == 0
     s2 = json.loads((sec / "o" / "summary.json").read_text())
-    assert np.allclose(np.asarray(s2["coefficients"]), c0, rtol=1e-6, atol=1e-8)
+    # the same data in other units: the same fit, to far below its error bars (the stopping
+    # rule ends each fit within 1% of a standard deviation)
+    assert np.all(np.abs(np.asarray(s2["coefficients"]) - c0) < 0.05 * np.asarray(clean["coefficient_std"]))
     assert s2["screening"]["spots_without_track"] == 1
 
 
