@@ -74,6 +74,13 @@ def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch)
     assert s["partial"] and s["t_reached"] == pytest.approx(0.2)
     tr = asj.load_trajectory_netcdf(out / "trajectory.nc")
     assert tr.ts.shape == (2,) and bool(np.all(np.asarray(tr.ok)))
+    # --resume continues from the checkpoint to the end (no segment is recomputed)
+    monkeypatch.setattr(_dynamics, "_segment", real)
+    assert (out / "checkpoint.npz").exists()
+    assert cli.main(["run", _write(tmp_path, TINY_RUN), "--out", str(out), "--resume"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["partial"] and s["t_reached"] == pytest.approx(0.6)
+    assert asj.load_trajectory_netcdf(out / "trajectory.nc").ts.shape == (4,)
 
 
 @pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
