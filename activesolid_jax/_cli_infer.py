@@ -189,9 +189,10 @@ class Supervisor:
         self._threads = []
 
     def __enter__(self):
+        self._old_mask = None
         if threading.current_thread() is threading.main_thread():
             try:
-                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                self._old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 t = threading.Thread(target=self._sigint, daemon=True)
                 t.start()
                 self._threads.append(t)
@@ -205,10 +206,8 @@ class Supervisor:
 
     def __exit__(self, *exc):
         self.done.set()
-        try:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-        except (AttributeError, ValueError, OSError):  # pragma: no cover
-            pass
+        if self._old_mask is not None:  # restore the caller's mask (SIGINT blocked only if it was)
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old_mask)
         return False
 
     def beat(self, stage: str, line: str | None = None) -> None:

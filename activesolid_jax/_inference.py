@@ -517,6 +517,8 @@ class _AbstractInference(eqx.Module):
             reason, converged, interrupted = out.reason, out.converged, out.interrupted
             hessian, resid, predicted = out.hessian, out.residuals, out.aux
             if interrupted:
+                if hessian is None:  # stopped before its first evaluation: nothing to report
+                    raise KeyboardInterrupt
                 break
         history = FitHistory(losses=losses, reason=reason, converged=converged, interrupted=interrupted,
                              iterations=total, stages=len(stages))

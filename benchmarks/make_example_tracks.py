@@ -24,6 +24,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 import activesolid_jax as asj  # noqa: E402
+from make_twin_tracks import write_tracks_csv  # noqa: E402  (the scripts' folder is on sys.path)
 
 OUT = os.path.join(os.path.dirname(__file__), "..", "activesolid_jax", "configs")
 RADIUS_UM, MINUTES, TIME_SCALE = 150.0, 120.0, 60.0
@@ -62,12 +63,7 @@ def main(seed: int = 0, n_tracks: int = 80, n_frames: int = 12):
     noise = 0.01 * rms
     obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape))
     obs_um = RADIUS_UM * obs + CENTRE
-    t_min = TIME_SCALE * times + 5.0
-    lines = ["track_id,t,x,y"]
-    for i, k in zip(*np.nonzero(mask)):
-        lines.append(f"{i + 1},{t_min[k]:.4f},{obs_um[i, k].real:.5f},{obs_um[i, k].imag:.5f}")
-    with open(os.path.join(OUT, "tracks_disk_example.csv"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+    write_tracks_csv(os.path.join(OUT, "tracks_disk_example.csv"), obs_um, mask, TIME_SCALE * times + 5.0)
     with open(os.path.join(OUT, "outline_disk_example.csv"), "w") as fh:
         fh.write("t,x,y\n" + "".join(f"{5.0:.4f},{z.real:.5f},{z.imag:.5f}\n" for z in poly))
     with open(os.path.join(OUT, "tracks_disk_example_truth.json"), "w") as fh:

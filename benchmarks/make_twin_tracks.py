@@ -31,6 +31,15 @@ TRUE_RE = [0.0, 0.3, -0.2, 0.12, 0.0, 0.25]
 TRUE_IM = [0.12, 0.0, 0.08, -0.12, 0.2, 0.0]
 
 
+def write_tracks_csv(path, obs_um, mask, t_min):
+    """The observed positions (µm, ``(n_tracks, n_frames)``, where `mask`) as ``track_id,t,x,y`` rows."""
+    lines = ["track_id,t,x,y"]
+    for i, k in zip(*np.nonzero(mask)):
+        lines.append(f"{i + 1},{t_min[k]:.4f},{obs_um[i, k].real:.5f},{obs_um[i, k].imag:.5f}")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
 def make_twin(out_dir, *, fine=(32, 64), coarse=(16, 32), n_tracks=500, n_frames=31, radius=0.95,
               noise_um=1.5, missing=0.2, gamma_t1=1.0, seed=0, scale=1.0):
     """Write the twin (module docs); returns the path of its config."""
@@ -55,12 +64,7 @@ def make_twin(out_dir, *, fine=(32, 64), coarse=(16, 32), n_tracks=500, n_frames
     noise = noise_um / RADIUS_UM
     obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape))
     obs_um = RADIUS_UM * obs + CENTRE
-    t_min = TIME_SCALE * times + 5.0
-    lines = ["track_id,t,x,y"]
-    for i, k in zip(*np.nonzero(mask)):
-        lines.append(f"{i + 1},{t_min[k]:.4f},{obs_um[i, k].real:.5f},{obs_um[i, k].imag:.5f}")
-    with open(os.path.join(out_dir, "tracks.csv"), "w") as fh:
-        fh.write("\n".join(lines) + "\n")
+    write_tracks_csv(os.path.join(out_dir, "tracks.csv"), obs_um, mask, TIME_SCALE * times + 5.0)
     disp = float(RADIUS_UM * np.sqrt(np.mean(np.abs(pos[:, -1] - pos[:, 0]) ** 2)))
     truth = {"coefficients": p_true.tolist(), "basis": "ZernikeRate(max_order=2, n_time=1)", "noise_um": noise_um,
              "gamma_t1": gamma_t1, "mechanics": True, "grid": grid.metadata(), "rms_displacement_um": disp,
