@@ -174,10 +174,14 @@ class Supervisor:
     - :meth:`beat` records progress (a stage name and a line to print); the watchdog thread
       ends the process with a clear error naming the stage when no beat came for `watchdog`
       seconds (0: off), after `on_stall` had a chance to write what it can.
-    - Ctrl-C: SIGINT is taken by a helper thread (``sigwait``), so it is seen even while the
-      main thread is inside a long compiled call; the main thread gets a KeyboardInterrupt
-      as soon as it runs Python again. If it has not acknowledged (:meth:`acknowledge`)
-      within `grace` seconds, `on_stall` writes what it can and the process exits with 130.
+    - Ctrl-C: the interpreter's C-level SIGINT handler runs in whichever thread the kernel
+      picks (often one of XLA's, during a long compile or compiled call) and writes the signal
+      number to a wakeup pipe (:func:`signal.set_wakeup_fd`), which a helper thread watches, so
+      the interrupt is seen at once even while the main thread is inside compiled code. The
+      main thread gets its KeyboardInterrupt as soon as it runs Python again. If it has not
+      acknowledged (:meth:`acknowledge`) within `grace` seconds (a cold compile can take a
+      minute), `on_stall` writes what it can and the process exits with 130. A second Ctrl-C
+      exits at once.
     """
 
     def __init__(self, watchdog: float, on_stall, grace: float = 4.0):
@@ -189,11 +193,16 @@ class Supervisor:
         self._threads = []
 
     def __enter__(self):
-        self._old_mask = None
+        self._wakeup = None
         if threading.current_thread() is threading.main_thread():
             try:
-                self._old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-                t = threading.Thread(target=self._sigint, daemon=True)
+                r, w = os.pipe()
+                os.set_blocking(r, False)
+                os.set_blocking(w, False)
+                old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+                self._old_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+                self._wakeup = (r, w, old_fd)
+                t = threading.Thread(target=self._sigint, args=(r,), daemon=True)
                 t.start()
                 self._threads.append(t)
             except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
@@ -206,8 +215,11 @@ class Supervisor:
 
     def __exit__(self, *exc):
         self.done.set()
-        if self._old_mask is not None:  # restore the caller's mask (SIGINT blocked only if it was)
-            signal.pthread_sigmask(signal.SIG_SETMASK, self._old_mask)
+        if self._wakeup is not None:  # give the caller back its wakeup fd and handler
+            r, w, old_fd = self._wakeup
+            signal.set_wakeup_fd(old_fd)
+            signal.signal(signal.SIGINT, self._old_handler)
+            os.close(w)  # the reader sees end-of-file (or `done`) and closes `r`
         return False
 
     def beat(self, stage: str, line: str | None = None) -> None:
@@ -218,23 +230,38 @@ class Supervisor:
     def acknowledge(self) -> None:
         self.acknowledged.set()
 
-    def _sigint(self):
-        while not self.done.is_set():
-            try:
-                sig = signal.sigtimedwait({signal.SIGINT}, 0.5)
-            except (AttributeError, OSError):  # pragma: no cover
-                return
-            if sig is None or self.done.is_set():
-                continue
-            if self.interrupted.is_set():  # a second Ctrl-C: stop now
-                os._exit(130)
-            self.interrupted.set()
-            print(f"\ninterrupted ({self.stage}): stopping ...", file=sys.stderr, flush=True)
-            import _thread
+    def _sigint(self, r):
+        import select
 
-            _thread.interrupt_main()
-            if not self.acknowledged.wait(self.grace) and not self.done.is_set():
-                self._give_up(130, f"interrupted while {self.stage}")
+        try:
+            while not self.done.is_set():
+                ready, _, _ = select.select([r], [], [], 0.5)
+                if not ready:
+                    continue
+                try:
+                    data = os.read(r, 64)
+                except BlockingIOError:
+                    continue
+                if not data:  # the write end closed: the command is over
+                    return
+                if self.done.is_set() or signal.SIGINT not in data:
+                    continue
+                if self.interrupted.is_set():  # a second Ctrl-C: stop now
+                    os._exit(130)
+                self.interrupted.set()
+                print(f"\ninterrupted ({self.stage}): stopping ...", file=sys.stderr, flush=True)
+                threading.Thread(target=self._grace_period, daemon=True).start()
+        except OSError:  # pragma: no cover - the pipe went away under us
+            return
+        finally:
+            try:
+                os.close(r)
+            except OSError:  # pragma: no cover
+                pass
+
+    def _grace_period(self):
+        if not self.acknowledged.wait(self.grace) and not self.done.is_set():
+            self._give_up(130, f"interrupted while {self.stage}")
 
     def _watch(self):
         while not self.done.wait(1.0):

@@ -730,6 +730,10 @@ def _infer(args, cfg, t_start) -> int:
             return 1
         except KeyboardInterrupt:
             sup.acknowledge()
+            if os.path.exists(ck):  # between stages (e.g. compiling stage 2): the last checkpoint
+                print(f"error: interrupted while {sup.stage}; " + on_stall(f"interrupted while {sup.stage}"),
+                      file=sys.stderr)
+                return 130
             print("error: interrupted before the first iteration; nothing to write", file=sys.stderr)
             if created and os.path.isdir(out) and not os.listdir(out):
                 os.rmdir(out)

@@ -485,3 +485,51 @@ def test_pivlab_mat_and_openpiv_text_readers(tmp_path):
     assert np.allclose(op.t, [0, 2, 4]) and op.mask.sum() == u.size - 1
     assert np.allclose(op.u[op.mask], u[op.mask], atol=1e-4)
     assert np.allclose(asj.read_piv(str(d / "*.txt"), frame_interval=2.0).v, op.v)
+
+
+_LONG_COMPILED_CALL = r"""
+import os, sys, time
+import jax, jax.numpy as jnp
+from activesolid_jax._cli_infer import Supervisor
+
+def on_stall(message):
+    open(sys.argv[1], "w").write(message)
+    return "wrote " + os.path.basename(sys.argv[1])
+
+@jax.jit
+def spin(x):  # tens of seconds inside one compiled call, never back in Python
+    return jax.lax.fori_loop(0, 2_000_000_000, lambda i, y: jnp.sin(y) + 1e-9 * i, x)
+
+spin.lower(1.0).compile()
+with Supervisor(watchdog=0, on_stall=on_stall, grace=2.0) as sup:
+    sup.beat("spinning")
+    print("ready", flush=True)
+    spin(1.0).block_until_ready()
+print("returned", flush=True)
+"""
+
+
+def test_ctrl_c_inside_a_long_compiled_call_stops_within_the_grace_period(tmp_path):
+    """Ctrl-C while the main thread sits in compiled code (as in a cold compile): the signal
+    may land on an XLA thread, and Python would only see it when the call returns; the
+    Supervisor's wakeup pipe sees it at once, and after the grace period `on_stall` writes
+    what it can and the process exits with 130."""
+    import signal
+    import subprocess
+    import sys
+
+    script, marker = tmp_path / "spin.py", tmp_path / "stalled.txt"
+    script.write_text(_LONG_COMPILED_CALL)
+    proc = subprocess.Popen([sys.executable, str(script), str(marker)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(0.5)
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    waited = time.perf_counter() - t0
+    assert proc.returncode == 130, err
+    assert waited < 10, waited
+    assert "returned" not in out
+    assert marker.read_text() == "interrupted while spinning"
+    assert "error: interrupted while spinning; wrote stalled.txt" in err
