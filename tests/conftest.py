@@ -29,3 +29,33 @@ def _release_compiled_programs():
     needed again come back from the persistent cache above."""
     yield
     jax.clear_caches()
+
+
+#: cases moved behind the `slow` marker to keep the default suite within its 8-minute budget on
+#: two cores (the longest of `pytest --durations`, each with a cheaper sibling that stays in the
+#: default suite: the other parameter, the other domain, or a smaller grid). CI runs them in
+#: its `-m slow` phase.
+_SLOW_CASES = {
+    "tests/test_inference.py::test_riemann_map_onto_an_outline_converges_spectrally",
+    "tests/test_inference.py::test_map_velocity_matches_central_differences_in_time[False]",
+    "tests/test_float32.py::test_statics_float32_on_both_domains[torus]",
+    "tests/test_robust_solves.py::test_torus_equilibrium_solves_random_metrics_at_max_mu_0p9[0]",
+    "tests/test_robust_solves.py::test_disk_isothermal_map_has_the_torus_policy",
+    "tests/test_dynamics.py::test_maxwell_relaxation_with_pinned_cells",
+    "tests/test_dynamics.py::test_t1s_bound_tension_anisotropy[2.0]",
+    "tests/test_equilibrium.py::test_callable_eos_matches_linear_eos",
+    "tests/test_equilibrium.py::test_linear_moduli_from_imposed_deformation[0.8]",
+    "tests/test_disk_beltrami.py::test_greens_function_matches_flow_form_on_the_disk",
+    "tests/test_disk_beltrami.py::test_spherical_cap_map_and_curvature[1.5]",
+    "tests/test_disk_modes.py::test_newton_krylov_equilibrium_matches_the_dense_path[shape2-0.9]",
+    "tests/test_disk_modes.py::test_krylov_isothermal_map_matches_the_dense_path[0.3-shape1]",
+    "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[boundary1]",
+    "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[boundary2]",
+    "tests/test_notebooks.py::test_notebook_runs[parameter_sweep.ipynb]",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.nodeid in _SLOW_CASES:
+            item.add_marker(pytest.mark.slow)

@@ -116,6 +116,39 @@ def random_disk_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, degree=3):
     return asj.metric_from_beltrami(mu, jnp.exp(ll))
 
 
+def plane_wave_disk_metric(grid, seed, max_mu, lam_amp=0.3, oscillations=(1.0, 3.0), n_waves=3):
+    """A random tension pattern with real structure across the disk: μ a sum of `n_waves`
+    complex plane waves ``c e^{i k·ξ}`` and ``log λ`` a sum of three real ones, each with
+    ``|k| = π n`` for a number of oscillations ``n`` across the diameter drawn uniformly from
+    `oscillations`, random directions and phases; scaled to max|μ| = `max_mu` and
+    max|log λ - mean| = `lam_amp` over the closed disk (fine polar sample). These reach
+    ∫|K| dA of 10-50, where :func:`random_disk_metric` (degree ≤ 3) stays near 3."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    rng = np.random.default_rng(seed)
+    r, t = np.meshgrid(np.linspace(0, 1, 65), np.linspace(0, 2 * np.pi, 128, endpoint=False))
+    fine = jnp.asarray(r * np.exp(1j * t))
+
+    def waves(n, complex_):
+        ks = [np.pi * rng.uniform(*oscillations) * np.exp(1j * rng.uniform(0, 2 * np.pi)) for _ in range(n)]
+        cs = [rng.standard_normal() + (1j * rng.standard_normal() if complex_ else 0) for _ in range(n)]
+        phs = [rng.uniform(0, 2 * np.pi) for _ in range(n)]
+
+        def f(xi):
+            v = sum(c * jnp.exp(1j * ((k * jnp.conj(xi)).real + ph)) for k, c, ph in zip(ks, cs, phs))
+            return v if complex_ else jnp.real(v)
+
+        return f
+
+    pm, pl = waves(n_waves, True), waves(3, False)
+    mu = max_mu * pm(grid.xi) / float(jnp.max(jnp.abs(pm(fine))))
+    ll_fine = pl(fine)
+    ll = lam_amp * (pl(grid.xi) - jnp.mean(ll_fine)) / float(jnp.max(jnp.abs(ll_fine - jnp.mean(ll_fine))))
+    return asj.metric_from_beltrami(mu, jnp.exp(ll))
+
+
 def assert_grad_matches_central_fd(loss, p, h=1e-5, rtol=1e-6, floor=1e-2):
     """``jax.grad(loss)(p)`` against central differences of step `h`, component by component:
     ``|grad_i - fd_i| ≤ rtol · max(|fd_i|, floor)``. Returns the gradient."""
