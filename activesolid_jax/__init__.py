@@ -153,6 +153,7 @@ from .disk import (
     log_conformal_factor as log_conformal_factor,
     riemann_map as riemann_map,
 )
+from ._rim import RimDiagnosis as RimDiagnosis, diagnose_disk as diagnose_disk
 from .disk._bases import ZernikeRate as ZernikeRate
 from .disk._examples import ShapeDesign as ShapeDesign
 from .torus import (

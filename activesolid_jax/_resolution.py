@@ -76,16 +76,24 @@ def spectral_tail(grid, values: Shaped[Array, "*grid"], scale=None) -> Array:
     return 2.0 * b_hi * jnp.sqrt(ratio) / jnp.where(scale > 0, scale, 1.0)
 
 
-def report_resolution(where: str, grid, converged, estimate, tol, require_resolved: bool) -> None:
+def report_resolution(where: str, grid, converged, estimate, tol, require_resolved: bool, diagnosis=None) -> None:
     """Eagerly: warn (or raise :class:`ResolutionError` with ``require_resolved``) when a converged solve
-    is not resolved. Under ``jit`` nothing is raised; the fields carry the verdict."""
+    is not resolved. Under ``jit`` nothing is raised; the fields carry the verdict. With a
+    `diagnosis` (:class:`~activesolid_jax._rim.RimDiagnosis`) the message names the cause, and
+    recommends a finer grid only where one can help."""
     if not (is_concrete(converged) and is_concrete(estimate)):
         return
     if not bool(converged) or float(estimate) <= tol:
         return
     shape = tuple(2 * s for s in grid.shape)
     msg = (f"{where}: converged, but not resolved on the {grid.shape[0]}×{grid.shape[1]} grid: spectral-tail "
-           f"estimate {float(estimate):.1e} > resolution_tol {tol:.0e}; try a {shape[0]}×{shape[1]} grid")
+           f"estimate {float(estimate):.1e} > resolution_tol {tol:.0e}; ")
+    if diagnosis is not None and diagnosis.refinement_cannot_converge:
+        msg += diagnosis.message()
+    elif diagnosis is not None:
+        msg += f"{diagnosis.message()}; try a {shape[0]}×{shape[1]} grid (or refine=True)"
+    else:
+        msg += f"try a {shape[0]}×{shape[1]} grid"
     if require_resolved:
         raise ResolutionError(msg)
     warnings.warn(msg, ResolutionWarning, stacklevel=3)

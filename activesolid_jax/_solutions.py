@@ -70,7 +70,10 @@ class EquilibriumSolution(eqx.Module):
       disk ``w.boundary()`` is the tissue boundary).
     - `stress`: tensile Cauchy stress σ, ``(*grid.shape, 2, 2)``; `pressure`: ``p = P(n)``;
       `total_stress`: ``σ - p I``; `density`: physical cell density ``n_ξ / det Dw`` (units ``n0``).
-    - `residual`: the force residual ``max|Div P|`` relative to the tensile stress scale.
+    - `residual`: the residual of the equations that are solved, ``max|Div P|`` relative to
+      the tensile stress scale (on the disk: at the interior nodes, without the θ-Nyquist
+      component that the collocation replaces; see `truncation`); `residual_tol`: the
+      tolerance it met when ``converged``.
     - `result`: an ``optimistix.RESULTS`` status; `num_steps`: Newton steps (both attempts);
       `descent_steps`: L-BFGS steps of the energy-descent fallback (0 when Newton from the
       isothermal reference converged).
@@ -79,8 +82,16 @@ class EquilibriumSolution(eqx.Module):
     - Torus only (None on the disk): `mean_stress`, the area-averaged total Cauchy stress over
       the physical cell (zero with free periods; the homogenised stress when F̄ is imposed).
     - Disk only (None on the torus): `boundary_residual`, the max error of the boundary
-      condition in the same units (clamped rows in units of length × stress scale), and
-      `multipliers`, the gauge multipliers (zero for balanced loads).
+      condition in the same units (clamped rows in units of length × stress scale),
+      `multipliers`, the gauge multipliers (zero for balanced loads; on a free rim a net
+      force that only truncation creates, part of `resolution`), `truncation`, the part of
+      ``Div P`` that the collocation does not solve (its θ-Nyquist component and the force
+      balance at the rim nodes, where the boundary condition stands instead; relative like
+      `residual`: a truncation indicator, small when the grid resolves the solution), and
+      `diagnosis`, a :class:`RimDiagnosis` of the rim and the interior (what limits the
+      resolution; see docs/theory.md "The free rim"), computed when a converged solve is not
+      resolved; `refinement` and `refinement_stop` (``refine=True``): the grid sequence with
+      each step's ``(n_r, n_theta, resolution, converged)``, and why it stopped.
     """
 
     w: AbstractMap
@@ -97,6 +108,11 @@ class EquilibriumSolution(eqx.Module):
     mean_stress: Array | None = None
     boundary_residual: Array | None = None
     multipliers: Array | None = None
+    truncation: Array | None = None
+    diagnosis: "RimDiagnosis | None" = None
+    residual_tol: float | None = eqx.field(static=True, default=None)
+    refinement: tuple | None = eqx.field(static=True, default=None)
+    refinement_stop: str | None = eqx.field(static=True, default=None)
 
     @property
     def converged(self) -> Array:

@@ -164,6 +164,8 @@ def equilibrium(
     fallback: bool | None = None,
     boundary=None,
     solver=None,
+    refine: bool = False,
+    max_grid: tuple[int, int] | None = None,
 ):
     """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus or the disk.
 
@@ -214,6 +216,14 @@ def equilibrium(
     :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the per-mode
     Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
 
+    **Refinement** (disk only). `refine=True` re-solves on doubled grids, from the
+    interpolated coarse solution, until the result is resolved, `max_grid` (default
+    ``(128, 256)``) is reached, the estimate stops falling, or the diagnosis of the last
+    solution (``solution.diagnosis``, e.g. a creased free rim) says that no grid can resolve
+    it; ``solution.refinement`` lists the grids with their estimates. `g` and `density` may
+    then be callables of the complex labels ξ. A converged but unresolved disk solution
+    carries a :class:`RimDiagnosis` naming what limits it, and the warning names the cause.
+
     **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
     case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
     modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
@@ -222,7 +232,8 @@ def equilibrium(
     kwargs = dict(density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos, rtol=rtol, max_steps=max_steps,
                   throw=throw, resolution_tol=resolution_tol, require_resolved=require_resolved, fallback=fallback)
     for name, value in (("macro_deformation", macro_deformation), ("gmres_restart", gmres_restart),
-                        ("boundary", boundary), ("solver", solver)):
+                        ("boundary", boundary), ("solver", solver), ("refine", refine or None),
+                        ("max_grid", max_grid)):
         if value is not None:
             kwargs[name] = value
     return domain_of(grid).equilibrium(grid, g, **kwargs)

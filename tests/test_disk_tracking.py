@@ -26,7 +26,8 @@ def _smooth(grid, seed):
 
 
 @pytest.mark.parametrize("boundary", ["free", asj.StressTraction(jnp.array([[0.3, 0.1], [0.1, -0.2]])),
-                                      asj.Clamped(lambda th: 0.95 * jnp.exp(1j * th) + 0.05 * jnp.exp(-1j * th))])
+                                      asj.Clamped(lambda th: 0.95 * jnp.exp(1j * th) + 0.05 * jnp.exp(-1j * th)),
+                                      asj.Free(line_tension=lambda th: 0.2 + 0.05 * jnp.cos(th))])
 def test_tracking_rate_is_the_derivative_of_the_equilibrium(boundary):
     """ẏ from the tangent solve equals the central difference of fresh Newton solves along (ġ, ṅ)."""
     g = disk_metric_with_max_mu(GRID, 0.3)

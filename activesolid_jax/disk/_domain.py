@@ -47,7 +47,7 @@ class DiskDomain(AbstractDomain):
             raise TypeError("`gmres_restart` applies to PeriodicGrid only; on the disk pass "
                             "`solver=KrylovCollocation(restart=...)`")
         known = {"density", "bulk_modulus", "p0", "eos", "rtol", "max_steps", "throw", "resolution_tol",
-                 "require_resolved", "fallback", "solver", "initial"}
+                 "require_resolved", "fallback", "solver", "initial", "refine", "max_grid"}
         reject_options("equilibrium", grid, {k: v for k, v in kwargs.items() if k not in known})
         return disk_equilibrium(grid, g, boundary="free" if boundary is None else boundary, **kwargs)
 

@@ -38,6 +38,7 @@ preconditioned Jacobian on the Krylov backend.
 from __future__ import annotations
 
 import abc
+import dataclasses
 from typing import Callable
 
 import equinox as eqx
@@ -62,6 +63,7 @@ from .._stress import airy_stress
 from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._rim import diagnose_disk
 from .._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
 from .._errors import check_converged
 from .._tolerances import tolerance
@@ -89,9 +91,56 @@ class AbstractBoundary(eqx.Module):
     def resolve(self, grid: DiskGrid, dtype):
         """Return ``(clamped_mask, w_b, traction_fn)``; ``traction_fn(F_b)`` is the nominal load."""
 
+    def cable(self, grid: DiskGrid, dtype):
+        """The rim's line tension ``Γ`` per boundary node ``(n_theta,)``, or None (no cable)."""
+        lt = getattr(self, "line_tension", None)
+        if lt is None:
+            return None
+        if not callable(lt) and is_concrete(lt) and np.all(np.asarray(lt) == 0):
+            return None
+        gam = _boundary_field(grid, lt, "line_tension", (), dtype)
+        return _fail(gam, jnp.any(gam < 0), "`line_tension` must be non-negative (a cable pulls; Γ ≥ 0)")
+
+
+def _ring_derivative(f):
+    """``∂_θ`` of a periodic sample on the rim (spectral; the Nyquist mode dropped)."""
+    n = f.shape[0]
+    k = jnp.fft.fftfreq(n, 1.0 / n)
+    k = jnp.where(jnp.abs(k) == n // 2, 0.0, k).astype(f.real.dtype)
+    return jnp.fft.ifft(1j * k[(slice(None),) + (None,) * (f.ndim - 1)] * jnp.fft.fft(f, axis=0), axis=0)
+
+
+def cable_force(w_b, gamma):
+    """The force of a rim line tension per unit Lagrangian arc length, ``∂_θ(Γ t̂)`` with
+    ``t̂ = ∂_θ w / |∂_θ w|`` the physical unit tangent of the rim (docs/theory.md "The free
+    rim"): minus the variation of the cable energy ``∮ Γ |∂_θ w| dθ``. `w_b` the rim
+    positions ``(n_theta, 2)``, `gamma` ``(n_theta,)``; returns ``(n_theta, 2)``. On a circle
+    of radius R with constant Γ it is ``-Γ N``: the Laplace pressure ``Γ/R`` of the cable."""
+    z = w_b[:, 0] + 1j * w_b[:, 1]
+    zt = _ring_derivative(z)
+    t = zt / jnp.abs(zt)
+    f = _ring_derivative(gamma * t)
+    return jnp.stack([f.real, f.imag], -1).astype(w_b.dtype)
+
+
+def cable_energy(w_b, gamma):
+    """``∮ Γ |∂_θ w| dθ`` (trapezoidal rule, spectrally exact for smooth rims)."""
+    z = w_b[:, 0] + 1j * w_b[:, 1]
+    return (2 * np.pi / z.shape[0]) * jnp.sum(gamma * jnp.abs(_ring_derivative(z)))
+
 
 class Free(AbstractBoundary):
-    """Traction-free boundary, ``σ^tot·n = 0`` (the default)."""
+    """Traction-free boundary, ``σ^tot·n = 0`` (the default), optionally with a marginal
+    cable: a line tension `line_tension` ``Γ ≥ 0`` along the rim (the supracellular
+    actomyosin cable of tissue margins and wound edges), in units of ``p0`` (a force; ``p0``
+    is the tension scale of the metric, docs/theory.md "The free rim"). ``Γ`` is a number,
+    one value per boundary node ``(n_theta,)`` or a callable of the nodes' Lagrangian angle
+    θ (a function of the rim's material arclength). The rim condition is then
+    ``P·N = ∂_θ(Γ t̂)`` (``t̂`` the physical unit tangent): on a circle the Laplace law
+    ``σ^tot_nn = -Γ/R``. A cable penalises the rim's curvature and regularises the crease of
+    a free rim under hoop compression."""
+
+    line_tension: object = 0.0
 
     def resolve(self, grid, dtype):
         zero = jnp.zeros((grid.n_theta, 2), dtype)
@@ -102,10 +151,13 @@ class Traction(AbstractBoundary):
     """Dead load ``t(θ)``: force per unit Lagrangian arc length on the boundary node at angle θ.
 
     `traction`: array ``(n_theta, 2)`` (Cartesian) or complex ``(n_theta,)``, or a callable of
-    the node angles. Units: ``p0 × (Lagrangian length)``. Must have zero net force and torque.
+    the node angles. Units: ``p0 × (Lagrangian length)``. Must have zero net force and torque
+    (checked before the solve, on the reference rim ξ = e^{iθ}). `line_tension`: a rim cable
+    as in :class:`Free`.
     """
 
     traction: object
+    line_tension: object = 0.0
 
     def resolve(self, grid, dtype):
         t = _boundary_field(grid, self.traction, "traction", (2,), dtype)
@@ -200,13 +252,14 @@ def _rigid_modes(grid: DiskGrid, dtype):
     return t1, t2, rot
 
 
-def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale):
+def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale, cable_fn=None):
     """Interior ``Div P`` (+ rigid-mode multipliers), boundary rows, gauge rows.
 
     The θ-Nyquist checkerboard ``(-1)^k`` is invisible to first derivatives, so on
     the interior rings its component of the force balance is replaced by the
     condition that the checkerboard component of ``w`` vanish there (spectrally
-    small for a resolved solution). The boundary rows are imposed in full.
+    small for a resolved solution). The boundary rows are imposed in full;
+    ``cable_fn(w_b)`` (optional) is the rim cable's force, added to the load.
     """
     F = grid.jacobian(w)
     P = P_fn(F)
@@ -215,6 +268,8 @@ def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale
     N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(dtype)
     PN = jnp.einsum("kab,kb->ka", P[0], N)
     trac = PN - traction_fn(F[0])
+    if cable_fn is not None:
+        trac = trac - cable_fn(w[0])
     clamp = scale * (w[0] - wb)
     c = jnp.asarray(mask, dtype)[:, None]  # clamped weight per boundary node (0 or 1 unless blended)
     rb = c * clamp + (1 - c) * trac
@@ -244,8 +299,9 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
     def fn(y, a):
         a, pre_ = a
         w, lam = y
-        P_fn, mask, wb, tfn = P_fn_args(a)
-        res, gauge, _, _ = _collocation_residual(grid, P_fn, w, lam, mask, wb, tfn, free, scale_fn(a))
+        P_fn, mask, wb, tfn, *cfn = P_fn_args(a)
+        res, gauge, _, _ = _collocation_residual(grid, P_fn, w, lam, mask, wb, tfn, free, scale_fn(a),
+                                                 cfn[0] if cfn else None)
         if pre_ is None:
             return res, gauge
         return pre_.apply(res, gauge)
@@ -297,7 +353,7 @@ def _descent_kind(bc) -> str:
 _CLAMP_SPRING = 4.0
 
 
-def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=None):
+def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=None, gamma=None):
     """Minimise the quadrature energy of the disk (docs/theory.md §3.2, as on the torus),
 
         E(w) = Σ weights (W_t + W_p)(Dw) - (load potential),
@@ -309,8 +365,8 @@ def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=
     ``s Σ weights det Dw`` (`load` ``σ̄ = s I``: ``δ ∫ J = ∮ cof(F) N·δw``), "clamped" none,
     with the correction multiplied by ``1 - r²`` so that the rim keeps ``w0 = w_b``. The
     fallback start of the Newton solve: its minimiser differs from the collocation solution
-    by the truncation error, and Newton converges from there. No gradient flows through it
-    (the caller stops it)."""
+    by the truncation error, and Newton converges from there. A rim cable `gamma` adds its
+    energy ``∮ Γ |∂_θ w| dθ``. No gradient flows through it (the caller stops it)."""
     wts = grid.weights.astype(w0.dtype)
     def unpack(v):
         return w0 + gradient_energy_sqrt_inverse_apply(grid, v)
@@ -328,6 +384,8 @@ def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=
             E = E - load[0, 0] * jnp.sum(wts * J)
         elif kind == "clamped":  # a stiff spring to the prescribed rim w_b = w0[0]; Newton then imposes it exactly
             E = E + _CLAMP_SPRING * p0 * grid.n_r * (np.pi / grid.n_theta) * jnp.sum((w[0] - w0[0]) ** 2)
+        if gamma is not None:
+            E = E + cable_energy(w[0], gamma)
         return jnp.where(jnp.all(J > 0), E, jnp.inf)
 
     tol = tolerance("descent_tol", w0.dtype)
@@ -348,8 +406,10 @@ def _mean_clamp(mask) -> float:
 
 
 @eqx.filter_jit
-def _initial_guess(grid, g, density, eos, p0, solver):
-    g, density, p0 = lax.stop_gradient((g, density, p0))
+def _initial_guess(grid, g, density, eos, p0, solver, gamma_bar=0.0):
+    """The isothermal reference scaled so that the mean pressure balances the mean tension
+    (and a rim cable's mean Γ: on a uniform disk of radius R, ``R P(n/R²) = p0 + Γ``)."""
+    g, density, p0, gamma_bar = lax.stop_gradient((g, density, p0, gamma_bar))
     z, u, _ = _natural_jit(grid, g, solver)
     zm = DiskMap(grid, z)
     zz, zzb = zm.wirtinger()
@@ -357,14 +417,14 @@ def _initial_guess(grid, g, density, eos, p0, solver):
     lam_bar = grid.mean(jnp.exp(u))
     n_bar = grid.mean(density / Jz)
 
-    s = pressure_balance_scale(eos, n_bar, lam_bar, p0, g.dtype)
+    s = pressure_balance_scale(eos, n_bar, lam_bar + gamma_bar / p0, p0, g.dtype)
     return lax.stop_gradient(s * z)
 
 
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
                            solver, B_eff, nbar, cbar, descend="", resolution_tol=1e-6,
-                           mode="cond"):
+                           mode="cond", gamma=None):
     dtype = g.dtype
     pre = None
     if not solver.is_dense():
@@ -373,10 +433,13 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         pre = _preconditioner(grid, cbar, free, B_ref, p_ref, dtype)
 
     def P_args(a):
-        g_, dens_, eos_, p0_, wb_, tp_ = a
-        return (lambda F: first_piola(F, g_, dens_, eos_, p0_)), mask, wb_, (lambda F: _load(grid, follower, tp_, F))
+        g_, dens_, eos_, p0_, wb_, tp_, gam_ = a
+        cfn = None if gam_ is None else (lambda w_b: cable_force(w_b, gam_))
+        return ((lambda F: first_piola(F, g_, dens_, eos_, p0_)), mask, wb_, (lambda F: _load(grid, follower, tp_, F)),
+                cfn)
 
-    args = (g, density, eos, p0, wb, tparams)
+    args = (g, density, eos, p0, wb, tparams, gamma)
+    cable_fn = None if gamma is None else (lambda w_b: cable_force(w_b, gamma))
     y0 = (_vec(w0), jnp.zeros(3, dtype))
     # acceptance: 1e-9 (1e-4 in float32), or the roundoff floor of the collocated residual,
     # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
@@ -388,11 +451,14 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         F = grid.jacobian(w)
         scale = jnp.max(jnp.abs(tension_piola(F, g, p0)))
         _, _, div, rb = _collocation_residual(grid, lambda F_: first_piola(F_, g, density, eos, p0), w, lam,
-                                              mask, wb, lambda F_: _load(grid, follower, tparams, F_), free, p0)
-        res = jnp.max(jnp.abs(div[1:])) / scale
+                                              mask, wb, lambda F_: _load(grid, follower, tparams, F_), free, p0,
+                                              cable_fn)
         res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
+        # what it does not solve: the θ-Nyquist part of Div P on the interior rings, and Div P
+        # at the rim nodes (where the boundary condition stands instead); small when resolved
+        trunc = jnp.maximum(jnp.max(jnp.abs(grid.nyquist(div)[1:])), jnp.max(jnp.abs(div[0]))) / scale
         bres = jnp.max(jnp.abs(rb)) / scale
-        return F, scale, res, res_coll, bres
+        return F, scale, trunc, res_coll, bres
 
     def solve(y_start, solver_):
         sol = _newton_solve(grid, P_args, y_start, args, free, rtol, max_steps, lambda a: a[3], solver_, pre)
@@ -409,7 +475,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
 
     def fallback(steps1):
         start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps, descend,
-                                        _stop(tparams))
+                                        _stop(tparams), None if gamma is None else _stop(gamma))
         y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
         return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
 
@@ -423,7 +489,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         else:
             y, ok_newton, steps, descent_steps = none
     w, lam = y
-    F, scale, res, res_coll, bres = diagnose(w, lam)
+    F, scale, trunc, res_coll, bres = diagnose(w, lam)
     J = det2(F)
     sigma = stress_from_jacobian(F, g, p0)
     n_phys = density / J
@@ -433,9 +499,9 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     ok = (ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol) & (lax.stop_gradient(bres) <= tol))
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
-    out = EquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res, result, steps, descent_steps,
+    out = EquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res_coll, result, steps, descent_steps,
                               jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol,
-                              boundary_residual=bres, multipliers=lam)
+                              boundary_residual=bres, multipliers=lam, truncation=trunc, residual_tol=tol)
     return out, ok, lam_rel, tol
 
 
@@ -456,13 +522,41 @@ def disk_equilibrium(
     resolution_tol: float | None = None,
     require_resolved: bool = False,
     fallback: bool | None = None,
+    refine: bool = False,
+    max_grid: tuple[int, int] = (128, 256),
 ) -> DiskEquilibriumSolution:
     """Nonlinear force balance of a disk tissue. See :func:`equilibrium`.
 
     `solver`: :class:`KrylovCollocation` (default; Newton–Krylov preconditioned by the
     per-mode Navier blocks) or :class:`DenseCollocation` (Newton with dense LU).
+    `g` and `density` may be callables of the complex labels ξ (evaluated on the grid).
+
+    `refine=True` (eager calls): solve, and while the result is converged but not resolved,
+    solve again on the doubled grid from the interpolated coarse solution, until it is
+    resolved, the next grid would exceed `max_grid`, the estimate stops falling (less than
+    a factor 2 per doubling), or the diagnosis says that refinement cannot converge (a
+    creased free rim, a loss of ellipticity). Array inputs are interpolated spectrally onto
+    the finer grids (callables are evaluated there). The returned solution lives on the last
+    grid (``solution.w.grid``); ``solution.refinement`` lists each step as
+    ``(n_r, n_theta, resolution, converged)`` and ``solution.refinement_stop`` says why it
+    stopped ("resolved", "not converged", "cannot converge", "stalled" or "grid limit").
     """
+    if refine:
+        return _refine_disk(grid, g, dict(density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
+                                          boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw,
+                                          solver=solver, resolution_tol=resolution_tol,
+                                          require_resolved=require_resolved, fallback=fallback),
+                            initial, max_grid)
+    if callable(g):
+        g = g(grid.xi)
+    if callable(density):
+        density = density(grid.xi)
     solver = check_disk_solver(solver)
+    if boundary is not None and not isinstance(boundary, str) and getattr(boundary, "line_tension", None) is not None \
+            and not solver.is_dense():
+        # the cable's rim stiffness Γ k² is not in the flat Navier preconditioner: GMRES(10)
+        # stagnates on it, so Newton and the adjoint start with the fallback's larger subspaces
+        solver = KrylovCollocation(solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
     g = check_metric(grid, jnp.asarray(g), "g")
     dtype = g.dtype
     density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
@@ -471,7 +565,10 @@ def disk_equilibrium(
     eos = resolve_eos(eos, bulk_modulus, p0)
     bc = _resolve_boundary(boundary)
     mask, wb, tfn = bc.resolve(grid, dtype)
+    gamma = bc.cable(grid, dtype)
     free = not bool(np.any(np.asarray(mask) > 0))
+    if free and isinstance(bc, Traction):
+        _check_balanced_traction(grid, tfn(None))
     nbar = grid.mean(density)
     B_eff = check_eos_stability(eos, p0, nbar, free, "with a free (or traction) boundary, clamp part of the rim "
                                 "instead")
@@ -480,7 +577,7 @@ def disk_equilibrium(
     if resolution_tol is None:
         resolution_tol = default_resolution_tol(dtype)
     if initial is None:
-        w0 = _initial_guess(grid, g, density, eos, p0, solver)
+        w0 = _initial_guess(grid, g, density, eos, p0, solver, 0.0 if gamma is None else jnp.mean(gamma))
         w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
         if not free:  # move the clamped part of the guess onto its prescribed positions
             from ._beltrami import harmonic_extension
@@ -498,9 +595,9 @@ def disk_equilibrium(
     def core(mode):
         return _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol,
                                       max_steps, solver, B_eff, nbar, _mean_clamp(mask), kind,
-                                      float(resolution_tol), mode)
+                                      float(resolution_tol), mode, gamma)
 
-    if all_concrete(g, density, p0, eos, wb, tparams, w0):
+    if all_concrete(g, density, p0, eos, wb, tparams, w0, gamma):
         out, ok, lam_rel, tol = core("newton")
         if not bool(ok) and kind and fallback is not False:
             first_steps = out.num_steps
@@ -514,12 +611,91 @@ def disk_equilibrium(
                "or check the boundary data")
         out = check_converged(out, ok, msg, lambda: f"residual={float(out.residual):.3e}, boundary="
                               f"{float(out.boundary_residual):.3e}, steps={int(out.num_steps)}")
-        if is_concrete(ok):
-            if free and float(lam_rel) > 1e-6:
-                raise ValueError("`boundary`: the applied tractions are not balanced (net force or torque "
-                                 f"≠ 0; relative gauge multiplier {float(lam_rel):.2e})")
-    report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved)
+    # on a free rim the multipliers are truncation (the net Div P that the grid leaves; the
+    # loads were checked balanced above): they are part of `resolution`, never an error
+    if is_concrete(ok) and is_concrete(out.resolution) and bool(ok) and float(out.resolution) > resolution_tol:
+        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free))
+    report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved, out.diagnosis)
     return out
+
+
+def _interpolate_field(grid, fine, f):
+    """A nodal field ``(n_r, n_theta, *rest)`` of `grid` at the nodes of `fine` (spectral)."""
+    f = jnp.asarray(f)
+    if f.ndim < 2 or f.shape[:2] != grid.shape:
+        return f  # a scalar or a constant: the same on every grid
+    rest = f.shape[2:]
+    flat = f.reshape(grid.shape + (-1,))
+    pts = fine.xi.ravel()
+    cols = [grid.interpolate(flat[..., k], pts).reshape(fine.shape) for k in range(flat.shape[-1])]
+    out = jnp.stack(cols, -1).reshape(fine.shape + rest)
+    return out if jnp.iscomplexobj(f) else jnp.real(out).astype(f.dtype)
+
+
+def _refine_disk(grid, g, kwargs, initial, max_grid):
+    """`refine=True` of :func:`disk_equilibrium` (its docstring)."""
+    import warnings
+
+    from .._resolution import ResolutionWarning
+
+    if not all_concrete(*(x for x in (g, kwargs["density"]) if not callable(x))):
+        raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")
+    bc = _resolve_boundary(kwargs.pop("boundary"))
+    for name in ("traction", "position", "clamped", "line_tension"):
+        v = getattr(bc, name, None)
+        if v is not None and not callable(v) and np.ndim(v) >= 1:
+            raise ValueError(f"`refine=True`: give the boundary's `{name}` as a number or a callable of θ, so "
+                             "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
+    require = kwargs.pop("require_resolved")
+    steps, current, g_cur, d_cur, init = [], grid, g, kwargs.pop("density"), initial
+    tol = kwargs["resolution_tol"]
+    while True:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ResolutionWarning)
+            sol = disk_equilibrium(current, g_cur, density=d_cur, boundary=bc, initial=init,
+                                   require_resolved=False, **kwargs)
+        res = float(sol.resolution)
+        steps.append((current.n_r, current.n_theta, res, bool(sol.converged)))
+        if not bool(sol.converged):
+            stop = "not converged"
+        elif bool(sol.resolved):
+            stop = "resolved"
+        elif sol.diagnosis is not None and sol.diagnosis.refinement_cannot_converge:
+            stop = "cannot converge"
+        elif len(steps) > 1 and res > 0.5 * steps[-2][2]:
+            stop = "stalled"
+        elif 2 * current.n_r > max_grid[0] or 2 * current.n_theta > max_grid[1]:
+            stop = "grid limit"
+        else:
+            fine = DiskGrid(2 * current.n_r, 2 * current.n_theta)
+            g_cur = g if callable(g) else _interpolate_field(current, fine, g_cur)
+            d_cur = d_cur if callable(d_cur) else _interpolate_field(current, fine, d_cur)
+            init = sol.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
+            current = fine
+            continue
+        break
+    sol = dataclasses.replace(sol, refinement=tuple(steps), refinement_stop=stop)
+    rtol_ = default_resolution_tol(sol.residual.dtype) if tol is None else float(tol)
+    report_resolution("equilibrium", current, sol.converged, sol.resolution, rtol_, require, sol.diagnosis)
+    return sol
+
+
+def _check_balanced_traction(grid, t):
+    """A dead load on a free disk must have zero net force ``∮ t dθ`` and zero torque
+    ``∮ ξ × t dθ`` on the reference rim ``ξ = e^{iθ}`` (the equilibrium's gauge fixes the
+    rotation relative to ξ); checked on the input data before the solve."""
+    if not is_concrete(t):
+        return
+    t = np.asarray(t, float)
+    th = np.asarray(grid.theta)
+    ds = 2 * np.pi / th.size
+    force = np.sum(t, 0) * ds
+    torque = np.sum(np.cos(th) * t[:, 1] - np.sin(th) * t[:, 0]) * ds
+    scale = max(np.sum(np.abs(t)) * ds, np.finfo(float).tiny)
+    if np.max(np.abs(force)) > 1e-8 * scale or abs(torque) > 1e-8 * scale:
+        raise ValueError(f"`boundary`: the applied traction is not balanced: net force ({force[0]:.3g}, "
+                         f"{force[1]:.3g}) and torque {torque:.3g} on the reference rim (relative to ∮|t| dθ = "
+                         f"{scale:.3g}); a free disk needs ∮ t dθ = 0 and ∮ ξ × t dθ = 0")
 
 
 def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype):
@@ -560,12 +736,14 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     free = not bool(np.any(np.asarray(mask) > 0))
     follower = isinstance(bc, StressTraction)
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
+    gamma = bc.cable(grid, dtype)
+    cable_fn = None if gamma is None else (lambda w_b: cable_force(w_b, gamma))
     pre = lax.stop_gradient(pre)
 
     def fn(y_, g_, d_):
         w, lam = y_
         res, gauge, _, _ = _collocation_residual(grid, lambda F: first_piola(F, g_, d_, eos, p0), w, lam, mask, wb,
-                                                 lambda F: _load(grid, follower, tparams, F), free, p0)
+                                                 lambda F: _load(grid, follower, tparams, F), free, p0, cable_fn)
         return pre.apply(res, gauge)
 
     r, rdot = jax.jvp(lambda g_, d_: fn(y, g_, d_), (g, density), (dg, ddensity))
@@ -577,12 +755,13 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     C = _pointwise_tangent(lambda F_: first_piola(F_, g, density, eos, p0), F)
     Ct = _pointwise_tangent(lambda F_: _load(grid, follower, tparams, F_), F[0])
     zero_b = jnp.zeros_like(wb)
+    dcable = None if gamma is None else (lambda dwb: jax.jvp(cable_fn, (y[0][0],), (dwb,))[1])
 
     def lin(dy):
         dw, dlam = dy
         res, gauge, _, _ = _collocation_residual(
             grid, lambda dF: jnp.einsum("...abcd,...cd->...ab", C, dF), dw, dlam, mask, zero_b,
-            lambda dF: jnp.einsum("...acd,...cd->...a", Ct, dF), free, p0)
+            lambda dF: jnp.einsum("...acd,...cd->...a", Ct, dF), free, p0, dcable)
         return pre.apply(res, gauge)
 
     op = lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y))
@@ -702,6 +881,9 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     B = _fail(B, ~(B > (0.5 if free else 0.0)), "`bulk_modulus` must be > 1/2 for a free or traction boundary "
               "(> 0 with clamping)")
     tdata = tfn(None)
+    gamma = bc.cable(grid, dtype)
+    if gamma is not None:  # to first order the cable is a dead load on the reference rim: ∂_θ(Γ i e^{iθ})
+        tdata = tdata + cable_force(_vec(grid.xi[0]).astype(dtype), gamma)
     u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free, solver,
                                        _mean_clamp(mask))
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)

@@ -348,4 +348,5 @@ def torus_equilibrium(
     report_resolution("equilibrium", grid, ok, fields[-1], resolution_tol, require_resolved)
     sigma, p, sig_tot, mean_stress, n_phys, res_, result, steps, descent_steps, resolution = fields
     return EquilibriumSolution(w, sigma, p, sig_tot, n_phys, res_, result, steps, descent_steps, resolution,
-                               float(resolution_tol), mean_stress=mean_stress)
+                               float(resolution_tol), mean_stress=mean_stress,
+                               residual_tol=tolerance("torus_force_tol", dtype))

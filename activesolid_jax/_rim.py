@@ -1,0 +1,280 @@
+"""What limits the resolution of a free rim: the diagnosis of a converged but unresolved
+equilibrium (docs/theory.md, "The free rim").
+
+A free rim under strong hoop compression can *crease*: an inward notch whose curvature grows
+with the grid, and a boundary curve that crosses itself (the model has no self-contact). The
+solution is singular there and no grid resolves it, so "try a finer grid" is the wrong advice.
+:func:`diagnose_disk` measures, on a converged solution:
+
+- where the truncation error of ``w`` concentrates: the node ``(r*, θ*)`` at which the
+  spectral tail ``w - P_a w`` (the top band of the resolution estimate) peaks;
+- the hoop stress at each rim node, ``σ^tot_tt / p`` with ``t`` the physical tangent
+  (negative: compression; a free rim has ``σ^tot n = 0``, so this is the whole rim stress);
+- the curvature of the physical rim times its mean radius (1 for a circle);
+- whether the rim curve (spectrally upsampled 8×) crosses itself;
+- the surface-stability (Lopatinskii) margin of the traction-free boundary at each rim node:
+  with the incremental moduli ``A = ∂P/∂F`` frozen at the node, the decaying solutions
+  ``u(x_N) e^{i x_T}`` of ``A ∂∂u = 0`` in the half-plane ``x_N < 0`` (``N`` the outward
+  Lagrangian normal, ``T`` the tangent) span a 2-dimensional subspace of the Stroh
+  variables ``(u, t)``, ``t = A^{N·} ∂u`` the traction on the rim; the condition holds when
+  no decaying solution is traction-free. With an orthonormal basis ``[U; T]`` of that
+  subspace (from the matrix sign function of the Stroh matrix, robust where the roots are
+  repeated, as in an isotropic state), the margin is the smallest singular value of ``T``,
+  in ``[0, 1]``, with ``A`` scaled to unit norm: 0 where the condition fails (a surface
+  instability of wavelength much shorter than the grid can follow);
+- the smallest eigenvalue of the acoustic tensor ``Q(n) = A_{iαjβ} n_α n_β`` over the nodes
+  and 32 directions, relative to ``|A|`` (negative: the interior loses ellipticity).
+
+A rim line tension ``Γ`` (``Free(line_tension=Γ)``) adds ``Γ k² n n / |∂_θ w|`` to the rim's
+boundary operator at θ-wavenumber ``k`` (``n`` the physical normal): it stabilises the short
+rim waves. With a cable the margin is that of the boundary operator at the grid's shortest
+rim wave, ``k = n_θ/2 - 1``, divided by ``√(1 + c²)`` for the cable's weight ``c``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+#: below this Lopatinskii margin the rim's surface stability counts as weak: on the random
+#: plane-wave patterns of ``benchmarks/bench_robust.py`` the rims that resolve have margins
+#: 0.12-0.17 and those that crease 0.000-0.05
+LOPATINSKII_WEAK = 0.08
+#: a compressed rim whose max |curvature| × mean radius exceeds this counts as creased (a
+#: circle: 1; resolved random patterns stay below 8, creasing ones reach 20-100)
+CREASE_CURVATURE = 8.0
+#: the error "is at the rim" when r* is at least this label radius
+RIM_RADIUS = 0.8
+
+
+class RimDiagnosis(eqx.Module):
+    """The diagnosis of a disk equilibrium (:func:`diagnose_disk`); attached to an
+    unresolved :class:`EquilibriumSolution` as ``solution.diagnosis``.
+
+    **Fields:** `error_radius`, `error_theta` (the label node ``(r*, θ*)`` where the
+    truncation error of ``w`` peaks), `hoop` (``σ^tot_tt / p`` at each rim node; negative:
+    compression), `curvature` (the rim's curvature × its mean radius, per rim node),
+    `lopatinskii` (the surface-stability margin per rim node, in ``[0, 1]``),
+    `self_overlap` (the rim curve crosses itself), `acoustic_min` (the smallest eigenvalue
+    of the acoustic tensor relative to the moduli, over all nodes and directions; negative:
+    loss of ellipticity), `acoustic_radius`, `acoustic_theta` (where), `line_tension` (the
+    rim's Γ; 0 for a bare rim) and `free` (whether the rim is free: the crease is a free-rim
+    phenomenon).
+    """
+
+    error_radius: Float[Array, ""]
+    error_theta: Float[Array, ""]
+    hoop: Float[Array, " n_theta"]
+    curvature: Float[Array, " n_theta"]
+    lopatinskii: Float[Array, " n_theta"]
+    self_overlap: Bool[Array, ""]
+    acoustic_min: Float[Array, ""]
+    acoustic_radius: Float[Array, ""]
+    acoustic_theta: Float[Array, ""]
+    line_tension: Float[Array, ""]
+    free: bool = eqx.field(static=True, default=True)
+
+    @property
+    def crease_index(self) -> int:
+        """The most compressed rim node (min ``σ^tot_tt/p``): where a rim creases. On the
+        creasing cases of the random-pattern benchmark it is also where the Lopatinskii
+        margin is smallest."""
+        return int(np.argmin(np.asarray(self.hoop)))
+
+    @property
+    def crease_theta(self) -> float:
+        return float(2 * np.pi * self.crease_index / np.size(self.hoop))
+
+    @property
+    def at_rim(self) -> bool:
+        return float(self.error_radius) >= RIM_RADIUS
+
+    @property
+    def hoop_min(self) -> float:
+        """The strongest hoop compression, ``min σ^tot_tt / p`` over the rim nodes."""
+        return float(np.min(np.asarray(self.hoop)))
+
+    @property
+    def curvature_max(self) -> float:
+        return float(np.max(np.abs(np.asarray(self.curvature))))
+
+    @property
+    def lopatinskii_min(self) -> float:
+        return float(np.min(np.asarray(self.lopatinskii)))
+
+    @property
+    def ellipticity_lost(self) -> bool:
+        return float(self.acoustic_min) <= 0.0
+
+    @property
+    def creased(self) -> bool:
+        """The rim creases: the truncation error sits at a free rim under hoop compression
+        whose curve self-overlaps or, on a bare rim (no line tension), bends sharply
+        (|curvature| × radius above :data:`CREASE_CURVATURE`) or has lost most of its surface
+        stability (Lopatinskii margin below :data:`LOPATINSKII_WEAK`). Refining the grid
+        cannot converge then. A rim cable regularises the crease (the solution converges
+        under refinement although the rim stays close to its instability), so with one only
+        a self-overlapping curve counts."""
+        if not (self.free and self.at_rim) or self.hoop_min >= 0:
+            return False
+        if bool(self.self_overlap):
+            return True
+        return float(self.line_tension) == 0 and (self.lopatinskii_min < LOPATINSKII_WEAK
+                                                  or self.curvature_max > CREASE_CURVATURE)
+
+    @property
+    def refinement_cannot_converge(self) -> bool:
+        """The solution is singular (a creased rim, or an interior that lost ellipticity):
+        a finer grid will not resolve it."""
+        return self.creased or self.ellipticity_lost
+
+    def message(self) -> str:
+        """One sentence naming the cause, and what to do."""
+        th = float(self.error_theta)
+        if self.creased:
+            parts = [f"hoop stress σ_tt/p = {self.hoop_min:.2f}",
+                     f"surface-stability (Lopatinskii) margin {self.lopatinskii_min:.2g}",
+                     f"max curvature × radius {self.curvature_max:.0f}"]
+            if bool(self.self_overlap):
+                parts.append("the boundary curve self-overlaps")
+            return (f"the free rim creases at θ* = {self.crease_theta:.2f} rad: " + ", ".join(parts) + "; refining "
+                    "the grid will not converge; add a rim line tension (boundary=Free(line_tension=Γ)) or clamp "
+                    "the rim")
+        if self.ellipticity_lost:
+            return (f"the interior loses ellipticity at r = {float(self.acoustic_radius):.2f}, θ = "
+                    f"{float(self.acoustic_theta):.2f} rad (acoustic tensor eigenvalue {float(self.acoustic_min):.1e}"
+                    " of the moduli): the force balance is not elliptic there and refining the grid will not "
+                    "converge")
+        where = (f"at the rim (θ* = {th:.2f} rad; rim hoop stress σ_tt/p ≥ {self.hoop_min:.2f})" if self.at_rim
+                 else f"in the interior (r = {float(self.error_radius):.2f}, θ = {th:.2f} rad)")
+        return f"the truncation error concentrates {where}"
+
+
+def _stroh_margin(A: np.ndarray, N: np.ndarray, T: np.ndarray, cable: float = 0.0, n_phys=None) -> float:
+    """The Lopatinskii margin of the traction-free boundary with frozen moduli
+    ``A[i, α, j, β]`` (module docstring). `cable`: ``Γ k / |∂_θ w|`` of a rim line tension at
+    θ-wavenumber ``k`` (units of ``A``), whose boundary operator adds ``cable · n nᵀ u``
+    (``n_phys`` the physical unit normal)."""
+    scale = np.max(np.abs(A))
+    A = A / scale
+    c = cable / scale
+    AN = np.einsum("iajb,a,b->ij", A, N, N)
+    ANT = np.einsum("iajb,a,b->ij", A, N, T)
+    ATN = np.einsum("iajb,a,b->ij", A, T, N)
+    ATT = np.einsum("iajb,a,b->ij", A, T, T)
+    try:
+        Ki = np.linalg.inv(AN)
+    except np.linalg.LinAlgError:
+        return 0.0
+    # d/dx_N (u, t) = M (u, t) for u ∝ e^{i x_T}: t = AN u' + i ANT u, t' = (ATT - ATN Ki ANT) u - i ATN Ki t
+    M = np.block([[-1j * Ki @ ANT, Ki], [ATT - ATN @ Ki @ ANT, -1j * ATN @ Ki]])
+    S = M.astype(complex)
+    for _ in range(100):  # Newton's iteration for the matrix sign function (scaled)
+        try:
+            Si = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            return 0.0
+        c = np.sqrt(np.linalg.norm(Si) / np.linalg.norm(S))
+        S_new = 0.5 * (c * S + Si / c)
+        if np.linalg.norm(S_new - S) <= 1e-13 * np.linalg.norm(S_new):
+            S = S_new
+            break
+        S = S_new
+    P = 0.5 * (np.eye(4) + S)  # projector on the solutions growing with x_N: decaying inside (x_N < 0)
+    U, _, _ = np.linalg.svd(P)
+    basis = U[:, :2]
+    Bop = basis[2:]
+    if c:
+        nn = np.outer(n_phys, n_phys)
+        Bop = (Bop + c * nn @ basis[:2]) / np.sqrt(1 + c**2)
+    return float(np.linalg.svd(Bop, compute_uv=False)[-1])
+
+
+def _self_overlap(curve: np.ndarray) -> bool:
+    """Whether the closed polygon `curve` (complex, counter-clockwise) crosses itself."""
+    a = curve
+    b = np.roll(curve, -1)
+    m = a.size
+    ax, ay, bx, by = a.real, a.imag, b.real, b.imag
+
+    def orient(px, py, qx, qy, rx, ry):
+        return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
+
+    i, j = np.triu_indices(m, k=2)
+    keep = ~((i == 0) & (j == m - 1))  # adjacent through the closing segment
+    i, j = i[keep], j[keep]
+    o1 = orient(ax[i], ay[i], bx[i], by[i], ax[j], ay[j])
+    o2 = orient(ax[i], ay[i], bx[i], by[i], bx[j], by[j])
+    o3 = orient(ax[j], ay[j], bx[j], by[j], ax[i], ay[i])
+    o4 = orient(ax[j], ay[j], bx[j], by[j], bx[i], by[i])
+    return bool(np.any((o1 * o2 < 0) & (o3 * o4 < 0)))
+
+
+@eqx.filter_jit
+def _moduli(F, g, density, eos, p0):
+    """``A = ∂P/∂F`` at every node, ``(..., 2, 2, 2, 2)`` indexed ``[i, α, j, β]``."""
+    from ._stress import first_piola
+
+    def one(F_, g_, d_):
+        return jax.jacfwd(lambda X: first_piola(X, g_, d_, eos, p0))(F_)
+
+    flat = jax.vmap(one)(F.reshape(-1, 2, 2), g.reshape(-1, 2, 2), density.reshape(-1))
+    return flat.reshape(F.shape[:-2] + (2, 2, 2, 2))
+
+
+def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True) -> RimDiagnosis:
+    """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g`,
+    `density`, `eos` and `p0` as given to the solve."""
+    from ._resolution import tail_fractions
+
+    w = solution.w.values
+    _, hi = tail_fractions(grid)
+    tail = np.abs(np.asarray(w - grid.dealias(w, hi)))
+    kr, kt = np.unravel_index(int(np.argmax(tail)), tail.shape)
+    r = np.asarray(grid.r)
+    theta = np.asarray(grid.theta)
+
+    # the rim: tangent, hoop stress, curvature
+    wb = np.asarray(w[0])
+    k = np.fft.fftfreq(wb.size, 1.0 / wb.size)
+    k_nyq = np.where(np.abs(k) == wb.size // 2, 0.0, k)
+    spec = np.fft.fft(wb)
+    w_t = np.fft.ifft(1j * k_nyq * spec)
+    w_tt = np.fft.ifft(-(k_nyq**2) * spec)
+    tang = w_t / np.abs(w_t)
+    tvec = np.stack([tang.real, tang.imag], -1)
+    sig = np.asarray(solution.total_stress[0])
+    p = np.asarray(solution.pressure[0])
+    hoop = np.einsum("ka,kab,kb->k", tvec, sig, tvec) / p
+    length = float(np.sum(np.abs(w_t)) * 2 * np.pi / wb.size)
+    curvature = np.imag(np.conj(w_t) * w_tt) / np.abs(w_t) ** 3 * (length / (2 * np.pi))
+    m = 8 * wb.size  # spectral upsampling of the rim curve
+    pad = np.zeros(m, complex)
+    half = wb.size // 2
+    pad[:half] = spec[:half]
+    pad[-half + 1:] = spec[-half + 1:]
+    overlap = _self_overlap(np.fft.ifft(pad) * (m / wb.size))
+
+    # moduli: the rim's Lopatinskii margin, the interior's acoustic tensor
+    F = solution.w.jacobian()
+    A = np.asarray(_moduli(F, jnp.asarray(g), jnp.broadcast_to(jnp.asarray(density, F.dtype), grid.shape), eos,
+                           jnp.asarray(p0, F.dtype)))
+    gam = np.broadcast_to(np.zeros(()) if line_tension is None else np.asarray(line_tension, float), theta.shape)
+    k_top = wb.size // 2 - 1  # the grid's shortest rim wave: is it stabilised by the cable?
+    cab = gam * k_top / np.abs(w_t)
+    normal = np.stack([tang.imag, -tang.real], -1)
+    lop = np.array([_stroh_margin(A[0, j], np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)]),
+                                  float(cab[j]), normal[j]) for j, t in enumerate(theta)])
+    phi = np.linspace(0, np.pi, 32, endpoint=False)
+    n = np.stack([np.cos(phi), np.sin(phi)], -1)
+    Q = np.einsum("...iajb,da,db->...dij", A, n, n)
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    ev = np.linalg.eigvalsh(Q)[..., 0] / np.max(np.abs(A), axis=(-4, -3, -2, -1))[..., None]
+    ev_node = ev.min(-1)
+    ar, at = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
+    f = jnp.asarray
+    return RimDiagnosis(f(r[kr]), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),
+                        f(r[ar]), f(theta[at]), f(0.0 if line_tension is None else float(np.max(np.asarray(line_tension)))), bool(free))

@@ -1,0 +1,176 @@
+"""The free rim: residuals that mean what they say, the diagnosis of a creased rim, the
+marginal cable (a rim line tension Γ) and `refine=True` (docs/theory.md "The free rim")."""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax._rim import _self_overlap
+from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu, plane_wave_disk_metric
+
+
+def _uniform(grid, c):
+    return jnp.broadcast_to(c**2 * jnp.eye(2), grid.shape + (2, 2))
+
+
+def _laplace_radius(c, n, B, gamma, p0=1.0):
+    """The closed form of a uniform disk (g = c² I, density n, linear EOS of modulus B) with
+    a rim cable Γ: w = R ξ, σ = p0 c / R, and the Laplace law σ^tot_rr = σ - P(n/R²) = -Γ/R
+    gives p0 (1 - B) R² - (p0 c + Γ) R + p0 B n = 0."""
+    a, b, cc = p0 * (1 - B), -(p0 * c + gamma), p0 * B * n
+    if a == 0:
+        return -cc / b
+    return (-b - np.sqrt(b * b - 4 * a * cc)) / (2 * a)
+
+
+def test_rim_cable_obeys_the_laplace_law_of_a_uniform_disk():
+    grid = asj.DiskGrid(8, 16)
+    c, n, B = 1.3, 1.1, 2.0
+    for gamma in (0.5, 2.0):  # one compiled solve (Γ is data)
+        e = asj.equilibrium(grid, _uniform(grid, c), density=n, bulk_modulus=B,
+                            boundary=asj.Free(line_tension=gamma))
+        R = _laplace_radius(c, n, B, gamma)
+        assert bool(e.converged) and bool(e.resolved)
+        assert float(jnp.max(jnp.abs(e.w.values - R * grid.xi))) < 1e-10
+        assert float(jnp.max(jnp.abs(e.pressure - (c + gamma) / R))) < 1e-9  # the pressure jump p = σ + Γ/R
+        N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1)
+        s_nn = jnp.einsum("ka,kab,kb->k", N, e.total_stress[0], N)
+        assert float(jnp.max(jnp.abs(s_nn + gamma / R))) < 1e-9
+
+
+def test_linear_theory_of_the_cable_is_the_derivative_of_the_closed_form():
+    grid = asj.DiskGrid(8, 16)
+    B, gamma = 2.0, 1e-3
+    lin = asj.linear_equilibrium(grid, jnp.zeros(grid.shape), jnp.zeros(grid.shape), B,
+                                 boundary=asj.Free(line_tension=gamma))
+    h = 1e-6
+    dR = (_laplace_radius(1.0, 1.0, B, h) - _laplace_radius(1.0, 1.0, B, -h)) / (2 * h)  # -1/3 for B = 2
+    u = lin.displacement[..., 0] + 1j * lin.displacement[..., 1]
+    assert abs(dR + 1 / 3) < 1e-8
+    assert float(jnp.max(jnp.abs(u - gamma * dR * grid.xi))) < 1e-12
+
+
+def test_gradient_in_the_line_tension_matches_central_differences():
+    grid = asj.DiskGrid(8, 16)
+    g = disk_metric_with_max_mu(grid, 0.3)
+
+    def loss(p):
+        gam = p[0] + p[1] * jnp.cos(grid.theta)
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Free(line_tension=gam), throw=False)
+        return jnp.mean(e.pressure) + jnp.sum(jnp.abs(e.w.values[0]) ** 2) / grid.n_theta
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        assert_grad_matches_central_fd(loss, jnp.array([0.3, 0.1]), h=1e-5, rtol=1e-6)
+
+
+def test_a_creased_rim_is_diagnosed_and_its_residual_is_the_solved_one():
+    """A plane-wave pattern (max|μ| 0.7, about two oscillations across the disk) that creases
+    the free rim: converged, `residual` (the solved equations) within its tolerance, the
+    unsolved part reported as `truncation`, no error blaming the boundary, and a warning that
+    names the crease instead of recommending a finer grid."""
+    grid = asj.DiskGrid(16, 32)
+    g = plane_wave_disk_metric(grid, 0, 0.7, 0.3)
+    with pytest.warns(asj.ResolutionWarning) as record:
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    assert bool(e.converged) and not bool(e.resolved)
+    assert float(e.residual) <= e.residual_tol
+    assert float(e.truncation) > 1e-3  # what the grid leaves: large on a creased rim
+    d = e.diagnosis
+    assert isinstance(d, asj.RimDiagnosis) and d.creased and d.refinement_cannot_converge
+    assert d.at_rim and d.hoop_min < -0.3 and not d.ellipticity_lost
+    msg = str(record[-1].message)
+    assert "the free rim creases at θ*" in msg and "refining the grid will not converge" in msg
+    assert "try a" not in msg
+
+
+def test_residual_is_within_its_tolerance_on_both_domains():
+    for grid, g in [(asj.DiskGrid(8, 16), plane_wave_disk_metric(asj.DiskGrid(8, 16), 1, 0.3, 0.2)),
+                    (asj.PeriodicGrid(16), jnp.broadcast_to(jnp.eye(2), (16, 16, 2, 2)))]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", asj.ResolutionWarning)
+            e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+        assert bool(e.converged) and float(e.residual) <= e.residual_tol
+
+
+def test_a_resolved_uniform_disk_has_a_healthy_diagnosis():
+    """The diagnosis on the isotropic reference state (where the Stroh roots are repeated):
+    no hoop stress, no overlap, a positive surface-stability margin, an elliptic interior."""
+    grid = asj.DiskGrid(8, 16)
+    g = _uniform(grid, 1.0)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    assert e.diagnosis is None  # resolved: nothing to diagnose
+    d = asj.diagnose_disk(grid, g, 1.0, asj.LinearEOS(2.0), 1.0, e)
+    assert np.max(np.abs(np.asarray(d.hoop))) < 1e-10 and not bool(d.self_overlap)
+    assert 0.1 < d.lopatinskii_min <= 1.0 and float(d.acoustic_min) > 0
+    assert abs(d.curvature_max - 1.0) < 1e-10 and not d.creased
+
+
+def test_self_overlap_of_a_polygon():
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False) + 0.01  # no vertex on the crossing
+    assert not _self_overlap(np.exp(1j * t))
+    assert _self_overlap(np.sin(t) + 0.5j * np.sin(2 * t))  # a figure eight
+
+
+def test_unbalanced_tractions_are_refused_before_the_solve_and_free_rims_never_raise():
+    grid = asj.DiskGrid(8, 16)
+    g = _uniform(grid, 1.0)
+    with pytest.raises(ValueError, match="`boundary`: the applied traction is not balanced"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Traction(lambda th: 0.1 + 0 * th))
+    with pytest.raises(ValueError, match="torque"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Traction(lambda th: 0.1j * jnp.exp(1j * th)))
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Traction(lambda th: 0.1 * jnp.exp(1j * th)))
+    assert bool(e.converged) and bool(e.resolved)
+    with pytest.raises(ValueError, match="line_tension"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Free(line_tension=-0.1))
+
+
+def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
+    def metric(seed, mm):
+        return lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), seed, mm, 0.2, oscillations=(1.0, 1.5))
+
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        e = asj.equilibrium(asj.DiskGrid(8, 16), metric(0, 0.2), bulk_modulus=2.0, refine=True, max_grid=(32, 64))
+    assert e.refinement_stop == "resolved" and bool(e.resolved) and not record
+    shapes = [s[:2] for s in e.refinement]
+    assert shapes[0] == (8, 16) and e.w.grid.shape == shapes[-1] and len(shapes) >= 2
+    res = [s[2] for s in e.refinement]
+    assert all(b < a / 10 for a, b in zip(res, res[1:]))  # spectral: orders of magnitude per doubling
+    with pytest.warns(asj.ResolutionWarning, match="creases"):
+        c = asj.equilibrium(asj.DiskGrid(16, 32), plane_wave_disk_metric(asj.DiskGrid(16, 32), 0, 0.7, 0.3),
+                            bulk_modulus=2.0, refine=True)
+    assert c.refinement_stop == "cannot converge" and len(c.refinement) == 1
+    with pytest.raises(TypeError, match="refine"):
+        asj.equilibrium(asj.PeriodicGrid(8), _uniform(asj.PeriodicGrid(8), 1.0), bulk_modulus=2.0, refine=True)
+
+
+@pytest.mark.slow
+def test_a_rim_cable_regularises_the_crease():
+    """The creased case above with a cable Γ = 0.1: refinement converges spectrally to a
+    resolved solution (measured 5e-3, 5e-4, 2e-5, 2e-8 on 16×32 to 128×256)."""
+    g = lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), 0, 0.7, 0.3)  # noqa: E731
+    e = asj.equilibrium(asj.DiskGrid(16, 32), g, bulk_modulus=2.0, refine=True, boundary=asj.Free(line_tension=0.1))
+    assert e.refinement_stop == "resolved" and bool(e.resolved)
+    res = [s[2] for s in e.refinement]
+    assert all(b < a / 5 for a, b in zip(res, res[1:]))
+
+
+@pytest.mark.slow
+def test_line_tension_under_jit_and_vmap():
+    grid = asj.DiskGrid(8, 16)
+    g = _uniform(grid, 1.0)
+
+    @jax.jit
+    def radius(gam):
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Free(line_tension=gam), throw=False)
+        return jnp.mean(jnp.abs(e.w.values[0]))
+
+    gams = jnp.array([0.0, 0.5])
+    got = jax.vmap(radius)(gams)
+    want = [_laplace_radius(1.0, 1.0, 2.0, float(x)) for x in gams]
+    assert np.allclose(np.asarray(got), want, atol=1e-10)
