@@ -18,6 +18,8 @@ Prints one table row per (grid, level) and the failures. The baseline of the rat
 is the median warm solve of the cases whose first Newton attempt converged (no fallback).
 
 Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-grid
+     python benchmarks/bench_robust.py --pattern plane-wave --n 32 --count 200 [--line-tension 0.1]
+     (the free-rim patterns with refine=True: how each case ends)
      python benchmarks/bench_robust.py --grid disk --n 32 --count 200 --two-grid
 (``--two-grid-count N`` limits the two-grid check to the first N metrics of each level.)
 """
@@ -36,7 +38,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
-from helpers import independent_force_residual, random_disk_metric, random_torus_metric  # noqa: E402
+from helpers import (independent_force_residual, plane_wave_disk_metric, random_disk_metric,  # noqa: E402
+                     random_torus_metric)
 
 
 def make_grid(kind, n):
@@ -134,6 +137,56 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None):
     return rows
 
 
+def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=0.5):
+    """The plane-wave patterns of the free-rim issue (1-3 oscillations across the disk, log λ
+    amplitude to `lam_max`) on the disk from ``n × 2n`` with ``refine=True``: how each ends
+    (resolved at 1e-6, a diagnosed rim instability, stalled, grid limit, not converged, an
+    error), whether every unresolved result carries a diagnosis, and the silent failures."""
+    rng = np.random.default_rng(2026)
+    bc = asj.Free(line_tension=line_tension)
+    for level in levels:
+        lo, hi = (0.02, 0.6) if level == "mild" else (0.6, 0.9)
+        tally, fails, times, grids = {}, [], [], []
+        undiagnosed = silent = 0
+        for i in range(count):
+            seed = 5000 + 1000 * (level == "strong") + i
+            mm, lam = float(rng.uniform(lo, hi)), float(rng.uniform(0.05, lam_max))
+            g = (lambda xi, seed=seed, mm=mm, lam=lam: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), seed, mm, lam))
+            t = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    e = asj.equilibrium(asj.DiskGrid(n, 2 * n), g, bulk_modulus=2.0, throw=False, refine=True,
+                                        max_grid=max_grid, boundary=bc)
+                except Exception as err:  # noqa: BLE001 - tallied: a clear error is an allowed outcome
+                    tally["error"] = tally.get("error", 0) + 1
+                    fails.append((seed, round(mm, 3), type(err).__name__, str(err)[:120]))
+                    continue
+            times.append(time.perf_counter() - t)
+            stop = e.refinement_stop
+            if stop == "cannot converge" and e.diagnosis is not None and e.diagnosis.creased:
+                stop = "diagnosed rim crease"
+            tally[stop] = tally.get(stop, 0) + 1
+            grids.append(e.w.grid.shape[0])
+            if bool(e.converged) and not bool(e.resolved) and e.diagnosis is None:
+                undiagnosed += 1
+            if bool(e.converged) and not bool(jnp.all(jnp.isfinite(e.w.values))):
+                silent += 1
+            if bool(e.converged):
+                r = independent_force_residual(e.w.grid, e)
+                if not r <= 1e-8:
+                    silent += 1
+                    fails.append((seed, round(mm, 3), "SILENT", f"independent residual {r:.1e}"))
+        ok = tally.get("resolved", 0) + tally.get("diagnosed rim crease", 0)
+        split = ", ".join(f"{k} {v}" for k, v in sorted(tally.items()))
+        print(f"| disk {n}×{2 * n} refine | {level} | Γ = {line_tension:g} | {count} | {ok}/{count} "
+              f"({100 * ok / max(count, 1):.0f}%) | {split} | {undiagnosed} | {silent} | "
+              f"{np.median(times) if times else float('nan'):.1f} | {np.median(grids) if grids else 0:.0f} |",
+              flush=True)
+        for f in fails:
+            print("   ", f, flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", choices=["torus", "disk"], default="torus")
@@ -143,7 +196,19 @@ def main():
     ap.add_argument("--two-grid", action="store_true")
     ap.add_argument("--two-grid-count", type=int, default=None,
                     help="run the two-grid check on the first N metrics of each level only")
+    ap.add_argument("--pattern", choices=["polynomial", "plane-wave"], default="polynomial",
+                    help="plane-wave: the free-rim patterns (disk, refine=True)")
+    ap.add_argument("--line-tension", type=float, default=0.0)
+    ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
     a = ap.parse_args()
+    if a.pattern == "plane-wave":
+        print("| grid | level | rim | metrics | resolved or diagnosed crease | how they ended | unresolved without "
+              "diagnosis | silent failures | median wall [s] | median final n_r |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        t0 = time.perf_counter()
+        run_refine(a.n, a.count, a.levels.split(","), a.line_tension, (a.max_grid, 2 * a.max_grid))
+        print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
     print("| grid | level | metrics | isothermal map | equilibrium converged | via fallback | silent failures | "
           "resolved agrees with two-grid | median warm solve, no fallback [s] | median, all converged [s] |")
     print("|---|---|---|---|---|---|---|---|---|---|")
