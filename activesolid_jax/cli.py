@@ -132,18 +132,29 @@ def _demo_statics(args) -> int:
     # a curved tension manifold (spherical cap, K = 1/R²) with an anisotropic band along ξ1,
     # as in a germband: tension anisotropy s(ξ) = 0.3 exp(-(ξ2/0.6)²)
     R = 1.6
-    zeta = jnp.stack([xi.real, xi.imag], -1)
-    g_cap = jnp.eye(2) + zeta[..., :, None] * zeta[..., None, :] / (R**2 - jnp.abs(xi) ** 2)[..., None, None]
-    band = 0.3 * jnp.exp(-((xi.imag / 0.6) ** 2))
-    S = jnp.stack([jnp.sqrt(1 + band), jnp.sqrt(1 - band)], -1)
-    g = S[..., :, None] * g_cap * S[..., None, :]
+
+    def metric(xi):
+        zeta = jnp.stack([xi.real, xi.imag], -1)
+        g_cap = jnp.eye(2) + zeta[..., :, None] * zeta[..., None, :] / (R**2 - jnp.abs(xi) ** 2)[..., None, None]
+        band = 0.3 * jnp.exp(-((xi.imag / 0.6) ** 2))
+        S = jnp.stack([jnp.sqrt(1 + band), jnp.sqrt(1 - band)], -1)
+        return S[..., :, None] * g_cap * S[..., None, :]
+
+    g = metric(xi)
     print(f"[1/3] natural isothermal coordinates on a {nr}x{nt} disk grid ...", flush=True)
     z = asj.isothermal_coordinates(grid, g)
     print(f"      Beltrami residual {float(z.residual):.1e}", flush=True)
-    print("[2/3] nonlinear force balance (B = 2, free boundary) ...", flush=True)
-    eq = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    print("[2/3] nonlinear force balance (B = 2, free boundary; refined until resolved) ...", flush=True)
+    eq = asj.equilibrium(grid, metric, bulk_modulus=2.0, refine=True, max_grid=(4 * nr, 4 * nt))
+    for n_r, n_t, est, _ in eq.refinement:
+        print(f"      {n_r}x{n_t} grid: resolution estimate {est:.1e}", flush=True)
     print(f"      {int(eq.num_steps)} Newton steps, force residual {float(eq.residual):.1e}, "
-          f"traction residual {float(eq.boundary_residual):.1e}", flush=True)
+          f"traction residual {float(eq.boundary_residual):.1e} ({eq.refinement_stop})", flush=True)
+    if eq.w.grid.shape != grid.shape:  # refined: the reference map on the final grid too
+        grid = eq.w.grid
+        xi, g = grid.xi, metric(grid.xi)
+        z = asj.isothermal_coordinates(grid, g)
+        nr, nt = grid.shape
     aspect = asj.shape_aspect_ratio(np.asarray(eq.w.boundary_curve(256)))
     print("[3/3] writing figure and arrays ...", flush=True)
     png = os.path.join(out, "statics.png")

@@ -135,7 +135,8 @@ def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
 
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        e = asj.equilibrium(asj.DiskGrid(8, 16), metric(0, 0.2), bulk_modulus=2.0, refine=True, max_grid=(32, 64))
+        e = asj.equilibrium(asj.DiskGrid(8, 16), metric(0, 0.2), bulk_modulus=2.0, refine=True, max_grid=(32, 64),
+                            resolution_tol=1e-4)
     assert e.refinement_stop == "resolved" and bool(e.resolved) and not record
     shapes = [s[:2] for s in e.refinement]
     assert shapes[0] == (8, 16) and e.w.grid.shape == shapes[-1] and len(shapes) >= 2
