@@ -535,7 +535,8 @@ def disk_equilibrium(
     solve again on the doubled grid from the interpolated coarse solution, until it is
     resolved, the next grid would exceed `max_grid`, the estimate stops falling (less than
     a factor 2 per doubling), or the diagnosis says that refinement cannot converge (a
-    creased free rim, a loss of ellipticity). Array inputs are interpolated spectrally onto
+    creased free rim, a loss of ellipticity). A grid on which Newton does not converge is
+    followed by the next one, solved from its own isothermal start. Array inputs are interpolated spectrally onto
     the finer grids (callables are evaluated there). The returned solution lives on the last
     grid (``solution.w.grid``); ``solution.refinement`` lists each step as
     ``(n_r, n_theta, resolution, converged)`` and ``solution.refinement_stop`` says why it
@@ -656,15 +657,22 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
                                    require_resolved=False, **kwargs)
         res = float(sol.resolution)
         steps.append((current.n_r, current.n_theta, res, bool(sol.converged)))
+        last = 2 * current.n_r > max_grid[0] or 2 * current.n_theta > max_grid[1]
         if not bool(sol.converged):
             stop = "not converged"
+            if not last:  # a grid too coarse for the pattern can fail: try the next, from its own start
+                fine = DiskGrid(2 * current.n_r, 2 * current.n_theta)
+                g_cur = g if callable(g) else _interpolate_field(current, fine, g_cur)
+                d_cur = d_cur if callable(d_cur) else _interpolate_field(current, fine, d_cur)
+                init, current = None, fine
+                continue
         elif bool(sol.resolved):
             stop = "resolved"
         elif sol.diagnosis is not None and sol.diagnosis.refinement_cannot_converge:
             stop = "cannot converge"
-        elif len(steps) > 1 and res > 0.5 * steps[-2][2]:
+        elif len(steps) > 1 and steps[-2][3] and res > 0.5 * steps[-2][2]:
             stop = "stalled"
-        elif 2 * current.n_r > max_grid[0] or 2 * current.n_theta > max_grid[1]:
+        elif last:
             stop = "grid limit"
         else:
             fine = DiskGrid(2 * current.n_r, 2 * current.n_theta)
