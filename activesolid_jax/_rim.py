@@ -237,35 +237,25 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     r = np.asarray(grid.r)
     theta = np.asarray(grid.theta)
 
-    # the rim: tangent, hoop stress, curvature
-    wb = np.asarray(w[0])
-    k = np.fft.fftfreq(wb.size, 1.0 / wb.size)
-    k_nyq = np.where(np.abs(k) == wb.size // 2, 0.0, k)
-    spec = np.fft.fft(wb)
-    w_t = np.fft.ifft(1j * k_nyq * spec)
-    w_tt = np.fft.ifft(-(k_nyq**2) * spec)
-    tang = w_t / np.abs(w_t)
-    tvec = np.stack([tang.real, tang.imag], -1)
+    # the rim: tangent, hoop stress, curvature (the map's boundary geometry), self-overlap
+    tangent, normal_c, speed, kappa = (np.asarray(x) for x in solution.w.boundary_geometry())
+    tvec = np.stack([tangent.real, tangent.imag], -1)
     sig = np.asarray(solution.total_stress[0])
     p = np.asarray(solution.pressure[0])
     hoop = np.einsum("ka,kab,kb->k", tvec, sig, tvec) / p
-    length = float(np.sum(np.abs(w_t)) * 2 * np.pi / wb.size)
-    curvature = np.imag(np.conj(w_t) * w_tt) / np.abs(w_t) ** 3 * (length / (2 * np.pi))
-    m = 8 * wb.size  # spectral upsampling of the rim curve
-    pad = np.zeros(m, complex)
-    half = wb.size // 2
-    pad[:half] = spec[:half]
-    pad[-half + 1:] = spec[-half + 1:]
-    overlap = _self_overlap(np.fft.ifft(pad) * (m / wb.size))
+    length = float(np.sum(speed) * 2 * np.pi / speed.size)
+    curvature = kappa * (length / (2 * np.pi))
+    fine_theta = jnp.linspace(0, 2 * np.pi, 8 * speed.size, endpoint=False)  # spectral upsampling
+    overlap = _self_overlap(np.asarray(grid.interpolate_boundary(solution.w.boundary(), fine_theta)))
 
     # moduli: the rim's Lopatinskii margin, the interior's acoustic tensor
     F = solution.w.jacobian()
     A = np.asarray(_moduli(F, jnp.asarray(g), jnp.broadcast_to(jnp.asarray(density, F.dtype), grid.shape), eos,
                            jnp.asarray(p0, F.dtype)))
     gam = np.broadcast_to(np.zeros(()) if line_tension is None else np.asarray(line_tension, float), theta.shape)
-    k_top = wb.size // 2 - 1  # the grid's shortest rim wave: is it stabilised by the cable?
-    cab = gam * k_top / np.abs(w_t)
-    normal = np.stack([tang.imag, -tang.real], -1)
+    k_top = speed.size // 2 - 1  # the grid's shortest rim wave: is it stabilised by the cable?
+    cab = gam * k_top / speed
+    normal = np.stack([normal_c.real, normal_c.imag], -1)
     lop = np.array([_stroh_margin(A[0, j], np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)]),
                                   float(cab[j]), normal[j]) for j, t in enumerate(theta)])
     phi = np.linspace(0, np.pi, 32, endpoint=False)

@@ -82,17 +82,30 @@ def random_torus_metric(grid, seed, max_mu, lam_amp=0.2, n_modes=4, kmax=3):
     return asj.metric_from_beltrami(mu, jnp.exp(ll))
 
 
+def _disk_metric_scaled(grid, pm, pl, max_mu, lam_amp):
+    """The metric of ``μ = pm(ξ)`` and ``log λ = pl(ξ)`` scaled so that max|μ| = `max_mu` and
+    max|log λ - mean| = `lam_amp` over the closed disk (a fixed fine polar sample, so the same
+    function on every grid)."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    r, t = np.meshgrid(np.linspace(0, 1, 65), np.linspace(0, 2 * np.pi, 128, endpoint=False))
+    fine = jnp.asarray(r * np.exp(1j * t))
+    mu = max_mu * pm(grid.xi) / float(jnp.max(jnp.abs(pm(fine))))
+    ll_fine = pl(fine)
+    ll = lam_amp * (pl(grid.xi) - jnp.mean(ll_fine)) / float(jnp.max(jnp.abs(ll_fine - jnp.mean(ll_fine))))
+    return asj.metric_from_beltrami(mu, jnp.exp(ll))
+
+
 def random_disk_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, degree=3):
     """A random smooth disk metric: μ a sum of `n_terms` random monomials ``ξ^a ξ̄^b``
     (``a + b ≤ degree``) and ``log λ`` of three random real polynomials, scaled to
     max|μ| = `max_mu` and max|log λ| = `lam_amp` over the closed disk (fine polar sample)."""
     import numpy as np
 
-    import activesolid_jax as asj
 
     rng = np.random.default_rng(seed)
-    r, t = np.meshgrid(np.linspace(0, 1, 65), np.linspace(0, 2 * np.pi, 128, endpoint=False))
-    fine = jnp.asarray(r * np.exp(1j * t))
 
     def poly(n, complex_):
         terms = []
@@ -109,11 +122,7 @@ def random_disk_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, degree=3):
 
         return f
 
-    pm, pl = poly(n_terms, True), poly(3, False)
-    mu = max_mu * pm(grid.xi) / float(jnp.max(jnp.abs(pm(fine))))
-    ll_fine = pl(fine)
-    ll = lam_amp * (pl(grid.xi) - jnp.mean(ll_fine)) / float(jnp.max(jnp.abs(ll_fine - jnp.mean(ll_fine))))
-    return asj.metric_from_beltrami(mu, jnp.exp(ll))
+    return _disk_metric_scaled(grid, poly(n_terms, True), poly(3, False), max_mu, lam_amp)
 
 
 def plane_wave_disk_metric(grid, seed, max_mu, lam_amp=0.3, oscillations=(1.0, 3.0), n_waves=3):
@@ -125,11 +134,8 @@ def plane_wave_disk_metric(grid, seed, max_mu, lam_amp=0.3, oscillations=(1.0, 3
     ∫|K| dA of 10-50, where :func:`random_disk_metric` (degree ≤ 3) stays near 3."""
     import numpy as np
 
-    import activesolid_jax as asj
 
     rng = np.random.default_rng(seed)
-    r, t = np.meshgrid(np.linspace(0, 1, 65), np.linspace(0, 2 * np.pi, 128, endpoint=False))
-    fine = jnp.asarray(r * np.exp(1j * t))
 
     def waves(n, complex_):
         ks = [np.pi * rng.uniform(*oscillations) * np.exp(1j * rng.uniform(0, 2 * np.pi)) for _ in range(n)]
@@ -142,11 +148,7 @@ def plane_wave_disk_metric(grid, seed, max_mu, lam_amp=0.3, oscillations=(1.0, 3
 
         return f
 
-    pm, pl = waves(n_waves, True), waves(3, False)
-    mu = max_mu * pm(grid.xi) / float(jnp.max(jnp.abs(pm(fine))))
-    ll_fine = pl(fine)
-    ll = lam_amp * (pl(grid.xi) - jnp.mean(ll_fine)) / float(jnp.max(jnp.abs(ll_fine - jnp.mean(ll_fine))))
-    return asj.metric_from_beltrami(mu, jnp.exp(ll))
+    return _disk_metric_scaled(grid, waves(n_waves, True), waves(3, False), max_mu, lam_amp)
 
 
 def assert_grad_matches_central_fd(loss, p, h=1e-5, rtol=1e-6, floor=1e-2):

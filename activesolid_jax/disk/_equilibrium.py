@@ -102,31 +102,28 @@ class AbstractBoundary(eqx.Module):
         return _fail(gam, jnp.any(gam < 0), "`line_tension` must be non-negative (a cable pulls; Γ ≥ 0)")
 
 
-def _ring_derivative(f):
-    """``∂_θ`` of a periodic sample on the rim (spectral; the Nyquist mode dropped)."""
-    n = f.shape[0]
-    k = jnp.fft.fftfreq(n, 1.0 / n)
-    k = jnp.where(jnp.abs(k) == n // 2, 0.0, k).astype(f.real.dtype)
-    return jnp.fft.ifft(1j * k[(slice(None),) + (None,) * (f.ndim - 1)] * jnp.fft.fft(f, axis=0), axis=0)
+def _rim_theta_derivative(grid, f):
+    """``∂_θ`` of a complex sample on the rim nodes (the grid's Fourier derivative)."""
+    return grid.partial_theta(f[None, :])[0]
 
 
-def cable_force(w_b, gamma):
+def cable_force(grid, w_b, gamma):
     """The force of a rim line tension per unit Lagrangian arc length, ``∂_θ(Γ t̂)`` with
     ``t̂ = ∂_θ w / |∂_θ w|`` the physical unit tangent of the rim (docs/theory.md "The free
     rim"): minus the variation of the cable energy ``∮ Γ |∂_θ w| dθ``. `w_b` the rim
     positions ``(n_theta, 2)``, `gamma` ``(n_theta,)``; returns ``(n_theta, 2)``. On a circle
     of radius R with constant Γ it is ``-Γ N``: the Laplace pressure ``Γ/R`` of the cable."""
     z = w_b[:, 0] + 1j * w_b[:, 1]
-    zt = _ring_derivative(z)
+    zt = _rim_theta_derivative(grid, z)
     t = zt / jnp.abs(zt)
-    f = _ring_derivative(gamma * t)
+    f = _rim_theta_derivative(grid, gamma * t)
     return jnp.stack([f.real, f.imag], -1).astype(w_b.dtype)
 
 
-def cable_energy(w_b, gamma):
+def cable_energy(grid, w_b, gamma):
     """``∮ Γ |∂_θ w| dθ`` (trapezoidal rule, spectrally exact for smooth rims)."""
     z = w_b[:, 0] + 1j * w_b[:, 1]
-    return (2 * np.pi / z.shape[0]) * jnp.sum(gamma * jnp.abs(_ring_derivative(z)))
+    return (2 * np.pi / z.shape[0]) * jnp.sum(gamma * jnp.abs(_rim_theta_derivative(grid, z)))
 
 
 class Free(AbstractBoundary):
@@ -385,7 +382,7 @@ def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=
         elif kind == "clamped":  # a stiff spring to the prescribed rim w_b = w0[0]; Newton then imposes it exactly
             E = E + _CLAMP_SPRING * p0 * grid.n_r * (np.pi / grid.n_theta) * jnp.sum((w[0] - w0[0]) ** 2)
         if gamma is not None:
-            E = E + cable_energy(w[0], gamma)
+            E = E + cable_energy(grid, w[0], gamma)
         return jnp.where(jnp.all(J > 0), E, jnp.inf)
 
     tol = tolerance("descent_tol", w0.dtype)
@@ -434,12 +431,12 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
 
     def P_args(a):
         g_, dens_, eos_, p0_, wb_, tp_, gam_ = a
-        cfn = None if gam_ is None else (lambda w_b: cable_force(w_b, gam_))
+        cfn = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
         return ((lambda F: first_piola(F, g_, dens_, eos_, p0_)), mask, wb_, (lambda F: _load(grid, follower, tp_, F)),
                 cfn)
 
     args = (g, density, eos, p0, wb, tparams, gamma)
-    cable_fn = None if gamma is None else (lambda w_b: cable_force(w_b, gamma))
+    cable_fn = None if gamma is None else (lambda w_b: cable_force(grid, w_b, gamma))
     y0 = (_vec(w0), jnp.zeros(3, dtype))
     # acceptance: 1e-9 (1e-4 in float32), or the roundoff floor of the collocated residual,
     # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
@@ -553,11 +550,6 @@ def disk_equilibrium(
     if callable(density):
         density = density(grid.xi)
     solver = check_disk_solver(solver)
-    if boundary is not None and not isinstance(boundary, str) and getattr(boundary, "line_tension", None) is not None \
-            and not solver.is_dense():
-        # the cable's rim stiffness Γ k² is not in the flat Navier preconditioner: GMRES(10)
-        # stagnates on it, so Newton and the adjoint start with the fallback's larger subspaces
-        solver = KrylovCollocation(solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
     g = check_metric(grid, jnp.asarray(g), "g")
     dtype = g.dtype
     density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
@@ -567,6 +559,10 @@ def disk_equilibrium(
     bc = _resolve_boundary(boundary)
     mask, wb, tfn = bc.resolve(grid, dtype)
     gamma = bc.cable(grid, dtype)
+    if gamma is not None and not solver.is_dense():
+        # the cable's rim stiffness Γ k² is not in the flat Navier preconditioner: GMRES(10)
+        # stagnates on it, so Newton and the adjoint start with the fallback's larger subspaces
+        solver = KrylovCollocation(solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
     free = not bool(np.any(np.asarray(mask) > 0))
     if free and isinstance(bc, Traction):
         _check_balanced_traction(grid, tfn(None))
@@ -650,6 +646,12 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
     require = kwargs.pop("require_resolved")
     steps, current, g_cur, d_cur, init = [], grid, g, kwargs.pop("density"), initial
     tol = kwargs["resolution_tol"]
+
+    def next_grid(fine, start):
+        """The inputs on the doubled grid `fine` (callables evaluated, arrays interpolated)."""
+        return (g if callable(g) else _interpolate_field(current, fine, g_cur),
+                d_cur if callable(d_cur) else _interpolate_field(current, fine, d_cur), start, fine)
+
     while True:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ResolutionWarning)
@@ -658,13 +660,11 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
         res = float(sol.resolution)
         steps.append((current.n_r, current.n_theta, res, bool(sol.converged)))
         last = 2 * current.n_r > max_grid[0] or 2 * current.n_theta > max_grid[1]
+        fine = None if last else DiskGrid(2 * current.n_r, 2 * current.n_theta)
         if not bool(sol.converged):
             stop = "not converged"
-            if not last:  # a grid too coarse for the pattern can fail: try the next, from its own start
-                fine = DiskGrid(2 * current.n_r, 2 * current.n_theta)
-                g_cur = g if callable(g) else _interpolate_field(current, fine, g_cur)
-                d_cur = d_cur if callable(d_cur) else _interpolate_field(current, fine, d_cur)
-                init, current = None, fine
+            if fine is not None:  # a grid too coarse for the pattern can fail: try the next, from its own start
+                g_cur, d_cur, init, current = next_grid(fine, None)
                 continue
         elif bool(sol.resolved):
             stop = "resolved"
@@ -675,11 +675,7 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
         elif last:
             stop = "grid limit"
         else:
-            fine = DiskGrid(2 * current.n_r, 2 * current.n_theta)
-            g_cur = g if callable(g) else _interpolate_field(current, fine, g_cur)
-            d_cur = d_cur if callable(d_cur) else _interpolate_field(current, fine, d_cur)
-            init = sol.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
-            current = fine
+            g_cur, d_cur, init, current = next_grid(fine, sol.w.interpolate(fine.xi.ravel()).reshape(fine.shape))
             continue
         break
     sol = dataclasses.replace(sol, refinement=tuple(steps), refinement_stop=stop)
@@ -745,7 +741,7 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     follower = isinstance(bc, StressTraction)
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
     gamma = bc.cable(grid, dtype)
-    cable_fn = None if gamma is None else (lambda w_b: cable_force(w_b, gamma))
+    cable_fn = None if gamma is None else (lambda w_b: cable_force(grid, w_b, gamma))
     pre = lax.stop_gradient(pre)
 
     def fn(y_, g_, d_):
@@ -891,7 +887,7 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     tdata = tfn(None)
     gamma = bc.cable(grid, dtype)
     if gamma is not None:  # to first order the cable is a dead load on the reference rim: ∂_θ(Γ i e^{iθ})
-        tdata = tdata + cable_force(_vec(grid.xi[0]).astype(dtype), gamma)
+        tdata = tdata + cable_force(grid, _vec(grid.xi[0]).astype(dtype), gamma)
     u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free, solver,
                                        _mean_clamp(mask))
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
