@@ -119,7 +119,10 @@ def test_dead_load_clamped_and_mixed_boundaries():
     P = first_piola(sol.w.jacobian(), g, 1.0, LinearEOS(2.0, 1.0), 1.0)
     N = jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
     assert float(jnp.max(jnp.abs(jnp.einsum("kab,kb->ka", P[0], N)[~mask]))) < 1e-10
-    assert float(sol.residual) > 1e-6  # the sharp clamped/free junction is singular: not resolved
+    # the sharp clamped/free junction is singular: solved to tolerance, but not resolved (the
+    # unsolved part, `truncation`, and the resolution estimate say so; `residual` is the solved one)
+    assert float(sol.residual) <= sol.residual_tol
+    assert float(sol.truncation) > 1e-6 and not bool(sol.resolved)
     # a smooth clamped-to-free blend is resolved spectrally
     c = lambda t: 0.5 * (1 - np.tanh(np.sin(t) / 0.8))  # noqa: E731
     fine = asj.DiskGrid(16, 48)
