@@ -52,6 +52,13 @@ _SLOW_CASES = {
     "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[boundary1]",
     "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[boundary2]",
     "tests/test_notebooks.py::test_notebook_runs[parameter_sweep.ipynb]",
+    # session 11 (the free-rim tests added ~100 s; cold-cache suite measured 9 min 1 s):
+    "tests/test_bad_input.py::test_extreme_metric_scale_is_solved_or_refused_clearly[1000000000000.0-disk]",
+    "tests/test_bad_input.py::test_bad_metric_under_jit[inf-disk]",
+    "tests/test_disk_modes.py::test_mixed_boundary_newton_krylov_matches_dense",
+    "tests/test_robust_solves.py::test_disk_descent_for_conservative_rims[clamped]",
+    "tests/test_robust_solves.py::test_converged_but_unresolved_warns_and_require_resolved_raises",
+    "tests/test_dynamics.py::test_save_load_checkpoint_resume_and_failure",
 }
 
 
