@@ -59,6 +59,9 @@ _SLOW_CASES = {
     "tests/test_robust_solves.py::test_disk_descent_for_conservative_rims[clamped]",
     "tests/test_robust_solves.py::test_converged_but_unresolved_warns_and_require_resolved_raises",
     "tests/test_dynamics.py::test_save_load_checkpoint_resume_and_failure",
+    "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[boundary3]",
+    "tests/test_notebooks.py::test_notebook_runs[torus_rectangular_foam.ipynb]",
+    "tests/test_robust_solves.py::test_traced_calls_without_fallback_report_failure",
 }
 
 
