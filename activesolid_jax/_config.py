@@ -66,6 +66,10 @@ MODEL = {
     "p0": _num(1.0, lo=0, lo_open=True, doc="reference pressure"),
     "mechanics": Key(bool, False, doc="solve force balance at every evaluation"),
     "boundary": _choice("free", ("free", "clamped"), "disk rim with mechanics: free, or clamped at the unit circle"),
+    "line_tension": _num(0.0, lo=0, doc="disk, free rim, mechanics: the rim cable's line tension Γ at t = 0 "
+                         "(units of p0 × length; docs/theory.md 'The free rim')"),
+    "line_tension_rate": _num(0.0, doc="dΓ/dt of the rim cable (Γ(t) = line_tension + line_tension_rate t; "
+                              "must stay ≥ 0 up to t_end)"),
 }
 METRICS = {
     "g0": _choice("identity", ("identity", "anisotropic"), "initial tension metric"),
@@ -231,6 +235,15 @@ def validate(raw: dict, command: str) -> dict:
     if m is not None and m["bulk_modulus"] <= 0.5:
         raise ConfigError(f"`model.bulk_modulus` = {m['bulk_modulus']} is unstable: the total bulk modulus "
                           "(B - 1/2) p0 must be positive, so B > 1/2 (paper special case iii); use e.g. 2.0")
+    if m is not None and (m["line_tension"] or m["line_tension_rate"]):
+        need = ("`grid.kind` = 'disk'" if g["kind"] != "disk" else "`model.boundary` = 'free'"
+                if m["boundary"] == "clamped" else "`model.mechanics` = true" if not m["mechanics"] else None)
+        if need is not None:
+            raise ConfigError(f"`model.line_tension` / `model.line_tension_rate` (a rim cable) need {need}")
+        t_end = out.get("time", {}).get("t_end")
+        if t_end is not None and m["line_tension"] + m["line_tension_rate"] * t_end < 0:
+            raise ConfigError(f"`model.line_tension_rate` = {m['line_tension_rate']} makes the line tension "
+                              f"negative before `time.t_end` = {t_end} (a cable pulls: Γ ≥ 0)")
     if "drive" in out and out["drive"]["kind"] == "convergent_extension" and g["kind"] != "disk":
         raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):

@@ -157,8 +157,9 @@ class AbstractDomain(abc.ABC):
         free (the stability bound ``B > 1/2`` then applies)."""
 
     @abc.abstractmethod
-    def mechanics(self, grid, g, density, model, warm=None):
-        """The force balance of the dynamics (``throw=False``): an equilibrium solution."""
+    def mechanics(self, grid, g, density, model, warm=None, t=None):
+        """The force balance of the dynamics at time `t` (``throw=False``): an equilibrium
+        solution (`t` matters for time-dependent boundary data)."""
 
     def dynamics_isothermal_options(self) -> dict:
         """Extra options of the isothermal solves inside the ODE right-hand side."""
@@ -173,7 +174,7 @@ class AbstractDomain(abc.ABC):
         return False
 
     # The tracked force balance (only for domains whose `tracks_equilibrium` can be True).
-    def tracked_initial(self, grid, g0, density, model):
+    def tracked_initial(self, grid, g0, density, model, t=None):
         raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
 
     def tracked_preconditioner(self, grid, density, model, dtype):
@@ -182,7 +183,7 @@ class AbstractDomain(abc.ABC):
     def tracked_fields(self, grid, g, density, model, wy):
         raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
 
-    def tracked_rate(self, grid, g, density, wy, dg, dn, model, relax, pre):
+    def tracked_rate(self, grid, g, density, wy, dg, dn, model, relax, pre, t=None):
         raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
 
 

@@ -137,7 +137,11 @@ class ActiveSolid(eqx.Module):
     - `mechanics`: compute the force balance ``w`` at every evaluation. Needed for T1s and
       for stress feedback; when False (and γ = 0) ``w`` is taken equal to ``z``.
     - `boundary` (disk) / `macro_deformation` (torus): mechanical boundary conditions of
-      :func:`equilibrium` (a fixed ``macro_deformation`` pins the cells on average).
+      :func:`equilibrium` (a fixed ``macro_deformation`` pins the cells on average). On the
+      disk `boundary` may also be a callable ``t ↦ boundary`` for rim data that change in
+      time, e.g. a rim cable ``lambda t: Free(line_tension=lambda theta: 0.1 * (1 + t))``
+      (``Γ(θ, t)``; docs/theory.md "The free rim"): the tracked force balance then adds the
+      explicit rate ``∂_t`` of the rim condition. The clamped part of the rim must not change.
     """
 
     m: object = None
@@ -262,7 +266,7 @@ def _derive_sanitized(grid, model, t, g, a, good, wy, warm):
         ok = ok & jnp.all(det2(Jw) > 0) & jnp.all(jnp.isfinite(wy[0]))
         resolution = jnp.maximum(resolution, wmap.resolution())
     elif model.needs_mechanics():
-        eq = dom.mechanics(grid, g, density, model, warm)
+        eq = dom.mechanics(grid, g, density, model, warm, t=t)
         ok = ok & eq.converged
         resolution = jnp.maximum(resolution, eq.resolution)
         wmap = eq.w
@@ -286,12 +290,12 @@ def _derive_sanitized(grid, model, t, g, a, good, wy, warm):
     ), Jz, Jzeta
 
 
-def _initial_state(grid, model, g0, a0):
+def _initial_state(grid, model, g0, a0, t0=None):
     """ODE state at the initial time: ``(g, a)``, plus the force-balanced ``(w, multipliers)``
     when the run tracks the equilibrium (a failed solve gives NaNs, which stop the run)."""
     if not _tracks(grid, model):
         return (g0, a0)
-    return (g0, a0, domain_of(grid).tracked_initial(grid, g0, _n(a0), model))
+    return (g0, a0, domain_of(grid).tracked_initial(grid, g0, _n(a0), model, t=t0))
 
 
 def _ode_args(grid, model, y0):
@@ -371,7 +375,7 @@ def _vector_field(grid, model, tracked: bool | None = None):
         # stabilisation rate: the current rate of change of the metrics, so the correction
         # never makes the ODE stiffer than the dynamics it follows
         relax = jax.lax.stop_gradient(_rate_scale(g, dg) + _rate_scale(a, da))
-        dwy, ok_w = dom.tracked_rate(grid, g, _n(a), wy, dg, dn, model, relax, args)
+        dwy, ok_w = dom.tracked_rate(grid, g, _n(a), wy, dg, dn, model, relax, args, t=t)
         bad = bad | ~ok_w
         dwy = jax.tree_util.tree_map(lambda x: jnp.where(bad, nan, x), dwy)
         return jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy
@@ -460,7 +464,7 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     ts = jnp.asarray(ts)
     term = diffrax.ODETerm(_vector_field(grid, model))
-    y0 = _initial_state(grid, model, g0, a0)
+    y0 = _initial_state(grid, model, g0, a0, ts[0])
     sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], dt0, y0, args=_ode_args(grid, model, y0),
                               stepsize_controller=controller, saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps,
                               adjoint=adjoint, throw=False)
@@ -530,8 +534,8 @@ def _derive_jit(grid, model, t, y):
 
 
 @eqx.filter_jit
-def _initial_state_jit(grid, model, g0, a0):
-    return _initial_state(grid, model, g0, a0)
+def _initial_state_jit(grid, model, g0, a0, t0=None):
+    return _initial_state(grid, model, g0, a0, t0)
 
 
 def _stack(items):
@@ -629,7 +633,7 @@ def simulate(
         saved = [_derive_jit(grid, model, ts[i], y_i) for i, y_i in enumerate(states)]
         y = states[-1]
     else:
-        y = _initial_state_jit(grid, model, g0, a0)
+        y = _initial_state_jit(grid, model, g0, a0, jnp.asarray(ts[0], g0.dtype))
         states.append(y)
         saved.append(_derive_jit(grid, model, ts[0], y))
         if not bool(saved[0].ok):

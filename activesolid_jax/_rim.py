@@ -48,6 +48,10 @@ LOPATINSKII_WEAK = 0.08
 CREASE_CURVATURE = 8.0
 #: the error "is at the rim" when r* is at least this label radius
 RIM_RADIUS = 0.8
+#: the margin and curvature criteria were calibrated on grids of at least this many radial
+#: nodes; on coarser grids `refine=True` confirms a crease verdict without self-overlap on the
+#: next doubling before it stops
+CREASE_CALIBRATED_N_R = 32
 
 
 class RimDiagnosis(eqx.Module):
@@ -76,6 +80,13 @@ class RimDiagnosis(eqx.Module):
     acoustic_theta: Float[Array, ""]
     line_tension: Float[Array, ""]
     free: bool = eqx.field(static=True, default=True)
+    loaded: bool = eqx.field(static=True, default=False)
+
+    @property
+    def rim_name(self) -> str:
+        """``"free rim"``, ``"loaded rim"`` (an unclamped rim under applied tractions) or
+        ``"rim"`` (partly clamped), as the messages name it."""
+        return "rim" if not self.free else ("loaded rim" if self.loaded else "free rim")
 
     @property
     def crease_index(self) -> int:
@@ -140,9 +151,9 @@ class RimDiagnosis(eqx.Module):
                      f"max curvature × radius {self.curvature_max:.0f}"]
             if bool(self.self_overlap):
                 parts.append("the boundary curve self-overlaps")
-            return (f"the free rim creases at θ* = {self.crease_theta:.2f} rad: " + ", ".join(parts) + "; refining "
-                    "the grid will not converge; add a rim line tension (boundary=Free(line_tension=Γ)) or clamp "
-                    "the rim")
+            cable = "Traction(..., line_tension=Γ)" if self.loaded else "boundary=Free(line_tension=Γ)"
+            return (f"the {self.rim_name} creases at θ* = {self.crease_theta:.2f} rad: " + ", ".join(parts)
+                    + f"; refining the grid will not converge; add a rim line tension ({cable}) or clamp the rim")
         if self.ellipticity_lost:
             return (f"the interior loses ellipticity at r = {float(self.acoustic_radius):.2f}, θ = "
                     f"{float(self.acoustic_theta):.2f} rad (acoustic tensor eigenvalue {float(self.acoustic_min):.1e}"
@@ -225,9 +236,10 @@ def _moduli(F, g, density, eos, p0):
     return flat.reshape(F.shape[:-2] + (2, 2, 2, 2))
 
 
-def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True) -> RimDiagnosis:
+def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True, loaded=False) -> RimDiagnosis:
     """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g`,
-    `density`, `eos` and `p0` as given to the solve."""
+    `density`, `eos` and `p0` as given to the solve; `free`: no part of the rim is clamped;
+    `loaded`: tractions are applied to it (the messages then say "loaded rim")."""
     from ._resolution import tail_fractions
 
     w = solution.w.values
@@ -267,4 +279,5 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     ar, at = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
     f = jnp.asarray
     return RimDiagnosis(f(r[kr]), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),
-                        f(r[ar]), f(theta[at]), f(0.0 if line_tension is None else float(np.max(np.asarray(line_tension)))), bool(free))
+                        f(r[ar]), f(theta[at]), f(0.0 if line_tension is None else float(np.max(np.asarray(line_tension)))),
+                        bool(free), bool(loaded))

@@ -262,9 +262,33 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
     boundary = None
     if m["boundary"] == "clamped":
         boundary = asj.Clamped(grid.xi[0])
+    elif m["line_tension_rate"]:
+        gam0, gdot = float(m["line_tension"]), float(m["line_tension_rate"])
+        boundary = _RampedCable(gam0, gdot)
+    elif m["line_tension"]:
+        boundary = asj.Free(line_tension=float(m["line_tension"]))
     return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
                            passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
                            mechanics=m["mechanics"], boundary=boundary)
+
+
+class _RampedCable:
+    """``t ↦ Free(line_tension=Γ0 + Γ̇ t)``: the rim cable of `model.line_tension(_rate)`
+    (a hashable callable, so that the jitted run compiles once per config)."""
+
+    def __init__(self, gam0, gdot):
+        self.gam0, self.gdot = gam0, gdot
+
+    def __call__(self, t):
+        import activesolid_jax as asj
+
+        return asj.Free(line_tension=self.gam0 + self.gdot * t)
+
+    def __eq__(self, other):
+        return isinstance(other, _RampedCable) and (self.gam0, self.gdot) == (other.gam0, other.gdot)
+
+    def __hash__(self):
+        return hash((self.gam0, self.gdot))
 
 
 def _write_json(out, name, obj):

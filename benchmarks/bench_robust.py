@@ -137,20 +137,21 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None):
     return rows
 
 
-def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=0.5):
+def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=0.5, verbose=False, start=0):
     """The plane-wave patterns of the free-rim issue (1-3 oscillations across the disk, log λ
     amplitude to `lam_max`) on the disk from ``n × 2n`` with ``refine=True``: how each ends
     (resolved at 1e-6, a diagnosed rim instability, stalled, grid limit, not converged, an
     error), whether every unresolved result carries a diagnosis, and the silent failures."""
-    rng = np.random.default_rng(2026)
     bc = asj.Free(line_tension=line_tension)
     for level in levels:
+        rng = np.random.default_rng(2026 + (level == "strong"))  # case i is the same whatever start and count
         lo, hi = (0.02, 0.6) if level == "mild" else (0.6, 0.9)
         tally, fails, times, grids = {}, [], [], []
         undiagnosed = silent = 0
-        for i in range(count):
+        draws = [(float(rng.uniform(lo, hi)), float(rng.uniform(0.05, lam_max))) for _ in range(start + count)]
+        for i in range(start, start + count):
             seed = 5000 + 1000 * (level == "strong") + i
-            mm, lam = float(rng.uniform(lo, hi)), float(rng.uniform(0.05, lam_max))
+            mm, lam = draws[i]
             g = (lambda xi, seed=seed, mm=mm, lam=lam: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), seed, mm, lam))
             t = time.perf_counter()
             with warnings.catch_warnings():
@@ -166,6 +167,10 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
             stop = e.refinement_stop
             if stop == "cannot converge" and e.diagnosis is not None and e.diagnosis.creased:
                 stop = "diagnosed rim crease"
+            if verbose:
+                steps = " ".join(f"{nr}:{res:.0e}{'' if ok else '!'}" for nr, _, res, ok in e.refinement)
+                print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: {stop} [{steps}] "
+                      f"{times[-1]:.0f} s", flush=True)
             tally[stop] = tally.get(stop, 0) + 1
             grids.append(e.w.grid.shape[0])
             if bool(e.converged) and not bool(e.resolved) and e.diagnosis is None:
@@ -200,13 +205,16 @@ def main():
                     help="plane-wave: the free-rim patterns (disk, refine=True)")
     ap.add_argument("--line-tension", type=float, default=0.0)
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
+    ap.add_argument("--start", type=int, default=0, help="plane-wave: first case index (to split a table over runs)")
+    ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
     a = ap.parse_args()
     if a.pattern == "plane-wave":
         print("| grid | level | rim | metrics | resolved or diagnosed crease | how they ended | unresolved without "
               "diagnosis | silent failures | median wall [s] | median final n_r |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         t0 = time.perf_counter()
-        run_refine(a.n, a.count, a.levels.split(","), a.line_tension, (a.max_grid, 2 * a.max_grid))
+        run_refine(a.n, a.count, a.levels.split(","), a.line_tension, (a.max_grid, 2 * a.max_grid),
+                   verbose=a.verbose, start=a.start)
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
         return
     print("| grid | level | metrics | isothermal map | equilibrium converged | via fallback | silent failures | "

@@ -318,6 +318,12 @@ def test_examples_are_shipped_and_valid(capsys):
     ("[grid\n", "not valid TOML"),
     ("[metrics]\ng0 = 'anisotropic'\nanisotropy = 1.5\n", "`metrics.anisotropy` = 1.5 is out of range"),
     ("[precision]\ndevice = 'tpu'\n", "`precision.device` must be one of"),
+    ("[model]\nline_tension = -0.1\n", "`model.line_tension` = -0.1 is out of range"),
+    ("[grid]\nkind = 'torus'\n[model]\nline_tension = 0.1\n", r"rim cable\) need `grid.kind` = 'disk'"),
+    ("[model]\nline_tension = 0.1\n", r"rim cable\) need `model.mechanics` = true"),
+    ("[model]\nmechanics = true\nboundary = 'clamped'\nline_tension = 0.1\n", "need `model.boundary` = 'free'"),
+    ("[model]\nmechanics = true\nline_tension = 0.1\nline_tension_rate = -0.2\n[time]\nt_end = 1.0\n",
+     "negative before `time.t_end`"),
 ])
 def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
     path = _write(tmp_path, text)
@@ -335,3 +341,15 @@ def test_design_config_cross_checks(tmp_path):
         load_config(_write(tmp_path, "[grid]\nkind = 'torus'\n[drive]\nkind = 'convergent_extension'\n"), "run")
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "missing.toml", "run")
+
+
+def test_line_tension_keys_build_a_rim_cable(tmp_path):
+    """`model.line_tension` (and `_rate`): the run's model carries Free(line_tension=Γ0 + Γ̇ t)."""
+    grid = asj.DiskGrid(8, 16)
+    cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nline_tension = 0.1\n"), "run")
+    assert float(cli._make_model(cfg, grid).boundary.line_tension) == 0.1
+    cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nline_tension = 0.1\nline_tension_rate = 0.2\n"),
+                      "run")
+    bc = cli._make_model(cfg, grid).boundary
+    assert isinstance(bc(0.5), asj.Free) and abs(float(bc(0.5).line_tension) - 0.2) < 1e-15
+    assert bc == cli._make_model(cfg, grid).boundary  # hashable and equal: one compile per config

@@ -145,7 +145,10 @@ def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
     with pytest.warns(asj.ResolutionWarning, match="creases"):
         c = asj.equilibrium(asj.DiskGrid(16, 32), plane_wave_disk_metric(asj.DiskGrid(16, 32), 0, 0.7, 0.3),
                             bulk_modulus=2.0, refine=True)
-    assert c.refinement_stop == "cannot converge" and len(c.refinement) == 1
+    # on a grid coarser than the criteria's calibration the verdict stops at once only with a
+    # self-overlapping rim; otherwise the next doubling confirms it
+    assert c.refinement_stop == "cannot converge" and c.diagnosis.creased
+    assert len(c.refinement) == (1 if bool(c.diagnosis.self_overlap) and c.w.grid.shape == (16, 32) else 2)
     with pytest.raises(TypeError, match="refine"):
         asj.equilibrium(asj.PeriodicGrid(8), _uniform(asj.PeriodicGrid(8), 1.0), bulk_modulus=2.0, refine=True)
 
@@ -175,3 +178,51 @@ def test_line_tension_under_jit_and_vmap():
     got = jax.vmap(radius)(gams)
     want = [_laplace_radius(1.0, 1.0, 2.0, float(x)) for x in gams]
     assert np.allclose(np.asarray(got), want, atol=1e-10)
+
+
+def test_tracking_rate_follows_a_time_dependent_line_tension():
+    """A cable Γ(θ, t) in the dynamics (``boundary`` a callable of t): the tracked rate ẏ
+    with ġ = ṅ = 0 is the central difference in t of fresh solves with Γ(θ, t ± h)."""
+    from activesolid_jax.disk._equilibrium import _tracking_preconditioner, _tracking_rate, _vec
+
+    grid = asj.DiskGrid(8, 16)
+    g = disk_metric_with_max_mu(grid, 0.3)
+    n = jnp.ones(grid.shape)
+
+    def bc(t):
+        return asj.Free(line_tension=lambda th: (0.2 + 0.05 * jnp.cos(th)) * (1 + 0.5 * t))
+
+    def solve(t):
+        eq = asj.equilibrium(grid, g, density=n, bulk_modulus=2.0, boundary=bc(t))
+        return _vec(eq.w.values), eq.multipliers
+
+    t = 0.4
+    y = solve(t)
+    kw = dict(bulk_modulus=2.0, p0=1.0, boundary=bc)
+    pre = _tracking_preconditioner(grid, n, dtype=g.dtype, **kw)
+    dy, ok = _tracking_rate(grid, g, n, y, 0 * g, 0 * n, relax=0.0, pre=pre, t=t, **kw)
+    assert bool(ok)
+    h = 1e-5
+    fd = (solve(t + h)[0] - solve(t - h)[0]) / (2 * h)
+    assert float(jnp.max(jnp.abs(fd))) > 1e-2  # the cable moves the rim
+    assert float(jnp.max(jnp.abs(dy[0] - fd))) <= 1e-6 * float(jnp.max(jnp.abs(fd)))
+
+
+@pytest.mark.slow  # a tracked simulate (compiles the ODE right-hand side)
+def test_a_uniform_disk_follows_the_laplace_law_of_a_ramped_cable(tmp_path):
+    """No drive, a rim cable ramped Γ(t) = 0.2 + 0.6 t: the tracked map stays R(Γ(t)) ξ,
+    the closed form of the Laplace law."""
+    grid = asj.DiskGrid(8, 16)
+    eye = _uniform(grid, 1.0)
+    model = asj.ActiveSolid(m=jnp.zeros((2, 2)), mechanics=True, bulk_modulus=2.0,
+                            boundary=lambda t: asj.Free(line_tension=0.2 + 0.6 * t))
+    ts = np.array([0.0, 0.5, 1.0])
+    ck = tmp_path / "ck.npz"
+    traj = asj.simulate(grid, eye, eye, model=model, ts=ts, progress=False, rtol=1e-9, atol=1e-11, checkpoint=ck)
+    with np.load(ck) as f:
+        tracked = f["saved_w"]
+    for k, t in enumerate(ts):
+        R = _laplace_radius(1.0, 1.0, 2.0, 0.2 + 0.6 * t)
+        assert float(jnp.max(jnp.abs(traj.w[k] - R * grid.xi))) < 1e-10
+        w_tracked = tracked[k][..., 0] + 1j * tracked[k][..., 1]
+        assert float(np.max(np.abs(w_tracked - R * np.asarray(grid.xi)))) < 1e-7

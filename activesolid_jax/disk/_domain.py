@@ -8,8 +8,8 @@ import jax.numpy as jnp
 from .._domain import AbstractDomain, register_domain, reject_options
 from .._errors import check_converged
 from ._beltrami import disk_beltrami_flow, disk_isothermal_coordinates
-from ._equilibrium import (Free, _fields_from_w, _tracking_preconditioner, _tracking_rate, _vec, disk_equilibrium,
-                           linear_disk_equilibrium)
+from ._equilibrium import (Free, _fields_from_w, _tracking_preconditioner, _tracking_rate, _vec, boundary_at,
+                           disk_equilibrium, linear_disk_equilibrium)
 from ._grid import DiskGrid, DiskMap
 
 #: disk Beltrami residual (truncation included) above which a solve inside the ODE right-hand
@@ -67,11 +67,12 @@ class DiskDomain(AbstractDomain):
     def check_model_options(self, model) -> bool:
         if model.macro_deformation is not None:
             raise TypeError("`model.macro_deformation` applies to PeriodicGrid only; on the disk use `model.boundary`")
-        bc = model.boundary
+        bc = boundary_at(model.boundary, 0.0)
         return bc is None or isinstance(bc, Free) or (isinstance(bc, str) and bc == "free")
 
-    def mechanics(self, grid, g, density, model, warm=None):
-        kw = {} if model.boundary is None else {"boundary": model.boundary}
+    def mechanics(self, grid, g, density, model, warm=None, t=None):
+        bc = boundary_at(model.boundary, jnp.zeros((), g.dtype) if t is None else jnp.asarray(t, g.dtype))
+        kw = {} if bc is None else {"boundary": bc}
         return disk_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
                                 throw=False, initial=warm, **kw)
 
@@ -84,8 +85,8 @@ class DiskDomain(AbstractDomain):
     def tracks_equilibrium(self, model) -> bool:
         return model.needs_mechanics()
 
-    def tracked_initial(self, grid, g0, density, model):
-        eq = self.mechanics(grid, g0, density, model)
+    def tracked_initial(self, grid, g0, density, model, t=None):
+        eq = self.mechanics(grid, g0, density, model, t=t)
         nan = jnp.asarray(jnp.nan, g0.dtype)
         return (jnp.where(eq.converged, _vec(eq.w.values), nan), jnp.where(eq.converged, eq.multipliers, nan))
 
@@ -98,9 +99,9 @@ class DiskDomain(AbstractDomain):
         Jw, stress, p, tot, n_phys = _fields_from_w(grid, g, density, model.bulk_modulus, model.p0, wv)
         return DiskMap(grid, wv), Jw, stress, p, tot, n_phys
 
-    def tracked_rate(self, grid, g, density, wy, dg, dn, model, relax, pre):
+    def tracked_rate(self, grid, g, density, wy, dg, dn, model, relax, pre, t=None):
         return _tracking_rate(grid, g, density, wy, dg, dn, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                              boundary=model.boundary, relax=relax, pre=pre)
+                              boundary=model.boundary, relax=relax, pre=pre, t=t)
 
 
 DISK = register_domain(DiskDomain())

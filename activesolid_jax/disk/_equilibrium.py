@@ -63,7 +63,7 @@ from .._stress import airy_stress
 from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
-from .._rim import diagnose_disk
+from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
 from .._errors import check_converged
 from .._tolerances import tolerance
@@ -228,6 +228,19 @@ def _resolve_boundary(boundary):
     if not isinstance(boundary, AbstractBoundary):
         raise TypeError("`boundary` must be 'free' or one of Free(), Traction(t), StressTraction(σ), "
                         f"Clamped(w_b), Mixed(mask, w_b, t); got {boundary!r}")
+    return boundary
+
+
+def boundary_at(boundary, t):
+    """The boundary condition at time `t`: `boundary` itself, or ``boundary(t)`` when it is a
+    callable ``t ↦ boundary`` (time-dependent rim data in the dynamics, e.g.
+    ``lambda t: Free(line_tension=0.1 + 0.05 * t)``; ``ActiveSolid.boundary``)."""
+    if callable(boundary) and not isinstance(boundary, AbstractBoundary):
+        out = boundary(t)
+        if not isinstance(out, AbstractBoundary) and not (isinstance(out, str) and out == "free"):
+            raise TypeError("a time-dependent `boundary` must be a callable t ↦ boundary returning Free(...), "
+                            f"Traction(...), StressTraction(...), Clamped(...) or Mixed(...); got {out!r}")
+        return out
     return boundary
 
 
@@ -532,7 +545,8 @@ def disk_equilibrium(
     solve again on the doubled grid from the interpolated coarse solution, until it is
     resolved, the next grid would exceed `max_grid`, the estimate stops falling (less than
     a factor 2 per doubling), or the diagnosis says that refinement cannot converge (a
-    creased free rim, a loss of ellipticity). A grid on which Newton does not converge is
+    creased free rim, a loss of ellipticity; on grids of fewer than 32 radial nodes a crease
+    verdict without a self-overlapping rim is confirmed on the next doubling). A grid on which Newton does not converge is
     followed by the next one, solved from its own isothermal start. Array inputs are interpolated spectrally onto
     the finer grids (callables are evaluated there). The returned solution lives on the last
     grid (``solution.w.grid``); ``solution.refinement`` lists each step as
@@ -611,7 +625,8 @@ def disk_equilibrium(
     # on a free rim the multipliers are truncation (the net Div P that the grid leaves; the
     # loads were checked balanced above): they are part of `resolution`, never an error
     if is_concrete(ok) and is_concrete(out.resolution) and bool(ok) and float(out.resolution) > resolution_tol:
-        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free))
+        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free,
+                                                                  not isinstance(bc, Free)))
     report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved, out.diagnosis)
     return out
 
@@ -646,6 +661,7 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
     require = kwargs.pop("require_resolved")
     steps, current, g_cur, d_cur, init = [], grid, g, kwargs.pop("density"), initial
     tol = kwargs["resolution_tol"]
+    creased_before = False
 
     def next_grid(fine, start):
         """The inputs on the doubled grid `fine` (callables evaluated, arrays interpolated)."""
@@ -658,6 +674,10 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
             sol = disk_equilibrium(current, g_cur, density=d_cur, boundary=bc, initial=init,
                                    require_resolved=False, **kwargs)
         res = float(sol.resolution)
+        # a crease verdict on a coarse grid from the margin or the curvature alone is
+        # confirmed on the next doubling: it stops there if that grid says so too
+        confirmed = bool(steps) and creased_before
+        creased_before = sol.diagnosis is not None and sol.diagnosis.creased
         steps.append((current.n_r, current.n_theta, res, bool(sol.converged)))
         last = 2 * current.n_r > max_grid[0] or 2 * current.n_theta > max_grid[1]
         fine = None if last else DiskGrid(2 * current.n_r, 2 * current.n_theta)
@@ -668,7 +688,9 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
                 continue
         elif bool(sol.resolved):
             stop = "resolved"
-        elif sol.diagnosis is not None and sol.diagnosis.refinement_cannot_converge:
+        elif sol.diagnosis is not None and sol.diagnosis.refinement_cannot_converge and (
+                not sol.diagnosis.creased or bool(sol.diagnosis.self_overlap) or last or confirmed
+                or current.n_r >= CREASE_CALIBRATED_N_R):
             stop = "cannot converge"
         elif len(steps) > 1 and steps[-2][3] and res > 0.5 * steps[-2][2]:
             stop = "stalled"
@@ -707,7 +729,7 @@ def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype
     mean density, hence the reference bulk modulus, is conserved by the dynamics)."""
     p0 = jnp.asarray(p0, dtype)
     eos = resolve_eos(None, bulk_modulus, p0)
-    mask = _resolve_boundary(boundary).resolve(grid, dtype)[0]
+    mask = _resolve_boundary(boundary_at(boundary, jnp.zeros((), dtype))).resolve(grid, dtype)[0]
     free = not bool(np.any(np.asarray(mask) > 0))
     nbar = lax.stop_gradient(grid.mean(density))
     p_ref = lax.stop_gradient(eos(nbar))
@@ -716,7 +738,7 @@ def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype
     return lax.stop_gradient(_preconditioner(grid, _mean_clamp(mask), free, B_ref, p_ref, dtype))
 
 
-def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, boundary, relax, pre):
+def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, boundary, relax, pre, t=None):
     """Rate ``ẏ`` of a force-balanced state ``y = (w, multipliers)`` as ``g`` and the density move:
     the time derivative of the force balance (paper eq. div_sigma_tot with its boundary
     conditions) along the adiabatic dynamics.
@@ -726,31 +748,42 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     collocation residual of :func:`disk_equilibrium` left-preconditioned by `pre`
     (:func:`_tracking_preconditioner`),
 
-        ``∂_y R · ẏ = -∂_g R · ġ - ∂_n R · ṅ - relax · R``,
+        ``∂_y R · ẏ = -∂_g R · ġ - ∂_n R · ṅ - ∂_t R - relax · R``,
 
     one matrix-free GMRES solve (the Newton–Krylov operator of the equilibrium). The last
     term (Baumgarte stabilisation, rate `relax`) pulls ``y`` back onto ``R = 0`` should
-    the integration drift from it; on the exact solution it vanishes. Returns ``(ẏ, ok)``.
+    the integration drift from it; on the exact solution it vanishes. ``∂_t R`` is the
+    explicit time dependence of a time-dependent `boundary` (a callable ``t ↦ boundary`` of
+    :func:`boundary_at`, e.g. a rim line tension ``Γ(θ, t)``), evaluated at time `t`.
+    Returns ``(ẏ, ok)``.
     """
     dtype = g.dtype
     p0 = jnp.asarray(p0, dtype)
     eos = resolve_eos(None, bulk_modulus, p0)
-    bc = _resolve_boundary(boundary)
-    mask, wb, tfn = bc.resolve(grid, dtype)
-    free = not bool(np.any(np.asarray(mask) > 0))
-    follower = isinstance(bc, StressTraction)
-    tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
-    gamma = bc.cable(grid, dtype)
-    cable_fn = None if gamma is None else (lambda w_b: cable_force(grid, w_b, gamma))
+    t = jnp.zeros((), dtype) if t is None else jnp.asarray(t, dtype)
     pre = lax.stop_gradient(pre)
 
-    def fn(y_, g_, d_):
+    def data(t_):
+        """The boundary's data at time `t_`: mask, clamped positions, load, cable."""
+        bc = _resolve_boundary(boundary_at(boundary, t_))
+        mask, wb, tfn = bc.resolve(grid, dtype)
+        follower = isinstance(bc, StressTraction)
+        tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
+        return mask, wb, follower, tparams, bc.cable(grid, dtype)
+
+    mask, wb, follower, tparams, gamma = data(t)
+    free = not bool(np.any(np.asarray(mask) > 0))
+    cable_fn = None if gamma is None else (lambda w_b: cable_force(grid, w_b, gamma))
+
+    def fn(y_, g_, d_, t_):
         w, lam = y_
-        res, gauge, _, _ = _collocation_residual(grid, lambda F: first_piola(F, g_, d_, eos, p0), w, lam, mask, wb,
-                                                 lambda F: _load(grid, follower, tparams, F), free, p0, cable_fn)
+        _, wb_, _, tp_, gam_ = data(t_) if callable(boundary) else (mask, wb, follower, tparams, gamma)
+        cfn = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
+        res, gauge, _, _ = _collocation_residual(grid, lambda F: first_piola(F, g_, d_, eos, p0), w, lam, mask, wb_,
+                                                 lambda F: _load(grid, follower, tp_, F), free, p0, cfn)
         return pre.apply(res, gauge)
 
-    r, rdot = jax.jvp(lambda g_, d_: fn(y, g_, d_), (g, density), (dg, ddensity))
+    r, rdot = jax.jvp(lambda g_, d_, t_: fn(y, g_, d_, t_), (g, density, t), (dg, ddensity, jnp.ones_like(t)))
     # The Jacobian ∂_y R, matrix-free through the pointwise tangent stiffness C = ∂P/∂F
     # (and the load's ∂t/∂F on the rim): the residual is linear in P and t, so ∂_y R is the
     # same collocation residual with P ↦ C : δF and t ↦ (∂t/∂F) : δF. A product costs two

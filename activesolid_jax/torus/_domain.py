@@ -62,7 +62,7 @@ class TorusDomain(AbstractDomain):
             raise TypeError("`model.boundary` applies to DiskGrid only; on the torus use `model.macro_deformation`")
         return model.macro_deformation is None
 
-    def mechanics(self, grid, g, density, model, warm=None):
+    def mechanics(self, grid, g, density, model, warm=None, t=None):
         return torus_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
                                  throw=False, macro_deformation=model.macro_deformation)
 
