@@ -192,6 +192,74 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
             print("   ", f, flush=True)
 
 
+def _draws(level, count):
+    """The (max|μ|, log λ amplitude) draws of :func:`run_refine`'s cases 0..count-1."""
+    lo, hi = (0.02, 0.6) if level == "mild" else (0.6, 0.9)
+    rng = np.random.default_rng(2026 + (level == "strong"))
+    return [(float(rng.uniform(lo, hi)), float(rng.uniform(0.05, 0.5))) for _ in range(count)]
+
+
+def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256)):
+    """The rim cable's threshold on the creasing cases of :func:`run_refine` (the same draws):
+    each case is solved bare on ``n × 2n``; a diagnosed crease is re-solved with
+    ``Free(line_tension=Γ)`` and ``refine=True`` for each Γ of `gammas` (descending; the
+    ladder stops at the first Γ that does not resolve). A Γ *resolves spectrally* when the
+    refinement ends resolved at 1e-6 and the two-grid check agrees: the solution on the
+    grid before the last, against the last at its nodes, differs by at most 10× that grid's
+    estimate and by at most 1e-4. One line per case: the bare rim's hoop stress σ_tt/p,
+    Lopatinskii margin, curvature, and per Γ the estimates and the two-grid error."""
+    grid = asj.DiskGrid(n, 2 * n)
+    summary = {gam: [0, 0] for gam in gammas}
+    for level in levels:
+        draws = _draws(level, start + count)
+        for i in range(start, start + count):
+            seed = 5000 + 1000 * (level == "strong") + i
+            mm, lam = draws[i]
+
+            def g(xi, seed=seed, mm=mm, lam=lam):
+                return plane_wave_disk_metric(asj.DiskGrid(*xi.shape), seed, mm, lam)
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                e0 = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
+            d = e0.diagnosis
+            if not bool(e0.converged) or d is None or not d.creased:
+                continue
+            line = [f"case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: hoop {d.hoop_min:.2f} "
+                    f"lop {d.lopatinskii_min:.3f} curv {d.curvature_max:.0f} overlap {bool(d.self_overlap)}"]
+            t = time.perf_counter()
+            for gam in gammas:
+                bc = asj.Free(line_tension=gam)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    try:
+                        e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False, refine=True, boundary=bc,
+                                            max_grid=max_grid)
+                    except Exception as err:  # noqa: BLE001 - recorded
+                        line.append(f"Γ {gam:g}: {type(err).__name__}")
+                        summary[gam][1] += 1
+                        break
+                    steps = e.refinement
+                    two = float("nan")
+                    if e.refinement_stop == "resolved" and len(steps) >= 2:
+                        prev = asj.DiskGrid(steps[-2][0], steps[-2][1])
+                        start_w = e.w.interpolate(prev.xi.ravel()).reshape(prev.shape)
+                        ep = asj.equilibrium(prev, g, bulk_modulus=2.0, throw=False, boundary=bc, initial=start_w)
+                        if bool(ep.converged):
+                            two = float(jnp.max(jnp.abs(ep.w.values - start_w)) / jnp.max(jnp.abs(e.w.values)))
+                ok = (e.refinement_stop == "resolved" and (len(steps) < 2 or (two <= 10 * steps[-2][2]
+                                                                                  and two <= 1e-4)))
+                summary[gam][0] += int(ok)
+                summary[gam][1] += 1
+                est = " ".join(f"{nr}:{r:.0e}{'' if c else '!'}" for nr, _, r, c in steps)
+                line.append(f"Γ {gam:g}: {'spectral' if ok else e.refinement_stop} [{est}] two-grid {two:.1e}")
+                if not ok:
+                    break
+            print("    " + "; ".join(line) + f" ({time.perf_counter() - t:.0f} s)", flush=True)
+    for gam, (ok, tried) in summary.items():
+        print(f"| Γ = {gam:g} | creasing cases tried {tried} | resolved spectrally {ok} |", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", choices=["torus", "disk"], default="torus")
@@ -207,7 +275,16 @@ def main():
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
     ap.add_argument("--start", type=int, default=0, help="plane-wave: first case index (to split a table over runs)")
     ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
+    ap.add_argument("--cable-threshold", default=None,
+                    help="plane-wave: the rim cable's threshold on the creasing cases, a descending list of Γ "
+                         "(e.g. 0.1,0.05,0.02)")
     a = ap.parse_args()
+    if a.pattern == "plane-wave" and a.cable_threshold:
+        t0 = time.perf_counter()
+        run_cable_threshold(a.n, a.count, a.levels.split(","), [float(x) for x in a.cable_threshold.split(",")],
+                            a.start, (a.max_grid, 2 * a.max_grid))
+        print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
     if a.pattern == "plane-wave":
         print("| grid | level | rim | metrics | resolved or diagnosed crease | how they ended | unresolved without "
               "diagnosis | silent failures | median wall [s] | median final n_r |")

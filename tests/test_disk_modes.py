@@ -77,6 +77,31 @@ def test_navier_pair_blocks_invert_the_linear_collocation_operator(shape, clamp,
     assert all(bool(jnp.all(jnp.isfinite(c))) for c in ct)
 
 
+@pytest.mark.parametrize("clamp,free", [(0.0, True), (0.4, False)])
+def test_navier_blocks_with_a_rim_cable_invert_the_linear_collocation_operator(clamp, free):
+    """A rim line tension Γ: its force ∂_θ(Γ t̂) linearised at w = ξ enters the traction
+    rows of the blocks, which stay the exact inverse of the (linear) collocation system."""
+    grid = asj.DiskGrid(8, 16)
+    B, p0, gam = 1.7, 1.3, 0.7
+    xi = de._vec(grid.xi)
+    P_fn = lambda H: de._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
+    mask = np.full(grid.n_theta, clamp)
+    tfn = lambda F: jnp.zeros((grid.n_theta, 2))  # noqa: E731
+    gamma = jnp.full(grid.n_theta, gam)
+    lin_cable = lambda w_b: jax.jvp(lambda v: de.cable_force(grid, v, gamma), (xi[0],), (w_b - xi[0],))[1]  # noqa: E731
+    rng = np.random.default_rng(2)
+    u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
+    u = u - grid.nyquist(u)  # the θ-Nyquist mode of the rim has no θ-derivative: the cable cannot see it
+    lam = jnp.asarray(rng.standard_normal(3)) if free else jnp.zeros(3)
+    res, gauge, _, _ = de._collocation_residual(grid, P_fn, xi + u, lam, mask, xi[0], tfn, free, p0, lin_cable)
+    pre = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64, cable=gam)
+    u2, lam2 = pre.apply(res, gauge)
+    assert float(jnp.max(jnp.abs(u2 - u))) < 1e-10
+    assert float(jnp.max(jnp.abs(lam2 - lam))) < 1e-10
+    bare = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64)
+    assert float(jnp.max(jnp.abs(bare.apply(res, gauge)[0] - u))) > 1e-2  # without the cable term: not the inverse
+
+
 @pytest.mark.parametrize("shape", [(8, 16), (16, 32)])
 @pytest.mark.parametrize("max_mu", [0.3, 0.6, 0.9])
 def test_krylov_isothermal_map_matches_the_dense_path(shape, max_mu):

@@ -404,11 +404,12 @@ def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=
     return unpack(sol.value), sol.stats["num_steps"]
 
 
-def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype):
+def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, gamma=None):
     """Navier pair blocks at a flat uniform state; a non-uniform clamping mask is replaced
     by its mean weight `cbar` (the preconditioner is then approximate and GMRES absorbs the
-    difference in the boundary rows)."""
-    return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype)
+    difference in the boundary rows). A rim cable `gamma` enters with its mean."""
+    cable = 0.0 if gamma is None else lax.stop_gradient(jnp.mean(gamma))
+    return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype, cable)
 
 
 def _mean_clamp(mask) -> float:
@@ -440,7 +441,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     if not solver.is_dense():
         p_ref = lax.stop_gradient(eos(nbar))
         B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
-        pre = _preconditioner(grid, cbar, free, B_ref, p_ref, dtype)
+        pre = _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, gamma)
 
     def P_args(a):
         g_, dens_, eos_, p0_, wb_, tp_, gam_ = a
@@ -572,11 +573,7 @@ def disk_equilibrium(
     eos = resolve_eos(eos, bulk_modulus, p0)
     bc = _resolve_boundary(boundary)
     mask, wb, tfn = bc.resolve(grid, dtype)
-    gamma = bc.cable(grid, dtype)
-    if gamma is not None and not solver.is_dense():
-        # the cable's rim stiffness Γ k² is not in the flat Navier preconditioner: GMRES(10)
-        # stagnates on it, so Newton and the adjoint start with the fallback's larger subspaces
-        solver = KrylovCollocation(solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
+    gamma = bc.cable(grid, dtype)  # its rim stiffness Γ m²/2 is in the Navier preconditioner (navier_blocks)
     free = not bool(np.any(np.asarray(mask) > 0))
     if free and isinstance(bc, Traction):
         _check_balanced_traction(grid, tfn(None))
@@ -729,13 +726,15 @@ def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype
     mean density, hence the reference bulk modulus, is conserved by the dynamics)."""
     p0 = jnp.asarray(p0, dtype)
     eos = resolve_eos(None, bulk_modulus, p0)
-    mask = _resolve_boundary(boundary_at(boundary, jnp.zeros((), dtype))).resolve(grid, dtype)[0]
+    bc = _resolve_boundary(boundary_at(boundary, jnp.zeros((), dtype)))
+    mask = bc.resolve(grid, dtype)[0]
     free = not bool(np.any(np.asarray(mask) > 0))
     nbar = lax.stop_gradient(grid.mean(density))
     p_ref = lax.stop_gradient(eos(nbar))
     B_eff = lax.stop_gradient(jax.grad(lambda n: eos(n) / p0)(nbar))
     B_ref = jnp.maximum(B_eff, 0.51 if free else 1e-3) * lax.stop_gradient(p0) / p_ref
-    return lax.stop_gradient(_preconditioner(grid, _mean_clamp(mask), free, B_ref, p_ref, dtype))
+    return lax.stop_gradient(_preconditioner(grid, _mean_clamp(mask), free, B_ref, p_ref, dtype,
+                                             bc.cable(grid, dtype)))
 
 
 def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, boundary, relax, pre, t=None):

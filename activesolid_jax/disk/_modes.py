@@ -285,12 +285,17 @@ def _navier_pieces(n_r: int, n_theta: int):
     return reps, parts, out
 
 
-def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype):
+def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0):
     """The real ``(K, 2 n_r + 1, 2 n_r + 1)`` pair blocks of the linear Navier collocation
     operator of ``linear_disk_equilibrium`` (interior ``div σ`` with the checkerboard rows,
     boundary rows ``c·p0·(w - w_b) + (1 - c)·σ·N`` with a uniform weight ``c``, and for a free
     rim the rigid-motion multipliers and gauge rows), in the unknowns
-    ``[Û_m, conj Û_{2-m}, multiplier]``."""
+    ``[Û_m, conj Û_{2-m}, multiplier]``.
+
+    `cable`: a uniform rim line tension ``Γ`` (docs/theory.md "The free rim"). Its force
+    ``∂_θ(Γ t̂)`` linearised at ``w = ξ`` is ``½Γ(-m² Û_m e^{imθ} + m(2-m) conj(Û_m)
+    e^{i(2-m)θ})`` (signed wavenumbers ``m``), which the traction rows subtract: a stiffness
+    ``Γ m²/2`` on each mode that grows with ``m`` and that the flat blocks otherwise lack."""
     n_r, n = grid.n_r, grid.n_theta
     reps, parts, pc = _navier_pieces(n_r, n)
     K = reps.size
@@ -312,6 +317,18 @@ def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype)
     M = M.at[:, :n_r, :n_r].set(Am).at[:, :n_r, n_r:2 * n_r].set(Bmm)
     M = M.at[:, n_r:2 * n_r, :n_r].set(Bp).at[:, n_r:2 * n_r, n_r:2 * n_r].set(Ap)
     M = M.at[:, 2 * n_r, 2 * n_r].set(1.0)
+    if not (isinstance(cable, (int, float)) and cable == 0):
+        half = 0.5 * (1 - clamp_weight) * jnp.asarray(cable, dtype)
+
+        def signed(k):
+            k = np.asarray(k) % n
+            return np.where(2 * k == n, 0, np.where(2 * k > n, k - n, k)).astype(float)  # Nyquist: ∂_θ = 0
+
+        m, mp = signed(reps), signed(parts)
+        M = M.at[:, 0, 0].add(half * jnp.asarray(m * m, dtype))
+        M = M.at[:, 0, n_r].add(-half * jnp.asarray(m * mp, dtype))
+        M = M.at[:, n_r, n_r].add(half * jnp.asarray(mp * mp, dtype))
+        M = M.at[:, n_r, 0].add(-half * jnp.asarray(m * mp, dtype))
     if free:
         _, _, _, W = _radial(n_r, n)
         r = grid._t["r"]
@@ -345,8 +362,8 @@ class NavierPreconditioner(eqx.Module):
     n_theta: int = eqx.field(static=True)
 
     @classmethod
-    def build(cls, grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype):
-        M = navier_blocks(grid, B, p0, clamp_weight, free, dtype)
+    def build(cls, grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0):
+        M = navier_blocks(grid, B, p0, clamp_weight, free, dtype, cable)
         return cls(jnp.linalg.inv(M), free, grid.n_r, grid.n_theta)
 
     def apply(self, res: Float[Array, "n_r n_theta 2"], gauge: Float[Array, " 3"]):
