@@ -66,7 +66,13 @@ class RimDiagnosis(eqx.Module):
     of the acoustic tensor relative to the moduli, over all nodes and directions; negative:
     loss of ellipticity), `acoustic_radius`, `acoustic_theta` (where), `line_tension` (the
     rim's Γ; 0 for a bare rim) and `free` (whether the rim is free: the crease is a free-rim
-    phenomenon).
+    phenomenon), `fold_min` (``min det Dw`` over the nodes relative to its mean: negative,
+    the map folds), `converged` (whether the diagnosed state is an equilibrium).
+
+    A solve that does not converge is diagnosed on its last iterate: there only a rim that
+    crosses itself under hoop compression counts as a crease (the tissue has no equilibrium
+    without self-contact, which the model does not have); margins and curvature of a state
+    out of balance say nothing.
     """
 
     error_radius: Float[Array, ""]
@@ -81,6 +87,8 @@ class RimDiagnosis(eqx.Module):
     line_tension: Float[Array, ""]
     free: bool = eqx.field(static=True, default=True)
     loaded: bool = eqx.field(static=True, default=False)
+    fold_min: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(1.0))
+    converged: bool = eqx.field(static=True, default=True)
 
     @property
     def rim_name(self) -> str:
@@ -118,7 +126,12 @@ class RimDiagnosis(eqx.Module):
 
     @property
     def ellipticity_lost(self) -> bool:
-        return float(self.acoustic_min) <= 0.0
+        return self.converged and float(self.acoustic_min) <= 0.0
+
+    @property
+    def folded(self) -> bool:
+        """``det Dw ≤ 0`` somewhere: the map folds (only a failed solve's iterate can)."""
+        return float(self.fold_min) <= 0.0
 
     @property
     def creased(self) -> bool:
@@ -129,6 +142,8 @@ class RimDiagnosis(eqx.Module):
         cannot converge then. A rim cable regularises the crease (the solution converges
         under refinement although the rim stays close to its instability), so with one only
         a self-overlapping curve counts."""
+        if not self.converged:
+            return self.free and self.hoop_min < 0 and bool(self.self_overlap)
         if not (self.free and self.at_rim) or self.hoop_min >= 0:
             return False
         if bool(self.self_overlap):
@@ -152,6 +167,12 @@ class RimDiagnosis(eqx.Module):
             if bool(self.self_overlap):
                 parts.append("the boundary curve self-overlaps")
             cable = "Traction(..., line_tension=Γ)" if self.loaded else "boundary=Free(line_tension=Γ)"
+            if not self.converged:
+                return (f"its last iterate has a {self.rim_name} that crosses itself at θ* = {self.crease_theta:.2f} "
+                        f"rad under hoop compression (σ_tt/p = {self.hoop_min:.2f})"
+                        + (", and the map folds (det Dw ≤ 0)" if self.folded else "")
+                        + ": the rim creases into itself and the model (no self-contact) has no equilibrium; "
+                        f"refining the grid will not converge; add a rim line tension ({cable}) or clamp the rim")
             return (f"the {self.rim_name} creases at θ* = {self.crease_theta:.2f} rad: " + ", ".join(parts)
                     + f"; refining the grid will not converge; add a rim line tension ({cable}) or clamp the rim")
         if self.ellipticity_lost:
@@ -236,10 +257,12 @@ def _moduli(F, g, density, eos, p0):
     return flat.reshape(F.shape[:-2] + (2, 2, 2, 2))
 
 
-def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True, loaded=False) -> RimDiagnosis:
+def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True, loaded=False,
+                  converged=True) -> RimDiagnosis:
     """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g`,
     `density`, `eos` and `p0` as given to the solve; `free`: no part of the rim is clamped;
-    `loaded`: tractions are applied to it (the messages then say "loaded rim")."""
+    `loaded`: tractions are applied to it (the messages then say "loaded rim");
+    `converged`: False to diagnose the last iterate of a solve that failed."""
     from ._resolution import tail_fractions
 
     w = solution.w.values
@@ -262,6 +285,8 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
 
     # moduli: the rim's Lopatinskii margin, the interior's acoustic tensor
     F = solution.w.jacobian()
+    detF = np.asarray(F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0])
+    fold = float(np.min(detF) / max(float(np.mean(np.abs(detF))), np.finfo(float).tiny))
     A = np.asarray(_moduli(F, jnp.asarray(g), jnp.broadcast_to(jnp.asarray(density, F.dtype), grid.shape), eos,
                            jnp.asarray(p0, F.dtype)))
     gam = np.broadcast_to(np.zeros(()) if line_tension is None else np.asarray(line_tension, float), theta.shape)
@@ -280,4 +305,4 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     f = jnp.asarray
     return RimDiagnosis(f(r[kr]), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),
                         f(r[ar]), f(theta[at]), f(0.0 if line_tension is None else float(np.max(np.asarray(line_tension)))),
-                        bool(free), bool(loaded))
+                        bool(free), bool(loaded), f(fold), bool(converged))

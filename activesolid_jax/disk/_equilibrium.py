@@ -613,17 +613,24 @@ def disk_equilibrium(
             out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first_steps)
     else:
         out, ok, lam_rel, tol = core("cond" if fallback else "newton")
+    loaded = not isinstance(bc, Free)
+    # a failed solve is diagnosed on its last iterate: a rim that crossed itself (a crease
+    # into itself) has no equilibrium in this model, and no grid or step count will find one
+    if is_concrete(ok) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
+        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded,
+                                                                  converged=False))
     if throw:
+        creased = out.diagnosis is not None and out.diagnosis.creased
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
-               f"{tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid "
-               "or check the boundary data")
+               f"{tol:.0e}, or det Dw <= 0: the configuration folds); "
+               + (out.diagnosis.message() if creased else "raise `max_steps`, refine the grid or check the "
+                  "boundary data"))
         out = check_converged(out, ok, msg, lambda: f"residual={float(out.residual):.3e}, boundary="
                               f"{float(out.boundary_residual):.3e}, steps={int(out.num_steps)}")
     # on a free rim the multipliers are truncation (the net Div P that the grid leaves; the
     # loads were checked balanced above): they are part of `resolution`, never an error
     if is_concrete(ok) and is_concrete(out.resolution) and bool(ok) and float(out.resolution) > resolution_tol:
-        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free,
-                                                                  not isinstance(bc, Free)))
+        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded))
     report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved, out.diagnosis)
     return out
 
@@ -656,6 +663,7 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
             raise ValueError(f"`refine=True`: give the boundary's `{name}` as a number or a callable of θ, so "
                              "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
     require = kwargs.pop("require_resolved")
+    throw = kwargs.pop("throw")
     steps, current, g_cur, d_cur, init = [], grid, g, kwargs.pop("density"), initial
     tol = kwargs["resolution_tol"]
     creased_before = False
@@ -669,7 +677,7 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ResolutionWarning)
             sol = disk_equilibrium(current, g_cur, density=d_cur, boundary=bc, initial=init,
-                                   require_resolved=False, **kwargs)
+                                   require_resolved=False, throw=False, **kwargs)
         res = float(sol.resolution)
         # a crease verdict on a coarse grid from the margin or the curvature alone is
         # confirmed on the next doubling: it stops there if that grid says so too
@@ -680,7 +688,10 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
         fine = None if last else DiskGrid(2 * current.n_r, 2 * current.n_theta)
         if not bool(sol.converged):
             stop = "not converged"
-            if fine is not None:  # a grid too coarse for the pattern can fail: try the next, from its own start
+            d = sol.diagnosis
+            if d is not None and d.creased and (current.n_r >= CREASE_CALIBRATED_N_R or confirmed or last):
+                stop = "cannot converge"  # the last iterate's rim crosses itself: no equilibrium to refine
+            elif fine is not None:  # a grid too coarse for the pattern can fail: try the next, from its own start
                 g_cur, d_cur, init, current = next_grid(fine, None)
                 continue
         elif bool(sol.resolved):
@@ -698,6 +709,13 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
             continue
         break
     sol = dataclasses.replace(sol, refinement=tuple(steps), refinement_stop=stop)
+    if throw and not bool(sol.converged):
+        d = sol.diagnosis
+        seq = ", ".join(f"{nr}×{nt}" for nr, nt, _, _ in steps)
+        why = (d.message() if d is not None and d.creased else "raise `max_steps` or check the boundary data")
+        check_converged(sol, False, f"equilibrium (refine=True): Newton force balance on the disk did not "
+                        f"converge on the grids {seq}; {why}",
+                        lambda: f"residual={float(sol.residual):.3e}, steps={int(sol.num_steps)}")
     rtol_ = default_resolution_tol(sol.residual.dtype) if tol is None else float(tol)
     report_resolution("equilibrium", current, sol.converged, sol.resolution, rtol_, require, sol.diagnosis)
     return sol
