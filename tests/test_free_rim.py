@@ -226,3 +226,31 @@ def test_a_uniform_disk_follows_the_laplace_law_of_a_ramped_cable(tmp_path):
         assert float(jnp.max(jnp.abs(traj.w[k] - R * grid.xi))) < 1e-10
         w_tracked = tracked[k][..., 0] + 1j * tracked[k][..., 1]
         assert float(np.max(np.abs(w_tracked - R * np.asarray(grid.xi)))) < 1e-7
+
+
+def test_a_failed_solve_whose_rim_crosses_itself_is_diagnosed_and_the_error_says_so():
+    """A strong pattern (max|μ| 0.85) with no equilibrium on 16×32: Newton and the descent
+    fail, the last iterate's rim crosses itself and the map folds; the solution carries that
+    diagnosis (converged=False) and the eager error names the cause instead of "raise
+    `max_steps`"."""
+    grid = asj.DiskGrid(16, 32)
+    g = plane_wave_disk_metric(grid, 3, 0.85, 0.1)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
+    d = e.diagnosis
+    assert not bool(e.converged) and d is not None and not d.converged
+    assert bool(d.self_overlap) and d.creased and d.folded and d.hoop_min < 0
+    assert not d.ellipticity_lost  # the moduli of a state out of balance are not judged
+    assert "crosses itself" in d.message() and "no equilibrium" in d.message()
+    with pytest.raises(asj.ConvergenceError, match="crosses itself"):
+        asj.equilibrium(grid, g, bulk_modulus=2.0)
+
+
+@pytest.mark.slow  # a 32×64 failed solve
+def test_refine_stops_on_a_rim_that_crosses_itself():
+    """The strong benchmark case 4 (seed 6004): no grid converges (measured 32×64, 64×128,
+    128×256 all fail, 410 s, before this stop); refine=True now stops on 32×64 with the cause."""
+    g = lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), 6004, 0.7682707029049343,  # noqa: E731
+                                          0.09043148742048396)
+    e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, refine=True)
+    assert e.refinement_stop == "cannot converge" and len(e.refinement) == 1 and not e.refinement[0][3]
+    assert e.diagnosis.creased and not e.diagnosis.converged
