@@ -38,6 +38,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
+from activesolid_jax.disk._equilibrium import disk_equilibrium  # noqa: E402  (the `initial` option)
 from helpers import (independent_force_residual, plane_wave_disk_metric, random_disk_metric,  # noqa: E402
                      random_torus_metric)
 
@@ -178,8 +179,9 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
             if bool(e.converged) and not bool(jnp.all(jnp.isfinite(e.w.values))):
                 silent += 1
             if bool(e.converged):
+                # against the tolerance the solve met: its roundoff floor 10 eps n_r⁴ is 6e-7 at 128×256
                 r = independent_force_residual(e.w.grid, e)
-                if not r <= 1e-8:
+                if not r <= max(1e-8, 2 * float(e.residual_tol)):
                     silent += 1
                     fails.append((seed, round(mm, 3), "SILENT", f"independent residual {r:.1e}"))
         ok = tally.get("resolved", 0) + tally.get("diagnosed rim crease", 0)
@@ -260,6 +262,47 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256)):
         print(f"| Γ = {gam:g} | creasing cases tried {tried} | resolved spectrally {ok} |", flush=True)
 
 
+def run_verdict_check(n, count, levels, start=0, max_grid=(128, 256)):
+    """Are the crease verdicts right? For each case of :func:`run_refine` whose bare ``n × 2n``
+    solve converges with a crease verdict, solve on the doubled grids anyway (each from the
+    interpolated coarser solution, ignoring the verdict) up to `max_grid`. A verdict is
+    *false* when the estimate then falls below 1e-6, or falls by more than 10× on every
+    doubling (a spectrally converging solution). One line per case."""
+    false = checked = 0
+    for level in levels:
+        draws = _draws(level, start + count)
+        for i in range(start, start + count):
+            seed = 5000 + 1000 * (level == "strong") + i
+            mm, lam = draws[i]
+            grid = asj.DiskGrid(n, 2 * n)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                e = asj.equilibrium(grid, plane_wave_disk_metric(grid, seed, mm, lam), bulk_modulus=2.0, throw=False)
+                d = e.diagnosis
+                if not bool(e.converged) or d is None or not d.creased:
+                    continue
+                t = time.perf_counter()
+                ests = [float(e.resolution)]
+                while 2 * grid.n_r <= max_grid[0]:
+                    fine = asj.DiskGrid(2 * grid.n_r, 2 * grid.n_theta)
+                    start_w = e.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
+                    e = disk_equilibrium(fine, plane_wave_disk_metric(fine, seed, mm, lam), bulk_modulus=2.0,
+                                         throw=False, initial=start_w)
+                    grid = fine
+                    ests.append(float(e.resolution) if bool(e.converged) else float("nan"))
+                    if not bool(e.converged):
+                        break
+            falls = all(b < a / 10 for a, b in zip(ests, ests[1:]))
+            wrong = (np.isfinite(ests[-1]) and ests[-1] <= 1e-6) or (len(ests) > 1 and falls)
+            checked += 1
+            false += int(wrong)
+            why = "overlap" if bool(d.self_overlap) else f"lop {d.lopatinskii_min:.3f} curv {d.curvature_max:.0f}"
+            print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f}: verdict ({why}, hoop {d.hoop_min:.2f}) "
+                  f"estimates {' '.join(f'{x:.0e}' for x in ests)}: {'FALSE' if wrong else 'confirmed'} "
+                  f"({time.perf_counter() - t:.0f} s)", flush=True)
+    print(f"| crease verdicts checked | {checked} | false | {false} |", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", choices=["torus", "disk"], default="torus")
@@ -275,10 +318,17 @@ def main():
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
     ap.add_argument("--start", type=int, default=0, help="plane-wave: first case index (to split a table over runs)")
     ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
+    ap.add_argument("--check-verdicts", action="store_true",
+                    help="plane-wave: re-solve the crease verdicts on finer grids anyway (are they right?)")
     ap.add_argument("--cable-threshold", default=None,
                     help="plane-wave: the rim cable's threshold on the creasing cases, a descending list of Γ "
                          "(e.g. 0.1,0.05,0.02)")
     a = ap.parse_args()
+    if a.pattern == "plane-wave" and a.check_verdicts:
+        t0 = time.perf_counter()
+        run_verdict_check(a.n, a.count, a.levels.split(","), a.start, (a.max_grid, 2 * a.max_grid))
+        print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
     if a.pattern == "plane-wave" and a.cable_threshold:
         t0 = time.perf_counter()
         run_cable_threshold(a.n, a.count, a.levels.split(","), [float(x) for x in a.cable_threshold.split(",")],
