@@ -246,7 +246,7 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256)):
                     if e.refinement_stop == "resolved" and len(steps) >= 2:
                         prev = asj.DiskGrid(steps[-2][0], steps[-2][1])
                         start_w = e.w.interpolate(prev.xi.ravel()).reshape(prev.shape)
-                        ep = asj.equilibrium(prev, g, bulk_modulus=2.0, throw=False, boundary=bc, initial=start_w)
+                        ep = disk_equilibrium(prev, g, bulk_modulus=2.0, throw=False, boundary=bc, initial=start_w)
                         if bool(ep.converged):
                             two = float(jnp.max(jnp.abs(ep.w.values - start_w)) / jnp.max(jnp.abs(e.w.values)))
                 ok = (e.refinement_stop == "resolved" and (len(steps) < 2 or (two <= 10 * steps[-2][2]
