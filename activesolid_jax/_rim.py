@@ -48,9 +48,8 @@ LOPATINSKII_WEAK = 0.08
 CREASE_CURVATURE = 8.0
 #: the error "is at the rim" when r* is at least this label radius
 RIM_RADIUS = 0.8
-#: the margin and curvature criteria were calibrated on grids of at least this many radial
-#: nodes; on coarser grids `refine=True` confirms a crease verdict without self-overlap on the
-#: next doubling before it stops
+#: a failed solve whose last iterate's rim crosses itself stops `refine=True` on grids of at
+#: least this many radial nodes (on coarser ones the next grid is tried from a fresh start)
 CREASE_CALIBRATED_N_R = 32
 
 
@@ -139,7 +138,9 @@ class RimDiagnosis(eqx.Module):
         whose curve self-overlaps or, on a bare rim (no line tension), bends sharply
         (|curvature| × radius above :data:`CREASE_CURVATURE`) or has lost most of its surface
         stability (Lopatinskii margin below :data:`LOPATINSKII_WEAK`). Refining the grid
-        cannot converge then. A rim cable regularises the crease (the solution converges
+        cannot converge then. The self-overlap is decisive; the margin and the curvature are
+        indications only (on the plane-wave benchmark 3 of 7 such verdicts on 32×64 were
+        wrong), so `refine=True` confirms them on the next doubling. A rim cable regularises the crease (the solution converges
         under refinement although the rim stays close to its instability), so with one only
         a self-overlapping curve counts."""
         if not self.converged:

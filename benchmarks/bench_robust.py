@@ -138,7 +138,7 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None):
     return rows
 
 
-def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=0.5, verbose=False, start=0):
+def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=0.5, verbose=False, start=0, cases=None):
     """The plane-wave patterns of the free-rim issue (1-3 oscillations across the disk, log λ
     amplitude to `lam_max`) on the disk from ``n × 2n`` with ``refine=True``: how each ends
     (resolved at 1e-6, a diagnosed rim instability, stalled, grid limit, not converged, an
@@ -150,7 +150,9 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
         tally, fails, times, grids = {}, [], [], []
         undiagnosed = silent = 0
         draws = [(float(rng.uniform(lo, hi)), float(rng.uniform(0.05, lam_max))) for _ in range(start + count)]
-        for i in range(start, start + count):
+        if cases is not None:
+            draws = _draws(level, max(cases) + 1)
+        for i in (range(start, start + count) if cases is None else cases):
             seed = 5000 + 1000 * (level == "strong") + i
             mm, lam = draws[i]
             g = (lambda xi, seed=seed, mm=mm, lam=lam: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), seed, mm, lam))
@@ -167,7 +169,7 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
             times.append(time.perf_counter() - t)
             stop = e.refinement_stop
             if stop == "cannot converge" and e.diagnosis is not None and e.diagnosis.creased:
-                stop = "diagnosed rim crease"
+                stop = "diagnosed rim crease" if bool(e.converged) else "diagnosed no equilibrium (rim crosses itself)"
             if verbose:
                 steps = " ".join(f"{nr}:{res:.0e}{'' if ok else '!'}" for nr, _, res, ok in e.refinement)
                 print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: {stop} [{steps}] "
@@ -184,7 +186,8 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
                 if not r <= max(1e-8, 2 * float(e.residual_tol)):
                     silent += 1
                     fails.append((seed, round(mm, 3), "SILENT", f"independent residual {r:.1e}"))
-        ok = tally.get("resolved", 0) + tally.get("diagnosed rim crease", 0)
+        ok = sum(v for k, v in tally.items() if k == "resolved" or k.startswith("diagnosed"))
+        count = len(cases) if cases is not None else count
         split = ", ".join(f"{k} {v}" for k, v in sorted(tally.items()))
         print(f"| disk {n}×{2 * n} refine | {level} | Γ = {line_tension:g} | {count} | {ok}/{count} "
               f"({100 * ok / max(count, 1):.0f}%) | {split} | {undiagnosed} | {silent} | "
@@ -201,11 +204,12 @@ def _draws(level, count):
     return [(float(rng.uniform(lo, hi)), float(rng.uniform(0.05, 0.5))) for _ in range(count)]
 
 
-def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256)):
+def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256), cases=None):
     """The rim cable's threshold on the creasing cases of :func:`run_refine` (the same draws):
     each case is solved bare on ``n × 2n``; a diagnosed crease is re-solved with
     ``Free(line_tension=Γ)`` and ``refine=True`` for each Γ of `gammas` (descending; the
-    ladder stops at the first Γ that does not resolve). A Γ *resolves spectrally* when the
+    ladder stops at the first Γ that does not resolve; the cases whose bare solve fails with a
+    rim that crossed itself are included and marked "no equilibrium"). A Γ *resolves spectrally* when the
     refinement ends resolved at 1e-6 and the two-grid check agrees: the solution on the
     grid before the last, against the last at its nodes, differs by at most 10× that grid's
     estimate and by at most 1e-4. One line per case: the bare rim's hoop stress σ_tt/p,
@@ -213,8 +217,8 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256)):
     grid = asj.DiskGrid(n, 2 * n)
     summary = {gam: [0, 0] for gam in gammas}
     for level in levels:
-        draws = _draws(level, start + count)
-        for i in range(start, start + count):
+        draws = _draws(level, start + count if cases is None else max(cases) + 1)
+        for i in (range(start, start + count) if cases is None else cases):
             seed = 5000 + 1000 * (level == "strong") + i
             mm, lam = draws[i]
 
@@ -225,9 +229,10 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256)):
                 warnings.simplefilter("ignore")
                 e0 = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
             d = e0.diagnosis
-            if not bool(e0.converged) or d is None or not d.creased:
+            if d is None or not d.creased:
                 continue
-            line = [f"case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: hoop {d.hoop_min:.2f} "
+            line = [f"case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: "
+                    f"{'crease' if bool(e0.converged) else 'no equilibrium'} hoop {d.hoop_min:.2f} "
                     f"lop {d.lopatinskii_min:.3f} curv {d.curvature_max:.0f} overlap {bool(d.self_overlap)}"]
             t = time.perf_counter()
             for gam in gammas:
@@ -318,12 +323,14 @@ def main():
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
     ap.add_argument("--start", type=int, default=0, help="plane-wave: first case index (to split a table over runs)")
     ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
+    ap.add_argument("--cases", default=None, help="plane-wave: only these case indices (comma-separated)")
     ap.add_argument("--check-verdicts", action="store_true",
                     help="plane-wave: re-solve the crease verdicts on finer grids anyway (are they right?)")
     ap.add_argument("--cable-threshold", default=None,
                     help="plane-wave: the rim cable's threshold on the creasing cases, a descending list of Γ "
                          "(e.g. 0.1,0.05,0.02)")
     a = ap.parse_args()
+    cases = None if a.cases is None else [int(x) for x in a.cases.split(",")]
     if a.pattern == "plane-wave" and a.check_verdicts:
         t0 = time.perf_counter()
         run_verdict_check(a.n, a.count, a.levels.split(","), a.start, (a.max_grid, 2 * a.max_grid))
@@ -332,7 +339,7 @@ def main():
     if a.pattern == "plane-wave" and a.cable_threshold:
         t0 = time.perf_counter()
         run_cable_threshold(a.n, a.count, a.levels.split(","), [float(x) for x in a.cable_threshold.split(",")],
-                            a.start, (a.max_grid, 2 * a.max_grid))
+                            a.start, (a.max_grid, 2 * a.max_grid), cases)
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
         return
     if a.pattern == "plane-wave":
@@ -341,7 +348,7 @@ def main():
         print("|---|---|---|---|---|---|---|---|---|---|")
         t0 = time.perf_counter()
         run_refine(a.n, a.count, a.levels.split(","), a.line_tension, (a.max_grid, 2 * a.max_grid),
-                   verbose=a.verbose, start=a.start)
+                   verbose=a.verbose, start=a.start, cases=cases)
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
         return
     print("| grid | level | metrics | isothermal map | equilibrium converged | via fallback | silent failures | "

@@ -546,8 +546,9 @@ def disk_equilibrium(
     solve again on the doubled grid from the interpolated coarse solution, until it is
     resolved, the next grid would exceed `max_grid`, the estimate stops falling (less than
     a factor 2 per doubling), or the diagnosis says that refinement cannot converge (a
-    creased free rim, a loss of ellipticity; on grids of fewer than 32 radial nodes a crease
-    verdict without a self-overlapping rim is confirmed on the next doubling). A grid on which Newton does not converge is
+    creased free rim, a loss of ellipticity; a crease verdict without a self-overlapping rim
+    is confirmed on the next doubling, where the estimate must have fallen by less than 10×).
+    A grid on which Newton does not converge is
     followed by the next one, solved from its own isothermal start. Array inputs are interpolated spectrally onto
     the finer grids (callables are evaluated there). The returned solution lives on the last
     grid (``solution.w.grid``); ``solution.refinement`` lists each step as
@@ -679,9 +680,11 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
             sol = disk_equilibrium(current, g_cur, density=d_cur, boundary=bc, initial=init,
                                    require_resolved=False, throw=False, **kwargs)
         res = float(sol.resolution)
-        # a crease verdict on a coarse grid from the margin or the curvature alone is
-        # confirmed on the next doubling: it stops there if that grid says so too
-        confirmed = bool(steps) and creased_before
+        # a crease verdict from the margin or the curvature alone (no self-overlap) is
+        # confirmed on the next doubling: it stops there if that grid says so too and the
+        # estimate fell by less than 10× (on the plane-wave benchmark such verdicts on
+        # 32×64 were wrong in 3 of 7 cases: those solutions then converged spectrally)
+        confirmed = bool(steps) and creased_before and res > 0.1 * steps[-1][2]
         creased_before = sol.diagnosis is not None and sol.diagnosis.creased
         steps.append((current.n_r, current.n_theta, res, bool(sol.converged)))
         last = 2 * current.n_r > max_grid[0] or 2 * current.n_theta > max_grid[1]
@@ -697,8 +700,7 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
         elif bool(sol.resolved):
             stop = "resolved"
         elif sol.diagnosis is not None and sol.diagnosis.refinement_cannot_converge and (
-                not sol.diagnosis.creased or bool(sol.diagnosis.self_overlap) or last or confirmed
-                or current.n_r >= CREASE_CALIBRATED_N_R):
+                not sol.diagnosis.creased or bool(sol.diagnosis.self_overlap) or confirmed):
             stop = "cannot converge"
         elif len(steps) > 1 and steps[-2][3] and res > 0.5 * steps[-2][2]:
             stop = "stalled"
