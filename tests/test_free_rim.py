@@ -254,3 +254,43 @@ def test_refine_stops_on_a_rim_that_crosses_itself():
     e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, refine=True)
     assert e.refinement_stop == "cannot converge" and len(e.refinement) == 1 and not e.refinement[0][3]
     assert e.diagnosis.creased and not e.diagnosis.converged
+
+
+@pytest.mark.slow  # refines to 128×256
+def test_a_crease_verdict_without_self_overlap_is_confirmed_before_refinement_stops():
+    """The mild benchmark case 43 (seed 5043): on 32×64 the margin (0.136) and the curvature
+    (9 × radius) gave a crease verdict, but its estimate falls 2e-4, 8e-6 on doubling. With
+    the verdict confirmed on the next grid before stopping, refinement resolves it."""
+    g = lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), 5043, 0.30506033275773714,  # noqa: E731
+                                          0.3206219546031805)
+    e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, refine=True)
+    assert e.refinement_stop == "resolved" and bool(e.resolved) and len(e.refinement) >= 2
+
+
+def _diagnosis(**kw):
+    n = 8
+    base = dict(error_radius=jnp.asarray(1.0), error_theta=jnp.asarray(0.0), hoop=jnp.full(n, -0.5).at[3].set(-0.7),
+                curvature=jnp.full(n, 1.0), lopatinskii=jnp.full(n, 0.15), self_overlap=jnp.asarray(False),
+                acoustic_min=jnp.asarray(0.1), acoustic_radius=jnp.asarray(0.5), acoustic_theta=jnp.asarray(0.0),
+                line_tension=jnp.asarray(0.0))
+    base.update(kw)
+    return asj.RimDiagnosis(**base)
+
+
+def test_rim_diagnosis_verdicts_and_wording():
+    """The verdict logic on hand-made diagnoses (no solve): overlap decides; margin and
+    curvature only on a converged bare rim; a failed iterate's moduli are not judged; the
+    message names a loaded rim as such."""
+    assert not _diagnosis().creased
+    assert _diagnosis(self_overlap=jnp.asarray(True)).creased
+    assert _diagnosis(lopatinskii=jnp.full(8, 0.01)).creased
+    assert not _diagnosis(lopatinskii=jnp.full(8, 0.01), line_tension=jnp.asarray(0.1)).creased  # a cable
+    assert not _diagnosis(self_overlap=jnp.asarray(True), hoop=jnp.full(8, 0.2)).creased  # no compression
+    failed = _diagnosis(converged=False, lopatinskii=jnp.full(8, 0.0), acoustic_min=jnp.asarray(-1.0))
+    assert not failed.creased and not failed.ellipticity_lost and not failed.refinement_cannot_converge
+    crossed = _diagnosis(converged=False, self_overlap=jnp.asarray(True), fold_min=jnp.asarray(-0.3))
+    assert crossed.creased and crossed.folded and "no equilibrium" in crossed.message()
+    assert abs(crossed.crease_theta - 2 * np.pi * 3 / 8) < 1e-12
+    loaded = _diagnosis(self_overlap=jnp.asarray(True), loaded=True)
+    assert loaded.message().startswith("the loaded rim creases") and "Traction(" in loaded.message()
+    assert _diagnosis(self_overlap=jnp.asarray(True)).message().startswith("the free rim creases")
