@@ -267,6 +267,66 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256), 
         print(f"| Γ = {gam:g} | creasing cases tried {tried} | resolved spectrally {ok} |", flush=True)
 
 
+def run_cable_two_grid(n, levels, gammas, cases):
+    """The cheap form of :func:`run_cable_threshold` (one doubling): for each case of `cases`
+    (indices of :func:`run_refine`'s draws; pass the creasing ones) and each Γ of `gammas`
+    (ascending from the first that passes: the ladder descends while Γ passes and ascends
+    while it fails), solve on ``n × 2n`` and, from that solution interpolated, on the doubled
+    grid. Γ *converges spectrally* when the estimate falls by at least 10× on the doubling
+    and the two-grid error (coarse against fine, at the coarse nodes, relative to max|w|)
+    agrees with the coarse estimate within 10× either way. Prints per case the bare rim's
+    hoop stress and the smallest Γ that passed."""
+    grid, fine = asj.DiskGrid(n, 2 * n), asj.DiskGrid(2 * n, 4 * n)
+    gammas = sorted(gammas)
+    passed = {gam: [0, 0] for gam in gammas}
+    for level in levels:
+        draws = _draws(level, max(cases) + 1)
+        for i in cases:
+            seed = 5000 + 1000 * (level == "strong") + i
+            mm, lam = draws[i]
+            gc, gf = plane_wave_disk_metric(grid, seed, mm, lam), plane_wave_disk_metric(fine, seed, mm, lam)
+            t = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                e0 = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False)
+                d = e0.diagnosis
+                hoop = float("nan") if d is None else d.hoop_min
+
+                def check(gam):
+                    bc = asj.Free(line_tension=gam)
+                    ec = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False, boundary=bc)
+                    if not bool(ec.converged):
+                        return False, "coarse not converged"
+                    if bool(ec.resolved):
+                        return True, f"resolved on {n}×{2 * n} ({float(ec.resolution):.0e})"
+                    start_w = ec.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
+                    ef = disk_equilibrium(fine, gf, bulk_modulus=2.0, throw=False, boundary=bc, initial=start_w)
+                    if not bool(ef.converged):
+                        return False, "fine not converged"
+                    wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
+                    two = float(jnp.max(jnp.abs(ec.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
+                    rc, rf = float(ec.resolution), float(ef.resolution)
+                    ok = rf <= 0.1 * rc and 0.1 * rc <= two <= 10 * rc
+                    return ok, f"{rc:.0e} -> {rf:.0e}, two-grid {two:.0e}"
+
+                results, k = {}, gammas.index(0.05) if 0.05 in gammas else 0
+                while 0 <= k < len(gammas) and gammas[k] not in results:
+                    results[gammas[k]] = check(gammas[k])
+                    k = k - 1 if results[gammas[k]][0] else k + 1
+            for gam, (ok, _) in results.items():
+                passed[gam][0] += int(ok)
+                passed[gam][1] += 1
+            good = [gam for gam, (ok, _) in results.items() if ok]
+            gmin = min(good) if good else float("nan")
+            print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f}: bare "
+                  f"{'converged' if bool(e0.converged) else 'no equilibrium'}, hoop {hoop:.2f}; smallest Γ that "
+                  f"passed {gmin:g}; " + "; ".join(f"Γ {gam:g}: {'ok' if ok else 'FAIL'} ({why})"
+                                                  for gam, (ok, why) in sorted(results.items()))
+                  + f" ({time.perf_counter() - t:.0f} s)", flush=True)
+    for gam, (ok, tried) in passed.items():
+        print(f"| Γ = {gam:g} | tried {tried} | converged spectrally {ok} |", flush=True)
+
+
 def run_verdict_check(n, count, levels, start=0, max_grid=(128, 256)):
     """Are the crease verdicts right? For each case of :func:`run_refine` whose bare ``n × 2n``
     solve converges with a crease verdict, solve on the doubled grids anyway (each from the
@@ -324,6 +384,9 @@ def main():
     ap.add_argument("--start", type=int, default=0, help="plane-wave: first case index (to split a table over runs)")
     ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
     ap.add_argument("--cases", default=None, help="plane-wave: only these case indices (comma-separated)")
+    ap.add_argument("--cable-two-grid", default=None,
+                    help="plane-wave: the cable threshold with one doubling on the --cases, a list of Γ "
+                         "(e.g. 0.02,0.05,0.1)")
     ap.add_argument("--check-verdicts", action="store_true",
                     help="plane-wave: re-solve the crease verdicts on finer grids anyway (are they right?)")
     ap.add_argument("--cable-threshold", default=None,
@@ -331,6 +394,11 @@ def main():
                          "(e.g. 0.1,0.05,0.02)")
     a = ap.parse_args()
     cases = None if a.cases is None else [int(x) for x in a.cases.split(",")]
+    if a.pattern == "plane-wave" and a.cable_two_grid:
+        t0 = time.perf_counter()
+        run_cable_two_grid(a.n, a.levels.split(","), [float(x) for x in a.cable_two_grid.split(",")], cases)
+        print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
     if a.pattern == "plane-wave" and a.check_verdicts:
         t0 = time.perf_counter()
         run_verdict_check(a.n, a.count, a.levels.split(","), a.start, (a.max_grid, 2 * a.max_grid))
