@@ -143,12 +143,12 @@ def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
     res = [s[2] for s in e.refinement]
     assert all(b < a / 10 for a, b in zip(res, res[1:]))  # spectral: orders of magnitude per doubling
     with pytest.warns(asj.ResolutionWarning, match="creases"):
-        c = asj.equilibrium(asj.DiskGrid(16, 32), plane_wave_disk_metric(asj.DiskGrid(16, 32), 0, 0.7, 0.3),
+        c = asj.equilibrium(asj.DiskGrid(16, 32), plane_wave_disk_metric(asj.DiskGrid(16, 32), 1, 0.85, 0.1),
                             bulk_modulus=2.0, refine=True)
-    # on a grid coarser than the criteria's calibration the verdict stops at once only with a
-    # self-overlapping rim; otherwise the next doubling confirms it
-    assert c.refinement_stop == "cannot converge" and c.diagnosis.creased
-    assert len(c.refinement) == (1 if bool(c.diagnosis.self_overlap) and c.w.grid.shape == (16, 32) else 2)
+    # a converged solve whose rim crosses itself stops at once (a verdict from the margin or
+    # the curvature alone is confirmed on the next doubling: the slow test below)
+    assert c.refinement_stop == "cannot converge" and c.diagnosis.creased and bool(c.diagnosis.self_overlap)
+    assert len(c.refinement) == 1 and bool(c.converged)
     with pytest.raises(TypeError, match="refine"):
         asj.equilibrium(asj.PeriodicGrid(8), _uniform(asj.PeriodicGrid(8), 1.0), bulk_modulus=2.0, refine=True)
 
@@ -180,6 +180,7 @@ def test_line_tension_under_jit_and_vmap():
     assert np.allclose(np.asarray(got), want, atol=1e-10)
 
 
+@pytest.mark.slow  # ~30 s (compiles the tracked tangent solve with a time-dependent boundary)
 def test_tracking_rate_follows_a_time_dependent_line_tension():
     """A cable Γ(θ, t) in the dynamics (``boundary`` a callable of t): the tracked rate ẏ
     with ġ = ṅ = 0 is the central difference in t of fresh solves with Γ(θ, t ± h)."""
@@ -228,6 +229,7 @@ def test_a_uniform_disk_follows_the_laplace_law_of_a_ramped_cable(tmp_path):
         assert float(np.max(np.abs(w_tracked - R * np.asarray(grid.xi)))) < 1e-7
 
 
+@pytest.mark.slow  # ~20 s (Newton and the descent run to failure, twice)
 def test_a_failed_solve_whose_rim_crosses_itself_is_diagnosed_and_the_error_says_so():
     """A strong pattern (max|μ| 0.85) with no equilibrium on 16×32: Newton and the descent
     fail, the last iterate's rim crosses itself and the map folds; the solution carries that
