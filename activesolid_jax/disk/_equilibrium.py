@@ -618,8 +618,11 @@ def disk_equilibrium(
     # a failed solve is diagnosed on its last iterate: a rim that crossed itself (a crease
     # into itself) has no equilibrium in this model, and no grid or step count will find one
     if is_concrete(ok) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
-        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded,
-                                                                  converged=False))
+        try:
+            failed = diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded, converged=False)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # a folded iterate's moduli can be NaN
+            failed = None
+        out = dataclasses.replace(out, diagnosis=failed)
     if throw:
         creased = out.diagnosis is not None and out.diagnosis.creased
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
