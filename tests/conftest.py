@@ -18,7 +18,14 @@ if _CACHE:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
+import time  # noqa: E402
+
 import pytest  # noqa: E402
+
+#: a wall-clock deadline (Unix seconds) after which tests that have not started are skipped,
+#: with the reason printed: CI sets it for its `-m slow` phase, which runs "when time allows"
+#: inside the 90-minute budget (`.ci/run`). Unset, every test runs.
+_DEADLINE = os.environ.get("ACTIVESOLID_JAX_TEST_DEADLINE")
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -62,7 +69,47 @@ _SLOW_CASES = {
     "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[boundary3]",
     "tests/test_notebooks.py::test_notebook_runs[torus_rectangular_foam.ipynb]",
     "tests/test_robust_solves.py::test_traced_calls_without_fallback_report_failure",
+    # session 13 (the cold-cache suite measured 16 min 37 s on this session's machine, on which a
+    # session-11 test took as long as on the session-11 commit: a slower machine, and the free-rim
+    # tests; each case below keeps a cheaper sibling in the default suite):
+    "tests/test_free_rim.py::test_gradient_in_the_line_tension_matches_central_differences",
+    "tests/test_free_rim.py::test_a_creased_rim_is_diagnosed_and_its_residual_is_the_solved_one",
+    "tests/test_free_rim.py::test_linear_theory_of_the_cable_is_the_derivative_of_the_closed_form",
+    "tests/test_disk_tracking.py::test_tracking_rate_is_the_derivative_of_the_equilibrium[free]",
+    "tests/test_bad_input.py::test_extreme_metric_scale_is_solved_or_refused_clearly[1e-12-disk]",
+    "tests/test_bad_input.py::test_bad_metric_under_jit[nan-disk]",
+    "tests/test_equilibrium.py::test_gradients_wrt_metric_and_density",
+    "tests/test_equilibrium.py::test_linear_moduli_from_imposed_deformation[2.0]",
+    "tests/test_disk_equilibrium.py::test_flat_anisotropic_metric_with_top_bottom_traction",
+    "tests/test_fuzz.py::test_fuzz_disk_equilibrium",
+    "tests/test_dynamics.py::test_uniform_drive_gives_exponential_extension",
+    "tests/test_dynamics.py::test_disk_dynamics_follow_the_natural_bc_qc_flow",
+    "tests/test_domains.py::test_trajectory_io_round_trip[disk]",
+    "tests/test_cli_configs.py::test_run_writes_a_complete_result_that_reloads_exactly",
+    "tests/test_robust_solves.py::test_disk_descent_only_for_conservative_rims",
+    "tests/test_robust_solves.py::test_an_unresolved_metric_whose_reference_folds_gets_a_clear_error",
+    "tests/test_robust_solves.py::test_disk_equilibrium_solves_random_metrics_at_max_mu_0p6[0]",
+    "tests/test_robust_solves.py::test_trajectory_arrays_plug_into_the_statics",
+    "tests/test_inference.py::test_map_interpolation_converges_spectrally[disk]",
+    "tests/test_disk_modes.py::test_krylov_isothermal_map_matches_the_dense_path[0.6-shape1]",
+    "tests/test_disk_modes.py::test_per_mode_flat_solves_reproduce_the_dense_collocation_solves[shape1]",
+    "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.0-True-shape1]",
+    "tests/test_disk_beltrami.py::test_disk_normalization_and_conformal_map_to_natural_domain",
+    "tests/test_disk_beltrami.py::test_flow_form_natural_bc_matches_time_derivative_and_pde",
+    "tests/test_sweep.py::test_sweep_labelled_dataset_single_compilation_and_physics",
+    "tests/test_design.py::test_boundary_loss_is_parametrization_and_optionally_rigid_invariant",
+    "tests/test_free_rim.py::test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease",
+    "tests/test_free_rim.py::test_residual_is_within_its_tolerance_on_both_domains",
+    "tests/test_bad_input.py::test_bad_metric_under_jit[not_spd-disk]",
+    "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[1.0-False-shape1]",
+    "tests/test_disk_modes.py::test_krylov_isothermal_map_matches_the_dense_path[0.9-shape1]",
+    "tests/test_disk_equilibrium.py::test_free_curved_disk_force_balance_and_residual_stress",
 }
+
+
+def pytest_runtest_setup(item):
+    if _DEADLINE and time.time() > float(_DEADLINE):
+        pytest.skip("the CI time budget is spent (ACTIVESOLID_JAX_TEST_DEADLINE); not started")
 
 
 def pytest_collection_modifyitems(config, items):
