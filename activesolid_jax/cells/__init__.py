@@ -1,0 +1,22 @@
+"""Cells: a differentiable active tension network (ATN) of polygonal cells, the discrete
+model that the continuum coarse-grains (paper, "Discrete theory: 2d tension networks" and the
+"rectangular foam" appendix). Tilings are built on the host (the periodic Delaunay
+triangulation of the cell labels and its dual); energy, stress and equilibrium are JAX."""
+
+from ._mechanics import (
+    CellEquilibrium as CellEquilibrium,
+    affine_fit as affine_fit,
+    batchelor_stress as batchelor_stress,
+    cell_areas as cell_areas,
+    cell_centroids as cell_centroids,
+    energy as energy,
+    interface_vectors as interface_vectors,
+    periodic_equilibrium as periodic_equilibrium,
+    tensions_from_metric as tensions_from_metric,
+)
+from ._tiling import (
+    Tiling as Tiling,
+    periodic_tiling as periodic_tiling,
+    rectangular_foam as rectangular_foam,
+    triangular_lattice_labels as triangular_lattice_labels,
+)

@@ -1,0 +1,240 @@
+"""Mechanics of a periodic active tension network: energy, Batchelor stress and equilibrium.
+
+The ATN energy (paper, "Discrete theory: 2d tension networks"; the sign convention of
+docs/theory.md §3.2) of vertex positions ``r`` in a periodic box ``Λ`` is
+
+    E(r, Λ) = Σ_ij τ_ij ℓ_ij(r, Λ) + Σ_i W(A_i(r, Λ)),   W(A) = -∫ P(n(a)) da,
+
+with interface lengths ``ℓ_ij``, cell areas ``A_i`` and the same equation of state as the
+continuum: ``p_i = P(n_i)`` with ``n_i = 1 / (n0 A_i)`` the cell's density in units of the
+reference density ``n0`` (cells per unit physical area at ``p = p0``), so ``p_i = -W'(A_i)``.
+The continuum's density per unit ξ-area in units of ``n0`` is then ``n_ξ = (cells per unit
+ξ-area) / n0``. Force balance ``∂E/∂r = 0`` is tension balance at the vertices against the
+pressure difference across each interface; with a free box, ``∂E/∂Λ = 0`` also makes the
+total Batchelor stress vanish (paper appendix "rectangular foam").
+
+Tensions come from a tension metric ``g`` as ``τ_ij = p0 |ξ_j - ξ_i|_g`` (``g`` in units of
+``p0²``, as in the continuum): :func:`tensions_from_metric`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jaxtyping import Array, Float
+
+from .._stress import LinearEOS, resolve_eos
+from ._tiling import Tiling
+
+
+def _positions(r, box, shift):
+    return r + jnp.einsum("ab,...b->...a", box, shift.astype(r.dtype))
+
+
+def interface_vectors(tiling: Tiling, r: Float[Array, "V 2"], box: Float[Array, "2 2"]) -> Float[Array, "E 2"]:
+    """The physical vector of each interface, from its first vertex to its second."""
+    a, b = tiling.edges[:, 0], tiling.edges[:, 1]
+    return _positions(r[b], box, tiling.edge_shift) - r[a]
+
+
+def _corners(tiling, r, box):
+    return _positions(r[tiling.cell_vertices], box, tiling.cell_shift)  # (C, K, 2)
+
+
+def cell_areas(tiling: Tiling, r: Float[Array, "V 2"], box: Float[Array, "2 2"]) -> Float[Array, " C"]:
+    """Signed (counter-clockwise positive) polygon areas of the cells (the shoelace formula;
+    the padded corners repeat the first one and add nothing)."""
+    p = _corners(tiling, r, box)
+    q = jnp.roll(p, -1, axis=1)
+    return 0.5 * jnp.sum(p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0], axis=1)
+
+
+def cell_centroids(tiling: Tiling, r: Float[Array, "V 2"], box: Float[Array, "2 2"]) -> Float[Array, "C 2"]:
+    """Area centroids of the cell polygons (not wrapped into the box)."""
+    p = _corners(tiling, r, box)
+    q = jnp.roll(p, -1, axis=1)
+    c = p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]
+    A = 0.5 * jnp.sum(c, axis=1)
+    return jnp.sum((p + q) * c[..., None], axis=1) / (6 * A[:, None])
+
+
+def cell_pressure_energy(A, eos, n0):
+    """``W(A) = -∫_{1/n0}^{A} P(1/(n0 a)) da``, the per-cell pressure energy (module docs);
+    closed form for the linear EOS, a Gauss–Legendre rule for any other."""
+    J = n0 * A
+    if isinstance(eos, LinearEOS):
+        B, p0 = eos.bulk_modulus, eos.p0
+        return -p0 * ((1 - B) * (J - 1) + B * jnp.log(J)) / n0
+    from .._stress import pressure_energy_density
+
+    return pressure_energy_density(J, 1.0, eos) / n0
+
+
+def tensions_from_metric(tiling: Tiling, g: Callable, p0=1.0) -> Float[Array, " E"]:
+    """``τ_ij = p0 |ξ_j - ξ_i|_g`` with ``g`` evaluated at the edge midpoint (module docs).
+
+    `g` is a callable of complex labels ``ξ = ξ_1 + i ξ_2`` (any shape) returning the metric
+    ``(..., 2, 2)`` in units of ``p0²``, periodic with the tiling's period (the midpoints are
+    not wrapped)."""
+    d = tiling.label_edge_vectors()
+    m = tiling.label_midpoints()
+    G = jnp.asarray(g(m[:, 0] + 1j * m[:, 1]))
+    if G.shape != (tiling.n_edges, 2, 2):
+        raise ValueError(f"tensions_from_metric: `g` must return shape (..., 2, 2) for (...) labels; got {G.shape} "
+                         f"for {tiling.n_edges} midpoints")
+    q = jnp.einsum("ea,eab,eb->e", d, G, d)
+    return p0 * jnp.sqrt(q)
+
+
+def energy(tiling: Tiling, r, box, tensions, eos, n0):
+    """The ATN energy ``E(r, Λ)`` (module docs); ``inf`` once a cell turns inside out."""
+    ell = jnp.linalg.norm(interface_vectors(tiling, r, box), axis=-1)
+    A = cell_areas(tiling, r, box)
+    ok = jnp.all(A > 0)
+    Asafe = jnp.where(A > 0, A, 1.0)
+    E = jnp.sum(tensions * ell) + jnp.sum(cell_pressure_energy(Asafe, eos, n0))
+    return jnp.where(ok, E, jnp.inf)
+
+
+def batchelor_stress(tiling: Tiling, r, box, tensions, eos, n0) -> Float[Array, "2 2"]:
+    """The total stress of the periodic tiling, Batchelor's formula (paper eq.
+    Batchelor_rectangular) with the cell pressures: ``σ_tot = (Σ_ij τ_ij ℓ_ij ê⊗ê - Σ_i p_i A_i I) / |Λ|``,
+    ``|Λ| = det Λ`` the box area. It equals ``(∂E/∂Λ) Λᵀ / |Λ|`` at force balance."""
+    d = interface_vectors(tiling, r, box)
+    ell = jnp.linalg.norm(d, axis=-1)
+    A = cell_areas(tiling, r, box)
+    p = eos(1.0 / (n0 * A))
+    area = jnp.linalg.det(box)
+    tens = jnp.einsum("e,ea,eb->ab", tensions / ell, d, d)
+    return (tens - jnp.sum(p * A) * jnp.eye(2, dtype=r.dtype)) / area
+
+
+class CellEquilibrium(eqx.Module):
+    """A force-balanced periodic tiling (:func:`periodic_equilibrium`).
+
+    **Fields:** `vertices` ``(V, 2)``; `box` ``(2, 2)`` (columns: the physical periods);
+    `energy`; `force` the largest vertex force ``|∂E/∂r|`` (and box force with a free box)
+    relative to the typical tension; `converged`; `steps` (quasi-Newton, Newton).
+    """
+
+    vertices: Float[Array, "V 2"]
+    box: Float[Array, "2 2"]
+    energy: Float[Array, ""]
+    force: Float[Array, ""]
+    converged: Array
+    steps: tuple
+
+
+def _box_from(params):
+    a, b, c = params
+    return jnp.array([[a, b], [jnp.zeros_like(a), c]])
+
+
+def periodic_equilibrium(
+    tiling: Tiling,
+    tensions: Float[Array, " E"],
+    *,
+    n0: float,
+    bulk_modulus=None,
+    p0=1.0,
+    eos=None,
+    box: Float[Array, "2 2"] | None = None,
+    initial: tuple | None = None,
+    rtol: float = 1e-12,
+    max_steps: int = 2000,
+    throw: bool = True,
+) -> CellEquilibrium:
+    """Vertex positions (and, by default, the periods) that minimise the ATN energy.
+
+    **Arguments:**
+
+    - `tiling`: a periodic :class:`Tiling`; `tensions` ``(E,)``, positive.
+    - `n0`: the reference cell density (cells per unit physical area at ``p = p0``).
+    - `bulk_modulus` / `eos` / `p0`: the equation of state, as in the continuum
+      (``P(n) = p0 (1 + B (n - 1))``, ``n`` in units of ``n0``).
+    - `box`: impose the physical periods (a 2×2 matrix, columns the periods); default: free
+      periods, the box shape minimising the energy (zero total stress), upper triangular
+      (the rotation gauge).
+    - `initial`: ``(vertices, box)`` to start from; default: the tiling's Lagrangian layout
+      scaled so that the mean cell area is ``1/n0``.
+
+    L-BFGS descends the energy, then Newton (conjugate gradients on the Hessian-vector
+    product) converges to `rtol` in the forces. Gradients with respect to the tensions and
+    the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
+    """
+    tensions = jnp.asarray(tensions)
+    if tensions.shape != (tiling.n_edges,):
+        raise ValueError(f"periodic_equilibrium: `tensions` must have shape ({tiling.n_edges},), got {tensions.shape}")
+    eos = resolve_eos(eos, bulk_modulus, p0)
+    dtype = tensions.dtype
+    free_box = box is None
+    if initial is None:
+        L = jnp.asarray(tiling.period, dtype)
+        scale = jnp.sqrt(1.0 / (n0 * (L[0] * L[1] / tiling.n_cells)))
+        b0 = jnp.diag(L) * scale
+        if tiling.vertex_cells is None:
+            raise ValueError("periodic_equilibrium: this tiling has no tension triangles; pass `initial`")
+        r0 = _initial_vertices(tiling, dtype) * scale
+    else:
+        r0, b0 = (jnp.asarray(x, dtype) for x in initial)
+    if not free_box:
+        b0 = jnp.asarray(box, dtype)
+    tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
+    r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
+
+    def unpack(y, fixed):
+        return (y[0], _box_from(y[1])) if free_box else (y, fixed)
+
+    def objective(y, args):
+        tau, e, fixed = args
+        r, bx = unpack(y, fixed)
+        pin = 0.5 * tens_scale * jnp.sum((jnp.mean(r, axis=0) - r_mean) ** 2) * tiling.n_cells
+        return energy(tiling, r, bx, tau, e, n0) + pin
+
+    y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
+    args = (tensions, eos, b0)
+    sargs = jax.lax.stop_gradient(args)
+    qn = optx.minimise(objective, optx.LBFGS(rtol=1e-9, atol=1e-9, history_length=20), y0, sargs,
+                       max_steps=max_steps, throw=False)
+    yq = jax.lax.stop_gradient(qn.value)
+    grad = jax.grad(objective)
+    n_dof = 2 * r0.shape[0] + 3 * free_box
+    cg = lx.CG(rtol=1e-13, atol=1e-15 * tens_scale, max_steps=20 * n_dof)
+    nt = optx.root_find(grad, optx.Newton(rtol=rtol, atol=rtol * tens_scale, linear_solver=cg), yq, args,
+                        max_steps=30, throw=False,
+                        tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
+    r, bx = unpack(nt.value, b0)
+    force = max(jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(nt.value, args))) / tens_scale
+    E = energy(tiling, r, bx, tensions, eos, n0)
+    ok = (nt.result == optx.RESULTS.successful) & jnp.isfinite(E) & (force <= 1e3 * rtol)
+    if throw:
+        from .._errors import ConvergenceError
+
+        if not bool(ok):
+            raise ConvergenceError(f"periodic_equilibrium: not converged: largest force {float(force):.1e} (relative "
+                                   f"to the mean tension) after {int(qn.stats['num_steps'])} L-BFGS and "
+                                   f"{int(nt.stats['num_steps'])} Newton steps; energy {float(E):.6g}")
+    return CellEquilibrium(r, bx, E, force, ok, (qn.stats["num_steps"], nt.stats["num_steps"]))
+
+
+def _initial_vertices(tiling: Tiling, dtype):
+    """Each vertex at the centroid of its tension triangle in label space (an embedding of
+    the tiling by the identity map of the labels)."""
+    L = jnp.asarray(tiling.period, dtype)
+    p = tiling.labels[tiling.vertex_cells].astype(dtype) + tiling.vertex_cell_shift.astype(dtype) * L
+    return jnp.mean(p, axis=1)
+
+
+def affine_fit(labels, centroids):
+    """The least-squares affine map ``ξ ↦ M ξ + c`` of `labels` ``(C, 2)`` onto `centroids`
+    ``(C, 2)``; returns ``(M, c, largest residual)``. Cell ``i``'s centroid (from its corners'
+    shifts) lies next to label ``i`` of the central period, so no unwrapping is needed."""
+    X = jnp.concatenate([labels, jnp.ones((labels.shape[0], 1), labels.dtype)], axis=1)
+    sol, *_ = jnp.linalg.lstsq(X, centroids)
+    res = jnp.max(jnp.abs(X @ sol - centroids))
+    return sol[:2].T, sol[2], res

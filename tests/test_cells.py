@@ -1,0 +1,100 @@
+"""The discrete active tension network (activesolid_jax.cells) against the paper's
+rectangular foam and against the continuum on uniform metrics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax import cells
+
+
+def _foam_pressure(t1, t2, n0, B, p0=1.0):
+    """The unloaded foam's pressure: ``p = P(n)`` with ``n = p²/(n0 τ1 τ2)`` (ℓ1 ℓ2 = τ1 τ2/p²),
+    the positive root of ``p0 B p²/(n0 τ1 τ2) - p + p0 (1 - B) = 0``."""
+    a, b, c = p0 * B / (n0 * t1 * t2), -1.0, p0 * (1 - B)
+    return (-b + np.sqrt(b * b - 4 * a * c)) / (2 * a)
+
+
+def _foam(nx=3, ny=2, t1=1.3, t2=0.7, n0=0.8, B=2.0):
+    til = cells.rectangular_foam(nx, ny)
+    tau = jnp.concatenate([jnp.full(nx * ny, t1), jnp.full(nx * ny, t2)])
+    # start from a distorted rectangular layout
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    r0 = jnp.asarray(np.stack([i.ravel() * 0.9, j.ravel() * 1.2], -1), float)
+    r0 = r0 + 0.03 * jnp.asarray(np.random.default_rng(0).standard_normal(r0.shape))
+    box0 = jnp.diag(jnp.array([0.9 * nx, 1.2 * ny]))
+    return til, tau, r0, box0, n0, B
+
+
+def test_rectangular_foam_unloaded_state_is_the_appendix_closed_form():
+    t1, t2 = 1.3, 0.7
+    til, tau, r0, box0, n0, B = _foam(t1=t1, t2=t2)
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, initial=(r0, box0))
+    p = _foam_pressure(t1, t2, n0, B)
+    d = cells.interface_vectors(til, eq.vertices, eq.box)
+    ell = jnp.linalg.norm(d, axis=-1)
+    # ℓ1 (horizontal, tension τ1) = τ2/p, ℓ2 = τ1/p  (paper appendix: ℓ⁰_{1,2} = τ_{2,1}/p)
+    np.testing.assert_allclose(ell[:6], t2 / p, rtol=1e-12)
+    np.testing.assert_allclose(ell[6:], t1 / p, rtol=1e-12)
+    np.testing.assert_allclose(jnp.abs(d[:6, 1]), 0, atol=1e-12)
+    A = cells.cell_areas(til, eq.vertices, eq.box)
+    np.testing.assert_allclose(asj.LinearEOS(B)(1 / (n0 * A)), p, rtol=1e-12)
+    sig = cells.batchelor_stress(til, eq.vertices, eq.box, tau, asj.LinearEOS(B), n0)
+    np.testing.assert_allclose(sig, 0, atol=1e-12)
+
+
+def test_rectangular_foam_moduli_are_half_the_pressure_and_the_eos_bulk_modulus():
+    """``μ_eff = p/2`` and ``B_eff = -p/2 + n P'(n)`` (paper appendix), from the stress
+    response of the relaxed foam to imposed diagonal strains (implicit derivatives)."""
+    t1, t2 = 1.3, 0.7
+    til, tau, r0, box0, n0, B = _foam(t1=t1, t2=t2)
+    eos = asj.LinearEOS(B)
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, initial=(r0, box0))
+    p = _foam_pressure(t1, t2, n0, B)
+    n = p**2 / (n0 * t1 * t2)
+    K = B * n  # n P'(n) for P = 1 + B (n - 1), p0 = 1
+
+    def stress(eps):
+        F = jnp.diag(1.0 + eps)
+        box = F @ eq.box
+        sol = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, box=box,
+                                         initial=(eq.vertices @ F.T, box))
+        return cells.batchelor_stress(til, sol.vertices, box, tau, eos, n0)
+
+    C = jax.jacfwd(stress)(jnp.zeros(2))  # dσ_ab / dε_c
+    np.testing.assert_allclose(C[0, 0, 0], K, rtol=1e-10)  # C_xxxx = B_eff + μ
+    np.testing.assert_allclose(C[1, 1, 0], K - p, rtol=1e-10)  # C_yyxx = B_eff - μ
+    mu, B_eff = (C[0, 0, 0] - C[1, 1, 0]) / 2, (C[0, 0, 0] + C[1, 1, 0]) / 2
+    np.testing.assert_allclose([mu, B_eff], [p / 2, K - p / 2], rtol=1e-10)
+
+
+def _uniform(G):
+    G = jnp.asarray(G)
+    return lambda xi: jnp.broadcast_to(G, jnp.shape(xi) + (2, 2))
+
+
+def test_uniform_anisotropic_metric_on_a_hexagonal_tiling_matches_the_continuum():
+    """Cells of a triangular label lattice under a uniform anisotropic ``g``: the centroids are an
+    affine image ``M ξ`` of the labels with ``MᵀM = DwᵀDw`` of the continuum equilibrium (the
+    shear of the isothermal map and the pressure-balance scale), and the cell pressures equal the
+    continuum pressure."""
+    B = 2.0
+    G = np.array([[1.4, 0.3], [0.3, 0.8]])
+    labels, per = cells.triangular_lattice_labels(6, 6)
+    til = cells.periodic_tiling(labels, per)
+    tau = cells.tensions_from_metric(til, _uniform(G))
+    n0 = til.n_cells / (per[0] * per[1])  # continuum density n_ξ = 1 (units n0)
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B)
+    cen = cells.cell_centroids(til, eq.vertices, eq.box)
+    M, _, res = cells.affine_fit(til.labels, cen)
+    assert float(res) < 1e-10
+    grid = asj.PeriodicGrid(8, length=1.0)
+    sol = asj.equilibrium(grid, _uniform(G)(grid.xi), density=1.0, bulk_modulus=B)
+    Dw = jnp.mean(sol.w.jacobian(), axis=(0, 1))
+    np.testing.assert_allclose(M.T @ M, Dw.T @ Dw, rtol=1e-10)
+    p_cells = asj.LinearEOS(B)(1 / (n0 * cells.cell_areas(til, eq.vertices, eq.box)))
+    np.testing.assert_allclose(p_cells, jnp.mean(sol.pressure), rtol=1e-10)
+    np.testing.assert_allclose(cells.batchelor_stress(til, eq.vertices, eq.box, tau, asj.LinearEOS(B), n0), 0,
+                               atol=1e-11)
