@@ -4,7 +4,6 @@ rectangular foam and against the continuum on uniform metrics."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 import activesolid_jax as asj
 from activesolid_jax import cells

@@ -11,8 +11,13 @@ from ._mechanics import (
     cell_centroids as cell_centroids,
     energy as energy,
     interface_vectors as interface_vectors,
+    layout_from_map as layout_from_map,
     periodic_equilibrium as periodic_equilibrium,
     tensions_from_metric as tensions_from_metric,
+)
+from ._sampling import (
+    isothermal_lattice_labels as isothermal_lattice_labels,
+    lattice_density as lattice_density,
 )
 from ._tiling import (
     Tiling as Tiling,

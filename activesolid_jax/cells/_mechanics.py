@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Float
+import numpy as np
 
 from .._stress import LinearEOS, resolve_eos
 from ._tiling import Tiling
@@ -135,6 +136,48 @@ def _box_from(params):
     return jnp.array([[a, b], [jnp.zeros_like(a), c]])
 
 
+@eqx.filter_jit
+def _solve(tiling, tensions, eos, b0, r0, n0, free_box, rtol, max_steps):
+    """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
+    tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
+    r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
+
+    def unpack(y, fixed):
+        return (y[0], _box_from(y[1])) if free_box else (y, fixed)
+
+    def objective(y, args):
+        tau, e, fixed = args
+        r, bx = unpack(y, fixed)
+        pin = 0.5 * tens_scale * jnp.sum((jnp.mean(r, axis=0) - r_mean) ** 2) * tiling.n_cells
+        return energy(tiling, r, bx, tau, e, n0) + pin
+
+    y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
+    args = (tensions, eos, b0)
+    sargs = jax.lax.stop_gradient(args)
+    qn = optx.minimise(objective, optx.LBFGS(rtol=1e-9, atol=1e-9, history_length=20), y0, sargs,
+                       max_steps=max_steps, throw=False)
+    yq = jax.lax.stop_gradient(qn.value)
+    grad = jax.grad(objective)
+    n_dof = 2 * r0.shape[0] + 3 * free_box
+    cg = lx.CG(rtol=1e-10, atol=1e-16 * tens_scale, max_steps=20 * n_dof)  # inexact Newton
+    nt = optx.root_find(grad, optx.Newton(rtol=rtol, atol=rtol * tens_scale, linear_solver=cg), yq, args,
+                        max_steps=30, throw=False,
+                        tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
+    def report(y):
+        r, bx = unpack(y, b0)
+        f = jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(y, args))])) / tens_scale
+        return r, bx, energy(tiling, r, bx, tensions, eos, n0), f
+
+    # Newton (unglobalised) is kept only where it lands on a root of lower energy; otherwise the
+    # L-BFGS iterate is returned, not converged (a Newton step from far away can tangle the tiling)
+    rn, bn, En, fn = report(nt.value)
+    rq, bq, Eq, fq = report(yq)
+    take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + 1e-9 * jnp.abs(Eq))
+    r, bx, E, force = jax.tree.map(lambda a, b: jnp.where(take, a, b), (rn, bn, En, fn), (rq, bq, Eq, fq))
+    ok = take & (force <= 1e3 * rtol)
+    return r, bx, E, force, ok, qn.stats["num_steps"], nt.stats["num_steps"]
+
+
 def periodic_equilibrium(
     tiling: Tiling,
     tensions: Float[Array, " E"],
@@ -184,42 +227,17 @@ def periodic_equilibrium(
         r0, b0 = (jnp.asarray(x, dtype) for x in initial)
     if not free_box:
         b0 = jnp.asarray(box, dtype)
-    tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
-    r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
-
-    def unpack(y, fixed):
-        return (y[0], _box_from(y[1])) if free_box else (y, fixed)
-
-    def objective(y, args):
-        tau, e, fixed = args
-        r, bx = unpack(y, fixed)
-        pin = 0.5 * tens_scale * jnp.sum((jnp.mean(r, axis=0) - r_mean) ** 2) * tiling.n_cells
-        return energy(tiling, r, bx, tau, e, n0) + pin
-
-    y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
-    args = (tensions, eos, b0)
-    sargs = jax.lax.stop_gradient(args)
-    qn = optx.minimise(objective, optx.LBFGS(rtol=1e-9, atol=1e-9, history_length=20), y0, sargs,
-                       max_steps=max_steps, throw=False)
-    yq = jax.lax.stop_gradient(qn.value)
-    grad = jax.grad(objective)
-    n_dof = 2 * r0.shape[0] + 3 * free_box
-    cg = lx.CG(rtol=1e-13, atol=1e-15 * tens_scale, max_steps=20 * n_dof)
-    nt = optx.root_find(grad, optx.Newton(rtol=rtol, atol=rtol * tens_scale, linear_solver=cg), yq, args,
-                        max_steps=30, throw=False,
-                        tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
-    r, bx = unpack(nt.value, b0)
-    force = max(jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(nt.value, args))) / tens_scale
-    E = energy(tiling, r, bx, tensions, eos, n0)
-    ok = (nt.result == optx.RESULTS.successful) & jnp.isfinite(E) & (force <= 1e3 * rtol)
+    n0 = jnp.asarray(n0, dtype)
+    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(rtol),
+                                                 int(max_steps))
     if throw:
         from .._errors import ConvergenceError
 
         if not bool(ok):
             raise ConvergenceError(f"periodic_equilibrium: not converged: largest force {float(force):.1e} (relative "
-                                   f"to the mean tension) after {int(qn.stats['num_steps'])} L-BFGS and "
-                                   f"{int(nt.stats['num_steps'])} Newton steps; energy {float(E):.6g}")
-    return CellEquilibrium(r, bx, E, force, ok, (qn.stats["num_steps"], nt.stats["num_steps"]))
+                                   f"to the mean tension) after {int(qsteps)} L-BFGS and "
+                                   f"{int(nsteps)} Newton steps; energy {float(E):.6g}")
+    return CellEquilibrium(r, bx, E, force, ok, (qsteps, nsteps))
 
 
 def _initial_vertices(tiling: Tiling, dtype):
@@ -228,6 +246,31 @@ def _initial_vertices(tiling: Tiling, dtype):
     L = jnp.asarray(tiling.period, dtype)
     p = tiling.labels[tiling.vertex_cells].astype(dtype) + tiling.vertex_cell_shift.astype(dtype) * L
     return jnp.mean(p, axis=1)
+
+
+def layout_from_map(tiling: Tiling, wmap, n0=None) -> tuple[Float[Array, "V 2"], Float[Array, "2 2"]]:
+    """A starting layout ``(vertices, box)`` for :func:`periodic_equilibrium` from a continuum
+    map of the labels (a torus map: e.g. ``equilibrium(...).w`` or ``isothermal_coordinates(...).map``
+    on a :class:`PeriodicGrid` whose period is the tiling's): each vertex at the map's image of
+    its tension triangle's label centroid, the box from the map's periods, rotated so that the
+    first period lies along x (the box gauge). With `n0`, the layout is scaled so that the mean
+    cell area is ``1/n0`` (for a map of arbitrary scale, such as the isothermal reference)."""
+    if tiling.vertex_cells is None:
+        raise ValueError("layout_from_map: this tiling has no tension triangles")
+    if not np.allclose(tiling.period, (wmap.grid.length, wmap.grid.length)):
+        raise ValueError(f"layout_from_map: the tiling's period {tiling.period} is not the map's grid period "
+                         f"{wmap.grid.length}")
+    lab = _initial_vertices(tiling, tiling.labels.dtype)
+    z = wmap.interpolate(lab[:, 0] + 1j * lab[:, 1])
+    P1, P2 = wmap.periods
+    rot = jnp.exp(-1j * jnp.angle(P1))
+    z, P1, P2 = z * rot, P1 * rot, P2 * rot
+    box = jnp.array([[jnp.real(P1), jnp.real(P2)], [jnp.imag(P1) * 0, jnp.imag(P2)]])
+    r = jnp.stack([jnp.real(z), jnp.imag(z)], -1)
+    if n0 is not None:
+        s = jnp.sqrt(tiling.n_cells / n0 / jnp.abs(jnp.linalg.det(box)))
+        r, box = r * s, box * s
+    return r, box
 
 
 def affine_fit(labels, centroids):

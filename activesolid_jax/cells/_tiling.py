@@ -92,7 +92,7 @@ def _check_labels(labels, period):
     return labels, per
 
 
-def periodic_tiling(labels: Float[Array, "C 2"], period) -> Tiling:
+def periodic_tiling(labels: Float[Array, "C 2"], period, embedding=None) -> Tiling:
     """The periodic tension triangulation (Delaunay) of the cell labels and its dual tiling.
 
     **Arguments:**
@@ -100,6 +100,12 @@ def periodic_tiling(labels: Float[Array, "C 2"], period) -> Tiling:
     - `labels`: ``(C, 2)`` cell labels ``ξ_i`` inside ``[0, L_x) × [0, L_y)``; at least 3,
       and distinct.
     - `period`: ``L`` or ``(L_x, L_y)``, the Lagrangian periods.
+    - `embedding`: triangulate the images of the labels under this torus map (e.g. the
+      isothermal reference ``isothermal_coordinates(grid, g).map`` of the tension metric)
+      instead of the labels themselves. Under an anisotropic ``g`` the Delaunay triangulation
+      of the labels is not Delaunay in ``g``: the interfaces dual to its long diagonals then
+      shrink to zero length in the ATN equilibrium (a T1 is due). The isothermal map is
+      conformal in ``g``, so the triangulation of the images is the one the tensions favour.
 
     Each periodic triangle is kept once (the image whose lowest-numbered cell lies in the
     central period). A label set so sparse that a triangle would touch two images of one
@@ -110,7 +116,15 @@ def periodic_tiling(labels: Float[Array, "C 2"], period) -> Tiling:
     labels, per = _check_labels(labels, period)
     C = labels.shape[0]
     offs = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)])
-    pts = (labels[None, :, :] + offs[:, None, :] * per).reshape(-1, 2)
+    if embedding is None:
+        base, lattice = labels, np.diag(per)
+    else:
+        z = np.asarray(embedding.interpolate(jnp.asarray(labels[:, 0] + 1j * labels[:, 1])))
+        P1, P2 = (complex(x) for x in embedding.periods)
+        base, lattice = np.stack([z.real, z.imag], -1), np.array([[P1.real, P2.real], [P1.imag, P2.imag]])
+        if np.linalg.det(lattice) <= 0:
+            raise ValueError("periodic_tiling: `embedding` reverses orientation (det of its periods ≤ 0)")
+    pts = (base[None, :, :] + (offs @ lattice.T)[:, None, :]).reshape(-1, 2)
     tri = Delaunay(pts, qhull_options="Qbb Qc Qz Q12").simplices  # (T, 3) into pts
     cell, img = tri % C, tri // C
     shift = offs[img]  # (T, 3, 2)
@@ -121,10 +135,10 @@ def periodic_tiling(labels: Float[Array, "C 2"], period) -> Tiling:
     if np.any(cell[:, 0] == cell[:, 1]) or np.any(cell[:, 1] == cell[:, 2]) or np.any(cell[:, 0] == cell[:, 2]):
         raise ValueError("periodic_tiling: a triangle touches two images of one cell; the period holds too few "
                          "cells (use at least 3 per period in each direction)")
-    # counter-clockwise in label space
-    p = labels[cell] + shift * per
+    # counter-clockwise in the triangulated coordinates
+    p = base[cell] + shift @ lattice.T
     cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
-    if np.any(np.abs(cross) <= 1e-14 * per.prod()):
+    if np.any(np.abs(cross) <= 1e-14 * abs(np.linalg.det(lattice))):
         raise ValueError("periodic_tiling: `labels` has coincident or collinear points (a degenerate triangle)")
     flip = cross < 0
     cell[flip] = cell[flip][:, ::-1]
@@ -162,8 +176,8 @@ def periodic_tiling(labels: Float[Array, "C 2"], period) -> Tiling:
     cverts = np.zeros((C, K), int)
     cshift = np.zeros((C, K, 2), int)
     for i, ring in enumerate(around):
-        cen = np.array([(labels[cell[v]] + (shift[v] + s) * per).mean(axis=0) for v, s in ring])
-        ang = np.arctan2(cen[:, 1] - labels[i, 1], cen[:, 0] - labels[i, 0])
+        cen = np.array([(base[cell[v]] + (shift[v] + s) @ lattice.T).mean(axis=0) for v, s in ring])
+        ang = np.arctan2(cen[:, 1] - base[i, 1], cen[:, 0] - base[i, 0])
         order = np.argsort(ang)
         ring = [ring[o] for o in order]
         ring = ring + [ring[0]] * (K - len(ring))
@@ -179,23 +193,27 @@ def periodic_tiling(labels: Float[Array, "C 2"], period) -> Tiling:
     )
 
 
-def triangular_lattice_labels(nx: int, ny: int, spacing: float = 1.0, jitter: float = 0.0, seed: int = 0):
-    """Labels on a triangular lattice of ``nx × ny`` cells (``ny`` even) with the given
-    spacing, optionally jittered by a uniform random displacement of at most
-    ``jitter × spacing``; returns ``(labels (nx·ny, 2), period (L_x, L_y))`` with
-    ``L_x = nx·spacing``, ``L_y = ny·spacing·√3/2``."""
+def triangular_lattice_labels(nx: int, ny: int, spacing: float = 1.0, jitter: float = 0.0, seed: int = 0,
+                              period=None):
+    """Labels on a triangular lattice of ``nx × ny`` cells (``ny`` even): rows of ``nx`` cells,
+    every other row offset by half a spacing. By default the spacing is `spacing` and the
+    period ``(nx·spacing, ny·spacing·√3/2)`` (equilateral triangles); with `period`
+    ``(L_x, L_y)`` the lattice is stretched to fit it (rows ``L_y/ny`` apart), which keeps the
+    triangles near-equilateral when ``ny ≈ (2/√3) nx L_y/L_x``. `jitter` adds a uniform random
+    displacement of at most ``jitter`` × the row spacing. Returns ``(labels (nx·ny, 2), period)``."""
     if ny % 2 or nx < 3 or ny < 4:
         raise ValueError(f"triangular_lattice_labels: need nx ≥ 3 and an even ny ≥ 4, got nx={nx}, ny={ny}")
     if not 0 <= jitter < 0.5:
         raise ValueError(f"triangular_lattice_labels: `jitter` must lie in [0, 0.5), got {jitter}")
+    per = (nx * spacing, ny * spacing * np.sqrt(3) / 2) if period is None else tuple(float(x) for x in period)
+    hx, hy = per[0] / nx, per[1] / ny
     j, i = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
-    x = (i + 0.5 * (j % 2) + 0.25) * spacing
-    y = (j + 0.5) * spacing * np.sqrt(3) / 2
+    x = (i + 0.5 * (j % 2) + 0.25) * hx
+    y = (j + 0.5) * hy
     lab = np.stack([x.ravel(), y.ravel()], -1)
     if jitter:
         rng = np.random.default_rng(seed)
-        lab = lab + rng.uniform(-jitter, jitter, lab.shape) * spacing
-    per = (nx * spacing, ny * spacing * np.sqrt(3) / 2)
+        lab = lab + rng.uniform(-jitter, jitter, lab.shape) * min(hx, hy)
     return np.mod(lab, per), per
 
 

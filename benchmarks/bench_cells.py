@@ -1,0 +1,98 @@
+"""Cells against the continuum (issue 24): the discrete ATN equilibrium of a smooth
+non-uniform tension metric on the periodic cell, against the continuum equilibrium ``w`` at the
+cell labels, as the cell number N grows; and the cost of one cell equilibrium against the
+continuum solve of the same metric (the same-run baseline).
+
+    python benchmarks/bench_cells.py --ns 8,16,32,64,108 --grid 32
+"""
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import activesolid_jax as asj  # noqa: E402
+from activesolid_jax import cells  # noqa: E402
+
+L = 2 * np.pi
+B = 2.0
+
+
+def metric(xi):
+    """A smooth periodic tension metric with curvature and anisotropy: ``|μ| ≤ 0.3``,
+    conformal factor ``e^{0.15 sin ξ1 + 0.1 cos(ξ1 + ξ2)}``."""
+    x, y = jnp.real(xi), jnp.imag(xi)
+    mu = 0.3 * (0.8 + 0.2 * jnp.cos(x)) * jnp.exp(1j * y)
+    scale = jnp.exp(0.15 * jnp.sin(x) + 0.1 * jnp.cos(x + y))
+    return asj.metric_from_beltrami(mu, scale)
+
+
+def continuum(n):
+    """The continuum tissue: the isothermal reference of ``g`` (which lays out the cells), the
+    density of the cells laid out that way, and the equilibrium (cold and warm times)."""
+    grid = asj.PeriodicGrid(n, length=L)
+    iso = asj.isothermal_coordinates(grid, metric(grid.xi)).map
+    dens = cells.lattice_density(iso)
+    t = time.perf_counter()
+    sol = asj.equilibrium(grid, metric(grid.xi), density=dens, bulk_modulus=B)
+    jax.block_until_ready(sol.w.values)
+    t_cold = time.perf_counter() - t
+    t = time.perf_counter()
+    sol = asj.equilibrium(grid, metric(grid.xi), density=dens, bulk_modulus=B)
+    jax.block_until_ready(sol.w.values)
+    return iso, sol, t_cold, time.perf_counter() - t
+
+
+def cell_error(nx, iso, sol):
+    """Cells on a lattice regular in the isothermal frame; returns the largest centroid error
+    against ``w`` at the labels (after the best rigid motion), relative to the period ``|w(ξ+L) - w(ξ)|``."""
+    ny = 2 * int(round(nx / np.sqrt(3)))
+    labels, per = cells.isothermal_lattice_labels(iso, nx, ny)
+    til = cells.periodic_tiling(labels, per, embedding=iso)
+    tau = cells.tensions_from_metric(til, metric)
+    n0 = til.n_cells / (L * L)
+    start = cells.layout_from_map(til, iso, n0=n0)
+    t = time.perf_counter()
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start, max_steps=20000)
+    jax.block_until_ready(eq.vertices)
+    t_first = time.perf_counter() - t
+    t = time.perf_counter()
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start, max_steps=20000)
+    jax.block_until_ready(eq.vertices)
+    t_warm = time.perf_counter() - t
+    c = cells.cell_centroids(til, eq.vertices, eq.box)
+    c = c[:, 0] + 1j * c[:, 1]
+    w = sol.w.interpolate(til.labels[:, 0] + 1j * til.labels[:, 1])
+    cc, wc = c - c.mean(), w - w.mean()
+    rot = jnp.exp(1j * jnp.angle(jnp.sum(jnp.conj(cc) * wc)))
+    err = float(jnp.max(jnp.abs(rot * cc - wc)) / jnp.abs(sol.w.periods[0]))
+    ell = jnp.linalg.norm(cells.interface_vectors(til, eq.vertices, eq.box), axis=-1)
+    return til.n_cells, err, t_first, t_warm, bool(eq.converged), float(eq.force), eq.steps, float(ell.min() / ell.mean())
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ns", default="8,16,32")
+    ap.add_argument("--grid", type=int, default=32)
+    a = ap.parse_args()
+    iso, sol, tc, tw = continuum(a.grid)
+    print(f"continuum {a.grid}² equilibrium: resolution {float(sol.resolution):.1e}, cold {tc:.2f} s, warm {tw:.3f} s",
+          flush=True)
+    print("| cells N | max centroid error / period | order (in N^-1/2) | cell solve, first call [s] | warm [s] | "
+          "warm ratio to the warm continuum solve | converged (force) | L-BFGS, Newton steps | shortest interface / mean |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    prev = None
+    for nx in (int(x) for x in a.ns.split(",")):
+        N, err, t1, t2, ok, force, steps, short = cell_error(nx, iso, sol)
+        order = "" if prev is None else f"{np.log(prev[1] / err) / np.log(np.sqrt(N / prev[0])):.2f}"
+        print(f"| {N} | {err:.2e} | {order} | {t1:.2f} | {t2:.2f} | {t2 / tw:.0f}× | {ok} ({force:.0e}) | "
+              f"{int(steps[0])}, {int(steps[1])} | {short:.2f} |", flush=True)
+        prev = (N, err)
+
+
+if __name__ == "__main__":
+    main()
