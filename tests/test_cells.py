@@ -4,6 +4,7 @@ rectangular foam and against the continuum on uniform metrics."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import activesolid_jax as asj
 from activesolid_jax import cells
@@ -44,6 +45,7 @@ def test_rectangular_foam_unloaded_state_is_the_appendix_closed_form():
     np.testing.assert_allclose(sig, 0, atol=1e-12)
 
 
+@pytest.mark.slow  # ~15 s (forward derivatives through the implicit Newton root)
 def test_rectangular_foam_moduli_are_half_the_pressure_and_the_eos_bulk_modulus():
     """``μ_eff = p/2`` and ``B_eff = -p/2 + n P'(n)`` (paper appendix), from the stress
     response of the relaxed foam to imposed diagonal strains (implicit derivatives)."""
@@ -74,6 +76,7 @@ def _uniform(G):
     return lambda xi: jnp.broadcast_to(G, jnp.shape(xi) + (2, 2))
 
 
+@pytest.mark.slow  # ~30 s (compiles a torus equilibrium as well)
 def test_uniform_anisotropic_metric_on_a_hexagonal_tiling_matches_the_continuum():
     """Cells of a triangular label lattice under a uniform anisotropic ``g``: the centroids are an
     affine image ``M ξ`` of the labels with ``MᵀM = DwᵀDw`` of the continuum equilibrium (the
@@ -97,3 +100,27 @@ def test_uniform_anisotropic_metric_on_a_hexagonal_tiling_matches_the_continuum(
     np.testing.assert_allclose(p_cells, jnp.mean(sol.pressure), rtol=1e-10)
     np.testing.assert_allclose(cells.batchelor_stress(til, eq.vertices, eq.box, tau, asj.LinearEOS(B), n0), 0,
                                atol=1e-11)
+
+
+def test_bad_input_is_refused_by_name():
+    labels, per = cells.triangular_lattice_labels(3, 4)
+    til = cells.periodic_tiling(labels, per)
+    tau = jnp.ones(til.n_edges)
+    with pytest.raises(Exception, match="`tensions` must be positive"):
+        cells.periodic_equilibrium(til, tau.at[3].set(-1.0), n0=1.0, bulk_modulus=2.0)
+    with pytest.raises(Exception, match="`tensions` contains NaN"):
+        cells.periodic_equilibrium(til, tau.at[0].set(jnp.nan), n0=1.0, bulk_modulus=2.0)
+    with pytest.raises(ValueError, match="`tensions` must have shape"):
+        cells.periodic_equilibrium(til, tau[:-1], n0=1.0, bulk_modulus=2.0)
+    with pytest.raises(ValueError, match="`n0` must be a positive"):
+        cells.periodic_equilibrium(til, tau, n0=0.0, bulk_modulus=2.0)
+    with pytest.raises(ValueError, match="at least 3 cells"):
+        cells.periodic_tiling(labels[:2], per)
+    with pytest.raises(ValueError, match=r"label 0 is"):
+        cells.periodic_tiling(labels - 1.0, per)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        cells.periodic_tiling(np.where(np.arange(len(labels))[:, None] == 1, np.nan, labels), per)
+    eq = cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0)
+    mirrored = eq.vertices * jnp.array([-1.0, 1.0])  # every cell clockwise
+    with pytest.raises(ValueError, match="folds: cell"):
+        cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0, initial=(mirrored, eq.box))

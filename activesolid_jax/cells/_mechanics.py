@@ -213,6 +213,12 @@ def periodic_equilibrium(
     tensions = jnp.asarray(tensions)
     if tensions.shape != (tiling.n_edges,):
         raise ValueError(f"periodic_equilibrium: `tensions` must have shape ({tiling.n_edges},), got {tensions.shape}")
+    tensions = eqx.error_if(tensions, ~jnp.all(jnp.isfinite(tensions)),
+                            "periodic_equilibrium: `tensions` contains NaN or inf")
+    tensions = eqx.error_if(tensions, ~jnp.all(tensions > 0),
+                            "periodic_equilibrium: `tensions` must be positive (an ATN interface pulls)")
+    if not (np.ndim(n0) == 0 and np.isfinite(float(n0)) and float(n0) > 0):
+        raise ValueError(f"periodic_equilibrium: `n0` must be a positive number, got {n0}")
     eos = resolve_eos(eos, bulk_modulus, p0)
     dtype = tensions.dtype
     free_box = box is None
@@ -227,6 +233,11 @@ def periodic_equilibrium(
         r0, b0 = (jnp.asarray(x, dtype) for x in initial)
     if not free_box:
         b0 = jnp.asarray(box, dtype)
+    A0 = cell_areas(tiling, r0, b0)
+    if not isinstance(A0, jax.core.Tracer) and not bool(jnp.all(A0 > 0)):
+        k = int(jnp.argmin(A0))
+        raise ValueError(f"periodic_equilibrium: the starting layout (`initial`, or the labels) folds: cell {k} has "
+                         f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
     n0 = jnp.asarray(n0, dtype)
     r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(rtol),
                                                  int(max_steps))
