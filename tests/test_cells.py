@@ -124,3 +124,70 @@ def test_bad_input_is_refused_by_name():
     mirrored = eq.vertices * jnp.array([-1.0, 1.0])  # every cell clockwise
     with pytest.raises(ValueError, match="folds: cell"):
         cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0, initial=(mirrored, eq.box))
+
+
+@pytest.mark.slow  # ~20 s (the implicit adjoint and four more solves)
+def test_gradient_in_the_tensions_and_the_bulk_modulus_matches_central_differences():
+    """Implicit gradients of a loss of the equilibrium centroids (through the Newton root) against
+    central differences, on a jittered 12-cell tiling with a free box."""
+    labels, per = cells.triangular_lattice_labels(3, 4, jitter=0.15, seed=3)
+    til = cells.periodic_tiling(labels, per)
+    rng = np.random.default_rng(0)
+    tau0 = jnp.asarray(1.0 + 0.2 * rng.uniform(-1, 1, til.n_edges))
+    wts = jnp.asarray(rng.standard_normal((til.n_cells, 2)))
+    n0 = til.n_cells / (per[0] * per[1])
+    start = cells.periodic_equilibrium(til, tau0, n0=n0, bulk_modulus=2.0)
+
+    def loss(tau, B):
+        eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, initial=(start.vertices, start.box))
+        c = cells.cell_centroids(til, eq.vertices, eq.box)
+        return jnp.sum(wts * (c - c.mean(axis=0))) + jnp.sum(eq.box)
+
+    g_tau, g_B = jax.grad(loss, argnums=(0, 1))(tau0, 2.0)
+    d = jnp.asarray(rng.standard_normal(til.n_edges))
+    h = 1e-5
+    fd_tau = (loss(tau0 + h * d, 2.0) - loss(tau0 - h * d, 2.0)) / (2 * h)
+    fd_B = (loss(tau0, 2.0 + h) - loss(tau0, 2.0 - h)) / (2 * h)
+    np.testing.assert_allclose(jnp.dot(g_tau, d), fd_tau, rtol=1e-6)
+    np.testing.assert_allclose(g_B, fd_B, rtol=1e-6)
+
+
+def test_coarse_graining_a_uniform_hexagonal_tiling_is_exact():
+    """``g`` from tensions of a uniform metric, ``a = I/h²`` (unit edges of spacing h) and
+    ``n_ξ = 2/(√3 h²)``, at every cell and on the grid."""
+    G = np.array([[1.4, 0.3], [0.3, 0.8]])
+    h = 2 * np.pi / 6
+    labels, per = cells.triangular_lattice_labels(6, 6, spacing=h)
+    til = cells.periodic_tiling(labels, per)
+    tau = cells.tensions_from_metric(til, _uniform(G))
+    np.testing.assert_allclose(cells.cell_tension_metrics(til, tau), np.broadcast_to(G, (til.n_cells, 2, 2)),
+                               rtol=1e-12)
+    np.testing.assert_allclose(cells.cell_adjacency_metrics(til), np.broadcast_to(np.eye(2) / h**2, (til.n_cells, 2, 2)),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cells.cell_label_density(til), 2 / (np.sqrt(3) * h**2), rtol=1e-12)
+
+
+@pytest.mark.slow  # ~20 s (an isothermal solve and the lattice pull-back)
+def test_coarse_grained_metric_and_density_converge_at_second_order():
+    """Cells on a lattice regular in the isothermal frame of a smooth non-uniform ``g``: the
+    coarse-grained ``g`` and ``n_ξ`` on the grid approach ``g`` and the lattice density at
+    second order in the cell spacing."""
+    L = 2 * np.pi
+
+    def metric(xi):
+        x, y = jnp.real(xi), jnp.imag(xi)
+        return asj.metric_from_beltrami(0.3 * (0.8 + 0.2 * jnp.cos(x)) * jnp.exp(1j * y),
+                                        jnp.exp(0.15 * jnp.sin(x) + 0.1 * jnp.cos(x + y)))
+
+    grid = asj.PeriodicGrid(32, length=L)
+    iso = asj.isothermal_coordinates(grid, metric(grid.xi)).map
+    errs = []
+    for nx in (16, 32):
+        lab, per = cells.isothermal_lattice_labels(iso, nx, 2 * int(round(nx / np.sqrt(3))))
+        til = cells.periodic_tiling(lab, per, embedding=iso)
+        cf = cells.coarse_grain(til, cells.tensions_from_metric(til, metric), grid, n0=til.n_cells / L**2)
+        errs.append((float(jnp.max(jnp.abs(cf.g - metric(grid.xi)))),
+                     float(jnp.max(jnp.abs(cf.density - cells.lattice_density(iso))))))
+    (g1, n1), (g2, n2) = errs
+    assert g2 < 0.05 and n2 < 0.01, errs
+    assert g1 / g2 > 3 and n1 / n2 > 3, errs  # 4 at second order

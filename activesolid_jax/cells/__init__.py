@@ -3,6 +3,13 @@ model that the continuum coarse-grains (paper, "Discrete theory: 2d tension netw
 "rectangular foam" appendix). Tilings are built on the host (the periodic Delaunay
 triangulation of the cell labels and its dual); energy, stress and equilibrium are JAX."""
 
+from ._coarse import (
+    CoarseFields as CoarseFields,
+    cell_adjacency_metrics as cell_adjacency_metrics,
+    cell_label_density as cell_label_density,
+    cell_tension_metrics as cell_tension_metrics,
+    coarse_grain as coarse_grain,
+)
 from ._mechanics import (
     CellEquilibrium as CellEquilibrium,
     affine_fit as affine_fit,
