@@ -74,10 +74,39 @@ def cell_error(nx, iso, sol):
     return til.n_cells, err, t_first, t_warm, bool(eq.converged), float(eq.force), eq.steps, float(ell.min() / ell.mean())
 
 
+def gradient_cost(nx, iso):
+    """Warm forward solve against its gradient (a loss of the centroids, by the implicit adjoint)."""
+    ny = 2 * int(round(nx / np.sqrt(3)))
+    labels, per = cells.isothermal_lattice_labels(iso, nx, ny)
+    til = cells.periodic_tiling(labels, per, embedding=iso)
+    tau = cells.tensions_from_metric(til, metric)
+    n0 = til.n_cells / (L * L)
+    start = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, initial=cells.layout_from_map(til, iso, n0=n0),
+                                       max_steps=20000)
+    init = (start.vertices, start.box)
+    wts = jnp.asarray(np.random.default_rng(0).standard_normal((til.n_cells, 2)))
+
+    def loss(t):
+        eq = cells.periodic_equilibrium(til, t, n0=n0, bulk_modulus=B, initial=init, throw=False)
+        c = cells.cell_centroids(til, eq.vertices, eq.box)
+        return jnp.sum(wts * (c - c.mean(axis=0)))
+
+    grad = jax.grad(loss)
+    out = []
+    for f in (loss, grad):
+        jax.block_until_ready(f(tau))
+        t = time.perf_counter()
+        for _ in range(3):
+            jax.block_until_ready(f(tau))
+        out.append((time.perf_counter() - t) / 3)
+    return til.n_cells, out[0], out[1]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--ns", default="8,16,32")
     ap.add_argument("--grid", type=int, default=32)
+    ap.add_argument("--grad", default="", help="cells per direction at which to time the gradient, e.g. 16,32")
     a = ap.parse_args()
     iso, sol, tc, tw = continuum(a.grid)
     print(f"continuum {a.grid}² equilibrium: resolution {float(sol.resolution):.1e}, cold {tc:.2f} s, warm {tw:.3f} s",
@@ -92,6 +121,12 @@ def main():
         print(f"| {N} | {err:.2e} | {order} | {t1:.2f} | {t2:.2f} | {t2 / tw:.0f}× | {ok} ({force:.0e}) | "
               f"{int(steps[0])}, {int(steps[1])} | {short:.2f} |", flush=True)
         prev = (N, err)
+    if a.grad:
+        print("| cells N | warm forward (from a converged start) [s] | warm gradient [s] | gradient / forward |")
+        print("|---|---|---|---|")
+        for nx in (int(x) for x in a.grad.split(",")):
+            N, tf, tg = gradient_cost(nx, iso)
+            print(f"| {N} | {tf:.3f} | {tg:.3f} | {tg / tf:.2f} |", flush=True)
 
 
 if __name__ == "__main__":
