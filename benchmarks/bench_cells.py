@@ -57,11 +57,11 @@ def cell_error(nx, iso, sol):
     n0 = til.n_cells / (L * L)
     start = cells.layout_from_map(til, iso, n0=n0)
     t = time.perf_counter()
-    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start, max_steps=20000)
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start)
     jax.block_until_ready(eq.vertices)
     t_first = time.perf_counter() - t
     t = time.perf_counter()
-    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start, max_steps=20000)
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start)
     jax.block_until_ready(eq.vertices)
     t_warm = time.perf_counter() - t
     c = cells.cell_centroids(til, eq.vertices, eq.box)

@@ -137,7 +137,7 @@ def _box_from(params):
 
 
 @eqx.filter_jit
-def _solve(tiling, tensions, eos, b0, r0, n0, free_box, rtol, max_steps):
+def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps):
     """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
     tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
     r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
@@ -154,14 +154,18 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, rtol, max_steps):
     y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
     args = (tensions, eos, b0)
     sargs = jax.lax.stop_gradient(args)
-    qn = optx.minimise(objective, optx.LBFGS(rtol=1e-9, atol=1e-9, history_length=20), y0, sargs,
+    # L-BFGS globalises (a few hundred steps reach Newton's basin); Newton-CG then converges
+    # quadratically. CG is inexact (rtol 1e-6): a tighter CG tolerance is not reached in float64
+    # above ~10³ cells, where the forces' rounding floor is ~1e-12 of the mean tension.
+    qn = optx.minimise(objective, optx.LBFGS(rtol=1e-8, atol=1e-8, history_length=20), y0, sargs,
                        max_steps=max_steps, throw=False)
     yq = jax.lax.stop_gradient(qn.value)
     grad = jax.grad(objective)
     n_dof = 2 * r0.shape[0] + 3 * free_box
-    cg = lx.CG(rtol=1e-10, atol=1e-16 * tens_scale, max_steps=20 * n_dof)  # inexact Newton
-    nt = optx.root_find(grad, optx.Newton(rtol=rtol, atol=rtol * tens_scale, linear_solver=cg), yq, args,
-                        max_steps=30, throw=False,
+    cg = lx.CG(rtol=1e-6, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
+    cg_adjoint = lx.CG(rtol=1e-8, atol=0.0, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
+    nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,
+                        max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint),
                         tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
     def report(y):
         r, bx = unpack(y, b0)
@@ -174,7 +178,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, rtol, max_steps):
     rq, bq, Eq, fq = report(yq)
     take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + 1e-9 * jnp.abs(Eq))
     r, bx, E, force = jax.tree.map(lambda a, b: jnp.where(take, a, b), (rn, bn, En, fn), (rq, bq, Eq, fq))
-    ok = take & (force <= 1e3 * rtol)
+    ok = take & (force <= force_tol)
     return r, bx, E, force, ok, qn.stats["num_steps"], nt.stats["num_steps"]
 
 
@@ -188,8 +192,8 @@ def periodic_equilibrium(
     eos=None,
     box: Float[Array, "2 2"] | None = None,
     initial: tuple | None = None,
-    rtol: float = 1e-12,
-    max_steps: int = 2000,
+    force_tol: float = 1e-9,
+    max_steps: int = 20000,
     throw: bool = True,
 ) -> CellEquilibrium:
     """Vertex positions (and, by default, the periods) that minimise the ATN energy.
@@ -206,8 +210,9 @@ def periodic_equilibrium(
     - `initial`: ``(vertices, box)`` to start from; default: the tiling's Lagrangian layout
       scaled so that the mean cell area is ``1/n0``.
 
-    L-BFGS descends the energy, then Newton (conjugate gradients on the Hessian-vector
-    product) converges to `rtol` in the forces. Gradients with respect to the tensions and
+    L-BFGS descends the energy (500 steps; if Newton then fails, up to `max_steps` more), then
+    Newton (conjugate gradients on the Hessian-vector product) converges until the largest
+    force, relative to the mean tension, is below `force_tol`. Gradients with respect to the tensions and
     the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
     """
     tensions = jnp.asarray(tensions)
@@ -239,8 +244,13 @@ def periodic_equilibrium(
         raise ValueError(f"periodic_equilibrium: the starting layout (`initial`, or the labels) folds: cell {k} has "
                          f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
     n0 = jnp.asarray(n0, dtype)
-    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(rtol),
+    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol),
+                                                 min(500, int(max_steps)))
+    if int(max_steps) > 500 and not _known_true(ok):  # under jit: one attempt only
+        r, bx, E, force, ok, q2, nsteps = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
+                                                 jax.lax.stop_gradient(r), n0, free_box, float(force_tol),
                                                  int(max_steps))
+        qsteps = qsteps + q2
     if throw:
         from .._errors import ConvergenceError
 
@@ -249,6 +259,14 @@ def periodic_equilibrium(
                                    f"to the mean tension) after {int(qsteps)} L-BFGS and "
                                    f"{int(nsteps)} Newton steps; energy {float(E):.6g}")
     return CellEquilibrium(r, bx, E, force, ok, (qsteps, nsteps))
+
+
+def _known_true(x) -> bool:
+    """``bool(x)``, or True where `x` is traced under ``jit`` (no retry can be decided there)."""
+    try:
+        return bool(x)
+    except jax.errors.ConcretizationTypeError:
+        return True
 
 
 def _initial_vertices(tiling: Tiling, dtype):
