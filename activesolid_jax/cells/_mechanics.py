@@ -163,7 +163,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps):
     grad = jax.grad(objective)
     n_dof = 2 * r0.shape[0] + 3 * free_box
     cg = lx.CG(rtol=1e-6, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
-    cg_adjoint = lx.CG(rtol=1e-8, atol=0.0, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
+    cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,
                         max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint),
                         tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
