@@ -104,6 +104,10 @@ _SLOW_CASES = {
     "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[1.0-False-shape1]",
     "tests/test_disk_modes.py::test_krylov_isothermal_map_matches_the_dense_path[0.9-shape1]",
     "tests/test_disk_equilibrium.py::test_free_curved_disk_force_balance_and_residual_stress",
+    # the suite then measured 8 min 2 s once (7 min 28 s before): margin
+    "tests/test_bad_input.py::test_unstable_bulk_modulus_eager_and_jit[disk]",
+    "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.0-True-shape0]",
+    "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.4-False-shape0]",
 }
 
 
