@@ -108,6 +108,10 @@ _SLOW_CASES = {
     "tests/test_bad_input.py::test_unstable_bulk_modulus_eager_and_jit[disk]",
     "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.0-True-shape0]",
     "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.4-False-shape0]",
+    # and 8 min 3 s again: two more free-rim solves (the verdict wording and the cable's
+    # linearisation tests stay)
+    "tests/test_free_rim.py::test_a_resolved_uniform_disk_has_a_healthy_diagnosis",
+    "tests/test_free_rim.py::test_rim_cable_obeys_the_laplace_law_of_a_uniform_disk",
 }
 
 
