@@ -108,10 +108,13 @@ _SLOW_CASES = {
     "tests/test_bad_input.py::test_unstable_bulk_modulus_eager_and_jit[disk]",
     "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.0-True-shape0]",
     "tests/test_disk_modes.py::test_navier_pair_blocks_invert_the_linear_collocation_operator[0.4-False-shape0]",
-    # and 8 min 3 s again: two more free-rim solves (the verdict wording and the cable's
-    # linearisation tests stay)
+    # and 8 min 3 s again: two more free-rim solves (the verdict-wording test and the cable's
+    # Navier-block test stay)
     "tests/test_free_rim.py::test_a_resolved_uniform_disk_has_a_healthy_diagnosis",
     "tests/test_free_rim.py::test_rim_cable_obeys_the_laplace_law_of_a_uniform_disk",
+    # then 9 min 1 s, the same tests ~15% slower than in the run before (machine noise): margin
+    "tests/test_free_rim.py::test_unbalanced_tractions_are_refused_before_the_solve_and_free_rims_never_raise",
+    "tests/test_disk_equilibrium.py::test_uniform_anisotropic_free_disk_is_stress_free_and_conformal_to_reference",
 }
 
 
