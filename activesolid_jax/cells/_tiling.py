@@ -131,7 +131,7 @@ def periodic_tiling(labels: Float[Array, "C 2"], period, embedding=None) -> Tili
     # keep the image whose lowest-numbered cell sits in the central period
     low = np.argmin(cell, axis=1)
     keep = np.all(shift[np.arange(len(tri)), low] == 0, axis=1)
-    cell, shift = cell[keep], shift[keep] - 0  # (V, 3), (V, 3, 2)
+    cell, shift = cell[keep], shift[keep]  # (V, 3), (V, 3, 2)
     if np.any(cell[:, 0] == cell[:, 1]) or np.any(cell[:, 1] == cell[:, 2]) or np.any(cell[:, 0] == cell[:, 2]):
         raise ValueError("periodic_tiling: a triangle touches two images of one cell; the period holds too few "
                          "cells (use at least 3 per period in each direction)")
