@@ -466,3 +466,24 @@ def _residual_panel(ax, times, residual, ylabel, time_unit=""):
     ax.set_ylabel(ylabel)
     ax.legend()
     ax.set_title("residuals against time")
+
+
+def plot_cells(ax, tiling, vertices, box, tensions, *, cmap: str = "viridis", lw: float = 1.0, colorbar: bool = True):
+    """Draw a cell tiling (``activesolid_jax.cells``): each interface a segment from its first
+    vertex, coloured by its tension ``τ`` (units of ``p0``); the box's periodic images are not
+    drawn. Returns the ``LineCollection``."""
+    from matplotlib.collections import LineCollection
+
+    from .cells import interface_vectors
+
+    r = np.asarray(vertices)
+    d = np.asarray(interface_vectors(tiling, vertices, box))
+    a = r[np.asarray(tiling.edges)[:, 0]]
+    segs = np.stack([a, a + d], axis=1)
+    lc = LineCollection(segs, array=np.asarray(tensions), cmap=cmap, linewidths=lw)
+    ax.add_collection(lc)
+    ax.autoscale_view()
+    ax.set_aspect("equal")
+    if colorbar:
+        ax.figure.colorbar(lc, ax=ax, label="interface tension τ / p0")
+    return lc

@@ -191,3 +191,73 @@ def test_coarse_grained_metric_and_density_converge_at_second_order():
     (g1, n1), (g2, n2) = errs
     assert g2 < 0.05 and n2 < 0.01, errs
     assert g1 / g2 > 3 and n1 / n2 > 3, errs  # 4 at second order
+
+
+def _drifting_metric(xi, t=0.0):
+    """A non-uniform metric (density gradient, |μ| rotating across the tissue) whose
+    anisotropy grows with t."""
+    x, y = jnp.real(xi), jnp.imag(xi)
+    mu = (0.2 + 0.1 * t) * jnp.exp(1j * y) * jnp.ones_like(x)
+    return asj.metric_from_beltrami(mu, jnp.exp(0.1 * jnp.sin(x)))
+
+
+def test_tissue_from_metric_equilibrium_simulate_and_tracks_round_trip(tmp_path):
+    """The front door: ~100 cells from a non-uniform metric; their equilibrium, started from
+    the continuum's, agrees with the continuum ``w`` at the labels to the discretisation error
+    (second order in the cell spacing: 2.9e-3 of the period at 80 cells in the benchmark);
+    a quasi-static run stops with "T1 due" when an interface falls below the threshold; the
+    centroid tracks come back through ``read_tracks`` exactly, scaled."""
+    grid = asj.PeriodicGrid(16, length=2 * np.pi)
+    tis = cells.Tissue.from_metric(grid, _drifting_metric, n_cells=100)
+    assert 90 <= tis.n_cells <= 110
+    assert float(jnp.mean(tis.density)) == pytest.approx(1.0, rel=1e-12)
+    sol = cells.equilibrium(tis, bulk_modulus=2.0)
+    assert bool(sol.converged) and float(sol.cells.force) <= 1e-9
+    c = sol.centroids[:, 0] + 1j * sol.centroids[:, 1]
+    w = sol.continuum.w.interpolate(tis.tiling.labels[:, 0] + 1j * tis.tiling.labels[:, 1])
+    cc, wc = c - c.mean(), w - w.mean()
+    rot = jnp.exp(1j * jnp.angle(jnp.sum(jnp.conj(cc) * wc)))
+    err = float(jnp.max(jnp.abs(rot * cc - wc)) / jnp.abs(sol.continuum.w.periods[0]))
+    assert 1e-5 < err < 3e-3, err  # the cells are not the continuum: a discretisation error, and a small one
+
+    from activesolid_jax.plotting import _subplots, plot_cells
+
+    fig, ax = _subplots()
+    lc = plot_cells(ax, tis.tiling, sol.cells.vertices, sol.cells.box, tis.tensions)
+    segs = np.asarray(lc.get_segments())
+    ell = jnp.linalg.norm(cells.interface_vectors(tis.tiling, sol.cells.vertices, sol.cells.box), axis=-1)
+    np.testing.assert_allclose(np.linalg.norm(segs[:, 1] - segs[:, 0], axis=-1), ell, rtol=1e-12)
+    np.testing.assert_allclose(lc.get_array(), tis.tensions)
+
+    with pytest.warns(UserWarning, match="T1 is due at t = 1"):
+        tr = cells.simulate(tis, _drifting_metric, [0.0, 0.5, 1.0], bulk_modulus=2.0, t1_threshold=0.45)
+    assert tr.stop == "T1 due" and len(tr.t1_edges) >= 1
+    np.testing.assert_array_equal(tr.times, [0.0, 0.5])
+    assert tr.shortest[1] < tr.shortest[0]  # the interfaces shorten as the anisotropy grows
+    np.testing.assert_allclose(tr.centroids[0], np.asarray(sol.centroids), atol=1e-9)
+    assert np.all(tr.force <= 1e-9)
+
+    path = tmp_path / "cells.csv"
+    cells.write_tracks(path, tr, length_scale=10.0, time_scale=2.0)
+    tk = asj.read_tracks(path)
+    ids, frames, pos, mask = tk.as_grid()
+    np.testing.assert_array_equal(ids, np.arange(tis.n_cells))
+    np.testing.assert_array_equal(frames, [0.0, 1.0])
+    assert mask.all()
+    np.testing.assert_array_equal(pos, 10.0 * (tr.centroids[..., 0] + 1j * tr.centroids[..., 1]).T)
+
+
+def test_tissue_front_door_refuses_bad_input_by_name():
+    grid = asj.PeriodicGrid(8, length=2 * np.pi)
+    with pytest.raises(ValueError, match="`n_cells` must be at least 12"):
+        cells.Tissue.from_metric(grid, _drifting_metric, n_cells=2)
+    with pytest.raises(TypeError, match="`n_cells` must be an integer"):
+        cells.Tissue.from_metric(grid, _drifting_metric, n_cells=50.5)
+    with pytest.raises(NotImplementedError, match="`grid` must be a PeriodicGrid"):
+        cells.Tissue.from_metric(asj.DiskGrid(8, 16), _drifting_metric, n_cells=50)
+    bad = jnp.broadcast_to(jnp.array([[1.0, 2.0], [2.0, 1.0]]), (8, 8, 2, 2))  # not positive definite
+    with pytest.raises(ValueError, match="g"):
+        cells.Tissue.from_metric(grid, bad, n_cells=50)
+    empty = cells.CellTrajectory(*(np.zeros((0,)) for _ in range(7)), np.zeros((0, 2)), "not converged")
+    with pytest.raises(ValueError, match="no saved states"):
+        cells.write_tracks("unused.csv", empty)

@@ -26,6 +26,14 @@ from ._sampling import (
     isothermal_lattice_labels as isothermal_lattice_labels,
     lattice_density as lattice_density,
 )
+from ._tissue import (
+    CellTrajectory as CellTrajectory,
+    Tissue as Tissue,
+    TissueEquilibrium as TissueEquilibrium,
+    equilibrium as equilibrium,
+    simulate as simulate,
+    write_tracks as write_tracks,
+)
 from ._tiling import (
     Tiling as Tiling,
     periodic_tiling as periodic_tiling,

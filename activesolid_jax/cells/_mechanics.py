@@ -194,6 +194,7 @@ def periodic_equilibrium(
     initial: tuple | None = None,
     force_tol: float = 1e-9,
     max_steps: int = 20000,
+    descent_steps: int = 500,
     throw: bool = True,
 ) -> CellEquilibrium:
     """Vertex positions (and, by default, the periods) that minimise the ATN energy.
@@ -210,7 +211,7 @@ def periodic_equilibrium(
     - `initial`: ``(vertices, box)`` to start from; default: the tiling's Lagrangian layout
       scaled so that the mean cell area is ``1/n0``.
 
-    L-BFGS descends the energy (500 steps; if Newton then fails, up to `max_steps` more), then
+    L-BFGS descends the energy (`descent_steps`; if Newton then fails, up to `max_steps` more), then
     Newton (conjugate gradients on the Hessian-vector product) converges until the largest
     force, relative to the mean tension, is below `force_tol`. Gradients with respect to the tensions and
     the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
@@ -245,8 +246,8 @@ def periodic_equilibrium(
                          f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
     n0 = jnp.asarray(n0, dtype)
     r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol),
-                                                 min(500, int(max_steps)))
-    if int(max_steps) > 500 and not _known_true(ok):  # under jit: one attempt only
+                                                 max(1, min(int(descent_steps), int(max_steps))))
+    if int(max_steps) > int(descent_steps) and not _known_true(ok):  # under jit: one attempt only
         r, bx, E, force, ok, q2, nsteps = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
                                                  jax.lax.stop_gradient(r), n0, free_box, float(force_tol),
                                                  int(max_steps))

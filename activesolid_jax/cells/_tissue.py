@@ -1,0 +1,275 @@
+"""The front door of the cell model: a tissue of cells built from a continuum tension metric,
+its equilibrium started from the continuum's, a quasi-static run under a changing metric, and
+the export of its centroid tracks in the CSV that :func:`activesolid_jax.read_tracks` reads.
+
+Units and conventions (docs/theory.md §4, "Cells and continuum"): labels ``ξ`` in the
+Lagrangian cell ``[0, L)²`` of the continuum grid; the tension metric ``g`` in units of
+``p0²``, so that an interface between cells ``i, j`` carries ``τ_ij = p0 |ξ_j - ξ_i|_g``
+(paper, "Discrete theory: 2d tension networks"); the reference density ``n0 = N / L²`` (cells
+per unit physical area at ``p = p0``); the equation of state is the continuum's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time as _time
+import warnings
+from typing import Callable
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._mechanics import (CellEquilibrium, cell_centroids, interface_vectors, layout_from_map, periodic_equilibrium,
+                         tensions_from_metric)
+from ._sampling import isothermal_lattice_labels, lattice_density
+from ._tiling import Tiling, periodic_tiling
+
+_MIN_NX, _MIN_NY = 3, 4  # the smallest lattice whose periodic Delaunay triangulation is simple
+# L-BFGS steps before Newton from a start near the answer (the continuum's layout, the last
+# saved state); the full descent follows only if Newton then fails
+_NEAR_START_DESCENT = 20
+
+
+def _metric_on_grid(grid, g, name="g"):
+    from .._validate import check_metric
+
+    if callable(g):
+        g = g(grid.xi)
+    return check_metric(grid, jnp.asarray(g), name)
+
+
+def _metric_interpolant(grid, g):
+    """``ξ ↦ g(ξ)`` by spectral interpolation of the grid values (the three independent parts)."""
+    def at(xi):
+        parts = [grid.interpolate(g[..., a, b], xi).real for a, b in ((0, 0), (0, 1), (1, 1))]
+        return jnp.stack([jnp.stack([parts[0], parts[1]], -1), jnp.stack([parts[1], parts[2]], -1)], -2)
+    return at
+
+
+class Tissue(eqx.Module):
+    """A periodic tissue of polygonal cells whose interfacial tensions sample a continuum
+    tension metric (:meth:`from_metric`).
+
+    **Fields:** `tiling` (:class:`Tiling`); `tensions` ``(E,)`` in units of ``p0``; `n0` the
+    reference cell density (cells per unit physical area at ``p = p0``); `p0`; `grid` the
+    continuum :class:`~activesolid_jax.PeriodicGrid` and `metric` ``g`` on it; `reference` the
+    isothermal map of ``g`` that laid out the cells; `density` the continuum label density of
+    these cells in units of ``n0`` (:func:`lattice_density`, mean 1), to give the continuum
+    solve of the same tissue.
+    """
+
+    tiling: Tiling
+    tensions: Float[Array, " E"]
+    n0: float = eqx.field(static=True)
+    p0: float = eqx.field(static=True)
+    grid: object = eqx.field(static=True)
+    metric: Float[Array, "n n 2 2"]
+    reference: object
+    density: Float[Array, "n n"]
+
+    @property
+    def n_cells(self) -> int:
+        return self.tiling.n_cells
+
+    @classmethod
+    def from_metric(cls, grid, g, *, n_cells: int, p0: float = 1.0) -> "Tissue":
+        """About `n_cells` cells on a triangular lattice that is regular in the isothermal
+        frame of `g` (so that the tension triangles are near-equilateral, docs/theory.md §4),
+        pulled back to labels; the tiling is the dual of their periodic Delaunay triangulation
+        and the tensions are ``τ_ij = p0 |ξ_j - ξ_i|_g`` at the interface midpoints.
+
+        `grid`: a :class:`~activesolid_jax.PeriodicGrid` (cells on the disk are not built
+        yet); `g`: the tension metric on it ``(n, n, 2, 2)`` or a callable of the complex
+        labels. The lattice has ``nx × ny`` cells, ``ny`` even, with ``nx·ny`` the nearest such
+        product to `n_cells` that keeps the lattice near-equilateral; at least 3 × 4."""
+        from .._statics import isothermal_coordinates
+        from ..torus import PeriodicGrid
+
+        if not isinstance(grid, PeriodicGrid):
+            raise NotImplementedError(f"cells.Tissue.from_metric: `grid` must be a PeriodicGrid; cells on "
+                                      f"{type(grid).__name__} are not built yet")
+        if isinstance(n_cells, bool) or not isinstance(n_cells, (int, np.integer)):
+            raise TypeError(f"cells.Tissue.from_metric: `n_cells` must be an integer, got {n_cells!r}")
+        if n_cells < _MIN_NX * _MIN_NY:
+            raise ValueError(f"cells.Tissue.from_metric: `n_cells` must be at least {_MIN_NX * _MIN_NY} (a "
+                             f"{_MIN_NX} × {_MIN_NY} periodic lattice), got {n_cells}")
+        if not (np.isfinite(p0) and p0 > 0):
+            raise ValueError(f"cells.Tissue.from_metric: `p0` must be positive, got {p0}")
+        g = _metric_on_grid(grid, g)
+        iso = isothermal_coordinates(grid, g).map
+        P1, P2 = (complex(p) for p in iso.periods)
+        aspect = abs(P2.imag * P1.real - P2.real * P1.imag) / abs(P1) ** 2  # height / width of the period
+        nx = max(_MIN_NX, round(math.sqrt(n_cells * math.sqrt(3) / (2 * aspect))))
+        ny = max(_MIN_NY, 2 * round(n_cells / nx / 2))
+        labels, per = isothermal_lattice_labels(iso, nx, ny)
+        tiling = periodic_tiling(labels, per, embedding=iso)
+        tau = tensions_from_metric(tiling, _metric_interpolant(grid, g), p0)
+        L = float(grid.length)
+        return cls(tiling, tau, tiling.n_cells / (L * L), float(p0), grid, g, iso, lattice_density(iso))
+
+    def with_metric(self, g) -> "Tissue":
+        """The same cells (labels and topology) with tensions from another metric `g` (an
+        array on :attr:`grid` or a callable of the labels)."""
+        g = _metric_on_grid(self.grid, g)
+        tau = tensions_from_metric(self.tiling, _metric_interpolant(self.grid, g), self.p0)
+        return dataclasses.replace(self, tensions=tau, metric=g)
+
+
+class TissueEquilibrium(eqx.Module):
+    """A force-balanced tissue (:func:`equilibrium`): the cell equilibrium `cells`
+    (:class:`CellEquilibrium`), the cell `centroids` ``(C, 2)``, and the `continuum`
+    equilibrium of the same metric and density that started it (or None)."""
+
+    cells: CellEquilibrium
+    centroids: Float[Array, "C 2"]
+    continuum: object = None
+
+    @property
+    def converged(self):
+        return self.cells.converged
+
+
+def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start: str = "continuum",
+                force_tol: float = 1e-9, max_steps: int = 20000, throw: bool = True) -> TissueEquilibrium:
+    """The ATN equilibrium of `tissue` (paper, "Discrete theory: 2d tension networks"):
+    vertex positions and periods minimising ``Σ τ_ij ℓ_ij + Σ_i W(A_i)``, with the continuum's
+    equation of state (`bulk_modulus` or `eos`, ``p0`` of the tissue). See
+    :func:`periodic_equilibrium` for `box`, `force_tol`, `max_steps`, `throw`.
+
+    `start`: ``"continuum"`` (default) solves the continuum equilibrium of the same metric and
+    density first (:func:`activesolid_jax.equilibrium`) and starts the cells from its map at
+    their labels, a layout within the discretisation error of the answer, so that Newton
+    needs no descent; ``"reference"`` starts from the isothermal reference, scaled to the
+    reference density."""
+    from .._statics import equilibrium as continuum_equilibrium
+
+    if start not in ("continuum", "reference"):
+        raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
+    cont = None
+    if start == "continuum":
+        cont = continuum_equilibrium(tissue.grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus,
+                                     eos=eos, p0=tissue.p0, throw=throw)
+        initial = layout_from_map(tissue.tiling, cont.w)
+    else:
+        initial = layout_from_map(tissue.tiling, tissue.reference, n0=tissue.n0)
+    eq = periodic_equilibrium(tissue.tiling, tissue.tensions, n0=tissue.n0, bulk_modulus=bulk_modulus, eos=eos,
+                              p0=tissue.p0, box=box, initial=initial, force_tol=force_tol, max_steps=max_steps,
+                              descent_steps=_NEAR_START_DESCENT, throw=throw)
+    return TissueEquilibrium(eq, cell_centroids(tissue.tiling, eq.vertices, eq.box), cont)
+
+
+@dataclasses.dataclass(frozen=True)
+class CellTrajectory:
+    """A quasi-static cell run (:func:`simulate`), on the host (NumPy).
+
+    **Fields:** `times` ``(T,)``; `vertices` ``(T, V, 2)``; `boxes` ``(T, 2, 2)`` (columns the
+    physical periods); `centroids` ``(T, C, 2)``; `energy`, `force` (the largest vertex force
+    relative to the mean tension) and `shortest` (the shortest interface over the mean) per
+    saved time; `labels` ``(C, 2)`` the cells' labels; `stop` why the run ended: ``"t_end"``,
+    ``"T1 due"`` (an interface fell below the threshold: the topology is fixed in this version,
+    so the run stops there rather than pass through a T1), or ``"not converged"``; `t1_edges`
+    the interfaces that were due at the stop."""
+
+    times: np.ndarray
+    vertices: np.ndarray
+    boxes: np.ndarray
+    centroids: np.ndarray
+    energy: np.ndarray
+    force: np.ndarray
+    shortest: np.ndarray
+    labels: np.ndarray
+    stop: str
+    t1_edges: tuple = ()
+
+
+def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1_threshold: float = 0.05,
+             force_tol: float = 1e-9, max_steps: int = 20000, progress: bool = False) -> CellTrajectory:
+    """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the
+    metric ``metric(ξ, t)`` (a callable of the complex labels and the time returning
+    ``(..., 2, 2)``, e.g. ``g(t)`` of a continuum run, whose ``∂t log g = m`` is the active
+    tension dynamics of the paper) and the vertices are force-balanced, each solve started
+    from the last (the first from the continuum, :func:`equilibrium`).
+
+    The tiling's topology is fixed: when an interface's length falls below `t1_threshold`
+    times the mean, a T1 is due; the run stops there with ``stop = "T1 due"`` and a warning
+    naming the interfaces and the time (the saved states are all before it). `progress`
+    prints one line per saved time."""
+    times = np.asarray(times, float)
+    if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise ValueError("cells.simulate: `times` must be a non-empty, finite, increasing 1-D sequence")
+    if not callable(metric):
+        raise TypeError("cells.simulate: `metric` must be a callable (ξ, t) -> g of shape (..., 2, 2)")
+    if not (0 < t1_threshold < 1):
+        raise ValueError(f"cells.simulate: `t1_threshold` must lie in (0, 1), got {t1_threshold}")
+    rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest")}
+    stop, due, initial, kept = "t_end", (), None, []
+    t_wall = _time.perf_counter()
+    for k, t in enumerate(times):
+        tis = tissue.with_metric(lambda xi, t=t: metric(xi, t))
+        if initial is None:
+            sol = equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
+                              throw=False)
+            eq = sol.cells
+        else:
+            eq = periodic_equilibrium(tis.tiling, tis.tensions, n0=tis.n0, bulk_modulus=bulk_modulus, eos=eos,
+                                      p0=tis.p0, initial=initial, force_tol=force_tol, max_steps=max_steps,
+                                      descent_steps=_NEAR_START_DESCENT, throw=False)
+        if not bool(eq.converged):
+            stop = "not converged"
+            warnings.warn(f"cells.simulate: the equilibrium at t = {t:g} did not converge (largest force "
+                          f"{float(eq.force):.1e}); the run stops there", stacklevel=2)
+            break
+        ell = np.linalg.norm(np.asarray(interface_vectors(tis.tiling, eq.vertices, eq.box)), axis=-1)
+        short = ell / ell.mean()
+        if np.any(short < t1_threshold):
+            stop, due = "T1 due", tuple(int(e) for e in np.flatnonzero(short < t1_threshold))
+            warnings.warn(f"cells.simulate: a T1 is due at t = {t:g}: interface(s) {list(due)[:8]} fell below "
+                          f"{t1_threshold:g} of the mean length; this version keeps the topology fixed, so the run "
+                          "stops before it", stacklevel=2)
+            break
+        kept.append(t)
+        rec["vertices"].append(np.asarray(eq.vertices))
+        rec["boxes"].append(np.asarray(eq.box))
+        rec["centroids"].append(np.asarray(cell_centroids(tis.tiling, eq.vertices, eq.box)))
+        rec["energy"].append(float(eq.energy))
+        rec["force"].append(float(eq.force))
+        rec["shortest"].append(float(short.min()))
+        initial = (eq.vertices, eq.box)
+        if progress:
+            print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), shortest interface {short.min():.3f} of the "
+                  f"mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
+    V, C = tissue.tiling.n_vertices, tissue.n_cells
+
+    def stack(name, shape):
+        return np.stack(rec[name]) if rec[name] else np.zeros((0,) + shape)
+
+    return CellTrajectory(np.asarray(kept), stack("vertices", (V, 2)), stack("boxes", (2, 2)),
+                          stack("centroids", (C, 2)), np.asarray(rec["energy"]), np.asarray(rec["force"]),
+                          np.asarray(rec["shortest"]), np.asarray(tissue.tiling.labels), stop, due)
+
+
+def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0, time_scale: float = 1.0) -> None:
+    """Write the cell centroids of `trajectory` as tracks (one per cell, ``track_id`` the
+    cell index) in the CSV that :func:`activesolid_jax.read_tracks` and ``activesolid infer``
+    read: columns ``track_id, t, x, y``, positions times `length_scale` and times times
+    `time_scale` (e.g. µm per simulation length, minutes per simulation time; the fit is then
+    told those units, as for any CSV of tracks). Written atomically (no half-written file)."""
+    from .._atomic import atomic_path
+
+    if trajectory.times.size == 0:
+        raise ValueError("cells.write_tracks: `trajectory` has no saved states")
+    for name, v in (("length_scale", length_scale), ("time_scale", time_scale)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"cells.write_tracks: `{name}` must be positive, got {v}")
+    T, C = trajectory.centroids.shape[:2]
+    tid = np.repeat(np.arange(C), T)
+    t = np.tile(trajectory.times * time_scale, C)
+    xy = np.transpose(trajectory.centroids, (1, 0, 2)).reshape(-1, 2) * length_scale
+    with atomic_path(path, ".csv") as tmp:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("track_id,t,x,y\n")
+            for row in zip(tid, t, xy[:, 0], xy[:, 1]):
+                fh.write(f"{int(row[0])},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r}\n")
