@@ -64,6 +64,18 @@ def cell_error(nx, iso, sol):
     eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=start)
     jax.block_until_ready(eq.vertices)
     t_warm = time.perf_counter() - t
+    # the front door's start (cells.equilibrium): the continuum equilibrium at the labels, 20 L-BFGS steps
+    near = cells.layout_from_map(til, sol.w)
+    t = time.perf_counter()
+    eqc = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=near, descent_steps=20)
+    jax.block_until_ready(eqc.vertices)
+    tc_first = time.perf_counter() - t
+    t = time.perf_counter()
+    eqc = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=B, throw=False, initial=near, descent_steps=20)
+    jax.block_until_ready(eqc.vertices)
+    tc_warm = time.perf_counter() - t
+    ca, cb = cells.cell_centroids(til, eqc.vertices, eqc.box), cells.cell_centroids(til, eq.vertices, eq.box)
+    same = float(jnp.max(jnp.abs((ca - ca.mean(0)) - (cb - cb.mean(0)))))  # up to the translation gauge
     c = cells.cell_centroids(til, eq.vertices, eq.box)
     c = c[:, 0] + 1j * c[:, 1]
     w = sol.w.interpolate(til.labels[:, 0] + 1j * til.labels[:, 1])
@@ -71,7 +83,8 @@ def cell_error(nx, iso, sol):
     rot = jnp.exp(1j * jnp.angle(jnp.sum(jnp.conj(cc) * wc)))
     err = float(jnp.max(jnp.abs(rot * cc - wc)) / jnp.abs(sol.w.periods[0]))
     ell = jnp.linalg.norm(cells.interface_vectors(til, eq.vertices, eq.box), axis=-1)
-    return til.n_cells, err, t_first, t_warm, bool(eq.converged), float(eq.force), eq.steps, float(ell.min() / ell.mean())
+    return (til.n_cells, err, t_first, t_warm, bool(eq.converged), float(eq.force), eq.steps, float(ell.min() / ell.mean()),
+            (tc_first, tc_warm, bool(eqc.converged), eqc.steps, same))
 
 
 def gradient_cost(nx, iso):
@@ -112,14 +125,17 @@ def main():
     print(f"continuum {a.grid}² equilibrium: resolution {float(sol.resolution):.1e}, cold {tc:.2f} s, warm {tw:.3f} s",
           flush=True)
     print("| cells N | max centroid error / period | order (in N^-1/2) | cell solve, first call [s] | warm [s] | "
-          "warm ratio to the warm continuum solve | converged (force) | L-BFGS, Newton steps | shortest interface / mean |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "warm ratio to the warm continuum solve | converged (force) | L-BFGS, Newton steps | shortest interface / mean "
+          "| from the continuum: first call, warm [s] (warm ratio to the warm continuum) | converged, steps | "
+          "centroids differ by |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     prev = None
     for nx in (int(x) for x in a.ns.split(",")):
-        N, err, t1, t2, ok, force, steps, short = cell_error(nx, iso, sol)
+        N, err, t1, t2, ok, force, steps, short, (c1, c2, okc, stc, same) = cell_error(nx, iso, sol)
         order = "" if prev is None else f"{np.log(prev[1] / err) / np.log(np.sqrt(N / prev[0])):.2f}"
         print(f"| {N} | {err:.2e} | {order} | {t1:.2f} | {t2:.2f} | {t2 / tw:.0f}× | {ok} ({force:.0e}) | "
-              f"{int(steps[0])}, {int(steps[1])} | {short:.2f} |", flush=True)
+              f"{int(steps[0])}, {int(steps[1])} | {short:.2f} | {c1:.2f}, {c2:.2f} ({c2 / tw:.0f}×) | "
+              f"{okc}, {int(stc[0])}, {int(stc[1])} | {same:.0e} |", flush=True)
         prev = (N, err)
     if a.grad:
         print("| cells N | warm forward (from a converged start) [s] | warm gradient [s] | gradient / forward |")

@@ -261,3 +261,34 @@ def test_tissue_front_door_refuses_bad_input_by_name():
     empty = cells.CellTrajectory(*(np.zeros((0,)) for _ in range(7)), np.zeros((0, 2)), "not converged")
     with pytest.raises(ValueError, match="no saved states"):
         cells.write_tracks("unused.csv", empty)
+
+
+@pytest.mark.slow  # ~60 s (two preconditioner settings, each a solve and a gradient)
+def test_the_preconditioned_newton_and_adjoint_solves_agree_with_plain_cg():
+    """The two-level preconditioner (a trigonometric coarse space in the labels and the vertex
+    Hessian's 2×2 blocks, module ``cells._precondition``) changes how fast CG converges, not
+    the answer: the equilibrium and the implicit gradient with ``preconditioner_degree=3`` equal
+    those of plain CG (degree 0) on a jittered 192-cell tiling with a free box and a
+    non-uniform tension field."""
+    labels, per = cells.triangular_lattice_labels(12, 16, jitter=0.2, seed=5)
+    til = cells.periodic_tiling(labels, per)
+    rng = np.random.default_rng(1)
+    tau0 = jnp.asarray(1.0 + 0.15 * rng.uniform(-1, 1, til.n_edges))
+    wts = jnp.asarray(rng.standard_normal((til.n_cells, 2)))
+    n0 = til.n_cells / (per[0] * per[1])
+
+    def solve(tau, degree):
+        return cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=2.0, preconditioner_degree=degree)
+
+    def loss(tau, degree):
+        eq = solve(tau, degree)
+        c = cells.cell_centroids(til, eq.vertices, eq.box)
+        return jnp.sum(wts * (c - c.mean(axis=0))) + jnp.sum(eq.box)
+
+    plain, pre = solve(tau0, 0), solve(tau0, 3)
+    assert bool(plain.converged) and bool(pre.converged)
+    np.testing.assert_allclose(pre.box, plain.box, atol=1e-10)
+    c0, c1 = (cells.cell_centroids(til, e.vertices, e.box) for e in (plain, pre))
+    np.testing.assert_allclose(c1 - c1.mean(0), c0 - c0.mean(0), atol=1e-9)
+    g0, g1 = (jax.grad(loss)(tau0, d) for d in (0, 3))
+    np.testing.assert_allclose(g1, g0, rtol=1e-6, atol=1e-8 * float(jnp.max(jnp.abs(g0))))

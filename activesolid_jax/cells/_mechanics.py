@@ -29,6 +29,9 @@ import optimistix as optx
 from jaxtyping import Array, Float
 import numpy as np
 
+from ._precondition import (PreconditionedCG, coarse_degree, coarse_space, two_level_preconditioner,
+                            vertex_diagonal_blocks)
+
 from .._stress import LinearEOS, resolve_eos
 from ._tiling import Tiling
 
@@ -137,7 +140,7 @@ def _box_from(params):
 
 
 @eqx.filter_jit
-def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps):
+def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, coarse=None, block_jacobi=True):
     """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
     tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
     r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
@@ -164,6 +167,14 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps):
     n_dof = 2 * r0.shape[0] + 3 * free_box
     cg = lx.CG(rtol=1e-6, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
     cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
+    hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
+    degree = coarse_degree(r0.shape[0]) if coarse is None else int(coarse)
+    if degree > 0:  # a two-level preconditioner, built once where Newton starts (module _precondition)
+        space = coarse_space(_initial_vertices(tiling, r0.dtype), tiling.period, degree, free_box, r0.dtype)
+        rq, bq0 = unpack(yq, b0)
+        blocks = vertex_diagonal_blocks(tiling, rq, bq0, *sargs[:2], n0) if block_jacobi else None
+        pre = two_level_preconditioner(hvp, yq, space, blocks=blocks)
+        cg, cg_adjoint = PreconditionedCG(cg, pre), PreconditionedCG(cg_adjoint, pre)
     nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,
                         max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint),
                         tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
@@ -195,6 +206,7 @@ def periodic_equilibrium(
     force_tol: float = 1e-9,
     max_steps: int = 20000,
     descent_steps: int = 500,
+    preconditioner_degree: int | None = None,
     throw: bool = True,
 ) -> CellEquilibrium:
     """Vertex positions (and, by default, the periods) that minimise the ATN energy.
@@ -212,7 +224,9 @@ def periodic_equilibrium(
       scaled so that the mean cell area is ``1/n0``.
 
     L-BFGS descends the energy (`descent_steps`; if Newton then fails, up to `max_steps` more), then
-    Newton (conjugate gradients on the Hessian-vector product) converges until the largest
+    Newton (conjugate gradients on the Hessian-vector product, preconditioned by a coarse space
+    of trigonometric degree `preconditioner_degree` in the labels and the vertices' 2×2 Hessian
+    blocks; None: 3 from 1500 vertices on, else none) converges until the largest
     force, relative to the mean tension, is below `force_tol`. Gradients with respect to the tensions and
     the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
     """
@@ -246,11 +260,11 @@ def periodic_equilibrium(
                          f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
     n0 = jnp.asarray(n0, dtype)
     r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol),
-                                                 max(1, min(int(descent_steps), int(max_steps))))
+                                                 max(1, min(int(descent_steps), int(max_steps))), preconditioner_degree)
     if int(max_steps) > int(descent_steps) and not _known_true(ok):  # under jit: one attempt only
         r, bx, E, force, ok, q2, nsteps = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
                                                  jax.lax.stop_gradient(r), n0, free_box, float(force_tol),
-                                                 int(max_steps))
+                                                 int(max_steps), preconditioner_degree)
         qsteps = qsteps + q2
     if throw:
         from .._errors import ConvergenceError

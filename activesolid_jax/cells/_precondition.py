@@ -1,0 +1,193 @@
+"""A two-level preconditioner for the Hessian of the ATN energy (the Newton and adjoint solves
+of :func:`periodic_equilibrium`).
+
+The Hessian of a tiling of ``N`` cells is an elasticity operator on the vertices: its
+condition number grows like ``N``, so conjugate gradients need ``O(√N)`` iterations per solve
+(about 600 per Newton step at 4736 cells, twice that with a free box). The additive
+two-level preconditioner
+
+    P = D⁻¹ + Φ (Φᵀ H Φ)⁻¹ Φᵀ
+
+takes care of the long waves by a coarse space ``Φ``: the trigonometric polynomials of degree
+≤ `K` in the labels (a displacement field of each component, evaluated at the label of each
+vertex's tension triangle) and, with a free box, the three box parameters. ``D`` holds the
+2×2 diagonal blocks of the vertex Hessian (assembled from its interfaces and cells,
+:func:`vertex_hessian`), or the mean vertex diagonal (a Hutchinson estimate). ``Φ`` is applied separably
+(``e^{i k·ξ} = e^{i k1 ξ1} e^{i k2 ξ2}``), so it costs ``O(V K²)``, not a dense matrix; the coarse
+matrix costs one Hessian-vector product per coarse unknown. It is built once, at the point
+where Newton starts, and serves every Newton step and the gradient's adjoint solve.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+
+
+class _CoarseSpace(eqx.Module):
+    ex: jax.Array  # (V, n1) e^{i k1 ξ1}
+    ey: jax.Array  # (V, n2) e^{i k2 ξ2}
+    idx: jax.Array  # active real coarse unknowns in the (2, n1, n2, 2) layout
+    shape: tuple = eqx.field(static=True)
+    free_box: bool = eqx.field(static=True)
+
+    @property
+    def size(self) -> int:
+        return int(self.idx.size) + 3 * self.free_box
+
+    def prolong(self, q):
+        """Coarse unknowns ``(m,)`` → a vertex field (and box parameters)."""
+        nf = int(self.idx.size)
+        full = jnp.zeros(int(np.prod(self.shape)), q.dtype).at[self.idx].set(q[:nf]).reshape(self.shape)
+        Q = full[..., 0] + 1j * full[..., 1]  # (2, n1, n2)
+        T = jnp.einsum("vk,ckl->cvl", self.ex, Q)  # a matrix product per component, then a row-wise dot
+        v = jnp.real(jnp.sum(T * self.ey[None], axis=-1)).T
+        return (v, q[nf:]) if self.free_box else v
+
+    def restrict(self, y):
+        """The adjoint of :meth:`prolong` (real inner products)."""
+        v, b = y if self.free_box else (y, None)
+        Z = jnp.einsum("vck,vl->ckl", v[:, :, None] * self.ex[:, None, :], self.ey)
+        full = jnp.stack([jnp.real(Z), -jnp.imag(Z)], -1).reshape(-1)[self.idx]
+        return jnp.concatenate([full, b]) if self.free_box else full
+
+
+def coarse_degree(n_vertices: int) -> int:
+    """The coarse space's degree: 3 (measured best of 0, 3, 5 at 4736 and 13392 cells: it halves
+    and more the time of the solve), and 0 (no preconditioner) below 1500 vertices, where
+    unpreconditioned CG is already fast and the coarse space is not much smaller than the problem."""
+    return 3 if n_vertices >= 1500 else 0
+
+
+def coarse_space(labels_v, period, degree: int, free_box: bool, dtype) -> _CoarseSpace:
+    """The coarse space of trigonometric degree ≤ `degree` at the vertex labels ``(V, 2)``."""
+    k1 = np.arange(-degree, degree + 1)
+    k2 = np.arange(0, degree + 1)
+    lab = jnp.asarray(labels_v, dtype)  # traced inside the solver's jit
+    ex = jnp.exp(2j * np.pi * jnp.outer(lab[:, 0], jnp.asarray(k1, dtype)) / period[0])
+    ey = jnp.exp(2j * np.pi * jnp.outer(lab[:, 1], jnp.asarray(k2, dtype)) / period[1])
+    shape = (2, k1.size, k2.size, 2)
+    act = np.zeros(shape, bool)
+    K1, K2 = np.meshgrid(k1, k2, indexing="ij")
+    half = (K2 > 0) | (K1 >= 0)  # one of each ±k pair
+    act[:, :, :, 0] = half
+    act[:, :, :, 1] = half & ~((K1 == 0) & (K2 == 0))  # the constant has no sine
+    return _CoarseSpace(ex, ey, jnp.asarray(np.flatnonzero(act.reshape(-1))), shape, free_box)
+
+
+def vertex_diagonal_blocks(tiling, r, box, tensions, eos, n0):
+    """The ``(V, 2, 2)`` diagonal blocks of the vertex Hessian (:func:`vertex_hessian`)."""
+    rows, cols, vals = vertex_hessian(tiling, r, box, tensions, eos, n0)
+    same = (rows // 2) == (cols // 2)
+    seg = jnp.where(same, 4 * (rows // 2) + 2 * (rows % 2) + cols % 2, 4 * r.shape[0])
+    out = jax.ops.segment_sum(jnp.where(same, vals, 0.0), seg, num_segments=4 * r.shape[0] + 1)
+    return out[:-1].reshape(r.shape[0], 2, 2)
+
+
+def two_level_preconditioner(hvp, y, space: _CoarseSpace, key=None, batch: int = 16, blocks=None):
+    """``P ≈ H⁻¹`` (module docs) for the Hessian-vector product `hvp` at `y` (a pytree like
+    the unknowns), as a positive definite lineax operator."""
+    m = space.size
+    dtype = jax.tree.leaves(y)[0].dtype
+
+    def column(j):
+        e = jnp.zeros(m, dtype).at[j].set(1.0)
+        return space.restrict(hvp(space.prolong(e)))
+
+    Ac = jax.lax.map(column, jnp.arange(m), batch_size=batch)  # rows are columns: symmetric
+    Ac = 0.5 * (Ac + Ac.T)
+    chol = jnp.linalg.cholesky(Ac + 1e-14 * jnp.trace(Ac) / m * jnp.eye(m, dtype=dtype))
+    key = jax.random.PRNGKey(0) if key is None else key
+    vert = y[0] if space.free_box else y
+
+    def probe(k):
+        z = jax.random.rademacher(k, vert.shape, dtype=dtype)
+        zz = (z, jnp.zeros(3, dtype)) if space.free_box else z
+        hz = hvp(zz)
+        return jnp.sum(z * (hz[0] if space.free_box else hz))
+
+    dbar = jnp.mean(jax.lax.map(probe, jax.random.split(key, 4))) / vert.size
+    dbar = jnp.where(dbar > 0, dbar, 1.0)
+
+    binv = None if blocks is None else jnp.linalg.inv(blocks + 1e-12 * dbar * jnp.eye(2, dtype=dtype))
+
+    def smooth(v):
+        return v / dbar if binv is None else jnp.einsum("vab,vb->va", binv, v)
+
+    def apply(v):
+        c = jax.scipy.linalg.cho_solve((chol, True), space.restrict(v))
+        coarse = space.prolong(c)
+        if space.free_box:
+            return (smooth(v[0]) + coarse[0], coarse[1])
+        return smooth(v) + coarse
+
+    struct = jax.eval_shape(lambda: y)
+    return lx.FunctionLinearOperator(apply, struct, tags=(lx.symmetric_tag, lx.positive_semidefinite_tag))
+
+
+class PreconditionedCG(lx.AbstractLinearSolver):
+    """lineax's :class:`~lineax.CG` with a fixed preconditioner (optimistix's Newton and its
+    implicit adjoint call a linear solver without options, so the preconditioner travels here)."""
+
+    cg: lx.CG
+    preconditioner: lx.AbstractLinearOperator
+
+    def _opts(self, options):
+        return {**options, "preconditioner": self.preconditioner}
+
+    def init(self, operator, options):
+        return self.cg.init(operator, self._opts(options))
+
+    def compute(self, state, vector, options):
+        return self.cg.compute(state, vector, self._opts(options))
+
+    def transpose(self, state, options):
+        return self.cg.transpose(state, self._opts(options))
+
+    def conj(self, state, options):
+        return self.cg.conj(state, self._opts(options))
+
+    def assume_full_rank(self):
+        return self.cg.assume_full_rank()
+
+
+# ---------------------------------------------------------------- the vertex Hessian, assembled
+def vertex_hessian(tiling, r, box, tensions, eos, n0):
+    """COO ``(rows, cols, vals)`` of the vertex block ``∂²E/∂r²`` (the box held fixed) in the
+    unknowns ``2v + a``: per interface ``τ/ℓ (I - ê êᵀ)`` on its two vertices, per cell the
+    Hessian of its pressure energy ``W(A)`` in its corners (``jax.hessian``, padded corners
+    summed in). Singular: the translations have no stiffness here."""
+    from ._mechanics import _corners, cell_pressure_energy, interface_vectors
+
+    d = interface_vectors(tiling, r, box)
+    ell = jnp.linalg.norm(d, axis=-1)
+    e = d / ell[:, None]
+    Kb = (tensions / ell)[:, None, None] * (jnp.eye(2, dtype=r.dtype) - e[:, :, None] * e[:, None, :])
+    a, b = tiling.edges[:, 0], tiling.edges[:, 1]
+    comp = jnp.arange(2)
+
+    def dofs(v):  # (..., ) -> (..., 2)
+        return 2 * v[..., None] + comp
+
+    da, db = dofs(a), dofs(b)  # (E, 2)
+    blocks = [(da, da, Kb), (db, db, Kb), (da, db, -Kb), (db, da, -Kb)]
+    rows = [jnp.broadcast_to(x[:, :, None], (x.shape[0], 2, 2)).reshape(-1) for x, _, _ in blocks]
+    cols = [jnp.broadcast_to(y[:, None, :], (y.shape[0], 2, 2)).reshape(-1) for _, y, _ in blocks]
+    vals = [k.reshape(-1) for _, _, k in blocks]
+
+    def cell_energy(p):
+        q = jnp.roll(p, -1, axis=0)
+        A = 0.5 * jnp.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])
+        return cell_pressure_energy(A, eos, n0)
+
+    P = _corners(tiling, r, box)  # (C, K, 2)
+    C, K = P.shape[:2]
+    Hc = jax.vmap(jax.hessian(cell_energy))(P).reshape(C, 2 * K, 2 * K)
+    dc = dofs(tiling.cell_vertices).reshape(C, 2 * K)
+    rows.append(jnp.broadcast_to(dc[:, :, None], Hc.shape).reshape(-1))
+    cols.append(jnp.broadcast_to(dc[:, None, :], Hc.shape).reshape(-1))
+    vals.append(Hc.reshape(-1))
+    return jnp.concatenate(rows), jnp.concatenate(cols), jnp.concatenate(vals)
