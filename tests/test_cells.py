@@ -205,7 +205,8 @@ def test_tissue_from_metric_equilibrium_simulate_and_tracks_round_trip(tmp_path)
     """The front door: ~100 cells from a non-uniform metric; their equilibrium, started from
     the continuum's, agrees with the continuum ``w`` at the labels to the discretisation error
     (second order in the cell spacing: 2.9e-3 of the period at 80 cells in the benchmark);
-    a quasi-static run stops with "T1 due" when an interface falls below the threshold; the
+    a quasi-static run with a fixed topology stops with "T1 due" when an interface falls below
+    the threshold; the
     centroid tracks come back through ``read_tracks`` exactly, scaled."""
     grid = asj.PeriodicGrid(16, length=2 * np.pi)
     tis = cells.Tissue.from_metric(grid, _drifting_metric, n_cells=100)
@@ -230,7 +231,7 @@ def test_tissue_from_metric_equilibrium_simulate_and_tracks_round_trip(tmp_path)
     np.testing.assert_allclose(lc.get_array(), tis.tensions)
 
     with pytest.warns(UserWarning, match="T1 is due at t = 1"):
-        tr = cells.simulate(tis, _drifting_metric, [0.0, 0.5, 1.0], bulk_modulus=2.0, t1_threshold=0.45)
+        tr = cells.simulate(tis, _drifting_metric, [0.0, 0.5, 1.0], bulk_modulus=2.0, t1_threshold=0.45, t1=False)
     assert tr.stop == "T1 due" and len(tr.t1_edges) >= 1
     np.testing.assert_array_equal(tr.times, [0.0, 0.5])
     assert tr.shortest[1] < tr.shortest[0]  # the interfaces shorten as the anisotropy grows
@@ -292,3 +293,47 @@ def test_the_preconditioned_newton_and_adjoint_solves_agree_with_plain_cg():
     np.testing.assert_allclose(c1 - c1.mean(0), c0 - c0.mean(0), atol=1e-9)
     g0, g1 = (jax.grad(loss)(tau0, d) for d in (0, 3))
     np.testing.assert_allclose(g1, g0, rtol=1e-6, atol=1e-8 * float(jnp.max(jnp.abs(g0))))
+
+
+def _edge_keys(til):
+    return {(int(a), int(b), int(s0), int(s1)) for (a, b), (s0, s1) in
+            zip(np.asarray(til.edge_cells), np.asarray(til.edge_cell_shift))}
+
+
+def test_t1_flips_keep_a_closed_tiling_and_flip_back_exactly():
+    """Every single interface flip (T1) of a jittered periodic tiling gives a closed tiling of the
+    torus (each interface between two vertices, 3C interfaces, 2C vertices); the two cells that
+    stop touching lose a corner and the two that start gain one; flipping the new interface
+    restores the original triangulation."""
+    flip_interfaces = cells.flip_interfaces
+    labels, per = cells.triangular_lattice_labels(6, 8, jitter=0.2, seed=1)
+    til = cells.periodic_tiling(labels, per)
+    keys = _edge_keys(til)
+
+    def corners(t):
+        cv = np.asarray(t.cell_vertices)
+        return np.array([len(dict.fromkeys(zip(cv[i], map(tuple, np.asarray(t.cell_shift)[i])))) for i in range(t.n_cells)])
+
+    n0 = corners(til)
+    for e in range(0, til.n_edges, 3):  # a third of them, every orientation
+        new, flipped = flip_interfaces(til, [e])
+        assert len(flipped) == 1 and new.n_edges == til.n_edges and new.n_vertices == til.n_vertices
+        _, (p, q), (k, l) = flipped[0]
+        dn = corners(new) - n0
+        expect = np.zeros_like(dn)
+        expect[[p, q]] -= 1
+        expect[[k, l]] += 1
+        np.testing.assert_array_equal(dn, expect)
+        lo, hi = min(k, l), max(k, l)
+        back = [i for i, key in enumerate(np.asarray(new.edge_cells)) if tuple(key) == (lo, hi)]
+        restored = None
+        for b in back:
+            cand, fl = flip_interfaces(new, [b])
+            if fl and _edge_keys(cand) == keys:
+                restored = cand
+        assert restored is not None, e
+    # two interfaces of one vertex are not flipped in one call
+    v = int(til.edges[0, 0])
+    both = [i for i, (a, b) in enumerate(np.asarray(til.edges)) if v in (a, b)][:2]
+    _, fl = flip_interfaces(til, both)
+    assert len(fl) == 1

@@ -36,6 +36,8 @@ from ._tissue import (
 )
 from ._tiling import (
     Tiling as Tiling,
+    flip_interfaces as flip_interfaces,
+    tiling_from_triangles as tiling_from_triangles,
     periodic_tiling as periodic_tiling,
     rectangular_foam as rectangular_foam,
     triangular_lattice_labels as triangular_lattice_labels,

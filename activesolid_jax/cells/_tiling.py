@@ -147,6 +147,20 @@ def periodic_tiling(labels: Float[Array, "C 2"], period, embedding=None) -> Tili
     if V != 2 * C:
         raise ValueError(f"periodic_tiling: the triangulation has {V} triangles, expected 2 × {C} (a torus); the "
                          "labels may repeat a point")
+    return tiling_from_triangles(labels, per, cell, shift)
+
+
+def tiling_from_triangles(labels, period, cell, shift, k_pad: int | None = None) -> Tiling:
+    """The dual tiling of a periodic tension triangulation given by its triangles: `cell`
+    ``(V, 3)`` the cells at each triangle's corners, counter-clockwise, and `shift` ``(V, 3, 2)``
+    their label shifts. Each interface is a triangulation edge, each cell the ring of triangles
+    around its node, in the counter-clockwise order of the combinatorics (an edge i→b of one
+    triangle is followed by the triangle with the edge i→b), padded to `k_pad` corners (default:
+    the most any cell has)."""
+    labels = np.asarray(labels, float)
+    per = np.broadcast_to(np.asarray(period, float), (2,))
+    cell, shift = np.asarray(cell, int), np.asarray(shift, int)
+    C, V = labels.shape[0], cell.shape[0]
 
     # interfaces: one per triangulation edge, between the two triangles that share it
     found = {}
@@ -167,19 +181,42 @@ def periodic_tiling(labels: Float[Array, "C 2"], period, embedding=None) -> Tili
         ecells.append(key[:2])
         ecshift.append(key[2:])
 
-    # cells: the triangles around each label, ordered counter-clockwise by angle
-    around = [[] for _ in range(C)]
+    # cells: the triangles around each node, counter-clockwise by the combinatorics
+    directed = {}  # (i, b, shift of b relative to i) -> (triangle, corner of i)
     for v in range(V):
         for k in range(3):
-            around[cell[v, k]].append((v, -shift[v, k]))
-    K = max(len(a) for a in around)
+            i, b = cell[v, k], cell[v, (k + 1) % 3]
+            directed[(i, b, *(shift[v, (k + 1) % 3] - shift[v, k]))] = (v, k)
+    rings = [None] * C
+    for v in range(V):
+        for k in range(3):
+            i = cell[v, k]
+            if rings[i] is not None:
+                continue
+            ring, (w, c) = [], (v, k)
+            while True:
+                ring.append((w, -shift[w, c]))
+                nb = (c + 2) % 3  # the next corner ccw after b = the one before i in triangle w
+                nxt = directed.get((i, cell[w, nb], *(shift[w, nb] - shift[w, c])))
+                if nxt is None:
+                    raise ValueError("periodic_tiling: the triangulation is not a closed surface around cell "
+                                     f"{int(i)}")
+                w, c = nxt
+                if (w, c) == (v, k):
+                    break
+                if len(ring) > V:
+                    raise ValueError(f"periodic_tiling: the triangles around cell {int(i)} do not close")
+            rings[i] = ring
+    if any(r is None for r in rings):
+        raise ValueError("periodic_tiling: a cell lies in no triangle")
+    K = max(len(r) for r in rings)
+    if k_pad is not None:
+        if k_pad < K:
+            raise ValueError(f"tiling_from_triangles: `k_pad` = {k_pad} is below the {K} corners of a cell")
+        K = int(k_pad)
     cverts = np.zeros((C, K), int)
     cshift = np.zeros((C, K, 2), int)
-    for i, ring in enumerate(around):
-        cen = np.array([(base[cell[v]] + (shift[v] + s) @ lattice.T).mean(axis=0) for v, s in ring])
-        ang = np.arctan2(cen[:, 1] - base[i, 1], cen[:, 0] - base[i, 0])
-        order = np.argsort(ang)
-        ring = [ring[o] for o in order]
+    for i, ring in enumerate(rings):
         ring = ring + [ring[0]] * (K - len(ring))
         cverts[i] = [v for v, _ in ring]
         cshift[i] = [s for _, s in ring]
@@ -256,3 +293,59 @@ def rectangular_foam(nx: int, ny: int) -> Tiling:
         cell_vertices=jnp.asarray(np.array(cverts), i32), cell_shift=jnp.asarray(np.array(cshift), i32),
         n_vertices=nx * ny,
     )
+
+
+def flip_interfaces(tiling: Tiling, interfaces, k_pad: int | None = None):
+    """T1 transitions (paper, "Discrete theory: 2d tension networks"): flip each interface of
+    `interfaces` (indices into ``tiling.edges``) in the tension triangulation. The interface
+    between cells ``p, q`` (triangles ``(p, q, k)`` and ``(q, p, l)``) becomes one between
+    ``k`` and ``l`` (triangles ``(p, l, k)`` and ``(l, q, k)``, on the same two tiling
+    vertices, both in the first one's period frame). Interfaces that share a vertex with one
+    already flipped in this call, or whose flip would join a cell to its own image, are left
+    alone. Returns ``(new tiling, flipped)`` with ``flipped`` a list of
+    ``(interface, (p, q), (k, l))``; the new tiling's interfaces are renumbered."""
+    if tiling.vertex_cells is None:
+        raise ValueError("flip_interfaces: this tiling has no tension triangles")
+    cell = np.array(tiling.vertex_cells)
+    shift = np.array(tiling.vertex_cell_shift)
+    ends = np.asarray(tiling.edges)
+    ecells = np.asarray(tiling.edge_cells)
+    touched, flipped = set(), []
+    for e in (int(x) for x in interfaces):
+        v0, v1 = (int(x) for x in ends[e])
+        if v0 in touched or v1 in touched or v0 == v1:
+            continue
+        p, q = (int(x) for x in ecells[e])
+        c0, c1 = list(cell[v0]), list(cell[v1])
+        if p not in c0 or q not in c0 or p not in c1 or q not in c1:
+            continue
+        # rotate v0 to (p, q, k) counter-clockwise, v1 to (q, p, l)
+        i0 = c0.index(p)
+        if cell[v0, (i0 + 1) % 3] != q:
+            p, q = q, p
+            i0 = c0.index(p)
+        r0 = [(i0 + j) % 3 for j in range(3)]
+        i1 = c1.index(q)
+        r1 = [(i1 + j) % 3 for j in range(3)]
+        if cell[v1, r1[1]] != p:
+            continue
+        T = shift[v0, r0[0]] - shift[v1, r1[1]]  # v1's frame -> v0's frame
+        if np.any(shift[v0, r0[1]] - shift[v1, r1[0]] != T):
+            continue
+        k, sk = cell[v0, r0[2]], shift[v0, r0[2]].copy()  # copies: the rows are overwritten below
+        l, sl = cell[v1, r1[2]], shift[v1, r1[2]] + T
+        if k == l and np.all(sk == sl):
+            continue
+        sp, sq = shift[v0, r0[0]].copy(), shift[v0, r0[1]].copy()
+        cell[v0], shift[v0] = (p, l, k), (sp, sl, sk)
+        cell[v1], shift[v1] = (l, q, k), (sl, sq, sk)
+        touched.update((v0, v1))
+        flipped.append((e, (p, q), (int(k), int(l))))
+    if not flipped:
+        return tiling, []
+    k_need = None if k_pad is None else max(int(k_pad), int(tiling.cell_vertices.shape[1]))
+    try:
+        new = tiling_from_triangles(np.asarray(tiling.labels), tiling.period, cell, shift, k_pad=k_need)
+    except ValueError:
+        new = tiling_from_triangles(np.asarray(tiling.labels), tiling.period, cell, shift)
+    return new, flipped

@@ -168,10 +168,11 @@ class CellTrajectory:
     **Fields:** `times` ``(T,)``; `vertices` ``(T, V, 2)``; `boxes` ``(T, 2, 2)`` (columns the
     physical periods); `centroids` ``(T, C, 2)``; `energy`, `force` (the largest vertex force
     relative to the mean tension) and `shortest` (the shortest interface over the mean) per
-    saved time; `labels` ``(C, 2)`` the cells' labels; `stop` why the run ended: ``"t_end"``,
-    ``"T1 due"`` (an interface fell below the threshold: the topology is fixed in this version,
-    so the run stops there rather than pass through a T1), or ``"not converged"``; `t1_edges`
-    the interfaces that were due at the stop."""
+    saved time; `t1_count` ``(T,)`` the T1s so far; `labels` ``(C, 2)`` the cells' labels;
+    `stop` why the run ended: ``"t_end"``, ``"T1 due"`` (with ``t1=False``: an interface fell
+    below the threshold and the topology is kept fixed) or ``"not converged"``; `t1_edges` the
+    interfaces due at such a stop; `t1_events` each T1 as ``(t, (p, q), (k, l))``: the cells
+    ``p, q`` stopped touching and ``k, l`` started; `tiling` the topology at the last saved time."""
 
     times: np.ndarray
     vertices: np.ndarray
@@ -183,19 +184,65 @@ class CellTrajectory:
     labels: np.ndarray
     stop: str
     t1_edges: tuple = ()
+    t1_count: np.ndarray | None = None
+    t1_events: tuple = ()
+    tiling: Tiling | None = None
 
 
-def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1_threshold: float = 0.05,
-             force_tol: float = 1e-9, max_steps: int = 20000, progress: bool = False) -> CellTrajectory:
+def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length):
+    """Flip the `due` interfaces (:func:`flip_interfaces`) and place each flipped pair of
+    vertices `new_length` apart about the old interface's midpoint, along the line between the
+    two cells that stopped touching; returns ``(tissue, initial layout, flipped)``."""
+    from ._tiling import flip_interfaces
+
+    old = tis.tiling
+    new, flipped = flip_interfaces(old, due, k_pad)
+    if not flipped:
+        return tis, None, []
+    r = np.array(eq.vertices)
+    box = np.asarray(eq.box)
+    d = np.asarray(interface_vectors(old, eq.vertices, eq.box))
+    cen = np.asarray(cell_centroids(old, eq.vertices, eq.box))
+    ends = np.asarray(old.edges)
+    vc, vs = np.asarray(new.vertex_cells), np.asarray(new.vertex_cell_shift)
+    for e, (p, q), _ in flipped:
+        v0, v1 = (int(x) for x in ends[e])
+        mid = r[v0] + 0.5 * d[e]
+        # the images of p and q in v0's frame (their label shifts in the new triangles)
+        sp = vs[v0][list(vc[v0]).index(p)]
+        sq = vs[v1][list(vc[v1]).index(q)]
+        u = (cen[p] + box @ sp) - (cen[q] + box @ sq)
+        u = u / np.linalg.norm(u)
+        r[v0], r[v1] = mid + 0.5 * new_length * u, mid - 0.5 * new_length * u
+    tis = dataclasses.replace(tis, tiling=new).with_metric(metric_t)
+    return tis, (jnp.asarray(r), eq.box), flipped
+
+
+def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1: bool = True,
+             t1_threshold: float = 0.05, force_tol: float = 1e-9, max_steps: int = 20000,
+             progress: bool = False) -> CellTrajectory:
     """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the
     metric ``metric(ξ, t)`` (a callable of the complex labels and the time returning
     ``(..., 2, 2)``, e.g. ``g(t)`` of a continuum run, whose ``∂t log g = m`` is the active
     tension dynamics of the paper) and the vertices are force-balanced, each solve started
     from the last (the first from the continuum, :func:`equilibrium`).
 
-    The tiling's topology is fixed: when an interface's length falls below `t1_threshold`
-    times the mean, a T1 is due; the run stops there with ``stop = "T1 due"`` and a warning
-    naming the interfaces and the time (the saved states are all before it). `progress`
+    **T1s** (`t1=True`): when an interface is shorter than `t1_threshold` times the mean, it
+    is flipped (:func:`flip_interfaces`, between quasi-static steps, outside ``jit``): the new
+    interface, between the two cells that now touch, starts at 1.5 × that length and takes
+    its tension from the metric like every other; the flip is kept when the relaxed energy is
+    lower than before it, and refused (the old topology kept) otherwise, up to three rounds
+    per saved time. When the old topology has no equilibrium at the next time (a short
+    interface went through zero in between), the interfaces that were short are flipped and
+    the step solved again. Choose `times` fine enough that an interface does not go from
+    above the threshold to below zero in one step.
+
+    Known limitation (benchmarks/RESULTS.md, "Cells: T1s"): under a growing anisotropy the
+    equilibrium can pass through a window where a shrinking interface and its flipped
+    replacement both want a negative length, so the minimiser has four-fold vertices. The
+    energy has a kink there (``ℓ = 0``), neither topology's Newton solve converges, and the
+    run stops with ``stop = "not converged"`` and a warning. With `t1=False` the topology is fixed and the run stops when a T1 is due
+    (``stop = "T1 due"``, with a warning naming the interfaces and the time). `progress`
     prints one line per saved time."""
     times = np.asarray(times, float)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
@@ -204,30 +251,65 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
         raise TypeError("cells.simulate: `metric` must be a callable (ξ, t) -> g of shape (..., 2, 2)")
     if not (0 < t1_threshold < 1):
         raise ValueError(f"cells.simulate: `t1_threshold` must lie in (0, 1), got {t1_threshold}")
-    rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest")}
-    stop, due, initial, kept = "t_end", (), None, []
+    rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest", "t1")}
+    stop, due, initial, kept, events, prev = "t_end", (), None, [], [], None
+    k_pad = int(tissue.tiling.cell_vertices.shape[1]) + 2  # room for T1s without a new program shape
+    tis = tissue
     t_wall = _time.perf_counter()
+
+    def relax(tis_, init):
+        return periodic_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, bulk_modulus=bulk_modulus, eos=eos,
+                                    p0=tis_.p0, initial=init, force_tol=force_tol, max_steps=max_steps,
+                                    descent_steps=_NEAR_START_DESCENT, throw=False)
+
+    def lengths(tis_, eq_):
+        ell = np.linalg.norm(np.asarray(interface_vectors(tis_.tiling, eq_.vertices, eq_.box)), axis=-1)
+        return ell / ell.mean(), float(ell.mean())
+
     for k, t in enumerate(times):
-        tis = tissue.with_metric(lambda xi, t=t: metric(xi, t))
-        if initial is None:
-            sol = equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
-                              throw=False)
-            eq = sol.cells
-        else:
-            eq = periodic_equilibrium(tis.tiling, tis.tensions, n0=tis.n0, bulk_modulus=bulk_modulus, eos=eos,
-                                      p0=tis.p0, initial=initial, force_tol=force_tol, max_steps=max_steps,
-                                      descent_steps=_NEAR_START_DESCENT, throw=False)
+        def metric_t(xi, t=t):
+            return metric(xi, t)
+
+        tis = tis.with_metric(metric_t)
+        eq = (equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
+                          throw=False).cells if initial is None else relax(tis, initial))
+        if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < t1_threshold):
+            # an interface that was shrinking has gone through zero since the last state: this
+            # topology has no equilibrium left; flip the short ones of the last state and solve again
+            due_prev = np.flatnonzero(prev[1] < t1_threshold)
+            tis2, init2, flipped = _flip_due(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t, k_pad,
+                                             1.5 * t1_threshold * prev[2])
+            if flipped:
+                eq2 = relax(tis2, init2)
+                if bool(eq2.converged):
+                    tis, eq = tis2, eq2
+                    events.extend((float(t), pq, kl) for _, pq, kl in flipped)
+                    k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
         if not bool(eq.converged):
             stop = "not converged"
             warnings.warn(f"cells.simulate: the equilibrium at t = {t:g} did not converge (largest force "
                           f"{float(eq.force):.1e}); the run stops there", stacklevel=2)
             break
-        ell = np.linalg.norm(np.asarray(interface_vectors(tis.tiling, eq.vertices, eq.box)), axis=-1)
-        short = ell / ell.mean()
-        if np.any(short < t1_threshold):
+        short, mean = lengths(tis, eq)
+        for _ in range(3 if t1 else 0):
+            due_now = np.flatnonzero(short < t1_threshold)
+            if due_now.size == 0:
+                break
+            tis2, init2, flipped = _flip_due(tis, eq, due_now[np.argsort(short[due_now])], metric_t, k_pad,
+                                             1.5 * t1_threshold * mean)
+            if not flipped:
+                break
+            eq2 = relax(tis2, init2)
+            if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
+                break  # the flip does not relax to a lower energy: keep the old topology
+            tis, eq = tis2, eq2
+            events.extend((float(t), pq, kl) for _, pq, kl in flipped)
+            k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
+            short, mean = lengths(tis, eq)
+        if np.any(short < t1_threshold) and not t1:
             stop, due = "T1 due", tuple(int(e) for e in np.flatnonzero(short < t1_threshold))
             warnings.warn(f"cells.simulate: a T1 is due at t = {t:g}: interface(s) {list(due)[:8]} fell below "
-                          f"{t1_threshold:g} of the mean length; this version keeps the topology fixed, so the run "
+                          f"{t1_threshold:g} of the mean length; with t1=False the topology is fixed, so the run "
                           "stops before it", stacklevel=2)
             break
         kept.append(t)
@@ -237,10 +319,12 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
         rec["energy"].append(float(eq.energy))
         rec["force"].append(float(eq.force))
         rec["shortest"].append(float(short.min()))
+        rec["t1"].append(len(events))
         initial = (eq.vertices, eq.box)
+        prev = (eq, short, mean)
         if progress:
-            print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), shortest interface {short.min():.3f} of the "
-                  f"mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
+            print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), {len(events)} T1s, shortest interface "
+                  f"{short.min():.3f} of the mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
     V, C = tissue.tiling.n_vertices, tissue.n_cells
 
     def stack(name, shape):
@@ -248,7 +332,8 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
 
     return CellTrajectory(np.asarray(kept), stack("vertices", (V, 2)), stack("boxes", (2, 2)),
                           stack("centroids", (C, 2)), np.asarray(rec["energy"]), np.asarray(rec["force"]),
-                          np.asarray(rec["shortest"]), np.asarray(tissue.tiling.labels), stop, due)
+                          np.asarray(rec["shortest"]), np.asarray(tissue.tiling.labels), stop, due,
+                          np.asarray(rec["t1"], int), tuple(events), tis.tiling)
 
 
 def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0, time_scale: float = 1.0) -> None:
