@@ -337,3 +337,30 @@ def test_t1_flips_keep_a_closed_tiling_and_flip_back_exactly():
     both = [i for i, (a, b) in enumerate(np.asarray(til.edges)) if v in (a, b)][:2]
     _, fl = flip_interfaces(til, both)
     assert len(fl) == 1
+
+
+@pytest.mark.slow  # ~40-70 s (a 21-step quasi-static run with T1s)
+def test_quasi_static_run_passes_through_t1s_with_force_balance_throughout():
+    """A growing anisotropy (|μ| 0.2 → 0.7, rotating across the tissue) on ~100 cells: the
+    interfaces it shortens go through T1s (the cells reorganise; 170 T1s measured with this
+    setting), every saved state is force balanced with a closed tiling, and the cell centroids
+    move continuously: no jump across saved times of a cell spacing or more (a cell put in the
+    wrong periodic image by a flip would jump by a period, ~10 spacings; the largest step
+    measured is 0.33, or 0.55 spacings, where the tissue shears fastest)."""
+    grid = asj.PeriodicGrid(16, length=2 * np.pi)
+
+    def g(xi, t=0.0):
+        x, y = jnp.real(xi), jnp.imag(xi)
+        return asj.metric_from_beltrami((0.2 + 0.5 * t) * jnp.exp(1j * y) * jnp.ones_like(x), jnp.exp(0.1 * jnp.sin(x)))
+
+    tis = cells.Tissue.from_metric(grid, g, n_cells=100)
+    tr = cells.simulate(tis, g, np.linspace(0, 1, 21), bulk_modulus=2.0, t1_threshold=0.2)
+    assert tr.stop == "t_end" and tr.times.size == 21
+    assert tr.t1_count[0] == 0 and tr.t1_count[-1] >= 20 and np.all(np.diff(tr.t1_count) >= 0)
+    assert len(tr.t1_events) == tr.t1_count[-1]
+    assert np.all(tr.force <= 1e-9)
+    assert tr.tiling.n_edges == 3 * tis.n_cells and tr.tiling.n_vertices == 2 * tis.n_cells
+    for t, (p, q), (k, l) in tr.t1_events:
+        assert len({p, q, k, l}) == 4 and 0.0 < t <= 1.0
+    spacing = 2 * np.pi / np.sqrt(tis.n_cells)
+    assert np.max(np.linalg.norm(np.diff(tr.centroids, axis=0), axis=-1)) < spacing

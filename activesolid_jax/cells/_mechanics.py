@@ -95,9 +95,14 @@ def tensions_from_metric(tiling: Tiling, g: Callable, p0=1.0) -> Float[Array, " 
     return p0 * jnp.sqrt(q)
 
 
-def energy(tiling: Tiling, r, box, tensions, eos, n0):
-    """The ATN energy ``E(r, Λ)`` (module docs); ``inf`` once a cell turns inside out."""
-    ell = jnp.linalg.norm(interface_vectors(tiling, r, box), axis=-1)
+def energy(tiling: Tiling, r, box, tensions, eos, n0, edge_core: float = 0.0):
+    """The ATN energy ``E(r, Λ)`` (module docs); ``inf`` once a cell turns inside out.
+
+    `edge_core` ``ε ≥ 0``: each interface counts as ``√(ℓ² + ε²/n0)`` (a core of ``ε`` cell
+    sizes), which smooths the kink of ``τ ℓ`` at ``ℓ = 0`` so that four-fold vertices (a T1 in
+    progress) are smooth minima; it lengthens an interface's energy by ``ε²/(2 n0 ℓ)``."""
+    d = interface_vectors(tiling, r, box)
+    ell = jnp.sqrt(jnp.sum(d * d, axis=-1) + edge_core ** 2 / n0) if edge_core else jnp.linalg.norm(d, axis=-1)
     A = cell_areas(tiling, r, box)
     ok = jnp.all(A > 0)
     Asafe = jnp.where(A > 0, A, 1.0)
@@ -140,7 +145,8 @@ def _box_from(params):
 
 
 @eqx.filter_jit
-def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, coarse=None, block_jacobi=True):
+def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, coarse=None, block_jacobi=True,
+           edge_core=0.0):
     """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
     tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
     r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
@@ -152,7 +158,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
         tau, e, fixed = args
         r, bx = unpack(y, fixed)
         pin = 0.5 * tens_scale * jnp.sum((jnp.mean(r, axis=0) - r_mean) ** 2) * tiling.n_cells
-        return energy(tiling, r, bx, tau, e, n0) + pin
+        return energy(tiling, r, bx, tau, e, n0, edge_core) + pin
 
     y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
     args = (tensions, eos, b0)
@@ -181,7 +187,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     def report(y):
         r, bx = unpack(y, b0)
         f = jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(y, args))])) / tens_scale
-        return r, bx, energy(tiling, r, bx, tensions, eos, n0), f
+        return r, bx, energy(tiling, r, bx, tensions, eos, n0, edge_core), f
 
     # Newton (unglobalised) is kept only where it lands on a root of lower energy; otherwise the
     # L-BFGS iterate is returned, not converged (a Newton step from far away can tangle the tiling)
@@ -207,6 +213,7 @@ def periodic_equilibrium(
     max_steps: int = 20000,
     descent_steps: int = 500,
     preconditioner_degree: int | None = None,
+    edge_core: float = 0.0,
     throw: bool = True,
 ) -> CellEquilibrium:
     """Vertex positions (and, by default, the periods) that minimise the ATN energy.
@@ -229,7 +236,10 @@ def periodic_equilibrium(
     blocks; None: 3 from 1500 vertices on, else none) converges until the largest
     force, relative to the mean tension, is below `force_tol`. Gradients with respect to the tensions and
     the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
+    `edge_core` smooths the interfaces' length at zero (:func:`energy`; 0: the bare ATN).
     """
+    if not (np.isfinite(edge_core) and 0 <= edge_core < 0.5):
+        raise ValueError(f"periodic_equilibrium: `edge_core` must lie in [0, 0.5) (cell sizes), got {edge_core}")
     tensions = jnp.asarray(tensions)
     if tensions.shape != (tiling.n_edges,):
         raise ValueError(f"periodic_equilibrium: `tensions` must have shape ({tiling.n_edges},), got {tensions.shape}")
@@ -260,11 +270,12 @@ def periodic_equilibrium(
                          f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
     n0 = jnp.asarray(n0, dtype)
     r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol),
-                                                 max(1, min(int(descent_steps), int(max_steps))), preconditioner_degree)
+                                                 max(1, min(int(descent_steps), int(max_steps))), preconditioner_degree,
+                                                 True, float(edge_core))
     if int(max_steps) > int(descent_steps) and not _known_true(ok):  # under jit: one attempt only
         r, bx, E, force, ok, q2, nsteps = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
                                                  jax.lax.stop_gradient(r), n0, free_box, float(force_tol),
-                                                 int(max_steps), preconditioner_degree)
+                                                 int(max_steps), preconditioner_degree, True, float(edge_core))
         qsteps = qsteps + q2
     if throw:
         from .._errors import ConvergenceError

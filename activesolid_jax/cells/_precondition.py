@@ -78,9 +78,9 @@ def coarse_space(labels_v, period, degree: int, free_box: bool, dtype) -> _Coars
     return _CoarseSpace(ex, ey, jnp.asarray(np.flatnonzero(act.reshape(-1))), shape, free_box)
 
 
-def vertex_diagonal_blocks(tiling, r, box, tensions, eos, n0):
+def vertex_diagonal_blocks(tiling, r, box, tensions, eos, n0, edge_core=0.0):
     """The ``(V, 2, 2)`` diagonal blocks of the vertex Hessian (:func:`vertex_hessian`)."""
-    rows, cols, vals = vertex_hessian(tiling, r, box, tensions, eos, n0)
+    rows, cols, vals = vertex_hessian(tiling, r, box, tensions, eos, n0, edge_core)
     same = (rows // 2) == (cols // 2)
     seg = jnp.where(same, 4 * (rows // 2) + 2 * (rows % 2) + cols % 2, 4 * r.shape[0])
     out = jax.ops.segment_sum(jnp.where(same, vals, 0.0), seg, num_segments=4 * r.shape[0] + 1)
@@ -155,7 +155,7 @@ class PreconditionedCG(lx.AbstractLinearSolver):
 
 
 # ---------------------------------------------------------------- the vertex Hessian, assembled
-def vertex_hessian(tiling, r, box, tensions, eos, n0):
+def vertex_hessian(tiling, r, box, tensions, eos, n0, edge_core=0.0):
     """COO ``(rows, cols, vals)`` of the vertex block ``∂²E/∂r²`` (the box held fixed) in the
     unknowns ``2v + a``: per interface ``τ/ℓ (I - ê êᵀ)`` on its two vertices, per cell the
     Hessian of its pressure energy ``W(A)`` in its corners (``jax.hessian``, padded corners
@@ -163,7 +163,7 @@ def vertex_hessian(tiling, r, box, tensions, eos, n0):
     from ._mechanics import _corners, cell_pressure_energy, interface_vectors
 
     d = interface_vectors(tiling, r, box)
-    ell = jnp.linalg.norm(d, axis=-1)
+    ell = jnp.sqrt(jnp.sum(d * d, axis=-1) + edge_core ** 2 / n0)  # the core-smoothed length (energy docs)
     e = d / ell[:, None]
     Kb = (tensions / ell)[:, None, None] * (jnp.eye(2, dtype=r.dtype) - e[:, :, None] * e[:, None, :])
     a, b = tiling.edges[:, 0], tiling.edges[:, 1]

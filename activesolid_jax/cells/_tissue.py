@@ -133,11 +133,12 @@ class TissueEquilibrium(eqx.Module):
 
 
 def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start: str = "continuum",
-                force_tol: float = 1e-9, max_steps: int = 20000, throw: bool = True) -> TissueEquilibrium:
+                force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float = 0.0,
+                throw: bool = True) -> TissueEquilibrium:
     """The ATN equilibrium of `tissue` (paper, "Discrete theory: 2d tension networks"):
     vertex positions and periods minimising ``Σ τ_ij ℓ_ij + Σ_i W(A_i)``, with the continuum's
     equation of state (`bulk_modulus` or `eos`, ``p0`` of the tissue). See
-    :func:`periodic_equilibrium` for `box`, `force_tol`, `max_steps`, `throw`.
+    :func:`periodic_equilibrium` for `box`, `force_tol`, `max_steps`, `edge_core`, `throw`.
 
     `start`: ``"continuum"`` (default) solves the continuum equilibrium of the same metric and
     density first (:func:`activesolid_jax.equilibrium`) and starts the cells from its map at
@@ -157,7 +158,7 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
         initial = layout_from_map(tissue.tiling, tissue.reference, n0=tissue.n0)
     eq = periodic_equilibrium(tissue.tiling, tissue.tensions, n0=tissue.n0, bulk_modulus=bulk_modulus, eos=eos,
                               p0=tissue.p0, box=box, initial=initial, force_tol=force_tol, max_steps=max_steps,
-                              descent_steps=_NEAR_START_DESCENT, throw=throw)
+                              descent_steps=_NEAR_START_DESCENT, edge_core=edge_core, throw=throw)
     return TissueEquilibrium(eq, cell_centroids(tissue.tiling, eq.vertices, eq.box), cont)
 
 
@@ -219,8 +220,8 @@ def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length
 
 
 def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1: bool = True,
-             t1_threshold: float = 0.05, force_tol: float = 1e-9, max_steps: int = 20000,
-             progress: bool = False) -> CellTrajectory:
+             t1_threshold: float = 0.05, edge_core: float | None = None, force_tol: float = 1e-9,
+             max_steps: int = 20000, progress: bool = False) -> CellTrajectory:
     """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the
     metric ``metric(ξ, t)`` (a callable of the complex labels and the time returning
     ``(..., 2, 2)``, e.g. ``g(t)`` of a continuum run, whose ``∂t log g = m`` is the active
@@ -237,11 +238,11 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     the step solved again. Choose `times` fine enough that an interface does not go from
     above the threshold to below zero in one step.
 
-    Known limitation (benchmarks/RESULTS.md, "Cells: T1s"): under a growing anisotropy the
-    equilibrium can pass through a window where a shrinking interface and its flipped
-    replacement both want a negative length, so the minimiser has four-fold vertices. The
-    energy has a kink there (``ℓ = 0``), neither topology's Newton solve converges, and the
-    run stops with ``stop = "not converged"`` and a warning. With `t1=False` the topology is fixed and the run stops when a T1 is due
+    Under a growing anisotropy the equilibrium can pass through a window where a shrinking
+    interface and its flipped replacement both want a negative length: the minimiser has
+    four-fold vertices, where ``τ ℓ`` has a kink. `edge_core` (default ``1e-3`` with T1s, 0
+    without; :func:`energy`) smooths the kink so that those states are smooth minima that
+    Newton converges to; the flip is then kept once it lowers the energy. With `t1=False` the topology is fixed and the run stops when a T1 is due
     (``stop = "T1 due"``, with a warning naming the interfaces and the time). `progress`
     prints one line per saved time."""
     times = np.asarray(times, float)
@@ -254,13 +255,14 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest", "t1")}
     stop, due, initial, kept, events, prev = "t_end", (), None, [], [], None
     k_pad = int(tissue.tiling.cell_vertices.shape[1]) + 2  # room for T1s without a new program shape
+    core = (1e-3 if t1 else 0.0) if edge_core is None else float(edge_core)
     tis = tissue
     t_wall = _time.perf_counter()
 
     def relax(tis_, init):
         return periodic_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, bulk_modulus=bulk_modulus, eos=eos,
                                     p0=tis_.p0, initial=init, force_tol=force_tol, max_steps=max_steps,
-                                    descent_steps=_NEAR_START_DESCENT, throw=False)
+                                    descent_steps=_NEAR_START_DESCENT, edge_core=core, throw=False)
 
     def lengths(tis_, eq_):
         ell = np.linalg.norm(np.asarray(interface_vectors(tis_.tiling, eq_.vertices, eq_.box)), axis=-1)
@@ -272,7 +274,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
 
         tis = tis.with_metric(metric_t)
         eq = (equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
-                          throw=False).cells if initial is None else relax(tis, initial))
+                          edge_core=core, throw=False).cells if initial is None else relax(tis, initial))
         if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < t1_threshold):
             # an interface that was shrinking has gone through zero since the last state: this
             # topology has no equilibrium left; flip the short ones of the last state and solve again
