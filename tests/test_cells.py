@@ -346,8 +346,9 @@ def test_quasi_static_run_passes_through_t1s_with_force_balance_throughout():
     setting), every saved state is force balanced with a closed tiling, and the cell centroids
     move continuously: no jump across saved times of a cell spacing or more (a cell put in the
     wrong periodic image by a flip would jump by a period, ~10 spacings; the largest step
-    measured is 0.33, or 0.55 spacings, where the tissue shears fastest)."""
-    grid = asj.PeriodicGrid(16, length=2 * np.pi)
+    measured is 0.33, or 0.55 spacings, where the tissue shears fastest); and the tissue's
+    shape follows the continuum equilibrium of the same metric through the T1s."""
+    grid = asj.PeriodicGrid(32, length=2 * np.pi)  # the continuum at t = 1: estimate 8.5e-5 (3.5e-3 on 16²)
 
     def g(xi, t=0.0):
         x, y = jnp.real(xi), jnp.imag(xi)
@@ -364,3 +365,11 @@ def test_quasi_static_run_passes_through_t1s_with_force_balance_throughout():
         assert len({p, q, k, l}) == 4 and 0.0 < t <= 1.0
     spacing = 2 * np.pi / np.sqrt(tis.n_cells)
     assert np.max(np.linalg.norm(np.diff(tr.centroids, axis=0), axis=-1)) < spacing
+    # through the T1s the tissue's shape follows the continuum of the same g(t): the aspect
+    # ratio of the periods goes from 1.008 to 0.67 and agrees within 1% (measured 2.0e-3 at t = 1)
+    sol = asj.equilibrium(grid, g(grid.xi, 1.0), density=tis.density, bulk_modulus=2.0)
+    P1, P2 = (complex(p) for p in sol.w.periods)
+    B = tr.boxes[-1]
+    aspect_cells = np.linalg.norm(B[:, 1]) / np.linalg.norm(B[:, 0])
+    assert abs(aspect_cells / (abs(P2) / abs(P1)) - 1) < 1e-2
+    assert abs(P2) / abs(P1) < 0.7
