@@ -4,6 +4,7 @@ cell labels, as the cell number N grows; and the cost of one cell equilibrium ag
 continuum solve of the same metric (the same-run baseline).
 
     python benchmarks/bench_cells.py --ns 8,16,32,64,108 --grid 32
+    python benchmarks/bench_cells.py --t1 100,400      # T1s: the shape against the continuum
 """
 
 import argparse
@@ -115,12 +116,42 @@ def gradient_cost(nx, iso):
     return til.n_cells, out[0], out[1]
 
 
+def t1_shape(n_cells, steps=21, grid_n=16):
+    """A quasi-static run with T1s under a growing anisotropy (``|μ| = 0.2 + 0.5 t`` rotating
+    across the tissue, t in [0, 1]) against the continuum equilibrium of the same g(t): the
+    aspect ratio of the periods, and the T1 count."""
+    grid = asj.PeriodicGrid(grid_n, length=L)
+
+    def g(xi, t=0.0):
+        x, y = jnp.real(xi), jnp.imag(xi)
+        return asj.metric_from_beltrami((0.2 + 0.5 * t) * jnp.exp(1j * y) * jnp.ones_like(x), jnp.exp(0.1 * jnp.sin(x)))
+
+    t0 = time.perf_counter()
+    tis = cells.Tissue.from_metric(grid, g, n_cells=n_cells)
+    tr = cells.simulate(tis, g, np.linspace(0, 1, steps), bulk_modulus=B, t1_threshold=0.2)
+    print(f"cells {tis.n_cells}: stop {tr.stop}, {tr.t1_count[-1]} T1s, {time.perf_counter() - t0:.0f} s", flush=True)
+    for k in range(0, len(tr.times), max(1, (len(tr.times) - 1) // 4)):
+        t = tr.times[k]
+        sol = asj.equilibrium(grid, g(grid.xi, t), density=tis.density, bulk_modulus=B, throw=False)
+        P1, P2 = (complex(p) for p in sol.w.periods)
+        Bx = tr.boxes[k]
+        a_cells = np.linalg.norm(Bx[:, 1]) / np.linalg.norm(Bx[:, 0])
+        a_cont = abs(P2) / abs(P1)
+        print(f"    t {t:.2f}: T1s {tr.t1_count[k]}, aspect cells {a_cells:.4f}, continuum {a_cont:.4f} "
+              f"(estimate {float(sol.resolution):.0e}), relative difference {abs(a_cells / a_cont - 1):.1e}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--ns", default="8,16,32")
     ap.add_argument("--grid", type=int, default=32)
     ap.add_argument("--grad", default="", help="cells per direction at which to time the gradient, e.g. 16,32")
+    ap.add_argument("--t1", default="", help="cell numbers for the T1 run against the continuum shape, e.g. 100,400")
     a = ap.parse_args()
+    if a.t1:
+        for n in (int(x) for x in a.t1.split(",")):
+            t1_shape(n)
+        return
     iso, sol, tc, tw = continuum(a.grid)
     print(f"continuum {a.grid}² equilibrium: resolution {float(sol.resolution):.1e}, cold {tc:.2f} s, warm {tw:.3f} s",
           flush=True)
