@@ -201,13 +201,11 @@ def _drifting_metric(xi, t=0.0):
     return asj.metric_from_beltrami(mu, jnp.exp(0.1 * jnp.sin(x)))
 
 
-def test_tissue_from_metric_equilibrium_simulate_and_tracks_round_trip(tmp_path):
+def test_tissue_from_metric_and_its_equilibrium_against_the_continuum():
     """The front door: ~100 cells from a non-uniform metric; their equilibrium, started from
     the continuum's, agrees with the continuum ``w`` at the labels to the discretisation error
     (second order in the cell spacing: 2.9e-3 of the period at 80 cells in the benchmark);
-    a quasi-static run with a fixed topology stops with "T1 due" when an interface falls below
-    the threshold; the
-    centroid tracks come back through ``read_tracks`` exactly, scaled."""
+    ``plot_cells`` draws every interface at its length, coloured by its tension."""
     grid = asj.PeriodicGrid(16, length=2 * np.pi)
     tis = cells.Tissue.from_metric(grid, _drifting_metric, n_cells=100)
     assert 90 <= tis.n_cells <= 110
@@ -230,6 +228,35 @@ def test_tissue_from_metric_equilibrium_simulate_and_tracks_round_trip(tmp_path)
     np.testing.assert_allclose(np.linalg.norm(segs[:, 1] - segs[:, 0], axis=-1), ell, rtol=1e-12)
     np.testing.assert_allclose(lc.get_array(), tis.tensions)
 
+
+def test_cell_tracks_round_trip_through_read_tracks(tmp_path):
+    """``write_tracks`` writes one track per cell that ``read_tracks`` gives back exactly, with
+    the positions and times scaled."""
+    rng = np.random.default_rng(0)
+    T, C = 4, 7
+    cen = rng.uniform(-3, 3, (T, C, 2))
+    tr = cells.CellTrajectory(np.array([0.0, 0.5, 1.25, 2.0]), np.zeros((T, 2 * C, 2)), np.zeros((T, 2, 2)), cen,
+                              np.zeros(T), np.zeros(T), np.ones(T), rng.uniform(0, 1, (C, 2)), "t_end")
+    path = tmp_path / "cells.csv"
+    cells.write_tracks(path, tr, length_scale=10.0, time_scale=2.0)
+    tk = asj.read_tracks(path)
+    ids, frames, pos, mask = tk.as_grid()
+    np.testing.assert_array_equal(ids, np.arange(C))
+    np.testing.assert_array_equal(frames, 2.0 * tr.times)
+    assert mask.all()
+    np.testing.assert_array_equal(pos, 10.0 * (cen[..., 0] + 1j * cen[..., 1]).T)
+    with pytest.raises(ValueError, match="`length_scale` must be positive"):
+        cells.write_tracks(path, tr, length_scale=0.0)
+
+
+@pytest.mark.slow  # ~30 s
+def test_simulate_with_a_fixed_topology_stops_when_a_t1_is_due():
+    """With ``t1=False`` a quasi-static run stops with "T1 due" (and a warning) when an
+    interface falls below the threshold; the states before it are force balanced, and the
+    first is the front door's equilibrium."""
+    grid = asj.PeriodicGrid(16, length=2 * np.pi)
+    tis = cells.Tissue.from_metric(grid, _drifting_metric, n_cells=100)
+    sol = cells.equilibrium(tis, bulk_modulus=2.0)
     with pytest.warns(UserWarning, match="T1 is due at t = 1"):
         tr = cells.simulate(tis, _drifting_metric, [0.0, 0.5, 1.0], bulk_modulus=2.0, t1_threshold=0.45, t1=False)
     assert tr.stop == "T1 due" and len(tr.t1_edges) >= 1
@@ -237,15 +264,6 @@ def test_tissue_from_metric_equilibrium_simulate_and_tracks_round_trip(tmp_path)
     assert tr.shortest[1] < tr.shortest[0]  # the interfaces shorten as the anisotropy grows
     np.testing.assert_allclose(tr.centroids[0], np.asarray(sol.centroids), atol=1e-9)
     assert np.all(tr.force <= 1e-9)
-
-    path = tmp_path / "cells.csv"
-    cells.write_tracks(path, tr, length_scale=10.0, time_scale=2.0)
-    tk = asj.read_tracks(path)
-    ids, frames, pos, mask = tk.as_grid()
-    np.testing.assert_array_equal(ids, np.arange(tis.n_cells))
-    np.testing.assert_array_equal(frames, [0.0, 1.0])
-    assert mask.all()
-    np.testing.assert_array_equal(pos, 10.0 * (tr.centroids[..., 0] + 1j * tr.centroids[..., 1]).T)
 
 
 def test_tissue_front_door_refuses_bad_input_by_name():

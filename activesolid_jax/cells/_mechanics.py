@@ -178,7 +178,10 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     if degree > 0:  # a two-level preconditioner, built once where Newton starts (module _precondition)
         space = coarse_space(_initial_vertices(tiling, r0.dtype), tiling.period, degree, free_box, r0.dtype)
         rq, bq0 = unpack(yq, b0)
-        blocks = vertex_diagonal_blocks(tiling, rq, bq0, *sargs[:2], n0) if block_jacobi else None
+        tau_s, eos_s = sargs[:2]
+        blocks = (vertex_diagonal_blocks(tiling, interface_vectors(tiling, rq, bq0), _corners(tiling, rq, bq0), tau_s,
+                                         lambda A: cell_pressure_energy(A, eos_s, n0), n0, edge_core)
+                  if block_jacobi else None)
         pre = two_level_preconditioner(hvp, yq, space, blocks=blocks)
         cg, cg_adjoint = PreconditionedCG(cg, pre), PreconditionedCG(cg_adjoint, pre)
     nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,

@@ -78,13 +78,14 @@ def coarse_space(labels_v, period, degree: int, free_box: bool, dtype) -> _Coars
     return _CoarseSpace(ex, ey, jnp.asarray(np.flatnonzero(act.reshape(-1))), shape, free_box)
 
 
-def vertex_diagonal_blocks(tiling, r, box, tensions, eos, n0, edge_core=0.0):
+def vertex_diagonal_blocks(tiling, d, corners, tensions, cell_energy, n0, edge_core=0.0):
     """The ``(V, 2, 2)`` diagonal blocks of the vertex Hessian (:func:`vertex_hessian`)."""
-    rows, cols, vals = vertex_hessian(tiling, r, box, tensions, eos, n0, edge_core)
+    V = tiling.n_vertices
+    rows, cols, vals = vertex_hessian(tiling, d, corners, tensions, cell_energy, n0, edge_core)
     same = (rows // 2) == (cols // 2)
-    seg = jnp.where(same, 4 * (rows // 2) + 2 * (rows % 2) + cols % 2, 4 * r.shape[0])
-    out = jax.ops.segment_sum(jnp.where(same, vals, 0.0), seg, num_segments=4 * r.shape[0] + 1)
-    return out[:-1].reshape(r.shape[0], 2, 2)
+    seg = jnp.where(same, 4 * (rows // 2) + 2 * (rows % 2) + cols % 2, 4 * V)
+    out = jax.ops.segment_sum(jnp.where(same, vals, 0.0), seg, num_segments=4 * V + 1)
+    return out[:-1].reshape(V, 2, 2)
 
 
 def two_level_preconditioner(hvp, y, space: _CoarseSpace, key=None, batch: int = 16, blocks=None):
@@ -155,17 +156,15 @@ class PreconditionedCG(lx.AbstractLinearSolver):
 
 
 # ---------------------------------------------------------------- the vertex Hessian, assembled
-def vertex_hessian(tiling, r, box, tensions, eos, n0, edge_core=0.0):
+def vertex_hessian(tiling, d, corners, tensions, cell_energy, n0, edge_core=0.0):
     """COO ``(rows, cols, vals)`` of the vertex block ``∂²E/∂r²`` (the box held fixed) in the
-    unknowns ``2v + a``: per interface ``τ/ℓ (I - ê êᵀ)`` on its two vertices, per cell the
-    Hessian of its pressure energy ``W(A)`` in its corners (``jax.hessian``, padded corners
-    summed in). Singular: the translations have no stiffness here."""
-    from ._mechanics import _corners, cell_pressure_energy, interface_vectors
-
-    d = interface_vectors(tiling, r, box)
+    unknowns ``2v + a``, from the interface vectors `d` ``(E, 2)`` and the cells' corners
+    ``(C, K, 2)``: per interface ``τ/ℓ (I - ê êᵀ)`` on its two vertices (ℓ with the core
+    `edge_core`), per cell the Hessian of its pressure energy `cell_energy(A)` in its corners
+    (``jax.hessian``, padded corners summed in). Singular: the translations have no stiffness."""
     ell = jnp.sqrt(jnp.sum(d * d, axis=-1) + edge_core ** 2 / n0)  # the core-smoothed length (energy docs)
     e = d / ell[:, None]
-    Kb = (tensions / ell)[:, None, None] * (jnp.eye(2, dtype=r.dtype) - e[:, :, None] * e[:, None, :])
+    Kb = (tensions / ell)[:, None, None] * (jnp.eye(2, dtype=d.dtype) - e[:, :, None] * e[:, None, :])
     a, b = tiling.edges[:, 0], tiling.edges[:, 1]
     comp = jnp.arange(2)
 
@@ -178,14 +177,12 @@ def vertex_hessian(tiling, r, box, tensions, eos, n0, edge_core=0.0):
     cols = [jnp.broadcast_to(y[:, None, :], (y.shape[0], 2, 2)).reshape(-1) for _, y, _ in blocks]
     vals = [k.reshape(-1) for _, _, k in blocks]
 
-    def cell_energy(p):
+    def corner_energy(p):
         q = jnp.roll(p, -1, axis=0)
-        A = 0.5 * jnp.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])
-        return cell_pressure_energy(A, eos, n0)
+        return cell_energy(0.5 * jnp.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]))
 
-    P = _corners(tiling, r, box)  # (C, K, 2)
-    C, K = P.shape[:2]
-    Hc = jax.vmap(jax.hessian(cell_energy))(P).reshape(C, 2 * K, 2 * K)
+    C, K = corners.shape[:2]
+    Hc = jax.vmap(jax.hessian(corner_energy))(corners).reshape(C, 2 * K, 2 * K)
     dc = dofs(tiling.cell_vertices).reshape(C, 2 * K)
     rows.append(jnp.broadcast_to(dc[:, :, None], Hc.shape).reshape(-1))
     cols.append(jnp.broadcast_to(dc[:, None, :], Hc.shape).reshape(-1))

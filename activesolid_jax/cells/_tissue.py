@@ -86,11 +86,15 @@ class Tissue(eqx.Module):
         labels. The lattice has ``nx × ny`` cells, ``ny`` even, with ``nx·ny`` the nearest such
         product to `n_cells` that keeps the lattice near-equilateral; at least 3 × 4."""
         from .._statics import isothermal_coordinates
-        from ..torus import PeriodicGrid
 
-        if not isinstance(grid, PeriodicGrid):
+        try:
+            bounded = bool(grid.has_boundary)
+        except AttributeError:
+            raise TypeError(f"cells.Tissue.from_metric: `grid` must be a grid of the package (a PeriodicGrid), got "
+                            f"{type(grid).__name__}") from None
+        if bounded:
             raise NotImplementedError(f"cells.Tissue.from_metric: `grid` must be a PeriodicGrid; cells on "
-                                      f"{type(grid).__name__} are not built yet")
+                                      f"{type(grid).__name__} (a domain with a rim) are not built yet")
         if isinstance(n_cells, bool) or not isinstance(n_cells, (int, np.integer)):
             raise TypeError(f"cells.Tissue.from_metric: `n_cells` must be an integer, got {n_cells!r}")
         if n_cells < _MIN_NX * _MIN_NY:
