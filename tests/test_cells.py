@@ -391,3 +391,41 @@ def test_quasi_static_run_passes_through_t1s_with_force_balance_throughout():
     aspect_cells = np.linalg.norm(B[:, 1]) / np.linalg.norm(B[:, 0])
     assert abs(aspect_cells / (abs(P2) / abs(P1)) - 1) < 1e-2
     assert abs(P2) / abs(P1) < 0.7
+
+
+_FUZZ_TILING = {}
+
+
+def _fuzz_tiling():
+    if not _FUZZ_TILING:
+        labels, per = cells.triangular_lattice_labels(6, 8, jitter=0.15, seed=7)
+        _FUZZ_TILING["t"] = (cells.periodic_tiling(labels, per), per)
+    return _FUZZ_TILING["t"]
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=6, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.floats(1.0, 3.0), st.floats(0.0, 2 * np.pi), st.floats(0.0, 2 * np.pi)),
+                min_size=2, max_size=3),
+       st.floats(0.0, 0.4), st.floats(1.0, 4.0))
+def test_fuzz_cell_equilibrium_of_random_smooth_tension_fields(waves, amplitude, bulk):
+    """Random smooth tension fields with real structure (2–3 plane waves of 1–3 oscillations
+    across the tissue in log τ, amplitude ≤ 0.4: tensions varying 2.2-fold) and a random bulk modulus, on a jittered
+    48-cell tiling with a free box: the equilibrium converges, its forces balance, its cells
+    keep positive areas, and Batchelor's total stress vanishes (the free box's condition)."""
+    til, per = _fuzz_tiling()
+    mid = np.asarray(til.label_midpoints())
+    logt = sum(np.cos(k * (np.cos(d) * mid[:, 0] / per[0] + np.sin(d) * mid[:, 1] / per[1]) * 2 * np.pi + ph)
+               for k, d, ph in waves)
+    logt = amplitude * logt / max(np.max(np.abs(logt)), 1e-12)
+    tau = jnp.asarray(np.exp(logt))
+    n0 = til.n_cells / (per[0] * per[1])
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=bulk, throw=False)
+    assert bool(eq.converged), (waves, amplitude, bulk, float(eq.force))
+    assert float(eq.force) <= 1e-9
+    assert bool(jnp.all(cells.cell_areas(til, eq.vertices, eq.box) > 0))
+    sig = cells.batchelor_stress(til, eq.vertices, eq.box, tau, asj.LinearEOS(bulk), n0)
+    np.testing.assert_allclose(sig, 0, atol=1e-9 * float(jnp.mean(tau)) * til.n_cells / float(jnp.linalg.det(eq.box)))
