@@ -139,6 +139,9 @@ class CellEquilibrium(eqx.Module):
     steps: tuple
 
 
+_CG_RTOL = 1e-6  # the Newton steps' CG tolerance (inexact Newton)
+
+
 def _box_from(params):
     a, b, c = params
     return jnp.array([[a, b], [jnp.zeros_like(a), c]])
@@ -171,7 +174,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     yq = jax.lax.stop_gradient(qn.value)
     grad = jax.grad(objective)
     n_dof = 2 * r0.shape[0] + 3 * free_box
-    cg = lx.CG(rtol=1e-6, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
+    cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
     cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
     degree = coarse_degree(r0.shape[0]) if coarse is None else int(coarse)
