@@ -126,16 +126,22 @@ def test_bad_input_is_refused_by_name():
         cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0, initial=(mirrored, eq.box))
 
 
+def _jittered_problem(nx, ny, jitter, seed, rng_seed, spread):
+    """A jittered periodic tiling with tensions ``1 ± spread`` and random loss weights:
+    ``(tiling, period, rng, tensions, weights, n0)``."""
+    labels, per = cells.triangular_lattice_labels(nx, ny, jitter=jitter, seed=seed)
+    til = cells.periodic_tiling(labels, per)
+    rng = np.random.default_rng(rng_seed)
+    tau0 = jnp.asarray(1.0 + spread * rng.uniform(-1, 1, til.n_edges))
+    wts = jnp.asarray(rng.standard_normal((til.n_cells, 2)))
+    return til, per, rng, tau0, wts, til.n_cells / (per[0] * per[1])
+
+
 @pytest.mark.slow  # ~20 s (the implicit adjoint and four more solves)
 def test_gradient_in_the_tensions_and_the_bulk_modulus_matches_central_differences():
     """Implicit gradients of a loss of the equilibrium centroids (through the Newton root) against
     central differences, on a jittered 12-cell tiling with a free box."""
-    labels, per = cells.triangular_lattice_labels(3, 4, jitter=0.15, seed=3)
-    til = cells.periodic_tiling(labels, per)
-    rng = np.random.default_rng(0)
-    tau0 = jnp.asarray(1.0 + 0.2 * rng.uniform(-1, 1, til.n_edges))
-    wts = jnp.asarray(rng.standard_normal((til.n_cells, 2)))
-    n0 = til.n_cells / (per[0] * per[1])
+    til, per, rng, tau0, wts, n0 = _jittered_problem(3, 4, 0.15, 3, 0, 0.2)
     start = cells.periodic_equilibrium(til, tau0, n0=n0, bulk_modulus=2.0)
 
     def loss(tau, B):
@@ -289,12 +295,7 @@ def test_the_preconditioned_newton_and_adjoint_solves_agree_with_plain_cg():
     the answer: the equilibrium and the implicit gradient with ``preconditioner_degree=3`` equal
     those of plain CG (degree 0) on a jittered 192-cell tiling with a free box and a
     non-uniform tension field."""
-    labels, per = cells.triangular_lattice_labels(12, 16, jitter=0.2, seed=5)
-    til = cells.periodic_tiling(labels, per)
-    rng = np.random.default_rng(1)
-    tau0 = jnp.asarray(1.0 + 0.15 * rng.uniform(-1, 1, til.n_edges))
-    wts = jnp.asarray(rng.standard_normal((til.n_cells, 2)))
-    n0 = til.n_cells / (per[0] * per[1])
+    til, per, rng, tau0, wts, n0 = _jittered_problem(12, 16, 0.2, 5, 1, 0.15)
 
     def solve(tau, degree):
         return cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=2.0, preconditioner_degree=degree)
