@@ -111,6 +111,14 @@ DESIGN = {
     "noise": _num(0.01, lo=0, doc="flow inference: relative noise of the twin data"),
     "seed": _int(0),
 }
+CELLS = {
+    "n_cells": _int(0, lo=0, doc="about this many cells follow the continuum run's g(t) (0: no cell model; "
+                    "torus only; docs/theory.md §4)"),
+    "t1": Key(bool, True, doc="T1s: flip an interface when it is shorter than t1_threshold of the mean"),
+    "t1_threshold": _num(0.05, lo=0, lo_open=True, hi=0.5, doc="T1 threshold, a fraction of the mean interface"),
+    "track_length_scale": _num(1.0, lo=0, lo_open=True, doc="cell_tracks.csv: length units per simulation length"),
+    "track_time_scale": _num(1.0, lo=0, lo_open=True, doc="cell_tracks.csv: time units per simulation time"),
+}
 SWEEP = {
     "gamma_t1": Key(list, [0.0, 1.0, 2.0], doc="values of γ_T1"),
     "rate": Key(list, [0.25, 0.5], doc="values of the drive amplitude"),
@@ -164,7 +172,7 @@ FIT = {
 }
 SCHEMAS = {
     "run": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT,
-            "precision": PRECISION},
+            "precision": PRECISION, "cells": CELLS},
     "design": {"grid": GRID, "design": DESIGN, "model": MODEL, "output": OUTPUT, "precision": PRECISION},
     "sweep": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "sweep": SWEEP,
               "output": OUTPUT,
@@ -246,6 +254,12 @@ def validate(raw: dict, command: str) -> dict:
                               f"negative before `time.t_end` = {t_end} (a cable pulls: Γ ≥ 0)")
     if "drive" in out and out["drive"]["kind"] == "convergent_extension" and g["kind"] != "disk":
         raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
+    if out.get("cells", {}).get("n_cells") and g["kind"] != "torus":
+        raise ConfigError("`cells.n_cells` (a cell model alongside the run) needs `grid.kind` = 'torus': cells on "
+                          "the disk are not built yet")
+    if out.get("cells", {}).get("n_cells") and out["cells"]["n_cells"] < 12:
+        raise ConfigError(f"`cells.n_cells` = {out['cells']['n_cells']} is too few: at least 12 (a 3 × 4 periodic "
+                          "lattice), or 0 for no cell model")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
     if command == "infer" and out["data"]["outline"] is not None and g["kind"] != "disk":

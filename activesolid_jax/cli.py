@@ -358,10 +358,58 @@ def _run(args) -> int:
     summary["aspect_ratio"] = float(grid.aspect_ratio(np.asarray(traj.boundary[-1])))
     summary["max_tension_anisotropy"] = float(np.max(np.abs(np.asarray(traj.mu_zeta_z[-1]))))
     summary["worst_resolution"] = float(traj.worst_resolution)
+    if cfg["cells"]["n_cells"] and not partial:
+        summary["cells"] = _run_cells(cfg, grid, traj, out, files)
     _write_json(out, "summary.json", summary)
     print(f"{'partial result' if partial else 'done'} in {summary['seconds']:.1f} s: aspect ratio "
           f"{summary['aspect_ratio']:.3f}; wrote {', '.join(files)} and trajectory.nc")
     return 130 if partial and not os.path.exists(os.path.join(out, "trajectory.nc")) else (1 if partial else 0)
+
+
+def _run_cells(cfg, grid, traj, out, files) -> dict:
+    """The ``[cells]`` stage of ``run``: a tissue of about ``cells.n_cells`` cells whose
+    tensions follow the continuum run's ``g(t)`` at every saved time (``cells.simulate``,
+    quasi-static, with T1s), against the continuum's aspect ratio; writes ``cells.npz``,
+    ``cell_tracks.csv`` (centroid tracks, the CSV ``activesolid infer`` reads) and ``cells.png``."""
+    import warnings
+
+    from activesolid_jax import cells
+    from activesolid_jax.plotting import plot_cell_trajectory
+
+    c, m = cfg["cells"], cfg["model"]
+    ts = np.asarray(traj.ts)
+    drive = cells.metric_path(grid, ts, traj.g)
+    tissue = cells.Tissue.from_metric(grid, lambda xi: drive(xi, ts[0]), n_cells=c["n_cells"], p0=m["p0"])
+    print(f"run: cells: {tissue.n_cells} cells follow g(t) at the {ts.size} saved times (T1s "
+          f"{'on' if c['t1'] else 'off'}) ...", flush=True)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ctr = cells.simulate(tissue, drive, ts, bulk_modulus=m["bulk_modulus"], t1=c["t1"],
+                             t1_threshold=c["t1_threshold"], progress=True)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr, flush=True)
+    cells.save_trajectory(os.path.join(out, "cells.npz"), ctr)
+    tracks = os.path.join(out, "cell_tracks.csv")
+    if ctr.times.size:
+        cells.write_tracks(tracks, ctr, length_scale=c["track_length_scale"], time_scale=c["track_time_scale"])
+    cont = [float(grid.aspect_ratio(np.asarray(traj.boundary[k]))) for k in range(ts.size)]
+    aspect = [float(np.linalg.norm(b[:, 0]) / np.linalg.norm(b[:, 1])) for b in ctr.boxes]
+    png = os.path.join(out, "cells.png")
+    if ctr.times.size:
+        tau = cells.tensions_from_metric(ctr.tiling, lambda xi: drive(xi, ctr.times[-1]), m["p0"])
+        plot_cell_trajectory(ctr, png, tensions=tau, continuum_times=ts, continuum_aspect=cont)
+        files.append(png)
+    k = ctr.times.size - 1
+    res = {"n_cells": tissue.n_cells, "stop": ctr.stop, "t_reached": float(ctr.times[-1]) if k >= 0 else None,
+           "t1_count": int(ctr.t1_count[-1]) if k >= 0 else 0, "seconds": time.perf_counter() - t0,
+           "aspect_ratio": aspect[-1] if k >= 0 else None,
+           "aspect_ratio_continuum": cont[k] if k >= 0 else None,
+           "aspect_ratio_relative_difference": abs(aspect[-1] / cont[k] - 1) if k >= 0 else None}
+    print(f"run: cells: {res['stop']} at t = {res['t_reached']}, {res['t1_count']} T1s, aspect ratio "
+          f"{res['aspect_ratio']} (continuum {res['aspect_ratio_continuum']}); wrote cells.npz, cell_tracks.csv",
+          flush=True)
+    return res
 
 
 def _design_cmd(args) -> int:
@@ -441,7 +489,6 @@ def _sweep_cmd(args) -> int:
         return 2
     if args.quick:
         _quick(cfg, "sweep")
-    import jax
     import jax.numpy as jnp
     import numpy as np
 
@@ -1054,6 +1101,8 @@ def _quick(cfg, command):
         cfg["design"]["max_iter"] = min(cfg["design"]["max_iter"], 10)
     elif command in ("run", "sweep"):
         cfg["time"]["t_end"] = 0.5 * cfg["time"]["t_end"]
+    if cfg.get("cells", {}).get("n_cells"):
+        cfg["cells"]["n_cells"] = min(cfg["cells"]["n_cells"], 100)
     sizes = "x".join(str(g[k]) for k in (("n_r", "n_theta") if g["kind"] == "disk" else ("n",)))
     print(f"{command}: --quick: grid {sizes}"
           f"{', at most ' + str(cfg['fit']['max_iter']) + ' iterations per stage' if command == 'infer' else ''}",

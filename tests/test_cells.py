@@ -255,6 +255,50 @@ def test_cell_tracks_round_trip_through_read_tracks(tmp_path):
         cells.write_tracks(path, tr, length_scale=0.0)
 
 
+def test_cell_trajectory_saves_and_reloads_exactly_with_its_t1s(tmp_path):
+    """``save_trajectory`` / ``load_trajectory``: every array, the T1 events and the last
+    topology (here a flipped one) come back exactly; a file of another kind is refused."""
+    til = cells.periodic_tiling(*cells.triangular_lattice_labels(4, 4))
+    flipped, done = cells.flip_interfaces(til, [0], int(til.cell_vertices.shape[1]) + 2)
+    rng = np.random.default_rng(1)
+    T, C, V = 3, til.n_cells, til.n_vertices
+    tr = cells.CellTrajectory(np.array([0.0, 0.5, 1.0]), rng.normal(size=(T, V, 2)), rng.normal(size=(T, 2, 2)),
+                              rng.normal(size=(T, C, 2)), rng.normal(size=T), rng.uniform(size=T), rng.uniform(size=T),
+                              np.asarray(til.labels), "t_end", (), np.array([0, 1, 1]),
+                              tuple((0.5, pq, kl) for _, pq, kl in done), flipped)
+    cells.save_trajectory(tmp_path / "c.npz", tr)
+    back = cells.load_trajectory(tmp_path / "c.npz")
+    for k in ("times", "vertices", "boxes", "centroids", "energy", "force", "shortest", "labels", "t1_count"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(tr, k))
+    assert back.stop == "t_end" and back.t1_events == tr.t1_events and len(tr.t1_events) == 1
+    for k in ("edges", "edge_cells", "cell_vertices", "cell_shift", "vertex_cells", "vertex_cell_shift"):
+        np.testing.assert_array_equal(np.asarray(getattr(back.tiling, k)), np.asarray(getattr(flipped, k)))
+    assert back.tiling.period == flipped.period and back.tiling.n_vertices == flipped.n_vertices
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a saved cell trajectory"):
+        cells.load_trajectory(tmp_path / "other.npz")
+
+
+def test_metric_path_interpolates_saved_metrics_in_time():
+    """``metric_path``: the saved metric at a saved time (spectral interpolation in ξ, exact on
+    a trigonometric field), linear in between, and an error outside the saved times or for
+    a mismatched shape."""
+    grid = asj.PeriodicGrid(8, length=2 * np.pi)
+    x = np.real(np.asarray(grid.xi))
+    gs = np.stack([np.broadcast_to(np.eye(2), grid.shape + (2, 2)) * (1 + 0.2 * k * np.cos(x))[..., None, None]
+                   for k in range(3)])
+    path = cells.metric_path(grid, [0.0, 1.0, 3.0], gs)
+    xi = jnp.asarray([0.3 + 1.1j, 2.0 + 0.4j])
+    exact = lambda s: (1 + 0.2 * s * np.cos(np.real(np.asarray(xi))))  # noqa: E731
+    np.testing.assert_allclose(np.asarray(path(xi, 1.0))[:, 0, 0], exact(1), rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(path(xi, 2.0))[:, 1, 1], exact(1.5), rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(path(xi, 2.0))[:, 0, 1], 0, atol=1e-15)
+    with pytest.raises(ValueError, match="outside the saved times"):
+        path(xi, 3.5)
+    with pytest.raises(ValueError, match="must have shape"):
+        cells.metric_path(grid, [0.0, 1.0], gs)
+
+
 @pytest.mark.slow  # ~30 s
 def test_simulate_with_a_fixed_topology_stops_when_a_t1_is_due():
     """With ``t1=False`` a quasi-static run stops with "T1 due" (and a warning) when an

@@ -56,6 +56,55 @@ def test_run_writes_a_complete_result_that_reloads_exactly(tmp_path, capsys):
     assert cli.main(["plot", str(tmp_path / "missing")]) == 2
 
 
+CELLS_RUN = """
+[grid]
+kind = "torus"
+n = 8
+[model]
+gamma_t1 = 0.0
+mechanics = true
+[drive]
+kind = "uniform"
+rate = 0.3
+[time]
+t_end = 0.6
+n_saves = 3
+[output]
+animation = false
+[cells]
+n_cells = 16
+track_length_scale = 50.0
+track_time_scale = 60.0
+"""
+
+
+@pytest.mark.slow
+def test_run_with_cells_follows_the_continuum_and_writes_their_tracks(tmp_path):
+    """``[cells]``: the cells follow the continuum run's g(t); their aspect ratio matches the
+    continuum's, and cells.npz and cell_tracks.csv reload to the same centroids (µm, minutes)."""
+    from activesolid_jax import cells
+
+    out = tmp_path / "res"
+    assert cli.main(["run", _write(tmp_path, CELLS_RUN), "--out", str(out)]) == 0
+    for f in ("cells.npz", "cell_tracks.csv", "cells.png"):
+        assert (out / f).exists(), f
+    s = json.loads((out / "summary.json").read_text())["cells"]
+    assert s["n_cells"] == 16 and s["stop"] == "t_end" and s["t_reached"] == 0.6
+    assert abs(np.log(s["aspect_ratio_continuum"]) - 0.3 * 0.6) < 1e-6
+    assert s["aspect_ratio_relative_difference"] < 1e-3, s
+    tr = cells.load_trajectory(out / "cells.npz")
+    assert tr.tiling.n_cells == 16 and tr.times.tolist() == [0.0, 0.3, 0.6]
+    tracks = asj.read_tracks(out / "cell_tracks.csv")
+    x = np.asarray(tracks.x).reshape(16, 3)
+    np.testing.assert_allclose(x, 50.0 * tr.centroids[:, :, 0].T, rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(tracks.t).reshape(16, 3)[0], [0.0, 18.0, 36.0])
+    # the disk has no cells yet: a config error that names the key
+    with pytest.raises(ConfigError, match="cells.n_cells.*torus"):
+        load_config(_write(tmp_path, CELLS_RUN.replace('kind = "torus"\nn = 8', 'kind = "disk"')), "run")
+    with pytest.raises(ConfigError, match="at least 12"):
+        load_config(_write(tmp_path, CELLS_RUN.replace("n_cells = 16", "n_cells = 5")), "run")
+
+
 def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch):
     from activesolid_jax import _dynamics
 

@@ -31,6 +31,9 @@ from ._tissue import (
     Tissue as Tissue,
     TissueEquilibrium as TissueEquilibrium,
     equilibrium as equilibrium,
+    load_trajectory as load_trajectory,
+    metric_path as metric_path,
+    save_trajectory as save_trajectory,
     simulate as simulate,
     write_tracks as write_tracks,
 )

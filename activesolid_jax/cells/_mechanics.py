@@ -128,7 +128,7 @@ class CellEquilibrium(eqx.Module):
 
     **Fields:** `vertices` ``(V, 2)``; `box` ``(2, 2)`` (columns: the physical periods);
     `energy`; `force` the largest vertex force ``|∂E/∂r|`` (and box force with a free box)
-    relative to the typical tension; `converged`; `steps` (quasi-Newton, Newton).
+    relative to the typical tension; `converged`; `steps` (quasi-Newton, Newton: the globalised steps and the plain ones together).
     """
 
     vertices: Float[Array, "V 2"]
@@ -140,6 +140,44 @@ class CellEquilibrium(eqx.Module):
 
 
 _CG_RTOL = 1e-6  # the Newton steps' CG tolerance (inexact Newton)
+_ARMIJO_GTOL = 1e-6  # the globalised Newton hands over to plain Newton below this force (× the mean tension)
+
+
+def _silent(**kwargs):
+    del kwargs
+
+
+class _ArmijoNewton(optx.AbstractQuasiNewton):
+    """Newton's method for the minimum of the ATN energy: the exact Hessian (matrix-free, each
+    step one preconditioned CG solve) and a backtracking Armijo search on the energy itself.
+    It is optimistix's quasi-Newton machinery (``NewtonDescent`` + ``BacktrackingArmijo``)
+    with the Hessian "update" replaced by the Hessian at the accepted point. Far from the
+    minimum (a large step of the tensions, a relaxation after a T1) the search shortens the
+    step until the energy falls; near it the full step is taken and convergence is quadratic."""
+
+    rtol: float
+    atol: float
+    norm: Callable
+    use_inverse: bool
+    descent: optx.NewtonDescent
+    search: optx.BacktrackingArmijo
+    verbose: Callable
+    hessian: lx.JacobianLinearOperator  # the Hessian at some point; moved to each new point
+    gtol: float  # stop once the largest gradient component is below this (plain Newton finishes)
+
+    def terminate(self, fn, y, args, options, state, tags):
+        near = jnp.logical_and(~state.first_step, self.norm(state.f_info.grad) < self.gtol)
+        return state.terminate | near, state.result
+
+    def _hessian(self, y):
+        # the same closure-converted gradient each time, so that every step's state has one structure
+        return eqx.tree_at(lambda op: op.x, self.hessian, y)
+
+    def init_hessian(self, y, f, grad):
+        return optx.FunctionInfo.EvalGradHessian(f, grad, self._hessian(y)), None
+
+    def update_hessian(self, y, y_eval, f_info, f_eval_info, hessian_update_state):
+        return optx.FunctionInfo.EvalGradHessian(f_eval_info.f, f_eval_info.grad, self._hessian(y_eval)), None
 
 
 def _box_from(params):
@@ -166,7 +204,8 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
     args = (tensions, eos, b0)
     sargs = jax.lax.stop_gradient(args)
-    # L-BFGS globalises (a few hundred steps reach Newton's basin); Newton-CG then converges
+    # A few L-BFGS steps, then Newton-CG with an Armijo search on the energy (globalised: it
+    # reaches the basin from a far start, e.g. after a T1), then plain Newton, which converges
     # quadratically. CG is inexact (rtol 1e-6): a tighter CG tolerance is not reached in float64
     # above ~10³ cells, where the forces' rounding floor is ~1e-12 of the mean tension.
     qn = optx.minimise(objective, optx.LBFGS(rtol=1e-8, atol=1e-8, history_length=20), y0, sargs,
@@ -187,9 +226,19 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
                   if block_jacobi else None)
         pre = two_level_preconditioner(hvp, yq, space, blocks=blocks)
         cg, cg_adjoint = PreconditionedCG(cg, pre), PreconditionedCG(cg_adjoint, pre)
+    tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
+    # globalised Newton (an Armijo search on the energy) to where plain Newton converges ...
+    damped = _ArmijoNewton(rtol=1e-12, atol=1e-12, norm=optx.max_norm, use_inverse=False,
+                           descent=optx.NewtonDescent(linear_solver=cg),
+                           search=optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4), verbose=_silent,
+                           hessian=lx.JacobianLinearOperator(grad, yq, sargs, tags=tags),
+                           gtol=_ARMIJO_GTOL * tens_scale)
+    dm = optx.minimise(objective, damped, yq, sargs, max_steps=40, throw=False, tags=tags)
+    yq = jax.lax.stop_gradient(jax.tree.map(lambda a, b: jnp.where(jnp.isfinite(a), a, b), dm.value, yq))
+    # ... then plain Newton on the force to the roundoff floor (the energy's line search
+    # cannot resolve the last digits), which is also the implicit adjoint's root condition
     nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,
-                        max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint),
-                        tags=frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag}))
+                        max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint), tags=tags)
     def report(y):
         r, bx = unpack(y, b0)
         f = jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(y, args))])) / tens_scale
@@ -202,7 +251,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + 1e-9 * jnp.abs(Eq))
     r, bx, E, force = jax.tree.map(lambda a, b: jnp.where(take, a, b), (rn, bn, En, fn), (rq, bq, Eq, fq))
     ok = take & (force <= force_tol)
-    return r, bx, E, force, ok, qn.stats["num_steps"], nt.stats["num_steps"]
+    return r, bx, E, force, ok, qn.stats["num_steps"], dm.stats["num_steps"] + nt.stats["num_steps"]
 
 
 def periodic_equilibrium(

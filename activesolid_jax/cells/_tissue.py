@@ -49,6 +49,39 @@ def _metric_interpolant(grid, g):
     return at
 
 
+def metric_path(grid, times, g) -> Callable:
+    """``(ξ, t) ↦ g(ξ, t)`` from a continuum run's saved tension metrics (e.g. ``traj.ts`` and
+    ``traj.g`` of :func:`activesolid_jax.simulate`): spectral interpolation in the labels and
+    linear interpolation in time between the saved times (a convex combination of positive
+    definite matrices stays positive definite). `g` ``(T, *grid.shape, 2, 2)``; a time outside
+    ``[times[0], times[-1]]`` is an error. The drive of :func:`simulate` from a continuum run."""
+    times = np.asarray(times, float)
+    g = jnp.asarray(g)
+    if times.ndim != 1 or times.size < 1 or np.any(np.diff(times) <= 0):
+        raise ValueError("cells.metric_path: `times` must be an increasing 1-D sequence")
+    if g.shape != (times.size,) + tuple(grid.shape) + (2, 2):
+        raise ValueError(f"cells.metric_path: `g` must have shape {(times.size,) + tuple(grid.shape) + (2, 2)} "
+                         f"(one metric per saved time), got {g.shape}")
+    at = [_metric_interpolant(grid, g[k]) for k in range(times.size)]
+
+    def metric(xi, t):
+        t = float(t)
+        span = 1e-12 * max(1.0, abs(times[-1]))
+        if not (times[0] - span <= t <= times[-1] + span):
+            raise ValueError(f"cells.metric_path: t = {t:g} is outside the saved times [{times[0]:g}, {times[-1]:g}]")
+        k = int(np.clip(np.searchsorted(times, t) - 1, 0, max(times.size - 2, 0)))
+        if times.size == 1:
+            return at[0](xi)
+        s = float(np.clip((t - times[k]) / (times[k + 1] - times[k]), 0.0, 1.0))
+        if s == 0.0:
+            return at[k](xi)
+        if s == 1.0:
+            return at[k + 1](xi)
+        return (1 - s) * at[k](xi) + s * at[k + 1](xi)
+
+    return metric
+
+
 class Tissue(eqx.Module):
     """A periodic tissue of polygonal cells whose interfacial tensions sample a continuum
     tension metric (:meth:`from_metric`).
@@ -364,3 +397,48 @@ def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0,
             fh.write("track_id,t,x,y\n")
             for row in zip(tid, t, xy[:, 0], xy[:, 1]):
                 fh.write(f"{int(row[0])},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r}\n")
+
+
+_TILING_ARRAYS = ("labels", "edges", "edge_shift", "edge_cells", "edge_cell_shift", "cell_vertices", "cell_shift",
+                  "vertex_cells", "vertex_cell_shift")
+
+
+def save_trajectory(path, trajectory: CellTrajectory) -> None:
+    """Save a :class:`CellTrajectory` to an ``.npz`` file (written atomically), with its T1
+    events and the topology at the last saved time; :func:`load_trajectory` reads it back."""
+    from .._atomic import atomic_path
+
+    tr = trajectory
+    arrays = {k: np.asarray(getattr(tr, k)) for k in ("times", "vertices", "boxes", "centroids", "energy", "force",
+                                                      "shortest", "labels")}
+    arrays["t1_count"] = np.asarray(tr.t1_count if tr.t1_count is not None else np.zeros(tr.times.size, int))
+    arrays["t1_edges"] = np.asarray(tr.t1_edges, int)
+    arrays["t1_events"] = np.asarray([(t, p, q, k, l) for t, (p, q), (k, l) in tr.t1_events], float).reshape(-1, 5)
+    arrays["stop"] = np.asarray(tr.stop)
+    if tr.tiling is not None:
+        for k in _TILING_ARRAYS:
+            v = getattr(tr.tiling, k)
+            if v is not None:
+                arrays["tiling_" + k] = np.asarray(v)
+        arrays["tiling_period"] = np.asarray(tr.tiling.period, float)
+        arrays["tiling_n_vertices"] = np.asarray(tr.tiling.n_vertices)
+    with atomic_path(path, ".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def load_trajectory(path) -> CellTrajectory:
+    """Read a :class:`CellTrajectory` written by :func:`save_trajectory`."""
+    with np.load(path, allow_pickle=False) as z:
+        missing = [k for k in ("times", "vertices", "boxes", "centroids", "stop") if k not in z.files]
+        if missing:
+            raise ValueError(f"cells.load_trajectory: {path}: not a saved cell trajectory (missing {missing})")
+        d = {k: z[k] for k in z.files}
+    tiling = None
+    if "tiling_edges" in d:
+        kw = {k: jnp.asarray(d["tiling_" + k]) if "tiling_" + k in d else None for k in _TILING_ARRAYS}
+        tiling = Tiling(period=tuple(float(x) for x in d["tiling_period"]), n_vertices=int(d["tiling_n_vertices"]), **kw)
+    events = tuple((float(t), (int(p), int(q)), (int(k), int(l))) for t, p, q, k, l in d["t1_events"])
+    return CellTrajectory(d["times"], d["vertices"], d["boxes"], d["centroids"], d["energy"], d["force"],
+                          d["shortest"], d["labels"], str(d["stop"]), tuple(int(e) for e in d["t1_edges"]),
+                          d["t1_count"], events, tiling)

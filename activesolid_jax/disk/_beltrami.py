@@ -62,7 +62,7 @@ from .._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, te
 from ._modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
                           neumann_solve)
 from .._domain import as_map
-from .._validate import check_metric, is_concrete
+from .._validate import check_metric
 from .._errors import ConvergenceError, check_converged  # noqa: F401
 from .._solutions import BeltramiSolution
 from .._tolerances import tolerance

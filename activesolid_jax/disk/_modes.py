@@ -35,8 +35,6 @@ from __future__ import annotations
 import functools
 
 import equinox as eqx
-import jax
-import lineax as lx
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float

@@ -40,7 +40,7 @@ from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
 from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
                       stress_from_jacobian, tension_energy_density, tension_piola)
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
-from .._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from .._validate import _fail, all_concrete, check_metric, check_scalar_field
 from .._errors import check_converged
 from .._tolerances import tolerance
 

@@ -28,7 +28,6 @@ that makes the mean stress vanish.
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
