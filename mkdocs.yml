@@ -15,6 +15,7 @@ nav:
       - Inverse design and flow inference: notebooks/inverse_design.ipynb
       - Parameter sweep: notebooks/parameter_sweep.ipynb
       - Inference from cell tracks: notebooks/track_inference.ipynb
+      - Cells and continuum: notebooks/cells_and_continuum.ipynb
   - API reference: api.md
 theme:
   name: mkdocs

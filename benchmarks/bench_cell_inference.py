@@ -50,21 +50,13 @@ def drive(amplitude, seed, n=16):
     return grid, basis, jnp.asarray(p)
 
 
-def continuum_metrics(grid, basis, p, times):
+def continuum_run(grid, basis, p, times):
+    """The continuum run: ``g`` at the frames and the aspect ratio ``|P1|/|P2|`` of its periods."""
     g0 = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
     model = asj.ActiveSolid(m=basis.rate(p), mechanics=True, bulk_modulus=B)
     traj = asj.simulate(grid, g0, model=model, ts=jnp.asarray(times), rtol=1e-9, atol=1e-11)
-    return np.asarray(traj.g)
-
-
-def metric_of_time(grid, gs, times):
-    """``(ξ, t) ↦ g`` at the frame `t` (one of `times`), by spectral interpolation."""
-    def at(xi, t):
-        k = int(np.argmin(np.abs(times - t)))
-        gk = jnp.asarray(gs[k])
-        parts = [grid.interpolate(gk[..., a, b], xi).real for a, b in ((0, 0), (0, 1), (1, 1))]
-        return jnp.stack([jnp.stack([parts[0], parts[1]], -1), jnp.stack([parts[1], parts[2]], -1)], -2)
-    return at
+    aspect = np.array([float(grid.aspect_ratio(np.asarray(traj.boundary[k]))) for k in range(len(times))])
+    return np.asarray(traj.g), aspect
 
 
 def continuum_gauge(traj):
@@ -129,14 +121,16 @@ def one(n_cells, a, out):
     grid, basis, p = drive(a.amplitude, a.seed)
     times = np.linspace(0.0, T, a.frames)
     t0 = time.perf_counter()
-    gs = continuum_metrics(grid, basis, p, times)
-    g_t = metric_of_time(grid, gs, times)
+    gs, aspect_cont = continuum_run(grid, basis, p, times)
+    g_t = cells.metric_path(grid, times, gs)
     tis = cells.Tissue.from_metric(grid, lambda xi: g_t(xi, 0.0), n_cells=n_cells)
     tr = cells.simulate(tis, g_t, times, bulk_modulus=B, progress=a.verbose)
     t_cells = time.perf_counter() - t0
     if tr.stop != "t_end":
         print(f"| {tis.n_cells} | the cell run stopped: {tr.stop} at t = {tr.times[-1] if tr.times.size else 0} |")
         return
+    aspect = np.array([np.linalg.norm(b[:, 0]) / np.linalg.norm(b[:, 1]) for b in tr.boxes])
+    cells.save_trajectory(os.path.join(out, "cells.npz"), tr)
     pos = continuum_gauge(tr)  # (T, C, 2)
     pos = np.transpose(pos, (1, 0, 2))  # (C, T, 2)
     C = pos.shape[0]
@@ -165,7 +159,9 @@ def one(n_cells, a, out):
     pt = np.asarray(p)
     err = float(np.sqrt(basis.amplitude(jnp.asarray(q - pt)) / basis.amplitude(jnp.asarray(pt))))
     within = float(np.mean(np.abs(q - pt) < 2 * sd))
-    print(f"| {tis.n_cells} | {tr.t1_count[-1]} | {len(keep)} × {a.frames} ({int(mask.sum())} positions) | "
+    dev = np.max(np.abs(aspect / aspect_cont - 1))
+    print(f"| {tis.n_cells} | {tr.t1_count[-1]} | {aspect[-1]:.4f} ({aspect_cont[-1]:.4f}), {dev:.1e} | "
+          f"{len(keep)} × {a.frames} ({int(mask.sum())} positions) | "
           f"{sigma * LENGTH_SCALE:.2f} µm | {err:.2%} | {within:.2f} | {s.get('iterations')} | {t_cells:.0f} | "
           f"{t_fit:.0f} |", flush=True)
 
@@ -182,9 +178,9 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--verbose", action="store_true")
     a = ap.parse_args()
-    print("| cells N | T1s | tracks × frames (positions) | noise σ | error in m (L2) | within 2σ | iterations | "
-          "cell run [s] | fit [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| cells N | T1s | aspect ratio at the end (continuum), largest relative difference | tracks × frames "
+          "(positions) | noise σ | error in m (L2) | within 2σ | iterations | cell run [s] | fit [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in (int(x) for x in a.cells.split(",")):
         one(n, a, os.path.join(a.out, f"cells_{n}"))
 

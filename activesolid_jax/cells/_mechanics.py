@@ -141,6 +141,9 @@ class CellEquilibrium(eqx.Module):
 
 _CG_RTOL = 1e-6  # the Newton steps' CG tolerance (inexact Newton)
 _ARMIJO_GTOL = 1e-6  # the globalised Newton hands over to plain Newton below this force (× the mean tension)
+# its steps' CG tolerance: loose (an inexact Newton step, still a descent direction), since
+# only the last steps, in plain Newton, need the tight one
+_ARMIJO_CG_RTOL = 1e-2
 
 
 def _silent(**kwargs):
@@ -214,6 +217,7 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     grad = jax.grad(objective)
     n_dof = 2 * r0.shape[0] + 3 * free_box
     cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
+    cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
     cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
     degree = coarse_degree(r0.shape[0]) if coarse is None else int(coarse)
@@ -225,11 +229,11 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
                                          lambda A: cell_pressure_energy(A, eos_s, n0), n0, edge_core)
                   if block_jacobi else None)
         pre = two_level_preconditioner(hvp, yq, space, blocks=blocks)
-        cg, cg_adjoint = PreconditionedCG(cg, pre), PreconditionedCG(cg_adjoint, pre)
+        cg, cg_loose, cg_adjoint = (PreconditionedCG(c, pre) for c in (cg, cg_loose, cg_adjoint))
     tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
     # globalised Newton (an Armijo search on the energy) to where plain Newton converges ...
     damped = _ArmijoNewton(rtol=1e-12, atol=1e-12, norm=optx.max_norm, use_inverse=False,
-                           descent=optx.NewtonDescent(linear_solver=cg),
+                           descent=optx.NewtonDescent(linear_solver=cg_loose),
                            search=optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4), verbose=_silent,
                            hessian=lx.JacobianLinearOperator(grad, yq, sargs, tags=tags),
                            gtol=_ARMIJO_GTOL * tens_scale)

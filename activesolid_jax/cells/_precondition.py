@@ -12,9 +12,10 @@ takes care of the long waves by a coarse space ``Φ``: the trigonometric polynom
 ≤ `K` in the labels (a displacement field of each component, evaluated at the label of each
 vertex's tension triangle) and, with a free box, the three box parameters. ``D`` holds the
 2×2 diagonal blocks of the vertex Hessian (assembled from its interfaces and cells,
-:func:`vertex_hessian`), or the mean vertex diagonal (a Hutchinson estimate). ``Φ`` is applied separably
-(``e^{i k·ξ} = e^{i k1 ξ1} e^{i k2 ξ2}``), so it costs ``O(V K²)``, not a dense matrix; the coarse
-matrix costs one Hessian-vector product per coarse unknown. It is built once, at the point
+:func:`vertex_hessian`), or the mean vertex diagonal (a Hutchinson estimate). ``Φ`` is a dense
+real ``V × 2(K + 1)²`` matrix (``O(V K²)`` per application, a third of the separable complex
+product it replaced at 10⁴ cells); the coarse matrix costs one Hessian-vector product per
+coarse unknown. It is built once, at the point
 where Newton starts, and serves every Newton step and the gradient's adjoint solve.
 """
 
@@ -28,30 +29,24 @@ import numpy as np
 
 
 class _CoarseSpace(eqx.Module):
-    ex: jax.Array  # (V, n1) e^{i k1 ξ1}
-    ey: jax.Array  # (V, n2) e^{i k2 ξ2}
-    idx: jax.Array  # active real coarse unknowns in the (2, n1, n2, 2) layout
-    shape: tuple = eqx.field(static=True)
+    phi: jax.Array  # (V, n) the real trigonometric basis (cos and sin of k·ξ) at the vertex labels
     free_box: bool = eqx.field(static=True)
 
     @property
     def size(self) -> int:
-        return int(self.idx.size) + 3 * self.free_box
+        return 2 * int(self.phi.shape[1]) + 3 * self.free_box
 
     def prolong(self, q):
-        """Coarse unknowns ``(m,)`` → a vertex field (and box parameters)."""
-        nf = int(self.idx.size)
-        full = jnp.zeros(int(np.prod(self.shape)), q.dtype).at[self.idx].set(q[:nf]).reshape(self.shape)
-        Q = full[..., 0] + 1j * full[..., 1]  # (2, n1, n2)
-        T = jnp.einsum("vk,ckl->cvl", self.ex, Q)  # a matrix product per component, then a row-wise dot
-        v = jnp.real(jnp.sum(T * self.ey[None], axis=-1)).T
-        return (v, q[nf:]) if self.free_box else v
+        """Coarse unknowns ``(m,)`` (the coefficients of each displacement component, then the
+        box parameters) → a vertex field (and box parameters)."""
+        n = int(self.phi.shape[1])
+        v = self.phi @ q[:2 * n].reshape(2, n).T
+        return (v, q[2 * n:]) if self.free_box else v
 
     def restrict(self, y):
         """The adjoint of :meth:`prolong` (real inner products)."""
         v, b = y if self.free_box else (y, None)
-        Z = jnp.einsum("vck,vl->ckl", v[:, :, None] * self.ex[:, None, :], self.ey)
-        full = jnp.stack([jnp.real(Z), -jnp.imag(Z)], -1).reshape(-1)[self.idx]
+        full = (self.phi.T @ v).T.reshape(-1)
         return jnp.concatenate([full, b]) if self.free_box else full
 
 
@@ -63,19 +58,17 @@ def coarse_degree(n_vertices: int) -> int:
 
 
 def coarse_space(labels_v, period, degree: int, free_box: bool, dtype) -> _CoarseSpace:
-    """The coarse space of trigonometric degree ≤ `degree` at the vertex labels ``(V, 2)``."""
-    k1 = np.arange(-degree, degree + 1)
-    k2 = np.arange(0, degree + 1)
+    """The coarse space of trigonometric degree ≤ `degree` at the vertex labels ``(V, 2)``:
+    ``cos k·ξ`` and ``sin k·ξ`` for one of each ``±k`` pair with ``|k1|, |k2| ≤ degree`` (no
+    sine for ``k = 0``), as a dense real ``(V, n)`` matrix (a matrix product per application
+    is faster than a separable complex one, and ``n ≈ 2(degree + 1)²`` is small)."""
+    K1, K2 = np.meshgrid(np.arange(-degree, degree + 1), np.arange(0, degree + 1), indexing="ij")
+    half = (K2 > 0) | (K1 >= 0)
+    k = np.stack([K1[half], K2[half]], -1).astype(float)  # (modes, 2)
     lab = jnp.asarray(labels_v, dtype)  # traced inside the solver's jit
-    ex = jnp.exp(2j * np.pi * jnp.outer(lab[:, 0], jnp.asarray(k1, dtype)) / period[0])
-    ey = jnp.exp(2j * np.pi * jnp.outer(lab[:, 1], jnp.asarray(k2, dtype)) / period[1])
-    shape = (2, k1.size, k2.size, 2)
-    act = np.zeros(shape, bool)
-    K1, K2 = np.meshgrid(k1, k2, indexing="ij")
-    half = (K2 > 0) | (K1 >= 0)  # one of each ±k pair
-    act[:, :, :, 0] = half
-    act[:, :, :, 1] = half & ~((K1 == 0) & (K2 == 0))  # the constant has no sine
-    return _CoarseSpace(ex, ey, jnp.asarray(np.flatnonzero(act.reshape(-1))), shape, free_box)
+    ph = 2 * np.pi * (lab[:, :1] * (k[:, 0] / period[0]) + lab[:, 1:] * (k[:, 1] / period[1]))
+    nonzero = np.flatnonzero(np.any(k != 0, axis=1))
+    return _CoarseSpace(jnp.concatenate([jnp.cos(ph), jnp.sin(ph[:, nonzero])], axis=1), free_box)
 
 
 def vertex_diagonal_blocks(tiling, d, corners, tensions, cell_energy, n0, edge_core=0.0):
