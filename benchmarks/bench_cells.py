@@ -128,7 +128,7 @@ def t1_shape(n_cells, steps=21, grid_n=16):
 
     t0 = time.perf_counter()
     tis = cells.Tissue.from_metric(grid, g, n_cells=n_cells)
-    tr = cells.simulate(tis, g, np.linspace(0, 1, steps), bulk_modulus=B, t1_threshold=0.2)
+    tr = cells.simulate(tis, g, np.linspace(0, 1, steps), bulk_modulus=B, t1_threshold=0.2, progress=True)
     print(f"cells {tis.n_cells}: stop {tr.stop}, {tr.t1_count[-1]} T1s, {time.perf_counter() - t0:.0f} s", flush=True)
     for k in range(0, len(tr.times), max(1, (len(tr.times) - 1) // 4)):
         t = tr.times[k]
