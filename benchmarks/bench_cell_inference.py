@@ -18,6 +18,10 @@ noise estimated) on a config written next to the data; its coefficients against 
 (relative L2, and the fraction within 2σ).
 
     python benchmarks/bench_cell_inference.py --cells 100,1000,10000 --out DIR
+    python benchmarks/bench_cell_inference.py --cells 1000 --control --out DIR   # the fit's floor
+
+With ``--control`` the tracks are the continuum run's own map at the cell labels (same noise,
+gaps and format): the error of the fit without the cells, to tell the two apart.
 """
 
 import argparse
@@ -56,7 +60,8 @@ def continuum_run(grid, basis, p, times):
     model = asj.ActiveSolid(m=basis.rate(p), mechanics=True, bulk_modulus=B)
     traj = asj.simulate(grid, g0, model=model, ts=jnp.asarray(times), rtol=1e-9, atol=1e-11)
     aspect = np.array([float(grid.aspect_ratio(np.asarray(traj.boundary[k]))) for k in range(len(times))])
-    return np.asarray(traj.g), aspect
+    maps = [grid.map(traj.w[k], periods=traj.boundary[k]) for k in range(len(times))]
+    return np.asarray(traj.g), aspect, maps
 
 
 def continuum_gauge(traj):
@@ -121,19 +126,32 @@ def one(n_cells, a, out):
     grid, basis, p = drive(a.amplitude, a.seed)
     times = np.linspace(0.0, T, a.frames)
     t0 = time.perf_counter()
-    gs, aspect_cont = continuum_run(grid, basis, p, times)
+    gs, aspect_cont, maps = continuum_run(grid, basis, p, times)
     g_t = cells.metric_path(grid, times, gs)
     tis = cells.Tissue.from_metric(grid, lambda xi: g_t(xi, 0.0), n_cells=n_cells)
-    tr = cells.simulate(tis, g_t, times, bulk_modulus=B, progress=a.verbose)
-    t_cells = time.perf_counter() - t0
-    if tr.stop != "t_end":
-        print(f"| {tis.n_cells} | the cell run stopped: {tr.stop} at t = {tr.times[-1] if tr.times.size else 0} |")
-        return
-    aspect = np.array([np.linalg.norm(b[:, 0]) / np.linalg.norm(b[:, 1]) for b in tr.boxes])
-    cells.save_trajectory(os.path.join(out, "cells.npz"), tr)
-    pos = continuum_gauge(tr)  # (T, C, 2)
-    pos = np.transpose(pos, (1, 0, 2))  # (C, T, 2)
+    if a.control:  # the continuum's own map at the cell labels: the fit's floor without the cells
+        lab = jnp.asarray(tis.tiling.labels[:, 0] + 1j * tis.tiling.labels[:, 1])
+        z = np.stack([np.asarray(m.interpolate(lab)) for m in maps], 1)  # (C, T)
+        pos = np.stack([z.real, z.imag], -1)
+        aspect, n_t1, t_cells = aspect_cont, "control", time.perf_counter() - t0
+    else:
+        tr = cells.simulate(tis, g_t, times, bulk_modulus=B, progress=a.verbose)
+        t_cells = time.perf_counter() - t0
+        if tr.stop != "t_end":
+            print(f"| {tis.n_cells} | the cell run stopped: {tr.stop} at t = {tr.times[-1] if tr.times.size else 0} |")
+            return
+        aspect = np.array([np.linalg.norm(b[:, 0]) / np.linalg.norm(b[:, 1]) for b in tr.boxes])
+        cells.save_trajectory(os.path.join(out, "cells.npz"), tr)
+        n_t1 = tr.t1_count[-1]
+        pos = continuum_gauge(tr)  # (T, C, 2)
+        pos = np.transpose(pos, (1, 0, 2))  # (C, T, 2)
     C = pos.shape[0]
+    # the cells against the continuum map at their labels, at the last frame (translation removed)
+    lab = jnp.asarray(tis.tiling.labels[:, 0] + 1j * tis.tiling.labels[:, 1])
+    zl, z0 = (np.asarray(maps[k].interpolate(lab)) for k in (-1, 0))
+    cl = pos[:, -1, 0] + 1j * pos[:, -1, 1]
+    pos_err = np.sqrt(np.mean(np.abs((cl - cl.mean()) - (zl - zl.mean())) ** 2))
+    pos_disp = np.sqrt(np.mean(np.abs((zl - zl.mean()) - (z0 - z0.mean())) ** 2))
     keep = np.sort(rng.choice(C, size=min(C, a.tracked), replace=False))
     pos = pos[keep]
     disp = np.sqrt(np.mean(np.sum((pos - pos[:, :1]) ** 2, -1)[:, 1:]))
@@ -160,7 +178,8 @@ def one(n_cells, a, out):
     err = float(np.sqrt(basis.amplitude(jnp.asarray(q - pt)) / basis.amplitude(jnp.asarray(pt))))
     within = float(np.mean(np.abs(q - pt) < 2 * sd))
     dev = np.max(np.abs(aspect / aspect_cont - 1))
-    print(f"| {tis.n_cells} | {tr.t1_count[-1]} | {aspect[-1]:.4f} ({aspect_cont[-1]:.4f}), {dev:.1e} | "
+    print(f"| {tis.n_cells} | {n_t1} | {aspect[-1]:.4f} ({aspect_cont[-1]:.4f}), {dev:.1e} | "
+          f"{pos_err / pos_disp:.2%} | "
           f"{len(keep)} × {a.frames} ({int(mask.sum())} positions) | "
           f"{sigma * LENGTH_SCALE:.2f} µm | {err:.2%} | {within:.2f} | {s.get('iterations')} | {t_cells:.0f} | "
           f"{t_fit:.0f} |", flush=True)
@@ -177,10 +196,12 @@ def main():
     ap.add_argument("--fit-n", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--control", action="store_true", help="tracks from the continuum map at the cell labels instead")
     a = ap.parse_args()
-    print("| cells N | T1s | aspect ratio at the end (continuum), largest relative difference | tracks × frames "
-          "(positions) | noise σ | error in m (L2) | within 2σ | iterations | cell run [s] | fit [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| cells N | T1s | aspect ratio at the end (continuum), largest relative difference | cells against the "
+          "continuum map at the end, RMS / RMS displacement | tracks × frames (positions) | noise σ | error in m (L2) | "
+          "within 2σ | iterations | cell run [s] | fit [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in (int(x) for x in a.cells.split(",")):
         one(n, a, os.path.join(a.out, f"cells_{n}"))
 

@@ -137,6 +137,36 @@ def _jittered_problem(nx, ny, jitter, seed, rng_seed, spread):
     return til, per, rng, tau0, wts, til.n_cells / (per[0] * per[1])
 
 
+def test_smoother_pair_blocks_are_the_hessian_of_the_two_ends_of_a_short_interface():
+    """The preconditioner's smoother blocks: the 2×2 vertex blocks and, for the two ends of an
+    interface shorter than a quarter of the mean (here one shrunk to 2% of its length, next to
+    a T1, with the interface core), the 4×4 block of the pair: both against the dense Hessian
+    of the energy (``jax.hessian``)."""
+    from activesolid_jax._stress import LinearEOS
+    from activesolid_jax.cells._mechanics import _corners, _initial_vertices, cell_pressure_energy
+    from activesolid_jax.cells._precondition import vertex_diagonal_blocks
+
+    til, per, rng, tau, _, n0 = _jittered_problem(3, 4, 0.15, 3, 0, 0.2)
+    r, box = np.array(_initial_vertices(til, jnp.float64)), jnp.diag(jnp.asarray(per))  # the Lagrangian layout
+    a, b = (int(x) for x in np.asarray(til.edges[0]))
+    d0 = np.asarray(cells.interface_vectors(til, jnp.asarray(r), box))[0]
+    r[b] = r[b] - 0.98 * d0  # interface 0 shrunk to 2% of its length
+    r = jnp.asarray(r)
+    eos, core = LinearEOS(2.0), 1e-3
+    H = jax.jit(jax.hessian(lambda x: cells.energy(til, x.reshape(-1, 2), box, tau, eos, n0, core)))(r.reshape(-1))
+    d = cells.interface_vectors(til, r, box)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(d[0])), 0.02 * np.linalg.norm(d0), rtol=1e-12)
+    partner, B = jax.jit(lambda r_: vertex_diagonal_blocks(til, cells.interface_vectors(til, r_, box), _corners(til, r_, box),
+                                                          tau, lambda A: cell_pressure_energy(A, eos, n0), n0, core))(r)
+    partner, B, H = np.asarray(partner), np.asarray(B), np.asarray(H)
+    assert partner[a] == b and partner[b] == a and np.sum(partner != np.arange(til.n_vertices)) == 2
+    idx = [2 * a, 2 * a + 1, 2 * b, 2 * b + 1]
+    np.testing.assert_allclose(B[a], H[np.ix_(idx, idx)], rtol=1e-10, atol=1e-10 * np.abs(H).max())
+    v = next(v for v in range(til.n_vertices) if partner[v] == v)
+    np.testing.assert_allclose(B[v][:2, :2], H[2 * v:2 * v + 2, 2 * v:2 * v + 2], rtol=1e-10)
+    np.testing.assert_array_equal(B[v][2:, 2:], np.eye(2))
+
+
 @pytest.mark.slow  # ~20 s (the implicit adjoint and four more solves)
 def test_gradient_in_the_tensions_and_the_bulk_modulus_matches_central_differences():
     """Implicit gradients of a loss of the equilibrium centroids (through the Newton root) against

@@ -12,7 +12,9 @@ takes care of the long waves by a coarse space ``Φ``: the trigonometric polynom
 ≤ `K` in the labels (a displacement field of each component, evaluated at the label of each
 vertex's tension triangle) and, with a free box, the three box parameters. ``D`` holds the
 2×2 diagonal blocks of the vertex Hessian (assembled from its interfaces and cells,
-:func:`vertex_hessian`), or the mean vertex diagonal (a Hutchinson estimate). ``Φ`` is a dense
+:func:`vertex_hessian`), and the 4×4 block of the two ends of each short interface, which is
+stiff (``τ/ℓ``; near a T1, with the interface core, up to ``τ/ε``: without the pair blocks the
+CG iterations grew tenfold there), or the mean vertex diagonal (a Hutchinson estimate). ``Φ`` is a dense
 real ``V × 2(K + 1)²`` matrix (``O(V K²)`` per application, a third of the separable complex
 product it replaced at 10⁴ cells); the coarse matrix costs one Hessian-vector product per
 coarse unknown. It is built once, at the point
@@ -26,6 +28,9 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
+
+
+_PAIR_BELOW = 0.25  # interfaces shorter than this fraction of the mean get a pair block in the smoother
 
 
 class _CoarseSpace(eqx.Module):
@@ -71,14 +76,35 @@ def coarse_space(labels_v, period, degree: int, free_box: bool, dtype) -> _Coars
     return _CoarseSpace(jnp.concatenate([jnp.cos(ph), jnp.sin(ph[:, nonzero])], axis=1), free_box)
 
 
-def vertex_diagonal_blocks(tiling, d, corners, tensions, cell_energy, n0, edge_core=0.0):
-    """The ``(V, 2, 2)`` diagonal blocks of the vertex Hessian (:func:`vertex_hessian`)."""
+def vertex_diagonal_blocks(tiling, d, corners, tensions, cell_energy, n0, edge_core=0.0, pair_below=_PAIR_BELOW):
+    """The vertex Hessian's (:func:`vertex_hessian`) blocks for the smoother, ``(partner, B)``:
+    each vertex's ``2×2`` diagonal block, and for the two ends of a short interface (shorter
+    than `pair_below` of the mean, and each end's shortest) the ``4×4`` block of the pair.
+    ``partner`` ``(V,)`` is the other end of a vertex's pair, or the vertex itself; ``B``
+    ``(V, 4, 4)`` is ``[[H_vv, H_vp], [H_pv, H_pp]]`` for a pair and ``[[H_vv, 0], [0, 1]]``
+    otherwise. A short interface is stiff (``τ/ℓ``, up to ``τ/ε`` with the core near a T1):
+    the pair block takes that stiffness out of the conjugate gradients."""
     V = tiling.n_vertices
     rows, cols, vals = vertex_hessian(tiling, d, corners, tensions, cell_energy, n0, edge_core)
-    same = (rows // 2) == (cols // 2)
-    seg = jnp.where(same, 4 * (rows // 2) + 2 * (rows % 2) + cols % 2, 4 * V)
-    out = jax.ops.segment_sum(jnp.where(same, vals, 0.0), seg, num_segments=4 * V + 1)
-    return out[:-1].reshape(V, 2, 2)
+    vi, vj = rows // 2, cols // 2
+    ell = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    a, b = tiling.edges[:, 0], tiling.edges[:, 1]
+    vmin = jnp.full(V, jnp.inf, d.dtype).at[a].min(ell).at[b].min(ell)
+    pair = (ell == vmin[a]) & (ell == vmin[b]) & (ell < pair_below * jnp.mean(ell)) & (a != b)
+    partner = jnp.arange(V).at[jnp.where(pair, a, V)].set(b, mode="drop").at[jnp.where(pair, b, V)].set(a, mode="drop")
+    partner = jnp.where(partner[partner] == jnp.arange(V), partner, jnp.arange(V))  # mutual pairs only
+
+    def gather(sel):
+        seg = jnp.where(sel, 4 * vi + 2 * (rows % 2) + cols % 2, 4 * V)
+        return jax.ops.segment_sum(jnp.where(sel, vals, 0.0), seg, num_segments=4 * V + 1)[:-1].reshape(V, 2, 2)
+
+    D = gather(vi == vj)
+    X = gather((vj == partner[vi]) & (vi != vj))
+    paired = (partner != jnp.arange(V))[:, None, None]
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=d.dtype), D.shape)
+    top = jnp.concatenate([D, X], axis=2)
+    bottom = jnp.concatenate([jnp.where(paired, X[partner], 0.0), jnp.where(paired, D[partner], eye)], axis=2)
+    return partner, jnp.concatenate([top, bottom], axis=1)
 
 
 def two_level_preconditioner(hvp, y, space: _CoarseSpace, key=None, batch: int = 16, blocks=None):
@@ -106,10 +132,14 @@ def two_level_preconditioner(hvp, y, space: _CoarseSpace, key=None, batch: int =
     dbar = jnp.mean(jax.lax.map(probe, jax.random.split(key, 4))) / vert.size
     dbar = jnp.where(dbar > 0, dbar, 1.0)
 
-    binv = None if blocks is None else jnp.linalg.inv(blocks + 1e-12 * dbar * jnp.eye(2, dtype=dtype))
+    if blocks is not None:
+        partner, B = blocks
+        binv = jnp.linalg.inv(B + 1e-12 * dbar * jnp.eye(4, dtype=dtype))
 
     def smooth(v):
-        return v / dbar if binv is None else jnp.einsum("vab,vb->va", binv, v)
+        if blocks is None:
+            return v / dbar
+        return jnp.einsum("vab,vb->va", binv[:, :2], jnp.concatenate([v, v[partner]], axis=1))
 
     def apply(v):
         c = jax.scipy.linalg.cho_solve((chol, True), space.restrict(v))
