@@ -248,8 +248,8 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
         f = jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(y, args))])) / tens_scale
         return r, bx, energy(tiling, r, bx, tensions, eos, n0, edge_core), f
 
-    # Newton (unglobalised) is kept only where it lands on a root of lower energy; otherwise the
-    # L-BFGS iterate is returned, not converged (a Newton step from far away can tangle the tiling)
+    # plain Newton is kept only where it lands on a root of lower energy; otherwise the iterate
+    # of the globalised stage is returned, not converged
     rn, bn, En, fn = report(nt.value)
     rq, bq, Eq, fq = report(yq)
     take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + 1e-9 * jnp.abs(Eq))
@@ -289,11 +289,12 @@ def periodic_equilibrium(
     - `initial`: ``(vertices, box)`` to start from; default: the tiling's Lagrangian layout
       scaled so that the mean cell area is ``1/n0``.
 
-    L-BFGS descends the energy (`descent_steps`; if Newton then fails, up to `max_steps` more), then
-    Newton (conjugate gradients on the Hessian-vector product, preconditioned by a coarse space
-    of trigonometric degree `preconditioner_degree` in the labels and the vertices' 2×2 Hessian
-    blocks; None: 3 from 1500 vertices on, else none) converges until the largest
-    force, relative to the mean tension, is below `force_tol`. Gradients with respect to the tensions and
+    L-BFGS descends the energy (`descent_steps`; if Newton then fails, up to `max_steps` more),
+    then Newton-CG with an Armijo search on the energy brings the largest force below 1e-6 of
+    the mean tension, and plain Newton converges until it is below `force_tol` (conjugate
+    gradients on the Hessian-vector product, preconditioned by a coarse space of trigonometric
+    degree `preconditioner_degree` in the labels and the vertices' Hessian blocks, 4×4 for the
+    two ends of a short interface; None: 3 from 1500 vertices on, else none). Gradients with respect to the tensions and
     the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
     `edge_core` smooths the interfaces' length at zero (:func:`energy`; 0: the bare ATN).
     """
