@@ -2,7 +2,7 @@
 (time, converged, L-BFGS and Newton steps, the most corners of a cell K, interfaces E), on
 the drive of ``bench_cell_inference.py`` (a random shear rate, 11 frames over two time units).
 
-    python benchmarks/probe_cells_t1.py 1000
+    python benchmarks/probe_cells_t1.py 1000 [EDGE_CORE]
 """
 
 import os
@@ -32,6 +32,7 @@ def logged(tiling, *args, **kwargs):
 
 def main():
     n = int(sys.argv[1])
+    core = float(sys.argv[2]) if len(sys.argv) > 2 else None  # None: simulate's default (1e-3 with T1s)
     _tissue.periodic_equilibrium = logged
     grid, basis, p = b.drive(0.2, 0)
     times = np.linspace(0, b.T, 11)
@@ -39,7 +40,7 @@ def main():
     g_t = cells.metric_path(grid, times, gs)
     tis = cells.Tissue.from_metric(grid, lambda xi: g_t(xi, 0.0), n_cells=n)
     t0 = time.perf_counter()
-    tr = cells.simulate(tis, g_t, times, bulk_modulus=b.B, progress=True)
+    tr = cells.simulate(tis, g_t, times, bulk_modulus=b.B, progress=True, edge_core=core)
     print(f"total {time.perf_counter() - t0:.1f} s, stop {tr.stop}, {tr.t1_count[-1]} T1s")
 
 
