@@ -137,6 +137,28 @@ def _jittered_problem(nx, ny, jitter, seed, rng_seed, spread):
     return til, per, rng, tau0, wts, til.n_cells / (per[0] * per[1])
 
 
+@pytest.mark.slow  # ~20 s
+def test_a_far_start_converges_without_the_descent_fallback():
+    """The globalised Newton (an Armijo search on the energy): from the equilibrium of an
+    isotropic metric, the tensions of an anisotropic one (|μ| up to 0.2) are balanced with the
+    20 L-BFGS steps alone and no fallback (``max_steps = 20``). Plain Newton from the same
+    start stopped at a force of 0.49 (session-14 code, RESULTS.md session 15)."""
+    grid = asj.PeriodicGrid(16, length=2 * np.pi)
+    tis = cells.Tissue.from_metric(grid, lambda xi: jnp.broadcast_to(jnp.eye(2), xi.shape + (2, 2)), n_cells=100)
+    kw = dict(n0=tis.n0, bulk_modulus=2.0, descent_steps=20, max_steps=20, edge_core=1e-3, throw=False)
+    start = cells.periodic_equilibrium(tis.tiling, tis.tensions, **kw)
+    assert bool(start.converged)
+
+    def g_far(xi):
+        x, y = jnp.real(xi), jnp.imag(xi)
+        return asj.metric_from_beltrami(0.2 * jnp.exp(1j * y) * (0.8 + 0.2 * jnp.cos(x)), jnp.exp(0.1 * jnp.sin(x)))
+
+    far = tis.with_metric(g_far)
+    eq = cells.periodic_equilibrium(far.tiling, far.tensions, initial=(start.vertices, start.box), **kw)
+    assert bool(eq.converged) and float(eq.force) <= 1e-9, (float(eq.force), eq.steps)
+    assert int(eq.steps[0]) == 20  # no L-BFGS fallback
+
+
 def test_smoother_pair_blocks_are_the_hessian_of_the_two_ends_of_a_short_interface():
     """The preconditioner's smoother blocks: the 2×2 vertex blocks and, for the two ends of an
     interface shorter than a quarter of the mean (here one shrunk to 2% of its length, next to
