@@ -358,9 +358,16 @@ def _run(args) -> int:
     summary["aspect_ratio"] = float(grid.aspect_ratio(np.asarray(traj.boundary[-1])))
     summary["max_tension_anisotropy"] = float(np.max(np.abs(np.asarray(traj.mu_zeta_z[-1]))))
     summary["worst_resolution"] = float(traj.worst_resolution)
+    interrupted = False
     if cfg["cells"]["n_cells"] and not partial:
         summary["cells"] = _run_cells(cfg, grid, traj, out, files)
+        interrupted = summary["cells"]["stop"] == "interrupted"
+        summary["partial"] = interrupted
     _write_json(out, "summary.json", summary)
+    if interrupted:
+        print(f"interrupted during the cells stage: wrote the continuum result and the {summary['cells']['saved']} "
+              "cell states saved before it (partial: true)", file=sys.stderr)
+        return 130
     print(f"{'partial result' if partial else 'done'} in {summary['seconds']:.1f} s: aspect ratio "
           f"{summary['aspect_ratio']:.3f}; wrote {', '.join(files)} and trajectory.nc")
     return 130 if partial and not os.path.exists(os.path.join(out, "trajectory.nc")) else (1 if partial else 0)
@@ -401,7 +408,7 @@ def _run_cells(cfg, grid, traj, out, files) -> dict:
         plot_cell_trajectory(ctr, png, tensions=tau, continuum_times=ts, continuum_aspect=cont)
         files.append(png)
     k = ctr.times.size - 1
-    res = {"n_cells": tissue.n_cells, "stop": ctr.stop, "t_reached": float(ctr.times[-1]) if k >= 0 else None,
+    res = {"n_cells": tissue.n_cells, "stop": ctr.stop, "saved": int(ctr.times.size), "t_reached": float(ctr.times[-1]) if k >= 0 else None,
            "t1_count": int(ctr.t1_count[-1]) if k >= 0 else 0, "seconds": time.perf_counter() - t0,
            "aspect_ratio": aspect[-1] if k >= 0 else None,
            "aspect_ratio_continuum": cont[k] if k >= 0 else None,

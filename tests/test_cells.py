@@ -331,6 +331,24 @@ def test_cell_trajectory_saves_and_reloads_exactly_with_its_t1s(tmp_path):
         cells.load_trajectory(tmp_path / "other.npz")
 
 
+@pytest.mark.slow  # ~20 s alone (a continuum and a cell compile)
+def test_simulate_interrupted_returns_the_states_saved_so_far():
+    """Ctrl-C during ``cells.simulate`` (here raised by the drive at the third time) ends the run
+    with ``stop = "interrupted"``, a warning, and the states saved before it."""
+    grid = asj.PeriodicGrid(8, length=2 * np.pi)
+    tis = cells.Tissue.from_metric(grid, _drifting_metric, n_cells=12)
+
+    def drive(xi, t):
+        if t > 0.15:
+            raise KeyboardInterrupt
+        return _drifting_metric(xi, t)
+
+    with pytest.warns(UserWarning, match="interrupted; returning the 2 states"):
+        tr = cells.simulate(tis, drive, [0.0, 0.1, 0.2, 0.3], bulk_modulus=2.0)
+    assert tr.stop == "interrupted" and tr.times.tolist() == [0.0, 0.1]
+    assert tr.centroids.shape == (2, tis.n_cells, 2) and np.all(tr.force <= 1e-9)
+
+
 def test_metric_path_interpolates_saved_metrics_in_time():
     """``metric_path``: the saved metric at a saved time (spectral interpolation in ξ, exact on
     a trigonometric field), linear in between, and an error outside the saved times or for

@@ -208,7 +208,8 @@ class CellTrajectory:
     relative to the mean tension) and `shortest` (the shortest interface over the mean) per
     saved time; `t1_count` ``(T,)`` the T1s so far; `labels` ``(C, 2)`` the cells' labels;
     `stop` why the run ended: ``"t_end"``, ``"T1 due"`` (with ``t1=False``: an interface fell
-    below the threshold and the topology is kept fixed) or ``"not converged"``; `t1_edges` the
+    below the threshold and the topology is kept fixed), ``"not converged"`` or ``"interrupted"``
+    (Ctrl-C: the states saved before it); `t1_edges` the
     interfaces due at such a stop; `t1_events` each T1 as ``(t, (p, q), (k, l))``: the cells
     ``p, q`` stopped touching and ``k, l`` started; `tiling` the topology at the last saved time."""
 
@@ -294,6 +295,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     k_pad = int(tissue.tiling.cell_vertices.shape[1]) + 2  # room for T1s without a new program shape
     core = (1e-3 if t1 else 0.0) if edge_core is None else float(edge_core)
     tis = tissue
+    saved_tiling, saved_events = tissue.tiling, 0
     t_wall = _time.perf_counter()
 
     def relax(tis_, init):
@@ -305,65 +307,77 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
         ell = np.linalg.norm(np.asarray(interface_vectors(tis_.tiling, eq_.vertices, eq_.box)), axis=-1)
         return ell / ell.mean(), float(ell.mean())
 
-    for k, t in enumerate(times):
-        def metric_t(xi, t=t):
-            return metric(xi, t)
+    try:
+        for k, t in enumerate(times):
+            def metric_t(xi, t=t):
+                return metric(xi, t)
 
-        tis = tis.with_metric(metric_t)
-        eq = (equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
-                          edge_core=core, throw=False).cells if initial is None else relax(tis, initial))
-        if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < t1_threshold):
-            # an interface that was shrinking has gone through zero since the last state: this
-            # topology has no equilibrium left; flip the short ones of the last state and solve again
-            due_prev = np.flatnonzero(prev[1] < t1_threshold)
-            tis2, init2, flipped = _flip_due(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t, k_pad,
-                                             1.5 * t1_threshold * prev[2])
-            if flipped:
-                eq2 = relax(tis2, init2)
-                if bool(eq2.converged):
-                    tis, eq = tis2, eq2
-                    events.extend((float(t), pq, kl) for _, pq, kl in flipped)
-                    k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
-        if not bool(eq.converged):
-            stop = "not converged"
-            warnings.warn(f"cells.simulate: the equilibrium at t = {t:g} did not converge (largest force "
-                          f"{float(eq.force):.1e}); the run stops there", stacklevel=2)
-            break
-        short, mean = lengths(tis, eq)
-        for _ in range(3 if t1 else 0):
-            due_now = np.flatnonzero(short < t1_threshold)
-            if due_now.size == 0:
+            tis = tis.with_metric(metric_t)
+            eq = (equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
+                              edge_core=core, throw=False).cells if initial is None else relax(tis, initial))
+            if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < t1_threshold):
+                # an interface that was shrinking has gone through zero since the last state: this
+                # topology has no equilibrium left; flip the short ones of the last state and solve again
+                due_prev = np.flatnonzero(prev[1] < t1_threshold)
+                tis2, init2, flipped = _flip_due(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t, k_pad,
+                                                 1.5 * t1_threshold * prev[2])
+                if flipped:
+                    eq2 = relax(tis2, init2)
+                    if bool(eq2.converged):
+                        tis, eq = tis2, eq2
+                        events.extend((float(t), pq, kl) for _, pq, kl in flipped)
+                        k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
+            if not bool(eq.converged):
+                stop = "not converged"
+                warnings.warn(f"cells.simulate: the equilibrium at t = {t:g} did not converge (largest force "
+                              f"{float(eq.force):.1e}); the run stops there", stacklevel=2)
                 break
-            tis2, init2, flipped = _flip_due(tis, eq, due_now[np.argsort(short[due_now])], metric_t, k_pad,
-                                             1.5 * t1_threshold * mean)
-            if not flipped:
-                break
-            eq2 = relax(tis2, init2)
-            if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
-                break  # the flip does not relax to a lower energy: keep the old topology
-            tis, eq = tis2, eq2
-            events.extend((float(t), pq, kl) for _, pq, kl in flipped)
-            k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
             short, mean = lengths(tis, eq)
-        if np.any(short < t1_threshold) and not t1:
-            stop, due = "T1 due", tuple(int(e) for e in np.flatnonzero(short < t1_threshold))
-            warnings.warn(f"cells.simulate: a T1 is due at t = {t:g}: interface(s) {list(due)[:8]} fell below "
-                          f"{t1_threshold:g} of the mean length; with t1=False the topology is fixed, so the run "
-                          "stops before it", stacklevel=2)
-            break
-        kept.append(t)
-        rec["vertices"].append(np.asarray(eq.vertices))
-        rec["boxes"].append(np.asarray(eq.box))
-        rec["centroids"].append(np.asarray(cell_centroids(tis.tiling, eq.vertices, eq.box)))
-        rec["energy"].append(float(eq.energy))
-        rec["force"].append(float(eq.force))
-        rec["shortest"].append(float(short.min()))
-        rec["t1"].append(len(events))
-        initial = (eq.vertices, eq.box)
-        prev = (eq, short, mean)
-        if progress:
-            print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), {len(events)} T1s, shortest interface "
-                  f"{short.min():.3f} of the mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
+            for _ in range(3 if t1 else 0):
+                due_now = np.flatnonzero(short < t1_threshold)
+                if due_now.size == 0:
+                    break
+                tis2, init2, flipped = _flip_due(tis, eq, due_now[np.argsort(short[due_now])], metric_t, k_pad,
+                                                 1.5 * t1_threshold * mean)
+                if not flipped:
+                    break
+                eq2 = relax(tis2, init2)
+                if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
+                    break  # the flip does not relax to a lower energy: keep the old topology
+                tis, eq = tis2, eq2
+                events.extend((float(t), pq, kl) for _, pq, kl in flipped)
+                k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
+                short, mean = lengths(tis, eq)
+            if np.any(short < t1_threshold) and not t1:
+                stop, due = "T1 due", tuple(int(e) for e in np.flatnonzero(short < t1_threshold))
+                warnings.warn(f"cells.simulate: a T1 is due at t = {t:g}: interface(s) {list(due)[:8]} fell below "
+                              f"{t1_threshold:g} of the mean length; with t1=False the topology is fixed, so the run "
+                              "stops before it", stacklevel=2)
+                break
+            kept.append(t)
+            rec["vertices"].append(np.asarray(eq.vertices))
+            rec["boxes"].append(np.asarray(eq.box))
+            rec["centroids"].append(np.asarray(cell_centroids(tis.tiling, eq.vertices, eq.box)))
+            rec["energy"].append(float(eq.energy))
+            rec["force"].append(float(eq.force))
+            rec["shortest"].append(float(short.min()))
+            rec["t1"].append(len(events))
+            initial = (eq.vertices, eq.box)
+            prev = (eq, short, mean)
+            saved_tiling, saved_events = tis.tiling, len(events)
+            if progress:
+                print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), {len(events)} T1s, shortest interface "
+                      f"{short.min():.3f} of the mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
+    except KeyboardInterrupt:  # Ctrl-C: the states saved so far are the result
+        stop = "interrupted"
+        n = min([len(kept)] + [len(v) for v in rec.values()])
+        del kept[n:]
+        for v in rec.values():
+            del v[n:]
+        tis = dataclasses.replace(tis, tiling=saved_tiling) if n else tissue
+        del events[saved_events if n else 0:]
+        warnings.warn(f"cells.simulate: interrupted; returning the {n} states saved so far", stacklevel=2)
+
     V, C = tissue.tiling.n_vertices, tissue.n_cells
 
     def stack(name, shape):
