@@ -128,7 +128,8 @@ class CellEquilibrium(eqx.Module):
 
     **Fields:** `vertices` ``(V, 2)``; `box` ``(2, 2)`` (columns: the physical periods);
     `energy`; `force` the largest vertex force ``|∂E/∂r|`` (and box force with a free box)
-    relative to the typical tension; `converged`; `steps` (quasi-Newton, Newton: the globalised steps and the plain ones together).
+    relative to the typical tension; `converged`; `steps` (quasi-Newton, Newton: the globalised
+    steps and the plain ones together).
     """
 
     vertices: Float[Array, "V 2"]

@@ -13,8 +13,8 @@ takes care of the long waves by a coarse space ``Φ``: the trigonometric polynom
 vertex's tension triangle) and, with a free box, the three box parameters. ``D`` holds the
 2×2 diagonal blocks of the vertex Hessian (assembled from its interfaces and cells,
 :func:`vertex_hessian`), and the 4×4 block of the two ends of each short interface, which is
-stiff (``τ/ℓ``; near a T1, with the interface core, up to ``τ/ε``: without the pair blocks the
-CG iterations grew tenfold there), or the mean vertex diagonal (a Hutchinson estimate). ``Φ`` is a dense
+stiff (``τ/ℓ``; near a T1, with the interface core, up to ``τ/ε``), or the mean vertex
+diagonal (a Hutchinson estimate). ``Φ`` is a dense
 real ``V × 2(K + 1)²`` matrix (``O(V K²)`` per application, a third of the separable complex
 product it replaced at 10⁴ cells); the coarse matrix costs one Hessian-vector product per
 coarse unknown. It is built once, at the point
