@@ -189,47 +189,29 @@ def _box_from(params):
     return jnp.array([[a, b], [jnp.zeros_like(a), c]])
 
 
-@eqx.filter_jit
-def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, coarse=None, block_jacobi=True,
-           edge_core=0.0):
-    """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
-    tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
-    r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
-
-    def unpack(y, fixed):
-        return (y[0], _box_from(y[1])) if free_box else (y, fixed)
-
-    def objective(y, args):
-        tau, e, fixed = args
-        r, bx = unpack(y, fixed)
-        pin = 0.5 * tens_scale * jnp.sum((jnp.mean(r, axis=0) - r_mean) ** 2) * tiling.n_cells
-        return energy(tiling, r, bx, tau, e, n0, edge_core) + pin
-
-    y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
-    args = (tensions, eos, b0)
+def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=None, energy_of=None):
+    """The minimiser shared by the periodic and the bounded tilings: a few L-BFGS steps, then
+    Newton-CG with an Armijo search on the energy (globalised: it reaches the basin from a far
+    start, e.g. after a T1), then plain Newton, which converges quadratically and whose root the
+    implicit adjoint differentiates. CG is inexact (rtol 1e-6): a tighter CG tolerance is not
+    reached in float64 above ~10³ cells, where the forces' rounding floor is ~1e-12 of the mean
+    tension. `make_preconditioner(hvp, y, args)` (or None) builds the CG preconditioner where
+    Newton starts. `energy_of(y, args)` (default `objective`) decides whether plain Newton's root
+    is kept. Returns ``(y, force, take, L-BFGS steps, Newton steps)``, `force` the largest
+    gradient component over `tens_scale`, `take` whether plain Newton succeeded."""
+    energy_of = objective if energy_of is None else energy_of
     sargs = jax.lax.stop_gradient(args)
-    # A few L-BFGS steps, then Newton-CG with an Armijo search on the energy (globalised: it
-    # reaches the basin from a far start, e.g. after a T1), then plain Newton, which converges
-    # quadratically. CG is inexact (rtol 1e-6): a tighter CG tolerance is not reached in float64
-    # above ~10³ cells, where the forces' rounding floor is ~1e-12 of the mean tension.
     qn = optx.minimise(objective, optx.LBFGS(rtol=1e-8, atol=1e-8, history_length=20), y0, sargs,
                        max_steps=max_steps, throw=False)
     yq = jax.lax.stop_gradient(qn.value)
     grad = jax.grad(objective)
-    n_dof = 2 * r0.shape[0] + 3 * free_box
+    n_dof = sum(leaf.size for leaf in jax.tree.leaves(y0))
     cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
     cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
     cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
-    hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
-    degree = coarse_degree(r0.shape[0]) if coarse is None else int(coarse)
-    if degree > 0:  # a two-level preconditioner, built once where Newton starts (module _precondition)
-        space = coarse_space(_initial_vertices(tiling, r0.dtype), tiling.period, degree, free_box, r0.dtype)
-        rq, bq0 = unpack(yq, b0)
-        tau_s, eos_s = sargs[:2]
-        blocks = (vertex_diagonal_blocks(tiling, interface_vectors(tiling, rq, bq0), _corners(tiling, rq, bq0), tau_s,
-                                         lambda A: cell_pressure_energy(A, eos_s, n0), n0, edge_core)
-                  if block_jacobi else None)
-        pre = two_level_preconditioner(hvp, yq, space, blocks=blocks)
+    if make_preconditioner is not None:
+        hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
+        pre = make_preconditioner(hvp, yq, sargs)
         cg, cg_loose, cg_adjoint = (PreconditionedCG(c, pre) for c in (cg, cg_loose, cg_adjoint))
     tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
     # globalised Newton (an Armijo search on the energy) to where plain Newton converges ...
@@ -244,19 +226,57 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     # cannot resolve the last digits), which is also the implicit adjoint's root condition
     nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,
                         max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint), tags=tags)
-    def report(y):
-        r, bx = unpack(y, b0)
-        f = jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(y, args))])) / tens_scale
-        return r, bx, energy(tiling, r, bx, tensions, eos, n0, edge_core), f
+
+    def force(y):
+        return jnp.max(jnp.stack([jnp.max(jnp.abs(leaf)) for leaf in jax.tree.leaves(grad(y, args))])) / tens_scale
 
     # plain Newton is kept only where it lands on a root of lower energy; otherwise the iterate
     # of the globalised stage is returned, not converged
-    rn, bn, En, fn = report(nt.value)
-    rq, bq, Eq, fq = report(yq)
+    En, Eq = energy_of(nt.value, args), energy_of(yq, args)
     take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + 1e-9 * jnp.abs(Eq))
-    r, bx, E, force = jax.tree.map(lambda a, b: jnp.where(take, a, b), (rn, bn, En, fn), (rq, bq, Eq, fq))
+    y = jax.tree.map(lambda a, b: jnp.where(take, a, b), nt.value, yq)
+    return y, force(y), take, qn.stats["num_steps"], dm.stats["num_steps"] + nt.stats["num_steps"]
+
+
+@eqx.filter_jit
+def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, coarse=None, block_jacobi=True,
+           edge_core=0.0):
+    """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
+    tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
+    r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
+
+    def unpack(y, fixed):
+        return (y[0], _box_from(y[1])) if free_box else (y, fixed)
+
+    def bare(y, args):
+        tau, e, fixed = args
+        r, bx = unpack(y, fixed)
+        return energy(tiling, r, bx, tau, e, n0, edge_core)
+
+    def objective(y, args):
+        r, _ = unpack(y, args[2])
+        pin = 0.5 * tens_scale * jnp.sum((jnp.mean(r, axis=0) - r_mean) ** 2) * tiling.n_cells
+        return bare(y, args) + pin
+
+    y0 = (r0, jnp.array([b0[0, 0], b0[0, 1], b0[1, 1]])) if free_box else r0
+    degree = coarse_degree(r0.shape[0]) if coarse is None else int(coarse)
+    make_pre = None
+    if degree > 0:  # a two-level preconditioner, built once where Newton starts (module _precondition)
+        def make_pre(hvp, yq, sargs):
+            space = coarse_space(_initial_vertices(tiling, r0.dtype), tiling.period, degree, free_box, r0.dtype)
+            rq, bq0 = unpack(yq, b0)
+            tau_s, eos_s = sargs[:2]
+            blocks = (vertex_diagonal_blocks(tiling, interface_vectors(tiling, rq, bq0), _corners(tiling, rq, bq0),
+                                             tau_s, lambda A: cell_pressure_energy(A, eos_s, n0), n0, edge_core)
+                      if block_jacobi else None)
+            return two_level_preconditioner(hvp, yq, space, blocks=blocks)
+
+    args = (tensions, eos, b0)
+    y, force, take, qsteps, nsteps = _minimise(objective, y0, args, tens_scale, max_steps, make_pre, bare)
+    r, bx = unpack(y, b0)
+    E = energy(tiling, r, bx, tensions, eos, n0, edge_core)
     ok = take & (force <= force_tol)
-    return r, bx, E, force, ok, qn.stats["num_steps"], dm.stats["num_steps"] + nt.stats["num_steps"]
+    return r, bx, E, force, ok, qsteps, nsteps
 
 
 def periodic_equilibrium(
