@@ -1,7 +1,8 @@
 """Cells: a differentiable active tension network (ATN) of polygonal cells, the discrete
 model that the continuum coarse-grains (paper, "Discrete theory: 2d tension networks" and the
-"rectangular foam" appendix). Tilings are built on the host (the periodic Delaunay
-triangulation of the cell labels and its dual); energy, stress and equilibrium are JAX."""
+"rectangular foam" appendix), on the periodic cell and on the disk (a free or clamped rim).
+Tilings are built on the host (the Delaunay triangulation of the cell labels and its dual);
+energy, stress and equilibrium are JAX."""
 
 from ._coarse import (
     CoarseFields as CoarseFields,
@@ -9,6 +10,14 @@ from ._coarse import (
     cell_label_density as cell_label_density,
     cell_tension_metrics as cell_tension_metrics,
     coarse_grain as coarse_grain,
+)
+from ._disk import (
+    DiskTiling as DiskTiling,
+    disk_cell_equilibrium as disk_cell_equilibrium,
+    disk_lattice_density as disk_lattice_density,
+    disk_lattice_labels as disk_lattice_labels,
+    disk_tensions_from_metric as disk_tensions_from_metric,
+    disk_tiling as disk_tiling,
 )
 from ._mechanics import (
     CellEquilibrium as CellEquilibrium,
@@ -33,6 +42,7 @@ from ._tissue import (
     equilibrium as equilibrium,
     load_trajectory as load_trajectory,
     metric_path as metric_path,
+    rim_line_tension as rim_line_tension,
     save_trajectory as save_trajectory,
     simulate as simulate,
     write_tracks as write_tracks,

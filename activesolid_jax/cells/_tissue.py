@@ -91,7 +91,11 @@ class Tissue(eqx.Module):
     continuum :class:`~activesolid_jax.PeriodicGrid` and `metric` ``g`` on it; `reference` the
     isothermal map of ``g`` that laid out the cells; `density` the continuum label density of
     these cells in units of ``n0`` (:func:`lattice_density`, mean 1), to give the continuum
-    solve of the same tissue.
+    solve of the same tissue; `rim_tension` the rim edges' tension on the disk (None: the
+    metric's, module docs of :mod:`._disk`).
+
+    On the disk (a :class:`~activesolid_jax.disk.DiskGrid`) the tiling is a
+    :class:`DiskTiling` and ``n0 = C/π`` (the labels fill the unit disk).
     """
 
     tiling: Tiling
@@ -102,41 +106,56 @@ class Tissue(eqx.Module):
     metric: Float[Array, "n n 2 2"]
     reference: object
     density: Float[Array, "n n"]
+    rim_tension: object = None
 
     @property
     def n_cells(self) -> int:
         return self.tiling.n_cells
 
     @classmethod
-    def from_metric(cls, grid, g, *, n_cells: int, p0: float = 1.0) -> "Tissue":
+    def from_metric(cls, grid, g, *, n_cells: int, p0: float = 1.0, rim_tension=None) -> "Tissue":
         """About `n_cells` cells on a triangular lattice that is regular in the isothermal
         frame of `g` (so that the tension triangles are near-equilateral, docs/theory.md §4),
-        pulled back to labels; the tiling is the dual of their periodic Delaunay triangulation
-        and the tensions are ``τ_ij = p0 |ξ_j - ξ_i|_g`` at the interface midpoints.
+        pulled back to labels; the tiling is the dual of their Delaunay triangulation and the
+        tensions are ``τ_ij = p0 |ξ_j - ξ_i|_g`` at the interface midpoints.
 
-        `grid`: a :class:`~activesolid_jax.PeriodicGrid` (cells on the disk are not built
-        yet); `g`: the tension metric on it ``(n, n, 2, 2)`` or a callable of the complex
-        labels. The lattice has ``nx × ny`` cells, ``ny`` even, with ``nx·ny`` the nearest such
-        product to `n_cells` that keeps the lattice near-equilateral; at least 3 × 4."""
+        `grid`: a :class:`~activesolid_jax.PeriodicGrid` or a
+        :class:`~activesolid_jax.disk.DiskGrid`; `g`: the tension metric on it
+        ``(*grid.shape, 2, 2)`` or a callable of the complex labels.
+
+        - On the periodic cell the lattice has ``nx × ny`` cells, ``ny`` even, with ``nx·ny``
+          the nearest such product to `n_cells` that keeps the lattice near-equilateral; at
+          least 3 × 4.
+        - On the disk (:func:`disk_lattice_labels`) a ring of cells lines the rim and the
+          rim edges close the ring cells (:class:`DiskTiling`); `rim_tension` is their tension
+          (a line tension along the free rim, units ``p0`` × length; default the metric's
+          tension across the rim). At least 12 cells."""
         from .._statics import isothermal_coordinates
 
         try:
             bounded = bool(grid.has_boundary)
         except AttributeError:
-            raise TypeError(f"cells.Tissue.from_metric: `grid` must be a grid of the package (a PeriodicGrid), got "
-                            f"{type(grid).__name__}") from None
-        if bounded:
-            raise NotImplementedError(f"cells.Tissue.from_metric: `grid` must be a PeriodicGrid; cells on "
-                                      f"{type(grid).__name__} (a domain with a rim) are not built yet")
+            raise TypeError(f"cells.Tissue.from_metric: `grid` must be a grid of the package (a PeriodicGrid or a "
+                            f"DiskGrid), got {type(grid).__name__}") from None
         if isinstance(n_cells, bool) or not isinstance(n_cells, (int, np.integer)):
             raise TypeError(f"cells.Tissue.from_metric: `n_cells` must be an integer, got {n_cells!r}")
         if n_cells < _MIN_NX * _MIN_NY:
-            raise ValueError(f"cells.Tissue.from_metric: `n_cells` must be at least {_MIN_NX * _MIN_NY} (a "
-                             f"{_MIN_NX} × {_MIN_NY} periodic lattice), got {n_cells}")
+            raise ValueError(f"cells.Tissue.from_metric: `n_cells` must be at least {_MIN_NX * _MIN_NY}, got {n_cells}")
         if not (np.isfinite(p0) and p0 > 0):
             raise ValueError(f"cells.Tissue.from_metric: `p0` must be positive, got {p0}")
+        if rim_tension is not None and not bounded:
+            raise ValueError("cells.Tissue.from_metric: `rim_tension` applies to a tissue with a rim (a DiskGrid)")
         g = _metric_on_grid(grid, g)
         iso = isothermal_coordinates(grid, g).map
+        if bounded:
+            from ._disk import disk_lattice_density, disk_lattice_labels, disk_tensions_from_metric, disk_tiling
+
+            labels, ring, spacing = disk_lattice_labels(iso, int(n_cells))
+            tiling = disk_tiling(labels, ring, embedding=iso)
+            tau = disk_tensions_from_metric(tiling, _metric_interpolant(grid, g), p0, rim_tension)
+            C = tiling.n_cells
+            return cls(tiling, tau, C / np.pi, float(p0), grid, g, iso, disk_lattice_density(iso, spacing, C),
+                       rim_tension)
         P1, P2 = (complex(p) for p in iso.periods)
         aspect = abs(P2.imag * P1.real - P2.real * P1.imag) / abs(P1) ** 2  # height / width of the period
         nx = max(_MIN_NX, round(math.sqrt(n_cells * math.sqrt(3) / (2 * aspect))))
@@ -147,11 +166,23 @@ class Tissue(eqx.Module):
         L = float(grid.length)
         return cls(tiling, tau, tiling.n_cells / (L * L), float(p0), grid, g, iso, lattice_density(iso))
 
+    @property
+    def bounded(self) -> bool:
+        """Whether the tissue has a rim (a :class:`DiskTiling`)."""
+        from ._disk import DiskTiling
+
+        return isinstance(self.tiling, DiskTiling)
+
     def with_metric(self, g) -> "Tissue":
         """The same cells (labels and topology) with tensions from another metric `g` (an
         array on :attr:`grid` or a callable of the labels)."""
         g = _metric_on_grid(self.grid, g)
-        tau = tensions_from_metric(self.tiling, _metric_interpolant(self.grid, g), self.p0)
+        if self.bounded:
+            from ._disk import disk_tensions_from_metric
+
+            tau = disk_tensions_from_metric(self.tiling, _metric_interpolant(self.grid, g), self.p0, self.rim_tension)
+        else:
+            tau = tensions_from_metric(self.tiling, _metric_interpolant(self.grid, g), self.p0)
         return dataclasses.replace(self, tensions=tau, metric=g)
 
 
@@ -170,8 +201,8 @@ class TissueEquilibrium(eqx.Module):
 
 
 def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start: str = "continuum",
-                force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float = 0.0,
-                throw: bool = True) -> TissueEquilibrium:
+                force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float = 0.0, rim: str = "free",
+                rim_position=None, throw: bool = True) -> TissueEquilibrium:
     """The ATN equilibrium of `tissue` (paper, "Discrete theory: 2d tension networks"):
     vertex positions and periods minimising ``Σ τ_ij ℓ_ij + Σ_i W(A_i)``, with the continuum's
     equation of state (`bulk_modulus` or `eos`, ``p0`` of the tissue). See
@@ -181,11 +212,26 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
     density first (:func:`activesolid_jax.equilibrium`) and starts the cells from its map at
     their labels, a layout within the discretisation error of the answer, so that Newton
     needs no descent; ``"reference"`` starts from the isothermal reference, scaled to the
-    reference density."""
+    reference density.
+
+    On the disk (module docs of :mod:`._disk`), `rim`:
+
+    - ``"free"``: the rim edges pull with their tension; the continuum solve has the matching
+      rim cable, ``Free(line_tension=Γ)`` with ``Γ(θ)`` the rim edges' tension at their angles.
+    - ``"clamped"``: the rim vertices are held at `rim_position` (complex, one per rim node of
+      the grid, ``(n_theta,)``, or a callable of the Lagrangian angle θ; default the rim of
+      the isothermal reference scaled to the reference area ``π``), and the continuum solve
+      has ``Clamped(rim_position)``.
+    """
     from .._statics import equilibrium as continuum_equilibrium
 
     if start not in ("continuum", "reference"):
         raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
+    if tissue.bounded:
+        return _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps, edge_core, rim,
+                                 rim_position, throw)
+    if rim != "free" or rim_position is not None:
+        raise ValueError("cells.equilibrium: `rim` and `rim_position` apply to a tissue with a rim (on a DiskGrid)")
     cont = None
     if start == "continuum":
         cont = continuum_equilibrium(tissue.grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus,
@@ -197,6 +243,69 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
                               p0=tissue.p0, box=box, initial=initial, force_tol=force_tol, max_steps=max_steps,
                               descent_steps=_NEAR_START_DESCENT, edge_core=edge_core, throw=throw)
     return TissueEquilibrium(eq, cell_centroids(tissue.tiling, eq.vertices, eq.box), cont)
+
+
+def rim_line_tension(tissue: Tissue) -> np.ndarray:
+    """The rim edges' tension of a disk tissue as a line tension ``Γ(θ)`` at the grid's rim
+    nodes (periodic linear interpolation in the angle of each rim edge's midpoint): the
+    continuum's rim cable that matches the cells' free rim."""
+    til = tissue.tiling
+    th = np.asarray(til.rim_theta)
+    tau = np.asarray(tissue.tensions[til.interior_edges():])
+    mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))  # rim edge k joins rim vertices k-1, k
+    o = np.argsort(mid)
+    return np.interp(np.asarray(tissue.grid.theta), mid[o], tau[o], period=2 * np.pi)
+
+
+def _reference_rim(tissue: Tissue):
+    """The isothermal reference's rim at the grid's rim nodes, scaled to the area ``π``."""
+    return jnp.asarray(tissue.reference.boundary()) * np.sqrt(np.pi / _image_area(tissue))
+
+
+def _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps, edge_core, rim, rim_position, throw):
+    from .. import disk as _disk_domain
+    from .._statics import equilibrium as continuum_equilibrium
+    from ._disk import disk_cell_equilibrium
+
+    if rim not in ("free", "clamped"):
+        raise ValueError(f"cells.equilibrium: `rim` must be 'free' or 'clamped', got {rim!r}")
+    grid, til = tissue.grid, tissue.tiling
+    if rim == "clamped":
+        pos = _reference_rim(tissue) if rim_position is None else rim_position
+        if callable(pos):
+            pos = pos(np.asarray(grid.theta))
+        pos = jnp.asarray(pos)
+        if pos.shape != (grid.n_theta,) or not bool(jnp.all(jnp.isfinite(pos))):
+            raise ValueError(f"cells.equilibrium: `rim_position` must be finite complex positions, one per rim node "
+                             f"({grid.n_theta},), got shape {pos.shape}")
+        boundary = _disk_domain.Clamped(position=pos)
+    else:
+        if rim_position is not None:
+            raise ValueError("cells.equilibrium: `rim_position` applies to rim='clamped'")
+        boundary = _disk_domain.Free(line_tension=jnp.asarray(rim_line_tension(tissue)))
+    vl = til.vertex_labels()
+    cont = None
+    if start == "continuum" or rim == "clamped":
+        cont = continuum_equilibrium(grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus, eos=eos,
+                                     p0=tissue.p0, boundary=boundary, throw=throw)
+    if start == "continuum":
+        z = cont.w.interpolate(vl[:, 0] + 1j * vl[:, 1])
+    else:
+        z = tissue.reference.interpolate(vl[:, 0] + 1j * vl[:, 1]) * jnp.sqrt(jnp.pi / jnp.abs(_image_area(tissue)))
+    if rim == "clamped":  # the rim vertices exactly on the prescribed rim
+        zr = grid.interpolate_boundary(boundary.position, til.rim_theta)
+        z = z.at[til.n_triangles:].set(zr)
+    r0 = jnp.stack([jnp.real(z), jnp.imag(z)], -1)
+    eq = disk_cell_equilibrium(til, tissue.tensions, n0=tissue.n0, initial=r0, rim=rim, bulk_modulus=bulk_modulus,
+                               eos=eos, p0=tissue.p0, force_tol=force_tol, max_steps=max_steps,
+                               descent_steps=_NEAR_START_DESCENT, edge_core=edge_core, throw=throw)
+    return TissueEquilibrium(eq, cell_centroids(til, eq.vertices, eq.box), cont if start == "continuum" else None)
+
+
+def _image_area(tissue):
+    """The area of the isothermal reference's image of the disk (the shoelace formula on its rim)."""
+    zb = np.asarray(tissue.reference.boundary_curve(16 * tissue.grid.n_theta))
+    return 0.5 * np.sum(zb.real * np.roll(zb.imag, -1) - np.roll(zb.real, -1) * zb.imag)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,6 +392,9 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     Newton converges to; the flip is then kept once it lowers the energy. With `t1=False` the topology is fixed and the run stops when a T1 is due
     (``stop = "T1 due"``, with a warning naming the interfaces and the time). `progress`
     prints one line per saved time."""
+    if tissue.bounded:
+        raise NotImplementedError("cells.simulate: runs of a tissue with a rim (on a DiskGrid) are not built yet; "
+                                  "`cells.equilibrium` solves its statics")
     times = np.asarray(times, float)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
         raise ValueError("cells.simulate: `times` must be a non-empty, finite, increasing 1-D sequence")
