@@ -1,0 +1,162 @@
+"""Cells on the disk (activesolid_jax.cells with a DiskGrid): the bounded tiling, its
+equilibrium with a free and a clamped rim against the continuum, the implicit gradient, and
+bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+from activesolid_jax import cells
+from activesolid_jax.disk import DiskGrid
+
+
+def _metric(xi):
+    """A conformal factor and a shear that vary across the disk (curvature, a density gradient)."""
+    x, y = jnp.real(xi), jnp.imag(xi)
+    return asj.metric_from_beltrami(0.15 * jnp.exp(0.5j * y), jnp.exp(0.2 * x + 0.1 * jnp.sin(2 * y)))
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return DiskGrid(12, 24)
+
+
+@pytest.fixture(scope="module")
+def tissue(grid):
+    return cells.Tissue.from_metric(grid, _metric, n_cells=60)
+
+
+def _used_edges(til):
+    """How many cell polygons use each interface (each side of a corner ring)."""
+    key = {frozenset(map(int, e)): k for k, e in enumerate(np.asarray(til.edges))}
+    count = np.zeros(til.n_edges, int)
+    cells_of = [[] for _ in range(til.n_edges)]
+    for i, row in enumerate(np.asarray(til.cell_vertices)):
+        corners = [int(row[0])] + [int(v) for v in row[1:] if v != row[0]]
+        for a, b in zip(corners, corners[1:] + corners[:1]):
+            k = key[frozenset((a, b))]
+            count[k] += 1
+            cells_of[k].append(i)
+    return count, cells_of
+
+
+def test_the_disk_tiling_is_a_closed_cell_complex(tissue):
+    til = tissue.tiling
+    C, B, T = til.n_cells, til.n_rim, til.n_triangles
+    assert T == 2 * C - B - 2 and til.n_vertices == T + B  # a triangulated disk (Euler)
+    count, cells_of = _used_edges(til)
+    ec = np.asarray(til.edge_cells)
+    n_in = til.interior_edges()
+    assert np.all(count[:n_in] == 2) and np.all(count[n_in:] == 1)  # the rim edges face the exterior
+    assert np.all(ec[n_in:, 1] == -1) and set(ec[n_in:, 0]) == set(np.asarray(til.ring).tolist())
+    for k in range(til.n_edges):  # each interface separates the cells whose polygons use it
+        assert set(cells_of[k]) == set(int(c) for c in ec[k] if c >= 0)
+    # the layout at the labels has every cell counter-clockwise, and fills the inscribed polygon
+    A = cells.cell_areas(til, til.vertex_labels(), jnp.eye(2))
+    assert bool(jnp.all(A > 0))
+    th = np.sort(np.asarray(til.rim_theta))
+    inscribed = 0.5 * np.sum(np.sin(np.diff(np.concatenate([th, th[:1] + 2 * np.pi]))))
+    np.testing.assert_allclose(float(jnp.sum(A)), inscribed, rtol=1e-12)
+    assert float(np.mean(np.asarray(tissue.density))) == pytest.approx(1.0, rel=0.1)
+
+
+@pytest.mark.parametrize("rim", ["clamped", "free"])
+def test_disk_cells_follow_the_continuum(tissue, rim):
+    """60 cells: the centroids lie within 4% of the diameter of the continuum map at their
+    labels (measured 2.7–3.0% at 99 cells, falling with N: the slow test and
+    benchmarks/bench_cells_disk.py); a clamped rim stays where it was put."""
+    eq = cells.equilibrium(tissue, bulk_modulus=2.0, rim=rim)
+    assert bool(eq.converged) and float(eq.cells.force) < 1e-9
+    lab = np.asarray(tissue.tiling.labels)
+    w = np.asarray(eq.continuum.w.interpolate(jnp.asarray(lab[:, 0] + 1j * lab[:, 1])))
+    w = np.stack([w.real, w.imag], -1)
+    c = np.asarray(eq.centroids)
+    if rim == "free":
+        c = _rigid_align(c, w)
+    else:
+        T = tissue.tiling.n_triangles
+        rim_w = eq.continuum.w.grid.interpolate_boundary(eq.continuum.w.boundary(), tissue.tiling.rim_theta)
+        np.testing.assert_allclose(np.asarray(eq.cells.vertices[T:, 0] + 1j * eq.cells.vertices[T:, 1]),
+                                   np.asarray(rim_w), atol=1e-13)
+    outline = np.asarray(eq.continuum.w.boundary_curve(256))
+    diam = np.max(np.abs(outline[:, None] - outline[None, :]))
+    assert np.max(np.linalg.norm(c - w, axis=1)) < 0.04 * diam
+
+
+def _rigid_align(a, b):
+    ac, bc = a - a.mean(0), b - b.mean(0)
+    U, _, Vt = np.linalg.svd(ac.T @ bc)
+    return ac @ (U @ Vt) + b.mean(0)
+
+
+@pytest.mark.slow  # ~60 s: four tilings and solves
+@pytest.mark.parametrize("rim", ["clamped", "free"])
+def test_disk_cells_converge_to_the_continuum(rim):
+    """From ~100 to ~400 cells the centroid error falls (measured orders 0.7–1.7 in the spacing,
+    first order from the rim layer; benchmarks/RESULTS.md)."""
+    grid = DiskGrid(16, 32)
+    errs, ns = [], []
+    for n in (100, 400):
+        tis = cells.Tissue.from_metric(grid, _metric, n_cells=n)
+        eq = cells.equilibrium(tis, bulk_modulus=2.0, rim=rim)
+        lab = np.asarray(tis.tiling.labels)
+        w = np.asarray(eq.continuum.w.interpolate(jnp.asarray(lab[:, 0] + 1j * lab[:, 1])))
+        w = np.stack([w.real, w.imag], -1)
+        c = np.asarray(eq.centroids)
+        c = _rigid_align(c, w) if rim == "free" else c
+        errs.append(np.sqrt(np.mean(np.sum((c - w) ** 2, axis=1))))
+        ns.append(tis.n_cells)
+    order = np.log(errs[0] / errs[1]) / (0.5 * np.log(ns[1] / ns[0]))
+    assert order > 0.8, (errs, ns)
+
+
+@pytest.mark.slow  # ~30 s (the implicit adjoint through the Newton root)
+def test_disk_equilibrium_gradient_matches_finite_differences(grid):
+    """d(energy + Σ centroid·v)/d(tension scale) by the implicit adjoint, against central
+    differences, on a free and a clamped rim."""
+    tis = cells.Tissue.from_metric(grid, _metric, n_cells=30)
+    til = tis.tiling
+    eq0 = cells.equilibrium(tis, bulk_modulus=2.0, rim="clamped")
+    r0 = eq0.cells.vertices
+    v = jnp.asarray(np.random.default_rng(1).standard_normal((til.n_cells, 2)))
+    bump = jnp.asarray(np.random.default_rng(2).uniform(0.5, 1.5, til.n_edges))
+    for rim in ("clamped", "free"):
+        def loss(s):
+            eq = cells.disk_cell_equilibrium(til, tis.tensions * (1 + s * bump), n0=tis.n0, initial=r0, rim=rim,
+                                             bulk_modulus=2.0, force_tol=1e-8, throw=False)
+            c = cells.cell_centroids(til, eq.vertices, eq.box)
+            c = c - jnp.mean(c, axis=0)
+            return jnp.sum(c * v)
+
+        h = 1e-5
+        fd = (loss(h) - loss(-h)) / (2 * h)
+        ad = jax.grad(loss)(0.0)
+        np.testing.assert_allclose(float(ad), float(fd), rtol=1e-5, atol=1e-8)
+
+
+def test_disk_cells_bad_input(grid, tissue):
+    with pytest.raises(ValueError, match="`labels` must lie inside the unit disk"):
+        cells.disk_tiling(np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 1.2]]), [0, 1, 2])
+    with pytest.raises(ValueError, match="`ring` is not counter-clockwise"):
+        cells.disk_tiling(np.array([[0.5, 0.0], [0.0, 0.5], [-0.5, 0.0], [0.0, -0.5], [0.0, 0.0]]), [3, 2, 1, 0])
+    with pytest.raises(ValueError, match="`ring` must list"):
+        cells.disk_tiling(np.array([[0.5, 0.0], [0.0, 0.5], [-0.5, 0.0]]), [0, 1, 1])
+    til = tissue.tiling
+    r0 = jnp.zeros((til.n_vertices, 2))
+    with pytest.raises(Exception, match="`tensions` must be positive"):
+        cells.disk_cell_equilibrium(til, -tissue.tensions, n0=tissue.n0, initial=r0, bulk_modulus=2.0)
+    with pytest.raises(ValueError, match="`initial` folds"):
+        cells.disk_cell_equilibrium(til, tissue.tensions, n0=tissue.n0, initial=r0, bulk_modulus=2.0)
+    with pytest.raises(ValueError, match="`rim` must be 'free' or 'clamped'"):
+        cells.equilibrium(tissue, rim="hinged")
+    with pytest.raises(ValueError, match="`rim_position` must be"):
+        cells.equilibrium(tissue, rim="clamped", rim_position=jnp.zeros(5, complex))
+    with pytest.raises(ValueError, match="`rim_tension` must be positive"):
+        cells.Tissue.from_metric(grid, _metric, n_cells=60, rim_tension=-1.0)
+    with pytest.raises(ValueError, match="`rim_tension` applies"):
+        cells.Tissue.from_metric(asj.PeriodicGrid(8), jnp.broadcast_to(jnp.eye(2), (8, 8, 2, 2)), n_cells=12,
+                                 rim_tension=1.0)
+    with pytest.raises(NotImplementedError, match="not built yet"):
+        cells.simulate(tissue, lambda xi, t: _metric(xi), [0.0, 1.0])
