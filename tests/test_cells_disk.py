@@ -62,7 +62,7 @@ def test_the_disk_tiling_is_a_closed_cell_complex(tissue):
     assert float(np.mean(np.asarray(tissue.density))) == pytest.approx(1.0, rel=0.1)
 
 
-@pytest.mark.parametrize("rim", ["clamped", "free"])
+@pytest.mark.parametrize("rim", ["clamped", pytest.param("free", marks=pytest.mark.slow)])
 def test_disk_cells_follow_the_continuum(tissue, rim):
     """60 cells: the centroids lie within 4% of the diameter of the continuum map at their
     labels (measured 2.7–3.0% at 99 cells, falling with N: the slow test and

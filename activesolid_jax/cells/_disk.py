@@ -32,7 +32,8 @@ from jaxtyping import Array, Float, Int
 
 _RING_DEPTH = 0.45  # the ring cells' labels lie this many lattice spacings inside the rim (in the isothermal frame)
 _INTERIOR_GAP = 0.95  # the other cells lie at least this many spacings inside it
-_SMOOTHING_SWEEPS = 8  # Laplacian smoothing of the clipped lattice (see _smooth_interior)
+_WALL = 0.8  # relaxed lattice points keep this many spacings from the rim
+_RELAX_ITERATIONS = 40  # DistMesh relaxation of the clipped lattice (see _smooth_interior)
 
 
 class DiskTiling(eqx.Module):
@@ -149,6 +150,24 @@ def disk_tiling(labels, ring, embedding=None) -> DiskTiling:
     tri[cross < 0] = tri[cross < 0][:, ::-1]
     if np.any(np.abs(cross) <= 1e-14 * np.ptp(base) ** 2):
         raise ValueError("disk_tiling: `labels` has coincident or collinear points (a degenerate triangle)")
+    # rim vertex labels: the ring edge's midpoint projected onto the rim, in the frame that was
+    # triangulated (radially in the labels; in an embedding, to the nearest point of its rim curve)
+    mid = 0.5 * (base[ring] + base[np.roll(ring, -1)])
+    if embedding is None:
+        theta = np.arctan2(mid[:, 1], mid[:, 0])
+    else:
+        th_f = np.linspace(0, 2 * np.pi, 64 * embedding.grid.n_theta, endpoint=False)
+        zb = np.asarray(embedding.grid.interpolate_boundary(embedding.boundary(), jnp.asarray(th_f)))
+        zm = mid[:, 0] + 1j * mid[:, 1]
+        theta = th_f[np.argmin(np.abs(zm[:, None] - zb[None, :]), axis=1)]
+    return _assemble(labels, ring, tri, theta)
+
+
+def _assemble(labels, ring, tri, theta) -> DiskTiling:
+    """The dual tiling of the triangles `tri` ``(T, 3)`` (counter-clockwise) of a triangulated
+    disk bounded by `ring`, with rim vertices at the angles `theta` (module docs)."""
+    labels, ring, tri = np.asarray(labels, float), np.asarray(ring, int), np.asarray(tri, int)
+    C = labels.shape[0]
     B, T = ring.size, tri.shape[0]
     if T != 2 * C - B - 2:
         raise ValueError(f"disk_tiling: the triangulation inside the ring has {T} triangles, expected 2C - B - 2 = "
@@ -219,20 +238,51 @@ def disk_tiling(labels, ring, embedding=None) -> DiskTiling:
         rings.append(corners)
     K = max(len(r) for r in rings)
     cverts = np.array([r + [r[0]] * (K - len(r)) for r in rings])
-    # rim vertex labels: the ring edge's midpoint projected onto the rim, in the frame that was
-    # triangulated (radially in the labels; in an embedding, to the nearest point of its rim curve)
-    mid = 0.5 * (base[ring] + base[np.roll(ring, -1)])
-    if embedding is None:
-        theta = np.arctan2(mid[:, 1], mid[:, 0])
-    else:
-        th_f = np.linspace(0, 2 * np.pi, 64 * embedding.grid.n_theta, endpoint=False)
-        zb = np.asarray(embedding.grid.interpolate_boundary(embedding.boundary(), jnp.asarray(th_f)))
-        zm = mid[:, 0] + 1j * mid[:, 1]
-        theta = th_f[np.argmin(np.abs(zm[:, None] - zb[None, :]), axis=1)]
     i32 = jnp.int32
     return DiskTiling(labels=jnp.asarray(labels), ring=jnp.asarray(ring, i32), edges=jnp.asarray(np.array(edges), i32),
                       edge_cells=jnp.asarray(np.array(ecells), i32), cell_vertices=jnp.asarray(cverts, i32),
-                      vertex_cells=jnp.asarray(tri, i32), rim_theta=jnp.asarray(theta), n_vertices=T + B)
+                      vertex_cells=jnp.asarray(tri, i32), rim_theta=jnp.asarray(np.asarray(theta, float)), n_vertices=T + B)
+
+
+def disk_flip_interfaces(tiling: DiskTiling, interfaces):
+    """T1 transitions inside a disk tiling (as :func:`flip_interfaces` on the periodic cell):
+    the interface between cells ``p, q`` (triangles ``(p, q, k)``, ``(q, p, l)``) becomes one
+    between ``k`` and ``l``. Only interfaces between two tiling vertices that are not rim
+    vertices flip; one that shares a vertex with an interface already flipped in this call, or
+    whose cells ``k, l`` already touch, is left alone. Returns ``(new tiling, flipped)`` with
+    ``flipped`` a list of ``(interface, (p, q), (k, l))``; the interfaces are renumbered."""
+    tri = np.array(tiling.vertex_cells)
+    T = tri.shape[0]
+    ends = np.asarray(tiling.edges)
+    ecells = np.asarray(tiling.edge_cells)
+    touching = {frozenset(map(int, c)) for c in ecells if c[1] >= 0}
+    touched, flipped = set(), []
+    for e in (int(x) for x in interfaces):
+        v0, v1 = (int(x) for x in ends[e])
+        if v0 >= T or v1 >= T or v0 in touched or v1 in touched:
+            continue
+        p, q = (int(x) for x in ecells[e])
+        r0 = list(tri[v0])
+        i0 = r0.index(p)
+        if tri[v0, (i0 + 1) % 3] != q:
+            p, q = q, p
+            i0 = r0.index(p)
+        k = int(tri[v0, (i0 + 2) % 3])
+        r1 = list(tri[v1])
+        i1 = r1.index(q)
+        if tri[v1, (i1 + 1) % 3] != p:
+            continue
+        l_ = int(tri[v1, (i1 + 2) % 3])
+        if k == l_ or frozenset((k, l_)) in touching:
+            continue
+        tri[v0], tri[v1] = (p, l_, k), (l_, q, k)
+        touching.discard(frozenset((p, q)))
+        touching.add(frozenset((k, l_)))
+        touched.update((v0, v1))
+        flipped.append((e, (p, q), (k, l_)))
+    if not flipped:
+        return tiling, []
+    return _assemble(np.asarray(tiling.labels), np.asarray(tiling.ring), tri, np.asarray(tiling.rim_theta)), flipped
 
 
 def disk_tensions_from_metric(tiling: DiskTiling, g, p0=1.0, rim_tension=None) -> Float[Array, " E"]:
@@ -394,6 +444,8 @@ def disk_lattice_labels(embedding, n_cells: int):
     the lattice points at least ``1.3 s`` inside the rim (so that a ring cell and the first row
     have the lattice's area per cell, ``√3 s²/2``, on average), smoothed; each pulled back to its label by
     Newton on the spectral interpolant of the map. Returns ``(labels (C, 2), ring (B,))``."""
+    from scipy.spatial import cKDTree
+
     from .._inference import _invert_map
 
     grid = embedding.grid
@@ -423,9 +475,11 @@ def disk_lattice_labels(embedding, n_cells: int):
     lat = lat.ravel()
     inside = _polygon_contains(np.stack([zb.real, zb.imag], -1), np.stack([lat.real, lat.imag], -1))
     lat = lat[inside]
-    dist = np.min(np.abs(lat[:, None] - zb[None, ::4]), axis=1)
-    lat = lat[dist >= _INTERIOR_GAP * s]
-    targets = _smooth_interior(ring_z, lat)
+    # the rim sampled finer than the spacing, for the distances to it
+    zf = np.asarray(embedding.boundary_curve(max(th_f.size, int(8 * arc[-1] / s))))
+    wall = cKDTree(np.stack([zf.real, zf.imag], -1))
+    lat = lat[wall.query(np.stack([lat.real, lat.imag], -1))[0] >= _INTERIOR_GAP * s]
+    targets = _smooth_interior(ring_z, lat, s, zf)
     # guesses: the label of the nearest grid node's image, moved off the node (where the
     # barycentric interpolant's derivative in the radius is not defined)
     zg = np.asarray(embedding.values).ravel()
@@ -440,27 +494,37 @@ def disk_lattice_labels(embedding, n_cells: int):
     return np.stack([xi.real, xi.imag], -1), np.arange(B), s
 
 
-def _smooth_interior(ring_z, lat, sweeps: int = _SMOOTHING_SWEEPS):
-    """The ring points, then the lattice points, each of these moved `sweeps` times to the
-    mean of its Delaunay neighbours (the ring held fixed): a regular lattice stays where it is,
-    and the irregular layer where it was clipped against the rim evens out, so that the tension
-    triangles next to the ring are not near-degenerate (whose interfaces would want a T1)."""
-    from scipy.spatial import Delaunay
+def _smooth_interior(ring_z, lat, spacing, rim_z, iters: int = _RELAX_ITERATIONS):
+    """The ring points, then the lattice points relaxed as in DistMesh (Persson & Strang 2004):
+    each Delaunay edge shorter than ``1.2 ×`` the mean edge length pushes its ends apart, the
+    ring held fixed, for `iters` steps; a point that would come closer than ``0.8 s`` to the
+    rim curve `rim_z` (the ring lies at ``0.45 s``) stays put.
+    A regular lattice stays regular, and the layer where it was clipped against the rim
+    relaxes into near-equilateral triangles, whose interfaces do not want a T1."""
+    from scipy.spatial import cKDTree, Delaunay
 
     pts = np.concatenate([ring_z, lat])
     xy = np.stack([pts.real, pts.imag], -1)
     nb = ring_z.size
-    for _ in range(sweeps):
+    poly = xy[:nb].copy()
+    wall = cKDTree(np.stack([rim_z.real, rim_z.imag], -1))
+    for _ in range(iters):
         tri = Delaunay(xy).simplices
-        i = np.concatenate([tri[:, 0], tri[:, 1], tri[:, 2], tri[:, 1], tri[:, 2], tri[:, 0]])
-        j = np.concatenate([tri[:, 1], tri[:, 2], tri[:, 0], tri[:, 0], tri[:, 1], tri[:, 2]])
-        key = np.unique(i * len(xy) + j)
-        i, j = key // len(xy), key % len(xy)
-        acc = np.zeros_like(xy)
-        np.add.at(acc, i, xy[j])
-        deg = np.bincount(i, minlength=len(xy))[:, None]
-        new = acc / deg
-        xy[nb:] = new[nb:]
+        e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+        e = np.unique(np.sort(e, axis=1), axis=0)
+        d = xy[e[:, 1]] - xy[e[:, 0]]
+        L = np.hypot(d[:, 0], d[:, 1])
+        keep = L < 2.5 * spacing  # not the chords across a concave stretch of the ring
+        e, d, L = e[keep], d[keep], L[keep]
+        L0 = 1.2 * np.sqrt(np.mean(L ** 2))
+        F = np.maximum(L0 - L, 0.0)[:, None] * d / L[:, None]
+        move = np.zeros_like(xy)
+        np.add.at(move, e[:, 0], -F)
+        np.add.at(move, e[:, 1], F)
+        trial = xy + 0.2 * move
+        trial[:nb] = xy[:nb]
+        inside = _polygon_contains(poly, trial[nb:]) & (wall.query(trial[nb:])[0] >= _WALL * spacing)
+        xy[nb:] = np.where(inside[:, None], trial[nb:], xy[nb:])
     return xy[:, 0] + 1j * xy[:, 1]
 
 

@@ -102,7 +102,8 @@ def energy(tiling: Tiling, r, box, tensions, eos, n0, edge_core: float = 0.0):
     sizes), which smooths the kink of ``τ ℓ`` at ``ℓ = 0`` so that four-fold vertices (a T1 in
     progress) are smooth minima; it lengthens an interface's energy by ``ε²/(2 n0 ℓ)``."""
     d = interface_vectors(tiling, r, box)
-    ell = jnp.sqrt(jnp.sum(d * d, axis=-1) + edge_core ** 2 / n0) if edge_core else jnp.linalg.norm(d, axis=-1)
+    bare = isinstance(edge_core, (int, float)) and edge_core == 0  # (a traced core is never bare)
+    ell = jnp.linalg.norm(d, axis=-1) if bare else jnp.sqrt(jnp.sum(d * d, axis=-1) + edge_core ** 2 / n0)
     A = cell_areas(tiling, r, box)
     ok = jnp.all(A > 0)
     Asafe = jnp.where(A > 0, A, 1.0)
@@ -310,7 +311,9 @@ def periodic_equilibrium(
     - `initial`: ``(vertices, box)`` to start from; default: the tiling's Lagrangian layout
       scaled so that the mean cell area is ``1/n0``.
 
-    L-BFGS descends the energy (`descent_steps`; if Newton then fails, up to `max_steps` more),
+    L-BFGS descends the energy (`descent_steps`; if Newton then fails: with an interface core,
+    the solve is repeated from the same start with a 10× core and then with the core itself
+    from there (a continuation); then up to `max_steps` more L-BFGS steps),
     then Newton-CG with an Armijo search on the energy brings the largest force below 1e-6 of
     the mean tension, and plain Newton converges until it is below `force_tol` (conjugate
     gradients on the Hessian-vector product, preconditioned by a coarse space of trigonometric
@@ -350,13 +353,27 @@ def periodic_equilibrium(
         raise ValueError(f"periodic_equilibrium: the starting layout (`initial`, or the labels) folds: cell {k} has "
                          f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
     n0 = jnp.asarray(n0, dtype)
-    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol),
-                                                 max(1, min(int(descent_steps), int(max_steps))), preconditioner_degree,
-                                                 True, float(edge_core))
+
+    def core(c):  # a traced core: one program for every core size (the continuation below)
+        return jnp.asarray(c, dtype) if c > 0 else 0.0
+
+    first = max(1, min(int(descent_steps), int(max_steps)))
+    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol), first,
+                                                 preconditioner_degree, True, core(edge_core))
+    if edge_core > 0 and not _known_true(ok):
+        # Near a T1 the cored interface is stiff (τ/ε) within ε of zero length, and Newton
+        # from further away takes many short steps, one after another for each such interface.
+        # Continuation: the same start with a 10× core (smooth), then the core itself from there.
+        r, bx = r0, b0
+        for c in (min(10 * edge_core, 0.49), edge_core):
+            r, bx, E, force, ok, q2, n2 = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
+                                                 jax.lax.stop_gradient(r), n0, free_box, float(force_tol), first,
+                                                 preconditioner_degree, True, core(c))
+            qsteps, nsteps = qsteps + q2, nsteps + n2
     if int(max_steps) > int(descent_steps) and not _known_true(ok):  # under jit: one attempt only
         r, bx, E, force, ok, q2, nsteps = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
                                                  jax.lax.stop_gradient(r), n0, free_box, float(force_tol),
-                                                 int(max_steps), preconditioner_degree, True, float(edge_core))
+                                                 int(max_steps), preconditioner_degree, True, core(edge_core))
         qsteps = qsteps + q2
     if throw:
         from .._errors import ConvergenceError

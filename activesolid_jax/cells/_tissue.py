@@ -189,11 +189,15 @@ class Tissue(eqx.Module):
 class TissueEquilibrium(eqx.Module):
     """A force-balanced tissue (:func:`equilibrium`): the cell equilibrium `cells`
     (:class:`CellEquilibrium`), the cell `centroids` ``(C, 2)``, and the `continuum`
-    equilibrium of the same metric and density that started it (or None)."""
+    equilibrium of the same metric and density that started it (or None). On the disk,
+    `tiling` is the topology of the equilibrium (the tissue's, after the T1s `t1_events`,
+    each ``((p, q), (k, l))``: cells ``p, q`` stopped touching and ``k, l`` started)."""
 
     cells: CellEquilibrium
     centroids: Float[Array, "C 2"]
     continuum: object = None
+    tiling: object = None
+    t1_events: tuple = ()
 
     @property
     def converged(self):
@@ -201,7 +205,7 @@ class TissueEquilibrium(eqx.Module):
 
 
 def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start: str = "continuum",
-                force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float = 0.0, rim: str = "free",
+                force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float | None = None, rim: str = "free",
                 rim_position=None, throw: bool = True) -> TissueEquilibrium:
     """The ATN equilibrium of `tissue` (paper, "Discrete theory: 2d tension networks"):
     vertex positions and periods minimising ``Σ τ_ij ℓ_ij + Σ_i W(A_i)``, with the continuum's
@@ -213,6 +217,12 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
     their labels, a layout within the discretisation error of the answer, so that Newton
     needs no descent; ``"reference"`` starts from the isothermal reference, scaled to the
     reference density.
+
+    `edge_core` (:func:`energy`): default 0 on the periodic cell and ``1e-3`` on the disk.
+    There the lattice, clipped against the rim, has a few near-square tension quadrilaterals
+    (opposite angles summing to nearly 180°), whose interface wants a length near zero, of
+    either sign; the core makes that a smooth minimum (an interface below 5% of the mean is
+    also flipped where that lowers the energy, `t1_events`).
 
     On the disk (module docs of :mod:`._disk`), `rim`:
 
@@ -228,8 +238,9 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
     if start not in ("continuum", "reference"):
         raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
     if tissue.bounded:
-        return _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps, edge_core, rim,
-                                 rim_position, throw)
+        return _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps,
+                                 _DISK_EDGE_CORE if edge_core is None else float(edge_core), rim, rim_position, throw)
+    edge_core = 0.0 if edge_core is None else float(edge_core)
     if rim != "free" or rim_position is not None:
         raise ValueError("cells.equilibrium: `rim` and `rim_position` apply to a tissue with a rim (on a DiskGrid)")
     cont = None
@@ -296,10 +307,80 @@ def _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps, ed
         zr = grid.interpolate_boundary(boundary.position, til.rim_theta)
         z = z.at[til.n_triangles:].set(zr)
     r0 = jnp.stack([jnp.real(z), jnp.imag(z)], -1)
-    eq = disk_cell_equilibrium(til, tissue.tensions, n0=tissue.n0, initial=r0, rim=rim, bulk_modulus=bulk_modulus,
-                               eos=eos, p0=tissue.p0, force_tol=force_tol, max_steps=max_steps,
-                               descent_steps=_NEAR_START_DESCENT, edge_core=edge_core, throw=throw)
-    return TissueEquilibrium(eq, cell_centroids(til, eq.vertices, eq.box), cont if start == "continuum" else None)
+
+    def solve(tis_, init, steps):
+        return disk_cell_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, initial=init, rim=rim,
+                                     bulk_modulus=bulk_modulus, eos=eos, p0=tis_.p0, force_tol=force_tol,
+                                     max_steps=steps, descent_steps=_NEAR_START_DESCENT, edge_core=edge_core,
+                                     throw=False)
+
+    tis, events = tissue, []
+    eq = solve(tis, r0, _NEAR_START_DESCENT)
+    for _ in range(_DISK_T1_ROUNDS):
+        # the Delaunay triangulation of the lattice is not always the one the tensions favour
+        # where it was clipped against the rim: an interface there can want a negative length
+        # (Newton then stalls with it at zero). Flip the interior interfaces below the T1
+        # threshold and keep the flips where the energy falls (as `simulate` does).
+        ell, mean = _disk_lengths(tis.tiling, eq)
+        due = np.flatnonzero(ell < _DISK_T1_THRESHOLD)
+        if due.size == 0:
+            break
+        tis2, init2, flipped = _flip_due_disk(tis, eq, due[np.argsort(ell[due])], 1.5 * _DISK_T1_THRESHOLD * mean)
+        if not flipped:
+            break
+        eq2 = solve(tis2, init2, _NEAR_START_DESCENT)
+        if not (np.isfinite(float(eq2.energy)) and float(eq2.energy) < float(eq.energy)
+                and (bool(eq2.converged) or not bool(eq.converged))):
+            break
+        tis, eq = tis2, eq2
+        events.extend((pq, kl) for _, pq, kl in flipped)
+    if not bool(eq.converged) and int(max_steps) > _NEAR_START_DESCENT:
+        eq = solve(tis, eq.vertices, int(max_steps))
+    if throw and not bool(eq.converged):
+        from .._errors import ConvergenceError
+
+        raise ConvergenceError(f"cells.equilibrium: the disk tissue did not converge: largest force "
+                               f"{float(eq.force):.1e} (relative to the mean tension), {len(events)} T1s")
+    return TissueEquilibrium(eq, cell_centroids(tis.tiling, eq.vertices, eq.box),
+                             cont if start == "continuum" else None, tis.tiling, tuple(events))
+
+
+_DISK_T1_ROUNDS = 4
+_DISK_EDGE_CORE = 1e-3
+_DISK_T1_THRESHOLD = 0.05  # interior interfaces shorter than this × the mean are flipped when that lowers the energy
+
+
+def _disk_lengths(tiling, eq):
+    """Interior interfaces' lengths over the mean (rim edges and interfaces that end on the rim: inf), and the mean."""
+    ell = np.linalg.norm(np.asarray(interface_vectors(tiling, eq.vertices, eq.box)), axis=-1)
+    ends = np.asarray(tiling.edges)
+    mean = float(ell.mean())
+    rel = ell / mean
+    rel[np.any(ends >= tiling.n_triangles, axis=1)] = np.inf
+    return rel, mean
+
+
+def _flip_due_disk(tis, eq, due, new_length):
+    """:func:`_flip_due` on a disk tiling: flip, place each flipped pair of vertices
+    `new_length` apart along the line between the two cells that stopped touching, and take
+    the new interfaces' tensions from the metric."""
+    from ._disk import disk_flip_interfaces
+
+    old = tis.tiling
+    new, flipped = disk_flip_interfaces(old, due)
+    if not flipped:
+        return tis, None, []
+    r = np.array(eq.vertices)
+    cen = np.asarray(cell_centroids(old, eq.vertices, eq.box))
+    ends = np.asarray(old.edges)
+    for e, (p, q), _ in flipped:
+        v0, v1 = (int(x) for x in ends[e])
+        mid = 0.5 * (r[v0] + r[v1])
+        u = cen[p] - cen[q]
+        u = u / np.linalg.norm(u)
+        r[v0], r[v1] = mid + 0.5 * new_length * u, mid - 0.5 * new_length * u
+    tis = dataclasses.replace(tis, tiling=new).with_metric(tis.metric)
+    return tis, jnp.asarray(r), flipped
 
 
 def _image_area(tissue):
