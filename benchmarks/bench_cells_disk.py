@@ -80,7 +80,7 @@ def main():
             print(f"{rim}: {tis.n_cells} cells: max error {err.max() / diam:.3e} of the diameter, rms "
                   f"{np.sqrt(np.mean(err ** 2)) / diam:.3e}; cells.equilibrium {t_total:.1f} s (first call, with "
                   f"its continuum solve), warm continuum {t_cont:.2f} s, steps {tuple(int(s) for s in eq.cells.steps)}"
-                  f", force {float(eq.cells.force):.1e}; tiling {t_build:.1f} s; continuum resolution "
+                  f", force {float(eq.cells.force):.1e}, {len(eq.t1_events)} T1s; tiling {t_build:.1f} s; continuum resolution "
                   f"{float(cont.resolution):.1e}", flush=True)
         print(f"\n{rim} rim: | cells | max error / diameter | order | rms / diameter | order | "
               "cells.equilibrium [s] | ÷ warm continuum |")
