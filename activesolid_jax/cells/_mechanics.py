@@ -29,7 +29,7 @@ import optimistix as optx
 from jaxtyping import Array, Float
 import numpy as np
 
-from ._precondition import (PreconditionedCG, coarse_degree, coarse_space, two_level_preconditioner,
+from ._precondition import (PreconditionedCG, TruncatedCG, coarse_degree, coarse_space, two_level_preconditioner,
                             vertex_diagonal_blocks)
 
 from .._stress import LinearEOS, resolve_eos
@@ -146,6 +146,7 @@ _ARMIJO_GTOL = 1e-6  # the globalised Newton hands over to plain Newton below th
 # its steps' CG tolerance: loose (an inexact Newton step, still a descent direction), since
 # only the last steps, in plain Newton, need the tight one
 _ARMIJO_CG_RTOL = 1e-2
+_ARMIJO_CG_STEPS = 300  # and at most this many CG steps (truncated Newton: the iterate is a descent direction)
 
 
 def _silent(**kwargs):
@@ -208,7 +209,7 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     grad = jax.grad(objective)
     n_dof = sum(leaf.size for leaf in jax.tree.leaves(y0))
     cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
-    cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
+    cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _ARMIJO_CG_STEPS))
     cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     if make_preconditioner is not None:
         hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
@@ -217,7 +218,7 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     tags = frozenset({lx.symmetric_tag, lx.positive_semidefinite_tag})
     # globalised Newton (an Armijo search on the energy) to where plain Newton converges ...
     damped = _ArmijoNewton(rtol=1e-12, atol=1e-12, norm=optx.max_norm, use_inverse=False,
-                           descent=optx.NewtonDescent(linear_solver=cg_loose),
+                           descent=optx.NewtonDescent(linear_solver=TruncatedCG(cg_loose)),
                            search=optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4), verbose=_silent,
                            hessian=lx.JacobianLinearOperator(grad, yq, sargs, tags=tags),
                            gtol=_ARMIJO_GTOL * tens_scale)

@@ -178,6 +178,33 @@ class PreconditionedCG(lx.AbstractLinearSolver):
         return self.cg.assume_full_rank()
 
 
+class TruncatedCG(lx.AbstractLinearSolver):
+    """A CG solver (`solver`, capped at its ``max_steps``) whose last iterate is accepted when
+    the cap is reached: truncated Newton. CG on a positive definite Hessian from zero gives a
+    descent direction at every iteration, so a globalised Newton step needs no converged solve.
+    Near a T1 the cored interfaces make the Hessian stiff (``τ/ε``), and an uncapped loose
+    solve could run for a very large number of iterations there."""
+
+    solver: lx.AbstractLinearSolver
+
+    def init(self, operator, options):
+        return self.solver.init(operator, options)
+
+    def compute(self, state, vector, options):
+        sol, result, stats = self.solver.compute(state, vector, options)
+        result = lx.RESULTS.where(result == lx.RESULTS.max_steps_reached, lx.RESULTS.successful, result)
+        return sol, result, stats
+
+    def transpose(self, state, options):
+        return self.solver.transpose(state, options)
+
+    def conj(self, state, options):
+        return self.solver.conj(state, options)
+
+    def assume_full_rank(self):
+        return self.solver.assume_full_rank()
+
+
 # ---------------------------------------------------------------- the vertex Hessian, assembled
 def vertex_hessian(tiling, d, corners, tensions, cell_energy, n0, edge_core=0.0):
     """COO ``(rows, cols, vals)`` of the vertex block ``∂²E/∂r²`` (the box held fixed) in the
