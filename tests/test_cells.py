@@ -392,8 +392,8 @@ def test_tissue_front_door_refuses_bad_input_by_name():
         cells.Tissue.from_metric(grid, _drifting_metric, n_cells=2)
     with pytest.raises(TypeError, match="`n_cells` must be an integer"):
         cells.Tissue.from_metric(grid, _drifting_metric, n_cells=50.5)
-    with pytest.raises(NotImplementedError, match="`grid` must be a PeriodicGrid"):
-        cells.Tissue.from_metric(asj.DiskGrid(8, 16), _drifting_metric, n_cells=50)
+    with pytest.raises(TypeError, match="`grid` must be a grid of the package"):
+        cells.Tissue.from_metric(object(), _drifting_metric, n_cells=50)
     bad = jnp.broadcast_to(jnp.array([[1.0, 2.0], [2.0, 1.0]]), (8, 8, 2, 2))  # not positive definite
     with pytest.raises(ValueError, match="g"):
         cells.Tissue.from_metric(grid, bad, n_cells=50)
