@@ -491,9 +491,12 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     saved_tiling, saved_events = tissue.tiling, 0
     t_wall = _time.perf_counter()
 
-    def relax(tis_, init):
+    def relax(tis_, init, fallback=True):
+        # a trial flip gets no L-BFGS fallback: if Newton (and the core continuation) cannot
+        # relax it, it is refused, rather than paid for with up to `max_steps` descent steps
         return periodic_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, bulk_modulus=bulk_modulus, eos=eos,
-                                    p0=tis_.p0, initial=init, force_tol=force_tol, max_steps=max_steps,
+                                    p0=tis_.p0, initial=init, force_tol=force_tol,
+                                    max_steps=max_steps if fallback else _NEAR_START_DESCENT,
                                     descent_steps=_NEAR_START_DESCENT, edge_core=core, throw=False)
 
     def lengths(tis_, eq_):
@@ -534,7 +537,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
                                                  1.5 * t1_threshold * mean)
                 if not flipped:
                     break
-                eq2 = relax(tis2, init2)
+                eq2 = relax(tis2, init2, fallback=False)
                 if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
                     break  # the flip does not relax to a lower energy: keep the old topology
                 tis, eq = tis2, eq2
