@@ -83,6 +83,18 @@ def test_disk_cells_follow_the_continuum(tissue, rim):
     outline = np.asarray(eq.continuum.w.boundary_curve(256))
     diam = np.max(np.abs(outline[:, None] - outline[None, :]))
     assert np.max(np.linalg.norm(c - w, axis=1)) < 0.04 * diam
+    # the tiling plots like a periodic one (every interface and rim edge a segment)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from activesolid_jax.plotting import plot_cells
+
+    fig, ax = plt.subplots()
+    lc = plot_cells(ax, eq.tiling, eq.cells.vertices, eq.cells.box, tissue.tensions)
+    assert len(lc.get_segments()) == tissue.tiling.n_edges
+    plt.close(fig)
 
 
 def _rigid_align(a, b):
