@@ -171,5 +171,42 @@ def test_disk_cells_bad_input(grid, tissue):
     with pytest.raises(ValueError, match="`rim_tension` applies"):
         cells.Tissue.from_metric(asj.PeriodicGrid(8), jnp.broadcast_to(jnp.eye(2), (8, 8, 2, 2)), n_cells=12,
                                  rim_tension=1.0)
-    with pytest.raises(NotImplementedError, match="not built yet"):
-        cells.simulate(tissue, lambda xi, t: _metric(xi), [0.0, 1.0])
+    with pytest.raises(ValueError, match="`rim` must be 'free' or 'clamped'"):
+        cells.simulate(tissue, lambda xi, t: _metric(xi), [0.0, 1.0], rim="hinged")
+
+
+@pytest.mark.slow  # ~70 s: two runs of six steps with T1s
+@pytest.mark.parametrize("rim, bound", [("clamped", 0.04), ("free", 0.08)])
+def test_disk_cells_run_through_t1s_and_follow_the_continuum(tmp_path, rim, bound):
+    """60 cells under a growing shear (|μ| from 0.1 to 0.5): the run reaches the end with T1s
+    (measured 14 clamped, 58 free), and the centroids at t = 1 lie within `bound` of the
+    diameter of the continuum equilibrium of g(1) (measured 1.8% and 4.8%); the trajectory,
+    with its disk tiling, reloads exactly."""
+    from activesolid_jax.cells._tissue import _reference_rim
+
+    grid = DiskGrid(12, 24)
+
+    def g(xi, t):
+        x = jnp.real(xi)
+        return asj.metric_from_beltrami((0.1 + 0.4 * t) * (1 + 0.2 * x) + 0j, jnp.exp(0.1 * x))
+
+    tis = cells.Tissue.from_metric(grid, lambda xi: g(xi, 0.0), n_cells=60)
+    tr = cells.simulate(tis, g, np.linspace(0, 1, 6), bulk_modulus=2.0, rim=rim)
+    assert tr.stop == "t_end" and tr.t1_count[-1] > 0 and np.all(tr.force < 1e-9)
+    tis1 = tis.with_metric(lambda xi: g(xi, 1.0))
+    bc = (asj.disk.Free(line_tension=jnp.asarray(cells.rim_line_tension(tis1))) if rim == "free"
+          else asj.disk.Clamped(position=_reference_rim(tis)))
+    cont = asj.equilibrium(grid, tis1.metric, density=tis.density, bulk_modulus=2.0, boundary=bc)
+    lab = np.asarray(tis.tiling.labels)
+    w = np.asarray(cont.w.interpolate(jnp.asarray(lab[:, 0] + 1j * lab[:, 1])))
+    w = np.stack([w.real, w.imag], -1)
+    c = tr.centroids[-1]
+    c = _rigid_align(c, w) if rim == "free" else c
+    outline = np.asarray(cont.w.boundary_curve(256))
+    diam = np.max(np.abs(outline[:, None] - outline[None, :]))
+    assert np.max(np.linalg.norm(c - w, axis=1)) < bound * diam
+    cells.save_trajectory(tmp_path / "run.npz", tr)
+    back = cells.load_trajectory(tmp_path / "run.npz")
+    assert isinstance(back.tiling, cells.DiskTiling) and back.t1_events == tr.t1_events
+    np.testing.assert_array_equal(back.vertices, tr.vertices)
+    np.testing.assert_array_equal(np.asarray(back.tiling.cell_vertices), np.asarray(tr.tiling.cell_vertices))

@@ -163,9 +163,10 @@ def disk_tiling(labels, ring, embedding=None) -> DiskTiling:
     return _assemble(labels, ring, tri, theta)
 
 
-def _assemble(labels, ring, tri, theta) -> DiskTiling:
+def _assemble(labels, ring, tri, theta, k_pad=None) -> DiskTiling:
     """The dual tiling of the triangles `tri` ``(T, 3)`` (counter-clockwise) of a triangulated
-    disk bounded by `ring`, with rim vertices at the angles `theta` (module docs)."""
+    disk bounded by `ring`, with rim vertices at the angles `theta` (module docs); the cells'
+    corners padded to at least `k_pad`."""
     labels, ring, tri = np.asarray(labels, float), np.asarray(ring, int), np.asarray(tri, int)
     C = labels.shape[0]
     B, T = ring.size, tri.shape[0]
@@ -236,7 +237,7 @@ def _assemble(labels, ring, tri, theta) -> DiskTiling:
                 if len(corners) > T:
                     raise ValueError(f"disk_tiling: the triangles around cell {i} do not close")
         rings.append(corners)
-    K = max(len(r) for r in rings)
+    K = max([len(r) for r in rings] + [0 if k_pad is None else int(k_pad)])
     cverts = np.array([r + [r[0]] * (K - len(r)) for r in rings])
     i32 = jnp.int32
     return DiskTiling(labels=jnp.asarray(labels), ring=jnp.asarray(ring, i32), edges=jnp.asarray(np.array(edges), i32),
@@ -244,13 +245,14 @@ def _assemble(labels, ring, tri, theta) -> DiskTiling:
                       vertex_cells=jnp.asarray(tri, i32), rim_theta=jnp.asarray(np.asarray(theta, float)), n_vertices=T + B)
 
 
-def disk_flip_interfaces(tiling: DiskTiling, interfaces):
+def disk_flip_interfaces(tiling: DiskTiling, interfaces, k_pad: int | None = None):
     """T1 transitions inside a disk tiling (as :func:`flip_interfaces` on the periodic cell):
     the interface between cells ``p, q`` (triangles ``(p, q, k)``, ``(q, p, l)``) becomes one
     between ``k`` and ``l``. Only interfaces between two tiling vertices that are not rim
     vertices flip; one that shares a vertex with an interface already flipped in this call, or
     whose cells ``k, l`` already touch, is left alone. Returns ``(new tiling, flipped)`` with
-    ``flipped`` a list of ``(interface, (p, q), (k, l))``; the interfaces are renumbered."""
+    ``flipped`` a list of ``(interface, (p, q), (k, l))``; the interfaces are renumbered and
+    the cells' corners padded to at least `k_pad` (default: as many as before)."""
     tri = np.array(tiling.vertex_cells)
     T = tri.shape[0]
     ends = np.asarray(tiling.edges)
@@ -282,7 +284,9 @@ def disk_flip_interfaces(tiling: DiskTiling, interfaces):
         flipped.append((e, (p, q), (k, l_)))
     if not flipped:
         return tiling, []
-    return _assemble(np.asarray(tiling.labels), np.asarray(tiling.ring), tri, np.asarray(tiling.rim_theta)), flipped
+    k_pad = int(tiling.cell_vertices.shape[1]) if k_pad is None else max(int(k_pad), int(tiling.cell_vertices.shape[1]))
+    return _assemble(np.asarray(tiling.labels), np.asarray(tiling.ring), tri, np.asarray(tiling.rim_theta),
+                     k_pad), flipped
 
 
 def disk_tensions_from_metric(tiling: DiskTiling, g, p0=1.0, rim_tension=None) -> Float[Array, " E"]:

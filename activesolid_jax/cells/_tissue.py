@@ -360,14 +360,14 @@ def _disk_lengths(tiling, eq):
     return rel, mean
 
 
-def _flip_due_disk(tis, eq, due, new_length):
+def _flip_due_disk(tis, eq, due, new_length, k_pad=None):
     """:func:`_flip_due` on a disk tiling: flip, place each flipped pair of vertices
     `new_length` apart along the line between the two cells that stopped touching, and take
     the new interfaces' tensions from the metric."""
     from ._disk import disk_flip_interfaces
 
     old = tis.tiling
-    new, flipped = disk_flip_interfaces(old, due)
+    new, flipped = disk_flip_interfaces(old, due, k_pad)
     if not flipped:
         return tis, None, []
     r = np.array(eq.vertices)
@@ -449,7 +449,7 @@ def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length
 
 def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1: bool = True,
              t1_threshold: float = 0.05, edge_core: float | None = None, force_tol: float = 1e-9,
-             max_steps: int = 20000, progress: bool = False) -> CellTrajectory:
+             max_steps: int = 20000, rim: str = "free", progress: bool = False) -> CellTrajectory:
     """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the
     metric ``metric(ξ, t)`` (a callable of the complex labels and the time returning
     ``(..., 2, 2)``, e.g. ``g(t)`` of a continuum run, whose ``∂t log g = m`` is the active
@@ -472,10 +472,16 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     without; :func:`energy`) smooths the kink so that those states are smooth minima that
     Newton converges to; the flip is then kept once it lowers the energy. With `t1=False` the topology is fixed and the run stops when a T1 is due
     (``stop = "T1 due"``, with a warning naming the interfaces and the time). `progress`
-    prints one line per saved time."""
-    if tissue.bounded:
-        raise NotImplementedError("cells.simulate: runs of a tissue with a rim (on a DiskGrid) are not built yet; "
-                                  "`cells.equilibrium` solves its statics")
+    prints one line per saved time.
+
+    On the disk (a tissue on a :class:`~activesolid_jax.disk.DiskGrid`), `rim` is ``"free"``
+    or ``"clamped"`` (the rim vertices stay where the first equilibrium, :func:`equilibrium`
+    with the same `rim`, put them); the interface core is on by default (``1e-3``), and only
+    interfaces between two non-rim vertices flip. The saved `boxes` are the identity."""
+    if rim not in ("free", "clamped"):
+        raise ValueError(f"cells.simulate: `rim` must be 'free' or 'clamped', got {rim!r}")
+    if rim != "free" and not tissue.bounded:
+        raise ValueError("cells.simulate: `rim` applies to a tissue with a rim (on a DiskGrid)")
     times = np.asarray(times, float)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
         raise ValueError("cells.simulate: `times` must be a non-empty, finite, increasing 1-D sequence")
@@ -486,7 +492,8 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest", "t1")}
     stop, due, initial, kept, events, prev = "t_end", (), None, [], [], None
     k_pad = int(tissue.tiling.cell_vertices.shape[1]) + 2  # room for T1s without a new program shape
-    core = (1e-3 if t1 else 0.0) if edge_core is None else float(edge_core)
+    bounded = tissue.bounded
+    core = (1e-3 if (t1 or bounded) else 0.0) if edge_core is None else float(edge_core)
     tis = tissue
     saved_tiling, saved_events = tissue.tiling, 0
     t_wall = _time.perf_counter()
@@ -494,14 +501,36 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     def relax(tis_, init, fallback=True):
         # a trial flip gets no L-BFGS fallback: if Newton (and the core continuation) cannot
         # relax it, it is refused, rather than paid for with up to `max_steps` descent steps
+        steps = max_steps if fallback else _NEAR_START_DESCENT
+        if bounded:  # on a clamped rim the rim vertices stay where the first solve put them
+            from ._disk import disk_cell_equilibrium
+
+            return disk_cell_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, initial=init[0], rim=rim,
+                                         bulk_modulus=bulk_modulus, eos=eos, p0=tis_.p0, force_tol=force_tol,
+                                         max_steps=steps, descent_steps=_NEAR_START_DESCENT, edge_core=core,
+                                         throw=False)
         return periodic_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, bulk_modulus=bulk_modulus, eos=eos,
-                                    p0=tis_.p0, initial=init, force_tol=force_tol,
-                                    max_steps=max_steps if fallback else _NEAR_START_DESCENT,
+                                    p0=tis_.p0, initial=init, force_tol=force_tol, max_steps=steps,
                                     descent_steps=_NEAR_START_DESCENT, edge_core=core, throw=False)
 
     def lengths(tis_, eq_):
+        if bounded:  # rim edges and the interfaces that end on the rim do not flip
+            return _disk_lengths(tis_.tiling, eq_)
         ell = np.linalg.norm(np.asarray(interface_vectors(tis_.tiling, eq_.vertices, eq_.box)), axis=-1)
         return ell / ell.mean(), float(ell.mean())
+
+    def flip(tis_, eq_, due_, metric_t, new_length):
+        if bounded:
+            tis2, r2, flipped_ = _flip_due_disk(tis_, eq_, due_, new_length, k_pad)  # tis_ has metric_t
+            return tis2, (None if r2 is None else (r2, eq_.box)), flipped_
+        return _flip_due(tis_, eq_, due_, metric_t, k_pad, new_length)
+
+    def first(tis_):
+        sol = equilibrium(tis_, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
+                          edge_core=core, throw=False, **({"rim": rim} if bounded else {}))
+        if bounded and sol.tiling is not None and sol.tiling is not tis_.tiling:  # the statics flipped some
+            tis_ = dataclasses.replace(tis_, tiling=sol.tiling).with_metric(tis_.metric)
+        return tis_, sol.cells
 
     try:
         for k, t in enumerate(times):
@@ -509,14 +538,16 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
                 return metric(xi, t)
 
             tis = tis.with_metric(metric_t)
-            eq = (equilibrium(tis, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
-                              edge_core=core, throw=False).cells if initial is None else relax(tis, initial))
+            if initial is None:
+                tis, eq = first(tis)
+            else:
+                eq = relax(tis, initial)
             if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < t1_threshold):
                 # an interface that was shrinking has gone through zero since the last state: this
                 # topology has no equilibrium left; flip the short ones of the last state and solve again
                 due_prev = np.flatnonzero(prev[1] < t1_threshold)
-                tis2, init2, flipped = _flip_due(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t, k_pad,
-                                                 1.5 * t1_threshold * prev[2])
+                tis2, init2, flipped = flip(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t,
+                                            1.5 * t1_threshold * prev[2])
                 if flipped:
                     eq2 = relax(tis2, init2)
                     if bool(eq2.converged):
@@ -533,8 +564,8 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
                 due_now = np.flatnonzero(short < t1_threshold)
                 if due_now.size == 0:
                     break
-                tis2, init2, flipped = _flip_due(tis, eq, due_now[np.argsort(short[due_now])], metric_t, k_pad,
-                                                 1.5 * t1_threshold * mean)
+                tis2, init2, flipped = flip(tis, eq, due_now[np.argsort(short[due_now])], metric_t,
+                                            1.5 * t1_threshold * mean)
                 if not flipped:
                     break
                 eq2 = relax(tis2, init2, fallback=False)
@@ -609,6 +640,7 @@ def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0,
                 fh.write(f"{int(row[0])},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r}\n")
 
 
+_DISK_TILING_ARRAYS = ("labels", "ring", "edges", "edge_cells", "cell_vertices", "vertex_cells", "rim_theta")
 _TILING_ARRAYS = ("labels", "edges", "edge_shift", "edge_cells", "edge_cell_shift", "cell_vertices", "cell_shift",
                   "vertex_cells", "vertex_cell_shift")
 
@@ -625,7 +657,14 @@ def save_trajectory(path, trajectory: CellTrajectory) -> None:
     arrays["t1_edges"] = np.asarray(tr.t1_edges, int)
     arrays["t1_events"] = np.asarray([(t, p, q, k, l) for t, (p, q), (k, l) in tr.t1_events], float).reshape(-1, 5)
     arrays["stop"] = np.asarray(tr.stop)
-    if tr.tiling is not None:
+    from ._disk import DiskTiling
+
+    if isinstance(tr.tiling, DiskTiling):
+        for k in _DISK_TILING_ARRAYS:
+            arrays["tiling_" + k] = np.asarray(getattr(tr.tiling, k))
+        arrays["tiling_kind"] = np.asarray("disk")
+        arrays["tiling_n_vertices"] = np.asarray(tr.tiling.n_vertices)
+    elif tr.tiling is not None:
         for k in _TILING_ARRAYS:
             v = getattr(tr.tiling, k)
             if v is not None:
@@ -645,7 +684,12 @@ def load_trajectory(path) -> CellTrajectory:
             raise ValueError(f"cells.load_trajectory: {path}: not a saved cell trajectory (missing {missing})")
         d = {k: z[k] for k in z.files}
     tiling = None
-    if "tiling_edges" in d:
+    if "tiling_kind" in d and str(d["tiling_kind"]) == "disk":
+        from ._disk import DiskTiling
+
+        tiling = DiskTiling(n_vertices=int(d["tiling_n_vertices"]),
+                            **{k: jnp.asarray(d["tiling_" + k]) for k in _DISK_TILING_ARRAYS})
+    elif "tiling_edges" in d:
         kw = {k: jnp.asarray(d["tiling_" + k]) if "tiling_" + k in d else None for k in _TILING_ARRAYS}
         tiling = Tiling(period=tuple(float(x) for x in d["tiling_period"]), n_vertices=int(d["tiling_n_vertices"]), **kw)
     events = tuple((float(t), (int(p), int(q)), (int(k), int(l))) for t, p, q, k, l in d["t1_events"])
