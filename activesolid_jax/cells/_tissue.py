@@ -418,37 +418,6 @@ class CellTrajectory:
     tiling: Tiling | None = None
 
 
-def _keep_lengthened(tis, eq, tis2, eq2, flipped, old_length, relax, k_pad):
-    """Of a batch of flips (`tis2`, relaxed to `eq2`, from `tis` at `eq`), flip back those whose
-    new interface is not longer than the old one was (`old_length` per old interface), and
-    relax the rest from `eq2`. Returns ``(tissue, equilibrium, kept flips)``, or
-    ``(None, None, None)`` when every flip or none is kept (nothing new to try)."""
-    from ._disk import DiskTiling, disk_flip_interfaces
-    from ._tiling import flip_interfaces
-
-    old_ends = np.asarray(tis.tiling.edges)
-    new_ends = np.asarray(tis2.tiling.edges)
-    index = {frozenset(map(int, e)): k for k, e in enumerate(new_ends)}
-    ell2 = np.linalg.norm(np.asarray(interface_vectors(tis2.tiling, eq2.vertices, eq2.box)), axis=-1)
-    back, kept = [], []
-    for f in flipped:
-        k = index.get(frozenset(map(int, old_ends[f[0]])))
-        if k is None or ell2[k] <= old_length[f[0]]:
-            back.append(k)
-        else:
-            kept.append(f)
-    back = [k for k in back if k is not None]
-    if not kept or not back:
-        return None, None, None
-    bounded = isinstance(tis2.tiling, DiskTiling)
-    new, undone = (disk_flip_interfaces(tis2.tiling, back, k_pad) if bounded
-                   else flip_interfaces(tis2.tiling, back, k_pad))
-    if len(undone) != len(back):
-        return None, None, None
-    tis3 = dataclasses.replace(tis2, tiling=new).with_metric(tis2.metric)
-    return tis3, relax(tis3, (eq2.vertices, eq2.box), fallback=False), kept
-
-
 def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length):
     """Flip the `due` interfaces (:func:`flip_interfaces`) and place each flipped pair of
     vertices `new_length` apart about the old interface's midpoint, along the line between the
@@ -600,13 +569,6 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
                 if not flipped:
                     break
                 eq2 = relax(tis2, init2, fallback=False)
-                if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)) and len(flipped) > 1:
-                    # a second chance for a large batch (10⁴ cells have hundreds due at once):
-                    # keep only the flips whose new interface relaxed longer than the old one
-                    # was, flip the others back, and relax that
-                    tis3, eq3, flipped3 = _keep_lengthened(tis, eq, tis2, eq2, flipped, short * mean, relax, k_pad)
-                    if eq3 is not None:
-                        tis2, eq2, flipped = tis3, eq3, flipped3
                 if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
                     break  # the flip does not relax to a lower energy: keep the old topology
                 tis, eq = tis2, eq2
