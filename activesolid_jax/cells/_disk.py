@@ -304,7 +304,8 @@ def disk_tensions_from_metric(tiling: DiskTiling, g, p0=1.0, rim_tension=None) -
     prev = jnp.roll(jnp.arange(tiling.n_rim), 1)
     rim_mid = 0.5 * (rv + rv[prev])  # rim edge k joins rim vertices k-1 and k
     d_rim = 2 * (rim_mid - lab[ring])
-    G = jnp.asarray(g(jnp.concatenate([m, rim_mid])[:, 0] + 1j * jnp.concatenate([m, rim_mid])[:, 1]))
+    pts = jnp.concatenate([m, rim_mid])
+    G = jnp.asarray(g(pts[:, 0] + 1j * pts[:, 1]))
     if G.shape != (tiling.n_edges, 2, 2):
         raise ValueError(f"disk_tensions_from_metric: `g` must return shape (..., 2, 2) for (...) labels; got "
                          f"{G.shape} for {tiling.n_edges} points")
@@ -399,22 +400,11 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, *, n0: float, initial, r
     is the identity (no periods)."""
     from .._errors import ConvergenceError
     from .._stress import resolve_eos
-    from ._mechanics import CellEquilibrium, _known_true, cell_areas
+    from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, cell_areas
 
     if rim not in ("free", "clamped"):
         raise ValueError(f"disk_cell_equilibrium: `rim` must be 'free' or 'clamped', got {rim!r}")
-    tensions = jnp.asarray(tensions)
-    if tensions.shape != (tiling.n_edges,):
-        raise ValueError(f"disk_cell_equilibrium: `tensions` must have shape ({tiling.n_edges},), got "
-                         f"{tensions.shape}")
-    tensions = eqx.error_if(tensions, ~jnp.all(jnp.isfinite(tensions)),
-                            "disk_cell_equilibrium: `tensions` contains NaN or inf")
-    tensions = eqx.error_if(tensions, ~jnp.all(tensions > 0),
-                            "disk_cell_equilibrium: `tensions` must be positive (an ATN interface pulls)")
-    if not (np.ndim(n0) == 0 and np.isfinite(float(n0)) and float(n0) > 0):
-        raise ValueError(f"disk_cell_equilibrium: `n0` must be a positive number, got {n0}")
-    if not (np.isfinite(edge_core) and 0 <= edge_core < 0.5):
-        raise ValueError(f"disk_cell_equilibrium: `edge_core` must lie in [0, 0.5) (cell sizes), got {edge_core}")
+    tensions = _checked_inputs("disk_cell_equilibrium", tiling, tensions, n0, edge_core)
     eos = resolve_eos(eos, bulk_modulus, p0)
     r0 = jnp.asarray(initial, tensions.dtype)
     if r0.shape != (tiling.n_vertices, 2):

@@ -323,17 +323,7 @@ def periodic_equilibrium(
     the EOS parameters flow through the Newton root by the implicit adjoint (one CG solve).
     `edge_core` smooths the interfaces' length at zero (:func:`energy`; 0: the bare ATN).
     """
-    if not (np.isfinite(edge_core) and 0 <= edge_core < 0.5):
-        raise ValueError(f"periodic_equilibrium: `edge_core` must lie in [0, 0.5) (cell sizes), got {edge_core}")
-    tensions = jnp.asarray(tensions)
-    if tensions.shape != (tiling.n_edges,):
-        raise ValueError(f"periodic_equilibrium: `tensions` must have shape ({tiling.n_edges},), got {tensions.shape}")
-    tensions = eqx.error_if(tensions, ~jnp.all(jnp.isfinite(tensions)),
-                            "periodic_equilibrium: `tensions` contains NaN or inf")
-    tensions = eqx.error_if(tensions, ~jnp.all(tensions > 0),
-                            "periodic_equilibrium: `tensions` must be positive (an ATN interface pulls)")
-    if not (np.ndim(n0) == 0 and np.isfinite(float(n0)) and float(n0) > 0):
-        raise ValueError(f"periodic_equilibrium: `n0` must be a positive number, got {n0}")
+    tensions = _checked_inputs("periodic_equilibrium", tiling, tensions, n0, edge_core)
     eos = resolve_eos(eos, bulk_modulus, p0)
     dtype = tensions.dtype
     free_box = box is None
@@ -384,6 +374,23 @@ def periodic_equilibrium(
                                    f"to the mean tension) after {int(qsteps)} L-BFGS and "
                                    f"{int(nsteps)} Newton steps; energy {float(E):.6g}")
     return CellEquilibrium(r, bx, E, force, ok, (qsteps, nsteps))
+
+
+def _checked_inputs(name, tiling, tensions, n0, edge_core):
+    """The checks shared by the periodic and the disk solves: `edge_core` in [0, 0.5), `tensions`
+    one per interface, finite and positive, `n0` a positive number. Returns the tensions (an
+    array, with the runtime checks attached)."""
+    if not (np.isfinite(edge_core) and 0 <= edge_core < 0.5):
+        raise ValueError(f"{name}: `edge_core` must lie in [0, 0.5) (cell sizes), got {edge_core}")
+    tensions = jnp.asarray(tensions)
+    if tensions.shape != (tiling.n_edges,):
+        raise ValueError(f"{name}: `tensions` must have shape ({tiling.n_edges},), got {tensions.shape}")
+    tensions = eqx.error_if(tensions, ~jnp.all(jnp.isfinite(tensions)), f"{name}: `tensions` contains NaN or inf")
+    tensions = eqx.error_if(tensions, ~jnp.all(tensions > 0),
+                            f"{name}: `tensions` must be positive (an ATN interface pulls)")
+    if not (np.ndim(n0) == 0 and np.isfinite(float(n0)) and float(n0) > 0):
+        raise ValueError(f"{name}: `n0` must be a positive number, got {n0}")
+    return tensions
 
 
 def _known_true(x) -> bool:
