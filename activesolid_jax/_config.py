@@ -113,7 +113,7 @@ DESIGN = {
 }
 CELLS = {
     "n_cells": _int(0, lo=0, doc="about this many cells follow the continuum run's g(t) (0: no cell model; "
-                    "torus only; docs/theory.md §4)"),
+                    "on the disk their rim is the run's model.boundary; docs/theory.md §4)"),
     "t1": Key(bool, True, doc="T1s: flip an interface when it is shorter than t1_threshold of the mean"),
     "t1_threshold": _num(0.05, lo=0, lo_open=True, hi=0.5, doc="T1 threshold, a fraction of the mean interface"),
     "track_length_scale": _num(1.0, lo=0, lo_open=True, doc="cell_tracks.csv: length units per simulation length"),
@@ -254,9 +254,12 @@ def validate(raw: dict, command: str) -> dict:
                               f"negative before `time.t_end` = {t_end} (a cable pulls: Γ ≥ 0)")
     if "drive" in out and out["drive"]["kind"] == "convergent_extension" and g["kind"] != "disk":
         raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
-    if out.get("cells", {}).get("n_cells") and g["kind"] != "torus":
-        raise ConfigError("`cells.n_cells` (a cell model alongside the run) needs `grid.kind` = 'torus': cells on "
-                          "the disk are not built yet")
+    if out.get("cells", {}).get("n_cells") and m is not None and not m["mechanics"]:
+        raise ConfigError("`cells.n_cells` (a cell model alongside the run) needs `model.mechanics` = true: the cells "
+                          "are force-balanced, so the continuum they are held against must be too")
+    if out.get("cells", {}).get("n_cells") and m is not None and m["line_tension_rate"]:
+        raise ConfigError("`cells.n_cells` with `model.line_tension_rate` ≠ 0: the cells' rim tension is fixed in "
+                          "time; use a constant `model.line_tension`")
     if out.get("cells", {}).get("n_cells") and out["cells"]["n_cells"] < 12:
         raise ConfigError(f"`cells.n_cells` = {out['cells']['n_cells']} is too few: at least 12 (a 3 × 4 periodic "
                           "lattice), or 0 for no cell model")

@@ -16,6 +16,7 @@ result (the states saved so far), marked ``"partial": true`` in ``summary.json``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -386,14 +387,22 @@ def _run_cells(cfg, grid, traj, out, files) -> dict:
     c, m = cfg["cells"], cfg["model"]
     ts = np.asarray(traj.ts)
     drive = cells.metric_path(grid, ts, traj.g)
-    tissue = cells.Tissue.from_metric(grid, lambda xi: drive(xi, ts[0]), n_cells=c["n_cells"], p0=m["p0"])
+    bounded = grid.has_boundary
+    # on the disk: the run's rim. A free rim's cable Γ is the cells' rim tension (Γ = 0: the
+    # default, the tension the metric gives across the rim, which vanishes like the cell size);
+    # a clamped rim holds the rim vertices on the unit circle, as the continuum's Clamped(ξ)
+    rim_tension = m["line_tension"] if bounded and m["line_tension"] > 0 else None
+    tissue = cells.Tissue.from_metric(grid, lambda xi: drive(xi, ts[0]), n_cells=c["n_cells"], p0=m["p0"],
+                                      rim_tension=rim_tension)
+    rim = ({"rim": m["boundary"], "rim_position": grid.xi[0] if m["boundary"] == "clamped" else None}
+           if bounded else {})
     print(f"run: cells: {tissue.n_cells} cells follow g(t) at the {ts.size} saved times (T1s "
           f"{'on' if c['t1'] else 'off'}) ...", flush=True)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         ctr = cells.simulate(tissue, drive, ts, bulk_modulus=m["bulk_modulus"], t1=c["t1"],
-                             t1_threshold=c["t1_threshold"], progress=True)
+                             t1_threshold=c["t1_threshold"], progress=True, **rim)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr, flush=True)
     cells.save_trajectory(os.path.join(out, "cells.npz"), ctr)
@@ -401,10 +410,10 @@ def _run_cells(cfg, grid, traj, out, files) -> dict:
     if ctr.times.size:
         cells.write_tracks(tracks, ctr, length_scale=c["track_length_scale"], time_scale=c["track_time_scale"])
     cont = [float(grid.aspect_ratio(np.asarray(traj.boundary[k]))) for k in range(ts.size)]
-    aspect = [float(np.linalg.norm(b[:, 0]) / np.linalg.norm(b[:, 1])) for b in ctr.boxes]
+    aspect = [float(a) for a in ctr.aspect_ratio()]
     png = os.path.join(out, "cells.png")
     if ctr.times.size:
-        tau = cells.tensions_from_metric(ctr.tiling, lambda xi: drive(xi, ctr.times[-1]), m["p0"])
+        tau = dataclasses.replace(tissue, tiling=ctr.tiling).with_metric(lambda xi: drive(xi, ctr.times[-1])).tensions
         plot_cell_trajectory(ctr, png, tensions=tau, continuum_times=ts, continuum_aspect=cont)
         files.append(png)
     k = ctr.times.size - 1

@@ -493,8 +493,8 @@ def plot_cell_trajectory(traj, path, *, tensions=None, continuum_times=None, con
     """A cell run (``activesolid_jax.cells.simulate``) in two panels, written to `path`: the
     tiling at the last saved time (coloured by `tensions` ``(E,)`` when given, the interfaces'
     tensions at that time) with each T1 event marked where its new interface formed, coloured
-    by its time; and the T1 count and the aspect ratio ``|P1| / |P2|`` of the periods over time,
-    with the continuum's (`continuum_times`, `continuum_aspect`) when given."""
+    by its time; and the T1 count and the aspect ratio over time (``traj.aspect_ratio()``: of the
+    periods on the torus, of the rim on the disk), with the continuum's (`continuum_times`, `continuum_aspect`) when given."""
     fig, (ax0, ax1) = _subplots(1, 2, figsize=(11, 4.5))
     tiling, r, box = traj.tiling, traj.vertices[-1], np.asarray(traj.boxes[-1])
     if tensions is None:
@@ -510,15 +510,16 @@ def plot_cell_trajectory(traj, path, *, tensions=None, continuum_times=None, con
         pts, ts = [], []
         for t, _, (k, l) in traj.t1_events:
             d = c[l] - c[k]
-            d = d - box @ np.round(inv @ d)  # the nearest periodic image of cell l
+            if not traj.bounded:
+                d = d - box @ np.round(inv @ d)  # the nearest periodic image of cell l
             pts.append(c[k] + 0.5 * d)
             ts.append(t)
         pts = np.asarray(pts)
         sc = ax0.scatter(pts[:, 0], pts[:, 1], c=ts, cmap="autumn", s=12, zorder=3)
         fig.colorbar(sc, ax=ax0, label="T1 time")
     ax0.set_title(f"{tiling.n_cells} cells at t = {traj.times[-1]:g}, {len(traj.t1_events)} T1s")
-    aspect = [np.linalg.norm(b[:, 0]) / np.linalg.norm(b[:, 1]) for b in np.asarray(traj.boxes)]
-    ax1.plot(traj.times, aspect, "o-", label="cells: aspect ratio |P1|/|P2|")
+    ax1.plot(traj.times, traj.aspect_ratio(), "o-",
+             label="cells: aspect ratio " + ("of the rim" if traj.bounded else "|P1|/|P2|"))
     if continuum_aspect is not None:
         ax1.plot(continuum_times, continuum_aspect, "k--", label="continuum")
     ax1.set_xlabel("t")

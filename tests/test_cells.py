@@ -472,6 +472,76 @@ def test_t1_flips_keep_a_closed_tiling_and_flip_back_exactly():
     assert len(fl) == 1
 
 
+def test_each_flips_energy_change_is_the_tilings_with_its_two_vertices_relaxed():
+    """The per-flip T1 rule (cells._t1): the per-cell parts of the energy sum to the energy; the
+    local Newton over a flip's two vertices returns perturbed equilibrium vertices to where they
+    were; and for flips with disjoint cells, each local energy change is exactly the whole
+    tiling's energy change with those two vertices moved, and they add up."""
+    from activesolid_jax._stress import resolve_eos
+    from activesolid_jax.cells import _t1
+
+    labels, per = cells.triangular_lattice_labels(6, 8, jitter=0.2, seed=1)
+    til = cells.periodic_tiling(labels, per)
+    tau = 1.0 + 0.3 * jnp.asarray(np.random.default_rng(2).random(til.n_edges))
+    n0, core = til.n_cells / (per[0] * per[1]), 1e-3
+    eos = resolve_eos(None, 2.0, 1.0)
+    eq = cells.periodic_equilibrium(til, tau, n0=n0, bulk_modulus=2.0, edge_core=core)
+    r, box = np.asarray(eq.vertices), eq.box
+    parts = _t1.cell_energies(til, eq.vertices, box, tau, eos, n0, core)
+    assert abs(float(jnp.sum(parts) - cells.energy(til, eq.vertices, box, tau, eos, n0, core))) < 1e-12 * float(eq.energy)
+    ell = np.linalg.norm(np.asarray(cells.interface_vectors(til, eq.vertices, box)), axis=-1)
+    used, batch, cl = set(), [], []
+    for e in np.argsort(ell):
+        cs = _t1.flip_cells(til, int(e))
+        if used.isdisjoint(cs):
+            used.update(cs)
+            batch.append(int(e))
+            cl.append(cs)
+    batch, cl = batch[:4], np.array(cl[:4])
+    pairs = np.asarray(til.edges)[batch]
+    kick = r.copy()
+    kick[pairs] += 0.02 * np.random.default_rng(3).standard_normal((len(batch), 2, 2))
+    y, e_old, force = _t1.relax_pairs(til, kick, box, tau, eos, n0, core, pairs, cl)
+    np.testing.assert_allclose(y, r[pairs], atol=1e-10)
+    assert np.all(force < 1e-10)
+    # flip them, each pair placed across the old interface's midpoint along the p-q centroid line
+    new, flipped = cells.flip_interfaces(til, batch)
+    assert [f[0] for f in flipped] == batch
+    d = np.asarray(cells.interface_vectors(til, eq.vertices, box))
+    cen = np.asarray(cells.cell_centroids(til, eq.vertices, box))
+    vc, vs = np.asarray(new.vertex_cells), np.asarray(new.vertex_cell_shift)
+    r2 = r.copy()
+    for (e, (p, q), _), (v0, v1) in zip(flipped, pairs):
+        u = (cen[p] + np.asarray(box) @ vs[v0][list(vc[v0]).index(p)]) - (cen[q] + np.asarray(box) @ vs[v1][list(vc[v1]).index(q)])
+        mid = r[v0] + 0.5 * d[e]
+        r2[v0], r2[v1] = mid + 0.02 * u / np.linalg.norm(u), mid - 0.02 * u / np.linalg.norm(u)
+    tau2 = 1.0 + 0.3 * jnp.asarray(np.random.default_rng(4).random(new.n_edges))
+    y2, e_new, _ = _t1.relax_pairs(new, r2, box, tau2, eos, n0, core, pairs, cl)
+    E_old = float(cells.energy(til, eq.vertices, box, tau, eos, n0, core))
+    # the new tiling's interfaces that also exist in the old one keep their tension
+    key = {k: i for i, k in enumerate(zip(map(tuple, np.asarray(til.edge_cells)), map(tuple, np.asarray(til.edge_cell_shift))))}
+    same = [(i, key[k]) for i, k in enumerate(zip(map(tuple, np.asarray(new.edge_cells)),
+                                                  map(tuple, np.asarray(new.edge_cell_shift)))) if k in key]
+    tau2 = tau2.at[jnp.array([a for a, _ in same])].set(tau[jnp.array([b for _, b in same])])
+    assert len(same) == til.n_edges - len(batch)
+    y2, e_new, _ = _t1.relax_pairs(new, r2, box, tau2, eos, n0, core, pairs, cl)
+    total = 0.0
+    for i in range(len(batch)):
+        one, _ = cells.flip_interfaces(til, [batch[i]])
+        ri = r.copy()
+        ri[pairs[i]] = y2[i]
+        key1 = {k: j for j, k in enumerate(zip(map(tuple, np.asarray(new.edge_cells)), map(tuple, np.asarray(new.edge_cell_shift))))}
+        t1 = jnp.asarray([tau2[key1[k]] if k in key1 else tau[key[k]] for k in
+                          zip(map(tuple, np.asarray(one.edge_cells)), map(tuple, np.asarray(one.edge_cell_shift)))])
+        dE = float(cells.energy(one, jnp.asarray(ri), box, t1, eos, n0, core)) - E_old
+        assert abs(dE - (e_new[i] - e_old[i])) < 1e-11 * E_old, (i, dE, e_new[i] - e_old[i])
+        total += dE
+    rall = r.copy()
+    rall[pairs] = y2
+    dE_all = float(cells.energy(new, jnp.asarray(rall), box, tau2, eos, n0, core)) - E_old
+    assert abs(dE_all - total) < 1e-11 * E_old
+
+
 @pytest.mark.slow  # ~40-70 s (a 21-step quasi-static run with T1s)
 def test_quasi_static_run_passes_through_t1s_with_force_balance_throughout():
     """A growing anisotropy (|μ| 0.2 → 0.7, rotating across the tissue) on ~100 cells: the

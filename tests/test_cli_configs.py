@@ -98,11 +98,59 @@ def test_run_with_cells_follows_the_continuum_and_writes_their_tracks(tmp_path):
     x = np.asarray(tracks.x).reshape(16, 3)
     np.testing.assert_allclose(x, 50.0 * tr.centroids[:, :, 0].T, rtol=1e-15)
     np.testing.assert_allclose(np.asarray(tracks.t).reshape(16, 3)[0], [0.0, 18.0, 36.0])
-    # the disk has no cells yet: a config error that names the key
-    with pytest.raises(ConfigError, match="cells.n_cells.*torus"):
-        load_config(_write(tmp_path, CELLS_RUN.replace('kind = "torus"\nn = 8', 'kind = "disk"')), "run")
+    # the cells are force-balanced: a continuum without mechanics is a config error naming the key
+    with pytest.raises(ConfigError, match="cells.n_cells.*model.mechanics"):
+        load_config(_write(tmp_path, CELLS_RUN.replace("mechanics = true", "mechanics = false")), "run")
     with pytest.raises(ConfigError, match="at least 12"):
         load_config(_write(tmp_path, CELLS_RUN.replace("n_cells = 16", "n_cells = 5")), "run")
+
+
+CELLS_DISK_RUN = """
+[grid]
+kind = "disk"
+n_r = 8
+n_theta = 16
+[model]
+gamma_t1 = 0.0
+mechanics = true
+boundary = "free"
+[drive]
+kind = "convergent_extension"
+rate = 0.3
+[time]
+t_end = 0.6
+n_saves = 3
+[output]
+animation = false
+[cells]
+n_cells = 60
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("boundary, bound", [("free", 0.03), ("clamped", 0.01)])
+def test_run_with_cells_on_the_disk_follows_the_continuum_rim(tmp_path, boundary, bound):
+    """``[cells]`` on the disk: the cells' rim is the run's (free, or clamped on the unit circle);
+    the aspect ratio of the cells' rim follows the continuum's outline, and cells.npz reloads as a
+    disk run."""
+    from activesolid_jax import cells
+
+    out = tmp_path / "res"
+    cfg = CELLS_DISK_RUN.replace('boundary = "free"', f'boundary = "{boundary}"')
+    assert cli.main(["run", _write(tmp_path, cfg), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())["cells"]
+    assert s["stop"] == "t_end" and s["t_reached"] == 0.6
+    assert s["aspect_ratio_relative_difference"] < bound, s
+    tr = cells.load_trajectory(out / "cells.npz")
+    assert tr.bounded and abs(tr.aspect_ratio()[-1] - s["aspect_ratio"]) < 1e-12
+    if boundary == "clamped":  # the rim vertices stay on the unit circle
+        T = tr.tiling.n_triangles
+        np.testing.assert_allclose(np.linalg.norm(tr.vertices[:, T:], axis=-1), 1.0, atol=1e-12)
+    else:
+        assert s["aspect_ratio_continuum"] > 1.05  # the drive elongates the tissue
+        with pytest.raises(ConfigError, match="line_tension_rate"):  # the cells' rim tension is fixed in time
+            load_config(_write(tmp_path, cfg.replace("mechanics = true", "mechanics = true\nline_tension_rate = 0.1")),
+                        "run")
 
 
 def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch):

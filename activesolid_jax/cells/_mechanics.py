@@ -147,6 +147,11 @@ _ARMIJO_GTOL = 1e-6  # the globalised Newton hands over to plain Newton below th
 # only the last steps, in plain Newton, need the tight one
 _ARMIJO_CG_RTOL = 1e-2
 _ARMIJO_CG_STEPS = 300  # and at most this many CG steps (truncated Newton: the iterate is a descent direction)
+# the plain Newton stage's CG (tight) stops after this many steps, and the solve then fails (the
+# continuation and the fallback follow): near a mass of T1s the cored interfaces make the Hessian
+# so stiff that an uncapped solve runs for minutes (2000 cells: more than 5 min for one solve,
+# against 16 s through the continuation with the cap)
+_NEWTON_CG_STEPS = 2000
 
 
 def _silent(**kwargs):
@@ -208,7 +213,7 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     yq = jax.lax.stop_gradient(qn.value)
     grad = jax.grad(objective)
     n_dof = sum(leaf.size for leaf in jax.tree.leaves(y0))
-    cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=20 * n_dof)
+    cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _NEWTON_CG_STEPS))
     cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _ARMIJO_CG_STEPS))
     cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     if make_preconditioner is not None:

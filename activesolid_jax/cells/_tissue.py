@@ -24,7 +24,9 @@ from jaxtyping import Array, Float
 
 from ._mechanics import (CellEquilibrium, cell_centroids, interface_vectors, layout_from_map, periodic_equilibrium,
                          tensions_from_metric)
+from .._stress import resolve_eos
 from ._sampling import isothermal_lattice_labels, lattice_density
+from ._t1 import local_t1s
 from ._tiling import Tiling, periodic_tiling
 
 _MIN_NX, _MIN_NY = 3, 4  # the smallest lattice whose periodic Delaunay triangulation is simple
@@ -417,6 +419,27 @@ class CellTrajectory:
     t1_events: tuple = ()
     tiling: Tiling | None = None
 
+    @property
+    def bounded(self) -> bool:
+        """Whether the run is on the disk (a tiling with a rim)."""
+        from ._disk import DiskTiling
+
+        return isinstance(self.tiling, DiskTiling)
+
+    def aspect_ratio(self) -> np.ndarray:
+        """The tissue's aspect ratio at each saved time, the continuum's measure
+        (``grid.aspect_ratio(traj.boundary[k])`` of a continuum run): on the periodic cell the
+        ratio ``|P1| / |P2|`` of the periods (the columns of `boxes`); on the disk the
+        principal-axis ratio of the area enclosed by the rim vertices (a polygon, counter-clockwise)."""
+        if self.bounded:
+            from .._losses import curve_aspect_ratio
+
+            T = self.tiling.n_triangles
+            rim = self.vertices[:, T:, 0] + 1j * self.vertices[:, T:, 1]
+            return np.asarray([float(curve_aspect_ratio(jnp.asarray(z))) for z in rim])
+        b = np.asarray(self.boxes)
+        return np.linalg.norm(b[:, :, 0], axis=-1) / np.linalg.norm(b[:, :, 1], axis=-1)
+
 
 def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length):
     """Flip the `due` interfaces (:func:`flip_interfaces`) and place each flipped pair of
@@ -449,7 +472,8 @@ def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length
 
 def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1: bool = True,
              t1_threshold: float = 0.05, edge_core: float | None = None, force_tol: float = 1e-9,
-             max_steps: int = 20000, rim: str = "free", progress: bool = False) -> CellTrajectory:
+             max_steps: int = 20000, rim: str = "free", rim_position=None,
+             progress: bool = False) -> CellTrajectory:
     """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the
     metric ``metric(ξ, t)`` (a callable of the complex labels and the time returning
     ``(..., 2, 2)``, e.g. ``g(t)`` of a continuum run, whose ``∂t log g = m`` is the active
@@ -457,11 +481,15 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     from the last (the first from the continuum, :func:`equilibrium`).
 
     **T1s** (`t1=True`): when an interface is shorter than `t1_threshold` times the mean, it
-    is flipped (:func:`flip_interfaces`, between quasi-static steps, outside ``jit``): the new
-    interface, between the two cells that now touch, starts at 1.5 × that length and takes
-    its tension from the metric like every other; the flip is kept when the relaxed energy is
-    lower than before it, and refused (the old topology kept) otherwise, up to three rounds
-    per saved time. When the old topology has no equilibrium at the next time (a short
+    is a candidate for a flip (:func:`flip_interfaces`, between quasi-static steps, outside
+    ``jit``): the new interface, between the two cells that now touch, starts at 1.5 × that
+    length and takes its tension from the metric like every other. Each flip is decided on
+    its own: it is kept when it lowers the energy with its two vertices relaxed and every
+    other vertex held (an exact energy difference of four cells; flips with disjoint cells are
+    decided together, shortest interfaces first), and refused otherwise. The kept flips are
+    then relaxed together, which lowers the energy further; this is repeated up to three
+    times per saved time. An interface at equilibrium above its core length is a local
+    minimum that its flip does not lower, so a T1 is kept once the interface has collapsed. When the old topology has no equilibrium at the next time (a short
     interface went through zero in between), the interfaces that were short are flipped and
     the step solved again. Choose `times` fine enough that an interface does not go from
     above the threshold to below zero in one step.
@@ -476,12 +504,14 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
 
     On the disk (a tissue on a :class:`~activesolid_jax.disk.DiskGrid`), `rim` is ``"free"``
     or ``"clamped"`` (the rim vertices stay where the first equilibrium, :func:`equilibrium`
-    with the same `rim`, put them); the interface core is on by default (``1e-3``), and only
+    with the same `rim` and `rim_position`, put them); the interface core is on by default (``1e-3``), and only
     interfaces between two non-rim vertices flip. The saved `boxes` are the identity."""
     if rim not in ("free", "clamped"):
         raise ValueError(f"cells.simulate: `rim` must be 'free' or 'clamped', got {rim!r}")
     if rim != "free" and not tissue.bounded:
         raise ValueError("cells.simulate: `rim` applies to a tissue with a rim (on a DiskGrid)")
+    if rim_position is not None and rim != "clamped":
+        raise ValueError("cells.simulate: `rim_position` applies to rim='clamped'")
     times = np.asarray(times, float)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
         raise ValueError("cells.simulate: `times` must be a non-empty, finite, increasing 1-D sequence")
@@ -496,6 +526,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     core = (1e-3 if (t1 or bounded) else 0.0) if edge_core is None else float(edge_core)
     tis = tissue
     saved_tiling, saved_events = tissue.tiling, 0
+    eos_r = resolve_eos(eos, bulk_modulus, tissue.p0)
     t_wall = _time.perf_counter()
 
     def relax(tis_, init, fallback=True):
@@ -527,7 +558,8 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
 
     def first(tis_):
         sol = equilibrium(tis_, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
-                          edge_core=core, throw=False, **({"rim": rim} if bounded else {}))
+                          edge_core=core, throw=False,
+                          **({"rim": rim, "rim_position": rim_position} if bounded else {}))
         if bounded and sol.tiling is not None and sol.tiling is not tis_.tiling:  # the statics flipped some
             tis_ = dataclasses.replace(tis_, tiling=sol.tiling).with_metric(tis_.metric)
         return tis_, sol.cells
@@ -561,14 +593,15 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
                 break
             short, mean = lengths(tis, eq)
             for _ in range(3 if t1 else 0):
-                due_now = np.flatnonzero(short < t1_threshold)
-                if due_now.size == 0:
+                if not np.any(short < t1_threshold):
                     break
-                tis2, init2, flipped = flip(tis, eq, due_now[np.argsort(short[due_now])], metric_t,
-                                            1.5 * t1_threshold * mean)
+                # each due flip is kept where it lowers the energy with its own two vertices
+                # relaxed (module _t1), then the kept ones are relaxed together
+                tis2, r2, flipped = local_t1s(tis, eq.vertices, eq.box, lengths, flip, metric_t, t1_threshold,
+                                              1.5 * t1_threshold * mean, eos_r, core)
                 if not flipped:
                     break
-                eq2 = relax(tis2, init2, fallback=False)
+                eq2 = relax(tis2, (jnp.asarray(r2), eq.box), fallback=False)
                 if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
                     break  # the flip does not relax to a lower energy: keep the old topology
                 tis, eq = tis2, eq2
