@@ -141,19 +141,20 @@ def t1_shape(n_cells, steps=21, grid_n=16):
         print(f"    t {t:.2f}: T1s {tr.t1_count[k]}, aspect cells {a_cells:.4f}, continuum {a_cont:.4f} "
               f"(estimate {float(sol.resolution):.0e}), relative difference {abs(a_cells / a_cont - 1):.1e}", flush=True)
     # the anisotropy of the tension and adjacency metrics coarse-grained from the tiling at t = 1
-    # (cells.coarse_grain) as |μ| of their Beltrami coefficients: the tension metric follows the
-    # drive through the T1s; the T1s change the adjacency metric
+    # (cells.coarse_grain): the tension metric follows the drive through the T1s; the T1s change
+    # the adjacency metric. The measure is q = |G11 - G22 + 2i G12| / (G11 + G22), which is
+    # 2|μ| / (1 + |μ|²) for a positive definite G and defined for any fitted one
     def mu_abs(G):
         G = np.asarray(G).reshape(-1, 2, 2)
         a, b, c = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
-        return np.abs(a - c + 2j * b) / (a + c + 2 * np.sqrt(a * c - b * b))
+        return np.abs(a - c + 2j * b) / (a + c)
 
     end = dataclasses.replace(tis, tiling=tr.tiling).with_metric(lambda xi: g(xi, 1.0))
     drive = mu_abs(g(grid.xi, 1.0))
     cg = cells.coarse_grain(end.tiling, end.tensions, grid)
     a0 = cells.coarse_grain(tis.tiling, tis.tensions, grid).a
-    print(f"    tension anisotropy at t = 1: coarse-grained |μ| {mu_abs(cg.g).mean():.4f} (RMS difference from the "
-          f"drive's {np.sqrt(np.mean((mu_abs(cg.g) - drive) ** 2)):.1e}), drive {drive.mean():.4f}; adjacency |μ_a| "
+    print(f"    tension anisotropy at t = 1: coarse-grained q {mu_abs(cg.g).mean():.4f} (RMS difference from the "
+          f"drive's {np.sqrt(np.mean((mu_abs(cg.g) - drive) ** 2)):.1e}), drive {drive.mean():.4f}; adjacency q_a "
           f"at t = 0 {mu_abs(a0).mean():.4f}, at t = 1 {mu_abs(cg.a).mean():.4f}", flush=True)
 
 
