@@ -1,8 +1,11 @@
 """Where a cell run with T1s spends its time: each equilibrium solve of ``cells.simulate``
 (time, converged, L-BFGS and Newton steps, the most corners of a cell K, interfaces E), on
-the drive of ``bench_cell_inference.py`` (a random shear rate, 11 frames over two time units).
+the drive of ``bench_cell_inference.py`` (a random shear rate, 11 frames over two time units),
+or with ``--growing`` the growing-anisotropy run of ``bench_cells.py --t1 N`` (its table
+included).
 
     python benchmarks/probe_cells_t1.py 1000 [EDGE_CORE]
+    python benchmarks/probe_cells_t1.py 2000 --growing
 """
 
 import os
@@ -31,9 +34,16 @@ def logged(tiling, *args, **kwargs):
 
 
 def main():
-    n = int(sys.argv[1])
-    core = float(sys.argv[2]) if len(sys.argv) > 2 else None  # None: simulate's default (1e-3 with T1s)
+    growing = "--growing" in sys.argv
+    argv = [a for a in sys.argv if a != "--growing"]
+    n = int(argv[1])
+    core = float(argv[2]) if len(argv) > 2 else None  # None: simulate's default (1e-3 with T1s)
     _tissue.periodic_equilibrium = logged
+    if growing:
+        import bench_cells
+
+        bench_cells.t1_shape(n)
+        return
     grid, basis, p = b.drive(0.2, 0)
     times = np.linspace(0, b.T, 11)
     gs, _, _ = b.continuum_run(grid, basis, p, times)
