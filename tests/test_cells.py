@@ -515,8 +515,7 @@ def test_each_flips_energy_change_is_the_tilings_with_its_two_vertices_relaxed()
         u = (cen[p] + np.asarray(box) @ vs[v0][list(vc[v0]).index(p)]) - (cen[q] + np.asarray(box) @ vs[v1][list(vc[v1]).index(q)])
         mid = r[v0] + 0.5 * d[e]
         r2[v0], r2[v1] = mid + 0.02 * u / np.linalg.norm(u), mid - 0.02 * u / np.linalg.norm(u)
-    tau2 = 1.0 + 0.3 * jnp.asarray(np.random.default_rng(4).random(new.n_edges))
-    y2, e_new, _ = _t1.relax_pairs(new, r2, box, tau2, eos, n0, core, pairs, cl)
+    tau2 = 1.0 + 0.3 * jnp.asarray(np.random.default_rng(4).random(new.n_edges))  # the new interfaces' tensions
     E_old = float(cells.energy(til, eq.vertices, box, tau, eos, n0, core))
     # the new tiling's interfaces that also exist in the old one keep their tension
     key = {k: i for i, k in enumerate(zip(map(tuple, np.asarray(til.edge_cells)), map(tuple, np.asarray(til.edge_cell_shift))))}
