@@ -545,7 +545,7 @@ def test_each_flips_energy_change_is_the_tilings_with_its_two_vertices_relaxed()
 def test_quasi_static_run_passes_through_t1s_with_force_balance_throughout():
     """A growing anisotropy (|μ| 0.2 → 0.7, rotating across the tissue) on ~100 cells: the
     interfaces it shortens go through T1s (the cells reorganise; 170 T1s measured with this
-    setting), every saved state is force balanced with a closed tiling, and the cell centroids
+    setting under the batch rule of session 14, fewer under the per-flip rule), every saved state is force balanced with a closed tiling, and the cell centroids
     move continuously: no jump across saved times of a cell spacing or more (a cell put in the
     wrong periodic image by a flip would jump by a period, ~10 spacings; the largest step
     measured is 0.33, or 0.55 spacings, where the tissue shears fastest); and the tissue's

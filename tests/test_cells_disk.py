@@ -179,7 +179,7 @@ def test_disk_cells_bad_input(grid, tissue):
 @pytest.mark.parametrize("rim, bound", [("clamped", 0.04), ("free", 0.08)])
 def test_disk_cells_run_through_t1s_and_follow_the_continuum(tmp_path, rim, bound):
     """60 cells under a growing shear (|μ| from 0.1 to 0.5): the run reaches the end with T1s
-    (measured 14 clamped, 58 free), and the centroids at t = 1 lie within `bound` of the
+    (measured 14 clamped, 58 free under the batch rule), and the centroids at t = 1 lie within `bound` of the
     diameter of the continuum equilibrium of g(1) (measured 1.8% and 4.8%); the trajectory,
     with its disk tiling, reloads exactly."""
     from activesolid_jax.cells._tissue import _reference_rim
