@@ -261,8 +261,8 @@ def validate(raw: dict, command: str) -> dict:
         raise ConfigError("`cells.n_cells` with `model.line_tension_rate` ≠ 0: the cells' rim tension is fixed in "
                           "time; use a constant `model.line_tension`")
     if out.get("cells", {}).get("n_cells") and out["cells"]["n_cells"] < 12:
-        raise ConfigError(f"`cells.n_cells` = {out['cells']['n_cells']} is too few: at least 12 (a 3 × 4 periodic "
-                          "lattice), or 0 for no cell model")
+        raise ConfigError(f"`cells.n_cells` = {out['cells']['n_cells']} is too few: at least 12 (on the torus, a 3 × 4 "
+                          "periodic lattice), or 0 for no cell model")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
     if command == "infer" and out["data"]["outline"] is not None and g["kind"] != "disk":

@@ -422,7 +422,8 @@ def _run_cells(cfg, grid, traj, out, files) -> dict:
            "aspect_ratio": aspect[-1] if k >= 0 else None,
            "aspect_ratio_continuum": cont[k] if k >= 0 else None,
            "aspect_ratio_relative_difference": abs(aspect[-1] / cont[k] - 1) if k >= 0 else None}
-    print(f"run: cells: {res['stop']} at t = {res['t_reached']}, {res['t1_count']} T1s, aspect ratio "
+    t_txt = "none" if res["t_reached"] is None else f"{res['t_reached']:g}"
+    print(f"run: cells: {res['stop']} at t = {t_txt}, {res['t1_count']} T1s, aspect ratio "
           f"{res['aspect_ratio']} (continuum {res['aspect_ratio_continuum']}); wrote cells.npz, cell_tracks.csv",
           flush=True)
     return res
