@@ -6,7 +6,6 @@ reference ``z`` (Beltrami solve) → force-balanced configuration ``w``.
 """
 
 import importlib.metadata
-import warnings as _warnings
 
 from ._xla import configure as _configure_xla
 
@@ -29,6 +28,7 @@ from ._domain import (
     AbstractDomain as AbstractDomain,
     AbstractGrid as AbstractGrid,
     AbstractMap as AbstractMap,
+    AbstractOptions as AbstractOptions,
     grid_from_metadata as grid_from_metadata,
 )
 from ._dynamics import (
@@ -110,7 +110,11 @@ from ._screening import (
     ScreeningReport as ScreeningReport,
     screen_tracks as screen_tracks,
 )
-from ._solutions import BeltramiSolution as BeltramiSolution
+from ._solutions import (
+    BeltramiSolution as BeltramiSolution,
+    EquilibriumSolution as EquilibriumSolution,
+    LinearSolution as LinearSolution,
+)
 from ._statics import (
     beltrami_flow as beltrami_flow,
     conformal_factor as conformal_factor,
@@ -138,6 +142,7 @@ from .disk import (
     DiskLinearSolution as DiskLinearSolution,
     DiskMap as DiskMap,
     DiskNormalization as DiskNormalization,
+    DiskOptions as DiskOptions,
     Free as Free,
     KrylovCollocation as KrylovCollocation,
     Mixed as Mixed,
@@ -159,11 +164,12 @@ from .disk._examples import ShapeDesign as ShapeDesign
 from .torus import (
     GMRES as GMRES,
     AbstractBeltramiSolver as AbstractBeltramiSolver,
-    EquilibriumSolution as EquilibriumSolution,
-    LinearSolution as LinearSolution,
     Neumann as Neumann,
     PeriodicGrid as PeriodicGrid,
     PeriodicMap as PeriodicMap,
+    TorusEquilibriumSolution as TorusEquilibriumSolution,
+    TorusLinearSolution as TorusLinearSolution,
+    TorusOptions as TorusOptions,
     airy_source as airy_source,
     navier_displacement as navier_displacement,
     solve_beltrami as solve_beltrami,
@@ -172,23 +178,7 @@ from .torus import (
 from .torus._bases import FourierRate as FourierRate
 from .torus._examples import FlowInference as FlowInference
 
-# Old disk-only names, kept for one release: each is the grid-generic function of the same problem.
-_DEPRECATED = {
-    "linear_disk_equilibrium": ("linear_equilibrium", linear_equilibrium),
-    "airy_stress_disk": ("airy_stress", airy_stress),
-}
-
-
-def __getattr__(name: str):
-    if name in _DEPRECATED:
-        new, fn = _DEPRECATED[name]
-        _warnings.warn(f"`activesolid_jax.{name}` is deprecated and will be removed in the next release; use "
-                       f"`activesolid_jax.{new}`, which takes either grid", DeprecationWarning, stacklevel=2)
-        return fn
-    raise AttributeError(f"module 'activesolid_jax' has no attribute {name!r}")
-
-
 try:
     __version__ = importlib.metadata.version("activesolid_jax")
 except importlib.metadata.PackageNotFoundError:  # running from a source tree
-    __version__ = "0.1.0"
+    __version__ = "0.2.0"

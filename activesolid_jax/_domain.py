@@ -13,12 +13,16 @@ subpackage (``activesolid_jax.torus``, ``activesolid_jax.disk``):
   nonlinear and linear force balance) and the hooks the dynamics need. One instance per
   grid class, registered with :func:`register_domain` by the domain's subpackage.
 
+- :class:`AbstractOptions`: the options of one domain's solvers (the torus's imposed
+  periods, the disk's rim condition and backend, …), one ``eqx.Module`` per domain, passed
+  to every front door as the single argument ``options``.
+
 The public statics (``isothermal_coordinates``, ``equilibrium``, …) validate once and
 dispatch once, through :func:`domain_of`; nothing outside the domain subpackages tests a
-grid's type. Each domain's solver accepts exactly its own options: an option of another
-domain raises a ``TypeError`` that names it (:func:`reject_options`). A third domain (an
-annulus, a sphere cap) is added by writing one subpackage that implements these classes
-and registers its domain.
+grid's type or names a domain's option. An options object of another domain is a
+``TypeError`` that names both (:meth:`AbstractDomain.check_options`). A third domain (an
+annulus, a tube) is added by writing one subpackage that implements these classes and
+registers its domain.
 """
 
 
@@ -27,6 +31,15 @@ from typing import ClassVar
 
 import equinox as eqx
 from jaxtyping import Array, Complex, Float
+
+
+class AbstractOptions(eqx.Module):
+    """The options of one domain's solvers, shared by its front doors (the isothermal map, the
+    flow form, the nonlinear and linear force balance, the dynamics' ``ActiveSolid``).
+
+    Each domain defines one final subclass (``TorusOptions``, ``DiskOptions``); a front door
+    given ``options=None`` uses the domain's defaults. Fields are documented on each subclass.
+    """
 
 
 class AbstractGrid(eqx.Module):
@@ -80,11 +93,6 @@ class AbstractMap(eqx.Module):
     values: eqx.AbstractVar[Complex[Array, "..."]]
     """Node positions ``f(ξ)`` (complex)."""
 
-    @property
-    def affine(self):
-        """``(a, b)`` of the affine part ``a ξ + b ξ̄`` where the domain has one (the torus), else None."""
-        return None
-
     @abc.abstractmethod
     def wirtinger(self) -> tuple[Complex[Array, "..."], Complex[Array, "..."]]:
         """``(∂f, ∂̄f)`` at the nodes."""
@@ -115,34 +123,61 @@ class AbstractMap(eqx.Module):
 class AbstractDomain(abc.ABC):
     """The solvers of one domain and the hooks the dynamics need.
 
-    Each method receives the grid first; the public functions call them after validating
-    the common arguments once. Options that belong to one domain only are keyword arguments
-    of that domain's method; :func:`reject_options` turns any other keyword into a
-    ``TypeError`` that names it.
+    Each method receives the grid first and the domain's options object (checked by
+    :meth:`check_options`); the public functions call them after validating the common
+    arguments once.
     """
 
     name: ClassVar[str]
     """The ``grid_kind`` of the domain's metadata (``"torus"``, ``"disk"``)."""
     grid_type: ClassVar[type]
+    options_type: ClassVar[type]
+    """The domain's :class:`AbstractOptions` subclass."""
+
+    def check_options(self, options, who: str = "options") -> AbstractOptions:
+        """`options` itself if it is this domain's options class, its defaults for None, else a
+        ``TypeError`` naming `who`, the class given and the one expected."""
+        if options is None:
+            return self.options_type()
+        if not isinstance(options, self.options_type):
+            got = type(options).__name__
+            raise TypeError(f"`{who}`: a {got} does not apply to a {self.grid_type.__name__}; pass "
+                            f"{self.options_type.__name__}(...) (or None for its defaults)")
+        return options
+
+    def reject_keywords(self, who: str, keywords: dict) -> None:
+        """``TypeError`` for keyword arguments a front door does not take; one that is a field of
+        some domain's options class is pointed there."""
+        if not keywords:
+            return
+        key = sorted(keywords)[0]
+        owners = [d.options_type.__name__ for d in _DOMAINS.values()
+                  if key in getattr(d.options_type, "__dataclass_fields__", {})]
+        if owners:
+            raise TypeError(f"{who}: `{key}` is an option of {' and '.join(sorted(owners))}: pass "
+                            f"`options={owners[0]}({key}=...)` (the options object of the grid's domain)")
+        raise TypeError(f"{who}() got an unexpected keyword argument {key!r}")
 
     @abc.abstractmethod
     def grid_from_metadata(self, meta: dict) -> AbstractGrid:
         """Rebuild a grid from :meth:`AbstractGrid.metadata`."""
 
     @abc.abstractmethod
-    def isothermal(self, grid, g, *, solver, throw: bool, **options):
+    def isothermal(self, grid, g, options, *, throw: bool):
         """The g-isothermal map (paper eq. beltrami_g): a ``BeltramiSolution``."""
 
     @abc.abstractmethod
-    def beltrami_flow(self, grid, z, f, *, solver, throw: bool, **options):
+    def beltrami_flow(self, grid, z, f, options, *, throw: bool):
         """The flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian)."""
 
     @abc.abstractmethod
-    def equilibrium(self, grid, g, **kwargs):
-        """The nonlinear force balance (paper eqs. stress-metric-relation, div_sigma_tot)."""
+    def equilibrium(self, grid, g, options, **common):
+        """The nonlinear force balance (paper eqs. stress-metric-relation, div_sigma_tot): the
+        domain's final ``EquilibriumSolution``. `common` are the keywords of the front door."""
 
     @abc.abstractmethod
-    def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, **kwargs):
+    def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options, *, resolution_tol,
+                           require_resolved):
         """The linearised force balance through the Airy function (corrected eq. Airy_linear)."""
 
     @abc.abstractmethod
@@ -151,40 +186,63 @@ class AbstractDomain(abc.ABC):
         ``|k| ≤ order`` on the torus, Zernike polynomials ``n ≤ order`` on the disk)."""
 
     # ---- hooks of the dynamics (docs/theory.md §3.3) ----
+    def options_from_config(self, model: dict, grid) -> AbstractOptions:
+        """The options of a run from the validated ``[model]`` table of a config file (the
+        command-line interface; docs/cli.md). Default: the domain's defaults."""
+        return self.options_type()
+
     @abc.abstractmethod
-    def check_model_options(self, model) -> bool:
-        """Reject the model options of other domains; return whether the tissue's area is
-        free (the stability bound ``B > 1/2`` then applies)."""
+    def area_is_free(self, options) -> bool:
+        """Whether the tissue's area is free under `options` (the stability bound ``B > 1/2``
+        then applies)."""
 
     @abc.abstractmethod
     def mechanics(self, grid, g, density, model, warm=None, t=None):
         """The force balance of the dynamics at time `t` (``throw=False``): an equilibrium
         solution (`t` matters for time-dependent boundary data)."""
 
-    def dynamics_isothermal_options(self) -> dict:
-        """Extra options of the isothermal solves inside the ODE right-hand side."""
-        return {}
+    def dynamics_options(self, options):
+        """The options of the isothermal solves inside the ODE right-hand side, from the model's."""
+        return options
 
     def filter_rate(self, grid, rate: Array) -> Array:
         """Filter applied to the metric rates (the disk removes truncation noise)."""
         return rate
 
-    def tracks_equilibrium(self, model) -> bool:
-        """Whether the ODE state carries the force-balanced ``w`` (see the dynamics module)."""
-        return False
+    def tracker(self, model) -> "AbstractTracker | None":
+        """The tracked force balance of a run, or None (the default): a domain that provides an
+        :class:`AbstractTracker` integrates its equilibrium along the run as part of the ODE
+        state instead of re-solving it at every evaluation."""
+        return None
 
-    # The tracked force balance (only for domains whose `tracks_equilibrium` can be True).
-    def tracked_initial(self, grid, g0, density, model, t=None):
-        raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
 
-    def tracked_preconditioner(self, grid, density, model, dtype):
-        raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
+class AbstractTracker(eqx.Module):
+    """A force balance carried in the ODE state (docs/theory.md §3.3): its state is a pytree
+    (e.g. the node positions of ``w`` and the gauge multipliers), advanced by the tangent of
+    the equilibrium along ``(ġ, ṅ)``. A domain returns one from :meth:`AbstractDomain.tracker`."""
 
-    def tracked_fields(self, grid, g, density, model, wy):
-        raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
+    checkpoint_keys: eqx.AbstractClassVar[tuple[str, ...]]
+    """Names of the state's leaves in a checkpoint file (``saved_<key>``), in pytree order."""
 
-    def tracked_rate(self, grid, g, density, wy, dg, dn, model, relax, pre, t=None):
-        raise NotImplementedError(f"{self.name}: the force balance is not tracked along the run")
+    @abc.abstractmethod
+    def initial(self, grid, g0, density, model, t=None):
+        """The tracked state at the initial time (a failed solve gives NaNs, which stop the run)."""
+
+    @abc.abstractmethod
+    def preconditioner(self, grid, density, model, dtype):
+        """The tangent solves' preconditioner, built once per run (the ODE ``args``)."""
+
+    @abc.abstractmethod
+    def fields(self, grid, g, density, model, state):
+        """``(w map, Dw, stress, pressure, total stress, physical density)`` of a tracked state."""
+
+    @abc.abstractmethod
+    def rate(self, grid, g, density, state, dg, dn, model, relax, pre, t=None):
+        """``(d state/dt, ok)`` along the metric rates ``(ġ, ṅ)``."""
+
+    @abc.abstractmethod
+    def warm_start(self, state):
+        """Node positions of ``w`` from a tracked state (a starting guess for a fresh solve)."""
 
 
 _DOMAINS: dict[type, AbstractDomain] = {}
@@ -213,17 +271,6 @@ def grid_from_metadata(meta: dict) -> AbstractGrid:
     if kind not in kinds:
         raise ValueError(f"unknown `grid_kind` {kind!r} in the file's grid metadata (expected one of {sorted(kinds)})")
     return kinds[kind].grid_from_metadata(meta)
-
-
-def reject_options(who: str, grid, options: dict) -> None:
-    """``TypeError`` for keyword options that `grid`'s domain does not take (they belong to
-    another domain, or to none), naming each."""
-    if not options:
-        return
-    key = sorted(options)[0]
-    here = type(grid).__name__
-    raise TypeError(f"{who}: `{key}` does not apply to a {here} (it is an option of another domain); "
-                    "see the function's docs for the options of each grid")
 
 
 def as_map(grid, w, name: str = "w") -> AbstractMap:

@@ -6,8 +6,9 @@ Lagrangian grid. At every evaluation the static solvers give ``z`` (g-isothermal
 ``ζ`` (a-isothermal) and, when the model needs mechanics, ``w`` (force balance).
 The paper's Eulerian flow equations are then *checks* on the trajectory.
 
-**Tracked force balance (disk).** With mechanics on a :class:`DiskGrid` the ODE state is
-``(g, a, (w, multipliers))``: ``w`` starts from a Newton solve and then follows the tangent
+**Tracked force balance (disk).** The ODE state is a :class:`State` ``(g, a, tracked)``.
+A domain may carry its force balance in `tracked` (``AbstractDomain.tracker``): with
+mechanics on a :class:`DiskGrid` it is ``(w, multipliers)``: ``w`` starts from a Newton solve and then follows the tangent
 of the force balance ``R(w; g, n) = 0``, ``∂_w R ẇ = -∂_g R ġ - ∂_n R ṅ - κ R`` (one
 matrix-free GMRES solve per evaluation, preconditioned by the per-mode Navier blocks,
 instead of a Newton solve from scratch). ``κ = max|g⁻¹ġ| + max|a⁻¹ȧ|`` is a Baumgarte
@@ -56,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from ._domain import AbstractGrid, domain_of
+from ._domain import AbstractGrid, AbstractOptions, domain_of
 from ._errors import ConvergenceError, SimulationError  # noqa: F401  (re-exported)
 from ._geometry import (
     det2,
@@ -136,12 +137,13 @@ class ActiveSolid(eqx.Module):
     - `bulk_modulus`, `p0`, `n0`: equation of state ``P(n) = p0(1 + B(n/n0 - 1))``.
     - `mechanics`: compute the force balance ``w`` at every evaluation. Needed for T1s and
       for stress feedback; when False (and γ = 0) ``w`` is taken equal to ``z``.
-    - `boundary` (disk) / `macro_deformation` (torus): mechanical boundary conditions of
-      :func:`equilibrium` (a fixed ``macro_deformation`` pins the cells on average). On the
-      disk `boundary` may also be a callable ``t ↦ boundary`` for rim data that change in
-      time, e.g. a rim cable ``lambda t: Free(line_tension=lambda theta: 0.1 * (1 + t))``
-      (``Γ(θ, t)``; docs/theory.md "The free rim"): the tracked force balance then adds the
-      explicit rate ``∂_t`` of the rim condition. The clamped part of the rim must not change.
+    - `options`: the options object of the grid's domain (None: its defaults), for every
+      static solve of the run: e.g. ``TorusOptions(macro_deformation=F̄)`` (fixed periods pin
+      the cells on average) or ``DiskOptions(boundary=...)``, whose rim condition may be a
+      callable ``t ↦ boundary`` for rim data that change in time, e.g. a rim cable
+      ``lambda t: Free(line_tension=lambda theta: 0.1 * (1 + t))`` (``Γ(θ, t)``;
+      docs/theory.md "The free rim"): the tracked force balance then adds the explicit rate
+      ``∂_t`` of the rim condition. The clamped part of the rim must not change.
     """
 
     m: object = None
@@ -154,8 +156,7 @@ class ActiveSolid(eqx.Module):
     p0: float = 1.0
     n0: float = 1.0
     mechanics: bool | None = None
-    boundary: object = None
-    macro_deformation: object = None
+    options: AbstractOptions | None = None
 
     def needs_mechanics(self) -> bool:
         if self.mechanics is not None:
@@ -177,7 +178,8 @@ def check_model(grid, model: ActiveSolid) -> None:
         if a.shape != () or not np.isfinite(a) or not ok(float(a)):
             raise ValueError(f"`model.{name}` must be {what}, got {v!r}")
 
-    free = domain_of(grid, "grid").check_model_options(model)
+    dom = domain_of(grid, "grid")
+    free = dom.area_is_free(dom.check_options(model.options, "model.options"))
     scalar("gamma_t1", lambda x: x >= 0, "a finite T1 rate >= 0")
     scalar("beta", lambda x: x >= 0, "a finite Ricci-flow rate >= 0")
     scalar("t1_width", lambda x: x > 0, "a positive width")
@@ -221,15 +223,35 @@ def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
     return _derive(grid, model, t, g, a)[0]
 
 
-def _iso(grid, g):
-    return isothermal_coordinates(grid, g, throw=False, **domain_of(grid).dynamics_isothermal_options())
+def _iso(grid, model, g):
+    dom = domain_of(grid)
+    options = dom.dynamics_options(dom.check_options(model.options, "model.options"))
+    return isothermal_coordinates(grid, g, throw=False, options=options)
+
+
+class State(eqx.Module):
+    """The ODE state of the adiabatic dynamics (docs/theory.md §3.3).
+
+    **Fields:** `g`, `a`: the tension and adjacency metrics ``(*grid.shape, 2, 2)``;
+    `tracked`: the state of the domain's tracked force balance (an :class:`AbstractTracker`'s
+    pytree, e.g. ``(w, multipliers)`` on the disk with mechanics), or None where the run
+    re-solves the force balance at every evaluation.
+    """
+
+    g: Array
+    a: Array
+    tracked: object = None
+
+
+def _tracker(grid, model):
+    """The domain's tracked force balance of this run, or None: where there is one the
+    equilibrium is integrated along the run (its tangent, one GMRES solve per evaluation)
+    instead of re-solved from scratch by Newton at every evaluation."""
+    return domain_of(grid).tracker(model)
 
 
 def _tracks(grid, model) -> bool:
-    """Whether the ODE state carries the force-balanced ``w`` (disk with mechanics): the
-    equilibrium is then integrated along the run (its tangent, one GMRES solve per
-    evaluation) instead of re-solved from scratch by Newton at every evaluation."""
-    return domain_of(grid).tracks_equilibrium(model)
+    return _tracker(grid, model) is not None
 
 
 def _n(a):
@@ -252,8 +274,8 @@ def _derive(grid, model, t, g, a, wy=None, warm=None):
 
 
 def _derive_sanitized(grid, model, t, g, a, good, wy, warm):
-    zs = _iso(grid, g)
-    zetas = _iso(grid, a)
+    zs = _iso(grid, model, g)
+    zetas = _iso(grid, model, a)
     ok = zs.converged & zetas.converged & good
     resolution = jnp.maximum(zs.resolution, zetas.resolution)
     Jz = zs.map.jacobian()
@@ -262,8 +284,8 @@ def _derive_sanitized(grid, model, t, g, a, good, wy, warm):
     dtype = g.dtype
     dom = domain_of(grid)
     if wy is not None:
-        wmap, Jw, stress, p, tot, n_phys = dom.tracked_fields(grid, g, density, model, wy)
-        ok = ok & jnp.all(det2(Jw) > 0) & jnp.all(jnp.isfinite(wy[0]))
+        wmap, Jw, stress, p, tot, n_phys = _tracker(grid, model).fields(grid, g, density, model, wy)
+        ok = ok & jnp.all(det2(Jw) > 0) & jnp.all(jnp.isfinite(wmap.values))
         resolution = jnp.maximum(resolution, wmap.resolution())
     elif model.needs_mechanics():
         eq = dom.mechanics(grid, g, density, model, warm, t=t)
@@ -293,16 +315,17 @@ def _derive_sanitized(grid, model, t, g, a, good, wy, warm):
 def _initial_state(grid, model, g0, a0, t0=None):
     """ODE state at the initial time: ``(g, a)``, plus the force-balanced ``(w, multipliers)``
     when the run tracks the equilibrium (a failed solve gives NaNs, which stop the run)."""
-    if not _tracks(grid, model):
-        return (g0, a0)
-    return (g0, a0, domain_of(grid).tracked_initial(grid, g0, _n(a0), model, t=t0))
+    tracker = _tracker(grid, model)
+    if tracker is None:
+        return State(g0, a0)
+    return State(g0, a0, tracker.initial(grid, g0, _n(a0), model, t=t0))
 
 
 def _ode_args(grid, model, y0):
     """The right-hand side's ``args``: the tracked force balance's preconditioner, or None."""
-    if len(y0) < 3:
+    if y0.tracked is None:
         return None
-    return domain_of(grid).tracked_preconditioner(grid, _n(y0[1]), model, y0[0].dtype)
+    return _tracker(grid, model).preconditioner(grid, _n(y0.a), model, y0.g.dtype)
 
 
 def _rate_field(grid, model, t, fields):
@@ -322,7 +345,7 @@ def _lean_rhs(grid, model, t, g, a):
     """Right-hand side without T1s or field feedback: one isothermal solve (``z``) per evaluation."""
     g, good = _sanitize(g)
     with trusted_inputs():  # g is checked once, by the sanitiser above
-        zs = _iso(grid, g)
+        zs = _iso(grid, model, g)
         curvature = None if _is_zero(model.beta) else gaussian_curvature(grid, g)
     Jz = zs.map.jacobian()
     lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
@@ -348,10 +371,10 @@ def _vector_field(grid, model, tracked: bool | None = None):
     dom = domain_of(grid)
 
     def rhs(t, y, args):
-        g, a = y[0], y[1]
+        g, a = y.g, y.a
         if lean:
-            return _lean_rhs(grid, model, t, g, a)
-        wy = y[2] if tracked else None
+            return State(*_lean_rhs(grid, model, t, g, a))
+        wy = y.tracked if tracked else None
         f, Jz, Jzeta = _derive(grid, model, t, g, a, wy=wy)
         lam2_g = jnp.sqrt(det2(g)) / det2(Jz)
         lam2_a = jnp.sqrt(det2(a)) / det2(Jzeta)
@@ -370,15 +393,15 @@ def _vector_field(grid, model, tracked: bool | None = None):
         bad = ~f.ok
         nan = jnp.asarray(jnp.nan, g.dtype)
         if not tracked:
-            return jnp.where(bad, nan, dg), jnp.where(bad, nan, da)
+            return State(jnp.where(bad, nan, dg), jnp.where(bad, nan, da))
         dn = jax.jvp(_n, (a,), (da,))[1]
         # stabilisation rate: the current rate of change of the metrics, so the correction
         # never makes the ODE stiffer than the dynamics it follows
         relax = jax.lax.stop_gradient(_rate_scale(g, dg) + _rate_scale(a, da))
-        dwy, ok_w = dom.tracked_rate(grid, g, _n(a), wy, dg, dn, model, relax, args, t=t)
+        dwy, ok_w = _tracker(grid, model).rate(grid, g, _n(a), wy, dg, dn, model, relax, args, t=t)
         bad = bad | ~ok_w
         dwy = jax.tree_util.tree_map(lambda x: jnp.where(bad, nan, x), dwy)
-        return jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy
+        return State(jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy)
 
     return rhs
 
@@ -390,7 +413,8 @@ def map_velocity(grid, model: ActiveSolid, t, g, a):
     difference). Eulerian velocities at an observed point ``x`` are ``∂_t w`` at the label
     that maps to ``x``."""
     t = jnp.asarray(t, g.dtype)
-    dg, da = _vector_field(grid, model, tracked=False)(t, (g, a), None)
+    rate = _vector_field(grid, model, tracked=False)(t, State(g, a), None)
+    dg, da = rate.g, rate.a
 
     def w_of(t, g, a):
         return derive_fields(grid, model, t, g, a).w
@@ -468,7 +492,7 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
     sol = diffrax.diffeqsolve(term, solver, ts[0], ts[-1], dt0, y0, args=_ode_args(grid, model, y0),
                               stepsize_controller=controller, saveat=diffrax.SaveAt(ts=ts), max_steps=max_steps,
                               adjoint=adjoint, throw=False)
-    return sol.ys[0], sol.ys[1]
+    return sol.ys.g, sol.ys.a
 
 
 class Trajectory(eqx.Module):
@@ -528,9 +552,8 @@ def _derive_core(grid, model, t, g, a, warm):
 
 def _derive_jit(grid, model, t, y):
     """Fields at a saved state `y` (a tracked ``w`` warm-starts the force balance)."""
-    g, a = y[0], y[1]
-    warm = None if len(y) < 3 else y[2][0][..., 0] + 1j * y[2][0][..., 1]
-    return _derive_core(grid, model, jnp.asarray(t, dtype=g.dtype), g, a, warm)
+    warm = None if y.tracked is None else _tracker(grid, model).warm_start(y.tracked)
+    return _derive_core(grid, model, jnp.asarray(t, dtype=y.g.dtype), y.g, y.a, warm)
 
 
 @eqx.filter_jit
@@ -620,16 +643,16 @@ def simulate(
             if not np.array_equal(ck["ts"], ts):
                 raise ValueError("`resume`: the checkpoint was written for different `ts`")
             start = int(ck["index"])
-            tracked = "saved_w" in ck.files
+            tracker = _tracker(grid, model)
+            keys = () if tracker is None else tracker.checkpoint_keys
+            if keys and not all(f"saved_{k}" in ck.files for k in keys):
+                raise ValueError("`resume`: the checkpoint has no tracked force balance "
+                                 f"({', '.join('saved_' + k for k in keys)}) but `model` tracks one (it was "
+                                 "written by a run with a different model)")
             for i in range(start + 1):
-                y_i = (jnp.asarray(ck["saved_g"][i]), jnp.asarray(ck["saved_a"][i]))
-                if tracked:
-                    y_i = y_i + ((jnp.asarray(ck["saved_w"][i]), jnp.asarray(ck["saved_multipliers"][i])),)
-                states.append(y_i)
+                tracked = tuple(jnp.asarray(ck[f"saved_{k}"][i]) for k in keys) if keys else None
+                states.append(State(jnp.asarray(ck["saved_g"][i]), jnp.asarray(ck["saved_a"][i]), tracked))
             steps, rejected = list(ck["steps"]), list(ck["rejected"])
-        if not tracked and _tracks(grid, model):
-            raise ValueError("`resume`: the checkpoint has no force-balanced state `w` but `model` needs "
-                             "mechanics on the disk (it was written by a run with a different model)")
         saved = [_derive_jit(grid, model, ts[i], y_i) for i, y_i in enumerate(states)]
         y = states[-1]
     else:
@@ -645,7 +668,7 @@ def simulate(
             # times travel as arrays: filter_jit would treat Python floats as static and recompile
             y1, ok, ns, nr = _segment(grid, model, solver, controller, jnp.asarray(ts[i]), jnp.asarray(ts[i + 1]),
                                       y, max_steps)
-            ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1[0])))
+            ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1.g)))
         except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
             ok, ns, nr, y1 = False, 0, 0, y
             del err
@@ -662,7 +685,7 @@ def simulate(
         states.append(y)
         saved.append(_derive_jit(grid, model, ts[i + 1], y))
         if checkpoint is not None:
-            _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected)
+            _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected, _tracker(grid, model))
         meter.update(float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
     meter.close()
     from ._resolution import default_resolution_tol, report_resolution
@@ -682,13 +705,13 @@ def _atomic_savez(path, **arrays):
         np.savez(tmp, **arrays)
 
 
-def _write_checkpoint(path, ts, index, states, steps, rejected):
+def _write_checkpoint(path, ts, index, states, steps, rejected, tracker=None):
     """The ODE states at every saved time (a resumed run re-derives its fields from them)."""
-    arrays = {"saved_g": np.stack([np.asarray(y[0]) for y in states]),
-              "saved_a": np.stack([np.asarray(y[1]) for y in states])}
-    if len(states[0]) > 2:  # the tracked force balance (disk with mechanics)
-        arrays["saved_w"] = np.stack([np.asarray(y[2][0]) for y in states])
-        arrays["saved_multipliers"] = np.stack([np.asarray(y[2][1]) for y in states])
+    arrays = {"saved_g": np.stack([np.asarray(y.g) for y in states]),
+              "saved_a": np.stack([np.asarray(y.a) for y in states])}
+    if states[0].tracked is not None:  # the tracked force balance, leaf by leaf
+        for j, key in enumerate(tracker.checkpoint_keys):
+            arrays[f"saved_{key}"] = np.stack([np.asarray(jax.tree_util.tree_leaves(y.tracked)[j]) for y in states])
     _atomic_savez(path, ts=ts, index=index, steps=np.asarray(steps, int), rejected=np.asarray(rejected, int),
                   **arrays)
 

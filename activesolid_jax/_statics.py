@@ -13,10 +13,10 @@ import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array, Complex, Float
 
-from ._domain import AbstractGrid, AbstractMap, as_map, domain_of
+from ._domain import AbstractGrid, AbstractMap, AbstractOptions, as_map, domain_of
 from ._geometry import det2
 from ._resolution import default_resolution_tol, report_resolution
-from ._solutions import BeltramiSolution
+from ._solutions import BeltramiSolution, EquilibriumSolution, LinearSolution
 from ._validate import check_metric, is_concrete, sanitize_metric, trusted
 
 
@@ -24,12 +24,11 @@ def isothermal_coordinates(
     grid: AbstractGrid,
     g: Float[Array, "*grid 2 2"],
     *,
-    solver=None,
+    options: AbstractOptions | None = None,
     throw: bool = True,
-    normalization: str = "natural",
-    residual_tol: float | None = None,
     resolution_tol: float | None = None,
     require_resolved: bool = False,
+    **unknown,
 ) -> BeltramiSolution:
     """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
 
@@ -40,29 +39,27 @@ def isothermal_coordinates(
 
     **Arguments:**
 
-    - `grid`: a :class:`PeriodicGrid` or a :class:`DiskGrid`.
+    - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`).
     - `g`: tension metric, shape ``(*grid.shape, 2, 2)``, SPD at every node.
-    - `solver`, `throw`: as in :func:`solve_beltrami`.
+    - `options`: the options object of the grid's domain (None: its defaults): the Beltrami
+      `solver` of :class:`TorusOptions`; the `solver`, `normalization` and `residual_tol` of
+      :class:`DiskOptions`.
+    - `throw`: raise :class:`ConvergenceError` when the solve fails.
     - `resolution_tol`, `require_resolved`: a converged map whose spectral-tail estimate
       ``.resolution`` exceeds `resolution_tol` (default ``1e-6`` in float64) emits a
       :class:`ResolutionWarning`, or raises :class:`ResolutionError` with `require_resolved`
       (eager calls only; the verdict is also ``.resolved``).
 
     **Returns:** a :class:`BeltramiSolution`; ``.values`` are the node positions
-    ``z(ξ)`` and ``.affine`` the pair ``(1, b)``.
+    ``z(ξ)``; on the torus ``.map.affine`` is the pair ``(1, b)``.
 
-    **On a** :class:`DiskGrid` the map is a :class:`DiskMap` and `normalization` picks
-    the boundary condition: ``"natural"`` (default, paper eq. natural_bcs:
+    **On a** :class:`DiskGrid` the map is a :class:`DiskMap` and ``DiskOptions.normalization``
+    picks the boundary condition: ``"natural"`` (default, paper eq. natural_bcs:
     ``λ_g = 1`` on the boundary; gauge ``z(0) = 0``, ``arg ∂_ξ z(0) = 0``; the
     physical domain ``Ω = z(D)`` is an output, ``map.boundary()``) or ``"disk"``
     (onto the unit disk, ``z(0) = 0``, rotation fixed by the Riemann map ``h: Ω → D``
-    having ``h'(0) > 0``; see :func:`disk_normalization`). `solver` there is a disk
-    backend: :class:`KrylovCollocation` (default: per-Fourier-mode flat solves and a
-    preconditioned GMRES for ``Δ_g``) or :class:`DenseCollocation` (dense LU, the
-    small-grid reference); a torus solver on a disk (or the reverse) is a ``TypeError``.
-    `residual_tol` (disk only) is the gross-failure threshold on the relative Beltrami
-    residual, which includes the grid's truncation error (default 1e-1). **One policy on
-    both grids:** ``converged`` says the discrete equations were solved (and, on the disk,
+    having ``h'(0) > 0``; see :func:`disk_normalization`). An options object of another
+    domain is a ``TypeError``. **One policy on every grid:** ``converged`` says the discrete equations were solved (and, on the disk,
     the map does not fold and that residual is below `residual_tol`); ``resolved`` says the
     grid resolves the map. A converged map that is not resolved warns
     (:class:`ResolutionWarning`) and does not raise unless ``require_resolved=True``;
@@ -72,14 +69,15 @@ def isothermal_coordinates(
     metric (NaN, not SPD) gives ``converged == False`` and NaN values, not an error.
     """
     dom = domain_of(grid)
+    dom.reject_keywords("isothermal_coordinates", unknown)
+    options = dom.check_options(options)
     good = None
     if not throw and not is_concrete(g) and not trusted(g):
         # traced, non-throwing use (inside an ODE step or a line search): an invalid trial
         # metric gives converged=False and NaN values instead of a run-time error
         grid.check_field(g, "g", (2, 2))
         g, good = sanitize_metric(jnp.asarray(g))
-    sol = dom.isothermal(grid, g, solver=solver, throw=throw, normalization=normalization,
-                         residual_tol=residual_tol)
+    sol = dom.isothermal(grid, g, options, throw=throw)
     if good is None:
         tol = default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol
         report_resolution("isothermal_coordinates", grid, sol.converged, sol.resolution, tol, require_resolved)
@@ -95,12 +93,10 @@ def beltrami_flow(
     grid: AbstractGrid,
     z: AbstractMap | Complex[Array, "..."],
     f: Complex[Array, "*grid"],
-    trace_rate=0.0,
     *,
-    solver=None,
+    options: AbstractOptions | None = None,
     throw: bool = True,
-    normalization: str = "natural",
-    boundary: str | None = None,
+    **unknown,
 ) -> BeltramiSolution:
     """Solve the flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian).
 
@@ -111,24 +107,17 @@ def beltrami_flow(
     ``ż`` is unique up to adding ``α z + β``; we return the solution whose
     coefficient of ξ is zero and whose periodic part has zero mean.
 
-    **On a** :class:`DiskGrid` the solution's map holds the velocity ``ż`` at the nodes.
-    ``normalization="natural"`` imposes ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``trace_rate =
-    m_zz̄/4`` at the boundary nodes; the corrected form of the paper's boundary
-    condition, the rate of ``λ_g|∂Ω = 1``); ``normalization="disk"`` keeps the unit disk
-    invariant (``z`` disk-normalised); the method is the jvp of the natural map (docs/theory.md §3.1).
-    `trace_rate` and `normalization` apply to the disk only (a ``TypeError`` on the torus); the
-    names are those of :func:`isothermal_coordinates`, whose map `z` is. `boundary` is the old,
-    deprecated name of `normalization` ("boundary" is kept for mechanical boundary conditions).
+    `options`: the options object of the grid's domain, as in :func:`isothermal_coordinates`
+    (whose map `z` is). **On a** :class:`DiskGrid` the solution's map holds the velocity ``ż``
+    at the nodes; with ``DiskOptions(normalization="natural")`` it satisfies
+    ``Re ∂_z ż = trace_rate`` on ``∂Ω`` (``DiskOptions.trace_rate = m_zz̄/4`` at the rim
+    nodes; the corrected form of the paper's boundary condition, the rate of ``λ_g|∂Ω = 1``);
+    ``normalization="disk"`` keeps the unit disk invariant (``z`` disk-normalised); the method
+    is the jvp of the natural map (docs/theory.md §3.1).
     """
-    if boundary is not None:
-        import warnings
-
-        warnings.warn("`beltrami_flow(boundary=...)` is deprecated: it is the normalisation of `z` ('natural' or "
-                      "'disk'), as in `isothermal_coordinates`; pass `normalization=` instead", DeprecationWarning,
-                      stacklevel=2)
-        normalization = boundary
-    return domain_of(grid).beltrami_flow(grid, z, f, solver=solver, throw=throw, trace_rate=trace_rate,
-                                         normalization=normalization)
+    dom = domain_of(grid)
+    dom.reject_keywords("beltrami_flow", unknown)
+    return dom.beltrami_flow(grid, z, f, dom.check_options(options), throw=throw)
 
 
 def conformal_factor(grid: AbstractGrid, g: Float[Array, "*grid 2 2"], z=None) -> Float[Array, "*grid"]:
@@ -154,19 +143,15 @@ def equilibrium(
     bulk_modulus: float | Array | None = None,
     p0: float | Array = 1.0,
     eos: Callable | None = None,
-    macro_deformation: Float[Array, "2 2"] | None = None,
+    options: AbstractOptions | None = None,
     rtol: float | None = None,
     max_steps: int = 50,
-    gmres_restart: int | None = None,
     throw: bool = True,
     resolution_tol: float | None = None,
     require_resolved: bool = False,
     fallback: bool | None = None,
-    boundary=None,
-    solver=None,
-    refine: bool = False,
-    max_grid: tuple[int, int] | None = None,
-):
+    **unknown,
+) -> EquilibriumSolution:
     """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus or the disk.
 
     Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
@@ -176,18 +161,20 @@ def equilibrium(
 
     **Arguments:**
 
-    - `grid`: a :class:`PeriodicGrid` or a :class:`DiskGrid`.
+    - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`).
     - `g`: tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``, see module docs).
     - `density`: cell density per unit ξ-area in units of ``n0`` (scalar or field).
     - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))``.
     - `p0`: reference pressure ``P(n0)``.
     - `eos`: instead of `bulk_modulus`, any callable ``n ↦ P(n)``.
-    - `macro_deformation`: impose the macroscopic deformation gradient ``F̄`` (2×2,
-      ``det > 0``); the periods are then fixed and ``mean_stress`` is the homogenised
-      stress. Default: free periods, zero macroscopic stress.
+    - `options`: the options object of the grid's domain (None: its defaults).
+      :class:`TorusOptions`: `macro_deformation` imposes the macroscopic deformation gradient
+      ``F̄`` (the periods are then fixed and ``mean_stress`` is the homogenised stress;
+      default free periods, zero macroscopic stress), `gmres_restart` the Krylov subspace size
+      per Newton step. :class:`DiskOptions`: the rim condition `boundary`, the backend
+      `solver`, and `refine`, `max_grid` (below).
     - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
-    - `max_steps`: Newton steps; `gmres_restart` (torus only): Krylov subspace size per
-      step (default 40).
+    - `max_steps`: Newton steps.
     - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
     - `resolution_tol`: threshold of the ``resolved`` verdict (default ``1e-6`` in float64,
       ``1e-4`` in float32). A solve that converged but is not resolved emits a
@@ -205,18 +192,20 @@ def equilibrium(
     ``jit``/``grad``/``vmap`` (both branches are then compiled into a ``lax.cond``: a larger
     program, so the dynamics do not use it); ``False`` never.
 
-    **On a** :class:`DiskGrid` this dispatches to the disk solver (spectral
-    collocation, dense Newton) and returns a :class:`DiskEquilibriumSolution`.
-    `boundary` is ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
-    (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
-    ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`;
-    `macro_deformation` and `gmres_restart` do not apply there (passing them is a
-    ``TypeError``, as is `boundary` or `solver` on the torus). ``B > 1/2`` is required
-    unless part of the boundary is clamped. `solver` (disk only) picks the backend:
-    :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the per-mode
-    Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
+    **Returns** the domain's final :class:`EquilibriumSolution`: a
+    :class:`TorusEquilibriumSolution` (with `mean_stress`) or a :class:`DiskEquilibriumSolution`
+    (with the rim's `boundary_residual`, `multipliers`, `truncation`, `diagnosis`).
 
-    **Refinement** (disk only). `refine=True` re-solves on doubled grids, from the
+    **On a** :class:`DiskGrid` the solver is spectral collocation with the rim condition
+    ``DiskOptions.boundary``: ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
+    (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
+    ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`. ``B > 1/2`` is
+    required unless part of the boundary is clamped. ``DiskOptions.solver`` picks the
+    backend: :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the
+    per-mode Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
+    An options object of another domain is a ``TypeError``.
+
+    **Refinement** (``DiskOptions(refine=True)``) re-solves on doubled grids, from the
     interpolated coarse solution, until the result is resolved, `max_grid` (default
     ``(128, 256)``) is reached, the estimate stops falling, or the diagnosis of the last
     solution (``solution.diagnosis``, e.g. a creased free rim) says that no grid can resolve
@@ -229,30 +218,28 @@ def equilibrium(
     modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
     check uses ``B_eff = P'(n̄)/p0`` at the mean density.
     """
-    kwargs = dict(density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos, rtol=rtol, max_steps=max_steps,
-                  throw=throw, resolution_tol=resolution_tol, require_resolved=require_resolved, fallback=fallback)
-    for name, value in (("macro_deformation", macro_deformation), ("gmres_restart", gmres_restart),
-                        ("boundary", boundary), ("solver", solver), ("refine", refine or None),
-                        ("max_grid", max_grid)):
-        if value is not None:
-            kwargs[name] = value
-    return domain_of(grid).equilibrium(grid, g, **kwargs)
+    dom = domain_of(grid)
+    dom.reject_keywords("equilibrium", unknown)
+    return dom.equilibrium(grid, g, dom.check_options(options), density=density, bulk_modulus=bulk_modulus, p0=p0,
+                           eos=eos, rtol=rtol, max_steps=max_steps, throw=throw, resolution_tol=resolution_tol,
+                           require_resolved=require_resolved, fallback=fallback)
 
 
 def linear_equilibrium(grid: AbstractGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
-                       resolution_tol: float | None = None, require_resolved: bool = False, boundary=None,
-                       solver=None):
+                       options: AbstractOptions | None = None, resolution_tol: float | None = None,
+                       require_resolved: bool = False, **unknown) -> LinearSolution:
     """Linearised equilibrium (paper Sect. "Linearized theory"; corrections in docs/theory.md §2).
 
     On the torus (free periods) it solves the Airy biharmonic: ``u = e z + ∇θ`` with
     ``Δ²θ = Δδn - Δ log λ_g / B`` (corrected eq. Airy_linear) and returns a
-    :class:`LinearSolution`. On a :class:`DiskGrid` it solves the Navier form
-    ``Δu + (2B-1)∇(∇·u) = 2∇(Bδn - log λ_g)`` with the `boundary` condition (default
-    ``"free"``; `solver` picks the disk backend) and returns a :class:`DiskLinearSolution`;
-    `boundary` and `solver` on the torus are a ``TypeError``.
+    :class:`TorusLinearSolution`. On a :class:`DiskGrid` it solves the Navier form
+    ``Δu + (2B-1)∇(∇·u) = 2∇(Bδn - log λ_g)`` with the rim condition ``DiskOptions.boundary``
+    (default ``"free"``; ``DiskOptions.solver`` picks the backend) and returns a
+    :class:`DiskLinearSolution`. `options`: the options object of the grid's domain.
 
     `resolution_tol`, `require_resolved`: as in :func:`equilibrium` (a displacement the
     grid does not resolve warns, or raises with `require_resolved`)."""
-    return domain_of(grid).linear_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0, boundary=boundary,
-                                              solver=solver, resolution_tol=resolution_tol,
-                                              require_resolved=require_resolved)
+    dom = domain_of(grid)
+    dom.reject_keywords("linear_equilibrium", unknown)
+    return dom.linear_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0, dom.check_options(options),
+                                  resolution_tol=resolution_tol, require_resolved=require_resolved)

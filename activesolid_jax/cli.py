@@ -146,7 +146,7 @@ def _demo_statics(args) -> int:
     z = asj.isothermal_coordinates(grid, g)
     print(f"      Beltrami residual {float(z.residual):.1e}", flush=True)
     print("[2/3] nonlinear force balance (B = 2, free boundary; refined until resolved) ...", flush=True)
-    eq = asj.equilibrium(grid, metric, bulk_modulus=2.0, refine=True, max_grid=(4 * nr, 4 * nt))
+    eq = asj.equilibrium(grid, metric, bulk_modulus=2.0, options=asj.DiskOptions(refine=True, max_grid=(4 * nr, 4 * nt)))
     for n_r, n_t, est, _ in eq.refinement:
         print(f"      {n_r}x{n_t} grid: resolution estimate {est:.1e}", flush=True)
     print(f"      {int(eq.num_steps)} Newton steps, force residual {float(eq.residual):.1e}, "
@@ -260,36 +260,11 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
         mfield = asj.rate_from_complex(2 * rate * band + 0j * grid.xi.real, 0.0)
     else:
         mfield = jnp.diag(jnp.stack([jnp.asarray(rate, float), -jnp.asarray(rate, float)]))
-    boundary = None
-    if m["boundary"] == "clamped":
-        boundary = asj.Clamped(grid.xi[0])
-    elif m["line_tension_rate"]:
-        gam0, gdot = float(m["line_tension"]), float(m["line_tension_rate"])
-        boundary = _RampedCable(gam0, gdot)
-    elif m["line_tension"]:
-        boundary = asj.Free(line_tension=float(m["line_tension"]))
+    from activesolid_jax._domain import domain_of
+
     return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
                            passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
-                           mechanics=m["mechanics"], boundary=boundary)
-
-
-class _RampedCable:
-    """``t ↦ Free(line_tension=Γ0 + Γ̇ t)``: the rim cable of `model.line_tension(_rate)`
-    (a hashable callable, so that the jitted run compiles once per config)."""
-
-    def __init__(self, gam0, gdot):
-        self.gam0, self.gdot = gam0, gdot
-
-    def __call__(self, t):
-        import activesolid_jax as asj
-
-        return asj.Free(line_tension=self.gam0 + self.gdot * t)
-
-    def __eq__(self, other):
-        return isinstance(other, _RampedCable) and (self.gam0, self.gdot) == (other.gam0, other.gdot)
-
-    def __hash__(self):
-        return hash((self.gam0, self.gdot))
+                           mechanics=m["mechanics"], options=domain_of(grid).options_from_config(m, grid))
 
 
 def _write_json(out, name, obj):

@@ -63,7 +63,7 @@ def main():
             zt = map_with_max_mu(grid, target)
             g, _ = manufactured_metric(grid, zt)
             for solver in (asj.Neumann(), asj.GMRES()):
-                solve = eqx.filter_jit(lambda g: asj.isothermal_coordinates(grid, g, solver=solver))
+                solve = eqx.filter_jit(lambda g: asj.isothermal_coordinates(grid, g, options=asj.TorusOptions(solver=solver)))
                 sol = solve(g)
                 err = float(jnp.max(jnp.abs(sol.values - zt.values)))
                 t = timeit(solve, g)

@@ -64,7 +64,7 @@ def main():
             t_total = time.perf_counter() - t0
             cont = eq.continuum
             t0 = time.perf_counter()
-            asj.equilibrium(grid, g, density=tis.density, bulk_modulus=2.0, boundary=_boundary(tis, rim))
+            asj.equilibrium(grid, g, density=tis.density, bulk_modulus=2.0, options=asj.DiskOptions(boundary=_boundary(tis, rim)))
             t_cont = time.perf_counter() - t0  # warm: the same program as inside cells.equilibrium
             lab = np.asarray(tis.tiling.labels)
             w = np.asarray(cont.w.interpolate(jnp.asarray(lab[:, 0] + 1j * lab[:, 1])))

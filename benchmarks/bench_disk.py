@@ -97,14 +97,14 @@ def dense_reference(grids, lu):
     for nr, nt in grids:
         grid = asj.DiskGrid(nr, nt)
         _, g = _manufactured(grid)
-        zk = asj.isothermal_coordinates(grid, g, solver=K).values
-        zd = asj.isothermal_coordinates(grid, g, solver=D).values
-        tk = best(lambda: asj.isothermal_coordinates(grid, g, solver=K).values)
-        td = best(lambda: asj.isothermal_coordinates(grid, g, solver=D).values, 2)
+        zk = asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(solver=K)).values
+        zd = asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(solver=D)).values
+        tk = best(lambda: asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(solver=K)).values)
+        td = best(lambda: asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(solver=D)).values, 2)
         gc, rho = cap_metric(grid), density_field(grid)
 
         def eq(s):
-            return asj.equilibrium(grid, gc, density=rho, bulk_modulus=2.0, solver=s).w.values
+            return asj.equilibrium(grid, gc, density=rho, bulk_modulus=2.0, options=asj.DiskOptions(solver=s)).w.values
 
         wk, wd = eq(K), eq(D)
         ek, ed = best(lambda: eq(K), 2), best(lambda: eq(D), 1)

@@ -160,8 +160,7 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 try:
-                    e = asj.equilibrium(asj.DiskGrid(n, 2 * n), g, bulk_modulus=2.0, throw=False, refine=True,
-                                        max_grid=max_grid, boundary=bc)
+                    e = asj.equilibrium(asj.DiskGrid(n, 2 * n), g, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(refine=True, max_grid=max_grid, boundary=bc))
                 except Exception as err:  # noqa: BLE001 - tallied: a clear error is an allowed outcome
                     tally["error"] = tally.get("error", 0) + 1
                     fails.append((seed, round(mm, 3), type(err).__name__, str(err)[:120]))
@@ -240,8 +239,7 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256), 
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     try:
-                        e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False, refine=True, boundary=bc,
-                                            max_grid=max_grid)
+                        e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(refine=True, boundary=bc, max_grid=max_grid))
                     except Exception as err:  # noqa: BLE001 - recorded
                         line.append(f"Γ {gam:g}: {type(err).__name__}")
                         summary[gam][1] += 1
@@ -294,7 +292,7 @@ def run_cable_two_grid(n, levels, gammas, cases):
 
                 def check(gam):
                     bc = asj.Free(line_tension=gam)
-                    ec = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False, boundary=bc)
+                    ec = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(boundary=bc))
                     if not bool(ec.converged):
                         return False, "coarse not converged"
                     if bool(ec.resolved):

@@ -118,10 +118,10 @@ def test_degenerate_disk_boundary_data():
     wb = np.exp(1j * np.asarray(grid.theta))
     wb[3] = np.nan
     with pytest.raises(ValueError, match="Clamped|position|NaN|finite"):
-        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(jnp.asarray(wb)))
+        asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Clamped(jnp.asarray(wb))))
     collapsed = jnp.zeros(grid.n_theta, complex)  # every rim node at one point
     with pytest.raises((ValueError, asj.ConvergenceError)):
-        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Clamped(collapsed))
+        asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Clamped(collapsed)))
 
 
 @pytest.mark.parametrize("grid_name", list(GRIDS))
@@ -163,27 +163,30 @@ def test_bad_model_parameters_in_simulate(grid_name):
             asj.simulate(grid, g, model=asj.ActiveSolid(**kw), ts=[0.0, 0.1], progress=False)
 
 
-def test_options_for_the_other_grid_are_type_errors():
-    """An option of one domain passed on the other is refused with its name, not ignored."""
-    torus, disk = GRIDS["torus"], GRIDS["disk"]
-    gt, gd = _eye(torus), _eye(disk)
+def test_options_objects_refuse_bad_fields_by_name():
+    """Each domain's options object checks its own fields when it is built."""
     with pytest.raises(TypeError, match="`boundary`"):
-        asj.equilibrium(torus, gt, bulk_modulus=2.0, boundary=asj.Clamped(lambda th: jnp.exp(1j * th)))
-    with pytest.raises(TypeError, match="`solver`"):
-        asj.equilibrium(torus, gt, bulk_modulus=2.0, solver=asj.KrylovCollocation())
-    with pytest.raises(TypeError, match="`macro_deformation`"):
-        asj.equilibrium(disk, gd, bulk_modulus=2.0, macro_deformation=jnp.eye(2))
-    with pytest.raises(TypeError, match="`gmres_restart`"):
-        asj.equilibrium(disk, gd, bulk_modulus=2.0, gmres_restart=20)
-    z = asj.isothermal_coordinates(torus, gt).map
-    f = jnp.zeros(torus.shape, complex)
-    with pytest.raises(TypeError, match="`normalization`"):
-        asj.beltrami_flow(torus, z, f, normalization="disk")
-    with pytest.warns(DeprecationWarning, match="pass `normalization=`"), pytest.raises(TypeError):
-        asj.beltrami_flow(torus, z, f, boundary="disk")
-    with pytest.raises(TypeError, match="`trace_rate`"):
-        asj.beltrami_flow(torus, z, f, 0.3)
-    with pytest.raises(TypeError, match="`model.boundary`"):
-        asj.simulate(torus, gt, model=asj.ActiveSolid(boundary=asj.Free()), ts=[0.0, 0.1])
-    with pytest.raises(TypeError, match="`model.macro_deformation`"):
-        asj.simulate(disk, gd, model=asj.ActiveSolid(macro_deformation=jnp.eye(2)), ts=[0.0, 0.1])
+        asj.DiskOptions(boundary="glued")
+    with pytest.raises(TypeError, match="`solver`.*torus Beltrami"):
+        asj.DiskOptions(solver=asj.Neumann())
+    with pytest.raises(ValueError, match="`normalization`"):
+        asj.DiskOptions(normalization="unit")
+    with pytest.raises(ValueError, match="`residual_tol`"):
+        asj.DiskOptions(residual_tol=-1.0)
+    with pytest.raises(ValueError, match="`max_grid`"):
+        asj.DiskOptions(max_grid=(64,))
+    with pytest.raises(TypeError, match="`refine`"):
+        asj.DiskOptions(refine="yes")
+    with pytest.raises(TypeError, match="`solver`.*Neumann, GMRES"):
+        asj.TorusOptions(solver=asj.KrylovCollocation())
+    with pytest.raises(ValueError, match="`gmres_restart`"):
+        asj.TorusOptions(gmres_restart=0)
+    torus = GRIDS["torus"]
+    with pytest.raises(TypeError, match="linear theory on the torus has free periods"):
+        asj.linear_equilibrium(torus, 0.0 * torus.xi.real, 0.0 * torus.xi.real, 2.0,
+                               options=asj.TorusOptions(macro_deformation=jnp.eye(2)))
+    disk = GRIDS["disk"]
+    with pytest.raises(TypeError, match="only the dynamics"):
+        asj.equilibrium(disk, _eye(disk), bulk_modulus=2.0, options=asj.DiskOptions(boundary=lambda t: asj.Free()))
+
+

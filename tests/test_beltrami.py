@@ -13,7 +13,7 @@ def _error(n, target, solver=asj.Neumann()):
     grid = asj.PeriodicGrid(n)
     zt = map_with_max_mu(grid, target)
     g, _ = manufactured_metric(grid, zt)
-    sol = asj.isothermal_coordinates(grid, g, solver=solver)
+    sol = asj.isothermal_coordinates(grid, g, options=asj.TorusOptions(solver=solver))
     return float(jnp.max(jnp.abs(sol.values - zt.values))), sol
 
 
@@ -32,7 +32,7 @@ def test_accuracy_n64_mu06(solver):
     err, sol = _error(64, 0.6, solver)
     assert err <= 1e-10
     assert bool(sol.converged)
-    np.testing.assert_allclose(sol.affine[0], 1.0)
+    np.testing.assert_allclose(sol.map.affine[0], 1.0)
 
 
 @pytest.mark.parametrize("target", [0.9, 0.95, 0.97])
@@ -42,7 +42,7 @@ def test_converges_at_large_mu(target, solver):
     zt = map_with_max_mu(grid, target)
     assert max_mu(zt) > target - 0.01
     g, _ = manufactured_metric(grid, zt)
-    sol = asj.isothermal_coordinates(grid, g, solver=solver)
+    sol = asj.isothermal_coordinates(grid, g, options=asj.TorusOptions(solver=solver))
     assert float(jnp.max(jnp.abs(sol.values - zt.values))) < 1e-9
     assert float(sol.residual) < 1e-11
 
@@ -52,11 +52,11 @@ def test_nonconvergence_is_an_error():
     zt = map_with_max_mu(grid, 0.9)
     g, _ = manufactured_metric(grid, zt)
     with pytest.raises(asj.ConvergenceError, match="did not converge"):
-        asj.isothermal_coordinates(grid, g, solver=asj.Neumann(max_steps=3))
-    sol = asj.isothermal_coordinates(grid, g, solver=asj.Neumann(max_steps=3), throw=False)
+        asj.isothermal_coordinates(grid, g, options=asj.TorusOptions(solver=asj.Neumann(max_steps=3)))
+    sol = asj.isothermal_coordinates(grid, g, options=asj.TorusOptions(solver=asj.Neumann(max_steps=3)), throw=False)
     assert not bool(sol.converged)
     with pytest.raises(Exception, match="did not converge"):
-        jax.jit(lambda g: asj.isothermal_coordinates(grid, g, solver=asj.GMRES(max_steps=1, restart=2)).values)(g)
+        jax.jit(lambda g: asj.isothermal_coordinates(grid, g, options=asj.TorusOptions(solver=asj.GMRES(max_steps=1, restart=2))).values)(g)
 
 
 def test_isothermal_frame_is_conformal_and_lambda():
@@ -92,7 +92,7 @@ def test_gradient_matches_central_differences():
 
     def loss(g):
         sol = asj.isothermal_coordinates(grid, g)
-        return jnp.sum(wgt * jnp.abs(sol.map.periodic) ** 2) + jnp.real(sol.affine[1]) * 3.0 + jnp.imag(sol.affine[1])
+        return jnp.sum(wgt * jnp.abs(sol.map.periodic) ** 2) + jnp.real(sol.map.affine[1]) * 3.0 + jnp.imag(sol.map.affine[1])
 
     dg = jax.random.normal(jax.random.PRNGKey(0), g.shape)
     dg = 0.5 * (dg + jnp.swapaxes(dg, -1, -2))

@@ -196,7 +196,7 @@ def test_disk_cells_run_through_t1s_and_follow_the_continuum(tmp_path, rim, boun
     tis1 = tis.with_metric(lambda xi: g(xi, 1.0))
     bc = (asj.disk.Free(line_tension=jnp.asarray(cells.rim_line_tension(tis1))) if rim == "free"
           else asj.disk.Clamped(position=_reference_rim(tis)))
-    cont = asj.equilibrium(grid, tis1.metric, density=tis.density, bulk_modulus=2.0, boundary=bc)
+    cont = asj.equilibrium(grid, tis1.metric, density=tis.density, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc))
     lab = np.asarray(tis.tiling.labels)
     w = np.asarray(cont.w.interpolate(jnp.asarray(lab[:, 0] + 1j * lab[:, 1])))
     w = np.stack([w.real, w.imag], -1)

@@ -444,9 +444,9 @@ def test_line_tension_keys_build_a_rim_cable(tmp_path):
     """`model.line_tension` (and `_rate`): the run's model carries Free(line_tension=Γ0 + Γ̇ t)."""
     grid = asj.DiskGrid(8, 16)
     cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nline_tension = 0.1\n"), "run")
-    assert float(cli._make_model(cfg, grid).boundary.line_tension) == 0.1
+    assert float(cli._make_model(cfg, grid).options.boundary.line_tension) == 0.1
     cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nline_tension = 0.1\nline_tension_rate = 0.2\n"),
                       "run")
-    bc = cli._make_model(cfg, grid).boundary
+    bc = cli._make_model(cfg, grid).options.boundary
     assert isinstance(bc(0.5), asj.Free) and abs(float(bc(0.5).line_tension) - 0.2) < 1e-15
-    assert bc == cli._make_model(cfg, grid).boundary  # hashable and equal: one compile per config
+    assert bc == cli._make_model(cfg, grid).options.boundary  # hashable and equal: one compile per config

@@ -101,7 +101,7 @@ def test_disk_normalization_and_conformal_map_to_natural_domain():
     rot = rot / jnp.abs(rot)
     assert float(jnp.max(jnp.abs(zh - rot * zt.values))) < 1e-10
     assert float(jnp.max(jnp.abs(jnp.abs(dn.boundary_points()) - 1))) < 1e-11
-    same = asj.isothermal_coordinates(grid, g, normalization="disk").values
+    same = asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(normalization="disk")).values
     assert float(jnp.max(jnp.abs(same - zh))) < 1e-13
     # appendix tools: Cauchy integral and Poisson kernel reproduce interior values
     pts = zh[8:, ::3].ravel()
@@ -129,7 +129,7 @@ def test_flow_form_natural_bc_matches_time_derivative_and_pde():
     eps = 1e-5
     fd = (asj.isothermal_coordinates(grid, g + eps * gdot).values
           - asj.isothermal_coordinates(grid, g - eps * gdot).values) / (2 * eps)
-    flow = asj.beltrami_flow(grid, z, m_zz / 4, m_zzbar[0] / 4)
+    flow = asj.beltrami_flow(grid, z, m_zz / 4, options=asj.DiskOptions(trace_rate=m_zzbar[0] / 4))
     assert bool(flow.converged)
     zdot = flow.values
     assert float(jnp.max(jnp.abs(fd - zdot))) < 1e-7
@@ -147,7 +147,7 @@ def test_greens_function_matches_flow_form_on_the_disk():
     xi = grid.xi
     X, Y = xi.real, xi.imag
     nu = 0.1 * (1 + X + 0.5j * Y - 0.3 * X * Y)
-    zdot = asj.beltrami_flow(grid, asj.DiskMap(grid, xi), nu, normalization="disk").values
+    zdot = asj.beltrami_flow(grid, asj.DiskMap(grid, xi), nu, options=asj.DiskOptions(normalization="disk")).values
     pts = np.array([0.3 + 0.2j, -0.4 + 0.1j, 0.1 - 0.5j, 0.6j, -0.2 - 0.2j])
     gf = asj.greens_flow(grid, nu, pts)
     d = gf - grid.interpolate(zdot, jnp.asarray(pts))

@@ -82,7 +82,7 @@ def test_flat_anisotropic_metric_with_top_bottom_traction():
     s, b, B = 0.2, 0.15, 2.0
     g = jnp.broadcast_to(jnp.diag(jnp.array([1 + s, 1 - s])), GRID.shape + (2, 2))
     sig = jnp.diag(jnp.array([0.0, b]))
-    sol = asj.equilibrium(GRID, g, bulk_modulus=B, boundary=asj.StressTraction(sig))
+    sol = asj.equilibrium(GRID, g, bulk_modulus=B, options=asj.DiskOptions(boundary=asj.StressTraction(sig)))
     assert bool(sol.converged)
     err = jnp.max(jnp.abs(sol.total_stress - sig))
     assert float(err) < 1e-10
@@ -91,7 +91,7 @@ def test_flat_anisotropic_metric_with_top_bottom_traction():
     # tissue elongates along the pulled direction
     assert float(F[0, 0, 1, 1]) > float(asj.isothermal_coordinates(GRID, g).map.jacobian()[0, 0, 1, 1])
     # linear theory: the same uniform stress, and Airy θ = b Re[z]²/2 up to the gauge
-    lin = asj.linear_equilibrium(GRID, 0.0, 0.0, B, boundary=asj.StressTraction(sig))
+    lin = asj.linear_equilibrium(GRID, 0.0, 0.0, B, options=asj.DiskOptions(boundary=asj.StressTraction(sig)))
     assert float(jnp.max(jnp.abs(lin.total_stress - sig))) < 1e-11
     airy = asj.airy_stress(GRID, lin.airy)
     d = airy - lin.total_stress
@@ -104,16 +104,16 @@ def test_dead_load_clamped_and_mixed_boundaries():
     th = GRID.theta
     b = 0.1
     t = jnp.stack([0 * th, b * jnp.sin(th)], -1)  # balanced pull on top and bottom
-    sol = asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary=asj.Traction(t))
+    sol = asj.equilibrium(GRID, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Traction(t)))
     assert bool(sol.converged) and float(sol.boundary_residual) < 1e-9
     # clamped: an elliptic boundary
     wb = 1.05 * jnp.cos(th) + 0.95j * jnp.sin(th)
-    sol = asj.equilibrium(GRID, g, bulk_modulus=0.4, boundary=asj.Clamped(wb))  # B < 1/2 is fine when clamped
+    sol = asj.equilibrium(GRID, g, bulk_modulus=0.4, options=asj.DiskOptions(boundary=asj.Clamped(wb)))  # B < 1/2 is fine when clamped
     assert bool(sol.converged)
     np.testing.assert_allclose(sol.w.boundary(), wb, atol=1e-12)
     # mixed: lower half clamped at rest, upper half free (paper figure of clamped boundaries)
     mask = np.sin(np.asarray(th)) < 0
-    sol = asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary=asj.Mixed(mask, GRID.xi[0]))
+    sol = asj.equilibrium(GRID, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Mixed(mask, GRID.xi[0])))
     assert bool(sol.converged)
     np.testing.assert_allclose(sol.w.boundary()[mask], GRID.xi[0][mask], atol=1e-12)
     P = first_piola(sol.w.jacobian(), g, 1.0, LinearEOS(2.0, 1.0), 1.0)
@@ -126,7 +126,7 @@ def test_dead_load_clamped_and_mixed_boundaries():
     # a smooth clamped-to-free blend is resolved spectrally
     c = lambda t: 0.5 * (1 - np.tanh(np.sin(t) / 0.8))  # noqa: E731
     fine = asj.DiskGrid(16, 48)
-    sol = asj.equilibrium(fine, cap_metric(fine), bulk_modulus=2.0, boundary=asj.Mixed(c, fine.xi[0]))
+    sol = asj.equilibrium(fine, cap_metric(fine), bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Mixed(c, fine.xi[0])))
     assert bool(sol.converged) and float(sol.residual) < 1e-9
 
 
@@ -134,15 +134,15 @@ def test_unbalanced_traction_and_bad_boundary_input():
     g = cap_metric(GRID)
     th = GRID.theta
     with pytest.raises(ValueError, match="not balanced"):
-        asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary=asj.Traction(jnp.stack([0 * th + 0.1, 0 * th], -1)))
+        asj.equilibrium(GRID, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Traction(jnp.stack([0 * th + 0.1, 0 * th], -1))))
     with pytest.raises(ValueError, match="`traction` must have shape"):
-        asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary=asj.Traction(jnp.zeros((5, 2))))
+        asj.equilibrium(GRID, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Traction(jnp.zeros((5, 2)))))
     with pytest.raises(TypeError, match="`boundary`"):
-        asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary="glued")
+        asj.equilibrium(GRID, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary="glued"))
     with pytest.raises(ValueError, match="B must be > 1/2"):
         asj.equilibrium(GRID, g, bulk_modulus=0.4)
     with pytest.raises(ValueError, match="NaN"):
-        asj.equilibrium(GRID, g, bulk_modulus=2.0, boundary=asj.Clamped(jnp.full(GRID.n_theta, jnp.nan)))
+        asj.equilibrium(GRID, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Clamped(jnp.full(GRID.n_theta, jnp.nan))))
 
 
 @pytest.mark.slow  # long: runs in CI's slow phase (README: the default suite stays short)
@@ -175,7 +175,7 @@ def test_linear_clamped_and_airy_biharmonic():
     dn = 0.02 * X * Y
     B = 1.3
     for bc in (asj.Free(), asj.Clamped(grid.xi[0] + 0.01 * jnp.exp(2j * grid.theta))):
-        lin = asj.linear_equilibrium(grid, ll, dn, B, boundary=bc)
+        lin = asj.linear_equilibrium(grid, ll, dn, B, options=asj.DiskOptions(boundary=bc))
         assert float(lin.residual) < 1e-9
         # Airy: Δ²θ = Δδn - Δ log λ / B (corrected eq. Airy_linear), away from the rim
         lhs = grid.laplacian(grid.laplacian(lin.airy))
@@ -196,7 +196,7 @@ def test_direct_airy_solve_matches_navier_form():
     bcs = (asj.Free(), asj.Traction(jnp.stack([0 * th, 0.05 * jnp.sin(th)], -1)),
            asj.StressTraction(jnp.array([[0.02, 0.01], [0.01, -0.03]])))
     for bc in bcs:
-        lin = asj.linear_equilibrium(grid, ll, dn, 1.3, boundary=bc)
+        lin = asj.linear_equilibrium(grid, ll, dn, 1.3, options=asj.DiskOptions(boundary=bc))
         theta, sig = asj.airy_disk(grid, ll, dn, 1.3, boundary=bc)
         assert float(jnp.max(jnp.abs(sig - lin.total_stress))) < 1e-8 * float(jnp.max(jnp.abs(sig)))
     with pytest.raises(ValueError, match="Airy form"):
@@ -234,7 +234,7 @@ def test_gradients_through_disk_solvers_match_finite_differences():
 
     def flow_loss(a):
         z = asj.isothermal_coordinates(grid, g0).map
-        zdot = asj.beltrami_flow(grid, z, a * (0.2 + 0.1j * X), a * 0.05 * jnp.cos(grid.theta)).values
+        zdot = asj.beltrami_flow(grid, z, a * (0.2 + 0.1j * X), options=asj.DiskOptions(trace_rate=a * 0.05 * jnp.cos(grid.theta))).values
         return jnp.sum(jnp.abs(zdot) ** 2 * grid.weights) * (1 + a)
 
     def lin_loss(B):

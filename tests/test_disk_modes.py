@@ -107,8 +107,8 @@ def test_navier_blocks_with_a_rim_cable_invert_the_linear_collocation_operator(c
 def test_krylov_isothermal_map_matches_the_dense_path(shape, max_mu):
     grid = asj.DiskGrid(*shape)
     g = disk_metric_with_max_mu(grid, max_mu)
-    zk = asj.isothermal_coordinates(grid, g, solver=K, throw=False)
-    zd = asj.isothermal_coordinates(grid, g, solver=D, throw=False)
+    zk = asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(solver=K), throw=False)
+    zd = asj.isothermal_coordinates(grid, g, options=asj.DiskOptions(solver=D), throw=False)
     assert float(jnp.max(jnp.abs(zk.values - zd.values))) < 1e-10
     # the same truncation-limited Beltrami residual, or smaller (the dense LU loses digits at 32×64)
     assert float(zk.residual) <= 1.01 * float(zd.residual) + 1e-9
@@ -132,8 +132,8 @@ def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
     g = disk_metric_with_max_mu(grid, max_mu)
     # throw=False: 8×16 does not resolve max|μ| = 0.6 (the gauge multipliers pick up the
     # truncation error); the claim here is that both backends solve the same discrete system
-    ek = asj.equilibrium(grid, g, bulk_modulus=2.0, solver=K, throw=False)
-    ed = asj.equilibrium(grid, g, bulk_modulus=2.0, solver=D, throw=False)
+    ek = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(solver=K), throw=False)
+    ed = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(solver=D), throw=False)
     assert bool(ek.converged) and bool(ed.converged)
     assert float(jnp.max(jnp.abs(ek.w.values - ed.w.values))) < 1e-10
     assert float(jnp.max(jnp.abs(ek.stress - ed.stress))) < 1e-9
@@ -152,24 +152,10 @@ def test_mixed_boundary_newton_krylov_matches_dense():
     # absorbs the rest; stresses are singular where clamped meets free (see Mixed), so the
     # spectral residual is O(1) while both backends solve the same collocation system
     bc = asj.Mixed(np.cos(np.asarray(grid.theta)) > 0, lambda th: 0.9 * jnp.exp(1j * th))
-    ek = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, solver=K)
-    ed = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, solver=D)
+    ek = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc, solver=K))
+    ed = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc, solver=D))
     assert float(jnp.max(jnp.abs(ek.w.values - ed.w.values))) < 1e-10
     assert float(ek.boundary_residual) < 1e-9
-
-
-def test_solver_objects_belong_to_their_grid():
-    disk, torus = asj.DiskGrid(8, 16), asj.PeriodicGrid(16)
-    gd = jnp.broadcast_to(jnp.eye(2), disk.shape + (2, 2))
-    gt = jnp.broadcast_to(jnp.eye(2), torus.shape + (2, 2))
-    with pytest.raises(TypeError, match="solver"):
-        asj.isothermal_coordinates(disk, gd, solver=asj.Neumann())
-    with pytest.raises(TypeError, match="solver"):
-        asj.equilibrium(disk, gd, bulk_modulus=2.0, solver=asj.GMRES())
-    with pytest.raises(TypeError, match="solver"):
-        asj.isothermal_coordinates(torus, gt, solver=asj.KrylovCollocation())
-    with pytest.raises(TypeError, match="solver"):
-        asj.equilibrium(torus, gt, bulk_modulus=2.0, solver=asj.DenseCollocation())
 
 
 def test_dealias_is_an_idempotent_projection_that_keeps_resolved_fields():

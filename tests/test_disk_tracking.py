@@ -36,7 +36,8 @@ def test_tracking_rate_is_the_derivative_of_the_equilibrium(boundary):
     kw = dict(bulk_modulus=2.0, p0=1.0, boundary=boundary)
 
     def solve(h):
-        eq = asj.equilibrium(GRID, g + h * dg, density=n + h * dn, **kw)
+        eq = asj.equilibrium(GRID, g + h * dg, density=n + h * dn, bulk_modulus=2.0, p0=1.0,
+                             options=asj.DiskOptions(boundary=boundary))
         return _vec(eq.w.values), eq.multipliers
 
     y = solve(0.0)

@@ -114,13 +114,11 @@ def test_dispatch_is_by_registered_domain():
         assert asj.grid_from_metadata(grid.metadata()) == grid
 
 
-def test_deprecated_disk_names_warn_and_still_work():
-    with pytest.warns(DeprecationWarning, match="use `activesolid_jax.linear_equilibrium`"):
-        assert asj.linear_disk_equilibrium is asj.linear_equilibrium
-    with pytest.warns(DeprecationWarning, match="use `activesolid_jax.airy_stress`"):
-        assert asj.airy_stress_disk is asj.airy_stress
-    with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
-        asj.not_a_name  # noqa: B018
+def test_removed_names_are_gone():
+    """0.2.0 removed the disk-only aliases deprecated in 0.1 (CHANGELOG.md)."""
+    for name in ("linear_disk_equilibrium", "airy_stress_disk", "not_a_name"):
+        with pytest.raises(AttributeError, match=f"no attribute '{name}'"):
+            getattr(asj, name)
 
 
 # ---- shared behaviour, parametrised over both domains ----
@@ -138,29 +136,9 @@ def _smooth_metric(grid, eps):
     return jnp.stack([jnp.stack([e, 0.3 * s], -1), jnp.stack([0.3 * s, 1 / e + 0.09 * s**2 * e], -1)], -2)
 
 
-OTHER_OPTIONS = {
-    # options of the disk, given on the torus
-    "torus": [
-        ("isothermal_coordinates", dict(normalization="disk"), "`normalization`"),
-        ("isothermal_coordinates", dict(residual_tol=1e-3), "`residual_tol`"),
-        ("isothermal_coordinates", dict(solver=asj.KrylovCollocation()), "solver"),
-        ("equilibrium", dict(boundary=asj.Free()), "`boundary`"),
-        ("equilibrium", dict(solver=asj.DenseCollocation()), "`solver`"),
-        ("linear_equilibrium", dict(boundary=asj.Free()), "`boundary`"),
-        ("linear_equilibrium", dict(solver=asj.KrylovCollocation()), "`solver`"),
-        ("beltrami_flow", dict(normalization="disk"), "`normalization`"),
-        ("beltrami_flow", dict(trace_rate=0.2), "`trace_rate`"),
-        ("simulate", dict(boundary=asj.Free()), "`model.boundary`"),
-    ],
-    # options of the torus, given on the disk
-    "disk": [
-        ("isothermal_coordinates", dict(solver=asj.Neumann()), "solver"),
-        ("equilibrium", dict(macro_deformation=jnp.eye(2)), "`macro_deformation`"),
-        ("equilibrium", dict(gmres_restart=20), "`gmres_restart`"),
-        ("equilibrium", dict(solver=asj.GMRES()), "solver"),
-        ("simulate", dict(macro_deformation=jnp.eye(2)), "`model.macro_deformation`"),
-    ],
-}
+OTHER = {"torus": "disk", "disk": "torus"}
+OPTIONS = {"torus": asj.TorusOptions, "disk": asj.DiskOptions}
+FRONT_DOORS = ("isothermal_coordinates", "beltrami_flow", "equilibrium", "linear_equilibrium", "simulate")
 
 
 def _call(name, grid, **kw):
@@ -180,10 +158,22 @@ def _call(name, grid, **kw):
 
 @pytest.mark.parametrize("domain", list(GRIDS))
 def test_options_of_the_other_domain_are_type_errors(domain):
+    """Every front door takes one `options` object; the other domain's is refused naming both
+    classes, and an old per-domain keyword is pointed to the options class that has it."""
     grid = GRIDS[domain]
-    for name, kw, match in OTHER_OPTIONS[domain]:
-        with pytest.raises(TypeError, match=match):
-            _call(name, grid, **kw)
+    other = OPTIONS[OTHER[domain]]()
+    for name in FRONT_DOORS:
+        who = "model.options" if name == "simulate" else "options"
+        with pytest.raises(TypeError, match=f"`{who}`: a {type(other).__name__} does not apply to a "
+                                            f"{type(grid).__name__}; pass {OPTIONS[domain].__name__}"):
+            _call(name, grid, options=other)
+    old = {"boundary": "DiskOptions", "normalization": "DiskOptions", "refine": "DiskOptions",
+           "macro_deformation": "TorusOptions", "gmres_restart": "TorusOptions",
+           "solver": "DiskOptions and TorusOptions"}
+    for key, owner in old.items():
+        for name in ("isothermal_coordinates", "equilibrium", "beltrami_flow", "linear_equilibrium"):
+            with pytest.raises(TypeError, match=f"`{key}` is an option of {owner}"):
+                _call(name, grid, **{key: None})
     # a keyword no domain has is refused by name, too
     for name in ("isothermal_coordinates", "equilibrium", "beltrami_flow"):
         with pytest.raises(TypeError, match="not_an_option"):
@@ -201,7 +191,7 @@ def test_map_interface_and_arrays_for_maps(domain):
     z = sol.map
     assert isinstance(z, asj.AbstractMap) and z.values.shape == grid.shape
     assert z.jacobian().shape == grid.shape + (2, 2)
-    assert (sol.affine is None) == grid.has_boundary
+    assert hasattr(z, "affine") == (domain == "torus")  # a disk map has no affine part
     outline = z.outline()
     assert outline.shape == ((grid.n_theta,) if grid.has_boundary else (2,))
     assert float(grid.aspect_ratio(outline)) > 0

@@ -60,7 +60,7 @@ def test_t1s_bound_tension_anisotropy(gamma):
 def test_maxwell_relaxation_with_pinned_cells():
     gamma, s = 1.5, 0.02
     g0 = uniform(GRID, jnp.diag(jnp.array([1 + s, 1 - s])))
-    model = asj.ActiveSolid(gamma_t1=gamma, macro_deformation=jnp.eye(2), bulk_modulus=2.0)
+    model = asj.ActiveSolid(gamma_t1=gamma, options=asj.TorusOptions(macro_deformation=jnp.eye(2)), bulk_modulus=2.0)
     ts = np.linspace(0.0, 2.0, 5)
     tr = asj.simulate(GRID, g0, model=model, ts=ts, progress=False)
     st = np.asarray(tr.total_stress[:, 0, 0])

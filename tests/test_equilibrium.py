@@ -42,7 +42,7 @@ def test_linear_moduli_from_imposed_deformation(B):
     eps = 1e-4
 
     def mean_stress(F):
-        return asj.equilibrium(grid, g, bulk_modulus=B, p0=p0, macro_deformation=F).mean_stress
+        return asj.equilibrium(grid, g, bulk_modulus=B, p0=p0, options=asj.TorusOptions(macro_deformation=F)).mean_stress
 
     shear = jnp.array([[0.0, 1.0], [1.0, 0.0]])
     s_p, s_m = mean_stress(jnp.eye(2) + eps * shear), mean_stress(jnp.eye(2) - eps * shear)
@@ -59,13 +59,13 @@ def test_unstable_settings_are_rejected():
     with pytest.raises(ValueError, match="B must be > 1/2"):
         asj.equilibrium(grid, g, bulk_modulus=0.4)
     with pytest.raises(ValueError, match="B must be > 0"):
-        asj.equilibrium(grid, g, bulk_modulus=0.0, macro_deformation=jnp.eye(2))
+        asj.equilibrium(grid, g, bulk_modulus=0.0, options=asj.TorusOptions(macro_deformation=jnp.eye(2)))
     with pytest.raises(ValueError, match="either `eos` or `bulk_modulus`"):
         asj.equilibrium(grid, g, bulk_modulus=2.0, eos=lambda n: n)
     with pytest.raises(ValueError, match="macro_deformation"):
-        asj.equilibrium(grid, g, bulk_modulus=2.0, macro_deformation=jnp.array([[1.0, 0], [0, -1.0]]))
+        asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.TorusOptions(macro_deformation=jnp.array([[1.0, 0], [0, -1.0]])))
     # with the area fixed, 0 < B < 1/2 is allowed
-    sol = asj.equilibrium(grid, g, bulk_modulus=0.3, macro_deformation=jnp.eye(2))
+    sol = asj.equilibrium(grid, g, bulk_modulus=0.3, options=asj.TorusOptions(macro_deformation=jnp.eye(2)))
     assert bool(sol.converged)
 
 

@@ -32,7 +32,7 @@ def test_rim_cable_obeys_the_laplace_law_of_a_uniform_disk():
     c, n, B = 1.3, 1.1, 2.0
     for gamma in (0.5, 2.0):  # one compiled solve (Γ is data)
         e = asj.equilibrium(grid, _uniform(grid, c), density=n, bulk_modulus=B,
-                            boundary=asj.Free(line_tension=gamma))
+                            options=asj.DiskOptions(boundary=asj.Free(line_tension=gamma)))
         R = _laplace_radius(c, n, B, gamma)
         assert bool(e.converged) and bool(e.resolved)
         assert float(jnp.max(jnp.abs(e.w.values - R * grid.xi))) < 1e-10
@@ -46,7 +46,7 @@ def test_linear_theory_of_the_cable_is_the_derivative_of_the_closed_form():
     grid = asj.DiskGrid(8, 16)
     B, gamma = 2.0, 1e-3
     lin = asj.linear_equilibrium(grid, jnp.zeros(grid.shape), jnp.zeros(grid.shape), B,
-                                 boundary=asj.Free(line_tension=gamma))
+                                 options=asj.DiskOptions(boundary=asj.Free(line_tension=gamma)))
     h = 1e-6
     dR = (_laplace_radius(1.0, 1.0, B, h) - _laplace_radius(1.0, 1.0, B, -h)) / (2 * h)  # -1/3 for B = 2
     u = lin.displacement[..., 0] + 1j * lin.displacement[..., 1]
@@ -60,7 +60,7 @@ def test_gradient_in_the_line_tension_matches_central_differences():
 
     def loss(p):
         gam = p[0] + p[1] * jnp.cos(grid.theta)
-        e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Free(line_tension=gam), throw=False)
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Free(line_tension=gam)), throw=False)
         return jnp.mean(e.pressure) + jnp.sum(jnp.abs(e.w.values[0]) ** 2) / grid.n_theta
 
     with warnings.catch_warnings():
@@ -120,13 +120,13 @@ def test_unbalanced_tractions_are_refused_before_the_solve_and_free_rims_never_r
     grid = asj.DiskGrid(8, 16)
     g = _uniform(grid, 1.0)
     with pytest.raises(ValueError, match="`boundary`: the applied traction is not balanced"):
-        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Traction(lambda th: 0.1 + 0 * th))
+        asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Traction(lambda th: 0.1 + 0 * th)))
     with pytest.raises(ValueError, match="torque"):
-        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Traction(lambda th: 0.1j * jnp.exp(1j * th)))
-    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Traction(lambda th: 0.1 * jnp.exp(1j * th)))
+        asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Traction(lambda th: 0.1j * jnp.exp(1j * th))))
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Traction(lambda th: 0.1 * jnp.exp(1j * th))))
     assert bool(e.converged) and bool(e.resolved)
     with pytest.raises(ValueError, match="line_tension"):
-        asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Free(line_tension=-0.1))
+        asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Free(line_tension=-0.1)))
 
 
 def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
@@ -135,7 +135,7 @@ def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
 
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        e = asj.equilibrium(asj.DiskGrid(8, 16), metric(0, 0.2), bulk_modulus=2.0, refine=True, max_grid=(32, 64),
+        e = asj.equilibrium(asj.DiskGrid(8, 16), metric(0, 0.2), bulk_modulus=2.0, options=asj.DiskOptions(refine=True, max_grid=(32, 64)),
                             resolution_tol=1e-4)
     assert e.refinement_stop == "resolved" and bool(e.resolved) and not record
     shapes = [s[:2] for s in e.refinement]
@@ -144,13 +144,13 @@ def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
     assert all(b < a / 10 for a, b in zip(res, res[1:]))  # spectral: orders of magnitude per doubling
     with pytest.warns(asj.ResolutionWarning, match="creases"):
         c = asj.equilibrium(asj.DiskGrid(16, 32), plane_wave_disk_metric(asj.DiskGrid(16, 32), 1, 0.85, 0.1),
-                            bulk_modulus=2.0, refine=True)
+                            bulk_modulus=2.0, options=asj.DiskOptions(refine=True))
     # a converged solve whose rim crosses itself stops at once (a verdict from the margin or
     # the curvature alone is confirmed on the next doubling: the slow test below)
     assert c.refinement_stop == "cannot converge" and c.diagnosis.creased and bool(c.diagnosis.self_overlap)
     assert len(c.refinement) == 1 and bool(c.converged)
     with pytest.raises(TypeError, match="refine"):
-        asj.equilibrium(asj.PeriodicGrid(8), _uniform(asj.PeriodicGrid(8), 1.0), bulk_modulus=2.0, refine=True)
+        asj.equilibrium(asj.PeriodicGrid(8), _uniform(asj.PeriodicGrid(8), 1.0), bulk_modulus=2.0, options=asj.DiskOptions(refine=True))
 
 
 @pytest.mark.slow
@@ -158,7 +158,7 @@ def test_a_rim_cable_regularises_the_crease():
     """The creased case above with a cable Γ = 0.1: refinement converges spectrally to a
     resolved solution (measured 5e-3, 5e-4, 2e-5, 2e-8 on 16×32 to 128×256)."""
     g = lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), 0, 0.7, 0.3)  # noqa: E731
-    e = asj.equilibrium(asj.DiskGrid(16, 32), g, bulk_modulus=2.0, refine=True, boundary=asj.Free(line_tension=0.1))
+    e = asj.equilibrium(asj.DiskGrid(16, 32), g, bulk_modulus=2.0, options=asj.DiskOptions(refine=True, boundary=asj.Free(line_tension=0.1)))
     assert e.refinement_stop == "resolved" and bool(e.resolved)
     res = [s[2] for s in e.refinement]
     assert all(b < a / 5 for a, b in zip(res, res[1:]))
@@ -171,7 +171,7 @@ def test_line_tension_under_jit_and_vmap():
 
     @jax.jit
     def radius(gam):
-        e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=asj.Free(line_tension=gam), throw=False)
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Free(line_tension=gam)), throw=False)
         return jnp.mean(jnp.abs(e.w.values[0]))
 
     gams = jnp.array([0.0, 0.5])
@@ -194,7 +194,7 @@ def test_tracking_rate_follows_a_time_dependent_line_tension():
         return asj.Free(line_tension=lambda th: (0.2 + 0.05 * jnp.cos(th)) * (1 + 0.5 * t))
 
     def solve(t):
-        eq = asj.equilibrium(grid, g, density=n, bulk_modulus=2.0, boundary=bc(t))
+        eq = asj.equilibrium(grid, g, density=n, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc(t)))
         return _vec(eq.w.values), eq.multipliers
 
     t = 0.4
@@ -216,7 +216,7 @@ def test_a_uniform_disk_follows_the_laplace_law_of_a_ramped_cable(tmp_path):
     grid = asj.DiskGrid(8, 16)
     eye = _uniform(grid, 1.0)
     model = asj.ActiveSolid(m=jnp.zeros((2, 2)), mechanics=True, bulk_modulus=2.0,
-                            boundary=lambda t: asj.Free(line_tension=0.2 + 0.6 * t))
+                            options=asj.DiskOptions(boundary=lambda t: asj.Free(line_tension=0.2 + 0.6 * t)))
     ts = np.array([0.0, 0.5, 1.0])
     ck = tmp_path / "ck.npz"
     traj = asj.simulate(grid, eye, eye, model=model, ts=ts, progress=False, rtol=1e-9, atol=1e-11, checkpoint=ck)
@@ -253,7 +253,7 @@ def test_refine_stops_on_a_rim_that_crosses_itself():
     128×256 all fail, 410 s, before this stop); refine=True now stops on 32×64 with the cause."""
     g = lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), 6004, 0.7682707029049343,  # noqa: E731
                                           0.09043148742048396)
-    e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, refine=True)
+    e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(refine=True))
     assert e.refinement_stop == "cannot converge" and len(e.refinement) == 1 and not e.refinement[0][3]
     assert e.diagnosis.creased and not e.diagnosis.converged
 
@@ -265,7 +265,7 @@ def test_a_crease_verdict_without_self_overlap_is_confirmed_before_refinement_st
     the verdict confirmed on the next grid before stopping, refinement resolves it."""
     g = lambda xi: plane_wave_disk_metric(asj.DiskGrid(*xi.shape), 5043, 0.30506033275773714,  # noqa: E731
                                           0.3206219546031805)
-    e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, refine=True)
+    e = asj.equilibrium(asj.DiskGrid(32, 64), g, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(refine=True))
     assert e.refinement_stop == "resolved" and bool(e.resolved) and len(e.refinement) >= 2
 
 

@@ -111,11 +111,11 @@ def test_disk_descent_for_conservative_rims(rim):
     bc, max_mu = RIMS[rim]
     grid = asj.DiskGrid(16, 32)
     g = random_disk_metric(grid, 1, max_mu)
-    plain = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, throw=False, fallback=False)
+    plain = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc), throw=False, fallback=False)
     assert not bool(plain.converged)
     # throw=False: a dead load on a deforming rim exerts a small torque about the current
     # shape, which throw=True reports as an unbalanced load; converged is checked here
-    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=bc, throw=False)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc), throw=False)
     assert bool(e.converged)
     assert int(e.descent_steps) > 0
     assert float(e.boundary_residual) < 1e-9
@@ -135,7 +135,7 @@ def test_disk_descent_only_for_conservative_rims():
     g = random_disk_metric(grid, 0, 0.2)
     mixed = asj.Mixed(lambda th: 0.5 + 0.5 * np.cos(th), lambda th: 0.9 * jnp.exp(1j * th))
     assert _descent_kind(mixed) == ""
-    e = asj.equilibrium(grid, g, bulk_modulus=2.0, boundary=mixed, throw=False)
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0, options=asj.DiskOptions(boundary=mixed), throw=False)
     assert int(e.descent_steps) == 0
 
 
@@ -254,21 +254,23 @@ def test_trajectory_arrays_plug_into_the_statics():
 
 
 def test_one_name_per_problem_on_both_grids():
-    """`linear_equilibrium` and `airy_stress` take either grid (the disk names stay as aliases)."""
+    """`equilibrium`, `linear_equilibrium` and `airy_stress` take either grid; each returns
+    its domain's final solution class, an instance of the one abstract class per problem."""
     import warnings
 
-    disk = asj.DiskGrid(8, 16)
-    X, Y = disk.xi.real, disk.xi.imag
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", asj.ResolutionWarning)
-        a = asj.linear_equilibrium(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
-        with pytest.warns(DeprecationWarning, match="linear_equilibrium"):
-            old_name = asj.linear_disk_equilibrium
-        b = old_name(disk, 0.02 * X * Y, 0.01 * Y, 2.0)
-    assert float(jnp.max(jnp.abs(a.displacement - b.displacement))) == 0.0
-    th = X**2 * Y
-    with pytest.warns(DeprecationWarning, match="airy_stress"):
-        old_airy = asj.airy_stress_disk
-    assert float(jnp.max(jnp.abs(asj.airy_stress(disk, th) - old_airy(disk, th)))) == 0.0
-    with pytest.raises(TypeError, match="`boundary`"):
-        asj.linear_equilibrium(asj.PeriodicGrid(8), 0.0, 0.0, 2.0, boundary=asj.Free())
+    final = {"torus": (asj.TorusEquilibriumSolution, asj.TorusLinearSolution),
+             "disk": (asj.DiskEquilibriumSolution, asj.DiskLinearSolution)}
+    for kind, grid in (("torus", asj.PeriodicGrid(8)), ("disk", asj.DiskGrid(8, 16))):
+        X, Y = grid.xi.real, grid.xi.imag
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", asj.ResolutionWarning)
+            lin = asj.linear_equilibrium(grid, 0.02 * jnp.sin(X) * jnp.cos(Y), 0.01 * jnp.sin(Y), 2.0)
+            eq = asj.equilibrium(grid, jnp.broadcast_to(jnp.diag(jnp.array([1.1, 0.9])), grid.shape + (2, 2)),
+                                 bulk_modulus=2.0)
+        assert type(eq) is final[kind][0] and isinstance(eq, asj.EquilibriumSolution)
+        assert type(lin) is final[kind][1] and isinstance(lin, asj.LinearSolution)
+        assert bool(eq.converged) and bool(lin.converged)
+        th = jnp.sin(X) ** 2 * jnp.cos(Y)
+        assert asj.airy_stress(grid, th).shape == grid.shape + (2, 2)
+    with pytest.raises(TypeError):  # an abstract solution class cannot be built
+        asj.EquilibriumSolution()

@@ -300,7 +300,8 @@ def _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps, ed
     cont = None
     if start == "continuum" or rim == "clamped":
         cont = continuum_equilibrium(grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus, eos=eos,
-                                     p0=tissue.p0, boundary=boundary, throw=throw)
+                                     p0=tissue.p0, options=_disk_domain.DiskOptions(boundary=boundary),
+                                     throw=throw)
     if start == "continuum":
         z = cont.w.interpolate(vl[:, 0] + 1j * vl[:, 1])
     else:

@@ -10,6 +10,7 @@ from ._beltrami import (
     log_conformal_factor as log_conformal_factor,
 )
 from ._domain import DiskDomain as DiskDomain
+from ._options import DiskOptions as DiskOptions
 from ._equilibrium import (
     AbstractBoundary as AbstractBoundary,
     Clamped as Clamped,

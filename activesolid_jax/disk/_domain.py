@@ -5,16 +5,34 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .._domain import AbstractDomain, register_domain, reject_options
+from .._domain import AbstractDomain, AbstractTracker, register_domain
 from .._errors import check_converged
 from ._beltrami import disk_beltrami_flow, disk_isothermal_coordinates
-from ._equilibrium import (Free, _fields_from_w, _tracking_preconditioner, _tracking_rate, _vec, boundary_at,
+from ._equilibrium import (AbstractBoundary, Clamped, Free, _fields_from_w, _tracking_preconditioner, _tracking_rate, _vec, boundary_at,
                            disk_equilibrium, linear_disk_equilibrium)
 from ._grid import DiskGrid, DiskMap
+from ._options import DiskOptions
 
 #: disk Beltrami residual (truncation included) above which a solve inside the ODE right-hand
 #: side counts as failed (the step is then rejected)
 DYNAMICS_RESIDUAL_TOL = 1e-2
+
+
+class RampedCable:
+    """``t ↦ Free(line_tension=Γ0 + Γ̇ t)``: a rim cable ramped in time (a hashable callable, so
+    that a jitted run compiles once per value)."""
+
+    def __init__(self, gam0: float, gdot: float):
+        self.gam0, self.gdot = gam0, gdot
+
+    def __call__(self, t):
+        return Free(line_tension=self.gam0 + self.gdot * t)
+
+    def __eq__(self, other):
+        return isinstance(other, RampedCable) and (self.gam0, self.gdot) == (other.gam0, other.gdot)
+
+    def __hash__(self):
+        return hash((self.gam0, self.gdot))
 
 
 class DiskDomain(AbstractDomain):
@@ -22,41 +40,36 @@ class DiskDomain(AbstractDomain):
 
     name = "disk"
     grid_type = DiskGrid
+    options_type = DiskOptions
 
     def grid_from_metadata(self, meta: dict) -> DiskGrid:
         return DiskGrid(int(meta["n_r"]), int(meta["n_theta"]))
 
-    def isothermal(self, grid, g, *, solver, throw, normalization="natural", residual_tol=None, **options):
-        reject_options("isothermal_coordinates", grid, options)
-        return disk_isothermal_coordinates(grid, g, normalization=normalization, throw=throw,
-                                           residual_tol=residual_tol, solver=solver)
+    def isothermal(self, grid, g, options: DiskOptions, *, throw):
+        return disk_isothermal_coordinates(grid, g, normalization=options.normalization, throw=throw,
+                                           residual_tol=options.residual_tol, solver=options.solver)
 
-    def beltrami_flow(self, grid, z, f, *, solver, throw, trace_rate=0.0, normalization="natural", **options):
-        reject_options("beltrami_flow", grid, options)
-        sol = disk_beltrami_flow(grid, z, f, trace_rate, boundary=normalization, solver=solver)
+    def beltrami_flow(self, grid, z, f, options: DiskOptions, *, throw):
+        sol = disk_beltrami_flow(grid, z, f, options.trace_rate, boundary=options.normalization,
+                                 solver=options.solver)
         if throw:
             msg = ("beltrami_flow: the disk flow solve failed (residual of ∂̄_z ż = f above its tolerance, or "
                    "non-finite values); refine the grid or check that z and f are smooth")
             sol = check_converged(sol, sol.converged, msg, lambda: f"residual={float(sol.residual):.3e}")
         return sol
 
-    def equilibrium(self, grid, g, *, macro_deformation=None, gmres_restart=None, boundary=None, **kwargs):
-        if macro_deformation is not None:
-            raise TypeError("`macro_deformation` applies to PeriodicGrid only; on the disk use `boundary`")
-        if gmres_restart is not None:
-            raise TypeError("`gmres_restart` applies to PeriodicGrid only; on the disk pass "
-                            "`solver=KrylovCollocation(restart=...)`")
-        known = {"density", "bulk_modulus", "p0", "eos", "rtol", "max_steps", "throw", "resolution_tol",
-                 "require_resolved", "fallback", "solver", "initial", "refine", "max_grid"}
-        reject_options("equilibrium", grid, {k: v for k, v in kwargs.items() if k not in known})
-        return disk_equilibrium(grid, g, boundary="free" if boundary is None else boundary, **kwargs)
+    def equilibrium(self, grid, g, options: DiskOptions, **common):
+        if callable(options.boundary) and not isinstance(options.boundary, AbstractBoundary):
+            raise TypeError("equilibrium: `options.boundary` is a callable t ↦ boundary, which only the dynamics "
+                            "take (ActiveSolid(options=...)); pass the boundary at one time")
+        return disk_equilibrium(grid, g, boundary=options.boundary, solver=options.solver, refine=options.refine,
+                                max_grid=options.max_grid, **common)
 
-    def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, *, boundary=None, solver=None,
-                           resolution_tol=None, require_resolved=False, **options):
-        reject_options("linear_equilibrium", grid, options)
-        return linear_disk_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0=p0,
-                                       boundary="free" if boundary is None else boundary, solver=solver,
-                                       resolution_tol=resolution_tol, require_resolved=require_resolved)
+    def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options: DiskOptions, *,
+                           resolution_tol=None, require_resolved=False):
+        return linear_disk_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0=p0, boundary=options.boundary,
+                                       solver=options.solver, resolution_tol=resolution_tol,
+                                       require_resolved=require_resolved)
 
     def rate_basis(self, grid, order: int, **kwargs):
         from ._bases import ZernikeRate
@@ -64,44 +77,65 @@ class DiskDomain(AbstractDomain):
         return ZernikeRate(grid, order, **kwargs)
 
     # ---- dynamics ----
-    def check_model_options(self, model) -> bool:
-        if model.macro_deformation is not None:
-            raise TypeError("`model.macro_deformation` applies to PeriodicGrid only; on the disk use `model.boundary`")
-        bc = boundary_at(model.boundary, 0.0)
-        return bc is None or isinstance(bc, Free) or (isinstance(bc, str) and bc == "free")
+    def options_from_config(self, model: dict, grid) -> DiskOptions:
+        # `model.boundary` = 'clamped' holds the rim on the unit circle; a free rim may carry a
+        # cable `line_tension`, ramped at `line_tension_rate` (docs/cli.md)
+        if model["boundary"] == "clamped":
+            return DiskOptions(boundary=Clamped(grid.xi[0]))
+        if model["line_tension_rate"]:
+            return DiskOptions(boundary=RampedCable(float(model["line_tension"]), float(model["line_tension_rate"])))
+        if model["line_tension"]:
+            return DiskOptions(boundary=Free(line_tension=float(model["line_tension"])))
+        return DiskOptions()
+
+    def area_is_free(self, options: DiskOptions) -> bool:
+        bc = boundary_at(options.boundary, 0.0)
+        return isinstance(bc, Free) or (isinstance(bc, str) and bc == "free")
 
     def mechanics(self, grid, g, density, model, warm=None, t=None):
-        bc = boundary_at(model.boundary, jnp.zeros((), g.dtype) if t is None else jnp.asarray(t, g.dtype))
-        kw = {} if bc is None else {"boundary": bc}
+        bc = boundary_at(self.check_options(model.options, "model.options").boundary, jnp.zeros((), g.dtype) if t is None else jnp.asarray(t, g.dtype))
         return disk_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                throw=False, initial=warm, **kw)
+                                throw=False, initial=warm, boundary=bc, solver=self.check_options(model.options, "model.options").solver)
 
-    def dynamics_isothermal_options(self) -> dict:
-        return {"residual_tol": DYNAMICS_RESIDUAL_TOL}
+    def dynamics_options(self, options: DiskOptions) -> DiskOptions:
+        # natural gauge (the dynamics' frame), and a failed-solve threshold that rejects the step
+        return DiskOptions(solver=options.solver, residual_tol=DYNAMICS_RESIDUAL_TOL)
 
     def filter_rate(self, grid, rate):
         return grid.dealias(rate)  # keep Chebyshev/Fourier truncation noise from accumulating
 
-    def tracks_equilibrium(self, model) -> bool:
-        return model.needs_mechanics()
+    def tracker(self, model):
+        return DiskTracker() if model.needs_mechanics() else None
 
-    def tracked_initial(self, grid, g0, density, model, t=None):
-        eq = self.mechanics(grid, g0, density, model, t=t)
+
+class DiskTracker(AbstractTracker):
+    """The disk's force balance carried along a run: the state is ``(w, multipliers)``, ``w``
+    the node positions as real pairs ``(n_r, n_theta, 2)`` (docs/theory.md §3.3)."""
+
+    checkpoint_keys = ("w", "multipliers")
+
+    def initial(self, grid, g0, density, model, t=None):
+        eq = DISK.mechanics(grid, g0, density, model, t=t)
         nan = jnp.asarray(jnp.nan, g0.dtype)
         return (jnp.where(eq.converged, _vec(eq.w.values), nan), jnp.where(eq.converged, eq.multipliers, nan))
 
-    def tracked_preconditioner(self, grid, density, model, dtype):
+    def preconditioner(self, grid, density, model, dtype):
         return _tracking_preconditioner(grid, density, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                        boundary=model.boundary, dtype=dtype)
+                                        boundary=DISK.check_options(model.options, "model.options").boundary,
+                                        dtype=dtype)
 
-    def tracked_fields(self, grid, g, density, model, wy):
-        wv = wy[0][..., 0] + 1j * wy[0][..., 1]
+    def fields(self, grid, g, density, model, state):
+        wv = self.warm_start(state)
         Jw, stress, p, tot, n_phys = _fields_from_w(grid, g, density, model.bulk_modulus, model.p0, wv)
         return DiskMap(grid, wv), Jw, stress, p, tot, n_phys
 
-    def tracked_rate(self, grid, g, density, wy, dg, dn, model, relax, pre, t=None):
-        return _tracking_rate(grid, g, density, wy, dg, dn, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                              boundary=model.boundary, relax=relax, pre=pre, t=t)
+    def rate(self, grid, g, density, state, dg, dn, model, relax, pre, t=None):
+        return _tracking_rate(grid, g, density, state, dg, dn, bulk_modulus=model.bulk_modulus, p0=model.p0,
+                              boundary=DISK.check_options(model.options, "model.options").boundary, relax=relax,
+                              pre=pre, t=t)
+
+    def warm_start(self, state):
+        return state[0][..., 0] + 1j * state[0][..., 1]
 
 
 DISK = register_domain(DiskDomain())

@@ -244,8 +244,68 @@ def boundary_at(boundary, t):
     return boundary
 
 
-# --------------------------------------------------------------- solution type
-DiskEquilibriumSolution = EquilibriumSolution  # the one solution type (old name)
+# --------------------------------------------------------------- solution types
+class DiskEquilibriumSolution(EquilibriumSolution):
+    """The force balance on the disk (:func:`equilibrium`): the fields of
+    :class:`EquilibriumSolution` (`residual` at the interior nodes, without the θ-Nyquist
+    component that the collocation replaces) and
+
+    - `boundary_residual`: the max error of the rim condition in the same units (clamped rows
+      in units of length × stress scale);
+    - `multipliers`: the gauge multipliers (zero for balanced loads; on a free rim a net force
+      that only truncation creates, part of `resolution`);
+    - `truncation`: the part of ``Div P`` that the collocation does not solve (its θ-Nyquist
+      component and the force balance at the rim nodes, where the rim condition stands
+      instead; relative like `residual`: a truncation indicator, small when the grid resolves
+      the solution);
+    - `diagnosis`: a :class:`RimDiagnosis` of the rim and the interior (what limits the
+      resolution; docs/theory.md "The free rim"), computed when a converged solve is not
+      resolved or a solve failed, else None;
+    - `refinement`, `refinement_stop` (``DiskOptions(refine=True)``): the grid sequence with
+      each step's ``(n_r, n_theta, resolution, converged)``, and why it stopped; else None.
+
+    ``w.boundary()`` is the tissue's rim.
+    """
+
+    w: DiskMap
+    stress: Array
+    pressure: Array
+    total_stress: Array
+    density: Array
+    residual: Array
+    result: optx.RESULTS
+    num_steps: Array
+    descent_steps: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
+    residual_tol: float = eqx.field(static=True)
+    boundary_residual: Array
+    multipliers: Array
+    truncation: Array
+    diagnosis: object = None
+    refinement: tuple | None = eqx.field(static=True, default=None)
+    refinement_stop: str | None = eqx.field(static=True, default=None)
+
+
+class DiskLinearSolution(LinearSolution):
+    """The linearised response on the disk (:func:`linear_equilibrium`): the fields of
+    :class:`LinearSolution` and `conformal` (the conformal part ``ν`` of the
+    conformal–isogonal decomposition, complex), `residual` and `result` of the collocated
+    solve."""
+
+    displacement: Array
+    total_stress: Array
+    airy: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
+    conformal: Array
+    residual: Array
+    result: optx.RESULTS
+
+    @property
+    def converged(self) -> Array:
+        """The collocated linear solve succeeded."""
+        return self.result == optx.RESULTS.successful
 
 
 def _vec(c):
@@ -510,9 +570,9 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     ok = (ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol) & (lax.stop_gradient(bres) <= tol))
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
-    out = EquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res_coll, result, steps, descent_steps,
-                              jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol,
-                              boundary_residual=bres, multipliers=lam, truncation=trunc, residual_tol=tol)
+    out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res_coll, result, steps, descent_steps,
+                                  jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol, tol,
+                                  bres, lam, trunc)
     return out, ok, lam_rel, tol
 
 
@@ -865,7 +925,6 @@ def _load(grid, follower, tp, F):
 
 
 # ---------------------------------------------------------------- linear theory
-DiskLinearSolution = LinearSolution  # the one solution type (old name)
 
 
 def linear_stress(grid: DiskGrid, u, log_lambda, delta_n, bulk_modulus, p0=1.0):
@@ -948,8 +1007,8 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
     tol = default_resolution_tol(dtype) if resolution_tol is None else float(resolution_tol)
     uc = u[..., 0] + 1j * u[..., 1]
-    sol = LinearSolution(u, sig, theta, spectral_tail(grid, uc, jnp.max(jnp.abs(uc - jnp.mean(uc)))), tol,
-                         conformal=nu, residual=res, result=result)
+    sol = DiskLinearSolution(u, sig, theta, spectral_tail(grid, uc, jnp.max(jnp.abs(uc - jnp.mean(uc)))), tol,
+                             nu, res, result)
     report_resolution("linear_equilibrium", grid, sol.converged, sol.resolution, tol, require_resolved)
     return sol
 

@@ -8,10 +8,11 @@ from ._beltrami import (
     solve_beltrami as solve_beltrami,
 )
 from ._domain import TorusDomain as TorusDomain
-from ._equilibrium import EquilibriumSolution as EquilibriumSolution
+from ._options import TorusOptions as TorusOptions
+from ._equilibrium import TorusEquilibriumSolution as TorusEquilibriumSolution
 from ._grid import PeriodicGrid as PeriodicGrid, PeriodicMap as PeriodicMap
 from ._linear import (
-    LinearSolution as LinearSolution,
+    TorusLinearSolution as TorusLinearSolution,
     airy_source as airy_source,
     navier_displacement as navier_displacement,
     solve_biharmonic as solve_biharmonic,

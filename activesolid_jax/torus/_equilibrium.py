@@ -48,6 +48,27 @@ from .._tolerances import tolerance
 
 
 
+class TorusEquilibriumSolution(EquilibriumSolution):
+    """The force balance on the torus (:func:`equilibrium`): the fields of
+    :class:`EquilibriumSolution` and `mean_stress`, the area-averaged total Cauchy stress over
+    the physical cell (zero with free periods; the homogenised stress when
+    ``TorusOptions.macro_deformation`` imposes F̄). ``w.affine_matrix`` is F̄."""
+
+    w: PeriodicMap
+    stress: Array
+    pressure: Array
+    total_stress: Array
+    density: Array
+    residual: Array
+    result: optx.RESULTS
+    num_steps: Array
+    descent_steps: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
+    residual_tol: float = eqx.field(static=True)
+    mean_stress: Array
+
+
 def _sym(s):
     return jnp.array([[s[0], s[1]], [s[1], s[2]]])
 
@@ -292,19 +313,10 @@ def torus_equilibrium(
     resolution_tol: float | None = None,
     require_resolved: bool = False,
     fallback: bool | None = None,
-    boundary=None,
-    solver=None,
-) -> EquilibriumSolution:
+) -> TorusEquilibriumSolution:
     """Force balance on the torus (the implementation behind :func:`equilibrium`):
     Newton–Krylov on the energy of docs/theory.md §3.2 with the energy-descent fallback.
-    Torus options: `macro_deformation`, `gmres_restart`; `boundary` (other than "free") and
-    `solver` belong to the disk and raise ``TypeError``."""
-    if solver is not None:
-        raise TypeError("`solver` (KrylovCollocation/DenseCollocation) applies to DiskGrid only; the torus "
-                        "force balance is always Newton–Krylov (tune it with `gmres_restart`)")
-    if boundary is not None and not (isinstance(boundary, str) and boundary == "free"):
-        raise TypeError("`boundary` applies to DiskGrid only (the torus has no boundary; fix the periods "
-                        "with `macro_deformation`)")
+    `macro_deformation` and `gmres_restart` are those of :class:`TorusOptions`."""
     gmres_restart = 40 if gmres_restart is None else int(gmres_restart)
     g = check_metric(grid, jnp.asarray(g), "g")
     dtype = g.dtype
@@ -314,12 +326,12 @@ def torus_equilibrium(
     eos = resolve_eos(eos, bulk_modulus, p0)
     nbar = jnp.mean(density)
     free = macro_deformation is None
-    B_eff = check_eos_stability(eos, p0, nbar, free, "with free periods; impose `macro_deformation` to fix the area instead")
+    B_eff = check_eos_stability(eos, p0, nbar, free, "with free periods; impose `options.macro_deformation` to fix the area instead")
     if not free:
         Fm = jnp.asarray(macro_deformation, dtype)
         if Fm.shape != (2, 2):
-            raise ValueError(f"`macro_deformation` must have shape (2, 2), got {Fm.shape}")
-        Fm = _fail(Fm, ~jnp.all(jnp.isfinite(Fm)) | ~(det2(Fm) > 0), "`macro_deformation` must be finite with det > 0")
+            raise ValueError(f"`options.macro_deformation` must have shape (2, 2), got {Fm.shape}")
+        Fm = _fail(Fm, ~jnp.all(jnp.isfinite(Fm)) | ~(det2(Fm) > 0), "`options.macro_deformation` must be finite with det > 0")
     if rtol is None:
         rtol = tolerance("torus_newton_rtol", dtype)
 
@@ -347,6 +359,5 @@ def torus_equilibrium(
         resolution_tol = default_resolution_tol(dtype)
     report_resolution("equilibrium", grid, ok, fields[-1], resolution_tol, require_resolved)
     sigma, p, sig_tot, mean_stress, n_phys, res_, result, steps, descent_steps, resolution = fields
-    return EquilibriumSolution(w, sigma, p, sig_tot, n_phys, res_, result, steps, descent_steps, resolution,
-                               float(resolution_tol), mean_stress=mean_stress,
-                               residual_tol=tolerance("torus_force_tol", dtype))
+    return TorusEquilibriumSolution(w, sigma, p, sig_tot, n_phys, res_, result, steps, descent_steps, resolution,
+                                    float(resolution_tol), tolerance("torus_force_tol", dtype), mean_stress)

@@ -28,6 +28,7 @@ that makes the mean stress vanish.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -36,6 +37,20 @@ from .._resolution import default_resolution_tol, report_resolution, spectral_ta
 from .._solutions import LinearSolution
 from .._stress import airy_stress
 from .._validate import _fail, check_scalar_field
+
+
+class TorusLinearSolution(LinearSolution):
+    """The linearised response on the torus (:func:`linear_equilibrium`): the fields of
+    :class:`LinearSolution` and `dilation`, the uniform strain ``e`` of ``u = e z + ∇θ``
+    (`displacement` stores the periodic part ``∇θ``). The solve is a direct spectral
+    inversion (``converged`` is True)."""
+
+    displacement: Array
+    total_stress: Array
+    airy: Array
+    resolution: Array
+    resolution_tol: float = eqx.field(static=True)
+    dilation: Array
 
 
 
@@ -82,20 +97,13 @@ def solve_biharmonic(grid: PeriodicGrid, source) -> Float[Array, "n n"]:
 
 
 def torus_linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
-                       resolution_tol: float | None = None, require_resolved: bool = False, boundary=None,
-                       solver=None) -> LinearSolution:
-    """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ``.
+                             resolution_tol: float | None = None,
+                             require_resolved: bool = False) -> TorusLinearSolution:
+    """Linearised free-period equilibrium via the Airy function: ``u = e z + ∇θ`` (corrected
+    eq. Airy_linear, docs/theory.md §2).
 
     `resolution_tol`, `require_resolved`: as in :func:`equilibrium` (a displacement the
-    grid does not resolve warns, or raises with `require_resolved`).
-
-    **On a** :class:`DiskGrid` this is :func:`linear_disk_equilibrium` (`boundary`, `solver`
-    apply there; on the torus they are a ``TypeError``) and returns a
-    :class:`DiskLinearSolution`."""
-    if boundary is not None:
-        raise TypeError("`boundary` applies to DiskGrid only (the torus has no boundary)")
-    if solver is not None:
-        raise TypeError("`solver` applies to DiskGrid only (the torus linear problem is a direct spectral solve)")
+    grid does not resolve warns, or raises with `require_resolved`)."""
     B = _check_B(bulk_modulus)
     ll = check_scalar_field(grid, log_lambda, "log_lambda")
     dn = check_scalar_field(grid, delta_n, "delta_n")
@@ -103,7 +111,7 @@ def torus_linear_equilibrium(grid: PeriodicGrid, log_lambda, delta_n, bulk_modul
     e = jnp.mean(B * dn - ll) / (2 * B - 1)
     u = grid.gradient(theta)
     tol = default_resolution_tol(u.dtype) if resolution_tol is None else float(resolution_tol)
-    sol = LinearSolution(u, airy_stress(grid, theta, p0), theta, spectral_tail(grid, u[..., 0] + 1j * u[..., 1]),
-                         tol, dilation=e)
+    sol = TorusLinearSolution(u, airy_stress(grid, theta, p0), theta,
+                              spectral_tail(grid, u[..., 0] + 1j * u[..., 1]), tol, e)
     report_resolution("linear_equilibrium", grid, True, sol.resolution, tol, require_resolved)
     return sol
