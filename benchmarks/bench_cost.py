@@ -13,8 +13,9 @@ the same run and on the same machine, the warm time of:
 - ``simulate`` of the convergent-extension drive on a 16×32 disk with force balance and T1s
   (two saved times, ``t = 0.5``).
 
-Each case runs in a fresh subprocess per tree (cold compile excluded: one warm-up call,
-then the median of `--repeat` calls). The baseline and the current tree alternate case by
+Also the disk gradient, the disk linear theory and the statics of 1152 cells on the torus.
+Each case runs in a fresh subprocess per tree: the first call (compile included) is timed,
+then the median of `--repeat` warm calls. The baseline and the current tree alternate case by
 case so that machine drift hits both. Prints the table with the ratio current / baseline.
 
 Run (the baseline is the commit before the robust-solve work, 2550fb4, or the one before
@@ -83,6 +84,28 @@ def run():
     tr = asj.simulate(grid, g0, model=model, ts=[0.0, 0.25, 0.5], progress=False)
     jax.block_until_ready(tr.w)
 """,
+    "disk 32×64 gradient": """
+grid = asj.DiskGrid(32, 64)
+g = disk_metric_with_max_mu(grid, 0.3)
+X = grid.xi.real
+f = jax.jit(jax.grad(lambda B: jnp.sum(X * asj.equilibrium(grid, g, bulk_modulus=B, throw=False).w.values.real)))
+def run():
+    jax.block_until_ready(f(2.0))
+""",
+    "disk 32×64 linear equilibrium": """
+grid = asj.DiskGrid(32, 64)
+X, Y = grid.xi.real, grid.xi.imag
+def run():
+    jax.block_until_ready(asj.linear_equilibrium(grid, 0.05 * X * Y, 0.02 * Y, 2.0).displacement)
+""",
+    "cells 1152 statics (torus)": """
+from activesolid_jax import cells
+grid = asj.PeriodicGrid(16)
+g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.3), lam_amp=0.1)
+tis = cells.Tissue.from_metric(grid, g, n_cells=1152)
+def run():
+    jax.block_until_ready(cells.equilibrium(tis, bulk_modulus=2.0).centroids)
+""",
 }
 
 PRELUDE = """
@@ -97,13 +120,15 @@ warnings.simplefilter("ignore")
 """
 
 TAIL = """
+t = time.perf_counter()
 run()
+first = time.perf_counter() - t
 ts = []
 for _ in range({repeat}):
     t = time.perf_counter()
     run()
     ts.append(time.perf_counter() - t)
-print("RESULT", json.dumps(statistics.median(ts)))
+print("RESULT", json.dumps([first, statistics.median(ts)]))
 """
 
 
@@ -124,14 +149,16 @@ def main():
     ap.add_argument("--case", action="append", default=None, help="run only this case (repeatable)")
     a = ap.parse_args()
     here = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
-    print("| case | baseline warm [s] | current warm [s] | current / baseline |")
-    print("|---|---|---|---|")
+    print("| case | baseline first call [s] | current first call [s] | ratio | baseline warm [s] | "
+          "current warm [s] | current / baseline |")
+    print("|---|---|---|---|---|---|---|")
     for case in a.case or CASES:
         if case not in CASES:
             raise SystemExit(f"unknown case {case!r}; cases: {', '.join(CASES)}")
         base = measure(os.path.abspath(a.baseline), case, a.repeat)
         cur = measure(here, case, a.repeat)
-        print(f"| {case} | {base:.3f} | {cur:.3f} | {cur / base:.2f} |", flush=True)
+        print(f"| {case} | {base[0]:.2f} | {cur[0]:.2f} | {cur[0] / base[0]:.2f} | {base[1]:.3f} | {cur[1]:.3f} | "
+              f"{cur[1] / base[1]:.2f} |", flush=True)
 
 
 if __name__ == "__main__":
