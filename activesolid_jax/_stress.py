@@ -184,6 +184,67 @@ def check_eos_stability(eos: Callable, p0, n_bar, free: bool, remedy: str):
     return B_eff
 
 
+class Material(eqx.Module):
+    """The tissue's material at the Lagrangian nodes: what the force balance needs besides the
+    map (docs/theory.md §3.2).
+
+    **Fields:** `g`, the tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``);
+    `density`, the cell density per unit ξ-area ``(*grid.shape)`` (units ``n0``); `eos`, the
+    equation of state ``n ↦ P(n)`` (e.g. :class:`LinearEOS`); `p0`, the reference pressure.
+
+    Its methods are the pointwise constitutive laws at a deformation gradient ``F = Dw``:
+    the energy density ``W = W_t + W_p`` and its first Piola stress (paper eqs.
+    stress-metric-relation, pressure_constitutive), and the Cauchy stresses.
+    """
+
+    g: Float[Array, "*grid 2 2"]
+    density: Float[Array, "*grid"]
+    eos: Callable
+    p0: Float[Array, ""]
+
+    @classmethod
+    def from_arguments(cls, grid: AbstractGrid, g, density=1.0, bulk_modulus=None, p0=1.0,
+                       eos: Callable | None = None) -> "Material":
+        """Validated material from the front doors' arguments: `g` SPD on `grid`, `density`
+        positive (scalar or field), `p0 > 0`, and either `bulk_modulus` (``LinearEOS(B, p0)``)
+        or an `eos` callable."""
+        g = check_metric(grid, jnp.asarray(g), "g")
+        dtype = g.dtype
+        density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
+        p0 = jnp.asarray(p0, dtype)
+        p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
+        return cls(g, density, resolve_eos(eos, bulk_modulus, p0), p0)
+
+    def stop_gradient(self) -> "Material":
+        """The same material with no gradient flowing through its arrays."""
+        dynamic, static = eqx.partition(self, eqx.is_array)
+        return eqx.combine(jax.lax.stop_gradient(dynamic), static)
+
+    def energy_density(self, F):
+        """``W = W_t(F; g) + W_p(det F)`` per unit ξ-area (docs/theory.md §3.2)."""
+        return tension_energy_density(F, self.g, self.p0) + pressure_energy_density(det2(F), self.density, self.eos)
+
+    def piola(self, F):
+        """First Piola stress ``∂W/∂F`` per unit ξ-area (:func:`first_piola`)."""
+        return first_piola(F, self.g, self.density, self.eos, self.p0)
+
+    def tension_piola(self, F):
+        """Tensile first Piola stress ``∂W_t/∂F`` (its scale measures the force residual)."""
+        return tension_piola(F, self.g, self.p0)
+
+    def stresses(self, F):
+        """``(σ, p, σ - p I, n)``: the tensile Cauchy stress, the pressure ``P(n)``, the total
+        stress and the physical density ``n = n_ξ / det F`` at `F`."""
+        sigma = stress_from_jacobian(F, self.g, self.p0)
+        n_phys = self.density / det2(F)
+        p = self.eos(n_phys)
+        return sigma, p, sigma - p[..., None, None] * jnp.eye(2, dtype=sigma.dtype), n_phys
+
+    def stability(self, n_bar, free: bool, remedy: str):
+        """``B_eff = P'(n̄)/p0``, failing on an unstable EOS (:func:`check_eos_stability`)."""
+        return check_eos_stability(self.eos, self.p0, n_bar, free, remedy)
+
+
 def airy_stress(grid, theta, p0=1.0) -> Float[Array, "*grid 2 2"]:
     """``σ^tot_αβ = p0 (∂α∂β θ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed
     Δ²θ), on a :class:`PeriodicGrid` or a :class:`DiskGrid` (spectral derivatives of either)."""

@@ -60,11 +60,11 @@ from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from .._newton import _check_reference, _stop
 from .._solutions import EquilibriumSolution, LinearSolution
 from .._stress import airy_stress
-from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
-                      stress_from_jacobian, tension_energy_density, tension_piola)
+from .._stress import (Material, first_piola, pressure_balance_scale, resolve_eos,
+                      stress_from_jacobian)
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
-from .._validate import _fail, all_concrete, check_metric, check_scalar_field, is_concrete
+from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
 from .._tolerances import tolerance
 
@@ -423,7 +423,7 @@ def _descent_kind(bc) -> str:
 _CLAMP_SPRING = 4.0
 
 
-def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=None, gamma=None):
+def _energy_descent(grid, mat, w0, max_steps, kind="dead", load=None, gamma=None):
     """Minimise the quadrature energy of the disk (docs/theory.md §3.2, as on the torus),
 
         E(w) = Σ weights (W_t + W_p)(Dw) - (load potential),
@@ -446,14 +446,13 @@ def _energy_descent(grid, g, density, eos, p0, w0, max_steps, kind="dead", load=
         F = grid.jacobian(w)
         J = det2(F)
         Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
-        W = tension_energy_density(Fs, g, p0) + pressure_energy_density(det2(Fs), density, eos)
-        E = jnp.sum(wts * W)
+        E = jnp.sum(wts * mat.energy_density(Fs))
         if kind == "dead":
             E = E - (2 * np.pi / grid.n_theta) * jnp.sum(load * w[0])
         elif kind == "follower":
             E = E - load[0, 0] * jnp.sum(wts * J)
         elif kind == "clamped":  # a stiff spring to the prescribed rim w_b = w0[0]; Newton then imposes it exactly
-            E = E + _CLAMP_SPRING * p0 * grid.n_r * (np.pi / grid.n_theta) * jnp.sum((w[0] - w0[0]) ** 2)
+            E = E + _CLAMP_SPRING * mat.p0 * grid.n_r * (np.pi / grid.n_theta) * jnp.sum((w[0] - w0[0]) ** 2)
         if gamma is not None:
             E = E + cable_energy(grid, w[0], gamma)
         return jnp.where(jnp.all(J > 0), E, jnp.inf)
@@ -477,10 +476,11 @@ def _mean_clamp(mask) -> float:
 
 
 @eqx.filter_jit
-def _initial_guess(grid, g, density, eos, p0, solver, gamma_bar=0.0):
+def _initial_guess(grid, mat, solver, gamma_bar=0.0):
     """The isothermal reference scaled so that the mean pressure balances the mean tension
     (and a rim cable's mean Γ: on a uniform disk of radius R, ``R P(n/R²) = p0 + Γ``)."""
-    g, density, p0, gamma_bar = lax.stop_gradient((g, density, p0, gamma_bar))
+    mat, gamma_bar = mat.stop_gradient(), lax.stop_gradient(gamma_bar)
+    g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
     z, u, _ = _natural_jit(grid, g, solver)
     zm = DiskMap(grid, z)
     zz, zzb = zm.wirtinger()
@@ -492,24 +492,40 @@ def _initial_guess(grid, g, density, eos, p0, solver, gamma_bar=0.0):
     return lax.stop_gradient(s * z)
 
 
+class _RimData(eqx.Module):
+    """A resolved rim condition as the jitted core takes it: the clamping `mask` and positions
+    `wb`, the load (`tparams`: a dead load per node, or σ̄ of a follower load), a rim cable
+    `gamma` (or None), and the static facts: `follower`, `free` (nothing clamped), `cbar` (the
+    mean clamping weight), `descend` (the energy-descent kind, "" for none)."""
+
+    mask: Array
+    wb: Array
+    tparams: Array
+    gamma: Array | None
+    follower: bool = eqx.field(static=True)
+    free: bool = eqx.field(static=True)
+    cbar: float = eqx.field(static=True)
+    descend: str = eqx.field(static=True)
+
+
 @eqx.filter_jit
-def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol, max_steps,
-                           solver, B_eff, nbar, cbar, descend="", resolution_tol=1e-6,
-                           mode="cond", gamma=None):
-    dtype = g.dtype
+def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, rtol, max_steps, solver, B_eff, nbar, resolution_tol=1e-6,
+                           mode="cond"):
+    dtype = mat.g.dtype
+    mask, wb, follower, tparams, free, gamma = rim.mask, rim.wb, rim.follower, rim.tparams, rim.free, rim.gamma
+    descend = rim.descend
     pre = None
     if not solver.is_dense():
-        p_ref = lax.stop_gradient(eos(nbar))
-        B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
-        pre = _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, gamma)
+        p_ref = lax.stop_gradient(mat.eos(nbar))
+        B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * mat.p0 / p_ref)
+        pre = _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gamma)
 
     def P_args(a):
-        g_, dens_, eos_, p0_, wb_, tp_, gam_ = a
+        mat_, wb_, tp_, gam_ = a
         cfn = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
-        return ((lambda F: first_piola(F, g_, dens_, eos_, p0_)), mask, wb_, (lambda F: _load(grid, follower, tp_, F)),
-                cfn)
+        return mat_.piola, mask, wb_, (lambda F: _load(grid, follower, tp_, F)), cfn
 
-    args = (g, density, eos, p0, wb, tparams, gamma)
+    args = (mat, wb, tparams, gamma)
     cable_fn = None if gamma is None else (lambda w_b: cable_force(grid, w_b, gamma))
     y0 = (_vec(w0), jnp.zeros(3, dtype))
     # acceptance: 1e-9 (1e-4 in float32), or the roundoff floor of the collocated residual,
@@ -520,10 +536,9 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
 
     def diagnose(w, lam):
         F = grid.jacobian(w)
-        scale = jnp.max(jnp.abs(tension_piola(F, g, p0)))
-        _, _, div, rb = _collocation_residual(grid, lambda F_: first_piola(F_, g, density, eos, p0), w, lam,
-                                              mask, wb, lambda F_: _load(grid, follower, tparams, F_), free, p0,
-                                              cable_fn)
+        scale = jnp.max(jnp.abs(mat.tension_piola(F)))
+        _, _, div, rb = _collocation_residual(grid, mat.piola, w, lam, mask, wb,
+                                              lambda F_: _load(grid, follower, tparams, F_), free, mat.p0, cable_fn)
         res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
         # what it does not solve: the θ-Nyquist part of Div P on the interior rings, and Div P
         # at the rim nodes (where the boundary condition stands instead); small when resolved
@@ -532,7 +547,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         return F, scale, trunc, res_coll, bres
 
     def solve(y_start, solver_):
-        sol = _newton_solve(grid, P_args, y_start, args, free, rtol, max_steps, lambda a: a[3], solver_, pre)
+        sol = _newton_solve(grid, P_args, y_start, args, free, rtol, max_steps, lambda a: a[0].p0, solver_, pre)
         F, _, _, res_coll, bres = diagnose(*lax.stop_gradient(sol.value))
         ok = ((sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res_coll <= tol) & (bres <= tol))
         return sol.value, ok, sol.stats["num_steps"]
@@ -545,7 +560,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
         solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
 
     def fallback(steps1):
-        start, dsteps = _energy_descent(grid, *_stop((g, density, eos, p0, y0[0])), 50 * max_steps, descend,
+        start, dsteps = _energy_descent(grid, mat.stop_gradient(), _stop(y0[0]), 50 * max_steps, descend,
                                         _stop(tparams), None if gamma is None else _stop(gamma))
         y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
         return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
@@ -562,10 +577,7 @@ def _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparam
     w, lam = y
     F, scale, trunc, res_coll, bres = diagnose(w, lam)
     J = det2(F)
-    sigma = stress_from_jacobian(F, g, p0)
-    n_phys = density / J
-    p = eos(n_phys)
-    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
+    sigma, p, sig_tot, n_phys = mat.stresses(F)
     lam_rel = jnp.max(jnp.abs(lam)) / scale
     ok = (ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res_coll) <= tol) & (lax.stop_gradient(bres) <= tol))
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
@@ -626,12 +638,9 @@ def disk_equilibrium(
     if callable(density):
         density = density(grid.xi)
     solver = check_disk_solver(solver)
-    g = check_metric(grid, jnp.asarray(g), "g")
+    mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
+    g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
     dtype = g.dtype
-    density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
-    p0 = jnp.asarray(p0, dtype)
-    p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
-    eos = resolve_eos(eos, bulk_modulus, p0)
     bc = _resolve_boundary(boundary)
     mask, wb, tfn = bc.resolve(grid, dtype)
     gamma = bc.cable(grid, dtype)  # its rim stiffness Γ m²/2 is in the Navier preconditioner (navier_blocks)
@@ -639,14 +648,13 @@ def disk_equilibrium(
     if free and isinstance(bc, Traction):
         _check_balanced_traction(grid, tfn(None))
     nbar = grid.mean(density)
-    B_eff = check_eos_stability(eos, p0, nbar, free, "with a free (or traction) boundary, clamp part of the rim "
-                                "instead")
+    B_eff = mat.stability(nbar, free, "with a free (or traction) boundary, clamp part of the rim instead")
     if rtol is None:
         rtol = tolerance("disk_newton_rtol", dtype)  # Newton step size; acceptance is the residual check
     if resolution_tol is None:
         resolution_tol = default_resolution_tol(dtype)
     if initial is None:
-        w0 = _initial_guess(grid, g, density, eos, p0, solver, 0.0 if gamma is None else jnp.mean(gamma))
+        w0 = _initial_guess(grid, mat, solver, 0.0 if gamma is None else jnp.mean(gamma))
         w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
         if not free:  # move the clamped part of the guess onto its prescribed positions
             from ._beltrami import harmonic_extension
@@ -660,13 +668,13 @@ def disk_equilibrium(
     follower = isinstance(bc, StressTraction)
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
     kind = _descent_kind(bc)
+    rim = _RimData(jnp.asarray(mask), wb, tparams, gamma, follower, free, _mean_clamp(mask), kind)
 
     def core(mode):
-        return _disk_equilibrium_core(grid, g, density, eos, p0, mask, wb, follower, tparams, w0, free, rtol,
-                                      max_steps, solver, B_eff, nbar, _mean_clamp(mask), kind,
-                                      float(resolution_tol), mode, gamma)
+        return _disk_equilibrium_core(grid, mat, rim, w0, rtol, max_steps, solver, B_eff, nbar,
+                                      float(resolution_tol), mode)
 
-    if all_concrete(g, density, p0, eos, wb, tparams, w0, gamma):
+    if all_concrete(mat, rim, w0):
         out, ok, lam_rel, tol = core("newton")
         if not bool(ok) and kind and fallback is not False:
             first_steps = out.num_steps

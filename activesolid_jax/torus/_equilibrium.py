@@ -20,6 +20,7 @@ from ``optimistix.ImplicitAdjoint``: one adjoint linear solve.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 import equinox as eqx
@@ -37,10 +38,9 @@ from ._grid import PeriodicMap
 from .._krylov import FloorGMRES
 from .._solutions import EquilibriumSolution
 from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
-from .._stress import (check_eos_stability, first_piola, pressure_balance_scale, pressure_energy_density, resolve_eos,
-                      stress_from_jacobian, tension_energy_density, tension_piola)
+from .._stress import Material, pressure_balance_scale
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
-from .._validate import _fail, all_concrete, check_metric, check_scalar_field
+from .._validate import _fail, all_concrete
 from .._errors import check_converged
 from .._tolerances import tolerance
 
@@ -121,7 +121,7 @@ def _precondition_half(grid: PeriodicGrid, v: Array, p_ref, B_ref) -> Array:
     return jnp.real(grid.ifft(jnp.stack([x1, x2], -1)))
 
 
-def _energy_descent(grid, g, density, eos, p0, Fm, y0, p_ref, B_ref, HFinv, max_steps):
+def _energy_descent(grid, mat, Fm, y0, p_ref, B_ref, HFinv, max_steps):
     """Minimise the discrete energy ``E = Σ (W_t + W_p) dA`` (module docs) by L-BFGS in the
     preconditioned variables ``v = M^{1/2}(u - u₀)`` (and ``L⁻¹(s - s₀)`` for the affine part,
     ``HFinv = L Lᵀ``), from ``y0``; configurations that fold (``det F ≤ 0``) have infinite energy.
@@ -148,8 +148,7 @@ def _energy_descent(grid, g, density, eos, p0, Fm, y0, p_ref, B_ref, HFinv, max_
         J = det2(F)
         folded = ~jnp.all(J > 0)
         Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
-        W = tension_energy_density(Fs, g, p0) + pressure_energy_density(det2(Fs), density, eos)
-        return jnp.where(folded, jnp.inf, jnp.sum(W) * dA)
+        return jnp.where(folded, jnp.inf, jnp.sum(mat.energy_density(Fs)) * dA)
 
     x0 = (jnp.zeros_like(u_start), jnp.zeros(3, u_start.dtype)) if free else jnp.zeros_like(u_start)
     tol = tolerance("descent_tol", u_start.dtype)
@@ -163,16 +162,17 @@ def _deformation(grid, u, Fbar):
     return Fbar + grid.jacobian(u)
 
 
-def _piola_field(grid, u, Fbar, g, density, eos, p0):
-    return first_piola(_deformation(grid, u, Fbar), g, density, eos, p0)
+def _piola_field(grid, u, Fbar, mat):
+    return mat.piola(_deformation(grid, u, Fbar))
 
 
 @eqx.filter_jit
-def _initial_guess(grid, g, density, eos, p0, Fm):
+def _initial_guess(grid, mat, Fm):
     """The isothermal reference ``z``, scaled to mean pressure balance (free periods)
     or mapped onto the imposed macroscopic deformation ``Fm``. No gradient flows
     through it: the solution does not depend on the starting point."""
-    g, density, p0 = lax.stop_gradient((g, density, p0))
+    mat = mat.stop_gradient()
+    g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
     dtype = g.dtype
     z = torus_isothermal(grid, g, throw=False).map
     zz, zzb = z.wirtinger()
@@ -193,25 +193,24 @@ def _initial_guess(grid, g, density, eos, p0, Fm):
 
 
 @eqx.filter_jit
-def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart,
-                      mode="cond"):
+def _equilibrium_core(grid, mat, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart, mode="cond"):
     free = Fm is None
-    dtype = g.dtype
-    p_ref = lax.stop_gradient(eos(nbar))
-    B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * p0 / p_ref)
+    dtype = mat.g.dtype
+    p_ref = lax.stop_gradient(mat.eos(nbar))
+    B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * mat.p0 / p_ref)
     area = grid.length**2
     HFinv = _affine_hessian_inverse(p_ref, B_ref, area)
     dA = grid.cell_area
 
     def residual(y, args):
-        g_, dens_, eos_, p0_, Fm_ = args
+        mat_, Fm_ = args
         if free:
             u, s_ = y
             Fbar = _sym(s_)
         else:
             u = y
             Fbar = Fm_
-        P = _piola_field(grid, u, Fbar, g_, dens_, eos_, p0_)
+        P = _piola_field(grid, u, Fbar, mat_)
         force = -dA * grid.tensor_divergence(P)  # = ∂E/∂u
         ru = _precondition_u(grid, force, u, p_ref, B_ref)
         if not free:
@@ -221,7 +220,7 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
         return ru, HFinv @ gs
 
     y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
-    args = (g, density, eos, p0, None if free else Fm)
+    args = (mat, None if free else Fm)
     # globalised (line-searched) inexact Newton: each step's GMRES aims at a relative residual
     # of 1e-7 (relative to max|R|, FloorGMRES) and is used if it reached 1e-2
     lin_rtol = tolerance("torus_newton_step_rtol", dtype)
@@ -243,9 +242,7 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
 
     def force_residual(u, Fbar):
         F = _deformation(grid, u, Fbar)
-        P = first_piola(F, g, density, eos, p0)
-        Pt = tension_piola(F, g, p0)
-        res = jnp.max(jnp.abs(grid.tensor_divergence(P))) / (kmin * jnp.max(jnp.abs(Pt)))
+        res = jnp.max(jnp.abs(grid.tensor_divergence(mat.piola(F)))) / (kmin * jnp.max(jnp.abs(mat.tension_piola(F))))
         return res, jnp.all(det2(F) > 0)
 
     def solve(y_start):
@@ -260,7 +257,7 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     # attempt and "fallback" only the second (eager callers, so that the fallback is compiled
     # only when a solve needs it).
     def fallback(steps1):
-        start, descent_steps = _energy_descent(grid, *_stop((g, density, eos, p0, Fm, y0)), p_ref, B_ref, HFinv,
+        start, descent_steps = _energy_descent(grid, mat.stop_gradient(), *_stop((Fm, y0)), p_ref, B_ref, HFinv,
                                                50 * max_steps)
         y2, ok2, steps2 = solve(lax.stop_gradient(start))
         return y2, ok2, steps1 + steps2, jnp.asarray(descent_steps, steps2.dtype)
@@ -279,22 +276,17 @@ def _equilibrium_core(grid, g, density, eos, p0, Fm, F0, u0, B_eff, nbar, rtol, 
     # ---- diagnostics
     F = _deformation(grid, u, Fbar)
     J = det2(F)
-    P = first_piola(F, g, density, eos, p0)
-    Pt = tension_piola(F, g, p0)
-    div = grid.tensor_divergence(P)
-    res = jnp.max(jnp.abs(div)) / (kmin * jnp.max(jnp.abs(Pt)))
-    sigma = stress_from_jacobian(F, g, p0)
-    n_phys = density / J
-    p = eos(n_phys)
-    sig_tot = sigma - p[..., None, None] * jnp.eye(2, dtype=dtype)
+    res, _ = force_residual(u, Fbar)
+    sigma, p, sig_tot, n_phys = mat.stresses(F)
     # mean Cauchy stress over the physical cell: (1/|Ω|) ∫ σ_tot J dξ
     mean_stress = jnp.sum(sig_tot * J[..., None, None], axis=(0, 1)) / jnp.sum(J)
     ok = ok_newton & jnp.all(J > 0) & (lax.stop_gradient(res) <= res_tol)
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     w = PeriodicMap.from_displacement(grid, Fbar, u)
     resolution = spectral_tail(grid, u[..., 0] + 1j * u[..., 1], jnp.max(jnp.abs(w.values - jnp.mean(w.values))))
-    fields = (sigma, p, sig_tot, mean_stress, n_phys, res, result, steps, descent_steps, resolution)
-    return w, ok, res, res_tol, fields
+    sol = TorusEquilibriumSolution(w, sigma, p, sig_tot, n_phys, res, result, steps, descent_steps, resolution,
+                                   default_resolution_tol(dtype), res_tol, mean_stress)
+    return sol, ok
 
 
 def torus_equilibrium(
@@ -318,15 +310,11 @@ def torus_equilibrium(
     Newton–Krylov on the energy of docs/theory.md §3.2 with the energy-descent fallback.
     `macro_deformation` and `gmres_restart` are those of :class:`TorusOptions`."""
     gmres_restart = 40 if gmres_restart is None else int(gmres_restart)
-    g = check_metric(grid, jnp.asarray(g), "g")
-    dtype = g.dtype
-    density = check_scalar_field(grid, jnp.asarray(density, dtype), "density", positive=True)
-    p0 = jnp.asarray(p0, dtype)
-    p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
-    eos = resolve_eos(eos, bulk_modulus, p0)
-    nbar = jnp.mean(density)
+    mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
+    dtype = mat.g.dtype
+    nbar = jnp.mean(mat.density)
     free = macro_deformation is None
-    B_eff = check_eos_stability(eos, p0, nbar, free, "with free periods; impose `options.macro_deformation` to fix the area instead")
+    B_eff = mat.stability(nbar, free, "with free periods; impose `options.macro_deformation` to fix the area instead")
     if not free:
         Fm = jnp.asarray(macro_deformation, dtype)
         if Fm.shape != (2, 2):
@@ -334,30 +322,30 @@ def torus_equilibrium(
         Fm = _fail(Fm, ~jnp.all(jnp.isfinite(Fm)) | ~(det2(Fm) > 0), "`options.macro_deformation` must be finite with det > 0")
     if rtol is None:
         rtol = tolerance("torus_newton_rtol", dtype)
+    resolution_tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
 
-    F0, u0 = _initial_guess(grid, g, density, eos, p0, None if free else Fm)
+    F0, u0 = _initial_guess(grid, mat, None if free else Fm)
     u0 = _check_reference(u0, jnp.all(jnp.isfinite(F0)) & jnp.all(jnp.isfinite(u0)))
 
     def core(mode):
-        return _equilibrium_core(grid, g, density, eos, p0, None if free else Fm, F0, u0, B_eff, nbar, rtol,
-                                 max_steps, gmres_restart, mode)
+        return _equilibrium_core(grid, mat, None if free else Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart,
+                                 mode)
 
-    if all_concrete(g, density, p0, eos, None if free else Fm):
-        w, ok, res, res_tol, fields = core("newton")
+    if all_concrete(mat, None if free else Fm):
+        sol, ok = core("newton")
         if not bool(ok) and fallback is not False:
-            first_steps = fields[7]
-            w, ok, res, res_tol, fields = core("fallback")
-            fields = fields[:7] + (fields[7] + first_steps,) + fields[8:]
+            first_steps = sol.num_steps
+            sol, ok = core("fallback")
+            sol = eqx.tree_at(lambda o: o.num_steps, sol, sol.num_steps + first_steps)
     else:
-        w, ok, res, res_tol, fields = core("cond" if fallback else "newton")
+        sol, ok = core("cond" if fallback else "newton")
     if throw:
         msg = ("equilibrium: Newton–Krylov force balance did not converge (force residual above "
-               f"{res_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the inputs")
-        w = check_converged(w, ok, msg, lambda: f"residual={float(res):.3e}, steps={int(fields[-3])}, "
-                            f"descent steps={int(fields[-2])}")
-    if resolution_tol is None:
-        resolution_tol = default_resolution_tol(dtype)
-    report_resolution("equilibrium", grid, ok, fields[-1], resolution_tol, require_resolved)
-    sigma, p, sig_tot, mean_stress, n_phys, res_, result, steps, descent_steps, resolution = fields
-    return TorusEquilibriumSolution(w, sigma, p, sig_tot, n_phys, res_, result, steps, descent_steps, resolution,
-                                    float(resolution_tol), tolerance("torus_force_tol", dtype), mean_stress)
+               f"{sol.residual_tol:.0e}, or det Dw <= 0: the configuration folds); raise `max_steps` or check the "
+               "inputs")
+        sol = check_converged(sol, ok, msg, lambda: f"residual={float(sol.residual):.3e}, steps={int(sol.num_steps)}, "
+                              f"descent steps={int(sol.descent_steps)}")
+    if resolution_tol != sol.resolution_tol:
+        sol = dataclasses.replace(sol, resolution_tol=resolution_tol)
+    report_resolution("equilibrium", grid, ok, sol.resolution, resolution_tol, require_resolved)
+    return sol
