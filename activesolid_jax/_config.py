@@ -49,13 +49,30 @@ def _choice(default, choices, doc=""):
     return Key(str, default, False, None, None, False, tuple(choices), doc)
 
 
-GRID = {
-    "kind": _choice("disk", ("disk", "torus"), "Lagrangian domain"),
-    "n_r": _int(16, lo=4, doc="disk: radial nodes"),
-    "n_theta": _int(32, lo=8, doc="disk: angular nodes (even)"),
-    "n": _int(16, lo=4, doc="torus: nodes per side (even)"),
-    "length": _num(6.283185307179586, lo=0, lo_open=True, doc="torus: period L (length units)"),
-}
+def _domain_key(spec) -> Key:
+    """A domain's ``(type, default, minimum or choices, doc[, minimum excluded])`` as a schema key."""
+    typ, default, lo, doc = spec[:4]
+    if typ is str:
+        return _choice(default, lo, doc)
+    if typ is int:
+        return _int(default, lo=lo, doc=doc)
+    return _num(default, lo=lo, lo_open=bool(spec[4]) if len(spec) > 4 else False, doc=doc)
+
+
+def _domains():
+    from ._domain import domain_by_name, domain_names
+
+    return [domain_by_name(n) for n in domain_names()]
+
+
+def _grid_keys() -> dict:
+    """``[grid]``: `kind` names a registered domain; the other keys are those the domains read."""
+    keys = {"kind": _choice("disk", tuple(d.name for d in _domains()), "Lagrangian domain")}
+    for d in _domains():
+        keys.update({k: _domain_key(v) for k, v in d.config_grid_keys.items()})
+    return keys
+
+
 MODEL = {
     "gamma_t1": _num(1.0, lo=0, doc="T1 rate γ (1/time)"),
     "t1_yield": _num(None, lo=0, hi=1, doc="yield threshold on |μ| (none by default)"),
@@ -65,12 +82,25 @@ MODEL = {
     "bulk_modulus": _num(2.0, lo=0, lo_open=True, doc="B (units of p0)"),
     "p0": _num(1.0, lo=0, lo_open=True, doc="reference pressure"),
     "mechanics": Key(bool, False, doc="solve force balance at every evaluation"),
-    "boundary": _choice("free", ("free", "clamped"), "disk rim with mechanics: free, or clamped at the unit circle"),
-    "line_tension": _num(0.0, lo=0, doc="disk, free rim, mechanics: the rim cable's line tension Γ at t = 0 "
-                         "(units of p0 × length; docs/theory.md 'The free rim')"),
-    "line_tension_rate": _num(0.0, doc="dΓ/dt of the rim cable (Γ(t) = line_tension + line_tension_rate t; "
-                              "must stay ≥ 0 up to t_end)"),
 }
+
+
+def domain_keys(kind: str, table: str) -> set:
+    """The keys of `table` (``"grid"`` or ``"model"``) that a run on the domain `kind` reads."""
+    from ._domain import domain_by_name
+
+    dom = domain_by_name(kind)
+    if table == "grid":
+        return {"kind"} | set(dom.config_grid_keys)
+    return set(MODEL) | set(dom.config_model_keys)
+
+
+def _model_keys() -> dict:
+    """``[model]``: the keys of every run, and those one domain reads (its options)."""
+    keys = dict(MODEL)
+    for d in _domains():
+        keys.update({k: _domain_key(v) for k, v in d.config_model_keys.items()})
+    return keys
 METRICS = {
     "g0": _choice("identity", ("identity", "anisotropic"), "initial tension metric"),
     "anisotropy": _num(0.0, lo=0, hi=0.9, doc="g0 = diag(1 + s, 1 - s) when g0 = 'anisotropic'"),
@@ -171,15 +201,15 @@ FIT = {
                      "(0: off)"),
 }
 SCHEMAS = {
-    "run": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "output": OUTPUT,
-            "precision": PRECISION, "cells": CELLS},
-    "design": {"grid": GRID, "design": DESIGN, "model": MODEL, "output": OUTPUT, "precision": PRECISION},
-    "sweep": {"grid": GRID, "metrics": METRICS, "model": MODEL, "drive": DRIVE, "time": TIME, "sweep": SWEEP,
-              "output": OUTPUT,
-              "precision": PRECISION},
-    "infer": {"grid": GRID, "data": DATA, "basis": BASIS, "model": MODEL, "fit": FIT, "output": OUTPUT,
+    "run": {"grid": _grid_keys, "metrics": METRICS, "model": _model_keys, "drive": DRIVE, "time": TIME,
+            "output": OUTPUT, "precision": PRECISION, "cells": CELLS},
+    "design": {"grid": _grid_keys, "design": DESIGN, "model": _model_keys, "output": OUTPUT, "precision": PRECISION},
+    "sweep": {"grid": _grid_keys, "metrics": METRICS, "model": _model_keys, "drive": DRIVE, "time": TIME,
+              "sweep": SWEEP, "output": OUTPUT, "precision": PRECISION},
+    "infer": {"grid": _grid_keys, "data": DATA, "basis": BASIS, "model": _model_keys, "fit": FIT, "output": OUTPUT,
               "precision": PRECISION},
 }
+"""The tables of each command; a callable table is built from the registered domains."""
 
 
 def _check_value(where: str, key: Key, value):
@@ -212,7 +242,9 @@ def _check_value(where: str, key: Key, value):
 
 def validate(raw: dict, command: str) -> dict:
     """Check a parsed TOML document against the schema of `command`; fill in defaults."""
-    schema = SCHEMAS[command]
+    from ._domain import domain_by_name
+
+    schema = {t: (k() if callable(k) else k) for t, k in SCHEMAS[command].items()}
     out = {}
     for table in raw:
         if table not in schema:
@@ -235,44 +267,47 @@ def validate(raw: dict, command: str) -> dict:
                 section[k] = spec.default
         out[table] = section
     g = out["grid"]
-    if g["kind"] == "disk" and g["n_theta"] % 2:
-        raise ConfigError(f"`grid.n_theta` must be even, got {g['n_theta']}")
-    if g["kind"] == "torus" and g["n"] % 2:
-        raise ConfigError(f"`grid.n` must be even, got {g['n']}")
+    dom = domain_by_name(g["kind"])
+    for table, own in (("grid", dom.config_grid_keys), ("model", dom.config_model_keys)):
+        base = {"kind"} if table == "grid" else set(MODEL)
+        for k in raw.get(table, {}):
+            if k not in base and k not in own:
+                owners = [d.name for d in _domains() if k in getattr(d, f"config_{table}_keys")]
+                raise ConfigError(f"`{table}.{k}` does not apply to `grid.kind` = {g['kind']!r} (it is a key of "
+                                  f"{', '.join(repr(o) for o in owners)})")
+    try:
+        grid = dom.grid_from_config(g)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"`grid`: {err}") from None
+    with_rim = ", ".join(repr(d.name) for d in _domains() if d.grid_type.n_rims > 0)
     m = out.get("model")
     if m is not None and m["bulk_modulus"] <= 0.5:
         raise ConfigError(f"`model.bulk_modulus` = {m['bulk_modulus']} is unstable: the total bulk modulus "
                           "(B - 1/2) p0 must be positive, so B > 1/2 (paper special case iii); use e.g. 2.0")
-    if m is not None and (m["line_tension"] or m["line_tension_rate"]):
-        need = ("`grid.kind` = 'disk'" if g["kind"] != "disk" else "`model.boundary` = 'free'"
-                if m["boundary"] == "clamped" else "`model.mechanics` = true" if not m["mechanics"] else None)
-        if need is not None:
-            raise ConfigError(f"`model.line_tension` / `model.line_tension_rate` (a rim cable) need {need}")
-        t_end = out.get("time", {}).get("t_end")
-        if t_end is not None and m["line_tension"] + m["line_tension_rate"] * t_end < 0:
-            raise ConfigError(f"`model.line_tension_rate` = {m['line_tension_rate']} makes the line tension "
-                              f"negative before `time.t_end` = {t_end} (a cable pulls: Γ ≥ 0)")
-    if "drive" in out and out["drive"]["kind"] == "convergent_extension" and g["kind"] != "disk":
-        raise ConfigError("`drive.kind` = 'convergent_extension' needs `grid.kind` = 'disk' (use 'uniform' on a torus)")
+    if m is not None:
+        try:
+            dom.check_config(out)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+    if "drive" in out and out["drive"]["kind"] == "convergent_extension" and grid.n_rims == 0:
+        raise ConfigError(f"`drive.kind` = 'convergent_extension' needs a domain with a rim (`grid.kind` = "
+                          f"{with_rim}); use 'uniform' on a {g['kind']}")
     if out.get("cells", {}).get("n_cells") and m is not None and not m["mechanics"]:
         raise ConfigError("`cells.n_cells` (a cell model alongside the run) needs `model.mechanics` = true: the cells "
                           "are force-balanced, so the continuum they are held against must be too")
-    if out.get("cells", {}).get("n_cells") and m is not None and m["line_tension_rate"]:
-        raise ConfigError("`cells.n_cells` with `model.line_tension_rate` ≠ 0: the cells' rim tension is fixed in "
-                          "time; use a constant `model.line_tension`")
     if out.get("cells", {}).get("n_cells") and out["cells"]["n_cells"] < 12:
         raise ConfigError(f"`cells.n_cells` = {out['cells']['n_cells']} is too few: at least 12 (on the torus, a 3 × 4 "
                           "periodic lattice), or 0 for no cell model")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
-    if command == "infer" and out["data"]["outline"] is not None and g["kind"] != "disk":
-        raise ConfigError("`data.outline` needs `grid.kind` = 'disk' (a torus window has no outline)")
+    if command == "infer" and out["data"]["outline"] is not None and grid.n_rims == 0:
+        raise ConfigError(f"`data.outline` needs a domain with a rim (`grid.kind` = {with_rim}); a "
+                          f"{g['kind']} window has no outline")
     if command == "design":
         d = out["design"]
-        if d["problem"] == "shape" and g["kind"] != "disk":
-            raise ConfigError("`design.problem` = 'shape' needs `grid.kind` = 'disk'")
-        if d["problem"] == "flow_inference" and g["kind"] != "torus":
-            raise ConfigError("`design.problem` = 'flow_inference' needs `grid.kind` = 'torus'")
+        if d["problem"] not in dom.design_problems:
+            have = ", ".join(repr(x.name) for x in _domains() if d["problem"] in x.design_problems)
+            raise ConfigError(f"`design.problem` = {d['problem']!r} needs `grid.kind` = {have}")
     return out
 
 

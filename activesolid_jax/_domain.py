@@ -30,6 +30,7 @@ import abc
 from typing import ClassVar
 
 import equinox as eqx
+import numpy as np
 from jaxtyping import Array, Complex, Float
 
 
@@ -84,6 +85,72 @@ class AbstractGrid(eqx.Module):
         """Aspect ratio of a configuration from its outline (``map.outline()``,
         ``traj.boundary[k]``): principal-axis ratio of the boundary curve on the disk, the
         ratio of the period lengths ``|P1|/|P2|`` on the torus."""
+
+    n_rims: ClassVar[int]
+    """How many boundary curves the domain has (0 on the torus, 1 on the disk)."""
+
+    @abc.abstractmethod
+    def contains(self, labels) -> "np.ndarray":
+        """Whether each Lagrangian label (complex, any shape) lies in the domain."""
+
+    @abc.abstractmethod
+    def mesh_lines(self, values, stride: int = 1) -> list:
+        """The images under a map with node positions `values` of the grid's lines (every
+        `stride`-th), as complex polylines (NumPy): what a figure draws as the mesh."""
+
+    @abc.abstractmethod
+    def rim_lines(self, values) -> list:
+        """The images of the domain's boundary curves (closed complex polylines; none on a
+        closed domain): what a figure draws as the tissue's edge."""
+
+    # ---- the spectral operators generic code uses (fields of shape ``(*shape, ...)``) ----
+    @abc.abstractmethod
+    def partial(self, f: Array, axis: int) -> Array:
+        """``∂f/∂ξ_axis`` (``axis`` 0 or 1: Cartesian label components)."""
+
+    @abc.abstractmethod
+    def d(self, f: Array) -> Array:
+        """``∂f = (∂1 - i∂2) f / 2``."""
+
+    @abc.abstractmethod
+    def dbar(self, f: Array) -> Array:
+        """``∂̄f = (∂1 + i∂2) f / 2``."""
+
+    @abc.abstractmethod
+    def gradient(self, f: Array) -> Array:
+        """``∇f``, shape ``(*shape, 2)``."""
+
+    @abc.abstractmethod
+    def jacobian(self, u: Array) -> Array:
+        """``∂u_a/∂ξ_b`` of a vector field ``(*shape, 2)``: shape ``(*shape, 2, 2)``."""
+
+    @abc.abstractmethod
+    def divergence(self, v: Array) -> Array:
+        """``∂_a v_a`` of a vector field."""
+
+    @abc.abstractmethod
+    def tensor_divergence(self, t: Array) -> Array:
+        """``∂_b t_ab`` of a tensor field: shape ``(*shape, 2)``."""
+
+    @abc.abstractmethod
+    def laplacian(self, f: Array) -> Array:
+        """``Δf``."""
+
+    @abc.abstractmethod
+    def integrate(self, f: Array) -> Array:
+        """``∫ f dξ`` over the domain (spectral quadrature)."""
+
+    @abc.abstractmethod
+    def mean(self, f: Array) -> Array:
+        """``∫ f dξ / ∫ dξ``."""
+
+    @abc.abstractmethod
+    def dealias(self, f: Array, fraction: float = 2.0 / 3.0) -> Array:
+        """`f` with the modes above `fraction` of the grid's wavenumbers removed."""
+
+    @abc.abstractmethod
+    def interpolate(self, f: Array, points) -> Array:
+        """Spectral interpolation of the field `f` at arbitrary labels `points` (differentiable)."""
 
 
 class AbstractMap(eqx.Module):
@@ -186,6 +253,25 @@ class AbstractDomain(abc.ABC):
         ``|k| ≤ order`` on the torus, Zernike polynomials ``n ≤ order`` on the disk)."""
 
     # ---- hooks of the dynamics (docs/theory.md §3.3) ----
+    config_grid_keys: ClassVar[dict] = {}
+    """The ``[grid]`` keys of a config file that this domain reads (docs/cli.md): name →
+    ``(type, default, minimum, doc)``; the grid is built by :meth:`grid_from_config`."""
+
+    config_model_keys: ClassVar[dict] = {}
+    """The ``[model]`` keys of a config file that this domain reads (its options), as
+    :attr:`config_grid_keys`; :meth:`options_from_config` turns them into the run's options."""
+
+    design_problems: ClassVar[tuple[str, ...]] = ()
+    """The ``design.problem`` values of a config that this domain implements."""
+
+    def grid_from_config(self, section: dict) -> AbstractGrid:
+        """The grid of a validated ``[grid]`` table (its keys of :attr:`config_grid_keys`)."""
+        return self.grid_from_metadata({"grid_kind": self.name, **{k: section[k] for k in self.config_grid_keys}})
+
+    def check_config(self, config: dict) -> None:
+        """``ValueError`` naming the keys of a validated config (all tables) whose values do not
+        go together on this domain (default: none)."""
+
     def options_from_config(self, model: dict, grid) -> AbstractOptions:
         """The options of a run from the validated ``[model]`` table of a config file (the
         command-line interface; docs/cli.md). Default: the domain's defaults."""
@@ -262,6 +348,19 @@ def domain_of(grid, argument: str = "grid") -> AbstractDomain:
             return dom
     names = ", ".join(sorted(d.grid_type.__name__ for d in _DOMAINS.values()))
     raise TypeError(f"`{argument}` must be a grid ({names}), got {type(grid).__name__}")
+
+
+def domain_names() -> list[str]:
+    """The names of the registered domains (``grid_kind`` of their metadata, ``grid.kind`` of a config)."""
+    return sorted(d.name for d in _DOMAINS.values())
+
+
+def domain_by_name(name: str) -> AbstractDomain:
+    """The registered domain called `name` (``"torus"``, ``"disk"``); ``ValueError`` otherwise."""
+    for d in _DOMAINS.values():
+        if d.name == name:
+            return d
+    raise ValueError(f"unknown domain {name!r} (expected one of {domain_names()})")
 
 
 def grid_from_metadata(meta: dict) -> AbstractGrid:

@@ -745,13 +745,14 @@ def _grid_of_file(f):
     the ``grid`` string triple of files written before it."""
     import json
 
-    from ._domain import grid_from_metadata
+    from ._domain import domain_by_name, grid_from_metadata
 
     if "grid_metadata" in f.files:
         return grid_from_metadata(json.loads(str(f["grid_metadata"])))
     kind, p1, p2 = (str(x) for x in f["grid"])
-    old = {"grid_kind": kind, "n_r": p1, "n_theta": p2} if kind == "disk" else {"grid_kind": kind, "n": p1, "length": p2}
-    return grid_from_metadata(old)
+    # the old triple holds the domain's two grid parameters in the order of its config keys
+    keys = list(domain_by_name(kind).config_grid_keys)
+    return grid_from_metadata({"grid_kind": kind, keys[0]: p1, keys[1]: p2})
 
 
 def _missing(name, ts):

@@ -149,14 +149,13 @@ def animate_boundary(traj, path, *, fps: int = 4):
         raise RuntimeError("MP4 output needs ffmpeg on the PATH; write a .gif instead")
     fig, ax = _subplots(figsize=(4.5, 4.5))
     w = np.asarray(traj.w)
-    disk = traj.grid.has_boundary
     lo = np.array([w.real.min(), w.imag.min()])
     hi = np.array([w.real.max(), w.imag.max()])
     pad = 0.05 * float(np.max(hi - lo))
 
     def frame(k):
         ax.clear()
-        _draw_mesh(ax, w[k], disk=disk, color="tab:blue", lw=0.4, spoke_stride=2)
+        _draw_mesh(ax, traj.grid, w[k], color="tab:blue", lw=0.4)
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.set_title(f"t = {float(traj.ts[k]):.3g}")
@@ -199,13 +198,9 @@ def plot_trajectory(traj, path):
     """Overview of a saved or fresh trajectory: the physical configuration at the first and
     last saved times, and the tension anisotropy ``|μ_ζ|z|`` and pressure at the end."""
     w = np.asarray(traj.w)
-    disk = traj.grid.has_boundary
     fig, axes = _subplots(1, 3, figsize=(13, 4.2))
     for k, color in ((0, "0.6"), (-1, "tab:blue")):
-        if disk:
-            plot_disk_mesh(axes[0], w[k], color=color, lw=0.4)
-        else:
-            plot_mesh(axes[0], w[k], color=color, lw=0.4)
+        _draw_mesh(axes[0], traj.grid, w[k], color=color, lw=0.4)
     axes[0].set_title(f"w at t = {float(traj.ts[0]):.3g} (grey) and t = {float(traj.ts[-1]):.3g} (blue)")
     axes[0].set_xlabel("x (ξ units)")
     axes[0].set_ylabel("y")
@@ -264,13 +259,14 @@ def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, tit
     fig.savefig(path, dpi=110)
 
 
-def _draw_mesh(ax, positions, **kw):
-    p = np.asarray(positions)
-    if kw.pop("disk", None):
-        plot_disk_mesh(ax, p, **kw)
-    else:
-        kw.pop("spoke_stride", None)
-        plot_mesh(ax, p, **kw)
+def _draw_mesh(ax, grid, positions, *, color="k", lw=0.5, stride: int = 1):
+    """The image of `grid`'s mesh under node positions `positions`, and its rims drawn thick
+    (``grid.mesh_lines``, ``grid.rim_lines``: any domain)."""
+    for line in grid.mesh_lines(positions, stride):
+        ax.plot(line.real, line.imag, color=color, lw=lw)
+    for line in grid.rim_lines(positions):
+        ax.plot(line.real, line.imag, color=color, lw=2 * lw + 0.5)
+    ax.set_aspect("equal")
 
 
 def plot_nematic(ax, positions, mu, *, stride: int = 2, scale: float | None = None, color="tab:green"):
@@ -320,15 +316,14 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     """The reference ``z``, adjacency ``ζ`` and physical ``w`` configurations side by side,
     then tension-anisotropy bars, pressure, curvature, cell density and the velocity field,
     at saved time `index` of a trajectory (disk or torus). Saved to `path`."""
-    disk = traj.grid.has_boundary
     k = index % int(np.asarray(traj.ts).size)
     fig, axes = _subplots(2, 4, figsize=(17, 8.2))
     for ax, name, color in zip(axes[0, :3], ("z", "zeta", "w"), ("tab:blue", "tab:orange", "k")):
-        _draw_mesh(ax, getattr(traj, name)[k], disk=disk, color=color, lw=0.4)
+        _draw_mesh(ax, traj.grid, getattr(traj, name)[k], color=color, lw=0.4)
         ax.set_title({"z": "tension reference z", "zeta": "adjacency reference ζ", "w": "physical w"}[name])
         ax.set_xlabel("x (ξ units)")
     w = np.asarray(traj.w[k])
-    _draw_mesh(axes[0, 3], w, disk=disk, color="0.8", lw=0.3)
+    _draw_mesh(axes[0, 3], traj.grid, w, color="0.8", lw=0.3)
     plot_nematic(axes[0, 3], w, np.asarray(traj.mu_zeta_z[k]))
     axes[0, 3].set_title("tension anisotropy μ_ζ|z (nematic)")
     plot_scalar_field(axes[1, 0], w, np.asarray(traj.pressure[k]) / p0, label="pressure p / p0")

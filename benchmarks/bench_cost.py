@@ -147,6 +147,8 @@ def main():
     ap.add_argument("--baseline", required=True, help="a checkout of the baseline commit")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--case", action="append", default=None, help="run only this case (repeatable)")
+    ap.add_argument("--rounds", type=int, default=1, help="fresh subprocesses per tree and case, alternating; "
+                    "the fastest round is reported (machine drift and other load hit a round, not a tree)")
     a = ap.parse_args()
     here = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
     print("| case | baseline first call [s] | current first call [s] | ratio | baseline warm [s] | "
@@ -155,8 +157,12 @@ def main():
     for case in a.case or CASES:
         if case not in CASES:
             raise SystemExit(f"unknown case {case!r}; cases: {', '.join(CASES)}")
-        base = measure(os.path.abspath(a.baseline), case, a.repeat)
-        cur = measure(here, case, a.repeat)
+        runs = {"base": [], "cur": []}
+        for _ in range(a.rounds):
+            runs["base"].append(measure(os.path.abspath(a.baseline), case, a.repeat))
+            runs["cur"].append(measure(here, case, a.repeat))
+        base = [min(r[0] for r in runs["base"]), min(r[1] for r in runs["base"])]
+        cur = [min(r[0] for r in runs["cur"]), min(r[1] for r in runs["cur"])]
         print(f"| {case} | {base[0]:.2f} | {cur[0]:.2f} | {cur[0] / base[0]:.2f} | {base[1]:.3f} | {cur[1]:.3f} | "
               f"{cur[1] / base[1]:.2f} |", flush=True)
 

@@ -53,7 +53,7 @@ def loss_cost(cfg_path, summary):
     import jax.numpy as jnp
 
     import activesolid_jax as asj
-    from activesolid_jax._cli_infer import load_data
+    from activesolid_jax.cli._infer_steps import load_data
     from activesolid_jax._config import load_config
     from activesolid_jax._domain import domain_of
 

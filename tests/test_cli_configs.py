@@ -264,7 +264,7 @@ def test_infer_outline_checks(tmp_path, capsys):
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
     assert "intersects itself" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
-    with pytest.raises(ConfigError, match="`data.outline` needs `grid.kind` = 'disk'"):
+    with pytest.raises(ConfigError, match="`data.outline` needs a domain with a rim \\(`grid.kind` = 'disk'\\)"):
         load_config(_write(tmp_path, PIV_INFER.replace('piv = "piv.npz"', 'piv = "piv.npz"\noutline = "o.csv"')),
                     "infer")
 
@@ -410,13 +410,16 @@ def test_examples_are_shipped_and_valid(capsys):
     ("[grid]\nkind = 'sphere'\n", "`grid.kind` must be one of"),
     ("[model]\nbulk_modulus = 0.4\n", "`model.bulk_modulus` = 0.4 is unstable"),
     ("[model]\nmechanics = 1\n", "`model.mechanics` must be true or false"),
-    ("[grid]\nn_theta = 31\n", "`grid.n_theta` must be even"),
+    ("[grid]\nn_theta = 31\n", "`grid`: DiskGrid: `n_theta` must be an even integer"),
+    ("[grid]\nkind = 'torus'\nn = 7\n", "`grid`: PeriodicGrid: `n` must be an even integer"),
+    ("[grid]\nkind = 'torus'\nn_r = 8\n", r"`grid.n_r` does not apply to `grid.kind` = 'torus' \(it is a key of 'disk'\)"),
+    ("[grid]\nkind = 'torus'\n[model]\nboundary = 'clamped'\n", "`model.boundary` does not apply to `grid.kind` = 'torus'"),
     ("[time]\nt_end = -1.0\n", "`time.t_end` = -1.0 is out of range"),
     ("[grid\n", "not valid TOML"),
     ("[metrics]\ng0 = 'anisotropic'\nanisotropy = 1.5\n", "`metrics.anisotropy` = 1.5 is out of range"),
     ("[precision]\ndevice = 'tpu'\n", "`precision.device` must be one of"),
     ("[model]\nline_tension = -0.1\n", "`model.line_tension` = -0.1 is out of range"),
-    ("[grid]\nkind = 'torus'\n[model]\nline_tension = 0.1\n", r"rim cable\) need `grid.kind` = 'disk'"),
+    ("[grid]\nkind = 'torus'\n[model]\nline_tension = 0.1\n", "`model.line_tension` does not apply to `grid.kind` = 'torus'"),
     ("[model]\nline_tension = 0.1\n", r"rim cable\) need `model.mechanics` = true"),
     ("[model]\nmechanics = true\nboundary = 'clamped'\nline_tension = 0.1\n", "need `model.boundary` = 'free'"),
     ("[model]\nmechanics = true\nline_tension = 0.1\nline_tension_rate = -0.2\n[time]\nt_end = 1.0\n",

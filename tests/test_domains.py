@@ -63,6 +63,35 @@ def test_no_grid_type_tests_outside_the_domain_packages():
     assert not offenders, offenders
 
 
+FRONT_DOOR_NAMES = {"equilibrium", "linear_equilibrium", "isothermal_coordinates", "beltrami_flow", "ActiveSolid"}
+
+
+def test_generic_code_names_no_domain():
+    """Outside the domain packages: no ``has_boundary``, no comparison with a domain's name
+    (``kind == "disk"``), and no front door called with a keyword of one domain's options (they
+    travel in the options object). Domain facts are asked of the grid (``n_rims``,
+    ``contains``, ``mesh_lines``) or of the registered domain."""
+    names = {d.name for d in (domain_of(g) for g in GRIDS.values())}
+    option_names = set()
+    for g in GRIDS.values():
+        option_names |= set(domain_of(g).options_type.__dataclass_fields__)
+    offenders = []
+    for name, path in _modules():
+        if any(name.startswith(f"activesolid_jax.{d}") for d in DOMAIN_PACKAGES):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and node.attr == "has_boundary":
+                offenders.append(f"{name}:{node.lineno} has_boundary")
+            if isinstance(node, ast.Compare) and any(isinstance(c, ast.Constant) and c.value in names
+                                                     for c in [node.left, *node.comparators]):
+                offenders.append(f"{name}:{node.lineno} compares with a domain's name")
+            if isinstance(node, ast.Call) and _names(node.func) & FRONT_DOOR_NAMES:
+                bad = [k.arg for k in node.keywords if k.arg in option_names and k.arg != "solver"]
+                if bad:
+                    offenders.append(f"{name}:{node.lineno} {bad}")
+    assert not offenders, offenders
+
+
 def test_no_import_cycles():
     """The module graph, function-level imports included, has no cycle."""
     mods = dict(_modules())

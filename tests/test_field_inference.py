@@ -490,7 +490,7 @@ def test_pivlab_mat_and_openpiv_text_readers(tmp_path):
 _LONG_COMPILED_CALL = r"""
 import os, sys, time
 import jax, jax.numpy as jnp
-from activesolid_jax._cli_infer import Supervisor
+from activesolid_jax.cli._infer_steps import Supervisor
 
 def on_stall(message):
     open(sys.argv[1], "w").write(message)

@@ -42,6 +42,7 @@ from ._tissue import (
     equilibrium as equilibrium,
     load_trajectory as load_trajectory,
     metric_path as metric_path,
+    rim_from_options as rim_from_options,
     rim_line_tension as rim_line_tension,
     save_trajectory as save_trajectory,
     simulate as simulate,

@@ -135,7 +135,7 @@ class Tissue(eqx.Module):
         from .._statics import isothermal_coordinates
 
         try:
-            bounded = bool(grid.has_boundary)
+            bounded = grid.n_rims > 0
         except AttributeError:
             raise TypeError(f"cells.Tissue.from_metric: `grid` must be a grid of the package (a PeriodicGrid or a "
                             f"DiskGrid), got {type(grid).__name__}") from None
@@ -268,6 +268,31 @@ def rim_line_tension(tissue: Tissue) -> np.ndarray:
     mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))  # rim edge k joins rim vertices k-1, k
     o = np.argsort(mid)
     return np.interp(np.asarray(tissue.grid.theta), mid[o], tau[o], period=2 * np.pi)
+
+
+def rim_from_options(grid, options) -> tuple[dict, float | None]:
+    """The cells' rim that matches a continuum run with `options` (its ``ActiveSolid.options``):
+    ``(keywords of simulate, rim_tension of Tissue.from_metric)``. On a domain without a rim:
+    ``({}, None)``. A clamped rim holds the rim vertices where the continuum's ``Clamped`` does;
+    a free rim with a constant cable ``Γ > 0`` gives the cells that rim tension (else the
+    default, the tension the metric gives across the rim). A rim condition that changes in time
+    is refused (the cells' rim tension is fixed)."""
+    if grid.n_rims == 0:
+        return {}, None
+    from .. import disk as _disk_domain
+
+    b = "free" if options is None else options.boundary
+    if isinstance(b, _disk_domain.Clamped):
+        return {"rim": "clamped", "rim_position": b.position}, None
+    if isinstance(b, _disk_domain.Free):
+        gam = np.asarray(b.line_tension, float)
+        if gam.ndim == 0 and float(gam) > 0:
+            return {"rim": "free"}, float(gam)
+        return {"rim": "free"}, None
+    if isinstance(b, str) and b == "free":
+        return {"rim": "free"}, None
+    raise ValueError(f"cells: the run's rim condition {b!r} has no cell counterpart (a free rim with a constant "
+                     "cable, or a clamped rim)")
 
 
 def _reference_rim(tissue: Tissue):
@@ -696,7 +721,7 @@ def save_trajectory(path, trajectory: CellTrajectory) -> None:
     if isinstance(tr.tiling, DiskTiling):
         for k in _DISK_TILING_ARRAYS:
             arrays["tiling_" + k] = np.asarray(getattr(tr.tiling, k))
-        arrays["tiling_kind"] = np.asarray("disk")
+        arrays["tiling_kind"] = np.asarray(_DISK_TILING_KIND)
         arrays["tiling_n_vertices"] = np.asarray(tr.tiling.n_vertices)
     elif tr.tiling is not None:
         for k in _TILING_ARRAYS:
@@ -710,6 +735,9 @@ def save_trajectory(path, trajectory: CellTrajectory) -> None:
             np.savez(fh, **arrays)
 
 
+_DISK_TILING_KIND = "disk"  # a file's `tiling_kind` of a DiskTiling (a periodic tiling has none)
+
+
 def load_trajectory(path) -> CellTrajectory:
     """Read a :class:`CellTrajectory` written by :func:`save_trajectory`."""
     with np.load(path, allow_pickle=False) as z:
@@ -718,7 +746,7 @@ def load_trajectory(path) -> CellTrajectory:
             raise ValueError(f"cells.load_trajectory: {path}: not a saved cell trajectory (missing {missing})")
         d = {k: z[k] for k in z.files}
     tiling = None
-    if "tiling_kind" in d and str(d["tiling_kind"]) == "disk":
+    if "tiling_kind" in d and str(d["tiling_kind"]) == _DISK_TILING_KIND:
         from ._disk import DiskTiling
 
         tiling = DiskTiling(n_vertices=int(d["tiling_n_vertices"]),

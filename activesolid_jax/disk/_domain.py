@@ -41,6 +41,31 @@ class DiskDomain(AbstractDomain):
     name = "disk"
     grid_type = DiskGrid
     options_type = DiskOptions
+    config_grid_keys = {"n_r": (int, 16, 4, "disk: radial nodes"),
+                        "n_theta": (int, 32, 8, "disk: angular nodes (even)")}
+    config_model_keys = {
+        "boundary": (str, "free", ("free", "clamped"), "disk rim with mechanics: free, or clamped at the unit circle"),
+        "line_tension": (float, 0.0, 0.0, "disk, free rim, mechanics: the rim cable's line tension Γ at t = 0 "
+                         "(units of p0 × length; docs/theory.md 'The free rim')"),
+        "line_tension_rate": (float, 0.0, None, "dΓ/dt of the rim cable (Γ(t) = line_tension + "
+                              "line_tension_rate t; must stay ≥ 0 up to t_end)"),
+    }
+    design_problems = ("shape",)
+
+    def check_config(self, config):
+        m = config["model"]
+        if m["line_tension"] or m["line_tension_rate"]:
+            need = ("`model.boundary` = 'free'" if m["boundary"] == "clamped"
+                    else "`model.mechanics` = true" if not m["mechanics"] else None)
+            if need is not None:
+                raise ValueError(f"`model.line_tension` / `model.line_tension_rate` (a rim cable) need {need}")
+            t_end = config.get("time", {}).get("t_end")
+            if t_end is not None and m["line_tension"] + m["line_tension_rate"] * t_end < 0:
+                raise ValueError(f"`model.line_tension_rate` = {m['line_tension_rate']} makes the line tension "
+                                 f"negative before `time.t_end` = {t_end} (a cable pulls: Γ ≥ 0)")
+        if config.get("cells", {}).get("n_cells") and m["line_tension_rate"]:
+            raise ValueError("`cells.n_cells` with `model.line_tension_rate` ≠ 0: the cells' rim tension is fixed in "
+                             "time; use a constant `model.line_tension`")
 
     def grid_from_metadata(self, meta: dict) -> DiskGrid:
         return DiskGrid(int(meta["n_r"]), int(meta["n_theta"]))

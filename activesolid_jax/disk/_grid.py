@@ -89,6 +89,7 @@ class DiskGrid(AbstractGrid):
     n_r: int = eqx.field(static=True)
     n_theta: int = eqx.field(static=True)
     has_boundary: ClassVar[bool] = True
+    n_rims: ClassVar[int] = 1
 
     def __init__(self, n_r: int, n_theta: int):
         for name, v in (("n_r", n_r), ("n_theta", n_theta)):
@@ -356,6 +357,24 @@ class DiskGrid(AbstractGrid):
         from .._losses import curve_aspect_ratio, upsample_closed_curve
 
         return curve_aspect_ratio(upsample_closed_curve(outline, n_points))
+
+    def contains(self, labels) -> np.ndarray:
+        """Whether each label lies in the closed unit disk ``|ξ| ≤ 1``."""
+        return np.abs(np.asarray(labels)) <= 1.0
+
+    def mesh_lines(self, values, stride: int = 1) -> list:
+        """The images of the rings (closed; every `stride`-th) and of the spokes through the
+        centre (every other node pair), as complex polylines."""
+        p = np.asarray(values)
+        lines = [np.append(row, row[0]) for row in p[::stride]]
+        nt = p.shape[1]
+        lines += [np.concatenate([p[:, k], p[::-1, k + nt // 2]]) for k in range(0, nt // 2, 2 * stride)]
+        return lines
+
+    def rim_lines(self, values) -> list:
+        """The image of the rim ``|ξ| = 1`` (ring 0), closed."""
+        p = np.asarray(values)
+        return [np.append(p[0], p[0, 0])]
 
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""

@@ -17,6 +17,9 @@ class TorusDomain(AbstractDomain):
     name = "torus"
     grid_type = PeriodicGrid
     options_type = TorusOptions
+    config_grid_keys = {"n": (int, 16, 4, "torus: nodes per side (even)"),
+                        "length": (float, 6.283185307179586, 0.0, "torus: period L (length units)", True)}
+    design_problems = ("flow_inference",)
 
     def grid_from_metadata(self, meta: dict) -> PeriodicGrid:
         return PeriodicGrid(int(meta["n"]), float(meta["length"]))

@@ -35,6 +35,7 @@ class PeriodicGrid(AbstractGrid):
 
     n: int = eqx.field(static=True)
     has_boundary: ClassVar[bool] = False
+    n_rims: ClassVar[int] = 0
     length: float = eqx.field(static=True)
 
     def __init__(self, n: int, length: float = 2 * np.pi):
@@ -283,6 +284,20 @@ class PeriodicGrid(AbstractGrid):
         from .._validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n}x{self.n} grid")
+
+    def contains(self, labels) -> np.ndarray:
+        """Every label lies on the torus (labels are taken modulo the period)."""
+        return np.ones(np.shape(labels), bool)
+
+    def mesh_lines(self, values, stride: int = 1) -> list:
+        """The images of the grid lines ``ξ2 = const`` and ``ξ1 = const`` (every `stride`-th),
+        as complex polylines (periodic images not drawn)."""
+        p = np.asarray(values)[::stride, ::stride]
+        return list(p) + list(p.T)
+
+    def rim_lines(self, values) -> list:
+        """The torus has no rim."""
+        return []
 
 
 

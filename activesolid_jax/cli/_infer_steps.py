@@ -112,8 +112,8 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
                     j = int(valid0[np.argmax(~inside)])
                     raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies outside "
                                         f"the tissue outline of {opath}; mask it")
-            elif grid.has_boundary and np.any(np.abs(pts0) > 1.0):
-                j = int(valid0[np.argmax(np.abs(pts0) > 1.0)])
+            elif not grid.contains(pts0).all():
+                j = int(valid0[np.argmax(~grid.contains(pts0))])
                 raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies {outside}; "
                                     "mask it")
             prep.piv_field, prep.data = piv, data
@@ -125,7 +125,7 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
         margin = d["outline_margin"] * d["length_scale"]
         centre = radius = None
-        if grid.has_boundary:
+        if grid.n_rims:  # observations must lie inside the tissue's outline
             centre, radius = complex(d["origin_x"], d["origin_y"]), d["length_scale"]
             if shape is not None:
                 centre = origin

@@ -1,0 +1,81 @@
+"""``activesolid design CONFIG``: inverse design of a shape, or flow inference (a twin experiment)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+
+from ._common import _load, _make_grid, _out_dir, _provenance, _quick, _resolved_config, _write_json
+from ._plot import _designed_m
+
+
+def _design_cmd(args) -> int:
+    cfg = _load(args, "design")
+    if cfg is None:
+        return 2
+    if args.quick:
+        _quick(cfg, "design")
+    import equinox as eqx
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax.plotting import plot_design
+
+    out = _out_dir(args, cfg, "activesolid-design")
+    if out is None:
+        return 2
+    d = cfg["design"]
+    grid = _make_grid(cfg)
+    t0 = time.perf_counter()
+    kw = dict(optimizer=d["optimizer"], learning_rate=d["learning_rate"], max_iter=d["max_iter"], ftol=d["ftol"],
+              gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log=True, log_every=5,
+              resume=bool(args.resume) and os.path.exists(os.path.join(out, "design_state.eqx")))
+    if d["problem"] == "shape":
+        target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
+            asj.bean_curve(d["dent"], d["elongation"])
+        prob = asj.ShapeDesign(grid, target, max_order=d["max_order"], T=d["T"], n_steps=d["n_steps"],
+                               rigid=d["rigid"])
+        print(f"design: disk {grid.shape} -> {d['target']} by T = {d['T']}, {prob.basis.shape} coefficients ...",
+              flush=True)
+        res = asj.design(prob.loss, prob.basis.zeros(), **kw)
+        err = prob.error(res.params)
+        boundary = np.asarray(asj.upsample_closed_curve(eqx.filter_jit(prob.boundary)(res.params), 256))
+        summary = {"problem": "shape", "target": d["target"], "boundary_error_over_diameter": err,
+                   "aspect_ratio": asj.shape_aspect_ratio(boundary)}
+        plot_design(boundary, np.asarray(target), os.path.join(out, "design.png"), rigid=d["rigid"],
+                    title=f"{d['target']}: Hausdorff error {100 * err:.2f}% of the diameter",
+                    m=_designed_m(prob, res.params), nodes=grid.xi)
+    else:
+        basis = asj.FourierRate(grid, d["max_order"])
+        p_true = _twin_truth(basis)
+        prob = asj.FlowInference(grid, basis, ts=[0.0, 0.5, 1.0], gamma_t1=cfg["model"]["gamma_t1"],
+                                 bulk_modulus=cfg["model"]["bulk_modulus"], n_steps=d["n_steps"])
+        prob = prob.with_twin_data(p_true, noise=d["noise"], seed=d["seed"])
+        print(f"flow inference: torus {grid.shape}, {basis.shape} coefficients, noise {d['noise']} ...", flush=True)
+        res = asj.design(prob.loss, basis.zeros(), **kw)
+        m_err, u_err = prob.errors(res.params, p_true)
+        summary = {"problem": "flow_inference", "relative_error_m": m_err, "relative_error_flow": u_err}
+        plot_design(None, None, os.path.join(out, "design.png"), losses=res.losses,
+                    title=f"flow inference: |m - m*|/|m*| = {100 * m_err:.1f}%",
+                    m=np.asarray(basis(res.params, 0.0)), nodes=grid.xi)
+    np.save(os.path.join(out, "params.npy"), np.asarray(res.params))
+    summary.update({"partial": res.reason.startswith("interrupted"), "loss": res.loss,
+                    "losses": [float(v) for v in np.asarray(res.losses)],
+                    "iterations": int(len(res.losses)), "reason": res.reason,
+                    "seconds": time.perf_counter() - t0})
+    _write_json(out, "config.json", _resolved_config(cfg))
+    _write_json(out, "provenance.json", _provenance())
+    _write_json(out, "summary.json", summary)
+    print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+                               for k, v in summary.items() if k != "losses"))
+    return 0
+
+
+def _twin_truth(basis):
+    """The known drive of the twin experiment: a few low Fourier modes."""
+    p = basis.zeros()
+    idx = [(0, 0, 0.6), (1, 1, 0.3), (min(5, basis.n_modes - 1), 0, -0.25), (min(6, basis.n_modes - 1), 1, 0.2)]
+    for mode, comp, v in idx:
+        p = p.at[0, mode, comp].set(v)
+    return p
