@@ -646,7 +646,7 @@ def simulate(
             tracker = _tracker(grid, model)
             keys = () if tracker is None else tracker.checkpoint_keys
             if keys and not all(f"saved_{k}" in ck.files for k in keys):
-                raise ValueError("`resume`: the checkpoint has no tracked force balance "
+                raise ValueError("`resume`: the checkpoint has no force-balanced state "
                                  f"({', '.join('saved_' + k for k in keys)}) but `model` tracks one (it was "
                                  "written by a run with a different model)")
             for i in range(start + 1):

@@ -11,6 +11,7 @@ from .._dynamics import ActiveSolid, integrate
 from .._losses import boundary_error, boundary_loss
 from .._statics import isothermal_coordinates
 from ._domain import DYNAMICS_RESIDUAL_TOL
+from ._options import DiskOptions
 from ._grid import DiskGrid
 
 
@@ -60,7 +61,7 @@ class ShapeDesign(eqx.Module):
     def boundary(self, params):
         """The tissue boundary at time `T` (complex, at the rim nodes)."""
         sol = isothermal_coordinates(self.grid, self.final_metric(params), throw=False,
-                                     residual_tol=DYNAMICS_RESIDUAL_TOL)
+                                     options=DiskOptions(residual_tol=DYNAMICS_RESIDUAL_TOL))
         return sol.map.boundary()
 
     def loss(self, params):
