@@ -149,7 +149,7 @@ def test_refine_doubles_the_grid_until_resolved_and_stops_on_a_crease():
     # the curvature alone is confirmed on the next doubling: the slow test below)
     assert c.refinement_stop == "cannot converge" and c.diagnosis.creased and bool(c.diagnosis.self_overlap)
     assert len(c.refinement) == 1 and bool(c.converged)
-    with pytest.raises(TypeError, match="refine"):
+    with pytest.raises(TypeError, match="a DiskOptions does not apply to a PeriodicGrid"):
         asj.equilibrium(asj.PeriodicGrid(8), _uniform(asj.PeriodicGrid(8), 1.0), bulk_modulus=2.0, options=asj.DiskOptions(refine=True))
 
 
