@@ -11,7 +11,7 @@ from ._xla import configure as _configure_xla
 
 _configure_xla()  # before JAX's CPU backend starts: see _xla (the thread-pool deadlock)
 
-from . import disk as disk, torus as torus  # the domains (importing them registers them)
+from . import disk as disk, torus as torus, tube as tube  # the domains (importing them registers them)
 from ._bases import (
     AbstractRateBasis as AbstractRateBasis,
     BoundRate as BoundRate,

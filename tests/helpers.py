@@ -179,4 +179,42 @@ def independent_force_residual(grid, e):
     if isinstance(grid, asj.DiskGrid):
         div = div + sum(lam * m for lam, m in zip(e.multipliers, _rigid_modes(grid, div.dtype)))
         div = (div - grid.nyquist(div))[1:]
+    if isinstance(grid, asj.tube.TubeGrid):
+        div = div + e.multipliers
+        div = (div - grid.nyquist(div))[1:-1]
     return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
+
+
+def random_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_modes=4, kmax=3, oscillations=2.0):
+    """A random smooth tube metric: μ a sum of `n_modes` random modes ``e^{i(k 2πξ1/C + q ξ2)}``
+    (``|k| ≤ kmax`` around, ``|q| ≤ π·oscillations/H`` along, so up to `oscillations` waves
+    along the tube) scaled to max|μ| = `max_mu` over a fine sample, and ``log λ`` three random
+    real ones scaled to max|log λ| = `lam_amp`: the same function on every grid."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    rng = np.random.default_rng(seed)
+
+    def modes(n, complex_):
+        terms = []
+        for _ in range(n):
+            k = int(rng.integers(-kmax, kmax + 1))
+            q = float(rng.uniform(-1, 1)) * np.pi * oscillations / grid.length
+            c = rng.standard_normal() + (1j * rng.standard_normal() if complex_ else 0)
+            terms.append((k, q, c, float(rng.uniform(0, 2 * np.pi))))
+
+        def f(x, y):
+            ph = sum(c * (np.exp(1j * (2 * np.pi * k * x / grid.circumference + q * y + p)) if complex_
+                          else np.cos(2 * np.pi * k * x / grid.circumference + q * y + p)) for k, q, c, p in terms)
+            return ph
+
+        return f
+
+    fm, fl = modes(n_modes, True), modes(3, False)
+    xs, ys = np.meshgrid(np.linspace(0, grid.circumference, 97), np.linspace(0, grid.length, 97))
+    sm, sl = np.max(np.abs(fm(xs, ys))), np.max(np.abs(fl(xs, ys)))
+    x, y = np.asarray(grid.xi.real), np.asarray(grid.xi.imag)
+    mu = max_mu * fm(x, y) / sm
+    ll = lam_amp * fl(x, y) / sl
+    return asj.metric_from_beltrami(jnp.asarray(mu), jnp.exp(jnp.asarray(ll)))

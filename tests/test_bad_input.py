@@ -99,7 +99,7 @@ def test_unstable_bulk_modulus_eager_and_jit(grid_name):
 
 
 @pytest.mark.parametrize("grid_name", list(GRIDS))
-def test_bad_density_eager_and_jit(grid_name):
+def test_bad_density_eager(grid_name):
     grid = GRIDS[grid_name]
     g = _eye(grid)
     bad = jnp.ones(grid.shape).at[1, 1].set(jnp.nan)
@@ -107,8 +107,15 @@ def test_bad_density_eager_and_jit(grid_name):
         asj.equilibrium(grid, g, bulk_modulus=2.0, density=bad)
     with pytest.raises(ValueError, match="`density` must be positive"):
         asj.equilibrium(grid, g, bulk_modulus=2.0, density=-1.0)
+
+
+# the jitted disk force balance is a long compile: its check runs in the slow phase
+@pytest.mark.parametrize("grid_name", [pytest.param(n, marks=pytest.mark.slow) if n == "disk" else n for n in GRIDS])
+def test_bad_density_under_jit(grid_name):
+    grid = GRIDS[grid_name]
+    bad = jnp.ones(grid.shape).at[1, 1].set(jnp.nan)
     with pytest.raises(Exception, match="density"):
-        jax.block_until_ready(JIT_EQ[grid_name](g, 2.0, bad))
+        jax.block_until_ready(JIT_EQ[grid_name](_eye(grid), 2.0, bad))
 
 
 @pytest.mark.slow

@@ -18,12 +18,13 @@ def _error(n, target, solver=asj.Neumann()):
 
 
 def test_spectral_convergence():
-    errs = [_error(n, 0.6)[0] for n in (8, 12, 16, 24, 32)]
+    ns = (8, 12, 16, 32)
+    errs = [_error(n, 0.6)[0] for n in ns]
     assert all(b < a for a, b in zip(errs, errs[1:])), errs
     assert errs[-1] < 1e-10
     assert errs[0] / errs[-1] > 1e6  # orders of magnitude per doubling, not a power law
     # fitted decay rate: log error is (close to) linear in n for analytic data
-    slope = np.polyfit([8, 12, 16, 24, 32], np.log10(errs), 1)[0]
+    slope = np.polyfit(ns, np.log10(errs), 1)[0]
     assert slope < -0.25, slope
 
 

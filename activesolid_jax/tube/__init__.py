@@ -1,0 +1,19 @@
+"""The tube domain (work in progress on this branch): a tissue on a cylinder, periodic around
+the circumference and bounded by two rims; Fourier × Chebyshev collocation solvers."""
+
+from ._beltrami import tube_isothermal as tube_isothermal
+from ._domain import TubeDomain as TubeDomain
+from ._grid import TubeGrid as TubeGrid, TubeMap as TubeMap
+from ._options import TubeOptions as TubeOptions
+from ._equilibrium import TubeEquilibriumSolution as TubeEquilibriumSolution
+from ._rims import (
+    AbstractRim as AbstractRim,
+    Clamped as Clamped,
+    Free as Free,
+    Mixed as Mixed,
+    Traction as Traction,
+)
+from ._linear import TubeLinearSolution as TubeLinearSolution, airy_periodic as airy_periodic
+from ._bases import TubeRate as TubeRate
+from ._tracks import unwrap_around as unwrap_around
+from ._plot import plot_cylinder as plot_cylinder, plot_tube_state as plot_tube_state

@@ -1,0 +1,413 @@
+"""Nonlinear force balance on the tube (paper eqs. stress-metric-relation,
+pressure_constitutive, div_sigma_tot), by spectral collocation, with a condition per rim
+(:mod:`activesolid_jax.tube._rims`).
+
+Unknowns: the periodic part ``h`` of ``w = (P/C) ξ1 + h`` (real pairs ``(n_s, n_theta, 2)``),
+the period ``P``, real (that fixes the rotation gauge), and two multipliers ``λ`` of the
+translation modes. Rows:
+
+- the force balance ``Div P + λ = 0`` at the interior nodes, its θ-Nyquist component replaced
+  by the condition that the Nyquist component of ``h`` vanish (first derivatives do not see
+  it; as on the disk);
+- the rim rows ``c (w - w_b) p0 + (1 - c)(P·N - t) = 0`` on both rims (``N = ∓e2``);
+- the period: ``∫ P_11 dξ = 0`` without a clamp (no hoop force around the tube; the energy is
+  stationary in ``P``), ``P = P_b`` with one (the ring's circumference);
+- the translation gauge ``mean h = 0`` without a clamp, ``λ = 0`` with one (a clamp fixes the
+  translations; the rows keep one shape).
+
+Two backends (``TubeOptions.solver``): ``"krylov"`` (the default), Newton–Krylov on the
+residual left-preconditioned by the exact inverse of the flat linearised (Navier) operator,
+one ``(2 n_s) × (2 n_s)`` block per Fourier mode (bordered by the period and the gauge for
+the mean mode), so each Newton step and the implicit adjoint are matrix-free GMRES solves;
+``"dense"``, Newton with an LU of the assembled Jacobian (the small-grid reference). Both are
+globalised by a backtracking line search (``DampedNewton``). If Newton from the isothermal
+start fails and the rim loads derive from a potential (free, dead-load, clamped; not a
+blended clamp), the quadrature energy is minimised by L-BFGS and Newton restarts from its
+minimiser (as on the disk). Gradients come from ``optimistix.ImplicitAdjoint``: one
+transposed solve at the root.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+from jax import lax
+
+from .._errors import check_converged
+from .._geometry import det2
+from .._krylov import FloorGMRES
+from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
+from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._solutions import EquilibriumSolution
+from .._stress import Material, first_piola, pressure_balance_scale
+from .._tolerances import tolerance
+from .._validate import all_concrete
+from ._beltrami import tube_isothermal, tube_natural_start
+from ._grid import TubeGrid, TubeMap
+from ._rims import Free, resolve_rims
+
+
+class TubeEquilibriumSolution(EquilibriumSolution):
+    """The force balance on the tube (:func:`equilibrium`): the fields of
+    :class:`EquilibriumSolution`, `boundary_residual` (the rim-row error in the units of
+    `residual`) and `multipliers` (the two translation multipliers ``λ``, the net force that
+    truncation leaves on a tube with no clamp; zero in the continuum, part of `resolution`).
+    ``w.period`` is the physical circumference."""
+
+    w: TubeMap
+    stress: jnp.ndarray
+    pressure: jnp.ndarray
+    total_stress: jnp.ndarray
+    density: jnp.ndarray
+    residual: jnp.ndarray
+    result: optx.RESULTS
+    num_steps: jnp.ndarray
+    descent_steps: jnp.ndarray
+    resolution: jnp.ndarray
+    resolution_tol: float = eqx.field(static=True)
+    residual_tol: float = eqx.field(static=True)
+    boundary_residual: jnp.ndarray
+    multipliers: jnp.ndarray
+
+
+class _RimData(eqx.Module):
+    """The two rims' data as the core uses them (:func:`resolve_rims`)."""
+
+    c: jnp.ndarray  # (2, n_theta) clamped weights
+    offset: jnp.ndarray  # (2, n_theta, 2)
+    traction: jnp.ndarray  # (2, n_theta, 2)
+    period: jnp.ndarray  # the ring's period (0 when unanchored)
+    anchored: bool = eqx.field(static=True)
+    conservative: bool = eqx.field(static=True)  # the energy-descent fallback applies
+
+
+def _rim_data(grid, rims, dtype) -> _RimData:
+    c, offset, traction, period = resolve_rims(grid, rims, dtype)
+    conservative = bool(np.all((c == 0) | (c == 1)))
+    return _RimData(jnp.asarray(c, dtype), offset, traction, jnp.asarray(0.0 if period is None else period, dtype),
+                    period is not None, conservative)
+
+
+def _deformation(grid, h, p):
+    F = grid.jacobian(h)
+    return F.at[..., 0, 0].add(p / grid.circumference)
+
+
+def _residual(grid, mat, rim, h, p, lam):
+    F = _deformation(grid, h, p)
+    P = mat.piola(F)
+    div = grid.tensor_divergence(P)
+    if not rim.anchored:
+        div = div + lam  # the translation modes' multipliers (zero at a balanced solution)
+    interior = div - grid.nyquist(div) + mat.p0 * grid.nyquist(h)
+    PN = jnp.stack([-P[0, :, :, 1], P[-1, :, :, 1]])  # P·N on the rims, N = ∓e2
+    sawtooth = (grid.xi[0].real / grid.circumference)[:, None] * jnp.array([1.0, 0.0], h.dtype)
+    clamp = mat.p0 * (h[jnp.array([0, -1])] + (p - rim.period) * sawtooth - rim.offset)
+    c = rim.c[..., None]
+    rb = c * clamp + (1 - c) * (PN - rim.traction)
+    res = interior.at[0].set(rb[0]).at[-1].set(rb[1])
+    if rim.anchored:
+        period = mat.p0 * (p - rim.period) / grid.circumference
+        gauge = lam
+    else:
+        period = grid.integrate(P[..., 0, 0]) / grid.area
+        gauge = mat.p0 * grid.mean(h)
+    return res, period, gauge, div, rb
+
+
+# ------------------------------------------------------------------ the Navier preconditioner
+class _Navier(eqx.Module):
+    """The exact inverse of the collocation operator linearised at a uniform state (the mean
+    deformation gradient, metric and density of the start), per Fourier mode: ``blocks``
+    ``(n_theta, 2 n_s, 2 n_s)`` and the bordered mean-mode block ``(2 n_s + 3)²``."""
+
+    blocks: jnp.ndarray
+    mean_block: jnp.ndarray
+
+    def apply(self, grid, res, period, gauge):
+        n = grid.n_s
+        rh = jnp.fft.fft(res, axis=1)  # (n_s, n_theta, 2)
+        rh = jnp.transpose(rh, (1, 0, 2)).reshape(grid.n_theta, 2 * n)
+        xh = jnp.einsum("mij,mj->mi", self.blocks, rh)
+        r0 = jnp.concatenate([rh[0], jnp.stack([period, gauge[0], gauge[1]]).astype(rh.dtype)])
+        x0 = self.mean_block @ r0
+        xh = xh.at[0].set(x0[:2 * n])
+        h = jnp.real(jnp.fft.ifft(jnp.transpose(xh.reshape(grid.n_theta, n, 2), (1, 0, 2)), axis=1))
+        return h, jnp.real(x0[2 * n]), jnp.real(x0[2 * n + 1:])
+
+
+def _material_navier(grid: TubeGrid, mat: Material, rim: _RimData, F) -> _Navier:
+    """:func:`_navier` of `mat` linearised at the deformation gradients `F` (the start), its
+    incremental moduli averaged over each ring."""
+    def moduli(F_, g_, n_):
+        return jax.jacfwd(lambda X: first_piola(X, g_, n_, mat.eos, mat.p0))(F_)
+
+    dens = jnp.broadcast_to(mat.density, grid.shape)
+    A = jax.vmap(jax.vmap(moduli))(F, mat.g, dens)  # (n_s, n_theta, 2, 2, 2, 2)
+    return _navier(grid, jnp.mean(A, axis=1), mat.p0, rim)
+
+
+def _navier(grid: TubeGrid, A, p0, rim: _RimData) -> _Navier:
+    """Build :class:`_Navier` from the incremental moduli ``A[s, i, a, j, b]`` of a state that
+    varies along the axis only (ring means; no gradient flows through it): the linearised
+    operator ``∂_a(A_iajb(ξ2) ∂_b u_j)`` is then exact per Fourier mode."""
+    A = lax.stop_gradient(A)
+    dtype = A.dtype
+    n, C = grid.n_s, grid.circumference
+    t = grid._t
+    Ds = jnp.asarray(t["Ds"], dtype)
+    Ds2 = jnp.asarray(t["Ds2"], dtype)
+    dA = jnp.einsum("pq,q...->p...", Ds, A)  # ∂2 A along the axis
+    eye = jnp.eye(n, dtype=dtype)
+    k = jnp.asarray(t["k"], dtype)
+    nyq = jnp.asarray(np.abs(t["m"]) == grid.n_theta // 2)
+    ik = jnp.where(nyq, 0.0, 1j * k)  # first derivatives do not see the Nyquist mode
+    # interior: A ∂a∂b u + (∂2 A_i2jb) ∂b u, with ∂1 -> ik, ∂2 -> Ds; blocks [m, p, i, q, j]
+    L = (jnp.einsum("pij,m,pq->mpiqj", A[:, :, 0, :, 0], ik**2, eye)
+         + jnp.einsum("pij,m,pq->mpiqj", A[:, :, 0, :, 1] + A[:, :, 1, :, 0], ik, Ds)
+         + jnp.einsum("pij,pq->piqj", A[:, :, 1, :, 1], Ds2)[None]
+         + jnp.einsum("pij,m,pq->mpiqj", dA[:, :, 1, :, 0], ik, eye)
+         + jnp.einsum("pij,pq->piqj", dA[:, :, 1, :, 1], Ds)[None])
+    L = jnp.where(nyq[:, None, None, None, None], p0 * jnp.einsum("pq,ij->piqj", eye, jnp.eye(2, dtype=dtype)),
+                  L)
+    # rim rows: c̄ p0 I + (1 - c̄)(± A_i2jb ∂b)
+    cbar = jnp.mean(rim.c, axis=1)
+    rows = []
+    for r, (j, sign) in enumerate(((0, -1.0), (n - 1, 1.0))):
+        e_j = eye[j]
+        tr = sign * (jnp.einsum("ij,m,q->miqj", A[j, :, 1, :, 0], ik, e_j)
+                     + jnp.einsum("ij,q->iqj", A[j, :, 1, :, 1], Ds[j])[None])
+        cl = p0 * jnp.einsum("q,ij->iqj", e_j, jnp.eye(2, dtype=dtype))[None]
+        rows.append(cbar[r] * cl + (1 - cbar[r]) * tr)
+    L = L.astype(rows[0].dtype).at[:, 0].set(rows[0]).at[:, n - 1].set(rows[1])
+    M = L.reshape(grid.n_theta, 2 * n, 2 * n)
+    # the mean mode, bordered by (P, λ) and (period, gauge); FFT normalisation: a constant
+    # field c has mode-0 coefficient n_theta c
+    nt = grid.n_theta
+    ws = jnp.asarray(t["ws"], dtype)
+    wq = ws * (C / nt) / grid.area  # ∫ · / area on the mode-0 coefficient
+    B = jnp.zeros((2 * n + 3, 2 * n + 3), M.dtype).at[:2 * n, :2 * n].set(M[0])
+    # P: F11 += P/C, a constant (nt in the mode-0 coefficient): the interior rows see
+    # ∂2 A_i2 11 P / C, the rim rows ± A_i2 11 P / C
+    dP = (dA[:, :, 1, 0, 0] * nt / C).astype(M.dtype)
+    for r, (j, sign) in enumerate(((0, -1.0), (n - 1, 1.0))):
+        dP = dP.at[j].set((1 - cbar[r]) * sign * A[j, :, 1, 0, 0] * nt / C)
+    B = B.at[:2 * n, 2 * n].set(dP.reshape(-1))
+    if rim.anchored:
+        B = B.at[2 * n, 2 * n].set(p0 / C)
+        B = B.at[2 * n + 1:, 2 * n + 1:].set(jnp.eye(2, dtype=M.dtype))
+    else:
+        lam = jnp.zeros((n, 2, 2), M.dtype).at[1:-1, 0, 0].set(nt).at[1:-1, 1, 1].set(nt)
+        B = B.at[:2 * n, 2 * n + 1:].set(lam.reshape(2 * n, 2))
+        # period row: ∫ (A_11jb ∂b h_j) / area + ∫ A_1111 / (C area) P (∂1 integrates to zero)
+        per = jnp.einsum("p,pq,pj->qj", wq, Ds, A[:, 0, 0, :, 1])
+        B = B.at[2 * n, :2 * n].set(per.reshape(-1))
+        B = B.at[2 * n, 2 * n].set(jnp.sum(ws * A[:, 0, 0, 0, 0]) / grid.area)
+        gau = p0 * jnp.einsum("p,ij->pji", wq, jnp.eye(2, dtype=dtype)).reshape(2 * n, 2)
+        B = B.at[2 * n + 1:, :2 * n].set(gau.T)
+    return _Navier(jnp.linalg.inv(M), jnp.linalg.inv(B))
+
+
+# ------------------------------------------------------------------ the energy-descent fallback
+def _dirichlet_sqrt_inverse(grid: TubeGrid, dtype):
+    """``K_m^{-1/2}`` per Fourier mode of the flat quadrature Dirichlet energy
+    ``(C/n_θ)(Dsᵀ W Ds + (k_m² + 1/H²) W)`` (the variables of the descent)."""
+    t = grid._t
+    W = np.diag(t["ws"])
+    out = []
+    for k in t["k"]:
+        K = (grid.circumference / grid.n_theta) * (t["Ds"].T @ W @ t["Ds"] + (k**2 + 1 / grid.length**2) * W)
+        lam, Q = np.linalg.eigh(0.5 * (K + K.T))
+        out.append((Q / np.sqrt(lam)) @ Q.T)
+    return jnp.asarray(np.stack(out), dtype)
+
+
+def _energy_descent(grid, mat, rim, h0, p0_, max_steps):
+    """Minimise the quadrature energy ``Σ weights W(Dw) - Σ_rims ∮ t·h dξ1`` by L-BFGS, clamped
+    nodes held (the correction is multiplied by ``1 - c`` on the rims), the period fixed
+    when a rim is clamped; configurations that fold have infinite energy. Its minimiser
+    differs from the collocation solution by the truncation error, and Newton converges from
+    there. No gradient flows through it (the caller stops it)."""
+    dtype = h0.dtype
+    wts = grid.weights.astype(dtype)
+    Kh = _dirichlet_sqrt_inverse(grid, dtype)
+    hold = jnp.ones(grid.n_s, dtype)[:, None, None] * jnp.ones((1, grid.n_theta, 1), dtype)
+    hold = hold.at[0].set(1 - rim.c[0][:, None]).at[-1].set(1 - rim.c[1][:, None])
+    pscale = grid.circumference / np.sqrt(grid.area)
+    dl = grid.circumference / grid.n_theta
+
+    def unpack(v):
+        vh, vp = v
+        dh = jnp.real(jnp.fft.ifft(jnp.einsum("mij,jmc->imc", Kh, jnp.fft.fft(vh, axis=1)), axis=1))
+        p = p0_ if rim.anchored else p0_ + pscale * vp
+        return h0 + hold * dh, p
+
+    def energy(v, _):
+        h, p = unpack(v)
+        F = _deformation(grid, h, p)
+        J = det2(F)
+        Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
+        E = jnp.sum(wts * mat.energy_density(Fs)) - dl * jnp.sum((1 - rim.c[..., None]) * rim.traction
+                                                                   * h[jnp.array([0, -1])])
+        return jnp.where(jnp.all(J > 0), E, jnp.inf)
+
+    tol = tolerance("descent_tol", dtype)
+    v0 = (jnp.zeros_like(h0), jnp.zeros((), dtype))
+    sol = optx.minimise(energy, optx.LBFGS(rtol=tol, atol=tol), v0, max_steps=max_steps, throw=False)
+    h, p = unpack(sol.value)
+    return h, p, sol.stats["num_steps"]
+
+
+# ------------------------------------------------------------------ the core
+def _newton(grid, mat, rim, y0, rtol, max_steps, dense, pre):
+    def fn(y, args):
+        m, r, pre_ = args
+        res, period, gauge, _, _ = _residual(grid, m, r, *y)
+        if pre_ is None:
+            return res, period, gauge
+        return pre_.apply(grid, res, period, gauge)
+
+    if dense:
+        newton = DampedNewton(rtol, rtol, lx.LU())
+        return optx.root_find(fn, newton, y0, (mat, rim, None), max_steps=max_steps, throw=False)
+    dtype = y0[0].dtype
+    lin = FloorGMRES(rtol=tolerance("disk_newton_step_rtol", dtype), restart=20, max_steps=50,
+                     accept=_NEWTON_STEP_ACCEPT)
+    adj_tol = tolerance("disk_krylov_rtol", dtype)
+    adj = FloorGMRES(rtol=adj_tol, atol=adj_tol, restart=20, max_steps=50,
+                     accept=tolerance("disk_adjoint_accept", dtype))
+    return optx.root_find(fn, DampedNewton(rtol, rtol, lin), y0, (mat, rim, lax.stop_gradient(pre)),
+                          max_steps=max_steps, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=adj))
+
+
+@eqx.filter_jit
+def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode):
+    dtype = mat.g.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_s**4)
+    k = 2 * jnp.pi / grid.circumference
+
+    def diagnose(h, p, lam):
+        F = _deformation(grid, h, p)
+        scale = jnp.max(jnp.abs(mat.tension_piola(F)))
+        _, _, _, div, rb = _residual(grid, mat, rim, h, p, lam)
+        res = jnp.max(jnp.abs((div - grid.nyquist(div))[1:-1])) / (k * scale)
+        bres = jnp.max(jnp.abs(rb)) / scale
+        return F, res, bres
+
+    y0 = (h0, p_start, jnp.zeros(2, dtype))
+
+    def precondition(h, p):
+        return None if dense else _material_navier(grid, mat.stop_gradient(), rim,
+                                                   lax.stop_gradient(_deformation(grid, h, p)))
+
+    def solve(y_start):
+        pre = precondition(*lax.stop_gradient(y_start[:2]))  # linearised at the start of this solve
+        sol = _newton(grid, mat, rim, y_start, rtol, max_steps, dense, pre)
+        F, res, bres = diagnose(*lax.stop_gradient(sol.value))
+        ok = (sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res <= tol) & (bres <= tol)
+        return sol.value, ok, sol.stats["num_steps"]
+
+    def fallback(steps1):
+        h, p, dsteps = _energy_descent(grid, mat.stop_gradient(), _stop(rim), _stop(h0), _stop(p_start),
+                                       50 * max_steps)
+        y2, ok2, steps2 = solve((lax.stop_gradient(h), lax.stop_gradient(p), y0[2]))
+        return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
+
+    if rim.conservative and mode == "fallback":
+        y, ok, steps, dsteps = fallback(0)
+    else:
+        y1, ok1, steps1 = solve(y0)
+        none = (y1, ok1, steps1, jnp.zeros_like(steps1))
+        if rim.conservative and mode == "cond":
+            y, ok, steps, dsteps = lax.cond(ok1, lambda: none, lambda: fallback(steps1))
+        else:
+            y, ok, steps, dsteps = none
+    h, p, lam = y
+    F, res, bres = diagnose(h, p, lam)
+    ok = ok & jnp.all(det2(F) > 0) & (lax.stop_gradient(res) <= tol) & (lax.stop_gradient(bres) <= tol)
+    sigma, pr, sig_tot, n_phys = mat.stresses(F)
+    wmap = TubeMap(grid, (p + 0j).astype(jnp.result_type(dtype, 1j)), h[..., 0] + 1j * h[..., 1])
+    scale = jnp.max(jnp.abs(mat.tension_piola(F)))
+    resolution = jnp.maximum(spectral_tail(grid, wmap.periodic, jnp.max(jnp.abs(wmap.values - jnp.mean(wmap.values)))),
+                             jnp.max(jnp.abs(lam)) / (k * scale))
+    result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
+    out = TubeEquilibriumSolution(wmap, sigma, pr, sig_tot, n_phys, res, result, steps, dsteps, resolution,
+                                  default_resolution_tol(dtype), tol, bres, lam)
+    return out, ok
+
+
+def _start(grid, mat, rim, initial):
+    """The start: the isothermal reference scaled to mean pressure balance, its clamped rims
+    blended onto their rings (linear in ξ2), or the map `initial`."""
+    dtype = mat.g.dtype
+    if initial is not None:
+        if not isinstance(initial, TubeMap):
+            raise TypeError(f"equilibrium: `initial` on the tube must be a TubeMap, got {type(initial).__name__}")
+        h0 = initial.periodic
+        p = jnp.real(initial.period).astype(dtype)
+    else:
+        z = tube_isothermal(grid, lax.stop_gradient(mat.g), throw=False).map
+        if not rim.anchored:  # rims not held: the map with a uniform conformal factor along each rim,
+            # unless the grid does not resolve it (it folds): then the canonical map
+            zn = tube_natural_start(grid, lax.stop_gradient(mat.g), z)
+            a, b = zn.wirtinger()
+            good = jnp.all(jnp.abs(a) ** 2 - jnp.abs(b) ** 2 > 0) & jnp.all(jnp.isfinite(zn.periodic))
+            z = jax.tree_util.tree_map(lambda n_, c_: jnp.where(good, n_, c_), zn, z)
+        zz, zzb = z.wirtinger()
+        Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
+        lam_bar = grid.mean(det2(mat.g) ** 0.25 / jnp.sqrt(Jz))
+        s = pressure_balance_scale(mat.eos, grid.mean(mat.density / Jz), lam_bar, mat.p0, dtype)
+        h0 = s * (z.periodic - grid.mean(z.periodic))
+        p = s * jnp.real(z.period)
+    h0 = jnp.stack([h0.real, h0.imag], -1).astype(dtype)
+    if rim.anchored:  # the ring's period (the start stretched around to it), the clamped rims blended on
+        h0 = h0.at[..., 0].multiply(rim.period / p)
+        p = rim.period
+        frac = (grid.s / grid.length)[:, None, None]
+        c = rim.c[..., None]
+        # first the translation that best meets the clamps (c-weighted), then the blend
+        h0 = h0 + jnp.sum(c * (rim.offset - h0[jnp.array([0, -1])]), axis=(0, 1)) / jnp.sum(c)
+        h0 = h0 + (1 - frac) * c[0] * (rim.offset[0] - h0[0]) + frac * c[1] * (rim.offset[1] - h0[-1])
+    return _check_reference(h0, jnp.all(jnp.isfinite(h0))), p
+
+
+def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, density=1.0, bulk_modulus=None, p0=1.0,
+                     eos=None, rtol=None, max_steps: int = 50, throw: bool = True, resolution_tol=None,
+                     require_resolved: bool = False, fallback=None, initial=None) -> TubeEquilibriumSolution:
+    """Force balance of the tube (module docs) with the rim conditions `rims` (a pair; default
+    both free), from the isothermal reference scaled to mean pressure balance. See
+    :func:`equilibrium`."""
+    mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
+    dtype = mat.g.dtype
+    rim = _rim_data(grid, (Free(), Free()) if rims is None else rims, dtype)
+    nbar = grid.mean(mat.density)
+    mat.stability(nbar, not rim.anchored, "with no rim clamped")
+    if rtol is None:
+        rtol = tolerance("disk_newton_rtol", dtype)
+    h0, p = _start(grid, mat, rim, initial)
+    h0, p = lax.stop_gradient(h0), lax.stop_gradient(jnp.asarray(p, dtype))
+
+    def core(mode):
+        return _core(grid, mat, rim, h0, p, rtol, max_steps, bool(dense), mode)
+
+    if all_concrete(mat, rim, h0):
+        out, ok = core("newton")
+        if not bool(ok) and rim.conservative and fallback is not False:
+            first = out.num_steps
+            out, ok = core("fallback")
+            out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first)
+    else:
+        out, ok = core("cond" if fallback is not False and rim.conservative else "newton")
+    if throw:
+        msg = (f"equilibrium: Newton force balance on the tube did not converge (residual above {out.residual_tol:.0e},"
+               " or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid or check the rim data")
+        out = check_converged(out, ok, msg, lambda: f"residual={float(out.residual):.3e}, "
+                              f"rims={float(out.boundary_residual):.3e}, steps={int(out.num_steps)}")
+    tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
+    report_resolution("equilibrium", grid, ok, out.resolution, tol, require_resolved)
+    return out

@@ -1,0 +1,52 @@
+"""The options of the tube solvers: one object, passed as ``options=`` to every front door."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import numpy as np
+
+from .._domain import AbstractOptions
+from ._rims import AbstractRim, Free
+
+_SOLVERS = ("krylov", "dense")
+
+
+class TubeOptions(AbstractOptions):
+    """Options of the tube (a :class:`TubeGrid`).
+
+    **Fields:**
+
+    - `rims`: the mechanical conditions of rim 0 (``ξ2 = 0``) and rim 1 (``ξ2 = H``), a pair
+      of :class:`Free` (the default), :class:`Traction` (dead load per unit Lagrangian
+      length), :class:`Clamped` (held by a ring of a given circumference) or :class:`Mixed`;
+      one condition stands for both rims. ``B > 1/2`` is required unless a rim is clamped.
+    - `solver`: ``"krylov"`` (default: Newton–Krylov preconditioned by the per-mode Navier
+      blocks, matrix-free gradients) or ``"dense"`` (an LU of the assembled collocation
+      Jacobian; the small-grid reference).
+    - `residual_tol`: gross-failure threshold of the isothermal map on its relative Beltrami
+      residual, which includes the grid's truncation error (default 1e-1).
+    """
+
+    rims: tuple = (Free(), Free())
+    solver: str = eqx.field(static=True, default="krylov")
+    residual_tol: float | None = eqx.field(static=True, default=None)
+
+    def __init__(self, rims=None, solver: str = "krylov", residual_tol: float | None = None):
+        if rims is None or (isinstance(rims, str) and rims == "free"):
+            rims = (Free(), Free())
+        if isinstance(rims, AbstractRim):
+            rims = (rims, rims)
+        if not (isinstance(rims, (tuple, list)) and len(rims) == 2 and all(isinstance(r, AbstractRim) for r in rims)):
+            raise TypeError("TubeOptions: `rims` must be one rim condition or a pair (rim 0, rim 1) of "
+                            "activesolid_jax.tube.Free(), Traction(t), Clamped(period, offset) or Mixed(...); got "
+                            f"{rims!r} (the disk's boundary classes do not apply to a tube)")
+        self.rims = tuple(rims)
+        self.solver = solver
+        self.residual_tol = residual_tol
+
+    def __check_init__(self):
+        if self.solver not in _SOLVERS:
+            raise ValueError(f"TubeOptions: `solver` must be one of {_SOLVERS}, got {self.solver!r}")
+        if self.residual_tol is not None and not (np.isfinite(self.residual_tol) and self.residual_tol > 0):
+            raise ValueError(f"TubeOptions: `residual_tol` must be None or a positive number, got "
+                             f"{self.residual_tol!r}")

@@ -1,0 +1,46 @@
+"""Tracks on a cylindrical pull-back (tissue cartography: ImSAnE, TubULAR): the coordinate
+around the tube is an arclength in ``[0, P)``, ``P`` the tissue's physical circumference, so a
+cell that crosses the pull-back's seam jumps by ``P``. The tube's maps are periodic strips
+(``w(ξ1 + C) = w(ξ1) + P``): a track is continuous on the strip once unwrapped."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._inference import ObservedTracks
+from .._observations import DataError
+
+
+def unwrap_around(data: ObservedTracks, circumference) -> ObservedTracks:
+    """Unwrap the coordinate around the tube (the real part) of every track of `data`.
+
+    `data` positions are ``s + i y`` (``s`` the arclength around on the pull-back, ``y`` the
+    position along the axis), in simulation units (e.g. from ``ObservedTracks.from_tracks``
+    with the data's :class:`Units`; µm → simulation lengths). `circumference`: the physical
+    circumference ``P`` in the same units, a number or one value per frame (a tube that
+    widens or narrows). Each observation is moved by the multiple of ``P`` that brings it
+    nearest to the track's previous one (scaled by the change of ``P``); a track whose step
+    between two of its observations is more than ``P/3`` after unwrapping is ambiguous and is
+    a :class:`DataError` naming it (frames too far apart for its motion)."""
+    times = np.asarray(data.times)
+    P = np.asarray(circumference, float)
+    P = np.full(times.shape, float(P)) if P.ndim == 0 else P
+    if P.shape != times.shape:
+        raise DataError(f"`circumference` must be a number or one value per frame ({times.size}), got shape "
+                        f"{np.shape(circumference)}")
+    if not np.all(np.isfinite(P)) or np.any(P <= 0):
+        raise DataError("`circumference` must be positive and finite (the tissue's physical circumference)")
+    pos = np.array(data.positions)
+    mask = np.asarray(data.mask)
+    for i in range(pos.shape[0]):
+        ks = np.nonzero(mask[i])[0]
+        for a, b in zip(ks[:-1], ks[1:]):
+            pred = pos[i, a].real * P[b] / P[a]
+            n = np.round((pred - pos[i, b].real) / P[b])
+            pos[i, b] += n * P[b]
+            if abs(pos[i, b].real - pred) > P[b] / 3:
+                raise DataError(f"unwrap_around: track {i} moves {abs(pos[i, b].real - pred):.3g} around the tube "
+                                f"between frames {a} and {b}, more than a third of the circumference: the unwrap is "
+                                "ambiguous")
+    fitted = None if data.fitted is None else np.asarray(data.fitted)
+    return ObservedTracks.from_arrays(times, pos, mask, fitted)
