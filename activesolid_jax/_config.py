@@ -110,6 +110,7 @@ DRIVE = {
     "kind": _choice("convergent_extension", ("convergent_extension", "uniform"), "tension-rate pattern"),
     "rate": _num(0.5, doc="drive amplitude r (1/time): m = r b(ξ) diag(1, -1)"),
     "band_width": _num(0.6, lo=0, lo_open=True, doc="convergent extension: band half-width (ξ units)"),
+    "band_center": _num(0.0, doc="convergent extension: ξ2 of the band's middle line (e.g. H/2 on a tube)"),
 }
 TIME = {
     "t_end": _num(1.5, lo=0, lo_open=True, doc="final time"),

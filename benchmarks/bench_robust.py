@@ -21,6 +21,7 @@ Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-gri
      python benchmarks/bench_robust.py --pattern plane-wave --n 32 --count 200 [--line-tension 0.1]
      (the free-rim patterns with refine=True: how each case ends)
      python benchmarks/bench_robust.py --grid disk --n 32 --count 200 --two-grid
+     python benchmarks/bench_robust.py --grid tube --n 16 --count 200 --two-grid (TubeGrid(n, 2n), C = H = 2π)
 (``--two-grid-count N`` limits the two-grid check to the first N metrics of each level.)
 """
 
@@ -40,10 +41,12 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
 from activesolid_jax.disk._equilibrium import disk_equilibrium  # noqa: E402  (the `initial` option)
 from helpers import (independent_force_residual, plane_wave_disk_metric, random_disk_metric,  # noqa: E402
-                     random_torus_metric)
+                     random_torus_metric, random_tube_metric)
 
 
 def make_grid(kind, n):
+    if kind == "tube":
+        return asj.tube.TubeGrid(n, 2 * n)
     return asj.PeriodicGrid(n) if kind == "torus" else asj.DiskGrid(n, 2 * n)
 
 
@@ -53,6 +56,8 @@ def metric(kind, grid, seed, mm, lam):
     already scales over a fixed fine polar sample)."""
     if kind == "disk":
         return random_disk_metric(grid, seed, mm, lam_amp=lam)
+    if kind == "tube":
+        return random_tube_metric(grid, seed, mm, lam_amp=lam)
     ref = asj.PeriodicGrid(256, grid.length)
     step = 256 // grid.n
     return random_torus_metric(ref, seed, mm, lam_amp=lam)[::step, ::step]
@@ -67,6 +72,8 @@ def two_grid_error(kind, grid, e, seed, mm, lam):
         return float("nan")
     if kind == "torus":
         wf = ef.w.values[::2, ::2]
+    elif kind == "tube":
+        wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
     else:
         wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
     return float(jnp.max(jnp.abs(e.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
@@ -368,7 +375,7 @@ def run_verdict_check(n, count, levels, start=0, max_grid=(128, 256)):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--grid", choices=["torus", "disk"], default="torus")
+    ap.add_argument("--grid", choices=["torus", "disk", "tube"], default="torus")
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--levels", default="mild,strong")

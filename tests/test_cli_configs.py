@@ -453,3 +453,15 @@ def test_line_tension_keys_build_a_rim_cable(tmp_path):
     bc = cli._make_model(cfg, grid).options.boundary
     assert isinstance(bc(0.5), asj.Free) and abs(float(bc(0.5).line_tension) - 0.2) < 1e-15
     assert bc == cli._make_model(cfg, grid).options.boundary  # hashable and equal: one compile per config
+
+
+@pytest.mark.slow
+def test_the_germband_tube_config_runs(tmp_path):
+    """The shipped germband-on-a-tube config: a band around the circumference lengthens the
+    tube (its modulus, length over circumference, grows from 1), with T1s and free rims."""
+    out = tmp_path / "gb"
+    assert cli.main(["run", os.path.join(example_dir(), "run_germband_tube.toml"), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert (out / "trajectory.nc").exists() and (out / "state.png").exists()
+    assert asj.load_trajectory(out / "trajectory.npz").grid == asj.tube.TubeGrid(10, 20)
+    assert 1.05 < summary["aspect_ratio"] < 1.5, summary

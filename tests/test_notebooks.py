@@ -9,7 +9,7 @@ import pytest
 NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 # long notebooks (L-BFGS through the dynamics; disk runs) run in CI's slow phase
 SLOW = {"inverse_design.ipynb", "qc_flow_convergent_extension.ipynb", "disk_statics.ipynb", "track_inference.ipynb",
-        "cells_and_continuum.ipynb"}
+        "cells_and_continuum.ipynb", "germband_tube.ipynb"}
 PARAMS = [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW else p for p in NOTEBOOKS]
 
 

@@ -130,7 +130,7 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
     rate = d["rate"] if rate is None else rate
     gamma = m["gamma_t1"] if gamma_t1 is None else gamma_t1
     if d["kind"] == "convergent_extension":
-        band = jnp.exp(-((grid.xi.imag / d["band_width"]) ** 2))
+        band = jnp.exp(-(((grid.xi.imag - d["band_center"]) / d["band_width"]) ** 2))
         mfield = asj.rate_from_complex(2 * rate * band + 0j * grid.xi.real, 0.0)
     else:
         mfield = jnp.diag(jnp.stack([jnp.asarray(rate, float), -jnp.asarray(rate, float)]))
