@@ -301,9 +301,10 @@ def validate(raw: dict, command: str) -> dict:
                           "periodic lattice), or 0 for no cell model")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
-    if command == "infer" and out["data"]["outline"] is not None and grid.n_rims == 0:
-        raise ConfigError(f"`data.outline` needs a domain with a rim (`grid.kind` = {with_rim}); a "
-                          f"{g['kind']} window has no outline")
+    if command == "infer" and out["data"]["outline"] is not None and grid.n_rims != 1:
+        one_rim = ", ".join(repr(d.name) for d in _domains() if d.grid_type.n_rims == 1)
+        raise ConfigError(f"`data.outline` needs a domain with one rim, the outline (`grid.kind` = {one_rim}); a "
+                          f"{g['kind']} has {'no outline' if grid.n_rims == 0 else f'{grid.n_rims} rims'}")
     if command == "design":
         d = out["design"]
         if d["problem"] not in dom.design_problems:

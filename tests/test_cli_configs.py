@@ -264,7 +264,7 @@ def test_infer_outline_checks(tmp_path, capsys):
     assert cli.main(["infer", _write(tmp_path, cfg), "--out", str(tmp_path / "bad")]) == 2
     assert "intersects itself" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
-    with pytest.raises(ConfigError, match="`data.outline` needs a domain with a rim \\(`grid.kind` = 'disk'\\)"):
+    with pytest.raises(ConfigError, match="`data.outline` needs a domain with one rim, the outline \\(`grid.kind` = 'disk'\\); a torus has no outline"):
         load_config(_write(tmp_path, PIV_INFER.replace('piv = "piv.npz"', 'piv = "piv.npz"\noutline = "o.csv"')),
                     "infer")
 
@@ -424,6 +424,11 @@ def test_examples_are_shipped_and_valid(capsys):
     ("[model]\nmechanics = true\nboundary = 'clamped'\nline_tension = 0.1\n", "need `model.boundary` = 'free'"),
     ("[model]\nmechanics = true\nline_tension = 0.1\nline_tension_rate = -0.2\n[time]\nt_end = 1.0\n",
      "negative before `time.t_end`"),
+    ("[grid]\nkind = 'tube'\n[model]\nrims = 'glued'\n", "`model.rims` must be one of"),
+    ("[grid]\nkind = 'tube'\n[model]\nboundary = 'clamped'\n", "`model.boundary` does not apply to `grid.kind` = 'tube'"),
+    ("[grid]\nkind = 'disk'\n[model]\nrims = 'clamped'\n", r"`model.rims` does not apply to `grid.kind` = 'disk' \(it is a key of 'tube'\)"),
+    ("[grid]\nkind = 'tube'\nn_s = 3\n", "`grid.n_s` = 3 is out of range"),
+    ("[grid]\nkind = 'tube'\n[model]\nmechanics = true\n[cells]\nn_cells = 100\n", "periodic and disk tilings only"),
 ])
 def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
     path = _write(tmp_path, text)
@@ -432,6 +437,12 @@ def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
     assert cli.main(["run", path, "--out", str(tmp_path / "x")]) == 2
     assert "error" in capsys.readouterr().err
     assert not (tmp_path / "x" / "summary.json").exists()
+
+
+def test_infer_on_a_tube_points_to_the_python_api(tmp_path):
+    with pytest.raises(ConfigError, match="does not read tube data yet"):
+        load_config(_write(tmp_path, "[grid]\nkind = 'tube'\n[data]\ntracks = 'x.csv'\nlength_unit = 'um'\ntime_unit = 'min'\n"
+                                          "length_scale = 50.0\ntime_scale = 60.0\n"), "infer")
 
 
 def test_design_config_cross_checks(tmp_path):

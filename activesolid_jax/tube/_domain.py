@@ -30,6 +30,15 @@ class TubeDomain(AbstractDomain):
                  "position, or rim 0 held and rim 1 free"),
     }
 
+    def check_config(self, config):
+        if "data" in config:
+            raise ValueError("`activesolid infer` does not read tube data yet: tracks on a cylindrical pull-back must be "
+                             "unwrapped around the tube first; use the Python API (activesolid_jax.tube.unwrap_around, "
+                             "then TrackInference on a TubeGrid; docs/theory.md §3.5)")
+        if config.get("cells", {}).get("n_cells"):
+            raise ValueError("`cells.n_cells`: the cell model has periodic and disk tilings only, not a tube; use "
+                             "`cells.n_cells` = 0 on `grid.kind` = 'tube'")
+
     def options_from_config(self, model: dict, grid) -> TubeOptions:
         kind = model["rims"]
         if kind == "clamped":
