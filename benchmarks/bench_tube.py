@@ -1,7 +1,8 @@
 """Cost growth of the tube solvers with the grid (issue "A tissue on a tube").
 
 For TubeGrid(n, 4n), C = H = 2π, and one smooth random metric (the test helper
-``random_tube_metric``, the same function on every grid: max|μ| = 0.3, max|log λ| = 0.1),
+``random_tube_metric``, the same function on every grid: by default seed 4, max|μ| = 0.3,
+max|log λ| = 0.1; the table reports the Newton and descent steps of each grid),
 times, per grid:
 
 - the canonical isothermal map (GMRES on the Dirichlet problem);
@@ -48,7 +49,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="16,32,64,128")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=4)
+    ap.add_argument("--max-mu", type=float, default=0.3)
+    ap.add_argument("--lam", type=float, default=0.1)
     a = ap.parse_args()
     warnings.simplefilter("ignore")
     rows = []
@@ -57,7 +60,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|")
     for n in [int(s) for s in a.sizes.split(",")]:
         G = TubeGrid(n, 4 * n)
-        g = random_tube_metric(G, a.seed, 0.3, lam_amp=0.1)
+        g = random_tube_metric(G, a.seed, a.max_mu, lam_amp=a.lam)
         x = jnp.ones(G.shape, complex)
         fft = jax.jit(jnp.fft.fft2)
         fft(x).block_until_ready()
