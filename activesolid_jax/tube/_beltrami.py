@@ -42,22 +42,20 @@ MAP_RESIDUAL_TOL = 1e-1
 
 def _flat_dirichlet_blocks(grid: TubeGrid, dtype):
     """Inverses of the flat per-mode Dirichlet operators ``D² - k²`` (rim rows: identity),
-    one ``(n_s, n_s)`` block per Fourier mode."""
+    one ``(n_s, n_s)`` block per Fourier mode. Built inside the caller's jit from the small
+    tables (``D²``, ``k``): as a baked-in constant, XLA spent most of a 128×512 compile
+    constant-folding it."""
     t = grid._t
     n = grid.n_s
-    k2 = t["k"] ** 2
-    M = np.broadcast_to(t["Ds2"], (grid.n_theta, n, n)) - k2[:, None, None] * np.eye(n)
-    M = M.copy()
-    M[:, 0, :] = 0.0
-    M[:, -1, :] = 0.0
-    M[:, 0, 0] = 1.0
-    M[:, -1, -1] = 1.0
-    return jnp.asarray(np.linalg.inv(M), dtype)
+    k2 = jnp.asarray(t["k"] ** 2, dtype)
+    M = jnp.asarray(t["Ds2"], dtype)[None] - k2[:, None, None] * jnp.eye(n, dtype=dtype)
+    M = M.at[:, 0, :].set(0.0).at[:, -1, :].set(0.0).at[:, 0, 0].set(1.0).at[:, -1, -1].set(1.0)
+    return jnp.linalg.inv(M)
 
 
 def _apply_blocks(grid, blocks, f):
     fh = jnp.fft.fft(f, axis=1)  # (n_s, n_theta)
-    out = jnp.einsum("mij,jm->im", blocks.astype(fh.dtype), fh)
+    out = jnp.einsum("mij,jm->im", blocks, fh.real) + 1j * jnp.einsum("mij,jm->im", blocks, fh.imag)
     return jnp.real(jnp.fft.ifft(out, axis=1))
 
 

@@ -215,15 +215,16 @@ def _navier(grid: TubeGrid, A, p0, rim: _RimData) -> _Navier:
 # ------------------------------------------------------------------ the energy-descent fallback
 def _dirichlet_sqrt_inverse(grid: TubeGrid, dtype):
     """``K_m^{-1/2}`` per Fourier mode of the flat quadrature Dirichlet energy
-    ``(C/n_θ)(Dsᵀ W Ds + (k_m² + 1/H²) W)`` (the variables of the descent)."""
+    ``(C/n_θ)(Dsᵀ W Ds + (k_m² + 1/H²) W)`` (the variables of the descent), built inside the
+    caller's jit from the small tables (a baked-in constant is slow to compile)."""
     t = grid._t
-    W = np.diag(t["ws"])
-    out = []
-    for k in t["k"]:
-        K = (grid.circumference / grid.n_theta) * (t["Ds"].T @ W @ t["Ds"] + (k**2 + 1 / grid.length**2) * W)
-        lam, Q = np.linalg.eigh(0.5 * (K + K.T))
-        out.append((Q / np.sqrt(lam)) @ Q.T)
-    return jnp.asarray(np.stack(out), dtype)
+    Ds = jnp.asarray(t["Ds"], dtype)
+    ws = jnp.asarray(t["ws"], dtype)
+    k2 = jnp.asarray(t["k"] ** 2, dtype)
+    base = Ds.T @ (ws[:, None] * Ds)
+    K = (grid.circumference / grid.n_theta) * (base[None] + (k2 + 1 / grid.length**2)[:, None, None] * jnp.diag(ws))
+    lam, Q = jnp.linalg.eigh(0.5 * (K + jnp.swapaxes(K, -1, -2)))
+    return jnp.einsum("mij,mj,mkj->mik", Q, 1 / jnp.sqrt(lam), Q)
 
 
 def _energy_descent(grid, mat, rim, h0, p0_, max_steps):
