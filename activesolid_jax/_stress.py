@@ -245,6 +245,17 @@ class Material(eqx.Module):
         return check_eos_stability(self.eos, self.p0, n_bar, free, remedy)
 
 
+def linear_stress_from_gradient(H, log_lambda, delta_n, B, p0):
+    """The linearised total stress ``p0 [½(∇u + ∇uᵀ - ∇·u I) + ((B - ½)∇·u - Bδn + log λ) I]``
+    from the displacement gradient ``H = ∇u`` (paper eq. effective_hooke with the corrected sign
+    of ``δn``, docs/theory.md §2); pointwise, so every domain's linear theory uses it."""
+    div = H[..., 0, 0] + H[..., 1, 1]
+    eye = jnp.eye(2, dtype=H.dtype)
+    sym = 0.5 * (H + jnp.swapaxes(H, -1, -2)) - 0.5 * div[..., None, None] * eye
+    iso = (B - 0.5) * div - B * delta_n + log_lambda
+    return p0 * (sym + iso[..., None, None] * eye)
+
+
 def airy_stress(grid, theta, p0=1.0) -> Float[Array, "*grid 2 2"]:
     """``σ^tot_αβ = p0 (∂α∂β θ - Δθ δαβ)`` (eq. Airy_stress_continuum, with Δθ for the printed
     Δ²θ), on a :class:`PeriodicGrid` or a :class:`DiskGrid` (spectral derivatives of either)."""

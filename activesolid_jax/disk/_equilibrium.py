@@ -60,7 +60,7 @@ from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from .._newton import _check_reference, _stop
 from .._solutions import EquilibriumSolution, LinearSolution
 from .._stress import airy_stress
-from .._stress import (Material, first_piola, pressure_balance_scale, resolve_eos,
+from .._stress import (Material, first_piola, linear_stress_from_gradient, pressure_balance_scale, resolve_eos,
                       stress_from_jacobian)
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
@@ -945,12 +945,7 @@ def linear_stress(grid: DiskGrid, u, log_lambda, delta_n, bulk_modulus, p0=1.0):
     return _linear_stress_from_grad(H, log_lambda, delta_n, bulk_modulus, p0)
 
 
-def _linear_stress_from_grad(H, log_lambda, delta_n, B, p0):
-    div = H[..., 0, 0] + H[..., 1, 1]
-    eye = jnp.eye(2, dtype=H.dtype)
-    sym = 0.5 * (H + jnp.swapaxes(H, -1, -2)) - 0.5 * div[..., None, None] * eye
-    iso = (B - 0.5) * div - B * delta_n + log_lambda
-    return p0 * (sym + iso[..., None, None] * eye)
+_linear_stress_from_grad = linear_stress_from_gradient
 
 
 @eqx.filter_jit

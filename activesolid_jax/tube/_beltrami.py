@@ -25,7 +25,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
-import numpy as np
 from jax import lax
 
 from .._errors import check_converged
@@ -218,13 +217,13 @@ def tube_natural_start(grid: TubeGrid, g, z: TubeMap) -> TubeMap:
     (a Dirichlet solve), its conjugate algebraic (the Beltrami equation, as for ``Re z``). A
     multiple of ``V = Im z / (M|P|)`` is subtracted from ``Re F`` so that ``φ'`` is periodic (no
     net flux), which leaves the two rims' factors uniform but different."""
-    dtype = g.dtype
     mu = beltrami_coefficient(g)
     zz, zzb = z.wirtinger()
     Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
     ll = 0.25 * jnp.log(det2(g)) - 0.5 * jnp.log(Jz)
     u, _, _ = _laplace_beltrami_dirichlet(grid, g, ll[0] - jnp.mean(ll[0]), ll[-1] - jnp.mean(ll[-1]))
-    V, _, _ = _laplace_beltrami_dirichlet(grid, g, jnp.zeros((), dtype), jnp.ones((), dtype))
+    # V = Im z / (M|P|) is the canonical map's own height (0 on rim 0, 1 on rim 1): no second solve
+    V = jnp.imag(z.periodic) / jnp.mean(jnp.imag(z.periodic[-1]))
     # iF = -v + i u: its real part from its imaginary part u, as Re z from Im z
     au, hu = _real_part_from_imaginary(grid, mu, u)
     aV, _ = _real_part_from_imaginary(grid, mu, V)

@@ -26,6 +26,7 @@ from jax import lax
 
 from .._resolution import default_resolution_tol, report_resolution, spectral_tail
 from .._solutions import LinearSolution
+from .._stress import linear_stress_from_gradient
 from .._tolerances import tolerance
 from .._validate import _fail, check_scalar_field
 from ._equilibrium import _deformation, _navier, _newton, _residual, _rim_data
@@ -52,15 +53,6 @@ class TubeLinearSolution(LinearSolution):
     @property
     def converged(self):
         return self.result == optx.RESULTS.successful
-
-
-def linear_stress_from_gradient(H, log_lambda, delta_n, B, p0):
-    """The linear total stress (module docs) from the displacement gradient ``H = ∇u``."""
-    div = H[..., 0, 0] + H[..., 1, 1]
-    eye = jnp.eye(2, dtype=H.dtype)
-    sym = 0.5 * (H + jnp.swapaxes(H, -1, -2)) - 0.5 * div[..., None, None] * eye
-    iso = (B - 0.5) * div - B * delta_n + log_lambda
-    return p0 * (sym + iso[..., None, None] * eye)
 
 
 class _LinearMaterial(eqx.Module):
