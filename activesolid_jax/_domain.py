@@ -50,9 +50,6 @@ class AbstractGrid(eqx.Module):
     are in Cartesian components (docs/theory.md §1).
     """
 
-    has_boundary: ClassVar[bool]
-    """Whether the domain has a boundary curve (the disk) or is closed (the torus)."""
-
     @property
     @abc.abstractmethod
     def shape(self) -> tuple[int, ...]:

@@ -97,3 +97,21 @@ def report_resolution(where: str, grid, converged, estimate, tol, require_resolv
     if require_resolved:
         raise ResolutionError(msg)
     warnings.warn(msg, ResolutionWarning, stacklevel=3)
+
+
+def interpolate_field(coarse, fine, f):
+    """A nodal field ``(*coarse.shape, *rest)`` of `coarse` at the nodes of `fine`, by the
+    grid's spectral interpolation (the refinement of a solve onto a doubled grid); scalars and
+    fields of another shape are returned as they are (a constant is the same on every grid)."""
+    import jax.numpy as jnp
+
+    f = jnp.asarray(f)
+    n = len(coarse.shape)
+    if f.ndim < n or f.shape[:n] != tuple(coarse.shape):
+        return f
+    rest = f.shape[n:]
+    flat = f.reshape(tuple(coarse.shape) + (-1,))
+    pts = fine.xi.ravel()
+    cols = [coarse.interpolate(flat[..., k], pts).reshape(fine.shape) for k in range(flat.shape[-1])]
+    out = jnp.stack(cols, -1).reshape(tuple(fine.shape) + rest)
+    return out if jnp.iscomplexobj(f) else jnp.real(out).astype(f.dtype)

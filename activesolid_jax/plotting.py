@@ -501,12 +501,9 @@ def plot_cell_trajectory(traj, path, *, tensions=None, continuum_times=None, con
         plot_cells(ax0, tiling, r, box, tensions)
     if traj.t1_events:
         c = np.asarray(traj.centroids[-1])
-        inv = np.linalg.inv(box)
         pts, ts = [], []
         for t, _, (k, l) in traj.t1_events:
-            d = c[l] - c[k]
-            if not traj.bounded:
-                d = d - box @ np.round(inv @ d)  # the nearest periodic image of cell l
+            d = traj.displacement(c[l] - c[k], box)  # the nearest periodic image of cell l on a periodic cell
             pts.append(c[k] + 0.5 * d)
             ts.append(t)
         pts = np.asarray(pts)
@@ -514,7 +511,7 @@ def plot_cell_trajectory(traj, path, *, tensions=None, continuum_times=None, con
         fig.colorbar(sc, ax=ax0, label="T1 time")
     ax0.set_title(f"{tiling.n_cells} cells at t = {traj.times[-1]:g}, {len(traj.t1_events)} T1s")
     ax1.plot(traj.times, traj.aspect_ratio(), "o-",
-             label="cells: aspect ratio " + ("of the rim" if traj.bounded else "|P1|/|P2|"))
+             label="cells: aspect ratio " + traj.aspect_label)
     if continuum_aspect is not None:
         ax1.plot(continuum_times, continuum_aspect, "k--", label="continuum")
     ax1.set_xlabel("t")

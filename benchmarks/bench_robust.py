@@ -22,6 +22,8 @@ Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-gri
      (the free-rim patterns with refine=True: how each case ends)
      python benchmarks/bench_robust.py --grid disk --n 32 --count 200 --two-grid
      python benchmarks/bench_robust.py --grid tube --n 16 --count 200 --two-grid (TubeGrid(n, 2n), C = H = 2π)
+     python benchmarks/bench_robust.py --grid tube --n 32 --levels strong --refine --max-grid 64 [--start K]
+     (the tube with TubeOptions(refine=True) up to 64×128)
 (``--two-grid-count N`` limits the two-grid check to the first N metrics of each level.)
 """
 
@@ -199,6 +201,60 @@ def run_refine(n, count, levels, line_tension=0.0, max_grid=(128, 256), lam_max=
               f"({100 * ok / max(count, 1):.0f}%) | {split} | {undiagnosed} | {silent} | "
               f"{np.median(times) if times else float('nan'):.1f} | {np.median(grids) if grids else 0:.0f} |",
               flush=True)
+        for f in fails:
+            print("   ", f, flush=True)
+
+
+def run_tube_refine(n, count, levels, max_grid, start=0, verbose=False):
+    """The tube's table with ``TubeOptions(refine=True)`` from ``TubeGrid(n, 2n)`` up to
+    `max_grid`: the same metrics and draws as :func:`run` (case i is the same whatever `start`
+    and `count`), each solved as a user would who asks for refinement; how each ended, the
+    final grid, and the independent residual of every converged result on its own grid."""
+    for level in levels:
+        rng = np.random.default_rng(12345)
+        lo, hi = (0.0, 0.6) if level == "mild" else (0.6, 0.9)
+        draws = []
+        for i in range(start + count):
+            mm = float(rng.uniform(lo, hi)) if lo > 0 else float(rng.uniform(0.02, hi))
+            draws.append((mm, float(rng.uniform(0.0, 0.3))))
+        tally, fails, times, finals = {}, [], [], []
+        converged = resolved = silent = 0
+        for i in range(start, start + count):
+            seed = 1000 * (level == "strong") + i
+            mm, lam = draws[i]
+            g = (lambda xi, seed=seed, mm=mm, lam=lam:
+                 random_tube_metric(asj.tube.TubeGrid(*xi.shape), seed, mm, lam_amp=lam))
+            t = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                try:
+                    e = asj.equilibrium(asj.tube.TubeGrid(n, 2 * n), g, bulk_modulus=2.0, throw=False,
+                                        options=asj.tube.TubeOptions(refine=True, max_grid=max_grid))
+                except Exception as err:  # noqa: BLE001 - tallied: a clear error is an allowed outcome
+                    tally["error"] = tally.get("error", 0) + 1
+                    fails.append((seed, round(mm, 3), type(err).__name__, str(err)[:100]))
+                    continue
+            times.append(time.perf_counter() - t)
+            tally[e.refinement_stop] = tally.get(e.refinement_stop, 0) + 1
+            if bool(e.converged):
+                converged += 1
+                resolved += int(bool(e.resolved))
+                finals.append(e.w.grid.n_s)
+                r = independent_force_residual(e.w.grid, e)  # against the tolerance the solve met (10 eps n_s⁴)
+                if not (bool(jnp.all(jnp.isfinite(e.w.values))) and r <= max(1e-8, 2 * float(e.residual_tol))):
+                    silent += 1
+                    fails.append((seed, round(mm, 3), "SILENT", f"independent residual {r:.1e}"))
+            else:
+                fails.append((seed, round(mm, 3), "not converged", str(e.refinement)))
+            if verbose:
+                steps = " ".join(f"{ns}:{res:.0e}{'' if ok else '!'}" for ns, _, res, ok in e.refinement)
+                print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: {e.refinement_stop} [{steps}] "
+                      f"{times[-1]:.0f} s", flush=True)
+        split = ", ".join(f"{k} {v}" for k, v in sorted(tally.items()))
+        print(f"| tube {n}×{2 * n} refine to {max_grid[0]}×{max_grid[1]} | {level} | cases {start}-{start + count - 1} "
+              f"| {converged}/{count} ({100 * converged / max(count, 1):.1f}%) | {resolved} | {split} | {silent} | "
+              f"{np.median(times) if times else float('nan'):.1f} | "
+              f"{np.median(finals) if finals else 0:.0f} |", flush=True)
         for f in fails:
             print("   ", f, flush=True)
 
@@ -386,7 +442,9 @@ def main():
                     help="plane-wave: the free-rim patterns (disk, refine=True)")
     ap.add_argument("--line-tension", type=float, default=0.0)
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
-    ap.add_argument("--start", type=int, default=0, help="plane-wave: first case index (to split a table over runs)")
+    ap.add_argument("--refine", action="store_true", help="tube: TubeOptions(refine=True) up to --max-grid")
+    ap.add_argument("--start", type=int, default=0, help="plane-wave, tube --refine: first case index (to split a "
+                    "table over runs)")
     ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
     ap.add_argument("--cases", default=None, help="plane-wave: only these case indices (comma-separated)")
     ap.add_argument("--cable-two-grid", default=None,
@@ -413,6 +471,14 @@ def main():
         t0 = time.perf_counter()
         run_cable_threshold(a.n, a.count, a.levels.split(","), [float(x) for x in a.cable_threshold.split(",")],
                             a.start, (a.max_grid, 2 * a.max_grid), cases)
+        print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
+    if a.grid == "tube" and a.refine:
+        t0 = time.perf_counter()
+        print("| grid | level | cases | converged | resolved | how they ended | silent failures | median wall [s] "
+              "| median final n_s |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        run_tube_refine(a.n, a.count, a.levels.split(","), (a.max_grid, 2 * a.max_grid), a.start, a.verbose)
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
         return
     if a.pattern == "plane-wave":

@@ -329,6 +329,16 @@ def test_cell_trajectory_saves_and_reloads_exactly_with_its_t1s(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="not a saved cell trajectory"):
         cells.load_trajectory(tmp_path / "other.npz")
+    # the tiling kind is written by the cell model; a file of 0.2 (no kind: periodic) still loads
+    with np.load(tmp_path / "c.npz") as z:
+        assert str(z["tiling_kind"]) == "periodic"
+        old = {k: z[k] for k in z.files if k != "tiling_kind"}
+    np.savez(tmp_path / "old.npz", **old)
+    back = cells.load_trajectory(tmp_path / "old.npz")
+    np.testing.assert_array_equal(np.asarray(back.tiling.edges), np.asarray(flipped.edges))
+    np.savez(tmp_path / "odd.npz", **{**old, "tiling_kind": np.asarray("hexagonal")})
+    with pytest.raises(ValueError, match="unknown tiling kind 'hexagonal'"):
+        cells.load_trajectory(tmp_path / "odd.npz")
 
 
 @pytest.mark.slow  # ~20 s alone (a continuum and a cell compile)
@@ -394,6 +404,11 @@ def test_tissue_front_door_refuses_bad_input_by_name():
         cells.Tissue.from_metric(grid, _drifting_metric, n_cells=50.5)
     with pytest.raises(TypeError, match="`grid` must be a grid of the package"):
         cells.Tissue.from_metric(object(), _drifting_metric, n_cells=50)
+    # a domain without a cell model is refused by name, before any solve
+    with pytest.raises(ValueError, match=r"no tiling of a TubeGrid; it tiles DiskGrid \(disk\), PeriodicGrid \(periodic\)"):
+        cells.Tissue.from_metric(asj.tube.TubeGrid(8, 16), _drifting_metric, n_cells=50)
+    assert cells.cell_model(grid).name == "periodic" and cells.cell_model(asj.DiskGrid(6, 12)).name == "disk"
+    assert cells.rim_from_options(grid, None) == ({}, None)
     bad = jnp.broadcast_to(jnp.array([[1.0, 2.0], [2.0, 1.0]]), (8, 8, 2, 2))  # not positive definite
     with pytest.raises(ValueError, match="g"):
         cells.Tissue.from_metric(grid, bad, n_cells=50)

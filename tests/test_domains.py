@@ -18,9 +18,10 @@ import activesolid_jax as asj
 from activesolid_jax._domain import AbstractDomain, domain_of
 
 PACKAGE = pathlib.Path(asj.__file__).parent
-DOMAIN_PACKAGES = ("torus", "disk")
-GRID_NAMES = {"PeriodicGrid", "DiskGrid", "PeriodicMap", "DiskMap"}
+DOMAIN_PACKAGES = ("torus", "disk", "tube")
+GRID_NAMES = {"PeriodicGrid", "DiskGrid", "TubeGrid", "PeriodicMap", "DiskMap", "TubeMap"}
 GRIDS = {"torus": asj.PeriodicGrid(8), "disk": asj.DiskGrid(6, 12)}
+ALL_GRIDS = {**GRIDS, "tube": asj.tube.TubeGrid(6, 12)}  # for the static checks of generic code
 
 
 def _modules():
@@ -71,9 +72,10 @@ def test_generic_code_names_no_domain():
     (``kind == "disk"``), and no front door called with a keyword of one domain's options (they
     travel in the options object). Domain facts are asked of the grid (``n_rims``,
     ``contains``, ``mesh_lines``) or of the registered domain."""
-    names = {d.name for d in (domain_of(g) for g in GRIDS.values())}
+    assert not any(hasattr(g, "has_boundary") for g in ALL_GRIDS.values())  # removed in 0.3.0: ask `n_rims`
+    names = {d.name for d in (domain_of(g) for g in ALL_GRIDS.values())}
     option_names = set()
-    for g in GRIDS.values():
+    for g in ALL_GRIDS.values():
         option_names |= set(domain_of(g).options_type.__dataclass_fields__)
     offenders = []
     for name, path in _modules():
@@ -89,6 +91,28 @@ def test_generic_code_names_no_domain():
                 bad = [k.arg for k in node.keywords if k.arg in option_names and k.arg != "solver"]
                 if bad:
                     offenders.append(f"{name}:{node.lineno} {bad}")
+    assert not offenders, offenders
+
+
+def test_the_cell_models_front_doors_name_no_domain():
+    """The generic cell code (``cells/`` but its per-domain models ``_periodic_model``,
+    ``_disk_model`` and the disk tiling ``_disk``) is written against ``AbstractCellModel``:
+    it imports no domain package and names no domain's tiling, grid or rim class."""
+    domain_names = {"DiskTiling", "DiskGrid", "PeriodicGrid", "TubeGrid", "DiskOptions", "Clamped", "Free",
+                    "disk_cell_equilibrium", "periodic_equilibrium", "disk_tiling", "periodic_tiling"}
+    per_domain = {"_periodic_model", "_disk_model", "_disk"}
+    offenders = []
+    for path in sorted((PACKAGE / "cells").glob("*.py")):
+        if path.stem in per_domain or path.stem in ("__init__", "_mechanics", "_tiling"):
+            continue  # the models, the exports, and the periodic tiling's own mechanics
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and (
+                    node.module.split(".")[-1] in ("disk", "torus", "tube") or node.module.lstrip(".") in per_domain):
+                offenders.append(f"{path.stem}:{node.lineno} imports {node.module}")
+            if isinstance(node, ast.Name) and node.id in domain_names:
+                offenders.append(f"{path.stem}:{node.lineno} {node.id}")
+            if isinstance(node, ast.alias) and node.name in domain_names:
+                offenders.append(f"{path.stem}:{node.lineno} {node.name}")
     assert not offenders, offenders
 
 
@@ -157,7 +181,7 @@ def _eye(grid):
 
 def _smooth_metric(grid, eps):
     X, Y = grid.xi.real, grid.xi.imag
-    if grid.has_boundary:
+    if grid.n_rims > 0:
         s = eps * (1 - X**2 - Y**2) * X
     else:
         s = eps * jnp.sin(2 * jnp.pi * X / grid.length) * jnp.cos(2 * jnp.pi * Y / grid.length)
@@ -222,7 +246,7 @@ def test_map_interface_and_arrays_for_maps(domain):
     assert z.jacobian().shape == grid.shape + (2, 2)
     assert hasattr(z, "affine") == (domain == "torus")  # a disk map has no affine part
     outline = z.outline()
-    assert outline.shape == ((grid.n_theta,) if grid.has_boundary else (2,))
+    assert outline.shape == ((grid.n_theta,) if grid.n_rims > 0 else (2,))
     assert float(grid.aspect_ratio(outline)) > 0
     rebuilt = grid.map(z.values)
     np.testing.assert_allclose(np.asarray(rebuilt.jacobian()), np.asarray(z.jacobian()), atol=1e-9)

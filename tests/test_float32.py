@@ -45,7 +45,7 @@ DOMAIN_SCRIPT = textwrap.dedent(
     warnings.simplefilter("ignore", asj.ResolutionWarning)
     grid = asj.PeriodicGrid(16) if {domain!r} == "torus" else asj.DiskGrid(8, 16)
     X, Y = grid.xi.real, grid.xi.imag
-    s = 0.2 * ((1 - X**2 - Y**2) * X if grid.has_boundary else jnp.sin(X) * jnp.cos(Y))
+    s = 0.2 * ((1 - X**2 - Y**2) * X if grid.n_rims > 0 else jnp.sin(X) * jnp.cos(Y))
     e = jnp.exp(s)
     g = jnp.stack([jnp.stack([e, 0.3 * s], -1), jnp.stack([0.3 * s, 1 / e + 0.09 * s**2 * e], -1)], -2)
     assert g.dtype == jnp.float32, g.dtype
@@ -77,7 +77,7 @@ def test_statics_float32_on_both_domains(domain, tmp_path):
     assert bool(f32["ok"])
     grid = asj.PeriodicGrid(16) if domain == "torus" else asj.DiskGrid(8, 16)
     X, Y = grid.xi.real, grid.xi.imag
-    s = 0.2 * ((1 - X**2 - Y**2) * X if grid.has_boundary else jnp.sin(X) * jnp.cos(Y))
+    s = 0.2 * ((1 - X**2 - Y**2) * X if grid.n_rims > 0 else jnp.sin(X) * jnp.cos(Y))
     e = jnp.exp(s)
     g = jnp.stack([jnp.stack([e, 0.3 * s], -1), jnp.stack([0.3 * s, 1 / e + 0.09 * s**2 * e], -1)], -2)
     with warnings.catch_warnings():

@@ -153,7 +153,7 @@ def _twin(fine, coarse, basis_fine, basis_coarse, p_true, *, n_tracks, n_frames,
         warnings.simplefilter("ignore", asj.ResolutionWarning)
         traj = asj.simulate(fine, g0, model=asj.ActiveSolid(m=basis_fine.rate(p_true)), ts=times, rtol=1e-10,
                             atol=1e-12)
-    if fine.has_boundary:
+    if fine.n_rims > 0:
         labels = 0.9 * np.sqrt(rng.uniform(size=n_tracks)) * np.exp(2j * np.pi * rng.uniform(size=n_tracks))
         maps = [fine.map(traj.w[k]) for k in range(times.size)]
     else:
@@ -199,7 +199,7 @@ def _piv_twin(fine, basis_fine, p_true, *, n_side, n_frames, noise_level, seed):
         warnings.simplefilter("ignore", asj.ResolutionWarning)
         traj = asj.simulate(fine, g0, model=model, ts=times, rtol=1e-10, atol=1e-12)
     s = (np.arange(n_side) + 0.5) / n_side
-    if fine.has_boundary:
+    if fine.n_rims > 0:
         s = 2.4 * s - 1.2
     else:
         s = fine.length * s
@@ -209,7 +209,7 @@ def _piv_twin(fine, basis_fine, p_true, *, n_side, n_frames, noise_level, seed):
         w, v = asj.map_velocity(fine, model, times[k], traj.g[k], traj.a[k])
         wmap = fine.map(w)
         xi, ok = jax.vmap(lambda x: _invert_map(wmap, x, x))(pts)
-        inside = np.asarray(ok) & (np.abs(np.asarray(xi)) < 0.9 if fine.has_boundary else True)
+        inside = np.asarray(ok) & (np.abs(np.asarray(xi)) < 0.9 if fine.n_rims > 0 else True)
         vel.append(np.asarray(fine.map(v).interpolate(xi)))
         mask.append(inside & (rng.uniform(size=pts.shape) > 0.2))
     vel, mask = np.stack(vel), np.stack(mask)

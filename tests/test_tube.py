@@ -350,6 +350,44 @@ def test_rim_conditions_refuse_bad_input_by_name():
         tube.TubeOptions(asj.Free())
     with pytest.raises(ValueError, match="`solver` must be one of"):
         tube.TubeOptions(solver="lu")
+    # refinement: its options, rim data that cannot follow the grid, traced inputs (all before any solve)
+    with pytest.raises(TypeError, match="`refine` must be a bool"):
+        tube.TubeOptions(refine="yes")
+    with pytest.raises(ValueError, match="`max_grid` must be a pair of positive integers"):
+        tube.TubeOptions(refine=True, max_grid=(16,))
+    with pytest.raises(ValueError, match="rim 0's `traction` as a number or a callable"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions((tube.Traction(np.zeros(16)), tube.Free()),
+                                                                         refine=True))
+    with pytest.raises(ValueError, match="smaller than the grid"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(refine=True, max_grid=(4, 16)))
+    with pytest.raises(TypeError, match="needs concrete inputs"):
+        jax.jit(lambda g_: asj.equilibrium(G, g_, bulk_modulus=2.0, options=tube.TubeOptions(refine=True)).w.values)(g)
+
+
+@pytest.mark.slow
+def test_refinement_doubles_the_grid_until_resolved_and_matches_the_direct_solve():
+    """``TubeOptions(refine=True)`` from 8×16 on the manufactured metric (a callable of the
+    labels): each grid's estimate falls, it stops "resolved" on a finer grid, and that solution
+    is the direct solve on the same grid (the same collocation root, from the interpolated
+    coarse start); the refinement is recorded."""
+    import warnings
+
+    def g(xi):
+        return _manufactured(TubeGrid(*xi.shape, C, H), 0.1)[1]
+
+    opts = tube.TubeOptions(refine=True, max_grid=(32, 64))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        e = asj.equilibrium(TubeGrid(8, 16, C, H), g, bulk_modulus=2.0, options=opts, resolution_tol=1e-8)
+    assert e.refinement_stop == "resolved" and bool(e.converged) and bool(e.resolved), e.refinement
+    grids = [(ns, nt) for ns, nt, _, _ in e.refinement]
+    assert grids[0] == (8, 16) and len(grids) >= 2 and e.w.grid.shape == grids[-1]
+    res = [r for _, _, r, _ in e.refinement]
+    assert all(b < 0.1 * a for a, b in zip(res, res[1:])) and res[-1] <= 1e-8, res
+    F = e.w.grid
+    direct = asj.equilibrium(F, g(F.xi), bulk_modulus=2.0, resolution_tol=1e-8)
+    assert float(jnp.max(jnp.abs(direct.w.values - e.w.values))) < 1e-10
+    assert float(jnp.max(jnp.abs(direct.stress - e.stress))) < 1e-9
 
 
 @pytest.mark.slow

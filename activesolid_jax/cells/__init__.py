@@ -2,7 +2,8 @@
 model that the continuum coarse-grains (paper, "Discrete theory: 2d tension networks" and the
 "rectangular foam" appendix), on the periodic cell and on the disk (a free or clamped rim).
 Tilings are built on the host (the Delaunay triangulation of the cell labels and its dual);
-energy, stress and equilibrium are JAX."""
+energy, stress and equilibrium are JAX. The front doors are written against
+:class:`AbstractCellModel`, one registered per domain that has cells (:func:`cell_model`)."""
 
 from ._coarse import (
     CoarseFields as CoarseFields,
@@ -19,6 +20,10 @@ from ._disk import (
     disk_tensions_from_metric as disk_tensions_from_metric,
     disk_tiling as disk_tiling,
 )
+from ._disk_model import (
+    DiskCells as DiskCells,
+    rim_line_tension as rim_line_tension,
+)
 from ._mechanics import (
     CellEquilibrium as CellEquilibrium,
     affine_fit as affine_fit,
@@ -31,6 +36,12 @@ from ._mechanics import (
     periodic_equilibrium as periodic_equilibrium,
     tensions_from_metric as tensions_from_metric,
 )
+from ._model import (
+    AbstractCellModel as AbstractCellModel,
+    cell_model as cell_model,
+    register_cell_model as register_cell_model,
+)
+from ._periodic_model import PeriodicCells as PeriodicCells
 from ._sampling import (
     isothermal_lattice_labels as isothermal_lattice_labels,
     lattice_density as lattice_density,
@@ -43,7 +54,6 @@ from ._tissue import (
     load_trajectory as load_trajectory,
     metric_path as metric_path,
     rim_from_options as rim_from_options,
-    rim_line_tension as rim_line_tension,
     save_trajectory as save_trajectory,
     simulate as simulate,
     write_tracks as write_tracks,

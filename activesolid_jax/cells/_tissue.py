@@ -12,7 +12,6 @@ per unit physical area at ``p = p0``); the equation of state is the continuum's.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time as _time
 import warnings
 from typing import Callable
@@ -22,14 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._mechanics import (CellEquilibrium, cell_centroids, interface_vectors, layout_from_map, periodic_equilibrium,
-                         tensions_from_metric)
 from .._stress import resolve_eos
-from ._sampling import isothermal_lattice_labels, lattice_density
+from ._mechanics import CellEquilibrium, cell_centroids
+from ._model import cell_model, cell_model_named, cell_model_of_tiling
 from ._t1 import local_t1s
-from ._tiling import Tiling, periodic_tiling
+from ._tiling import Tiling
 
-_MIN_NX, _MIN_NY = 3, 4  # the smallest lattice whose periodic Delaunay triangulation is simple
+_MIN_CELLS = 12  # the smallest periodic lattice (3 × 4) whose Delaunay triangulation is simple
 # L-BFGS steps before Newton from a start near the answer (the continuum's layout, the last
 # saved state); the full descent follows only if Newton then fails
 _NEAR_START_DESCENT = 20
@@ -134,57 +132,33 @@ class Tissue(eqx.Module):
           tension across the rim). At least 12 cells."""
         from .._statics import isothermal_coordinates
 
-        try:
-            bounded = grid.n_rims > 0
-        except AttributeError:
+        if not hasattr(grid, "n_rims"):
             raise TypeError(f"cells.Tissue.from_metric: `grid` must be a grid of the package (a PeriodicGrid or a "
-                            f"DiskGrid), got {type(grid).__name__}") from None
+                            f"DiskGrid), got {type(grid).__name__}")
+        model = cell_model(grid)  # a domain without a cell model (the tube) is refused by name
         if isinstance(n_cells, bool) or not isinstance(n_cells, (int, np.integer)):
             raise TypeError(f"cells.Tissue.from_metric: `n_cells` must be an integer, got {n_cells!r}")
-        if n_cells < _MIN_NX * _MIN_NY:
-            raise ValueError(f"cells.Tissue.from_metric: `n_cells` must be at least {_MIN_NX * _MIN_NY}, got {n_cells}")
+        if n_cells < _MIN_CELLS:
+            raise ValueError(f"cells.Tissue.from_metric: `n_cells` must be at least {_MIN_CELLS}, got {n_cells}")
         if not (np.isfinite(p0) and p0 > 0):
             raise ValueError(f"cells.Tissue.from_metric: `p0` must be positive, got {p0}")
-        if rim_tension is not None and not bounded:
-            raise ValueError("cells.Tissue.from_metric: `rim_tension` applies to a tissue with a rim (a DiskGrid)")
         g = _metric_on_grid(grid, g)
         iso = isothermal_coordinates(grid, g).map
-        if bounded:
-            from ._disk import disk_lattice_density, disk_lattice_labels, disk_tensions_from_metric, disk_tiling
-
-            labels, ring, spacing = disk_lattice_labels(iso, int(n_cells))
-            tiling = disk_tiling(labels, ring, embedding=iso)
-            tau = disk_tensions_from_metric(tiling, _metric_interpolant(grid, g), p0, rim_tension)
-            C = tiling.n_cells
-            return cls(tiling, tau, C / np.pi, float(p0), grid, g, iso, disk_lattice_density(iso, spacing, C),
-                       rim_tension)
-        P1, P2 = (complex(p) for p in iso.periods)
-        aspect = abs(P2.imag * P1.real - P2.real * P1.imag) / abs(P1) ** 2  # height / width of the period
-        nx = max(_MIN_NX, round(math.sqrt(n_cells * math.sqrt(3) / (2 * aspect))))
-        ny = max(_MIN_NY, 2 * round(n_cells / nx / 2))
-        labels, per = isothermal_lattice_labels(iso, nx, ny)
-        tiling = periodic_tiling(labels, per, embedding=iso)
-        tau = tensions_from_metric(tiling, _metric_interpolant(grid, g), p0)
-        L = float(grid.length)
-        return cls(tiling, tau, tiling.n_cells / (L * L), float(p0), grid, g, iso, lattice_density(iso))
+        tiling, tau, n0, density = model.tile(grid, g, iso, _metric_interpolant(grid, g), int(n_cells), float(p0),
+                                              rim_tension)
+        return cls(tiling, tau, float(n0), float(p0), grid, g, iso, density, rim_tension)
 
     @property
     def bounded(self) -> bool:
-        """Whether the tissue has a rim (a :class:`DiskTiling`)."""
-        from ._disk import DiskTiling
-
-        return isinstance(self.tiling, DiskTiling)
+        """Whether the tissue has a rim (its cell model's ``n_rims > 0``: a :class:`DiskTiling`)."""
+        return cell_model_of_tiling(self.tiling).n_rims > 0
 
     def with_metric(self, g) -> "Tissue":
         """The same cells (labels and topology) with tensions from another metric `g` (an
         array on :attr:`grid` or a callable of the labels)."""
         g = _metric_on_grid(self.grid, g)
-        if self.bounded:
-            from ._disk import disk_tensions_from_metric
-
-            tau = disk_tensions_from_metric(self.tiling, _metric_interpolant(self.grid, g), self.p0, self.rim_tension)
-        else:
-            tau = tensions_from_metric(self.tiling, _metric_interpolant(self.grid, g), self.p0)
+        tau = cell_model_of_tiling(self.tiling).tensions(self.tiling, _metric_interpolant(self.grid, g), self.p0,
+                                                         self.rim_tension)
         return dataclasses.replace(self, tensions=tau, metric=g)
 
 
@@ -235,186 +209,23 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
       the isothermal reference scaled to the reference area ``π``), and the continuum solve
       has ``Clamped(rim_position)``.
     """
-    from .._statics import equilibrium as continuum_equilibrium
-
     if start not in ("continuum", "reference"):
         raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
-    if tissue.bounded:
-        return _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps,
-                                 _DISK_EDGE_CORE if edge_core is None else float(edge_core), rim, rim_position, throw)
-    edge_core = 0.0 if edge_core is None else float(edge_core)
-    if rim != "free" or rim_position is not None:
-        raise ValueError("cells.equilibrium: `rim` and `rim_position` apply to a tissue with a rim (on a DiskGrid)")
-    cont = None
-    if start == "continuum":
-        cont = continuum_equilibrium(tissue.grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus,
-                                     eos=eos, p0=tissue.p0, throw=throw)
-        initial = layout_from_map(tissue.tiling, cont.w)
-    else:
-        initial = layout_from_map(tissue.tiling, tissue.reference, n0=tissue.n0)
-    eq = periodic_equilibrium(tissue.tiling, tissue.tensions, n0=tissue.n0, bulk_modulus=bulk_modulus, eos=eos,
-                              p0=tissue.p0, box=box, initial=initial, force_tol=force_tol, max_steps=max_steps,
-                              descent_steps=_NEAR_START_DESCENT, edge_core=edge_core, throw=throw)
-    return TissueEquilibrium(eq, cell_centroids(tissue.tiling, eq.vertices, eq.box), cont)
-
-
-def rim_line_tension(tissue: Tissue) -> np.ndarray:
-    """The rim edges' tension of a disk tissue as a line tension ``Γ(θ)`` at the grid's rim
-    nodes (periodic linear interpolation in the angle of each rim edge's midpoint): the
-    continuum's rim cable that matches the cells' free rim."""
-    til = tissue.tiling
-    th = np.asarray(til.rim_theta)
-    tau = np.asarray(tissue.tensions[til.interior_edges():])
-    mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))  # rim edge k joins rim vertices k-1, k
-    o = np.argsort(mid)
-    return np.interp(np.asarray(tissue.grid.theta), mid[o], tau[o], period=2 * np.pi)
+    model = cell_model_of_tiling(tissue.tiling)
+    edge_core = model.default_edge_core(False, True) if edge_core is None else float(edge_core)
+    return model.equilibrium(tissue, bulk_modulus=bulk_modulus, eos=eos, box=box, start=start, force_tol=force_tol,
+                             max_steps=max_steps, edge_core=edge_core, rim=rim, rim_position=rim_position,
+                             throw=throw)
 
 
 def rim_from_options(grid, options) -> tuple[dict, float | None]:
     """The cells' rim that matches a continuum run with `options` (its ``ActiveSolid.options``):
     ``(keywords of simulate, rim_tension of Tissue.from_metric)``. On a domain without a rim:
-    ``({}, None)``. A clamped rim holds the rim vertices where the continuum's ``Clamped`` does;
-    a free rim with a constant cable ``Γ > 0`` gives the cells that rim tension (else the
-    default, the tension the metric gives across the rim). A rim condition that changes in time
-    is refused (the cells' rim tension is fixed)."""
-    if grid.n_rims == 0:
-        return {}, None
-    from .. import disk as _disk_domain
-
-    b = "free" if options is None else options.boundary
-    if isinstance(b, _disk_domain.Clamped):
-        return {"rim": "clamped", "rim_position": b.position}, None
-    if isinstance(b, _disk_domain.Free):
-        gam = np.asarray(b.line_tension, float)
-        if gam.ndim == 0 and float(gam) > 0:
-            return {"rim": "free"}, float(gam)
-        return {"rim": "free"}, None
-    if isinstance(b, str) and b == "free":
-        return {"rim": "free"}, None
-    raise ValueError(f"cells: the run's rim condition {b!r} has no cell counterpart (a free rim with a constant "
-                     "cable, or a clamped rim)")
-
-
-def _reference_rim(tissue: Tissue):
-    """The isothermal reference's rim at the grid's rim nodes, scaled to the area ``π``."""
-    return jnp.asarray(tissue.reference.boundary()) * np.sqrt(np.pi / _image_area(tissue))
-
-
-def _disk_equilibrium(tissue, bulk_modulus, eos, start, force_tol, max_steps, edge_core, rim, rim_position, throw):
-    from .. import disk as _disk_domain
-    from .._statics import equilibrium as continuum_equilibrium
-    from ._disk import disk_cell_equilibrium
-
-    if rim not in ("free", "clamped"):
-        raise ValueError(f"cells.equilibrium: `rim` must be 'free' or 'clamped', got {rim!r}")
-    grid, til = tissue.grid, tissue.tiling
-    if rim == "clamped":
-        pos = _reference_rim(tissue) if rim_position is None else rim_position
-        if callable(pos):
-            pos = pos(np.asarray(grid.theta))
-        pos = jnp.asarray(pos)
-        if pos.shape != (grid.n_theta,) or not bool(jnp.all(jnp.isfinite(pos))):
-            raise ValueError(f"cells.equilibrium: `rim_position` must be finite complex positions, one per rim node "
-                             f"({grid.n_theta},), got shape {pos.shape}")
-        boundary = _disk_domain.Clamped(position=pos)
-    else:
-        if rim_position is not None:
-            raise ValueError("cells.equilibrium: `rim_position` applies to rim='clamped'")
-        boundary = _disk_domain.Free(line_tension=jnp.asarray(rim_line_tension(tissue)))
-    vl = til.vertex_labels()
-    cont = None
-    if start == "continuum" or rim == "clamped":
-        cont = continuum_equilibrium(grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus, eos=eos,
-                                     p0=tissue.p0, options=_disk_domain.DiskOptions(boundary=boundary),
-                                     throw=throw)
-    if start == "continuum":
-        z = cont.w.interpolate(vl[:, 0] + 1j * vl[:, 1])
-    else:
-        z = tissue.reference.interpolate(vl[:, 0] + 1j * vl[:, 1]) * jnp.sqrt(jnp.pi / jnp.abs(_image_area(tissue)))
-    if rim == "clamped":  # the rim vertices exactly on the prescribed rim
-        zr = grid.interpolate_boundary(boundary.position, til.rim_theta)
-        z = z.at[til.n_triangles:].set(zr)
-    r0 = jnp.stack([jnp.real(z), jnp.imag(z)], -1)
-
-    def solve(tis_, init, steps):
-        return disk_cell_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, initial=init, rim=rim,
-                                     bulk_modulus=bulk_modulus, eos=eos, p0=tis_.p0, force_tol=force_tol,
-                                     max_steps=steps, descent_steps=_NEAR_START_DESCENT, edge_core=edge_core,
-                                     throw=False)
-
-    tis, events = tissue, []
-    eq = solve(tis, r0, _NEAR_START_DESCENT)
-    for _ in range(_DISK_T1_ROUNDS):
-        # the Delaunay triangulation of the lattice is not always the one the tensions favour
-        # where it was clipped against the rim: an interface there can want a negative length
-        # (Newton then stalls with it at zero). Flip the interior interfaces below the T1
-        # threshold and keep the flips where the energy falls (as `simulate` does).
-        ell, mean = _disk_lengths(tis.tiling, eq)
-        due = np.flatnonzero(ell < _DISK_T1_THRESHOLD)
-        if due.size == 0:
-            break
-        tis2, init2, flipped = _flip_due_disk(tis, eq, due[np.argsort(ell[due])], 1.5 * _DISK_T1_THRESHOLD * mean)
-        if not flipped:
-            break
-        eq2 = solve(tis2, init2, _NEAR_START_DESCENT)
-        if not (np.isfinite(float(eq2.energy)) and float(eq2.energy) < float(eq.energy)
-                and (bool(eq2.converged) or not bool(eq.converged))):
-            break
-        tis, eq = tis2, eq2
-        events.extend((pq, kl) for _, pq, kl in flipped)
-    if not bool(eq.converged) and int(max_steps) > _NEAR_START_DESCENT:
-        eq = solve(tis, eq.vertices, int(max_steps))
-    if throw and not bool(eq.converged):
-        from .._errors import ConvergenceError
-
-        raise ConvergenceError(f"cells.equilibrium: the disk tissue did not converge: largest force "
-                               f"{float(eq.force):.1e} (relative to the mean tension), {len(events)} T1s")
-    return TissueEquilibrium(eq, cell_centroids(tis.tiling, eq.vertices, eq.box),
-                             cont if start == "continuum" else None, tis.tiling, tuple(events))
-
-
-_DISK_T1_ROUNDS = 4
-_DISK_EDGE_CORE = 1e-3
-_DISK_T1_THRESHOLD = 0.05  # interior interfaces shorter than this × the mean are flipped when that lowers the energy
-
-
-def _disk_lengths(tiling, eq):
-    """Interior interfaces' lengths over the mean (rim edges and interfaces that end on the rim: inf), and the mean."""
-    ell = np.linalg.norm(np.asarray(interface_vectors(tiling, eq.vertices, eq.box)), axis=-1)
-    ends = np.asarray(tiling.edges)
-    mean = float(ell.mean())
-    rel = ell / mean
-    rel[np.any(ends >= tiling.n_triangles, axis=1)] = np.inf
-    return rel, mean
-
-
-def _flip_due_disk(tis, eq, due, new_length, k_pad=None):
-    """:func:`_flip_due` on a disk tiling: flip, place each flipped pair of vertices
-    `new_length` apart along the line between the two cells that stopped touching, and take
-    the new interfaces' tensions from the metric."""
-    from ._disk import disk_flip_interfaces
-
-    old = tis.tiling
-    new, flipped = disk_flip_interfaces(old, due, k_pad)
-    if not flipped:
-        return tis, None, []
-    r = np.array(eq.vertices)
-    cen = np.asarray(cell_centroids(old, eq.vertices, eq.box))
-    ends = np.asarray(old.edges)
-    for e, (p, q), _ in flipped:
-        v0, v1 = (int(x) for x in ends[e])
-        mid = 0.5 * (r[v0] + r[v1])
-        u = cen[p] - cen[q]
-        u = u / np.linalg.norm(u)
-        r[v0], r[v1] = mid + 0.5 * new_length * u, mid - 0.5 * new_length * u
-    tis = dataclasses.replace(tis, tiling=new).with_metric(tis.metric)
-    return tis, jnp.asarray(r), flipped
-
-
-def _image_area(tissue):
-    """The area of the isothermal reference's image of the disk (the shoelace formula on its rim)."""
-    zb = np.asarray(tissue.reference.boundary_curve(16 * tissue.grid.n_theta))
-    return 0.5 * np.sum(zb.real * np.roll(zb.imag, -1) - np.roll(zb.real, -1) * zb.imag)
+    ``({}, None)``. On the disk a clamped rim holds the rim vertices where the continuum's
+    ``Clamped`` does; a free rim with a constant cable ``Γ > 0`` gives the cells that rim
+    tension (else the default, the tension the metric gives across the rim). A rim condition
+    that changes in time is refused (the cells' rim tension is fixed)."""
+    return cell_model(grid).rim_from_options(grid, options)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -447,53 +258,25 @@ class CellTrajectory:
 
     @property
     def bounded(self) -> bool:
-        """Whether the run is on the disk (a tiling with a rim)."""
-        from ._disk import DiskTiling
-
-        return isinstance(self.tiling, DiskTiling)
+        """Whether the run's tissue has a rim (on the disk)."""
+        return cell_model_of_tiling(self.tiling).n_rims > 0
 
     def aspect_ratio(self) -> np.ndarray:
         """The tissue's aspect ratio at each saved time, the continuum's measure
         (``grid.aspect_ratio(traj.boundary[k])`` of a continuum run): on the periodic cell the
         ratio ``|P1| / |P2|`` of the periods (the columns of `boxes`); on the disk the
         principal-axis ratio of the area enclosed by the rim vertices (a polygon, counter-clockwise)."""
-        if self.bounded:
-            from .._losses import curve_aspect_ratio
+        return cell_model_of_tiling(self.tiling).aspect_ratio(self)
 
-            T = self.tiling.n_triangles
-            rim = self.vertices[:, T:, 0] + 1j * self.vertices[:, T:, 1]
-            return np.asarray([float(curve_aspect_ratio(jnp.asarray(z))) for z in rim])
-        b = np.asarray(self.boxes)
-        return np.linalg.norm(b[:, :, 0], axis=-1) / np.linalg.norm(b[:, :, 1], axis=-1)
+    @property
+    def aspect_label(self) -> str:
+        """What :meth:`aspect_ratio` measures (``"|P1|/|P2|"``, ``"of the rim"``)."""
+        return cell_model_of_tiling(self.tiling).aspect_label
 
-
-def _flip_due(tis: Tissue, eq: CellEquilibrium, due, metric_t, k_pad, new_length):
-    """Flip the `due` interfaces (:func:`flip_interfaces`) and place each flipped pair of
-    vertices `new_length` apart about the old interface's midpoint, along the line between the
-    two cells that stopped touching; returns ``(tissue, initial layout, flipped)``."""
-    from ._tiling import flip_interfaces
-
-    old = tis.tiling
-    new, flipped = flip_interfaces(old, due, k_pad)
-    if not flipped:
-        return tis, None, []
-    r = np.array(eq.vertices)
-    box = np.asarray(eq.box)
-    d = np.asarray(interface_vectors(old, eq.vertices, eq.box))
-    cen = np.asarray(cell_centroids(old, eq.vertices, eq.box))
-    ends = np.asarray(old.edges)
-    vc, vs = np.asarray(new.vertex_cells), np.asarray(new.vertex_cell_shift)
-    for e, (p, q), _ in flipped:
-        v0, v1 = (int(x) for x in ends[e])
-        mid = r[v0] + 0.5 * d[e]
-        # the images of p and q in v0's frame (their label shifts in the new triangles)
-        sp = vs[v0][list(vc[v0]).index(p)]
-        sq = vs[v1][list(vc[v1]).index(q)]
-        u = (cen[p] + box @ sp) - (cen[q] + box @ sq)
-        u = u / np.linalg.norm(u)
-        r[v0], r[v1] = mid + 0.5 * new_length * u, mid - 0.5 * new_length * u
-    tis = dataclasses.replace(tis, tiling=new).with_metric(metric_t)
-    return tis, (jnp.asarray(r), eq.box), flipped
+    def displacement(self, d, box):
+        """A displacement `d` between two cells as a figure draws it (the nearest periodic image
+        on the periodic cell, `d` itself on the disk)."""
+        return cell_model_of_tiling(self.tiling).displacement(d, box)
 
 
 def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1: bool = True,
@@ -532,12 +315,8 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     or ``"clamped"`` (the rim vertices stay where the first equilibrium, :func:`equilibrium`
     with the same `rim` and `rim_position`, put them); the interface core is on by default (``1e-3``), and only
     interfaces between two non-rim vertices flip. The saved `boxes` are the identity."""
-    if rim not in ("free", "clamped"):
-        raise ValueError(f"cells.simulate: `rim` must be 'free' or 'clamped', got {rim!r}")
-    if rim != "free" and not tissue.bounded:
-        raise ValueError("cells.simulate: `rim` applies to a tissue with a rim (on a DiskGrid)")
-    if rim_position is not None and rim != "clamped":
-        raise ValueError("cells.simulate: `rim_position` applies to rim='clamped'")
+    model = cell_model_of_tiling(tissue.tiling)
+    model.check_rim("cells.simulate", rim, rim_position)
     times = np.asarray(times, float)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
         raise ValueError("cells.simulate: `times` must be a non-empty, finite, increasing 1-D sequence")
@@ -548,8 +327,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest", "t1")}
     stop, due, initial, kept, events, prev = "t_end", (), None, [], [], None
     k_pad = int(tissue.tiling.cell_vertices.shape[1]) + 2  # room for T1s without a new program shape
-    bounded = tissue.bounded
-    core = (1e-3 if (t1 or bounded) else 0.0) if edge_core is None else float(edge_core)
+    core = model.default_edge_core(t1, False) if edge_core is None else float(edge_core)
     tis = tissue
     saved_tiling, saved_events = tissue.tiling, 0
     eos_r = resolve_eos(eos, bulk_modulus, tissue.p0)
@@ -558,35 +336,20 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     def relax(tis_, init, fallback=True):
         # a trial flip gets no L-BFGS fallback: if Newton (and the core continuation) cannot
         # relax it, it is refused, rather than paid for with up to `max_steps` descent steps
-        steps = max_steps if fallback else _NEAR_START_DESCENT
-        if bounded:  # on a clamped rim the rim vertices stay where the first solve put them
-            from ._disk import disk_cell_equilibrium
+        return model.relax(tis_, init, rim=rim, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol,
+                           max_steps=max_steps if fallback else _NEAR_START_DESCENT,
+                           descent_steps=_NEAR_START_DESCENT, edge_core=core)
 
-            return disk_cell_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, initial=init[0], rim=rim,
-                                         bulk_modulus=bulk_modulus, eos=eos, p0=tis_.p0, force_tol=force_tol,
-                                         max_steps=steps, descent_steps=_NEAR_START_DESCENT, edge_core=core,
-                                         throw=False)
-        return periodic_equilibrium(tis_.tiling, tis_.tensions, n0=tis_.n0, bulk_modulus=bulk_modulus, eos=eos,
-                                    p0=tis_.p0, initial=init, force_tol=force_tol, max_steps=steps,
-                                    descent_steps=_NEAR_START_DESCENT, edge_core=core, throw=False)
-
-    def lengths(tis_, eq_):
-        if bounded:  # rim edges and the interfaces that end on the rim do not flip
-            return _disk_lengths(tis_.tiling, eq_)
-        ell = np.linalg.norm(np.asarray(interface_vectors(tis_.tiling, eq_.vertices, eq_.box)), axis=-1)
-        return ell / ell.mean(), float(ell.mean())
+    def lengths(tis_, eq_):  # on the disk rim edges and the interfaces that end on the rim do not flip
+        return model.lengths(tis_.tiling, eq_)
 
     def flip(tis_, eq_, due_, metric_t, new_length):
-        if bounded:
-            tis2, r2, flipped_ = _flip_due_disk(tis_, eq_, due_, new_length, k_pad)  # tis_ has metric_t
-            return tis2, (None if r2 is None else (r2, eq_.box)), flipped_
-        return _flip_due(tis_, eq_, due_, metric_t, k_pad, new_length)
+        return model.flip(tis_, eq_, due_, metric_t, new_length, k_pad)
 
     def first(tis_):
         sol = equilibrium(tis_, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
-                          edge_core=core, throw=False,
-                          **({"rim": rim, "rim_position": rim_position} if bounded else {}))
-        if bounded and sol.tiling is not None and sol.tiling is not tis_.tiling:  # the statics flipped some
+                          edge_core=core, throw=False, rim=rim, rim_position=rim_position)
+        if sol.tiling is not None and sol.tiling is not tis_.tiling:  # the statics flipped some
             tis_ = dataclasses.replace(tis_, tiling=sol.tiling).with_metric(tis_.metric)
         return tis_, sol.cells
 
@@ -699,11 +462,6 @@ def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0,
                 fh.write(f"{int(row[0])},{float(row[1])!r},{float(row[2])!r},{float(row[3])!r}\n")
 
 
-_DISK_TILING_ARRAYS = ("labels", "ring", "edges", "edge_cells", "cell_vertices", "vertex_cells", "rim_theta")
-_TILING_ARRAYS = ("labels", "edges", "edge_shift", "edge_cells", "edge_cell_shift", "cell_vertices", "cell_shift",
-                  "vertex_cells", "vertex_cell_shift")
-
-
 def save_trajectory(path, trajectory: CellTrajectory) -> None:
     """Save a :class:`CellTrajectory` to an ``.npz`` file (written atomically), with its T1
     events and the topology at the last saved time; :func:`load_trajectory` reads it back."""
@@ -716,26 +474,14 @@ def save_trajectory(path, trajectory: CellTrajectory) -> None:
     arrays["t1_edges"] = np.asarray(tr.t1_edges, int)
     arrays["t1_events"] = np.asarray([(t, p, q, k, l) for t, (p, q), (k, l) in tr.t1_events], float).reshape(-1, 5)
     arrays["stop"] = np.asarray(tr.stop)
-    from ._disk import DiskTiling
-
-    if isinstance(tr.tiling, DiskTiling):
-        for k in _DISK_TILING_ARRAYS:
-            arrays["tiling_" + k] = np.asarray(getattr(tr.tiling, k))
-        arrays["tiling_kind"] = np.asarray(_DISK_TILING_KIND)
-        arrays["tiling_n_vertices"] = np.asarray(tr.tiling.n_vertices)
-    elif tr.tiling is not None:
-        for k in _TILING_ARRAYS:
-            v = getattr(tr.tiling, k)
-            if v is not None:
-                arrays["tiling_" + k] = np.asarray(v)
-        arrays["tiling_period"] = np.asarray(tr.tiling.period, float)
-        arrays["tiling_n_vertices"] = np.asarray(tr.tiling.n_vertices)
+    if tr.tiling is not None:
+        model = cell_model_of_tiling(tr.tiling)
+        arrays.update({"tiling_" + k: v for k, v in model.tiling_arrays(tr.tiling).items()})
+        arrays["tiling_kind"] = np.asarray(model.name)
     with atomic_path(path, ".npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 
-
-_DISK_TILING_KIND = "disk"  # a file's `tiling_kind` of a DiskTiling (a periodic tiling has none)
 
 
 def load_trajectory(path) -> CellTrajectory:
@@ -746,14 +492,10 @@ def load_trajectory(path) -> CellTrajectory:
             raise ValueError(f"cells.load_trajectory: {path}: not a saved cell trajectory (missing {missing})")
         d = {k: z[k] for k in z.files}
     tiling = None
-    if "tiling_kind" in d and str(d["tiling_kind"]) == _DISK_TILING_KIND:
-        from ._disk import DiskTiling
-
-        tiling = DiskTiling(n_vertices=int(d["tiling_n_vertices"]),
-                            **{k: jnp.asarray(d["tiling_" + k]) for k in _DISK_TILING_ARRAYS})
-    elif "tiling_edges" in d:
-        kw = {k: jnp.asarray(d["tiling_" + k]) if "tiling_" + k in d else None for k in _TILING_ARRAYS}
-        tiling = Tiling(period=tuple(float(x) for x in d["tiling_period"]), n_vertices=int(d["tiling_n_vertices"]), **kw)
+    if "tiling_edges" in d:  # files of 0.2 and before carry no `tiling_kind` for a periodic tiling
+        kind = str(d["tiling_kind"]) if "tiling_kind" in d else "periodic"
+        tiling = cell_model_named(kind).tiling_from_arrays(
+            {k[len("tiling_"):]: v for k, v in d.items() if k.startswith("tiling_") and k != "tiling_kind"})
     events = tuple((float(t), (int(p), int(q)), (int(k), int(l))) for t, p, q, k, l in d["t1_events"])
     return CellTrajectory(d["times"], d["vertices"], d["boxes"], d["centroids"], d["energy"], d["force"],
                           d["shortest"], d["labels"], str(d["stop"]), tuple(int(e) for e in d["t1_edges"]),

@@ -62,7 +62,7 @@ from .._solutions import EquilibriumSolution, LinearSolution
 from .._stress import airy_stress
 from .._stress import (Material, first_piola, linear_stress_from_gradient, pressure_balance_scale, resolve_eos,
                       stress_from_jacobian)
-from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
@@ -707,19 +707,6 @@ def disk_equilibrium(
     return out
 
 
-def _interpolate_field(grid, fine, f):
-    """A nodal field ``(n_r, n_theta, *rest)`` of `grid` at the nodes of `fine` (spectral)."""
-    f = jnp.asarray(f)
-    if f.ndim < 2 or f.shape[:2] != grid.shape:
-        return f  # a scalar or a constant: the same on every grid
-    rest = f.shape[2:]
-    flat = f.reshape(grid.shape + (-1,))
-    pts = fine.xi.ravel()
-    cols = [grid.interpolate(flat[..., k], pts).reshape(fine.shape) for k in range(flat.shape[-1])]
-    out = jnp.stack(cols, -1).reshape(fine.shape + rest)
-    return out if jnp.iscomplexobj(f) else jnp.real(out).astype(f.dtype)
-
-
 def _refine_disk(grid, g, kwargs, initial, max_grid):
     """`refine=True` of :func:`disk_equilibrium` (its docstring)."""
     import warnings
@@ -742,8 +729,8 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
 
     def next_grid(fine, start):
         """The inputs on the doubled grid `fine` (callables evaluated, arrays interpolated)."""
-        return (g if callable(g) else _interpolate_field(current, fine, g_cur),
-                d_cur if callable(d_cur) else _interpolate_field(current, fine, d_cur), start, fine)
+        return (g if callable(g) else interpolate_field(current, fine, g_cur),
+                d_cur if callable(d_cur) else interpolate_field(current, fine, d_cur), start, fine)
 
     while True:
         with warnings.catch_warnings():

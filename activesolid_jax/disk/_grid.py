@@ -88,7 +88,6 @@ class DiskGrid(AbstractGrid):
 
     n_r: int = eqx.field(static=True)
     n_theta: int = eqx.field(static=True)
-    has_boundary: ClassVar[bool] = True
     n_rims: ClassVar[int] = 1
 
     def __init__(self, n_r: int, n_theta: int):

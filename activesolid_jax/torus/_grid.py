@@ -34,7 +34,6 @@ class PeriodicGrid(AbstractGrid):
     """
 
     n: int = eqx.field(static=True)
-    has_boundary: ClassVar[bool] = False
     n_rims: ClassVar[int] = 0
     length: float = eqx.field(static=True)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from .._domain import AbstractDomain, register_domain
 from ._beltrami import tube_beltrami_flow, tube_isothermal
-from ._equilibrium import tube_equilibrium
+from ._equilibrium import tube_equilibrium, tube_refine
 from ._grid import TubeGrid
 from ._linear import tube_linear_equilibrium
 from ._options import TubeOptions
@@ -57,6 +57,8 @@ class TubeDomain(AbstractDomain):
         return tube_beltrami_flow(grid, z, f, throw=throw)
 
     def equilibrium(self, grid, g, options, **common):
+        if options.refine:
+            return tube_refine(grid, g, options, **common)
         return tube_equilibrium(grid, g, rims=options.rims, dense=options.solver == "dense", **common)
 
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options, *, resolution_tol=None,

@@ -37,11 +37,11 @@ import numpy as np
 import optimistix as optx
 from jax import lax
 
-from .._errors import check_converged
+from .._errors import ConvergenceError, check_converged
 from .._geometry import det2
 from .._krylov import FloorGMRES
 from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
-from .._resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
 from .._solutions import EquilibriumSolution
 from .._stress import Material, first_piola, pressure_balance_scale
 from .._tolerances import tolerance
@@ -56,7 +56,11 @@ class TubeEquilibriumSolution(EquilibriumSolution):
     :class:`EquilibriumSolution`, `boundary_residual` (the rim-row error in the units of
     `residual`) and `multipliers` (the two translation multipliers ``λ``, the net force that
     truncation leaves on a tube with no clamp; zero in the continuum, part of `resolution`).
-    ``w.period`` is the physical circumference."""
+    ``w.period`` is the physical circumference. With ``TubeOptions(refine=True)``,
+    `refinement` lists the grids as ``(n_s, n_theta, resolution, converged)`` and
+    `refinement_stop` says why it stopped ("resolved", "stalled", "grid limit", "finer grid
+    failed": the finest converged solution, or "not converged"); the solution lives on its
+    grid (``w.grid``)."""
 
     w: TubeMap
     stress: jnp.ndarray
@@ -72,6 +76,8 @@ class TubeEquilibriumSolution(EquilibriumSolution):
     residual_tol: float = eqx.field(static=True)
     boundary_residual: jnp.ndarray
     multipliers: jnp.ndarray
+    refinement: tuple | None = eqx.field(static=True, default=None)
+    refinement_stop: str | None = eqx.field(static=True, default=None)
 
 
 class _RimData(eqx.Module):
@@ -412,3 +418,77 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
     tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
     report_resolution("equilibrium", grid, ok, out.resolution, tol, require_resolved)
     return out
+
+
+def _check_refinable_rims(rims):
+    """Rim data given as arrays of one grid's nodes cannot follow the grid."""
+    for k, r in enumerate(rims):
+        for name, v in vars(r).items():
+            if v is not None and not callable(v) and np.ndim(v) >= 1:
+                raise ValueError(f"`refine=True`: give rim {k}'s `{name}` as a number or a callable of ξ1, so "
+                                 "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
+
+
+def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, resolution_tol=None,
+                require_resolved: bool = False, **kwargs) -> TubeEquilibriumSolution:
+    """``TubeOptions(refine=True)`` (its docstring): the force balance on doubled grids."""
+    import dataclasses
+    import warnings
+
+    from .._resolution import ResolutionWarning
+
+    if not all_concrete(*(x for x in (g, density) if not callable(x))):
+        raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")
+    _check_refinable_rims(options.rims)
+    max_ns, max_nt = options.max_grid
+    if grid.n_s > max_ns or grid.n_theta > max_nt:
+        raise ValueError(f"TubeOptions: `max_grid` {options.max_grid} is smaller than the grid "
+                         f"({grid.n_s}, {grid.n_theta})")
+    dense = options.solver == "dense"
+    steps, current, init, stop = [], grid, None, None
+    g_cur = g(grid.xi) if callable(g) else jnp.asarray(g)
+    d_cur = density(grid.xi) if callable(density) else density
+
+    best = None  # the finest converged solution so far
+    while True:
+        last = 2 * current.n_s > max_ns or 2 * current.n_theta > max_nt
+        fine = None if last else TubeGrid(2 * current.n_s, 2 * current.n_theta, current.circumference,
+                                          current.length)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ResolutionWarning)
+            try:
+                sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur, throw=False,
+                                       resolution_tol=resolution_tol, initial=init, **kwargs)
+            except ConvergenceError:  # the reference folds on this grid: a finer one may resolve it
+                if last and best is None:
+                    raise
+                sol = None
+        conv = sol is not None and bool(sol.converged)
+        steps.append((current.n_s, current.n_theta, float(sol.resolution) if sol is not None else float("inf"), conv))
+        if conv:
+            best = sol
+        if conv and bool(sol.resolved):
+            stop = "resolved"
+        elif conv and len(steps) > 1 and steps[-2][3] and steps[-1][2] > 0.5 * steps[-2][2]:
+            stop = "stalled"
+        elif last:
+            stop = "grid limit" if conv else ("finer grid failed" if best is not None else "not converged")
+        else:  # the next grid: from the interpolated solution, or its own start after a failure
+            init = (TubeMap(fine, sol.w.period, interpolate_field(current, fine, sol.w.periodic)) if conv else None)
+            g_cur = g(fine.xi) if callable(g) else interpolate_field(current, fine, g_cur)
+            d_cur = density(fine.xi) if callable(density) else interpolate_field(current, fine, d_cur)
+            current = fine
+            continue
+        break
+    if not conv and best is not None:  # a finer grid failed: keep the finest converged solution
+        sol = best
+        current = best.w.grid
+    sol = dataclasses.replace(sol, refinement=tuple(steps), refinement_stop=stop)
+    if throw and not bool(sol.converged):
+        seq = ", ".join(f"{ns}×{nt}" for ns, nt, _, _ in steps)
+        check_converged(sol, False, "equilibrium (refine=True): Newton force balance on the tube did not converge "
+                        f"on the grids {seq}; raise `max_steps` or `max_grid`, or check the rim data",
+                        lambda: f"residual={float(sol.residual):.3e}, steps={int(sol.num_steps)}")
+    tol = float(default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol)
+    report_resolution("equilibrium", current, sol.converged, sol.resolution, tol, require_resolved)
+    return sol

@@ -80,7 +80,6 @@ class TubeGrid(AbstractGrid):
     n_theta: int = eqx.field(static=True)
     circumference: float = eqx.field(static=True)
     length: float = eqx.field(static=True)
-    has_boundary: ClassVar[bool] = True
     n_rims: ClassVar[int] = 2
 
     def __init__(self, n_s: int, n_theta: int, circumference: float = 2 * np.pi, length: float = 2 * np.pi):
