@@ -96,7 +96,7 @@ def main():
 
 def _boundary(tis, rim):
     from activesolid_jax import disk
-    from activesolid_jax.cells._tissue import _reference_rim
+    from activesolid_jax.cells._disk_model import _reference_rim
 
     if rim == "clamped":
         return disk.Clamped(position=_reference_rim(tis))

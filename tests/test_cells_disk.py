@@ -182,7 +182,7 @@ def test_disk_cells_run_through_t1s_and_follow_the_continuum(tmp_path, rim, boun
     (measured 14 clamped, 58 free under the batch rule), and the centroids at t = 1 lie within `bound` of the
     diameter of the continuum equilibrium of g(1) (measured 1.8% and 4.8%); the trajectory,
     with its disk tiling, reloads exactly."""
-    from activesolid_jax.cells._tissue import _reference_rim
+    from activesolid_jax.cells._disk_model import _reference_rim
 
     grid = DiskGrid(12, 24)
 

@@ -1,5 +1,5 @@
-"""Property-based fuzzing of the static solvers (hypothesis): random smooth tension metrics,
-densities and bulk moduli. Every call either raises a clear error or returns a finite
+"""Property-based fuzzing of the static solvers (hypothesis): random smooth tension metrics
+(on the tube: up to 3 modes around and 2 waves along), densities and bulk moduli. Every call either raises a clear error or returns a finite
 solution whose residuals meet the tolerance it reports.
 
 The default run uses a fixed-seed (derandomized) profile on small grids; ``-m slow`` runs a
@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 import activesolid_jax as asj
 from activesolid_jax._geometry import det2
-from helpers import independent_force_residual, random_disk_metric, random_torus_metric
+from helpers import independent_force_residual, random_disk_metric, random_torus_metric, random_tube_metric
 
 CASES = st.tuples(
     st.integers(0, 10_000),  # seed of the random modes
@@ -41,6 +41,8 @@ def check_case(grid, case):
     seed, mm, lam, B, amp = case
     if isinstance(grid, asj.PeriodicGrid):
         g = random_torus_metric(grid, seed, mm, lam_amp=lam)
+    elif isinstance(grid, asj.tube.TubeGrid):
+        g = random_tube_metric(grid, seed, mm, lam_amp=lam)
     else:
         g = random_disk_metric(grid, seed, mm, lam_amp=lam)
     dens = _density(grid, seed, amp)
@@ -97,3 +99,11 @@ def test_fuzz_torus_equilibrium_long(case):
 @given(CASES)
 def test_fuzz_disk_equilibrium_long(case):
     check_case(asj.DiskGrid(16, 32), case)
+
+
+@pytest.mark.slow  # the tube's first solve compiles Newton, the fallback and the preconditioner (~30 s)
+@settings(max_examples=12, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(CASES)
+def test_fuzz_tube_equilibrium(case):
+    check_case(asj.tube.TubeGrid(12, 24), case)

@@ -459,6 +459,11 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
             try:
                 sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur, throw=False,
                                        resolution_tol=resolution_tol, initial=init, **kwargs)
+                if init is not None and not bool(sol.converged):
+                    # no root near the interpolated coarse one (on strongly anisotropic patterns the
+                    # coarse root can be an artefact of the coarse grid): this grid's own start
+                    sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur,
+                                           throw=False, resolution_tol=resolution_tol, **kwargs)
             except ConvergenceError:  # the reference folds on this grid: a finer one may resolve it
                 if last and best is None:
                     raise

@@ -29,9 +29,10 @@ class TubeOptions(AbstractOptions):
       ``(2 n_s, 2 n_theta)`` until it is converged and resolved, `max_grid` ``(n_s, n_theta)``
       (default ``(128, 256)``) is reached, or the estimate stops falling; a grid on which it
       does not converge (or whose isothermal reference folds) is followed by the next one,
-      from that grid's own start, a converged one by the interpolated solution. If the last
-      grid fails, the finest converged solution is returned (``refinement_stop`` "finer grid
-      failed"; docs/theory.md §3.5). Eager calls only; `g` and
+      from that grid's own start, a converged one by the interpolated solution (and, if Newton
+      fails from there, again from the grid's own start). If the last grid fails, the finest
+      converged solution is returned (``refinement_stop`` "finer grid failed"; docs/theory.md
+      §3.5). Eager calls only; `g` and
       `density` may then be callables of the complex labels, and the rim data must be numbers
       or callables of ``ξ1`` (not arrays of one grid's nodes).
     """
