@@ -8,6 +8,7 @@ nav:
   - Conventions and units: conventions.md
   - Theory notes: theory.md
   - Command line: cli.md
+  - Sweeps on a Dask cluster: distributed.md
   - Notebooks:
       - Rectangular foam (torus statics): notebooks/torus_rectangular_foam.ipynb
       - Disk statics: notebooks/disk_statics.ipynb

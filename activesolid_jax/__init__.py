@@ -131,6 +131,7 @@ from ._stress import (
     tension_energy_density as tension_energy_density,
     total_stress as total_stress,
 )
+from ._distributed import connect as connect
 from ._sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
 from .disk import (
     AbstractBoundary as AbstractBoundary,

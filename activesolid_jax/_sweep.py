@@ -69,6 +69,10 @@ def sweep(
     chunk_size: int | None = None,
     progress: bool = False,
     inner: str = "vmap",
+    client=None,
+    store=None,
+    key: str = "",
+    compilation_cache: str | None = None,
 ):
     """Evaluate ``fn`` over a table of parameters; returns an ``xarray.Dataset``.
 
@@ -91,11 +95,38 @@ def sweep(
       what deadlocked XLA:CPU's thread pool with the former dense backend. On a single
       CPU device ``vmap`` brings little speed-up (see ``benchmarks/RESULTS.md``).
 
+    **On a Dask cluster** (``pip install activesolid_jax[distributed]``):
+
+    - `client`: a ``dask.distributed.Client`` (:func:`activesolid_jax.connect` makes one from
+      ``"local:N"`` or a scheduler address). Each task is a chunk of `chunk_size` rows (default
+      a quarter of the rows per worker), evaluated on a worker by this same jitted core.
+    - `store`: the zarr store the results go to, one region per chunk; rerunning the same
+      sweep on it runs only the unfinished chunks, and a store of another sweep is refused.
+    - `key`: what else identifies the sweep (e.g. the hash of a config), part of the store's hash.
+    - `compilation_cache`: the JAX persistent compilation cache the workers share (default
+      ``.jax_cache`` beside the store).
+
+    A row that raises is recorded (``failed = 1``, its ``error``, outputs NaN) and the others go
+    on; see ``activesolid_jax._distributed`` and docs/distributed.md.
+
     Output variables with extra axes get dimensions ``<name>_0, <name>_1, ...``. The
     attributes record the number of devices, chunks and seconds. Ctrl-C after the first
     chunk returns the finished chunks (the rest NaN) with ``attrs["partial"] = 1``.
     """
     import xarray as xr
+
+    if client is not None:
+        from ._distributed import distributed_sweep
+
+        if devices is not None:
+            raise ValueError("`devices` applies to the single-process sweep; on a cluster each worker uses its own "
+                             "local devices")
+        if store is None:
+            raise ValueError("`client` needs `store`: the zarr store the results are written to (and resumed from)")
+        return distributed_sweep(fn, params, client=client, store=store, product=product, chunk_size=chunk_size,
+                                 inner=inner, key=key, progress=progress, compilation_cache=compilation_cache)
+    if store is not None:
+        raise ValueError("`store` applies to a sweep on a Dask cluster: pass `client` too (activesolid_jax.connect)")
 
     if not callable(fn):
         raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")

@@ -53,6 +53,12 @@ def main(argv=None) -> int:
         c.add_argument("--force", action="store_true", help="overwrite an existing result (a checkpoint too)")
         c.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
         c.add_argument("--quick", action="store_true", help="a coarser, shorter version (for the shipped examples)")
+        if name == "sweep":
+            c.add_argument("--scheduler", default=None, metavar="local:N|ADDRESS",
+                           help="run the chunks on a Dask cluster (pip install 'activesolid_jax[distributed]'): "
+                                "'local:N' starts N worker processes here, else a scheduler address "
+                                "(tcp://host:8786); results go to OUT/sweep.zarr, and rerunning the command "
+                                "runs only the unfinished chunks")
         if name == "infer":
             c.add_argument("--drop-outliers", action="store_true",
                            help="drop the observations that fail screening instead of refusing the data")

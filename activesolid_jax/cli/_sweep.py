@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 
@@ -40,8 +41,37 @@ def _sweep_cmd(args) -> int:
     sw = cfg["sweep"]
     t0 = time.perf_counter()
     print(f"sweep: {len(sw['gamma_t1'])} x {len(sw['rate'])} runs on {grid.shape} ...", flush=True)
-    ds = asj.sweep(observables, {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}, chunk_size=sw["chunk_size"],
-                   progress=True)
+    table = {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}
+    if args.scheduler is None:
+        ds = asj.sweep(observables, table, chunk_size=sw["chunk_size"], progress=True)
+    else:  # on a Dask cluster: one task per chunk of `sweep.chunk_size` rows, results in OUT/sweep.zarr
+        import hashlib
+        import json
+        import shutil
+
+        store = os.path.join(out, "sweep.zarr")
+        if args.force and os.path.exists(store):
+            shutil.rmtree(store)
+        key = hashlib.sha256(json.dumps(_resolved_config(cfg), sort_keys=True, default=str).encode()).hexdigest()
+        try:
+            client = asj.connect(args.scheduler)
+        except (ConnectionError, ValueError, ImportError) as err:
+            print(f"error: --scheduler: {err}", file=sys.stderr)
+            return 2
+        try:
+            ds = asj.sweep(observables, table, chunk_size=sw["chunk_size"], progress=True, client=client,
+                           store=store, key=key)
+        except (ValueError, PermissionError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        finally:
+            cluster = getattr(client, "cluster", None) if args.scheduler.startswith("local") else None
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        ds.attrs["partial"] = 0
+        print(f"sweep: {ds.attrs['chunks_run']} of {ds.attrs['n_chunks']} chunks ran in this call; "
+              f"{ds.attrs['failed_rows']} failed rows; results in {store}", flush=True)
     with atomic_path(os.path.join(out, "sweep.nc"), ".nc") as tmp:
         ds.to_netcdf(tmp)
     png = os.path.join(out, "phase_diagram.png")
@@ -54,6 +84,7 @@ def _sweep_cmd(args) -> int:
     summary = {"samples": int(ds["aspect_ratio"].size), "partial": bool(ds.attrs["partial"]),
                "seconds": time.perf_counter() - t0,
                "all_ok": bool(np.all(ds["ok"].values == 1)),
+               "failed_rows": int(ds.attrs.get("failed_rows", 0)),
                "aspect_ratio": ds["aspect_ratio"].values.tolist()}
     _write_json(out, "summary.json", summary)
     print(f"done in {summary['seconds']:.1f} s: {summary['samples']} runs; wrote {png} and sweep.nc")

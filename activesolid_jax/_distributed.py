@@ -1,0 +1,334 @@
+"""Sweeps past one machine: chunks of rows on a Dask cluster, results in one zarr store.
+
+``sweep(fn, params, client=client, store="sweep.zarr")`` splits the parameter table into
+chunks of `chunk_size` rows; each chunk is one Dask task, evaluated on a worker by the same
+jitted core as the single-process :func:`activesolid_jax.sweep` (``vmap``, or ``shard_map`` over
+the worker's own devices), and written by that worker into its own region of the store
+(``xarray.Dataset.to_zarr(region=...)``). After the region, the worker marks the chunk done in
+the store's ``chunk_done`` variable (one zarr chunk per sweep chunk, so workers never write the
+same zarr chunk). So:
+
+- **Resume.** Rerunning the same sweep on the same store runs only the chunks not marked done
+  (``attrs["chunks_run"]`` says how many ran). A chunk whose worker died before its mark is run
+  again and rewrites the same region: no row is lost or duplicated.
+- **Identity.** The store carries a hash of the sweep (parameter names and values, `product`,
+  `chunk_size`, the output shapes, and the caller's `key`, e.g. the hash of a CLI config) and
+  refuses to resume a different sweep, or a store it did not write.
+- **Failures.** A chunk that raises is re-evaluated one row at a time; a row that still raises
+  is recorded as failed (``failed = 1``, its outputs NaN, the error in ``error``) with its
+  parameters, reported in a warning, and the rest of the sweep goes on.
+- **Compilation.** Workers share JAX's persistent compilation cache (`compilation_cache`,
+  default a folder beside the store), so each shape compiles once across the cluster and the
+  runs. The function is sent to each worker once (``client.scatter``): every task on a worker
+  sees the same object, and the single-process sweep's cache compiles it once per shape.
+
+Needs the optional extra ``pip install activesolid_jax[distributed]`` (dask.distributed, zarr).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time as _time
+import warnings
+from collections.abc import Callable, Mapping
+
+import numpy as np
+
+_STORE_ATTR = "activesolid_sweep"
+_ERROR_WIDTH = 200
+
+
+def _need_extra():
+    try:
+        import dask  # noqa: F401
+        import distributed  # noqa: F401
+        import zarr  # noqa: F401
+    except ImportError as err:  # pragma: no cover - exercised where the extra is missing
+        raise ImportError("sweeps on a Dask cluster need the optional extra: pip install "
+                          f"'activesolid_jax[distributed]' (missing: {err.name})") from None
+
+
+def connect(scheduler: str, *, timeout: float = 10.0):
+    """A ``dask.distributed.Client`` from a scheduler spec: ``"local:N"`` starts a
+    ``LocalCluster`` of N worker processes (one thread each) on this machine; anything else is
+    a scheduler address (``tcp://host:8786``). An address that does not answer within
+    `timeout` seconds is a ``ConnectionError`` naming it."""
+    _need_extra()
+    from distributed import Client, LocalCluster
+
+    if not isinstance(scheduler, str) or not scheduler:
+        raise ValueError(f"`scheduler` must be 'local:N' or a scheduler address, got {scheduler!r}")
+    if scheduler.startswith("local"):
+        _, _, n = scheduler.partition(":")
+        try:
+            n_workers = int(n) if n else 2
+        except ValueError:
+            raise ValueError(f"`scheduler` {scheduler!r}: 'local:N' needs an integer N") from None
+        if n_workers < 1:
+            raise ValueError(f"`scheduler` {scheduler!r}: N must be at least 1")
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+        return Client(cluster)
+    try:
+        return Client(scheduler, timeout=timeout)
+    except (OSError, TimeoutError) as err:
+        raise ConnectionError(f"`scheduler`: no Dask scheduler answered at {scheduler!r} within {timeout:g} s "
+                              f"({type(err).__name__}: {err})") from None
+
+
+def _table(params, product):
+    names = list(params)
+    values = {}
+    for k in names:
+        v = np.asarray(params[k], dtype=float)
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"`params[{k!r}]` must be a non-empty 1-D array, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"`params[{k!r}]` contains NaN or inf")
+        values[k] = v
+    if product:
+        shape = tuple(values[k].size for k in names)
+        grids = np.meshgrid(*(values[k] for k in names), indexing="ij")
+        flat = {k: m.reshape(-1) for k, m in zip(names, grids)}
+    else:
+        sizes = {values[k].size for k in names}
+        if len(sizes) != 1:
+            raise ValueError(f"with product=False all `params` arrays need one length, got "
+                             f"{ {k: values[k].size for k in names} }")
+        shape = (sizes.pop(),)
+        flat = values
+    return names, values, shape, flat
+
+
+def _output_spec(fn, names):
+    """``{observable: (shape, dtype)}`` of one row, by ``jax.eval_shape`` (nothing runs)."""
+    import jax
+    import jax.numpy as jnp
+
+    dtype = jnp.result_type(float)
+    out = jax.eval_shape(fn, {k: jax.ShapeDtypeStruct((), dtype) for k in names})
+    if not isinstance(out, Mapping):
+        raise TypeError(f"`fn` must return a dict of observables, got {type(out).__name__}")
+    return {k: (tuple(v.shape), np.dtype(v.dtype)) for k, v in out.items()}
+
+
+def _sweep_hash(names, values, product, chunk_size, spec, key) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"names": names, "product": bool(product), "chunk_size": int(chunk_size),
+                         "spec": {k: [list(s), str(d)] for k, (s, d) in spec.items()}, "key": str(key)},
+                        sort_keys=True).encode())
+    for k in names:
+        h.update(np.ascontiguousarray(values[k], dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _check_writable(store: str):
+    parent = os.path.dirname(os.path.abspath(store)) or "."
+    if not os.path.isdir(parent):
+        raise ValueError(f"`store` {store!r}: its folder {parent!r} does not exist")
+    probe_dir = store if os.path.isdir(store) else parent
+    if not os.access(probe_dir, os.W_OK | os.X_OK):
+        raise PermissionError(f"`store` {store!r}: {probe_dir!r} is not writable")
+
+
+def _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape, dims_of):
+    """Open the store of this sweep (checked against `digest`) or create it; returns the
+    ``chunk_done`` flags."""
+    import dask.array as da
+    import xarray as xr
+
+    if os.path.exists(store):
+        try:
+            old = xr.open_zarr(store, consolidated=False)
+        except Exception as err:  # noqa: BLE001 - any unreadable store is foreign
+            raise ValueError(f"`store` {store!r} exists and is not a sweep store ({type(err).__name__}: {err}); "
+                             "choose another path or remove it") from None
+        have = old.attrs.get(_STORE_ATTR)
+        if have is None:
+            raise ValueError(f"`store` {store!r} exists and was not written by activesolid_jax.sweep; choose another "
+                             "path or remove it")
+        if have != digest:
+            raise ValueError(f"`store` {store!r} holds a different sweep (another parameter table, chunk size, "
+                             "outputs or config): it cannot be resumed with this one; choose another path or "
+                             "remove it")
+        return np.asarray(old["chunk_done"].values, dtype=bool)
+    data = {}
+    for k, (s, d) in spec.items():
+        fill = np.nan if np.issubdtype(d, np.floating) else 0
+        data[k] = (("sample",) + dims_of(k, s), da.full((total,) + s, fill, dtype=d, chunks=(chunk_size,) + s))
+    data["failed"] = (("sample",), da.zeros(total, dtype=np.int8, chunks=chunk_size))
+    data["error"] = (("sample",), da.full(total, "", dtype=f"<U{_ERROR_WIDTH}", chunks=chunk_size))
+    data["chunk_done"] = (("chunk",), da.zeros(n_chunks, dtype=np.int8, chunks=1))
+    coords = {k: ("sample", flat[k]) for k in names}
+    attrs = {_STORE_ATTR: digest, "product": int(product), "shape": json.dumps(list(shape)),
+             "names": json.dumps(names), "chunk_size": int(chunk_size)}
+    # zarr format 2: its fixed-width unicode (the `error` messages) has a specification (v3 has none yet)
+    xr.Dataset(data, coords=coords, attrs=attrs).to_zarr(store, mode="w-", compute=False, consolidated=False,
+                                                         zarr_format=2)
+    return np.zeros(n_chunks, dtype=bool)
+
+
+def _short(err: BaseException) -> str:
+    """A one-line error message: a runtime error raised inside a jitted function (an
+    ``equinox.error_if``, a callback) carries its traceback in the message; keep its last
+    ``...Error: message`` line."""
+    text = f"{type(err).__name__}: {err}"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        head, sep, _ = ln.partition(": ")
+        if sep and head.endswith(("Error", "Exception")) and not ln.startswith("File "):
+            return ln[:_ERROR_WIDTH]
+    return (lines[0] if lines else type(err).__name__)[:_ERROR_WIDTH]
+
+
+def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir, x64):
+    """One task: evaluate the rows of chunk `c` (padded to the chunk size) on this worker's
+    devices, in the driver's precision (`x64`), write them to their region of the store, then
+    mark the chunk done. Returns ``(c, failed rows [(row, message)], seconds)``."""
+    import jax
+
+    jax.config.update("jax_enable_x64", bool(x64))
+    if cache_dir:
+        jax.config.update("jax_compilation_cache_dir", cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    import xarray as xr
+
+    from ._sweep import sweep as local_sweep
+
+    t0 = _time.perf_counter()
+    n = len(next(iter(rows.values())))
+    devices = jax.local_devices()
+    per_dev = math.ceil(n / len(devices))
+    failures = []
+    try:
+        ds = local_sweep(fn, rows, product=False, devices=devices, chunk_size=per_dev, inner=inner)
+        out = {k: np.asarray(ds[k].values) for k in spec}
+    except Exception:  # noqa: BLE001 - isolated row by row below
+        out = {k: np.full((n,) + s, np.nan if np.issubdtype(d, np.floating) else 0, dtype=d)
+               for k, (s, d) in spec.items()}
+        for i in range(n_valid):
+            one = {k: v[i:i + 1] for k, v in rows.items()}
+            try:
+                ds1 = local_sweep(fn, one, product=False, devices=devices[:1], chunk_size=1, inner=inner)
+                for k in spec:
+                    out[k][i] = np.asarray(ds1[k].values)[0]
+            except Exception as err:  # noqa: BLE001 - recorded as a failed row
+                failures.append((start + i, _short(err)))
+    failed = np.zeros(n_valid, np.int8)
+    error = np.full(n_valid, "", dtype=f"<U{_ERROR_WIDTH}")
+    for row, msg in failures:
+        failed[row - start] = 1
+        error[row - start] = msg[:_ERROR_WIDTH]
+    region = {"sample": slice(start, start + n_valid)}
+    data = {k: (("sample",) + tuple(f"{k}_{i}" for i in range(len(s))), out[k][:n_valid])
+            for k, (s, _) in spec.items()}
+    data["failed"] = (("sample",), failed)
+    data["error"] = (("sample",), error)
+    xr.Dataset(data).to_zarr(store, region=region, consolidated=False)
+    xr.Dataset({"chunk_done": (("chunk",), np.ones(1, np.int8))}).to_zarr(
+        store, region={"chunk": slice(c, c + 1)}, consolidated=False)
+    return c, failures, _time.perf_counter() - t0
+
+
+def distributed_sweep(fn: Callable, params: Mapping, *, client, store, product: bool = True,
+                      chunk_size: int | None = None, inner: str = "vmap", key: str = "", progress: bool = True,
+                      compilation_cache: str | None = None, on_chunk: Callable | None = None):
+    """:func:`activesolid_jax.sweep` with ``client=``: module docs. Returns the same labelled
+    ``xarray.Dataset`` as the single-process sweep (read back from the store), with the
+    variables ``failed`` and ``error`` per row and ``attrs`` ``n_chunks``, ``chunks_run``
+    (this call), ``failed_rows`` and ``seconds``. `on_chunk(c, done, total)` is called on the
+    driver as each chunk finishes (a progress hook)."""
+    _need_extra()
+    import jax
+    import xarray as xr
+    from distributed import as_completed
+
+    if not callable(fn):
+        raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
+    if inner not in ("vmap", "map"):
+        raise ValueError(f"`inner` must be 'vmap' or 'map', got {inner!r}")
+    if not isinstance(params, Mapping) or not params:
+        raise ValueError("`params` must be a non-empty mapping {name: 1-D array of values}")
+    if not isinstance(store, (str, os.PathLike)):
+        raise TypeError(f"`store` must be a path (a zarr store for the results), got {store!r}")
+    store = os.fspath(store)
+    names, values, shape, flat = _table(params, product)
+    total = int(np.prod(shape))
+    try:
+        n_workers = max(1, len(client.scheduler_info()["workers"]))
+    except Exception:  # noqa: BLE001 - an unusual client: size the chunks for two workers
+        n_workers = 2
+    if chunk_size is None:
+        chunk_size = max(1, math.ceil(total / (4 * n_workers)))
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"`chunk_size` must be a positive integer (rows per task), got {chunk_size!r}")
+    chunk_size = int(chunk_size)
+    n_chunks = math.ceil(total / chunk_size)
+    spec = _output_spec(fn, names)
+    digest = _sweep_hash(names, values, product, chunk_size, spec, key)
+    _check_writable(store)
+
+    def dims_of(k, s):
+        return tuple(f"{k}_{i}" for i in range(len(s)))
+
+    done = _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape, dims_of)
+    todo = [c for c in range(n_chunks) if not done[c]]
+    cache_dir = compilation_cache if compilation_cache is not None else os.path.join(
+        os.path.dirname(os.path.abspath(store)), ".jax_cache")
+    padded = {k: np.concatenate([v, np.repeat(v[-1:], n_chunks * chunk_size - total)]) for k, v in flat.items()}
+    t0 = _time.perf_counter()
+    if progress:
+        link = getattr(client, "dashboard_link", None)
+        print(f"sweep: {len(todo)} of {n_chunks} chunks to run ({chunk_size} rows each) on {n_workers} workers"
+              + (f"; dashboard {link}" if link else ""), file=sys.stderr, flush=True)
+    fn_remote = client.scatter(fn, broadcast=True, hash=False) if todo else None
+    futures = [client.submit(_run_chunk, fn_remote, names, {k: v[c * chunk_size:(c + 1) * chunk_size]
+                                                             for k, v in padded.items()},
+                             c, c * chunk_size, min(chunk_size, total - c * chunk_size), store, spec, inner,
+                             cache_dir, bool(jax.config.jax_enable_x64), key=f"activesolid-sweep-{digest[:12]}-{c}", pure=False)
+               for c in todo]
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(todo), desc="sweep chunks", unit="chunk", file=sys.stderr)
+    n_failed, finished = 0, 0
+    try:
+        for fut in as_completed(futures):
+            c, failures, _ = fut.result()
+            finished += 1
+            for row, msg in failures:
+                n_failed += 1
+                p = {k: float(flat[k][row]) for k in names}
+                warnings.warn(f"sweep: row {row} {p} failed: {msg}", stacklevel=3)
+            if bar is not None:
+                bar.update(1)
+            if on_chunk is not None:
+                on_chunk(c, finished, len(todo))
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds = _time.perf_counter() - t0
+    ds = xr.open_zarr(store, consolidated=False).load()
+    result = _reshape(ds, names, values, shape, product, spec)
+    result.attrs.update({"n_chunks": n_chunks, "chunks_run": len(todo), "failed_rows": int(ds["failed"].sum()),
+                         "seconds": seconds, "n_workers": n_workers, "store": store})
+    return result
+
+
+def _reshape(ds, names, values, shape, product, spec):
+    """The store's rows as the single-process sweep lays them out (one dimension per name
+    with ``product=True``, else ``"sample"``)."""
+    import xarray as xr
+
+    data = {}
+    dims = tuple(names) if product else ("sample",)
+    for k in list(spec) + ["failed", "error"]:
+        arr = np.asarray(ds[k].values)
+        extra = arr.shape[1:]
+        data[k] = (dims + tuple(f"{k}_{i}" for i in range(len(extra))), arr.reshape(shape + extra))
+    coords = {k: values[k] for k in names} if product else {k: ("sample", values[k]) for k in names}
+    return xr.Dataset(data, coords=coords)

@@ -1,0 +1,240 @@
+"""Sweeps on a Dask cluster (the `[distributed]` extra, installed by .ci/run): a LocalCluster of
+2 worker processes gives the serial result to the last bit, resumes from its zarr store, records
+a failing row with its parameters, survives a killed worker and a killed driver, and refuses a
+dead scheduler and a foreign store before any work."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import warnings
+
+import cloudpickle
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import activesolid_jax as asj
+
+cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
+
+GRID = asj.PeriodicGrid(8)
+PARAMS = {"rate": np.array([0.2, 0.35, 0.5]), "gamma_t1": np.array([0.5, 1.0, 2.0, 4.0])}  # 12 rows
+
+
+def observables(p):
+    """Uniform drive with T1s on a small torus (as in test_sweep): a real jitted run."""
+    eye = jnp.broadcast_to(jnp.eye(2), GRID.shape + (2, 2))
+    model = asj.ActiveSolid(m=jnp.diag(jnp.stack([p["rate"], -p["rate"]])), gamma_t1=p["gamma_t1"], mechanics=False)
+    g, a = asj.integrate(GRID, eye, eye, model=model, ts=jnp.array([0.0, 1.0]), rtol=1e-9, atol=1e-11)
+    f = asj.derive_fields(GRID, model, 1.0, g[-1], a[-1])
+    periods = f.boundary
+    return {"aspect_ratio": jnp.abs(periods[0]) / jnp.abs(periods[1]),
+            "periods": jnp.stack([jnp.real(periods), jnp.imag(periods)], axis=-1)}
+
+
+def failing_observables(p):
+    """`observables`, but the rows with rate > 0.45 raise (an ``equinox.error_if`` in the run)."""
+    rate = eqx.error_if(p["rate"], p["rate"] > 0.45, "rate above 0.45 is not allowed")
+    return observables({"rate": rate, "gamma_t1": p["gamma_t1"]})
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = asj.connect("local:2")
+    yield c
+    cluster = c.cluster
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def serial():
+    return asj.sweep(observables, PARAMS, chunk_size=3)  # the same 3-row program as each cluster task
+
+
+def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, serial, tmp_path):
+    store = tmp_path / "sweep.zarr"
+    ds = asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    assert ds.attrs["n_chunks"] == 4 and ds.attrs["chunks_run"] == 4 and ds.attrs["failed_rows"] == 0
+    for k in ("aspect_ratio", "periods"):
+        assert ds[k].dims == serial[k].dims
+        np.testing.assert_array_equal(ds[k].values, serial[k].values)  # bitwise
+    np.testing.assert_array_equal(ds["rate"].values, PARAMS["rate"])
+    assert not np.any(ds["failed"].values)
+    again = asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    assert again.attrs["chunks_run"] == 0  # everything was done: nothing runs
+    np.testing.assert_array_equal(again["aspect_ratio"].values, serial["aspect_ratio"].values)
+    # another sweep on this store is refused, before any work
+    other = {"rate": PARAMS["rate"], "gamma_t1": PARAMS["gamma_t1"] * 2}
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        asj.sweep(observables, other, client=client, store=str(store), chunk_size=3, progress=False)
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=4, progress=False)
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=3, key="config b", progress=False)
+
+
+def test_a_failing_row_is_recorded_with_its_parameters_and_the_others_go_on(client, serial, tmp_path):
+    with pytest.warns(UserWarning, match=r"row \d+ \{'rate': 0.5, 'gamma_t1': .*\} failed: .*rate above 0.45"):
+        ds = asj.sweep(failing_observables, PARAMS, client=client, store=str(tmp_path / "f.zarr"), chunk_size=3,
+                       progress=False)
+    failed = ds["failed"].values.astype(bool)
+    assert failed.shape == (3, 4) and np.all(failed[2]) and not np.any(failed[:2])  # rate 0.5: the third row
+    assert ds.attrs["failed_rows"] == 4
+    assert all("rate above 0.45" in str(e) for e in ds["error"].values[2])
+    assert np.all(np.isnan(ds["aspect_ratio"].values[2]))
+    np.testing.assert_allclose(ds["aspect_ratio"].values[:2], serial["aspect_ratio"].values[:2], rtol=1e-12, atol=0)
+
+
+def test_foreign_and_unwritable_stores_and_a_dead_scheduler_are_refused_before_any_work(client, tmp_path):
+    import xarray as xr
+
+    xr.Dataset({"x": ("i", np.zeros(3))}).to_zarr(tmp_path / "foreign.zarr", consolidated=False)
+    with pytest.raises(ValueError, match="was not written by activesolid_jax.sweep"):
+        asj.sweep(observables, PARAMS, client=client, store=str(tmp_path / "foreign.zarr"), progress=False)
+    (tmp_path / "file.zarr").write_text("not a store")
+    with pytest.raises(ValueError, match="is not a sweep store"):
+        asj.sweep(observables, PARAMS, client=client, store=str(tmp_path / "file.zarr"), progress=False)
+    with pytest.raises(ValueError, match="does not exist"):
+        asj.sweep(observables, PARAMS, client=client, store=str(tmp_path / "missing" / "s.zarr"), progress=False)
+    with pytest.raises(ValueError, match="`client` needs `store`"):
+        asj.sweep(observables, PARAMS, client=client)
+    with pytest.raises(ValueError, match="`store` applies to a sweep on a Dask cluster"):
+        asj.sweep(observables, PARAMS, store=str(tmp_path / "s.zarr"))
+    t = time.perf_counter()
+    with pytest.raises(ConnectionError, match="no Dask scheduler answered at 'tcp://127.0.0.1:9'"):
+        asj.connect("tcp://127.0.0.1:9", timeout=3)
+    assert time.perf_counter() - t < 10
+    with pytest.raises(ValueError, match="'local:N' needs an integer N"):
+        asj.connect("local:two")
+
+
+@pytest.mark.slow  # ~1 min: a worker is killed mid-sweep and restarted by its nanny
+def test_a_killed_worker_loses_and_duplicates_no_row(serial, tmp_path):
+    c = asj.connect("local:2")
+    try:
+        pids = list(c.run(os.getpid).values())
+        killed = []
+
+        def kill_one(chunk, done, total):
+            if not killed:  # after the first finished chunk: the other worker is mid-task
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        from activesolid_jax._distributed import distributed_sweep
+
+        seen = []
+        ds = distributed_sweep(observables, PARAMS, client=c, store=str(tmp_path / "k.zarr"), chunk_size=2,
+                               progress=False, on_chunk=lambda ch, d, t: (seen.append(ch), kill_one(ch, d, t)))
+    finally:
+        cluster = c.cluster
+        c.close()
+        cluster.close()
+    assert killed and sorted(seen) == list(range(6))  # every chunk reported finished exactly once
+    import xarray as xr
+
+    assert np.all(xr.open_zarr(tmp_path / "k.zarr", consolidated=False)["chunk_done"].values == 1)
+    # 2-row tasks: compare with the 2-row serial program (the same program, bit for bit)
+    ref = asj.sweep(observables, PARAMS, chunk_size=2)
+    np.testing.assert_array_equal(ds["aspect_ratio"].values, ref["aspect_ratio"].values)
+    np.testing.assert_array_equal(ds["periods"].values, ref["periods"].values)
+
+
+@pytest.mark.slow  # ~1-2 min: a driver subprocess is killed mid-sweep, then the command is rerun
+def test_a_killed_driver_and_a_rerun_run_only_the_unfinished_chunks(serial, tmp_path):
+    import xarray as xr
+
+    store = tmp_path / "d.zarr"
+    script = textwrap.dedent(f"""
+        import sys, time
+        sys.path.insert(0, {os.path.dirname(__file__)!r})
+        import jax; jax.config.update("jax_enable_x64", True)
+        import cloudpickle, test_distributed as td
+        cloudpickle.register_pickle_by_value(td)
+        import activesolid_jax as asj
+        c = asj.connect("local:1")
+        asj.sweep(td.slow_observables, td.PARAMS, client=c, store={str(store)!r}, chunk_size=1, progress=False)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    done_before = 0
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+            if (store / "chunk_done").exists():
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    done_before = int(xr.open_zarr(store, consolidated=False)["chunk_done"].values.sum())
+                if done_before >= 3:
+                    break
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the driver and its local cluster
+        proc.wait()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        done_before = int(xr.open_zarr(store, consolidated=False)["chunk_done"].values.sum())
+    assert 3 <= done_before < 12, done_before
+    c = asj.connect("local:2")
+    try:
+        ds = asj.sweep(slow_observables, PARAMS, client=c, store=str(store), chunk_size=1, progress=False)
+    finally:
+        cluster = c.cluster
+        c.close()
+        cluster.close()
+    assert ds.attrs["chunks_run"] == 12 - done_before  # only the unfinished chunks ran
+    ref = asj.sweep(slow_observables, PARAMS, chunk_size=1)  # the same 1-row program
+    np.testing.assert_array_equal(ds["aspect_ratio"].values, ref["aspect_ratio"].values)
+
+
+def slow_observables(p):
+    """`observables` and a 0.5 s pause per call (a host callback), so that a driver can be
+    killed mid-sweep."""
+    import jax
+
+    def pause(x):
+        time.sleep(0.5)
+        return x
+
+    rate = jax.pure_callback(pause, jax.ShapeDtypeStruct((), p["rate"].dtype), p["rate"], vmap_method="sequential")
+    return observables({"rate": rate, "gamma_t1": p["gamma_t1"]})
+
+
+def test_the_plain_install_works_without_the_extra():
+    """Without dask, zarr (hidden here): the package imports and sweeps; `connect` names the extra."""
+    code = textwrap.dedent("""
+        import sys
+        for m in ("dask", "distributed", "zarr"):
+            sys.modules[m] = None
+        import activesolid_jax as asj
+        try:
+            asj.connect("local:2")
+        except ImportError as e:
+            assert "activesolid_jax[distributed]" in str(e), e
+            print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+@pytest.mark.slow  # ~2 min: the shipped sweep config on a 2-worker cluster, then the same command again
+def test_the_sweep_command_on_a_local_cluster_resumes_from_its_store(tmp_path):
+    import json
+
+    from activesolid_jax.cli import main
+
+    out = tmp_path / "sw"
+    assert main(["sweep", "sweep_t1_phase", "--quick", "--out", str(out), "--scheduler", "local:2"]) == 0
+    first = json.loads((out / "summary.json").read_text())
+    assert first["failed_rows"] == 0 and (out / "sweep.zarr").is_dir() and (out / "sweep.nc").is_file()
+    assert main(["sweep", "sweep_t1_phase", "--quick", "--out", str(out), "--scheduler", "local:2", "--resume"]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    assert again["aspect_ratio"] == first["aspect_ratio"]  # read back from the store, nothing recomputed
+    t = time.perf_counter()
+    assert main(["sweep", "sweep_t1_phase", "--quick", "--out", str(tmp_path / "dead"), "--scheduler",
+                 "tcp://127.0.0.1:9"]) == 2  # a scheduler that does not answer: a one-line error
+    assert time.perf_counter() - t < 30 and not (tmp_path / "dead" / "sweep.zarr").exists()
