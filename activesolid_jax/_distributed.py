@@ -17,10 +17,12 @@ same zarr chunk). So:
 - **Failures.** A chunk that raises is re-evaluated one row at a time; a row that still raises
   is recorded as failed (``failed = 1``, its outputs NaN, the error in ``error``) with its
   parameters, reported in a warning, and the rest of the sweep goes on.
-- **Compilation.** Workers share JAX's persistent compilation cache (`compilation_cache`,
-  default a folder beside the store), so each shape compiles once across the cluster and the
-  runs. The function is sent to each worker once (``client.scatter``): every task on a worker
-  sees the same object, and the single-process sweep's cache compiles it once per shape.
+- **Compilation.** The function is sent to each worker once per sweep (``client.scatter`` of
+  its pickle) and unpickled once per worker process, keyed by the pickle's hash: every task,
+  and every later sweep of the same function, sees the same object, so the single-process
+  sweep's cache traces and compiles it once per shape on each worker. Workers also share JAX's
+  persistent compilation cache (`compilation_cache`, default a folder beside the store), which
+  serves a new worker or a new run the compiled programs.
 
 Needs the optional extra ``pip install activesolid_jax[distributed]`` (dask.distributed, zarr).
 """
@@ -184,6 +186,22 @@ def _short(err: BaseException) -> str:
     return (lines[0] if lines else type(err).__name__)[:_ERROR_WIDTH]
 
 
+_WORKER_FNS: dict = {}  # on a worker: the function of each sweep, by the hash of its pickle
+
+
+def _worker_fn(blob):
+    """The function pickled in `blob` ``(digest, bytes)``, unpickled once per worker process:
+    every task and every later sweep of the same function get the same object, so the
+    single-process sweep's compiled-program cache (keyed on the function) traces and compiles
+    it once per shape on each worker."""
+    digest, data = blob
+    if digest not in _WORKER_FNS:
+        import cloudpickle
+
+        _WORKER_FNS[digest] = cloudpickle.loads(data)
+    return _WORKER_FNS[digest]
+
+
 def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir, x64):
     """One task: evaluate the rows of chunk `c` (padded to the chunk size) on this worker's
     devices, in the driver's precision (`x64`), write them to their region of the store, then
@@ -198,6 +216,7 @@ def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir
 
     from ._sweep import sweep as local_sweep
 
+    fn = _worker_fn(fn)
     t0 = _time.perf_counter()
     n = len(next(iter(rows.values())))
     devices = jax.local_devices()
@@ -284,7 +303,12 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, product: 
         link = getattr(client, "dashboard_link", None)
         print(f"sweep: {len(todo)} of {n_chunks} chunks to run ({chunk_size} rows each) on {n_workers} workers"
               + (f"; dashboard {link}" if link else ""), file=sys.stderr, flush=True)
-    fn_remote = client.scatter(fn, broadcast=True, hash=False) if todo else None
+    fn_remote = None
+    if todo:
+        import cloudpickle
+
+        data = cloudpickle.dumps(fn)
+        fn_remote = client.scatter([(hashlib.sha256(data).hexdigest(), data)], broadcast=True, hash=False)[0]
     futures = [client.submit(_run_chunk, fn_remote, names, {k: v[c * chunk_size:(c + 1) * chunk_size]
                                                              for k, v in padded.items()},
                              c, c * chunk_size, min(chunk_size, total - c * chunk_size), store, spec, inner,
