@@ -202,10 +202,11 @@ def _worker_fn(blob):
     return _WORKER_FNS[digest]
 
 
-def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir, x64):
+def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir, x64, local_sweep):
     """One task: evaluate the rows of chunk `c` (padded to the chunk size) on this worker's
-    devices, in the driver's precision (`x64`), write them to their region of the store, then
-    mark the chunk done. Returns ``(c, failed rows [(row, message)], seconds)``."""
+    devices with `local_sweep` (the single-process :func:`activesolid_jax.sweep`), in the
+    driver's precision (`x64`), write them to their region of the store, then mark the chunk
+    done. Returns ``(c, failed rows [(row, message)], seconds)``."""
     import jax
 
     jax.config.update("jax_enable_x64", bool(x64))
@@ -213,8 +214,6 @@ def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir
         jax.config.update("jax_compilation_cache_dir", cache_dir)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     import xarray as xr
-
-    from ._sweep import sweep as local_sweep
 
     fn = _worker_fn(fn)
     t0 = _time.perf_counter()
@@ -252,14 +251,15 @@ def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir
     return c, failures, _time.perf_counter() - t0
 
 
-def distributed_sweep(fn: Callable, params: Mapping, *, client, store, product: bool = True,
+def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_sweep: Callable, product: bool = True,
                       chunk_size: int | None = None, inner: str = "vmap", key: str = "", progress: bool = True,
                       compilation_cache: str | None = None, on_chunk: Callable | None = None):
     """:func:`activesolid_jax.sweep` with ``client=``: module docs. Returns the same labelled
     ``xarray.Dataset`` as the single-process sweep (read back from the store), with the
     variables ``failed`` and ``error`` per row and ``attrs`` ``n_chunks``, ``chunks_run``
     (this call), ``failed_rows`` and ``seconds``. `on_chunk(c, done, total)` is called on the
-    driver as each chunk finishes (a progress hook)."""
+    driver as each chunk finishes (a progress hook). `local_sweep` is the single-process sweep
+    that each task runs (passed in, so that this module does not import the one that calls it)."""
     _need_extra()
     import jax
     import xarray as xr
@@ -312,7 +312,7 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, product: 
     futures = [client.submit(_run_chunk, fn_remote, names, {k: v[c * chunk_size:(c + 1) * chunk_size]
                                                              for k, v in padded.items()},
                              c, c * chunk_size, min(chunk_size, total - c * chunk_size), store, spec, inner,
-                             cache_dir, bool(jax.config.jax_enable_x64), key=f"activesolid-sweep-{digest[:12]}-{c}", pure=False)
+                             cache_dir, bool(jax.config.jax_enable_x64), local_sweep, key=f"activesolid-sweep-{digest[:12]}-{c}", pure=False)
                for c in todo]
     bar = None
     if progress and todo:

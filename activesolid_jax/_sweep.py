@@ -123,8 +123,9 @@ def sweep(
                              "local devices")
         if store is None:
             raise ValueError("`client` needs `store`: the zarr store the results are written to (and resumed from)")
-        return distributed_sweep(fn, params, client=client, store=store, product=product, chunk_size=chunk_size,
-                                 inner=inner, key=key, progress=progress, compilation_cache=compilation_cache)
+        return distributed_sweep(fn, params, client=client, store=store, local_sweep=sweep, product=product,
+                                 chunk_size=chunk_size, inner=inner, key=key, progress=progress,
+                                 compilation_cache=compilation_cache)
     if store is not None:
         raise ValueError("`store` applies to a sweep on a Dask cluster: pass `client` too (activesolid_jax.connect)")
 

@@ -36,10 +36,19 @@ def observables(p):
             "periods": jnp.stack([jnp.real(periods), jnp.imag(periods)], axis=-1)}
 
 
+def quick_observables(p):
+    """A cheap smooth function of the row with a vector output (the default tests: the cluster
+    machinery, not the physics, is what they time)."""
+    r, g = p["rate"], p["gamma_t1"]
+    x = jnp.linspace(0.0, 1.0, 5)
+    v = jnp.exp(-g * x) * jnp.sin(7.0 * r * x + g)
+    return {"aspect_ratio": jnp.sum(v ** 2) / (1.0 + r), "periods": jnp.stack([v[:2], v[2:4]])}
+
+
 def failing_observables(p):
-    """`observables`, but the rows with rate > 0.45 raise (an ``equinox.error_if`` in the run)."""
+    """`quick_observables`, but the rows with rate > 0.45 raise (an ``equinox.error_if``)."""
     rate = eqx.error_if(p["rate"], p["rate"] > 0.45, "rate above 0.45 is not allowed")
-    return observables({"rate": rate, "gamma_t1": p["gamma_t1"]})
+    return quick_observables({"rate": rate, "gamma_t1": p["gamma_t1"]})
 
 
 @pytest.fixture(scope="module")
@@ -53,29 +62,30 @@ def client():
 
 @pytest.fixture(scope="module")
 def serial():
-    return asj.sweep(observables, PARAMS, chunk_size=3)  # the same 3-row program as each cluster task
+    return asj.sweep(quick_observables, PARAMS, chunk_size=3)  # the same 3-row program as each cluster task
 
 
 def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, serial, tmp_path):
     store = tmp_path / "sweep.zarr"
-    ds = asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    ds = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
     assert ds.attrs["n_chunks"] == 4 and ds.attrs["chunks_run"] == 4 and ds.attrs["failed_rows"] == 0
     for k in ("aspect_ratio", "periods"):
         assert ds[k].dims == serial[k].dims
         np.testing.assert_array_equal(ds[k].values, serial[k].values)  # bitwise
     np.testing.assert_array_equal(ds["rate"].values, PARAMS["rate"])
     assert not np.any(ds["failed"].values)
-    again = asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    again = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
     assert again.attrs["chunks_run"] == 0  # everything was done: nothing runs
     np.testing.assert_array_equal(again["aspect_ratio"].values, serial["aspect_ratio"].values)
     # another sweep on this store is refused, before any work
     other = {"rate": PARAMS["rate"], "gamma_t1": PARAMS["gamma_t1"] * 2}
     with pytest.raises(ValueError, match="holds a different sweep"):
-        asj.sweep(observables, other, client=client, store=str(store), chunk_size=3, progress=False)
+        asj.sweep(quick_observables, other, client=client, store=str(store), chunk_size=3, progress=False)
     with pytest.raises(ValueError, match="holds a different sweep"):
-        asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=4, progress=False)
+        asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=4, progress=False)
     with pytest.raises(ValueError, match="holds a different sweep"):
-        asj.sweep(observables, PARAMS, client=client, store=str(store), chunk_size=3, key="config b", progress=False)
+        asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, key="config b",
+                  progress=False)
 
 
 def test_a_failing_row_is_recorded_with_its_parameters_and_the_others_go_on(client, serial, tmp_path):
@@ -95,16 +105,16 @@ def test_foreign_and_unwritable_stores_and_a_dead_scheduler_are_refused_before_a
 
     xr.Dataset({"x": ("i", np.zeros(3))}).to_zarr(tmp_path / "foreign.zarr", consolidated=False)
     with pytest.raises(ValueError, match="was not written by activesolid_jax.sweep"):
-        asj.sweep(observables, PARAMS, client=client, store=str(tmp_path / "foreign.zarr"), progress=False)
+        asj.sweep(quick_observables, PARAMS, client=client, store=str(tmp_path / "foreign.zarr"), progress=False)
     (tmp_path / "file.zarr").write_text("not a store")
     with pytest.raises(ValueError, match="is not a sweep store"):
-        asj.sweep(observables, PARAMS, client=client, store=str(tmp_path / "file.zarr"), progress=False)
+        asj.sweep(quick_observables, PARAMS, client=client, store=str(tmp_path / "file.zarr"), progress=False)
     with pytest.raises(ValueError, match="does not exist"):
-        asj.sweep(observables, PARAMS, client=client, store=str(tmp_path / "missing" / "s.zarr"), progress=False)
+        asj.sweep(quick_observables, PARAMS, client=client, store=str(tmp_path / "missing" / "s.zarr"), progress=False)
     with pytest.raises(ValueError, match="`client` needs `store`"):
-        asj.sweep(observables, PARAMS, client=client)
+        asj.sweep(quick_observables, PARAMS, client=client)
     with pytest.raises(ValueError, match="`store` applies to a sweep on a Dask cluster"):
-        asj.sweep(observables, PARAMS, store=str(tmp_path / "s.zarr"))
+        asj.sweep(quick_observables, PARAMS, store=str(tmp_path / "s.zarr"))
     t = time.perf_counter()
     with pytest.raises(ConnectionError, match="no Dask scheduler answered at 'tcp://127.0.0.1:9'"):
         asj.connect("tcp://127.0.0.1:9", timeout=3)
@@ -114,7 +124,7 @@ def test_foreign_and_unwritable_stores_and_a_dead_scheduler_are_refused_before_a
 
 
 @pytest.mark.slow  # ~1 min: a worker is killed mid-sweep and restarted by its nanny
-def test_a_killed_worker_loses_and_duplicates_no_row(serial, tmp_path):
+def test_a_killed_worker_loses_and_duplicates_no_row(tmp_path):
     c = asj.connect("local:2")
     try:
         pids = list(c.run(os.getpid).values())
@@ -129,6 +139,7 @@ def test_a_killed_worker_loses_and_duplicates_no_row(serial, tmp_path):
 
         seen = []
         ds = distributed_sweep(observables, PARAMS, client=c, store=str(tmp_path / "k.zarr"), chunk_size=2,
+                               local_sweep=asj.sweep,
                                progress=False, on_chunk=lambda ch, d, t: (seen.append(ch), kill_one(ch, d, t)))
     finally:
         cluster = c.cluster
@@ -145,7 +156,7 @@ def test_a_killed_worker_loses_and_duplicates_no_row(serial, tmp_path):
 
 
 @pytest.mark.slow  # ~1-2 min: a driver subprocess is killed mid-sweep, then the command is rerun
-def test_a_killed_driver_and_a_rerun_run_only_the_unfinished_chunks(serial, tmp_path):
+def test_a_killed_driver_and_a_rerun_run_only_the_unfinished_chunks(tmp_path):
     import xarray as xr
 
     store = tmp_path / "d.zarr"
