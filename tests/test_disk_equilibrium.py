@@ -250,6 +250,7 @@ def test_gradients_through_disk_solvers_match_finite_differences():
         assert abs(ad - fd) <= 1e-6 * max(abs(fd), 1.0), (ad, fd)
 
 
+@pytest.mark.slow  # ~35 s on 2 cores (a nonlinear and a linear disk solve); moved out of the default suite for its 8-minute budget
 def test_curved_cap_residual_stress_matches_consistent_linear_theory():
     """App. "Statics: non-flat tension metric", consistent version (see notebooks/disk_statics).
 

@@ -253,6 +253,7 @@ def test_trajectory_arrays_plug_into_the_statics():
                          jnp.zeros((8, 8), complex), bulk_modulus=2.0)
 
 
+@pytest.mark.slow  # ~38 s on 2 cores (compiles four solvers on two grids); moved out of the default suite for its 8-minute budget
 def test_one_name_per_problem_on_both_grids():
     """`equilibrium`, `linear_equilibrium` and `airy_stress` take either grid; each returns
     its domain's final solution class, an instance of the one abstract class per problem."""
