@@ -81,30 +81,6 @@ def connect(scheduler: str, *, timeout: float = 10.0):
                               f"({type(err).__name__}: {err})") from None
 
 
-def _table(params, product):
-    names = list(params)
-    values = {}
-    for k in names:
-        v = np.asarray(params[k], dtype=float)
-        if v.ndim != 1 or v.size == 0:
-            raise ValueError(f"`params[{k!r}]` must be a non-empty 1-D array, got shape {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"`params[{k!r}]` contains NaN or inf")
-        values[k] = v
-    if product:
-        shape = tuple(values[k].size for k in names)
-        grids = np.meshgrid(*(values[k] for k in names), indexing="ij")
-        flat = {k: m.reshape(-1) for k, m in zip(names, grids)}
-    else:
-        sizes = {values[k].size for k in names}
-        if len(sizes) != 1:
-            raise ValueError(f"with product=False all `params` arrays need one length, got "
-                             f"{ {k: values[k].size for k in names} }")
-        shape = (sizes.pop(),)
-        flat = values
-    return names, values, shape, flat
-
-
 def _output_spec(fn, names):
     """``{observable: (shape, dtype)}`` of one row, by ``jax.eval_shape`` (nothing runs)."""
     import jax
@@ -251,7 +227,8 @@ def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir
     return c, failures, _time.perf_counter() - t0
 
 
-def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_sweep: Callable, product: bool = True,
+def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_sweep: Callable, table: Callable,
+                      product: bool = True,
                       chunk_size: int | None = None, inner: str = "vmap", key: str = "", progress: bool = True,
                       compilation_cache: str | None = None, on_chunk: Callable | None = None):
     """:func:`activesolid_jax.sweep` with ``client=``: module docs. Returns the same labelled
@@ -259,7 +236,8 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_swe
     variables ``failed`` and ``error`` per row and ``attrs`` ``n_chunks``, ``chunks_run``
     (this call), ``failed_rows`` and ``seconds``. `on_chunk(c, done, total)` is called on the
     driver as each chunk finishes (a progress hook). `local_sweep` is the single-process sweep
-    that each task runs (passed in, so that this module does not import the one that calls it)."""
+    that each task runs and `table` its parameter table (passed in, so that this module does
+    not import the one that calls it)."""
     _need_extra()
     import jax
     import xarray as xr
@@ -269,12 +247,10 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_swe
         raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
     if inner not in ("vmap", "map"):
         raise ValueError(f"`inner` must be 'vmap' or 'map', got {inner!r}")
-    if not isinstance(params, Mapping) or not params:
-        raise ValueError("`params` must be a non-empty mapping {name: 1-D array of values}")
     if not isinstance(store, (str, os.PathLike)):
         raise TypeError(f"`store` must be a path (a zarr store for the results), got {store!r}")
     store = os.fspath(store)
-    names, values, shape, flat = _table(params, product)
+    names, values, shape, flat = table(params, product)
     total = int(np.prod(shape))
     try:
         n_workers = max(1, len(client.scheduler_info()["workers"]))

@@ -41,6 +41,32 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 _CACHE: dict = {}
 
 
+def parameter_table(params, product: bool):
+    """The rows of a sweep: ``(names, values, shape, flat)`` with `values` the checked 1-D
+    arrays of `params`, `shape` the table's (one axis per name with `product`, else one
+    ``"sample"`` axis) and `flat` each name's value per row (C order)."""
+    if not isinstance(params, Mapping) or not params:
+        raise ValueError("`params` must be a non-empty mapping {name: 1-D array of values}")
+    names = list(params)
+    values = {}
+    for k in names:
+        v = np.asarray(params[k], dtype=float)
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"`params[{k!r}]` must be a non-empty 1-D array, got shape {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"`params[{k!r}]` contains NaN or inf")
+        values[k] = v
+    if product:
+        shape = tuple(values[k].size for k in names)
+        grids = np.meshgrid(*(values[k] for k in names), indexing="ij")
+        return names, values, shape, {k: m.reshape(-1) for k, m in zip(names, grids)}
+    sizes = {values[k].size for k in names}
+    if len(sizes) != 1:
+        raise ValueError(f"with product=False all `params` arrays need one length, got "
+                         f"{ {k: values[k].size for k in names} }")
+    return names, values, (sizes.pop(),), values
+
+
 def _compiled(fn, names, devices, inner):
     key = (fn, tuple(names), tuple(d.id for d in devices), inner)
     if key not in _CACHE:
@@ -123,7 +149,8 @@ def sweep(
                              "local devices")
         if store is None:
             raise ValueError("`client` needs `store`: the zarr store the results are written to (and resumed from)")
-        return distributed_sweep(fn, params, client=client, store=store, local_sweep=sweep, product=product,
+        return distributed_sweep(fn, params, client=client, store=store, local_sweep=sweep, table=parameter_table,
+                                 product=product,
                                  chunk_size=chunk_size, inner=inner, key=key, progress=progress,
                                  compilation_cache=compilation_cache)
     if store is not None:
@@ -133,30 +160,8 @@ def sweep(
         raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
     if inner not in ("vmap", "map"):
         raise ValueError(f"`inner` must be 'vmap' or 'map', got {inner!r}")
-    if not isinstance(params, Mapping) or not params:
-        raise ValueError("`params` must be a non-empty mapping {name: 1-D array of values}")
-    names = list(params)
-    values = {}
-    for k in names:
-        v = np.asarray(params[k], dtype=float)
-        if v.ndim != 1 or v.size == 0:
-            raise ValueError(f"`params[{k!r}]` must be a non-empty 1-D array, got shape {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"`params[{k!r}]` contains NaN or inf")
-        values[k] = v
-    if product:
-        shape = tuple(values[k].size for k in names)
-        mesh_vals = np.meshgrid(*(values[k] for k in names), indexing="ij")
-        flat = {k: m.reshape(-1) for k, m in zip(names, mesh_vals)}
-        dims = tuple(names)
-    else:
-        sizes = {values[k].size for k in names}
-        if len(sizes) != 1:
-            raise ValueError(f"with product=False all `params` arrays need one length, got "
-                             f"{ {k: values[k].size for k in names} }")
-        shape = (sizes.pop(),)
-        flat = values
-        dims = ("sample",)
+    names, values, shape, flat = parameter_table(params, product)
+    dims = tuple(names) if product else ("sample",)
     total = int(np.prod(shape))
     devices = list(jax.devices() if devices is None else devices)
     if not devices:

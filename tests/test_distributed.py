@@ -136,10 +136,11 @@ def test_a_killed_worker_loses_and_duplicates_no_row(tmp_path):
                 killed.append(pids[0])
 
         from activesolid_jax._distributed import distributed_sweep
+        from activesolid_jax._sweep import parameter_table
 
         seen = []
         ds = distributed_sweep(observables, PARAMS, client=c, store=str(tmp_path / "k.zarr"), chunk_size=2,
-                               local_sweep=asj.sweep,
+                               local_sweep=asj.sweep, table=parameter_table,
                                progress=False, on_chunk=lambda ch, d, t: (seen.append(ch), kill_one(ch, d, t)))
     finally:
         cluster = c.cluster
