@@ -81,7 +81,7 @@ def two_grid_error(kind, grid, e, seed, mm, lam):
     return float(jnp.max(jnp.abs(e.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
 
 
-def run(kind, n, count, two_grid, levels, two_grid_count=None):
+def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False):
     grid = make_grid(kind, n)
     rng = np.random.default_rng(12345)
     rows = []
@@ -135,6 +135,10 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None):
                 if not finite and bool(jnp.any(jnp.isnan(e.w.values))):
                     pass  # reported as not converged: not silent
                 fails.append((seed, mm, "not converged", f"res {float(e.residual):.1e}"))
+            if verbose:
+                print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: "
+                      f"{'converged' if conv else 'NOT converged'} residual {float(e.residual):.1e} "
+                      f"descent {int(e.descent_steps)} {dt:.0f} s", flush=True)
         rows.append((level, stats, fails))
         t_plain = np.median(stats["t_plain"][1:]) if len(stats["t_plain"]) > 1 else float("nan")
         t_all = np.median(stats["t_all"][1:]) if len(stats["t_all"]) > 1 else float("nan")
@@ -445,7 +449,7 @@ def main():
     ap.add_argument("--refine", action="store_true", help="tube: TubeOptions(refine=True) up to --max-grid")
     ap.add_argument("--start", type=int, default=0, help="plane-wave, tube --refine: first case index (to split a "
                     "table over runs)")
-    ap.add_argument("--verbose", action="store_true", help="plane-wave: one line per case")
+    ap.add_argument("--verbose", action="store_true", help="one line per case")
     ap.add_argument("--cases", default=None, help="plane-wave: only these case indices (comma-separated)")
     ap.add_argument("--cable-two-grid", default=None,
                     help="plane-wave: the cable threshold with one doubling on the --cases, a list of Γ "
@@ -494,7 +498,7 @@ def main():
           "resolved agrees with two-grid | median warm solve, no fallback [s] | median, all converged [s] |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
-    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count)
+    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count, a.verbose)
     print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
 
 

@@ -250,3 +250,46 @@ def test_the_sweep_command_on_a_local_cluster_resumes_from_its_store(tmp_path):
     assert main(["sweep", "sweep_t1_phase", "--quick", "--out", str(tmp_path / "dead"), "--scheduler",
                  "tcp://127.0.0.1:9"]) == 2  # a scheduler that does not answer: a one-line error
     assert time.perf_counter() - t < 30 and not (tmp_path / "dead" / "sweep.zarr").exists()
+
+
+def test_batch_inference_refuses_bad_dataset_lists_by_name(tmp_path, capsys):
+    from activesolid_jax.cli import main
+
+    assert main(["infer", "infer_disk_tracks", "--datasets", str(tmp_path / "none*.csv"), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "names no file" in capsys.readouterr().err
+    assert main(["infer", "infer_disk_tracks", "--datasets", str(tmp_path / "missing.csv"), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["infer", "infer_disk_tracks", "--scheduler", "local:2", "--out", str(tmp_path / "o")]) == 2
+    assert "--scheduler applies to --datasets" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # ~2-3 min: two quick fits of the shipped example on a 2-worker cluster, and a rerun
+def test_batch_inference_on_a_cluster_indexes_every_dataset_and_resumes(tmp_path):
+    import csv
+    import json
+    import shutil
+
+    from activesolid_jax._config import example_dir
+    from activesolid_jax.cli import main
+
+    src = os.path.join(example_dir(), "tracks_disk_example.csv")
+    for name in ("embryo_a", "embryo_b"):
+        shutil.copy(src, tmp_path / f"{name}.csv")
+    (tmp_path / "embryo_c.csv").write_text("not,a,track,file\n1,2\n")  # a damaged export
+    out = tmp_path / "fits"
+    args = ["infer", "infer_disk_tracks", "--quick", "--datasets", str(tmp_path / "embryo_*.csv"), "--out", str(out),
+            "--scheduler", "local:2"]
+    assert main(args) == 1  # one dataset failed; the others were fitted
+    rows = {os.path.basename(r["dataset"]): r for r in csv.DictReader(open(out / "index.csv"))}
+    assert [rows[k]["status"] for k in sorted(rows)] == ["ok", "ok", "failed"]
+    assert "missing columns" in rows["embryo_c.csv"]["error"]
+    for k in ("embryo_a", "embryo_b"):
+        s = json.loads((out / k / "summary.json").read_text())
+        assert float(rows[k + ".csv"]["noise"]) == pytest.approx(s["noise_um"], rel=1e-12)
+        assert float(rows[k + ".csv"]["error_estimate"]) > 0 and int(rows[k + ".csv"]["iterations"]) >= 1
+        assert (out / k / "inference.nc").is_file()
+    stamp = (out / "embryo_a" / "summary.json").stat().st_mtime
+    assert main(args) == 1  # the rerun fits only the unfinished one (and it fails again)
+    assert (out / "embryo_a" / "summary.json").stat().st_mtime == stamp

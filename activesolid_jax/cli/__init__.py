@@ -60,6 +60,13 @@ def main(argv=None) -> int:
                                 "(tcp://host:8786); results go to OUT/sweep.zarr, and rerunning the command "
                                 "runs only the unfinished chunks")
         if name == "infer":
+            c.add_argument("--datasets", default=None, metavar="PATTERN",
+                           help="fit each of these data files (comma-separated paths or glob patterns) with this "
+                                "config: OUT/<name>/ per dataset and OUT/index.csv; a rerun skips finished fits")
+            c.add_argument("--dataset", default=None, help=argparse.SUPPRESS)  # one file instead of the config's
+            c.add_argument("--scheduler", default=None, metavar="local:N|ADDRESS",
+                           help="with --datasets: one Dask task per dataset ('local:N' worker processes here, or "
+                                "a scheduler address; pip install 'activesolid_jax[distributed]')")
             c.add_argument("--drop-outliers", action="store_true",
                            help="drop the observations that fail screening instead of refusing the data")
         c.set_defaults(func=func)

@@ -16,10 +16,20 @@ def _infer_cmd(args) -> int:
     """``activesolid infer CONFIG.toml``: fit the drive m(ξ, t) to observed cell tracks or a
     PIV field (the data's units in, the data's units out); the steps are in ``_infer_steps``."""
     t_start = time.perf_counter()
+    if getattr(args, "datasets", None):
+        from ._infer_batch import batch_infer
+
+        return batch_infer(args)
+    if getattr(args, "scheduler", None):
+        print("error: --scheduler applies to --datasets (one task per dataset)", file=sys.stderr)
+        return 2
     print("infer: reading the config ...", file=sys.stderr, flush=True)
     cfg = _load(args, "infer")
     if cfg is None:
         return 2
+    if getattr(args, "dataset", None):  # one data file instead of the config's (a task of --datasets)
+        d = cfg["data"]
+        d["piv" if d["piv"] is not None else "tracks"] = os.path.abspath(args.dataset)
     with _runtime_checks_as_nan():
         return _infer(args, cfg, t_start)
 
