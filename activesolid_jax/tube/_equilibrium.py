@@ -23,7 +23,7 @@ the mean mode), so each Newton step and the implicit adjoint are matrix-free GMR
 globalised by a backtracking line search (``DampedNewton``). If Newton from the isothermal
 start fails and the rim loads derive from a potential (free, dead-load, clamped; not a
 blended clamp), the quadrature energy is minimised by L-BFGS and Newton restarts from its
-minimiser (as on the disk). Gradients come from ``optimistix.ImplicitAdjoint``: one
+minimiser (as on the disk), with 4 × `max_steps` Newton steps. Gradients come from ``optimistix.ImplicitAdjoint``: one
 transposed solve at the root.
 """
 
@@ -270,6 +270,8 @@ def _energy_descent(grid, mat, rim, h0, p0_, max_steps):
 
 
 # ------------------------------------------------------------------ the core
+_FALLBACK_NEWTON = 4  # Newton steps after the energy descent, in units of `max_steps`
+
 def _newton(grid, mat, rim, y0, rtol, max_steps, dense, pre):
     def fn(y, args):
         m, r, pre_ = args
@@ -312,9 +314,9 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode):
         return None if dense else _material_navier(grid, mat.stop_gradient(), rim,
                                                    lax.stop_gradient(_deformation(grid, h, p)))
 
-    def solve(y_start):
+    def solve(y_start, steps=max_steps):
         pre = precondition(*lax.stop_gradient(y_start[:2]))  # linearised at the start of this solve
-        sol = _newton(grid, mat, rim, y_start, rtol, max_steps, dense, pre)
+        sol = _newton(grid, mat, rim, y_start, rtol, steps, dense, pre)
         F, res, bres = diagnose(*lax.stop_gradient(sol.value))
         ok = (sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res <= tol) & (bres <= tol)
         return sol.value, ok, sol.stats["num_steps"]
@@ -322,7 +324,9 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode):
     def fallback(steps1):
         h, p, dsteps = _energy_descent(grid, mat.stop_gradient(), _stop(rim), _stop(h0), _stop(p_start),
                                        50 * max_steps)
-        y2, ok2, steps2 = solve((lax.stop_gradient(h), lax.stop_gradient(p), y0[2]))
+        # from the descent's minimiser the damped Newton can need many short steps (strongly
+        # anisotropic metrics: 70-90 at max|μ| 0.8 on 32×64), so it gets _FALLBACK_NEWTON × max_steps
+        y2, ok2, steps2 = solve((lax.stop_gradient(h), lax.stop_gradient(p), y0[2]), _FALLBACK_NEWTON * max_steps)
         return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
 
     if rim.conservative and mode == "fallback":
