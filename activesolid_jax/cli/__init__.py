@@ -24,10 +24,16 @@ import sys
 from ._demo import _demo
 from ._design import _design_cmd
 from ._infer import _infer_cmd
+from ._infer_batch import batch_infer
 from ._plot import _examples, _info, _plot
 from ._run import _run
 from ._sweep import _sweep_cmd
 from ._common import _make_model as _make_model  # a run's model from a config (tests, scripts)
+
+
+def _infer_or_batch(args) -> int:
+    """``activesolid infer``: one fit, or with ``--datasets`` one fit per dataset (``_infer_batch``)."""
+    return batch_infer(args) if getattr(args, "datasets", None) else _infer_cmd(args)
 
 
 def main(argv=None) -> int:
@@ -45,7 +51,7 @@ def main(argv=None) -> int:
     for name, func, helptext in (("run", _run, "a forward simulation from a TOML config"),
                                  ("design", _design_cmd, "inverse design / flow inference from a TOML config"),
                                  ("sweep", _sweep_cmd, "a batch parameter sweep from a TOML config"),
-                                 ("infer", _infer_cmd, "fit the tension dynamics m to observed cell tracks or PIV")):
+                                 ("infer", _infer_or_batch, "fit the tension dynamics m to observed cell tracks or PIV")):
         c = sub.add_parser(name, help=helptext)
         c.add_argument("config", nargs="?", default=None,
                        help="CONFIG.toml, or the name of a shipped example (see `activesolid examples`)")

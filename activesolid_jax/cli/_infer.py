@@ -16,10 +16,6 @@ def _infer_cmd(args) -> int:
     """``activesolid infer CONFIG.toml``: fit the drive m(ξ, t) to observed cell tracks or a
     PIV field (the data's units in, the data's units out); the steps are in ``_infer_steps``."""
     t_start = time.perf_counter()
-    if getattr(args, "datasets", None):
-        from ._infer_batch import batch_infer
-
-        return batch_infer(args)
     if getattr(args, "scheduler", None):
         print("error: --scheduler applies to --datasets (one task per dataset)", file=sys.stderr)
         return 2

@@ -59,16 +59,20 @@ def _finished(folder: str) -> dict | None:
 def fit_one(config: str, dataset: str, folder: str, flags: list[str]) -> dict:
     """One dataset (a task): the single-dataset command, its output captured. Returns a row of
     the index (status ``ok``, ``failed`` or ``partial``)."""
+    import argparse
     import contextlib
     import io
 
-    from . import main
+    from ._infer import _infer_cmd
 
     t0 = time.perf_counter()
     buf = io.StringIO()
+    args = argparse.Namespace(config=config, out=folder, force=True, resume=False, quick="--quick" in flags,
+                              drop_outliers="--drop-outliers" in flags, dataset=dataset, datasets=None,
+                              scheduler=None)
     try:
         with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(io.StringIO()):
-            rc = main(["infer", config, "--out", folder, "--dataset", dataset, "--force", *flags])
+            rc = _infer_cmd(args)
     except Exception as err:  # noqa: BLE001 - recorded in the index, the other datasets go on
         rc, buf = 1, io.StringIO(f"error: {type(err).__name__}: {err}")
     seconds = time.perf_counter() - t0
