@@ -179,3 +179,22 @@ def _quick(cfg, command):
     print(f"{command}: --quick: grid {sizes}"
           f"{', at most ' + str(cfg['fit']['max_iter']) + ' iterations per stage' if command == 'infer' else ''}",
           file=sys.stderr, flush=True)
+
+
+def _connect(scheduler):
+    """The Dask client of ``--scheduler`` (``activesolid_jax.connect``), or None after a one-line error."""
+    import activesolid_jax as asj
+
+    try:
+        return asj.connect(scheduler)
+    except (ConnectionError, ValueError, ImportError) as err:
+        print(f"error: --scheduler: {err}", file=sys.stderr)
+        return None
+
+
+def _disconnect(client, scheduler):
+    """Close `client`, and the LocalCluster that ``--scheduler local:N`` started with it."""
+    cluster = getattr(client, "cluster", None) if scheduler.startswith("local") else None
+    client.close()
+    if cluster is not None:
+        cluster.close()

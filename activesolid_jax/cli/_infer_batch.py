@@ -117,7 +117,7 @@ def _write_index(out: str, rows: list[dict]) -> str:
 
 def batch_infer(args) -> int:
     """The ``--datasets`` form of ``activesolid infer`` (module docs)."""
-    from ._common import _load, _out_dir
+    from ._common import _connect, _disconnect, _load, _out_dir
 
     paths = _datasets(args.datasets)
     if not paths:
@@ -155,12 +155,8 @@ def batch_infer(args) -> int:
                 rows.append(fit_one(args.config, p, f, flags))
                 bar.update(1)
         else:
-            import activesolid_jax as asj
-
-            try:
-                client = asj.connect(args.scheduler)
-            except (ConnectionError, ValueError, ImportError) as err:
-                print(f"error: --scheduler: {err}", file=sys.stderr)
+            client = _connect(args.scheduler)
+            if client is None:
                 return 2
             try:
                 from distributed import as_completed
@@ -173,10 +169,7 @@ def batch_infer(args) -> int:
                     rows.append(fut.result())
                     bar.update(1)
             finally:
-                cluster = getattr(client, "cluster", None) if args.scheduler.startswith("local") else None
-                client.close()
-                if cluster is not None:
-                    cluster.close()
+                _disconnect(client, args.scheduler)
     finally:
         bar.close()
         index = _write_index(out, rows)  # the finished rows, also after an interruption

@@ -8,7 +8,7 @@ import time
 
 
 from .._atomic import atomic_path
-from ._common import _initial_metrics, _load, _make_grid, _make_model, _out_dir, _provenance, _quick, _resolved_config, _write_json
+from ._common import _connect, _disconnect, _initial_metrics, _load, _make_grid, _make_model, _out_dir, _provenance, _quick, _resolved_config, _write_json
 
 
 def _sweep_cmd(args) -> int:
@@ -53,10 +53,8 @@ def _sweep_cmd(args) -> int:
         if args.force and os.path.exists(store):
             shutil.rmtree(store)
         key = hashlib.sha256(json.dumps(_resolved_config(cfg), sort_keys=True, default=str).encode()).hexdigest()
-        try:
-            client = asj.connect(args.scheduler)
-        except (ConnectionError, ValueError, ImportError) as err:
-            print(f"error: --scheduler: {err}", file=sys.stderr)
+        client = _connect(args.scheduler)
+        if client is None:
             return 2
         try:
             ds = asj.sweep(observables, table, chunk_size=sw["chunk_size"], progress=True, client=client,
@@ -65,10 +63,7 @@ def _sweep_cmd(args) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         finally:
-            cluster = getattr(client, "cluster", None) if args.scheduler.startswith("local") else None
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            _disconnect(client, args.scheduler)
         ds.attrs["partial"] = 0
         print(f"sweep: {ds.attrs['chunks_run']} of {ds.attrs['n_chunks']} chunks ran in this call; "
               f"{ds.attrs['failed_rows']} failed rows; results in {store}", flush=True)
