@@ -56,9 +56,25 @@ def _finished(folder: str) -> dict | None:
     return None if s.get("partial") else s
 
 
-def fit_one(config: str, dataset: str, folder: str, flags: list[str]) -> dict:
-    """One dataset (a task): the single-dataset command, its output captured. Returns a row of
-    the index (status ``ok``, ``failed`` or ``partial``)."""
+class _Tee:
+    """Text to a buffer and on to `stream` (the single fit's messages stay visible in this process)."""
+
+    def __init__(self, buf, stream):
+        self.buf, self.stream = buf, stream
+
+    def write(self, text):
+        self.buf.write(text)
+        return self.stream.write(text) if self.stream is not None else len(text)
+
+    def flush(self):
+        if self.stream is not None:
+            self.stream.flush()
+
+
+def fit_one(config: str, dataset: str, folder: str, flags: list[str], echo: bool = False) -> dict:
+    """One dataset (a task): the single-dataset command, its messages captured (and shown with
+    `echo`). Returns a row of the index (status ``ok``, ``failed``, ``partial`` or
+    ``interrupted``: the fit was stopped by Ctrl-C, exit status 130)."""
     import argparse
     import contextlib
     import io
@@ -71,7 +87,8 @@ def fit_one(config: str, dataset: str, folder: str, flags: list[str]) -> dict:
                               drop_outliers="--drop-outliers" in flags, dataset=dataset, datasets=None,
                               scheduler=None)
     try:
-        with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(io.StringIO()):
+        with contextlib.redirect_stderr(_Tee(buf, sys.stderr if echo else None)), \
+                contextlib.redirect_stdout(io.StringIO()):
             rc = _infer_cmd(args)
     except Exception as err:  # noqa: BLE001 - recorded in the index, the other datasets go on
         rc, buf = 1, io.StringIO(f"error: {type(err).__name__}: {err}")
@@ -81,7 +98,8 @@ def fit_one(config: str, dataset: str, folder: str, flags: list[str]) -> dict:
         return _row(dataset, folder, "ok", s, seconds, "")
     errors = [ln for ln in buf.getvalue().splitlines() if ln.startswith("error:")]
     msg = errors[-1][len("error: "):] if errors else f"exit status {rc}"
-    return _row(dataset, folder, "partial" if rc == 0 else "failed", {}, seconds, msg)
+    status = "interrupted" if rc == 130 else ("partial" if rc == 0 else "failed")
+    return _row(dataset, folder, status, {}, seconds, msg)
 
 
 def _row(dataset, folder, status, s, seconds, error):
@@ -152,8 +170,11 @@ def batch_infer(args) -> int:
     try:
         if args.scheduler is None:
             for p, f in todo:
-                rows.append(fit_one(args.config, p, f, flags))
+                rows.append(fit_one(args.config, p, f, flags, echo=True))
+                _write_index(out, rows)  # after each dataset: an abrupt stop keeps the finished rows
                 bar.update(1)
+                if rows[-1]["status"] == "interrupted":  # Ctrl-C stopped that fit: stop the batch
+                    raise KeyboardInterrupt
         else:
             client = _connect(args.scheduler)
             if client is None:
@@ -167,6 +188,7 @@ def batch_infer(args) -> int:
                 futures = [client.submit(fit_one, args.config, p, f, flags, pure=False) for p, f in todo]
                 for fut in as_completed(futures):
                     rows.append(fut.result())
+                    _write_index(out, rows)
                     bar.update(1)
             finally:
                 _disconnect(client, args.scheduler)
