@@ -222,9 +222,19 @@ def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir
     data["failed"] = (("sample",), failed)
     data["error"] = (("sample",), error)
     xr.Dataset(data).to_zarr(store, region=region, consolidated=False)
+    _mark_done(store, c)  # after the rows: a task killed between the two leaves the chunk to be redone
+    return c, failures, _time.perf_counter() - t0
+
+
+def _mark_done(store: str, c: int):
+    """Mark chunk `c` of `store` finished (its own zarr chunk of ``chunk_done``, so concurrent
+    tasks never write the same object). Written only after the chunk's rows, so a worker that
+    dies in between leaves the chunk unmarked: the scheduler (or a rerun) redoes it and writes
+    the same rows again."""
+    import xarray as xr
+
     xr.Dataset({"chunk_done": (("chunk",), np.ones(1, np.int8))}).to_zarr(
         store, region={"chunk": slice(c, c + 1)}, consolidated=False)
-    return c, failures, _time.perf_counter() - t0
 
 
 def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_sweep: Callable, table: Callable,

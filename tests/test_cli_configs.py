@@ -367,6 +367,41 @@ def test_infer_subcommand_on_a_piv_field(tmp_path):
     assert (out / "inference.png").exists()
 
 
+@pytest.mark.slow  # ~1 min: two PIV fits and a damaged file, then a rerun
+def test_batch_inference_over_piv_files(tmp_path):
+    """``activesolid infer CONFIG --datasets`` with a `data.piv` config: each PIV file is fitted
+    in its own folder, in velocity units; a damaged one is listed as failed; a rerun skips the
+    finished fits."""
+    import csv
+
+    _piv_file(tmp_path / "flow_a.npz")
+    with np.load(tmp_path / "flow_a.npz") as f:
+        np.savez(tmp_path / "flow_b.npz", **{k: (2 * f[k] if k == "u" else f[k]) for k in f.files})  # twice the shear
+    np.savez(tmp_path / "flow_c.npz", x=np.arange(3.0), y=np.arange(2.0), t=np.array([0.0, 1.0]),
+             u=np.zeros((2, 2, 3)), v=np.zeros((2, 3, 2)))  # v of the wrong shape
+    out = tmp_path / "fits"
+    args = ["infer", _write(tmp_path, PIV_INFER), "--datasets", str(tmp_path / "flow_*.npz"), "--out", str(out)]
+    assert cli.main(args) == 1  # one dataset failed, the others were fitted
+    rows = {r["dataset"].rsplit(os.sep, 1)[-1]: r for r in csv.DictReader(open(out / "index.csv"))}
+    assert [rows[k]["status"] for k in sorted(rows)] == ["ok", "ok", "failed"]
+    assert "`v` must have shape (nt, ny, nx) = (2, 2, 3)" in rows["flow_c.npz"]["error"]
+    for k in ("flow_a", "flow_b"):
+        s = json.loads((out / k / "summary.json").read_text())
+        assert s["piv_vectors"] == 108 and s["frames"] == 3
+        assert rows[k + ".npz"]["unit"] == "um/min"
+        assert float(rows[k + ".npz"]["noise"]) == pytest.approx(s["noise_um/min"], rel=1e-12)
+        assert np.isfinite(s["rms_residual_um/min"])
+        import xarray as xr
+
+        with xr.open_dataset(out / k / "inference.nc") as ds:
+            obs = ds["observed_u"].values
+        np.testing.assert_allclose(obs[1], (1 if k == "flow_a" else 2) * 0.01 * (np.meshgrid(
+            np.linspace(0, 180, 6), np.linspace(0, 180, 6))[1].ravel() - 90.0))  # each fit read its own file
+    stamp = (out / "flow_a" / "summary.json").stat().st_mtime
+    assert cli.main(args) == 1
+    assert (out / "flow_a" / "summary.json").stat().st_mtime == stamp
+
+
 def test_sweep_subcommand_on_a_tiny_config(tmp_path):
     sweep = """
 [grid]

@@ -77,6 +77,18 @@ def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, s
     again = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
     assert again.attrs["chunks_run"] == 0  # everything was done: nothing runs
     np.testing.assert_array_equal(again["aspect_ratio"].values, serial["aspect_ratio"].values)
+    # the store a task leaves when it dies inside its zarr write: chunk 1 (rows 3-5) half written
+    # (row 3 lost) and not marked. The rerun redoes that chunk alone and writes the same rows.
+    import xarray as xr
+
+    xr.Dataset({"aspect_ratio": (("sample",), np.full(1, np.nan))}).to_zarr(
+        store, region={"sample": slice(3, 4)}, consolidated=False)
+    xr.Dataset({"chunk_done": (("chunk",), np.zeros(1, np.int8))}).to_zarr(
+        store, region={"chunk": slice(1, 2)}, consolidated=False)
+    redo = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    assert redo.attrs["chunks_run"] == 1
+    for k in ("aspect_ratio", "periods"):
+        np.testing.assert_array_equal(redo[k].values, serial[k].values)
     # another sweep on this store is refused, before any work
     other = {"rate": PARAMS["rate"], "gamma_t1": PARAMS["gamma_t1"] * 2}
     with pytest.raises(ValueError, match="holds a different sweep"):
@@ -154,6 +166,51 @@ def test_a_killed_worker_loses_and_duplicates_no_row(tmp_path):
     ref = asj.sweep(observables, PARAMS, chunk_size=2)
     np.testing.assert_array_equal(ds["aspect_ratio"].values, ref["aspect_ratio"].values)
     np.testing.assert_array_equal(ds["periods"].values, ref["periods"].values)
+
+
+def _die_before_the_first_mark(flag):
+    """On a worker: the first task (on any worker) to finish writing its rows kills its own
+    process before it marks the chunk done (`flag` records that one did)."""
+    import activesolid_jax._distributed as dist
+
+    mark = dist._mark_done
+
+    def dying(store, c):
+        try:
+            fd = os.open(flag, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return mark(store, c)
+        os.write(fd, str(c).encode())
+        os.close(fd)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    dist._mark_done = dying
+
+
+@pytest.mark.slow  # ~30 s: a worker dies between its region write and its chunk mark
+def test_a_worker_killed_between_its_rows_and_its_mark_leaves_every_row_once(tmp_path, serial):
+    flag = tmp_path / "killed"
+    c = asj.connect("local:2")
+    try:
+        c.run(_die_before_the_first_mark, str(flag))
+        from activesolid_jax._distributed import distributed_sweep
+        from activesolid_jax._sweep import parameter_table
+
+        seen = []
+        ds = distributed_sweep(quick_observables, PARAMS, client=c, store=str(tmp_path / "m.zarr"), chunk_size=3,
+                               local_sweep=asj.sweep, table=parameter_table, progress=False,
+                               on_chunk=lambda ch, d, t: seen.append(ch))
+    finally:
+        cluster = c.cluster
+        c.close()
+        cluster.close()
+    killed_chunk = int(flag.read_text())  # a worker did die after writing this chunk's rows
+    assert 0 <= killed_chunk < 4 and sorted(seen) == [0, 1, 2, 3]  # the scheduler redid it: each reported once
+    import xarray as xr
+
+    assert np.all(xr.open_zarr(tmp_path / "m.zarr", consolidated=False)["chunk_done"].values == 1)
+    for k in ("aspect_ratio", "periods"):
+        np.testing.assert_array_equal(ds[k].values, serial[k].values)
 
 
 @pytest.mark.slow  # ~1-2 min: a driver subprocess is killed mid-sweep, then the command is rerun
