@@ -309,6 +309,53 @@ def test_the_sweep_command_on_a_local_cluster_resumes_from_its_store(tmp_path):
     assert time.perf_counter() - t < 30 and not (tmp_path / "dead" / "sweep.zarr").exists()
 
 
+_SBATCH = """#!/bin/bash
+# a stand-in for SLURM's sbatch: run the job script on this machine, in its own session
+id=$RANDOM$RANDOM
+cp "${@: -1}" "$JOBS/job-$id.sh"
+setsid bash "$JOBS/job-$id.sh" > "$JOBS/job-$id.log" 2>&1 < /dev/null &
+echo $! > "$JOBS/job-$id.pid"
+echo "Submitted batch job $id"
+"""
+_SCANCEL = """#!/bin/bash
+for id in "$@"; do [ -f "$JOBS/job-$id.pid" ] && kill -TERM -- -"$(cat "$JOBS/job-$id.pid")" 2>/dev/null; done
+exit 0
+"""
+
+
+@pytest.mark.slow  # ~30 s: the docs' dask-jobqueue example against a stand-in sbatch that runs jobs locally
+def test_the_slurm_example_runs_through_dask_jobqueue(tmp_path, monkeypatch, serial):
+    """docs/distributed.md's SLURM example as written (``SLURMCluster``, ``scale(jobs=...)``), with
+    ``sbatch``/``scancel`` replaced by scripts that start each generated job script here: the
+    job scripts dask-jobqueue writes start workers that join, and the sweep is the serial one."""
+    from dask_jobqueue import SLURMCluster
+    from distributed import Client
+
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    for name, text in (("sbatch", _SBATCH), ("scancel", _SCANCEL), ("squeue", "#!/bin/bash\nexit 0\n")):
+        (bin_ / name).write_text(text)
+        (bin_ / name).chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.setenv("JOBS", str(tmp_path))
+    cluster = SLURMCluster(cores=1, processes=1, memory="2GB", walltime="00:10:00",
+                           job_extra_directives=["--gres=gpu:1"], python=sys.executable)
+    try:
+        script = cluster.job_script()
+        assert "#SBATCH --gres=gpu:1" in script and "#SBATCH -t 00:10:00" in script
+        cluster.scale(jobs=2)
+        client = Client(cluster)
+        client.wait_for_workers(2, timeout=120)
+        ds = asj.sweep(quick_observables, PARAMS, client=client, store=str(tmp_path / "phase.zarr"), chunk_size=3,
+                       compilation_cache=str(tmp_path / "jax_cache"), progress=False)
+        client.close()
+    finally:
+        cluster.close()
+    assert len(list(tmp_path.glob("job-*.sh"))) == 2 and ds.attrs["n_workers"] == 2 and ds.attrs["chunks_run"] == 4
+    for k in ("aspect_ratio", "periods"):
+        np.testing.assert_array_equal(ds[k].values, serial[k].values)
+
+
 def test_batch_inference_refuses_bad_dataset_lists_by_name(tmp_path, capsys):
     from activesolid_jax.cli import main
 
