@@ -210,8 +210,8 @@ def _stroh_margin(A: np.ndarray, N: np.ndarray, T: np.ndarray, cable: float = 0.
             Si = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             return 0.0
-        c = np.sqrt(np.linalg.norm(Si) / np.linalg.norm(S))
-        S_new = 0.5 * (c * S + Si / c)
+        sc = np.sqrt(np.linalg.norm(Si) / np.linalg.norm(S))
+        S_new = 0.5 * (sc * S + Si / sc)
         if np.linalg.norm(S_new - S) <= 1e-13 * np.linalg.norm(S_new):
             S = S_new
             break

@@ -296,3 +296,37 @@ def test_rim_diagnosis_verdicts_and_wording():
     loaded = _diagnosis(self_overlap=jnp.asarray(True), loaded=True)
     assert loaded.message().startswith("the loaded rim creases") and "Traction(" in loaded.message()
     assert _diagnosis(self_overlap=jnp.asarray(True)).message().startswith("the free rim creases")
+
+
+def test_the_lopatinskii_margin_against_the_eigenvectors_of_the_stroh_matrix():
+    """The margin of a traction-free rim (no cable) from the matrix sign function equals the one
+    from the generalised eigenvectors of the Stroh matrix (a strained anisotropic state), and
+    it does not depend on the cable's arguments when the cable is zero. (A loop variable once
+    shadowed the cable weight, so every margin was that of a unit cable.)"""
+    from activesolid_jax._rim import _moduli, _stroh_margin
+
+    rng = np.random.default_rng(3)
+    for trial in range(4):
+        g = jnp.asarray(np.array([[1.6, 0.5], [0.5, 0.9]]) + 0.2 * trial * np.eye(2))
+        F = jnp.asarray(np.eye(2) + 0.25 * rng.standard_normal((2, 2)))
+        A = np.asarray(_moduli(F[None], g[None], jnp.ones(1), asj.LinearEOS(2.0), jnp.asarray(1.0)))[0]
+        t = rng.uniform(0, 2 * np.pi)
+        N, T = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
+        An = A / np.max(np.abs(A))
+        AN, ANT = np.einsum("iajb,a,b->ij", An, N, N), np.einsum("iajb,a,b->ij", An, N, T)
+        ATN, ATT = np.einsum("iajb,a,b->ij", An, T, N), np.einsum("iajb,a,b->ij", An, T, T)
+        Ki = np.linalg.inv(AN)
+        M = np.block([[-1j * Ki @ ANT, Ki], [ATT - ATN @ Ki @ ANT, -1j * ATN @ Ki]])
+        lam = np.linalg.eigvals(M)
+        grow = lam[lam.real > 0]
+        assert grow.size == 2
+        # the solutions that decay into the tissue (x_N < 0): the generalised eigenspace of the
+        # roots with Re > 0; this model's roots come in a repeated pair, so the null space of
+        # (M - λ)², λ the pair's mean
+        K = np.linalg.matrix_power(M - np.mean(grow) * np.eye(4), 2)
+        assert np.abs(grow[0] - grow[1]) < 1e-4 * np.abs(grow[0])
+        Q = np.linalg.svd(K)[2][-2:].conj().T
+        expected = np.linalg.svd(Q[2:], compute_uv=False)[-1]
+        got = _stroh_margin(A, N, T)
+        assert got == pytest.approx(expected, rel=1e-8, abs=1e-12)
+        assert _stroh_margin(A, N, T, 0.0, np.array([0.6, 0.8])) == got
