@@ -66,7 +66,9 @@ class RimDiagnosis(eqx.Module):
     loss of ellipticity), `acoustic_radius`, `acoustic_theta` (where), `line_tension` (the
     rim's Γ; 0 for a bare rim) and `free` (whether the rim is free: the crease is a free-rim
     phenomenon), `fold_min` (``min det Dw`` over the nodes relative to its mean: negative,
-    the map folds), `converged` (whether the diagnosed state is an equilibrium).
+    the map folds), `converged` (whether the diagnosed state is an equilibrium), `rim` (on
+    the tube, the diagnosed rim, 0 or 1: there `error_radius` is ``|2ξ2*/H - 1|``, 1 at a rim,
+    and the curvature is scaled by the radius of a circle of the rim's period; None on the disk).
 
     A solve that does not converge is diagnosed on its last iterate: there only a rim that
     crosses itself under hoop compression counts as a crease (the tissue has no equilibrium
@@ -88,12 +90,25 @@ class RimDiagnosis(eqx.Module):
     loaded: bool = eqx.field(static=True, default=False)
     fold_min: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(1.0))
     converged: bool = eqx.field(static=True, default=True)
+    rim: int | None = eqx.field(static=True, default=None)  # the tube's diagnosed rim (0 or 1); None: the disk
 
     @property
     def rim_name(self) -> str:
         """``"free rim"``, ``"loaded rim"`` (an unclamped rim under applied tractions) or
         ``"rim"`` (partly clamped), as the messages name it."""
-        return "rim" if not self.free else ("loaded rim" if self.loaded else "free rim")
+        name = "rim" if not self.free else ("loaded rim" if self.loaded else "free rim")
+        return name if self.rim is None else f"{name} {self.rim} (ξ2 = {'0' if self.rim == 0 else 'H'})"
+
+    def _remedy(self) -> str:
+        if self.rim is not None:  # the tube has no rim cable yet
+            return "clamp the rim (Clamped, Mixed) or use a smoother tension pattern"
+        cable = "Traction(..., line_tension=Γ)" if self.loaded else "boundary=Free(line_tension=Γ)"
+        return f"add a rim line tension ({cable}) or clamp the rim"
+
+    def _point(self, radius, theta) -> str:
+        if self.rim is not None:
+            return f"|2ξ2/H - 1| = {float(radius):.2f}, θ = {float(theta):.2f} rad"
+        return f"r = {float(radius):.2f}, θ = {float(theta):.2f} rad"
 
     @property
     def crease_index(self) -> int:
@@ -138,11 +153,14 @@ class RimDiagnosis(eqx.Module):
         whose curve self-overlaps or, on a bare rim (no line tension), bends sharply
         (|curvature| × radius above :data:`CREASE_CURVATURE`) or has lost most of its surface
         stability (Lopatinskii margin below :data:`LOPATINSKII_WEAK`). Refining the grid
-        cannot converge then. The self-overlap is decisive; the margin and the curvature are
+        cannot converge then. On the tube (`rim` set) a free rim that crosses itself is a
+        crease whatever its stress and wherever the error peaks. The self-overlap is decisive; the margin and the curvature are
         indications only (on the plane-wave benchmark 3 of 7 such verdicts on 32×64 were
         wrong), so `refine=True` confirms them on the next doubling. A rim cable regularises the crease (the solution converges
         under refinement although the rim stays close to its instability), so with one only
         a self-overlapping curve counts."""
+        if self.rim is not None and self.free and bool(self.self_overlap):
+            return True  # the tube: a free rim that crosses itself overlaps the tissue, whatever its stress
         if not self.converged:
             return self.free and self.hoop_min < 0 and bool(self.self_overlap)
         if not (self.free and self.at_rim) or self.hoop_min >= 0:
@@ -167,22 +185,22 @@ class RimDiagnosis(eqx.Module):
                      f"max curvature × radius {self.curvature_max:.0f}"]
             if bool(self.self_overlap):
                 parts.append("the boundary curve self-overlaps")
-            cable = "Traction(..., line_tension=Γ)" if self.loaded else "boundary=Free(line_tension=Γ)"
             if not self.converged:
                 return (f"its last iterate has a {self.rim_name} that crosses itself at θ* = {self.crease_theta:.2f} "
                         f"rad under hoop compression (σ_tt/p = {self.hoop_min:.2f})"
                         + (", and the map folds (det Dw ≤ 0)" if self.folded else "")
                         + ": the rim creases into itself and the model (no self-contact) has no equilibrium; "
-                        f"refining the grid will not converge; add a rim line tension ({cable}) or clamp the rim")
+                        f"refining the grid will not converge; {self._remedy()}")
             return (f"the {self.rim_name} creases at θ* = {self.crease_theta:.2f} rad: " + ", ".join(parts)
-                    + f"; refining the grid will not converge; add a rim line tension ({cable}) or clamp the rim")
+                    + f"; refining the grid will not converge; {self._remedy()}")
         if self.ellipticity_lost:
-            return (f"the interior loses ellipticity at r = {float(self.acoustic_radius):.2f}, θ = "
-                    f"{float(self.acoustic_theta):.2f} rad (acoustic tensor eigenvalue {float(self.acoustic_min):.1e}"
+            return (f"the interior loses ellipticity at {self._point(self.acoustic_radius, self.acoustic_theta)} "
+                    f"(acoustic tensor eigenvalue {float(self.acoustic_min):.1e}"
                     " of the moduli): the force balance is not elliptic there and refining the grid will not "
                     "converge")
-        where = (f"at the rim (θ* = {th:.2f} rad; rim hoop stress σ_tt/p ≥ {self.hoop_min:.2f})" if self.at_rim
-                 else f"in the interior (r = {float(self.error_radius):.2f}, θ = {th:.2f} rad)")
+        where = (f"at the {'rim' if self.rim is None else self.rim_name} (θ* = {th:.2f} rad; rim hoop stress "
+                 f"σ_tt/p ≥ {self.hoop_min:.2f})" if self.at_rim
+                 else f"in the interior ({self._point(self.error_radius, th)})")
         return f"the truncation error concentrates {where}"
 
 

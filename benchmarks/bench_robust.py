@@ -81,18 +81,25 @@ def two_grid_error(kind, grid, e, seed, mm, lam):
     return float(jnp.max(jnp.abs(e.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
 
 
-def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False):
+def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False, start=0, rims="free"):
     grid = make_grid(kind, n)
+    options = None
+    if rims == "clamped":  # the tube held between two rings at its own circumference and length
+        options = asj.tube.TubeOptions(rims=(asj.tube.Clamped(grid.circumference),
+                                             asj.tube.Clamped(grid.circumference, 1j * grid.length)))
     rng = np.random.default_rng(12345)
     rows = []
     for level in levels:
         lo, hi = (0.0, 0.6) if level == "mild" else (0.6, 0.9)
         stats = dict(map_ok=0, eq_ok=0, silent=0, fallback=0, agree=0, compared=0, t_plain=[], t_all=[])
         fails = []
-        for i in range(count):
+        verdicts = {}  # how each case ended, with the rim diagnosis (disk and tube)
+        for i in range(start + count):
             seed = 1000 * (level == "strong") + i
             mm = float(rng.uniform(lo, hi)) if lo > 0 else float(rng.uniform(0.02, hi))
             lam = float(rng.uniform(0.0, 0.3))
+            if i < start:  # the same draws for case i whatever `start`
+                continue
             g = metric(kind, grid, seed, mm, lam)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -103,7 +110,7 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False):
                     fails.append((seed, mm, "map", type(err).__name__))
                 t = time.perf_counter()
                 try:
-                    e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
+                    e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False, options=options)
                     jax.block_until_ready(e.w.values)
                 except Exception as err:  # noqa: BLE001 - a clear error is an allowed outcome
                     fails.append((seed, mm, "equilibrium raised", type(err).__name__))
@@ -111,6 +118,12 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False):
                 dt = time.perf_counter() - t
             conv = bool(e.converged)
             finite = bool(jnp.all(jnp.isfinite(e.w.values)))
+            d = getattr(e, "diagnosis", None)
+            verdict = ("resolved" if conv and bool(e.resolved) else
+                       "diagnosed crease" if conv and d is not None and d.creased else
+                       "unresolved, other verdict" if conv else
+                       "no equilibrium (rim crosses itself)" if d is not None and d.creased else "not converged")
+            verdicts[verdict] = verdicts.get(verdict, 0) + 1
             if conv:
                 stats["eq_ok"] += 1
                 stats["t_all"].append(dt)
@@ -136,9 +149,11 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False):
                     pass  # reported as not converged: not silent
                 fails.append((seed, mm, "not converged", f"res {float(e.residual):.1e}"))
             if verbose:
+                diag = "" if d is None else (f" [{verdict}: rim {d.rim} hoop {d.hoop_min:.2f} margin "
+                                             f"{d.lopatinskii_min:.3f} overlap {bool(d.self_overlap)}]")
                 print(f"    case {level} {i} seed {seed} max|μ| {mm:.2f} λ {lam:.2f}: "
                       f"{'converged' if conv else 'NOT converged'} residual {float(e.residual):.1e} "
-                      f"descent {int(e.descent_steps)} {dt:.0f} s", flush=True)
+                      f"estimate {float(e.resolution):.0e} descent {int(e.descent_steps)} {dt:.0f} s{diag}", flush=True)
         rows.append((level, stats, fails))
         t_plain = np.median(stats["t_plain"][1:]) if len(stats["t_plain"]) > 1 else float("nan")
         t_all = np.median(stats["t_all"][1:]) if len(stats["t_all"]) > 1 else float("nan")
@@ -146,6 +161,7 @@ def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False):
         print(f"| {kind} {grid.shape[0]}×{grid.shape[1]} | {level} | {count} | {stats['map_ok']}/{count} | "
               f"{stats['eq_ok']}/{count} | {stats['fallback']} | {stats['silent']} | {agree} | "
               f"{t_plain:.2f} | {t_all:.2f} ({t_all / t_plain:.1f}×) |", flush=True)
+        print("    how they ended:", ", ".join(f"{k} {v}" for k, v in sorted(verdicts.items())), flush=True)
         for f in fails:
             print("   ", f, flush=True)
     return rows
@@ -446,6 +462,8 @@ def main():
                     help="plane-wave: the free-rim patterns (disk, refine=True)")
     ap.add_argument("--line-tension", type=float, default=0.0)
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
+    ap.add_argument("--rims", choices=["free", "clamped"], default="free",
+                    help="tube: free rims (the default) or both rims clamped to rings at C and H")
     ap.add_argument("--refine", action="store_true", help="tube: TubeOptions(refine=True) up to --max-grid")
     ap.add_argument("--start", type=int, default=0, help="plane-wave, tube --refine: first case index (to split a "
                     "table over runs)")
@@ -498,7 +516,9 @@ def main():
           "resolved agrees with two-grid | median warm solve, no fallback [s] | median, all converged [s] |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
-    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count, a.verbose)
+    if a.rims != "free" and a.grid != "tube":
+        ap.error("--rims clamped applies to --grid tube")
+    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count, a.verbose, a.start, a.rims)
     print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
 
 

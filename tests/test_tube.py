@@ -679,3 +679,60 @@ def test_plots_unrolled_and_rolled_up(tmp_path):
     assert np.allclose(radius, float(G.map(tr.w[-1]).period.real) / (2 * np.pi))  # uniform: a round tube
     with pytest.raises(TypeError, match="must be a TubeMap"):
         tube.plot_cylinder(None, tr.w[-1])
+
+
+def test_rim_diagnosis_of_a_uniform_tube_and_the_periodic_self_overlap():
+    """The rim diagnosis on the uniform state: no hoop stress, a straight rim, no overlap, and
+    the surface-stability margin of the same material state on the disk (the margin does not
+    depend on the rim's direction for isotropic moduli). The periodic self-overlap test on
+    trochoids ``(t - b sin t, -b cos t)``: a loop for b > 1, none for b < 1."""
+    from activesolid_jax.tube._diagnosis import _periodic_self_overlap, diagnose_tube
+
+    grid = TubeGrid(8, 16, C, H)
+    g = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
+    e = asj.equilibrium(grid, g, bulk_modulus=2.0)
+    assert e.diagnosis is None  # resolved: nothing to diagnose
+    from activesolid_jax._stress import Material
+
+    d = diagnose_tube(grid, Material.from_arguments(grid, g, 1.0, 2.0), (tube.Free(), tube.Free()), e)
+    disk = asj.DiskGrid(8, 16)
+    gd = jnp.broadcast_to(jnp.eye(2), disk.shape + (2, 2))
+    dd = asj.diagnose_disk(disk, gd, 1.0, asj.LinearEOS(2.0), 1.0, asj.equilibrium(disk, gd, bulk_modulus=2.0))
+    assert np.max(np.abs(np.asarray(d.hoop))) < 1e-10 and d.curvature_max < 1e-8 and not bool(d.self_overlap)
+    assert d.lopatinskii_min == pytest.approx(dd.lopatinskii_min, rel=1e-10) and 0.1 < d.lopatinskii_min < 1
+    assert not d.creased and float(d.acoustic_min) > 0 and d.rim in (0, 1)
+    t = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    for b, loops in ((0.5, False), (0.95, False), (1.5, True), (3.0, True)):
+        assert _periodic_self_overlap(t - b * np.sin(t) - 1j * b * np.cos(t), 2 * np.pi) is loops
+    assert not _periodic_self_overlap(t + 0j, 2 * np.pi)
+
+
+@pytest.mark.slow  # ~1 min: a strongly anisotropic tube on 32×64, then refined to 64×128
+def test_a_creased_free_rim_of_the_tube_is_named_and_refinement_stops():
+    """Case 0 of the strong robust table (bench_robust.py): it converges on 32×64 but does not
+    resolve; the warning names the creased rim instead of recommending a finer grid, and
+    ``refine=True`` stops after the doubling that confirms it ("cannot converge")."""
+    import warnings
+
+    from helpers import random_tube_metric
+
+    rng = np.random.default_rng(12345)
+    mm, lam = float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.0, 0.3))
+
+    def g(xi):
+        return random_tube_metric(TubeGrid(*xi.shape), 1000, mm, lam_amp=lam)
+
+    grid = TubeGrid(32, 64)
+    with pytest.warns(asj.ResolutionWarning) as record:
+        e = asj.equilibrium(grid, g(grid.xi), bulk_modulus=2.0)
+    d = e.diagnosis
+    assert bool(e.converged) and not bool(e.resolved) and d is not None and d.creased and d.at_rim
+    assert d.hoop_min < -0.1 and d.lopatinskii_min < 0.05
+    msg = str(record[-1].message)
+    assert f"the free rim {d.rim}" in msg and "creases at θ*" in msg and "refining the grid will not converge" in msg
+    assert "try a" not in msg and "line_tension" not in msg  # the tube has no rim cable to suggest
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        r = asj.equilibrium(grid, g, bulk_modulus=2.0, options=tube.TubeOptions(refine=True, max_grid=(64, 128)))
+    assert r.refinement_stop == "cannot converge" and [s[0] for s in r.refinement] == [32, 64]
+    assert r.refinement[1][2] > 0.1 * r.refinement[0][2] and r.diagnosis.creased

@@ -42,6 +42,7 @@ from .._geometry import det2
 from .._krylov import FloorGMRES
 from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
 from .._resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
+from .._rim import CREASE_CALIBRATED_N_R
 from .._solutions import EquilibriumSolution
 from .._stress import Material, first_piola, pressure_balance_scale
 from .._tolerances import tolerance
@@ -59,8 +60,11 @@ class TubeEquilibriumSolution(EquilibriumSolution):
     ``w.period`` is the physical circumference. With ``TubeOptions(refine=True)``,
     `refinement` lists the grids as ``(n_s, n_theta, resolution, converged)`` and
     `refinement_stop` says why it stopped ("resolved", "stalled", "grid limit", "finer grid
-    failed": the finest converged solution, or "not converged"); the solution lives on its
-    grid (``w.grid``)."""
+    failed": the finest converged solution, "cannot converge": the diagnosis says no grid
+    resolves it, or "not converged"); the solution lives on its grid (``w.grid``). An
+    unresolved or failed eager solve carries `diagnosis`, the
+    :class:`~activesolid_jax._rim.RimDiagnosis` of the rim nearer its error (a creased free
+    rim: :mod:`activesolid_jax.tube._diagnosis`); None otherwise."""
 
     w: TubeMap
     stress: jnp.ndarray
@@ -78,6 +82,7 @@ class TubeEquilibriumSolution(EquilibriumSolution):
     multipliers: jnp.ndarray
     refinement: tuple | None = eqx.field(static=True, default=None)
     refinement_stop: str | None = eqx.field(static=True, default=None)
+    diagnosis: object = None
 
 
 class _RimData(eqx.Module):
@@ -414,14 +419,37 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
             out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first)
     else:
         out, ok = core("cond" if fallback is not False and rim.conservative else "newton")
+    rim_pair = (Free(), Free()) if rims is None else tuple(rims)
+    tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
+    if all_concrete(ok, out.w.periodic):
+        import dataclasses
+
+        # a failed solve is diagnosed on its last iterate (a rim that crossed itself has no
+        # equilibrium in this model), an unresolved one on its solution (a creased free rim)
+        diagnosis = None
+        if not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.periodic))):
+            diagnosis = _diagnose(grid, mat, rim_pair, out, converged=False)
+        elif bool(ok) and float(out.resolution) > tol:
+            diagnosis = _diagnose(grid, mat, rim_pair, out, converged=True)
+        out = dataclasses.replace(out, diagnosis=diagnosis)
     if throw:
+        creased = out.diagnosis is not None and out.diagnosis.creased
         msg = (f"equilibrium: Newton force balance on the tube did not converge (residual above {out.residual_tol:.0e},"
-               " or det Dw <= 0: the configuration folds); raise `max_steps`, refine the grid or check the rim data")
+               " or det Dw <= 0: the configuration folds); "
+               + (out.diagnosis.message() if creased else "raise `max_steps`, refine the grid or check the rim data"))
         out = check_converged(out, ok, msg, lambda: f"residual={float(out.residual):.3e}, "
                               f"rims={float(out.boundary_residual):.3e}, steps={int(out.num_steps)}")
-    tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
-    report_resolution("equilibrium", grid, ok, out.resolution, tol, require_resolved)
+    report_resolution("equilibrium", grid, ok, out.resolution, tol, require_resolved, out.diagnosis)
     return out
+
+
+def _diagnose(grid, mat, rims, out, converged):
+    from ._diagnosis import diagnose_tube
+
+    try:
+        return diagnose_tube(grid, mat, rims, out, converged=converged)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # a folded iterate's moduli can be NaN
+        return None
 
 
 def _check_refinable_rims(rims):
@@ -454,6 +482,7 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
     d_cur = density(grid.xi) if callable(density) else density
 
     best = None  # the finest converged solution so far
+    creased_before = False
     while True:
         last = 2 * current.n_s > max_ns or 2 * current.n_theta > max_nt
         fine = None if last else TubeGrid(2 * current.n_s, 2 * current.n_theta, current.circumference,
@@ -473,11 +502,24 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
                     raise
                 sol = None
         conv = sol is not None and bool(sol.converged)
-        steps.append((current.n_s, current.n_theta, float(sol.resolution) if sol is not None else float("inf"), conv))
+        res = float(sol.resolution) if sol is not None else float("inf")
+        d = sol.diagnosis if sol is not None else None
+        # as on the disk: a crease verdict from the margin or the curvature alone is confirmed
+        # on the next doubling (it stops there if that grid says so too and the estimate fell
+        # by less than 10×); a self-overlapping rim stops at once
+        confirmed = bool(steps) and creased_before and res > 0.1 * steps[-1][2]
+        creased_before = d is not None and d.creased
+        steps.append((current.n_s, current.n_theta, res, conv))
         if conv:
             best = sol
         if conv and bool(sol.resolved):
             stop = "resolved"
+        elif conv and d is not None and d.refinement_cannot_converge and (
+                not d.creased or bool(d.self_overlap) or confirmed):
+            stop = "cannot converge"
+        elif not conv and best is None and d is not None and d.creased and (
+                current.n_s >= CREASE_CALIBRATED_N_R or confirmed or last):
+            stop = "cannot converge"  # the last iterate's rim crosses itself: no equilibrium to refine
         elif conv and len(steps) > 1 and steps[-2][3] and steps[-1][2] > 0.5 * steps[-2][2]:
             stop = "stalled"
         elif last:
@@ -495,9 +537,11 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
     sol = dataclasses.replace(sol, refinement=tuple(steps), refinement_stop=stop)
     if throw and not bool(sol.converged):
         seq = ", ".join(f"{ns}×{nt}" for ns, nt, _, _ in steps)
+        d = sol.diagnosis
+        why = d.message() if d is not None and d.creased else "raise `max_steps` or `max_grid`, or check the rim data"
         check_converged(sol, False, "equilibrium (refine=True): Newton force balance on the tube did not converge "
-                        f"on the grids {seq}; raise `max_steps` or `max_grid`, or check the rim data",
+                        f"on the grids {seq}; {why}",
                         lambda: f"residual={float(sol.residual):.3e}, steps={int(sol.num_steps)}")
     tol = float(default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol)
-    report_resolution("equilibrium", current, sol.converged, sol.resolution, tol, require_resolved)
+    report_resolution("equilibrium", current, sol.converged, sol.resolution, tol, require_resolved, sol.diagnosis)
     return sol
