@@ -23,6 +23,7 @@ Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-gri
      python benchmarks/bench_robust.py --grid disk --n 32 --count 200 --two-grid
      python benchmarks/bench_robust.py --grid tube --n 16 --count 200 --two-grid (TubeGrid(n, 2n), C = H = 2π)
      python benchmarks/bench_robust.py --grid tube --n 32 --levels strong --refine --max-grid 64 [--start K]
+     python benchmarks/bench_robust.py --grid tube --n 32 --continuation 7,8,34 (the anisotropy ramped up)
      (the tube with TubeOptions(refine=True) up to 64×128)
 (``--two-grid-count N`` limits the two-grid check to the first N metrics of each level.)
 """
@@ -279,6 +280,71 @@ def run_tube_refine(n, count, levels, max_grid, start=0, verbose=False):
             print("   ", f, flush=True)
 
 
+def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
+    """Strong tube cases followed in the strength of their anisotropy, ``μ → sμ``,
+    ``λ → λ^s`` (s from 0 to 1, each solve from the last converged one, the step halved on a
+    failure down to `ds_min`): at each converged ``s`` the resolution estimate and, for both
+    rims, the strongest hoop compression, the smallest Lopatinskii margin and the largest
+    curvature × |P|/2π (:func:`activesolid_jax.tube._diagnosis.diagnose_tube`)."""
+    from activesolid_jax._geometry import beltrami_coefficient, det2, metric_from_beltrami
+    from activesolid_jax._stress import Material
+    from activesolid_jax.tube._diagnosis import diagnose_tube
+    from activesolid_jax.tube._equilibrium import tube_equilibrium
+
+    rng = np.random.default_rng(12345)
+    draws = [(float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.0, 0.3))) for _ in range(max(cases) + 1)]
+    grid = asj.tube.TubeGrid(n, 2 * n)
+    rims = (asj.tube.Free(), asj.tube.Free())
+    for i in cases:
+        mm, lam = draws[i]
+        g = random_tube_metric(grid, 1000 + i, mm, lam_amp=lam)
+        mu = beltrami_coefficient(g)
+        scale = det2(g) ** 0.25 / jnp.sqrt(1 - jnp.abs(mu) ** 2)
+        s, ds, prev, last = 0.0, ds0, None, "reached s = 1"
+        print(f"  case strong {i} seed {1000 + i} max|μ| {mm:.2f} λ {lam:.2f}", flush=True)
+        while s < 1.0:
+            t = min(1.0, s + ds)
+            gs = metric_from_beltrami(t * mu, scale ** t)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                e = tube_equilibrium(grid, gs, bulk_modulus=2.0, throw=False, fallback=False,
+                                     initial=None if prev is None else prev.w)
+            if bool(e.converged):
+                d = diagnose_tube(grid, Material.from_arguments(grid, gs, 1.0, 2.0), rims, e)
+                rows = []
+                for r in (0, 1):  # both rims, whichever the diagnosis picks
+                    d_r = _one_rim(grid, gs, e, r)
+                    rows.append(f"rim {r}: hoop {d_r[0]:+.2f} margin {d_r[1]:.3f} curvature {d_r[2]:.1f}")
+                print(f"    s {t:.3f}: converged, estimate {float(e.resolution):.0e}; " + "; ".join(rows)
+                      + f"; overlap {bool(d.self_overlap)}", flush=True)
+                s, prev, ds = t, e, min(1.5 * ds, 0.5)
+            else:
+                print(f"    s {t:.3f}: not converged", flush=True)
+                ds /= 2
+                if ds < ds_min:
+                    last = f"the branch ends at s = {s:.3f}"
+                    break
+        print(f"    {last}", flush=True)
+
+
+def _one_rim(grid, g, e, r):
+    """(min hoop σ_tt/p, min Lopatinskii margin, max |curvature| × |P|/2π) of rim `r`."""
+    from activesolid_jax._rim import _moduli, _stroh_margin
+
+    row = 0 if r == 0 else -1
+    F = e.w.jacobian()
+    A = np.asarray(_moduli(F, g, jnp.ones(grid.shape), asj.LinearEOS(2.0), jnp.asarray(1.0)))
+    Fr = np.asarray(F[row])
+    t = Fr[:, :, 0] / np.linalg.norm(Fr[:, :, 0], axis=-1, keepdims=True)
+    hoop = np.einsum("ka,kab,kb->k", t, np.asarray(e.total_stress[row]), t) / np.asarray(e.pressure[row])
+    N = np.array([0.0, -1.0 if r == 0 else 1.0])
+    lop = min(_stroh_margin(A[row, j], N, np.array([1.0, 0.0])) for j in range(grid.n_theta))
+    k = 2 * np.pi * np.fft.fftfreq(grid.n_theta, grid.circumference / grid.n_theta)
+    d1 = Fr[:, 0, 0] + 1j * Fr[:, 1, 0]
+    kap = np.imag(np.conj(d1) * np.fft.ifft(1j * k * np.fft.fft(d1))) / np.abs(d1) ** 3
+    return float(hoop.min()), float(lop), float(np.abs(kap).max() * abs(complex(e.w.period)) / (2 * np.pi))
+
+
 def _draws(level, count):
     """The (max|μ|, log λ amplitude) draws of :func:`run_refine`'s cases 0..count-1."""
     lo, hi = (0.02, 0.6) if level == "mild" else (0.6, 0.9)
@@ -462,6 +528,8 @@ def main():
                     help="plane-wave: the free-rim patterns (disk, refine=True)")
     ap.add_argument("--line-tension", type=float, default=0.0)
     ap.add_argument("--max-grid", type=int, default=128, help="largest n_r of the refinement")
+    ap.add_argument("--continuation", default="", help="tube: strong case indices (e.g. 7,8,34) followed in the "
+                    "strength of their anisotropy, with the rims' hoop stress, margin and curvature")
     ap.add_argument("--rims", choices=["free", "clamped"], default="free",
                     help="tube: free rims (the default) or both rims clamped to rings at C and H")
     ap.add_argument("--refine", action="store_true", help="tube: TubeOptions(refine=True) up to --max-grid")
@@ -494,6 +562,9 @@ def main():
         run_cable_threshold(a.n, a.count, a.levels.split(","), [float(x) for x in a.cable_threshold.split(",")],
                             a.start, (a.max_grid, 2 * a.max_grid), cases)
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
+    if a.grid == "tube" and a.continuation:
+        run_tube_continuation(a.n, [int(c) for c in a.continuation.split(",")])
         return
     if a.grid == "tube" and a.refine:
         t0 = time.perf_counter()

@@ -74,6 +74,8 @@ def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, s
         np.testing.assert_array_equal(ds[k].values, serial[k].values)  # bitwise
     np.testing.assert_array_equal(ds["rate"].values, PARAMS["rate"])
     assert not np.any(ds["failed"].values)
+    # the workers wrote their compiled programs to the shared persistent cache beside the store
+    assert any(p.is_file() for p in (tmp_path / ".jax_cache").rglob("*"))
     again = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
     assert again.attrs["chunks_run"] == 0  # everything was done: nothing runs
     np.testing.assert_array_equal(again["aspect_ratio"].values, serial["aspect_ratio"].values)

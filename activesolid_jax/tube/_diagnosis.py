@@ -1,13 +1,13 @@
 """What limits the resolution of a free rim of the tube: the diagnosis of the disk
-(:func:`activesolid_jax.diagnose_disk`, docs/theory.md "The free rim") on each of the tube's two
-rims.
+(:func:`activesolid_jax.diagnose_disk`, docs/theory.md §3.4 "The free rim") on each of the
+tube's two rims.
 
 A rim under strong hoop compression can crease: its surface-stability (Lopatinskii) condition
 is lost where the hoop compression is strongest, the solution is singular there, and no grid
 resolves it. Followed in the strength of the anisotropy (``μ → sμ``, ``λ → λ^s``), the
-strongly anisotropic random tubes of ``benchmarks/bench_robust.py`` lose the condition at one
-rim (margin 0.00–0.005) just before their branch of equilibria ends: Newton then fails at
-every larger ``s`` (benchmarks/RESULTS.md, "The tube's free rims crease").
+strongly anisotropic random tubes of ``benchmarks/bench_robust.py`` lose most of it at one rim
+(margin 0.000–0.03) just before their branch of equilibria ends: Newton then fails at every
+larger ``s`` (docs/theory.md §3.5, "Creased rims").
 
 The diagnosed rim is a free rim that crosses itself, else the free rim with the smaller
 surface-stability margin (else, both clamped, the rim nearer the error). Its fields are those
