@@ -276,6 +276,23 @@ def _moduli(F, g, density, eos, p0):
     return flat.reshape(F.shape[:-2] + (2, 2, 2, 2))
 
 
+def _fold_min(F) -> float:
+    """``min det F`` over the nodes relative to the mean ``|det F|`` (negative: the map folds)."""
+    detF = np.asarray(F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0])
+    return float(np.min(detF) / max(float(np.mean(np.abs(detF))), np.finfo(float).tiny))
+
+
+def _acoustic_min(A: np.ndarray) -> np.ndarray:
+    """Per node, the smallest eigenvalue of the acoustic tensor ``Q(n) = A_{iαjβ} n_α n_β``
+    over 32 directions, relative to ``max|A|`` (negative: the force balance is not elliptic)."""
+    phi = np.linspace(0, np.pi, 32, endpoint=False)
+    n = np.stack([np.cos(phi), np.sin(phi)], -1)
+    Q = np.einsum("...iajb,da,db->...dij", A, n, n)
+    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    ev = np.linalg.eigvalsh(Q)[..., 0] / np.max(np.abs(A), axis=(-4, -3, -2, -1))[..., None]
+    return ev.min(-1)
+
+
 def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True, loaded=False,
                   converged=True) -> RimDiagnosis:
     """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g`,
@@ -304,8 +321,7 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
 
     # moduli: the rim's Lopatinskii margin, the interior's acoustic tensor
     F = solution.w.jacobian()
-    detF = np.asarray(F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0])
-    fold = float(np.min(detF) / max(float(np.mean(np.abs(detF))), np.finfo(float).tiny))
+    fold = _fold_min(F)
     A = np.asarray(_moduli(F, jnp.asarray(g), jnp.broadcast_to(jnp.asarray(density, F.dtype), grid.shape), eos,
                            jnp.asarray(p0, F.dtype)))
     gam = np.broadcast_to(np.zeros(()) if line_tension is None else np.asarray(line_tension, float), theta.shape)
@@ -314,12 +330,7 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     normal = np.stack([normal_c.real, normal_c.imag], -1)
     lop = np.array([_stroh_margin(A[0, j], np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)]),
                                   float(cab[j]), normal[j]) for j, t in enumerate(theta)])
-    phi = np.linspace(0, np.pi, 32, endpoint=False)
-    n = np.stack([np.cos(phi), np.sin(phi)], -1)
-    Q = np.einsum("...iajb,da,db->...dij", A, n, n)
-    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
-    ev = np.linalg.eigvalsh(Q)[..., 0] / np.max(np.abs(A), axis=(-4, -3, -2, -1))[..., None]
-    ev_node = ev.min(-1)
+    ev_node = _acoustic_min(A)
     ar, at = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
     f = jnp.asarray
     return RimDiagnosis(f(r[kr]), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),

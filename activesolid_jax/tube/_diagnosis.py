@@ -29,7 +29,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._rim import RimDiagnosis, _moduli, _stroh_margin
+from .._rim import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _stroh_margin
 from .._resolution import tail_fractions
 from ._grid import TubeGrid
 
@@ -121,14 +121,8 @@ def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -
     free = rim_i in frees
     loaded = not isinstance(rims[rim_i], Free)
 
-    detF = np.asarray(F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0])
-    fold = float(np.min(detF) / max(float(np.mean(np.abs(detF))), np.finfo(float).tiny))
-    phi = np.linspace(0, np.pi, 32, endpoint=False)
-    n = np.stack([np.cos(phi), np.sin(phi)], -1)
-    Q = np.einsum("...iajb,da,db->...dij", A, n, n)
-    Q = 0.5 * (Q + np.swapaxes(Q, -1, -2))
-    ev = np.linalg.eigvalsh(Q)[..., 0] / np.max(np.abs(A), axis=(-4, -3, -2, -1))[..., None]
-    ev_node = ev.min(-1)
+    fold = _fold_min(F)
+    ev_node = _acoustic_min(A)
     a_s, a_t = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
     f = jnp.asarray
     return RimDiagnosis(f(pos), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),
