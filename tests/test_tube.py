@@ -736,3 +736,37 @@ def test_a_creased_free_rim_of_the_tube_is_named_and_refinement_stops():
         r = asj.equilibrium(grid, g, bulk_modulus=2.0, options=tube.TubeOptions(refine=True, max_grid=(64, 128)))
     assert r.refinement_stop == "cannot converge" and [s[0] for s in r.refinement] == [32, 64]
     assert r.refinement[1][2] > 0.1 * r.refinement[0][2] and r.diagnosis.creased
+
+
+@pytest.mark.slow  # ~30 s: a strong metric on 32×64 between two rings
+def test_a_strongly_anisotropic_tube_between_two_rings_converges_from_the_ring_start():
+    """Case 3 of the strong robust table (max|μ| 0.78) held by rings at its Lagrangian size:
+    the isothermal reference blended onto the rings folds, Newton and the descent from it fail,
+    and the solve restarts from the straight interpolation between the rings (the identity
+    here). The result balances forces (independent residual) and sits on the rings."""
+    from helpers import independent_force_residual, random_tube_metric
+
+    rng = np.random.default_rng(12345)
+    draws = [(float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.0, 0.3))) for _ in range(4)]
+    mm, lam = draws[3]
+    grid = TubeGrid(32, 64)
+    g = random_tube_metric(grid, 1003, mm, lam_amp=lam)
+    rims = (tube.Clamped(grid.circumference), tube.Clamped(grid.circumference, 1j * grid.length))
+    from activesolid_jax.tube._equilibrium import _RimData, _core, _rim_data, _start
+    from activesolid_jax._stress import Material
+
+    mat = Material.from_arguments(grid, g, 1.0, 2.0)
+    rim = _rim_data(grid, rims, g.dtype)
+    assert isinstance(rim, _RimData)
+    h0, p = _start(grid, mat, rim, None)
+    _, ok_iso = _core(grid, mat, rim, h0, jnp.asarray(p), 1e-10, 50, False, "newton")
+    assert not bool(ok_iso)  # from the blended isothermal reference, Newton fails
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0, options=tube.TubeOptions(rims=rims))
+    assert bool(e.converged) and independent_force_residual(grid, e) <= 1e-8
+    w = np.asarray(e.w.values)
+    np.testing.assert_allclose(w[0], np.asarray(grid.xi[0]), atol=1e-10)  # on the rings
+    np.testing.assert_allclose(w[-1], np.asarray(grid.xi[-1]), atol=1e-10)

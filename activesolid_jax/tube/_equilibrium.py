@@ -392,6 +392,14 @@ def _start(grid, mat, rim, initial):
     return _check_reference(h0, jnp.all(jnp.isfinite(h0))), p
 
 
+def _ring_start(grid, rim: _RimData, dtype):
+    """The start between two rings: ``h`` linear in ``ξ2`` from rim 0's clamped positions to rim
+    1's, the ring's period (for ``Clamped(C)`` and ``Clamped(C, 1j H)``, the identity ``w = ξ``)."""
+    frac = (grid.s / grid.length).astype(dtype)[:, None, None]
+    h = (1 - frac) * rim.offset[0][None] + frac * rim.offset[1][None]
+    return lax.stop_gradient(h.astype(dtype)), lax.stop_gradient(jnp.asarray(rim.period, dtype))
+
+
 def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, density=1.0, bulk_modulus=None, p0=1.0,
                      eos=None, rtol=None, max_steps: int = 50, throw: bool = True, resolution_tol=None,
                      require_resolved: bool = False, fallback=None, initial=None) -> TubeEquilibriumSolution:
@@ -405,18 +413,36 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
     mat.stability(nbar, not rim.anchored, "with no rim clamped")
     if rtol is None:
         rtol = tolerance("disk_newton_rtol", dtype)
-    h0, p = _start(grid, mat, rim, initial)
+    ringed = initial is None and all_concrete(rim) and bool(np.all(np.asarray(rim.c) == 1))
+    try:
+        h0, p = _start(grid, mat, rim, initial)
+    except ConvergenceError:  # the isothermal reference folds on this grid
+        if not ringed:
+            raise
+        h0, p = _ring_start(grid, rim, dtype)  # two rings: their interpolation needs no reference
+        ringed = False  # (it is the only start)
     h0, p = lax.stop_gradient(h0), lax.stop_gradient(jnp.asarray(p, dtype))
 
-    def core(mode):
-        return _core(grid, mat, rim, h0, p, rtol, max_steps, bool(dense), mode)
+    def core(mode, h_start=h0, p_start=p):
+        return _core(grid, mat, rim, h_start, p_start, rtol, max_steps, bool(dense), mode)
 
     if all_concrete(mat, rim, h0):
-        out, ok = core("newton")
-        if not bool(ok) and rim.conservative and fallback is not False:
-            first = out.num_steps
-            out, ok = core("fallback")
-            out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first)
+        # the starts in turn: the given one or the isothermal reference; with both rims held by
+        # rings also the straight interpolation between the rings, which never folds (the
+        # isothermal reference blended onto the rings can fold for a strongly anisotropic
+        # tissue; docs/theory.md §3.5). Newton from each, then the descent from each.
+        starts = [(h0, p)] + ([_ring_start(grid, rim, dtype)] if ringed else [])
+        modes = ["newton"] + (["fallback"] if rim.conservative and fallback is not False else [])
+        spent = 0
+        for mode in modes:
+            for h_s, p_s in starts:
+                out, ok = core(mode, h_s, p_s)
+                out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + spent)
+                spent = out.num_steps
+                if bool(ok):
+                    break
+            if bool(ok):
+                break
     else:
         out, ok = core("cond" if fallback is not False and rim.conservative else "newton")
     rim_pair = (Free(), Free()) if rims is None else tuple(rims)
