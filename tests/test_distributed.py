@@ -315,8 +315,13 @@ _SBATCH = """#!/bin/bash
 # a stand-in for SLURM's sbatch: run the job script on this machine, in its own session
 id=$RANDOM$RANDOM
 cp "${@: -1}" "$JOBS/job-$id.sh"
-setsid bash "$JOBS/job-$id.sh" > "$JOBS/job-$id.log" 2>&1 < /dev/null &
-echo $! > "$JOBS/job-$id.pid"
+"$JOB_PYTHON" - "$JOBS/job-$id.sh" "$JOBS/job-$id.log" > "$JOBS/job-$id.pid" <<'PY'
+import subprocess, sys
+log = open(sys.argv[2], "w")
+p = subprocess.Popen(["bash", sys.argv[1]], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                     start_new_session=True)
+print(p.pid)
+PY
 echo "Submitted batch job $id"
 """
 _SCANCEL = """#!/bin/bash
@@ -340,6 +345,7 @@ def test_the_slurm_example_runs_through_dask_jobqueue(tmp_path, monkeypatch, ser
         (bin_ / name).chmod(0o755)
     monkeypatch.setenv("PATH", f"{bin_}{os.pathsep}{os.environ['PATH']}")
     monkeypatch.setenv("JOBS", str(tmp_path))
+    monkeypatch.setenv("JOB_PYTHON", sys.executable)
     cluster = SLURMCluster(cores=1, processes=1, memory="2GB", walltime="00:10:00",
                            job_extra_directives=["--gres=gpu:1"], python=sys.executable)
     try:
