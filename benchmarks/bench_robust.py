@@ -285,16 +285,16 @@ def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
     ``λ → λ^s`` (s from 0 to 1, each solve from the last converged one, the step halved on a
     failure down to `ds_min`): at each converged ``s`` the resolution estimate and, for both
     rims, the strongest hoop compression, the smallest Lopatinskii margin and the largest
-    curvature × |P|/2π (:func:`activesolid_jax.tube._diagnosis.diagnose_tube`)."""
+    curvature × |P|/2π, and whether it crosses itself (:func:`activesolid_jax.tube._diagnosis.rim_stats`)."""
     from activesolid_jax._geometry import beltrami_coefficient, det2, metric_from_beltrami
     from activesolid_jax._stress import Material
-    from activesolid_jax.tube._diagnosis import diagnose_tube
+    from activesolid_jax._rim import _moduli
+    from activesolid_jax.tube._diagnosis import rim_stats
     from activesolid_jax.tube._equilibrium import tube_equilibrium
 
     rng = np.random.default_rng(12345)
     draws = [(float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.0, 0.3))) for _ in range(max(cases) + 1)]
     grid = asj.tube.TubeGrid(n, 2 * n)
-    rims = (asj.tube.Free(), asj.tube.Free())
     for i in cases:
         mm, lam = draws[i]
         g = random_tube_metric(grid, 1000 + i, mm, lam_amp=lam)
@@ -310,13 +310,14 @@ def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
                 e = tube_equilibrium(grid, gs, bulk_modulus=2.0, throw=False, fallback=False,
                                      initial=None if prev is None else prev.w)
             if bool(e.converged):
-                d = diagnose_tube(grid, Material.from_arguments(grid, gs, 1.0, 2.0), rims, e)
+                mat = Material.from_arguments(grid, gs, 1.0, 2.0)
+                A = np.asarray(_moduli(e.w.jacobian(), mat.g, jnp.broadcast_to(mat.density, grid.shape), mat.eos, mat.p0))
                 rows = []
                 for r in (0, 1):  # both rims, whichever the diagnosis picks
-                    d_r = _one_rim(grid, gs, e, r)
-                    rows.append(f"rim {r}: hoop {d_r[0]:+.2f} margin {d_r[1]:.3f} curvature {d_r[2]:.1f}")
-                print(f"    s {t:.3f}: converged, estimate {float(e.resolution):.0e}; " + "; ".join(rows)
-                      + f"; overlap {bool(d.self_overlap)}", flush=True)
+                    hoop, curv, over, lop = rim_stats(grid, e, A, r)
+                    rows.append(f"rim {r}: hoop {hoop.min():+.2f} margin {lop.min():.3f} curvature "
+                                f"{np.abs(curv).max():.1f} overlap {bool(over)}")
+                print(f"    s {t:.3f}: converged, estimate {float(e.resolution):.0e}; " + "; ".join(rows), flush=True)
                 s, prev, ds = t, e, min(1.5 * ds, 0.5)
             else:
                 print(f"    s {t:.3f}: not converged", flush=True)
@@ -325,24 +326,6 @@ def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
                     last = f"the branch ends at s = {s:.3f}"
                     break
         print(f"    {last}", flush=True)
-
-
-def _one_rim(grid, g, e, r):
-    """(min hoop σ_tt/p, min Lopatinskii margin, max |curvature| × |P|/2π) of rim `r`."""
-    from activesolid_jax._rim import _moduli, _stroh_margin
-
-    row = 0 if r == 0 else -1
-    F = e.w.jacobian()
-    A = np.asarray(_moduli(F, g, jnp.ones(grid.shape), asj.LinearEOS(2.0), jnp.asarray(1.0)))
-    Fr = np.asarray(F[row])
-    t = Fr[:, :, 0] / np.linalg.norm(Fr[:, :, 0], axis=-1, keepdims=True)
-    hoop = np.einsum("ka,kab,kb->k", t, np.asarray(e.total_stress[row]), t) / np.asarray(e.pressure[row])
-    N = np.array([0.0, -1.0 if r == 0 else 1.0])
-    lop = min(_stroh_margin(A[row, j], N, np.array([1.0, 0.0])) for j in range(grid.n_theta))
-    k = 2 * np.pi * np.fft.fftfreq(grid.n_theta, grid.circumference / grid.n_theta)
-    d1 = Fr[:, 0, 0] + 1j * Fr[:, 1, 0]
-    kap = np.imag(np.conj(d1) * np.fft.ifft(1j * k * np.fft.fft(d1))) / np.abs(d1) ** 3
-    return float(hoop.min()), float(lop), float(np.abs(kap).max() * abs(complex(e.w.period)) / (2 * np.pi))
 
 
 def _draws(level, count):

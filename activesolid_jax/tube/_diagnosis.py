@@ -73,6 +73,26 @@ def _rim_curve(grid: TubeGrid, w, row: int, fine: int = 8) -> np.ndarray:
     return np.fft.ifft(hp) * (m / n) + complex(w.period) * x / grid.circumference
 
 
+def rim_stats(grid: TubeGrid, solution, A: np.ndarray, rim: int):
+    """Rim `rim` (0 or 1) of a tube equilibrium: per node the hoop stress ``σ^tot_tt/p``, the
+    curvature × ``|P|/2π`` and the Lopatinskii margin (moduli `A` of :func:`_moduli`), and
+    whether the rim curve crosses itself: ``(hoop, curvature, overlap, margin)``."""
+    w = solution.w
+    row = 0 if rim == 0 else -1
+    Fr = np.asarray(w.jacobian()[row])
+    tvec = Fr[:, :, 0] / np.linalg.norm(Fr[:, :, 0], axis=-1, keepdims=True)  # ∂1 w: the rim's tangent
+    hoop = np.einsum("ka,kab,kb->k", tvec, np.asarray(solution.total_stress[row]), tvec) / np.asarray(
+        solution.pressure[row])
+    k = 2 * np.pi * np.fft.fftfreq(grid.n_theta, grid.circumference / grid.n_theta)
+    d1 = Fr[:, 0, 0] + 1j * Fr[:, 1, 0]
+    d11 = np.fft.ifft(1j * k * np.fft.fft(d1))
+    curvature = np.imag(np.conj(d1) * d11) / np.abs(d1) ** 3 * (abs(complex(w.period)) / (2 * np.pi))
+    overlap = _periodic_self_overlap(_rim_curve(grid, w, row), complex(w.period))
+    N = np.array([0.0, -1.0 if row == 0 else 1.0])
+    lop = np.array([_stroh_margin(A[row, j], N, np.array([1.0, 0.0])) for j in range(grid.n_theta)])
+    return hoop, curvature, overlap, lop
+
+
 def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -> RimDiagnosis:
     """The :class:`RimDiagnosis` of a tube equilibrium (eager; module docstring): `mat` the
     solve's :class:`~activesolid_jax._stress.Material`, `rims` its pair of rim conditions,
@@ -90,25 +110,9 @@ def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -
     F = w.jacobian()
     dens = jnp.broadcast_to(jnp.asarray(mat.density, F.dtype), grid.shape)
     A = np.asarray(_moduli(F, mat.g, dens, mat.eos, jnp.asarray(mat.p0, F.dtype)))
-    k = 2 * np.pi * np.fft.fftfreq(grid.n_theta, grid.circumference / grid.n_theta)
-    radius = abs(complex(w.period)) / (2 * np.pi)
-
-    def one_rim(row):
-        Fr = np.asarray(F[row])
-        tvec = Fr[:, :, 0] / np.linalg.norm(Fr[:, :, 0], axis=-1, keepdims=True)  # ∂1 w: the rim's tangent
-        hoop = np.einsum("ka,kab,kb->k", tvec, np.asarray(solution.total_stress[row]), tvec) / np.asarray(
-            solution.pressure[row])
-        d1 = Fr[:, 0, 0] + 1j * Fr[:, 1, 0]
-        d11 = np.fft.ifft(1j * k * np.fft.fft(d1))
-        curvature = np.imag(np.conj(d1) * d11) / np.abs(d1) ** 3 * radius
-        overlap = _periodic_self_overlap(_rim_curve(grid, w, row), complex(w.period))
-        N = np.array([0.0, -1.0 if row == 0 else 1.0])
-        lop = np.array([_stroh_margin(A[row, j], N, np.array([1.0, 0.0])) for j in range(grid.n_theta)])
-        return hoop, curvature, overlap, lop
-
     # the diagnosed rim: a free one that crosses itself, else the one with the smaller
     # surface-stability margin, else the one nearer the error
-    stats = {r: one_rim(row) for r, row in ((0, 0), (1, -1))}
+    stats = {r: rim_stats(grid, solution, A, r) for r in (0, 1)}
     frees = [r for r in (0, 1) if not isinstance(rims[r], (Clamped, Mixed))]
     over = [r for r in frees if stats[r][2]]
     if over:

@@ -63,8 +63,9 @@ class TubeEquilibriumSolution(EquilibriumSolution):
     failed": the finest converged solution, "cannot converge": the diagnosis says no grid
     resolves it, or "not converged"); the solution lives on its grid (``w.grid``). An
     unresolved or failed eager solve carries `diagnosis`, the
-    :class:`~activesolid_jax._rim.RimDiagnosis` of the rim nearer its error (a creased free
-    rim: :mod:`activesolid_jax.tube._diagnosis`); None otherwise."""
+    :class:`~activesolid_jax._rim.RimDiagnosis` of a free rim that crosses itself, else of the
+    free rim with the smaller surface-stability margin (:mod:`activesolid_jax.tube._diagnosis`);
+    None otherwise."""
 
     w: TubeMap
     stress: jnp.ndarray
