@@ -208,40 +208,57 @@ def _stroh_margin(A: np.ndarray, N: np.ndarray, T: np.ndarray, cable: float = 0.
     """The Lopatinskii margin of the traction-free boundary with frozen moduli
     ``A[i, α, j, β]`` (module docstring). `cable`: ``Γ k / |∂_θ w|`` of a rim line tension at
     θ-wavenumber ``k`` (units of ``A``), whose boundary operator adds ``cable · n nᵀ u``
-    (``n_phys`` the physical unit normal)."""
-    scale = np.max(np.abs(A))
-    A = A / scale
-    c = cable / scale
-    AN = np.einsum("iajb,a,b->ij", A, N, N)
-    ANT = np.einsum("iajb,a,b->ij", A, N, T)
-    ATN = np.einsum("iajb,a,b->ij", A, T, N)
-    ATT = np.einsum("iajb,a,b->ij", A, T, T)
+    (``n_phys`` the physical unit normal). One node of :func:`_stroh_margins`."""
+    return float(_stroh_margins(np.asarray(A)[None], np.asarray(N)[None], np.asarray(T)[None],
+                                np.asarray([cable], float), None if n_phys is None else np.asarray(n_phys)[None])[0])
+
+
+def _stroh_margins(A: np.ndarray, N: np.ndarray, T: np.ndarray, cable=None, n_phys=None) -> np.ndarray:
+    """:func:`_stroh_margin` at ``m`` nodes at once: `A` ``(m, 2, 2, 2, 2)``, `N`, `T` and
+    `n_phys` ``(m, 2)``, `cable` ``(m,)`` (None: no cable). A node whose matrices are singular
+    gets 0 (the condition fails there)."""
+    A = np.asarray(A, float)
+    m = A.shape[0]
+    N = np.broadcast_to(np.asarray(N, float), (m, 2))
+    T = np.broadcast_to(np.asarray(T, float), (m, 2))
+    scale = np.max(np.abs(A.reshape(m, -1)), axis=1)
+    A = A / scale[:, None, None, None, None]
+    c = np.zeros(m) if cable is None else np.broadcast_to(np.asarray(cable, float), (m,)) / scale
+    AN = np.einsum("niajb,na,nb->nij", A, N, N)
+    ANT = np.einsum("niajb,na,nb->nij", A, N, T)
+    ATN = np.einsum("niajb,na,nb->nij", A, T, N)
+    ATT = np.einsum("niajb,na,nb->nij", A, T, T)
     try:
         Ki = np.linalg.inv(AN)
-    except np.linalg.LinAlgError:
-        return 0.0
-    # d/dx_N (u, t) = M (u, t) for u ∝ e^{i x_T}: t = AN u' + i ANT u, t' = (ATT - ATN Ki ANT) u - i ATN Ki t
-    M = np.block([[-1j * Ki @ ANT, Ki], [ATT - ATN @ Ki @ ANT, -1j * ATN @ Ki]])
-    S = M.astype(complex)
-    for _ in range(100):  # Newton's iteration for the matrix sign function (scaled)
-        try:
+        # d/dx_N (u, t) = M (u, t) for u ∝ e^{i x_T}: t = AN u' + i ANT u, t' = (ATT - ATN Ki ANT) u - i ATN Ki t
+        top = np.concatenate([-1j * Ki @ ANT, Ki.astype(complex)], -1)
+        bottom = np.concatenate([(ATT - ATN @ Ki @ ANT).astype(complex), -1j * ATN @ Ki], -1)
+        S = np.concatenate([top, bottom], -2)
+        done = np.zeros(m, bool)
+        for _ in range(100):  # Newton's iteration for the matrix sign function (scaled), per node
             Si = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            return 0.0
-        sc = np.sqrt(np.linalg.norm(Si) / np.linalg.norm(S))
-        S_new = 0.5 * (sc * S + Si / sc)
-        if np.linalg.norm(S_new - S) <= 1e-13 * np.linalg.norm(S_new):
-            S = S_new
-            break
-        S = S_new
+            sc = np.sqrt(np.linalg.norm(Si, axis=(-2, -1)) / np.linalg.norm(S, axis=(-2, -1)))[:, None, None]
+            S_new = 0.5 * (sc * S + Si / sc)
+            conv = np.linalg.norm(S_new - S, axis=(-2, -1)) <= 1e-13 * np.linalg.norm(S_new, axis=(-2, -1))
+            S = np.where(done[:, None, None], S, S_new)
+            done |= conv
+            if done.all():
+                break
+    except np.linalg.LinAlgError:
+        if m == 1:
+            return np.zeros(1)
+        return np.concatenate([_stroh_margins(A[i:i + 1], N[i:i + 1], T[i:i + 1], c[i:i + 1],
+                                              None if n_phys is None else np.asarray(n_phys)[i:i + 1])
+                               for i in range(m)])
     P = 0.5 * (np.eye(4) + S)  # projector on the solutions growing with x_N: decaying inside (x_N < 0)
-    U, _, _ = np.linalg.svd(P)
-    basis = U[:, :2]
-    Bop = basis[2:]
-    if c:
-        nn = np.outer(n_phys, n_phys)
-        Bop = (Bop + c * nn @ basis[:2]) / np.sqrt(1 + c**2)
-    return float(np.linalg.svd(Bop, compute_uv=False)[-1])
+    U = np.linalg.svd(P)[0]
+    basis = U[..., :2]
+    Bop = basis[:, 2:]
+    if np.any(c):
+        n_phys = np.broadcast_to(np.asarray(n_phys, float), (m, 2))
+        nn = np.einsum("ni,nj->nij", n_phys, n_phys)
+        Bop = (Bop + c[:, None, None] * nn @ basis[:, :2]) / np.sqrt(1 + c**2)[:, None, None]
+    return np.linalg.svd(Bop, compute_uv=False)[:, -1]
 
 
 def _self_overlap(curve: np.ndarray) -> bool:
@@ -328,8 +345,8 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     k_top = speed.size // 2 - 1  # the grid's shortest rim wave: is it stabilised by the cable?
     cab = gam * k_top / speed
     normal = np.stack([normal_c.real, normal_c.imag], -1)
-    lop = np.array([_stroh_margin(A[0, j], np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)]),
-                                  float(cab[j]), normal[j]) for j, t in enumerate(theta)])
+    lop = _stroh_margins(A[0], np.stack([np.cos(theta), np.sin(theta)], -1),
+                         np.stack([-np.sin(theta), np.cos(theta)], -1), cab, normal)
     ev_node = _acoustic_min(A)
     ar, at = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
     f = jnp.asarray

@@ -770,3 +770,33 @@ def test_a_strongly_anisotropic_tube_between_two_rings_converges_from_the_ring_s
     w = np.asarray(e.w.values)
     np.testing.assert_allclose(w[0], np.asarray(grid.xi[0]), atol=1e-10)  # on the rings
     np.testing.assert_allclose(w[-1], np.asarray(grid.xi[-1]), atol=1e-10)
+
+
+def test_the_pruned_segment_crossing_test_agrees_with_all_pairs():
+    """The self-overlap test only compares segments whose x- and y-ranges overlap: on 300
+    random noisy trochoids (loops and none) it agrees with the test of every pair."""
+    from activesolid_jax.tube._diagnosis import _segments_cross
+
+    def all_pairs(a, b):
+        ax, ay, bx, by = a.real, a.imag, b.real, b.imag
+
+        def orient(px, py, qx, qy, rx, ry):
+            return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
+
+        i, j = np.triu_indices(a.size, k=2)
+        o1, o2 = orient(ax[i], ay[i], bx[i], by[i], ax[j], ay[j]), orient(ax[i], ay[i], bx[i], by[i], bx[j], by[j])
+        o3, o4 = orient(ax[j], ay[j], bx[j], by[j], ax[i], ay[i]), orient(ax[j], ay[j], bx[j], by[j], bx[i], by[i])
+        return bool(np.any((o1 * o2 < 0) & (o3 * o4 < 0)))
+
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(300):
+        n = int(rng.integers(5, 200))
+        t = np.linspace(0, 2 * np.pi * rng.uniform(1, 4), n)
+        b = rng.uniform(0, 3)
+        noise = 0.3 * rng.uniform() * (rng.standard_normal(n) + 1j * rng.standard_normal(n))
+        pts = t - b * np.sin(t) - 1j * b * np.cos(t) + noise
+        expected = all_pairs(pts[:-1], pts[1:])
+        assert _segments_cross(pts[:-1], pts[1:], 2) is expected
+        seen.add(expected)
+    assert seen == {True, False}

@@ -29,7 +29,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._rim import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _stroh_margin
+from .._rim import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _stroh_margins
 from .._resolution import tail_fractions
 from ._grid import TubeGrid
 
@@ -42,7 +42,19 @@ def _segments_cross(a: np.ndarray, b: np.ndarray, gap: int) -> bool:
     def orient(px, py, qx, qy, rx, ry):
         return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
 
-    i, j = np.triu_indices(a.size, k=gap)
+    # candidate pairs: segments whose x-ranges overlap (sorted by their left ends), not all pairs
+    lo, hi = np.minimum(ax, bx), np.maximum(ax, bx)
+    order = np.argsort(lo, kind="stable")
+    ends = np.searchsorted(lo[order], hi[order], side="right")  # sorted positions with lo <= hi_a
+    counts = ends - np.arange(a.size) - 1
+    first = np.repeat(np.arange(a.size), np.maximum(counts, 0))
+    offset = np.arange(first.size) - np.repeat(np.cumsum(np.maximum(counts, 0)) - np.maximum(counts, 0),
+                                              np.maximum(counts, 0))
+    i, j = order[first], order[first + 1 + offset]
+    keep = np.abs(i - j) >= gap
+    ylo, yhi = np.minimum(ay, by), np.maximum(ay, by)
+    keep &= (ylo[i] <= yhi[j]) & (ylo[j] <= yhi[i])
+    i, j = i[keep], j[keep]
     o1 = orient(ax[i], ay[i], bx[i], by[i], ax[j], ay[j])
     o2 = orient(ax[i], ay[i], bx[i], by[i], bx[j], by[j])
     o3 = orient(ax[j], ay[j], bx[j], by[j], ax[i], ay[i])
@@ -89,7 +101,7 @@ def rim_stats(grid: TubeGrid, solution, A: np.ndarray, rim: int):
     curvature = np.imag(np.conj(d1) * d11) / np.abs(d1) ** 3 * (abs(complex(w.period)) / (2 * np.pi))
     overlap = _periodic_self_overlap(_rim_curve(grid, w, row), complex(w.period))
     N = np.array([0.0, -1.0 if row == 0 else 1.0])
-    lop = np.array([_stroh_margin(A[row, j], N, np.array([1.0, 0.0])) for j in range(grid.n_theta)])
+    lop = _stroh_margins(A[row], N, np.array([1.0, 0.0]))
     return hoop, curvature, overlap, lop
 
 
