@@ -261,24 +261,39 @@ def _stroh_margins(A: np.ndarray, N: np.ndarray, T: np.ndarray, cable=None, n_ph
     return np.linalg.svd(Bop, compute_uv=False)[:, -1]
 
 
-def _self_overlap(curve: np.ndarray) -> bool:
-    """Whether the closed polygon `curve` (complex, counter-clockwise) crosses itself."""
-    a = curve
-    b = np.roll(curve, -1)
-    m = a.size
+def _segments_cross(a: np.ndarray, b: np.ndarray, gap: int, closed: bool = False) -> bool:
+    """Whether two segments ``a_k → b_k`` (complex start and end points) of a polyline at least
+    `gap` apart cross; `closed`: the first and the last are neighbours too."""
     ax, ay, bx, by = a.real, a.imag, b.real, b.imag
 
     def orient(px, py, qx, qy, rx, ry):
         return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
 
-    i, j = np.triu_indices(m, k=2)
-    keep = ~((i == 0) & (j == m - 1))  # adjacent through the closing segment
+    # candidate pairs: segments whose x-ranges overlap (sorted by their left ends), not all pairs
+    lo, hi = np.minimum(ax, bx), np.maximum(ax, bx)
+    order = np.argsort(lo, kind="stable")
+    ends = np.searchsorted(lo[order], hi[order], side="right")  # sorted positions with lo <= hi_a
+    counts = ends - np.arange(a.size) - 1
+    first = np.repeat(np.arange(a.size), np.maximum(counts, 0))
+    offset = np.arange(first.size) - np.repeat(np.cumsum(np.maximum(counts, 0)) - np.maximum(counts, 0),
+                                              np.maximum(counts, 0))
+    i, j = order[first], order[first + 1 + offset]
+    keep = np.abs(i - j) >= gap
+    if closed:
+        keep &= np.abs(i - j) != a.size - 1  # adjacent through the closing segment
+    ylo, yhi = np.minimum(ay, by), np.maximum(ay, by)
+    keep &= (ylo[i] <= yhi[j]) & (ylo[j] <= yhi[i])
     i, j = i[keep], j[keep]
     o1 = orient(ax[i], ay[i], bx[i], by[i], ax[j], ay[j])
     o2 = orient(ax[i], ay[i], bx[i], by[i], bx[j], by[j])
     o3 = orient(ax[j], ay[j], bx[j], by[j], ax[i], ay[i])
     o4 = orient(ax[j], ay[j], bx[j], by[j], bx[i], by[i])
     return bool(np.any((o1 * o2 < 0) & (o3 * o4 < 0)))
+
+
+def _self_overlap(curve: np.ndarray) -> bool:
+    """Whether the closed polygon `curve` (complex, counter-clockwise) crosses itself."""
+    return _segments_cross(curve, np.roll(curve, -1), 2, closed=True)
 
 
 @eqx.filter_jit

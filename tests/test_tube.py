@@ -773,17 +773,20 @@ def test_a_strongly_anisotropic_tube_between_two_rings_converges_from_the_ring_s
 
 
 def test_the_pruned_segment_crossing_test_agrees_with_all_pairs():
-    """The self-overlap test only compares segments whose x- and y-ranges overlap: on 300
-    random noisy trochoids (loops and none) it agrees with the test of every pair."""
-    from activesolid_jax.tube._diagnosis import _segments_cross
+    """The self-overlap test (disk and tube) only compares segments whose x- and y-ranges
+    overlap: on 300 random noisy trochoids (loops and none), open and closed, it agrees with
+    the test of every pair."""
+    from activesolid_jax._rim import _segments_cross
 
-    def all_pairs(a, b):
+    def all_pairs(a, b, closed=False):
         ax, ay, bx, by = a.real, a.imag, b.real, b.imag
 
         def orient(px, py, qx, qy, rx, ry):
             return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
 
         i, j = np.triu_indices(a.size, k=2)
+        if closed:
+            i, j = i[j - i != a.size - 1], j[j - i != a.size - 1]
         o1, o2 = orient(ax[i], ay[i], bx[i], by[i], ax[j], ay[j]), orient(ax[i], ay[i], bx[i], by[i], bx[j], by[j])
         o3, o4 = orient(ax[j], ay[j], bx[j], by[j], ax[i], ay[i]), orient(ax[j], ay[j], bx[j], by[j], bx[i], by[i])
         return bool(np.any((o1 * o2 < 0) & (o3 * o4 < 0)))
@@ -798,5 +801,6 @@ def test_the_pruned_segment_crossing_test_agrees_with_all_pairs():
         pts = t - b * np.sin(t) - 1j * b * np.cos(t) + noise
         expected = all_pairs(pts[:-1], pts[1:])
         assert _segments_cross(pts[:-1], pts[1:], 2) is expected
+        assert _segments_cross(pts, np.roll(pts, -1), 2, closed=True) is all_pairs(pts, np.roll(pts, -1), True)
         seen.add(expected)
     assert seen == {True, False}

@@ -29,37 +29,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._rim import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _stroh_margins
+from .._rim import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _segments_cross, _stroh_margins
 from .._resolution import tail_fractions
 from ._grid import TubeGrid
-
-
-def _segments_cross(a: np.ndarray, b: np.ndarray, gap: int) -> bool:
-    """Whether two segments of the open polyline `a` → `b` (complex start and end points)
-    at least `gap` apart cross."""
-    ax, ay, bx, by = a.real, a.imag, b.real, b.imag
-
-    def orient(px, py, qx, qy, rx, ry):
-        return np.sign((qx - px) * (ry - py) - (qy - py) * (rx - px))
-
-    # candidate pairs: segments whose x-ranges overlap (sorted by their left ends), not all pairs
-    lo, hi = np.minimum(ax, bx), np.maximum(ax, bx)
-    order = np.argsort(lo, kind="stable")
-    ends = np.searchsorted(lo[order], hi[order], side="right")  # sorted positions with lo <= hi_a
-    counts = ends - np.arange(a.size) - 1
-    first = np.repeat(np.arange(a.size), np.maximum(counts, 0))
-    offset = np.arange(first.size) - np.repeat(np.cumsum(np.maximum(counts, 0)) - np.maximum(counts, 0),
-                                              np.maximum(counts, 0))
-    i, j = order[first], order[first + 1 + offset]
-    keep = np.abs(i - j) >= gap
-    ylo, yhi = np.minimum(ay, by), np.maximum(ay, by)
-    keep &= (ylo[i] <= yhi[j]) & (ylo[j] <= yhi[i])
-    i, j = i[keep], j[keep]
-    o1 = orient(ax[i], ay[i], bx[i], by[i], ax[j], ay[j])
-    o2 = orient(ax[i], ay[i], bx[i], by[i], bx[j], by[j])
-    o3 = orient(ax[j], ay[j], bx[j], by[j], ax[i], ay[i])
-    o4 = orient(ax[j], ay[j], bx[j], by[j], bx[i], by[i])
-    return bool(np.any((o1 * o2 < 0) & (o3 * o4 < 0)))
 
 
 def _periodic_self_overlap(curve: np.ndarray, period: complex) -> bool:
