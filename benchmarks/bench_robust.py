@@ -43,8 +43,10 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
 from activesolid_jax.disk._equilibrium import disk_equilibrium  # noqa: E402  (the `initial` option)
-from helpers import (independent_force_residual, plane_wave_disk_metric, random_disk_metric,  # noqa: E402
-                     random_torus_metric, random_tube_metric)
+from helpers import (independent_force_residual, plane_wave_disk_metric, polynomial_tube_metric,  # noqa: E402
+                     random_disk_metric, random_torus_metric, random_tube_metric)
+
+TUBE_PATTERN = "modes"  # --tube-pattern: `random_tube_metric` or the polynomials `polynomial_tube_metric`
 
 
 def make_grid(kind, n):
@@ -60,7 +62,8 @@ def metric(kind, grid, seed, mm, lam):
     if kind == "disk":
         return random_disk_metric(grid, seed, mm, lam_amp=lam)
     if kind == "tube":
-        return random_tube_metric(grid, seed, mm, lam_amp=lam)
+        gen = polynomial_tube_metric if TUBE_PATTERN == "polynomial" else random_tube_metric
+        return gen(grid, seed, mm, lam_amp=lam)
     ref = asj.PeriodicGrid(256, grid.length)
     step = 256 // grid.n
     return random_torus_metric(ref, seed, mm, lam_amp=lam)[::step, ::step]
@@ -515,6 +518,9 @@ def main():
                     "strength of their anisotropy, with the rims' hoop stress, margin and curvature")
     ap.add_argument("--rims", choices=["free", "clamped"], default="free",
                     help="tube: free rims (the default) or both rims clamped to rings at C and H")
+    ap.add_argument("--tube-pattern", choices=["modes", "polynomial"], default="modes",
+                    help="tube: random_tube_metric (<= 3 modes around, 2 waves along) or polynomial_tube_metric "
+                         "(the disk's low-degree class: one mode around, degree <= 3 along)")
     ap.add_argument("--refine", action="store_true", help="tube: TubeOptions(refine=True) up to --max-grid")
     ap.add_argument("--start", type=int, default=0, help="plane-wave, tube --refine: first case index (to split a "
                     "table over runs)")
@@ -529,6 +535,8 @@ def main():
                     help="plane-wave: the rim cable's threshold on the creasing cases, a descending list of Γ "
                          "(e.g. 0.1,0.05,0.02)")
     a = ap.parse_args()
+    global TUBE_PATTERN
+    TUBE_PATTERN = a.tube_pattern
     cases = None if a.cases is None else [int(x) for x in a.cases.split(",")]
     if a.pattern == "plane-wave" and a.cable_two_grid:
         t0 = time.perf_counter()

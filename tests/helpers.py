@@ -218,3 +218,40 @@ def random_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_modes=4, kmax=3, oscil
     mu = max_mu * fm(x, y) / sm
     ll = lam_amp * fl(x, y) / sl
     return asj.metric_from_beltrami(jnp.asarray(mu), jnp.exp(jnp.asarray(ll)))
+
+
+def polynomial_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, kmax=1, degree=3):
+    """The tube's analogue of :func:`random_disk_metric` (the developers' low-degree
+    polynomials): μ a sum of `n_terms` random terms ``c s^d e^{i(2πkξ1/C + φ)}`` with
+    ``|k| ≤ kmax`` around, ``d ≤ degree`` in the axial coordinate ``s = 2ξ2/H - 1 ∈ [-1, 1]``,
+    and ``log λ`` three real ones, scaled to max|μ| = `max_mu` and max|log λ| = `lam_amp` over a
+    fixed fine sample: the same function on every grid. Its ∫|K| dA (K the Gaussian curvature
+    of the tension metric) has median 9.5 on strong draws, against 4.8 for the disk's
+    polynomials and 63 for :func:`random_tube_metric`."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    rng = np.random.default_rng(seed)
+
+    def terms(n, complex_):
+        ts = []
+        for _ in range(n):
+            k, d = int(rng.integers(-kmax, kmax + 1)), int(rng.integers(0, degree + 1))
+            c = rng.standard_normal() + (1j * rng.standard_normal() if complex_ else 0)
+            ts.append((k, d, c, float(rng.uniform(0, 2 * np.pi))))
+
+        def f(x, y):
+            s = 2 * y / grid.length - 1
+            return sum(c * s**d * (np.exp(1j * (2 * np.pi * k * x / grid.circumference + p)) if complex_
+                                   else np.cos(2 * np.pi * k * x / grid.circumference + p)) for k, d, c, p in ts)
+
+        return f
+
+    fm, fl = terms(n_terms, True), terms(3, False)
+    xs, ys = np.meshgrid(np.linspace(0, grid.circumference, 97), np.linspace(0, grid.length, 97))
+    sm, sl = np.max(np.abs(fm(xs, ys))), np.max(np.abs(fl(xs, ys)))
+    x, y = np.asarray(grid.xi.real), np.asarray(grid.xi.imag)
+    mu = max_mu * fm(x, y) / sm
+    ll = lam_amp * fl(x, y) / sl
+    return asj.metric_from_beltrami(jnp.asarray(mu), jnp.exp(jnp.asarray(ll)))

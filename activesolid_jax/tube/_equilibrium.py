@@ -23,8 +23,10 @@ the mean mode), so each Newton step and the implicit adjoint are matrix-free GMR
 globalised by a backtracking line search (``DampedNewton``). If Newton from the isothermal
 start fails and the rim loads derive from a potential (free, dead-load, clamped; not a
 blended clamp), the quadrature energy is minimised by L-BFGS and Newton restarts from its
-minimiser (as on the disk), with 4 × `max_steps` Newton steps. Gradients come from ``optimistix.ImplicitAdjoint``: one
-transposed solve at the root.
+minimiser (as on the disk), with 4 × `max_steps` Newton steps. An eager solve also restarts a
+failed Newton from its last iterate with the preconditioner linearised there (:func:`_refresh`)
+before the descent. Gradients come from ``optimistix.ImplicitAdjoint``: one transposed solve at
+the root.
 """
 
 from __future__ import annotations
@@ -401,6 +403,35 @@ def _ring_start(grid, rim: _RimData, dtype):
     return lax.stop_gradient(h.astype(dtype)), lax.stop_gradient(jnp.asarray(rim.period, dtype))
 
 
+_NEWTON_RESTARTS = 3  # eager Newton restarts from a failed Newton's last iterate (:func:`_refresh`)
+
+
+def _refresh(core, out, ok):
+    """Restart a failed eager Newton from its last iterate, with the preconditioner linearised
+    there, while that lowers the residual (at most `_NEWTON_RESTARTS` times).
+
+    The Navier preconditioner is the exact inverse of the operator linearised at the start of
+    a Newton solve. Far from the start it can be a poor one: GMRES then stalls at a relative
+    residual above its acceptance, and the Newton stops short of a root that a fresh
+    linearisation finds in a few steps (an axial ramp ``μ = 0.3 s`` on 32×64: stopped at
+    residual 1e-2; restarted, converged in 4 steps). Each restart reuses the compiled
+    Newton core; the last iterate must be finite and unfolded."""
+    for _ in range(_NEWTON_RESTARTS):
+        if bool(ok):
+            break
+        w = out.w
+        if not (bool(jnp.all(jnp.isfinite(w.periodic))) and float(jnp.min(det2(w.jacobian()))) > 0):
+            break
+        dtype = out.stress.dtype
+        h = jnp.stack([w.periodic.real, w.periodic.imag], -1).astype(dtype)
+        new, new_ok = core("newton", h, jnp.real(w.period).astype(dtype))
+        new = eqx.tree_at(lambda o: o.num_steps, new, new.num_steps + out.num_steps)
+        if not (bool(new_ok) or float(new.residual) < float(out.residual)):
+            break
+        out, ok = new, new_ok
+    return out, ok
+
+
 def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, density=1.0, bulk_modulus=None, p0=1.0,
                      eos=None, rtol=None, max_steps: int = 50, throw: bool = True, resolution_tol=None,
                      require_resolved: bool = False, fallback=None, initial=None) -> TubeEquilibriumSolution:
@@ -439,6 +470,8 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
             for h_s, p_s in starts:
                 out, ok = core(mode, h_s, p_s)
                 out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + spent)
+                spent = out.num_steps
+                out, ok = _refresh(core, out, ok)
                 spent = out.num_steps
                 if bool(ok):
                     break
