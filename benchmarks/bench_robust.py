@@ -24,6 +24,9 @@ Run: python benchmarks/bench_robust.py --grid torus --n 64 --count 200 --two-gri
      python benchmarks/bench_robust.py --grid tube --n 16 --count 200 --two-grid (TubeGrid(n, 2n), C = H = 2π)
      python benchmarks/bench_robust.py --grid tube --n 32 --levels strong --refine --max-grid 64 [--start K]
      python benchmarks/bench_robust.py --grid tube --n 32 --continuation 7,8,34 (the anisotropy ramped up)
+     python benchmarks/bench_robust.py --total-curvature (∫|K| dA of the generators' strong draws)
+     python benchmarks/bench_robust.py --grid tube --n 32 --axial-ramps (both rims' hoop stress, axisymmetric)
+     python benchmarks/bench_robust.py --grid tube --n 32 --levels strong --tube-pattern polynomial (low-degree)
      (the tube with TubeOptions(refine=True) up to 64×128)
 (``--two-grid-count N`` limits the two-grid check to the first N metrics of each level.)
 """
@@ -283,6 +286,94 @@ def run_tube_refine(n, count, levels, max_grid, start=0, verbose=False):
             print("   ", f, flush=True)
 
 
+def total_curvature(g, u, v, mask=None):
+    """∫|K| dA of a metric sampled on a uniform mesh (``g[iv, iu]``, spacings of `u`, `v`): K by
+    Brioschi's formula with second-order differences, two rows dropped at each edge."""
+    g = np.asarray(g)
+    E, F, G = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]
+    du, dv = u[1] - u[0], v[1] - v[0]
+
+    def d(f, axis):
+        return np.gradient(f, du if axis == 1 else dv, axis=axis)
+
+    Eu, Ev, Fu, Fv, Gu, Gv = d(E, 1), d(E, 0), d(F, 1), d(F, 0), d(G, 1), d(G, 0)
+    Evv, Guu, Fuv = d(Ev, 0), d(Gu, 1), d(Fu, 0)
+    m1 = np.stack([np.stack([-Evv / 2 + Fuv - Guu / 2, Eu / 2, Fu - Ev / 2], -1),
+                   np.stack([Fv - Gu / 2, E, F], -1), np.stack([Gv / 2, F, G], -1)], -2)
+    m2 = np.stack([np.stack([0 * E, Ev / 2, Gu / 2], -1), np.stack([Ev / 2, E, F], -1),
+                   np.stack([Gu / 2, F, G], -1)], -2)
+    det = E * G - F**2
+    w = np.abs((np.linalg.det(m1) - np.linalg.det(m2)) / det**2) * np.sqrt(det) * du * dv
+    w = w if mask is None else w * mask
+    return float(w[2:-2, 2:-2].sum())
+
+
+def run_total_curvature(count=30):
+    """∫|K| dA of the strong draws (max|μ| in (0.6, 0.9], the `run` draws) of the disk's and the
+    tube's generators: how much structure each puts into the tissue."""
+
+    class Mesh:  # the generators read only these attributes
+        pass
+
+    rng = np.random.default_rng(12345)
+    draws = [(1000 + i, float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.0, 0.3))) for i in range(count)]
+    u = np.linspace(-1, 1, 257)
+    U, V = np.meshgrid(u, u)
+    disk = Mesh()
+    disk.xi = jnp.asarray(U + 1j * V)
+    inside = np.abs(U + 1j * V) < 0.99
+    t = np.linspace(0, 2 * np.pi, 193)
+    T, S = np.meshgrid(t, t)
+    tube = Mesh()
+    tube.circumference = tube.length = 2 * np.pi
+    tube.xi = jnp.asarray(T + 1j * S)
+    gens = [("disk, `random_disk_metric` (degree ≤ 3)", lambda sd, m, l: total_curvature(
+                random_disk_metric(disk, sd, m, lam_amp=l), u, u, inside)),
+            ("disk, `plane_wave_disk_metric`", lambda sd, m, l: total_curvature(
+                plane_wave_disk_metric(disk, sd, m, lam_amp=l), u, u, inside)),
+            ("tube, `random_tube_metric` (≤ 3 modes around)", lambda sd, m, l: total_curvature(
+                random_tube_metric(tube, sd, m, lam_amp=l), t, t)),
+            ("tube, `polynomial_tube_metric` (1 mode around, degree ≤ 3 along)", lambda sd, m, l: total_curvature(
+                polynomial_tube_metric(tube, sd, m, lam_amp=l), t, t))]
+    print(f"| generator ({count} strong draws) | ∫\\|K\\| dA, median (10–90%) |")
+    print("|---|---|")
+    for name, f in gens:
+        vals = np.array([f(*dr) for dr in draws])
+        print(f"| {name} | {np.median(vals):.1f} ({np.percentile(vals, 10):.1f}–{np.percentile(vals, 90):.1f}) |",
+              flush=True)
+
+
+def run_tube_axial_ramps(n, amps=(0.1, 0.2, 0.3, 0.45, 0.6)):
+    """Why the tube's free rims are compressed: axisymmetric patterns, ``log λ = a s`` (μ = 0) and
+    ``μ = a s`` (λ = 1), ``s = 2ξ2/H - 1``, on ``TubeGrid(n, 2n)`` with free rims. Every ring of a
+    tube shares one period P, so a pattern that varies along the axis leaves one rim compressed
+    around and the other stretched. Prints, per amplitude, whether it converged, the estimate,
+    |P|, each rim's hoop stress σ_tt/p (mean over the rim; uniform here) and smallest margin."""
+    from activesolid_jax._rim import _moduli
+    from activesolid_jax._stress import Material
+    from activesolid_jax.tube._diagnosis import rim_stats
+
+    grid = make_grid("tube", n)
+    s = 2 * grid.xi.imag / grid.length - 1
+    print("| pattern | a | converged | estimate | abs(P)/C | rim 0: hoop σ_tt/p, margin | rim 1: hoop σ_tt/p, margin |")
+    print("|---|---|---|---|---|---|---|")
+    for kind in ("log λ = a s", "μ = a s"):
+        for a in amps:
+            mu, lam = (jnp.zeros_like(s) + 0j, jnp.exp(a * s)) if kind.startswith("log") else (a * s + 0j, jnp.ones_like(s))
+            g = asj.metric_from_beltrami(mu, lam)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
+            mat = Material.from_arguments(grid, g, 1.0, 2.0)
+            A = np.asarray(_moduli(e.w.jacobian(), mat.g, jnp.ones(grid.shape), mat.eos, jnp.asarray(mat.p0)))
+            rims = []
+            for r in (0, 1):
+                hoop, _, _, margin = rim_stats(grid, e, A, r)
+                rims.append(f"{float(np.mean(hoop)):+.3f}, {float(np.min(margin)):.3f}")
+            print(f"| {kind} | {a} | {bool(e.converged)} | {float(e.resolution):.0e} | "
+                  f"{abs(complex(e.w.period)) / grid.circumference:.4f} | {rims[0]} | {rims[1]} |", flush=True)
+
+
 def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
     """Strong tube cases followed in the strength of their anisotropy, ``μ → sμ``,
     ``λ → λ^s`` (s from 0 to 1, each solve from the last converged one, the step halved on a
@@ -518,6 +609,10 @@ def main():
                     "strength of their anisotropy, with the rims' hoop stress, margin and curvature")
     ap.add_argument("--rims", choices=["free", "clamped"], default="free",
                     help="tube: free rims (the default) or both rims clamped to rings at C and H")
+    ap.add_argument("--total-curvature", action="store_true",
+                    help="∫|K| dA of the strong draws of the disk's and the tube's generators")
+    ap.add_argument("--axial-ramps", action="store_true",
+                    help="tube: the hoop stress of both free rims under axisymmetric ramps of log λ and μ")
     ap.add_argument("--tube-pattern", choices=["modes", "polynomial"], default="modes",
                     help="tube: random_tube_metric (<= 3 modes around, 2 waves along) or polynomial_tube_metric "
                          "(the disk's low-degree class: one mode around, degree <= 3 along)")
@@ -553,6 +648,12 @@ def main():
         run_cable_threshold(a.n, a.count, a.levels.split(","), [float(x) for x in a.cable_threshold.split(",")],
                             a.start, (a.max_grid, 2 * a.max_grid), cases)
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
+        return
+    if a.total_curvature:
+        run_total_curvature()
+        return
+    if a.grid == "tube" and a.axial_ramps:
+        run_tube_axial_ramps(a.n)
         return
     if a.grid == "tube" and a.continuation:
         run_tube_continuation(a.n, [int(c) for c in a.continuation.split(",")])
