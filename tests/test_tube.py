@@ -772,28 +772,6 @@ def test_a_strongly_anisotropic_tube_between_two_rings_converges_from_the_ring_s
     np.testing.assert_allclose(w[-1], np.asarray(grid.xi[-1]), atol=1e-10)
 
 
-def test_a_failed_newton_restarts_from_its_last_iterate_with_a_fresh_preconditioner():
-    """An axial ramp of anisotropy, ``μ = 0.5 s`` (``s = 2ξ2/H - 1``), on 16×32 with no descent:
-    Newton from the isothermal start stops short (GMRES stalls with the preconditioner of the
-    start), and restarted from its last iterate with one linearised there it converges. The
-    axisymmetric pattern gives an axisymmetric equilibrium: straight rims, and the same
-    periodic part on every node of a ring."""
-    import warnings
-
-    from helpers import independent_force_residual
-
-    grid = TubeGrid(16, 32)
-    s = 2 * grid.xi.imag / grid.length - 1
-    g = asj.metric_from_beltrami(0.5 * s + 0j, jnp.ones_like(s))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", asj.ResolutionWarning)
-        e = asj.equilibrium(grid, g, bulk_modulus=2.0, fallback=False)
-    assert bool(e.converged) and int(e.descent_steps) == 0
-    assert independent_force_residual(grid, e) <= 1e-8
-    h = np.asarray(e.w.periodic)
-    np.testing.assert_allclose(h, h[:, :1] * np.ones_like(h), atol=1e-10)  # axisymmetric
-
-
 def test_the_pruned_segment_crossing_test_agrees_with_all_pairs():
     """The self-overlap test (disk and tube) only compares segments whose x- and y-ranges
     overlap: on 300 random noisy trochoids (loops and none), open and closed, it agrees with
@@ -826,3 +804,26 @@ def test_the_pruned_segment_crossing_test_agrees_with_all_pairs():
         assert _segments_cross(pts, np.roll(pts, -1), 2, closed=True) is all_pairs(pts, np.roll(pts, -1), True)
         seen.add(expected)
     assert seen == {True, False}
+
+
+def test_a_failed_newton_restarts_from_its_last_iterate_with_a_fresh_preconditioner():
+    """An axial ramp of anisotropy whose axes turn along the tube, ``μ = 0.57 s e^{iπs/2}``
+    (``s = 2ξ2/H - 1``), on 8×16 with no descent: Newton from the isothermal start stops short
+    (GMRES stalls with the preconditioner of the start), and restarted from its last iterate
+    with one linearised there it converges. The axisymmetric pattern gives an axisymmetric
+    equilibrium: the same periodic part on every node of a ring. (On the tube's grid of the
+    other tests, so that its compiled solve comes from the persistent cache.)"""
+    import warnings
+
+    from helpers import independent_force_residual
+
+    grid = TubeGrid(8, 16, C, H)
+    s = 2 * grid.xi.imag / grid.length - 1
+    g = asj.metric_from_beltrami(0.57 * s * jnp.exp(0.5j * jnp.pi * s), jnp.ones_like(s))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        e = asj.equilibrium(grid, g, bulk_modulus=2.0, fallback=False)
+    assert bool(e.converged) and int(e.descent_steps) == 0
+    assert independent_force_residual(grid, e) <= 1e-8
+    h = np.asarray(e.w.periodic)
+    np.testing.assert_allclose(h, h[:, :1] * np.ones_like(h), atol=1e-10)  # axisymmetric
