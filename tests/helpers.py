@@ -185,14 +185,27 @@ def independent_force_residual(grid, e):
     return float(jnp.max(jnp.abs(div)) / jnp.max(jnp.abs(e.stress)))
 
 
+def _tube_metric_scaled(grid, fm, fl, max_mu, lam_amp):
+    """The tube metric of ``μ = fm(ξ1, ξ2)`` and ``log λ = fl(ξ1, ξ2)`` scaled so that max|μ| =
+    `max_mu` and max|log λ| = `lam_amp` over a fixed 97² sample (the same function on every grid)."""
+    import numpy as np
+
+    import activesolid_jax as asj
+
+    xs, ys = np.meshgrid(np.linspace(0, grid.circumference, 97), np.linspace(0, grid.length, 97))
+    sm, sl = np.max(np.abs(fm(xs, ys))), np.max(np.abs(fl(xs, ys)))
+    x, y = np.asarray(grid.xi.real), np.asarray(grid.xi.imag)
+    mu = max_mu * fm(x, y) / sm
+    ll = lam_amp * fl(x, y) / sl
+    return asj.metric_from_beltrami(jnp.asarray(mu), jnp.exp(jnp.asarray(ll)))
+
+
 def random_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_modes=4, kmax=3, oscillations=2.0):
     """A random smooth tube metric: μ a sum of `n_modes` random modes ``e^{i(k 2πξ1/C + q ξ2)}``
     (``|k| ≤ kmax`` around, ``|q| ≤ π·oscillations/H`` along, so up to `oscillations` waves
     along the tube) scaled to max|μ| = `max_mu` over a fine sample, and ``log λ`` three random
     real ones scaled to max|log λ| = `lam_amp`: the same function on every grid."""
     import numpy as np
-
-    import activesolid_jax as asj
 
     rng = np.random.default_rng(seed)
 
@@ -211,13 +224,7 @@ def random_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_modes=4, kmax=3, oscil
 
         return f
 
-    fm, fl = modes(n_modes, True), modes(3, False)
-    xs, ys = np.meshgrid(np.linspace(0, grid.circumference, 97), np.linspace(0, grid.length, 97))
-    sm, sl = np.max(np.abs(fm(xs, ys))), np.max(np.abs(fl(xs, ys)))
-    x, y = np.asarray(grid.xi.real), np.asarray(grid.xi.imag)
-    mu = max_mu * fm(x, y) / sm
-    ll = lam_amp * fl(x, y) / sl
-    return asj.metric_from_beltrami(jnp.asarray(mu), jnp.exp(jnp.asarray(ll)))
+    return _tube_metric_scaled(grid, modes(n_modes, True), modes(3, False), max_mu, lam_amp)
 
 
 def polynomial_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, kmax=1, degree=3):
@@ -229,8 +236,6 @@ def polynomial_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, kmax=1, d
     of the tension metric) has median 9.5 on strong draws, against 4.8 for the disk's
     polynomials and 63 for :func:`random_tube_metric`."""
     import numpy as np
-
-    import activesolid_jax as asj
 
     rng = np.random.default_rng(seed)
 
@@ -248,10 +253,4 @@ def polynomial_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, kmax=1, d
 
         return f
 
-    fm, fl = terms(n_terms, True), terms(3, False)
-    xs, ys = np.meshgrid(np.linspace(0, grid.circumference, 97), np.linspace(0, grid.length, 97))
-    sm, sl = np.max(np.abs(fm(xs, ys))), np.max(np.abs(fl(xs, ys)))
-    x, y = np.asarray(grid.xi.real), np.asarray(grid.xi.imag)
-    mu = max_mu * fm(x, y) / sm
-    ll = lam_amp * fl(x, y) / sl
-    return asj.metric_from_beltrami(jnp.asarray(mu), jnp.exp(jnp.asarray(ll)))
+    return _tube_metric_scaled(grid, terms(n_terms, True), terms(3, False), max_mu, lam_amp)
