@@ -470,7 +470,6 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
             for h_s, p_s in starts:
                 out, ok = core(mode, h_s, p_s)
                 out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + spent)
-                spent = out.num_steps
                 out, ok = _refresh(core, out, ok)
                 spent = out.num_steps
                 if bool(ok):
