@@ -91,6 +91,7 @@ class RimDiagnosis(eqx.Module):
     fold_min: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(1.0))
     converged: bool = eqx.field(static=True, default=True)
     rim: int | None = eqx.field(static=True, default=None)  # the tube's diagnosed rim (0 or 1); None: the disk
+    bending: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(0.0))  # the rim cable's max K
 
     @property
     def rim_name(self) -> str:
@@ -167,8 +168,13 @@ class RimDiagnosis(eqx.Module):
             return False
         if bool(self.self_overlap):
             return True
-        return float(self.line_tension) == 0 and (self.lopatinskii_min < LOPATINSKII_WEAK
+        return not self.has_cable and (self.lopatinskii_min < LOPATINSKII_WEAK
                                                   or self.curvature_max > CREASE_CURVATURE)
+
+    @property
+    def has_cable(self) -> bool:
+        """The rim carries a cable (a line tension or a bending stiffness)."""
+        return float(self.line_tension) > 0 or float(self.bending) > 0
 
     @property
     def refinement_cannot_converge(self) -> bool:
@@ -325,6 +331,19 @@ def _acoustic_min(A: np.ndarray) -> np.ndarray:
     return ev.min(-1)
 
 
+def _cable_arrays(cable, shape):
+    """``(Γ, K)`` per rim node (numpy) of a rim cable: a :class:`~activesolid_jax._cable.RimCable`,
+    a line tension alone (a number or an array), or None."""
+    from ._cable import RimCable
+
+    if isinstance(cable, RimCable):
+        gam, bend = cable.tension, cable.bending
+    else:
+        gam, bend = cable, None
+    f = lambda v: np.broadcast_to(np.zeros(()) if v is None else np.asarray(v, float), shape)  # noqa: E731
+    return f(gam), f(bend)
+
+
 def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True, loaded=False,
                   converged=True) -> RimDiagnosis:
     """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g`,
@@ -356,9 +375,9 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     fold = _fold_min(F)
     A = np.asarray(_moduli(F, jnp.asarray(g), jnp.broadcast_to(jnp.asarray(density, F.dtype), grid.shape), eos,
                            jnp.asarray(p0, F.dtype)))
-    gam = np.broadcast_to(np.zeros(()) if line_tension is None else np.asarray(line_tension, float), theta.shape)
+    gam, bend = _cable_arrays(line_tension, theta.shape)
     k_top = speed.size // 2 - 1  # the grid's shortest rim wave: is it stabilised by the cable?
-    cab = gam * k_top / speed
+    cab = gam * k_top / speed + bend * k_top**3 / speed**3  # Γ k² / |w'| + K k⁴ / |w'|³, over k
     normal = np.stack([normal_c.real, normal_c.imag], -1)
     lop = _stroh_margins(A[0], np.stack([np.cos(theta), np.sin(theta)], -1),
                          np.stack([-np.sin(theta), np.cos(theta)], -1), cab, normal)
@@ -366,5 +385,5 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     ar, at = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
     f = jnp.asarray
     return RimDiagnosis(f(r[kr]), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),
-                        f(r[ar]), f(theta[at]), f(0.0 if line_tension is None else float(np.max(np.asarray(line_tension)))),
-                        bool(free), bool(loaded), f(fold), bool(converged))
+                        f(r[ar]), f(theta[at]), f(float(np.max(gam))), bool(free), bool(loaded), f(fold),
+                        bool(converged), bending=f(float(np.max(bend))))

@@ -150,14 +150,16 @@ def first_piola(F, g, density, eos: Callable, p0=1.0):
     return dWt - p[..., None, None] * cof
 
 
-def pressure_balance_scale(eos: Callable, n_bar, lam_bar, p0, dtype):
+def pressure_balance_scale(eos: Callable, n_bar, lam_bar, p0, dtype, bending=0.0):
     """Uniform scale ``s`` of the isothermal reference at which mean pressure balances
-    mean tension, ``s P(n̄/s²) = p0 λ̄`` (a few safeguarded Newton steps); the starting
-    point of the nonlinear force-balance solvers."""
+    mean tension, ``s P(n̄/s²) = p0 λ̄ - K/(2 s²)`` (a few safeguarded Newton steps); the
+    starting point of the nonlinear force-balance solvers. `bending`: a rim cable's mean
+    bending stiffness ``K`` on the disk (on a circle of radius ``s`` it acts as the line
+    tension ``-K/(2s²)``; a line tension ``Γ`` is part of ``p0 λ̄``)."""
     from jax import lax
 
     def balance(s):
-        return s * eos(n_bar / s**2) - p0 * lam_bar
+        return s * eos(n_bar / s**2) - p0 * lam_bar + bending / (2 * s**2)
 
     def newton_s(_, s):
         f, df = jax.value_and_grad(balance)(s)

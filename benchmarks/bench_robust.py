@@ -491,7 +491,7 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256), 
         print(f"| Γ = {gam:g} | creasing cases tried {tried} | resolved spectrally {ok} |", flush=True)
 
 
-def run_cable_two_grid(n, levels, gammas, cases):
+def run_cable_two_grid(n, levels, gammas, cases, kind="line_tension"):
     """The cheap form of :func:`run_cable_threshold` (one doubling): for each case of `cases`
     (indices of :func:`run_refine`'s draws; pass the creasing ones) and each Γ of `gammas`
     (ascending from the first that passes: the ladder descends while Γ passes and ascends
@@ -499,7 +499,8 @@ def run_cable_two_grid(n, levels, gammas, cases):
     grid. Γ *converges spectrally* when the estimate falls by at least 10× on the doubling
     and the two-grid error (coarse against fine, at the coarse nodes, relative to max|w|)
     agrees with the coarse estimate within 10× either way. Prints per case the bare rim's
-    hoop stress and the smallest Γ that passed."""
+    hoop stress and the smallest Γ that passed. `kind` "bending": the ladder is over the
+    cable's bending stiffness K (``Free(bending=K)``, no line tension) instead of Γ."""
     grid, fine = asj.DiskGrid(n, 2 * n), asj.DiskGrid(2 * n, 4 * n)
     gammas = sorted(gammas)
     passed = {gam: [0, 0] for gam in gammas}
@@ -517,7 +518,7 @@ def run_cable_two_grid(n, levels, gammas, cases):
                 hoop = float("nan") if d is None else d.hoop_min
 
                 def check(gam):
-                    bc = asj.Free(line_tension=gam)
+                    bc = asj.Free(**{kind: gam})
                     ec = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(boundary=bc))
                     if not bool(ec.converged):
                         return False, "coarse not converged"
@@ -621,6 +622,8 @@ def main():
                     "table over runs)")
     ap.add_argument("--verbose", action="store_true", help="one line per case")
     ap.add_argument("--cases", default=None, help="plane-wave: only these case indices (comma-separated)")
+    ap.add_argument("--bending", action="store_true", help="--cable-two-grid: the ladder is over the cable's bending "
+                    "stiffness K (Free(bending=K)) instead of its line tension")
     ap.add_argument("--cable-two-grid", default=None,
                     help="plane-wave: the cable threshold with one doubling on the --cases, a list of Γ "
                          "(e.g. 0.02,0.05,0.1)")
@@ -635,7 +638,8 @@ def main():
     cases = None if a.cases is None else [int(x) for x in a.cases.split(",")]
     if a.pattern == "plane-wave" and a.cable_two_grid:
         t0 = time.perf_counter()
-        run_cable_two_grid(a.n, a.levels.split(","), [float(x) for x in a.cable_two_grid.split(",")], cases)
+        run_cable_two_grid(a.n, a.levels.split(","), [float(x) for x in a.cable_two_grid.split(",")], cases,
+                           "bending" if a.bending else "line_tension")
         print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
         return
     if a.pattern == "plane-wave" and a.check_verdicts:

@@ -66,6 +66,7 @@ from .._resolution import default_resolution_tol, interpolate_field, report_reso
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
+from .._cable import RimCable, _curvature_density, make_cable
 from .._tolerances import tolerance
 
 
@@ -92,14 +93,17 @@ class AbstractBoundary(eqx.Module):
         """Return ``(clamped_mask, w_b, traction_fn)``; ``traction_fn(F_b)`` is the nominal load."""
 
     def cable(self, grid: DiskGrid, dtype):
-        """The rim's line tension ``Γ`` per boundary node ``(n_theta,)``, or None (no cable)."""
-        lt = getattr(self, "line_tension", None)
-        if lt is None:
-            return None
-        if not callable(lt) and is_concrete(lt) and np.all(np.asarray(lt) == 0):
-            return None
-        gam = _boundary_field(grid, lt, "line_tension", (), dtype)
-        return _fail(gam, jnp.any(gam < 0), "`line_tension` must be non-negative (a cable pulls; Γ ≥ 0)")
+        """The rim's cable (:class:`~activesolid_jax._cable.RimCable`: line tension ``Γ`` and
+        bending stiffness ``K`` per boundary node ``(n_theta,)``), or None (no cable)."""
+        def field(name, what):
+            v = getattr(self, name, None)
+            if v is None or (not callable(v) and is_concrete(v) and np.all(np.asarray(v) == 0)):
+                return None
+            f = _boundary_field(grid, v, name, (), dtype)
+            return _fail(f, jnp.any(f < 0), f"`{name}` must be non-negative ({what}), got min {name} < 0")
+
+        return make_cable(field("line_tension", "a cable pulls; Γ ≥ 0"),
+                          field("bending", "a bending stiffness K ≥ 0 resists curvature"))
 
 
 def _rim_theta_derivative(grid, f):
@@ -107,23 +111,76 @@ def _rim_theta_derivative(grid, f):
     return grid.partial_theta(f[None, :])[0]
 
 
-def cable_force(grid, w_b, gamma):
-    """The force of a rim line tension per unit Lagrangian arc length, ``∂_θ(Γ t̂)`` with
-    ``t̂ = ∂_θ w / |∂_θ w|`` the physical unit tangent of the rim (docs/theory.md "The free
-    rim"): minus the variation of the cable energy ``∮ Γ |∂_θ w| dθ``. `w_b` the rim
-    positions ``(n_theta, 2)``, `gamma` ``(n_theta,)``; returns ``(n_theta, 2)``. On a circle
-    of radius R with constant Γ it is ``-Γ N``: the Laplace pressure ``Γ/R`` of the cable."""
-    z = w_b[:, 0] + 1j * w_b[:, 1]
-    zt = _rim_theta_derivative(grid, z)
-    t = zt / jnp.abs(zt)
-    f = _rim_theta_derivative(grid, gamma * t)
-    return jnp.stack([f.real, f.imag], -1).astype(w_b.dtype)
+def _as_cable(cable) -> RimCable:
+    return cable if isinstance(cable, RimCable) else RimCable(cable, None)
 
 
-def cable_energy(grid, w_b, gamma):
-    """``∮ Γ |∂_θ w| dθ`` (trapezoidal rule, spectrally exact for smooth rims)."""
-    z = w_b[:, 0] + 1j * w_b[:, 1]
-    return (2 * np.pi / z.shape[0]) * jnp.sum(gamma * jnp.abs(_rim_theta_derivative(grid, z)))
+#: the bending energy is evaluated on the rim interpolated spectrally onto this many times the
+#: nodes: on the nodes themselves, the aliased products of its high derivatives give the
+#: grid's self-paired mode m = n_θ/2 + 1 a spurious negative stiffness (measured: +808 K at
+#: n_θ = 16), which the equilibria then excite
+_BENDING_UPSAMPLE = 2
+
+
+def _bending_energy(cable: RimCable, z):
+    """``∮ ½Kκ² ds`` of the rim through the complex nodes `z` (periodic over ``[0, 2π)``):
+    ``z'`` and ``z''`` of the trigonometric interpolant (its Nyquist mode dropped, as the
+    grid's derivatives drop it) on :data:`_BENDING_UPSAMPLE` × the nodes, ``K`` interpolated
+    likewise, trapezoidal rule there."""
+    n = z.shape[0]
+    nf = _BENDING_UPSAMPLE * n
+    k = np.fft.fftfreq(n, 1.0 / n)
+    keep = np.abs(k) != n // 2
+    idx = np.where(k >= 0, k, k + nf).astype(int)[keep]
+
+    def fine(coef):  # the interpolant's samples on the fine nodes from its n Fourier coefficients
+        return jnp.fft.ifft(jnp.zeros(nf, coef.dtype).at[idx].set(coef[keep]), n=nf) * (nf / n)
+
+    zh = jnp.fft.fft(z)
+    ik = jnp.asarray(1j * k)
+    zp, zpp = fine(ik * zh), fine(ik * ik * zh)
+    Kf = jnp.real(fine(jnp.fft.fft(cable.bending.astype(zh.dtype))))
+    return (2 * np.pi / nf) * jnp.sum(Kf * _curvature_density(zp, zpp))
+
+
+def _rim_energy_of(grid, cable: RimCable):
+    """``w_b ↦ ∮ (Γ + ½Kκ²) ds`` (`w_b` the rim positions ``(n_theta, 2)``): the line tension
+    by the trapezoidal rule on the nodes, the bending by :func:`_bending_energy`."""
+    def energy(w_b):
+        z = w_b[:, 0] + 1j * w_b[:, 1]
+        e = jnp.zeros((), w_b.dtype)
+        if cable.tension is not None:
+            e = e + (2 * np.pi / z.shape[0]) * jnp.sum(cable.tension * jnp.abs(_rim_theta_derivative(grid, z)))
+        if cable.bending is not None:
+            e = e + _bending_energy(cable, z)
+        return e
+    return energy
+
+
+def cable_force(grid, w_b, cable):
+    """The force of a rim cable per unit Lagrangian arc length, ``-δE_rim/δw`` for the rim
+    energy ``∮ (Γ + ½Kκ²) ds`` (docs/theory.md "The bending cable"; `cable` a
+    :class:`~activesolid_jax._cable.RimCable`, or an array ``Γ (n_theta,)`` for a line tension
+    alone). `w_b` the rim positions ``(n_theta, 2)``; returns ``(n_theta, 2)``. For a line
+    tension it is ``∂_θ(Γ t̂)``, ``t̂ = ∂_θ w / |∂_θ w|``; on a circle of radius R with uniform
+    ``Γ, K`` it is ``-(Γ - K/(2R²)) N``: the Laplace pressure of the cable, with bending
+    acting as a negative line tension. With bending, the force is minus the gradient of the
+    trapezoidal rim energy over the node weight ``2π/n_θ`` (the discrete variation)."""
+    cable = _as_cable(cable)
+    if cable.bending is None:
+        z = w_b[:, 0] + 1j * w_b[:, 1]
+        zt = _rim_theta_derivative(grid, z)
+        t = zt / jnp.abs(zt)
+        f = _rim_theta_derivative(grid, cable.tension * t)
+        return jnp.stack([f.real, f.imag], -1).astype(w_b.dtype)
+    bend = RimCable(None, cable.bending)
+    f = -(grid.n_theta / (2 * np.pi)) * jax.grad(_rim_energy_of(grid, bend))(w_b)
+    return f if cable.tension is None else f + cable_force(grid, w_b, cable.tension)
+
+
+def cable_energy(grid, w_b, cable):
+    """``∮ (Γ + ½Kκ²) ds`` of the rim `w_b` (trapezoidal rule, spectrally exact for smooth rims)."""
+    return _rim_energy_of(grid, _as_cable(cable))(w_b)
 
 
 class Free(AbstractBoundary):
@@ -135,9 +192,17 @@ class Free(AbstractBoundary):
     θ (a function of the rim's material arclength). The rim condition is then
     ``P·N = ∂_θ(Γ t̂)`` (``t̂`` the physical unit tangent): on a circle the Laplace law
     ``σ^tot_nn = -Γ/R``. A cable penalises the rim's curvature and regularises the crease of
-    a free rim under hoop compression."""
+    a free rim under hoop compression.
+
+    `bending` ``K ≥ 0``: the cable's bending stiffness (units ``p0 × length³``; a number, one
+    value per node or a callable of θ): the rim energy becomes ``∮ (Γ + ½Kκ²) ds`` with ``κ``
+    the rim's curvature (docs/theory.md "The bending cable"). It penalises curvature, which a
+    line tension does not, and so holds a rim under hoop compression from creasing: a crease
+    tip is a cusp, whose ``∮ κ² ds`` diverges. On a circle bending acts as the line tension
+    ``Γ - K/(2R²)``."""
 
     line_tension: object = 0.0
+    bending: object = 0.0
 
     def resolve(self, grid, dtype):
         zero = jnp.zeros((grid.n_theta, 2), dtype)
@@ -149,12 +214,13 @@ class Traction(AbstractBoundary):
 
     `traction`: array ``(n_theta, 2)`` (Cartesian) or complex ``(n_theta,)``, or a callable of
     the node angles. Units: ``p0 × (Lagrangian length)``. Must have zero net force and torque
-    (checked before the solve, on the reference rim ξ = e^{iθ}). `line_tension`: a rim cable
-    as in :class:`Free`.
+    (checked before the solve, on the reference rim ξ = e^{iθ}). `line_tension` and `bending`:
+    a rim cable as in :class:`Free`.
     """
 
     traction: object
     line_tension: object = 0.0
+    bending: object = 0.0
 
     def resolve(self, grid, dtype):
         t = _boundary_field(grid, self.traction, "traction", (2,), dtype)
@@ -463,12 +529,50 @@ def _energy_descent(grid, mat, w0, max_steps, kind="dead", load=None, gamma=None
     return unpack(sol.value), sol.stats["num_steps"]
 
 
-def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, gamma=None):
+def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, cable=None):
     """Navier pair blocks at a flat uniform state; a non-uniform clamping mask is replaced
     by its mean weight `cbar` (the preconditioner is then approximate and GMRES absorbs the
-    difference in the boundary rows). A rim cable `gamma` enters with its mean."""
-    cable = 0.0 if gamma is None else lax.stop_gradient(jnp.mean(gamma))
-    return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype, cable)
+    difference in the boundary rows). A rim cable (:class:`RimCable`) enters with its mean
+    line tension and bending stiffness."""
+    if cable is None:
+        return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype)
+    cable = _as_cable(cable)
+    if cable.bending is None:
+        return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype, cable.mean_tension())
+    return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype,
+                                      rim_response=cable_pair_response(grid, cable.mean_tension(),
+                                                                       cable.mean_bending(), dtype))
+
+
+def cable_pair_response(grid, tension, bending, dtype):
+    """``(α, β)`` per Fourier mode of the rim force of a uniform cable (`tension` Γ, `bending`
+    K) linearised at the unit circle: ``Û e^{imθ} ↦ α_m Û e^{imθ} + β_m conj(Û) e^{i(2-m)θ}``
+    (the form every rotation-invariant real-linear rim operator takes; `navier_blocks`).
+    Measured on the discrete force itself (two forward products per mode), so the grid's
+    shortest waves and the self-paired modes are exact: the preconditioner stays the exact
+    inverse of the flat operator with a cable."""
+    n = grid.n_theta
+    cab = RimCable(jnp.full(n, tension, dtype), jnp.full(n, bending, dtype))
+    x0 = _vec(grid.xi[0]).astype(dtype)
+    th = jnp.asarray(grid.theta, dtype)
+    ms = jnp.arange(n)
+    e = jnp.exp(1j * ms[:, None] * th[None, :])  # (n, n): mode m at the nodes
+    tangents = jnp.concatenate([_vec(e), _vec(1j * e)]).astype(dtype)  # Û = 1 and Û = i
+    lin = jax.vmap(lambda d: jax.jvp(lambda v: cable_force(grid, v, cab), (x0,), (d,))[1])(tangents)
+    L = jnp.fft.fft(lin[..., 0] + 1j * lin[..., 1], axis=-1) / n
+    L1, Li = L[:n], L[n:]
+    partner = (2 - np.arange(n)) % n
+    alpha = jnp.real(0.5 * (L1[ms, ms] - 1j * Li[ms, ms]))
+    beta = jnp.real(0.5 * (L1[ms, partner] + 1j * Li[ms, partner]))
+    return alpha, beta
+
+
+def _cable_means(cable):
+    """A rim cable's mean line tension ``Γ`` and bending stiffness ``K`` (0 without one)."""
+    if cable is None:
+        return 0.0, 0.0
+    cable = _as_cable(cable)
+    return cable.mean_tension(), cable.mean_bending()
 
 
 def _mean_clamp(mask) -> float:
@@ -476,10 +580,11 @@ def _mean_clamp(mask) -> float:
 
 
 @eqx.filter_jit
-def _initial_guess(grid, mat, solver, gamma_bar=0.0):
+def _initial_guess(grid, mat, solver, gamma_bar=0.0, bending_bar=0.0):
     """The isothermal reference scaled so that the mean pressure balances the mean tension
-    (and a rim cable's mean Γ: on a uniform disk of radius R, ``R P(n/R²) = p0 + Γ``)."""
-    mat, gamma_bar = mat.stop_gradient(), lax.stop_gradient(gamma_bar)
+    (and a rim cable's mean Γ and K: on a uniform disk of radius R,
+    ``R P(n/R²) = p0 + Γ - K/(2R²)``)."""
+    mat, gamma_bar, bending_bar = mat.stop_gradient(), lax.stop_gradient(gamma_bar), lax.stop_gradient(bending_bar)
     g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
     z, u, _ = _natural_jit(grid, g, solver)
     zm = DiskMap(grid, z)
@@ -488,20 +593,20 @@ def _initial_guess(grid, mat, solver, gamma_bar=0.0):
     lam_bar = grid.mean(jnp.exp(u))
     n_bar = grid.mean(density / Jz)
 
-    s = pressure_balance_scale(eos, n_bar, lam_bar + gamma_bar / p0, p0, g.dtype)
+    s = pressure_balance_scale(eos, n_bar, lam_bar + gamma_bar / p0, p0, g.dtype, bending_bar)
     return lax.stop_gradient(s * z)
 
 
 class _RimData(eqx.Module):
     """A resolved rim condition as the jitted core takes it: the clamping `mask` and positions
     `wb`, the load (`tparams`: a dead load per node, or σ̄ of a follower load), a rim cable
-    `gamma` (or None), and the static facts: `follower`, `free` (nothing clamped), `cbar` (the
+    `gamma` (a :class:`RimCable`, or None), and the static facts: `follower`, `free` (nothing clamped), `cbar` (the
     mean clamping weight), `descend` (the energy-descent kind, "" for none)."""
 
     mask: Array
     wb: Array
     tparams: Array
-    gamma: Array | None
+    gamma: RimCable | None
     follower: bool = eqx.field(static=True)
     free: bool = eqx.field(static=True)
     cbar: float = eqx.field(static=True)
@@ -643,7 +748,7 @@ def disk_equilibrium(
     dtype = g.dtype
     bc = _resolve_boundary(boundary)
     mask, wb, tfn = bc.resolve(grid, dtype)
-    gamma = bc.cable(grid, dtype)  # its rim stiffness Γ m²/2 is in the Navier preconditioner (navier_blocks)
+    gamma = bc.cable(grid, dtype)  # its rim stiffness (Γ m², K m⁴) is in the Navier preconditioner (navier_blocks)
     free = not bool(np.any(np.asarray(mask) > 0))
     if free and isinstance(bc, Traction):
         _check_balanced_traction(grid, tfn(None))
@@ -654,7 +759,7 @@ def disk_equilibrium(
     if resolution_tol is None:
         resolution_tol = default_resolution_tol(dtype)
     if initial is None:
-        w0 = _initial_guess(grid, mat, solver, 0.0 if gamma is None else jnp.mean(gamma))
+        w0 = _initial_guess(grid, mat, solver, *_cable_means(gamma))
         w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
         if not free:  # move the clamped part of the guess onto its prescribed positions
             from ._beltrami import harmonic_extension

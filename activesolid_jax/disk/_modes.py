@@ -283,7 +283,7 @@ def _navier_pieces(n_r: int, n_theta: int):
     return reps, parts, out
 
 
-def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0):
+def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0, rim_response=None):
     """The real ``(K, 2 n_r + 1, 2 n_r + 1)`` pair blocks of the linear Navier collocation
     operator of ``linear_disk_equilibrium`` (interior ``div σ`` with the checkerboard rows,
     boundary rows ``c·p0·(w - w_b) + (1 - c)·σ·N`` with a uniform weight ``c``, and for a free
@@ -293,7 +293,13 @@ def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype,
     `cable`: a uniform rim line tension ``Γ`` (docs/theory.md "The free rim"). Its force
     ``∂_θ(Γ t̂)`` linearised at ``w = ξ`` is ``½Γ(-m² Û_m e^{imθ} + m(2-m) conj(Û_m)
     e^{i(2-m)θ})`` (signed wavenumbers ``m``), which the traction rows subtract: a stiffness
-    ``Γ m²/2`` on each mode that grows with ``m`` and that the flat blocks otherwise lack."""
+    ``Γ m²/2`` on each mode that grows with ``m`` and that the flat blocks otherwise lack.
+
+    `rim_response`: ``(α, β)``, arrays over the ``n_θ`` Fourier modes, of any other linear
+    rim force that commutes with rotations, ``Û_m e^{imθ} ↦ α_m Û_m e^{imθ} + β_m conj(Û_m)
+    e^{i(2-m)θ}`` (the traction rows subtract it): the bending cable's, linearised at the unit
+    circle (docs/theory.md "The bending cable"; away from the grid's shortest waves it is the
+    line tension ``-K/2`` plus ``-½K m² (2-m)²`` on both coefficients, a stiffness ``K m⁴/2``)."""
     n_r, n = grid.n_r, grid.n_theta
     reps, parts, pc = _navier_pieces(n_r, n)
     K = reps.size
@@ -327,6 +333,10 @@ def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype,
         M = M.at[:, 0, n_r].add(-half * jnp.asarray(m * mp, dtype))
         M = M.at[:, n_r, n_r].add(half * jnp.asarray(mp * mp, dtype))
         M = M.at[:, n_r, 0].add(-half * jnp.asarray(m * mp, dtype))
+    if rim_response is not None:  # a linearised rim force α_m Û_m e^{imθ} + β_m conj(Û_m) e^{i(2-m)θ}
+        alpha, beta = (jnp.asarray(x, dtype) * (1 - clamp_weight) for x in rim_response)
+        M = M.at[:, 0, 0].add(-alpha[reps]).at[:, 0, n_r].add(-beta[parts])
+        M = M.at[:, n_r, n_r].add(-alpha[parts]).at[:, n_r, 0].add(-beta[reps])
     if free:
         _, _, _, W = _radial(n_r, n)
         r = grid._t["r"]
@@ -360,8 +370,8 @@ class NavierPreconditioner(eqx.Module):
     n_theta: int = eqx.field(static=True)
 
     @classmethod
-    def build(cls, grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0):
-        M = navier_blocks(grid, B, p0, clamp_weight, free, dtype, cable)
+    def build(cls, grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0, rim_response=None):
+        M = navier_blocks(grid, B, p0, clamp_weight, free, dtype, cable, rim_response)
         return cls(jnp.linalg.inv(M), free, grid.n_r, grid.n_theta)
 
     def apply(self, res: Float[Array, "n_r n_theta 2"], gauge: Float[Array, " 3"]):

@@ -1,0 +1,71 @@
+"""The rim as a mechanical object: a marginal cable with line tension and bending stiffness
+(docs/theory.md, "The free rim" and "The bending cable").
+
+A rim carries the energy
+
+    E_rim = ∮ (Γ + ½ K κ²) ds,
+
+``s`` the physical arclength, ``κ`` the rim's curvature, ``Γ ≥ 0`` a line tension (a force,
+units ``p0 × length``) and ``K ≥ 0`` a bending stiffness (units ``p0 × length³``), both
+functions of the rim's Lagrangian coordinate (material points of the rim carry their own
+cable). In a Lagrangian parametrisation ``z(θ)`` of the rim (θ the label angle on the disk,
+the arclength ``ξ1`` around a tube), ``ds = |z'| dθ`` and ``κ = Im(conj(z') z'') / |z'|³``, so
+
+    E_rim = ∮ (Γ |z'| + ½ K Im(conj(z') z'')² / |z'|⁵) dθ.
+
+The rim condition is ``P·N = f`` with ``f = -δE_rim/δz`` per unit Lagrangian length. On the
+collocation grid the force is minus the gradient of the trapezoidal energy divided by the
+node weight: the discrete variation, spectrally accurate on a smooth rim and exactly the
+force whose energy the descent fallback minimises. For ``K = 0`` it equals
+``∂_θ(Γ t̂)`` (``t̂`` the unit tangent). On a circle of radius ``R`` with uniform ``Γ, K`` the
+rim energy is ``2πΓR + πK/R``: bending acts as the line tension ``Γ - K/(2R²)`` (the Laplace
+law ``σ^tot_nn = -(Γ - K/(2R²))/R``), which the closed-form tests check.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Complex, Float
+
+
+def _curvature_density(zp, zpp):
+    """``½ κ² |z'|`` per unit parameter length (times K), written without a division by |z'|³
+    twice: ``½ Im(conj(z') z'')² / |z'|⁵``."""
+    s2 = jnp.real(zp) ** 2 + jnp.imag(zp) ** 2
+    cross = jnp.imag(jnp.conj(zp) * zpp)
+    return 0.5 * cross**2 / (s2**2 * jnp.sqrt(s2))
+
+
+class RimCable(eqx.Module):
+    """The resolved cable of one rim: `tension` ``Γ`` and `bending` ``K`` per rim node (None:
+    absent). The domain supplies the rim's Lagrangian derivatives (module docstring)."""
+
+    tension: Float[Array, " n"] | None
+    bending: Float[Array, " n"] | None
+
+    def density(self, zp: Complex[Array, " n"], zpp: Complex[Array, " n"]) -> Float[Array, " n"]:
+        """The rim energy per unit Lagrangian length at each node, ``Γ|z'| + ½Kκ²|z'|``."""
+        e = jnp.zeros(zp.shape, jnp.real(zp).dtype)
+        if self.tension is not None:
+            e = e + self.tension * jnp.abs(zp)
+        if self.bending is not None:
+            e = e + self.bending * _curvature_density(zp, zpp)
+        return e
+
+    def mean_tension(self):
+        return 0.0 if self.tension is None else jax.lax.stop_gradient(jnp.mean(self.tension))
+
+    def mean_bending(self):
+        return 0.0 if self.bending is None else jax.lax.stop_gradient(jnp.mean(self.bending))
+
+    def max_bending(self):
+        return 0.0 if self.bending is None else jnp.max(self.bending)
+
+
+def make_cable(tension, bending) -> RimCable | None:
+    """A :class:`RimCable` from resolved per-node arrays (None: absent); None when both are."""
+    if tension is None and bending is None:
+        return None
+    return RimCable(tension, bending)
