@@ -529,11 +529,12 @@ def _energy_descent(grid, mat, w0, max_steps, kind="dead", load=None, gamma=None
     return unpack(sol.value), sol.stats["num_steps"]
 
 
-def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, cable=None):
+def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, cable=None, radius=1.0):
     """Navier pair blocks at a flat uniform state; a non-uniform clamping mask is replaced
     by its mean weight `cbar` (the preconditioner is then approximate and GMRES absorbs the
     difference in the boundary rows). A rim cable (:class:`RimCable`) enters with its mean
-    line tension and bending stiffness."""
+    line tension and bending stiffness, linearised at a circle of `radius` (the start's mean
+    rim radius: the bending stiffness ``K m⁴/R³`` changes fast with it)."""
     if cable is None:
         return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype)
     cable = _as_cable(cable)
@@ -541,19 +542,19 @@ def _preconditioner(grid, cbar, free, B_ref, p_ref, dtype, cable=None):
         return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype, cable.mean_tension())
     return NavierPreconditioner.build(grid, B_ref, p_ref, 0.0 if free else cbar, free, dtype,
                                       rim_response=cable_pair_response(grid, cable.mean_tension(),
-                                                                       cable.mean_bending(), dtype))
+                                                                       cable.mean_bending(), dtype, radius))
 
 
-def cable_pair_response(grid, tension, bending, dtype):
+def cable_pair_response(grid, tension, bending, dtype, radius=1.0):
     """``(α, β)`` per Fourier mode of the rim force of a uniform cable (`tension` Γ, `bending`
-    K) linearised at the unit circle: ``Û e^{imθ} ↦ α_m Û e^{imθ} + β_m conj(Û) e^{i(2-m)θ}``
+    K) linearised at the circle of `radius` (default: the unit circle): ``Û e^{imθ} ↦ α_m Û e^{imθ} + β_m conj(Û) e^{i(2-m)θ}``
     (the form every rotation-invariant real-linear rim operator takes; `navier_blocks`).
     Measured on the discrete force itself (two forward products per mode), so the grid's
     shortest waves and the self-paired modes are exact: the preconditioner stays the exact
     inverse of the flat operator with a cable."""
     n = grid.n_theta
     cab = RimCable(jnp.full(n, tension, dtype), jnp.full(n, bending, dtype))
-    x0 = _vec(grid.xi[0]).astype(dtype)
+    x0 = (radius * _vec(grid.xi[0])).astype(dtype)
     th = jnp.asarray(grid.theta, dtype)
     ms = jnp.arange(n)
     e = jnp.exp(1j * ms[:, None] * th[None, :])  # (n, n): mode m at the nodes
@@ -615,7 +616,7 @@ class _RimData(eqx.Module):
 
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, rtol, max_steps, solver, B_eff, nbar, resolution_tol=1e-6,
-                           mode="cond"):
+                           mode="cond", tol_scale=1.0):
     dtype = mat.g.dtype
     mask, wb, follower, tparams, free, gamma = rim.mask, rim.wb, rim.follower, rim.tparams, rim.free, rim.gamma
     descend = rim.descend
@@ -623,7 +624,8 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, rtol, max_steps, solver
     if not solver.is_dense():
         p_ref = lax.stop_gradient(mat.eos(nbar))
         B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * mat.p0 / p_ref)
-        pre = _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gamma)
+        radius = None if gamma is None else lax.stop_gradient(jnp.mean(jnp.abs(grid.partial_theta(w0[:1])[0])))
+        pre = _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gamma, radius)
 
     def P_args(a):
         mat_, wb_, tp_, gam_ = a
@@ -637,7 +639,7 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, rtol, max_steps, solver
     # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
     # r ≈ π/(4 n_r)): measured 1.9e-10 at 32×64, 2.9e-9 at 64×128
     eps = float(jnp.finfo(dtype).eps)
-    tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_r**4)
+    tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_r**4) * tol_scale
 
     def diagnose(w, lam):
         F = grid.jacobian(w)
@@ -690,6 +692,58 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, rtol, max_steps, solver
     out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res_coll, result, steps, descent_steps,
                                   jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol, tol,
                                   bres, lam, trunc)
+    return out, ok, lam_rel, tol
+
+
+def _bending_tol_scale(grid, cable, p0) -> float:
+    """The factor by which a bending cable raises the roundoff floor of the collocated
+    residual: ``1 + K (n_θ/2)² / p0``, the ratio of the rim's bending stiffness ``K m⁴`` to
+    the bulk's ``p0 m²`` at the grid's shortest rim wave, by which the condition number of
+    the system grows (measured at 32×64: Newton stalls at 1e-8 with K = 0.016, over the bare
+    floor 2.3e-9). Rounded up to a power of two, so that a continuation in K reuses one
+    compiled solve; 1 when K is traced (the strict floor)."""
+    if cable is None or cable.bending is None or not is_concrete(cable.bending) or not is_concrete(p0):
+        return 1.0
+    k = float(np.max(np.asarray(cable.bending))) * (grid.n_theta / 2) ** 2 / float(p0)
+    return float(2.0 ** np.ceil(np.log2(1.0 + k)))
+
+
+#: the bending continuation: the first stiffness as a fraction of the target, the largest
+#: ratio between steps, and the most solves it may take
+_BENDING_CONTINUATION = (1 / 256, 4.0, 16)
+
+
+def _bending_continuation(core, rim, out, ok, lam_rel, tol):
+    """Follow the equilibrium in the bending stiffness when Newton from the isothermal start
+    fails with a bending cable: ``K → s K`` from ``s = 1/256`` to 1, each solve a Newton from
+    the last (the same compiled core: K is data), the ratio ×4 (×2, ×√2 after a failed step).
+    Near a rim point of high curvature a small K already moves the rim far (K = 0.001 moved a
+    16×32 rim by 2% of its radius), beyond the basin of Newton's method from the bare start;
+    each step of the ladder stays inside it. Returns the first solve's results when the
+    ladder does not reach K."""
+    first, ratio, budget = _BENDING_CONTINUATION
+    full = rim.gamma.bending
+    steps = out.num_steps
+
+    def at(scale, w_start):
+        rim_s = eqx.tree_at(lambda r: r.gamma.bending, rim, full * scale)
+        return core("newton", rim_s) if w_start is None else core("newton", rim_s, w_start)
+
+    s_done, w_done = 0.0, None
+    s_try = first
+    for _ in range(budget):
+        o, k, lr, t = at(s_try, w_done)  # the first from the isothermal start
+        steps = steps + o.num_steps
+        if bool(k):
+            s_done, w_done = s_try, o.w.values
+            if s_done >= 1.0:
+                return eqx.tree_at(lambda x: x.num_steps, o, steps), k, lr, t
+            s_try = min(1.0, s_done * ratio)
+        else:
+            if w_done is None:
+                break  # not even the smallest stiffness: leave it to the descent
+            ratio = max(ratio ** 0.5, 1.1)
+            s_try = min(1.0, s_done * ratio)
     return out, ok, lam_rel, tol
 
 
@@ -775,12 +829,17 @@ def disk_equilibrium(
     kind = _descent_kind(bc)
     rim = _RimData(jnp.asarray(mask), wb, tparams, gamma, follower, free, _mean_clamp(mask), kind)
 
-    def core(mode):
-        return _disk_equilibrium_core(grid, mat, rim, w0, rtol, max_steps, solver, B_eff, nbar,
-                                      float(resolution_tol), mode)
+    def core(mode, rim_=rim, w0_=w0, solver_=solver):
+        return _disk_equilibrium_core(grid, mat, rim_, w0_, rtol, max_steps, solver_, B_eff, nbar,
+                                      float(resolution_tol), mode, _bending_tol_scale(grid, gamma, mat.p0))
 
     if all_concrete(mat, rim, w0):
         out, ok, lam_rel, tol = core("newton")
+        if not bool(ok) and gamma is not None and gamma.bending is not None and fallback is not False:
+            cont_solver = solver if solver.is_dense() else KrylovCollocation(
+                solver.rtol, max(solver.restart, _FALLBACK_RESTART), solver.max_restarts)
+            out, ok, lam_rel, tol = _bending_continuation(
+                lambda mode, *a: core(mode, *a, solver_=cont_solver), rim, out, ok, lam_rel, tol)
         if not bool(ok) and kind and fallback is not False:
             first_steps = out.num_steps
             out, ok, lam_rel, tol = core("fallback")
