@@ -96,7 +96,7 @@ def test_gradient_in_bending_and_line_tension_matches_central_differences():
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", asj.ResolutionWarning)
-        assert_grad_matches_central_fd(loss, jnp.array([0.2, 0.05, 0.1]), h=1e-5, rtol=1e-6)
+        assert_grad_matches_central_fd(loss, jnp.array([0.02, 0.005, 0.1]), h=1e-6, rtol=1e-6)
 
 
 @pytest.mark.parametrize("clamp,free", [(0.0, True), (0.4, False)])

@@ -501,6 +501,24 @@ def test_line_tension_keys_build_a_rim_cable(tmp_path):
     assert bc == cli._make_model(cfg, grid).options.boundary  # hashable and equal: one compile per config
 
 
+def test_bending_keys_build_a_bending_cable(tmp_path):
+    """`model.bending` (and `_rate`): Free(bending=K0 + K̇ t); a negative stiffness, or one that
+    a rate drives negative before t_end, is refused naming the key."""
+    grid = asj.DiskGrid(8, 16)
+    cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nbending = 0.01\n"), "run")
+    assert float(cli._make_model(cfg, grid).options.boundary.bending) == 0.01
+    cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nline_tension = 0.1\nbending = 0.01\n"
+                                       "bending_rate = 0.02\n"), "run")
+    bc = cli._make_model(cfg, grid).options.boundary
+    assert abs(float(bc(0.5).bending) - 0.02) < 1e-15 and float(bc(0.5).line_tension) == 0.1
+    with pytest.raises(ConfigError, match="bending"):
+        load_config(_write(tmp_path, "[model]\nmechanics = true\nbending = -0.01\n"), "run")
+    with pytest.raises((ConfigError, ValueError), match="bending_rate"):
+        cfg = load_config(_write(tmp_path, "[model]\nmechanics = true\nbending = 0.01\nbending_rate = -1.0\n"
+                                           "[time]\nt_end = 1.0\n"), "run")
+        cli._make_model(cfg, grid)
+
+
 @pytest.mark.slow
 def test_the_germband_tube_config_runs(tmp_path):
     """The shipped germband-on-a-tube config: a band around the circumference lengthens the

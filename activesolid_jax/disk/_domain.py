@@ -19,20 +19,26 @@ DYNAMICS_RESIDUAL_TOL = 1e-2
 
 
 class RampedCable:
-    """``t ↦ Free(line_tension=Γ0 + Γ̇ t)``: a rim cable ramped in time (a hashable callable, so
-    that a jitted run compiles once per value)."""
+    """``t ↦ Free(line_tension=Γ0 + Γ̇ t, bending=K0 + K̇ t)``: a rim cable ramped in time (a
+    purse string that contracts or stiffens over the movie; a hashable callable, so that a
+    jitted run compiles once per value)."""
 
-    def __init__(self, gam0: float, gdot: float):
-        self.gam0, self.gdot = gam0, gdot
+    def __init__(self, gam0: float, gdot: float, k0: float = 0.0, kdot: float = 0.0):
+        self.gam0, self.gdot, self.k0, self.kdot = gam0, gdot, k0, kdot
 
     def __call__(self, t):
-        return Free(line_tension=self.gam0 + self.gdot * t)
+        if self.k0 == 0 and self.kdot == 0:
+            return Free(line_tension=self.gam0 + self.gdot * t)
+        return Free(line_tension=self.gam0 + self.gdot * t, bending=self.k0 + self.kdot * t)
+
+    def _key(self):
+        return (self.gam0, self.gdot, self.k0, self.kdot)
 
     def __eq__(self, other):
-        return isinstance(other, RampedCable) and (self.gam0, self.gdot) == (other.gam0, other.gdot)
+        return isinstance(other, RampedCable) and self._key() == other._key()
 
     def __hash__(self):
-        return hash((self.gam0, self.gdot))
+        return hash(self._key())
 
 
 class DiskDomain(AbstractDomain):
@@ -49,23 +55,30 @@ class DiskDomain(AbstractDomain):
                          "(units of p0 × length; docs/theory.md 'The free rim')"),
         "line_tension_rate": (float, 0.0, None, "dΓ/dt of the rim cable (Γ(t) = line_tension + "
                               "line_tension_rate t; must stay ≥ 0 up to t_end)"),
+        "bending": (float, 0.0, 0.0, "disk, free rim, mechanics: the rim cable's bending stiffness K at t = 0, "
+                    "rim energy ∮(Γ + ½Kκ²) ds (units of p0 × length³; docs/theory.md 'The bending cable')"),
+        "bending_rate": (float, 0.0, None, "dK/dt of the rim cable (K(t) = bending + bending_rate t; must stay "
+                         "≥ 0 up to t_end)"),
     }
     design_problems = ("shape",)
 
     def check_config(self, config):
         m = config["model"]
-        if m["line_tension"] or m["line_tension_rate"]:
-            need = ("`model.boundary` = 'free'" if m["boundary"] == "clamped"
-                    else "`model.mechanics` = true" if not m["mechanics"] else None)
-            if need is not None:
-                raise ValueError(f"`model.line_tension` / `model.line_tension_rate` (a rim cable) need {need}")
-            t_end = config.get("time", {}).get("t_end")
-            if t_end is not None and m["line_tension"] + m["line_tension_rate"] * t_end < 0:
-                raise ValueError(f"`model.line_tension_rate` = {m['line_tension_rate']} makes the line tension "
-                                 f"negative before `time.t_end` = {t_end} (a cable pulls: Γ ≥ 0)")
-        if config.get("cells", {}).get("n_cells") and m["line_tension_rate"]:
-            raise ValueError("`cells.n_cells` with `model.line_tension_rate` ≠ 0: the cells' rim tension is fixed in "
-                             "time; use a constant `model.line_tension`")
+        for key, what in (("line_tension", "line tension (a cable pulls: Γ ≥ 0)"),
+                          ("bending", "bending stiffness (K ≥ 0)")):
+            if m[key] or m[f"{key}_rate"]:
+                need = ("`model.boundary` = 'free'" if m["boundary"] == "clamped"
+                        else "`model.mechanics` = true" if not m["mechanics"] else None)
+                if need is not None:
+                    raise ValueError(f"`model.{key}` / `model.{key}_rate` (a rim cable) need {need}")
+                t_end = config.get("time", {}).get("t_end")
+                if t_end is not None and m[key] + m[f"{key}_rate"] * t_end < 0:
+                    raise ValueError(f"`model.{key}_rate` = {m[f'{key}_rate']} makes the {what.split(' (')[0]} "
+                                     f"negative before `time.t_end` = {t_end} ({what.split('(')[1]}")
+        if config.get("cells", {}).get("n_cells") and (m["line_tension_rate"] or m["bending"] or m["bending_rate"]):
+            raise ValueError("`cells.n_cells` with `model.line_tension_rate` ≠ 0 or a `model.bending` cable: the "
+                             "cells' rim has a fixed line tension and no bending yet; use a constant "
+                             "`model.line_tension`")
 
     def grid_from_metadata(self, meta: dict) -> DiskGrid:
         return DiskGrid(int(meta["n_r"]), int(meta["n_theta"]))
@@ -107,10 +120,11 @@ class DiskDomain(AbstractDomain):
         # cable `line_tension`, ramped at `line_tension_rate` (docs/cli.md)
         if model["boundary"] == "clamped":
             return DiskOptions(boundary=Clamped(grid.xi[0]))
-        if model["line_tension_rate"]:
-            return DiskOptions(boundary=RampedCable(float(model["line_tension"]), float(model["line_tension_rate"])))
-        if model["line_tension"]:
-            return DiskOptions(boundary=Free(line_tension=float(model["line_tension"])))
+        if model["line_tension_rate"] or model["bending_rate"]:
+            return DiskOptions(boundary=RampedCable(float(model["line_tension"]), float(model["line_tension_rate"]),
+                                                    float(model["bending"]), float(model["bending_rate"])))
+        if model["line_tension"] or model["bending"]:
+            return DiskOptions(boundary=Free(line_tension=float(model["line_tension"]), bending=float(model["bending"])))
         return DiskOptions()
 
     def area_is_free(self, options: DiskOptions) -> bool:

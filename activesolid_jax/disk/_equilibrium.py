@@ -849,7 +849,7 @@ def disk_equilibrium(
     loaded = not isinstance(bc, Free)
     # a failed solve is diagnosed on its last iterate: a rim that crossed itself (a crease
     # into itself) has no equilibrium in this model, and no grid or step count will find one
-    if is_concrete(ok) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
+    if is_concrete(ok) and is_concrete(out.w.values) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
         try:
             failed = diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded, converged=False)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # a folded iterate's moduli can be NaN
