@@ -46,6 +46,10 @@ LOPATINSKII_WEAK = 0.08
 #: a compressed rim whose max |curvature| × mean radius exceeds this counts as creased (a
 #: circle: 1; resolved random patterns stay below 8, creasing ones reach 20-100)
 CREASE_CURVATURE = 8.0
+#: the bending stiffness the diagnosis advises for a creased disk rim, in units of p0 R³: on the
+#: strong plane-wave patterns of benchmarks/bench_robust.py (hoop stress σ_tt/p from -0.37 to
+#: -0.70) K = 0.003 or 0.01 made 7 of 10 creasing cases converge spectrally (RESULTS.md)
+BENDING_ADVICE = 0.01
 #: the error "is at the rim" when r* is at least this label radius
 RIM_RADIUS = 0.8
 #: a failed solve whose last iterate's rim crosses itself stops `refine=True` on grids of at
@@ -103,8 +107,9 @@ class RimDiagnosis(eqx.Module):
     def _remedy(self) -> str:
         if self.rim is not None:  # the tube has no rim cable yet
             return "clamp the rim (Clamped, Mixed) or use a smoother tension pattern"
-        cable = "Traction(..., line_tension=Γ)" if self.loaded else "boundary=Free(line_tension=Γ)"
-        return f"add a rim line tension ({cable}) or clamp the rim"
+        cable = "Traction(..., bending=K)" if self.loaded else "boundary=Free(bending=K)"
+        return (f"add a bending cable ({cable}; K ≥ {BENDING_ADVICE:g} p0 R³ resolved 7 of 10 strongly creasing "
+                "patterns, hoop stress σ_tt/p down to -0.7) or clamp the rim")
 
     def _point(self, radius, theta) -> str:
         if self.rim is not None:

@@ -137,3 +137,32 @@ def test_negative_or_nan_cable_data_name_the_argument(kw, name):
     grid = asj.DiskGrid(8, 16)
     with pytest.raises(ValueError, match=f"`{name}`"):
         asj.equilibrium(grid, _uniform(grid, 1.0), bulk_modulus=2.0, options=asj.DiskOptions(boundary=asj.Free(**kw)))
+
+
+@pytest.mark.slow
+def test_bending_regularises_a_crease_that_the_bare_rim_cannot_resolve():
+    """Strong plane-wave case 2 of benchmarks/bench_robust.py (seed 6002, max|μ| 0.73): on
+    32×64 the bare free rim creases (diagnosed); with a bending cable K = 0.003 (K/(p0 R³),
+    R ≈ 1) the estimate falls ≥ 10× on the doubling to 64×128 and the two-grid error agrees
+    with the 32×64 estimate within 10×: a spectrally converging equilibrium."""
+    from helpers import plane_wave_disk_metric
+    rng = np.random.default_rng(2026 + 1)
+    draws = [(float(rng.uniform(0.6, 0.9)), float(rng.uniform(0.05, 0.5))) for _ in range(3)]
+    mm, lam = draws[2]
+    grid, fine = asj.DiskGrid(32, 64), asj.DiskGrid(64, 128)
+    gc, gf = plane_wave_disk_metric(grid, 6002, mm, lam), plane_wave_disk_metric(fine, 6002, mm, lam)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bare = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False)
+        assert bare.diagnosis is not None and bare.diagnosis.creased
+        bc = asj.Free(bending=0.003)
+        ec = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(boundary=bc))
+        assert bool(ec.converged)
+        start = ec.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
+        ef = de.disk_equilibrium(fine, gf, bulk_modulus=2.0, throw=False, boundary=bc, initial=start)
+    assert bool(ef.converged)
+    wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
+    two = float(jnp.max(jnp.abs(ec.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
+    rc, rf = float(ec.resolution), float(ef.resolution)
+    assert rf <= 0.1 * rc and 0.1 * rc <= two <= 10 * rc
+    assert ef.diagnosis is None or not ef.diagnosis.creased
