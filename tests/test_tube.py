@@ -8,6 +8,8 @@ cylindrical pull-back; the plots. The long ones are `slow`."""
 
 import jax
 import jax.numpy as jnp
+import time
+
 import numpy as np
 import pytest
 
@@ -340,14 +342,23 @@ def test_rim_conditions_refuse_bad_input_by_name():
         asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions((tube.Traction(1j), tube.Free())))
     with pytest.raises(ValueError, match="different `period`"):
         asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions((tube.Clamped(3.0), tube.Clamped(3.5))))
-    with pytest.raises(ValueError, match="`period` must be positive"):
+    with pytest.raises(ValueError, match="`position` must be positive"):
         asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Clamped(-1.0)))
     with pytest.raises(ValueError, match="`traction` must have shape"):
         asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Traction(np.zeros(5))))
     with pytest.raises(ValueError, match="`clamped` weights must lie in"):
         asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Mixed(np.full(16, 2.0), 3.0)))
-    with pytest.raises(TypeError, match="the disk's boundary classes do not apply"):
-        tube.TubeOptions(asj.Free())
+    # one family: the top-level conditions are the tube's; one the tube has no meaning for is refused by name
+    assert tube.TubeOptions(asj.Free()).rims == (tube.Free(), tube.Free()) and asj.Clamped is tube.Clamped
+    with pytest.raises(TypeError, match="StressTraction is not available on a TubeGrid"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(asj.StressTraction(jnp.eye(2))))
+    # "one condition stands for both rims" with a clamp: both rims on Im w = 0, refused at once
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match="both rims are held at the same axial position"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Clamped(C)))
+    assert time.perf_counter() - t0 < 1.0
+    with pytest.raises(ValueError, match="rims do not support yet"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Free(bending=0.1)))
     with pytest.raises(ValueError, match="`solver` must be one of"):
         tube.TubeOptions(solver="lu")
     # refinement: its options, rim data that cannot follow the grid, traced inputs (all before any solve)

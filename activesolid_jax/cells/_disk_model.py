@@ -9,6 +9,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from .._validate import is_concrete
+
 from ..disk._grid import DiskGrid
 from ._disk import (DiskTiling, disk_cell_equilibrium, disk_flip_interfaces, disk_lattice_density, disk_lattice_labels,
                     disk_tensions_from_metric, disk_tiling)
@@ -184,17 +186,18 @@ class DiskCells(AbstractCellModel):
         """A clamped rim holds the rim vertices where the continuum's ``Clamped`` does; a free rim
         with a constant cable ``Γ > 0`` gives the cells that rim tension (else the default, the
         tension the metric gives across the rim). Other conditions are refused."""
-        from .. import disk as _disk_domain
-
         b = "free" if options is None else options.boundary
-        if isinstance(b, _disk_domain.Clamped):
+        if isinstance(b, str) and b == "free":
+            return {"rim": "free"}, None
+        if b.clamps and b.energy == "clamped":  # a fully held rim
             return {"rim": "clamped", "rim_position": b.position}, None
-        if isinstance(b, _disk_domain.Free):
+        if not b.clamps and not b.loaded:  # a free rim
+            if not (is_concrete(b.bending) and np.all(np.asarray(b.bending) == 0)):
+                raise ValueError("cells: the run's rim carries a bending cable (`bending`), which the cells' rim has "
+                                 "not yet; give the cells a line tension alone")
             gam = np.asarray(b.line_tension, float)
             if gam.ndim == 0 and float(gam) > 0:
                 return {"rim": "free"}, float(gam)
-            return {"rim": "free"}, None
-        if isinstance(b, str) and b == "free":
             return {"rim": "free"}, None
         raise ValueError(f"cells: the run's rim condition {b!r} has no cell counterpart (a free rim with a constant "
                          "cable, or a clamped rim)")

@@ -129,7 +129,7 @@ class DiskDomain(AbstractDomain):
 
     def area_is_free(self, options: DiskOptions) -> bool:
         bc = boundary_at(options.boundary, 0.0)
-        return isinstance(bc, Free) or (isinstance(bc, str) and bc == "free")
+        return (isinstance(bc, str) and bc == "free") or bc.frees_area
 
     def mechanics(self, grid, g, density, model, warm=None, t=None):
         bc = boundary_at(self.check_options(model.options, "model.options").boundary, jnp.zeros((), g.dtype) if t is None else jnp.asarray(t, g.dtype))

@@ -66,46 +66,15 @@ from .._resolution import default_resolution_tol, interpolate_field, report_reso
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
-from .._cable import RimCable, _curvature_density, make_cable
+from .._cable import RimCable, _curvature_density
+from .._rim_conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
+from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
+
+AbstractBoundary = AbstractRim  # the disk's name for the family's base class
 from .._tolerances import tolerance
 
 
 # ------------------------------------------------------------ boundary conditions
-def _boundary_field(grid: DiskGrid, value, name, trailing, dtype):
-    if callable(value):
-        value = value(grid.theta)
-    value = jnp.asarray(value)
-    if trailing == (2,) and (jnp.iscomplexobj(value) or value.ndim == 1):  # complex positions / loads
-        value = jnp.stack([value.real, value.imag], -1)
-    value = jnp.broadcast_to(value, (grid.n_theta,) + trailing) if value.ndim < 1 + len(trailing) else value
-    if value.shape != (grid.n_theta,) + trailing:
-        raise ValueError(f"`{name}` must have shape {(grid.n_theta,) + trailing} (one value per boundary node), "
-                         f"got {value.shape}")
-    value = value.astype(dtype)
-    return _fail(value, ~jnp.all(jnp.isfinite(value)), f"`{name}` contains NaN or infinite values")
-
-
-class AbstractBoundary(eqx.Module):
-    """A mechanical boundary condition on the disk's rim."""
-
-    @abc.abstractmethod
-    def resolve(self, grid: DiskGrid, dtype):
-        """Return ``(clamped_mask, w_b, traction_fn)``; ``traction_fn(F_b)`` is the nominal load."""
-
-    def cable(self, grid: DiskGrid, dtype):
-        """The rim's cable (:class:`~activesolid_jax._cable.RimCable`: line tension ``Γ`` and
-        bending stiffness ``K`` per boundary node ``(n_theta,)``), or None (no cable)."""
-        def field(name, what):
-            v = getattr(self, name, None)
-            if v is None or (not callable(v) and is_concrete(v) and np.all(np.asarray(v) == 0)):
-                return None
-            f = _boundary_field(grid, v, name, (), dtype)
-            return _fail(f, jnp.any(f < 0), f"`{name}` must be non-negative ({what}), got min {name} < 0")
-
-        return make_cable(field("line_tension", "a cable pulls; Γ ≥ 0"),
-                          field("bending", "a bending stiffness K ≥ 0 resists curvature"))
-
-
 def _rim_theta_derivative(grid, f):
     """``∂_θ`` of a complex sample on the rim nodes (the grid's Fourier derivative)."""
     return grid.partial_theta(f[None, :])[0]
@@ -181,111 +150,6 @@ def cable_force(grid, w_b, cable):
 def cable_energy(grid, w_b, cable):
     """``∮ (Γ + ½Kκ²) ds`` of the rim `w_b` (trapezoidal rule, spectrally exact for smooth rims)."""
     return _rim_energy_of(grid, _as_cable(cable))(w_b)
-
-
-class Free(AbstractBoundary):
-    """Traction-free boundary, ``σ^tot·n = 0`` (the default), optionally with a marginal
-    cable: a line tension `line_tension` ``Γ ≥ 0`` along the rim (the supracellular
-    actomyosin cable of tissue margins and wound edges), in units of ``p0`` (a force; ``p0``
-    is the tension scale of the metric, docs/theory.md "The free rim"). ``Γ`` is a number,
-    one value per boundary node ``(n_theta,)`` or a callable of the nodes' Lagrangian angle
-    θ (a function of the rim's material arclength). The rim condition is then
-    ``P·N = ∂_θ(Γ t̂)`` (``t̂`` the physical unit tangent): on a circle the Laplace law
-    ``σ^tot_nn = -Γ/R``. A cable penalises the rim's curvature and regularises the crease of
-    a free rim under hoop compression.
-
-    `bending` ``K ≥ 0``: the cable's bending stiffness (units ``p0 × length³``; a number, one
-    value per node or a callable of θ): the rim energy becomes ``∮ (Γ + ½Kκ²) ds`` with ``κ``
-    the rim's curvature (docs/theory.md "The bending cable"). It penalises curvature, which a
-    line tension does not, and so holds a rim under hoop compression from creasing: a crease
-    tip is a cusp, whose ``∮ κ² ds`` diverges. On a circle bending acts as the line tension
-    ``Γ - K/(2R²)``."""
-
-    line_tension: object = 0.0
-    bending: object = 0.0
-
-    def resolve(self, grid, dtype):
-        zero = jnp.zeros((grid.n_theta, 2), dtype)
-        return np.zeros(grid.n_theta, bool), zero, lambda F: zero
-
-
-class Traction(AbstractBoundary):
-    """Dead load ``t(θ)``: force per unit Lagrangian arc length on the boundary node at angle θ.
-
-    `traction`: array ``(n_theta, 2)`` (Cartesian) or complex ``(n_theta,)``, or a callable of
-    the node angles. Units: ``p0 × (Lagrangian length)``. Must have zero net force and torque
-    (checked before the solve, on the reference rim ξ = e^{iθ}). `line_tension` and `bending`:
-    a rim cable as in :class:`Free`.
-    """
-
-    traction: object
-    line_tension: object = 0.0
-    bending: object = 0.0
-
-    def resolve(self, grid, dtype):
-        t = _boundary_field(grid, self.traction, "traction", (2,), dtype)
-        return np.zeros(grid.n_theta, bool), jnp.zeros((grid.n_theta, 2), dtype), lambda F: t
-
-
-class StressTraction(AbstractBoundary):
-    """Follower load ``σ̄·n`` of a uniform symmetric Cauchy stress `stress` (2×2, units ``p0``)
-    on the current boundary; the exact solution for uniform ``g`` is a homogeneous deformation."""
-
-    stress: object
-
-    def resolve(self, grid, dtype):
-        s = jnp.asarray(self.stress, dtype)
-        if s.shape != (2, 2):
-            raise ValueError(f"`stress` must have shape (2, 2), got {s.shape}")
-        s = _fail(s, jnp.abs(s[0, 1] - s[1, 0]) > 1e-12 * (1 + jnp.max(jnp.abs(s))), "`stress` must be symmetric")
-        N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(dtype)
-
-        def t(F):
-            J = det2(F)
-            return J[:, None] * jnp.einsum("ab,kcb,kc->ka", s, inv2(F), N)  # J σ̄ F⁻ᵀ N
-
-        return np.zeros(grid.n_theta, bool), jnp.zeros((grid.n_theta, 2), dtype), t
-
-
-class Clamped(AbstractBoundary):
-    """Prescribed boundary positions ``w = w_b`` (complex ``(n_theta,)`` or callable of θ)."""
-
-    position: object
-
-    def resolve(self, grid, dtype):
-        wb = _boundary_field(grid, self.position, "position", (2,), dtype)
-        zero = jnp.zeros((grid.n_theta, 2), dtype)
-        return np.ones(grid.n_theta, bool), wb, lambda F: zero
-
-
-class Mixed(AbstractBoundary):
-    """Clamped (``w = position``) where `clamped` holds, traction `traction` (dead load, default
-    zero) elsewhere.
-
-    `clamped` is a boolean ``(n_theta,)`` mask, or weights ``c ∈ [0, 1]`` (array or callable
-    of θ). With weights the boundary row is ``c·(w - w_b)·p0 + (1 - c)·(P·N - t) = 0``, a
-    smooth clamped-to-free transition (an elastic-foundation blend). A sharp mask gives
-    the classical mixed problem, whose stresses are singular where clamped meets free:
-    the collocation system is still solved exactly, but spectral accuracy is lost near
-    those points (``residual`` reports it; ``converged`` uses the collocation residual).
-    """
-
-    clamped: object
-    position: object
-    traction: object = None
-
-    def resolve(self, grid, dtype):
-        c = self.clamped(np.asarray(grid.theta)) if callable(self.clamped) else self.clamped
-        c = np.asarray(c)
-        if c.shape != (grid.n_theta,):
-            raise ValueError(f"`clamped` must be a mask or weights of shape ({grid.n_theta},), got {c.shape}")
-        c = c.astype(float)
-        if np.any(~np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
-            raise ValueError("`clamped` weights must lie in [0, 1]")
-        wb = _boundary_field(grid, self.position, "position", (2,), dtype)
-        t = (jnp.zeros((grid.n_theta, 2), dtype) if self.traction is None
-             else _boundary_field(grid, self.traction, "traction", (2,), dtype))
-        return c, wb, lambda F: t
 
 
 def _resolve_boundary(boundary):
@@ -469,21 +333,6 @@ _FALLBACK_RESTART = 60
 #: (the energy-descent fallback applies): "dead" (Free, Traction), "clamped" (Clamped),
 #: "follower" (StressTraction with an isotropic σ̄ = s I, potential ``s ∫ J``)
 _CONSERVATIVE = ("dead", "clamped", "follower")
-
-
-def _descent_kind(bc) -> str:
-    """Which energy the rim `bc` has (see :data:`_CONSERVATIVE`), or "" when its load is
-    not conservative (a blended or partial clamp, an anisotropic follower load, or a traced
-    σ̄): those keep the globalised Newton solve alone."""
-    if isinstance(bc, (Free, Traction)):
-        return "dead"
-    if isinstance(bc, Clamped):
-        return "clamped"
-    if isinstance(bc, StressTraction) and is_concrete(bc.stress):
-        s = np.asarray(bc.stress, float)
-        if s.shape == (2, 2) and s[0, 1] == 0 and s[1, 0] == 0 and s[0, 0] == s[1, 1]:
-            return "follower"
-    return ""
 
 
 _CLAMP_SPRING = 4.0
@@ -801,10 +650,11 @@ def disk_equilibrium(
     g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
     dtype = g.dtype
     bc = _resolve_boundary(boundary)
-    mask, wb, tfn = bc.resolve(grid, dtype)
-    gamma = bc.cable(grid, dtype)  # its rim stiffness (Γ m², K m⁴) is in the Navier preconditioner (navier_blocks)
+    data = bc.resolve(grid, dtype)
+    mask, wb, tfn = data.weight, data.position, data.load
+    gamma = data.cable  # its rim stiffness (Γ m², K m⁴) is in the Navier preconditioner (navier_blocks)
     free = not bool(np.any(np.asarray(mask) > 0))
-    if free and isinstance(bc, Traction):
+    if free and not bc.follower:
         _check_balanced_traction(grid, tfn(None))
     nbar = grid.mean(density)
     B_eff = mat.stability(nbar, free, "with a free (or traction) boundary, clamp part of the rim instead")
@@ -824,9 +674,9 @@ def disk_equilibrium(
         w0 = jnp.asarray(initial.values if isinstance(initial, DiskMap) else initial).astype(jnp.result_type(dtype, 1j))
         grid.check_field(w0, "initial")
     # the load enters the jitted core as data: a dead load array, or σ̄ for a follower load
-    follower = isinstance(bc, StressTraction)
+    follower = bc.follower
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
-    kind = _descent_kind(bc)
+    kind = bc.descent_kind() if bc.descent_kind() in _CONSERVATIVE else ""
     rim = _RimData(jnp.asarray(mask), wb, tparams, gamma, follower, free, _mean_clamp(mask), kind)
 
     def core(mode, rim_=rim, w0_=w0, solver_=solver):
@@ -846,7 +696,7 @@ def disk_equilibrium(
             out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first_steps)
     else:
         out, ok, lam_rel, tol = core("cond" if fallback else "newton")
-    loaded = not isinstance(bc, Free)
+    loaded = bc.loaded
     # a failed solve is diagnosed on its last iterate: a rim that crossed itself (a crease
     # into itself) has no equilibrium in this model, and no grid or step count will find one
     if is_concrete(ok) and is_concrete(out.w.values) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
@@ -969,14 +819,14 @@ def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype
     p0 = jnp.asarray(p0, dtype)
     eos = resolve_eos(None, bulk_modulus, p0)
     bc = _resolve_boundary(boundary_at(boundary, jnp.zeros((), dtype)))
-    mask = bc.resolve(grid, dtype)[0]
+    data = bc.resolve(grid, dtype)
+    mask = data.weight
     free = not bool(np.any(np.asarray(mask) > 0))
     nbar = lax.stop_gradient(grid.mean(density))
     p_ref = lax.stop_gradient(eos(nbar))
     B_eff = lax.stop_gradient(jax.grad(lambda n: eos(n) / p0)(nbar))
     B_ref = jnp.maximum(B_eff, 0.51 if free else 1e-3) * lax.stop_gradient(p0) / p_ref
-    return lax.stop_gradient(_preconditioner(grid, _mean_clamp(mask), free, B_ref, p_ref, dtype,
-                                             bc.cable(grid, dtype)))
+    return lax.stop_gradient(_preconditioner(grid, _mean_clamp(mask), free, B_ref, p_ref, dtype, data.cable))
 
 
 def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, boundary, relax, pre, t=None):
@@ -1007,10 +857,10 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     def data(t_):
         """The boundary's data at time `t_`: mask, clamped positions, load, cable."""
         bc = _resolve_boundary(boundary_at(boundary, t_))
-        mask, wb, tfn = bc.resolve(grid, dtype)
-        follower = isinstance(bc, StressTraction)
-        tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
-        return mask, wb, follower, tparams, bc.cable(grid, dtype)
+        d = bc.resolve(grid, dtype)
+        follower = bc.follower
+        tparams = jnp.asarray(bc.stress, dtype) if follower else d.load(None)
+        return d.weight, d.position, follower, tparams, d.cable
 
     mask, wb, follower, tparams, gamma = data(t)
     free = not bool(np.any(np.asarray(mask) > 0))
@@ -1073,6 +923,18 @@ def _fields_from_w(grid, g, density, bulk_modulus, p0, w):
     n_phys = density / det2(F)
     p = eos(n_phys)
     return F, sigma, p, sigma - p[..., None, None] * jnp.eye(2, dtype=dtype), n_phys
+
+
+def _reference_load(grid, data, dtype):
+    """The rim load of the linear theory: the nominal traction at ``F = I`` (a follower load's
+    current normal is the Lagrangian one) plus a rim cable's force on the reference rim
+    ``ξ = e^{iθ}`` (to first order the cable is a dead load there: ``-(Γ - K/2) N`` for a
+    uniform cable)."""
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=dtype), (grid.n_theta, 2, 2))
+    t = data.load(eye)
+    if data.cable is not None:
+        t = t + cable_force(grid, _vec(grid.xi[0]).astype(dtype), data.cable)
+    return t
 
 
 def _load(grid, follower, tp, F):
@@ -1144,18 +1006,12 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     dn = check_scalar_field(grid, jnp.asarray(delta_n, dtype), "delta_n")
     B = jnp.asarray(bulk_modulus, dtype)
     bc = _resolve_boundary(boundary)
-    if isinstance(bc, StressTraction):
-        s = jnp.asarray(bc.stress, dtype)
-        N = jnp.stack([jnp.cos(grid.theta), jnp.sin(grid.theta)], -1).astype(dtype)
-        bc = Traction(N @ s.T)  # linear theory: current normal = Lagrangian normal
-    mask, wb, tfn = bc.resolve(grid, dtype)
+    data = bc.resolve(grid, dtype)
+    mask, wb = data.weight, data.position
     free = not bool(np.any(np.asarray(mask) > 0))
     B = _fail(B, ~(B > (0.5 if free else 0.0)), "`bulk_modulus` must be > 1/2 for a free or traction boundary "
               "(> 0 with clamping)")
-    tdata = tfn(None)
-    gamma = bc.cable(grid, dtype)
-    if gamma is not None:  # to first order the cable is a dead load on the reference rim: ∂_θ(Γ i e^{iθ})
-        tdata = tdata + cable_force(grid, _vec(grid.xi[0]).astype(dtype), gamma)
+    tdata = _reference_load(grid, data, dtype)
     u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free, solver,
                                        _mean_clamp(mask))
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
@@ -1266,10 +1122,8 @@ def airy_disk(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
     bc = _resolve_boundary(boundary)
     th = grid.theta
     N = jnp.stack([jnp.cos(th), jnp.sin(th)], -1).astype(dtype)
-    if isinstance(bc, StressTraction):
-        t = N @ jnp.asarray(bc.stress, dtype).T
-    elif isinstance(bc, (Free, Traction)):
-        t = bc.resolve(grid, dtype)[2](None)
+    if not bc.clamps:
+        t = _reference_load(grid, bc.resolve(grid, dtype), dtype)
     else:
         raise ValueError("`boundary`: the Airy form takes Free(), Traction or StressTraction; for clamped "
                          "or mixed boundaries use linear_disk_equilibrium (its `airy` field)")

@@ -81,7 +81,6 @@ def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -
     """The :class:`RimDiagnosis` of a tube equilibrium (eager; module docstring): `mat` the
     solve's :class:`~activesolid_jax._stress.Material`, `rims` its pair of rim conditions,
     `converged` False to diagnose the last iterate of a solve that failed."""
-    from ._rims import Clamped, Free, Mixed
 
     w = solution.w
     vals = w.values
@@ -97,7 +96,7 @@ def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -
     # the diagnosed rim: a free one that crosses itself, else the one with the smaller
     # surface-stability margin, else the one nearer the error
     stats = {r: rim_stats(grid, solution, A, r) for r in (0, 1)}
-    frees = [r for r in (0, 1) if not isinstance(rims[r], (Clamped, Mixed))]
+    frees = [r for r in (0, 1) if not rims[r].clamps]
     over = [r for r in frees if stats[r][2]]
     if over:
         rim_i = min(over, key=lambda r: float(np.min(stats[r][0])))
@@ -107,7 +106,7 @@ def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -
         rim_i = 0 if float(s[ks]) < 0.5 * grid.length else 1
     hoop, curvature, overlap, lop = stats[rim_i]
     free = rim_i in frees
-    loaded = not isinstance(rims[rim_i], Free)
+    loaded = rims[rim_i].loaded
 
     fold = _fold_min(F)
     ev_node = _acoustic_min(A)

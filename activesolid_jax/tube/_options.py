@@ -51,8 +51,8 @@ class TubeOptions(AbstractOptions):
             rims = (rims, rims)
         if not (isinstance(rims, (tuple, list)) and len(rims) == 2 and all(isinstance(r, AbstractRim) for r in rims)):
             raise TypeError("TubeOptions: `rims` must be one rim condition or a pair (rim 0, rim 1) of "
-                            "activesolid_jax.tube.Free(), Traction(t), Clamped(period, offset) or Mixed(...); got "
-                            f"{rims!r} (the disk's boundary classes do not apply to a tube)")
+                            "Free(), Traction(t), Clamped(period, offset) or Mixed(weights, period, ...) (the rim "
+                            f"conditions shared by every domain: activesolid_jax.Free, ...); got {rims!r}")
         self.rims = tuple(rims)
         self.solver = solver
         self.residual_tol = residual_tol

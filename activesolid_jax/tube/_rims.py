@@ -22,13 +22,14 @@ modes (fixed by ``mean h = 0``), and the rims' dead loads must have no net force
 
 from __future__ import annotations
 
-import abc
-
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .._rim_conditions import AbstractRim, Clamped, Free, Mixed, RimData, Traction, register_rim
 from .._validate import _fail, is_concrete
+from ._grid import TubeGrid
+
+__all__ = ["AbstractRim", "Clamped", "Free", "Mixed", "Traction", "holds_ring", "resolve_rims"]
 
 
 def _rim_field(grid, value, name, trailing, dtype):
@@ -57,88 +58,53 @@ def _period(value, name):
     return p
 
 
-class AbstractRim(eqx.Module):
-    """A mechanical condition on one rim of the tube (module docs)."""
-
-    @abc.abstractmethod
-    def resolve(self, grid, dtype):
-        """Return ``(c, offset, traction, period)``: the clamped weights ``(n_theta,)`` (numpy),
-        the clamped positions' periodic part and the dead load ``(n_theta, 2)``, and the
-        ring's period (None when no node is clamped)."""
+def _zero(grid, dtype):
+    return jnp.zeros((grid.n_theta, 2), dtype)
 
 
-class Free(AbstractRim):
-    """A traction-free rim, ``P·N = 0`` (the default)."""
+def _cable(rim, grid, dtype):
+    from ..disk._rims import rim_cable
 
-    def resolve(self, grid, dtype):
-        zero = jnp.zeros((grid.n_theta, 2), dtype)
-        return np.zeros(grid.n_theta), zero, zero, None
+    return rim_cable(grid, rim, dtype, field=_rim_field)
 
 
-class Traction(AbstractRim):
-    """A dead load ``t(ξ1)`` on the rim, force per unit Lagrangian length (units ``p0``):
-    a number or complex number (uniform; ``1j`` pulls along ``+e2``), one value per rim
-    node (complex ``(n_theta,)`` or real ``(n_theta, 2)``), or a callable of ``ξ1``. Without a
-    clamp the two rims' loads must have zero net force (module docs)."""
-
-    traction: object
-
-    def resolve(self, grid, dtype):
-        zero = jnp.zeros((grid.n_theta, 2), dtype)
-        return np.zeros(grid.n_theta), zero, _rim_field(grid, self.traction, "traction", (2,), dtype), None
+@register_rim(TubeGrid, Free)
+def _free(rim, grid, dtype):
+    zero = _zero(grid, dtype)
+    return RimData(np.zeros(grid.n_theta), zero, lambda F: zero, None, _cable(rim, grid, dtype))
 
 
-class Clamped(AbstractRim):
-    """A rim held by a ring: ``w = (period/C) ξ1 + offset(ξ1)`` on the rim nodes.
-
-    `period` is the ring's physical circumference (a positive number); `offset` the periodic
-    part, a complex number (default 0: rim 0 on the line ``Im w = 0``), one complex value per
-    rim node or a callable of ``ξ1``. ``Clamped(C, 1j * L)`` on rim 1 with ``Clamped(C)`` on
-    rim 0 holds the tube at length ``L`` between two rings of its own circumference."""
-
-    period: float
-    offset: object = 0.0
-
-    def resolve(self, grid, dtype):
-        p = _period(self.period, "period")
-        return np.ones(grid.n_theta), _rim_field(grid, self.offset, "offset", (2,), dtype), \
-            jnp.zeros((grid.n_theta, 2), dtype), p
+@register_rim(TubeGrid, Traction)
+def _traction(rim, grid, dtype):
+    t = _rim_field(grid, rim.traction, "traction", (2,), dtype)
+    return RimData(np.zeros(grid.n_theta), _zero(grid, dtype), lambda F: t, None, _cable(rim, grid, dtype))
 
 
-class Mixed(AbstractRim):
-    """Clamped to a ring (``period``, ``offset`` as in :class:`Clamped`) with weight
-    ``c(ξ1) ∈ [0, 1]`` per rim node, a dead load `traction` (default zero) elsewhere: the
-    row ``c (w - w_b) p0 + (1 - c)(P·N - t)`` (an elastic-foundation blend; a sharp 0/1 mask
-    is the classical mixed problem, with stresses singular where clamped meets free).
-    `clamped` is an array ``(n_theta,)`` of weights or a callable of ``ξ1``."""
+@register_rim(TubeGrid, Clamped)
+def _clamped(rim, grid, dtype):
+    p = _period(rim.position, "position")
+    zero = _zero(grid, dtype)
+    return RimData(np.ones(grid.n_theta), _rim_field(grid, rim.offset, "offset", (2,), dtype), lambda F: zero, p)
 
-    clamped: object
-    period: float
-    offset: object = 0.0
-    traction: object = None
 
-    def resolve(self, grid, dtype):
-        c = self.clamped(np.asarray(grid.xi[0].real)) if callable(self.clamped) else self.clamped
-        if not is_concrete(c):
-            raise TypeError("`clamped` must be concrete weights (a numpy array or a callable of ξ1), not a traced value")
-        c = np.asarray(c, float)
-        if c.shape != (grid.n_theta,):
-            raise ValueError(f"`clamped` must be weights of shape ({grid.n_theta},) (one per rim node), got {c.shape}")
-        if np.any(~np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
-            raise ValueError("`clamped` weights must lie in [0, 1]")
-        t = (jnp.zeros((grid.n_theta, 2), dtype) if self.traction is None
-             else _rim_field(grid, self.traction, "traction", (2,), dtype))
-        p = _period(self.period, "period") if np.any(c > 0) else None
-        return c, _rim_field(grid, self.offset, "offset", (2,), dtype), t, p
+@register_rim(TubeGrid, Mixed)
+def _mixed(rim, grid, dtype):
+    c = rim.clamped(np.asarray(grid.xi[0].real)) if callable(rim.clamped) else rim.clamped
+    if not is_concrete(c):
+        raise TypeError("`clamped` must be concrete weights (a numpy array or a callable of ξ1), not a traced value")
+    c = np.asarray(c, float)
+    if c.shape != (grid.n_theta,):
+        raise ValueError(f"`clamped` must be weights of shape ({grid.n_theta},) (one per rim node), got {c.shape}")
+    if np.any(~np.isfinite(c)) or np.any(c < 0) or np.any(c > 1):
+        raise ValueError("`clamped` weights must lie in [0, 1]")
+    t = _zero(grid, dtype) if rim.traction is None else _rim_field(grid, rim.traction, "traction", (2,), dtype)
+    p = _period(rim.position, "position") if np.any(c > 0) else None
+    return RimData(c, _rim_field(grid, rim.offset, "offset", (2,), dtype), lambda F: t, p)
 
 
 def holds_ring(rim: AbstractRim) -> bool:
-    """Whether `rim` clamps any node (a :class:`Mixed` with callable weights counts as clamped)."""
-    if isinstance(rim, Clamped):
-        return True
-    if isinstance(rim, Mixed):
-        return callable(rim.clamped) or bool(np.any(np.asarray(rim.clamped) > 0))
-    return False
+    """Whether `rim` holds any node (a :class:`Mixed` with callable weights counts as held)."""
+    return rim.holds()
 
 
 def resolve_rims(grid, rims, dtype):
@@ -146,13 +112,24 @@ def resolve_rims(grid, rims, dtype):
     and the ring period (None when no rim is clamped). Checks the periods agree and, without a
     clamp, that the dead loads have zero net force (module docs)."""
     parts = [r.resolve(grid, dtype) for r in rims]
-    c = np.stack([p[0] for p in parts])
-    offset = jnp.stack([p[1] for p in parts])
-    traction = jnp.stack([p[2] for p in parts])
-    periods = [p[3] for p in parts if p[3] is not None]
+    c = np.stack([p.weight for p in parts])
+    offset = jnp.stack([p.position for p in parts])
+    traction = jnp.stack([p.load(None) for p in parts])
+    for k, p in enumerate(parts):
+        if p.cable is not None:
+            raise ValueError(f"TubeOptions: rim {k} carries a cable (`line_tension` / `bending`), which the tube's "
+                             "rims do not support yet (the disk's do)")
+    periods = [p.period for p in parts if p.period is not None]
     if len(periods) == 2 and abs(periods[0] - periods[1]) > 1e-12 * max(periods):
         raise ValueError(f"TubeOptions: both rims are clamped, to rings of different `period` ({periods[0]} and "
                          f"{periods[1]}); a tube has one circumference (the period is the same on every ring)")
+    if len(periods) == 2 and is_concrete(offset):
+        held = [np.asarray(c[k] > 0) for k in (0, 1)]
+        z0, z1 = (float(np.mean(np.asarray(offset[k][held[k], 1]))) for k in (0, 1))
+        if abs(z1 - z0) <= 1e-12 * max(1.0, grid.length):
+            raise ValueError(f"TubeOptions: both rims are held at the same axial position (Im offset = {z0:g} on "
+                             "both; the tube would have zero length): give rim 1 its own `offset`, e.g. "
+                             f"Clamped({periods[1]:g}, 1j * {grid.length:g}) for the tube's Lagrangian length")
     period = periods[0] if periods else None
     if period is None and is_concrete(traction):
         net = np.asarray(jnp.sum(traction, axis=(0, 1))) * grid.circumference / grid.n_theta
