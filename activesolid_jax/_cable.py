@@ -27,7 +27,14 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Complex, Float
+
+#: the bending energy is evaluated on the rim interpolated spectrally onto this many times the
+#: nodes: on the nodes themselves, the aliased products of its high derivatives give the
+#: grid's self-paired mode m = n/2 + 1 of the disk a spurious negative stiffness (measured:
+#: +808 K at n_θ = 16), which the equilibria then excite
+BENDING_UPSAMPLE = 2
 
 
 def _curvature_density(zp, zpp):
@@ -69,3 +76,32 @@ def make_cable(tension, bending) -> RimCable | None:
     if tension is None and bending is None:
         return None
     return RimCable(tension, bending)
+
+
+def periodic_rim_energy(cable: RimCable, z, length: float, slope=0.0):
+    """``∮ (Γ + ½Kκ²) ds`` of the rim ``w(x) = slope·x + z(x)``, ``x ∈ [0, length)`` the rim's
+    Lagrangian coordinate and `z` the complex samples of its periodic part at the ``n`` nodes
+    ``x_k = k·length/n`` (the disk: ``slope = 0``, ``length = 2π``; a tube's rim: ``slope = P/C``).
+    The line tension by the trapezoidal rule on the nodes; the bending on the trigonometric
+    interpolant (its Nyquist mode dropped, as the grids' derivatives drop it) upsampled
+    :data:`BENDING_UPSAMPLE` × (``K`` interpolated likewise)."""
+    n = z.shape[0]
+    k = np.fft.fftfreq(n, 1.0 / n)
+    keep = np.abs(k) != n // 2
+    ik = jnp.asarray(np.where(keep, 1j * k * (2 * np.pi / length), 0.0))
+    zh = jnp.fft.fft(z)
+    e = jnp.zeros((), jnp.real(zh).dtype)
+    if cable.tension is not None:
+        zp = slope + jnp.fft.ifft(ik * zh)
+        e = e + (length / n) * jnp.sum(cable.tension * jnp.abs(zp))
+    if cable.bending is not None:
+        nf = BENDING_UPSAMPLE * n
+        idx = np.where(k >= 0, k, k + nf).astype(int)[keep]
+
+        def fine(coef):  # the interpolant's samples on the fine nodes from its n Fourier coefficients
+            return jnp.fft.ifft(jnp.zeros(nf, coef.dtype).at[idx].set(coef[keep]), n=nf) * (nf / n)
+
+        zp, zpp = slope + fine(ik * zh), fine(ik * ik * zh)
+        Kf = jnp.real(fine(jnp.fft.fft(cable.bending.astype(zh.dtype))))
+        e = e + (length / nf) * jnp.sum(Kf * _curvature_density(zp, zpp))
+    return e

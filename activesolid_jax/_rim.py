@@ -105,8 +105,9 @@ class RimDiagnosis(eqx.Module):
         return name if self.rim is None else f"{name} {self.rim} (ξ2 = {'0' if self.rim == 0 else 'H'})"
 
     def _remedy(self) -> str:
-        if self.rim is not None:  # the tube has no rim cable yet
-            return "clamp the rim (Clamped, Mixed) or use a smoother tension pattern"
+        if self.rim is not None:
+            return ("add a bending cable on the rim (Free(bending=K)), clamp it (Clamped, Mixed) or use a smoother "
+                    "tension pattern")
         cable = "Traction(..., bending=K)" if self.loaded else "boundary=Free(bending=K)"
         return (f"add a bending cable ({cable}; K ≥ {BENDING_ADVICE:g} p0 R³ resolved 7 of 10 strongly creasing "
                 "patterns, hoop stress σ_tt/p down to -0.7) or clamp the rim")

@@ -194,3 +194,56 @@ def test_tracking_rate_follows_a_time_dependent_bending_stiffness():
     fd = (solve(t + h)[0] - solve(t - h)[0]) / (2 * h)
     assert float(jnp.max(jnp.abs(fd))) > 1e-3  # the cable moves the rim
     assert float(jnp.max(jnp.abs(dy[0] - fd))) <= 1e-5 * float(jnp.max(jnp.abs(fd)))
+
+
+def _tube_uniform_cable_state(gamma, H, B=2.0):
+    """The closed form of a uniform tube (g = I, density 1, linear EOS B) with free rims that
+    each carry a cable Γ (any K: the rims stay straight, κ = 0): the homogeneous state
+    F = diag(a, b) with P_22 = 0 (free rims) and H P_11 + 2Γ = 0 (the energy stationary in
+    the period: the two cables, each of energy Γ|P|, pull the circumference in), by Newton on
+    the two scalar equations."""
+    from activesolid_jax._stress import first_piola, resolve_eos
+
+    eos = resolve_eos(None, B, 1.0)
+
+    def f(x):
+        P = first_piola(jnp.diag(x), jnp.eye(2), 1.0, eos, 1.0)
+        return jnp.array([P[0, 0] + 2 * gamma / H, P[1, 1]])
+
+    x = jnp.ones(2)
+    for _ in range(40):
+        x = x - jnp.linalg.solve(jax.jacfwd(f)(x), f(x))
+    return np.asarray(x)
+
+
+def test_a_uniform_tube_with_rim_cables_is_the_homogeneous_closed_form():
+    from activesolid_jax import tube
+
+    C, H = 3.0, 2.0
+    G = tube.TubeGrid(8, 16, C, H)
+    g = jnp.broadcast_to(jnp.eye(2), G.shape + (2, 2))
+    for gamma, K in ((0.3, 0.5), (0.6, 0.5)):  # one compiled solve
+        bc = asj.Free(line_tension=gamma, bending=K)
+        e = asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(bc))
+        a, b = _tube_uniform_cable_state(gamma, H)
+        F = np.asarray(e.w.jacobian())
+        assert bool(e.converged)
+        assert np.max(np.abs(F[..., 0, 0] - a)) < 1e-10 and np.max(np.abs(F[..., 1, 1] - b)) < 1e-10
+        assert np.max(np.abs(F[..., 0, 1])) < 1e-10 and abs(float(e.w.period.real) - a * C) < 1e-10
+
+
+def test_tube_gradient_in_bending_and_line_tension_matches_central_differences():
+    from activesolid_jax import tube
+    from helpers import random_tube_metric
+
+    G = tube.TubeGrid(8, 16, 3.0, 2.0)
+    g = random_tube_metric(G, 3, 0.3)
+
+    def loss(p):
+        rim0 = asj.Free(line_tension=p[2], bending=p[0] + p[1] * jnp.cos(2 * np.pi * G.xi[0].real / 3.0))
+        e = asj.equilibrium(G, g, bulk_modulus=2.0, throw=False, options=tube.TubeOptions((rim0, asj.Free())))
+        return jnp.mean(e.pressure) + jnp.sum(jnp.abs(e.w.periodic[0]) ** 2) / G.n_theta + 0.1 * jnp.real(e.w.period)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        assert_grad_matches_central_fd(loss, jnp.array([0.02, 0.005, 0.1]), h=1e-6, rtol=1e-6)

@@ -66,7 +66,7 @@ from .._resolution import default_resolution_tol, interpolate_field, report_reso
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
-from .._cable import RimCable, _curvature_density
+from .._cable import RimCable, periodic_rim_energy
 from .._rim_conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
 from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
 
@@ -84,45 +84,11 @@ def _as_cable(cable) -> RimCable:
     return cable if isinstance(cable, RimCable) else RimCable(cable, None)
 
 
-#: the bending energy is evaluated on the rim interpolated spectrally onto this many times the
-#: nodes: on the nodes themselves, the aliased products of its high derivatives give the
-#: grid's self-paired mode m = n_θ/2 + 1 a spurious negative stiffness (measured: +808 K at
-#: n_θ = 16), which the equilibria then excite
-_BENDING_UPSAMPLE = 2
-
-
-def _bending_energy(cable: RimCable, z):
-    """``∮ ½Kκ² ds`` of the rim through the complex nodes `z` (periodic over ``[0, 2π)``):
-    ``z'`` and ``z''`` of the trigonometric interpolant (its Nyquist mode dropped, as the
-    grid's derivatives drop it) on :data:`_BENDING_UPSAMPLE` × the nodes, ``K`` interpolated
-    likewise, trapezoidal rule there."""
-    n = z.shape[0]
-    nf = _BENDING_UPSAMPLE * n
-    k = np.fft.fftfreq(n, 1.0 / n)
-    keep = np.abs(k) != n // 2
-    idx = np.where(k >= 0, k, k + nf).astype(int)[keep]
-
-    def fine(coef):  # the interpolant's samples on the fine nodes from its n Fourier coefficients
-        return jnp.fft.ifft(jnp.zeros(nf, coef.dtype).at[idx].set(coef[keep]), n=nf) * (nf / n)
-
-    zh = jnp.fft.fft(z)
-    ik = jnp.asarray(1j * k)
-    zp, zpp = fine(ik * zh), fine(ik * ik * zh)
-    Kf = jnp.real(fine(jnp.fft.fft(cable.bending.astype(zh.dtype))))
-    return (2 * np.pi / nf) * jnp.sum(Kf * _curvature_density(zp, zpp))
-
-
 def _rim_energy_of(grid, cable: RimCable):
-    """``w_b ↦ ∮ (Γ + ½Kκ²) ds`` (`w_b` the rim positions ``(n_theta, 2)``): the line tension
-    by the trapezoidal rule on the nodes, the bending by :func:`_bending_energy`."""
+    """``w_b ↦ ∮ (Γ + ½Kκ²) ds`` (`w_b` the rim positions ``(n_theta, 2)``;
+    :func:`~activesolid_jax._cable.periodic_rim_energy`)."""
     def energy(w_b):
-        z = w_b[:, 0] + 1j * w_b[:, 1]
-        e = jnp.zeros((), w_b.dtype)
-        if cable.tension is not None:
-            e = e + (2 * np.pi / z.shape[0]) * jnp.sum(cable.tension * jnp.abs(_rim_theta_derivative(grid, z)))
-        if cable.bending is not None:
-            e = e + _bending_energy(cable, z)
-        return e
+        return periodic_rim_energy(cable, w_b[:, 0] + 1j * w_b[:, 1], 2 * np.pi)
     return energy
 
 

@@ -112,6 +112,11 @@ def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -
     ev_node = _acoustic_min(A)
     a_s, a_t = np.unravel_index(int(np.argmin(ev_node)), ev_node.shape)
     f = jnp.asarray
+    def cable(name):  # the diagnosed rim's cable (max over the rim; 0 without one)
+        v = getattr(rims[rim_i], name, 0.0)
+        v = v(np.asarray(grid.xi[0].real)) if callable(v) else v
+        return float(np.max(np.asarray(v, float)))
+
     return RimDiagnosis(f(pos), f(theta[kt]), f(hoop), f(curvature), f(lop), f(overlap), f(ev_node.min()),
-                        f(abs(2 * float(s[a_s]) / grid.length - 1)), f(theta[a_t]), f(0.0), bool(free), bool(loaded),
-                        f(fold), bool(converged), rim=rim_i)
+                        f(abs(2 * float(s[a_s]) / grid.length - 1)), f(theta[a_t]), f(cable("line_tension")),
+                        bool(free), bool(loaded), f(fold), bool(converged), rim=rim_i, bending=f(cable("bending")))

@@ -52,6 +52,7 @@ from .._validate import all_concrete
 from ._beltrami import tube_isothermal, tube_natural_start
 from ._grid import TubeGrid, TubeMap
 from ._rims import Free, resolve_rims
+from .._cable import periodic_rim_energy
 
 
 class TubeEquilibriumSolution(EquilibriumSolution):
@@ -97,13 +98,30 @@ class _RimData(eqx.Module):
     period: jnp.ndarray  # the ring's period (0 when unanchored)
     anchored: bool = eqx.field(static=True)
     conservative: bool = eqx.field(static=True)  # the energy-descent fallback applies
+    cables: tuple = (None, None)  # the rims' cables (RimCable or None)
 
 
 def _rim_data(grid, rims, dtype) -> _RimData:
-    c, offset, traction, period = resolve_rims(grid, rims, dtype)
+    c, offset, traction, period, cables = resolve_rims(grid, rims, dtype)
     conservative = bool(np.all((c == 0) | (c == 1)))
     return _RimData(jnp.asarray(c, dtype), offset, traction, jnp.asarray(0.0 if period is None else period, dtype),
-                    period is not None, conservative)
+                    period is not None, conservative, cables)
+
+
+def _cable_energy(grid, rim, h_rims, p):
+    """The rims' cable energy ``Σ_r ∮ (Γ + ½Kκ²) ds`` of the rim curves
+    ``w = (P/C) ξ1 + h`` (`h_rims` ``(2, n_theta, 2)``; docs/theory.md "The bending cable")."""
+    e = jnp.zeros((), h_rims.dtype)
+    for r in (0, 1):
+        cab = rim.cables[r]
+        if cab is not None:
+            z = h_rims[r, :, 0] + 1j * h_rims[r, :, 1]
+            e = e + periodic_rim_energy(cab, z, grid.circumference, p / grid.circumference)
+    return e
+
+
+def _has_cable(rim) -> bool:
+    return any(c is not None for c in rim.cables)
 
 
 def _deformation(grid, h, p):
@@ -119,6 +137,9 @@ def _residual(grid, mat, rim, h, p, lam):
         div = div + lam  # the translation modes' multipliers (zero at a balanced solution)
     interior = div - grid.nyquist(div) + mat.p0 * grid.nyquist(h)
     PN = jnp.stack([-P[0, :, :, 1], P[-1, :, :, 1]])  # P·N on the rims, N = ∓e2
+    if _has_cable(rim):  # P·N = -δE_cable/δw per unit Lagrangian length; the period row gains C ∂E_cable/∂P
+        dEh, dEp = jax.grad(lambda hr, p_: _cable_energy(grid, rim, hr, p_), argnums=(0, 1))(h[jnp.array([0, -1])], p)
+        PN = PN + dEh * (grid.n_theta / grid.circumference)
     sawtooth = (grid.xi[0].real / grid.circumference)[:, None] * jnp.array([1.0, 0.0], h.dtype)
     clamp = mat.p0 * (h[jnp.array([0, -1])] + (p - rim.period) * sawtooth - rim.offset)
     c = rim.c[..., None]
@@ -129,6 +150,8 @@ def _residual(grid, mat, rim, h, p, lam):
         gauge = lam
     else:
         period = grid.integrate(P[..., 0, 0]) / grid.area
+        if _has_cable(rim):
+            period = period + grid.circumference * dEp / grid.area
         gauge = mat.p0 * grid.mean(h)
     return res, period, gauge, div, rb
 
@@ -162,13 +185,16 @@ def _material_navier(grid: TubeGrid, mat: Material, rim: _RimData, F) -> _Navier
 
     dens = jnp.broadcast_to(mat.density, grid.shape)
     A = jax.vmap(jax.vmap(moduli))(F, mat.g, dens)  # (n_s, n_theta, 2, 2, 2, 2)
-    return _navier(grid, jnp.mean(A, axis=1), mat.p0, rim)
+    speed = jnp.mean(jnp.linalg.norm(F[jnp.array([0, -1]), :, :, 0], axis=-1), axis=1)  # |∂1 w| on each rim
+    return _navier(grid, jnp.mean(A, axis=1), mat.p0, rim, speed)
 
 
-def _navier(grid: TubeGrid, A, p0, rim: _RimData) -> _Navier:
+def _navier(grid: TubeGrid, A, p0, rim: _RimData, speed=None) -> _Navier:
     """Build :class:`_Navier` from the incremental moduli ``A[s, i, a, j, b]`` of a state that
     varies along the axis only (ring means; no gradient flows through it): the linearised
-    operator ``∂_a(A_iajb(ξ2) ∂_b u_j)`` is then exact per Fourier mode."""
+    operator ``∂_a(A_iajb(ξ2) ∂_b u_j)`` is then exact per Fourier mode. A rim cable adds its
+    stiffness at a straight rim of stretch `speed` ``s = |∂1 w|`` (per rim) to the rim rows:
+    ``(Γ k²/s + K k⁴/s³)`` on the normal component (docs/theory.md "The bending cable")."""
     A = lax.stop_gradient(A)
     dtype = A.dtype
     n, C = grid.n_s, grid.circumference
@@ -196,6 +222,12 @@ def _navier(grid: TubeGrid, A, p0, rim: _RimData) -> _Navier:
         tr = sign * (jnp.einsum("ij,m,q->miqj", A[j, :, 1, :, 0], ik, e_j)
                      + jnp.einsum("ij,q->iqj", A[j, :, 1, :, 1], Ds[j])[None])
         cl = p0 * jnp.einsum("q,ij->iqj", e_j, jnp.eye(2, dtype=dtype))[None]
+        cab = rim.cables[r]
+        if cab is not None:
+            s_r = jnp.asarray(1.0, dtype) if speed is None else lax.stop_gradient(speed[r])
+            k2 = jnp.where(nyq, 0.0, k**2)
+            stiff = cab.mean_tension() * k2 / s_r + cab.mean_bending() * k2**2 / s_r**3  # per mode
+            tr = tr + jnp.einsum("m,q,ij->miqj", stiff, e_j, jnp.diag(jnp.asarray([0.0, 1.0], dtype)))
         rows.append(cbar[r] * cl + (1 - cbar[r]) * tr)
     L = L.astype(rows[0].dtype).at[:, 0].set(rows[0]).at[:, n - 1].set(rows[1])
     M = L.reshape(grid.n_theta, 2 * n, 2 * n)
@@ -268,6 +300,8 @@ def _energy_descent(grid, mat, rim, h0, p0_, max_steps):
         Fs = jnp.where((J > 0)[..., None, None], F, jnp.eye(2, dtype=F.dtype))
         E = jnp.sum(wts * mat.energy_density(Fs)) - dl * jnp.sum((1 - rim.c[..., None]) * rim.traction
                                                                    * h[jnp.array([0, -1])])
+        if _has_cable(rim):
+            E = E + _cable_energy(grid, rim, h[jnp.array([0, -1])], p)
         return jnp.where(jnp.all(J > 0), E, jnp.inf)
 
     tol = tolerance("descent_tol", dtype)

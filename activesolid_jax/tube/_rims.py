@@ -109,16 +109,13 @@ def holds_ring(rim: AbstractRim) -> bool:
 
 def resolve_rims(grid, rims, dtype):
     """The two rims' data stacked: ``c (2, n_theta)`` numpy, ``offset, traction (2, n_theta, 2)``,
-    and the ring period (None when no rim is clamped). Checks the periods agree and, without a
+    the ring period (None when no rim is clamped) and the rims' cables (a pair of
+    :class:`~activesolid_jax._cable.RimCable` or None). Checks the periods agree and, without a
     clamp, that the dead loads have zero net force (module docs)."""
     parts = [r.resolve(grid, dtype) for r in rims]
     c = np.stack([p.weight for p in parts])
     offset = jnp.stack([p.position for p in parts])
     traction = jnp.stack([p.load(None) for p in parts])
-    for k, p in enumerate(parts):
-        if p.cable is not None:
-            raise ValueError(f"TubeOptions: rim {k} carries a cable (`line_tension` / `bending`), which the tube's "
-                             "rims do not support yet (the disk's do)")
     periods = [p.period for p in parts if p.period is not None]
     if len(periods) == 2 and abs(periods[0] - periods[1]) > 1e-12 * max(periods):
         raise ValueError(f"TubeOptions: both rims are clamped, to rings of different `period` ({periods[0]} and "
@@ -138,4 +135,4 @@ def resolve_rims(grid, rims, dtype):
             raise ValueError(f"traction: with no rim clamped, the two rims' dead loads must have zero net force (the "
                              f"tube would accelerate), got ∮t0 + ∮t1 = ({net[0]:.3e}, {net[1]:.3e}) (around, along "
                              "the axis); balance the loads or clamp a rim")
-    return c, offset, traction, period
+    return c, offset, traction, period, tuple(p.cable for p in parts)
