@@ -357,8 +357,10 @@ def test_rim_conditions_refuse_bad_input_by_name():
     with pytest.raises(ValueError, match="both rims are held at the same axial position"):
         asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Clamped(C)))
     assert time.perf_counter() - t0 < 1.0
-    with pytest.raises(ValueError, match="rims do not support yet"):
-        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Free(bending=0.1)))
+    with pytest.raises(ValueError, match="`bending` must be non-negative"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Free(bending=-0.1)))
+    with pytest.raises(ValueError, match="`line_tension` must be non-negative"):
+        asj.equilibrium(G, g, bulk_modulus=2.0, options=tube.TubeOptions(tube.Free(line_tension=-0.1)))
     with pytest.raises(ValueError, match="`solver` must be one of"):
         tube.TubeOptions(solver="lu")
     # refinement: its options, rim data that cannot follow the grid, traced inputs (all before any solve)
