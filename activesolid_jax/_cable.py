@@ -105,3 +105,49 @@ def periodic_rim_energy(cable: RimCable, z, length: float, slope=0.0):
         Kf = jnp.real(fine(jnp.fft.fft(cable.bending.astype(zh.dtype))))
         e = e + (length / nf) * jnp.sum(Kf * _curvature_density(zp, zpp))
     return e
+
+
+#: the bending continuation: the first stiffness as a fraction of the target, the largest
+#: ratio between steps, and the most solves it may take
+BENDING_LADDER = (1 / 256, 4.0, 16)
+
+
+def bending_ladder(solve, solve_bare=None):
+    """Follow an equilibrium in the bending stiffness, ``K → sK`` from ``s = 1/256`` to 1
+    (docs/theory.md "The bending cable"): ``solve(s, start) -> (result, ok, next_start)``
+    solves with the stiffness scaled by ``s`` from `start` (None: the domain's own start).
+    The ratio between steps is 4, and after a failed step its square root (at least 1.1).
+    Returns ``(result, True)`` at ``s = 1``, or ``(None, False)`` when the ladder does not
+    get there within :data:`BENDING_LADDER`'s budget. Eager only (each step is a concrete
+    solve, on the caller's compiled core: K is data). When the first step fails from the
+    domain's start, ``solve_bare() -> (result, ok, next_start)`` (the domain's whole bare
+    pipeline, energy descent included, at ``K = 0``) gives the ladder its first rung."""
+    first, ratio, budget = BENDING_LADDER
+    done, start, s = 0.0, None, first
+    for _ in range(budget):
+        res, ok, nxt = solve(s, start)
+        if ok:
+            done, start = s, nxt
+            if s >= 1.0:
+                return res, True
+            s = min(1.0, s * ratio)
+        else:
+            if start is None:
+                if solve_bare is None:
+                    break
+                _, ok0, nxt0 = solve_bare()
+                solve_bare = None
+                if not ok0:
+                    break  # not even the bare rim
+                start = nxt0
+                continue  # the first stiffness again, from the bare equilibrium
+            ratio = max(ratio**0.5, 1.1)
+            s = min(1.0, done * ratio)
+    return None, False
+
+
+def scale_bending(cable, scale):
+    """`cable` with its bending stiffness multiplied by `scale` (None stays None)."""
+    if cable is None or cable.bending is None:
+        return cable
+    return RimCable(cable.tension, cable.bending * scale)

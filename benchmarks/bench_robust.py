@@ -88,9 +88,12 @@ def two_grid_error(kind, grid, e, seed, mm, lam):
     return float(jnp.max(jnp.abs(e.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))
 
 
-def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False, start=0, rims="free"):
+def run(kind, n, count, two_grid, levels, two_grid_count=None, verbose=False, start=0, rims="free", bending=0.0):
     grid = make_grid(kind, n)
     options = None
+    if bending and rims == "free":  # free rims carrying a bending cable Free(bending=K)
+        options = (asj.tube.TubeOptions(asj.Free(bending=bending)) if kind == "tube"
+                   else asj.DiskOptions(boundary=asj.Free(bending=bending)))
     if rims == "clamped":  # the tube held between two rings at its own circumference and length
         options = asj.tube.TubeOptions(rims=(asj.tube.Clamped(grid.circumference),
                                              asj.tube.Clamped(grid.circumference, 1j * grid.length)))
@@ -622,6 +625,8 @@ def main():
                     "table over runs)")
     ap.add_argument("--verbose", action="store_true", help="one line per case")
     ap.add_argument("--cases", default=None, help="plane-wave: only these case indices (comma-separated)")
+    ap.add_argument("--rim-bending", type=float, default=0.0, help="the table with free rims that carry a bending "
+                    "cable Free(bending=K) (disk, tube)")
     ap.add_argument("--bending", action="store_true", help="--cable-two-grid: the ladder is over the cable's bending "
                     "stiffness K (Free(bending=K)) instead of its line tension")
     ap.add_argument("--cable-two-grid", default=None,
@@ -685,7 +690,8 @@ def main():
     t0 = time.perf_counter()
     if a.rims != "free" and a.grid != "tube":
         ap.error("--rims clamped applies to --grid tube")
-    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count, a.verbose, a.start, a.rims)
+    run(a.grid, a.n, a.count, a.two_grid, a.levels.split(","), a.two_grid_count, a.verbose, a.start, a.rims,
+        a.rim_bending)
     print(f"total wall time {time.perf_counter() - t0:.0f} s", flush=True)
 
 

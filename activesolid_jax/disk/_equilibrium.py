@@ -66,7 +66,7 @@ from .._resolution import default_resolution_tol, interpolate_field, report_reso
 from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
-from .._cable import RimCable, periodic_rim_energy
+from .._cable import RimCable, bending_ladder, periodic_rim_energy, scale_bending
 from .._rim_conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
 from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
 
@@ -523,43 +523,35 @@ def _bending_tol_scale(grid, cable, p0) -> float:
     return float(2.0 ** np.ceil(np.log2(1.0 + k)))
 
 
-#: the bending continuation: the first stiffness as a fraction of the target, the largest
-#: ratio between steps, and the most solves it may take
-_BENDING_CONTINUATION = (1 / 256, 4.0, 16)
-
-
 def _bending_continuation(core, rim, out, ok, lam_rel, tol):
     """Follow the equilibrium in the bending stiffness when Newton from the isothermal start
-    fails with a bending cable: ``K → s K`` from ``s = 1/256`` to 1, each solve a Newton from
-    the last (the same compiled core: K is data), the ratio ×4 (×2, ×√2 after a failed step).
-    Near a rim point of high curvature a small K already moves the rim far (K = 0.001 moved a
-    16×32 rim by 2% of its radius), beyond the basin of Newton's method from the bare start;
-    each step of the ladder stays inside it. Returns the first solve's results when the
-    ladder does not reach K."""
-    first, ratio, budget = _BENDING_CONTINUATION
-    full = rim.gamma.bending
-    steps = out.num_steps
+    fails with a bending cable (:func:`~activesolid_jax._cable.bending_ladder`: ``K → sK``,
+    each a Newton solve from the last on the same compiled core). Near a rim point of high
+    curvature a small K already moves the rim far (K = 0.001 moved a 16×32 rim by 2% of its
+    radius), beyond the basin of Newton's method from the bare start; each step of the
+    ladder stays inside it. Returns the first solve's results when the ladder does not
+    reach K."""
+    steps = [out.num_steps]
 
-    def at(scale, w_start):
-        rim_s = eqx.tree_at(lambda r: r.gamma.bending, rim, full * scale)
-        return core("newton", rim_s) if w_start is None else core("newton", rim_s, w_start)
+    def solve(scale, start):
+        rim_s = eqx.tree_at(lambda r: r.gamma, rim, scale_bending(rim.gamma, scale))
+        res = core("newton", rim_s) if start is None else core("newton", rim_s, start)
+        steps[0] = steps[0] + res[0].num_steps
+        return res, bool(res[1]), res[0].w.values
 
-    s_done, w_done = 0.0, None
-    s_try = first
-    for _ in range(budget):
-        o, k, lr, t = at(s_try, w_done)  # the first from the isothermal start
-        steps = steps + o.num_steps
-        if bool(k):
-            s_done, w_done = s_try, o.w.values
-            if s_done >= 1.0:
-                return eqx.tree_at(lambda x: x.num_steps, o, steps), k, lr, t
-            s_try = min(1.0, s_done * ratio)
-        else:
-            if w_done is None:
-                break  # not even the smallest stiffness: leave it to the descent
-            ratio = max(ratio ** 0.5, 1.1)
-            s_try = min(1.0, s_done * ratio)
-    return out, ok, lam_rel, tol
+    def solve_bare():
+        rim_0 = eqx.tree_at(lambda r: r.gamma, rim, scale_bending(rim.gamma, 0.0))
+        res = core("newton", rim_0)
+        if not bool(res[1]) and rim.descend:
+            res = core("fallback", rim_0)
+        steps[0] = steps[0] + res[0].num_steps
+        return res, bool(res[1]), res[0].w.values
+
+    res, reached = bending_ladder(solve, solve_bare)
+    if not reached:
+        return out, ok, lam_rel, tol
+    o, k, lr, t = res
+    return eqx.tree_at(lambda x: x.num_steps, o, steps[0]), k, lr, t
 
 
 def disk_equilibrium(

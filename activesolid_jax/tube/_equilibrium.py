@@ -48,11 +48,11 @@ from .._rim import CREASE_CALIBRATED_N_R
 from .._solutions import EquilibriumSolution
 from .._stress import Material, first_piola, pressure_balance_scale
 from .._tolerances import tolerance
-from .._validate import all_concrete
+from .._validate import all_concrete, is_concrete
 from ._beltrami import tube_isothermal, tube_natural_start
 from ._grid import TubeGrid, TubeMap
 from ._rims import Free, resolve_rims
-from .._cable import periodic_rim_energy
+from .._cable import bending_ladder, periodic_rim_energy, scale_bending
 
 
 class TubeEquilibriumSolution(EquilibriumSolution):
@@ -336,18 +336,18 @@ def _newton(grid, mat, rim, y0, rtol, max_steps, dense, pre):
 
 
 @eqx.filter_jit
-def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode):
+def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode, tol_scale=1.0):
     dtype = mat.g.dtype
     eps = float(jnp.finfo(dtype).eps)
-    tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_s**4)
+    tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_s**4) * tol_scale
     k = 2 * jnp.pi / grid.circumference
 
     def diagnose(h, p, lam):
         F = _deformation(grid, h, p)
         scale = jnp.max(jnp.abs(mat.tension_piola(F)))
-        _, _, _, div, rb = _residual(grid, mat, rim, h, p, lam)
+        _, period, _, div, rb = _residual(grid, mat, rim, h, p, lam)
         res = jnp.max(jnp.abs((div - grid.nyquist(div))[1:-1])) / (k * scale)
-        bres = jnp.max(jnp.abs(rb)) / scale
+        bres = jnp.maximum(jnp.max(jnp.abs(rb)), jnp.abs(period)) / scale
         return F, res, bres
 
     y0 = (h0, p_start, jnp.zeros(2, dtype))
@@ -360,7 +360,13 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode):
         pre = precondition(*lax.stop_gradient(y_start[:2]))  # linearised at the start of this solve
         sol = _newton(grid, mat, rim, y_start, rtol, steps, dense, pre)
         F, res, bres = diagnose(*lax.stop_gradient(sol.value))
-        ok = (sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res <= tol) & (bres <= tol)
+        # a Newton that stops at the roundoff floor (its last Krylov solve cannot reduce a
+        # residual already under the tolerance, which optimistix reports as divergence) has
+        # converged: the independent residual test decides (with a bending cable the floor
+        # is higher and this is the common end; see _bending_tol_scale)
+        at_floor = _has_bending(rim) & (res <= 0.1 * tol) & (bres <= 0.1 * tol)
+        ok = (((sol.result == optx.RESULTS.successful) | at_floor) & jnp.all(det2(F) > 0) & (res <= tol)
+              & (bres <= tol))
         return sol.value, ok, sol.stats["num_steps"]
 
     def fallback(steps1):
@@ -440,6 +446,46 @@ def _ring_start(grid, rim: _RimData, dtype):
 _NEWTON_RESTARTS = 3  # eager Newton restarts from a failed Newton's last iterate (:func:`_refresh`)
 
 
+def _has_bending(rim) -> bool:
+    return any(c is not None and c.bending is not None for c in rim.cables)
+
+
+def _bending_tol_scale(grid, rim, p0) -> float:
+    """The roundoff floor's growth with a bending cable, ``1 + K k_max²/p0`` with
+    ``k_max = (n_θ/2)(2π/C)`` the shortest rim wave (as on the disk), rounded up to a power of
+    two; 1 without bending or when K is traced."""
+    ks = [c.bending for c in rim.cables if c is not None and c.bending is not None]
+    if not ks or not all(is_concrete(k) for k in ks) or not is_concrete(p0):
+        return 1.0
+    kmax = (grid.n_theta / 2) * (2 * np.pi / grid.circumference)
+    x = max(float(np.max(np.asarray(k))) for k in ks) * kmax**2 / float(p0)
+    return float(2.0 ** np.ceil(np.log2(1.0 + x)))
+
+
+def _tube_bending_continuation(core, rim, out, ok, h0, p0_):
+    """The tube's bending continuation (:func:`~activesolid_jax._cable.bending_ladder`), each
+    step a Newton solve (with its restarts) from the last; the first from the start."""
+    def solve(scale, start):
+        rim_s = eqx.tree_at(lambda r: r.cables, rim, tuple(scale_bending(c, scale) for c in rim.cables))
+        h_s, p_s = (h0, p0_) if start is None else start
+        o, k = _refresh(lambda mode, h, p: core(mode, h, p, rim_s), *core("newton", h_s, p_s, rim_s))
+        w = o.w
+        nxt = (jnp.stack([w.periodic.real, w.periodic.imag], -1).astype(h0.dtype), jnp.real(w.period).astype(h0.dtype))
+        return (o, k), bool(k), nxt
+
+    def solve_bare():
+        rim_0 = eqx.tree_at(lambda r: r.cables, rim, tuple(scale_bending(c, 0.0) for c in rim.cables))
+        o, k = _refresh(lambda mode, h, p: core(mode, h, p, rim_0), *core("newton", h0, p0_, rim_0))
+        if not bool(k) and rim.conservative:
+            o, k = _refresh(lambda mode, h, p: core(mode, h, p, rim_0), *core("fallback", h0, p0_, rim_0))
+        w = o.w
+        nxt = (jnp.stack([w.periodic.real, w.periodic.imag], -1).astype(h0.dtype), jnp.real(w.period).astype(h0.dtype))
+        return (o, k), bool(k), nxt
+
+    res, reached = bending_ladder(solve, solve_bare)
+    return res if reached else (out, ok)
+
+
 def _refresh(core, out, ok):
     """Restart a failed eager Newton from its last iterate, with the preconditioner linearised
     there, while that lowers the residual (at most `_NEWTON_RESTARTS` times).
@@ -489,8 +535,10 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
         ringed = False  # (it is the only start)
     h0, p = lax.stop_gradient(h0), lax.stop_gradient(jnp.asarray(p, dtype))
 
-    def core(mode, h_start=h0, p_start=p):
-        return _core(grid, mat, rim, h_start, p_start, rtol, max_steps, bool(dense), mode)
+    tol_scale = _bending_tol_scale(grid, rim, mat.p0)
+
+    def core(mode, h_start=h0, p_start=p, rim_=rim):
+        return _core(grid, mat, rim_, h_start, p_start, rtol, max_steps, bool(dense), mode, tol_scale)
 
     if all_concrete(mat, rim, h0):
         # the starts in turn: the given one or the isothermal reference; with both rims held by
@@ -508,6 +556,8 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
                 spent = out.num_steps
                 if bool(ok):
                     break
+            if not bool(ok) and mode == "newton" and _has_bending(rim):
+                out, ok = _tube_bending_continuation(core, rim, out, ok, h0, p)
             if bool(ok):
                 break
     else:
