@@ -51,7 +51,7 @@ from .._tolerances import tolerance
 from .._validate import all_concrete, is_concrete
 from ._beltrami import tube_isothermal, tube_natural_start
 from ._grid import TubeGrid, TubeMap
-from ._rims import Free, resolve_rims
+from ._rims import Free, check_distinct_rings, resolve_rims
 from .._cable import bending_ladder, periodic_rim_energy, scale_bending
 
 
@@ -347,8 +347,8 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode, tol_scale=1
         scale = jnp.max(jnp.abs(mat.tension_piola(F)))
         _, period, _, div, rb = _residual(grid, mat, rim, h, p, lam)
         res = jnp.max(jnp.abs((div - grid.nyquist(div))[1:-1])) / (k * scale)
-        bres = jnp.maximum(jnp.max(jnp.abs(rb)), jnp.abs(period)) / scale
-        return F, res, bres
+        bres = jnp.max(jnp.abs(rb)) / scale
+        return F, res, bres, jnp.abs(period) / scale
 
     y0 = (h0, p_start, jnp.zeros(2, dtype))
 
@@ -359,15 +359,26 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode, tol_scale=1
     def solve(y_start, steps=max_steps):
         pre = precondition(*lax.stop_gradient(y_start[:2]))  # linearised at the start of this solve
         sol = _newton(grid, mat, rim, y_start, rtol, steps, dense, pre)
-        F, res, bres = diagnose(*lax.stop_gradient(sol.value))
+        num = sol.stats["num_steps"]
+        if mode == "cond" and not dense:
+            # traced callers differentiate the root: its implicit adjoint is one transposed
+            # Krylov solve preconditioned by `pre`, and the start's linearisation can leave that
+            # GMRES stalled above its acceptance far from the start (the adjoint then raises).
+            # Re-anchor at the root: a Newton from it with the preconditioner linearised there
+            # (it stops at once) carries the adjoint instead.
+            root = lax.stop_gradient(sol.value)
+            sol2 = _newton(grid, mat, rim, root, rtol, 3, dense, precondition(*root[:2]))
+            sol = eqx.tree_at(lambda s_: s_.value, sol, sol2.value)
+            num = num + sol2.stats["num_steps"]
+        F, res, bres, pres = diagnose(*lax.stop_gradient(sol.value))
         # a Newton that stops at the roundoff floor (its last Krylov solve cannot reduce a
         # residual already under the tolerance, which optimistix reports as divergence) has
         # converged: the independent residual test decides (with a bending cable the floor
         # is higher and this is the common end; see _bending_tol_scale)
-        at_floor = _has_bending(rim) & (res <= 0.1 * tol) & (bres <= 0.1 * tol)
+        at_floor = _has_bending(rim) & (res <= 0.1 * tol) & (bres <= 0.1 * tol) & (pres <= 0.1 * tol)
         ok = (((sol.result == optx.RESULTS.successful) | at_floor) & jnp.all(det2(F) > 0) & (res <= tol)
               & (bres <= tol))
-        return sol.value, ok, sol.stats["num_steps"]
+        return sol.value, ok, num
 
     def fallback(steps1):
         h, p, dsteps = _energy_descent(grid, mat.stop_gradient(), _stop(rim), _stop(h0), _stop(p_start),
@@ -387,7 +398,7 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode, tol_scale=1
         else:
             y, ok, steps, dsteps = none
     h, p, lam = y
-    F, res, bres = diagnose(h, p, lam)
+    F, res, bres, _ = diagnose(h, p, lam)
     ok = ok & jnp.all(det2(F) > 0) & (lax.stop_gradient(res) <= tol) & (lax.stop_gradient(bres) <= tol)
     sigma, pr, sig_tot, n_phys = mat.stresses(F)
     wmap = TubeMap(grid, (p + 0j).astype(jnp.result_type(dtype, 1j)), h[..., 0] + 1j * h[..., 1])
@@ -521,6 +532,7 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
     mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
     dtype = mat.g.dtype
     rim = _rim_data(grid, (Free(), Free()) if rims is None else rims, dtype)
+    check_distinct_rings(grid, np.asarray(rim.c), rim.offset)
     nbar = grid.mean(mat.density)
     mat.stability(nbar, not rim.anchored, "with no rim clamped")
     if rtol is None:

@@ -102,6 +102,20 @@ def _mixed(rim, grid, dtype):
     return RimData(c, _rim_field(grid, rim.offset, "offset", (2,), dtype), lambda F: t, p)
 
 
+def check_distinct_rings(grid, c, offset):
+    """Both rims held by rings must be held at different axial positions (the force balance's
+    ``Im offset``; the linear theory's offsets are displacements, where equal ones are fine):
+    ``TubeOptions(Clamped(C))`` puts both rims on ``Im w = 0``, a tube of zero length, and the
+    solve would fail after a minute with a generic error."""
+    if not (np.any(c[0] > 0) and np.any(c[1] > 0) and is_concrete(offset)):
+        return
+    z0, z1 = (float(np.mean(np.asarray(offset[k])[np.asarray(c[k] > 0), 1])) for k in (0, 1))
+    if abs(z1 - z0) <= 1e-12 * max(1.0, grid.length):
+        raise ValueError(f"TubeOptions: both rims are held at the same axial position (Im offset = {z0:g} on both; "
+                         "the tube would have zero length): give rim 1 its own `offset`, e.g. "
+                         f"Clamped(C, 1j * {grid.length:g}) for the tube's Lagrangian length")
+
+
 def holds_ring(rim: AbstractRim) -> bool:
     """Whether `rim` holds any node (a :class:`Mixed` with callable weights counts as held)."""
     return rim.holds()
@@ -120,13 +134,6 @@ def resolve_rims(grid, rims, dtype):
     if len(periods) == 2 and abs(periods[0] - periods[1]) > 1e-12 * max(periods):
         raise ValueError(f"TubeOptions: both rims are clamped, to rings of different `period` ({periods[0]} and "
                          f"{periods[1]}); a tube has one circumference (the period is the same on every ring)")
-    if len(periods) == 2 and is_concrete(offset):
-        held = [np.asarray(c[k] > 0) for k in (0, 1)]
-        z0, z1 = (float(np.mean(np.asarray(offset[k][held[k], 1]))) for k in (0, 1))
-        if abs(z1 - z0) <= 1e-12 * max(1.0, grid.length):
-            raise ValueError(f"TubeOptions: both rims are held at the same axial position (Im offset = {z0:g} on "
-                             "both; the tube would have zero length): give rim 1 its own `offset`, e.g. "
-                             f"Clamped({periods[1]:g}, 1j * {grid.length:g}) for the tube's Lagrangian length")
     period = periods[0] if periods else None
     if period is None and is_concrete(traction):
         net = np.asarray(jnp.sum(traction, axis=(0, 1))) * grid.circumference / grid.n_theta
