@@ -360,12 +360,14 @@ def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode, tol_scale=1
         pre = precondition(*lax.stop_gradient(y_start[:2]))  # linearised at the start of this solve
         sol = _newton(grid, mat, rim, y_start, rtol, steps, dense, pre)
         num = sol.stats["num_steps"]
-        if mode == "cond" and not dense:
+        if mode == "cond" and not dense and not _has_cable(rim):
             # traced callers differentiate the root: its implicit adjoint is one transposed
             # Krylov solve preconditioned by `pre`, and the start's linearisation can leave that
             # GMRES stalled above its acceptance far from the start (the adjoint then raises).
             # Re-anchor at the root: a Newton from it with the preconditioner linearised there
-            # (it stops at once) carries the adjoint instead.
+            # (it stops at once) carries the adjoint instead. Not with a rim cable: there the
+            # root's linearised straight-rim stiffness left the adjoint stalled on a random tube
+            # (tests/test_bending_rim.py) where the start's did not.
             root = lax.stop_gradient(sol.value)
             sol2 = _newton(grid, mat, rim, root, rtol, 3, dense, precondition(*root[:2]))
             sol = eqx.tree_at(lambda s_: s_.value, sol, sol2.value)
