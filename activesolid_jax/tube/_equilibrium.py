@@ -101,8 +101,10 @@ class _RimData(eqx.Module):
     cables: tuple = (None, None)  # the rims' cables (RimCable or None)
 
 
-def _rim_data(grid, rims, dtype) -> _RimData:
+def _rim_data(grid, rims, dtype, distinct=False) -> _RimData:
     c, offset, traction, period, cables = resolve_rims(grid, rims, dtype)
+    if distinct:  # the force balance: two rings at one axial position are refused (check_distinct_rings)
+        check_distinct_rings(grid, c, offset)
     conservative = bool(np.all((c == 0) | (c == 1)))
     return _RimData(jnp.asarray(c, dtype), offset, traction, jnp.asarray(0.0 if period is None else period, dtype),
                     period is not None, conservative, cables)
@@ -533,8 +535,7 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
     :func:`equilibrium`."""
     mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
     dtype = mat.g.dtype
-    rim = _rim_data(grid, (Free(), Free()) if rims is None else rims, dtype)
-    check_distinct_rings(grid, np.asarray(rim.c), rim.offset)
+    rim = _rim_data(grid, (Free(), Free()) if rims is None else rims, dtype, distinct=True)
     nbar = grid.mean(mat.density)
     mat.stability(nbar, not rim.anchored, "with no rim clamped")
     if rtol is None:
