@@ -254,3 +254,26 @@ def polynomial_tube_metric(grid, seed, max_mu, lam_amp=0.2, n_terms=4, kmax=1, d
         return f
 
     return _tube_metric_scaled(grid, terms(n_terms, True), terms(3, False), max_mu, lam_amp)
+
+
+def disk_tracking_rate_against_fd(grid, g, bc, t=0.4, h=1e-5):
+    """The disk's tracked rate ẏ (ġ = ṅ = 0) under a time-dependent boundary `bc` (a callable
+    t ↦ boundary) at time `t`, and the central difference in t of fresh equilibria: returns
+    ``(dy_w, fd, ok)`` for the tests to compare."""
+    import jax.numpy as jnp
+
+    import activesolid_jax as asj
+    from activesolid_jax.disk._equilibrium import _tracking_preconditioner, _tracking_rate, _vec
+
+    n = jnp.ones(grid.shape)
+
+    def solve(t_):
+        eq = asj.equilibrium(grid, g, density=n, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc(t_)))
+        return _vec(eq.w.values), eq.multipliers
+
+    y = solve(t)
+    kw = dict(bulk_modulus=2.0, p0=1.0, boundary=bc)
+    pre = _tracking_preconditioner(grid, n, dtype=g.dtype, **kw)
+    dy, ok = _tracking_rate(grid, g, n, y, 0 * g, 0 * n, relax=0.0, pre=pre, t=t, **kw)
+    fd = (solve(t + h)[0] - solve(t - h)[0]) / (2 * h)
+    return dy[0], fd, ok

@@ -13,7 +13,7 @@ import activesolid_jax as asj
 from activesolid_jax._cable import RimCable
 from activesolid_jax.disk import _equilibrium as de
 from activesolid_jax.disk._modes import NavierPreconditioner
-from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu
+from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu, disk_tracking_rate_against_fd
 
 
 def _uniform(grid, c):
@@ -171,29 +171,16 @@ def test_bending_regularises_a_crease_that_the_bare_rim_cannot_resolve():
 def test_tracking_rate_follows_a_time_dependent_bending_stiffness():
     """K(θ, t) in the dynamics (``boundary`` a callable of t, a cable that stiffens over the
     movie): the tracked rate ẏ with ġ = ṅ = 0 is the central difference in t of fresh solves."""
-    from activesolid_jax.disk._equilibrium import _tracking_preconditioner, _tracking_rate, _vec
-
     grid = asj.DiskGrid(8, 16)
     g = disk_metric_with_max_mu(grid, 0.3)
-    n = jnp.ones(grid.shape)
 
     def bc(t):
         return asj.Free(line_tension=0.1, bending=lambda th: (0.01 + 0.005 * jnp.cos(th)) * (1 + 0.5 * t))
 
-    def solve(t):
-        eq = asj.equilibrium(grid, g, density=n, bulk_modulus=2.0, options=asj.DiskOptions(boundary=bc(t)))
-        return _vec(eq.w.values), eq.multipliers
-
-    t = 0.4
-    y = solve(t)
-    kw = dict(bulk_modulus=2.0, p0=1.0, boundary=bc)
-    pre = _tracking_preconditioner(grid, n, dtype=g.dtype, **kw)
-    dy, ok = _tracking_rate(grid, g, n, y, 0 * g, 0 * n, relax=0.0, pre=pre, t=t, **kw)
+    dy, fd, ok = disk_tracking_rate_against_fd(grid, g, bc)
     assert bool(ok)
-    h = 1e-5
-    fd = (solve(t + h)[0] - solve(t - h)[0]) / (2 * h)
     assert float(jnp.max(jnp.abs(fd))) > 1e-3  # the cable moves the rim
-    assert float(jnp.max(jnp.abs(dy[0] - fd))) <= 1e-5 * float(jnp.max(jnp.abs(fd)))
+    assert float(jnp.max(jnp.abs(dy - fd))) <= 1e-5 * float(jnp.max(jnp.abs(fd)))
 
 
 def _tube_uniform_cable_state(gamma, H, B=2.0):
