@@ -126,7 +126,11 @@ def test_disk_descent_for_conservative_rims(rim):
 def test_disk_descent_only_for_conservative_rims():
     """A blended clamp and an anisotropic follower load have no energy: they keep the
     globalised Newton solve alone (the field says so)."""
-    from activesolid_jax.disk._equilibrium import _descent_kind
+    from activesolid_jax.disk._equilibrium import _CONSERVATIVE
+
+    def _descent_kind(rim):
+        kind = rim.descent_kind()
+        return kind if kind in _CONSERVATIVE else ""
 
     assert _descent_kind(asj.Free()) == "dead" and _descent_kind(asj.Clamped(lambda th: jnp.exp(1j * th))) == "clamped"
     assert _descent_kind(asj.StressTraction(0.1 * jnp.eye(2))) == "follower"
