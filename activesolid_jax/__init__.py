@@ -106,6 +106,7 @@ from ._observations import (
     read_piv as read_piv,
     read_tracks as read_tracks,
 )
+from ._track_formats import calibrate as calibrate
 from ._screening import (
     ScreeningReport as ScreeningReport,
     screen_tracks as screen_tracks,

@@ -173,8 +173,14 @@ DATA = {
     "origin_y": _num(0.0),
     "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
                   "(length_unit/time_unit); estimated when absent"),
-    "frame_interval": _num(None, lo=0, lo_open=True, doc="PIVlab .mat / OpenPIV text PIV: the time between "
-                           "frames (time_unit); these formats carry no times"),
+    "frame_interval": _num(None, lo=0, lo_open=True, doc="the time between frames (time_unit): PIVlab .mat and "
+                           "OpenPIV text PIV, which carry no times, and tracks whose times are frame numbers (Cell "
+                           "Tracking Challenge, CellProfiler, an uncalibrated TrackMate export)"),
+    "pixel_size": _num(None, lo=0, lo_open=True, doc="length_unit per pixel, for tracks whose positions are in "
+                       "pixels (CTC, CellProfiler, an uncalibrated TrackMate export); default: the calibration "
+                       "the file declares, where it declares one"),
+    "columns": Key(dict, None, doc="a generic CSV's column names, e.g. {track_id = 'Parent', t = 'Time', x = "
+                   "'Position X', y = 'Position Y'}"),
     "max_speed": _num(None, lo=0, lo_open=True, doc="screening: the largest speed of a tracked cell between two "
                       "observations (length_unit/time_unit); default length_scale/time_scale (the tissue "
                       "crossing its own size in one time unit)"),

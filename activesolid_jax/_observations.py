@@ -14,8 +14,12 @@ back. Inference (``activesolid_jax._inference``) works in simulation units only.
   (``TRACK_ID, POSITION_T, POSITION_X, POSITION_Y``, whose three extra header rows of names
   and units are read: the units row sets :attr:`Tracks.length_unit` and
   :attr:`Tracks.time_unit`; spots with an empty ``TRACK_ID`` belong to no track and are
-  skipped and counted). TrackMate's native XML export (``.xml``: spots, the edges of the
-  kept tracks, the model's units; branched tracks skipped and counted). A Cell Tracking
+  skipped and counted). CellProfiler's per-object table with ``TrackObjects`` columns
+  (``ImageNumber``, ``Location_Center_X/Y``, ``TrackObjects_Label_N`` and the parent
+  columns: pixels and frames). Any other CSV through a column mapping (`columns`).
+  TrackMate's native XML export (``.xml``: spots, the edges of the kept tracks, the model's
+  units). Branched tracks (divisions, merges) of TrackMate and CellProfiler are cut into
+  unbranched segments, along the file's links where it has them (``_track_formats``). A Cell Tracking
   Challenge result (a folder with ``res_track.txt`` and ``mask*.tif`` label images, or
   ``man_track.txt`` and ``man_track*.tif``: centroids in pixels, times in frames). The same
   columns as the CSV in ``.npz`` or netCDF (``.nc``) files.
@@ -34,6 +38,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import os
+import re
 
 import numpy as np
 
@@ -122,7 +127,13 @@ class Tracks:
     time_unit: str | None = None
     """The unit of `t` the file declares (CTC: 'frame'), or None."""
     skipped: int = 0
-    """Spots the reader skipped because they belong to no track (or to a branched track)."""
+    """Spots the reader skipped: they belong to no track, or are the single spot of a segment
+    of a branched track."""
+    split: int = 0
+    """Branched tracks the reader cut into unbranched segments (``_track_formats``)."""
+    calibration: tuple | None = None
+    """``(pixel_size, unit)`` the file declares for positions in pixels (a CTC label image
+    saved by ImageJ), or None."""
 
     def __post_init__(self):
         n = np.shape(self.track_id)[0] if np.ndim(self.track_id) == 1 else -1
@@ -203,17 +214,23 @@ _TRACK_COLUMNS = {"track_id": ("track_id", "track", "trackid"), "t": ("t", "time
 _TRACKMATE = {"track_id": "TRACK_ID", "t": "POSITION_T", "x": "POSITION_X", "y": "POSITION_Y"}
 
 
-def read_tracks(path: str | os.PathLike) -> Tracks:
-    """Read tracks from CSV (generic or TrackMate spot table), TrackMate XML, a Cell Tracking
-    Challenge result (folder or ``res_track.txt``), ``.npz`` or netCDF; see the module docs."""
+def read_tracks(path: str | os.PathLike, *, columns: dict | None = None) -> Tracks:
+    """Read tracks from CSV (generic, TrackMate spot table or CellProfiler ``TrackObjects``
+    table), TrackMate XML, a Cell Tracking Challenge result (folder or ``res_track.txt``),
+    ``.npz`` or netCDF; see the module docs. `columns` maps ``track_id, t, x, y`` to the
+    column names of any other CSV (e.g. ``{"track_id": "Parent", "t": "Time", "x":
+    "Position X", "y": "Position Y"}``). Branched TrackMate and CellProfiler tracks are cut
+    into segments (``Tracks.split`` counts them)."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise DataError(f"{path}: no such file")
+    if columns is not None and not path.lower().endswith(".csv"):
+        raise DataError(f"{path}: `columns` (`data.columns`) applies to CSV files only")
     if os.path.isdir(path) or os.path.basename(path).lower() in ("res_track.txt", "man_track.txt"):
         return _read_ctc(path)
     ext = os.path.splitext(path)[1].lower()
     if ext == ".csv":
-        return _read_tracks_csv(path)
+        return _read_tracks_csv(path, columns)
     if ext == ".xml":
         return _read_trackmate_xml(path)
     if ext in (".npz", ".nc"):
@@ -248,15 +265,26 @@ def _unit_of(cell: str) -> str | None:
     return u or None
 
 
-def _read_tracks_csv(path):
+def _read_tracks_csv(path, columns=None):
+    from ._track_formats import cellprofiler_columns, map_columns, read_cellprofiler, split_branches
+
     with open(path, newline="", encoding="utf-8-sig") as fh:
         rows = list(csv.reader(fh))
     if not rows:
         raise DataError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]
     lower = [h.lower() for h in header]
-    trackmate = all(v in header for v in _TRACKMATE.values())
-    if trackmate:
+    trackmate = columns is None and all(v in header for v in _TRACKMATE.values())
+    cp = None if columns is not None or trackmate else cellprofiler_columns(header)
+    if cp is not None:
+        tid, t, x, y, rws, links, skipped = read_cellprofiler(path, rows, header, cp)
+        tid, t, x, y, rws, n_split, dropped = split_branches(path, tid, t, x, y, rws, links)
+        return Tracks(tid, t, x, y, source=path, rows=rws, length_unit="pixel", time_unit="frame",
+                      skipped=skipped + dropped, split=n_split)
+    if columns is not None:
+        col = map_columns(path, header, columns)
+        skip = 0
+    elif trackmate:
         col = {k: header.index(v) for k, v in _TRACKMATE.items()}
         skip = 3  # TrackMate's rows of names, short names and units
     else:
@@ -269,7 +297,8 @@ def _read_tracks_csv(path):
         if missing:
             raise DataError(f"{path}: row 1 (header): missing {'column' if len(missing) == 1 else 'columns'} "
                             f"{', '.join(f'`{k}`' for k in missing)}; expected track_id, t, x, y (or TrackMate's "
-                            "TRACK_ID, POSITION_T, POSITION_X, POSITION_Y)")
+                            "TRACK_ID, POSITION_T, POSITION_X, POSITION_Y, or CellProfiler's TrackObjects "
+                            "columns), or map the file's columns with `data.columns`")
         skip = 0
     body, numbers = rows[1:], []
     n_text = _leading_text_rows(body, col, skip)
@@ -305,17 +334,21 @@ def _read_tracks_csv(path):
         i = int(np.flatnonzero(tid != np.round(tid))[0])
         raise DataError(f"{path}: row {int(a[i, 0])}, column `{header[col['track_id']]}`: a track id must be an "
                         f"integer, got {tid[i]:g}")
-    tracks_rows = a[:, 0].astype(int)
-    return Tracks(tid.astype(int), a[:, 2], a[:, 3], a[:, 4], source=path, rows=tracks_rows,
-                  length_unit=length_unit, time_unit=time_unit, skipped=skipped)
+    tid, t, x, y, rws, n_split, dropped = tid.astype(np.int64), a[:, 2], a[:, 3], a[:, 4], a[:, 0].astype(int), 0, 0
+    if trackmate:  # a branched TrackMate track: segments (a generic CSV's repeated times are an error)
+        tid, t, x, y, rws, n_split, dropped = split_branches(path, tid, t, x, y, rws)
+    return Tracks(tid, t, x, y, source=path, rows=rws, length_unit=length_unit, time_unit=time_unit,
+                  skipped=skipped + dropped, split=n_split)
 
 
 def _read_trackmate_xml(path):
     """TrackMate's native XML export: the spots of ``AllSpots``, their tracks from the edges
     of ``AllTracks`` (kept: ``FilteredTracks``), units from the ``Model`` attributes. Spots in
-    no track are skipped and counted; so are the spots of a branched track (a division or a
-    merge gives two spots of one track in one frame)."""
+    no track are skipped and counted; a branched track (a division or a merge) is cut into
+    segments along its edges (``_track_formats``)."""
     import xml.etree.ElementTree as ET
+
+    from ._track_formats import split_branches
 
     try:
         root = ET.parse(path).getroot()
@@ -336,32 +369,29 @@ def _read_trackmate_xml(path):
     ft = model.find("FilteredTracks")
     if ft is not None:
         kept = {int(t.get("TRACK_ID")) for t in ft.iter("TrackID")}
-    member = {}
+    member, edges = {}, []
     tracks_el = model.find("AllTracks")
     for tr in ([] if tracks_el is None else tracks_el.iter("Track")):
         tid = int(tr.get("TRACK_ID"))
         if kept is not None and tid not in kept:
             continue
         for e in tr.iter("Edge"):
-            for k in ("SPOT_SOURCE_ID", "SPOT_TARGET_ID"):
-                member[int(e.get(k))] = tid
+            a, b = int(e.get("SPOT_SOURCE_ID")), int(e.get("SPOT_TARGET_ID"))
+            member[a] = member[b] = tid
+            edges.append((a, b))
     sids = np.array(sorted(s for s in member if s in spots), int)
     skipped = len(spots) - sids.size
     if sids.size == 0:
         raise DataError(f"{path}: no spot belongs to a track ({len(spots)} spots)")
     tid = np.array([member[s] for s in sids], int)
     txy = np.array([spots[s] for s in sids], float)
-    # branched tracks (two spots of one track at one time): skipped, counted
-    order = np.lexsort((txy[:, 0], tid))
-    dup = (np.diff(tid[order]) == 0) & (np.diff(txy[order, 0]) == 0)
-    branched = np.unique(tid[order][1:][dup])
-    if branched.size:
-        keep = ~np.isin(tid, branched)
-        skipped += int((~keep).sum())
-        sids, tid, txy = sids[keep], tid[keep], txy[keep]
+    # branched tracks (a division or a merge): cut into segments along the edges
+    index = {int(s): k for k, s in enumerate(sids)}
+    links = [(index[a], index[b]) for a, b in edges if a in index and b in index]
+    tid, t, x, y, sids, n_split, dropped = split_branches(path, tid, txy[:, 0], txy[:, 1], txy[:, 2], sids, links)
     lu, tu = model.get("spatialunits"), model.get("timeunits")
-    return Tracks(tid, txy[:, 0], txy[:, 1], txy[:, 2], source=path, rows=sids, length_unit=lu, time_unit=tu,
-                  skipped=skipped)
+    return Tracks(tid, t, x, y, source=path, rows=sids, length_unit=lu, time_unit=tu, skipped=skipped + dropped,
+                  split=n_split)
 
 
 def _read_ctc(path):
@@ -369,7 +399,9 @@ def _read_ctc(path):
     ``L B E P`` per track (label, first and last frame, parent), and the label images
     ``mask%03d.tif`` (``man_track%03d.tif``) beside it; a cell's position in a frame is the
     centroid of its label there (pixels, x = column, y = row), its time the frame index.
-    Daughters are tracks of their own (the parent link is not used)."""
+    Daughters are tracks of their own (the parent link is not used). The pixel size, where the
+    first label image declares one (ImageJ's ``unit=`` and X resolution), is kept in
+    ``Tracks.calibration``; the frame interval is never in these files (``data.frame_interval``)."""
     from PIL import Image
 
     folder = path if os.path.isdir(path) else os.path.dirname(path)
@@ -396,12 +428,13 @@ def _read_ctc(path):
     if not table:
         raise DataError(f"{txt}: no tracks")
     frames = sorted({k for _, B, E, _ in table for k in range(B, E + 1)})
-    out = []
+    out, first_image = [], None
     for k in frames:
         name = next((os.path.join(folder, f"{prefix}{k:0{w}d}.tif") for w in (3, 4)
                      if os.path.exists(os.path.join(folder, f"{prefix}{k:0{w}d}.tif"))), None)
         if name is None:
             raise DataError(f"{folder}: the label image of frame {k} ({prefix}{k:03d}.tif) is missing")
+        first_image = first_image or name
         lab = np.asarray(Image.open(name))
         if lab.ndim != 2:
             raise DataError(f"{name}: a 2-D label image is needed, got shape {lab.shape}")
@@ -415,9 +448,11 @@ def _read_ctc(path):
                 if L >= n or cnt[L] == 0:
                     raise DataError(f"{txt}: row {r}: track {L} has no pixel in frame {k} ({name})")
                 out.append((L, k, cx[L] / cnt[L], cy[L] / cnt[L], r))
+    from ._track_formats import tiff_calibration
+
     a = np.asarray(out, float)
     return Tracks(a[:, 0].astype(int), a[:, 1], a[:, 2], a[:, 3], source=txt, rows=a[:, 4].astype(int),
-                  length_unit="pixel", time_unit="frame")
+                  length_unit="pixel", time_unit="frame", calibration=tiff_calibration(first_image))
 
 
 def _leading_text_rows(body, col, at_most):
@@ -542,28 +577,60 @@ def _read_pivlab(path, frame_interval):
     return PIVField(x, y, dt * np.arange(nt), np.where(mask, u, 0.0), np.where(mask, v, 0.0), mask, source=path)
 
 
+_PIV_TEXT = (".txt", ".vec", ".dat")
+
+
+def _piv_text_table(f):
+    """One PIV text file as ``{column: values}``: OpenPIV's ``# x y u v [flags mask]`` table
+    (whitespace or commas), or a TSI/Insight ``.vec`` file (``TITLE=``, ``VARIABLES="X mm",
+    "Y mm", "U m/s", "V m/s", "CHC"``, ``ZONE`` header lines, comma-separated rows; a vector is
+    valid where ``CHC > 0``)."""
+    with open(f, errors="replace") as fh:
+        text = fh.read()
+    lines = text.splitlines()
+    head_lines = [ln for ln in lines[:5] if ln.strip().upper().startswith(("TITLE", "VARIABLES", "ZONE"))]
+    if head_lines:  # TSI / Insight .vec
+        var = re.search(r'VARIABLES\s*=\s*((?:"[^"]*"\s*,?\s*)+)', " ".join(head_lines), flags=re.IGNORECASE)
+        names = re.findall(r'"([^"]*)"', var.group(1)) if var else []
+        cols = [n.split()[0].lower() if n.split() else "" for n in names]
+        body = [ln for ln in lines if ln.strip() and not ln.strip().upper().startswith(("TITLE", "VARIABLES",
+                                                                                         "ZONE", "DATASET"))]
+        if not {"x", "y", "u", "v"} <= set(cols):
+            raise DataError(f"{f}: a TSI .vec header needs the variables X, Y, U, V, got {names}")
+    else:
+        head = lines[0].lstrip("#").replace(",", " ").split() if lines else []
+        cols = [re.sub(r"\[.*\]$", "", h.strip().lower()) for h in head]
+        body = [ln for ln in lines[1:] if ln.strip() and not ln.lstrip().startswith("#")]
+        if not {"x", "y", "u", "v"} <= set(cols):
+            raise DataError(f"{f}: row 1: expected OpenPIV's header `# x y u v [flags mask]` or a TSI .vec header, "
+                            f"got {' '.join(head)!r}")
+    try:
+        a = np.array([[float(c) for c in ln.replace(",", " ").split()] for ln in body], float)
+    except ValueError as err:
+        raise DataError(f"{f}: not a table of numbers ({err})") from None
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] < 4:
+        raise DataError(f"{f}: no rows of at least four numbers (x y u v)")
+    d = {c: a[:, i] for i, c in enumerate(cols) if i < a.shape[1]}
+    if "chc" in d:  # TSI's choice code: > 0 valid
+        d["flags"] = np.where(d.pop("chc") > 0, 0.0, 1.0)
+    return d
+
+
 def _read_openpiv(path, frame_interval):
-    """OpenPIV's text output (``openpiv.tools.save``): a header ``# x y u v flags mask`` and
-    one row per vector, one file per frame (sorted by name); vectors with a non-zero flag or
-    mask are invalid."""
+    """PIV text files, one per frame (sorted by name; a folder of them or a glob): OpenPIV's
+    output (``openpiv.tools.save``: a header ``# x y u v flags mask`` and one row per vector;
+    vectors with a non-zero flag or mask are invalid) or TSI/Insight ``.vec`` files
+    (:func:`_piv_text_table`)."""
     import glob
 
-    files = sorted(glob.glob(os.path.join(path, "*.txt")) if os.path.isdir(path) else glob.glob(path))
+    if os.path.isdir(path):
+        files = sorted(f for f in glob.glob(os.path.join(path, "*")) if f.lower().endswith(_PIV_TEXT))
+    else:
+        files = sorted(glob.glob(path))
     if not files:
-        raise DataError(f"{path}: no OpenPIV files")
+        raise DataError(f"{path}: no PIV text files (OpenPIV or TSI: {', '.join(_PIV_TEXT)})")
     dt = _need_interval(path, frame_interval, "OpenPIV")
-    frames = []
-    for f in files:
-        with open(f) as fh:
-            head = fh.readline().lstrip("#").replace(",", " ").split()
-        cols = [h.strip().lower() for h in head]
-        if not {"x", "y", "u", "v"} <= set(cols):
-            raise DataError(f"{f}: row 1: expected OpenPIV's header `# x y u v [flags mask]`, got {' '.join(head)!r}")
-        try:
-            a = np.loadtxt(f, comments="#", delimiter=None if "," not in open(f).read(4096) else ",", ndmin=2)
-        except ValueError as err:
-            raise DataError(f"{f}: not a table of numbers ({err})") from None
-        frames.append((f, {c: a[:, i] for i, c in enumerate(cols) if i < a.shape[1]}))
+    frames = [(f, _piv_text_table(f)) for f in files]
     x, y = np.unique(frames[0][1]["x"]), np.unique(frames[0][1]["y"])
     nt = len(frames)
     u = np.zeros((nt, y.size, x.size))

@@ -332,8 +332,8 @@ def _piv_file(path, disk_outside=False):
 
 
 def test_infer_piv_config_checks_and_bad_piv_data(tmp_path, capsys):
-    """`data.tracks` xor `data.piv`; bad PIV arrays and vectors outside the disk are refused
-    before anything is written."""
+    """`data.tracks` xor `data.piv`; bad PIV arrays, and PIV with no vector inside the disk, are
+    refused before anything is written."""
     with pytest.raises(ConfigError, match="exactly one of `data.tracks` and `data.piv`"):
         load_config(_write(tmp_path, PIV_INFER.replace('piv = "piv.npz"', 'piv = "piv.npz"\ntracks = "t.csv"')),
                     "infer")
@@ -344,7 +344,7 @@ def test_infer_piv_config_checks_and_bad_piv_data(tmp_path, capsys):
     _piv_file(tmp_path / "piv.npz", disk_outside=True)
     disk = PIV_INFER.replace('kind = "torus"\nn = 8', 'kind = "disk"\nn_r = 6\nn_theta = 12')
     assert cli.main(["infer", _write(tmp_path, disk), "--out", str(tmp_path / "bad")]) == 2
-    assert "lies outside the tissue" in capsys.readouterr().err
+    assert "every valid PIV vector lies outside the tissue" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 

@@ -51,18 +51,33 @@ class Prepared:
 
 
 def _file_units(cfg, tracks, path):
-    """Check the units the file declares against the config (TrackMate's units row, XML, CTC)."""
+    """The tracks in the config's units: positions in pixels and times in frames converted by
+    ``data.pixel_size`` and ``data.frame_interval`` (or the file's own calibration), declared
+    units checked against the config (TrackMate's units row, XML, CTC); returns ``(tracks,
+    notes)``, a note when the file declares no units and the config's are assumed."""
     from activesolid_jax._observations import LENGTH_UNITS, TIME_UNITS
+    from activesolid_jax._track_formats import calibrate, is_frame, is_pixel
 
-    d = cfg["data"]
+    d, notes = cfg["data"], []
+    was_pixel, was_frame = is_pixel(tracks.length_unit), is_frame(tracks.time_unit)
+    tracks = calibrate(tracks, pixel_size=d["pixel_size"], frame_interval=d["frame_interval"],
+                       length_unit=d["length_unit"], time_unit=d["time_unit"])
+    if was_pixel:
+        src = (f"`data.pixel_size` = {d['pixel_size']:g}" if d["pixel_size"] is not None else
+               f"the file's calibration, {tracks.calibration[0]:g} {tracks.calibration[1]} per pixel")
+        notes.append(f"positions in pixels, converted by {src}")
+    if was_frame:
+        notes.append(f"times in frames, converted by `data.frame_interval` = {d['frame_interval']:g} {d['time_unit']}")
+    missing = [k for k, v in (("length", tracks.length_unit), ("time", tracks.time_unit)) if v is None]
+    if missing:
+        notes.append("warning: the file declares no " + " and no ".join(f"{k} unit" for k in missing)
+                     + "; read as " + ", ".join(f"`data.{k}_unit` = {d[f'{k}_unit']!r}" for k in missing)
+                     + " (the config's)")
     for kind, declared, given, table, scale in (("length", tracks.length_unit, d["length_unit"], LENGTH_UNITS,
                                                  "length_scale"),
                                                 ("time", tracks.time_unit, d["time_unit"], TIME_UNITS, "time_scale")):
         if declared is None:
             continue
-        if declared.lower() in ("pixel", "pixels", "px", "frame", "frames"):
-            raise CommandError(f"{path}: the file's {kind}s are in {declared} (an uncalibrated export); calibrate it "
-                               f"in the tracking software, or convert the {kind}s to `data.{kind}_unit` = {given!r}")
         key = declared if declared in table else declared.lower()
         if key not in table:
             raise CommandError(f"{path}: the file declares the {kind} unit {declared!r}, which is not known "
@@ -72,12 +87,12 @@ def _file_units(cfg, tracks, path):
             raise CommandError(f"{path}: the file's {kind}s are in {declared!r} but `data.{kind}_unit` = {given!r}; "
                                f"set `data.{kind}_unit` = {declared!r} and `data.{scale}` = "
                                f"{d[scale] * factor:g} (the same {d[scale]:g} {given})")
+    return tracks, notes
 
 
 def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepared:
     """Step 1 (module docs). Raises :class:`CommandError` with a one-line message."""
     import activesolid_jax as asj
-    from activesolid_jax._observations import points_in_polygon
     from activesolid_jax._screening import screen_tracks
 
     d = cfg["data"]
@@ -86,8 +101,6 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
     name = d["piv"] if piv_mode else d["tracks"]
     path = name if os.path.isabs(name) else os.path.join(base, name)
     origin = complex(d["origin_x"], d["origin_y"])
-    outside = (f"outside the tissue (the disk of radius `data.length_scale` = {d['length_scale']:g} "
-               f"{d['length_unit']} around the origin)")
     try:
         units = asj.Units(d["length_unit"], d["time_unit"], d["length_scale"], d["time_scale"])
         shape = outline = opath = verts = None
@@ -103,25 +116,26 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         prep = Prepared(piv_mode, path, units, origin, shape, outline)
         if piv_mode:
             piv = asj.read_piv(path, frame_interval=d["frame_interval"])
+            if np.size(piv.t) < 2:
+                raise CommandError(f"{path}: a single PIV frame (t = {float(np.ravel(piv.t)[0]):g}); the fit needs at "
+                                   "least two frames (the drive is integrated between them): give the whole movie")
             data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
-            valid0 = np.flatnonzero(np.asarray(data.mask)[0])
-            pts0 = np.asarray(data.points)[valid0]
-            if shape is not None:
-                inside = points_in_polygon(pts0 * units.length_scale + origin, verts)
-                if not inside.all():
-                    j = int(valid0[np.argmax(~inside)])
-                    raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies outside "
-                                        f"the tissue outline of {opath}; mask it")
-            elif not grid.contains(pts0).all():
-                j = int(valid0[np.argmax(~grid.contains(pts0))])
-                raise asj.DataError(f"{path}: the valid vector at point {j} of the first frame lies {outside}; "
-                                    "mask it")
+            data, n_out, where = _screen_piv_window(data, grid, shape, verts, units, origin, d)
+            prep.screening = {"piv_vectors": int(np.asarray(piv.mask).sum()), "outside_window": n_out}
+            if n_out:
+                prep.notes.append(f"screening: {n_out} of {prep.screening['piv_vectors']} valid PIV vectors lie "
+                                  f"outside {where} and were dropped")
             prep.piv_field, prep.data = piv, data
             return prep
-        tracks = asj.read_tracks(path)
-        _file_units(cfg, tracks, path)
+        tracks = asj.read_tracks(path, columns=d["columns"])
+        tracks, notes = _file_units(cfg, tracks, path)
+        prep.notes += notes
+        if tracks.split:
+            prep.notes.append(f"{tracks.split} branched track(s) (divisions or merges) were cut into unbranched "
+                              "segments, each fitted as a track of its own")
         if tracks.skipped:
-            prep.notes.append(f"{tracks.skipped} spots that belong to no track were skipped")
+            prep.notes.append(f"{tracks.skipped} spots that belong to no track (or to a one-spot segment of a "
+                              "branched track) were skipped")
         max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
         margin = d["outline_margin"] * d["length_scale"]
         centre = radius = None
@@ -135,7 +149,8 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         prep.screening = {"checked": report.checked, "refused" if not drop_outliers else "dropped":
                           len(report.offences), f"max_speed_{d['length_unit']}_per_{d['time_unit']}": max_speed,
                           f"max_jump_{d['length_unit']}": report.max_jump,
-                          f"outline_margin_{d['length_unit']}": margin, "spots_without_track": int(tracks.skipped)}
+                          f"outline_margin_{d['length_unit']}": margin, "spots_without_track": int(tracks.skipped),
+                          "branched_tracks_split": int(tracks.split)}
         if not report.ok:
             if not drop_outliers:
                 raise CommandError(report.message() + "; refused (fix the tracks, raise `data.max_speed`, or pass "
@@ -166,6 +181,44 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         raise CommandError(str(err)) from None
     except RuntimeError as err:  # the Riemann map did not converge or is not resolved
         raise CommandError(str(err)) from None
+
+
+def _screen_piv_window(data, grid, shape, verts, units, origin, d):
+    """Drop (and count) the valid PIV vectors outside the modelled window: on a closed domain
+    (the torus) the periodic cell, the square of side ``grid.length`` from the origin, at every
+    frame; on a domain with a rim (the disk), the tissue at the start (the first outline, or
+    the disk of radius ``data.length_scale``), at every frame: the Eulerian points a fit can
+    place from its starting point.
+    Returns ``(data, n_dropped, description)``."""
+    import activesolid_jax as asj
+    from activesolid_jax._observations import points_in_polygon
+
+    pts, mask = np.asarray(data.points), np.asarray(data.mask).copy()
+    if grid.n_rims == 0:
+        L = float(grid.length)
+        tol = 1e-9 * L
+        inside = (pts.real >= -tol) & (pts.real <= L + tol) & (pts.imag >= -tol) & (pts.imag <= L + tol)
+        where = (f"the observation window (the square of side 2π `data.length_scale` = "
+                 f"{L * d['length_scale']:g} {d['length_unit']} from the origin)")
+        out = mask & ~inside[None, :]
+    else:
+        if shape is not None:
+            inside = points_in_polygon(pts * units.length_scale + origin, verts)
+            where = "the tissue's first outline"
+        else:
+            inside = grid.contains(pts)
+            where = (f"the tissue at the start (the disk of radius `data.length_scale` = "
+                     f"{d['length_scale']:g} {d['length_unit']} around the origin)")
+        out = mask & ~inside[None, :]
+    n_out = int(out.sum())
+    if not n_out:
+        return data, 0, where
+    mask &= ~out
+    if not mask.any():
+        raise asj.DataError(f"every valid PIV vector lies outside {where}: check `data.origin_x`, `data.origin_y` "
+                            "and `data.length_scale`")
+    data = asj.ObservedVelocities.from_arrays(np.asarray(data.times), pts, np.asarray(data.velocities), mask)
+    return data, n_out, where
 
 
 class Supervisor:
