@@ -169,7 +169,8 @@ DATA = {
     "time_scale": _num(None, lo=0, lo_open=True, required=True, doc="the simulation's unit time in time_unit"),
     "origin_x": _num(0.0, doc="disk: the tissue centre (length_unit; with an outline, its centroid is used); "
                      "torus: the corner of the observation window, the square of side "
-                     "2π length_scale mapped onto the periodic cell"),
+                     "2π length_scale mapped onto the periodic cell; tube: the pull-back's origin, x at the "
+                     "seam and y at rim 0 (ξ2 = 0)"),
     "origin_y": _num(0.0),
     "noise": _num(None, lo=0, lo_open=True, doc="noise of each coordinate: positions (length_unit), PIV "
                   "(length_unit/time_unit); estimated when absent"),
@@ -179,6 +180,8 @@ DATA = {
     "pixel_size": _num(None, lo=0, lo_open=True, doc="length_unit per pixel, for tracks whose positions are in "
                        "pixels (CTC, CellProfiler, an uncalibrated TrackMate export); default: the calibration "
                        "the file declares, where it declares one"),
+    "circumference": _num(None, lo=0, lo_open=True, doc="tube: the pull-back's width around the tube (length_unit), "
+                          "the period of the coordinate around; default grid.circumference x length_scale"),
     "columns": Key(dict, None, doc="a generic CSV's column names, e.g. {track_id = 'Parent', t = 'Time', x = "
                    "'Position X', y = 'Position Y'}"),
     "max_speed": _num(None, lo=0, lo_open=True, doc="screening: the largest speed of a tracked cell between two "
@@ -202,6 +205,8 @@ FIT = {
     "atol": _num(1e-9, lo=0, lo_open=True),
     "method": _choice("lm", ("lm", "lbfgs"), "Levenberg-Marquardt (forward-mode Jacobian) or L-BFGS"),
     "robust": _num(None, lo=0, lo_open=True, doc="Huber threshold in units of the noise (none: least squares)"),
+    "unplaced": _choice("hold", ("hold", "drop"), "tracks whose observations lie outside the fitted tissue (held "
+                        "on its rim, residual over 3 noise): kept, or dropped and the fit rerun without them"),
     "holdout": _num(0.0, lo=0, hi=0.9, doc="fraction of the tracks held out of the fit for a predictive check"),
     "seed": _int(0, doc="seed of the held-out tracks' draw"),
     "watchdog": _num(600.0, lo=0, doc="seconds without progress after which the fit is stopped with an error "
@@ -307,6 +312,9 @@ def validate(raw: dict, command: str) -> dict:
                           "periodic lattice), or 0 for no cell model")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
+    if command == "infer" and out["data"]["circumference"] is not None and g["kind"] != "tube":
+        raise ConfigError(f"`data.circumference` applies to `grid.kind` = 'tube' (a cylindrical pull-back), not "
+                          f"{g['kind']!r}")
     if command == "infer" and out["data"]["outline"] is not None and grid.n_rims != 1:
         one_rim = ", ".join(repr(d.name) for d in _domains() if d.grid_type.n_rims == 1)
         raise ConfigError(f"`data.outline` needs a domain with one rim, the outline (`grid.kind` = {one_rim}); a "

@@ -90,6 +90,19 @@ class AbstractGrid(eqx.Module):
     def contains(self, labels) -> "np.ndarray":
         """Whether each Lagrangian label (complex, any shape) lies in the domain."""
 
+    def project_labels(self, labels):
+        """The nearest labels in the closed domain (JAX, differentiable; the identity on a
+        closed domain): where inference holds the label of an observation that lies outside
+        the modelled tissue (on its rim), so that the fit can still move the tissue to it."""
+        return labels
+
+    def on_rim(self, labels, tol: float = 1e-9) -> "np.ndarray":
+        """Whether each label lies on a rim of the domain, within `tol` (NumPy; none on a closed
+        domain): with :meth:`project_labels`, the labels that inference holds there."""
+        import numpy as np
+
+        return np.zeros(np.shape(labels), bool)
+
     @abc.abstractmethod
     def mesh_lines(self, values, stride: int = 1) -> list:
         """The images under a map with node positions `values` of the grid's lines (every
@@ -182,6 +195,12 @@ class AbstractMap(eqx.Module):
         """``μ_f = ∂̄f / ∂f``."""
         fz, fzb = self.wirtinger()
         return fzb / fz
+
+    def fold(self, d: Complex[Array, "..."]) -> Complex[Array, "..."]:
+        """A difference of positions, ``predicted - observed``, folded by the map's periods
+        where an observation is only known modulo one (a cylindrical pull-back's coordinate
+        around); the identity otherwise."""
+        return d
 
 
 class AbstractDomain(abc.ABC):

@@ -12,6 +12,15 @@ the inversion ``w(ξ, t_first) = x_first`` by Newton), whose gradient is implici
 solve), not unrolled. Profiling rather than pinning each label to the track's first (noisy)
 position keeps the residuals of one track independent, which the covariance below assumes.
 
+**Starting where the data are.** A fit starts from ``m = 0``, an undeformed tissue, while
+the data may show a tissue that extends by half its size: tracks near the rim, and tracks that
+start late or enter the field, then lie outside the modelled tissue. Such a track's label is
+held on the rim (``grid.project_labels``, the nearest label of the domain), which keeps its
+residuals finite and large: the fit moves the tissue out to it, and the label leaves the rim
+once the model can place it. The tracks still held at the end with a residual over 3σ are the
+ones the model cannot place (:meth:`TrackInference.unplaced`; ``fit(unplaced="drop")`` refits
+without them).
+
 **Objective.** With noise level σ (the standard deviation of each coordinate, x and y, of an
 observed position; simulation length units) the weighted residuals are
 ``r_ik = (x̂_ik - x_ik)/σ`` at all observed (track, frame) pairs, with the per-frame mean
@@ -231,7 +240,7 @@ def _invert_map(wmap, target, guess):
 
     def fn(y, args):
         xi = y[0] + 1j * y[1]
-        r = wmap.interpolate(xi) - target
+        r = wmap.fold(wmap.interpolate(xi) - target)
         return jnp.stack([jnp.real(r), jnp.imag(r)])
 
     y0 = jnp.stack([jnp.real(guess), jnp.imag(guess)])
@@ -248,7 +257,8 @@ def _fit_label(frames, targets, used, guess):
 
     def fn(y, args):
         xi = y[0] + 1j * y[1]
-        r = jnp.where(used, jax.vmap(lambda m: m.interpolate(xi))(frames) - targets, 0.0)
+        d = jax.vmap(lambda m, x: m.fold(m.interpolate(xi) - x))(frames, targets)
+        r = jnp.where(used, d, 0.0)
         return jnp.concatenate([jnp.real(r), jnp.imag(r)])
 
     guess = jax.lax.stop_gradient(guess)
@@ -394,7 +404,8 @@ class _AbstractInference(eqx.Module):
 
     def fit(self, params0=None, *, max_iter: int = 50, log=False, continuation: bool = True, method: str = "lm",
             robust: float | None = None, checkpoint=None, resume: bool = False, callback=None,
-            on_stage=None, **design_options) -> "InferenceResult":
+            on_stage=None, unplaced: str = "hold", max_step: float | None = None,
+            **design_options) -> "InferenceResult":
         """Fit the coefficients, then the Gauss–Newton covariance.
 
         - `method` ``"lm"`` (default): Levenberg–Marquardt over the forward-mode Jacobian
@@ -412,6 +423,15 @@ class _AbstractInference(eqx.Module):
           squares stage runs first.
         - `checkpoint`: a ``.npz`` file the state is written to after every accepted step;
           `resume`: continue from it (same data and model).
+        - `max_step` (``"lm"``): the trust radius of a step in the coefficients (units
+          1/time); default ``2 / T`` over the basis's time span ``T`` (a step changes the log
+          tension by about 2 at most, so that a trial far from the data, which would take the
+          integrator through a huge deformation, is never evaluated).
+        - `unplaced` (tracks): observations that lie outside the modelled tissue are placed on
+          its rim (their labels held there) while the fit moves the tissue out to them;
+          ``"hold"`` (default) keeps them, ``"drop"`` refits once without the tracks still held
+          on the rim at the end with an RMS residual over 3σ (:meth:`TrackInference.unplaced`;
+          ``result.dropped`` lists them).
         - `log`: True prints one line per iteration to stderr; `callback(info)` receives a
           dict per iteration (``stage, n_stages, iteration, loss, step, lam, accepted,
           seconds``; ``loss`` is Φ/N_obs); `on_stage(message)` is told when a stage starts
@@ -446,9 +466,43 @@ class _AbstractInference(eqx.Module):
                                  converged=bool(res.converged), interrupted="interrupted" in res.reason,
                                  iterations=len(res.losses), stages=len(stages))
             return self.uncertainty(res.params, design_result=res, history=history)
-        return self._fit_lm(stages, params0, max_iter, log, checkpoint, resume, callback, on_stage)
+        if unplaced not in ("hold", "drop"):
+            raise ValueError(f"`unplaced` must be 'hold' or 'drop', got {unplaced!r}")
+        if max_step is None:
+            span = float(self.basis.t_span[1] - self.basis.t_span[0])
+            max_step = 2.0 / span if span > 0 else None
+        out = self._fit_lm(stages, params0, max_iter, log, checkpoint, resume, callback, on_stage, max_step)
+        if unplaced == "drop" and not out.history.interrupted:
+            out = self._drop_unplaced(out, max_iter, log, checkpoint, callback, on_stage, robust, max_step)
+        return out
 
-    def _fit_lm(self, stages, params0, max_iter, log, checkpoint, resume, callback, on_stage):
+    def _drop_unplaced(self, out, max_iter, log, checkpoint, callback, on_stage, robust, max_step):
+        """Refit without the tracks the fitted model cannot place (a track fit only)."""
+        if not hasattr(self, "unplaced"):
+            return out
+        predicted = out.predicted
+        if predicted is None:
+            predicted = eqx.filter_jit(lambda s, p: s.predict(p))(self, jnp.asarray(out.params))
+        raw = np.asarray(self._residuals_of(jax.tree_util.tree_map(jnp.asarray, predicted)))
+        drop = self.unplaced(np.asarray(predicted[1]), raw, out.noise if self.noise is None else self.noise)
+        if not drop.size:
+            return out
+        d = self.data
+        fitted = np.ones(d.mask.shape[0], bool) if d.fitted is None else np.asarray(d.fitted).copy()
+        fitted[drop] = False
+        if not fitted.any():
+            return out
+        data = ObservedTracks.from_arrays(np.asarray(d.times), np.asarray(d.positions), np.asarray(d.mask),
+                                          fitted=fitted)
+        inf = eqx.tree_at(lambda s: s.data, self, data)
+        again = inf._fit_lm([(inf, None if robust is None else float(robust))], jnp.asarray(out.params), max_iter,
+                            log, checkpoint, False, callback, on_stage, max_step)
+        h0, h1 = out.history, again.history
+        history = dataclasses.replace(h1, losses=h0.losses + h1.losses, iterations=h0.iterations + h1.iterations,
+                                      stages=h0.stages + 1)
+        return dataclasses.replace(again, history=history, dropped=np.asarray(drop))
+
+    def _fit_lm(self, stages, params0, max_iter, log, checkpoint, resume, callback, on_stage, max_step=None):
         from ._lsq import FitError, LMState, levenberg_marquardt
 
         shape = self.basis.shape
@@ -506,7 +560,8 @@ class _AbstractInference(eqx.Module):
             try:
                 dof = max(2 * n_obs - 2 * inf._frames_observed() - flat.size, 1)
                 out = levenberg_marquardt(rj, flat, prior=prior, robust=k_eff, max_iter=max_iter, state=state, dof=dof,
-                                          callback=report, checkpoint=checkpoint, checkpoint_extra={"stage": k})
+                                          callback=report, checkpoint=checkpoint, checkpoint_extra={"stage": k},
+                                          max_step=max_step)
             except FitError as err:
                 details = inf.diagnose(flat.reshape(shape), as_dict=True)
                 raise FitError(f"{err} (stage {k + 1} of {len(stages)}): {inf._explain(details)}", details) from None
@@ -638,21 +693,58 @@ class TrackInference(_AbstractInference):
         return self._labels(frames)
 
     def _labels(self, frames):
+        return self._labels_and_held(frames)[:2]
+
+    def _labels_and_held(self, frames):
+        """``(labels, ok, held)``. A label comes from the track's first observation (Newton on
+        that frame's map, started at the observed position), refined by least squares over all
+        of the track's observations. A label that falls outside the domain (the track's
+        positions lie outside the modelled tissue, as at the start of a fit of a tissue that
+        extends) is held on the rim (``grid.project_labels``) and counts as placed: its
+        residuals stay finite, and the fit moves the tissue out to it. `ok` is False only for
+        a label that is not finite or whose least squares failed inside the domain."""
         d = self.data
+        project = self.grid.project_labels
         x0 = jnp.take_along_axis(d.positions, d.first[:, None], axis=1)[:, 0]
 
         def one(k, x, targets, used):
             guess, ok0 = _invert_map(jax.tree_util.tree_map(lambda leaf: leaf[k], frames), x, x)
-            xi, ok = _fit_label(frames, targets, used, guess)
-            return xi, ok0 & ok
+            raw0 = jnp.where(ok0 & jnp.isfinite(guess), guess, x)
+            start = project(raw0)
+            xi, ok = _fit_label(frames, targets, used, start)
+            cand = jnp.where(jnp.isfinite(xi), xi, raw0)
+            outside_cand, outside_raw = project(cand) != cand, project(raw0) != raw0
+            # a refinement that failed inside the domain while the data lie outside it: the guess
+            cand = jnp.where(~ok & ~outside_cand & outside_raw, raw0, cand)
+            placed = project(cand)
+            held = placed != cand
+            return placed, jnp.isfinite(placed) & (ok | held), held
 
         return jax.vmap(one)(d.first, x0, d.positions, d.mask)
 
+    def unplaced(self, labels, residuals, noise: float, factor: float = 3.0) -> np.ndarray:
+        """The tracks (indices) the model cannot place: their labels are held on the rim and
+        their RMS residual per coordinate exceeds `factor` × `noise` (`labels` and the raw
+        complex `residuals` from :meth:`predict_and_residuals`, or the result's ``predicted``;
+        simulation units)."""
+        labels, r, mask = np.asarray(labels), np.asarray(residuals), np.asarray(self.data.mask)
+        n = np.maximum(mask.sum(axis=1), 1)
+        rms = np.sqrt(np.sum(np.where(mask, np.abs(r) ** 2, 0.0), axis=1) / (2 * n))
+        return np.flatnonzero(self.grid.on_rim(labels) & (rms > factor * float(noise)))
+
+    def held_at_rim(self, params) -> np.ndarray:
+        """Which tracks' labels are held on the rim at `params` (boolean, one per track): their
+        observations lie outside the modelled tissue (see :meth:`_labels_and_held`)."""
+        W = eqx.filter_jit(lambda s, p: s.maps(p))(self, jnp.asarray(params))
+        return np.asarray(eqx.filter_jit(lambda s, w: s._labels_and_held(s._frame_maps(w))[2])(self, W))
+
     def predict(self, params, forward_mode: bool = False):
-        """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked cells."""
+        """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked
+        cells (on a tube, each as the periodic image nearest its observation: the data's
+        coordinate around is known modulo the circumference)."""
         frames = self._frame_maps(self.maps(params, forward_mode))
         xi, ok = self._labels(frames)
-        pred = jax.vmap(lambda m: m.interpolate(xi))(frames).T
+        pred = jax.vmap(lambda m, x: x + m.fold(m.interpolate(xi) - x))(frames, self.data.positions.T).T
         return pred, xi, ok
 
     def _weights(self):
@@ -702,6 +794,8 @@ class InferenceResult:
     history: FitHistory | None = None
     predicted: tuple | None = None
     """The model's :meth:`predict` output at `params` (from the fit's last evaluation), or None."""
+    dropped: np.ndarray | None = None
+    """Tracks (rows of the data) left out of a refit with ``unplaced="drop"``, or None."""
 
 
 class VelocityInference(_AbstractInference):

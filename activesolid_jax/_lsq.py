@@ -117,7 +117,7 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
                         xtol: float = 1e-9, gtol: float = 1e-10, dof: int | None = None,
                         stat_tol: float = 1e-2, state: LMState | None = None,
                         callback: Callable | None = None, checkpoint: str | None = None,
-                        checkpoint_extra: dict | None = None) -> LMResult:
+                        checkpoint_extra: dict | None = None, max_step: float | None = None) -> LMResult:
     """Minimise ``Φ(c) = Σ ρ(|r_i(c)|) + R(c)`` (module docs).
 
     - `residual_and_jacobian(c)`: ``(r, J)`` as NumPy arrays (``r`` (n,), ``J`` (n, P)), or
@@ -132,6 +132,9 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
     - Stops when the relative decrease of Φ over an accepted step is below `ftol`, the step
       is below ``xtol (|c| + xtol)``, or the scaled gradient is below `gtol`; after
       `max_iter` iterations (accepted or rejected) in this call otherwise.
+    - `max_step`: a trust radius, the largest Euclidean norm of a step (a longer one is
+      shortened to it): a model whose cost grows with the step (an integration through a
+      huge deformation) is never tried far from the current point. None: no bound.
     - `state`: resume from an :class:`LMState`; `checkpoint`: write the state there after
       every accepted step (with the arrays of `checkpoint_extra`); `callback(info)`: called
       after every iteration with a dict
@@ -180,6 +183,10 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
                 delta = None
             accepted, rho = False, -1.0
             trial = None
+            if delta is not None and max_step is not None and np.all(np.isfinite(delta)):
+                norm = float(np.linalg.norm(delta))
+                if norm > max_step:
+                    delta = delta * (max_step / norm)
             if delta is not None and np.all(np.isfinite(delta)):
                 predicted = -(g @ delta + 0.5 * delta @ A @ delta)
                 trial = evaluate(c + delta)

@@ -10,7 +10,8 @@ back. Inference (``activesolid_jax._inference``) works in simulation units only.
 **Formats.**
 
 - Tracks, CSV: a header row with the columns ``track_id, t, x, y`` (any order, extra
-  columns ignored, names case-insensitive), or TrackMate's spot-table export
+  columns ignored, names case-insensitive; a unit after a name, ``x [um]`` or ``t (min)``, is
+  the column's declared unit), or TrackMate's spot-table export
   (``TRACK_ID, POSITION_T, POSITION_X, POSITION_Y``, whose three extra header rows of names
   and units are read: the units row sets :attr:`Tracks.length_unit` and
   :attr:`Tracks.time_unit`; spots with an empty ``TRACK_ID`` belong to no track and are
@@ -273,7 +274,10 @@ def _read_tracks_csv(path, columns=None):
     if not rows:
         raise DataError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]
-    lower = [h.lower() for h in header]
+    # a unit in the header, "x [um]" or "t (min)", is the column's declared unit
+    named = [re.match(r"^(.*?)\s*(?:\[([^\]]*)\]|\(([^)]*)\))$", h) for h in header]
+    head_units = [((m.group(2) or m.group(3) or "").strip() or None) if m else None for m in named]
+    lower = [(m.group(1) if m else h).strip().lower() for m, h in zip(named, header)]
     trackmate = columns is None and all(v in header for v in _TRACKMATE.values())
     cp = None if columns is not None or trackmate else cellprofiler_columns(header)
     if cp is not None:
@@ -302,7 +306,8 @@ def _read_tracks_csv(path, columns=None):
         skip = 0
     body, numbers = rows[1:], []
     n_text = _leading_text_rows(body, col, skip)
-    length_unit = time_unit = None
+    length_unit = head_units[col["x"]] if columns is None and not trackmate else None
+    time_unit = head_units[col["t"]] if columns is None and not trackmate else None
     for row in body[:n_text]:  # TrackMate's units row: "(micron)", "(sec)", ...
         cells = {k: (row[i].strip() if i < len(row) else "") for k, i in col.items()}
         if cells["x"].startswith("(") or cells["t"].startswith("("):

@@ -7,8 +7,9 @@ make the model non-finite. :func:`screen_tracks` checks, in the data's units:
 
 - **inside**: an observation whose time lies within the span of the outline frames (within
   one data frame) must lie inside the outline nearest in time, dilated by `margin`; without
-  outlines, on a domain with a rim, each track's first observation must lie in the disk of
-  radius ``(1 + margin) radius`` about `centre`; every observation must lie within
+  outlines, on a domain with a rim, the first observation of each track seen from the first
+  frame must lie in the disk of radius ``(1 + margin) radius`` about `centre` (a track that
+  starts later may start where the tissue has moved to); every observation must lie within
   ``3 radius`` of the centre (a tissue that grows three-fold is outside the adiabatic
   model's reach in any case);
 - **jump**: the step between consecutive observations of a track, ``|Δx|``, must not
@@ -127,6 +128,11 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
     elif centre is not None and radius is not None:
         order = np.lexsort((t, tid))
         starts = order[np.r_[True, np.diff(tid[order]) != 0]]
+        # only tracks seen from the first frame: one that starts later (entering the field, or
+        # found late) may start where the tissue has moved to
+        frames = np.unique(t)
+        first_dt = frames[1] - frames[0] if frames.size > 1 else 0.0
+        starts = starts[t[starts] <= frames[0] + 0.5 * first_dt]
         d = np.abs(z[starts] - centre)
         for i, di in zip(starts[d > radius + margin], d[d > radius + margin]):
             flag(i, f"the track starts {di:.3g}{lu} from the centre, outside the tissue disk of radius "

@@ -32,8 +32,9 @@ TRUE_IM = [0.12, 0.0, 0.08, -0.12, 0.2, 0.0]
 
 
 def write_tracks_csv(path, obs_um, mask, t_min):
-    """The observed positions (µm, ``(n_tracks, n_frames)``, where `mask`) as ``track_id,t,x,y`` rows."""
-    lines = ["track_id,t,x,y"]
+    """The observed positions (µm, ``(n_tracks, n_frames)``, where `mask`) as ``track_id,t,x,y`` rows
+    (times in minutes; the header declares the units)."""
+    lines = ["track_id,t [min],x [um],y [um]"]
     for i, k in zip(*np.nonzero(mask)):
         lines.append(f"{i + 1},{t_min[k]:.4f},{obs_um[i, k].real:.5f},{obs_um[i, k].imag:.5f}")
     with open(path, "w") as fh:

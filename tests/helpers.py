@@ -1,6 +1,7 @@
 """Manufactured solutions shared by the tests."""
 
 import jax.numpy as jnp
+import numpy as np
 
 import activesolid_jax as asj
 
@@ -277,3 +278,40 @@ def disk_tracking_rate_against_fd(grid, g, bc, t=0.4, h=1e-5):
     dy, ok = _tracking_rate(grid, g, n, y, 0 * g, 0 * n, relax=0.0, pre=pre, t=t, **kw)
     fd = (solve(t + h)[0] - solve(t - h)[0]) / (2 * h)
     return dy[0], fd, ok
+
+
+def extending_disk_twin(fine, basis_fine, p_true, *, n_tracks, n_frames, noise_level, seed, rim_frac=0.3,
+                        late_frac=0.3, gap=0.2, t1=0.0):
+    """Tracks of a disk tissue that extends (the drive `p_true` on `fine`, adaptive steps, T1s
+    at rate `t1` with force balance when positive): `n_tracks` cells, `rim_frac` of them in
+    the outer ring ``0.9 ≤ |ξ| ≤ 0.99``, `late_frac` first seen at a random frame of the first
+    half (tracks that start late or enter the field), `gap` of the samples missing, Gaussian
+    noise on each coordinate of `noise_level` times the displacement RMS. Returns ``(data,
+    noise, extension)``: :class:`ObservedTracks`, σ, and the largest rim radius at the end
+    over the initial radius."""
+    import warnings
+
+    from activesolid_jax._inference import ObservedTracks
+
+    rng = np.random.default_rng(seed)
+    times = np.linspace(0.0, basis_fine.t_span[1], n_frames)
+    g0 = jnp.broadcast_to(jnp.eye(2), fine.shape + (2, 2))
+    model = asj.ActiveSolid(m=basis_fine.rate(p_true), gamma_t1=t1, mechanics=t1 > 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        traj = asj.simulate(fine, g0, model=model, ts=times, rtol=1e-10, atol=1e-12, progress=False)
+    n_rim = int(rim_frac * n_tracks)
+    r = np.concatenate([0.9 * np.sqrt(rng.uniform(size=n_tracks - n_rim)), rng.uniform(0.9, 0.99, n_rim)])
+    labels = r * np.exp(2j * np.pi * rng.uniform(size=n_tracks))
+    pos = np.stack([np.asarray(fine.map(traj.w[k]).interpolate(jnp.asarray(labels))) for k in range(n_frames)], 1)
+    mask = rng.uniform(size=pos.shape) > gap
+    late = rng.uniform(size=n_tracks) < late_frac
+    start = rng.integers(1, max(n_frames // 2, 2), size=n_tracks)
+    mask[late[:, None] & (np.arange(n_frames)[None, :] < start[:, None])] = False
+    short = mask.sum(axis=1) < 2
+    mask[short, -2:] = True
+    rms = np.sqrt(np.mean(np.abs(pos[:, 1:] - pos[:, :1]) ** 2))
+    noise = noise_level * rms
+    obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape))
+    extension = float(np.abs(np.asarray(traj.w[-1][0])).max() / np.abs(np.asarray(traj.w[0][0])).max())
+    return ObservedTracks.from_arrays(times, obs, mask), noise, extension

@@ -8,6 +8,7 @@ import os
 import shutil
 import time
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -384,6 +385,10 @@ def test_ctrl_c_writes_a_partial_result_and_resume_finishes_it(tmp_path):
     assert waited < 30, waited
     s = json.loads((out / "summary.json").read_text())
     assert s["partial"] is True and (out / "checkpoint.npz").exists()
+    import xarray as xr
+
+    with xr.open_dataset(out / "inference.nc") as ds:  # the partial result docs/cli.md promises
+        assert int(ds.attrs["partial"]) == 1 and np.all(np.isfinite(ds["m"].values))
     done = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr
     s = json.loads((out / "summary.json").read_text())
@@ -430,15 +435,23 @@ def test_a_failed_fit_exits_non_zero_and_writes_nothing(tmp_path, capsys, monkey
 
 
 @pytest.mark.slow
-def test_labels_that_cannot_be_found_raise_a_fit_error_naming_the_track():
+def test_a_track_far_outside_the_tissue_is_named_and_dropped_with_the_option():
+    """A track 40 radii outside the disk: its label is held on the rim (the fit does not stop
+    at its start), it is named as unplaced, and ``unplaced="drop"`` refits without it."""
     grid = asj.DiskGrid(6, 12)
     basis = asj.ZernikeRate(grid, 1, t_span=(0.0, 1.0))
-    pos = np.array([[0.1 + 0.1j, 0.11 + 0.1j, 0.12 + 0.1j], [40.0 + 0j, 40.1 + 0j, 40.2 + 0j]])
+    rng = np.random.default_rng(0)
+    inner = 0.5 * rng.uniform(size=(6, 1)) * np.exp(2j * np.pi * rng.uniform(size=(6, 1)))
+    pos = np.concatenate([inner + np.array([[0.0, 0.01, 0.02]]) + 1e-3 * rng.standard_normal((6, 3)),
+                          np.array([[40.0 + 0j, 40.1 + 0j, 40.2 + 0j]])])
     data = asj.ObservedTracks.from_arrays([0.0, 0.5, 1.0], pos, np.ones(pos.shape, bool))
-    inf = asj.TrackInference(grid, basis, data)
-    with pytest.raises(asj.FitError, match="no label found") as info:
-        inf.fit(max_iter=2)
-    assert info.value.details["tracks"] == [1]
+    inf = asj.TrackInference(grid, basis, data, noise=1e-3)
+    assert list(np.flatnonzero(inf.held_at_rim(basis.zeros()))) == [6]
+    res = inf.fit(max_iter=5)
+    pred, labels, raw = inf.predict_and_residuals(jnp.asarray(res.params))
+    assert list(inf.unplaced(labels, raw, 1e-3)) == [6]
+    again = inf.fit(max_iter=5, unplaced="drop")
+    assert list(again.dropped) == [6] and again.history.stages == 2
 
 
 def _piv_truth():
@@ -533,3 +546,41 @@ def test_ctrl_c_inside_a_long_compiled_call_stops_within_the_grace_period(tmp_pa
     assert "returned" not in out
     assert marker.read_text() == "interrupted while spinning"
     assert "error: interrupted while spinning; wrote stalled.txt" in err
+
+
+def test_a_stalled_or_interrupted_fit_leaves_a_partial_inference_nc(tmp_path):
+    """The watchdog's and the interrupt's writer (the main thread busy in compiled code):
+    ``summary.json`` and ``inference.nc`` with ``partial: true`` from the checkpoint; a dataset
+    builder that fails leaves the coefficients alone in the file."""
+    import xarray as xr
+
+    from activesolid_jax.cli._infer_steps import write_partial_from_checkpoint
+
+    ck = str(tmp_path / "checkpoint.npz")
+    levenberg_marquardt(_exp_fit_problem(), [1.0, 0.5, 0.0], max_iter=2, checkpoint=ck)
+    msg = write_partial_from_checkpoint(str(tmp_path), ck, "interrupted while fitting",
+                                        dataset=lambda flat: xr.Dataset({"m": (("c",), 2.0 * flat)}))
+    assert msg.startswith("wrote summary.json, inference.nc (partial: true)")
+    state, _ = LMState.load(ck)
+    with xr.open_dataset(tmp_path / "inference.nc") as ds:
+        assert int(ds.attrs["partial"]) == 1 and np.allclose(ds["m"].values, 2.0 * state.params)
+    assert json.loads((tmp_path / "summary.json").read_text())["partial"] is True
+
+    def broken(flat):
+        raise RuntimeError("no device")
+
+    write_partial_from_checkpoint(str(tmp_path), ck, "stalled", dataset=broken)
+    with xr.open_dataset(tmp_path / "inference.nc") as ds:
+        assert np.allclose(ds["coefficients_flat"].values, state.params) and ds.attrs["reason"] == "stalled"
+
+
+def test_the_supervisor_says_it_is_still_working_during_a_silent_stretch(capsys):
+    """A compilation that prints nothing: a heartbeat line every `heartbeat` seconds, naming the
+    stage (docs/cli.md: no silent stretch over 10 s)."""
+    from activesolid_jax.cli._infer_steps import Supervisor
+
+    with Supervisor(watchdog=0, on_stall=None, heartbeat=1.0) as sup:
+        sup.beat("compiling the model (first run only)")
+        time.sleep(2.6)
+    err = capsys.readouterr().err
+    assert err.count("... still working (") >= 2 and "s): compiling the model (first run only)" in err

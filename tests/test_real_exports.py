@@ -312,9 +312,21 @@ def test_a_file_without_units_is_read_with_a_warning(tmp_path):
     prep = _prep(str(cfg))
     assert any(n.startswith("warning: the file declares no length unit and no time unit; read as "
                             "`data.length_unit` = 'um', `data.time_unit` = 'min'") for n in prep.notes)
-    shutil.copy(os.path.join(example_dir(), "tracks_disk_example.csv"), tmp_path / "plain.csv")
+    lines = open(os.path.join(example_dir(), "tracks_disk_example.csv")).read().splitlines()
+    assert lines[0] == "track_id,t [min],x [um],y [um]"  # the shipped example declares its units
+    shutil.copy(os.path.join(example_dir(), "tracks_disk_example.csv"), tmp_path / "units.csv")
+    cfg.write_text(DISK_TRACKS.format(tracks="units.csv", extra=""))
+    assert not any("declares no" in n for n in _prep(str(cfg)).notes)
+    (tmp_path / "plain.csv").write_text("\n".join(["track_id,t,x,y"] + lines[1:]) + "\n")
     cfg.write_text(DISK_TRACKS.format(tracks="plain.csv", extra=""))
     assert any("declares no length unit" in n for n in _prep(str(cfg)).notes)
+    # a header unit other than the config's is refused with the values that give the same scales
+    (tmp_path / "sec.csv").write_text("\n".join(["track_id,t (s),x (um),y (um)"] + lines[1:]) + "\n")
+    cfg.write_text(DISK_TRACKS.format(tracks="sec.csv", extra=""))
+    from activesolid_jax.cli._infer_steps import CommandError
+
+    with pytest.raises(CommandError, match=r"the file's times are in 's' but `data.time_unit` = 'min'"):
+        _prep(str(cfg))
     # a branched export through the front door: counted in the notes and the screening
     rows, _ = _division()
     rows = [(i, t, 250.0 + x, 180.0 + y, s) for i, t, x, y, s in rows]

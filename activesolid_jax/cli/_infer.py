@@ -81,8 +81,11 @@ def _infer(args, cfg, t_start) -> int:
           f"{f['method']} ...", flush=True)
     extra = {"screening": prep.screening}
 
+    def partial_dataset(flat):
+        return _partial_dataset(cfg, prep, inf, flat)
+
     def on_stall(message):
-        return write_partial_from_checkpoint(out, ck, message, extra)
+        return write_partial_from_checkpoint(out, ck, message, extra, dataset=partial_dataset)
 
     eta = _EtaMeter(f["max_iter"])
     with Supervisor(f["watchdog"], on_stall) as sup:
@@ -97,7 +100,8 @@ def _infer(args, cfg, t_start) -> int:
 
         try:
             res = inf.fit(max_iter=f["max_iter"], method=f["method"], robust=f["robust"], checkpoint=ck,
-                          resume=args.resume, callback=progress, on_stage=stage_log)
+                          resume=args.resume, callback=progress, on_stage=stage_log,
+                          **({} if prep.piv else {"unplaced": f["unplaced"]}))
         except asj.FitError as err:
             sup.acknowledge()
             print(f"error: {prep.path}: {_name_failures(err, prep)}", file=sys.stderr)
@@ -289,6 +293,18 @@ def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
             coords["label_track_y"] = (("track",), np.asarray(labels).imag, {"long_name": "fitted label ξ_y"})
             coords["held_out"] = (("track",), ~train, {"long_name": "held out of the fit (predictive check)"})
             resid_abs = np.hypot(rx, ry)[train]
+            held = grid.on_rim(labels)
+            noise_sim = res.noise if inf.noise is None else inf.noise
+            bad = inf.unplaced(labels, raw, noise_sim)
+            summary_extra["tracks_held_on_rim"] = int(held.sum())
+            summary_extra["unplaced_tracks"] = [int(ids[i]) for i in bad]
+            if res.dropped is not None:
+                summary_extra["dropped_unplaced_tracks"] = [int(ids[i]) for i in res.dropped]
+            if bad.size:
+                print(f"infer: {bad.size} track(s) lie outside the fitted tissue (held on its rim, RMS residual over "
+                      f"3 noise): {', '.join(str(int(ids[i])) for i in bad[:10])}{' ...' if bad.size > 10 else ''}"
+                      + ("" if res.dropped is not None else "; `fit.unplaced` = 'drop' refits without them"),
+                      file=sys.stderr, flush=True)
             if prep.held_rows is not None:
                 # no drive: the tissue does not move, and each label's best prediction is the
                 # mean of its track's observations
@@ -342,6 +358,31 @@ def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
                            holdout=summary_extra.get("holdout"))
     summary["unit"], summary["rms"], summary["noise"] = unit, rms, noise_out
     return summary
+
+
+def _partial_dataset(cfg, prep, inf, flat):
+    """``inference.nc`` of a partial fit from its checkpointed coefficients: the coefficients
+    and ``m`` on (t, grid) in the data's units (no uncertainty, no predictions)."""
+    import jax.numpy as jnp
+    import xarray as xr
+
+    d, units, grid = cfg["data"], prep.units, inf.grid
+    params = np.asarray(flat, float).reshape(inf.basis.shape)
+    times_sim = np.asarray(prep.data.times)
+    m = np.stack([np.asarray(inf.basis(jnp.asarray(params), float(t))) for t in times_sim])
+    frame0 = float(prep.piv_field.t[0]) if prep.piv else float(prep.tracks.frames[0])
+    tu = d["time_unit"]
+    xi = np.asarray(grid.xi)
+    return xr.Dataset(
+        {"m": (("t", "i", "j", "a", "b"), units.to_rate(m), {"units": f"1/{tu}",
+                                                          "long_name": "tension rate tensor m (partial fit)"}),
+         "coefficients": (("time_mode", "mode", "component"), params, {"units": f"1/({d['time_scale']:g} {tu})"})},
+        coords={"t": ("t", units.to_time(times_sim) + frame0, {"units": tu}),
+                "label_x": (("i", "j"), xi.real), "label_y": (("i", "j"), xi.imag),
+                "a": ("a", ["x", "y"]), "b": ("b", ["x", "y"])},
+        attrs={"grid": json.dumps(grid.metadata()), "length_unit": d["length_unit"], "time_unit": tu,
+               "length_scale": d["length_scale"], "time_scale": d["time_scale"],
+               "data": os.path.basename(prep.path)})
 
 
 def _gauge_residuals(pred, obs, mask, train):

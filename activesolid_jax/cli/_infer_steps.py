@@ -136,10 +136,20 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         if tracks.skipped:
             prep.notes.append(f"{tracks.skipped} spots that belong to no track (or to a one-spot segment of a "
                               "branched track) were skipped")
+        wrapped = tracks
+        if cfg["grid"]["kind"] == "tube":
+            # a cylindrical pull-back: unwrapped around for the jump check (which would see a
+            # cell crossing the seam jump by the circumference); the fit takes the positions as
+            # they are, folding each residual by the model's own period (TubeMap.fold)
+            from activesolid_jax.tube import unwrap_tracks
+
+            P = d["circumference"] if d["circumference"] is not None else grid.circumference * d["length_scale"]
+            tracks = unwrap_tracks(tracks, P)
+            _check_along_the_tube(tracks, grid, d)
         max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
         margin = d["outline_margin"] * d["length_scale"]
         centre = radius = None
-        if grid.n_rims:  # observations must lie inside the tissue's outline
+        if grid.n_rims == 1:  # observations must lie inside the tissue's outline
             centre, radius = complex(d["origin_x"], d["origin_y"]), d["length_scale"]
             if shape is not None:
                 centre = origin
@@ -159,8 +169,10 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
                               f"({report.message(at_most=2)})")
             prep.screening["dropped_rows"] = [o.where for o in report.offences]
             n_before = np.unique(tracks.track_id).size
-            tracks = tracks.subset(report.keep(report.checked))
+            keep = report.keep(report.checked)
+            tracks, wrapped = tracks.subset(keep), wrapped.subset(keep)
             prep.screening["tracks_dropped"] = int(n_before - np.unique(tracks.track_id).size)
+        tracks = wrapped
         prep.tracks = tracks
         full = asj.ObservedTracks.from_tracks(tracks, units, origin=origin)
         h = cfg["fit"]["holdout"]
@@ -181,6 +193,27 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         raise CommandError(str(err)) from None
     except RuntimeError as err:  # the Riemann map did not converge or is not resolved
         raise CommandError(str(err)) from None
+
+
+def _check_along_the_tube(tracks, grid, d):
+    """On a tube, each track seen from the first frame starts between the rims: ``0 ≤ y -
+    origin_y ≤ H length_scale`` (dilated by ``data.outline_margin``); a later track may start
+    where the tissue has moved to. A one-line error names the file's row."""
+    t, y = np.asarray(tracks.t, float), np.asarray(tracks.y, float) - d["origin_y"]
+    tid = np.asarray(tracks.track_id)
+    order = np.lexsort((t, tid))
+    starts = order[np.r_[True, np.diff(tid[order]) != 0]]
+    frames = np.unique(t)
+    first_dt = frames[1] - frames[0] if frames.size > 1 else 0.0
+    starts = starts[t[starts] <= frames[0] + 0.5 * first_dt]
+    L, m = grid.length * d["length_scale"], d["outline_margin"] * d["length_scale"]
+    bad = starts[(y[starts] < -m) | (y[starts] > L + m)]
+    if bad.size:
+        i = int(bad[0])
+        raise CommandError(f"{tracks.source}: {tracks.where(i)} (track {tid[i]}): the track starts at y = "
+                           f"{tracks.y[i]:g} {d['length_unit']}, outside the tube between its rims (y from "
+                           f"`data.origin_y` = {d['origin_y']:g} to {d['origin_y'] + L:g}, margin {m:g}); "
+                           f"{bad.size} track(s) in all")
 
 
 def _screen_piv_window(data, grid, shape, verts, units, origin, d):
@@ -224,7 +257,9 @@ def _screen_piv_window(data, grid, shape, verts, units, origin, d):
 class Supervisor:
     """Progress, Ctrl-C and the watchdog of a long command.
 
-    - :meth:`beat` records progress (a stage name and a line to print); the watchdog thread
+    - :meth:`beat` records progress (a stage name and a line to print); a line ``... still
+      working (N s): <stage>`` follows every `heartbeat` seconds without one (a long
+      compilation is not silent); the watchdog thread
       ends the process with a clear error naming the stage when no beat came for `watchdog`
       seconds (0: off), after `on_stall` had a chance to write what it can.
     - Ctrl-C: the interpreter's C-level SIGINT handler runs in whichever thread the kernel
@@ -237,9 +272,11 @@ class Supervisor:
       exits at once.
     """
 
-    def __init__(self, watchdog: float, on_stall, grace: float = 4.0):
+    def __init__(self, watchdog: float, on_stall, grace: float = 4.0, heartbeat: float = 10.0):
         self.watchdog, self.on_stall, self.grace = float(watchdog), on_stall, float(grace)
+        self.heartbeat = float(heartbeat)
         self.stage, self.last = "starting", time.monotonic()
+        self._said = self.last
         self.interrupted = threading.Event()
         self.acknowledged = threading.Event()
         self.done = threading.Event()
@@ -260,7 +297,7 @@ class Supervisor:
                 self._threads.append(t)
             except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
                 pass
-        if self.watchdog > 0:
+        if self.watchdog > 0 or self.heartbeat > 0:
             t = threading.Thread(target=self._watch, daemon=True)
             t.start()
             self._threads.append(t)
@@ -277,6 +314,7 @@ class Supervisor:
 
     def beat(self, stage: str, line: str | None = None) -> None:
         self.stage, self.last = stage, time.monotonic()
+        self._said = self.last
         if line:
             print(line, file=sys.stderr, flush=True)
 
@@ -317,11 +355,17 @@ class Supervisor:
             self._give_up(130, f"interrupted while {self.stage}")
 
     def _watch(self):
+        """The watchdog, and a heartbeat line every `heartbeat` seconds without progress (a
+        long compilation says it is still going)."""
         while not self.done.wait(1.0):
             if self.interrupted.is_set():
                 continue
-            idle = time.monotonic() - self.last
-            if idle > self.watchdog:
+            now = time.monotonic()
+            idle = now - self.last
+            if self.heartbeat > 0 and now - self._said >= self.heartbeat:
+                self._said = now
+                print(f"  ... still working ({idle:.0f} s): {self.stage}", file=sys.stderr, flush=True)
+            if self.watchdog > 0 and idle > self.watchdog:
                 self._give_up(3, f"no progress for {idle:.0f} s while {self.stage} (the watchdog, "
                                  f"`fit.watchdog` = {self.watchdog:g} s): stopped")
 
@@ -334,17 +378,39 @@ class Supervisor:
         os._exit(code)
 
 
-def write_partial_from_checkpoint(out, checkpoint, message, extra=None):
+def write_partial_from_checkpoint(out, checkpoint, message, extra=None, dataset=None):
     """What a stalled or interrupted run leaves when the main thread cannot write: the
-    coefficients of the checkpoint in ``summary.json`` with ``partial: true``."""
+    coefficients of the checkpoint in ``summary.json`` and ``inference.nc``, both with
+    ``partial: true``. `dataset(flat)` builds the netCDF dataset of the coefficients (with
+    ``m`` on the grid where it can be evaluated); without it, or when it fails, the file holds
+    the coefficients alone."""
     from activesolid_jax._atomic import atomic_path
     from activesolid_jax._lsq import LMState
 
     summary = {"partial": True, "reason": message, **(extra or {})}
+    wrote = ["summary.json"]
     if os.path.exists(checkpoint):
         state, stage = LMState.load(checkpoint)
         summary.update({"coefficients_flat": state.params.tolist(), "iterations": state.iteration,
                         "stage": int(stage.get("stage", 0)) + 1, "resume": "rerun with --resume"})
+        try:
+            import xarray as xr
+
+            ds = None
+            if dataset is not None:
+                try:
+                    ds = dataset(np.asarray(state.params, float))
+                except Exception:  # noqa: BLE001 - best effort: the coefficients alone below
+                    ds = None
+            if ds is None:
+                ds = xr.Dataset({"coefficients_flat": (("coefficient",), np.asarray(state.params, float))})
+            ds.attrs.update({"partial": 1, "reason": message, "iterations": int(state.iteration)})
+            with atomic_path(os.path.join(out, "inference.nc"), ".nc") as tmp:
+                ds.to_netcdf(tmp)
+            wrote.append("inference.nc")
+        except Exception as err:  # noqa: BLE001 - the summary is still written
+            summary["inference_nc_error"] = str(err)
     with atomic_path(os.path.join(out, "summary.json"), ".json") as tmp, open(tmp, "w") as f:
         json.dump(summary, f, indent=2)
-    return f"wrote summary.json (partial: true){'; resume with --resume' if os.path.exists(checkpoint) else ''}"
+    return (f"wrote {', '.join(wrote)} (partial: true)"
+            f"{'; resume with --resume' if os.path.exists(checkpoint) else ''}")

@@ -361,6 +361,14 @@ class DiskGrid(AbstractGrid):
         """Whether each label lies in the closed unit disk ``|ξ| ≤ 1``."""
         return np.abs(np.asarray(labels)) <= 1.0
 
+    def project_labels(self, labels):
+        """Labels outside the unit disk moved radially onto its rim ``|ξ| = 1``."""
+        r = jnp.abs(labels)
+        return jnp.where(r > 1.0, labels / jnp.where(r > 1.0, r, 1.0), labels)
+
+    def on_rim(self, labels, tol: float = 1e-9) -> np.ndarray:
+        return np.abs(np.asarray(labels)) >= 1.0 - tol
+
     def mesh_lines(self, values, stride: int = 1) -> list:
         """The images of the rings (closed; every `stride`-th) and of the spokes through the
         centre (every other node pair), as complex polylines."""

@@ -15,5 +15,5 @@ from ._rims import (
 )
 from ._linear import TubeLinearSolution as TubeLinearSolution, airy_periodic as airy_periodic
 from ._bases import TubeRate as TubeRate
-from ._tracks import unwrap_around as unwrap_around
+from ._tracks import unwrap_around as unwrap_around, unwrap_tracks as unwrap_tracks
 from ._plot import plot_cylinder as plot_cylinder, plot_tube_state as plot_tube_state

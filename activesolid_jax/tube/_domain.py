@@ -32,9 +32,12 @@ class TubeDomain(AbstractDomain):
 
     def check_config(self, config):
         if "data" in config:
-            raise ValueError("`activesolid infer` does not read tube data yet: tracks on a cylindrical pull-back must be "
-                             "unwrapped around the tube first; use the Python API (activesolid_jax.tube.unwrap_around, "
-                             "then TrackInference on a TubeGrid; docs/theory.md §3.5)")
+            if config["data"]["piv"] is not None:
+                raise ValueError("`data.piv` on a tube: PIV of a cylindrical pull-back is not read yet (its window "
+                                 "would wrap at the seam); give tracks (`data.tracks`)")
+            if config.get("model", {}).get("rims", "free") != "free":
+                raise ValueError(f"`model.rims` = {config['model']['rims']!r}: `activesolid infer` fits a tube with "
+                                 "free rims; use `model.rims` = 'free'")
         if config.get("cells", {}).get("n_cells"):
             raise ValueError("`cells.n_cells`: the cell model has periodic and disk tilings only, not a tube; use "
                              "`cells.n_cells` = 0 on `grid.kind` = 'tube'")

@@ -18,6 +18,7 @@ import functools
 from typing import ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
@@ -265,6 +266,14 @@ class TubeGrid(AbstractGrid):
         y = np.imag(np.asarray(labels))
         return (y >= 0) & (y <= self.length)
 
+    def project_labels(self, labels):
+        """Labels beyond a rim moved along the axis onto it (``ξ2`` clipped to ``[0, H]``)."""
+        return jnp.real(labels) + 1j * jnp.clip(jnp.imag(labels), 0.0, self.length)
+
+    def on_rim(self, labels, tol: float = 1e-9) -> np.ndarray:
+        y = np.imag(np.asarray(labels))
+        return (y <= tol * self.length) | (y >= (1.0 - tol) * self.length)
+
     def mesh_lines(self, values, stride: int = 1) -> list:
         """Rings around (every `stride`-th) and axial lines (every other), in the unrolled
         strip; the rings close over one period when `values` are a :class:`TubeMap`'s."""
@@ -293,6 +302,13 @@ class TubeMap(AbstractMap):
     @property
     def values(self) -> Complex[Array, "n_s n_theta"]:
         return self.periodic + (self.period / self.grid.circumference) * self.grid.xi.real
+
+    def fold(self, d):
+        """``d - n P`` with ``n`` the nearest integer to ``Re(d / P)``: a pull-back gives the
+        coordinate around modulo the circumference (a seam), and the model's own period at
+        the frame folds the difference, so that the data need no unwrapping."""
+        n = jax.lax.stop_gradient(jnp.round(jnp.real(d / self.period)))
+        return d - n * self.period
 
     def wirtinger(self):
         a = self.period / self.grid.circumference

@@ -44,3 +44,31 @@ def unwrap_around(data: ObservedTracks, circumference) -> ObservedTracks:
                                 "ambiguous")
     fitted = None if data.fitted is None else np.asarray(data.fitted)
     return ObservedTracks.from_arrays(times, pos, mask, fitted)
+
+
+def unwrap_tracks(tracks, circumference: float):
+    """:func:`unwrap_around` for :class:`~activesolid_jax.Tracks` in the data's units (before
+    screening, whose jump check would otherwise see a cell crossing the seam jump by the
+    circumference): each track's coordinate around, ``x - origin_x``, is moved by the multiple
+    of `circumference` (a positive number, the pull-back's width, in the data's length unit)
+    that brings each observation nearest to the track's previous one. A step of more than a
+    third of the circumference after unwrapping is ambiguous: a :class:`DataError` naming the
+    file's row."""
+    import dataclasses
+
+    P = float(circumference)
+    if not np.isfinite(P) or P <= 0:
+        raise DataError(f"`data.circumference` must be a positive number (length_unit), got {circumference!r}")
+    tid, t = np.asarray(tracks.track_id), np.asarray(tracks.t, float)
+    x = np.asarray(tracks.x, float).copy()
+    order = np.lexsort((t, tid))
+    for a, b in zip(order[:-1], order[1:]):
+        if tid[a] != tid[b]:
+            continue
+        n = np.round((x[a] - x[b]) / P)
+        x[b] += n * P
+        if abs(x[b] - x[a]) > P / 3:
+            raise DataError(f"{tracks.source}: {tracks.where(b)} (track {tid[b]}): a step of {abs(x[b] - x[a]):.3g} "
+                            f"around the tube, more than a third of `data.circumference` = {P:g}: the unwrap across "
+                            "the pull-back's seam is ambiguous (frames too far apart for the motion)")
+    return dataclasses.replace(tracks, x=x)
