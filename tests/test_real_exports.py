@@ -249,8 +249,8 @@ def _piv_npz(path, nt=3, extent=60.0):
 def _prep(cfg_path):
     import tomllib
 
-    from activesolid_jax.cli._infer_steps import load_data
     from activesolid_jax.cli._common import _make_grid
+    from activesolid_jax.cli._infer_steps import load_data
 
     cfg = validate(tomllib.loads(open(cfg_path).read()), "infer")
     return load_data(cfg, cfg_path, _make_grid(cfg))

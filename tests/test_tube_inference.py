@@ -6,11 +6,11 @@ unwraps around before its jump check. The shipped example is a twin made on a fi
 
 import json
 import os
-import tomllib
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tomllib
 
 import activesolid_jax as asj
 from activesolid_jax import cli, tube
