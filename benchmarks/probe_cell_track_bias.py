@@ -5,9 +5,8 @@ first T1 only.
 
 Input: an ``.npz`` with ``c`` (cells' centroids in the continuum's gauge, complex (C, T)),
 ``z`` (the continuum map at the cell labels, same shape), ``times`` and the true coefficients
-``p``, as written by running ``bench_cell_inference.one`` up to its fit (session 24 wrote it
-with a short driver: the drive, the continuum run and ``cells.simulate`` of that benchmark,
-1000 requested cells). The fit is the benchmark's: a 12² torus, ``FourierRate(|k| ≤ 1)``,
+``p``, as ``probe_cell_track_run.py 1000 RUN.npz`` writes them (the drive, the continuum run
+and ``cells.simulate`` of ``bench_cell_inference.py``, 1000 requested cells). The fit is the benchmark's: a 12² torus, ``FourierRate(|k| ≤ 1)``,
 force balance, B = 2, no T1 rate.
 
 Run: ``python benchmarks/probe_cell_track_bias.py RUN.npz``; prints the relative L2 error of m
