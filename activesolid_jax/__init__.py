@@ -102,11 +102,11 @@ from ._observations import (
     PIVField as PIVField,
     Tracks as Tracks,
     Units as Units,
+    calibrate as calibrate,
     read_outline as read_outline,
     read_piv as read_piv,
     read_tracks as read_tracks,
 )
-from ._track_formats import calibrate as calibrate
 from ._screening import (
     ScreeningReport as ScreeningReport,
     screen_tracks as screen_tracks,

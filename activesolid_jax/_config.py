@@ -312,9 +312,11 @@ def validate(raw: dict, command: str) -> dict:
                           "periodic lattice), or 0 for no cell model")
     if command == "infer" and (out["data"]["tracks"] is None) == (out["data"]["piv"] is None):
         raise ConfigError("give exactly one of `data.tracks` and `data.piv`")
-    if command == "infer" and out["data"]["circumference"] is not None and g["kind"] != "tube":
-        raise ConfigError(f"`data.circumference` applies to `grid.kind` = 'tube' (a cylindrical pull-back), not "
-                          f"{g['kind']!r}")
+    if command == "infer":
+        for k in ("circumference",):
+            if out["data"][k] is not None and k not in dom.config_data_keys:
+                owners = ", ".join(repr(x.name) for x in _domains() if k in x.config_data_keys)
+                raise ConfigError(f"`data.{k}` does not apply to `grid.kind` = {g['kind']!r} (it is a key of {owners})")
     if command == "infer" and out["data"]["outline"] is not None and grid.n_rims != 1:
         one_rim = ", ".join(repr(d.name) for d in _domains() if d.grid_type.n_rims == 1)
         raise ConfigError(f"`data.outline` needs a domain with one rim, the outline (`grid.kind` = {one_rim}); a "

@@ -280,6 +280,16 @@ class AbstractDomain(abc.ABC):
     design_problems: ClassVar[tuple[str, ...]] = ()
     """The ``design.problem`` values of a config that this domain implements."""
 
+    config_data_keys: ClassVar[frozenset] = frozenset()
+    """The ``[data]`` keys of an ``infer`` config that only this domain reads (e.g. the tube's
+    ``circumference``); the others refuse them by name."""
+
+    def tracks_for_screening(self, tracks, grid, data: dict):
+        """The tracks (data units) as the screening of ``activesolid infer`` checks them, from
+        the validated ``[data]`` table; a :class:`DataError` for tracks this domain cannot
+        place. Default: unchanged (the fit then reads the tracks as they are)."""
+        return tracks
+
     def grid_from_config(self, section: dict) -> AbstractGrid:
         """The grid of a validated ``[grid]`` table (its keys of :attr:`config_grid_keys`)."""
         return self.grid_from_metadata({"grid_kind": self.name, **{k: section[k] for k in self.config_grid_keys}})

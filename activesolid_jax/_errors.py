@@ -5,6 +5,7 @@
 - :class:`ResolutionWarning` / :class:`ResolutionError`: a solve converged on a grid too
   coarse for its data (see the docs, "Converged is not resolved").
 - :class:`ConfigError`: a configuration file is invalid; the message names the key.
+- :class:`DataError`: observed data are invalid; the message names the file, row and column.
 
 Bad arguments raise ``ValueError`` (or ``TypeError`` for an option of the other domain)
 naming the argument; under ``jit`` they surface as Equinox runtime errors with the same text.
@@ -55,3 +56,8 @@ def check_converged(x, ok, message: str, detail=None):
             raise ConvergenceError(message + ("" if detail is None else f" [{detail()}]"))
         return x
     return eqx.error_if(x, ~ok, message)
+
+
+class DataError(ValueError):
+    """Observed data are invalid; the message names the file, and the row and column where they apply."""
+

@@ -735,8 +735,7 @@ class TrackInference(_AbstractInference):
     def held_at_rim(self, params) -> np.ndarray:
         """Which tracks' labels are held on the rim at `params` (boolean, one per track): their
         observations lie outside the modelled tissue (see :meth:`_labels_and_held`)."""
-        W = eqx.filter_jit(lambda s, p: s.maps(p))(self, jnp.asarray(params))
-        return np.asarray(eqx.filter_jit(lambda s, w: s._labels_and_held(s._frame_maps(w))[2])(self, W))
+        return np.asarray(_held_at_rim(self, jnp.asarray(params)))
 
     def predict(self, params, forward_mode: bool = False):
         """``(positions, labels, ok)``: predicted positions (n_tracks, n_frames) of the tracked
@@ -768,6 +767,11 @@ class TrackInference(_AbstractInference):
         n = jnp.maximum(jnp.sum(wts, axis=0), 1)
         r = jnp.where(wts, r - jnp.sum(r, axis=0) / n, 0.0)
         return jnp.where(jnp.all(ok), r, jnp.nan)
+
+
+@eqx.filter_jit
+def _held_at_rim(inf, params):
+    return inf._labels_and_held(inf._frame_maps(inf.maps(params)))[2]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -43,6 +43,8 @@ import re
 
 import numpy as np
 
+from ._errors import DataError
+
 #: lengths in micrometres per unit
 LENGTH_UNITS = {"nm": 1e-3, "um": 1.0, "µm": 1.0, "μm": 1.0, "micron": 1.0, "microns": 1.0, "micrometre": 1.0,
                 "micrometer": 1.0, "mm": 1e3, "cm": 1e4, "m": 1e6}
@@ -51,8 +53,6 @@ TIME_UNITS = {"s": 1 / 60, "sec": 1 / 60, "second": 1 / 60, "seconds": 1 / 60, "
               "minutes": 1.0, "h": 60.0, "hour": 60.0, "hours": 60.0}
 
 
-class DataError(ValueError):
-    """Observed data are invalid; the message names the file, and the row and column where they apply."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -756,3 +756,36 @@ def points_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         xint = a.real + (y - a.imag) * (b.real - a.real) / (b.imag - a.imag)
     return np.sum(crosses & (x < xint), axis=1) % 2 == 1
+
+
+def calibrate(tracks, *, pixel_size=None, frame_interval=None, length_unit=None, time_unit=None):
+    """`tracks` with positions in pixels converted by `pixel_size` (`length_unit` per pixel)
+    and times in frames by `frame_interval` (`time_unit` per frame); the declared units become
+    `length_unit` and `time_unit`. A pixel or frame unit without its factor is an error that
+    names the config key (``data.pixel_size``, ``data.frame_interval``). Calibrated tracks pass
+    through unchanged. A file's own calibration (``tracks.calibration``, e.g. a CTC label image
+    saved by ImageJ) is used when `pixel_size` is None."""
+    from ._track_formats import is_frame, is_pixel
+
+    changes = {}
+    if is_pixel(tracks.length_unit):
+        size, unit = pixel_size, length_unit
+        if size is None and tracks.calibration is not None:
+            size, unit = tracks.calibration
+            if length_unit is not None and unit in LENGTH_UNITS and length_unit in LENGTH_UNITS:
+                size, unit = size * LENGTH_UNITS[unit] / LENGTH_UNITS[length_unit], length_unit
+        if size is None:
+            raise DataError(f"{tracks.source}: the positions are in pixels (an uncalibrated export) and the file "
+                            "declares no pixel size; set `data.pixel_size` (length_unit per pixel)")
+        if not float(size) > 0:
+            raise DataError(f"`data.pixel_size` must be positive, got {size!r}")
+        changes.update(x=np.asarray(tracks.x, float) * float(size), y=np.asarray(tracks.y, float) * float(size),
+                       length_unit=unit)
+    if is_frame(tracks.time_unit):
+        if frame_interval is None:
+            raise DataError(f"{tracks.source}: the times are frame numbers; set `data.frame_interval` (time_unit "
+                            "per frame)")
+        if not float(frame_interval) > 0:
+            raise DataError(f"`data.frame_interval` must be positive, got {frame_interval!r}")
+        changes.update(t=np.asarray(tracks.t, float) * float(frame_interval), time_unit=time_unit)
+    return dataclasses.replace(tracks, **changes) if changes else tracks

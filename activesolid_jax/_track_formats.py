@@ -25,7 +25,7 @@ import re
 
 import numpy as np
 
-from ._observations import LENGTH_UNITS, TIME_UNITS, DataError
+from ._errors import DataError
 
 #: units a file may declare for uncalibrated positions and times
 PIXEL_UNITS = ("pixel", "pixels", "px", "pix")
@@ -271,37 +271,4 @@ def tiff_calibration(path):
     return None
 
 
-def calibrate(tracks, *, pixel_size=None, frame_interval=None, length_unit=None, time_unit=None):
-    """`tracks` with positions in pixels converted by `pixel_size` (`length_unit` per pixel)
-    and times in frames by `frame_interval` (`time_unit` per frame); the declared units become
-    `length_unit` and `time_unit`. A pixel or frame unit without its factor is an error that
-    names the config key (``data.pixel_size``, ``data.frame_interval``). Calibrated tracks pass
-    through unchanged. A file's own calibration (``tracks.calibration``, e.g. a CTC label image
-    saved by ImageJ) is used when `pixel_size` is None."""
-    import dataclasses
-
-    changes = {}
-    if is_pixel(tracks.length_unit):
-        size, unit = pixel_size, length_unit
-        if size is None and tracks.calibration is not None:
-            size, unit = tracks.calibration
-            if length_unit is not None and unit in LENGTH_UNITS and length_unit in LENGTH_UNITS:
-                size, unit = size * LENGTH_UNITS[unit] / LENGTH_UNITS[length_unit], length_unit
-        if size is None:
-            raise DataError(f"{tracks.source}: the positions are in pixels (an uncalibrated export) and the file "
-                            "declares no pixel size; set `data.pixel_size` (length_unit per pixel)")
-        if not float(size) > 0:
-            raise DataError(f"`data.pixel_size` must be positive, got {size!r}")
-        changes.update(x=np.asarray(tracks.x, float) * float(size), y=np.asarray(tracks.y, float) * float(size),
-                       length_unit=unit)
-    if is_frame(tracks.time_unit):
-        if frame_interval is None:
-            raise DataError(f"{tracks.source}: the times are frame numbers; set `data.frame_interval` (time_unit "
-                            "per frame)")
-        if not float(frame_interval) > 0:
-            raise DataError(f"`data.frame_interval` must be positive, got {frame_interval!r}")
-        changes.update(t=np.asarray(tracks.t, float) * float(frame_interval), time_unit=time_unit)
-    return dataclasses.replace(tracks, **changes) if changes else tracks
-
-
-__all__ = ["FRAME_UNITS", "PIXEL_UNITS", "TIME_UNITS", "calibrate", "split_branches"]
+__all__ = ["FRAME_UNITS", "PIXEL_UNITS", "is_frame", "is_pixel", "split_branches"]

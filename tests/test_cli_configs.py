@@ -474,10 +474,14 @@ def test_bad_configs_name_the_key(tmp_path, capsys, text, match):
     assert not (tmp_path / "x" / "summary.json").exists()
 
 
-def test_infer_on_a_tube_points_to_the_python_api(tmp_path):
-    with pytest.raises(ConfigError, match="does not read tube data yet"):
-        load_config(_write(tmp_path, "[grid]\nkind = 'tube'\n[data]\ntracks = 'x.csv'\nlength_unit = 'um'\ntime_unit = 'min'\n"
-                                          "length_scale = 50.0\ntime_scale = 60.0\n"), "infer")
+def test_infer_on_a_tube_reads_tracks_and_refuses_piv(tmp_path):
+    """The tube in `activesolid infer` (tests/test_tube_inference.py): tracks are read; PIV of a
+    pull-back is refused by name."""
+    head = "[grid]\nkind = 'tube'\n[data]\nlength_unit = 'um'\ntime_unit = 'min'\nlength_scale = 50.0\ntime_scale = 60.0\n"
+    cfg = load_config(_write(tmp_path, head + "tracks = 'x.csv'\ncircumference = 310.0\n"), "infer")
+    assert cfg["data"]["circumference"] == 310.0
+    with pytest.raises(ConfigError, match="`data.piv` on a tube"):
+        load_config(_write(tmp_path, head + "piv = 'x.npz'\n"), "infer")
 
 
 def test_design_config_cross_checks(tmp_path):

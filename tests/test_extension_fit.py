@@ -39,9 +39,7 @@ def test_a_fit_whose_tracks_start_outside_the_model_does_not_stop_at_its_start()
     outside = np.abs(np.asarray(data.positions)[np.asarray(data.mask)]) > 1.0
     assert outside.sum() >= 10  # observations beyond the undeformed disk
     assert inf.held_at_rim(basis.zeros()).sum() >= 2  # labels held on its rim at the start
-    r0 = np.asarray(inf.residuals(basis.zeros()))
-    assert np.all(np.isfinite(r0))
-    res = inf.fit(max_iter=30)
+    res = inf.fit(max_iter=30)  # its first evaluation, at m = 0, is finite (no FitError)
     assert res.history.converged
     assert _relative_error(basis, res.params, p_true) < 0.02
     assert inf.held_at_rim(res.params).sum() <= 2  # rim tracks whose noise puts them just outside

@@ -55,7 +55,7 @@ def test_tube_infer_config_reads_and_screens_the_shipped_pull_back(tmp_path):
             validate(tomllib.loads(text), "infer")
     disk = open(os.path.join(example_dir(), "infer_disk_tracks.toml")).read().replace(
         "origin_y = 180.0", "origin_y = 180.0\ncircumference = 300.0")
-    with pytest.raises(ConfigError, match="`data.circumference` applies to `grid.kind` = 'tube'"):
+    with pytest.raises(ConfigError, match=r"`data.circumference` does not apply to `grid.kind` = 'disk' \(it is a key of 'tube'\)"):
         validate(tomllib.loads(disk), "infer")
     # a track that starts beyond a rim is named
     lines = open(os.path.join(example_dir(), "tracks_tube_example.csv")).read().splitlines()

@@ -56,7 +56,8 @@ def _file_units(cfg, tracks, path):
     units checked against the config (TrackMate's units row, XML, CTC); returns ``(tracks,
     notes)``, a note when the file declares no units and the config's are assumed."""
     from activesolid_jax._observations import LENGTH_UNITS, TIME_UNITS
-    from activesolid_jax._track_formats import calibrate, is_frame, is_pixel
+    from activesolid_jax._observations import calibrate
+    from activesolid_jax._track_formats import is_frame, is_pixel
 
     d, notes = cfg["data"], []
     was_pixel, was_frame = is_pixel(tracks.length_unit), is_frame(tracks.time_unit)
@@ -136,16 +137,12 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         if tracks.skipped:
             prep.notes.append(f"{tracks.skipped} spots that belong to no track (or to a one-spot segment of a "
                               "branched track) were skipped")
-        wrapped = tracks
-        if cfg["grid"]["kind"] == "tube":
-            # a cylindrical pull-back: unwrapped around for the jump check (which would see a
-            # cell crossing the seam jump by the circumference); the fit takes the positions as
-            # they are, folding each residual by the model's own period (TubeMap.fold)
-            from activesolid_jax.tube import unwrap_tracks
+        # the domain's view for the screening (a tube's pull-back unwrapped around); the fit
+        # takes the positions as they are
+        from activesolid_jax._domain import domain_of
 
-            P = d["circumference"] if d["circumference"] is not None else grid.circumference * d["length_scale"]
-            tracks = unwrap_tracks(tracks, P)
-            _check_along_the_tube(tracks, grid, d)
+        wrapped = tracks
+        tracks = domain_of(grid).tracks_for_screening(tracks, grid, d)
         max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
         margin = d["outline_margin"] * d["length_scale"]
         centre = radius = None
@@ -193,27 +190,6 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
         raise CommandError(str(err)) from None
     except RuntimeError as err:  # the Riemann map did not converge or is not resolved
         raise CommandError(str(err)) from None
-
-
-def _check_along_the_tube(tracks, grid, d):
-    """On a tube, each track seen from the first frame starts between the rims: ``0 ≤ y -
-    origin_y ≤ H length_scale`` (dilated by ``data.outline_margin``); a later track may start
-    where the tissue has moved to. A one-line error names the file's row."""
-    t, y = np.asarray(tracks.t, float), np.asarray(tracks.y, float) - d["origin_y"]
-    tid = np.asarray(tracks.track_id)
-    order = np.lexsort((t, tid))
-    starts = order[np.r_[True, np.diff(tid[order]) != 0]]
-    frames = np.unique(t)
-    first_dt = frames[1] - frames[0] if frames.size > 1 else 0.0
-    starts = starts[t[starts] <= frames[0] + 0.5 * first_dt]
-    L, m = grid.length * d["length_scale"], d["outline_margin"] * d["length_scale"]
-    bad = starts[(y[starts] < -m) | (y[starts] > L + m)]
-    if bad.size:
-        i = int(bad[0])
-        raise CommandError(f"{tracks.source}: {tracks.where(i)} (track {tid[i]}): the track starts at y = "
-                           f"{tracks.y[i]:g} {d['length_unit']}, outside the tube between its rims (y from "
-                           f"`data.origin_y` = {d['origin_y']:g} to {d['origin_y'] + L:g}, margin {m:g}); "
-                           f"{bad.size} track(s) in all")
 
 
 def _screen_piv_window(data, grid, shape, verts, units, origin, d):

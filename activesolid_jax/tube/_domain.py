@@ -42,6 +42,21 @@ class TubeDomain(AbstractDomain):
             raise ValueError("`cells.n_cells`: the cell model has periodic and disk tilings only, not a tube; use "
                              "`cells.n_cells` = 0 on `grid.kind` = 'tube'")
 
+    config_data_keys = frozenset({"circumference"})
+
+    def tracks_for_screening(self, tracks, grid, data: dict):
+        """A cylindrical pull-back: unwrapped around by ``data.circumference`` (default
+        ``grid.circumference × length_scale``) for the jump check, which would see a cell
+        crossing the seam jump by the circumference; each track seen from the first frame must
+        start between the rims (:func:`~activesolid_jax.tube.check_between_rims`). The fit
+        itself reads the positions as they are (``TubeMap.fold``)."""
+        from ._tracks import check_between_rims, unwrap_tracks
+
+        P = data["circumference"] if data["circumference"] is not None else grid.circumference * data["length_scale"]
+        out = unwrap_tracks(tracks, P)
+        check_between_rims(out, grid, data)
+        return out
+
     def options_from_config(self, model: dict, grid) -> TubeOptions:
         kind = model["rims"]
         if kind == "clamped":

@@ -72,3 +72,24 @@ def unwrap_tracks(tracks, circumference: float):
                             f"around the tube, more than a third of `data.circumference` = {P:g}: the unwrap across "
                             "the pull-back's seam is ambiguous (frames too far apart for the motion)")
     return dataclasses.replace(tracks, x=x)
+
+
+def check_between_rims(tracks, grid, d):
+    """On a tube, each track seen from the first frame starts between the rims: ``0 ≤ y -
+    origin_y ≤ H length_scale`` (dilated by ``data.outline_margin``); a later track may start
+    where the tissue has moved to. A one-line error names the file's row."""
+    t, y = np.asarray(tracks.t, float), np.asarray(tracks.y, float) - d["origin_y"]
+    tid = np.asarray(tracks.track_id)
+    order = np.lexsort((t, tid))
+    starts = order[np.r_[True, np.diff(tid[order]) != 0]]
+    frames = np.unique(t)
+    first_dt = frames[1] - frames[0] if frames.size > 1 else 0.0
+    starts = starts[t[starts] <= frames[0] + 0.5 * first_dt]
+    L, m = grid.length * d["length_scale"], d["outline_margin"] * d["length_scale"]
+    bad = starts[(y[starts] < -m) | (y[starts] > L + m)]
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(f"{tracks.source}: {tracks.where(i)} (track {tid[i]}): the track starts at y = "
+                        f"{tracks.y[i]:g} {d['length_unit']}, outside the tube between its rims (y from "
+                        f"`data.origin_y` = {d['origin_y']:g} to {d['origin_y'] + L:g}, margin {m:g}); "
+                        f"{bad.size} track(s) in all")
