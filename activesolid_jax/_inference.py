@@ -19,7 +19,9 @@ held on the rim (``grid.project_labels``, the nearest label of the domain), whic
 residuals finite and large: the fit moves the tissue out to it, and the label leaves the rim
 once the model can place it. The tracks still held at the end with a residual over 3σ are the
 ones the model cannot place (:meth:`TrackInference.unplaced`; ``fit(unplaced="drop")`` refits
-without them).
+without them). A track far outside (a tracking error) pulls as hard as its residual: screen
+the data first (the command line refuses observations beyond three tissue radii), or fit with
+``robust`` (Huber) so that it weighs linearly.
 
 **Objective.** With noise level σ (the standard deviation of each coordinate, x and y, of an
 observed position; simulation length units) the weighted residuals are

@@ -435,23 +435,24 @@ def test_a_failed_fit_exits_non_zero_and_writes_nothing(tmp_path, capsys, monkey
 
 
 @pytest.mark.slow
-def test_a_track_far_outside_the_tissue_is_named_and_dropped_with_the_option():
-    """A track 40 radii outside the disk: its label is held on the rim (the fit does not stop
-    at its start), it is named as unplaced, and ``unplaced="drop"`` refits without it."""
+def test_a_track_outside_the_tissue_is_named_and_dropped_with_the_option():
+    """Six cells that stay put and one track at 1.6 radii that no drive of the basis can
+    reach without moving them: its label is held on the rim (the fit does not stop at its
+    start), it is named as unplaced, and ``unplaced="drop"`` refits without it (then m = 0)."""
     grid = asj.DiskGrid(6, 12)
-    basis = asj.ZernikeRate(grid, 1, t_span=(0.0, 1.0))
+    basis = asj.ZernikeRate(grid, 0, t_span=(0.0, 1.0))
     rng = np.random.default_rng(0)
     inner = 0.5 * rng.uniform(size=(6, 1)) * np.exp(2j * np.pi * rng.uniform(size=(6, 1)))
-    pos = np.concatenate([inner + np.array([[0.0, 0.01, 0.02]]) + 1e-3 * rng.standard_normal((6, 3)),
-                          np.array([[40.0 + 0j, 40.1 + 0j, 40.2 + 0j]])])
+    pos = np.concatenate([inner + 1e-3 * rng.standard_normal((6, 3)), np.full((1, 3), 1.6 + 0.3j)])
     data = asj.ObservedTracks.from_arrays([0.0, 0.5, 1.0], pos, np.ones(pos.shape, bool))
     inf = asj.TrackInference(grid, basis, data, noise=1e-3)
     assert list(np.flatnonzero(inf.held_at_rim(basis.zeros()))) == [6]
-    res = inf.fit(max_iter=5)
+    res = inf.fit(max_iter=10, max_step=0.5)
     pred, labels, raw = inf.predict_and_residuals(jnp.asarray(res.params))
     assert list(inf.unplaced(labels, raw, 1e-3)) == [6]
-    again = inf.fit(max_iter=5, unplaced="drop")
+    again = inf.fit(max_iter=10, max_step=0.5, unplaced="drop")
     assert list(again.dropped) == [6] and again.history.stages == 2
+    assert np.max(np.abs(again.params)) < 0.01  # the six cells alone: no drive
 
 
 def _piv_truth():
