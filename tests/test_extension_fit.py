@@ -84,8 +84,8 @@ def test_infer_command_on_a_tissue_that_extends(tmp_path):
     assert ext > 1.5
     pos, mask, times = np.asarray(data.positions), np.asarray(data.mask), np.asarray(data.times)
     tid, tt = np.nonzero(mask)
-    lines = ["track_id,t,x,y"] + [f"{i},{60.0 * times[k]!r},{250.0 + 150.0 * pos[i, k].real!r},"
-                                  f"{180.0 + 150.0 * pos[i, k].imag!r}" for i, k in zip(tid, tt)]
+    lines = ["track_id,t,x,y"] + [f"{i},{float(60.0 * times[k])!r},{float(250.0 + 150.0 * pos[i, k].real)!r},"
+                                  f"{float(180.0 + 150.0 * pos[i, k].imag)!r}" for i, k in zip(tid, tt)]
     (tmp_path / "tracks.csv").write_text("\n".join(lines) + "\n")
     (tmp_path / "c.toml").write_text(f"""
 [grid]
@@ -100,7 +100,7 @@ length_scale = 150.0
 time_scale = 60.0
 origin_x = 250.0
 origin_y = 180.0
-noise = {150.0 * noise!r}
+noise = {float(150.0 * noise)!r}
 [basis]
 max_order = 2
 [model]
