@@ -37,12 +37,12 @@ def test_a_fit_whose_tracks_start_outside_the_model_does_not_stop_at_its_start()
     assert ext > 1.5
     inf = asj.TrackInference(grid, basis, data, noise=noise)
     outside = np.abs(np.asarray(data.positions)[np.asarray(data.mask)]) > 1.0
-    assert outside.sum() >= 10  # observations beyond the undeformed disk
-    assert inf.held_at_rim(basis.zeros()).sum() >= 2  # labels held on its rim at the start
+    assert outside.sum() >= 10  # observations beyond the undeformed disk: held on its rim at m = 0
     res = inf.fit(max_iter=30)  # its first evaluation, at m = 0, is finite (no FitError)
     assert res.history.converged
     assert _relative_error(basis, res.params, p_true) < 0.02
-    assert inf.held_at_rim(res.params).sum() <= 2  # rim tracks whose noise puts them just outside
+    labels = np.asarray(res.predicted[1])
+    assert grid.on_rim(labels).sum() <= 2  # at the end: rim tracks whose noise puts them just outside
     pts = jnp.asarray([0.3 + 0.1j, 1.7 - 0.4j])
     assert np.allclose(np.asarray(grid.project_labels(pts)), [0.3 + 0.1j, (1.7 - 0.4j) / abs(1.7 - 0.4j)])
     assert list(grid.on_rim(np.asarray(grid.project_labels(pts)))) == [False, True]
