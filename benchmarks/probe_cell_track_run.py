@@ -5,7 +5,8 @@ cells' centroids in the continuum's gauge), ``z`` (the continuum map at the cell
 centroids are from the continuum map (RMS, relative to the RMS displacement) and the affine
 map from one to the other at three frames.
 
-Run: ``python benchmarks/probe_cell_track_run.py 1000 RUN.npz`` (about a minute), then
+Run: ``python benchmarks/probe_cell_track_run.py 1000 RUN.npz [AMPLITUDE]`` (about a minute;
+the drive's amplitude, default 0.2), then
 ``probe_cell_track_bias.py RUN.npz``.
 """
 import os, sys, time, json
@@ -16,7 +17,8 @@ import bench_cell_inference as b
 import activesolid_jax as asj
 from activesolid_jax import cells
 n_cells = int(sys.argv[1]) if len(sys.argv) > 1 else 100
-grid, basis, p = b.drive(0.2, 0)
+amplitude = float(sys.argv[3]) if len(sys.argv) > 3 else 0.2
+grid, basis, p = b.drive(amplitude, 0)
 times = np.linspace(0.0, b.T, 11)
 gs, aspect_cont, maps = b.continuum_run(grid, basis, p, times)
 g_t = cells.metric_path(grid, times, gs)
