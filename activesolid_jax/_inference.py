@@ -695,9 +695,23 @@ class TrackInference(_AbstractInference):
         return self._labels(frames)
 
     def _labels(self, frames):
-        return self._labels_and_held(frames)[:2]
+        """Labels under the per-frame translation gauge (module docs): a first pass on the
+        data as they are; then, with ``b_k`` the mean of ``model - data`` over the fitted
+        tracks at frame ``k``, a second pass on ``x + b_k - b_0``, so that a translation of a
+        frame relative to the first (stage drift, the tissue's own motion) moves no label."""
+        xi, ok, _ = self._labels_and_held(frames)
+        d, wts = self.data, self._weights()
+        pred = jax.vmap(lambda m, x: x + m.fold(m.interpolate(xi) - x))(frames, d.positions.T).T
+        r = jnp.where(wts, pred - d.positions, 0.0)
+        n = jnp.sum(wts, axis=0)
+        b = jnp.sum(r, axis=0) / jnp.maximum(n, 1)
+        ref = jnp.argmax(n > 0)  # the first frame with fitted observations
+        shift = jnp.where(n > 0, b - b[ref], 0.0)
+        shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
+        xi2, ok2, _ = self._labels_and_held(frames, shift)
+        return xi2, ok & ok2
 
-    def _labels_and_held(self, frames):
+    def _labels_and_held(self, frames, shift=None):
         """``(labels, ok, held)``. A label comes from the track's first observation (Newton on
         that frame's map, started at the observed position), refined by least squares over all
         of the track's observations. A label that falls outside the domain (the track's
@@ -707,7 +721,8 @@ class TrackInference(_AbstractInference):
         a label that is not finite or whose least squares failed inside the domain."""
         d = self.data
         project = self.grid.project_labels
-        x0 = jnp.take_along_axis(d.positions, d.first[:, None], axis=1)[:, 0]
+        positions = d.positions if shift is None else d.positions + shift[None, :]
+        x0 = jnp.take_along_axis(positions, d.first[:, None], axis=1)[:, 0]
 
         def one(k, x, targets, used):
             guess, ok0 = _invert_map(jax.tree_util.tree_map(lambda leaf: leaf[k], frames), x, x)
@@ -722,7 +737,7 @@ class TrackInference(_AbstractInference):
             held = placed != cand
             return placed, jnp.isfinite(placed) & (ok | held), held
 
-        return jax.vmap(one)(d.first, x0, d.positions, d.mask)
+        return jax.vmap(one)(d.first, x0, positions, d.mask)
 
     def unplaced(self, labels, residuals, noise: float, factor: float = 3.0) -> np.ndarray:
         """The tracks (indices) the model cannot place: their labels are held on the rim and
