@@ -11,6 +11,10 @@ two-parameter Gauss–Newton least-squares solve per track (optimistix, vmapped,
 the inversion ``w(ξ, t_first) = x_first`` by Newton), whose gradient is implicit (one adjoint
 solve), not unrolled. Profiling rather than pinning each label to the track's first (noisy)
 position keeps the residuals of one track independent, which the covariance below assumes.
+The labels respect the residuals' translation gauge: a second pass fits them to the data
+shifted by each frame's mean misfit relative to the first frame's, so that a drift of the
+frame (the stage, the tissue's own translation, which the model does not predict) biases no
+label and no coefficient.
 
 **Starting where the data are.** A fit starts from ``m = 0``, an undeformed tissue, while
 the data may show a tissue that extends by half its size: tracks near the rim, and tracks that
@@ -697,19 +701,23 @@ class TrackInference(_AbstractInference):
     def _labels(self, frames):
         """Labels under the per-frame translation gauge (module docs): a first pass on the
         data as they are; then, with ``b_k`` the mean of ``model - data`` over the fitted
-        tracks at frame ``k``, a second pass on ``x + b_k - b_0``, so that a translation of a
-        frame relative to the first (stage drift, the tissue's own motion) moves no label."""
+        tracks at frame ``k``, passes on ``x + s_k`` with ``s`` accumulating ``b_k - b_0``
+        (``_GAUGE_PASSES``; a fixed point), so that a translation of a frame relative to the
+        first (stage drift, the tissue's own motion) moves no label."""
         xi, ok, _ = self._labels_and_held(frames)
         d, wts = self.data, self._weights()
-        pred = jax.vmap(lambda m, x: x + m.fold(m.interpolate(xi) - x))(frames, d.positions.T).T
-        r = jnp.where(wts, pred - d.positions, 0.0)
         n = jnp.sum(wts, axis=0)
-        b = jnp.sum(r, axis=0) / jnp.maximum(n, 1)
         ref = jnp.argmax(n > 0)  # the first frame with fitted observations
-        shift = jnp.where(n > 0, b - b[ref], 0.0)
-        shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
-        xi2, ok2, _ = self._labels_and_held(frames, shift)
-        return xi2, ok & ok2
+        shift = jnp.zeros(d.times.shape, xi.dtype)
+        for _ in range(_GAUGE_PASSES):
+            target = d.positions + shift[None, :]
+            pred = jax.vmap(lambda m, x: x + m.fold(m.interpolate(xi) - x))(frames, target.T).T
+            b = jnp.sum(jnp.where(wts, pred - target, 0.0), axis=0) / jnp.maximum(n, 1)
+            step = jnp.where(n > 0, b - b[ref], 0.0)
+            shift = shift + jnp.where(jnp.isfinite(step), step, 0.0)
+            xi, ok2, _ = self._labels_and_held(frames, shift)
+            ok = ok & ok2
+        return xi, ok
 
     def _labels_and_held(self, frames, shift=None):
         """``(labels, ok, held)``. A label comes from the track's first observation (Newton on
@@ -784,6 +792,10 @@ class TrackInference(_AbstractInference):
         n = jnp.maximum(jnp.sum(wts, axis=0), 1)
         r = jnp.where(wts, r - jnp.sum(r, axis=0) / n, 0.0)
         return jnp.where(jnp.all(ok), r, jnp.nan)
+
+
+_GAUGE_PASSES = 3
+"""Passes of the labels' translation gauge (:meth:`TrackInference._labels`)."""
 
 
 @eqx.filter_jit

@@ -394,3 +394,26 @@ def test_riemann_map_bad_outlines():
         asj.riemann_map(grid, star, centre=0.9)
     with pytest.raises(TypeError, match="DiskGrid"):
         asj.riemann_map(asj.PeriodicGrid(8), star)
+
+
+def test_a_drift_of_the_frame_biases_no_label():
+    """A translation of every frame (stage drift, or a tissue whose mean moves while the
+    model's is pinned) is a gauge of the residuals: at the true drive, the residuals with a
+    drift of 20% of the motion are as small as without (before the labels' second pass they
+    leaked about 1% of the drift, which biased the cell-track fits by 1.2%)."""
+    import equinox as eqx
+
+    fine = coarse = asj.PeriodicGrid(8)
+    bf = asj.FourierRate(fine, 1, t_span=(0.0, 1.0))
+    p_true = jnp.asarray(0.3 * np.random.default_rng(2).standard_normal(bf.shape))
+    data, noise = _twin(fine, coarse, bf, bf, p_true, n_tracks=12, n_frames=4, noise_level=0.0, seed=5)
+    times, pos, mask = (np.asarray(a) for a in (data.times, data.positions, data.mask))
+    rms_motion = np.sqrt(np.mean(np.abs(pos[:, 1:] - pos[:, :1])[mask[:, 1:]] ** 2))
+    drift = 0.2 * rms_motion * (times / times[-1]) * (1 + 0.5j)
+    out = []
+    for shift in (0.0 * drift, drift):
+        d = ObservedTracks.from_arrays(times, np.where(mask, pos + shift[None, :], 0.0), mask)
+        inf = TrackInference(coarse, bf, d, noise=1.0, rtol=1e-10, atol=1e-12)
+        r = np.asarray(eqx.filter_jit(lambda s, q: s.residuals(q))(inf, p_true))
+        out.append(np.sqrt(np.mean(r**2)))
+    assert out[1] <= 1e-4 * np.max(np.abs(drift)) + 10 * out[0], (out, rms_motion)  # one pass: 4e-3
