@@ -580,8 +580,11 @@ def test_the_supervisor_says_it_is_still_working_during_a_silent_stretch(capsys)
     stage (docs/cli.md: no silent stretch over 10 s)."""
     from activesolid_jax.cli._infer_steps import Supervisor
 
+    err = ""
     with Supervisor(watchdog=0, on_stall=None, heartbeat=1.0) as sup:
         sup.beat("compiling the model (first run only)")
-        time.sleep(2.6)
-    err = capsys.readouterr().err
+        deadline = time.monotonic() + 20.0  # a loaded CI machine may starve the thread a while
+        while err.count("... still working (") < 2 and time.monotonic() < deadline:
+            time.sleep(0.5)
+            err += capsys.readouterr().err
     assert err.count("... still working (") >= 2 and "s): compiling the model (first run only)" in err

@@ -333,7 +333,8 @@ class Supervisor:
     def _watch(self):
         """The watchdog, and a heartbeat line every `heartbeat` seconds without progress (a
         long compilation says it is still going)."""
-        while not self.done.wait(1.0):
+        tick = min(1.0, self.heartbeat / 4) if self.heartbeat > 0 else 1.0
+        while not self.done.wait(tick):
             if self.interrupted.is_set():
                 continue
             now = time.monotonic()
