@@ -12,26 +12,26 @@ from ._xla import configure as _configure_xla
 _configure_xla()  # before JAX's CPU backend starts: see _xla (the thread-pool deadlock)
 
 from . import disk as disk, torus as torus, tube as tube  # the domains (importing them registers them)
-from ._bases import (
+from ._dynamics.bases import (
     AbstractRateBasis as AbstractRateBasis,
     BoundRate as BoundRate,
     squash_shear as squash_shear,
 )
-from ._design import (
+from ._design.design import (
     DesignResult as DesignResult,
     DesignState as DesignState,
     design as design,
     load_design_state as load_design_state,
     save_design_state as save_design_state,
 )
-from ._domain import (
+from ._core.domain import (
     AbstractDomain as AbstractDomain,
     AbstractGrid as AbstractGrid,
     AbstractMap as AbstractMap,
     AbstractOptions as AbstractOptions,
     grid_from_metadata as grid_from_metadata,
 )
-from ._dynamics import (
+from ._dynamics.dynamics import (
     ActiveSolid as ActiveSolid,
     Fields as Fields,
     Trajectory as Trajectory,
@@ -52,11 +52,11 @@ from ._errors import (
     ResolutionWarning as ResolutionWarning,
     SimulationError as SimulationError,
 )
-from ._examples import (
+from ._dynamics.examples import (
     convergent_extension as convergent_extension,
     shape_aspect_ratio as shape_aspect_ratio,
 )
-from ._geometry import (
+from ._core.geometry import (
     beltrami_coefficient as beltrami_coefficient,
     complex_components as complex_components,
     gaussian_curvature as gaussian_curvature,
@@ -65,7 +65,7 @@ from ._geometry import (
     pullback as pullback,
     tensor_from_complex as tensor_from_complex,
 )
-from ._inference import (
+from ._inference.inference import (
     FitHistory as FitHistory,
     InferenceResult as InferenceResult,
     ObservedTracks as ObservedTracks,
@@ -73,18 +73,18 @@ from ._inference import (
     TrackInference as TrackInference,
     VelocityInference as VelocityInference,
 )
-from ._io import (
+from ._results.io import (
     load_trajectory_netcdf as load_trajectory_netcdf,
     save_trajectory_netcdf as save_trajectory_netcdf,
     trajectory_from_dataset as trajectory_from_dataset,
     trajectory_to_dataset as trajectory_to_dataset,
 )
-from ._lsq import (
+from ._inference.lsq import (
     FitError as FitError,
     LMState as LMState,
     levenberg_marquardt as levenberg_marquardt,
 )
-from ._losses import (
+from ._design.losses import (
     area_centroid as area_centroid,
     bean_curve as bean_curve,
     boundary_error as boundary_error,
@@ -96,7 +96,7 @@ from ._losses import (
     rigid_align as rigid_align,
     upsample_closed_curve as upsample_closed_curve,
 )
-from ._observations import (
+from ._inference.observations import (
     DataError as DataError,
     Outline as Outline,
     PIVField as PIVField,
@@ -107,23 +107,23 @@ from ._observations import (
     read_piv as read_piv,
     read_tracks as read_tracks,
 )
-from ._screening import (
+from ._inference.screening import (
     ScreeningReport as ScreeningReport,
     screen_tracks as screen_tracks,
 )
-from ._solutions import (
+from ._core.solutions import (
     BeltramiSolution as BeltramiSolution,
     EquilibriumSolution as EquilibriumSolution,
     LinearSolution as LinearSolution,
 )
-from ._statics import (
+from ._core.statics import (
     beltrami_flow as beltrami_flow,
     conformal_factor as conformal_factor,
     equilibrium as equilibrium,
     isothermal_coordinates as isothermal_coordinates,
     linear_equilibrium as linear_equilibrium,
 )
-from ._stress import (
+from ._core.stress import (
     LinearEOS as LinearEOS,
     airy_stress as airy_stress,
     cauchy_stress as cauchy_stress,
@@ -132,8 +132,8 @@ from ._stress import (
     tension_energy_density as tension_energy_density,
     total_stress as total_stress,
 )
-from ._distributed import connect as connect
-from ._sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
+from ._distributed.distributed import connect as connect
+from ._distributed.sweep import sweep as sweep, sweep_cache_size as sweep_cache_size
 from .disk import (
     AbstractBoundary as AbstractBoundary,
     AbstractDiskSolver as AbstractDiskSolver,
@@ -160,7 +160,7 @@ from .disk import (
     log_conformal_factor as log_conformal_factor,
     riemann_map as riemann_map,
 )
-from ._rim import RimDiagnosis as RimDiagnosis, diagnose_disk as diagnose_disk
+from ._rims.diagnosis import RimDiagnosis as RimDiagnosis, diagnose_disk as diagnose_disk
 from .disk._bases import ZernikeRate as ZernikeRate
 from .disk._examples import ShapeDesign as ShapeDesign
 from .torus import (

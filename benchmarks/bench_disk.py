@@ -145,7 +145,7 @@ def dynamics():
     run with ``mechanics=False``; a vmapped sweep of 8 disk samples with T1s."""
     import equinox as eqx
 
-    from activesolid_jax._examples import convergent_extension
+    from activesolid_jax._dynamics.examples import convergent_extension
 
     print("\n### Disk dynamics\n")
     print("| run | cold [s] | warm [s] | final aspect ratio |")

@@ -54,8 +54,8 @@ def loss_cost(cfg_path, summary):
 
     import activesolid_jax as asj
     from activesolid_jax.cli._infer_steps import load_data
-    from activesolid_jax._config import load_config
-    from activesolid_jax._domain import domain_of
+    from activesolid_jax._results.config import load_config
+    from activesolid_jax._core.domain import domain_of
 
     cfg = load_config(cfg_path, "infer")
     g = cfg["grid"]
@@ -85,7 +85,7 @@ def main():
     env = {"ACTIVESOLID_JAX_EIGEN_THREADS": "1"} if a.eigen_threads else {}
     work = tempfile.mkdtemp(prefix="bench_infer_")
     if a.case == "example":
-        from activesolid_jax._config import example_dir
+        from activesolid_jax._results.config import example_dir
 
         cfg = os.path.join(example_dir(), "infer_disk_tracks.toml")
         truth = json.load(open(os.path.join(example_dir(), "tracks_disk_example_truth.json")))

@@ -352,8 +352,8 @@ def run_tube_axial_ramps(n, amps=(0.1, 0.2, 0.3, 0.45, 0.6)):
     tube shares one period P, so a pattern that varies along the axis leaves one rim compressed
     around and the other stretched. Prints, per amplitude, whether it converged, the estimate,
     |P|, each rim's hoop stress σ_tt/p (mean over the rim; uniform here) and smallest margin."""
-    from activesolid_jax._rim import _moduli
-    from activesolid_jax._stress import Material
+    from activesolid_jax._rims.diagnosis import _moduli
+    from activesolid_jax._core.stress import Material
     from activesolid_jax.tube._diagnosis import rim_stats
 
     grid = make_grid("tube", n)
@@ -383,9 +383,9 @@ def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
     failure down to `ds_min`): at each converged ``s`` the resolution estimate and, for both
     rims, the strongest hoop compression, the smallest Lopatinskii margin and the largest
     curvature × |P|/2π, and whether it crosses itself (:func:`activesolid_jax.tube._diagnosis.rim_stats`)."""
-    from activesolid_jax._geometry import beltrami_coefficient, det2, metric_from_beltrami
-    from activesolid_jax._stress import Material
-    from activesolid_jax._rim import _moduli
+    from activesolid_jax._core.geometry import beltrami_coefficient, det2, metric_from_beltrami
+    from activesolid_jax._core.stress import Material
+    from activesolid_jax._rims.diagnosis import _moduli
     from activesolid_jax.tube._diagnosis import rim_stats
     from activesolid_jax.tube._equilibrium import tube_equilibrium
 

@@ -172,7 +172,7 @@ def independent_force_residual(grid, e):
     the collocation solves are kept."""
     import activesolid_jax as asj
     from activesolid_jax.disk._equilibrium import _rigid_modes
-    from activesolid_jax._geometry import det2, inv2
+    from activesolid_jax._core.geometry import det2, inv2
 
     F = e.w.jacobian()
     P = det2(F)[..., None, None] * jnp.einsum("...ab,...cb->...ac", e.total_stress, inv2(F))
@@ -291,7 +291,7 @@ def extending_disk_twin(fine, basis_fine, p_true, *, n_tracks, n_frames, noise_l
     over the initial radius."""
     import warnings
 
-    from activesolid_jax._inference import ObservedTracks
+    from activesolid_jax._inference.inference import ObservedTracks
 
     rng = np.random.default_rng(seed)
     times = np.linspace(0.0, basis_fine.t_span[1], n_frames)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._cable import RimCable
+from activesolid_jax._rims.cable import RimCable
 from activesolid_jax.disk import _equilibrium as de
 from activesolid_jax.disk._modes import NavierPreconditioner
 from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu, disk_tracking_rate_against_fd
@@ -189,7 +189,7 @@ def _tube_uniform_cable_state(gamma, H, B=2.0):
     F = diag(a, b) with P_22 = 0 (free rims) and H P_11 + 2Γ = 0 (the energy stationary in
     the period: the two cables, each of energy Γ|P|, pull the circumference in), by Newton on
     the two scalar equations."""
-    from activesolid_jax._stress import first_piola, resolve_eos
+    from activesolid_jax._core.stress import first_piola, resolve_eos
 
     eos = resolve_eos(None, B, 1.0)
 

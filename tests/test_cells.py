@@ -164,7 +164,7 @@ def test_smoother_pair_blocks_are_the_hessian_of_the_two_ends_of_a_short_interfa
     interface shorter than a quarter of the mean (here one shrunk to 2% of its length, next to
     a T1, with the interface core), the 4×4 block of the pair: both against the dense Hessian
     of the energy (``jax.hessian``)."""
-    from activesolid_jax._stress import LinearEOS
+    from activesolid_jax._core.stress import LinearEOS
     from activesolid_jax.cells._mechanics import _corners, _initial_vertices, cell_pressure_energy
     from activesolid_jax.cells._precondition import vertex_diagonal_blocks
 
@@ -492,7 +492,7 @@ def test_each_flips_energy_change_is_the_tilings_with_its_two_vertices_relaxed()
     local Newton over a flip's two vertices returns perturbed equilibrium vertices to where they
     were; and for flips with disjoint cells, each local energy change is exactly the whole
     tiling's energy change with those two vertices moved, and they add up."""
-    from activesolid_jax._stress import resolve_eos
+    from activesolid_jax._core.stress import resolve_eos
     from activesolid_jax.cells import _t1
 
     labels, per = cells.triangular_lattice_labels(6, 8, jitter=0.2, seed=1)

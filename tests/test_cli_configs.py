@@ -9,7 +9,7 @@ import pytest
 
 import activesolid_jax as asj
 from activesolid_jax import cli
-from activesolid_jax._config import ConfigError, example_dir, examples, load_config
+from activesolid_jax._results.config import ConfigError, example_dir, examples, load_config
 
 TINY_RUN = """
 [grid]
@@ -154,7 +154,7 @@ def test_run_with_cells_on_the_disk_follows_the_continuum_rim(tmp_path, boundary
 
 
 def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch):
-    from activesolid_jax import _dynamics
+    import activesolid_jax._dynamics.dynamics as _dynamics
 
     real, calls = _dynamics._segment, []
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._geometry import tensor_from_complex
+from activesolid_jax._core.geometry import tensor_from_complex
 
 
 def smooth(x, y):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._stress import LinearEOS, first_piola
+from activesolid_jax._core.stress import LinearEOS, first_piola
 
 GRID = asj.DiskGrid(12, 24)
 

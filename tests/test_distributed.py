@@ -149,8 +149,8 @@ def test_a_killed_worker_loses_and_duplicates_no_row(tmp_path):
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
 
-        from activesolid_jax._distributed import distributed_sweep
-        from activesolid_jax._sweep import parameter_table
+        from activesolid_jax._distributed.distributed import distributed_sweep
+        from activesolid_jax._distributed.sweep import parameter_table
 
         seen = []
         ds = distributed_sweep(observables, PARAMS, client=c, store=str(tmp_path / "k.zarr"), chunk_size=2,
@@ -173,7 +173,7 @@ def test_a_killed_worker_loses_and_duplicates_no_row(tmp_path):
 def _die_before_the_first_mark(flag):
     """On a worker: the first task (on any worker) to finish writing its rows kills its own
     process before it marks the chunk done (`flag` records that one did)."""
-    import activesolid_jax._distributed as dist
+    import activesolid_jax._distributed.distributed as dist
 
     mark = dist._mark_done
 
@@ -195,8 +195,8 @@ def test_a_worker_killed_between_its_rows_and_its_mark_leaves_every_row_once(tmp
     c = asj.connect("local:2")
     try:
         c.run(_die_before_the_first_mark, str(flag))
-        from activesolid_jax._distributed import distributed_sweep
-        from activesolid_jax._sweep import parameter_table
+        from activesolid_jax._distributed.distributed import distributed_sweep
+        from activesolid_jax._distributed.sweep import parameter_table
 
         seen = []
         ds = distributed_sweep(quick_observables, PARAMS, client=c, store=str(tmp_path / "m.zarr"), chunk_size=3,
@@ -383,7 +383,7 @@ def test_batch_inference_on_a_cluster_indexes_every_dataset_and_resumes(tmp_path
     import json
     import shutil
 
-    from activesolid_jax._config import example_dir
+    from activesolid_jax._results.config import example_dir
     from activesolid_jax.cli import main
 
     src = os.path.join(example_dir(), "tracks_disk_example.csv")

@@ -1,4 +1,4 @@
-"""The domain interface: both grids behind the same abstractions (``activesolid_jax._domain``).
+"""The domain interface: both grids behind the same abstractions (``activesolid_jax._core.domain``).
 
 Architecture checks (no grid type tests outside the domain subpackages, no import cycles),
 dispatch errors, and the shared behaviour parametrised over both domains, the way diffrax
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._domain import AbstractDomain, domain_of
+from activesolid_jax._core.domain import AbstractDomain, domain_of
 
 PACKAGE = pathlib.Path(asj.__file__).parent
 DOMAIN_PACKAGES = ("torus", "disk", "tube")
@@ -302,7 +302,8 @@ def test_isothermal_gradient_matches_central_differences(domain):
 def test_metric_checked_once_per_ode_evaluation(domain, monkeypatch):
     """The right-hand side sanitises ``(g, a)`` once on entry; the solves inside it do not
     repeat the value checks (they ran 3–9 times per evaluation before)."""
-    from activesolid_jax import _dynamics, _validate
+    import activesolid_jax._dynamics.dynamics as _dynamics
+    import activesolid_jax._core.validate as _validate
 
     grid = GRIDS[domain]
     count = {"n": 0}

@@ -196,7 +196,7 @@ def test_gradients_through_integrate_match_finite_differences():
 def test_one_grid_metadata_format_and_old_files(tmp_path):
     """npz and netCDF carry the same grid metadata (``grid.metadata()``); a trajectory file
     of the older format (a ``grid`` string triple, no ``resolution`` field) still loads."""
-    from activesolid_jax._domain import grid_from_metadata
+    from activesolid_jax._core.domain import grid_from_metadata
 
     for grid in (asj.PeriodicGrid(8, 3.0), asj.DiskGrid(6, 12)):
         assert grid_from_metadata(grid.metadata()) == grid

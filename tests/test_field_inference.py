@@ -14,8 +14,8 @@ import pytest
 
 import activesolid_jax as asj
 from activesolid_jax import cli
-from activesolid_jax._config import example_dir
-from activesolid_jax._lsq import LMState, levenberg_marquardt
+from activesolid_jax._results.config import example_dir
+from activesolid_jax._inference.lsq import LMState, levenberg_marquardt
 
 TM_HEADER = ("LABEL,ID,TRACK_ID,QUALITY,POSITION_X,POSITION_Y,POSITION_Z,POSITION_T,FRAME\n"
              "Label,Spot ID,Track ID,Quality,X,Y,Z,T,Frame\nLabel,Spot ID,Track ID,Quality,X,Y,Z,T,Frame\n"
@@ -297,7 +297,7 @@ def test_bad_out_and_config_by_name(tmp_path, capsys):
 
 
 def test_atomic_files_are_world_readable(tmp_path):
-    from activesolid_jax._atomic import atomic_path
+    from activesolid_jax._results.atomic import atomic_path
 
     with atomic_path(tmp_path / "f.json", ".json") as tmp, open(tmp, "w") as f:
         f.write("{}")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._rim import _self_overlap
+from activesolid_jax._rims.diagnosis import _self_overlap
 from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu, disk_tracking_rate_against_fd, plane_wave_disk_metric
 
 
@@ -290,7 +290,7 @@ def test_the_lopatinskii_margin_against_the_eigenvectors_of_the_stroh_matrix():
     from the generalised eigenvectors of the Stroh matrix (a strained anisotropic state), and
     it does not depend on the cable's arguments when the cable is zero. (A loop variable once
     shadowed the cable weight, so every margin was that of a unit cable.)"""
-    from activesolid_jax._rim import _moduli, _stroh_margin
+    from activesolid_jax._rims.diagnosis import _moduli, _stroh_margin
 
     rng = np.random.default_rng(3)
     for trial in range(4):

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import activesolid_jax as asj
-from activesolid_jax._geometry import det2
+from activesolid_jax._core.geometry import det2
 from helpers import independent_force_residual, random_disk_metric, random_torus_metric, random_tube_metric
 
 CASES = st.tuples(

@@ -15,7 +15,7 @@ import pytest
 
 import activesolid_jax as asj
 from activesolid_jax import cli
-from activesolid_jax._config import example_dir, validate
+from activesolid_jax._results.config import example_dir, validate
 
 TM_HEADER = ("LABEL,ID,TRACK_ID,QUALITY,POSITION_X,POSITION_Y,POSITION_Z,POSITION_T,FRAME\n"
              "Label,Spot ID,Track ID,Quality,X,Y,Z,T,Frame\nLabel,Spot ID,Track ID,Quality,X,Y,Z,T,Frame\n"

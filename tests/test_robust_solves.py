@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._geometry import det2, inv2
-from activesolid_jax._stress import pressure_energy_density, resolve_eos
+from activesolid_jax._core.geometry import det2, inv2
+from activesolid_jax._core.stress import pressure_energy_density, resolve_eos
 from helpers import assert_grad_matches_central_fd, independent_force_residual, random_disk_metric, random_torus_metric
 
 

@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import activesolid_jax as asj
-from activesolid_jax._stress import first_piola, stress_from_jacobian
+from activesolid_jax._core.stress import first_piola, stress_from_jacobian
 from helpers import manufactured_metric, map_with_max_mu
 
 

@@ -60,7 +60,7 @@ def test_sweep_labelled_dataset_single_compilation_and_physics(tmp_path):
 
 
 def test_interrupted_sweep_keeps_finished_chunks(monkeypatch):
-    from activesolid_jax import _sweep
+    import activesolid_jax._distributed.sweep as _sweep
 
     real, calls = _sweep._place, []
 
@@ -144,7 +144,7 @@ def test_vmapped_disk_sweep_with_t1s_and_force_balance_runs_on_cpu():
     program. T1s relax the tension anisotropy: it falls as γ_T1 grows."""
     import equinox as eqx
 
-    from activesolid_jax._examples import convergent_extension
+    from activesolid_jax._dynamics.examples import convergent_extension
 
     grid = asj.DiskGrid(8, 16)
 

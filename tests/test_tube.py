@@ -200,7 +200,7 @@ def _axial_reference(ys):
     """The 1-D force balance of an axial metric g(ξ2), independently: the rims are free, so
     ``∂W/∂F e2 = 0`` at every ξ2 (a pointwise Newton for ``F e2`` given the period), and the
     period makes ``∫ ∂W/∂F11 dξ2 = 0`` (64-point Gauss–Legendre, secant)."""
-    from activesolid_jax._stress import LinearEOS, Material
+    from activesolid_jax._core.stress import LinearEOS, Material
 
     eos = LinearEOS(jnp.asarray(2.0), jnp.asarray(1.0))
 
@@ -280,7 +280,7 @@ def _homogeneous(rows, x0, a=None):
     """A homogeneous F = [[a, γ], [0, b]] of the uniform metric G0 (B = 2) with scalar
     conditions ``rows(P) = 0`` on its first Piola stress, by an independent Newton; `a` given
     when a ring holds it (then two conditions on (γ, b))."""
-    from activesolid_jax._stress import LinearEOS, Material
+    from activesolid_jax._core.stress import LinearEOS, Material
 
     mat = Material(jnp.asarray(G0), jnp.asarray(1.0), LinearEOS(jnp.asarray(2.0), jnp.asarray(1.0)), jnp.asarray(1.0))
 
@@ -655,7 +655,7 @@ def test_track_inference_twin_on_a_cylindrical_pull_back(tmp_path, noise_level, 
 
 def test_unwrap_refuses_bad_circumferences_and_ambiguous_tracks():
     from activesolid_jax import ObservedTracks
-    from activesolid_jax._observations import DataError
+    from activesolid_jax._inference.observations import DataError
 
     data = ObservedTracks.from_arrays([0.0, 1.0, 2.0], np.array([[0.1 + 1j, 2.9 + 1j, 0.2 + 1j]]),
                                       np.ones((1, 3), bool))
@@ -705,7 +705,7 @@ def test_rim_diagnosis_of_a_uniform_tube_and_the_periodic_self_overlap():
     g = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
     e = asj.equilibrium(grid, g, bulk_modulus=2.0)
     assert e.diagnosis is None  # resolved: nothing to diagnose
-    from activesolid_jax._stress import Material
+    from activesolid_jax._core.stress import Material
 
     d = diagnose_tube(grid, Material.from_arguments(grid, g, 1.0, 2.0), (tube.Free(), tube.Free()), e)
     disk = asj.DiskGrid(8, 16)
@@ -766,7 +766,7 @@ def test_a_strongly_anisotropic_tube_between_two_rings_converges_from_the_ring_s
     g = random_tube_metric(grid, 1003, mm, lam_amp=lam)
     rims = (tube.Clamped(grid.circumference), tube.Clamped(grid.circumference, 1j * grid.length))
     from activesolid_jax.tube._equilibrium import _RimData, _core, _rim_data, _start
-    from activesolid_jax._stress import Material
+    from activesolid_jax._core.stress import Material
 
     mat = Material.from_arguments(grid, g, 1.0, 2.0)
     rim = _rim_data(grid, rims, g.dtype)
@@ -789,7 +789,7 @@ def test_the_pruned_segment_crossing_test_agrees_with_all_pairs():
     """The self-overlap test (disk and tube) only compares segments whose x- and y-ranges
     overlap: on 300 random noisy trochoids (loops and none), open and closed, it agrees with
     the test of every pair."""
-    from activesolid_jax._rim import _segments_cross
+    from activesolid_jax._rims.diagnosis import _segments_cross
 
     def all_pairs(a, b, closed=False):
         ax, ay, bx, by = a.real, a.imag, b.real, b.imag

@@ -14,7 +14,7 @@ import tomllib
 
 import activesolid_jax as asj
 from activesolid_jax import cli, tube
-from activesolid_jax._config import ConfigError, example_dir, validate
+from activesolid_jax._results.config import ConfigError, example_dir, validate
 
 
 def _cfg_text(extra_data="", model="gamma_t1 = 0.0\nmechanics = false"):

@@ -399,7 +399,7 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, *, n0: float, initial, r
     are those of :func:`periodic_equilibrium`. Returns a :class:`CellEquilibrium` whose `box`
     is the identity (no periods)."""
     from .._errors import ConvergenceError
-    from .._stress import resolve_eos
+    from .._core.stress import resolve_eos
     from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, cell_areas
 
     if rim not in ("free", "clamped"):
@@ -440,7 +440,7 @@ def disk_lattice_labels(embedding, n_cells: int):
     Newton on the spectral interpolant of the map. Returns ``(labels (C, 2), ring (B,))``."""
     from scipy.spatial import cKDTree
 
-    from .._inference import _invert_map
+    from .._inference.inference import _invert_map
 
     grid = embedding.grid
     th_f = np.linspace(0, 2 * np.pi, 16 * grid.n_theta, endpoint=False)

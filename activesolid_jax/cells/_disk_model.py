@@ -9,7 +9,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from .._validate import is_concrete
+from .._core.validate import is_concrete
 
 from ..disk._grid import DiskGrid
 from ._disk import (DiskTiling, disk_cell_equilibrium, disk_flip_interfaces, disk_lattice_density, disk_lattice_labels,
@@ -80,7 +80,7 @@ class DiskCells(AbstractCellModel):
     def equilibrium(self, tissue, *, bulk_modulus, eos, box, start, force_tol, max_steps, edge_core, rim,
                     rim_position, throw):
         from .. import disk as _disk_domain
-        from .._statics import equilibrium as continuum_equilibrium
+        from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium
 
         self.check_rim("cells.equilibrium", rim, rim_position)
@@ -204,7 +204,7 @@ class DiskCells(AbstractCellModel):
 
     def aspect_ratio(self, trajectory):
         """The principal-axis ratio of the area enclosed by the rim vertices (a polygon)."""
-        from .._losses import curve_aspect_ratio
+        from .._design.losses import curve_aspect_ratio
 
         T = trajectory.tiling.n_triangles
         rim = trajectory.vertices[:, T:, 0] + 1j * trajectory.vertices[:, T:, 1]

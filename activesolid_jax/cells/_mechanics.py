@@ -32,7 +32,7 @@ import numpy as np
 from ._precondition import (PreconditionedCG, TruncatedCG, coarse_degree, coarse_space, two_level_preconditioner,
                             vertex_diagonal_blocks)
 
-from .._stress import LinearEOS, resolve_eos
+from .._core.stress import LinearEOS, resolve_eos
 from ._tiling import Tiling
 
 
@@ -74,7 +74,7 @@ def cell_pressure_energy(A, eos, n0):
     if isinstance(eos, LinearEOS):
         B, p0 = eos.bulk_modulus, eos.p0
         return -p0 * ((1 - B) * (J - 1) + B * jnp.log(J)) / n0
-    from .._stress import pressure_energy_density
+    from .._core.stress import pressure_energy_density
 
     return pressure_energy_density(J, 1.0, eos) / n0
 

@@ -52,7 +52,7 @@ class PeriodicCells(AbstractCellModel):
 
     def equilibrium(self, tissue, *, bulk_modulus, eos, box, start, force_tol, max_steps, edge_core, rim,
                     rim_position, throw):
-        from .._statics import equilibrium as continuum_equilibrium
+        from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium
 
         self.check_rim("cells.equilibrium", rim, rim_position)

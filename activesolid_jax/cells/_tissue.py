@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._stress import resolve_eos
+from .._core.stress import resolve_eos
 from ._mechanics import CellEquilibrium, cell_centroids
 from ._model import cell_model, cell_model_named, cell_model_of_tiling
 from ._t1 import local_t1s
@@ -34,7 +34,7 @@ _NEAR_START_DESCENT = 20
 
 
 def _metric_on_grid(grid, g, name="g"):
-    from .._validate import check_metric
+    from .._core.validate import check_metric
 
     if callable(g):
         g = g(grid.xi)
@@ -130,7 +130,7 @@ class Tissue(eqx.Module):
           rim edges close the ring cells (:class:`DiskTiling`); `rim_tension` is their tension
           (a line tension along the free rim, units ``p0`` × length; default the metric's
           tension across the rim). At least 12 cells."""
-        from .._statics import isothermal_coordinates
+        from .._core.statics import isothermal_coordinates
 
         if not hasattr(grid, "n_rims"):
             raise TypeError(f"cells.Tissue.from_metric: `grid` must be a grid of the package (a PeriodicGrid or a "
@@ -444,7 +444,7 @@ def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0,
     read: columns ``track_id, t, x, y``, positions times `length_scale` and times times
     `time_scale` (e.g. µm per simulation length, minutes per simulation time; the fit is then
     told those units, as for any CSV of tracks). Written atomically (no half-written file)."""
-    from .._atomic import atomic_path
+    from .._results.atomic import atomic_path
 
     if trajectory.times.size == 0:
         raise ValueError("cells.write_tracks: `trajectory` has no saved states")
@@ -465,7 +465,7 @@ def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0,
 def save_trajectory(path, trajectory: CellTrajectory) -> None:
     """Save a :class:`CellTrajectory` to an ``.npz`` file (written atomically), with its T1
     events and the topology at the last saved time; :func:`load_trajectory` reads it back."""
-    from .._atomic import atomic_path
+    from .._results.atomic import atomic_path
 
     tr = trajectory
     arrays = {k: np.asarray(getattr(tr, k)) for k in ("times", "vertices", "boxes", "centroids", "energy", "force",

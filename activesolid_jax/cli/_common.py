@@ -7,7 +7,7 @@ import os
 import sys
 
 
-from .._atomic import atomic_path
+from .._results.atomic import atomic_path
 
 
 def _enable_x64():
@@ -67,7 +67,7 @@ def _provenance():
 
 
 def _load(args, command):
-    from activesolid_jax._config import ConfigError, example_dir, load_config
+    from activesolid_jax._results.config import ConfigError, example_dir, load_config
 
     if args.config is None:
         print(f"error: `activesolid {command}` needs a CONFIG.toml; the shipped examples are in {example_dir()} "
@@ -116,7 +116,7 @@ def _out_dir(args, cfg, default):
 
 def _make_grid(cfg):
     """The grid of a config's ``[grid]`` table (its `kind` names the domain, which reads its keys)."""
-    from activesolid_jax._domain import domain_by_name
+    from activesolid_jax._core.domain import domain_by_name
 
     return domain_by_name(cfg["grid"]["kind"]).grid_from_config(cfg["grid"])
 
@@ -134,7 +134,7 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
         mfield = asj.rate_from_complex(2 * rate * band + 0j * grid.xi.real, 0.0)
     else:
         mfield = jnp.diag(jnp.stack([jnp.asarray(rate, float), -jnp.asarray(rate, float)]))
-    from activesolid_jax._domain import domain_of
+    from activesolid_jax._core.domain import domain_of
 
     return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
                            passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
@@ -148,7 +148,7 @@ def _write_json(out, name, obj):
 
 def _resolved_config(cfg):
     """The config as run, without the keys of the other domain (e.g. `grid.n` of a disk run)."""
-    from activesolid_jax._config import domain_keys
+    from activesolid_jax._results.config import domain_keys
 
     out = {k: dict(v) for k, v in cfg.items()}
     for table in ("grid", "model"):
@@ -160,7 +160,7 @@ def _resolved_config(cfg):
 
 def _quick(cfg, command):
     """``--quick``: a coarser, shorter version of a shipped example (minutes on a laptop)."""
-    from activesolid_jax._domain import domain_by_name
+    from activesolid_jax._core.domain import domain_by_name
 
     g = cfg["grid"]
     dom = domain_by_name(g["kind"])

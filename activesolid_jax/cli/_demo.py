@@ -6,7 +6,7 @@ import os
 import time
 
 
-from .._atomic import atomic_path
+from .._results.atomic import atomic_path
 from ._common import _enable_x64, _prepare_out, _write_json
 
 

@@ -56,7 +56,7 @@ def _infer(args, cfg, t_start) -> int:
         os.remove(ck)
         print(f"infer: discarded the checkpoint of an earlier fit in {out} (start over)", file=sys.stderr, flush=True)
     import activesolid_jax as asj
-    from activesolid_jax._domain import domain_of
+    from activesolid_jax._core.domain import domain_of
 
     d, b, f, m = cfg["data"], cfg["basis"], cfg["fit"], cfg["model"]
     data, units = prep.data, prep.units
@@ -320,7 +320,7 @@ def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
         fields["outline_x"] = (("outline_vertex",), ol.real, {"units": lu, "long_name": "first tissue outline"})
         fields["outline_y"] = (("outline_vertex",), ol.imag, {"units": lu})
     ds = xr.Dataset(fields, coords=coords, attrs=attrs)
-    from activesolid_jax._atomic import atomic_path
+    from activesolid_jax._results.atomic import atomic_path
 
     with atomic_path(os.path.join(out, "inference.nc"), ".nc") as tmp:
         ds.to_netcdf(tmp)

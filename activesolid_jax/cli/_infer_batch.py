@@ -121,7 +121,7 @@ _COLUMNS = ("dataset", "status", "error_estimate", "noise", "rms_residual", "uni
 
 
 def _write_index(out: str, rows: list[dict]) -> str:
-    from .._atomic import atomic_path
+    from .._results.atomic import atomic_path
 
     path = os.path.join(out, "index.csv")
     with atomic_path(path, ".csv") as tmp:

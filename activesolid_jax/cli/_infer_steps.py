@@ -2,7 +2,7 @@
 physics never imports it).
 
 1. :func:`load_data`: read the tracks or the PIV field and the outline, check the file's
-   units against the config, screen every observation (``_screening``), and convert into
+   units against the config, screen every observation (``_inference.screening``), and convert into
    simulation units. Nothing is written before this step has passed.
 2. :func:`fit`: build the inference, fit it under a :class:`Supervisor` (progress lines,
    Ctrl-C, the watchdog), with a checkpoint in the output folder (``--resume``).
@@ -55,9 +55,9 @@ def _file_units(cfg, tracks, path):
     ``data.pixel_size`` and ``data.frame_interval`` (or the file's own calibration), declared
     units checked against the config (TrackMate's units row, XML, CTC); returns ``(tracks,
     notes)``, a note when the file declares no units and the config's are assumed."""
-    from activesolid_jax._observations import LENGTH_UNITS, TIME_UNITS
-    from activesolid_jax._observations import calibrate
-    from activesolid_jax._track_formats import is_frame, is_pixel
+    from activesolid_jax._inference.observations import LENGTH_UNITS, TIME_UNITS
+    from activesolid_jax._inference.observations import calibrate
+    from activesolid_jax._inference.track_formats import is_frame, is_pixel
 
     d, notes = cfg["data"], []
     was_pixel, was_frame = is_pixel(tracks.length_unit), is_frame(tracks.time_unit)
@@ -94,7 +94,7 @@ def _file_units(cfg, tracks, path):
 def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepared:
     """Step 1 (module docs). Raises :class:`CommandError` with a one-line message."""
     import activesolid_jax as asj
-    from activesolid_jax._screening import screen_tracks
+    from activesolid_jax._inference.screening import screen_tracks
 
     d = cfg["data"]
     piv_mode = d["piv"] is not None
@@ -139,7 +139,7 @@ def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepare
                               "branched track) were skipped")
         # the domain's view for the screening (a tube's pull-back unwrapped around); the fit
         # takes the positions as they are
-        from activesolid_jax._domain import domain_of
+        from activesolid_jax._core.domain import domain_of
 
         wrapped = tracks
         tracks = domain_of(grid).tracks_for_screening(tracks, grid, d)
@@ -200,7 +200,7 @@ def _screen_piv_window(data, grid, shape, verts, units, origin, d):
     place from its starting point.
     Returns ``(data, n_dropped, description)``."""
     import activesolid_jax as asj
-    from activesolid_jax._observations import points_in_polygon
+    from activesolid_jax._inference.observations import points_in_polygon
 
     pts, mask = np.asarray(data.points), np.asarray(data.mask).copy()
     if grid.n_rims == 0:
@@ -361,8 +361,8 @@ def write_partial_from_checkpoint(out, checkpoint, message, extra=None, dataset=
     ``partial: true``. `dataset(flat)` builds the netCDF dataset of the coefficients (with
     ``m`` on the grid where it can be evaluated); without it, or when it fails, the file holds
     the coefficients alone."""
-    from activesolid_jax._atomic import atomic_path
-    from activesolid_jax._lsq import LMState
+    from activesolid_jax._results.atomic import atomic_path
+    from activesolid_jax._inference.lsq import LMState
 
     summary = {"partial": True, "reason": message, **(extra or {})}
     wrote = ["summary.json"]

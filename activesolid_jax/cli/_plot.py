@@ -12,7 +12,7 @@ from ._common import _enable_x64, _make_grid
 
 
 def _examples(args) -> int:
-    from activesolid_jax._config import example_dir, examples
+    from activesolid_jax._results.config import example_dir, examples
 
     d = example_dir()
     print(f"example configs in {d}:")

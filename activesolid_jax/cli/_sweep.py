@@ -7,7 +7,7 @@ import sys
 import time
 
 
-from .._atomic import atomic_path
+from .._results.atomic import atomic_path
 from ._common import _connect, _disconnect, _initial_metrics, _load, _make_grid, _make_model, _out_dir, _provenance, _quick, _resolved_config, _write_json
 
 

@@ -1,6 +1,6 @@
 """The disk domain: a tissue on the Lagrangian unit disk with a free, loaded or clamped
 boundary, Fourier–Chebyshev collocation solvers. Importing it registers the domain (see
-``activesolid_jax._domain``)."""
+``activesolid_jax._core.domain``)."""
 
 from ._beltrami import (
     DiskNormalization as DiskNormalization,

@@ -58,14 +58,14 @@ from jax import lax
 from jaxtyping import Array, Complex, Float
 
 from ._grid import DiskGrid, DiskMap
-from .._geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
+from .._core.geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
 from ._modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
                           neumann_solve)
-from .._domain import as_map
-from .._validate import check_metric
+from .._core.domain import as_map
+from .._core.validate import check_metric
 from .._errors import ConvergenceError, check_converged  # noqa: F401
-from .._solutions import BeltramiSolution
-from .._tolerances import tolerance
+from .._core.solutions import BeltramiSolution
+from .._core.tolerances import tolerance
 
 _KRYLOV = KrylovCollocation()
 

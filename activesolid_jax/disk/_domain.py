@@ -1,11 +1,11 @@
-"""The disk behind the domain interface (see ``activesolid_jax._domain``): a tissue with a free,
+"""The disk behind the domain interface (see ``activesolid_jax._core.domain``): a tissue with a free,
 loaded or clamped boundary, Fourier–Chebyshev collocation solvers."""
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .._domain import AbstractDomain, AbstractTracker, register_domain
+from .._core.domain import AbstractDomain, AbstractTracker, register_domain
 from .._errors import check_converged
 from ._beltrami import disk_beltrami_flow, disk_isothermal_coordinates
 from ._equilibrium import (AbstractBoundary, Clamped, Free, _fields_from_w, _tracking_preconditioner, _tracking_rate, _vec, boundary_at,

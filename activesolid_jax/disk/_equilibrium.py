@@ -55,23 +55,23 @@ from ._grid import DiskGrid, DiskMap
 from ._beltrami import _integrate_gradient, _mu_analytic_completion, _natural_jit, _value_at_origin
 from ._modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, NavierPreconditioner, airy_solve, check_disk_solver,
                           gradient_energy_sqrt_inverse_apply)
-from .._geometry import det2, inv2
-from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton
-from .._newton import _check_reference, _stop
-from .._solutions import EquilibriumSolution, LinearSolution
-from .._stress import airy_stress
-from .._stress import (Material, first_piola, linear_stress_from_gradient, pressure_balance_scale, resolve_eos,
+from .._core.geometry import det2, inv2
+from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton
+from .._core.newton import _check_reference, _stop
+from .._core.solutions import EquilibriumSolution, LinearSolution
+from .._core.stress import airy_stress
+from .._core.stress import (Material, first_piola, linear_stress_from_gradient, pressure_balance_scale, resolve_eos,
                       stress_from_jacobian)
-from .._resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
-from .._rim import CREASE_CALIBRATED_N_R, diagnose_disk
-from .._validate import _fail, all_concrete, check_scalar_field, is_concrete
+from .._core.resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
+from .._rims.diagnosis import CREASE_CALIBRATED_N_R, diagnose_disk
+from .._core.validate import _fail, all_concrete, check_scalar_field, is_concrete
 from .._errors import check_converged
-from .._cable import RimCable, bending_ladder, periodic_rim_energy, scale_bending
-from .._rim_conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
+from .._rims.cable import RimCable, bending_ladder, periodic_rim_energy, scale_bending
+from .._rims.conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
 from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
 
 AbstractBoundary = AbstractRim  # the disk's name for the family's base class
-from .._tolerances import tolerance
+from .._core.tolerances import tolerance
 
 
 # ------------------------------------------------------------ boundary conditions
@@ -86,7 +86,7 @@ def _as_cable(cable) -> RimCable:
 
 def _rim_energy_of(grid, cable: RimCable):
     """``w_b ↦ ∮ (Γ + ½Kκ²) ds`` (`w_b` the rim positions ``(n_theta, 2)``;
-    :func:`~activesolid_jax._cable.periodic_rim_energy`)."""
+    :func:`~activesolid_jax._rims.cable.periodic_rim_energy`)."""
     def energy(w_b):
         return periodic_rim_energy(cable, w_b[:, 0] + 1j * w_b[:, 1], 2 * np.pi)
     return energy
@@ -95,7 +95,7 @@ def _rim_energy_of(grid, cable: RimCable):
 def cable_force(grid, w_b, cable):
     """The force of a rim cable per unit Lagrangian arc length, ``-δE_rim/δw`` for the rim
     energy ``∮ (Γ + ½Kκ²) ds`` (docs/theory.md "The bending cable"; `cable` a
-    :class:`~activesolid_jax._cable.RimCable`, or an array ``Γ (n_theta,)`` for a line tension
+    :class:`~activesolid_jax._rims.cable.RimCable`, or an array ``Γ (n_theta,)`` for a line tension
     alone). `w_b` the rim positions ``(n_theta, 2)``; returns ``(n_theta, 2)``. For a line
     tension it is ``∂_θ(Γ t̂)``, ``t̂ = ∂_θ w / |∂_θ w|``; on a circle of radius R with uniform
     ``Γ, K`` it is ``-(Γ - K/(2R²)) N``: the Laplace pressure of the cable, with bending
@@ -253,7 +253,7 @@ def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale
 
 def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, solver, pre=None):
     """Newton on the collocation residual, globalised by a backtracking line search on
-    ``½‖R‖²`` (:class:`~activesolid_jax._newton.DampedNewton`).
+    ``½‖R‖²`` (:class:`~activesolid_jax._core.newton.DampedNewton`).
 
     Krylov backend: Newton–Krylov on the residual left-preconditioned by the Navier pair
     blocks `pre` (the exact inverse of the flat linearised operator), so each Newton step
@@ -525,7 +525,7 @@ def _bending_tol_scale(grid, cable, p0) -> float:
 
 def _bending_continuation(core, rim, out, ok, lam_rel, tol):
     """Follow the equilibrium in the bending stiffness when Newton from the isothermal start
-    fails with a bending cable (:func:`~activesolid_jax._cable.bending_ladder`: ``K → sK``,
+    fails with a bending cable (:func:`~activesolid_jax._rims.cable.bending_ladder`: ``K → sK``,
     each a Newton solve from the last on the same compiled core). Near a rim point of high
     curvature a small K already moves the rim far (K = 0.001 moved a 16×32 rim by 2% of its
     radius), beyond the basin of Newton's method from the bare start; each step of the
@@ -683,7 +683,7 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
     """`refine=True` of :func:`disk_equilibrium` (its docstring)."""
     import warnings
 
-    from .._resolution import ResolutionWarning
+    from .._core.resolution import ResolutionWarning
 
     if not all_concrete(*(x for x in (g, kwargs["density"]) if not callable(x))):
         raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")

@@ -7,9 +7,9 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from .._dynamics import ActiveSolid, integrate
-from .._losses import boundary_error, boundary_loss
-from .._statics import isothermal_coordinates
+from .._dynamics.dynamics import ActiveSolid, integrate
+from .._design.losses import boundary_error, boundary_loss
+from .._core.statics import isothermal_coordinates
 from ._domain import DYNAMICS_RESIDUAL_TOL
 from ._options import DiskOptions
 from ._grid import DiskGrid

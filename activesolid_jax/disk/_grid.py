@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
 
-from .._domain import AbstractGrid, AbstractMap
+from .._core.domain import AbstractGrid, AbstractMap
 
 
 @functools.lru_cache(maxsize=32)
@@ -353,7 +353,7 @@ class DiskGrid(AbstractGrid):
     def aspect_ratio(self, outline: Complex[Array, " n_theta"], n_points: int = 256) -> Array:
         """Principal-axis ratio of the boundary curve `outline` (``map.outline()``,
         ``traj.boundary[k]``), resampled spectrally to `n_points` (jittable; 1 for a circle)."""
-        from .._losses import curve_aspect_ratio, upsample_closed_curve
+        from .._design.losses import curve_aspect_ratio, upsample_closed_curve
 
         return curve_aspect_ratio(upsample_closed_curve(outline, n_points))
 
@@ -385,7 +385,7 @@ class DiskGrid(AbstractGrid):
 
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
-        from .._validate import check_field_shape
+        from .._core.validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n_r}x{self.n_theta} disk grid (n_r x n_theta)")
 
@@ -416,12 +416,12 @@ class DiskMap(AbstractMap):
         """Spectral-tail estimate of the truncation error: the decay of the top of the
         θ-Fourier and Chebyshev spectrum of the node positions, extrapolated to the grid's
         edge, relative to the size of the map (see the docs, "Converged is not resolved")."""
-        from .._resolution import spectral_tail
+        from .._core.resolution import spectral_tail
 
         return spectral_tail(self.grid, self.values)
 
     def jacobian(self) -> Float[Array, "n_r n_theta 2 2"]:
-        from .._geometry import jacobian_from_wirtinger
+        from .._core.geometry import jacobian_from_wirtinger
 
         return jacobian_from_wirtinger(*self.wirtinger())
 

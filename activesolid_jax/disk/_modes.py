@@ -40,8 +40,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._grid import DiskGrid, _disk_tables
-from .._krylov import FloorGMRES  # noqa: F401  (re-exported for the disk solvers)
-from .._tolerances import tolerance
+from .._core.krylov import FloorGMRES  # noqa: F401  (re-exported for the disk solvers)
+from .._core.tolerances import tolerance
 
 
 # ------------------------------------------------------------------ radial pieces

@@ -1,4 +1,4 @@
-"""The rim conditions on the disk (the family is ``activesolid_jax._rim_conditions``;
+"""The rim conditions on the disk (the family is ``activesolid_jax._rims.conditions``;
 docs/theory.md "The free rim"): each condition's data on a :class:`DiskGrid`.
 
 On the rim nodes the force balance is replaced by the row
@@ -13,10 +13,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._cable import make_cable
-from .._geometry import det2, inv2
-from .._rim_conditions import Clamped, Free, Mixed, RimData, StressTraction, Traction, register_rim
-from .._validate import _fail, is_concrete
+from .._rims.cable import make_cable
+from .._core.geometry import det2, inv2
+from .._rims.conditions import Clamped, Free, Mixed, RimData, StressTraction, Traction, register_rim
+from .._core.validate import _fail, is_concrete
 from ._grid import DiskGrid
 
 

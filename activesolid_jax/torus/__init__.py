@@ -1,5 +1,5 @@
 """The torus domain: a periodic cell ``[0, L)²`` of a large tissue, with Fourier spectral
-solvers. Importing it registers the domain (see ``activesolid_jax._domain``)."""
+solvers. Importing it registers the domain (see ``activesolid_jax._core.domain``)."""
 
 from ._beltrami import (
     AbstractBeltramiSolver as AbstractBeltramiSolver,

@@ -1,4 +1,4 @@
-"""Rate basis of the torus: Fourier modes (see ``activesolid_jax._bases`` for the basis interface)."""
+"""Rate basis of the torus: Fourier modes (see ``activesolid_jax._dynamics.bases`` for the basis interface)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .._bases import AbstractRateBasis, _check_common
+from .._dynamics.bases import AbstractRateBasis, _check_common
 from ._grid import PeriodicGrid
 
 

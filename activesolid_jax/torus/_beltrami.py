@@ -50,13 +50,13 @@ import numpy as np
 from jax import lax
 from jaxtyping import Array, Complex, Float
 
-from .._geometry import beltrami_coefficient
-from .._domain import as_map
+from .._core.geometry import beltrami_coefficient
+from .._core.domain import as_map
 from ._grid import PeriodicGrid, PeriodicMap
-from .._validate import check_beltrami, check_metric
+from .._core.validate import check_beltrami, check_metric
 from .._errors import ConvergenceError, check_converged  # noqa: F401  (re-exported)
-from .._solutions import BeltramiSolution  # noqa: F401  (re-exported)
-from .._tolerances import tolerance
+from .._core.solutions import BeltramiSolution  # noqa: F401  (re-exported)
+from .._core.tolerances import tolerance
 
 
 class AbstractBeltramiSolver(eqx.Module):

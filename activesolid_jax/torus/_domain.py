@@ -1,9 +1,9 @@
-"""The torus behind the domain interface (see ``activesolid_jax._domain``): a periodic cell of
+"""The torus behind the domain interface (see ``activesolid_jax._core.domain``): a periodic cell of
 the tissue, maps ``z = a ξ + b ξ̄ + periodic``, free or imposed periods."""
 
 from __future__ import annotations
 
-from .._domain import AbstractDomain, register_domain
+from .._core.domain import AbstractDomain, register_domain
 from ._beltrami import torus_beltrami_flow, torus_isothermal
 from ._equilibrium import torus_equilibrium
 from ._grid import PeriodicGrid

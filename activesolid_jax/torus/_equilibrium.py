@@ -32,17 +32,17 @@ from jaxtyping import Array, Float
 
 from .._errors import ConvergenceError  # noqa: F401  (re-exported)
 from ._beltrami import torus_isothermal
-from .._geometry import det2
+from .._core.geometry import det2
 from ._grid import PeriodicGrid
 from ._grid import PeriodicMap
-from .._krylov import FloorGMRES
-from .._solutions import EquilibriumSolution
-from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
-from .._stress import Material, pressure_balance_scale
-from .._resolution import default_resolution_tol, report_resolution, spectral_tail
-from .._validate import _fail, all_concrete
+from .._core.krylov import FloorGMRES
+from .._core.solutions import EquilibriumSolution
+from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
+from .._core.stress import Material, pressure_balance_scale
+from .._core.resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._core.validate import _fail, all_concrete
 from .._errors import check_converged
-from .._tolerances import tolerance
+from .._core.tolerances import tolerance
 
 
 

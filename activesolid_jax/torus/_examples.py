@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .._dynamics import ActiveSolid, derive_fields, integrate
-from .._losses import field_loss
+from .._dynamics.dynamics import ActiveSolid, derive_fields, integrate
+from .._design.losses import field_loss
 from ._grid import PeriodicGrid
 
 

@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
 
-from .._domain import AbstractGrid, AbstractMap
-from .._geometry import jacobian_from_wirtinger, wirtinger_from_jacobian
+from .._core.domain import AbstractGrid, AbstractMap
+from .._core.geometry import jacobian_from_wirtinger, wirtinger_from_jacobian
 
 
 class PeriodicGrid(AbstractGrid):
@@ -280,7 +280,7 @@ class PeriodicGrid(AbstractGrid):
 
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
         """Raise a ``ValueError`` naming `name` if `f` does not live on this grid."""
-        from .._validate import check_field_shape
+        from .._core.validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n}x{self.n} grid")
 
@@ -329,7 +329,7 @@ class PeriodicMap(AbstractMap):
         """Spectral-tail estimate of the truncation error: the decay of the top of the
         spectrum of the periodic part, extrapolated to the grid's edge, relative to the size
         of the map (see the docs, "Converged is not resolved")."""
-        from .._resolution import spectral_tail
+        from .._core.resolution import spectral_tail
 
         vals = self.values
         return spectral_tail(self.grid, self.periodic, jnp.max(jnp.abs(vals - jnp.mean(vals))))

@@ -33,10 +33,10 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from ._grid import PeriodicGrid
-from .._resolution import default_resolution_tol, report_resolution, spectral_tail
-from .._solutions import LinearSolution
-from .._stress import airy_stress
-from .._validate import _fail, check_scalar_field
+from .._core.resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._core.solutions import LinearSolution
+from .._core.stress import airy_stress
+from .._core.validate import _fail, check_scalar_field
 
 
 class TorusLinearSolution(LinearSolution):

@@ -6,7 +6,7 @@ import equinox as eqx
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._domain import AbstractOptions
+from .._core.domain import AbstractOptions
 from ._beltrami import AbstractBeltramiSolver
 
 

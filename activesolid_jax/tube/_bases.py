@@ -1,5 +1,5 @@
 """Rate basis of the tube: Fourier modes around × Legendre polynomials along the axis (see
-``activesolid_jax._bases`` for the basis interface)."""
+``activesolid_jax._dynamics.bases`` for the basis interface)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from .._bases import AbstractRateBasis, _check_common
+from .._dynamics.bases import AbstractRateBasis, _check_common
 from ._grid import TubeGrid
 
 

@@ -28,11 +28,11 @@ import lineax as lx
 from jax import lax
 
 from .._errors import check_converged
-from .._geometry import beltrami_coefficient, det2, inv2
-from .._krylov import FloorGMRES
-from .._solutions import BeltramiSolution
-from .._tolerances import tolerance
-from .._validate import check_metric
+from .._core.geometry import beltrami_coefficient, det2, inv2
+from .._core.krylov import FloorGMRES
+from .._core.solutions import BeltramiSolution
+from .._core.tolerances import tolerance
+from .._core.validate import check_metric
 from ._grid import TubeGrid, TubeMap
 
 #: default gross-failure threshold on the relative Beltrami residual (truncation included)
@@ -159,8 +159,8 @@ def tube_beltrami_flow(grid: TubeGrid, z: TubeMap, f, *, throw: bool = True) -> 
     (``Im ż`` constant on each), ``Ṗ`` real, and the mean g-length of the rims, the scale
     gauge, is kept (a trace rate only rescales the canonical map). ``Im Ṗ`` and the rate of
     the modulus are outputs, as the modulus is."""
-    from .._domain import as_map
-    from .._geometry import tensor_from_complex
+    from .._core.domain import as_map
+    from .._core.geometry import tensor_from_complex
 
     z = as_map(grid, z, "z")
     if not isinstance(z, TubeMap):

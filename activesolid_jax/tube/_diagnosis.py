@@ -11,7 +11,7 @@ larger ``s`` (docs/theory.md §3.5, "Creased rims").
 
 The diagnosed rim is a free rim that crosses itself, else the free rim with the smaller
 surface-stability margin (else, both clamped, the rim nearer the error). Its fields are those
-of :class:`~activesolid_jax._rim.RimDiagnosis` with the tube's geometry:
+of :class:`~activesolid_jax._rims.diagnosis.RimDiagnosis` with the tube's geometry:
 
 - `error_radius` is ``|2 ξ2*/H - 1|`` (1 at either rim, 0 half-way), `error_theta` is
   ``2π ξ1*/C`` (the angle around the tube);
@@ -29,8 +29,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._rim import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _segments_cross, _stroh_margins
-from .._resolution import tail_fractions
+from .._rims.diagnosis import RimDiagnosis, _acoustic_min, _fold_min, _moduli, _segments_cross, _stroh_margins
+from .._core.resolution import tail_fractions
 from ._grid import TubeGrid
 
 
@@ -79,7 +79,7 @@ def rim_stats(grid: TubeGrid, solution, A: np.ndarray, rim: int):
 
 def diagnose_tube(grid: TubeGrid, mat, rims, solution, converged: bool = True) -> RimDiagnosis:
     """The :class:`RimDiagnosis` of a tube equilibrium (eager; module docstring): `mat` the
-    solve's :class:`~activesolid_jax._stress.Material`, `rims` its pair of rim conditions,
+    solve's :class:`~activesolid_jax._core.stress.Material`, `rims` its pair of rim conditions,
     `converged` False to diagnose the last iterate of a solve that failed."""
 
     w = solution.w

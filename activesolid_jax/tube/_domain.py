@@ -1,9 +1,9 @@
-"""The tube behind the domain interface (see ``activesolid_jax._domain``): periodic around the
+"""The tube behind the domain interface (see ``activesolid_jax._core.domain``): periodic around the
 circumference, two rims; Fourier × Chebyshev collocation solvers."""
 
 from __future__ import annotations
 
-from .._domain import AbstractDomain, register_domain
+from .._core.domain import AbstractDomain, register_domain
 from ._beltrami import tube_beltrami_flow, tube_isothermal
 from ._equilibrium import tube_equilibrium, tube_refine
 from ._grid import TubeGrid

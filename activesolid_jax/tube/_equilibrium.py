@@ -40,19 +40,19 @@ import optimistix as optx
 from jax import lax
 
 from .._errors import ConvergenceError, check_converged
-from .._geometry import det2
-from .._krylov import FloorGMRES
-from .._newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
-from .._resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
-from .._rim import CREASE_CALIBRATED_N_R
-from .._solutions import EquilibriumSolution
-from .._stress import Material, first_piola, pressure_balance_scale
-from .._tolerances import tolerance
-from .._validate import all_concrete, is_concrete
+from .._core.geometry import det2
+from .._core.krylov import FloorGMRES
+from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
+from .._core.resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
+from .._rims.diagnosis import CREASE_CALIBRATED_N_R
+from .._core.solutions import EquilibriumSolution
+from .._core.stress import Material, first_piola, pressure_balance_scale
+from .._core.tolerances import tolerance
+from .._core.validate import all_concrete, is_concrete
 from ._beltrami import tube_isothermal, tube_natural_start
 from ._grid import TubeGrid, TubeMap
 from ._rims import Free, check_distinct_rings, resolve_rims
-from .._cable import bending_ladder, periodic_rim_energy, scale_bending
+from .._rims.cable import bending_ladder, periodic_rim_energy, scale_bending
 
 
 class TubeEquilibriumSolution(EquilibriumSolution):
@@ -66,7 +66,7 @@ class TubeEquilibriumSolution(EquilibriumSolution):
     failed": the finest converged solution, "cannot converge": the diagnosis says no grid
     resolves it, or "not converged"); the solution lives on its grid (``w.grid``). An
     unresolved or failed eager solve carries `diagnosis`, the
-    :class:`~activesolid_jax._rim.RimDiagnosis` of a free rim that crosses itself, else of the
+    :class:`~activesolid_jax._rims.diagnosis.RimDiagnosis` of a free rim that crosses itself, else of the
     free rim with the smaller surface-stability margin (:mod:`activesolid_jax.tube._diagnosis`);
     None otherwise."""
 
@@ -478,7 +478,7 @@ def _bending_tol_scale(grid, rim, p0) -> float:
 
 
 def _tube_bending_continuation(core, rim, out, ok, h0, p0_):
-    """The tube's bending continuation (:func:`~activesolid_jax._cable.bending_ladder`), each
+    """The tube's bending continuation (:func:`~activesolid_jax._rims.cable.bending_ladder`), each
     step a Newton solve (with its restarts) from the last; the first from the start."""
     def solve(scale, start):
         rim_s = eqx.tree_at(lambda r: r.cables, rim, tuple(scale_bending(c, scale) for c in rim.cables))
@@ -625,7 +625,7 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
     import dataclasses
     import warnings
 
-    from .._resolution import ResolutionWarning
+    from .._core.resolution import ResolutionWarning
 
     if not all_concrete(*(x for x in (g, density) if not callable(x))):
         raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")

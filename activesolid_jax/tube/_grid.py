@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float, Shaped
 
-from .._domain import AbstractGrid, AbstractMap
+from .._core.domain import AbstractGrid, AbstractMap
 
 
 @functools.lru_cache(maxsize=None)
@@ -257,7 +257,7 @@ class TubeGrid(AbstractGrid):
         return jnp.abs(jnp.imag(d * jnp.conj(P))) / jnp.abs(P) ** 2
 
     def check_field(self, f: Array, name: str, trailing: tuple[int, ...] = ()) -> None:
-        from .._validate import check_field_shape
+        from .._core.validate import check_field_shape
 
         check_field_shape(self.shape, f, name, trailing, f"{self.n_s}x{self.n_theta} tube grid")
 
@@ -321,7 +321,7 @@ class TubeMap(AbstractMap):
         return jnp.stack([jnp.stack([d1.real, d2.real], -1), jnp.stack([d1.imag, d2.imag], -1)], -2)
 
     def resolution(self) -> Array:
-        from .._resolution import spectral_tail
+        from .._core.resolution import spectral_tail
 
         return spectral_tail(self.grid, self.periodic, jnp.max(jnp.abs(self.values - jnp.mean(self.values))))
 

@@ -24,11 +24,11 @@ import jax.numpy as jnp
 import optimistix as optx
 from jax import lax
 
-from .._resolution import default_resolution_tol, report_resolution, spectral_tail
-from .._solutions import LinearSolution
-from .._stress import linear_stress_from_gradient
-from .._tolerances import tolerance
-from .._validate import _fail, check_scalar_field
+from .._core.resolution import default_resolution_tol, report_resolution, spectral_tail
+from .._core.solutions import LinearSolution
+from .._core.stress import linear_stress_from_gradient
+from .._core.tolerances import tolerance
+from .._core.validate import _fail, check_scalar_field
 from ._equilibrium import _deformation, _navier, _newton, _residual, _rim_data
 from ._grid import TubeGrid
 from ._rims import Free

@@ -5,7 +5,7 @@ from __future__ import annotations
 import equinox as eqx
 import numpy as np
 
-from .._domain import AbstractOptions
+from .._core.domain import AbstractOptions
 from ._rims import AbstractRim, Free
 
 _SOLVERS = ("krylov", "dense")

@@ -25,8 +25,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .._rim_conditions import AbstractRim, Clamped, Free, Mixed, RimData, Traction, register_rim
-from .._validate import _fail, is_concrete
+from .._rims.conditions import AbstractRim, Clamped, Free, Mixed, RimData, Traction, register_rim
+from .._core.validate import _fail, is_concrete
 from ._grid import TubeGrid
 
 __all__ = ["AbstractRim", "Clamped", "Free", "Mixed", "Traction", "holds_ring", "resolve_rims"]
@@ -124,7 +124,7 @@ def holds_ring(rim: AbstractRim) -> bool:
 def resolve_rims(grid, rims, dtype):
     """The two rims' data stacked: ``c (2, n_theta)`` numpy, ``offset, traction (2, n_theta, 2)``,
     the ring period (None when no rim is clamped) and the rims' cables (a pair of
-    :class:`~activesolid_jax._cable.RimCable` or None). Checks the periods agree and, without a
+    :class:`~activesolid_jax._rims.cable.RimCable` or None). Checks the periods agree and, without a
     clamp, that the dead loads have zero net force (module docs)."""
     parts = [r.resolve(grid, dtype) for r in rims]
     c = np.stack([p.weight for p in parts])

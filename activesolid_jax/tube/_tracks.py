@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._inference import ObservedTracks
-from .._observations import DataError
+from .._inference.inference import ObservedTracks
+from .._inference.observations import DataError
 
 
 def unwrap_around(data: ObservedTracks, circumference) -> ObservedTracks:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
-from ._domain import AbstractGrid
+from .domain import AbstractGrid
 
 
 EPSILON = jnp.array([[0.0, 1.0], [-1.0, 0.0]])
@@ -105,7 +105,7 @@ def gaussian_curvature(grid: AbstractGrid, g: Float[Array, "n n 2 2"]) -> Float[
     is the same quantity in isothermal coordinates (the Liouville form); the tests
     check one against the other.
     """
-    from ._validate import check_metric
+    from .validate import check_metric
 
     check_metric(grid, g, "g")
     E, F, G = g[..., 0, 0], g[..., 0, 1], g[..., 1, 1]

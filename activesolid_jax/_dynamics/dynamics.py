@@ -57,17 +57,17 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Complex, Float
 
-from ._domain import AbstractGrid, AbstractOptions, domain_of
-from ._errors import ConvergenceError, SimulationError  # noqa: F401  (re-exported)
-from ._geometry import (
+from .._core.domain import AbstractGrid, AbstractOptions, domain_of
+from .._errors import ConvergenceError, SimulationError  # noqa: F401  (re-exported)
+from .._core.geometry import (
     det2,
     gaussian_curvature,
     inv2,
     tensor_from_complex,
     wirtinger_from_jacobian,
 )
-from ._statics import isothermal_coordinates
-from ._validate import check_metric, sanitize_metric as _sanitize, trusted_inputs
+from .._core.statics import isothermal_coordinates
+from .._core.validate import check_metric, sanitize_metric as _sanitize, trusted_inputs
 
 
 def shear_rate_tensor(R: Complex[Array, "..."]) -> Float[Array, "... 2 2"]:
@@ -524,7 +524,7 @@ class Trajectory(eqx.Module):
     @property
     def resolved(self) -> Array:
         """``worst_resolution <= resolution_tol`` (default ``1e-6`` in float64, ``1e-4`` in float32)."""
-        from ._resolution import default_resolution_tol
+        from .._core.resolution import default_resolution_tol
 
         tol = default_resolution_tol(self.fields.g.dtype) if self.resolution_tol is None else self.resolution_tol
         return self.worst_resolution <= tol
@@ -688,7 +688,7 @@ def simulate(
             _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected, _tracker(grid, model))
         meter.update(float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
     meter.close()
-    from ._resolution import default_resolution_tol, report_resolution
+    from .._core.resolution import default_resolution_tol, report_resolution
 
     tol = default_resolution_tol(g0.dtype) if resolution_tol is None else float(resolution_tol)
     traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected),
@@ -699,7 +699,7 @@ def simulate(
 
 
 def _atomic_savez(path, **arrays):
-    from ._atomic import atomic_path
+    from .._results.atomic import atomic_path
 
     with atomic_path(path, ".npz") as tmp:
         np.savez(tmp, **arrays)
@@ -745,7 +745,7 @@ def _grid_of_file(f):
     the ``grid`` string triple of files written before it."""
     import json
 
-    from ._domain import domain_by_name, grid_from_metadata
+    from .._core.domain import domain_by_name, grid_from_metadata
 
     if "grid_metadata" in f.files:
         return grid_from_metadata(json.loads(str(f["grid_metadata"])))

@@ -39,9 +39,9 @@ import jax.numpy as jnp
 from jax import lax
 from jaxtyping import Array, Shaped
 
-from ._errors import ResolutionError, ResolutionWarning  # noqa: F401  (re-exported)
-from ._tolerances import TOLERANCES
-from ._validate import is_concrete
+from .._errors import ResolutionError, ResolutionWarning  # noqa: F401  (re-exported)
+from .tolerances import TOLERANCES
+from .validate import is_concrete
 
 #: default ``resolution_tol``: float64, float32 (``_tolerances.TOLERANCES["resolution"]``)
 RESOLUTION_TOL = {64: TOLERANCES["resolution"][0], 32: TOLERANCES["resolution"][1]}
@@ -79,7 +79,7 @@ def spectral_tail(grid, values: Shaped[Array, "*grid"], scale=None) -> Array:
 def report_resolution(where: str, grid, converged, estimate, tol, require_resolved: bool, diagnosis=None) -> None:
     """Eagerly: warn (or raise :class:`ResolutionError` with ``require_resolved``) when a converged solve
     is not resolved. Under ``jit`` nothing is raised; the fields carry the verdict. With a
-    `diagnosis` (:class:`~activesolid_jax._rim.RimDiagnosis`) the message names the cause, and
+    `diagnosis` (:class:`~activesolid_jax._rims.diagnosis.RimDiagnosis`) the message names the cause, and
     recommends a finer grid only where one can help."""
     if not (is_concrete(converged) and is_concrete(estimate)):
         return

@@ -17,9 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._geometry import EPSILON, det2, inv2, sqrtm_spd
-from ._domain import AbstractGrid, AbstractMap, as_map
-from ._validate import _fail, check_metric, check_scalar_field
+from .geometry import EPSILON, det2, inv2, sqrtm_spd
+from .domain import AbstractGrid, AbstractMap, as_map
+from .validate import _fail, check_metric, check_scalar_field
 
 
 class LinearEOS(eqx.Module):
@@ -175,7 +175,7 @@ def check_eos_stability(eos: Callable, p0, n_bar, free: bool, remedy: str):
     case iv); ``B ≤ 1/2`` is rejected when the total area is free (the total bulk modulus
     ``(B - 1/2) p0`` is not positive, case iii). `remedy` completes the second message.
     """
-    from ._validate import _fail
+    from .validate import _fail
 
     B_eff = jax.grad(lambda n: eos(n) / p0)(n_bar)
     B_eff = _fail(B_eff, ~(B_eff > 0), "unstable equation of state: bulk modulus B must be > 0 "

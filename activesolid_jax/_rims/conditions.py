@@ -49,7 +49,7 @@ class RimData:
     - `load`: ``F_b ↦`` the nominal traction per unit Lagrangian length ``(n, 2)`` (a dead load
       ignores ``F_b``; `None` may be passed for it);
     - `period`: the tube's ring circumference when a node is held (None otherwise, and on the disk);
-    - `cable`: the rim cable (:class:`~activesolid_jax._cable.RimCable`), or None.
+    - `cable`: the rim cable (:class:`~activesolid_jax._rims.cable.RimCable`), or None.
     """
 
     weight: np.ndarray
@@ -130,7 +130,7 @@ class StressTraction(AbstractRim):
 
     def descent_kind(self) -> str:
         """A potential only for an isotropic, concrete σ̄ = s I (``s ∫ J``)."""
-        from ._validate import is_concrete
+        from .._core.validate import is_concrete
 
         if not is_concrete(self.stress):
             return ""

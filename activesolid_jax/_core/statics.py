@@ -13,11 +13,11 @@ import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array, Complex, Float
 
-from ._domain import AbstractGrid, AbstractMap, AbstractOptions, as_map, domain_of
-from ._geometry import det2
-from ._resolution import default_resolution_tol, report_resolution
-from ._solutions import BeltramiSolution, EquilibriumSolution, LinearSolution
-from ._validate import check_metric, is_concrete, sanitize_metric, trusted
+from .domain import AbstractGrid, AbstractMap, AbstractOptions, as_map, domain_of
+from .geometry import det2
+from .resolution import default_resolution_tol, report_resolution
+from .solutions import BeltramiSolution, EquilibriumSolution, LinearSolution
+from .validate import check_metric, is_concrete, sanitize_metric, trusted
 
 
 def isothermal_coordinates(

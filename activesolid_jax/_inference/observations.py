@@ -5,7 +5,7 @@ Data come in the units of the microscope (µm and minutes, say) on irregular poi
 gaps. Everything here is plain NumPy: the readers validate the files (errors name the file,
 the row and the column), and :class:`Units` converts once into the simulation's
 dimensionless units (lengths in units of `length_scale`, times in units of `time_scale`) and
-back. Inference (``activesolid_jax._inference``) works in simulation units only.
+back. Inference (``activesolid_jax._inference.inference``) works in simulation units only.
 
 **Formats.**
 
@@ -20,7 +20,7 @@ back. Inference (``activesolid_jax._inference``) works in simulation units only.
   columns: pixels and frames). Any other CSV through a column mapping (`columns`).
   TrackMate's native XML export (``.xml``: spots, the edges of the kept tracks, the model's
   units). Branched tracks (divisions, merges) of TrackMate and CellProfiler are cut into
-  unbranched segments, along the file's links where it has them (``_track_formats``). A Cell Tracking
+  unbranched segments, along the file's links where it has them (``_inference.track_formats``). A Cell Tracking
   Challenge result (a folder with ``res_track.txt`` and ``mask*.tif`` label images, or
   ``man_track.txt`` and ``man_track*.tif``: centroids in pixels, times in frames). The same
   columns as the CSV in ``.npz`` or netCDF (``.nc``) files.
@@ -43,7 +43,7 @@ import re
 
 import numpy as np
 
-from ._errors import DataError
+from .._errors import DataError
 
 #: lengths in micrometres per unit
 LENGTH_UNITS = {"nm": 1e-3, "um": 1.0, "µm": 1.0, "μm": 1.0, "micron": 1.0, "microns": 1.0, "micrometre": 1.0,
@@ -131,7 +131,7 @@ class Tracks:
     """Spots the reader skipped: they belong to no track, or are the single spot of a segment
     of a branched track."""
     split: int = 0
-    """Branched tracks the reader cut into unbranched segments (``_track_formats``)."""
+    """Branched tracks the reader cut into unbranched segments (``_inference.track_formats``)."""
     calibration: tuple | None = None
     """``(pixel_size, unit)`` the file declares for positions in pixels (a CTC label image
     saved by ImageJ), or None."""
@@ -267,7 +267,7 @@ def _unit_of(cell: str) -> str | None:
 
 
 def _read_tracks_csv(path, columns=None):
-    from ._track_formats import cellprofiler_columns, map_columns, read_cellprofiler, split_branches
+    from .track_formats import cellprofiler_columns, map_columns, read_cellprofiler, split_branches
 
     with open(path, newline="", encoding="utf-8-sig") as fh:
         rows = list(csv.reader(fh))
@@ -350,10 +350,10 @@ def _read_trackmate_xml(path):
     """TrackMate's native XML export: the spots of ``AllSpots``, their tracks from the edges
     of ``AllTracks`` (kept: ``FilteredTracks``), units from the ``Model`` attributes. Spots in
     no track are skipped and counted; a branched track (a division or a merge) is cut into
-    segments along its edges (``_track_formats``)."""
+    segments along its edges (``_inference.track_formats``)."""
     import xml.etree.ElementTree as ET
 
-    from ._track_formats import split_branches
+    from .track_formats import split_branches
 
     try:
         root = ET.parse(path).getroot()
@@ -453,7 +453,7 @@ def _read_ctc(path):
                 if L >= n or cnt[L] == 0:
                     raise DataError(f"{txt}: row {r}: track {L} has no pixel in frame {k} ({name})")
                 out.append((L, k, cx[L] / cnt[L], cy[L] / cnt[L], r))
-    from ._track_formats import tiff_calibration
+    from .track_formats import tiff_calibration
 
     a = np.asarray(out, float)
     return Tracks(a[:, 0].astype(int), a[:, 1], a[:, 2], a[:, 3], source=txt, rows=a[:, 4].astype(int),
@@ -765,7 +765,7 @@ def calibrate(tracks, *, pixel_size=None, frame_interval=None, length_unit=None,
     names the config key (``data.pixel_size``, ``data.frame_interval``). Calibrated tracks pass
     through unchanged. A file's own calibration (``tracks.calibration``, e.g. a CTC label image
     saved by ImageJ) is used when `pixel_size` is None."""
-    from ._track_formats import is_frame, is_pixel
+    from .track_formats import is_frame, is_pixel
 
     changes = {}
     if is_pixel(tracks.length_unit):

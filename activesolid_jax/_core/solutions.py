@@ -10,7 +10,7 @@ import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Complex
 
-from ._domain import AbstractMap
+from .domain import AbstractMap
 
 
 class BeltramiSolution(eqx.Module):
@@ -50,7 +50,7 @@ class BeltramiSolution(eqx.Module):
     def resolved(self) -> Array:
         """``resolution <= resolution_tol`` at the default tolerance (1e-6 in float64,
         1e-4 in float32); :func:`isothermal_coordinates` warns when this fails."""
-        from ._resolution import default_resolution_tol
+        from .resolution import default_resolution_tol
 
         return self.resolution <= default_resolution_tol(self.residual.dtype)
 

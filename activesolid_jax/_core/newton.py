@@ -29,7 +29,7 @@ import lineax as lx
 import optimistix as optx
 from jax import lax
 
-from ._errors import check_converged
+from .._errors import check_converged
 
 
 # An inexact Newton step is accepted when its Krylov solve reduced the linear residual to

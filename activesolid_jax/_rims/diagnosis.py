@@ -311,7 +311,7 @@ def _self_overlap(curve: np.ndarray) -> bool:
 @eqx.filter_jit
 def _moduli(F, g, density, eos, p0):
     """``A = ∂P/∂F`` at every node, ``(..., 2, 2, 2, 2)`` indexed ``[i, α, j, β]``."""
-    from ._stress import first_piola
+    from .._core.stress import first_piola
 
     def one(F_, g_, d_):
         return jax.jacfwd(lambda X: first_piola(X, g_, d_, eos, p0))(F_)
@@ -338,9 +338,9 @@ def _acoustic_min(A: np.ndarray) -> np.ndarray:
 
 
 def _cable_arrays(cable, shape):
-    """``(Γ, K)`` per rim node (numpy) of a rim cable: a :class:`~activesolid_jax._cable.RimCable`,
+    """``(Γ, K)`` per rim node (numpy) of a rim cable: a :class:`~activesolid_jax._rims.cable.RimCable`,
     a line tension alone (a number or an array), or None."""
-    from ._cable import RimCable
+    from .cable import RimCable
 
     if isinstance(cable, RimCable):
         gam, bend = cable.tension, cable.bending
@@ -356,7 +356,7 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     `density`, `eos` and `p0` as given to the solve; `free`: no part of the rim is clamped;
     `loaded`: tractions are applied to it (the messages then say "loaded rim");
     `converged`: False to diagnose the last iterate of a solve that failed."""
-    from ._resolution import tail_fractions
+    from .._core.resolution import tail_fractions
 
     w = solution.w.values
     _, hi = tail_fractions(grid)

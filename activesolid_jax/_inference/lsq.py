@@ -56,7 +56,7 @@ class LMState:
 
     def save(self, path: str, **extra) -> None:
         """Write the state atomically to `path` (``.npz``)."""
-        from ._atomic import atomic_path
+        from .._results.atomic import atomic_path
 
         with atomic_path(path, ".npz") as tmp:
             np.savez(tmp, params=self.params, lam=self.lam, nu=self.nu, iteration=self.iteration,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._domain import AbstractGrid
-from ._dynamics import ActiveSolid, rate_from_complex
+from .._core.domain import AbstractGrid
+from .dynamics import ActiveSolid, rate_from_complex
 
 
 def convergent_extension(grid: AbstractGrid, *, rate: float = 0.5, band_width: float = 0.6,
@@ -37,6 +37,6 @@ def convergent_extension(grid: AbstractGrid, *, rate: float = 0.5, band_width: f
 def shape_aspect_ratio(curve) -> float:
     """Aspect ratio of a closed curve (complex points, counter-clockwise): ratio of the
     principal axes of the second moment of the enclosed area (1 for a circle, a/b for an ellipse)."""
-    from ._losses import curve_aspect_ratio
+    from .._design.losses import curve_aspect_ratio
 
     return float(curve_aspect_ratio(jnp.asarray(curve)))

@@ -68,10 +68,10 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Complex, Float, Int
 
-from ._bases import AbstractRateBasis
-from ._domain import AbstractGrid, domain_of
-from ._dynamics import ActiveSolid, derive_fields, integrate, map_velocity
-from ._observations import DataError, PIVField, Tracks, Units
+from .._dynamics.bases import AbstractRateBasis
+from .._core.domain import AbstractGrid, domain_of
+from .._dynamics.dynamics import ActiveSolid, derive_fields, integrate, map_velocity
+from .observations import DataError, PIVField, Tracks, Units
 
 
 class ObservedTracks(eqx.Module):
@@ -415,7 +415,7 @@ class _AbstractInference(eqx.Module):
         """Fit the coefficients, then the Gauss–Newton covariance.
 
         - `method` ``"lm"`` (default): Levenberg–Marquardt over the forward-mode Jacobian
-          (``_lsq``; one compiled evaluation of the residuals and their Jacobian per
+          (``_inference.lsq``; one compiled evaluation of the residuals and their Jacobian per
           iteration, typically 5–15 iterations); ``"lbfgs"``: L-BFGS through :func:`design`
           (`design_options` go to it).
         - With T1s on and `continuation` (the default), the fit starts from that of the model
@@ -447,7 +447,7 @@ class _AbstractInference(eqx.Module):
         finite at the starting point. Ctrl-C stops at once; the result then holds the best
         iterate so far and ``history.interrupted`` is True.
         """
-        from ._design import design
+        from .._design.design import design
 
         params0 = self.basis.zeros() if params0 is None else jnp.asarray(params0)
         if method not in ("lm", "lbfgs"):
@@ -509,7 +509,7 @@ class _AbstractInference(eqx.Module):
         return dataclasses.replace(again, history=history, dropped=np.asarray(drop))
 
     def _fit_lm(self, stages, params0, max_iter, log, checkpoint, resume, callback, on_stage, max_step=None):
-        from ._lsq import FitError, LMState, levenberg_marquardt
+        from .lsq import FitError, LMState, levenberg_marquardt
 
         shape = self.basis.shape
         flat = np.asarray(jnp.ravel(params0), float)

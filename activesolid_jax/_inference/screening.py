@@ -30,7 +30,7 @@ import dataclasses
 
 import numpy as np
 
-from ._observations import Outline, Tracks, points_in_polygon
+from .observations import Outline, Tracks, points_in_polygon
 
 
 @dataclasses.dataclass(frozen=True)

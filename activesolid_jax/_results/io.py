@@ -15,9 +15,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ._atomic import atomic_path
-from ._dynamics import Fields, Trajectory
-from ._domain import grid_from_metadata
+from .atomic import atomic_path
+from .._dynamics.dynamics import Fields, Trajectory
+from .._core.domain import grid_from_metadata
 
 
 def _dims(name, arr):

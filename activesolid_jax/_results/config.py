@@ -22,7 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 
-from ._errors import ConfigError  # noqa: E402,F401  (re-exported)
+from .._errors import ConfigError  # noqa: E402,F401  (re-exported)
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,7 @@ def _domain_key(spec) -> Key:
 
 
 def _domains():
-    from ._domain import domain_by_name, domain_names
+    from .._core.domain import domain_by_name, domain_names
 
     return [domain_by_name(n) for n in domain_names()]
 
@@ -87,7 +87,7 @@ MODEL = {
 
 def domain_keys(kind: str, table: str) -> set:
     """The keys of `table` (``"grid"`` or ``"model"``) that a run on the domain `kind` reads."""
-    from ._domain import domain_by_name
+    from .._core.domain import domain_by_name
 
     dom = domain_by_name(kind)
     if table == "grid":
@@ -254,7 +254,7 @@ def _check_value(where: str, key: Key, value):
 
 def validate(raw: dict, command: str) -> dict:
     """Check a parsed TOML document against the schema of `command`; fill in defaults."""
-    from ._domain import domain_by_name
+    from .._core.domain import domain_by_name
 
     schema = {t: (k() if callable(k) else k) for t, k in SCHEMAS[command].items()}
     out = {}
@@ -343,7 +343,7 @@ def load_config(path, command: str) -> dict:
 
 
 def example_dir() -> str:
-    return os.path.join(os.path.dirname(__file__), "configs")
+    return os.path.join(os.path.dirname(os.path.dirname(__file__)), "configs")  # the package's configs/
 
 
 def examples() -> list[str]:

@@ -25,7 +25,7 @@ import re
 
 import numpy as np
 
-from ._errors import DataError
+from .._errors import DataError
 
 #: units a file may declare for uncalibrated positions and times
 PIXEL_UNITS = ("pixel", "pixels", "px", "pix")

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._dynamics import rate_from_complex
+from .dynamics import rate_from_complex
 
 _COMPONENTS = {"shear": (0, 1), "trace": (2,)}
 

@@ -221,7 +221,7 @@ def design(
 
 def save_design_state(path, state: DesignState) -> None:
     """Write a :class:`DesignState` (atomic: write, then rename)."""
-    from ._atomic import atomic_path
+    from .._results.atomic import atomic_path
 
     with atomic_path(path, ".eqx") as tmp, open(tmp, "wb") as f:
         f.write(np.asarray(state.losses.shape[0], np.int64).tobytes())

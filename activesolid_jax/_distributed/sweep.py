@@ -133,7 +133,7 @@ def sweep(
       ``.jax_cache`` beside the store).
 
     A row that raises is recorded (``failed = 1``, its ``error``, outputs NaN) and the others go
-    on; see ``activesolid_jax._distributed`` and docs/distributed.md.
+    on; see ``activesolid_jax._distributed.distributed`` and docs/distributed.md.
 
     Output variables with extra axes get dimensions ``<name>_0, <name>_1, ...``. The
     attributes record the number of devices, chunks and seconds. Ctrl-C after the first
@@ -142,7 +142,7 @@ def sweep(
     import xarray as xr
 
     if client is not None:
-        from ._distributed import distributed_sweep
+        from .distributed import distributed_sweep
 
         if devices is not None:
             raise ValueError("`devices` applies to the single-process sweep; on a cluster each worker uses its own "

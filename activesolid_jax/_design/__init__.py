@@ -1,0 +1,1 @@
+"""Inverse design: the design loop and its losses."""

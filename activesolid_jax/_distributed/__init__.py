@@ -1,0 +1,1 @@
+"""Sweeps: batched parameter sweeps on one device and on a Dask cluster."""

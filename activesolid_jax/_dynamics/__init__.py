@@ -1,0 +1,1 @@
+"""Dynamics: the active tension dynamics and the adiabatic flow, rate bases, worked examples."""

@@ -1,0 +1,1 @@
+"""Results and I/O: trajectories as netCDF, atomic writes, the run configuration."""
