@@ -15,6 +15,11 @@ user's ``XLA_FLAGS`` already says ``--xla_cpu_multi_thread_eigen=...`` or the en
 variable ``ACTIVESOLID_JAX_EIGEN_THREADS=1`` opts out. It has no effect if JAX's CPU backend
 was started before the package was imported (set the flag yourself then). Its cost on the
 2-core CPU is in benchmarks/RESULTS.md.
+
+**The persistent compile cache.** :func:`compile_cache_dir` is the folder where the command
+line and the workers of a Dask sweep keep their compiled programs: the user's cache folder
+(``$XDG_CACHE_HOME/activesolid_jax/jax``, default ``~/.cache/activesolid_jax/jax``), or the
+folder that ``ACTIVESOLID_JAX_CACHE`` names (empty: no cache). Never the results folder.
 """
 
 from __future__ import annotations
@@ -33,3 +38,10 @@ def configure() -> bool:
         return FLAG in flags
     os.environ["XLA_FLAGS"] = (flags + " " + FLAG).strip()
     return True
+
+
+def compile_cache_dir() -> str | None:
+    """The persistent compile cache's folder (module docs), or None when switched off."""
+    default = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+                           "activesolid_jax", "jax")
+    return os.environ.get("ACTIVESOLID_JAX_CACHE", default) or None

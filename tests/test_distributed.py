@@ -65,8 +65,10 @@ def serial():
     return asj.sweep(quick_observables, PARAMS, chunk_size=3)  # the same 3-row program as each cluster task
 
 
-def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, serial, tmp_path):
-    store = tmp_path / "sweep.zarr"
+def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, serial, tmp_path, monkeypatch):
+    store = tmp_path / "results" / "sweep.zarr"
+    store.parent.mkdir()
+    monkeypatch.setenv("ACTIVESOLID_JAX_CACHE", str(tmp_path / "user-cache"))  # the user's cache folder
     ds = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
     assert ds.attrs["n_chunks"] == 4 and ds.attrs["chunks_run"] == 4 and ds.attrs["failed_rows"] == 0
     for k in ("aspect_ratio", "periods"):
@@ -74,8 +76,14 @@ def test_cluster_sweep_is_the_serial_sweep_to_the_last_bit_and_resumes(client, s
         np.testing.assert_array_equal(ds[k].values, serial[k].values)  # bitwise
     np.testing.assert_array_equal(ds["rate"].values, PARAMS["rate"])
     assert not np.any(ds["failed"].values)
-    # the workers wrote their compiled programs to the shared persistent cache beside the store
-    assert any(p.is_file() for p in (tmp_path / ".jax_cache").rglob("*"))
+    # the workers wrote their compiled programs to the user's cache folder, not the results folder
+    assert any(p.is_file() for p in (tmp_path / "user-cache").rglob("*"))
+    assert sorted(p.name for p in store.parent.iterdir()) == ["sweep.zarr"]
+    import xarray as xr
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # consolidated metadata: no warning from a plain open
+        assert xr.open_zarr(store)["aspect_ratio"].size == serial["aspect_ratio"].size  # one row per sample
     again = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
     assert again.attrs["chunks_run"] == 0  # everything was done: nothing runs
     np.testing.assert_array_equal(again["aspect_ratio"].values, serial["aspect_ratio"].values)
@@ -135,6 +143,51 @@ def test_foreign_and_unwritable_stores_and_a_dead_scheduler_are_refused_before_a
     assert time.perf_counter() - t < 10
     with pytest.raises(ValueError, match="'local:N' needs an integer N"):
         asj.connect("local:two")
+
+
+def test_scheduler_addresses_are_parsed_strictly_within_a_second():
+    """`localhost:PORT` is an address (it once read as `local:N`, which would start PORT
+    workers); a spec that is neither 'local:N' nor an address is a one-line error naming
+    `scheduler`, before anything starts."""
+    from activesolid_jax._distributed.distributed import parse_scheduler
+
+    t = time.perf_counter()
+    assert parse_scheduler("local") == ("local", 2)
+    assert parse_scheduler("local:3") == ("local", 3)
+    assert parse_scheduler("localhost:8786") == ("address", "tcp://localhost:8786")
+    assert parse_scheduler("10.0.0.7:8786") == ("address", "tcp://10.0.0.7:8786")
+    assert parse_scheduler("tcp://scheduler:8786") == ("address", "tcp://scheduler:8786")
+    assert parse_scheduler("tls://[::1]:8786") == ("address", "tls://[::1]:8786")
+    for bad, match in (("local:two", "needs an integer N"), ("local:0", "at least 1"), ("localhost", "host:port"),
+                       ("http://x:1", "unknown protocol 'http'"), ("host:99999", "port in 1-65535"),
+                       ("", "must be 'local'"), (8786, "must be 'local'")):
+        with pytest.raises(ValueError, match="`scheduler`") as err:
+            parse_scheduler(bad)
+        assert match in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ConnectionError, match="no Dask scheduler answered at 'tcp://localhost:9'"):
+        asj.connect("localhost:9", timeout=0.5)
+    assert time.perf_counter() - t < 5
+
+
+def test_sweep_tables_are_checked_before_any_worker_starts(tmp_path, capsys):
+    """A NaN in the CLI's sweep table, and a wrong-typed value through the API, are one-line
+    errors naming the parameter, within a second and before a worker starts (the serial and
+    the cluster paths share the check)."""
+    from activesolid_jax.cli import main
+
+    with pytest.raises(TypeError, match=r"`params\['rate'\]` must be a 1-D array of numbers"):
+        asj.sweep(quick_observables, {"rate": ["fast", "slow"], "gamma_t1": [1.0]})
+    with pytest.raises(ValueError, match=r"`params\['rate'\]` contains NaN"):
+        asj.sweep(quick_observables, {"rate": [0.1, float("nan")], "gamma_t1": [1.0]})
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text("[grid]\nkind = 'torus'\nn = 8\n[sweep]\nrate = [0.2, nan]\ngamma_t1 = [1.0]\n")
+    for extra in ([], ["--scheduler", "local:2"]):
+        t = time.perf_counter()
+        assert main(["sweep", str(cfg), "--out", str(tmp_path / "out"), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "`sweep.rate`" in err and "finite" in err and len(err.splitlines()) == 1, err
+        assert time.perf_counter() - t < 1.0
+        assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.slow  # ~1 min: a worker is killed mid-sweep and restarted by its nanny

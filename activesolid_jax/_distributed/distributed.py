@@ -21,7 +21,7 @@ same zarr chunk). So:
   its pickle) and unpickled once per worker process, keyed by the pickle's hash: every task,
   and every later sweep of the same function, sees the same object, so the single-process
   sweep's cache traces and compiles it once per shape on each worker. Workers also share JAX's
-  persistent compilation cache (`compilation_cache`, default a folder beside the store), which
+  persistent compilation cache (`compilation_cache`, default the user's cache folder: ``activesolid_jax._xla.compile_cache_dir``), which
   serves a new worker or a new run the compiled programs.
 
 Needs the optional extra ``pip install activesolid_jax[distributed]`` (dask.distributed, zarr).
@@ -40,6 +40,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from .._xla import compile_cache_dir
+
 _STORE_ATTR = "activesolid_sweep"
 _ERROR_WIDTH = 200
 
@@ -54,26 +56,55 @@ def _need_extra():
                           f"'activesolid_jax[distributed]' (missing: {err.name})") from None
 
 
+_PROTOCOLS = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def parse_scheduler(scheduler) -> tuple[str, object]:
+    """A scheduler spec, parsed strictly: ``("local", N)`` for ``"local"`` (2 workers) or
+    ``"local:N"``; ``("address", "proto://host:port")`` for an address with a protocol
+    (``tcp``, ``tls``, ``inproc``, ``ucx``, ``ws``, ``wss``) or ``host:port`` (taken as
+    ``tcp://host:port``: ``localhost:8786`` is an address, not a local cluster). Anything else
+    is a ``ValueError`` naming `scheduler`. Nothing starts or connects."""
+    import re
+
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise ValueError(f"`scheduler` must be 'local', 'local:N' or a scheduler address (tcp://host:port or "
+                         f"host:port), got {scheduler!r}")
+    spec = scheduler.strip()
+    if spec == "local" or spec.startswith("local:"):
+        n = spec[6:] if spec != "local" else "2"
+        if not re.fullmatch(r"\d+", n):
+            raise ValueError(f"`scheduler` {scheduler!r}: 'local:N' needs an integer N")
+        if int(n) < 1:
+            raise ValueError(f"`scheduler` {scheduler!r}: N must be at least 1")
+        return "local", int(n)
+    proto, sep, rest = spec.partition("://")
+    if not sep:
+        proto, rest = "tcp", spec
+    if proto not in _PROTOCOLS:
+        raise ValueError(f"`scheduler` {scheduler!r}: unknown protocol {proto!r} (expected one of "
+                         f"{', '.join(_PROTOCOLS)}, or 'local:N')")
+    if proto != "inproc":
+        host, colon, port = rest.rpartition(":")
+        if not colon or not host or not re.fullmatch(r"\d+", port) or not 0 < int(port) < 65536:
+            raise ValueError(f"`scheduler` {scheduler!r}: an address needs host:port with a port in 1-65535 "
+                             "(or 'local:N' for worker processes on this machine)")
+    return "address", f"{proto}://{rest}"
+
+
 def connect(scheduler: str, *, timeout: float = 10.0):
-    """A ``dask.distributed.Client`` from a scheduler spec: ``"local:N"`` starts a
-    ``LocalCluster`` of N worker processes (one thread each) on this machine; anything else is
-    a scheduler address (``tcp://host:8786``). An address that does not answer within
-    `timeout` seconds is a ``ConnectionError`` naming it."""
+    """A ``dask.distributed.Client`` from a scheduler spec (:func:`parse_scheduler`):
+    ``"local:N"`` starts a ``LocalCluster`` of N worker processes (one thread each) on this
+    machine; an address (``tcp://host:8786`` or ``host:8786``) connects to that scheduler. An
+    address that does not answer within `timeout` seconds is a ``ConnectionError`` naming it."""
+    kind, value = parse_scheduler(scheduler)
     _need_extra()
     from distributed import Client, LocalCluster
 
-    if not isinstance(scheduler, str) or not scheduler:
-        raise ValueError(f"`scheduler` must be 'local:N' or a scheduler address, got {scheduler!r}")
-    if scheduler.startswith("local"):
-        _, _, n = scheduler.partition(":")
-        try:
-            n_workers = int(n) if n else 2
-        except ValueError:
-            raise ValueError(f"`scheduler` {scheduler!r}: 'local:N' needs an integer N") from None
-        if n_workers < 1:
-            raise ValueError(f"`scheduler` {scheduler!r}: N must be at least 1")
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0")
+    if kind == "local":
+        cluster = LocalCluster(n_workers=value, threads_per_worker=1, processes=True, dashboard_address=":0")
         return Client(cluster)
+    scheduler = value
     try:
         return Client(scheduler, timeout=timeout)
     except (OSError, TimeoutError) as err:
@@ -144,7 +175,9 @@ def _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spe
     attrs = {_STORE_ATTR: digest, "product": int(product), "shape": json.dumps(list(shape)),
              "names": json.dumps(names), "chunk_size": int(chunk_size)}
     # zarr format 2: its fixed-width unicode (the `error` messages) has a specification (v3 has none yet)
-    xr.Dataset(data, coords=coords, attrs=attrs).to_zarr(store, mode="w-", compute=False, consolidated=False,
+    # consolidated metadata: `xr.open_zarr(store)` reads it without a warning (the region writes
+    # that follow change data only, never metadata)
+    xr.Dataset(data, coords=coords, attrs=attrs).to_zarr(store, mode="w-", compute=False, consolidated=True,
                                                          zarr_format=2)
     return np.zeros(n_chunks, dtype=bool)
 
@@ -281,8 +314,7 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_swe
 
     done = _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape, dims_of)
     todo = [c for c in range(n_chunks) if not done[c]]
-    cache_dir = compilation_cache if compilation_cache is not None else os.path.join(
-        os.path.dirname(os.path.abspath(store)), ".jax_cache")
+    cache_dir = compilation_cache if compilation_cache is not None else compile_cache_dir()
     padded = {k: np.concatenate([v, np.repeat(v[-1:], n_chunks * chunk_size - total)]) for k, v in flat.items()}
     t0 = _time.perf_counter()
     if progress:

@@ -50,7 +50,10 @@ def parameter_table(params, product: bool):
     names = list(params)
     values = {}
     for k in names:
-        v = np.asarray(params[k], dtype=float)
+        try:
+            v = np.asarray(params[k], dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"`params[{k!r}]` must be a 1-D array of numbers, got {params[k]!r}") from None
         if v.ndim != 1 or v.size == 0:
             raise ValueError(f"`params[{k!r}]` must be a non-empty 1-D array, got shape {v.shape}")
         if not np.all(np.isfinite(v)):
@@ -129,8 +132,9 @@ def sweep(
     - `store`: the zarr store the results go to, one region per chunk; rerunning the same
       sweep on it runs only the unfinished chunks, and a store of another sweep is refused.
     - `key`: what else identifies the sweep (e.g. the hash of a config), part of the store's hash.
-    - `compilation_cache`: the JAX persistent compilation cache the workers share (default
-      ``.jax_cache`` beside the store).
+    - `compilation_cache`: the JAX persistent compilation cache the workers share (default the
+      user's cache folder, ``~/.cache/activesolid_jax/jax``, or ``$ACTIVESOLID_JAX_CACHE``;
+      never the results folder).
 
     A row that raises is recorded (``failed = 1``, its ``error``, outputs NaN) and the others go
     on; see ``activesolid_jax._distributed.distributed`` and docs/distributed.md.

@@ -12,6 +12,7 @@ The physics never imports this module.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -233,6 +234,8 @@ def _check_value(where: str, key: Key, value):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"`{where}` must be a number, got {type(value).__name__} {value!r}")
         value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"`{where}` must be a finite number, got {value!r}")
     elif key.type is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"`{where}` must be an integer, got {type(value).__name__} {value!r}")
@@ -240,6 +243,9 @@ def _check_value(where: str, key: Key, value):
         if not isinstance(value, list) or not value or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             raise ConfigError(f"`{where}` must be a non-empty list of numbers, got {value!r}")
+        bad = [i for i, v in enumerate(value) if not math.isfinite(float(v))]
+        if bad:
+            raise ConfigError(f"`{where}` must hold finite numbers: entry {bad[0]} is {value[bad[0]]!r}")
         return [float(v) for v in value]
     elif not isinstance(value, key.type):
         raise ConfigError(f"`{where}` must be a {key.type.__name__}, got {type(value).__name__} {value!r}")

@@ -18,9 +18,9 @@ def _enable_x64():
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    default = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-                           "activesolid_jax", "jax")
-    cache = os.environ.get("ACTIVESOLID_JAX_CACHE", default)
+    from .._xla import compile_cache_dir
+
+    cache = compile_cache_dir()
     if cache:
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -194,7 +194,9 @@ def _connect(scheduler):
 
 def _disconnect(client, scheduler):
     """Close `client`, and the LocalCluster that ``--scheduler local:N`` started with it."""
-    cluster = getattr(client, "cluster", None) if scheduler.startswith("local") else None
+    from .._distributed.distributed import parse_scheduler
+
+    cluster = getattr(client, "cluster", None) if parse_scheduler(scheduler)[0] == "local" else None
     client.close()
     if cluster is not None:
         cluster.close()

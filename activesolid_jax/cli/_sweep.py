@@ -42,6 +42,13 @@ def _sweep_cmd(args) -> int:
     t0 = time.perf_counter()
     print(f"sweep: {len(sw['gamma_t1'])} x {len(sw['rate'])} runs on {grid.shape} ...", flush=True)
     table = {"gamma_t1": sw["gamma_t1"], "rate": sw["rate"]}
+    from .._distributed.sweep import parameter_table
+
+    try:  # the serial sweep's own check of the table, before any worker starts
+        parameter_table(table, True)
+    except (TypeError, ValueError) as err:
+        print(f"error: `sweep`: {err}", file=sys.stderr)
+        return 2
     if args.scheduler is None:
         ds = asj.sweep(observables, table, chunk_size=sw["chunk_size"], progress=True)
     else:  # on a Dask cluster: one task per chunk of `sweep.chunk_size` rows, results in OUT/sweep.zarr
