@@ -46,7 +46,10 @@ from ._dynamics.dynamics import (
     simulate as simulate,
 )
 from ._errors import (
+    CommandError as CommandError,
     ConfigError as ConfigError,
+    DataError as DataError,
+    FitError as FitError,
     ConvergenceError as ConvergenceError,
     ResolutionError as ResolutionError,
     ResolutionWarning as ResolutionWarning,
@@ -80,7 +83,6 @@ from ._results.io import (
     trajectory_to_dataset as trajectory_to_dataset,
 )
 from ._inference.lsq import (
-    FitError as FitError,
     LMState as LMState,
     levenberg_marquardt as levenberg_marquardt,
 )
@@ -97,7 +99,6 @@ from ._design.losses import (
     upsample_closed_curve as upsample_closed_curve,
 )
 from ._inference.observations import (
-    DataError as DataError,
     Outline as Outline,
     PIVField as PIVField,
     Tracks as Tracks,
@@ -177,6 +178,7 @@ from .torus import (
     solve_beltrami as solve_beltrami,
     solve_biharmonic as solve_biharmonic,
 )
+from .tube import TubeGrid as TubeGrid, TubeMap as TubeMap, TubeOptions as TubeOptions
 from .torus._bases import FourierRate as FourierRate
 from .torus._examples import FlowInference as FlowInference
 

@@ -6,6 +6,8 @@
   coarse for its data (see the docs, "Converged is not resolved").
 - :class:`ConfigError`: a configuration file is invalid; the message names the key.
 - :class:`DataError`: observed data are invalid; the message names the file, row and column.
+- :class:`FitError`: a fit cannot start (the model is not finite at its starting point).
+- :class:`CommandError`: a one-line error of a command-line command, with its exit code.
 
 Bad arguments raise ``ValueError`` (or ``TypeError`` for an option of the other domain)
 naming the argument; under ``jit`` they surface as Equinox runtime errors with the same text.
@@ -61,3 +63,20 @@ def check_converged(x, ok, message: str, detail=None):
 class DataError(ValueError):
     """Observed data are invalid; the message names the file, and the row and column where they apply."""
 
+
+
+class FitError(RuntimeError):
+    """A fit cannot proceed: the model is not finite at the starting point. `details` says
+    where (e.g. ``{"frames": [...], "tracks": [...]}``)."""
+
+    def __init__(self, message: str, details: dict | None = None):
+        super().__init__(message)
+        self.details = dict(details or {})
+
+
+class CommandError(Exception):
+    """A one-line error of a command-line command (exit code `code`)."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code

@@ -43,6 +43,23 @@ def _names(node):
     return set()
 
 
+
+def test_every_exception_and_warning_class_is_defined_in_the_errors_module():
+    """All errors in one module (``activesolid_jax._errors``): no class deriving from an
+    exception or a warning is defined anywhere else in the package (checked on the source, so a
+    module that no test imports counts too)."""
+    stray = []
+    for name, path in _modules():
+        if name == "activesolid_jax._errors":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and any(
+                    b.endswith(("Error", "Exception", "Warning")) for base in node.bases for b in _names(base)):
+                stray.append(f"{name}.{node.name}")
+    assert not stray, f"define these in activesolid_jax._errors: {stray}"
+    for cls in (asj.FitError, asj.CommandError, asj.DataError, asj.ConfigError, asj.ConvergenceError):
+        assert cls.__module__ == "activesolid_jax._errors"
+
 def test_no_grid_type_tests_outside_the_domain_packages():
     """No ``isinstance(…, DiskGrid|PeriodicGrid|…)``, ``_is_disk`` or ``getattr(grid, "n_r")``
     duck typing outside ``activesolid_jax.torus`` and ``activesolid_jax.disk``."""

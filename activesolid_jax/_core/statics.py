@@ -30,7 +30,7 @@ def isothermal_coordinates(
     require_resolved: bool = False,
     **unknown,
 ) -> BeltramiSolution:
-    """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus or the disk.
+    """The g-isothermal reference map ``z(ξ)`` (paper eq. beltrami_g), on the torus, the disk or the tube.
 
     Solves ``∂̄z = μ_g ∂z`` for ``z = ξ + b ξ̄ + h(ξ)``. **Normalisation:** the answer
     is unique up to ``z → α z + β``; we fix the coefficient of ξ to 1 and the mean
@@ -39,7 +39,7 @@ def isothermal_coordinates(
 
     **Arguments:**
 
-    - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`).
+    - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`, :class:`TubeGrid`).
     - `g`: tension metric, shape ``(*grid.shape, 2, 2)``, SPD at every node.
     - `options`: the options object of the grid's domain (None: its defaults): the Beltrami
       `solver` of :class:`TorusOptions`; the `solver`, `normalization` and `residual_tol` of
@@ -152,7 +152,7 @@ def equilibrium(
     fallback: bool | None = None,
     **unknown,
 ) -> EquilibriumSolution:
-    """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus or the disk.
+    """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus, the disk or the tube.
 
     Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
     stress-metric-relation, pressure_constitutive, div_sigma_tot) by Newton–Krylov
@@ -161,7 +161,7 @@ def equilibrium(
 
     **Arguments:**
 
-    - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`).
+    - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`, :class:`TubeGrid`).
     - `g`: tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``, see module docs).
     - `density`: cell density per unit ξ-area in units of ``n0`` (scalar or field).
     - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))``.
@@ -172,7 +172,8 @@ def equilibrium(
       ``F̄`` (the periods are then fixed and ``mean_stress`` is the homogenised stress;
       default free periods, zero macroscopic stress), `gmres_restart` the Krylov subspace size
       per Newton step. :class:`DiskOptions`: the rim condition `boundary`, the backend
-      `solver`, and `refine`, `max_grid` (below).
+      `solver`, and `refine`, `max_grid` (below). :class:`TubeOptions`: the two rims'
+      conditions `rims` (the same classes as the disk's), `refine`, `max_grid`.
     - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
     - `max_steps`: Newton steps.
     - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
@@ -193,8 +194,15 @@ def equilibrium(
     program, so the dynamics do not use it); ``False`` never.
 
     **Returns** the domain's final :class:`EquilibriumSolution`: a
-    :class:`TorusEquilibriumSolution` (with `mean_stress`) or a :class:`DiskEquilibriumSolution`
-    (with the rim's `boundary_residual`, `multipliers`, `truncation`, `diagnosis`).
+    :class:`TorusEquilibriumSolution` (with `mean_stress`), a :class:`DiskEquilibriumSolution`
+    (with the rim's `boundary_residual`, `multipliers`, `truncation`, `diagnosis`) or a
+    :class:`TubeEquilibriumSolution` (`boundary_residual` of both rims, `multipliers`,
+    `diagnosis`; ``w.period`` the physical circumference).
+
+    **On a** :class:`TubeGrid` (a tissue on a cylinder: periodic around, ``ξ1 ∈ [0, C)``, and
+    bounded by two rims along, ``ξ2 ∈ [0, H]``) the solver is Fourier × Chebyshev collocation
+    with one condition per rim (``TubeOptions.rims``; default both :class:`Free`) and the
+    physical circumference as an unknown (docs/theory.md "The tube").
 
     **On a** :class:`DiskGrid` the solver is spectral collocation with the rim condition
     ``DiskOptions.boundary``: ``"free"`` (default) or one of :class:`Free`, :class:`Traction`

@@ -32,14 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-
-class FitError(RuntimeError):
-    """A fit cannot proceed: the model is not finite at the starting point. `details` says
-    where (e.g. ``{"frames": [...], "tracks": [...]}``)."""
-
-    def __init__(self, message: str, details: dict | None = None):
-        super().__init__(message)
-        self.details = dict(details or {})
+from .._errors import FitError  # noqa: F401  (defined with the package's other errors)
 
 
 @dataclasses.dataclass

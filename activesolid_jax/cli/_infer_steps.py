@@ -23,13 +23,7 @@ import time
 
 import numpy as np
 
-
-class CommandError(Exception):
-    """A one-line error of the command (exit code `code`)."""
-
-    def __init__(self, message: str, code: int = 2):
-        super().__init__(message)
-        self.code = code
+from .._errors import CommandError  # noqa: F401  (re-exported: the commands raise it from here)
 
 
 @dataclasses.dataclass

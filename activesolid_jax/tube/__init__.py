@@ -1,5 +1,7 @@
-"""The tube domain (work in progress on this branch): a tissue on a cylinder, periodic around
-the circumference and bounded by two rims; Fourier × Chebyshev collocation solvers."""
+"""The tube domain: a tissue on a cylinder, periodic around the circumference (``ξ1``) and
+bounded by two rims along its axis (``ξ2``); Fourier × Chebyshev collocation solvers
+(docs/theory.md "The tube"). Its rims take the one family of rim conditions
+(``asj.Free`` is ``asj.tube.Free``)."""
 
 from ._beltrami import tube_isothermal as tube_isothermal
 from ._domain import TubeDomain as TubeDomain
