@@ -1,6 +1,8 @@
 """The discrete active tension network (activesolid_jax.cells) against the paper's
 rectangular foam and against the continuum on uniform metrics."""
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -124,6 +126,27 @@ def test_bad_input_is_refused_by_name():
     mirrored = eq.vertices * jnp.array([-1.0, 1.0])  # every cell clockwise
     with pytest.raises(ValueError, match="folds: cell"):
         cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0, initial=(mirrored, eq.box))
+
+
+def test_a_tissue_with_tensions_at_or_below_zero_is_refused_in_one_line_before_any_solve():
+    """cells.equilibrium and cells.simulate check the tissue's tensions on the host: a one-line
+    ValueError naming `tissue.tensions` within a second (it was an Equinox runtime error of
+    17-34 lines after a 10-27 s continuum solve); a negative rim tension likewise."""
+    import equinox as eqx
+
+    grid = asj.PeriodicGrid(8)
+    eye = lambda xi: jnp.broadcast_to(jnp.eye(2), xi.shape + (2, 2))  # noqa: E731
+    tis = cells.Tissue.from_metric(grid, eye, n_cells=12)
+    for value in (-0.5, 0.0, np.nan):
+        bad = eqx.tree_at(lambda t: t.tensions, tis, tis.tensions.at[2].set(value))
+        for call in (lambda: cells.equilibrium(bad, bulk_modulus=2.0),
+                     lambda: cells.simulate(bad, lambda xi, t: eye(xi), [0.0, 0.1], bulk_modulus=2.0)):
+            t = time.perf_counter()
+            with pytest.raises(ValueError, match=r"`tissue.tensions` must be positive and finite") as err:
+                call()
+            assert time.perf_counter() - t < 1.0 and "\n" not in str(err.value) and "interface 2" in str(err.value)
+    with pytest.raises(ValueError, match="`rim_tension` must be positive"):
+        cells.Tissue.from_metric(asj.DiskGrid(6, 12), eye, n_cells=12, rim_tension=-1.0)
 
 
 def _jittered_problem(nx, ny, jitter, seed, rng_seed, spread):

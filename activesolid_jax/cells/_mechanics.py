@@ -390,6 +390,14 @@ def _checked_inputs(name, tiling, tensions, n0, edge_core):
     tensions = jnp.asarray(tensions)
     if tensions.shape != (tiling.n_edges,):
         raise ValueError(f"{name}: `tensions` must have shape ({tiling.n_edges},), got {tensions.shape}")
+    if not isinstance(tensions, jax.core.Tracer):  # concrete: a one-line ValueError now, not a runtime error later
+        tau = np.asarray(tensions)
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f"{name}: `tensions` contains NaN or inf (interface {int(np.flatnonzero(~np.isfinite(tau))[0])})")
+        if not np.all(tau > 0):
+            k = int(np.flatnonzero(tau <= 0)[0])
+            raise ValueError(f"{name}: `tensions` must be positive (an ATN interface pulls): {int(np.sum(tau <= 0))} of "
+                             f"{tau.size} are not, e.g. interface {k} = {tau[k]:g}")
     tensions = eqx.error_if(tensions, ~jnp.all(jnp.isfinite(tensions)), f"{name}: `tensions` contains NaN or inf")
     tensions = eqx.error_if(tensions, ~jnp.all(tensions > 0),
                             f"{name}: `tensions` must be positive (an ATN interface pulls)")

@@ -142,6 +142,7 @@ class Tissue(eqx.Module):
             raise ValueError(f"cells.Tissue.from_metric: `n_cells` must be at least {_MIN_CELLS}, got {n_cells}")
         if not (np.isfinite(p0) and p0 > 0):
             raise ValueError(f"cells.Tissue.from_metric: `p0` must be positive, got {p0}")
+        _check_rim_tension("cells.Tissue.from_metric", rim_tension)
         g = _metric_on_grid(grid, g)
         iso = isothermal_coordinates(grid, g).map
         tiling, tau, n0, density = model.tile(grid, g, iso, _metric_interpolant(grid, g), int(n_cells), float(p0),
@@ -180,6 +181,35 @@ class TissueEquilibrium(eqx.Module):
         return self.cells.converged
 
 
+def _check_tissue(where: str, tissue) -> None:
+    """`tissue` a :class:`Tissue` whose tensions are positive and finite (an interface pulls;
+    a tension ≤ 0 has no equilibrium), checked on the host before any solve: a one-line
+    ``ValueError`` naming the argument."""
+    if not isinstance(tissue, Tissue):
+        raise TypeError(f"{where}: `tissue` must be a cells.Tissue (cells.Tissue.from_metric), got "
+                        f"{type(tissue).__name__}")
+    from .._core.validate import is_concrete
+
+    if not is_concrete(tissue.tensions):  # traced (a gradient through the cells): the caller's to check
+        return
+    tau = np.asarray(tissue.tensions, float)
+    bad = np.flatnonzero(~(np.isfinite(tau) & (tau > 0)))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(f"{where}: `tissue.tensions` must be positive and finite (an interface pulls): {bad.size} "
+                         f"of {tau.size} are not, e.g. interface {k} = {tau[k]:g}")
+    _check_rim_tension(where, tissue.rim_tension)
+
+
+def _check_rim_tension(where: str, rim_tension) -> None:
+    if rim_tension is None or callable(rim_tension):
+        return
+    r = np.asarray(rim_tension, float)
+    if not np.all(np.isfinite(r) & (r > 0)):
+        raise ValueError(f"{where}: `rim_tension` must be positive and finite (the rim edges pull), got min "
+                         f"{np.nanmin(r) if np.any(np.isfinite(r)) else r.ravel()[0]:g}")
+
+
 def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start: str = "continuum",
                 force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float | None = None, rim: str = "free",
                 rim_position=None, throw: bool = True) -> TissueEquilibrium:
@@ -209,6 +239,7 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
       the isothermal reference scaled to the reference area ``π``), and the continuum solve
       has ``Clamped(rim_position)``.
     """
+    _check_tissue("cells.equilibrium", tissue)
     if start not in ("continuum", "reference"):
         raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
     model = cell_model_of_tiling(tissue.tiling)
@@ -315,6 +346,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     or ``"clamped"`` (the rim vertices stay where the first equilibrium, :func:`equilibrium`
     with the same `rim` and `rim_position`, put them); the interface core is on by default (``1e-3``), and only
     interfaces between two non-rim vertices flip. The saved `boxes` are the identity."""
+    _check_tissue("cells.simulate", tissue)
     model = cell_model_of_tiling(tissue.tiling)
     model.check_rim("cells.simulate", rim, rim_position)
     times = np.asarray(times, float)
