@@ -197,3 +197,22 @@ def test_options_objects_refuse_bad_fields_by_name():
         asj.equilibrium(disk, _eye(disk), bulk_modulus=2.0, options=asj.DiskOptions(boundary=lambda t: asj.Free()))
 
 
+
+
+def test_a_bad_metric_names_the_function_it_was_given_to():
+    """Each front door names itself in an argument's error, eagerly and under ``jit``
+    ("equilibrium: `g` is not positive definite ..."), and the inner solvers it calls do not
+    take the name over."""
+    grid = asj.PeriodicGrid(8)
+    g = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2)).at[0, 0, 0, 0].set(-1.0)
+    model = asj.ActiveSolid(m=0.1 * jnp.eye(2), mechanics=False)
+    for name, call in (("equilibrium", lambda: asj.equilibrium(grid, g, bulk_modulus=2.0)),
+                       ("isothermal_coordinates", lambda: asj.isothermal_coordinates(grid, g)),
+                       ("gaussian_curvature", lambda: asj.gaussian_curvature(grid, g)),
+                       ("simulate", lambda: asj.simulate(grid, g, model=model, ts=[0.0, 1.0], progress=False))):
+        with pytest.raises(ValueError, match=rf"^{name}: `g0?` is not positive definite"):
+            call()
+    with pytest.raises(ValueError, match=r"^gaussian_curvature: `g` must have shape \(8, 8, 2, 2\)"):
+        asj.gaussian_curvature(grid, g[:4])
+    with pytest.raises(RUNTIME, match=r"isothermal_coordinates: `g` is not positive definite"):
+        jax.block_until_ready(jax.jit(lambda g_: asj.isothermal_coordinates(grid, g_).values)(g))

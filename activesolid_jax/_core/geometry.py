@@ -13,6 +13,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Complex, Float
 
 from .domain import AbstractGrid
+from .validate import front_door
 
 
 EPSILON = jnp.array([[0.0, 1.0], [-1.0, 0.0]])
@@ -97,6 +98,7 @@ def pullback(jac: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"] | None = N
     return jt @ jac if g is None else jt @ g @ jac
 
 
+@front_door("gaussian_curvature")
 def gaussian_curvature(grid: AbstractGrid, g: Float[Array, "n n 2 2"]) -> Float[Array, "n n"]:
     """Gaussian curvature ``K_g`` of a metric field in Lagrangian coordinates (Brioschi formula).
 

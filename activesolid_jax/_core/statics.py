@@ -18,8 +18,10 @@ from .geometry import det2
 from .resolution import default_resolution_tol, report_resolution
 from .solutions import BeltramiSolution, EquilibriumSolution, LinearSolution
 from .validate import check_metric, is_concrete, sanitize_metric, trusted
+from .validate import front_door
 
 
+@front_door("isothermal_coordinates")
 def isothermal_coordinates(
     grid: AbstractGrid,
     g: Float[Array, "*grid 2 2"],
@@ -89,6 +91,7 @@ def isothermal_coordinates(
     return BeltramiSolution(flagged, result, sol.num_steps, jnp.where(good, sol.residual, nan))
 
 
+@front_door("beltrami_flow")
 def beltrami_flow(
     grid: AbstractGrid,
     z: AbstractMap | Complex[Array, "..."],
@@ -120,6 +123,7 @@ def beltrami_flow(
     return dom.beltrami_flow(grid, z, f, dom.check_options(options), throw=throw)
 
 
+@front_door("conformal_factor")
 def conformal_factor(grid: AbstractGrid, g: Float[Array, "*grid 2 2"], z=None) -> Float[Array, "*grid"]:
     """Conformal factor ``λ_g`` with ``g = λ_g² I`` in the isothermal coordinates ``z``
     (paper eq. g-isothermal): ``λ_g = (det g)^{1/4} / sqrt(det Dz)``.
@@ -135,6 +139,7 @@ def conformal_factor(grid: AbstractGrid, g: Float[Array, "*grid 2 2"], z=None) -
     return det2(g) ** 0.25 / jnp.sqrt(jz)
 
 
+@front_door("equilibrium")
 def equilibrium(
     grid: AbstractGrid,
     g: Float[Array, "*grid 2 2"],
@@ -233,6 +238,7 @@ def equilibrium(
                            require_resolved=require_resolved, fallback=fallback)
 
 
+@front_door("linear_equilibrium")
 def linear_equilibrium(grid: AbstractGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
                        options: AbstractOptions | None = None, resolution_tol: float | None = None,
                        require_resolved: bool = False, **unknown) -> LinearSolution:

@@ -20,6 +20,7 @@ from jaxtyping import Array, Float
 from .geometry import EPSILON, det2, inv2, sqrtm_spd
 from .domain import AbstractGrid, AbstractMap, as_map
 from .validate import _fail, check_metric, check_scalar_field
+from .validate import front_door
 
 
 class LinearEOS(eqx.Module):
@@ -56,6 +57,7 @@ def stress_from_jacobian(F: Float[Array, "... 2 2"], g: Float[Array, "... 2 2"],
     return p0 * (eps.T @ s @ eps)
 
 
+@front_door("cauchy_stress")
 def cauchy_stress(grid: AbstractGrid, g: Float[Array, "n n 2 2"], w: AbstractMap, p0=1.0) -> Float[Array, "n n 2 2"]:
     """Tensile Cauchy stress of the embedding ``w(ξ)`` of the tension metric ``g``.
 
@@ -74,6 +76,7 @@ def cauchy_stress(grid: AbstractGrid, g: Float[Array, "n n 2 2"], w: AbstractMap
     return stress_from_jacobian(F, g, p0)
 
 
+@front_door("total_stress")
 def total_stress(
     grid: AbstractGrid, g, w: AbstractMap, *, eos: Callable | None = None, density=1.0, p0=1.0, bulk_modulus=None
 ) -> Float[Array, "n n 2 2"]:

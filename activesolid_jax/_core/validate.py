@@ -48,8 +48,40 @@ def all_concrete(*trees) -> bool:
     return all(is_concrete(x) for x in jax.tree_util.tree_leaves(trees))
 
 
+_FRONT_DOOR = contextvars.ContextVar("activesolid_front_door", default=None)
+
+
+def front_door(name: str):
+    """Decorate a public function `name` (e.g. ``"equilibrium"``): a bad argument found anywhere
+    below it names the function, ``"equilibrium: `g` is not positive definite ..."`` (the
+    outermost front door of a call names it; under ``jit`` the name is in the traced check's
+    message)."""
+    import functools
+
+    def deco(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            if _FRONT_DOOR.get() is not None:
+                return fn(*args, **kwargs)
+            token = _FRONT_DOOR.set(name)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                _FRONT_DOOR.reset(token)
+        return wrapper
+    return deco
+
+
+def named(message: str) -> str:
+    """`message` prefixed with the current front door's name (:func:`front_door`), when it is
+    an argument's message (it starts with the argument's name in backticks)."""
+    where = _FRONT_DOOR.get()
+    return f"{where}: {message}" if where is not None and message.startswith("`") else message
+
+
 def _fail(x: Array, bad, message: str) -> Array:
     """Raise `message` if `bad` holds: eagerly when concrete, via ``eqx.error_if`` when traced."""
+    message = named(message)
     if is_concrete(bad):
         if bool(np.asarray(bad)):
             raise ValueError(message)
@@ -65,7 +97,7 @@ def check_metric(grid, g: Array, name: str = "g") -> Array:
     """Check that `g` is a finite, symmetric, positive definite tensor field on `grid`."""
     grid.check_field(g, name, (2, 2))
     if not jnp.issubdtype(jnp.result_type(g), jnp.floating):
-        raise TypeError(f"`{name}` must be a real floating-point array, got dtype {jnp.result_type(g)}")
+        raise TypeError(named(f"`{name}` must be a real floating-point array, got dtype {jnp.result_type(g)}"))
     if trusted(g):
         return g
     g = check_finite(g, name)
@@ -124,4 +156,4 @@ def check_field_shape(grid_shape, f, name: str, trailing, label: str) -> None:
     want = tuple(grid_shape) + tuple(trailing)
     if tuple(jnp.shape(f)) != want:
         hint = " (for batched use, vmap over the leading axis)" if jnp.ndim(f) > len(want) else ""
-        raise ValueError(f"`{name}` must have shape {want} on this {label}, got {tuple(jnp.shape(f))}{hint}")
+        raise ValueError(named(f"`{name}` must have shape {want} on this {label}, got {tuple(jnp.shape(f))}{hint}"))

@@ -68,6 +68,7 @@ from .._core.geometry import (
 )
 from .._core.statics import isothermal_coordinates
 from .._core.validate import check_metric, sanitize_metric as _sanitize, trusted_inputs
+from .._core.validate import front_door
 
 
 def shear_rate_tensor(R: Complex[Array, "..."]) -> Float[Array, "... 2 2"]:
@@ -218,6 +219,7 @@ def _yield(model: ActiveSolid, mu):
     return jax.nn.sigmoid((jnp.abs(mu) - model.t1_yield) / model.t1_width)
 
 
+@front_door("derive_fields")
 def derive_fields(grid, model: ActiveSolid, t, g, a) -> Fields:
     """Static solves for the state ``(g, a)``: ``z``, ``ζ``, ``w`` and the derived fields."""
     return _derive(grid, model, t, g, a)[0]
@@ -459,6 +461,7 @@ def _rate_scale(g, dg):
     return jnp.max(jnp.sqrt(jnp.sum(r**2, axis=(-1, -2))))
 
 
+@front_door("integrate")
 def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_controller=None,
               rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 4096, adjoint=None, dt0=None):
     """Pure, jittable and differentiable core of :func:`simulate`: the states ``(g, a)`` at `ts`.
@@ -565,6 +568,7 @@ def _stack(items):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
 
 
+@front_door("simulate")
 def simulate(
     grid: AbstractGrid,
     g0: Float[Array, "... 2 2"],
