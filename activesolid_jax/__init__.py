@@ -45,6 +45,12 @@ from ._dynamics.dynamics import (
     shear_rate_tensor as shear_rate_tensor,
     simulate as simulate,
 )
+from ._dynamics.progress import (
+    AbstractProgressMeter as AbstractProgressMeter,
+    NoProgressMeter as NoProgressMeter,
+    TextProgressMeter as TextProgressMeter,
+    TqdmProgressMeter as TqdmProgressMeter,
+)
 from ._errors import (
     CommandError as CommandError,
     ConfigError as ConfigError,

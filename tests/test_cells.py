@@ -126,6 +126,27 @@ def test_bad_input_is_refused_by_name():
     mirrored = eq.vertices * jnp.array([-1.0, 1.0])  # every cell clockwise
     with pytest.raises(ValueError, match="folds: cell"):
         cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0, initial=(mirrored, eq.box))
+    # a cell whose outline crosses itself but keeps a positive area: one corner pulled across
+    # the far side of its cell (a bow-tie around a larger loop), every signed area still > 0
+    from activesolid_jax.cells._mechanics import cell_areas, crossed_cells
+
+    c = 0
+    corners = [int(v) for v in np.asarray(til.cell_vertices[c])]
+    corners = list(dict.fromkeys(corners))  # the padded corners repeat the first
+    v, w = corners[0], corners[len(corners) // 2]
+    centre = np.mean(np.asarray(eq.vertices)[corners], axis=0)
+    for f in np.linspace(1.05, 1.6, 12):
+        bowtie = np.asarray(eq.vertices).copy()
+        bowtie[v] = centre + f * (np.asarray(eq.vertices)[w] - centre)  # across the cell, just past its far corner
+        if np.all(np.asarray(cell_areas(til, jnp.asarray(bowtie), eq.box)) > 0) and crossed_cells(til, bowtie, eq.box).size:
+            break
+    else:
+        pytest.fail("no positive-area bow-tie found for the test")
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match=r"folds: the outline of cell \d+ crosses itself") as err:
+        cells.periodic_equilibrium(til, tau, n0=1.0, bulk_modulus=2.0, initial=(jnp.asarray(bowtie), eq.box))
+    assert "\n" not in str(err.value) and time.perf_counter() - t < 1.0
+    assert crossed_cells(til, eq.vertices, eq.box).size == 0  # the equilibrium's cells are simple
 
 
 def test_a_tissue_with_tensions_at_or_below_zero_is_refused_in_one_line_before_any_solve():

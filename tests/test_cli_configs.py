@@ -88,7 +88,10 @@ def test_run_with_cells_follows_the_continuum_and_writes_their_tracks(tmp_path):
     assert cli.main(["run", _write(tmp_path, CELLS_RUN), "--out", str(out)]) == 0
     for f in ("cells.npz", "cell_tracks.csv", "cells.png"):
         assert (out / f).exists(), f
-    s = json.loads((out / "summary.json").read_text())["cells"]
+    full = json.loads((out / "summary.json").read_text())
+    s = full["cells"]
+    # "done in" is the command's wall time: the continuum stage and the cells stage both inside it
+    assert full["seconds"] >= full["continuum_seconds"] + s["seconds"]
     assert s["n_cells"] == 16 and s["stop"] == "t_end" and s["t_reached"] == 0.6
     assert abs(np.log(s["aspect_ratio_continuum"]) - 0.3 * 0.6) < 1e-6
     assert s["aspect_ratio_relative_difference"] < 1e-3, s

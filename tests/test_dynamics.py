@@ -80,7 +80,7 @@ def test_ricci_flow_flattens_tension_metric():
     assert np.all(np.diff(K2) < 0) and K2[-1] < 0.5 * K2[0], K2
 
 
-def test_save_load_checkpoint_resume_and_failure(tmp_path):
+def test_save_load_checkpoint_resume_and_failure(tmp_path, capsys):
     model = asj.ActiveSolid(m=jnp.diag(jnp.array([0.3, -0.3])), gamma_t1=0.5)
     g0 = uniform(GRID, jnp.diag(jnp.array([1.1, 0.9])))
     ts = np.linspace(0.0, 1.0, 5)
@@ -105,6 +105,39 @@ def test_save_load_checkpoint_resume_and_failure(tmp_path):
         asj.simulate(GRID, g0, model=model, ts=[0.0, 0.0])
     with pytest.raises(TypeError, match="`model`"):
         asj.simulate(GRID, g0, model="fast", ts=[0.0, 1.0])
+    # progress meters (diffrax-style init/step/close): a meter of one's own sees every segment
+    # and is closed once, also when the run fails; the bar says t = 0.5 / 1 (it once read "t = , 0.5 / 1")
+
+    class Recorder(asj.AbstractProgressMeter):
+        log: list
+
+        def init(self, t0, t1):
+            self.log.append(("init", t0, t1))
+            return 0
+
+        def step(self, state, t, steps, seconds):
+            self.log.append(("step", t, state))
+            return state + 1
+
+        def close(self, state):
+            self.log.append(("close", state))
+
+    rec = Recorder([])
+    asj.simulate(GRID, g0, model=model, ts=ts, progress=rec)
+    assert rec.log == [("init", 0.0, 1.0)] + [("step", t, k) for k, t in enumerate(ts[1:])] + [("close", 4)]
+    rec = Recorder([])
+    with pytest.raises(asj.SimulationError):
+        asj.simulate(GRID, uniform(GRID, jnp.eye(2)), model=bad, ts=[0.0, 0.5, 5.0], progress=rec, max_steps=200)
+    assert rec.log[0][0] == "init" and rec.log[-1][0] == "close" and [e[0] for e in rec.log].count("close") == 1
+    capsys.readouterr()
+    asj.simulate(GRID, g0, model=model, ts=ts, progress="bar")
+    err = capsys.readouterr().err
+    assert "simulate t = 1 / 1" in err and "t = ," not in err and "steps" in err
+    asj.simulate(GRID, g0, model=model, ts=ts, progress=True)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert "compiling" in lines[0] and lines[-1].startswith("  t = 1 / 1")
+    with pytest.raises(ValueError, match="`progress` must be an AbstractProgressMeter"):
+        asj.simulate(GRID, g0, model=model, ts=ts, progress="loud")
 
 
 def test_trajectory_reports_its_worst_resolution():

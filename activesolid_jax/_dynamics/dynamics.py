@@ -69,6 +69,7 @@ from .._core.geometry import (
 from .._core.statics import isothermal_coordinates
 from .._core.validate import check_metric, sanitize_metric as _sanitize, trusted_inputs
 from .._core.validate import front_door
+from .progress import progress_meter
 
 
 def shear_rate_tensor(R: Complex[Array, "..."]) -> Float[Array, "... 2 2"]:
@@ -424,37 +425,6 @@ def map_velocity(grid, model: ActiveSolid, t, g, a):
     return jax.jvp(w_of, (t, g, a), (jnp.ones_like(t), dg, da))
 
 
-class _ProgressMeter:
-    """Progress of :func:`simulate` over the saved times: nothing, one line per segment, or a
-    tqdm bar over the simulated time (``progress="bar"``)."""
-
-    def __init__(self, progress, t0: float, t1: float):
-        if progress not in (False, True, "bar", None):
-            raise ValueError(f"`progress` must be False, True or 'bar', got {progress!r}")
-        self.mode, self.t0, self.t1, self.bar = progress or False, t0, t1, None
-        if self.mode == "bar":
-            try:
-                from tqdm.auto import tqdm
-            except ImportError:  # pragma: no cover - tqdm is a dependency
-                self.mode = True
-            else:
-                self.bar = tqdm(total=t1 - t0, desc="simulate", unit="t", file=sys.stderr, leave=True,
-                                bar_format="{desc}: {percentage:3.0f}%|{bar}| t = {postfix} [{elapsed}<{remaining}]")
-                self.bar.set_postfix_str(f"{t0:.4g} / {t1:.4g}")
-
-    def update(self, t: float, steps: int, seconds: float) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"{t:.4g} / {self.t1:.4g}, {steps} steps", refresh=False)
-            self.bar.update(t - self.t0 - self.bar.n)
-        elif self.mode:
-            print(f"  t = {t:.4g} / {self.t1:.4g}  ({steps} steps, {seconds:.1f} s)", file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
-
 def _rate_scale(g, dg):
     """``max_ξ |g⁻¹ ∂_t g|`` (Frobenius), the inverse time scale of the metric's change."""
     r = inv2(g) @ dg
@@ -568,6 +538,38 @@ def _stack(items):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
 
 
+def _segments(grid, model, solver, controller, ts, start, stop, y, max_steps, states, saved, steps, rejected,
+              checkpoint, meter, meter_state, t_wall):
+    """The saved segments ``[ts[i], ts[i+1]]`` of :func:`simulate` from `start` to `stop`, one
+    compiled ``diffeqsolve`` each (appending to `states`, `saved`, `steps`, `rejected`, and to
+    the checkpoint after each); a failed segment raises :class:`SimulationError` with the
+    states saved before it. Returns the meter's state."""
+    for i in range(start, stop):
+        try:
+            # times travel as arrays: filter_jit would treat Python floats as static and recompile
+            y1, ok, ns, nr = _segment(grid, model, solver, controller, jnp.asarray(ts[i]), jnp.asarray(ts[i + 1]),
+                                      y, max_steps)
+            ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1.g)))
+        except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
+            ok, ns, nr, y1 = False, 0, 0, y
+            del err
+        if not ok:
+            traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
+            raise SimulationError(
+                f"simulate: integration failed in [{ts[i]:g}, {ts[i + 1]:g}] (a static solve did not converge, "
+                "e.g. tension triangles degenerate with |μ| → 1, or the step size collapsed); the states saved "
+                f"up to t={ts[i]:g} are in `.trajectory`", traj, float(ts[i]))
+        y = y1
+        steps.append(int(ns))
+        rejected.append(int(nr))
+        states.append(y)
+        saved.append(_derive_jit(grid, model, ts[i + 1], y))
+        if checkpoint is not None:
+            _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected, _tracker(grid, model))
+        meter_state = meter.step(meter_state, float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
+    return meter_state
+
+
 @front_door("simulate")
 def simulate(
     grid: AbstractGrid,
@@ -601,9 +603,11 @@ def simulate(
       (only its `ts` is used; the fields saved are always those of :class:`Fields`).
     - `solver`, `stepsize_controller`: any diffrax solver and controller (default
       ``Tsit5()`` with ``PIDController(rtol, atol)``).
-    - `progress`: ``False`` (default in library calls: quiet), ``True`` (one line per segment
-      on stderr) or ``"bar"`` (a tqdm progress bar over the simulated time, on stderr; the
-      command line uses it), as diffrax's progress meters.
+    - `progress`: an :class:`AbstractProgressMeter` (diffrax-style, ``init``/``step``/``close``
+      between the saved segments), or ``False`` (default in library calls: quiet,
+      :class:`NoProgressMeter`), ``True`` (one line per segment on stderr,
+      :class:`TextProgressMeter`) or ``"bar"`` (a tqdm bar over the simulated time on stderr,
+      :class:`TqdmProgressMeter`; the command line uses it).
     - `checkpoint`: a ``.npz`` path written atomically after every segment; with
       ``resume=True`` the run continues from it and reproduces an uninterrupted run.
     - `max_segments`: stop (returning the partial trajectory) after this many segments,
@@ -635,7 +639,7 @@ def simulate(
     ts = np.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.size < 2 or np.any(np.diff(ts) <= 0) or not np.all(np.isfinite(ts)):
         raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")
-    meter = _ProgressMeter(progress, float(ts[0]), float(ts[-1]))
+    meter = progress_meter(progress)
     solver = diffrax.Tsit5() if solver is None else solver
     controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
     saved, states, steps, rejected = [], [], [], []
@@ -667,31 +671,12 @@ def simulate(
             raise SimulationError(f"simulate: the static solves fail for the initial state at t={ts[0]:g}")
     t_wall = _time.perf_counter()
     stop = ts.size - 1 if max_segments is None else min(ts.size - 1, start + int(max_segments))
-    for i in range(start, stop):
-        try:
-            # times travel as arrays: filter_jit would treat Python floats as static and recompile
-            y1, ok, ns, nr = _segment(grid, model, solver, controller, jnp.asarray(ts[i]), jnp.asarray(ts[i + 1]),
-                                      y, max_steps)
-            ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1.g)))
-        except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
-            ok, ns, nr, y1 = False, 0, 0, y
-            del err
-        if not ok:
-            meter.close()
-            traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
-            raise SimulationError(
-                f"simulate: integration failed in [{ts[i]:g}, {ts[i + 1]:g}] (a static solve did not converge, "
-                "e.g. tension triangles degenerate with |μ| → 1, or the step size collapsed); the states saved "
-                f"up to t={ts[i]:g} are in `.trajectory`", traj, float(ts[i]))
-        y = y1
-        steps.append(int(ns))
-        rejected.append(int(nr))
-        states.append(y)
-        saved.append(_derive_jit(grid, model, ts[i + 1], y))
-        if checkpoint is not None:
-            _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected, _tracker(grid, model))
-        meter.update(float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
-    meter.close()
+    meter_state = meter.init(float(ts[start]), float(ts[-1]))
+    try:
+        meter_state = _segments(grid, model, solver, controller, ts, start, stop, y, max_steps, states, saved, steps,
+                                rejected, checkpoint, meter, meter_state, t_wall)
+    finally:
+        meter.close(meter_state)
     from .._core.resolution import default_resolution_tol, report_resolution
 
     tol = default_resolution_tol(g0.dtype) if resolution_tol is None else float(resolution_tol)

@@ -400,7 +400,7 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, *, n0: float, initial, r
     is the identity (no periods)."""
     from .._errors import ConvergenceError
     from .._core.stress import resolve_eos
-    from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, cell_areas
+    from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, check_unfolded_start
 
     if rim not in ("free", "clamped"):
         raise ValueError(f"disk_cell_equilibrium: `rim` must be 'free' or 'clamped', got {rim!r}")
@@ -409,11 +409,7 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, *, n0: float, initial, r
     r0 = jnp.asarray(initial, tensions.dtype)
     if r0.shape != (tiling.n_vertices, 2):
         raise ValueError(f"disk_cell_equilibrium: `initial` must have shape ({tiling.n_vertices}, 2), got {r0.shape}")
-    A0 = cell_areas(tiling, r0, jnp.eye(2, dtype=r0.dtype))
-    if not isinstance(A0, jax.core.Tracer) and not bool(jnp.all(A0 > 0)):
-        k = int(jnp.argmin(A0))
-        raise ValueError(f"disk_cell_equilibrium: the starting layout `initial` folds: cell {k} has area "
-                         f"{float(A0[k]):.3g} ≤ 0")
+    check_unfolded_start("disk_cell_equilibrium", "`initial`", tiling, r0, jnp.eye(2, dtype=r0.dtype))
     V, T = tiling.n_vertices, tiling.n_triangles
     movable = jnp.arange(V if rim == "free" else T, dtype=jnp.int32)
     use_pre = (V >= 1500) if preconditioner is None else bool(preconditioner)

@@ -58,6 +58,40 @@ def cell_areas(tiling: Tiling, r: Float[Array, "V 2"], box: Float[Array, "2 2"])
     return 0.5 * jnp.sum(p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0], axis=1)
 
 
+def crossed_cells(tiling: Tiling, r, box) -> np.ndarray:
+    """The cells whose outline crosses itself (two of its edges cross properly), on the host:
+    a folded cell that a positive signed area does not reveal (a bow-tie around a larger
+    loop). Edges that share a corner, and the padded corners, never count."""
+    p = np.asarray(_corners(tiling, jnp.asarray(r), jnp.asarray(box)))
+    q = np.roll(p, -1, axis=1)
+    i, j = np.triu_indices(p.shape[1], 1)
+    a, b, c, d = p[:, i], q[:, i], p[:, j], q[:, j]  # (C, pairs, 2)
+
+    def orient(u, v, w):
+        return np.sign((v[..., 0] - u[..., 0]) * (w[..., 1] - u[..., 1]) - (v[..., 1] - u[..., 1]) * (w[..., 0] - u[..., 0]))
+
+    hit = (orient(a, b, c) * orient(a, b, d) < 0) & (orient(c, d, a) * orient(c, d, b) < 0)
+    return np.flatnonzero(np.any(hit, axis=1))
+
+
+def check_unfolded_start(where: str, what: str, tiling: Tiling, r0, b0):
+    """A starting layout whose every cell has a positive area and a simple outline (concrete
+    inputs; a traced start is the caller's): else a one-line ``ValueError`` naming `what`."""
+    A0 = cell_areas(tiling, r0, b0)
+    if isinstance(A0, jax.core.Tracer):
+        return
+    if not bool(jnp.all(A0 > 0)):
+        k = int(jnp.argmin(A0))
+        raise ValueError(f"{where}: the starting layout {what} folds: cell {k} has area {float(A0[k]):.3g} ≤ 0 "
+                         "(its corners are not counter-clockwise)")
+    crossed = crossed_cells(tiling, r0, b0)
+    if crossed.size:
+        k = int(crossed[0])
+        raise ValueError(f"{where}: the starting layout {what} folds: the outline of cell {k} crosses itself "
+                         f"(its area {float(A0[k]):.3g} is positive, but two of its edges cross; {crossed.size} "
+                         "cell(s) in all)")
+
+
 def cell_centroids(tiling: Tiling, r: Float[Array, "V 2"], box: Float[Array, "2 2"]) -> Float[Array, "C 2"]:
     """Area centroids of the cell polygons (not wrapped into the box)."""
     p = _corners(tiling, r, box)
@@ -343,11 +377,7 @@ def periodic_equilibrium(
         r0, b0 = (jnp.asarray(x, dtype) for x in initial)
     if not free_box:
         b0 = jnp.asarray(box, dtype)
-    A0 = cell_areas(tiling, r0, b0)
-    if not isinstance(A0, jax.core.Tracer) and not bool(jnp.all(A0 > 0)):
-        k = int(jnp.argmin(A0))
-        raise ValueError(f"periodic_equilibrium: the starting layout (`initial`, or the labels) folds: cell {k} has "
-                         f"area {float(A0[k]):.3g} ≤ 0 (its corners are not counter-clockwise)")
+    check_unfolded_start("periodic_equilibrium", "(`initial`, or the labels)", tiling, r0, b0)
     n0 = jnp.asarray(n0, dtype)
 
     def core(c):  # a traced core: one program for every core size (the continuation below)

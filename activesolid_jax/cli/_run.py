@@ -13,6 +13,7 @@ from ._common import _initial_metrics, _load, _make_grid, _make_model, _out_dir,
 
 
 def _run(args) -> int:
+    t_command = time.perf_counter()  # "done in" is the whole command's wall time
     cfg = _load(args, "run")
     if cfg is None:
         return 2
@@ -70,7 +71,7 @@ def _run(args) -> int:
     if os.path.exists(ck) and not partial:
         os.remove(ck)
     summary = {"partial": partial, "t_reached": float(np.asarray(traj.ts)[-1]),
-               "seconds": time.perf_counter() - t0, "steps": [int(x) for x in np.asarray(traj.num_steps)]}
+               "continuum_seconds": time.perf_counter() - t0, "steps": [int(x) for x in np.asarray(traj.num_steps)]}
     summary["aspect_ratio"] = float(grid.aspect_ratio(np.asarray(traj.boundary[-1])))
     summary["max_tension_anisotropy"] = float(np.max(np.abs(np.asarray(traj.mu_zeta_z[-1]))))
     summary["worst_resolution"] = float(traj.worst_resolution)
@@ -79,6 +80,7 @@ def _run(args) -> int:
         summary["cells"] = _run_cells(cfg, grid, traj, out, files)
         interrupted = summary["cells"]["stop"] == "interrupted"
         summary["partial"] = interrupted
+    summary["seconds"] = time.perf_counter() - t_command  # the command's wall time, every stage included
     _write_json(out, "summary.json", summary)
     if interrupted:
         print(f"interrupted during the cells stage: wrote the continuum result and the {summary['cells']['saved']} "
