@@ -47,7 +47,6 @@ controller from the segment's state).
 from __future__ import annotations
 
 import os
-import sys
 import time as _time
 
 import diffrax
