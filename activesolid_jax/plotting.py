@@ -463,23 +463,38 @@ def _residual_panel(ax, times, residual, ylabel, time_unit=""):
     ax.set_title("residuals against time")
 
 
-def plot_cells(ax, tiling, vertices, box, tensions, *, cmap: str = "viridis", lw: float = 1.0, colorbar: bool = True):
-    """Draw a cell tiling (``activesolid_jax.cells``): each interface a segment from its first
-    vertex, coloured by its tension ``τ`` (units of ``p0``); the box's periodic images are not
-    drawn. Returns the ``LineCollection``."""
-    from matplotlib.collections import LineCollection
+def plot_cells(ax, tiling, vertices, box, tensions=None, *, cmap: str = "viridis", lw: float = 1.2,
+               colorbar: bool = True, fill=None):
+    """Draw a cell tiling (``activesolid_jax.cells``): each cell as a polygon (filled with
+    `fill`, a value per cell such as its area, or a light grey), and each interface as a
+    segment coloured by its tension ``τ`` (units of ``p0``; black when `tensions` is None).
+    The box's periodic images are not drawn. Returns the interfaces' ``LineCollection``."""
+    from matplotlib.collections import LineCollection, PolyCollection
 
     from .cells import interface_vectors
+    from .cells._mechanics import _corners
 
     r = np.asarray(vertices)
+    polys = np.asarray(_corners(tiling, r, np.asarray(box)))  # (C, K, 2), padded corners repeat
+    pc = PolyCollection(list(polys), closed=True, edgecolors="none",
+                        facecolors="0.92" if fill is None else None, zorder=1)
+    if fill is not None:
+        pc.set_array(np.asarray(fill))
+        pc.set_cmap("Blues")
+    ax.add_collection(pc)
     d = np.asarray(interface_vectors(tiling, vertices, box))
     a = r[np.asarray(tiling.edges)[:, 0]]
     segs = np.stack([a, a + d], axis=1)
-    lc = LineCollection(segs, array=np.asarray(tensions), cmap=cmap, linewidths=lw)
+    if tensions is None:
+        lc = LineCollection(segs, colors="k", linewidths=lw, zorder=2)
+    else:
+        lc = LineCollection(segs, array=np.asarray(tensions), cmap=cmap, linewidths=lw, zorder=2)
     ax.add_collection(lc)
     ax.autoscale_view()
     ax.set_aspect("equal")
-    if colorbar:
+    ax.set_xlabel("x (tissue length units)")
+    ax.set_ylabel("y")
+    if colorbar and tensions is not None:
         ax.figure.colorbar(lc, ax=ax, label="interface tension τ / p0")
     return lc
 
@@ -489,16 +504,11 @@ def plot_cell_trajectory(traj, path, *, tensions=None, continuum_times=None, con
     tiling at the last saved time (coloured by `tensions` ``(E,)`` when given, the interfaces'
     tensions at that time) with each T1 event marked where its new interface formed, coloured
     by its time; and the T1 count and the aspect ratio over time (``traj.aspect_ratio()``: of the
-    periods on the torus, of the rim on the disk), with the continuum's (`continuum_times`, `continuum_aspect`) when given."""
+    periods on the torus, of the rim on the disk), with the continuum's (`continuum_times`, `continuum_aspect`) when given.
+    Returns the figure (its T1 axis has integer ticks from 0)."""
     fig, (ax0, ax1) = _subplots(1, 2, figsize=(11, 4.5))
     tiling, r, box = traj.tiling, traj.vertices[-1], np.asarray(traj.boxes[-1])
-    if tensions is None:
-        from .cells import interface_vectors
-
-        ell = np.linalg.norm(np.asarray(interface_vectors(tiling, r, box)), axis=-1)
-        plot_cells(ax0, tiling, r, box, ell, colorbar=False, cmap="Greys")  # shaded by interface length
-    else:
-        plot_cells(ax0, tiling, r, box, tensions)
+    plot_cells(ax0, tiling, r, box, tensions)  # the polygons; interfaces coloured by tension when given
     if traj.t1_events:
         c = np.asarray(traj.centroids[-1])
         pts, ts = [], []
@@ -517,8 +527,14 @@ def plot_cell_trajectory(traj, path, *, tensions=None, continuum_times=None, con
     ax1.set_xlabel("t")
     ax1.set_ylabel("aspect ratio")
     ax2 = ax1.twinx()
-    ax2.step(traj.times, traj.t1_count, where="post", color="tab:red", label="T1s so far")
-    ax2.set_ylabel("T1 count", color="tab:red")
+    from matplotlib.ticker import MaxNLocator
+
+    counts = np.asarray(traj.t1_count)
+    ax2.step(traj.times, counts, where="post", color="tab:red", label="T1s so far")
+    ax2.set_ylabel("T1 count (rearrangements so far)", color="tab:red")
+    ax2.yaxis.set_major_locator(MaxNLocator(integer=True))  # a count: integer ticks, from 0
+    ax2.set_ylim(0, max(1, int(counts.max()) if counts.size else 0) * 1.05)
     ax1.legend(loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    return fig

@@ -1,6 +1,7 @@
 """The discrete active tension network (activesolid_jax.cells) against the paper's
 rectangular foam and against the continuum on uniform metrics."""
 
+import dataclasses
 import time
 
 import jax
@@ -383,6 +384,20 @@ def test_cell_trajectory_saves_and_reloads_exactly_with_its_t1s(tmp_path):
     np.savez(tmp_path / "odd.npz", **{**old, "tiling_kind": np.asarray("hexagonal")})
     with pytest.raises(ValueError, match="unknown tiling kind 'hexagonal'"):
         cells.load_trajectory(tmp_path / "odd.npz")
+    # `activesolid plot` re-plots a cell run (it failed: "grid is not a file in the archive"), and
+    # the figure's T1 axis counts in integers from 0, also when no T1 happened
+    from activesolid_jax.cli import main
+    from activesolid_jax.plotting import plot_cell_trajectory
+
+    assert main(["plot", str(tmp_path / "c.npz"), "--out", str(tmp_path / "fig")]) == 0
+    assert (tmp_path / "fig" / "c.png").stat().st_size > 0
+    for counts in (tr.t1_count, np.zeros(3, int)):
+        fig = plot_cell_trajectory(dataclasses.replace(tr, t1_count=counts), tmp_path / "t1.png")
+        t1_axis = fig.axes[-1]
+        ticks = [t for t in t1_axis.get_yticks() if t1_axis.get_ylim()[0] <= t <= t1_axis.get_ylim()[1]]
+        assert t1_axis.get_ylim()[0] == 0 and ticks and all(float(t).is_integer() for t in ticks), ticks
+        polys = fig.axes[0].collections[0]  # the cells as polygons, one per cell
+        assert len(polys.get_paths()) == tr.tiling.n_cells
 
 
 @pytest.mark.slow  # ~20 s alone (a continuum and a cell compile)

@@ -54,7 +54,12 @@ def _plot(args) -> int:
             return _plot_design_dir(src, out)
         for name in ("trajectory.npz", "trajectory.nc"):
             if has(name):
-                return _plot_run_file(os.path.join(src, name), out)
+                status = _plot_run_file(os.path.join(src, name), out)
+                if status == 0 and has("cells.npz"):  # a run with a [cells] stage: its cells too
+                    status = _plot_cells_file(os.path.join(src, "cells.npz"), out)
+                return status
+        if os.path.isfile(src) and src.endswith(".npz") and _is_cell_run(src):
+            return _plot_cells_file(src, out)
         if os.path.isfile(src) and (src.endswith(".npz") or src.endswith(".nc")):
             return _plot_run_file(src, out)
     except (OSError, KeyError, ValueError) as err:
@@ -63,6 +68,26 @@ def _plot(args) -> int:
     print(f"error: {args.result}: not a result of the command line (expected a result directory, a trajectory "
           ".npz/.nc, sweep.nc or inference.nc)", file=sys.stderr)
     return 2
+
+
+def _is_cell_run(path) -> bool:
+    """Whether an ``.npz`` is a cell run (``cells.save_trajectory``: vertices and centroids,
+    no continuum grid)."""
+    with np.load(path) as z:
+        return "vertices" in z.files and "centroids" in z.files and "grid" not in z.files
+
+
+def _plot_cells_file(path, out):
+    """``cells.npz`` (a cell run of ``run``'s ``[cells]`` stage, or ``cells.save_trajectory``):
+    the tiling at the last saved time and the T1 count and aspect ratio over time."""
+    from activesolid_jax import cells
+    from activesolid_jax.plotting import plot_cell_trajectory
+
+    run = cells.load_trajectory(path)
+    png = os.path.join(out, os.path.splitext(os.path.basename(path))[0] + ".png")
+    plot_cell_trajectory(run, png)
+    print(f"wrote {png}")
+    return 0
 
 
 def _nc_kind(path):
