@@ -320,12 +320,15 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     fig, axes = _subplots(2, 4, figsize=(17, 8.2))
     for ax, name, color in zip(axes[0, :3], ("z", "zeta", "w"), ("tab:blue", "tab:orange", "k")):
         _draw_mesh(ax, traj.grid, getattr(traj, name)[k], color=color, lw=0.4)
-        ax.set_title({"z": "tension reference z", "zeta": "adjacency reference ζ", "w": "physical w"}[name])
+        ax.set_title({"z": "tension reference z\n(isothermal for the tension metric g: stress-free)",
+                      "zeta": "adjacency reference ζ\n(isothermal for the adjacency metric a: the cells' topology)",
+                      "w": "physical configuration w\n(force balance)"}[name], fontsize=9)
         ax.set_xlabel("x (ξ units)")
     w = np.asarray(traj.w[k])
     _draw_mesh(axes[0, 3], traj.grid, w, color="0.8", lw=0.3)
     plot_nematic(axes[0, 3], w, np.asarray(traj.mu_zeta_z[k]))
-    axes[0, 3].set_title("tension anisotropy μ_ζ|z (nematic)")
+    axes[0, 3].set_title("tension anisotropy μ_ζ|z: the Beltrami coefficient\nof ζ relative to z (bar length |μ|, "
+                         "along its axis)", fontsize=9)
     plot_scalar_field(axes[1, 0], w, np.asarray(traj.pressure[k]) / p0, label="pressure p / p0")
     plot_scalar_field(axes[1, 1], w, np.asarray(traj.curvature[k]), label="curvature K_g (1/length²)",
                       cmap="coolwarm")
@@ -420,19 +423,36 @@ def plot_velocity_inference(points, observed, predicted, mask, nodes, m, m_std, 
     mask = np.asarray(mask, bool)
     k = int(np.flatnonzero(mask.any(axis=1))[-1])
     p, o, q = np.asarray(points)[mask[k]], np.asarray(observed)[k, mask[k]], np.asarray(predicted)[k, mask[k]]
+    keep = decimate_points(p)  # a readable density of arrows (57k arrows were a solid blob)
+    shown = f", {keep.size} of {p.size} vectors" if keep.size < p.size else ""
+    p, o, q = p[keep], o[keep], q[keep]
     scale = np.max(np.abs(o)) if o.size else 1.0
     kw = dict(angles="xy", scale_units="xy", scale=scale / (0.08 * np.ptp(p.real) + 1e-300), width=0.004)
     ax.quiver(p.real, p.imag, o.real, o.imag, color="k", label="observed", **kw)
     ax.quiver(p.real, p.imag, q.real, q.imag, color="tab:blue", alpha=0.7, label="predicted", **kw)
     ax.set_aspect("equal")
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"velocity at t = {np.asarray(times)[k]:.3g} [{velocity_unit}]")
+    ax.set_title(f"velocity at t = {np.asarray(times)[k]:.3g} [{velocity_unit}]{shown}", fontsize=10)
     ax.set_xlabel(f"x [{length_unit}]")
     ax.set_ylabel(f"y [{length_unit}]")
     _nematic_panel(fig, axes[1], nodes, m, m_std, rate_unit)
     _residual_panel(axes[2], times, np.asarray(residual).T, f"|residual| [{velocity_unit}]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+
+
+def decimate_points(points, per_side: int = 24) -> np.ndarray:
+    """Indices of at most about ``per_side²`` of `points` (complex) for a quiver plot: the
+    first point in each cell of a ``per_side × per_side`` grid over their bounding box (all
+    of them when there are fewer)."""
+    p = np.asarray(points).ravel()
+    if p.size <= per_side * per_side:
+        return np.arange(p.size)
+    lo = np.array([p.real.min(), p.imag.min()])
+    span = np.maximum(np.array([np.ptp(p.real), np.ptp(p.imag)]), 1e-300)
+    ij = np.minimum((np.stack([p.real, p.imag], -1) - lo) / span * per_side, per_side - 1).astype(int)
+    _, first = np.unique(ij[:, 0] * per_side + ij[:, 1], return_index=True)
+    return np.sort(first)
 
 
 def _nematic_panel(fig, ax, nodes, m, m_std, rate_unit):
@@ -447,7 +467,8 @@ def _nematic_panel(fig, ax, nodes, m, m_std, rate_unit):
                   headaxislength=0, pivot="middle", cmap="viridis")
     fig.colorbar(q, ax=ax, label=f"std of m [{rate_unit}]")
     ax.set_aspect("equal")
-    ax.set_title(f"inferred tension-rate nematic (final frame, {rate_unit})")
+    ax.set_title(f"inferred tension-rate nematic (final frame, {rate_unit})\nbars: the shear part of m = g⁻¹∂t g, "
+                 "length its magnitude, along its axis of extension", fontsize=9)
 
 
 def _residual_panel(ax, times, residual, ylabel, time_unit=""):

@@ -77,3 +77,24 @@ def test_mp4_needs_ffmpeg(trajectories, tmp_path):
     else:
         with pytest.raises(RuntimeError, match="ffmpeg"):
             plotting.animate_boundary(trajectories["torus"], path)
+
+
+def test_piv_arrows_are_decimated_to_a_readable_density(tmp_path):
+    """A PIV figure of tens of thousands of vectors shows at most about 24² arrows, one per
+    cell of a grid over the field (57k arrows were a solid blob), and says how many it shows."""
+    from activesolid_jax.plotting import decimate_points, plot_velocity_inference
+
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0, 300, 57_000) + 1j * rng.uniform(0, 200, 57_000)
+    keep = decimate_points(p)
+    assert 400 < keep.size <= 24 * 24 and np.all(np.diff(keep) > 0)
+    assert decimate_points(p[:100]).size == 100  # a sparse field is drawn whole
+    n = 20_000
+    pts = p[:n]
+    obs = np.stack([0.01 * pts, 0.02 * pts])
+    nodes = np.linspace(0, 300, 4)[:, None] + 1j * np.linspace(0, 200, 4)[None, :]
+    m = np.broadcast_to(np.diag([0.1, -0.1]), nodes.shape + (2, 2))
+    plot_velocity_inference(pts, obs, 0.9 * obs, np.ones((2, n), bool), nodes, m, 0.1 * np.abs(m), [0.0, 1.0],
+                            np.abs(0.1 * obs), tmp_path / "piv.png", length_unit="um", velocity_unit="um/min",
+                            rate_unit="1/min")
+    assert (tmp_path / "piv.png").stat().st_size > 10_000

@@ -682,7 +682,9 @@ def test_plots_unrolled_and_rolled_up(tmp_path):
         warnings.simplefilter("ignore", asj.ResolutionWarning)
         tr = asj.simulate(G, jnp.broadcast_to(jnp.eye(2), G.shape + (2, 2)), model=model, ts=[0.0, 0.5],
                           progress=False)
-    tube.plot_tube_state(tr, tmp_path / "tube.png")
+    fig = tube.plot_tube_state(tr, tmp_path / "tube.png")
+    unrolled = fig.axes[0]  # the axes say which way runs around the tube and which along it
+    assert "around the tube" in unrolled.get_xlabel() and "along the tube" in unrolled.get_ylabel()
     from activesolid_jax.plotting import plot_state
 
     plot_state(tr, tmp_path / "state.png")

@@ -65,9 +65,13 @@ def plot_tube_state(traj, path, *, index: int = -1, stride: int = 1):
         for rim in grid.rim_lines(m):
             ax.plot(np.real(rim), np.imag(rim), color="tab:red" if col == "k" else "0.5", lw=1.2)
     ax.set_aspect("equal")
-    ax.set_title(f"unrolled, t = {float(traj.ts[index]):.3g}")
+    ax.set_title(f"unrolled, t = {float(traj.ts[index]):.3g}\n(grey: reference z, black: physical w, red: rims)",
+                 fontsize=10)
+    ax.set_xlabel("x: around the tube (circumference; the strip is periodic in x)")
+    ax.set_ylabel("y: along the tube (axis, rim to rim)")
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
-    plot_cylinder(ax3, w, np.asarray(traj.pressure[index]), stride=stride, label="pressure")
+    plot_cylinder(ax3, w, np.asarray(traj.pressure[index]), stride=stride, label="pressure p / p0")
     ax3.set_title("rolled up (coloured by pressure)")
+    ax3.set_zlabel("along the tube (axis)")
     fig.savefig(path, dpi=120)
     return fig
