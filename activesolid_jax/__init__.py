@@ -34,15 +34,17 @@ from ._core.domain import (
 from ._dynamics.dynamics import (
     ActiveSolid as ActiveSolid,
     Fields as Fields,
-    Trajectory as Trajectory,
     derive_fields as derive_fields,
-    eulerian_qc_rate as eulerian_qc_rate,
     integrate as integrate,
-    load_trajectory as load_trajectory,
     map_velocity as map_velocity,
     rate_from_complex as rate_from_complex,
-    save_trajectory as save_trajectory,
     shear_rate_tensor as shear_rate_tensor,
+)
+from ._dynamics.runs import (
+    Trajectory as Trajectory,
+    eulerian_qc_rate as eulerian_qc_rate,
+    load_trajectory as load_trajectory,
+    save_trajectory as save_trajectory,
     simulate as simulate,
 )
 from ._dynamics.progress import (
@@ -74,13 +76,12 @@ from ._core.geometry import (
     pullback as pullback,
     tensor_from_complex as tensor_from_complex,
 )
-from ._inference.inference import (
-    FitHistory as FitHistory,
-    InferenceResult as InferenceResult,
+from ._inference.inference import FitHistory as FitHistory, InferenceResult as InferenceResult
+from ._inference.velocity_fit import VelocityInference as VelocityInference
+from ._inference.track_fit import TrackInference as TrackInference
+from ._inference.observed import (
     ObservedTracks as ObservedTracks,
     ObservedVelocities as ObservedVelocities,
-    TrackInference as TrackInference,
-    VelocityInference as VelocityInference,
 )
 from ._results.io import (
     load_trajectory_netcdf as load_trajectory_netcdf,
@@ -105,15 +106,13 @@ from ._design.losses import (
     upsample_closed_curve as upsample_closed_curve,
 )
 from ._inference.observations import (
-    Outline as Outline,
-    PIVField as PIVField,
     Tracks as Tracks,
     Units as Units,
     calibrate as calibrate,
-    read_outline as read_outline,
-    read_piv as read_piv,
     read_tracks as read_tracks,
 )
+from ._inference.outlines import Outline as Outline, read_outline as read_outline
+from ._inference.piv import PIVField as PIVField, read_piv as read_piv
 from ._inference.screening import (
     ScreeningReport as ScreeningReport,
     screen_tracks as screen_tracks,

@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 jax.config.update("jax_enable_x64", True)
 import bench_cell_inference as b  # noqa: E402
 from activesolid_jax import cells  # noqa: E402
-from activesolid_jax.cells import _tissue  # noqa: E402
+from activesolid_jax.cells import _periodic_model as _tissue  # noqa: E402  (where the periodic cell solves are called)
 
 _solve = _tissue.periodic_equilibrium
 

@@ -25,23 +25,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import activesolid_jax as asj  # noqa: E402
 import activesolid_jax.disk._equilibrium as eqm  # noqa: E402
+from activesolid_jax.disk import _cable_force as eqm_cable_force
 from bench_robust import _draws  # noqa: E402
 from helpers import plane_wave_disk_metric  # noqa: E402
 
 
 def patch_bending(K):
     """Add ½K∮κ² ds to the rim cable's energy and its variation to the cable's force."""
-    force0, energy0 = eqm.cable_force, eqm.cable_energy
+    force0, energy0 = eqm_cable_force.cable_force, eqm_cable_force.cable_energy
 
     def bend(grid, w_b):
         z = w_b[:, 0] + 1j * w_b[:, 1]
-        zt = eqm._rim_theta_derivative(grid, z)
-        ztt = eqm._rim_theta_derivative(grid, zt)
+        zt = eqm_cable_force._rim_theta_derivative(grid, z)
+        ztt = eqm_cable_force._rim_theta_derivative(grid, zt)
         return (2 * np.pi / z.shape[0]) * jnp.sum(0.5 * K * jnp.imag(jnp.conj(zt) * ztt) ** 2 / jnp.abs(zt) ** 5)
 
-    eqm.cable_force = lambda grid, w_b, gam: force0(grid, w_b, gam) - jax.grad(lambda w: bend(grid, w))(w_b) / (
+    eqm_cable_force.cable_force = lambda grid, w_b, gam: force0(grid, w_b, gam) - jax.grad(lambda w: bend(grid, w))(w_b) / (
         2 * np.pi / w_b.shape[0])
-    eqm.cable_energy = lambda grid, w_b, gam: energy0(grid, w_b, gam) + bend(grid, w_b)
+    eqm_cable_force.cable_energy = lambda grid, w_b, gam: energy0(grid, w_b, gam) + bend(grid, w_b)
 
 
 def main():

@@ -264,7 +264,8 @@ def disk_tracking_rate_against_fd(grid, g, bc, t=0.4, h=1e-5):
     import jax.numpy as jnp
 
     import activesolid_jax as asj
-    from activesolid_jax.disk._equilibrium import _tracking_preconditioner, _tracking_rate, _vec
+    from activesolid_jax.disk._tracking import _tracking_preconditioner, _tracking_rate
+    from activesolid_jax.disk._modes import _vec
 
     n = jnp.ones(grid.shape)
 
@@ -291,7 +292,7 @@ def extending_disk_twin(fine, basis_fine, p_true, *, n_tracks, n_frames, noise_l
     over the initial radius."""
     import warnings
 
-    from activesolid_jax._inference.inference import ObservedTracks
+    from activesolid_jax._inference.observed import ObservedTracks
 
     rng = np.random.default_rng(seed)
     times = np.linspace(0.0, basis_fine.t_span[1], n_frames)

@@ -12,6 +12,9 @@ import pytest
 import activesolid_jax as asj
 from activesolid_jax._rims.cable import RimCable
 from activesolid_jax.disk import _equilibrium as de
+from activesolid_jax.disk import _cable_force as de_cable_force
+from activesolid_jax.disk import _linear_theory as de_linear_theory
+from activesolid_jax.disk import _modes as de_modes
 from activesolid_jax.disk._modes import NavierPreconditioner
 from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu, disk_tracking_rate_against_fd
 
@@ -44,16 +47,16 @@ def test_a_bent_circle_is_a_negative_line_tension():
     force is -(Γ - K/(2R²)) N."""
     grid = asj.DiskGrid(4, 32)
     R, gam, K = 1.7, 0.3, 0.8
-    w_b = de._vec(R * grid.xi[0])
+    w_b = de_modes._vec(R * grid.xi[0])
     cab = RimCable(jnp.full(grid.n_theta, gam), jnp.full(grid.n_theta, K))
-    assert abs(float(de.cable_energy(grid, w_b, cab)) - (2 * np.pi * gam * R + np.pi * K / R)) < 1e-12
-    N = de._vec(grid.xi[0])
-    f = de.cable_force(grid, w_b, cab)
+    assert abs(float(de_cable_force.cable_energy(grid, w_b, cab)) - (2 * np.pi * gam * R + np.pi * K / R)) < 1e-12
+    N = de_modes._vec(grid.xi[0])
+    f = de_cable_force.cable_force(grid, w_b, cab)
     assert float(jnp.max(jnp.abs(f + (gam - K / (2 * R**2)) * N))) < 1e-11  # roundoff of the second derivatives
     # K = 0: the bending path and the line-tension formula agree
     bare = RimCable(jnp.full(grid.n_theta, gam), jnp.zeros(grid.n_theta))
     w_wavy = w_b * (1 + 0.1 * jnp.cos(3 * grid.theta))[:, None]
-    assert float(jnp.max(jnp.abs(de.cable_force(grid, w_wavy, bare) - de.cable_force(grid, w_wavy, bare.tension)))) < 1e-12
+    assert float(jnp.max(jnp.abs(de_cable_force.cable_force(grid, w_wavy, bare) - de_cable_force.cable_force(grid, w_wavy, bare.tension)))) < 1e-12
 
 
 def test_bending_obeys_the_laplace_law_of_a_uniform_disk():
@@ -107,18 +110,18 @@ def test_navier_blocks_with_a_bending_cable_invert_the_linear_collocation_operat
     the closed form: line tension -K/2 plus -½K m²(2-m)² on both coefficients."""
     grid = asj.DiskGrid(8, 16)
     B, p0, gam, K = 1.7, 1.3, 0.7, 0.4
-    xi = de._vec(grid.xi)
-    P_fn = lambda H: de._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
+    xi = de_modes._vec(grid.xi)
+    P_fn = lambda H: de_linear_theory._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
     mask = np.full(grid.n_theta, clamp)
     tfn = lambda F: jnp.zeros((grid.n_theta, 2))  # noqa: E731
     cab = RimCable(jnp.full(grid.n_theta, gam), jnp.full(grid.n_theta, K))
-    lin_cable = lambda w_b: jax.jvp(lambda v: de.cable_force(grid, v, cab), (xi[0],), (w_b - xi[0],))[1]  # noqa: E731
+    lin_cable = lambda w_b: jax.jvp(lambda v: de_cable_force.cable_force(grid, v, cab), (xi[0],), (w_b - xi[0],))[1]  # noqa: E731
     rng = np.random.default_rng(3)
     u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
     u = u - grid.nyquist(u)
     lam = jnp.asarray(rng.standard_normal(3)) if free else jnp.zeros(3)
     res, gauge, _, _ = de._collocation_residual(grid, P_fn, xi + u, lam, mask, xi[0], tfn, free, p0, lin_cable)
-    resp = de.cable_pair_response(grid, gam, K, jnp.float64)
+    resp = de_cable_force.cable_pair_response(grid, gam, K, jnp.float64)
     pre = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64,
                                      rim_response=resp)
     u2, lam2 = pre.apply(res, gauge)

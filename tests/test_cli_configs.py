@@ -157,7 +157,7 @@ def test_run_with_cells_on_the_disk_follows_the_continuum_rim(tmp_path, boundary
 
 
 def test_interrupted_run_leaves_a_loadable_partial_result(tmp_path, monkeypatch):
-    import activesolid_jax._dynamics.dynamics as _dynamics
+    import activesolid_jax._dynamics.runs as _dynamics  # the run loop calls its `_segment`
 
     real, calls = _dynamics._segment, []
 

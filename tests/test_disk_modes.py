@@ -9,6 +9,9 @@ import pytest
 import activesolid_jax as asj
 from activesolid_jax.disk import _beltrami as db
 from activesolid_jax.disk import _equilibrium as de
+from activesolid_jax.disk import _cable_force as de_cable_force
+from activesolid_jax.disk import _linear_theory as de_linear_theory
+from activesolid_jax.disk import _modes as de_modes
 from activesolid_jax.disk._modes import NavierPreconditioner, airy_solve, dirichlet_solve
 
 from helpers import disk_metric_with_max_mu
@@ -39,8 +42,8 @@ def test_per_mode_flat_solves_reproduce_the_dense_collocation_solves(shape):
     # Laplacians), so the two solves agree to its conditioning and the per-mode one leaves
     # no larger a residual in the collocation operator than the dense LU
     th_b, dth_b = jnp.asarray(rng.standard_normal(grid.n_theta)), jnp.asarray(rng.standard_normal(grid.n_theta))
-    tk, _ = de._airy_core(grid, rhs, th_b, dth_b, K)
-    td, _ = de._airy_core(grid, rhs, th_b, dth_b, D)
+    tk, _ = de_linear_theory._airy_core(grid, rhs, th_b, dth_b, K)
+    td, _ = de_linear_theory._airy_core(grid, rhs, th_b, dth_b, D)
     assert _rel(tk, td) < 1e-12 if grid.n_r <= 8 else _rel(tk, td) < 1e-11
 
     def airy_residual(t):
@@ -60,8 +63,8 @@ def test_navier_pair_blocks_invert_the_linear_collocation_operator(shape, clamp,
     bordered by the rigid-motion multipliers, are the exact inverse of the collocation system."""
     grid = asj.DiskGrid(*shape)
     B, p0 = 1.7, 1.3
-    xi = de._vec(grid.xi)
-    P_fn = lambda H: de._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
+    xi = de_modes._vec(grid.xi)
+    P_fn = lambda H: de_linear_theory._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
     mask = np.full(grid.n_theta, clamp)
     tfn = lambda F: jnp.zeros((grid.n_theta, 2))  # noqa: E731
     rng = np.random.default_rng(1)
@@ -83,12 +86,12 @@ def test_navier_blocks_with_a_rim_cable_invert_the_linear_collocation_operator(c
     rows of the blocks, which stay the exact inverse of the (linear) collocation system."""
     grid = asj.DiskGrid(8, 16)
     B, p0, gam = 1.7, 1.3, 0.7
-    xi = de._vec(grid.xi)
-    P_fn = lambda H: de._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
+    xi = de_modes._vec(grid.xi)
+    P_fn = lambda H: de_linear_theory._linear_stress_from_grad(H - jnp.eye(2), 0.0, 0.0, B, p0)  # noqa: E731
     mask = np.full(grid.n_theta, clamp)
     tfn = lambda F: jnp.zeros((grid.n_theta, 2))  # noqa: E731
     gamma = jnp.full(grid.n_theta, gam)
-    lin_cable = lambda w_b: jax.jvp(lambda v: de.cable_force(grid, v, gamma), (xi[0],), (w_b - xi[0],))[1]  # noqa: E731
+    lin_cable = lambda w_b: jax.jvp(lambda v: de_cable_force.cable_force(grid, v, gamma), (xi[0],), (w_b - xi[0],))[1]  # noqa: E731
     rng = np.random.default_rng(2)
     u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
     u = u - grid.nyquist(u)  # the θ-Nyquist mode of the rim has no θ-derivative: the cable cannot see it

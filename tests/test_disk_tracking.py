@@ -9,7 +9,8 @@ from helpers import assert_grad_matches_central_fd, disk_metric_with_max_mu
 
 import activesolid_jax as asj
 import activesolid_jax._dynamics.dynamics as _dynamics
-from activesolid_jax.disk._equilibrium import _tracking_preconditioner, _tracking_rate, _vec
+from activesolid_jax.disk._tracking import _tracking_preconditioner, _tracking_rate
+from activesolid_jax.disk._modes import _vec
 from activesolid_jax._dynamics.examples import convergent_extension
 
 GRID = asj.DiskGrid(8, 16)

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
-from activesolid_jax._inference.inference import ObservedTracks, TrackInference, _invert
+from activesolid_jax._inference.track_fit import TrackInference
+from activesolid_jax._inference.labels import _invert
+from activesolid_jax._inference.observed import ObservedTracks
 
 
 # ---------------------------------------------------------------- readers and units
@@ -188,7 +190,8 @@ def _piv_twin(fine, basis_fine, p_true, *, n_side, n_frames, noise_level, seed):
     points, irregular frame times, the velocity ``∂_t w`` at the labels under each point,
     20% of the valid vectors masked (and, on the disk, the points outside the tissue),
     Gaussian noise on each component of `noise_level` times the velocity RMS."""
-    from activesolid_jax._inference.inference import ObservedVelocities, _invert_map
+    from activesolid_jax._inference.labels import _invert_map
+    from activesolid_jax._inference.observed import ObservedVelocities
 
     rng = np.random.default_rng(seed)
     T = basis_fine.t_span[1]
@@ -297,7 +300,7 @@ def test_map_velocity_matches_central_differences_in_time(mechanics):
 
 def test_piv_units_and_bad_piv_data():
     """PIV in µm and minutes becomes simulation units once; bad arrays get named errors."""
-    from activesolid_jax._inference.inference import ObservedVelocities
+    from activesolid_jax._inference.observed import ObservedVelocities
 
     x, y, t = np.array([0.0, 30.0]), np.array([0.0, 15.0, 30.0]), np.array([10.0, 20.0, 40.0])
     u = np.full((3, 3, 2), 1.5)  # µm/min

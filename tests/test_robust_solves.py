@@ -126,7 +126,7 @@ def test_disk_descent_for_conservative_rims(rim):
 def test_disk_descent_only_for_conservative_rims():
     """A blended clamp and an anisotropic follower load have no energy: they keep the
     globalised Newton solve alone (the field says so)."""
-    from activesolid_jax.disk._equilibrium import _CONSERVATIVE
+    from activesolid_jax.disk._descent import _CONSERVATIVE
 
     def _descent_kind(rim):
         kind = rim.descent_kind()

@@ -1,1 +1,3 @@
-"""Core: grids and maps (the domain interface), geometry, stress, validation, solutions and the shared solvers."""
+"""Core: grids and maps (the domain interface), geometry, stress, validation, solutions and the
+shared solvers.
+"""

@@ -30,7 +30,8 @@ import dataclasses
 
 import numpy as np
 
-from .observations import Outline, Tracks, points_in_polygon
+from .observations import Tracks
+from .outlines import Outline, points_in_polygon
 
 
 @dataclasses.dataclass(frozen=True)

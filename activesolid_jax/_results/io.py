@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .atomic import atomic_path
-from .._dynamics.dynamics import Fields, Trajectory
+from .._dynamics.dynamics import Fields
+from .._dynamics.runs import Trajectory
 from .._core.domain import grid_from_metadata
 
 

@@ -436,7 +436,7 @@ def disk_lattice_labels(embedding, n_cells: int):
     Newton on the spectral interpolant of the map. Returns ``(labels (C, 2), ring (B,))``."""
     from scipy.spatial import cKDTree
 
-    from .._inference.inference import _invert_map
+    from .._inference.labels import _invert_map
 
     grid = embedding.grid
     th_f = np.linspace(0, 2 * np.pi, 16 * grid.n_theta, endpoint=False)

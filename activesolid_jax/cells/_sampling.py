@@ -28,7 +28,7 @@ def isothermal_lattice_labels(embedding, nx: int, ny: int) -> tuple[np.ndarray, 
     :func:`triangular_lattice_labels` in the unit square and ``P1, P2`` the map's periods.
     Near-equilateral when ``ny ≈ (2/√3) nx |P2|/|P1|``. Each label is found by Newton on the
     spectral interpolant of the map; returns ``(labels (nx·ny, 2), period (L, L))``."""
-    from .._inference.inference import _invert_map
+    from .._inference.labels import _invert_map
 
     L = float(embedding.grid.length)
     u, _ = triangular_lattice_labels(nx, ny, period=(1.0, 1.0))

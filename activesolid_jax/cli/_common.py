@@ -1,4 +1,6 @@
-"""What every command shares: the output folder, the config and its grid, model and options, provenance."""
+"""What every command shares: the output folder, the config and its grid, model and options,
+provenance.
+"""
 
 from __future__ import annotations
 

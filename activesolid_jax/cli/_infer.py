@@ -1,4 +1,6 @@
-"""``activesolid infer CONFIG``: fit the tension dynamics to observed tracks or PIV (steps in ``_infer_steps``)."""
+"""``activesolid infer CONFIG``: fit the tension dynamics to observed tracks or PIV (steps in
+``_infer_steps``).
+"""
 
 from __future__ import annotations
 

@@ -194,7 +194,7 @@ def _screen_piv_window(data, grid, shape, verts, units, origin, d):
     place from its starting point.
     Returns ``(data, n_dropped, description)``."""
     import activesolid_jax as asj
-    from activesolid_jax._inference.observations import points_in_polygon
+    from activesolid_jax._inference.outlines import points_in_polygon
 
     pts, mask = np.asarray(data.points), np.asarray(data.mask).copy()
     if grid.n_rims == 0:

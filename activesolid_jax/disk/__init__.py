@@ -11,19 +11,9 @@ from ._beltrami import (
 )
 from ._domain import DiskDomain as DiskDomain
 from ._options import DiskOptions as DiskOptions
-from ._equilibrium import (
-    AbstractBoundary as AbstractBoundary,
-    Clamped as Clamped,
-    DiskEquilibriumSolution as DiskEquilibriumSolution,
-    DiskLinearSolution as DiskLinearSolution,
-    Free as Free,
-    Mixed as Mixed,
-    StressTraction as StressTraction,
-    Traction as Traction,
-    airy_disk as airy_disk,
-    conformal_isogonal_decomposition as conformal_isogonal_decomposition,
-    linear_stress as linear_stress,
-)
+from ._equilibrium import AbstractBoundary as AbstractBoundary, Clamped as Clamped, Free as Free, Mixed as Mixed, StressTraction as StressTraction, Traction as Traction
+from ._linear_theory import airy_disk as airy_disk, conformal_isogonal_decomposition as conformal_isogonal_decomposition, linear_stress as linear_stress
+from ._solutions import DiskEquilibriumSolution as DiskEquilibriumSolution, DiskLinearSolution as DiskLinearSolution
 from ._grid import DiskGrid as DiskGrid, DiskMap as DiskMap
 from ._riemann import OutlineMap as OutlineMap, riemann_map as riemann_map
 from ._modes import (

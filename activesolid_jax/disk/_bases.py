@@ -1,4 +1,6 @@
-"""Rate basis of the disk: Zernike polynomials (see ``activesolid_jax._dynamics.bases`` for the basis interface)."""
+"""Rate basis of the disk: Zernike polynomials (see ``activesolid_jax._dynamics.bases`` for the
+basis interface).
+"""
 
 from __future__ import annotations
 

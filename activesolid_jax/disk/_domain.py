@@ -8,8 +8,10 @@ import jax.numpy as jnp
 from .._core.domain import AbstractDomain, AbstractTracker, register_domain
 from .._errors import check_converged
 from ._beltrami import disk_beltrami_flow, disk_isothermal_coordinates
-from ._equilibrium import (AbstractBoundary, Clamped, Free, _fields_from_w, _tracking_preconditioner, _tracking_rate, _vec, boundary_at,
-                           disk_equilibrium, linear_disk_equilibrium)
+from ._equilibrium import AbstractBoundary, Clamped, Free, boundary_at, disk_equilibrium
+from ._tracking import _fields_from_w, _tracking_preconditioner, _tracking_rate
+from ._linear_theory import linear_disk_equilibrium
+from ._modes import _vec
 from ._grid import DiskGrid, DiskMap
 from ._options import DiskOptions
 

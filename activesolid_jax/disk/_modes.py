@@ -225,7 +225,6 @@ class KrylovCollocation(AbstractDiskSolver):
         return tolerance("disk_krylov_rtol", dtype)
 
 
-
 class DenseCollocation(AbstractDiskSolver):
     """Dense spectral collocation: every system assembled and LU-factored (lineax ``LU``).
 
@@ -398,3 +397,8 @@ class NavierPreconditioner(eqx.Module):
         else:
             lam = gauge
         return w, lam.astype(gauge.dtype)
+
+
+def _vec(c):
+    """A complex field as its real Cartesian components ``(..., 2)``."""
+    return jnp.stack([jnp.real(c), jnp.imag(c)], -1)

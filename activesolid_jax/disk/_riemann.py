@@ -33,7 +33,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Complex, Float
 
-from .._inference.observations import DataError, self_intersection
+from .._inference.observations import DataError
+from .._inference.outlines import self_intersection
 from ._beltrami import disk_isothermal_coordinates
 from ._grid import DiskGrid
 

@@ -7,7 +7,7 @@ from ._beltrami import tube_isothermal as tube_isothermal
 from ._domain import TubeDomain as TubeDomain
 from ._grid import TubeGrid as TubeGrid, TubeMap as TubeMap
 from ._options import TubeOptions as TubeOptions
-from ._equilibrium import TubeEquilibriumSolution as TubeEquilibriumSolution
+from ._solutions import TubeEquilibriumSolution as TubeEquilibriumSolution
 from ._rims import (
     AbstractRim as AbstractRim,
     Clamped as Clamped,

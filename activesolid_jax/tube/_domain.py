@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from .._core.domain import AbstractDomain, register_domain
 from ._beltrami import tube_beltrami_flow, tube_isothermal
-from ._equilibrium import tube_equilibrium, tube_refine
+from ._equilibrium import tube_equilibrium
+from ._refine import tube_refine
 from ._grid import TubeGrid
 from ._linear import tube_linear_equilibrium
 from ._options import TubeOptions
 from ._rims import Clamped, Free, holds_ring
-
 
 
 class TubeDomain(AbstractDomain):

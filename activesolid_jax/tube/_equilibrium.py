@@ -43,9 +43,7 @@ from .._errors import ConvergenceError, check_converged
 from .._core.geometry import det2
 from .._core.krylov import FloorGMRES
 from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
-from .._core.resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
-from .._rims.diagnosis import CREASE_CALIBRATED_N_R
-from .._core.solutions import EquilibriumSolution
+from .._core.resolution import default_resolution_tol, report_resolution, spectral_tail
 from .._core.stress import Material, first_piola, pressure_balance_scale
 from .._core.tolerances import tolerance
 from .._core.validate import all_concrete, is_concrete
@@ -53,40 +51,7 @@ from ._beltrami import tube_isothermal, tube_natural_start
 from ._grid import TubeGrid, TubeMap
 from ._rims import Free, check_distinct_rings, resolve_rims
 from .._rims.cable import bending_ladder, periodic_rim_energy, scale_bending
-
-
-class TubeEquilibriumSolution(EquilibriumSolution):
-    """The force balance on the tube (:func:`equilibrium`): the fields of
-    :class:`EquilibriumSolution`, `boundary_residual` (the rim-row error in the units of
-    `residual`) and `multipliers` (the two translation multipliers ``λ``, the net force that
-    truncation leaves on a tube with no clamp; zero in the continuum, part of `resolution`).
-    ``w.period`` is the physical circumference. With ``TubeOptions(refine=True)``,
-    `refinement` lists the grids as ``(n_s, n_theta, resolution, converged)`` and
-    `refinement_stop` says why it stopped ("resolved", "stalled", "grid limit", "finer grid
-    failed": the finest converged solution, "cannot converge": the diagnosis says no grid
-    resolves it, or "not converged"); the solution lives on its grid (``w.grid``). An
-    unresolved or failed eager solve carries `diagnosis`, the
-    :class:`~activesolid_jax._rims.diagnosis.RimDiagnosis` of a free rim that crosses itself, else of the
-    free rim with the smaller surface-stability margin (:mod:`activesolid_jax.tube._diagnosis`);
-    None otherwise."""
-
-    w: TubeMap
-    stress: jnp.ndarray
-    pressure: jnp.ndarray
-    total_stress: jnp.ndarray
-    density: jnp.ndarray
-    residual: jnp.ndarray
-    result: optx.RESULTS
-    num_steps: jnp.ndarray
-    descent_steps: jnp.ndarray
-    resolution: jnp.ndarray
-    resolution_tol: float = eqx.field(static=True)
-    residual_tol: float = eqx.field(static=True)
-    boundary_residual: jnp.ndarray
-    multipliers: jnp.ndarray
-    refinement: tuple | None = eqx.field(static=True, default=None)
-    refinement_stop: str | None = eqx.field(static=True, default=None)
-    diagnosis: object = None
+from ._solutions import TubeEquilibriumSolution
 
 
 class _RimData(eqx.Module):
@@ -608,98 +573,3 @@ def _diagnose(grid, mat, rims, out, converged):
         return diagnose_tube(grid, mat, rims, out, converged=converged)
     except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # a folded iterate's moduli can be NaN
         return None
-
-
-def _check_refinable_rims(rims):
-    """Rim data given as arrays of one grid's nodes cannot follow the grid."""
-    for k, r in enumerate(rims):
-        for name, v in vars(r).items():
-            if v is not None and not callable(v) and np.ndim(v) >= 1:
-                raise ValueError(f"`refine=True`: give rim {k}'s `{name}` as a number or a callable of ξ1, so "
-                                 "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
-
-
-def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, resolution_tol=None,
-                require_resolved: bool = False, **kwargs) -> TubeEquilibriumSolution:
-    """``TubeOptions(refine=True)`` (its docstring): the force balance on doubled grids."""
-    import dataclasses
-    import warnings
-
-    from .._core.resolution import ResolutionWarning
-
-    if not all_concrete(*(x for x in (g, density) if not callable(x))):
-        raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")
-    _check_refinable_rims(options.rims)
-    max_ns, max_nt = options.max_grid
-    if grid.n_s > max_ns or grid.n_theta > max_nt:
-        raise ValueError(f"TubeOptions: `max_grid` {options.max_grid} is smaller than the grid "
-                         f"({grid.n_s}, {grid.n_theta})")
-    dense = options.solver == "dense"
-    steps, current, init, stop = [], grid, None, None
-    g_cur = g(grid.xi) if callable(g) else jnp.asarray(g)
-    d_cur = density(grid.xi) if callable(density) else density
-
-    best = None  # the finest converged solution so far
-    creased_before = False
-    while True:
-        last = 2 * current.n_s > max_ns or 2 * current.n_theta > max_nt
-        fine = None if last else TubeGrid(2 * current.n_s, 2 * current.n_theta, current.circumference,
-                                          current.length)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ResolutionWarning)
-            try:
-                sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur, throw=False,
-                                       resolution_tol=resolution_tol, initial=init, **kwargs)
-                if init is not None and not bool(sol.converged):
-                    # no root near the interpolated coarse one (on strongly anisotropic patterns the
-                    # coarse root can be an artefact of the coarse grid): this grid's own start
-                    sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur,
-                                           throw=False, resolution_tol=resolution_tol, **kwargs)
-            except ConvergenceError:  # the reference folds on this grid: a finer one may resolve it
-                if last and best is None:
-                    raise
-                sol = None
-        conv = sol is not None and bool(sol.converged)
-        res = float(sol.resolution) if sol is not None else float("inf")
-        d = sol.diagnosis if sol is not None else None
-        # as on the disk: a crease verdict from the margin or the curvature alone is confirmed
-        # on the next doubling (it stops there if that grid says so too and the estimate fell
-        # by less than 10×); a self-overlapping rim stops at once
-        confirmed = bool(steps) and creased_before and res > 0.1 * steps[-1][2]
-        creased_before = d is not None and d.creased
-        steps.append((current.n_s, current.n_theta, res, conv))
-        if conv:
-            best = sol
-        if conv and bool(sol.resolved):
-            stop = "resolved"
-        elif conv and d is not None and d.refinement_cannot_converge and (
-                not d.creased or bool(d.self_overlap) or confirmed):
-            stop = "cannot converge"
-        elif not conv and best is None and d is not None and d.creased and (
-                current.n_s >= CREASE_CALIBRATED_N_R or confirmed or last):
-            stop = "cannot converge"  # the last iterate's rim crosses itself: no equilibrium to refine
-        elif conv and len(steps) > 1 and steps[-2][3] and steps[-1][2] > 0.5 * steps[-2][2]:
-            stop = "stalled"
-        elif last:
-            stop = "grid limit" if conv else ("finer grid failed" if best is not None else "not converged")
-        else:  # the next grid: from the interpolated solution, or its own start after a failure
-            init = (TubeMap(fine, sol.w.period, interpolate_field(current, fine, sol.w.periodic)) if conv else None)
-            g_cur = g(fine.xi) if callable(g) else interpolate_field(current, fine, g_cur)
-            d_cur = density(fine.xi) if callable(density) else interpolate_field(current, fine, d_cur)
-            current = fine
-            continue
-        break
-    if not conv and best is not None:  # a finer grid failed: keep the finest converged solution
-        sol = best
-        current = best.w.grid
-    sol = dataclasses.replace(sol, refinement=tuple(steps), refinement_stop=stop)
-    if throw and not bool(sol.converged):
-        seq = ", ".join(f"{ns}×{nt}" for ns, nt, _, _ in steps)
-        d = sol.diagnosis
-        why = d.message() if d is not None and d.creased else "raise `max_steps` or `max_grid`, or check the rim data"
-        check_converged(sol, False, "equilibrium (refine=True): Newton force balance on the tube did not converge "
-                        f"on the grids {seq}; {why}",
-                        lambda: f"residual={float(sol.residual):.3e}, steps={int(sol.num_steps)}")
-    tol = float(default_resolution_tol(sol.residual.dtype) if resolution_tol is None else resolution_tol)
-    report_resolution("equilibrium", current, sol.converged, sol.resolution, tol, require_resolved, sol.diagnosis)
-    return sol

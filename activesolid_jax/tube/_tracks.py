@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._inference.inference import ObservedTracks
+from .._inference.observed import ObservedTracks
 from .._inference.observations import DataError
 
 
