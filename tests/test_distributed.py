@@ -145,6 +145,25 @@ def test_foreign_and_unwritable_stores_and_a_dead_scheduler_are_refused_before_a
         asj.connect("local:two")
 
 
+def test_a_driver_stopped_while_it_creates_the_store_leaves_no_half_written_store(client, tmp_path, monkeypatch):
+    """The store is built beside its path and renamed into place: a reader (the CI's poll of a
+    running sweep once read a store whose array metadata were not all written) or a rerun sees
+    no store or a whole one."""
+    from activesolid_jax._distributed import distributed as dist
+
+    def stopped(*a, **k):
+        raise KeyboardInterrupt
+
+    store = tmp_path / "s.zarr"
+    with monkeypatch.context() as m:
+        m.setattr(dist.os, "rename", stopped)
+        with pytest.raises(KeyboardInterrupt):
+            asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    assert list(tmp_path.iterdir()) == []  # neither the store nor its building folder
+    ds = asj.sweep(quick_observables, PARAMS, client=client, store=str(store), chunk_size=3, progress=False)
+    assert ds.attrs["chunks_run"] == 4 and sorted(p.name for p in tmp_path.iterdir()) == ["s.zarr"]
+
+
 def test_scheduler_addresses_are_parsed_strictly_within_a_second():
     """`localhost:PORT` is an address (it once read as `local:N`, which would start PORT
     workers); a spec that is neither 'local:N' nor an address is a one-line error naming

@@ -33,8 +33,10 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import sys
 import time as _time
+import uuid
 import warnings
 from collections.abc import Callable, Mapping
 
@@ -177,8 +179,22 @@ def _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spe
     # zarr format 2: its fixed-width unicode (the `error` messages) has a specification (v3 has none yet)
     # consolidated metadata: `xr.open_zarr(store)` reads it without a warning (the region writes
     # that follow change data only, never metadata)
-    xr.Dataset(data, coords=coords, attrs=attrs).to_zarr(store, mode="w-", compute=False, consolidated=True,
-                                                         zarr_format=2)
+    # built in a sibling folder and renamed into place: a reader (or a rerun after a kill) sees
+    # either no store or a whole one, never the metadata half-written
+    tmp = f"{store.rstrip(os.sep)}.creating-{uuid.uuid4().hex[:12]}"
+    try:
+        xr.Dataset(data, coords=coords, attrs=attrs).to_zarr(tmp, mode="w-", compute=False, consolidated=True,
+                                                             zarr_format=2)
+        try:
+            os.rename(tmp, store)
+        except OSError:
+            if not os.path.exists(store):
+                raise
+            # another driver created it first: open theirs (checked against this sweep's digest)
+            return _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape,
+                                   dims_of)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return np.zeros(n_chunks, dtype=bool)
 
 
