@@ -131,6 +131,7 @@ from ._core.statics import (
 )
 from ._core.stress import (
     LinearEOS as LinearEOS,
+    Material as Material,
     airy_stress as airy_stress,
     cauchy_stress as cauchy_stress,
     physical_density as physical_density,

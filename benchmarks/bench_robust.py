@@ -46,6 +46,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 import activesolid_jax as asj  # noqa: E402
 from activesolid_jax.disk._equilibrium import disk_equilibrium  # noqa: E402  (the `initial` option)
+from activesolid_jax._core.tolerances import SolveControls  # noqa: E402
+
+B2, QUIET = asj.Material(bulk_modulus=2.0), SolveControls(throw=False)
 from helpers import (independent_force_residual, plane_wave_disk_metric, polynomial_tube_metric,  # noqa: E402
                      random_disk_metric, random_torus_metric, random_tube_metric)
 
@@ -353,7 +356,7 @@ def run_tube_axial_ramps(n, amps=(0.1, 0.2, 0.3, 0.45, 0.6)):
     around and the other stretched. Prints, per amplitude, whether it converged, the estimate,
     |P|, each rim's hoop stress σ_tt/p (mean over the rim; uniform here) and smallest margin."""
     from activesolid_jax._rims.diagnosis import _moduli
-    from activesolid_jax._core.stress import Material
+    from activesolid_jax._core.stress import MaterialField
     from activesolid_jax.tube._diagnosis import rim_stats
 
     grid = make_grid("tube", n)
@@ -367,7 +370,7 @@ def run_tube_axial_ramps(n, amps=(0.1, 0.2, 0.3, 0.45, 0.6)):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
-            mat = Material.from_arguments(grid, g, 1.0, 2.0)
+            mat = MaterialField.from_arguments(grid, g, 1.0, 2.0)
             A = np.asarray(_moduli(e.w.jacobian(), mat.g, jnp.ones(grid.shape), mat.eos, jnp.asarray(mat.p0)))
             rims = []
             for r in (0, 1):
@@ -384,7 +387,7 @@ def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
     rims, the strongest hoop compression, the smallest Lopatinskii margin and the largest
     curvature × |P|/2π, and whether it crosses itself (:func:`activesolid_jax.tube._diagnosis.rim_stats`)."""
     from activesolid_jax._core.geometry import beltrami_coefficient, det2, metric_from_beltrami
-    from activesolid_jax._core.stress import Material
+    from activesolid_jax._core.stress import MaterialField
     from activesolid_jax._rims.diagnosis import _moduli
     from activesolid_jax.tube._diagnosis import rim_stats
     from activesolid_jax.tube._equilibrium import tube_equilibrium
@@ -404,10 +407,10 @@ def run_tube_continuation(n, cases, ds0=0.25, ds_min=1 / 64):
             gs = metric_from_beltrami(t * mu, scale ** t)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                e = tube_equilibrium(grid, gs, bulk_modulus=2.0, throw=False, fallback=False,
+                e = tube_equilibrium(grid, gs, B2, None, SolveControls(throw=False, fallback=False),
                                      initial=None if prev is None else prev.w)
             if bool(e.converged):
-                mat = Material.from_arguments(grid, gs, 1.0, 2.0)
+                mat = MaterialField.from_arguments(grid, gs, 1.0, 2.0)
                 A = np.asarray(_moduli(e.w.jacobian(), mat.g, jnp.broadcast_to(mat.density, grid.shape), mat.eos, mat.p0))
                 rows = []
                 for r in (0, 1):  # both rims, whichever the diagnosis picks
@@ -478,7 +481,7 @@ def run_cable_threshold(n, count, levels, gammas, start=0, max_grid=(128, 256), 
                     if e.refinement_stop == "resolved" and len(steps) >= 2:
                         prev = asj.DiskGrid(steps[-2][0], steps[-2][1])
                         start_w = e.w.interpolate(prev.xi.ravel()).reshape(prev.shape)
-                        ep = disk_equilibrium(prev, g, bulk_modulus=2.0, throw=False, boundary=bc, initial=start_w)
+                        ep = disk_equilibrium(prev, g, B2, asj.DiskOptions(boundary=bc), QUIET, initial=start_w)
                         if bool(ep.converged):
                             two = float(jnp.max(jnp.abs(ep.w.values - start_w)) / jnp.max(jnp.abs(e.w.values)))
                 ok = (e.refinement_stop == "resolved" and (len(steps) < 2 or (two <= 10 * steps[-2][2]
@@ -528,7 +531,7 @@ def run_cable_two_grid(n, levels, gammas, cases, kind="line_tension"):
                     if bool(ec.resolved):
                         return True, f"resolved on {n}×{2 * n} ({float(ec.resolution):.0e})"
                     start_w = ec.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
-                    ef = disk_equilibrium(fine, gf, bulk_modulus=2.0, throw=False, boundary=bc, initial=start_w)
+                    ef = disk_equilibrium(fine, gf, B2, asj.DiskOptions(boundary=bc), QUIET, initial=start_w)
                     if not bool(ef.converged):
                         return False, "fine not converged"
                     wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
@@ -579,8 +582,8 @@ def run_verdict_check(n, count, levels, start=0, max_grid=(128, 256)):
                 while 2 * grid.n_r <= max_grid[0]:
                     fine = asj.DiskGrid(2 * grid.n_r, 2 * grid.n_theta)
                     start_w = e.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
-                    e = disk_equilibrium(fine, plane_wave_disk_metric(fine, seed, mm, lam), bulk_modulus=2.0,
-                                         throw=False, initial=start_w)
+                    e = disk_equilibrium(fine, plane_wave_disk_metric(fine, seed, mm, lam), B2, None, QUIET,
+                                         initial=start_w)
                     grid = fine
                     ests.append(float(e.resolution) if bool(e.converged) else float("nan"))
                     if not bool(e.converged):

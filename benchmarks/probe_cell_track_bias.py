@@ -36,7 +36,7 @@ for name, pos, sel in (("cells", c, slice(None)), ("control", z, slice(None)), (
             zz = z[:, k] + resid[:, 0] + 1j * resid[:, 1]
             pos[:, k] = zz
     data = asj.ObservedTracks.from_arrays(times[sel], pos[:, sel], mask[:, sel])
-    inf = asj.TrackInference(grid, basis, data, noise=1e-3 * disp, mechanics=True, bulk_modulus=2.0)
+    inf = asj.TrackInference(grid, basis, data, noise=1e-3 * disp, mechanics=True, material=asj.Material(bulk_modulus=2.0))
     res = inf.fit(max_iter=50)
     err = float(jnp.sqrt(basis.amplitude(jnp.asarray(res.params) - p) / basis.amplitude(jnp.asarray(p))))
     print(name, "err", f"{err:.3%}", "params", np.asarray(res.params).ravel(), flush=True)

@@ -12,7 +12,7 @@ mask = np.ones(c.shape, bool)
 disp = np.sqrt(np.mean(np.abs(z[:, 1:] - z[:, :1])**2))
 for gam in [float(x) for x in sys.argv[2:]]:
     data = asj.ObservedTracks.from_arrays(times, c, mask)
-    inf = asj.TrackInference(grid, basis, data, noise=1e-3 * disp, mechanics=True, bulk_modulus=2.0, gamma_t1=gam)
+    inf = asj.TrackInference(grid, basis, data, noise=1e-3 * disp, mechanics=True, material=asj.Material(bulk_modulus=2.0), gamma_t1=gam)
     t0 = time.time()
     res = inf.fit(max_iter=50)
     err = float(jnp.sqrt(basis.amplitude(jnp.asarray(res.params) - p) / basis.amplitude(jnp.asarray(p))))

@@ -25,7 +25,7 @@ for k in range(c.shape[1]):
 print("labels range", np.abs(z[:, 0]).max(), "mean pos", z[:, 0].mean())
 for name, pos in [(f"z + {sc} (affine - z)", z + sc * (aff - z)) for sc in (0.0, 0.5, 2.0)] + [("affine, translation only", z + (aff - z).mean(0))]:
     data = asj.ObservedTracks.from_arrays(times, pos, mask)
-    inf = asj.TrackInference(grid, basis, data, noise=1e-3 * disp, mechanics=True, bulk_modulus=2.0)
+    inf = asj.TrackInference(grid, basis, data, noise=1e-3 * disp, mechanics=True, material=asj.Material(bulk_modulus=2.0))
     res = inf.fit(max_iter=50)
     err = float(jnp.sqrt(basis.amplitude(jnp.asarray(res.params) - p) / basis.amplitude(jnp.asarray(p))))
     print(name, f"{err:.3%}")

@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import activesolid_jax as asj  # noqa: E402
 import activesolid_jax.disk._equilibrium as eqm  # noqa: E402
+from activesolid_jax._core.tolerances import SolveControls  # noqa: E402
 from activesolid_jax.disk import _cable_force as eqm_cable_force
 from bench_robust import _draws  # noqa: E402
 from helpers import plane_wave_disk_metric  # noqa: E402
@@ -63,8 +64,9 @@ def main():
     t0 = time.perf_counter()
     grid, w = asj.DiskGrid(32, 64), None
     for s in np.linspace(1.0 / a.steps, 1.0, a.steps):
-        e = eqm.disk_equilibrium(grid, plane_wave_disk_metric(grid, seed, s * mm, s * lam), bulk_modulus=2.0,
-                                 throw=False, boundary=bc, initial=w)
+        e = eqm.disk_equilibrium(grid, plane_wave_disk_metric(grid, seed, s * mm, s * lam),
+                                 asj.Material(bulk_modulus=2.0), asj.DiskOptions(boundary=bc),
+                                 SolveControls(throw=False), initial=w)
         print(f"  s {s:.2f}: converged {bool(e.converged)}, estimate {float(e.resolution):.1e}", flush=True)
         if not bool(e.converged):
             print(f"case {a.level} {a.case} (max|μ| {mm:.2f}): the continuation fails at s = {s:.2f}")
@@ -80,8 +82,8 @@ def main():
             break
         fine = asj.DiskGrid(2 * prev.w.grid.n_r, 2 * prev.w.grid.n_theta)
         start = prev.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
-        ef = eqm.disk_equilibrium(fine, plane_wave_disk_metric(fine, seed, mm, lam), bulk_modulus=2.0, throw=False,
-                                  boundary=bc, initial=start)
+        ef = eqm.disk_equilibrium(fine, plane_wave_disk_metric(fine, seed, mm, lam), asj.Material(bulk_modulus=2.0),
+                                  asj.DiskOptions(boundary=bc), SolveControls(throw=False), initial=start)
         if not bool(ef.converged):
             print(f"  {fine.n_r}×{fine.n_theta}: not converged")
             break

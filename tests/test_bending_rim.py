@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import activesolid_jax as asj
+from activesolid_jax._core.tolerances import SolveControls
 from activesolid_jax._rims.cable import RimCable
 from activesolid_jax.disk import _equilibrium as de
 from activesolid_jax.disk import _cable_force as de_cable_force
@@ -162,7 +163,8 @@ def test_bending_regularises_a_crease_that_the_bare_rim_cannot_resolve():
         ec = asj.equilibrium(grid, gc, bulk_modulus=2.0, throw=False, options=asj.DiskOptions(boundary=bc))
         assert bool(ec.converged)
         start = ec.w.interpolate(fine.xi.ravel()).reshape(fine.shape)
-        ef = de.disk_equilibrium(fine, gf, bulk_modulus=2.0, throw=False, boundary=bc, initial=start)
+        ef = de.disk_equilibrium(fine, gf, asj.Material(bulk_modulus=2.0), asj.DiskOptions(boundary=bc),
+                                 SolveControls(throw=False), initial=start)
     assert bool(ef.converged)
     wf = ef.w.interpolate(grid.xi.ravel()).reshape(grid.shape)
     two = float(jnp.max(jnp.abs(ec.w.values - wf)) / jnp.max(jnp.abs(ef.w.values)))

@@ -163,9 +163,9 @@ def test_disk_cells_bad_input(grid, tissue):
     with pytest.raises(ValueError, match="`initial` folds"):
         cells.disk_cell_equilibrium(til, tissue.tensions, n0=tissue.n0, initial=r0, bulk_modulus=2.0)
     with pytest.raises(ValueError, match="`rim` must be 'free' or 'clamped'"):
-        cells.equilibrium(tissue, rim="hinged")
+        cells.equilibrium(tissue, bulk_modulus=2.0, rim="hinged")
     with pytest.raises(ValueError, match="`rim_position` must be"):
-        cells.equilibrium(tissue, rim="clamped", rim_position=jnp.zeros(5, complex))
+        cells.equilibrium(tissue, bulk_modulus=2.0, rim="clamped", rim_position=jnp.zeros(5, complex))
     with pytest.raises(ValueError, match="`rim_tension` must be positive"):
         cells.Tissue.from_metric(grid, _metric, n_cells=60, rim_tension=-1.0)
     with pytest.raises(ValueError, match="`rim_tension` applies"):

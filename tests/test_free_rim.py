@@ -104,7 +104,7 @@ def test_a_resolved_uniform_disk_has_a_healthy_diagnosis():
     g = _uniform(grid, 1.0)
     e = asj.equilibrium(grid, g, bulk_modulus=2.0)
     assert e.diagnosis is None  # resolved: nothing to diagnose
-    d = asj.diagnose_disk(grid, g, 1.0, asj.LinearEOS(2.0), 1.0, e)
+    d = asj.diagnose_disk(grid, g, asj.Material(bulk_modulus=2.0), e)
     assert np.max(np.abs(np.asarray(d.hoop))) < 1e-10 and not bool(d.self_overlap)
     assert 0.1 < d.lopatinskii_min <= 1.0 and float(d.acoustic_min) > 0
     assert abs(d.curvature_max - 1.0) < 1e-10 and not d.creased

@@ -200,12 +200,12 @@ def _axial_reference(ys):
     """The 1-D force balance of an axial metric g(ξ2), independently: the rims are free, so
     ``∂W/∂F e2 = 0`` at every ξ2 (a pointwise Newton for ``F e2`` given the period), and the
     period makes ``∫ ∂W/∂F11 dξ2 = 0`` (64-point Gauss–Legendre, secant)."""
-    from activesolid_jax._core.stress import LinearEOS, Material
+    from activesolid_jax._core.stress import LinearEOS, MaterialField
 
     eos = LinearEOS(jnp.asarray(2.0), jnp.asarray(1.0))
 
     def W(F, g):
-        return Material(g, jnp.asarray(1.0), eos, jnp.asarray(1.0)).energy_density(F)
+        return MaterialField(g, jnp.asarray(1.0), eos, jnp.asarray(1.0)).energy_density(F)
 
     @jax.jit
     def column(pc, gs):
@@ -280,9 +280,9 @@ def _homogeneous(rows, x0, a=None):
     """A homogeneous F = [[a, γ], [0, b]] of the uniform metric G0 (B = 2) with scalar
     conditions ``rows(P) = 0`` on its first Piola stress, by an independent Newton; `a` given
     when a ring holds it (then two conditions on (γ, b))."""
-    from activesolid_jax._core.stress import LinearEOS, Material
+    from activesolid_jax._core.stress import LinearEOS, MaterialField
 
-    mat = Material(jnp.asarray(G0), jnp.asarray(1.0), LinearEOS(jnp.asarray(2.0), jnp.asarray(1.0)), jnp.asarray(1.0))
+    mat = MaterialField(jnp.asarray(G0), jnp.asarray(1.0), LinearEOS(jnp.asarray(2.0), jnp.asarray(1.0)), jnp.asarray(1.0))
 
     def F_of(v):
         return jnp.array([[v[0] if a is None else a, v[-2]], [0.0, v[-1]]])
@@ -707,12 +707,12 @@ def test_rim_diagnosis_of_a_uniform_tube_and_the_periodic_self_overlap():
     g = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
     e = asj.equilibrium(grid, g, bulk_modulus=2.0)
     assert e.diagnosis is None  # resolved: nothing to diagnose
-    from activesolid_jax._core.stress import Material
+    from activesolid_jax._core.stress import MaterialField
 
-    d = diagnose_tube(grid, Material.from_arguments(grid, g, 1.0, 2.0), (tube.Free(), tube.Free()), e)
+    d = diagnose_tube(grid, MaterialField.from_arguments(grid, g, 1.0, 2.0), (tube.Free(), tube.Free()), e)
     disk = asj.DiskGrid(8, 16)
     gd = jnp.broadcast_to(jnp.eye(2), disk.shape + (2, 2))
-    dd = asj.diagnose_disk(disk, gd, 1.0, asj.LinearEOS(2.0), 1.0, asj.equilibrium(disk, gd, bulk_modulus=2.0))
+    dd = asj.diagnose_disk(disk, gd, asj.Material(bulk_modulus=2.0), asj.equilibrium(disk, gd, bulk_modulus=2.0))
     assert np.max(np.abs(np.asarray(d.hoop))) < 1e-10 and d.curvature_max < 1e-8 and not bool(d.self_overlap)
     assert d.lopatinskii_min == pytest.approx(dd.lopatinskii_min, rel=1e-10) and 0.1 < d.lopatinskii_min < 1
     assert not d.creased and float(d.acoustic_min) > 0 and d.rim in (0, 1)
@@ -768,9 +768,9 @@ def test_a_strongly_anisotropic_tube_between_two_rings_converges_from_the_ring_s
     g = random_tube_metric(grid, 1003, mm, lam_amp=lam)
     rims = (tube.Clamped(grid.circumference), tube.Clamped(grid.circumference, 1j * grid.length))
     from activesolid_jax.tube._equilibrium import _RimData, _core, _rim_data, _start
-    from activesolid_jax._core.stress import Material
+    from activesolid_jax._core.stress import MaterialField
 
-    mat = Material.from_arguments(grid, g, 1.0, 2.0)
+    mat = MaterialField.from_arguments(grid, g, 1.0, 2.0)
     rim = _rim_data(grid, rims, g.dtype)
     assert isinstance(rim, _RimData)
     h0, p = _start(grid, mat, rim, None)

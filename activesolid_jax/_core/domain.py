@@ -254,9 +254,10 @@ class AbstractDomain(abc.ABC):
         """The flow form ``∂̄_z ż = f`` (paper eq. beltrami_flow_Eulerian)."""
 
     @abc.abstractmethod
-    def equilibrium(self, grid, g, options, **common):
+    def equilibrium(self, grid, g, options, material, controls):
         """The nonlinear force balance (paper eqs. stress-metric-relation, div_sigma_tot): the
-        domain's final ``EquilibriumSolution``. `common` are the keywords of the front door."""
+        domain's final ``EquilibriumSolution``, for the :class:`Material` `material` and the
+        front door's solver keywords `controls` (:class:`SolveControls`)."""
 
     @abc.abstractmethod
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options, *, resolution_tol,

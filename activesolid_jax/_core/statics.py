@@ -5,8 +5,6 @@ stress-metric-relation, div_sigma_tot and Airy_linear; docs/theory.md §§1–3.
 
 from __future__ import annotations
 
-from typing import Callable
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -17,6 +15,8 @@ from .domain import AbstractGrid, AbstractMap, AbstractOptions, as_map, domain_o
 from .geometry import det2
 from .resolution import default_resolution_tol, report_resolution
 from .solutions import BeltramiSolution, EquilibriumSolution, LinearSolution
+from .stress import Material, gather_material
+from .tolerances import SolveControls
 from .validate import check_metric, is_concrete, sanitize_metric, trusted
 from .validate import front_door
 
@@ -143,11 +143,8 @@ def conformal_factor(grid: AbstractGrid, g: Float[Array, "*grid 2 2"], z=None) -
 def equilibrium(
     grid: AbstractGrid,
     g: Float[Array, "*grid 2 2"],
+    material: Material | None = None,
     *,
-    density: float | Float[Array, "*grid"] = 1.0,
-    bulk_modulus: float | Array | None = None,
-    p0: float | Array = 1.0,
-    eos: Callable | None = None,
     options: AbstractOptions | None = None,
     rtol: float | None = None,
     max_steps: int = 50,
@@ -155,7 +152,7 @@ def equilibrium(
     resolution_tol: float | None = None,
     require_resolved: bool = False,
     fallback: bool | None = None,
-    **unknown,
+    **keywords,
 ) -> EquilibriumSolution:
     """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus, the disk or the tube.
 
@@ -168,10 +165,12 @@ def equilibrium(
 
     - `grid`: a grid of any domain (:class:`PeriodicGrid`, :class:`DiskGrid`, :class:`TubeGrid`).
     - `g`: tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``, see module docs).
-    - `density`: cell density per unit ξ-area in units of ``n0`` (scalar or field).
-    - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))``.
-    - `p0`: reference pressure ``P(n0)``.
-    - `eos`: instead of `bulk_modulus`, any callable ``n ↦ P(n)``.
+    - `material`: the tissue's :class:`Material`: its equation of state (`bulk_modulus` ``B``
+      of ``P(n) = p0 (1 + B (n - 1))``, or an `eos` callable ``n ↦ P(n)``), the reference
+      pressure `p0` and the cell `density` per unit ξ-area in units of ``n0`` (scalar or
+      field). The keywords ``density=``, ``bulk_modulus=``, ``p0=`` and ``eos=`` are a
+      shorthand for the same object (``equilibrium(grid, g, bulk_modulus=2.0)`` is
+      ``equilibrium(grid, g, Material(bulk_modulus=2.0))``); give one form, not both.
     - `options`: the options object of the grid's domain (None: its defaults).
       :class:`TorusOptions`: `macro_deformation` imposes the macroscopic deformation gradient
       ``F̄`` (the periods are then fixed and ``mean_stress`` is the homogenised stress;
@@ -232,16 +231,16 @@ def equilibrium(
     check uses ``B_eff = P'(n̄)/p0`` at the mean density.
     """
     dom = domain_of(grid)
-    dom.reject_keywords("equilibrium", unknown)
-    return dom.equilibrium(grid, g, dom.check_options(options), density=density, bulk_modulus=bulk_modulus, p0=p0,
-                           eos=eos, rtol=rtol, max_steps=max_steps, throw=throw, resolution_tol=resolution_tol,
-                           require_resolved=require_resolved, fallback=fallback)
+    material = gather_material(material, keywords, "equilibrium")
+    dom.reject_keywords("equilibrium", keywords)
+    controls = SolveControls(rtol, max_steps, throw, resolution_tol, require_resolved, fallback)
+    return dom.equilibrium(grid, g, dom.check_options(options), material, controls)
 
 
 @front_door("linear_equilibrium")
-def linear_equilibrium(grid: AbstractGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *,
+def linear_equilibrium(grid: AbstractGrid, log_lambda, delta_n, material, *,
                        options: AbstractOptions | None = None, resolution_tol: float | None = None,
-                       require_resolved: bool = False, **unknown) -> LinearSolution:
+                       require_resolved: bool = False, **keywords) -> LinearSolution:
     """Linearised equilibrium (paper Sect. "Linearized theory"; corrections in docs/theory.md §2).
 
     On the torus (free periods) it solves the Airy biharmonic: ``u = e z + ∇θ`` with
@@ -251,9 +250,23 @@ def linear_equilibrium(grid: AbstractGrid, log_lambda, delta_n, bulk_modulus, p0
     (default ``"free"``; ``DiskOptions.solver`` picks the backend) and returns a
     :class:`DiskLinearSolution`. `options`: the options object of the grid's domain.
 
+    `material`: the :class:`Material` (its `bulk_modulus` ``B`` and `p0`; the linear theory
+    is the expansion about ``n = 1`` of the linear equation of state), or ``B`` itself as a
+    number (with ``p0=`` as a keyword, default 1). `log_lambda`, `delta_n`: the
+    perturbations ``log λ_g`` and ``δn`` (fields on the grid or scalars).
+
     `resolution_tol`, `require_resolved`: as in :func:`equilibrium` (a displacement the
     grid does not resolve warns, or raises with `require_resolved`)."""
     dom = domain_of(grid)
-    dom.reject_keywords("linear_equilibrium", unknown)
-    return dom.linear_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0, dom.check_options(options),
-                                  resolution_tol=resolution_tol, require_resolved=require_resolved)
+    if not isinstance(material, Material):  # the number B, with p0 as a keyword
+        material = gather_material(None, {"bulk_modulus": material, **{k: keywords.pop(k) for k in ("p0",)
+                                                                        if k in keywords}}, "linear_equilibrium")
+    dom.reject_keywords("linear_equilibrium", keywords)
+    if material.eos is not None or material.bulk_modulus is None:
+        raise ValueError("linear_equilibrium: the linear theory needs `material.bulk_modulus` (B of the linear "
+                         "equation of state), not an `eos` callable")
+    if not (isinstance(material.density, (int, float)) and float(material.density) == 1.0):
+        raise ValueError("linear_equilibrium: give the density perturbation as `delta_n`, not `material.density`")
+    return dom.linear_equilibrium(grid, log_lambda, delta_n, material.bulk_modulus, material.p0,
+                                  dom.check_options(options), resolution_tol=resolution_tol,
+                                  require_resolved=require_resolved)

@@ -189,9 +189,93 @@ def check_eos_stability(eos: Callable, p0, n_bar, free: bool, remedy: str):
     return B_eff
 
 
+def _concrete(x) -> np.ndarray | None:
+    """`x` as a NumPy array where it is concrete (not traced), else None."""
+    try:
+        return np.asarray(x)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError, TypeError):
+        return None
+
+
 class Material(eqx.Module):
+    """The tissue's constitutive constants: its equation of state, its reference pressure and
+    its cell density (paper eqs. stress-metric-relation, pressure_constitutive; docs/theory.md
+    §3.2). One object for every front door: :func:`equilibrium`, :func:`linear_equilibrium`,
+    :class:`ActiveSolid` (``material=``), :func:`activesolid_jax.cells.equilibrium` and
+    :func:`activesolid_jax.cells.simulate`, and the configuration's ``model`` section.
+
+    **Fields:**
+
+    - `bulk_modulus`: ``B`` of the linear EOS ``P(n) = p0 (1 + B (n - 1))`` (units ``p0``;
+      ``n`` in units of ``n0``). Give it or `eos`.
+    - `p0`: the reference pressure ``P(n0)`` (a 2-D pressure, force per length; the unit of
+      the tension metric is ``p0²``).
+    - `eos`: instead of `bulk_modulus`, any callable ``n ↦ P(n)``.
+    - `density`: the cell density per unit ξ-area in units of ``n0``, a scalar or a field
+      ``(*grid.shape)`` (statics; the dynamics evolve their own, the cells have their tiling's).
+
+    Its fields may be traced (``jax.grad`` with respect to `bulk_modulus`, `p0` or
+    `density`); concrete values are checked at construction.
+    """
+
+    bulk_modulus: float | Array | None = None
+    p0: float | Array = 1.0
+    eos: Callable | None = None
+    density: float | Array = 1.0
+
+    def __check_init__(self):
+        if self.eos is not None and self.bulk_modulus is not None:
+            raise ValueError("Material: give either `eos` or `bulk_modulus`, not both")
+        if self.eos is not None and not callable(self.eos):
+            raise TypeError(f"Material: `eos` must be callable n -> P(n), got {type(self.eos).__name__}")
+        for name, positive in (("p0", True), ("bulk_modulus", False), ("density", True)):
+            v = getattr(self, name)
+            x = None if callable(v) else _concrete(v)  # a callable density of ξ: checked on the grid
+            if x is None or (v is None and name == "bulk_modulus"):
+                continue
+            if x.dtype.kind not in "biuf":
+                raise TypeError(f"Material: `{name}` must be a number or a real array, got {type(v).__name__}")
+            if not np.all(np.isfinite(x)):
+                raise ValueError(f"Material: `{name}` must be finite, got {x if x.ndim == 0 else 'a non-finite value'}")
+            if positive and not np.all(x > 0):
+                raise ValueError(f"Material: `{name}` must be positive, got {x if x.ndim == 0 else 'a value <= 0'}")
+
+    def resolved_eos(self, dtype=None) -> Callable:
+        """The equation of state: `eos`, or ``LinearEOS(B, p0)``; an error names the missing
+        `bulk_modulus`."""
+        p0 = self.p0 if dtype is None else jnp.asarray(self.p0, dtype)
+        return resolve_eos(self.eos, self.bulk_modulus, p0)
+
+    def at(self, grid: AbstractGrid, g) -> "MaterialField":
+        """The material at the nodes of `grid` with the tension metric `g` (both checked):
+        the :class:`MaterialField` the solvers use."""
+        return MaterialField.from_arguments(grid, g, self.density, self.bulk_modulus, self.p0, self.eos)
+
+
+_MATERIAL_KEYWORDS = ("density", "bulk_modulus", "p0", "eos")
+
+
+def gather_material(material, keywords: dict, who: str, defaults: dict | None = None) -> Material:
+    """The :class:`Material` of a front door: `material`, or one built from the keyword
+    convenience form (``density=``, ``bulk_modulus=``, ``p0=``, ``eos=``, removed from
+    `keywords`; `defaults` fill the ones not given). Both at once, or a `material` that is
+    not a :class:`Material`, is an error naming `who`."""
+    given = {k: keywords.pop(k) for k in _MATERIAL_KEYWORDS if k in keywords}
+    if material is None:
+        try:
+            return Material(**{**(defaults or {}), **given})
+        except (ValueError, TypeError) as err:
+            raise type(err)(f"{who}: {err}") from None
+    if not isinstance(material, Material):
+        raise TypeError(f"{who}: `material` must be an activesolid_jax.Material, got {type(material).__name__}")
+    if given:
+        raise ValueError(f"{who}: give `material` or the keywords {', '.join(f'`{k}`' for k in given)}, not both")
+    return material
+
+
+class MaterialField(eqx.Module):
     """The tissue's material at the Lagrangian nodes: what the force balance needs besides the
-    map (docs/theory.md §3.2).
+    map (docs/theory.md §3.2); built by :meth:`Material.at`.
 
     **Fields:** `g`, the tension metric ``(*grid.shape, 2, 2)`` (units of ``p0²``);
     `density`, the cell density per unit ξ-area ``(*grid.shape)`` (units ``n0``); `eos`, the
@@ -209,7 +293,7 @@ class Material(eqx.Module):
 
     @classmethod
     def from_arguments(cls, grid: AbstractGrid, g, density=1.0, bulk_modulus=None, p0=1.0,
-                       eos: Callable | None = None) -> "Material":
+                       eos: Callable | None = None) -> "MaterialField":
         """Validated material from the front doors' arguments: `g` SPD on `grid`, `density`
         positive (scalar or field), `p0 > 0`, and either `bulk_modulus` (``LinearEOS(B, p0)``)
         or an `eos` callable."""
@@ -220,7 +304,7 @@ class Material(eqx.Module):
         p0 = _fail(p0, ~(p0 > 0), "`p0` must be positive")
         return cls(g, density, resolve_eos(eos, bulk_modulus, p0), p0)
 
-    def stop_gradient(self) -> "Material":
+    def stop_gradient(self) -> "MaterialField":
         """The same material with no gradient flowing through its arrays."""
         dynamic, static = eqx.partition(self, eqx.is_array)
         return eqx.combine(jax.lax.stop_gradient(dynamic), static)

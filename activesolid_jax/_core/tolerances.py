@@ -9,6 +9,7 @@ grids. Options that a user passes explicitly (``rtol=``, ``solver=GMRES(rtol=...
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
 
 #: name: (float64, float32, what it is)
@@ -47,3 +48,25 @@ def tolerance(name: str, dtype) -> float:
     """The default tolerance `name` (a key of :data:`TOLERANCES`) for `dtype`."""
     f64, f32, _ = TOLERANCES[name]
     return f64 if is_double(dtype) else f32
+
+
+class SolveControls(eqx.Module):
+    """How a static solve runs and what it reports: the solver keywords of
+    :func:`activesolid_jax.equilibrium` (`rtol`, `max_steps`, `throw`, `resolution_tol`,
+    `require_resolved`, `fallback`), gathered into one object for the domains' solvers. None
+    picks the per-dtype default of :data:`TOLERANCES`."""
+
+    rtol: float | None = eqx.field(default=None, static=True)
+    max_steps: int = eqx.field(default=50, static=True)
+    throw: bool = eqx.field(default=True, static=True)
+    resolution_tol: float | None = eqx.field(default=None, static=True)
+    require_resolved: bool = eqx.field(default=False, static=True)
+    fallback: bool | None = eqx.field(default=None, static=True)
+
+    def newton_rtol(self, name: str, dtype) -> float:
+        """`rtol`, or the default ``tolerance(name, dtype)``."""
+        return tolerance(name, dtype) if self.rtol is None else self.rtol
+
+    def resolution(self, dtype) -> float:
+        """`resolution_tol`, or the default of `dtype`."""
+        return float(tolerance("resolution", dtype) if self.resolution_tol is None else self.resolution_tol)

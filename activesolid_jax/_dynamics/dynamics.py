@@ -46,6 +46,7 @@ controller from the segment's state).
 
 from __future__ import annotations
 
+import dataclasses
 
 import diffrax
 import equinox as eqx
@@ -64,6 +65,7 @@ from .._core.geometry import (
     wirtinger_from_jacobian,
 )
 from .._core.statics import isothermal_coordinates
+from .._core.stress import Material
 from .._core.validate import sanitize_metric as _sanitize, trusted_inputs
 from .._core.validate import front_door
 
@@ -132,7 +134,12 @@ class ActiveSolid(eqx.Module):
     - `t1_yield`, `t1_width`: optional smooth yield threshold on ``|μ|``.
     - `passive_t1`: include ``R_pass`` in the tension dynamics (eq. T1_g_change).
     - `beta`: Ricci-flow pressure feedback ``∂_t g = -β K_g g`` (Discussion).
-    - `bulk_modulus`, `p0`, `n0`: equation of state ``P(n) = p0(1 + B(n/n0 - 1))``.
+    - `material`: the :class:`Material` of the tissue, whose linear equation of state
+      ``P(n) = p0(1 + B(n/n0 - 1))`` the dynamics use (its `bulk_modulus` and `p0`; the
+      dynamics evolve their own density, so it has neither `eos` nor `density`). Default
+      ``Material(bulk_modulus=2.0)``. The keywords `bulk_modulus` and `p0` are the same
+      thing, a shorthand (give one form, not both); the model stores them as those fields.
+    - `n0`: the reference density of that equation of state.
     - `mechanics`: compute the force balance ``w`` at every evaluation. Needed for T1s and
       for stress feedback; when False (and γ = 0) ``w`` is taken equal to ``z``.
     - `options`: the options object of the grid's domain (None: its defaults), for every
@@ -150,11 +157,35 @@ class ActiveSolid(eqx.Module):
     t1_width: float = 0.02
     passive_t1: bool = True
     beta: float = 0.0
-    bulk_modulus: float = 2.0
-    p0: float = 1.0
+    bulk_modulus: float | None = None
+    p0: float | None = None
     n0: float = 1.0
     mechanics: bool | None = None
     options: AbstractOptions | None = None
+    material: dataclasses.InitVar[Material | None] = None
+
+    def __post_init__(self, material):
+        if material is None:
+            self.bulk_modulus = 2.0 if self.bulk_modulus is None else self.bulk_modulus
+            self.p0 = 1.0 if self.p0 is None else self.p0
+            return
+        if not isinstance(material, Material):
+            raise TypeError(f"ActiveSolid: `material` must be an activesolid_jax.Material, got "
+                            f"{type(material).__name__}")
+        if self.bulk_modulus is not None or self.p0 is not None:
+            raise ValueError("ActiveSolid: give `material` or the keywords `bulk_modulus`/`p0`, not both")
+        if material.eos is not None or material.bulk_modulus is None:
+            raise ValueError("ActiveSolid: the dynamics use the linear equation of state; give "
+                             "`material=Material(bulk_modulus=B, p0=...)`, not an `eos`")
+        if not (isinstance(material.density, (int, float)) and float(material.density) == 1.0):
+            raise ValueError("ActiveSolid: `material.density` does not apply to the dynamics (they evolve the "
+                             "density from n = 1 at the start; see `n0`)")
+        self.bulk_modulus, self.p0 = material.bulk_modulus, material.p0
+
+    @property
+    def constitutive(self) -> Material:
+        """The model's :class:`Material` (its linear equation of state)."""
+        return Material(bulk_modulus=self.bulk_modulus, p0=self.p0)
 
     def needs_mechanics(self) -> bool:
         if self.mechanics is not None:

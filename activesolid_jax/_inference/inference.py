@@ -68,6 +68,7 @@ from jaxtyping import Array, Complex, Float
 
 from .._dynamics.bases import AbstractRateBasis
 from .._core.domain import AbstractGrid, domain_of
+from .._core.stress import Material
 from .._dynamics.dynamics import ActiveSolid, derive_fields, integrate
 from .observed import ObservedTracks
 
@@ -124,7 +125,7 @@ class _AbstractInference(eqx.Module):
     noise: float | None
     gamma_t1: float
     mechanics: bool | None
-    bulk_modulus: float
+    material: Material
     smoothness: float
     amplitude: float
     rtol: float
@@ -132,7 +133,7 @@ class _AbstractInference(eqx.Module):
     g0: Array
 
     def __init__(self, grid, basis, data, *, noise: float | None = None, gamma_t1: float = 0.0,
-                 mechanics: bool | None = None, bulk_modulus: float = 2.0, smoothness: float = 0.0,
+                 mechanics: bool | None = None, material: Material | None = None, smoothness: float = 0.0,
                  amplitude: float = 0.0, rtol: float = 1e-7, atol: float = 1e-9, g0=None):
         domain_of(grid)
         if basis.grid != grid:
@@ -141,7 +142,8 @@ class _AbstractInference(eqx.Module):
             raise ValueError(f"`noise` must be a positive number (simulation units) or None, got {noise!r}")
         self.grid, self.basis, self.data = grid, basis, data
         self.noise = None if noise is None else float(noise)
-        self.gamma_t1, self.bulk_modulus = float(gamma_t1), float(bulk_modulus)
+        self.gamma_t1 = float(gamma_t1)
+        self.material = ActiveSolid(material=material).constitutive if material is not None else Material(2.0)
         self.mechanics = None if mechanics is None else bool(mechanics)
         self.smoothness, self.amplitude = float(smoothness), float(amplitude)
         self.rtol, self.atol = float(rtol), float(atol)
@@ -150,7 +152,7 @@ class _AbstractInference(eqx.Module):
 
     def model(self, params) -> ActiveSolid:
         return ActiveSolid(m=self.basis.rate(params), gamma_t1=self.gamma_t1, mechanics=self.mechanics,
-                           bulk_modulus=self.bulk_modulus)
+                           material=self.material)
 
     def _states(self, params, forward_mode):
         model = self.model(params)

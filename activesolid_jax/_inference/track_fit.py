@@ -24,7 +24,7 @@ class TrackInference(_AbstractInference):
     :class:`ZernikeRate`; its ``t_span`` should cover the frames); `data` an
     :class:`ObservedTracks`; `noise` σ, the standard deviation of each coordinate of an
     observed position, in simulation length units (None: estimated from the residuals after
-    the fit); `gamma_t1`, `mechanics`, `bulk_modulus`: the model, as :class:`ActiveSolid`
+    the fit); `gamma_t1`, `mechanics`, `material`: the model, as :class:`ActiveSolid`
     (`mechanics` None: force balance on exactly when T1s are on, so that the T1s see the
     physical map ``w``); `smoothness`
     and `amplitude`: the regulariser weights λ_s, λ_a (default 0; they weigh against the

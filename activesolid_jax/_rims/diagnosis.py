@@ -39,6 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._core.stress import Material
+
 #: below this Lopatinskii margin the rim's surface stability counts as weak: on the random
 #: plane-wave patterns of ``benchmarks/bench_robust.py`` the rims that resolve have margins
 #: 0.12-0.17 and those that crease 0.000-0.05
@@ -350,10 +352,11 @@ def _cable_arrays(cable, shape):
     return f(gam), f(bend)
 
 
-def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=True, loaded=False,
+def diagnose_disk(grid, g, material, solution, line_tension=0.0, free=True, loaded=False,
                   converged=True) -> RimDiagnosis:
-    """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g`,
-    `density`, `eos` and `p0` as given to the solve; `free`: no part of the rim is clamped;
+    """The :class:`RimDiagnosis` of a disk equilibrium (eager; module docstring). `g` and
+    `material` (a :class:`Material`) as given to the solve; `solution` its result;
+    `line_tension` the rim's cable (a :class:`RimCable` or Γ); `free`: no part of the rim is clamped;
     `loaded`: tractions are applied to it (the messages then say "loaded rim");
     `converged`: False to diagnose the last iterate of a solve that failed."""
     from .._core.resolution import tail_fractions
@@ -379,8 +382,9 @@ def diagnose_disk(grid, g, density, eos, p0, solution, line_tension=0.0, free=Tr
     # moduli: the rim's Lopatinskii margin, the interior's acoustic tensor
     F = solution.w.jacobian()
     fold = _fold_min(F)
-    A = np.asarray(_moduli(F, jnp.asarray(g), jnp.broadcast_to(jnp.asarray(density, F.dtype), grid.shape), eos,
-                           jnp.asarray(p0, F.dtype)))
+    mat = material.at(grid, g) if isinstance(material, Material) else material  # or the solve's MaterialField
+    A = np.asarray(_moduli(F, mat.g, jnp.broadcast_to(jnp.asarray(mat.density, F.dtype), grid.shape), mat.eos,
+                           jnp.asarray(mat.p0, F.dtype)))
     gam, bend = _cable_arrays(line_tension, theta.shape)
     k_top = speed.size // 2 - 1  # the grid's shortest rim wave: is it stabilised by the cable?
     cab = gam * k_top / speed + bend * k_top**3 / speed**3  # Γ k² / |w'| + K k⁴ / |w'|³, over k

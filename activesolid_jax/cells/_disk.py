@@ -385,27 +385,27 @@ def _solve_disk(tiling, tensions, eos, r0, n0, movable, force_tol, max_steps, us
     return r, E, force, take & (force <= force_tol), qsteps, nsteps
 
 
-def disk_cell_equilibrium(tiling: DiskTiling, tensions, *, n0: float, initial, rim: str = "free", bulk_modulus=None,
-                          p0=1.0, eos=None, force_tol: float = 1e-9, max_steps: int = 20000, descent_steps: int = 20,
-                          preconditioner: bool | None = None, edge_core: float = 0.0, throw: bool = True):
+def disk_cell_equilibrium(tiling: DiskTiling, tensions, material=None, *, n0: float, initial, rim: str = "free",
+                          force_tol: float = 1e-9, max_steps: int = 20000, descent_steps: int = 20,
+                          preconditioner: bool | None = None, edge_core: float = 0.0, throw: bool = True,
+                          **keywords):
     """Vertex positions minimising the ATN energy of a disk tiling (module docs).
 
     **Arguments:** `tiling`, `tensions` ``(E,)`` positive (the rim edges' last); `n0` the
     reference cell density; `initial` ``(V, 2)`` the starting vertices (on a clamped rim the
     rim vertices stay where `initial` puts them); `rim` ``"free"`` or ``"clamped"``; the
-    equation of state as in :func:`periodic_equilibrium`; `preconditioner`: the two-level
+    `material` (or its keyword shorthand) as in :func:`periodic_equilibrium`; `preconditioner`: the two-level
     one (polynomials of degree 6 in the labels and the vertex blocks), default from 1500
     vertices on. The solver stages, the retry after `descent_steps` and the implicit gradients
     are those of :func:`periodic_equilibrium`. Returns a :class:`CellEquilibrium` whose `box`
     is the identity (no periods)."""
     from .._errors import ConvergenceError
-    from .._core.stress import resolve_eos
-    from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, check_unfolded_start
+    from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, cell_eos, check_unfolded_start
 
     if rim not in ("free", "clamped"):
         raise ValueError(f"disk_cell_equilibrium: `rim` must be 'free' or 'clamped', got {rim!r}")
     tensions = _checked_inputs("disk_cell_equilibrium", tiling, tensions, n0, edge_core)
-    eos = resolve_eos(eos, bulk_modulus, p0)
+    eos = cell_eos(material, keywords, "disk_cell_equilibrium")
     r0 = jnp.asarray(initial, tensions.dtype)
     if r0.shape != (tiling.n_vertices, 2):
         raise ValueError(f"disk_cell_equilibrium: `initial` must have shape ({tiling.n_vertices}, 2), got {r0.shape}")

@@ -77,8 +77,8 @@ class DiskCells(AbstractCellModel):
     def default_edge_core(self, t1, statics):
         return _DISK_EDGE_CORE
 
-    def equilibrium(self, tissue, *, bulk_modulus, eos, box, start, force_tol, max_steps, edge_core, rim,
-                    rim_position, throw):
+    def equilibrium(self, tissue, material, *, box, start, force_tol, max_steps, edge_core, rim, rim_position,
+                    throw):
         from .. import disk as _disk_domain
         from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium
@@ -99,9 +99,8 @@ class DiskCells(AbstractCellModel):
         vl = til.vertex_labels()
         cont = None
         if start == "continuum" or rim == "clamped":
-            cont = continuum_equilibrium(grid, tissue.metric, density=tissue.density, bulk_modulus=bulk_modulus,
-                                         eos=eos, p0=tissue.p0, options=_disk_domain.DiskOptions(boundary=boundary),
-                                         throw=throw)
+            cont = continuum_equilibrium(grid, tissue.metric, dataclasses.replace(material, density=tissue.density),
+                                         options=_disk_domain.DiskOptions(boundary=boundary), throw=throw)
         if start == "continuum":
             z = cont.w.interpolate(vl[:, 0] + 1j * vl[:, 1])
         else:
@@ -112,7 +111,7 @@ class DiskCells(AbstractCellModel):
         r0 = jnp.stack([jnp.real(z), jnp.imag(z)], -1)
 
         def solve(tis_, init, steps):
-            return self.relax(tis_, (init, None), rim=rim, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol,
+            return self.relax(tis_, (init, None), material, rim=rim, force_tol=force_tol,
                               max_steps=steps, descent_steps=_NEAR_START_DESCENT, edge_core=edge_core)
 
         tis, events = tissue, []
@@ -146,10 +145,10 @@ class DiskCells(AbstractCellModel):
         return TissueEquilibrium(eq, cell_centroids(tis.tiling, eq.vertices, eq.box),
                                  cont if start == "continuum" else None, tis.tiling, tuple(events))
 
-    def relax(self, tissue, initial, *, rim, bulk_modulus, eos, force_tol, max_steps, descent_steps, edge_core):
+    def relax(self, tissue, initial, material, *, rim, force_tol, max_steps, descent_steps, edge_core):
         # on a clamped rim the rim vertices stay where `initial` puts them
-        return disk_cell_equilibrium(tissue.tiling, tissue.tensions, n0=tissue.n0, initial=initial[0], rim=rim,
-                                     bulk_modulus=bulk_modulus, eos=eos, p0=tissue.p0, force_tol=force_tol,
+        return disk_cell_equilibrium(tissue.tiling, tissue.tensions, material, n0=tissue.n0, initial=initial[0],
+                                     rim=rim, force_tol=force_tol,
                                      max_steps=max_steps, descent_steps=descent_steps, edge_core=edge_core,
                                      throw=False)
 

@@ -32,7 +32,7 @@ import numpy as np
 from ._precondition import (PreconditionedCG, TruncatedCG, coarse_degree, coarse_space, two_level_preconditioner,
                             vertex_diagonal_blocks)
 
-from .._core.stress import LinearEOS, resolve_eos
+from .._core.stress import LinearEOS, Material, gather_material
 from ._tiling import Tiling
 
 
@@ -320,14 +320,32 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     return r, bx, E, force, ok, qsteps, nsteps
 
 
+def cell_eos(material, keywords: dict, who: str, p0=None):
+    """The equation of state of the cells' front door `who`: that of `material` (a
+    :class:`Material`) or of the keyword shorthand in `keywords` (``bulk_modulus=``,
+    ``eos=``, ``p0=``; any other keyword is an error). `p0`: the tissue's own reference
+    pressure, which a given material must match (its tensions are in units of ``p0``). The
+    cells' density is their tiling's, so a material `density` is refused."""
+    material = gather_material(material, keywords, who, defaults=None if p0 is None else {"p0": p0})
+    if keywords:
+        raise TypeError(f"{who}() got an unexpected keyword argument {sorted(keywords)[0]!r}")
+    if not (isinstance(material.density, (int, float)) and float(material.density) == 1.0):
+        raise ValueError(f"{who}: `material.density` does not apply to cells (their density is the tiling's)")
+    if p0 is not None and isinstance(material.p0, (int, float)) and float(material.p0) != float(p0):
+        raise ValueError(f"{who}: `material.p0` = {float(material.p0):g} differs from the tissue's p0 = {float(p0):g} "
+                         "(its tensions are in units of p0): build the tissue with that p0, or give the same one")
+    try:
+        return material.resolved_eos()
+    except (ValueError, TypeError) as err:
+        raise type(err)(f"{who}: {err}") from None
+
+
 def periodic_equilibrium(
     tiling: Tiling,
     tensions: Float[Array, " E"],
+    material: Material | None = None,
     *,
     n0: float,
-    bulk_modulus=None,
-    p0=1.0,
-    eos=None,
     box: Float[Array, "2 2"] | None = None,
     initial: tuple | None = None,
     force_tol: float = 1e-9,
@@ -336,6 +354,7 @@ def periodic_equilibrium(
     preconditioner_degree: int | None = None,
     edge_core: float = 0.0,
     throw: bool = True,
+    **keywords,
 ) -> CellEquilibrium:
     """Vertex positions (and, by default, the periods) that minimise the ATN energy.
 
@@ -343,8 +362,9 @@ def periodic_equilibrium(
 
     - `tiling`: a periodic :class:`Tiling`; `tensions` ``(E,)``, positive.
     - `n0`: the reference cell density (cells per unit physical area at ``p = p0``).
-    - `bulk_modulus` / `eos` / `p0`: the equation of state, as in the continuum
-      (``P(n) = p0 (1 + B (n - 1))``, ``n`` in units of ``n0``).
+    - `material`: the :class:`~activesolid_jax.Material` whose equation of state the cells
+      use, as in the continuum (``P(n) = p0 (1 + B (n - 1))``, ``n`` in units of ``n0``);
+      the keywords ``bulk_modulus=``, ``eos=``, ``p0=`` are a shorthand for it.
     - `box`: impose the physical periods (a 2×2 matrix, columns the periods); default: free
       periods, the box shape minimising the energy (zero total stress), upper triangular
       (the rotation gauge).
@@ -363,7 +383,7 @@ def periodic_equilibrium(
     `edge_core` smooths the interfaces' length at zero (:func:`energy`; 0: the bare ATN).
     """
     tensions = _checked_inputs("periodic_equilibrium", tiling, tensions, n0, edge_core)
-    eos = resolve_eos(eos, bulk_modulus, p0)
+    eos = cell_eos(material, keywords, "periodic_equilibrium")
     dtype = tensions.dtype
     free_box = box is None
     if initial is None:

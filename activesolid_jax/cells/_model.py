@@ -49,12 +49,12 @@ class AbstractCellModel(abc.ABC):
         """The interface core of :func:`energy` when the caller gives none."""
 
     @abc.abstractmethod
-    def equilibrium(self, tissue, *, bulk_modulus, eos, box, start, force_tol, max_steps, edge_core, rim,
-                    rim_position, throw):
+    def equilibrium(self, tissue, material, *, box, start, force_tol, max_steps, edge_core, rim, rim_position,
+                    throw):
         """:func:`activesolid_jax.cells.equilibrium` on this domain (a :class:`TissueEquilibrium`)."""
 
     @abc.abstractmethod
-    def relax(self, tissue, initial, *, rim, bulk_modulus, eos, force_tol, max_steps, descent_steps, edge_core):
+    def relax(self, tissue, initial, material, *, rim, force_tol, max_steps, descent_steps, edge_core):
         """The cell equilibrium of `tissue` from the layout ``initial = (vertices, box)``, no
         error on failure (the quasi-static step of :func:`simulate`)."""
 

@@ -50,27 +50,27 @@ class PeriodicCells(AbstractCellModel):
     def default_edge_core(self, t1, statics):
         return 0.0 if statics else (1e-3 if t1 else 0.0)
 
-    def equilibrium(self, tissue, *, bulk_modulus, eos, box, start, force_tol, max_steps, edge_core, rim,
-                    rim_position, throw):
+    def equilibrium(self, tissue, material, *, box, start, force_tol, max_steps, edge_core, rim, rim_position,
+                    throw):
         from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium
 
         self.check_rim("cells.equilibrium", rim, rim_position)
         cont = None
         if start == "continuum":
-            cont = continuum_equilibrium(tissue.grid, tissue.metric, density=tissue.density,
-                                         bulk_modulus=bulk_modulus, eos=eos, p0=tissue.p0, throw=throw)
+            cont = continuum_equilibrium(tissue.grid, tissue.metric, dataclasses.replace(material, density=tissue.density),
+                                         throw=throw)
             initial = layout_from_map(tissue.tiling, cont.w)
         else:
             initial = layout_from_map(tissue.tiling, tissue.reference, n0=tissue.n0)
-        eq = periodic_equilibrium(tissue.tiling, tissue.tensions, n0=tissue.n0, bulk_modulus=bulk_modulus, eos=eos,
-                                  p0=tissue.p0, box=box, initial=initial, force_tol=force_tol, max_steps=max_steps,
+        eq = periodic_equilibrium(tissue.tiling, tissue.tensions, material, n0=tissue.n0, box=box, initial=initial,
+                                  force_tol=force_tol, max_steps=max_steps,
                                   descent_steps=_NEAR_START_DESCENT, edge_core=edge_core, throw=throw)
         return TissueEquilibrium(eq, cell_centroids(tissue.tiling, eq.vertices, eq.box), cont)
 
-    def relax(self, tissue, initial, *, rim, bulk_modulus, eos, force_tol, max_steps, descent_steps, edge_core):
-        return periodic_equilibrium(tissue.tiling, tissue.tensions, n0=tissue.n0, bulk_modulus=bulk_modulus, eos=eos,
-                                    p0=tissue.p0, initial=initial, force_tol=force_tol, max_steps=max_steps,
+    def relax(self, tissue, initial, material, *, rim, force_tol, max_steps, descent_steps, edge_core):
+        return periodic_equilibrium(tissue.tiling, tissue.tensions, material, n0=tissue.n0, initial=initial,
+                                    force_tol=force_tol, max_steps=max_steps,
                                     descent_steps=descent_steps, edge_core=edge_core, throw=False)
 
     def lengths(self, tiling, eq):

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._core.stress import resolve_eos
-from ._mechanics import CellEquilibrium, cell_centroids
+from .._core.stress import Material, gather_material
+from ._mechanics import CellEquilibrium, cell_centroids, cell_eos
 from ._model import cell_model, cell_model_named, cell_model_of_tiling
 from ._t1 import local_t1s
 from ._tiling import Tiling
@@ -210,12 +210,14 @@ def _check_rim_tension(where: str, rim_tension) -> None:
                          f"{np.nanmin(r) if np.any(np.isfinite(r)) else r.ravel()[0]:g}")
 
 
-def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start: str = "continuum",
+def equilibrium(tissue: Tissue, material: Material | None = None, *, box=None, start: str = "continuum",
                 force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float | None = None, rim: str = "free",
-                rim_position=None, throw: bool = True) -> TissueEquilibrium:
+                rim_position=None, throw: bool = True, **keywords) -> TissueEquilibrium:
     """The ATN equilibrium of `tissue` (paper, "Discrete theory: 2d tension networks"):
     vertex positions and periods minimising ``Σ τ_ij ℓ_ij + Σ_i W(A_i)``, with the continuum's
-    equation of state (`bulk_modulus` or `eos`, ``p0`` of the tissue). See
+    equation of state: that of `material` (a :class:`~activesolid_jax.Material`, whose `p0`
+    must be the tissue's; the keywords ``bulk_modulus=`` or ``eos=`` are a shorthand for
+    ``Material(bulk_modulus=..., p0=tissue.p0)``). See
     :func:`periodic_equilibrium` for `box`, `force_tol`, `max_steps`, `edge_core`, `throw`.
 
     `start`: ``"continuum"`` (default) solves the continuum equilibrium of the same metric and
@@ -240,13 +242,21 @@ def equilibrium(tissue: Tissue, *, bulk_modulus=None, eos=None, box=None, start:
       has ``Clamped(rim_position)``.
     """
     _check_tissue("cells.equilibrium", tissue)
+    material = _tissue_material(tissue, material, keywords, "cells.equilibrium")
     if start not in ("continuum", "reference"):
         raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
     model = cell_model_of_tiling(tissue.tiling)
     edge_core = model.default_edge_core(False, True) if edge_core is None else float(edge_core)
-    return model.equilibrium(tissue, bulk_modulus=bulk_modulus, eos=eos, box=box, start=start, force_tol=force_tol,
-                             max_steps=max_steps, edge_core=edge_core, rim=rim, rim_position=rim_position,
-                             throw=throw)
+    return model.equilibrium(tissue, material, box=box, start=start, force_tol=force_tol, max_steps=max_steps,
+                             edge_core=edge_core, rim=rim, rim_position=rim_position, throw=throw)
+
+
+def _tissue_material(tissue, material, keywords: dict, who: str) -> Material:
+    """The :class:`Material` of a cells front door (`material` or the keyword shorthand, with
+    the tissue's `p0`), checked at once (:func:`cell_eos`)."""
+    material = gather_material(material, keywords, who, defaults={"p0": tissue.p0})
+    cell_eos(material, keywords, who, p0=tissue.p0)
+    return material
 
 
 def rim_from_options(grid, options) -> tuple[dict, float | None]:
@@ -310,10 +320,10 @@ class CellTrajectory:
         return cell_model_of_tiling(self.tiling).displacement(d, box)
 
 
-def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=None, t1: bool = True,
+def simulate(tissue: Tissue, metric: Callable, times, material: Material | None = None, *, t1: bool = True,
              t1_threshold: float = 0.05, edge_core: float | None = None, force_tol: float = 1e-9,
              max_steps: int = 20000, rim: str = "free", rim_position=None,
-             progress: bool = False) -> CellTrajectory:
+             progress: bool = False, **keywords) -> CellTrajectory:
     """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the
     metric ``metric(ξ, t)`` (a callable of the complex labels and the time returning
     ``(..., 2, 2)``, e.g. ``g(t)`` of a continuum run, whose ``∂t log g = m`` is the active
@@ -362,13 +372,14 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
     core = model.default_edge_core(t1, False) if edge_core is None else float(edge_core)
     tis = tissue
     saved_tiling, saved_events = tissue.tiling, 0
-    eos_r = resolve_eos(eos, bulk_modulus, tissue.p0)
+    material = _tissue_material(tissue, material, keywords, "cells.simulate")
+    eos_r = material.resolved_eos()
     t_wall = _time.perf_counter()
 
     def relax(tis_, init, fallback=True):
         # a trial flip gets no L-BFGS fallback: if Newton (and the core continuation) cannot
         # relax it, it is refused, rather than paid for with up to `max_steps` descent steps
-        return model.relax(tis_, init, rim=rim, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol,
+        return model.relax(tis_, init, material, rim=rim, force_tol=force_tol,
                            max_steps=max_steps if fallback else _NEAR_START_DESCENT,
                            descent_steps=_NEAR_START_DESCENT, edge_core=core)
 
@@ -379,7 +390,7 @@ def simulate(tissue: Tissue, metric: Callable, times, *, bulk_modulus=None, eos=
         return model.flip(tis_, eq_, due_, metric_t, new_length, k_pad)
 
     def first(tis_):
-        sol = equilibrium(tis_, bulk_modulus=bulk_modulus, eos=eos, force_tol=force_tol, max_steps=max_steps,
+        sol = equilibrium(tis_, material, force_tol=force_tol, max_steps=max_steps,
                           edge_core=core, throw=False, rim=rim, rim_position=rim_position)
         if sol.tiling is not None and sol.tiling is not tis_.tiling:  # the statics flipped some
             tis_ = dataclasses.replace(tis_, tiling=sol.tiling).with_metric(tis_.metric)

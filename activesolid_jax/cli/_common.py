@@ -123,6 +123,15 @@ def _make_grid(cfg):
     return domain_by_name(cfg["grid"]["kind"]).grid_from_config(cfg["grid"])
 
 
+def _material(cfg):
+    """The :class:`activesolid_jax.Material` of the configuration's ``model`` section
+    (`bulk_modulus`, `p0`): the one object that every command hands to the library."""
+    import activesolid_jax as asj
+
+    m = cfg["model"]
+    return asj.Material(bulk_modulus=float(m["bulk_modulus"]), p0=float(m["p0"]))
+
+
 def _make_model(cfg, grid, rate=None, gamma_t1=None):
     import jax.numpy as jnp
 
@@ -139,7 +148,7 @@ def _make_model(cfg, grid, rate=None, gamma_t1=None):
     from activesolid_jax._core.domain import domain_of
 
     return asj.ActiveSolid(m=mfield, gamma_t1=gamma, t1_yield=m["t1_yield"], t1_width=m["t1_width"],
-                           passive_t1=m["passive_t1"], beta=m["beta"], bulk_modulus=m["bulk_modulus"], p0=m["p0"],
+                           passive_t1=m["passive_t1"], beta=m["beta"], material=_material(cfg),
                            mechanics=m["mechanics"], options=domain_of(grid).options_from_config(m, grid))
 
 

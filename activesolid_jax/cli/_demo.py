@@ -89,7 +89,7 @@ def _demo_statics(args) -> int:
     z = asj.isothermal_coordinates(grid, g)
     print(f"      Beltrami residual {float(z.residual):.1e}", flush=True)
     print("[2/3] nonlinear force balance (B = 2, free boundary; refined until resolved) ...", flush=True)
-    eq = asj.equilibrium(grid, metric, bulk_modulus=2.0, options=asj.DiskOptions(refine=True, max_grid=(4 * nr, 4 * nt)))
+    eq = asj.equilibrium(grid, metric, asj.Material(bulk_modulus=2.0), options=asj.DiskOptions(refine=True, max_grid=(4 * nr, 4 * nt)))
     for n_r, n_t, est, _ in eq.refinement:
         print(f"      {n_r}x{n_t} grid: resolution estimate {est:.1e}", flush=True)
     print(f"      {int(eq.num_steps)} Newton steps, force residual {float(eq.residual):.1e}, "

@@ -6,7 +6,7 @@ import os
 import time
 
 
-from ._common import _load, _make_grid, _out_dir, _provenance, _quick, _resolved_config, _write_json
+from ._common import _load, _make_grid, _material, _out_dir, _provenance, _quick, _resolved_config, _write_json
 from ._plot import _designed_m
 
 
@@ -50,7 +50,7 @@ def _design_cmd(args) -> int:
         basis = asj.FourierRate(grid, d["max_order"])
         p_true = _twin_truth(basis)
         prob = asj.FlowInference(grid, basis, ts=[0.0, 0.5, 1.0], gamma_t1=cfg["model"]["gamma_t1"],
-                                 bulk_modulus=cfg["model"]["bulk_modulus"], n_steps=d["n_steps"])
+                                 material=_material(cfg), n_steps=d["n_steps"])
         prob = prob.with_twin_data(p_true, noise=d["noise"], seed=d["seed"])
         print(f"flow inference: torus {grid.shape}, {basis.shape} coefficients, noise {d['noise']} ...", flush=True)
         res = asj.design(prob.loss, basis.zeros(), **kw)

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from ._common import _load, _make_grid, _out_dir, _provenance, _quick, _resolved_config, _write_json
+from ._common import _load, _make_grid, _material, _out_dir, _provenance, _quick, _resolved_config, _write_json
 
 
 def _infer_cmd(args) -> int:
@@ -70,7 +70,7 @@ def _infer(args, cfg, t_start) -> int:
         units.velocity(d["noise"]) if prep.piv else units.length(d["noise"]))
     cls = asj.VelocityInference if prep.piv else asj.TrackInference
     inf = cls(grid, basis, data, noise=noise, gamma_t1=m["gamma_t1"], mechanics=m["mechanics"],
-              bulk_modulus=m["bulk_modulus"], smoothness=f["smoothness"], amplitude=f["amplitude"],
+              material=_material(cfg), smoothness=f["smoothness"], amplitude=f["amplitude"],
               rtol=f["rtol"], atol=f["atol"], g0=None if prep.shape is None else prep.shape.g0)
     if prep.shape is not None:
         print(f"infer: initial shape from the outline (Riemann map, {d['outline_modes']} modes): misfit "

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from ._common import _initial_metrics, _load, _make_grid, _make_model, _out_dir, _provenance, _quick, _resolved_config, _write_json
+from ._common import _initial_metrics, _load, _make_grid, _make_model, _material, _out_dir, _provenance, _quick, _resolved_config, _write_json
 
 
 def _run(args) -> int:
@@ -101,21 +101,22 @@ def _run_cells(cfg, grid, traj, out, files) -> dict:
     from activesolid_jax import cells
     from activesolid_jax.plotting import plot_cell_trajectory
 
-    c, m = cfg["cells"], cfg["model"]
+    c = cfg["cells"]
     ts = np.asarray(traj.ts)
     drive = cells.metric_path(grid, ts, traj.g)
     # where the domain has a rim: the run's. A free rim's cable Γ is the cells' rim tension (none:
     # the default, the tension the metric gives across the rim, which vanishes like the cell size);
     # a clamped rim holds the rim vertices where the continuum's Clamped does
     rim, rim_tension = cells.rim_from_options(grid, _make_model(cfg, grid).options)
-    tissue = cells.Tissue.from_metric(grid, lambda xi: drive(xi, ts[0]), n_cells=c["n_cells"], p0=m["p0"],
+    material = _material(cfg)
+    tissue = cells.Tissue.from_metric(grid, lambda xi: drive(xi, ts[0]), n_cells=c["n_cells"], p0=material.p0,
                                       rim_tension=rim_tension)
     print(f"run: cells: {tissue.n_cells} cells follow g(t) at the {ts.size} saved times (T1s "
           f"{'on' if c['t1'] else 'off'}) ...", flush=True)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        ctr = cells.simulate(tissue, drive, ts, bulk_modulus=m["bulk_modulus"], t1=c["t1"],
+        ctr = cells.simulate(tissue, drive, ts, material, t1=c["t1"],
                              t1_threshold=c["t1_threshold"], progress=True, **rim)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr, flush=True)

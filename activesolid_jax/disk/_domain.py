@@ -14,6 +14,8 @@ from ._linear_theory import linear_disk_equilibrium
 from ._modes import _vec
 from ._grid import DiskGrid, DiskMap
 from ._options import DiskOptions
+from .._core.stress import Material
+from .._core.tolerances import SolveControls
 
 #: disk Beltrami residual (truncation included) above which a solve inside the ODE right-hand
 #: side counts as failed (the step is then rejected)
@@ -98,12 +100,11 @@ class DiskDomain(AbstractDomain):
             sol = check_converged(sol, sol.converged, msg, lambda: f"residual={float(sol.residual):.3e}")
         return sol
 
-    def equilibrium(self, grid, g, options: DiskOptions, **common):
+    def equilibrium(self, grid, g, options: DiskOptions, material, controls):
         if callable(options.boundary) and not isinstance(options.boundary, AbstractBoundary):
             raise TypeError("equilibrium: `options.boundary` is a callable t ↦ boundary, which only the dynamics "
                             "take (ActiveSolid(options=...)); pass the boundary at one time")
-        return disk_equilibrium(grid, g, boundary=options.boundary, solver=options.solver, refine=options.refine,
-                                max_grid=options.max_grid, **common)
+        return disk_equilibrium(grid, g, material, options, controls)
 
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options: DiskOptions, *,
                            resolution_tol=None, require_resolved=False):
@@ -135,8 +136,9 @@ class DiskDomain(AbstractDomain):
 
     def mechanics(self, grid, g, density, model, warm=None, t=None):
         bc = boundary_at(self.check_options(model.options, "model.options").boundary, jnp.zeros((), g.dtype) if t is None else jnp.asarray(t, g.dtype))
-        return disk_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                throw=False, initial=warm, boundary=bc, solver=self.check_options(model.options, "model.options").solver)
+        opts = DiskOptions(boundary=bc, solver=self.check_options(model.options, "model.options").solver)
+        return disk_equilibrium(grid, g, Material(model.bulk_modulus, model.p0, density=density), opts,
+                                SolveControls(throw=False), initial=warm)
 
     def dynamics_options(self, options: DiskOptions) -> DiskOptions:
         # natural gauge (the dynamics' frame), and a failed-solve threshold that rejects the step

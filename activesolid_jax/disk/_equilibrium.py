@@ -38,7 +38,6 @@ preconditioned Jacobian on the Krylov backend.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -51,11 +50,13 @@ from jaxtyping import Array
 from .._errors import ConvergenceError  # noqa: F401
 from ._grid import DiskGrid, DiskMap
 from ._beltrami import _natural_jit
-from ._modes import AbstractDiskSolver, FloorGMRES, KrylovCollocation, NavierPreconditioner, _vec, check_disk_solver
+from ._modes import FloorGMRES, KrylovCollocation, NavierPreconditioner, _vec, check_disk_solver
 from .._core.geometry import det2, inv2
 from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton
 from .._core.newton import _check_reference, _stop
 from .._core.stress import Material, pressure_balance_scale
+from .._core.tolerances import SolveControls
+from ._options import DiskOptions
 from .._core.resolution import default_resolution_tol, interpolate_field, report_resolution, spectral_tail
 from .._rims.diagnosis import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._core.validate import all_concrete, is_concrete
@@ -235,8 +236,11 @@ class _RimData(eqx.Module):
 
 
 @eqx.filter_jit
-def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, rtol, max_steps, solver, B_eff, nbar, resolution_tol=1e-6,
-                           mode="cond", tol_scale=1.0):
+def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budget, mode="cond"):
+    """The jitted solve: `stability` ``(B_eff, n̄)``, `budget` ``(rtol, max_steps,
+    resolution_tol, tol_scale)``."""
+    B_eff, nbar = stability
+    rtol, max_steps, resolution_tol, tol_scale = budget
     dtype = mat.g.dtype
     mask, wb, follower, tparams, free, gamma = rim.mask, rim.wb, rim.follower, rim.tparams, rim.free, rim.gamma
     descend = rim.descend
@@ -349,28 +353,19 @@ def _bending_continuation(core, rim, out, ok, lam_rel, tol):
 def disk_equilibrium(
     grid: DiskGrid,
     g,
-    *,
-    density=1.0,
-    bulk_modulus=None,
-    p0=1.0,
-    eos: Callable | None = None,
-    boundary: AbstractBoundary | str = "free",
+    material: Material,
+    options: DiskOptions | None = None,
+    controls: SolveControls = SolveControls(),
     initial=None,
-    rtol: float | None = None,
-    max_steps: int = 50,
-    throw: bool = True,
-    solver: AbstractDiskSolver | None = None,
-    resolution_tol: float | None = None,
-    require_resolved: bool = False,
-    fallback: bool | None = None,
-    refine: bool = False,
-    max_grid: tuple[int, int] = (128, 256),
 ) -> DiskEquilibriumSolution:
     """Nonlinear force balance of a disk tissue. See :func:`equilibrium`.
 
-    `solver`: :class:`KrylovCollocation` (default; Newton–Krylov preconditioned by the
-    per-mode Navier blocks) or :class:`DenseCollocation` (Newton with dense LU).
-    `g` and `density` may be callables of the complex labels ξ (evaluated on the grid).
+    `material`: the :class:`Material`; `controls`: the solver keywords
+    (:class:`SolveControls`); `initial`: a start map (default the isothermal reference).
+    `options` (:class:`DiskOptions`): `boundary`, `solver` — :class:`KrylovCollocation`
+    (default; Newton–Krylov preconditioned by the per-mode Navier blocks) or
+    :class:`DenseCollocation` (Newton with dense LU) — and `refine`, `max_grid`.
+    `g` and ``material.density`` may be callables of the complex labels ξ (evaluated on the grid).
 
     `refine=True` (eager calls): solve, and while the result is converged but not resolved,
     solve again on the doubled grid from the interpolated coarse solution, until it is
@@ -385,19 +380,19 @@ def disk_equilibrium(
     ``(n_r, n_theta, resolution, converged)`` and ``solution.refinement_stop`` says why it
     stopped ("resolved", "not converged", "cannot converge", "stalled" or "grid limit").
     """
-    if refine:
-        return _refine_disk(grid, g, dict(density=density, bulk_modulus=bulk_modulus, p0=p0, eos=eos,
-                                          boundary=boundary, rtol=rtol, max_steps=max_steps, throw=throw,
-                                          solver=solver, resolution_tol=resolution_tol,
-                                          require_resolved=require_resolved, fallback=fallback),
-                            initial, max_grid)
+    options = DiskOptions() if options is None else options
+    if options.refine:
+        return _refine_disk(grid, g, material, options, controls, initial)
+    boundary, solver = options.boundary, options.solver
+    rtol, max_steps, throw, fallback = controls.rtol, controls.max_steps, controls.throw, controls.fallback
+    resolution_tol = controls.resolution_tol
     if callable(g):
         g = g(grid.xi)
-    if callable(density):
-        density = density(grid.xi)
+    if callable(material.density):
+        material = dataclasses.replace(material, density=material.density(grid.xi))
     solver = check_disk_solver(solver)
-    mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
-    g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
+    mat = material.at(grid, g)
+    g, density = mat.g, mat.density
     dtype = g.dtype
     bc = _resolve_boundary(boundary)
     data = bc.resolve(grid, dtype)
@@ -430,8 +425,9 @@ def disk_equilibrium(
     rim = _RimData(jnp.asarray(mask), wb, tparams, gamma, follower, free, _mean_clamp(mask), kind)
 
     def core(mode, rim_=rim, w0_=w0, solver_=solver):
-        return _disk_equilibrium_core(grid, mat, rim_, w0_, rtol, max_steps, solver_, B_eff, nbar,
-                                      float(resolution_tol), mode, _bending_tol_scale(grid, gamma, mat.p0))
+        return _disk_equilibrium_core(grid, mat, rim_, w0_, solver_, (B_eff, nbar),
+                                      (rtol, max_steps, float(resolution_tol), _bending_tol_scale(grid, gamma, mat.p0)),
+                                      mode)
 
     if all_concrete(mat, rim, w0):
         out, ok, lam_rel, tol = core("newton")
@@ -451,7 +447,7 @@ def disk_equilibrium(
     # into itself) has no equilibrium in this model, and no grid or step count will find one
     if is_concrete(ok) and is_concrete(out.w.values) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
         try:
-            failed = diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded, converged=False)
+            failed = diagnose_disk(grid, g, mat, out, gamma, free, loaded, converged=False)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # a folded iterate's moduli can be NaN
             failed = None
         out = dataclasses.replace(out, diagnosis=failed)
@@ -466,29 +462,31 @@ def disk_equilibrium(
     # on a free rim the multipliers are truncation (the net Div P that the grid leaves; the
     # loads were checked balanced above): they are part of `resolution`, never an error
     if is_concrete(ok) and is_concrete(out.resolution) and bool(ok) and float(out.resolution) > resolution_tol:
-        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, density, eos, p0, out, gamma, free, loaded))
-    report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, require_resolved, out.diagnosis)
+        out = dataclasses.replace(out, diagnosis=diagnose_disk(grid, g, mat, out, gamma, free, loaded))
+    report_resolution("equilibrium", grid, ok, out.resolution, resolution_tol, controls.require_resolved,
+                      out.diagnosis)
     return out
 
 
-def _refine_disk(grid, g, kwargs, initial, max_grid):
+def _refine_disk(grid, g, material, options, controls, initial):
     """`refine=True` of :func:`disk_equilibrium` (its docstring)."""
     import warnings
 
     from .._core.resolution import ResolutionWarning
 
-    if not all_concrete(*(x for x in (g, kwargs["density"]) if not callable(x))):
+    if not all_concrete(*(x for x in (g, material.density) if not callable(x))):
         raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")
-    bc = _resolve_boundary(kwargs.pop("boundary"))
+    bc = _resolve_boundary(options.boundary)
     for name in ("traction", "position", "clamped", "line_tension"):
         v = getattr(bc, name, None)
         if v is not None and not callable(v) and np.ndim(v) >= 1:
             raise ValueError(f"`refine=True`: give the boundary's `{name}` as a number or a callable of θ, so "
                              "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
-    require = kwargs.pop("require_resolved")
-    throw = kwargs.pop("throw")
-    steps, current, g_cur, d_cur, init = [], grid, g, kwargs.pop("density"), initial
-    tol = kwargs["resolution_tol"]
+    require, throw, max_grid = controls.require_resolved, controls.throw, options.max_grid
+    one_grid = dataclasses.replace(options, boundary=bc, refine=False)
+    quiet = dataclasses.replace(controls, require_resolved=False, throw=False)
+    steps, current, g_cur, d_cur, init = [], grid, g, material.density, initial
+    tol = controls.resolution_tol
     creased_before = False
 
     def next_grid(fine, start):
@@ -499,8 +497,8 @@ def _refine_disk(grid, g, kwargs, initial, max_grid):
     while True:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ResolutionWarning)
-            sol = disk_equilibrium(current, g_cur, density=d_cur, boundary=bc, initial=init,
-                                   require_resolved=False, throw=False, **kwargs)
+            sol = disk_equilibrium(current, g_cur, dataclasses.replace(material, density=d_cur), one_grid, quiet,
+                                   init)
         res = float(sol.resolution)
         # a crease verdict from the margin or the curvature alone (no self-overlap) is
         # confirmed on the next doubling: it stops there if that grid says so too and the

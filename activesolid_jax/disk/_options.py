@@ -7,7 +7,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._core.domain import AbstractOptions
-from ._equilibrium import AbstractBoundary
+from .._rims.conditions import AbstractRim as AbstractBoundary
 from ._modes import AbstractDiskSolver
 
 

@@ -9,6 +9,8 @@ from ._equilibrium import torus_equilibrium
 from ._grid import PeriodicGrid
 from ._linear import torus_linear_equilibrium
 from ._options import TorusOptions
+from .._core.stress import Material
+from .._core.tolerances import SolveControls
 
 
 class TorusDomain(AbstractDomain):
@@ -30,9 +32,8 @@ class TorusDomain(AbstractDomain):
     def beltrami_flow(self, grid, z, f, options: TorusOptions, *, throw):
         return torus_beltrami_flow(grid, z, f, solver=options.solver, throw=throw)
 
-    def equilibrium(self, grid, g, options: TorusOptions, **common):
-        return torus_equilibrium(grid, g, macro_deformation=options.macro_deformation,
-                                 gmres_restart=options.gmres_restart, **common)
+    def equilibrium(self, grid, g, options: TorusOptions, material, controls):
+        return torus_equilibrium(grid, g, material, options, controls)
 
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options: TorusOptions, *,
                            resolution_tol=None, require_resolved=False):
@@ -52,9 +53,8 @@ class TorusDomain(AbstractDomain):
 
     def mechanics(self, grid, g, density, model, warm=None, t=None):
         opts = self.check_options(model.options, "model.options")
-        return torus_equilibrium(grid, g, density=density, bulk_modulus=model.bulk_modulus, p0=model.p0,
-                                 throw=False, macro_deformation=opts.macro_deformation,
-                                 gmres_restart=opts.gmres_restart)
+        return torus_equilibrium(grid, g, Material(model.bulk_modulus, model.p0, density=density), opts,
+                                 SolveControls(throw=False))
 
 
 TORUS = register_domain(TorusDomain())

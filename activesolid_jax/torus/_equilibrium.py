@@ -21,8 +21,6 @@ from ``optimistix.ImplicitAdjoint``: one adjoint linear solve.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
-
 import equinox as eqx
 import jax.numpy as jnp
 import lineax as lx
@@ -39,6 +37,8 @@ from .._core.krylov import FloorGMRES
 from .._core.solutions import EquilibriumSolution
 from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
 from .._core.stress import Material, pressure_balance_scale
+from .._core.tolerances import SolveControls
+from ._options import TorusOptions
 from .._core.resolution import default_resolution_tol, report_resolution, spectral_tail
 from .._core.validate import _fail, all_concrete
 from .._errors import check_converged
@@ -193,7 +193,10 @@ def _initial_guess(grid, mat, Fm):
 
 
 @eqx.filter_jit
-def _equilibrium_core(grid, mat, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart, mode="cond"):
+def _equilibrium_core(grid, mat, Fm, start, B_eff, nbar, budget, mode="cond"):
+    """The jitted solve: `start` ``(F0, u0)``, `budget` ``(rtol, max_steps, gmres_restart)``."""
+    F0, u0 = start
+    rtol, max_steps, gmres_restart = budget
     free = Fm is None
     dtype = mat.g.dtype
     p_ref = lax.stop_gradient(mat.eos(nbar))
@@ -292,25 +295,20 @@ def _equilibrium_core(grid, mat, Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres
 def torus_equilibrium(
     grid: PeriodicGrid,
     g: Float[Array, "n n 2 2"],
-    *,
-    density: float | Float[Array, "n n"] = 1.0,
-    bulk_modulus: float | Array | None = None,
-    p0: float | Array = 1.0,
-    eos: Callable | None = None,
-    macro_deformation: Float[Array, "2 2"] | None = None,
-    rtol: float | None = None,
-    max_steps: int = 50,
-    gmres_restart: int | None = None,
-    throw: bool = True,
-    resolution_tol: float | None = None,
-    require_resolved: bool = False,
-    fallback: bool | None = None,
+    material: Material,
+    options: TorusOptions | None = None,
+    controls: SolveControls = SolveControls(),
 ) -> TorusEquilibriumSolution:
     """Force balance on the torus (the implementation behind :func:`equilibrium`):
     Newton–Krylov on the energy of docs/theory.md §3.2 with the energy-descent fallback.
-    `macro_deformation` and `gmres_restart` are those of :class:`TorusOptions`."""
+    `material` is the :class:`Material`, `options` the :class:`TorusOptions`
+    (`macro_deformation`, `gmres_restart`) and `controls` the solver keywords."""
+    options = TorusOptions() if options is None else options
+    macro_deformation = options.macro_deformation
+    rtol, max_steps, throw, fallback = controls.rtol, controls.max_steps, controls.throw, controls.fallback
+    gmres_restart = options.gmres_restart
     gmres_restart = 40 if gmres_restart is None else int(gmres_restart)
-    mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
+    mat = material.at(grid, g)
     dtype = mat.g.dtype
     nbar = jnp.mean(mat.density)
     free = macro_deformation is None
@@ -322,14 +320,14 @@ def torus_equilibrium(
         Fm = _fail(Fm, ~jnp.all(jnp.isfinite(Fm)) | ~(det2(Fm) > 0), "`options.macro_deformation` must be finite with det > 0")
     if rtol is None:
         rtol = tolerance("torus_newton_rtol", dtype)
-    resolution_tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
+    resolution_tol = controls.resolution(dtype)
 
     F0, u0 = _initial_guess(grid, mat, None if free else Fm)
     u0 = _check_reference(u0, jnp.all(jnp.isfinite(F0)) & jnp.all(jnp.isfinite(u0)))
 
     def core(mode):
-        return _equilibrium_core(grid, mat, None if free else Fm, F0, u0, B_eff, nbar, rtol, max_steps, gmres_restart,
-                                 mode)
+        return _equilibrium_core(grid, mat, None if free else Fm, (F0, u0), B_eff, nbar,
+                                 (rtol, max_steps, gmres_restart), mode)
 
     if all_concrete(mat, None if free else Fm):
         sol, ok = core("newton")
@@ -347,5 +345,5 @@ def torus_equilibrium(
                               f"descent steps={int(sol.descent_steps)}")
     if resolution_tol != sol.resolution_tol:
         sol = dataclasses.replace(sol, resolution_tol=resolution_tol)
-    report_resolution("equilibrium", grid, ok, sol.resolution, resolution_tol, require_resolved)
+    report_resolution("equilibrium", grid, ok, sol.resolution, resolution_tol, controls.require_resolved)
     return sol

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from .._core.stress import Material
 from .._dynamics.dynamics import ActiveSolid, derive_fields, integrate
 from .._design.losses import field_loss
 from ._grid import PeriodicGrid
@@ -19,7 +20,8 @@ class FlowInference(eqx.Module):
     ``u(ξ, t_k) = w(ξ, t_k) - ξ`` on the torus (issue demo (b)).
 
     The forward model is the full adiabatic dynamics with force balance and T1s
-    (``mechanics=True``, γ = `gamma_t1`, bulk modulus `bulk_modulus`), integrated with
+    (``mechanics=True``, γ = `gamma_t1`, the :class:`Material` `material`, default
+    ``Material(bulk_modulus=2.0)``), integrated with
     `n_steps` fixed Heun steps; ``m`` is a :class:`FourierRate` shear field (the trace of
     ``m`` rescales ``g`` conformally and barely moves cells, so it is not identifiable from
     flows and is left out). ``loss(params)`` is the normalised :func:`field_loss` of the
@@ -32,12 +34,12 @@ class FlowInference(eqx.Module):
     ts: tuple[float, ...]
     observed: Array
     gamma_t1: float
-    bulk_modulus: float
+    material: Material
     n_steps: int
     amplitude: float
 
     def __init__(self, grid: PeriodicGrid, basis, ts, observed=None, *, gamma_t1: float = 1.0,
-                 bulk_modulus: float = 2.0, n_steps: int = 10, amplitude: float = 1e-6):
+                 material: Material | None = None, n_steps: int = 10, amplitude: float = 1e-6):
         if not isinstance(grid, PeriodicGrid):
             raise TypeError(f"FlowInference needs a PeriodicGrid, got {type(grid).__name__}")
         ts = jnp.asarray(ts, dtype=float)
@@ -49,12 +51,13 @@ class FlowInference(eqx.Module):
             raise ValueError(f"`observed` must have shape {want} (observation times after ts[0], *grid.shape), "
                              f"got {tuple(jnp.shape(observed))}")
         self.observed = jnp.zeros(want, complex) if observed is None else jnp.asarray(observed)
-        self.gamma_t1, self.bulk_modulus = float(gamma_t1), float(bulk_modulus)
+        self.gamma_t1 = float(gamma_t1)
+        self.material = Material(2.0) if material is None else ActiveSolid(material=material).constitutive
         self.n_steps, self.amplitude = int(n_steps), float(amplitude)
 
     def model(self, params):
         return ActiveSolid(m=self.basis.rate(params), gamma_t1=self.gamma_t1, mechanics=True,
-                           bulk_modulus=self.bulk_modulus)
+                           material=self.material)
 
     def displacements(self, params):
         """Predicted ``w - ξ`` at ``ts[1:]``, shape ``(n_obs, *grid.shape)``."""

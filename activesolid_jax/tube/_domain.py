@@ -10,6 +10,8 @@ from ._refine import tube_refine
 from ._grid import TubeGrid
 from ._linear import tube_linear_equilibrium
 from ._options import TubeOptions
+from .._core.stress import Material
+from .._core.tolerances import SolveControls
 from ._rims import Clamped, Free, holds_ring
 
 
@@ -74,10 +76,10 @@ class TubeDomain(AbstractDomain):
     def beltrami_flow(self, grid, z, f, options, *, throw):
         return tube_beltrami_flow(grid, z, f, throw=throw)
 
-    def equilibrium(self, grid, g, options, **common):
+    def equilibrium(self, grid, g, options, material, controls):
         if options.refine:
-            return tube_refine(grid, g, options, **common)
-        return tube_equilibrium(grid, g, rims=options.rims, dense=options.solver == "dense", **common)
+            return tube_refine(grid, g, material, options, controls)
+        return tube_equilibrium(grid, g, material, options, controls)
 
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options, *, resolution_tol=None,
                            require_resolved=False):
@@ -95,8 +97,8 @@ class TubeDomain(AbstractDomain):
 
     def mechanics(self, grid, g, density, model, warm=None, t=None):
         opts = self.check_options(model.options, "model.options")
-        return tube_equilibrium(grid, g, rims=opts.rims, dense=opts.solver == "dense", density=density,
-                                bulk_modulus=model.bulk_modulus, p0=model.p0, throw=False)
+        return tube_equilibrium(grid, g, Material(model.bulk_modulus, model.p0, density=density),
+                                opts, SolveControls(throw=False))
 
     def filter_rate(self, grid, rate):
         return grid.dealias(rate)  # keep Chebyshev/Fourier truncation noise from accumulating

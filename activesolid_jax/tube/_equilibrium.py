@@ -45,6 +45,8 @@ from .._core.krylov import FloorGMRES
 from .._core.newton import _NEWTON_STEP_ACCEPT, DampedNewton, _check_reference, _stop
 from .._core.resolution import default_resolution_tol, report_resolution, spectral_tail
 from .._core.stress import Material, first_piola, pressure_balance_scale
+from .._core.tolerances import SolveControls
+from ._options import TubeOptions
 from .._core.tolerances import tolerance
 from .._core.validate import all_concrete, is_concrete
 from ._beltrami import tube_isothermal, tube_natural_start
@@ -303,7 +305,10 @@ def _newton(grid, mat, rim, y0, rtol, max_steps, dense, pre):
 
 
 @eqx.filter_jit
-def _core(grid, mat, rim, h0, p_start, rtol, max_steps, dense, mode, tol_scale=1.0):
+def _core(grid, mat, rim, start, budget, mode):
+    """The jitted solve: `start` ``(h0, p)``, `budget` ``(rtol, max_steps, dense, tol_scale)``."""
+    h0, p_start = start
+    rtol, max_steps, dense, tol_scale = budget
     dtype = mat.g.dtype
     eps = float(jnp.finfo(dtype).eps)
     tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_s**4) * tol_scale
@@ -492,13 +497,16 @@ def _refresh(core, out, ok):
     return out, ok
 
 
-def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, density=1.0, bulk_modulus=None, p0=1.0,
-                     eos=None, rtol=None, max_steps: int = 50, throw: bool = True, resolution_tol=None,
-                     require_resolved: bool = False, fallback=None, initial=None) -> TubeEquilibriumSolution:
-    """Force balance of the tube (module docs) with the rim conditions `rims` (a pair; default
-    both free), from the isothermal reference scaled to mean pressure balance. See
-    :func:`equilibrium`."""
-    mat = Material.from_arguments(grid, g, density, bulk_modulus, p0, eos)
+def tube_equilibrium(grid: TubeGrid, g, material: Material, options: TubeOptions | None = None,
+                     controls: SolveControls = SolveControls(), initial=None) -> TubeEquilibriumSolution:
+    """Force balance of the tube (module docs) with the rim conditions ``options.rims`` (a
+    pair; default both free) and its `solver` (``"dense"`` or Krylov), from the isothermal
+    reference scaled to mean pressure balance (or `initial`); `material` the
+    :class:`Material`, `controls` the solver keywords. See :func:`equilibrium`."""
+    options = TubeOptions() if options is None else options
+    rims, dense = options.rims, options.solver == "dense"
+    rtol, max_steps, throw, fallback = controls.rtol, controls.max_steps, controls.throw, controls.fallback
+    mat = material.at(grid, g)
     dtype = mat.g.dtype
     rim = _rim_data(grid, (Free(), Free()) if rims is None else rims, dtype, distinct=True)
     nbar = grid.mean(mat.density)
@@ -518,7 +526,7 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
     tol_scale = _bending_tol_scale(grid, rim, mat.p0)
 
     def core(mode, h_start=h0, p_start=p, rim_=rim):
-        return _core(grid, mat, rim_, h_start, p_start, rtol, max_steps, bool(dense), mode, tol_scale)
+        return _core(grid, mat, rim_, (h_start, p_start), (rtol, max_steps, bool(dense), tol_scale), mode)
 
     if all_concrete(mat, rim, h0):
         # the starts in turn: the given one or the isothermal reference; with both rims held by
@@ -543,7 +551,7 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
     else:
         out, ok = core("cond" if fallback is not False and rim.conservative else "newton")
     rim_pair = (Free(), Free()) if rims is None else tuple(rims)
-    tol = float(default_resolution_tol(dtype) if resolution_tol is None else resolution_tol)
+    tol = controls.resolution(dtype)
     if all_concrete(ok, out.w.periodic):
         import dataclasses
 
@@ -562,7 +570,7 @@ def tube_equilibrium(grid: TubeGrid, g, *, rims=None, dense: bool = False, densi
                + (out.diagnosis.message() if creased else "raise `max_steps`, refine the grid or check the rim data"))
         out = check_converged(out, ok, msg, lambda: f"residual={float(out.residual):.3e}, "
                               f"rims={float(out.boundary_residual):.3e}, steps={int(out.num_steps)}")
-    report_resolution("equilibrium", grid, ok, out.resolution, tol, require_resolved, out.diagnosis)
+    report_resolution("equilibrium", grid, ok, out.resolution, tol, controls.require_resolved, out.diagnosis)
     return out
 
 

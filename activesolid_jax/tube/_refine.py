@@ -25,11 +25,16 @@ def _check_refinable_rims(rims):
                                  "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
 
 
-def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, resolution_tol=None,
-                require_resolved: bool = False, **kwargs) -> TubeEquilibriumSolution:
-    """``TubeOptions(refine=True)`` (its docstring): the force balance on doubled grids."""
+def tube_refine(grid: TubeGrid, g, material, options, controls) -> TubeEquilibriumSolution:
+    """``TubeOptions(refine=True)`` (its docstring): the force balance on doubled grids, with
+    the :class:`Material` `material` and the solver keywords `controls`."""
     import dataclasses
     import warnings
+
+    density, throw = material.density, controls.throw
+    resolution_tol, require_resolved = controls.resolution_tol, controls.require_resolved
+    one_grid = dataclasses.replace(options, refine=False)
+    quiet = dataclasses.replace(controls, throw=False, require_resolved=False)
 
     from .._core.resolution import ResolutionWarning
 
@@ -40,7 +45,6 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
     if grid.n_s > max_ns or grid.n_theta > max_nt:
         raise ValueError(f"TubeOptions: `max_grid` {options.max_grid} is smaller than the grid "
                          f"({grid.n_s}, {grid.n_theta})")
-    dense = options.solver == "dense"
     steps, current, init, stop = [], grid, None, None
     g_cur = g(grid.xi) if callable(g) else jnp.asarray(g)
     d_cur = density(grid.xi) if callable(density) else density
@@ -54,13 +58,12 @@ def tube_refine(grid: TubeGrid, g, options, *, density=1.0, throw: bool = True, 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ResolutionWarning)
             try:
-                sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur, throw=False,
-                                       resolution_tol=resolution_tol, initial=init, **kwargs)
+                mat_cur = dataclasses.replace(material, density=d_cur)
+                sol = tube_equilibrium(current, g_cur, mat_cur, one_grid, quiet, initial=init)
                 if init is not None and not bool(sol.converged):
                     # no root near the interpolated coarse one (on strongly anisotropic patterns the
                     # coarse root can be an artefact of the coarse grid): this grid's own start
-                    sol = tube_equilibrium(current, g_cur, rims=options.rims, dense=dense, density=d_cur,
-                                           throw=False, resolution_tol=resolution_tol, **kwargs)
+                    sol = tube_equilibrium(current, g_cur, mat_cur, one_grid, quiet)
             except ConvergenceError:  # the reference folds on this grid: a finer one may resolve it
                 if last and best is None:
                     raise
