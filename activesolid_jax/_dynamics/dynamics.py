@@ -459,8 +459,31 @@ def _rate_scale(g, dg):
 
 
 @front_door("integrate")
+def step_controller(stepsize_controller, keywords: dict, who: str) -> diffrax.AbstractStepSizeController:
+    """The step-size controller of a dynamics front door: `stepsize_controller` (any diffrax
+    controller), or ``diffrax.PIDController(rtol, atol)`` from the shorthand keywords
+    ``rtol=`` (default 1e-8) and ``atol=`` (default 1e-10) removed from `keywords`; any other
+    keyword, both forms at once, or a tolerance that is not a positive number is an error
+    naming `who`."""
+    tols = {k: keywords.pop(k) for k in ("rtol", "atol") if k in keywords}
+    if keywords:
+        raise TypeError(f"{who}() got an unexpected keyword argument {sorted(keywords)[0]!r}")
+    if stepsize_controller is not None:
+        if tols:
+            raise ValueError(f"{who}: give `stepsize_controller` or the shorthand "
+                             f"{'/'.join(f'`{k}`' for k in tols)}, not both (set the tolerances on the controller)")
+        if not isinstance(stepsize_controller, diffrax.AbstractStepSizeController):
+            raise TypeError(f"{who}: `stepsize_controller` must be a diffrax step-size controller, got "
+                            f"{type(stepsize_controller).__name__}")
+        return stepsize_controller
+    for k, v in tols.items():
+        if not isinstance(v, jax.core.Tracer) and not (np.ndim(v) == 0 and np.isfinite(v) and float(v) > 0):
+            raise ValueError(f"{who}: `{k}` must be a positive number, got {v!r}")
+    return diffrax.PIDController(rtol=tols.get("rtol", 1e-8), atol=tols.get("atol", 1e-10))
+
+
 def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_controller=None,
-              rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 4096, adjoint=None, dt0=None):
+              max_steps: int = 4096, adjoint=None, dt0=None, **keywords):
     """Pure, jittable and differentiable core of :func:`simulate`: the states ``(g, a)`` at `ts`.
 
     One ``diffeqsolve`` with ``SaveAt(ts=ts)``; use it inside losses, ``jax.grad``,
@@ -482,9 +505,13 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
 
     With a fixed step (``stepsize_controller=ConstantStepSize()``, `dt0`) set
     ``max_steps`` to the number of steps so the checkpoint schedule fits it.
+
+    `solver`, `stepsize_controller`: diffrax objects (default ``Tsit5()`` and
+    ``PIDController(rtol=1e-8, atol=1e-10)``); ``rtol=``/``atol=`` are a shorthand for that
+    controller's tolerances.
     """
     solver = diffrax.Tsit5() if solver is None else solver
-    controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
+    controller = step_controller(stepsize_controller, keywords, "integrate")
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     ts = jnp.asarray(ts)
     term = diffrax.ODETerm(_vector_field(grid, model))

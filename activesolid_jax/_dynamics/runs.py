@@ -20,7 +20,8 @@ from .._errors import ConvergenceError, SimulationError  # noqa: F401  (re-expor
 from .._core.validate import check_metric
 from .._core.validate import front_door
 from .progress import progress_meter
-from .dynamics import ActiveSolid, Fields, State, _derive, _initial_state, _ode_args, _tracker, _vector_field, check_model
+from .dynamics import (ActiveSolid, Fields, State, _derive, _initial_state, _ode_args, _tracker, _vector_field,
+                       check_model, step_controller)
 
 
 class Trajectory(eqx.Module):
@@ -136,8 +137,6 @@ def simulate(
     saveat: diffrax.SaveAt | None = None,
     solver: diffrax.AbstractSolver | None = None,
     stepsize_controller: diffrax.AbstractStepSizeController | None = None,
-    rtol: float = 1e-8,
-    atol: float = 1e-10,
     max_steps: int = 4096,
     progress: bool = False,
     checkpoint: str | os.PathLike | None = None,
@@ -145,6 +144,7 @@ def simulate(
     max_segments: int | None = None,
     resolution_tol: float | None = None,
     require_resolved: bool = False,
+    **keywords,
 ) -> Trajectory:
     """Integrate the adiabatic dynamics of ``(g, a)`` and return the :class:`Trajectory`.
 
@@ -156,8 +156,10 @@ def simulate(
     - `ts`: increasing saved times (the first is the initial time). The run is integrated
       segment by segment between them. Alternatively pass ``saveat=diffrax.SaveAt(ts=...)``
       (only its `ts` is used; the fields saved are always those of :class:`Fields`).
-    - `solver`, `stepsize_controller`: any diffrax solver and controller (default
-      ``Tsit5()`` with ``PIDController(rtol, atol)``).
+    - `solver`, `stepsize_controller`: any diffrax solver and step-size controller, the
+      integration's options as objects (default ``Tsit5()`` with
+      ``PIDController(rtol=1e-8, atol=1e-10)``). ``rtol=`` and ``atol=`` are a shorthand for
+      that controller's tolerances (not with a `stepsize_controller`).
     - `progress`: an :class:`AbstractProgressMeter` (diffrax-style, ``init``/``step``/``close``
       between the saved segments), or ``False`` (default in library calls: quiet,
       :class:`NoProgressMeter`), ``True`` (one line per segment on stderr,
@@ -196,7 +198,7 @@ def simulate(
         raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")
     meter = progress_meter(progress)
     solver = diffrax.Tsit5() if solver is None else solver
-    controller = diffrax.PIDController(rtol=rtol, atol=atol) if stepsize_controller is None else stepsize_controller
+    controller = step_controller(stepsize_controller, keywords, "simulate")
     saved, states, steps, rejected = [], [], [], []
     start = 0
     if resume:
