@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import time as _time
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -19,7 +20,7 @@ from .._core.domain import AbstractGrid
 from .._errors import ConvergenceError, SimulationError  # noqa: F401  (re-exported)
 from .._core.validate import check_metric
 from .._core.validate import front_door
-from .progress import progress_meter
+from .progress import AbstractProgressMeter, progress_meter
 from .dynamics import (ActiveSolid, Fields, State, _derive, _initial_state, _ode_args, _tracker, _vector_field,
                        check_model, step_controller)
 
@@ -94,35 +95,59 @@ def _stack(items):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *items)
 
 
-def _segments(grid, model, solver, controller, ts, start, stop, y, max_steps, states, saved, steps, rejected,
-              checkpoint, meter, meter_state, t_wall):
+class _Run(NamedTuple):
+    """What every segment of one :func:`simulate` call shares."""
+
+    grid: object
+    model: ActiveSolid
+    solver: object
+    controller: object
+    ts: np.ndarray
+    max_steps: int
+    checkpoint: object
+    meter: AbstractProgressMeter
+
+
+class _Record(NamedTuple):
+    """The run so far, appended to segment by segment: the states, their derived fields,
+    the accepted and rejected step counts."""
+
+    states: list
+    saved: list
+    steps: list
+    rejected: list
+
+
+def _segments(run: _Run, rec: _Record, start, stop, y, meter_state, t_wall):
     """The saved segments ``[ts[i], ts[i+1]]`` of :func:`simulate` from `start` to `stop`, one
-    compiled ``diffeqsolve`` each (appending to `states`, `saved`, `steps`, `rejected`, and to
-    the checkpoint after each); a failed segment raises :class:`SimulationError` with the
-    states saved before it. Returns the meter's state."""
+    compiled ``diffeqsolve`` each (appending to `rec`, and to the checkpoint after each); a
+    failed segment raises :class:`SimulationError` with the states saved before it. Returns
+    the meter's state."""
+    grid, model, ts = run.grid, run.model, run.ts
     for i in range(start, stop):
         try:
             # times travel as arrays: filter_jit would treat Python floats as static and recompile
-            y1, ok, ns, nr = _segment(grid, model, solver, controller, jnp.asarray(ts[i]), jnp.asarray(ts[i + 1]),
-                                      y, max_steps)
+            y1, ok, ns, nr = _segment(grid, model, run.solver, run.controller, jnp.asarray(ts[i]),
+                                      jnp.asarray(ts[i + 1]), y, run.max_steps)
             ok = bool(ok) and bool(jnp.all(jnp.isfinite(y1.g)))
         except (ConvergenceError, eqx.EquinoxRuntimeError) as err:  # pragma: no cover - defensive
             ok, ns, nr, y1 = False, 0, 0, y
             del err
         if not ok:
-            traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected))
+            traj = Trajectory(grid, jnp.asarray(ts[: len(rec.saved)]), _stack(rec.saved), jnp.asarray(rec.steps),
+                              jnp.asarray(rec.rejected))
             raise SimulationError(
                 f"simulate: integration failed in [{ts[i]:g}, {ts[i + 1]:g}] (a static solve did not converge, "
                 "e.g. tension triangles degenerate with |μ| → 1, or the step size collapsed); the states saved "
                 f"up to t={ts[i]:g} are in `.trajectory`", traj, float(ts[i]))
         y = y1
-        steps.append(int(ns))
-        rejected.append(int(nr))
-        states.append(y)
-        saved.append(_derive_jit(grid, model, ts[i + 1], y))
-        if checkpoint is not None:
-            _write_checkpoint(checkpoint, ts, i + 1, states, steps, rejected, _tracker(grid, model))
-        meter_state = meter.step(meter_state, float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
+        rec.steps.append(int(ns))
+        rec.rejected.append(int(nr))
+        rec.states.append(y)
+        rec.saved.append(_derive_jit(grid, model, ts[i + 1], y))
+        if run.checkpoint is not None:
+            _write_checkpoint(run.checkpoint, ts, i + 1, rec.states, rec.steps, rec.rejected, _tracker(grid, model))
+        meter_state = run.meter.step(meter_state, float(ts[i + 1]), int(ns), _time.perf_counter() - t_wall)
     return meter_state
 
 
@@ -230,8 +255,8 @@ def simulate(
     stop = ts.size - 1 if max_segments is None else min(ts.size - 1, start + int(max_segments))
     meter_state = meter.init(float(ts[start]), float(ts[-1]))
     try:
-        meter_state = _segments(grid, model, solver, controller, ts, start, stop, y, max_steps, states, saved, steps,
-                                rejected, checkpoint, meter, meter_state, t_wall)
+        meter_state = _segments(_Run(grid, model, solver, controller, ts, max_steps, checkpoint, meter),
+                                _Record(states, saved, steps, rejected), start, stop, y, meter_state, t_wall)
     finally:
         meter.close(meter_state)
     from .._core.resolution import default_resolution_tol, report_resolution
