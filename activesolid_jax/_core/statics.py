@@ -156,10 +156,9 @@ def equilibrium(
 ) -> EquilibriumSolution:
     """Force-balanced physical configuration ``w(ξ)`` of the tension metric `g`, on the torus, the disk or the tube.
 
-    Solves the full nonlinear problem ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs.
-    stress-metric-relation, pressure_constitutive, div_sigma_tot) by Newton–Krylov
-    on the energy of docs/theory.md §3.2, starting from the isothermal reference
-    ``z`` scaled to mean pressure balance.
+    Solves ``∂α(σ_αβ - p δ_αβ) = 0`` (paper eqs. stress-metric-relation, pressure_constitutive,
+    div_sigma_tot) by Newton–Krylov on the energy of docs/theory.md §3.2, from the isothermal
+    reference ``z`` scaled to mean pressure balance.
 
     **Arguments:**
 
@@ -171,16 +170,14 @@ def equilibrium(
       field). The keywords ``density=``, ``bulk_modulus=``, ``p0=`` and ``eos=`` are a
       shorthand for the same object (``equilibrium(grid, g, bulk_modulus=2.0)`` is
       ``equilibrium(grid, g, Material(bulk_modulus=2.0))``); give one form, not both.
-    - `options`: the options object of the grid's domain (None: its defaults).
-      :class:`TorusOptions`: `macro_deformation` imposes the macroscopic deformation gradient
-      ``F̄`` (the periods are then fixed and ``mean_stress`` is the homogenised stress;
-      default free periods, zero macroscopic stress), `gmres_restart` the Krylov subspace size
-      per Newton step. :class:`DiskOptions`: the rim condition `boundary`, the backend
-      `solver`, and `refine`, `max_grid` (below). :class:`TubeOptions`: the two rims'
-      conditions `rims` (the same classes as the disk's), `refine`, `max_grid`.
-    - `rtol`: Newton tolerance (default ``1e-11`` in float64, ``1e-5`` in float32).
-    - `max_steps`: Newton steps.
-    - `throw`: raise if the solve does not converge (see :class:`ConvergenceError`).
+    - `options`: the options object of the grid's domain (None: its defaults; another
+      domain's is a ``TypeError``): :class:`TorusOptions` (`macro_deformation` imposes the
+      macroscopic deformation gradient ``F̄``, the periods then fixed and ``mean_stress`` the
+      homogenised stress; default free periods, zero macroscopic stress), :class:`DiskOptions`
+      (the rim condition `boundary`, the backend `solver`, `refine`, `max_grid`),
+      :class:`TubeOptions` (the two rims' conditions `rims`, `refine`, `max_grid`).
+    - `rtol`, `max_steps`: Newton's tolerance (default ``1e-11`` in float64, ``1e-5`` in
+      float32) and step budget; `throw`: raise :class:`ConvergenceError` if it fails.
     - `resolution_tol`: threshold of the ``resolved`` verdict (default ``1e-6`` in float64,
       ``1e-4`` in float32). A solve that converged but is not resolved emits a
       :class:`ResolutionWarning` naming the estimate and a finer grid; with
@@ -193,45 +190,33 @@ def equilibrium(
     adjoint at the root either way. On the disk it applies to the rims whose load has a
     potential: free, clamped, dead-load traction, and isotropic follower loads (a blended
     clamp or an anisotropic follower load keeps the damped Newton solve alone).
-    `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under
-    ``jit``/``grad``/``vmap`` (both branches are then compiled into a ``lax.cond``: a larger
-    program, so the dynamics do not use it); ``False`` never.
+    `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under ``jit``/
+    ``grad``/``vmap`` (both branches compiled into a ``lax.cond``: a larger program); ``False`` never.
 
-    **Returns** the domain's final :class:`EquilibriumSolution`: a
-    :class:`TorusEquilibriumSolution` (with `mean_stress`), a :class:`DiskEquilibriumSolution`
-    (with the rim's `boundary_residual`, `multipliers`, `truncation`, `diagnosis`) or a
-    :class:`TubeEquilibriumSolution` (`boundary_residual` of both rims, `multipliers`,
-    `diagnosis`; ``w.period`` the physical circumference).
+    **Returns** the domain's :class:`TorusEquilibriumSolution` (with `mean_stress`),
+    :class:`DiskEquilibriumSolution` (the rim's `boundary_residual`, `multipliers`,
+    `truncation`, `diagnosis`) or :class:`TubeEquilibriumSolution` (both rims';
+    ``w.period`` the physical circumference).
 
-    **On a** :class:`TubeGrid` (a tissue on a cylinder: periodic around, ``ξ1 ∈ [0, C)``, and
-    bounded by two rims along, ``ξ2 ∈ [0, H]``) the solver is Fourier × Chebyshev collocation
-    with one condition per rim (``TubeOptions.rims``; default both :class:`Free`) and the
-    physical circumference as an unknown (docs/theory.md "The tube").
+    **The domains.** On a :class:`TubeGrid` (periodic around, ``ξ1 ∈ [0, C)``, two rims along,
+    ``ξ2 ∈ [0, H]``): Fourier × Chebyshev collocation with one condition per rim and the
+    physical circumference as an unknown (docs/theory.md "The tube"). On a :class:`DiskGrid`:
+    spectral collocation with the rim condition ``DiskOptions.boundary`` (``"free"``, default,
+    :class:`Free`, :class:`Traction`, :class:`StressTraction`, :class:`Clamped` or
+    :class:`Mixed`; ``B > 1/2`` unless part of the rim is clamped) and the backend
+    ``DiskOptions.solver`` (:class:`KrylovCollocation`, default, or :class:`DenseCollocation`).
+    **Refinement** (``refine=True`` in the disk's or the tube's options) re-solves on doubled
+    grids from the interpolated coarse solution until the result is resolved, `max_grid` is
+    reached, the estimate stops falling, or the diagnosis (``solution.diagnosis``, e.g. a
+    creased free rim) says no grid can resolve it; ``solution.refinement`` lists the grids.
+    `g` and the density may then be callables of ξ. A converged, unresolved solution carries
+    a :class:`RimDiagnosis` naming what limits it.
 
-    **On a** :class:`DiskGrid` the solver is spectral collocation with the rim condition
-    ``DiskOptions.boundary``: ``"free"`` (default) or one of :class:`Free`, :class:`Traction`
-    (dead load per unit Lagrangian length), :class:`StressTraction` (follower load
-    ``σ̄·n``), :class:`Clamped` (prescribed positions) and :class:`Mixed`. ``B > 1/2`` is
-    required unless part of the boundary is clamped. ``DiskOptions.solver`` picks the
-    backend: :class:`KrylovCollocation` (default, Newton–Krylov preconditioned by the
-    per-mode Navier blocks; matrix-free gradients) or :class:`DenseCollocation` (dense LU).
-    An options object of another domain is a ``TypeError``.
-
-    **Refinement** (``DiskOptions(refine=True)``) re-solves on doubled grids, from the
-    interpolated coarse solution, until the result is resolved, `max_grid` (default
-    ``(128, 256)``) is reached, the estimate stops falling, or the diagnosis of the last
-    solution (``solution.diagnosis``, e.g. a creased free rim) says that no grid can resolve
-    it; ``solution.refinement`` lists the grids with their estimates. `g` and `density` may
-    then be callables of the complex labels ξ. A converged but unresolved disk solution
-    carries a :class:`RimDiagnosis` naming what limits it, and the warning names the cause.
-
-    **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper
-    case iv), and ``B ≤ 1/2`` is rejected with free periods (the total bulk
-    modulus ``(B - 1/2) p0`` is not positive, paper case iii). For a callable EOS the
-    check uses ``B_eff = P'(n̄)/p0`` at the mean density.
+    **Stability.** ``B ≤ 0`` is rejected always (the isogonal mode is soft, paper case iv),
+    ``B ≤ 1/2`` with free periods (the total bulk modulus ``(B - 1/2) p0`` is not positive,
+    paper case iii); a callable EOS is checked with ``B_eff = P'(n̄)/p0``.
     """
-    dom = domain_of(grid)
-    material = gather_material(material, keywords, "equilibrium")
+    dom, material = domain_of(grid), gather_material(material, keywords, "equilibrium")
     dom.reject_keywords("equilibrium", keywords)
     controls = SolveControls(rtol, max_steps, throw, resolution_tol, require_resolved, fallback)
     return dom.equilibrium(grid, g, dom.check_options(options), material, controls)

@@ -127,23 +127,122 @@ def design(
     with ``reason`` saying so; its `state` (and the checkpoint) continue exactly.
     """
     opt, is_lbfgs = _make_optimizer(optimizer, learning_rate, memory_size, max_linesearch_steps)
+    if int(max_iter) < 0:
+        raise ValueError(f"`max_iter` must be >= 0, got {max_iter}")
+    state = _start_state(opt, params0, state, checkpoint, resume)
+    step = _step_function(loss, opt, is_lbfgs)
+    stopping = _Stopping(gtol, ftol, rtol, patience)
+    run = _Progress(state, is_lbfgs)
+    reason, converged = "max_iter reached", False
+    it0 = it = int(state.iteration)
+    try:
+        for it in range(it0, it0 + int(max_iter)):
+            new_params, new_opt_state, value, gnorm = step(run.params, run.opt_state)
+            value, gnorm = float(value), float(gnorm)
+            if not np.isfinite(value) or not np.isfinite(gnorm):
+                reason = (f"non-finite loss or gradient at iteration {it} (loss={value}, |grad|={gnorm}): the "
+                          "simulation probably failed for these parameters; try a bounded basis or a smaller step")
+                break
+            run.record(value, gnorm)
+            _report(log, log_every, it, (value, gnorm), run.t0)
+            stop = stopping.check(run.losses, gnorm)
+            if stop is not None:
+                reason, converged = stop, True
+                break
+            run.accept(new_params, new_opt_state)
+            if checkpoint is not None:
+                save_design_state(checkpoint, run.state(it + 1))
+        else:
+            if int(max_iter) > 0:
+                run.ended_on_a_step()
+    except KeyboardInterrupt:
+        reason = f"interrupted at iteration {it} (the result holds the last completed iterate)"
+        run.interrupted()
+    return run.result(reason, converged)
+
+
+class _Progress:
+    """The optimisation of one :func:`design` call so far: the iterate, its optimiser state,
+    the loss and gradient-norm histories, and the best iterate (what the non-L-BFGS
+    optimisers return)."""
+
+    def __init__(self, state: DesignState, is_lbfgs: bool):
+        self.start, self.is_lbfgs = state, is_lbfgs
+        self.params, self.opt_state = state.params, state.opt_state
+        self.losses, self.gnorms = list(np.asarray(state.losses)), list(np.asarray(state.grad_norms))
+        self.n_prev, self.n_applied = len(self.losses), 0
+        self.best, self.last_value, self.t0 = (np.inf, state.params), None, _time.perf_counter()
+
+    def record(self, value, gnorm):
+        """The loss and gradient norm at the current iterate."""
+        self.losses.append(value)
+        self.gnorms.append(gnorm)
+        self.best = (value, self.params) if value < self.best[0] else self.best
+
+    def accept(self, params, opt_state):
+        self.params, self.opt_state, self.n_applied = params, opt_state, self.n_applied + 1
+
+    def state(self, iteration) -> DesignState:
+        return DesignState(self.params, self.opt_state, jnp.asarray(iteration), jnp.asarray(self.losses),
+                           jnp.asarray(self.gnorms))
+
+    def ended_on_a_step(self):
+        """The loop ended on an applied step: L-BFGS's line search stored the loss there."""
+        if self.is_lbfgs:
+            self.last_value = float(optax.tree_utils.tree_get(self.opt_state, "value"))
+
+    def interrupted(self):
+        """Ctrl-C: only the applied steps count."""
+        del self.losses[self.n_prev + self.n_applied:], self.gnorms[self.n_prev + self.n_applied:]
+        if self.n_applied > 0:
+            self.ended_on_a_step()
+
+    def result(self, reason, converged) -> DesignResult:
+        n_done = len(self.losses) - len(np.asarray(self.start.losses))
+        final_state = self.state(int(self.start.iteration) + n_done)
+        # L-BFGS returns its last iterate (its line search's loss there); the others their best one
+        use_best = not self.is_lbfgs and np.isfinite(self.best[0])
+        final_loss = self.best[0] if use_best else (self.last_value if self.last_value is not None else
+                                                    (self.losses[-1] if self.losses else float("nan")))
+        return DesignResult(self.best[1] if use_best else self.params, float(final_loss), np.asarray(self.losses),
+                            np.asarray(self.gnorms), reason, converged, final_state, _time.perf_counter() - self.t0)
+
+
+def _report(log, log_every, it, value_and_norm, t0):
+    """The `log` of :func:`design`: a line on stderr every `log_every` iterations, or the
+    user's callable ``log(iteration, loss, grad_norm)``."""
+    value, gnorm = value_and_norm
+    if log is True and (it % max(1, log_every) == 0):
+        print(f"  design iter {it:4d}  loss {value:.6e}  |grad| {gnorm:.3e}  "
+              f"({_time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
+    elif callable(log):
+        log(it, value, gnorm)
+
+
+def _start_state(opt, params0, state, checkpoint, resume) -> DesignState:
+    """The state :func:`design` starts from: `state`, the checkpoint (``resume``), or fresh
+    at the checked `params0` (real, finite)."""
     params0 = jax.tree_util.tree_map(jnp.asarray, params0)
     for leaf in jax.tree_util.tree_leaves(params0):
         if not jnp.issubdtype(leaf.dtype, jnp.floating):
             raise TypeError(f"`params0` leaves must be real floating arrays, got dtype {leaf.dtype}")
         if not bool(jnp.all(jnp.isfinite(leaf))):
             raise ValueError("`params0` contains NaN or inf")
-    if int(max_iter) < 0:
-        raise ValueError(f"`max_iter` must be >= 0, got {max_iter}")
-    if state is None:
-        state = DesignState(params0, _strong(opt.init(params0)), jnp.asarray(0), jnp.zeros(0), jnp.zeros(0))
+    if state is not None:
         if resume:
-            if checkpoint is None or not os.path.exists(checkpoint):
-                raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
-            state = load_design_state(checkpoint, state)
-    elif resume:
-        raise ValueError("give either `state` or `resume=True`, not both")
+            raise ValueError("give either `state` or `resume=True`, not both")
+        return state
+    state = DesignState(params0, _strong(opt.init(params0)), jnp.asarray(0), jnp.zeros(0), jnp.zeros(0))
+    if resume:
+        if checkpoint is None or not os.path.exists(checkpoint):
+            raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
+        state = load_design_state(checkpoint, state)
+    return state
 
+
+def _step_function(loss, opt, is_lbfgs):
+    """One jitted optimiser step ``(params, opt_state) -> (params, opt_state, loss, |grad|)``
+    (L-BFGS reuses the line search's value and gradient)."""
     value_and_grad = optax.value_and_grad_from_state(loss) if is_lbfgs else jax.value_and_grad(loss)
 
     @jax.jit
@@ -156,67 +255,30 @@ def design(
             updates, opt_state = opt.update(grad, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, value, _tree_norm(grad)
 
-    params, opt_state = state.params, state.opt_state
-    losses, gnorms = list(np.asarray(state.losses)), list(np.asarray(state.grad_norms))
-    best = (np.inf, params)
-    reason, converged, stall, last_value = "max_iter reached", False, 0, None
-    t0 = _time.perf_counter()
-    it0 = int(state.iteration)
-    it, n_prev, n_applied = it0, len(losses), 0
-    try:
-        for it in range(it0, it0 + int(max_iter)):
-            new_params, new_opt_state, value, gnorm = step(params, opt_state)
-            value, gnorm = float(value), float(gnorm)
-            if not np.isfinite(value) or not np.isfinite(gnorm):
-                reason = (f"non-finite loss or gradient at iteration {it} (loss={value}, |grad|={gnorm}): the "
-                          "simulation probably failed for these parameters; try a bounded basis or a smaller step")
-                break
-            losses.append(value)
-            gnorms.append(gnorm)
-            if value < best[0]:
-                best = (value, params)
-            if log is True and (it % max(1, log_every) == 0):
-                print(f"  design iter {it:4d}  loss {value:.6e}  |grad| {gnorm:.3e}  "
-                      f"({_time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
-            elif callable(log):
-                log(it, value, gnorm)
-            if gnorm < gtol:
-                reason, converged = f"gradient norm {gnorm:.3e} < gtol", True
-                break
-            if ftol is not None and value < ftol:
-                reason, converged = f"loss {value:.3e} < ftol", True
-                break
-            if len(losses) > 1 and abs(losses[-2] - value) <= rtol * max(abs(losses[-2]), 1e-300):
-                stall += 1
-                if stall >= patience:
-                    reason, converged = f"relative decrease below rtol for {patience} iterations", True
-                    break
-            else:
-                stall = 0
-            params, opt_state = new_params, new_opt_state
-            n_applied += 1
-            if checkpoint is not None:
-                save_design_state(checkpoint, DesignState(params, opt_state, jnp.asarray(it + 1),
-                                                          jnp.asarray(losses), jnp.asarray(gnorms)))
+    return step
+
+
+class _Stopping:
+    """The convergence tests of :func:`design`: ``|∇L| < gtol``, ``L < ftol``, or a relative
+    decrease below `rtol` for `patience` consecutive iterations."""
+
+    def __init__(self, gtol, ftol, rtol, patience):
+        self.gtol, self.ftol, self.rtol, self.patience, self.stall = gtol, ftol, rtol, patience, 0
+
+    def check(self, losses, gnorm) -> str | None:
+        """The reason to stop after the iteration whose loss is ``losses[-1]``, or None."""
+        value = losses[-1]
+        if gnorm < self.gtol:
+            return f"gradient norm {gnorm:.3e} < gtol"
+        if self.ftol is not None and value < self.ftol:
+            return f"loss {value:.3e} < ftol"
+        if len(losses) > 1 and abs(losses[-2] - value) <= self.rtol * max(abs(losses[-2]), 1e-300):
+            self.stall += 1
+            if self.stall >= self.patience:
+                return f"relative decrease below rtol for {self.patience} iterations"
         else:
-            if is_lbfgs and int(max_iter) > 0:
-                # the loop ended on an applied step; the line search stored the loss there
-                last_value = float(optax.tree_utils.tree_get(opt_state, "value"))
-    except KeyboardInterrupt:
-        reason = f"interrupted at iteration {it} (the result holds the last completed iterate)"
-        del losses[n_prev + n_applied:], gnorms[n_prev + n_applied:]  # only the applied steps count
-        if is_lbfgs and n_applied > 0:
-            last_value = float(optax.tree_utils.tree_get(opt_state, "value"))
-    n_done = len(losses) - len(np.asarray(state.losses))
-    final_state = DesignState(params, opt_state, jnp.asarray(it0 + n_done), jnp.asarray(losses), jnp.asarray(gnorms))
-    out_params = params if (is_lbfgs or not np.isfinite(best[0])) else best[1]
-    final_loss = losses[-1] if losses else float("nan")
-    if last_value is not None:
-        final_loss = last_value
-    if not is_lbfgs and np.isfinite(best[0]):
-        final_loss = best[0]
-    return DesignResult(out_params, float(final_loss), np.asarray(losses), np.asarray(gnorms), reason, converged,
-                        final_state, _time.perf_counter() - t0)
+            self.stall = 0
+        return None
 
 
 def save_design_state(path, state: DesignState) -> None:

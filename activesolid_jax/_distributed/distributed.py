@@ -39,6 +39,7 @@ import time as _time
 import uuid
 import warnings
 from collections.abc import Callable, Mapping
+from typing import NamedTuple
 
 import numpy as np
 
@@ -145,11 +146,48 @@ def _check_writable(store: str):
         raise PermissionError(f"`store` {store!r}: {probe_dir!r} is not writable")
 
 
-def _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape, dims_of):
-    """Open the store of this sweep (checked against `digest`) or create it; returns the
+class _Plan(NamedTuple):
+    """One distributed sweep: its `store` and its hash `digest`, the parameter table (`names`,
+    `values`, `shape`, the flat rows `flat`, `product`), the rows `total` in `n_chunks`
+    chunks of `chunk_size`, and the output `spec` ``{name: (shape, dtype)}``."""
+
+    store: str
+    digest: str
+    names: list
+    values: dict
+    shape: tuple
+    flat: dict
+    product: bool
+    total: int
+    n_chunks: int
+    chunk_size: int
+    spec: dict
+
+
+class _Task(NamedTuple):
+    """What a chunk's task needs besides its rows: the parameter `names`, the `store`, the
+    output `spec`, the batching `inner`, the compile cache folder and the driver's precision."""
+
+    names: list
+    store: str
+    spec: dict
+    inner: str
+    cache_dir: str | None
+    x64: bool
+
+
+def _dims_of(k, s):
+    return tuple(f"{k}_{i}" for i in range(len(s)))
+
+
+def _open_or_create(plan: _Plan):
+    """Open the store of this sweep (checked against its digest) or create it; returns the
     ``chunk_done`` flags."""
     import dask.array as da
     import xarray as xr
+
+    store, digest, names, flat = plan.store, plan.digest, plan.names, plan.flat
+    total, n_chunks, chunk_size, spec = plan.total, plan.n_chunks, plan.chunk_size, plan.spec
 
     if os.path.exists(store):
         try:
@@ -169,12 +207,12 @@ def _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spe
     data = {}
     for k, (s, d) in spec.items():
         fill = np.nan if np.issubdtype(d, np.floating) else 0
-        data[k] = (("sample",) + dims_of(k, s), da.full((total,) + s, fill, dtype=d, chunks=(chunk_size,) + s))
+        data[k] = (("sample",) + _dims_of(k, s), da.full((total,) + s, fill, dtype=d, chunks=(chunk_size,) + s))
     data["failed"] = (("sample",), da.zeros(total, dtype=np.int8, chunks=chunk_size))
     data["error"] = (("sample",), da.full(total, "", dtype=f"<U{_ERROR_WIDTH}", chunks=chunk_size))
     data["chunk_done"] = (("chunk",), da.zeros(n_chunks, dtype=np.int8, chunks=1))
     coords = {k: ("sample", flat[k]) for k in names}
-    attrs = {_STORE_ATTR: digest, "product": int(product), "shape": json.dumps(list(shape)),
+    attrs = {_STORE_ATTR: digest, "product": int(plan.product), "shape": json.dumps(list(plan.shape)),
              "names": json.dumps(names), "chunk_size": int(chunk_size)}
     # zarr format 2: its fixed-width unicode (the `error` messages) has a specification (v3 has none yet)
     # consolidated metadata: `xr.open_zarr(store)` reads it without a warning (the region writes
@@ -191,8 +229,7 @@ def _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spe
             if not os.path.exists(store):
                 raise
             # another driver created it first: open theirs (checked against this sweep's digest)
-            return _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape,
-                                   dims_of)
+            return _open_or_create(plan)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return np.zeros(n_chunks, dtype=bool)
@@ -227,12 +264,15 @@ def _worker_fn(blob):
     return _WORKER_FNS[digest]
 
 
-def _run_chunk(fn, names, rows, c, start, n_valid, store, spec, inner, cache_dir, x64, local_sweep):
-    """One task: evaluate the rows of chunk `c` (padded to the chunk size) on this worker's
-    devices with `local_sweep` (the single-process :func:`activesolid_jax.sweep`), in the
-    driver's precision (`x64`), write them to their region of the store, then mark the chunk
-    done. Returns ``(c, failed rows [(row, message)], seconds)``."""
+def _run_chunk(fn, task: _Task, rows, c, start, n_valid, local_sweep):
+    """One task: evaluate the rows of chunk `c` (padded to the chunk size; the first `n_valid`
+    are rows ``start, start + 1, ...``) on this worker's devices with `local_sweep` (the
+    single-process :func:`activesolid_jax.sweep`), in the driver's precision, write them to
+    their region of the store, then mark the chunk done. Returns ``(c, failed rows [(row,
+    message)], seconds)``."""
     import jax
+
+    names, store, spec, inner, cache_dir, x64 = task
 
     jax.config.update("jax_enable_x64", bool(x64))
     if cache_dir:
@@ -300,7 +340,6 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_swe
     _need_extra()
     import jax
     import xarray as xr
-    from distributed import as_completed
 
     if not callable(fn):
         raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
@@ -308,6 +347,31 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_swe
         raise ValueError(f"`inner` must be 'vmap' or 'map', got {inner!r}")
     if not isinstance(store, (str, os.PathLike)):
         raise TypeError(f"`store` must be a path (a zarr store for the results), got {store!r}")
+    plan, n_workers = _make_plan(fn, params, (client, store), table, (product, chunk_size, key))
+    done = _open_or_create(plan)
+    todo = [c for c in range(plan.n_chunks) if not done[c]]
+    cache_dir = compilation_cache if compilation_cache is not None else compile_cache_dir()
+    t0 = _time.perf_counter()
+    if progress:
+        link = getattr(client, "dashboard_link", None)
+        print(f"sweep: {len(todo)} of {plan.n_chunks} chunks to run ({plan.chunk_size} rows each) on {n_workers} "
+              "workers" + (f"; dashboard {link}" if link else ""), file=sys.stderr, flush=True)
+    task = _Task(plan.names, plan.store, plan.spec, inner, cache_dir, bool(jax.config.jax_enable_x64))
+    futures = _submit(client, fn, plan, task, todo, local_sweep)
+    _gather(futures, plan, progress, on_chunk)
+    seconds = _time.perf_counter() - t0
+    ds = xr.open_zarr(plan.store, consolidated=False).load()
+    result = _reshape(ds, plan.names, plan.values, plan.shape, plan.product, plan.spec)
+    result.attrs.update({"n_chunks": plan.n_chunks, "chunks_run": len(todo), "failed_rows": int(ds["failed"].sum()),
+                         "seconds": seconds, "n_workers": n_workers, "store": plan.store})
+    return result
+
+
+def _make_plan(fn, params, where, table, how):
+    """``(_Plan, workers)`` of a sweep of `fn` over `params` on the cluster and store `where`
+    ``(client, store)``, with `how` ``(product, chunk_size, key)``; the chunk size defaults to
+    a quarter of the rows per worker. The store is checked writable."""
+    (client, store), (product, chunk_size, key) = where, how
     store = os.fspath(store)
     names, values, shape, flat = table(params, product)
     total = int(np.prod(shape))
@@ -324,57 +388,51 @@ def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_swe
     spec = _output_spec(fn, names)
     digest = _sweep_hash(names, values, product, chunk_size, spec, key)
     _check_writable(store)
+    return _Plan(store, digest, names, values, shape, flat, product, total, n_chunks, chunk_size, spec), n_workers
 
-    def dims_of(k, s):
-        return tuple(f"{k}_{i}" for i in range(len(s)))
 
-    done = _open_or_create(store, digest, names, flat, total, n_chunks, chunk_size, spec, product, shape, dims_of)
-    todo = [c for c in range(n_chunks) if not done[c]]
-    cache_dir = compilation_cache if compilation_cache is not None else compile_cache_dir()
-    padded = {k: np.concatenate([v, np.repeat(v[-1:], n_chunks * chunk_size - total)]) for k, v in flat.items()}
-    t0 = _time.perf_counter()
-    if progress:
-        link = getattr(client, "dashboard_link", None)
-        print(f"sweep: {len(todo)} of {n_chunks} chunks to run ({chunk_size} rows each) on {n_workers} workers"
-              + (f"; dashboard {link}" if link else ""), file=sys.stderr, flush=True)
-    fn_remote = None
-    if todo:
-        import cloudpickle
+def _submit(client, fn, plan: _Plan, task: _Task, todo, local_sweep):
+    """One future per chunk in `todo`, each with its rows (padded to the chunk size); `fn` is
+    scattered to every worker once."""
+    if not todo:
+        return []
+    import cloudpickle
 
-        data = cloudpickle.dumps(fn)
-        fn_remote = client.scatter([(hashlib.sha256(data).hexdigest(), data)], broadcast=True, hash=False)[0]
-    futures = [client.submit(_run_chunk, fn_remote, names, {k: v[c * chunk_size:(c + 1) * chunk_size]
-                                                             for k, v in padded.items()},
-                             c, c * chunk_size, min(chunk_size, total - c * chunk_size), store, spec, inner,
-                             cache_dir, bool(jax.config.jax_enable_x64), local_sweep, key=f"activesolid-sweep-{digest[:12]}-{c}", pure=False)
-               for c in todo]
+    data = cloudpickle.dumps(fn)
+    fn_remote = client.scatter([(hashlib.sha256(data).hexdigest(), data)], broadcast=True, hash=False)[0]
+    size, total = plan.chunk_size, plan.total
+    padded = {k: np.concatenate([v, np.repeat(v[-1:], plan.n_chunks * size - total)]) for k, v in plan.flat.items()}
+    return [client.submit(_run_chunk, fn_remote, task, {k: v[c * size:(c + 1) * size] for k, v in padded.items()},
+                          c, c * size, min(size, total - c * size), local_sweep,
+                          key=f"activesolid-sweep-{plan.digest[:12]}-{c}", pure=False)
+            for c in todo]
+
+
+def _gather(futures, plan: _Plan, progress, on_chunk):
+    """Wait for the chunks as they finish: a warning per failed row (with its parameters), the
+    progress bar, and `on_chunk(c, done, total)`."""
+    from distributed import as_completed
+
     bar = None
-    if progress and todo:
+    if progress and futures:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(todo), desc="sweep chunks", unit="chunk", file=sys.stderr)
-    n_failed, finished = 0, 0
+        bar = tqdm(total=len(futures), desc="sweep chunks", unit="chunk", file=sys.stderr)
+    finished = 0
     try:
         for fut in as_completed(futures):
             c, failures, _ = fut.result()
             finished += 1
             for row, msg in failures:
-                n_failed += 1
-                p = {k: float(flat[k][row]) for k in names}
-                warnings.warn(f"sweep: row {row} {p} failed: {msg}", stacklevel=3)
+                p = {k: float(plan.flat[k][row]) for k in plan.names}
+                warnings.warn(f"sweep: row {row} {p} failed: {msg}", stacklevel=4)
             if bar is not None:
                 bar.update(1)
             if on_chunk is not None:
-                on_chunk(c, finished, len(todo))
+                on_chunk(c, finished, len(futures))
     finally:
         if bar is not None:
             bar.close()
-    seconds = _time.perf_counter() - t0
-    ds = xr.open_zarr(store, consolidated=False).load()
-    result = _reshape(ds, names, values, shape, product, spec)
-    result.attrs.update({"n_chunks": n_chunks, "chunks_run": len(todo), "failed_rows": int(ds["failed"].sum()),
-                         "seconds": seconds, "n_workers": n_workers, "store": store})
-    return result
 
 
 def _reshape(ds, names, values, shape, product, spec):

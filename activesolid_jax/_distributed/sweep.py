@@ -143,8 +143,6 @@ def sweep(
     attributes record the number of devices, chunks and seconds. Ctrl-C after the first
     chunk returns the finished chunks (the rest NaN) with ``attrs["partial"] = 1``.
     """
-    import xarray as xr
-
     if client is not None:
         from .distributed import distributed_sweep
 
@@ -159,13 +157,17 @@ def sweep(
                                  compilation_cache=compilation_cache)
     if store is not None:
         raise ValueError("`store` applies to a sweep on a Dask cluster: pass `client` too (activesolid_jax.connect)")
+    return _single_process(fn, params, product, devices, chunk_size, progress, inner)
 
+
+def _single_process(fn, params, product, devices, chunk_size, progress, inner):
+    """:func:`sweep` on this process's devices: the table padded to whole chunks, each chunk
+    one sharded call of the compiled core."""
     if not callable(fn):
         raise TypeError("`fn` must be callable: fn(params_dict) -> {observable: array}")
     if inner not in ("vmap", "map"):
         raise ValueError(f"`inner` must be 'vmap' or 'map', got {inner!r}")
     names, values, shape, flat = parameter_table(params, product)
-    dims = tuple(names) if product else ("sample",)
     total = int(np.prod(shape))
     devices = list(jax.devices() if devices is None else devices)
     if not devices:
@@ -180,9 +182,20 @@ def sweep(
     dtype = jnp.result_type(float)
     flat = {k: np.concatenate([v, np.repeat(v[-1:], padded - total)]).astype(dtype) for k, v in flat.items()}
     f, sharding = _compiled(fn, names, devices, inner)
-    outs = []
     t0 = _time.perf_counter()
-    interrupted = False
+    outs, interrupted = _run_chunks(f, sharding, flat, (chunk, n_chunks, total), progress)
+    seconds = _time.perf_counter() - t0
+    if interrupted:
+        outs.append({k: np.full((padded - len(outs) * chunk,) + v.shape[1:], np.nan) for k, v in outs[0].items()})
+    return _labelled(outs, (names, values, shape, product), {"n_devices": n_dev, "n_chunks": n_chunks,
+                                                             "seconds": seconds, "partial": int(interrupted)})
+
+
+def _run_chunks(f, sharding, flat, layout, progress):
+    """The chunks of the padded table `flat` (`layout`: ``(rows per chunk, chunks, rows)``), in
+    order: ``(outputs per chunk, interrupted)``. Ctrl-C after the first chunk keeps those done."""
+    chunk, n_chunks, total = layout
+    outs, t0 = [], _time.perf_counter()
     for c in range(n_chunks):
         try:
             batch = {k: _place(v[c * chunk:(c + 1) * chunk], sharding) for k, v in flat.items()}
@@ -190,8 +203,7 @@ def sweep(
         except KeyboardInterrupt:
             if not outs:
                 raise
-            interrupted = True  # keep the finished chunks; the rest is NaN
-            break
+            return outs, True  # keep the finished chunks; the rest is NaN
         if not isinstance(res, Mapping):
             raise TypeError(f"`fn` must return a dict of observables, got {type(res).__name__}")
         if jax.process_count() > 1:  # pragma: no cover - multi-host only
@@ -202,20 +214,25 @@ def sweep(
         if progress:
             print(f"  sweep chunk {c + 1}/{n_chunks} ({min((c + 1) * chunk, total)}/{total} samples, "
                   f"{_time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
-    seconds = _time.perf_counter() - t0
-    if interrupted:
-        outs.append({k: np.full((padded - len(outs) * chunk,) + v.shape[1:], np.nan) for k, v in outs[0].items()})
+    return outs, False
+
+
+def _labelled(outs, table, attrs):
+    """The labelled ``xarray.Dataset`` of the chunks' outputs `outs`; `table` is ``(names,
+    values, shape, product)`` of :func:`parameter_table`. Extra output axes get dimensions
+    ``<name>_0, <name>_1, ...``."""
+    import xarray as xr
+
+    names, values, shape, product = table
+    dims = tuple(names) if product else ("sample",)
+    total = int(np.prod(shape))
     data = {}
     for k in outs[0]:
         arr = np.concatenate([o[k] for o in outs])[:total]
         extra = arr.shape[1:]
         data[k] = (dims + tuple(f"{k}_{i}" for i in range(len(extra))), arr.reshape(shape + extra))
-    if product:
-        coords = {k: values[k] for k in names}
-    else:
-        coords = {k: ("sample", values[k]) for k in names}
-    return xr.Dataset(data, coords=coords, attrs={"n_devices": n_dev, "n_chunks": n_chunks, "seconds": seconds,
-                                                  "partial": int(interrupted)})
+    coords = {k: values[k] for k in names} if product else {k: ("sample", values[k]) for k in names}
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 def sweep_cache_size(fn) -> int:

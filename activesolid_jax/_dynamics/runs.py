@@ -210,6 +210,33 @@ def simulate(
     if not isinstance(model, ActiveSolid):
         raise TypeError(f"`model` must be an ActiveSolid, got {type(model).__name__}")
     check_model(grid, model)
+    ts = _saved_times(ts, saveat)
+    meter = progress_meter(progress)
+    solver = diffrax.Tsit5() if solver is None else solver
+    controller = step_controller(stepsize_controller, keywords, "simulate")
+    start, rec = _first_states(grid, model, (g0, a0), ts, (checkpoint, resume))
+    y = rec.states[-1]
+    t_wall = _time.perf_counter()
+    stop = ts.size - 1 if max_segments is None else min(ts.size - 1, start + int(max_segments))
+    meter_state = meter.init(float(ts[start]), float(ts[-1]))
+    try:
+        meter_state = _segments(_Run(grid, model, solver, controller, ts, max_steps, checkpoint, meter), rec,
+                                start, stop, y, meter_state, t_wall)
+    finally:
+        meter.close(meter_state)
+    from .._core.resolution import default_resolution_tol, report_resolution
+
+    tol = default_resolution_tol(g0.dtype) if resolution_tol is None else float(resolution_tol)
+    traj = Trajectory(grid, jnp.asarray(ts[: len(rec.saved)]), _stack(rec.saved), jnp.asarray(rec.steps),
+                      jnp.asarray(rec.rejected), tol)
+    report_resolution(f"simulate (worst saved state, t={traj.worst_resolution_time:g})", grid, True,
+                      traj.worst_resolution, tol, require_resolved)
+    return traj
+
+
+def _saved_times(ts, saveat) -> np.ndarray:
+    """The saved times of :func:`simulate`: `ts`, or those of ``saveat=SaveAt(ts=...)``
+    (checked: at least two, finite, strictly increasing)."""
     if saveat is not None:
         if ts is not None:
             raise ValueError("give either `ts` or `saveat`, not both")
@@ -221,52 +248,45 @@ def simulate(
     ts = np.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.size < 2 or np.any(np.diff(ts) <= 0) or not np.all(np.isfinite(ts)):
         raise ValueError("`ts` must be a 1-D array of at least two strictly increasing finite times")
-    meter = progress_meter(progress)
-    solver = diffrax.Tsit5() if solver is None else solver
-    controller = step_controller(stepsize_controller, keywords, "simulate")
-    saved, states, steps, rejected = [], [], [], []
-    start = 0
-    if resume:
-        if checkpoint is None or not os.path.exists(checkpoint):
-            raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
-        with np.load(checkpoint) as ck:
-            if not np.array_equal(ck["ts"], ts):
-                raise ValueError("`resume`: the checkpoint was written for different `ts`")
-            start = int(ck["index"])
-            tracker = _tracker(grid, model)
-            keys = () if tracker is None else tracker.checkpoint_keys
-            if keys and not all(f"saved_{k}" in ck.files for k in keys):
-                raise ValueError("`resume`: the checkpoint has no force-balanced state "
-                                 f"({', '.join('saved_' + k for k in keys)}) but `model` tracks one (it was "
-                                 "written by a run with a different model)")
-            for i in range(start + 1):
-                tracked = tuple(jnp.asarray(ck[f"saved_{k}"][i]) for k in keys) if keys else None
-                states.append(State(jnp.asarray(ck["saved_g"][i]), jnp.asarray(ck["saved_a"][i]), tracked))
-            steps, rejected = list(ck["steps"]), list(ck["rejected"])
-        saved = [_derive_jit(grid, model, ts[i], y_i) for i, y_i in enumerate(states)]
-        y = states[-1]
-    else:
-        y = _initial_state_jit(grid, model, g0, a0, jnp.asarray(ts[0], g0.dtype))
-        states.append(y)
-        saved.append(_derive_jit(grid, model, ts[0], y))
-        if not bool(saved[0].ok):
-            raise SimulationError(f"simulate: the static solves fail for the initial state at t={ts[0]:g}")
-    t_wall = _time.perf_counter()
-    stop = ts.size - 1 if max_segments is None else min(ts.size - 1, start + int(max_segments))
-    meter_state = meter.init(float(ts[start]), float(ts[-1]))
-    try:
-        meter_state = _segments(_Run(grid, model, solver, controller, ts, max_steps, checkpoint, meter),
-                                _Record(states, saved, steps, rejected), start, stop, y, meter_state, t_wall)
-    finally:
-        meter.close(meter_state)
-    from .._core.resolution import default_resolution_tol, report_resolution
+    return ts
 
-    tol = default_resolution_tol(g0.dtype) if resolution_tol is None else float(resolution_tol)
-    traj = Trajectory(grid, jnp.asarray(ts[: len(saved)]), _stack(saved), jnp.asarray(steps), jnp.asarray(rejected),
-                      tol)
-    report_resolution(f"simulate (worst saved state, t={traj.worst_resolution_time:g})", grid, True,
-                      traj.worst_resolution, tol, require_resolved)
-    return traj
+
+def _first_states(grid, model, initial, ts, resume_from):
+    """``(index, _Record)`` that :func:`simulate` starts from: with `resume_from` ``(checkpoint,
+    True)`` the run saved there, else the state at ``ts[0]`` of the metrics `initial` ``(g0, a0)``."""
+    checkpoint, resume = resume_from
+    if resume:
+        start, states, steps, rejected = _resumed(checkpoint, ts, grid, model)
+        return start, _Record(states, [_derive_jit(grid, model, ts[i], y) for i, y in enumerate(states)], steps,
+                              rejected)
+    g0, a0 = initial
+    y = _initial_state_jit(grid, model, g0, a0, jnp.asarray(ts[0], g0.dtype))
+    saved = [_derive_jit(grid, model, ts[0], y)]
+    if not bool(saved[0].ok):
+        raise SimulationError(f"simulate: the static solves fail for the initial state at t={ts[0]:g}")
+    return 0, _Record([y], saved, [], [])
+
+
+def _resumed(checkpoint, ts, grid, model):
+    """``(index, states, steps, rejected)`` of the run saved in `checkpoint` (written by
+    :func:`simulate` with the same `ts` and a model of the same kind)."""
+    if checkpoint is None or not os.path.exists(checkpoint):
+        raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
+    states = []
+    with np.load(checkpoint) as ck:
+        if not np.array_equal(ck["ts"], ts):
+            raise ValueError("`resume`: the checkpoint was written for different `ts`")
+        start = int(ck["index"])
+        tracker = _tracker(grid, model)
+        keys = () if tracker is None else tracker.checkpoint_keys
+        if keys and not all(f"saved_{k}" in ck.files for k in keys):
+            raise ValueError("`resume`: the checkpoint has no force-balanced state "
+                             f"({', '.join('saved_' + k for k in keys)}) but `model` tracks one (it was "
+                             "written by a run with a different model)")
+        for i in range(start + 1):
+            tracked = tuple(jnp.asarray(ck[f"saved_{k}"][i]) for k in keys) if keys else None
+            states.append(State(jnp.asarray(ck["saved_g"][i]), jnp.asarray(ck["saved_a"][i]), tracked))
+        return start, states, list(ck["steps"]), list(ck["rejected"])
 
 
 def _atomic_savez(path, **arrays):

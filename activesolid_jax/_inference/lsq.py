@@ -55,6 +55,26 @@ class LMState:
             np.savez(tmp, params=self.params, lam=self.lam, nu=self.nu, iteration=self.iteration,
                      losses=np.asarray(self.losses, float), **extra)
 
+    def begin(self, phi) -> None:
+        """The objective `phi` at the start: the first loss of a fresh fit, and its damping."""
+        if self.lam < 0:
+            self.lam = 1e-3  # dimensionless: the damping is λ diag(A) (Marquardt's scaling)
+        if not self.losses:
+            self.losses.append(phi)
+
+    def accept(self, params, phi, rho) -> None:
+        """An accepted step to `params` (objective `phi`, gain ratio `rho`): the damping falls
+        (Nielsen's update)."""
+        self.params = params
+        self.losses.append(phi)
+        self.lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
+        self.nu = 2.0
+
+    def reject(self) -> None:
+        """A rejected step: the damping grows, faster each time in a row."""
+        self.lam *= self.nu
+        self.nu *= 2.0
+
     @classmethod
     def load(cls, path: str):
         """``(state, extra)`` from a file written by :meth:`save`."""
@@ -105,6 +125,76 @@ def robust_objective(r: np.ndarray, k: float | None) -> float:
     return float(np.sum(np.where(s <= k, 0.5 * s**2, k * s - 0.5 * k**2)))
 
 
+def _evaluator(residual_and_jacobian, prior, robust):
+    """``evaluate(c) -> (Φ, ∇Φ, A, r, aux)`` of :func:`levenberg_marquardt` (A the
+    Gauss–Newton matrix with the Huber weights and the prior's Hessian), or None where the
+    model is not finite."""
+
+    def evaluate(c):
+        r, J, *aux = residual_and_jacobian(c)
+        r, J = np.asarray(r, float), np.asarray(J, float)
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+            return None
+        w = huber_weights(r, robust)
+        phi = robust_objective(r, robust)
+        A, g = (J * w[:, None]).T @ J, J.T @ (w * r)
+        if prior is not None:
+            R, dR, d2R = prior(c)
+            phi, g, A = phi + float(R), g + np.asarray(dR, float), A + np.asarray(d2R, float)
+        return phi, g, A, r, (aux[0] if aux else None)
+
+    return evaluate
+
+
+def _damped_step(A, g, lam, max_step):
+    """The Marquardt step ``(A + λ diag A) δ = -g``, shortened to the trust radius
+    `max_step`; None where the system is singular or the step not finite."""
+    D = np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
+    try:
+        delta = np.linalg.solve(A + lam * np.diag(D), -g)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(delta)):
+        return None
+    if max_step is not None:
+        norm = float(np.linalg.norm(delta))
+        if norm > max_step:
+            delta = delta * (max_step / norm)
+    return delta
+
+
+def _trial(evaluate, c, delta, model):
+    """``(accepted, gain ratio ρ, evaluation)`` of the step `delta` from `c`, where `model` is
+    ``(Φ, ∇Φ, A)``: accepted when the objective falls (ρ > 0, against the quadratic model's
+    predicted decrease)."""
+    if delta is None:
+        return False, -1.0, None
+    phi, g, A = model
+    predicted = -(g @ delta + 0.5 * delta @ A @ delta)
+    trial = evaluate(c + delta)
+    if trial is None or not predicted > 0:
+        return False, -1.0, trial
+    rho = (phi - trial[0]) / predicted
+    return rho > 0, rho, trial
+
+
+def _converged_step(losses, step_of, A, tols) -> str | None:
+    """Why the fit stops after an accepted step, or None: `losses` ``(Φ before, Φ after)``,
+    `step_of` ``(c, δ, |δ|)``, `tols` ``(ftol, xtol, dof, stat_tol)``."""
+    (old, phi), (c, delta, step), (ftol, xtol, dof, stat_tol) = losses, step_of, tols
+    if old - phi <= ftol * max(abs(old), 1e-300):
+        return f"relative decrease below ftol = {ftol:g}"
+    if step <= xtol * (np.linalg.norm(c) + xtol):
+        return f"step below xtol = {xtol:g}"
+    if dof is not None and old > 0 and old - phi <= 1e-4 * old:
+        # near convergence only (the loss no longer falls): far from it σ̂ holds the
+        # misfit, not the noise, and a damped first step can look small
+        mahal = float(delta @ A @ delta) * dof / (2 * old)
+        if mahal < stat_tol**2:
+            return f"step below {stat_tol:g} standard deviations of the estimate ({np.sqrt(mahal):.2g})"
+    return None
+
+
 def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Callable | None = None,
                         robust: float | None = None, max_iter: int = 50, ftol: float = 1e-10,
                         xtol: float = 1e-9, gtol: float = 1e-10, dof: int | None = None,
@@ -140,19 +230,7 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
     st = LMState(np.asarray(params0, float).ravel().copy()) if state is None else dataclasses.replace(
         state, params=np.asarray(state.params, float).copy(), losses=list(state.losses))
 
-    def evaluate(c):
-        r, J, *aux = residual_and_jacobian(c)
-        r, J = np.asarray(r, float), np.asarray(J, float)
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
-            return None
-        w = huber_weights(r, robust)
-        phi = robust_objective(r, robust)
-        A, g = (J * w[:, None]).T @ J, J.T @ (w * r)
-        if prior is not None:
-            R, dR, d2R = prior(c)
-            phi, g, A = phi + float(R), g + np.asarray(dR, float), A + np.asarray(d2R, float)
-        return phi, g, A, r, (aux[0] if aux else None)
-
+    evaluate = _evaluator(residual_and_jacobian, prior, robust)
     reason, converged, interrupted = f"max_iter = {max_iter} reached", False, False
     c = st.params
     A = r_cur = aux_cur = None
@@ -161,64 +239,31 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
         if cur is None:
             raise FitError("the model is not finite at the starting point of the fit")
         phi, g, A, r_cur, aux_cur = cur
-        if st.lam < 0:
-            st.lam = 1e-3  # dimensionless: the damping is λ diag(A) (Marquardt's scaling)
-        if not st.losses:
-            st.losses.append(phi)
+        st.begin(phi)
         for _ in range(int(max_iter)):
             if np.max(np.abs(g)) <= gtol * max(phi, 1.0):
                 reason, converged = f"gradient below gtol = {gtol:g}", True
                 break
-            D = np.maximum(np.diag(A), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
-            try:
-                delta = np.linalg.solve(A + st.lam * np.diag(D), -g)
-            except np.linalg.LinAlgError:
-                delta = None
-            accepted, rho = False, -1.0
-            trial = None
-            if delta is not None and max_step is not None and np.all(np.isfinite(delta)):
-                norm = float(np.linalg.norm(delta))
-                if norm > max_step:
-                    delta = delta * (max_step / norm)
-            if delta is not None and np.all(np.isfinite(delta)):
-                predicted = -(g @ delta + 0.5 * delta @ A @ delta)
-                trial = evaluate(c + delta)
-                if trial is not None and predicted > 0:
-                    rho = (phi - trial[0]) / predicted
-                    accepted = rho > 0
+            delta = _damped_step(A, g, st.lam, max_step)
+            accepted, rho, trial = _trial(evaluate, c, delta, (phi, g, A))
             st.iteration += 1
             step = float(np.linalg.norm(delta)) if delta is not None else float("nan")
             if accepted:
-                old = phi
-                c = c + delta
+                old, c = phi, c + delta
                 phi, g, A, r_cur, aux_cur = trial
-                st.params = c
-                st.losses.append(phi)
-                st.lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
-                st.nu = 2.0
+                st.accept(c, phi, rho)
                 if checkpoint is not None:
                     st.save(checkpoint, **(checkpoint_extra or {}))
             else:
-                st.lam *= st.nu
-                st.nu *= 2.0
+                st.reject()
             if callback is not None:
                 callback({"iteration": st.iteration, "loss": phi, "step": step, "lam": st.lam,
                           "accepted": accepted, "seconds": time.perf_counter() - t0})
             if accepted:
-                if old - phi <= ftol * max(abs(old), 1e-300):
-                    reason, converged = f"relative decrease below ftol = {ftol:g}", True
+                stop = _converged_step((old, phi), (c, delta, step), A, (ftol, xtol, dof, stat_tol))
+                if stop is not None:
+                    reason, converged = stop, True
                     break
-                if step <= xtol * (np.linalg.norm(c) + xtol):
-                    reason, converged = f"step below xtol = {xtol:g}", True
-                    break
-                if dof is not None and old > 0 and old - phi <= 1e-4 * old:
-                    # near convergence only (the loss no longer falls): far from it σ̂ holds the
-                    # misfit, not the noise, and a damped first step can look small
-                    mahal = float(delta @ A @ delta) * dof / (2 * old)
-                    if mahal < stat_tol**2:
-                        reason, converged = (f"step below {stat_tol:g} standard deviations of the estimate "
-                                             f"({np.sqrt(mahal):.2g})"), True
-                        break
             elif st.lam > 1e16:
                 reason = "no decrease found (the damping grew without bound)"
                 converged = bool(np.max(np.abs(g)) <= 1e-6 * max(abs(phi), 1.0))

@@ -106,43 +106,67 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
         flagged.setdefault(int(i), []).append(reason)
 
     lu, tu = f" {length_unit}" if length_unit else "", f" {time_unit}" if time_unit else ""
-    frames = np.unique(t)
-    dt_frame = float(np.min(np.diff(frames))) if frames.size > 1 else 0.0
+    obs = (tid, t, z)
     if outline is not None:
-        ot = np.asarray(outline.t, float)
-        within = (t >= ot.min() - dt_frame) & (t <= ot.max() + dt_frame)
-        idx = np.flatnonzero(within)
-        nearest = np.argmin(np.abs(t[idx, None] - ot[None, :]), axis=1)
-        for k in np.unique(nearest):
-            sel = idx[nearest == k]
-            poly = np.asarray(outline.vertices[k], complex)
-            inside = points_in_polygon(z[sel], poly)
-            out = sel[~inside]
-            if out.size:
-                d = _distance_to_polygon(z[out], poly)
-                for i, di in zip(out[d > margin], d[d > margin]):
-                    flag(i, f"{di:.3g}{lu} outside the tissue outline at t = {ot[k]:g} (margin {margin:.3g}{lu})")
+        _outside_outline(obs, outline, (margin, lu), flag)
         if centre is None:
             verts = np.concatenate([np.asarray(v, complex) for v in outline.vertices])
             centre = complex(np.mean(verts))
             radius = float(np.max(np.abs(verts - centre)))
     elif centre is not None and radius is not None:
-        order = np.lexsort((t, tid))
-        starts = order[np.r_[True, np.diff(tid[order]) != 0]]
-        # only tracks seen from the first frame: one that starts later (entering the field, or
-        # found late) may start where the tissue has moved to
-        frames = np.unique(t)
-        first_dt = frames[1] - frames[0] if frames.size > 1 else 0.0
-        starts = starts[t[starts] <= frames[0] + 0.5 * first_dt]
-        d = np.abs(z[starts] - centre)
-        for i, di in zip(starts[d > radius + margin], d[d > radius + margin]):
-            flag(i, f"the track starts {di:.3g}{lu} from the centre, outside the tissue disk of radius "
-                    f"{radius:.3g}{lu} (margin {margin:.3g}{lu})")
+        _outside_disk(obs, (centre, radius), (margin, lu), flag)
     if centre is not None and radius is not None:
         d = np.abs(z - centre)
         for i in np.flatnonzero(d > 3 * radius):
             flag(i, f"{d[i]:.3g}{lu} from the tissue centre (more than 3 tissue radii)")
-    # speed between consecutive observations of each track
+    max_jump = _jumps(obs, max_jump, max_speed, (lu, tu), flag)
+    offences = tuple(Offence(i, tracks.where(i), int(tid[i]), float(t[i]), "; ".join(flagged[i]))
+                     for i in sorted(flagged, key=lambda i: (tracks.rows[i] if tracks.rows is not None else i)))
+    return ScreeningReport(tracks.source, offences, n, float(max_speed), float(margin), float(max_jump))
+
+
+def _outside_outline(obs, outline, margin_of, flag):
+    """Flag the observations ``(track, t, z)`` outside the nearest-in-time outline by more than
+    the margin (`margin_of`: ``(margin, unit label)``)."""
+    (_, t, z), (margin, lu) = obs, margin_of
+    frames = np.unique(t)
+    dt_frame = float(np.min(np.diff(frames))) if frames.size > 1 else 0.0
+    ot = np.asarray(outline.t, float)
+    within = (t >= ot.min() - dt_frame) & (t <= ot.max() + dt_frame)
+    idx = np.flatnonzero(within)
+    nearest = np.argmin(np.abs(t[idx, None] - ot[None, :]), axis=1)
+    for k in np.unique(nearest):
+        sel = idx[nearest == k]
+        poly = np.asarray(outline.vertices[k], complex)
+        inside = points_in_polygon(z[sel], poly)
+        out = sel[~inside]
+        if out.size:
+            d = _distance_to_polygon(z[out], poly)
+            for i, di in zip(out[d > margin], d[d > margin]):
+                flag(i, f"{di:.3g}{lu} outside the tissue outline at t = {ot[k]:g} (margin {margin:.3g}{lu})")
+
+
+def _outside_disk(obs, disk, margin_of, flag):
+    """Flag the tracks seen from the first frame that start outside the tissue disk ``(centre,
+    radius)`` by more than the margin: one that starts later (entering the field, or found
+    late) may start where the tissue has moved to."""
+    (tid, t, z), (centre, radius), (margin, lu) = obs, disk, margin_of
+    order = np.lexsort((t, tid))
+    starts = order[np.r_[True, np.diff(tid[order]) != 0]]
+    frames = np.unique(t)
+    first_dt = frames[1] - frames[0] if frames.size > 1 else 0.0
+    starts = starts[t[starts] <= frames[0] + 0.5 * first_dt]
+    d = np.abs(z[starts] - centre)
+    for i, di in zip(starts[d > radius + margin], d[d > radius + margin]):
+        flag(i, f"the track starts {di:.3g}{lu} from the centre, outside the tissue disk of radius "
+                f"{radius:.3g}{lu} (margin {margin:.3g}{lu})")
+
+
+def _jumps(obs, max_jump, max_speed, labels, flag) -> float:
+    """Flag the steps between consecutive observations of a track longer than ``max_jump +
+    max_speed dt`` (the point that offends: the one that jumps away and back, else the one
+    farther from its track's median); returns `max_jump` (default ten times the median step)."""
+    (tid, t, z), (lu, tu) = obs, labels
     order = np.lexsort((t, tid))
     same = np.diff(tid[order]) == 0
     dz, dt = np.abs(np.diff(z[order])), np.diff(t[order])
@@ -164,6 +188,4 @@ def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", ti
         jump = abs(z[i1] - z[i0])
         flag(i, f"jump of {jump:.3g}{lu} in {t[i1] - t[i0]:.3g}{tu} (more than max_jump + max_speed dt = "
                 f"{max_jump:.3g}{lu} + {max_speed:.3g}{lu}/{tu.strip()} x {t[i1] - t[i0]:.3g}{tu})")
-    offences = tuple(Offence(i, tracks.where(i), int(tid[i]), float(t[i]), "; ".join(flagged[i]))
-                     for i in sorted(flagged, key=lambda i: (tracks.rows[i] if tracks.rows is not None else i)))
-    return ScreeningReport(tracks.source, offences, n, float(max_speed), float(margin), float(max_jump))
+    return max_jump

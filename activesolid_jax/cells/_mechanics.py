@@ -320,6 +320,25 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     return r, bx, E, force, ok, qsteps, nsteps
 
 
+def _periodic_start(tiling, n0, initial, box, dtype):
+    """``(vertices, box)`` the periodic solve starts from: `initial`, or the tiling's Lagrangian
+    layout scaled to the mean cell area ``1/n0``; an imposed `box` replaces the box. A start
+    whose outlines fold is refused."""
+    if initial is None:
+        L = jnp.asarray(tiling.period, dtype)
+        scale = jnp.sqrt(1.0 / (n0 * (L[0] * L[1] / tiling.n_cells)))
+        b0 = jnp.diag(L) * scale
+        if tiling.vertex_cells is None:
+            raise ValueError("periodic_equilibrium: this tiling has no tension triangles; pass `initial`")
+        r0 = _initial_vertices(tiling, dtype) * scale
+    else:
+        r0, b0 = (jnp.asarray(x, dtype) for x in initial)
+    if box is not None:
+        b0 = jnp.asarray(box, dtype)
+    check_unfolded_start("periodic_equilibrium", "(`initial`, or the labels)", tiling, r0, b0)
+    return r0, b0
+
+
 def cell_eos(material, keywords: dict, who: str, p0=None):
     """The equation of state of the cells' front door `who`: that of `material` (a
     :class:`Material`) or of the keyword shorthand in `keywords` (``bulk_modulus=``,
@@ -386,18 +405,7 @@ def periodic_equilibrium(
     eos = cell_eos(material, keywords, "periodic_equilibrium")
     dtype = tensions.dtype
     free_box = box is None
-    if initial is None:
-        L = jnp.asarray(tiling.period, dtype)
-        scale = jnp.sqrt(1.0 / (n0 * (L[0] * L[1] / tiling.n_cells)))
-        b0 = jnp.diag(L) * scale
-        if tiling.vertex_cells is None:
-            raise ValueError("periodic_equilibrium: this tiling has no tension triangles; pass `initial`")
-        r0 = _initial_vertices(tiling, dtype) * scale
-    else:
-        r0, b0 = (jnp.asarray(x, dtype) for x in initial)
-    if not free_box:
-        b0 = jnp.asarray(box, dtype)
-    check_unfolded_start("periodic_equilibrium", "(`initial`, or the labels)", tiling, r0, b0)
+    r0, b0 = _periodic_start(tiling, n0, initial, box, dtype)
     n0 = jnp.asarray(n0, dtype)
 
     def core(c):  # a traced core: one program for every core size (the continuation below)

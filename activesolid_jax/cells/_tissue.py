@@ -339,18 +339,18 @@ def simulate(tissue: Tissue, metric: Callable, times, material: Material | None 
     decided together, shortest interfaces first), and refused otherwise. The kept flips are
     then relaxed together, which lowers the energy further; this is repeated up to three
     times per saved time. An interface at equilibrium above its core length is a local
-    minimum that its flip does not lower, so a T1 is kept once the interface has collapsed. When the old topology has no equilibrium at the next time (a short
-    interface went through zero in between), the interfaces that were short are flipped and
-    the step solved again. Choose `times` fine enough that an interface does not go from
-    above the threshold to below zero in one step.
+    minimum that its flip does not lower, so a T1 is kept once the interface has collapsed.
+    When the old topology has no equilibrium at the next time (a short interface went through
+    zero in between), the short interfaces are flipped and the step solved again: choose
+    `times` fine enough that no interface goes from above the threshold to below zero in one.
 
     Under a growing anisotropy the equilibrium can pass through a window where a shrinking
     interface and its flipped replacement both want a negative length: the minimiser has
     four-fold vertices, where ``τ ℓ`` has a kink. `edge_core` (default ``1e-3`` with T1s, 0
     without; :func:`energy`) smooths the kink so that those states are smooth minima that
-    Newton converges to; the flip is then kept once it lowers the energy. With `t1=False` the topology is fixed and the run stops when a T1 is due
-    (``stop = "T1 due"``, with a warning naming the interfaces and the time). `progress`
-    prints one line per saved time.
+    Newton converges to; the flip is then kept once it lowers the energy. With `t1=False`
+    the topology is fixed and the run stops when a T1 is due (``stop = "T1 due"``, with a
+    warning naming the interfaces and the time). `progress` prints a line per saved time.
 
     On the disk (a tissue on a :class:`~activesolid_jax.disk.DiskGrid`), `rim` is ``"free"``
     or ``"clamped"`` (the rim vertices stay where the first equilibrium, :func:`equilibrium`
@@ -359,6 +359,48 @@ def simulate(tissue: Tissue, metric: Callable, times, material: Material | None 
     _check_tissue("cells.simulate", tissue)
     model = cell_model_of_tiling(tissue.tiling)
     model.check_rim("cells.simulate", rim, rim_position)
+    times = _checked_times(times, metric, t1_threshold)
+    run = _CellRun(model, _tissue_material(tissue, material, keywords, "cells.simulate"), rim=rim,
+                   rim_position=rim_position, force_tol=force_tol, max_steps=max_steps,
+                   core=model.default_edge_core(t1, False) if edge_core is None else float(edge_core),
+                   threshold=t1_threshold, k_pad=int(tissue.tiling.cell_vertices.shape[1]) + 2)
+    rec = _CellRecord(tissue)
+    stop, due, initial, prev = "t_end", (), None, None
+    tis = tissue
+    t_wall = _time.perf_counter()
+    try:
+        for k, t in enumerate(times):
+            def metric_t(xi, t=t):
+                return metric(xi, t)
+
+            tis, eq = run.solve_at(tis.with_metric(metric_t), initial, prev, float(t), metric_t, t1, rec.events)
+            if not bool(eq.converged):
+                stop = "not converged"
+                warnings.warn(f"cells.simulate: the equilibrium at t = {t:g} did not converge (largest force "
+                              f"{float(eq.force):.1e}); the run stops there", stacklevel=2)
+                break
+            tis, eq, short, mean = run.t1_rounds(tis, eq, float(t), metric_t, 3 if t1 else 0, rec.events)
+            if np.any(short < t1_threshold) and not t1:
+                stop, due = "T1 due", tuple(int(e) for e in np.flatnonzero(short < t1_threshold))
+                warnings.warn(f"cells.simulate: a T1 is due at t = {t:g}: interface(s) {list(due)[:8]} fell below "
+                              f"{t1_threshold:g} of the mean length; with t1=False the topology is fixed, so the run "
+                              "stops before it", stacklevel=2)
+                break
+            rec.append(float(t), tis, eq, short)
+            initial, prev = (eq.vertices, eq.box), (eq, short, mean)
+            if progress:
+                print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), {len(rec.events)} T1s, shortest interface "
+                      f"{short.min():.3f} of the mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
+    except KeyboardInterrupt:  # Ctrl-C: the states saved so far are the result
+        stop = "interrupted"
+        n = rec.truncate()
+        warnings.warn(f"cells.simulate: interrupted; returning the {n} states saved so far", stacklevel=2)
+    return rec.trajectory(stop, due)
+
+
+def _checked_times(times, metric, t1_threshold) -> np.ndarray:
+    """The saved times of :func:`simulate` (non-empty, finite, increasing), with its `metric`
+    (a callable) and `t1_threshold` (in (0, 1)) checked."""
     times = np.asarray(times, float)
     if times.ndim != 1 or times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
         raise ValueError("cells.simulate: `times` must be a non-empty, finite, increasing 1-D sequence")
@@ -366,119 +408,125 @@ def simulate(tissue: Tissue, metric: Callable, times, material: Material | None 
         raise TypeError("cells.simulate: `metric` must be a callable (ξ, t) -> g of shape (..., 2, 2)")
     if not (0 < t1_threshold < 1):
         raise ValueError(f"cells.simulate: `t1_threshold` must lie in (0, 1), got {t1_threshold}")
-    rec = {k: [] for k in ("vertices", "boxes", "centroids", "energy", "force", "shortest", "t1")}
-    stop, due, initial, kept, events, prev = "t_end", (), None, [], [], None
-    k_pad = int(tissue.tiling.cell_vertices.shape[1]) + 2  # room for T1s without a new program shape
-    core = model.default_edge_core(t1, False) if edge_core is None else float(edge_core)
-    tis = tissue
-    saved_tiling, saved_events = tissue.tiling, 0
-    material = _tissue_material(tissue, material, keywords, "cells.simulate")
-    eos_r = material.resolved_eos()
-    t_wall = _time.perf_counter()
+    return times
 
-    def relax(tis_, init, fallback=True):
+
+class _CellRun:
+    """What the quasi-static steps of one :func:`simulate` call share: the domain's cell
+    model, the material, the solver settings, and the corner padding of the tiling (room for
+    T1s without a new program shape)."""
+
+    def __init__(self, model, material, *, rim, rim_position, force_tol, max_steps, core, threshold, k_pad):
+        self.model, self.material, self.rim, self.rim_position = model, material, rim, rim_position
+        self.force_tol, self.max_steps, self.core, self.threshold = force_tol, max_steps, core, threshold
+        self.k_pad, self.eos = k_pad, material.resolved_eos()
+
+    def relax(self, tis, init, fallback=True):
         # a trial flip gets no L-BFGS fallback: if Newton (and the core continuation) cannot
         # relax it, it is refused, rather than paid for with up to `max_steps` descent steps
-        return model.relax(tis_, init, material, rim=rim, force_tol=force_tol,
-                           max_steps=max_steps if fallback else _NEAR_START_DESCENT,
-                           descent_steps=_NEAR_START_DESCENT, edge_core=core)
+        return self.model.relax(tis, init, self.material, rim=self.rim, force_tol=self.force_tol,
+                                max_steps=self.max_steps if fallback else _NEAR_START_DESCENT,
+                                descent_steps=_NEAR_START_DESCENT, edge_core=self.core)
 
-    def lengths(tis_, eq_):  # on the disk rim edges and the interfaces that end on the rim do not flip
-        return model.lengths(tis_.tiling, eq_)
+    def lengths(self, tis, eq):  # on the disk rim edges and the interfaces that end on the rim do not flip
+        return self.model.lengths(tis.tiling, eq)
 
-    def flip(tis_, eq_, due_, metric_t, new_length):
-        return model.flip(tis_, eq_, due_, metric_t, new_length, k_pad)
+    def flip(self, tis, eq, due, metric_t, new_length):
+        return self.model.flip(tis, eq, due, metric_t, new_length, self.k_pad)
 
-    def first(tis_):
-        sol = equilibrium(tis_, material, force_tol=force_tol, max_steps=max_steps,
-                          edge_core=core, throw=False, rim=rim, rim_position=rim_position)
-        if sol.tiling is not None and sol.tiling is not tis_.tiling:  # the statics flipped some
-            tis_ = dataclasses.replace(tis_, tiling=sol.tiling).with_metric(tis_.metric)
-        return tis_, sol.cells
+    def _kept(self, tis, flipped, t, events):
+        events.extend((t, pq, kl) for _, pq, kl in flipped)
+        self.k_pad = max(self.k_pad, int(tis.tiling.cell_vertices.shape[1]))
 
-    try:
-        for k, t in enumerate(times):
-            def metric_t(xi, t=t):
-                return metric(xi, t)
+    def solve_at(self, tis, initial, prev, t, metric_t, t1, events):
+        """The equilibrium at time `t`: the first from the continuum (:func:`equilibrium`), the
+        others from the last state `initial`. When the old topology has none (an interface that
+        was shrinking, in `prev`, went through zero), its short interfaces are flipped and the
+        step solved again."""
+        if initial is None:
+            sol = equilibrium(tis, self.material, force_tol=self.force_tol, max_steps=self.max_steps,
+                              edge_core=self.core, throw=False, rim=self.rim, rim_position=self.rim_position)
+            if sol.tiling is not None and sol.tiling is not tis.tiling:  # the statics flipped some
+                tis = dataclasses.replace(tis, tiling=sol.tiling).with_metric(tis.metric)
+            return tis, sol.cells
+        eq = self.relax(tis, initial)
+        if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < self.threshold):
+            due_prev = np.flatnonzero(prev[1] < self.threshold)
+            tis2, init2, flipped = self.flip(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t,
+                                             1.5 * self.threshold * prev[2])
+            if flipped:
+                eq2 = self.relax(tis2, init2)
+                if bool(eq2.converged):
+                    tis, eq = tis2, eq2
+                    self._kept(tis, flipped, t, events)
+        return tis, eq
 
-            tis = tis.with_metric(metric_t)
-            if initial is None:
-                tis, eq = first(tis)
-            else:
-                eq = relax(tis, initial)
-            if not bool(eq.converged) and t1 and prev is not None and np.any(prev[1] < t1_threshold):
-                # an interface that was shrinking has gone through zero since the last state: this
-                # topology has no equilibrium left; flip the short ones of the last state and solve again
-                due_prev = np.flatnonzero(prev[1] < t1_threshold)
-                tis2, init2, flipped = flip(tis, prev[0], due_prev[np.argsort(prev[1][due_prev])], metric_t,
-                                            1.5 * t1_threshold * prev[2])
-                if flipped:
-                    eq2 = relax(tis2, init2)
-                    if bool(eq2.converged):
-                        tis, eq = tis2, eq2
-                        events.extend((float(t), pq, kl) for _, pq, kl in flipped)
-                        k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
-            if not bool(eq.converged):
-                stop = "not converged"
-                warnings.warn(f"cells.simulate: the equilibrium at t = {t:g} did not converge (largest force "
-                              f"{float(eq.force):.1e}); the run stops there", stacklevel=2)
+    def t1_rounds(self, tis, eq, t, metric_t, rounds, events):
+        """Up to `rounds` rounds of T1s at time `t`: each due flip is kept where it lowers the
+        energy with its own two vertices relaxed (module ``_t1``), then the kept ones are
+        relaxed together, and kept if that lowers the energy. Returns ``(tissue, equilibrium,
+        interface lengths / mean, mean)``."""
+        short, mean = self.lengths(tis, eq)
+        for _ in range(rounds):
+            if not np.any(short < self.threshold):
                 break
-            short, mean = lengths(tis, eq)
-            for _ in range(3 if t1 else 0):
-                if not np.any(short < t1_threshold):
-                    break
-                # each due flip is kept where it lowers the energy with its own two vertices
-                # relaxed (module _t1), then the kept ones are relaxed together
-                tis2, r2, flipped = local_t1s(tis, eq.vertices, eq.box, lengths, flip, metric_t, t1_threshold,
-                                              1.5 * t1_threshold * mean, eos_r, core)
-                if not flipped:
-                    break
-                eq2 = relax(tis2, (jnp.asarray(r2), eq.box), fallback=False)
-                if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
-                    break  # the flip does not relax to a lower energy: keep the old topology
-                tis, eq = tis2, eq2
-                events.extend((float(t), pq, kl) for _, pq, kl in flipped)
-                k_pad = max(k_pad, int(tis.tiling.cell_vertices.shape[1]))
-                short, mean = lengths(tis, eq)
-            if np.any(short < t1_threshold) and not t1:
-                stop, due = "T1 due", tuple(int(e) for e in np.flatnonzero(short < t1_threshold))
-                warnings.warn(f"cells.simulate: a T1 is due at t = {t:g}: interface(s) {list(due)[:8]} fell below "
-                              f"{t1_threshold:g} of the mean length; with t1=False the topology is fixed, so the run "
-                              "stops before it", stacklevel=2)
+            tis2, r2, flipped = local_t1s(tis, eq.vertices, eq.box, self.lengths, self.flip, metric_t,
+                                          self.threshold, 1.5 * self.threshold * mean, self.eos, self.core)
+            if not flipped:
                 break
-            kept.append(t)
-            rec["vertices"].append(np.asarray(eq.vertices))
-            rec["boxes"].append(np.asarray(eq.box))
-            rec["centroids"].append(np.asarray(cell_centroids(tis.tiling, eq.vertices, eq.box)))
-            rec["energy"].append(float(eq.energy))
-            rec["force"].append(float(eq.force))
-            rec["shortest"].append(float(short.min()))
-            rec["t1"].append(len(events))
-            initial = (eq.vertices, eq.box)
-            prev = (eq, short, mean)
-            saved_tiling, saved_events = tis.tiling, len(events)
-            if progress:
-                print(f"cells.simulate: t = {t:g} ({k + 1}/{times.size}), {len(events)} T1s, shortest interface "
-                      f"{short.min():.3f} of the mean, {_time.perf_counter() - t_wall:.1f} s", flush=True)
-    except KeyboardInterrupt:  # Ctrl-C: the states saved so far are the result
-        stop = "interrupted"
-        n = min([len(kept)] + [len(v) for v in rec.values()])
-        del kept[n:]
-        for v in rec.values():
+            eq2 = self.relax(tis2, (jnp.asarray(r2), eq.box), fallback=False)
+            if not (bool(eq2.converged) and float(eq2.energy) < float(eq.energy)):
+                break  # the flip does not relax to a lower energy: keep the old topology
+            tis, eq = tis2, eq2
+            self._kept(tis, flipped, t, events)
+            short, mean = self.lengths(tis, eq)
+        return tis, eq, short, mean
+
+
+class _CellRecord:
+    """The saved states of a :func:`simulate` run, and its T1 events."""
+
+    _NAMES = ("vertices", "boxes", "centroids", "energy", "force", "shortest", "t1")
+
+    def __init__(self, tissue):
+        self.tissue, self.times, self.events = tissue, [], []
+        self.rec = {k: [] for k in self._NAMES}
+        self.saved_tiling, self.saved_events = tissue.tiling, 0
+
+    def append(self, t, tis, eq, short):
+        r = self.rec
+        self.times.append(t)
+        r["vertices"].append(np.asarray(eq.vertices))
+        r["boxes"].append(np.asarray(eq.box))
+        r["centroids"].append(np.asarray(cell_centroids(tis.tiling, eq.vertices, eq.box)))
+        r["energy"].append(float(eq.energy))
+        r["force"].append(float(eq.force))
+        r["shortest"].append(float(short.min()))
+        r["t1"].append(len(self.events))
+        self.saved_tiling, self.saved_events = tis.tiling, len(self.events)
+
+    def truncate(self) -> int:
+        """Drop what an interrupt left half-appended; the number of whole states."""
+        n = min([len(self.times)] + [len(v) for v in self.rec.values()])
+        del self.times[n:]
+        for v in self.rec.values():
             del v[n:]
-        tis = dataclasses.replace(tis, tiling=saved_tiling) if n else tissue
-        del events[saved_events if n else 0:]
-        warnings.warn(f"cells.simulate: interrupted; returning the {n} states saved so far", stacklevel=2)
+        if not n:
+            self.saved_tiling, self.saved_events = self.tissue.tiling, 0
+        del self.events[self.saved_events:]
+        return n
 
-    V, C = tissue.tiling.n_vertices, tissue.n_cells
+    def trajectory(self, stop, due) -> CellTrajectory:
+        tissue, rec = self.tissue, self.rec
+        V, C = tissue.tiling.n_vertices, tissue.n_cells
 
-    def stack(name, shape):
-        return np.stack(rec[name]) if rec[name] else np.zeros((0,) + shape)
+        def stack(name, shape):
+            return np.stack(rec[name]) if rec[name] else np.zeros((0,) + shape)
 
-    return CellTrajectory(np.asarray(kept), stack("vertices", (V, 2)), stack("boxes", (2, 2)),
-                          stack("centroids", (C, 2)), np.asarray(rec["energy"]), np.asarray(rec["force"]),
-                          np.asarray(rec["shortest"]), np.asarray(tissue.tiling.labels), stop, due,
-                          np.asarray(rec["t1"], int), tuple(events), tis.tiling)
+        return CellTrajectory(np.asarray(self.times), stack("vertices", (V, 2)), stack("boxes", (2, 2)),
+                              stack("centroids", (C, 2)), np.asarray(rec["energy"]), np.asarray(rec["force"]),
+                              np.asarray(rec["shortest"]), np.asarray(tissue.tiling.labels), stop, due,
+                              np.asarray(rec["t1"], int), tuple(self.events), self.saved_tiling)
 
 
 def write_tracks(path, trajectory: CellTrajectory, *, length_scale: float = 1.0, time_scale: float = 1.0) -> None:

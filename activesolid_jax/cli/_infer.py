@@ -33,7 +33,7 @@ def _infer_cmd(args) -> int:
 
 
 def _infer(args, cfg, t_start) -> int:
-    from ._infer_steps import CommandError, Supervisor, load_data, write_partial_from_checkpoint
+    from ._infer_steps import CommandError, load_data
 
     if args.quick:
         _quick(cfg, "infer")
@@ -46,6 +46,16 @@ def _infer(args, cfg, t_start) -> int:
         return err.code
     for note in prep.notes:
         print(f"infer: {note}", file=sys.stderr, flush=True)
+    folder = _fit_folder(args, cfg)
+    if isinstance(folder, int):
+        return folder
+    inf = _inference_problem(cfg, grid, prep)
+    return _fit_and_write(args, cfg, prep, inf, folder, t_start)
+
+
+def _fit_folder(args, cfg):
+    """``(out, checkpoint path, created)`` of the fit, or the exit code of a refusal: the output
+    folder, and its checkpoint resumed (``--resume``) or discarded."""
     created = not os.path.exists(os.path.abspath(args.out or cfg["output"]["dir"] or "activesolid-infer"))
     out = _out_dir(args, cfg, "activesolid-infer")
     if out is None:
@@ -57,6 +67,12 @@ def _infer(args, cfg, t_start) -> int:
     if not args.resume and os.path.exists(ck):
         os.remove(ck)
         print(f"infer: discarded the checkpoint of an earlier fit in {out} (start over)", file=sys.stderr, flush=True)
+    return out, ck, created
+
+
+def _inference_problem(cfg, grid, prep):
+    """The :class:`TrackInference` or :class:`VelocityInference` of the configuration, on the
+    screened data of `prep`."""
     import activesolid_jax as asj
     from activesolid_jax._core.domain import domain_of
 
@@ -81,13 +97,28 @@ def _infer(args, cfg, t_start) -> int:
             f"{n_tracks} tracks x {data.times.size} frames ({data.n_obs} positions)")
     print(f"infer: {what} on a {cfg['grid']['kind']} grid {grid.shape}, {basis.shape} coefficients, "
           f"{f['method']} ...", flush=True)
+    return inf
+
+
+def _fit_and_write(args, cfg, prep, inf, folder, t_start) -> int:
+    """The fit under the watchdog (:class:`Supervisor`), then its files; the exit code. An
+    interrupt or a stall writes the partial result from the last checkpoint."""
+    import activesolid_jax as asj
+
+    from ._infer_steps import Supervisor, write_partial_from_checkpoint
+
+    out, ck, created = folder
+    f = cfg["fit"]
     extra = {"screening": prep.screening}
 
-    def partial_dataset(flat):
-        return _partial_dataset(cfg, prep, inf, flat)
-
     def on_stall(message):
-        return write_partial_from_checkpoint(out, ck, message, extra, dataset=partial_dataset)
+        return write_partial_from_checkpoint(out, ck, message, extra,
+                                             dataset=lambda flat: _partial_dataset(cfg, prep, inf, flat))
+
+    def give_up(code):
+        if created and os.path.isdir(out) and not os.listdir(out):
+            os.rmdir(out)
+        return code
 
     eta = _EtaMeter(f["max_iter"])
     with Supervisor(f["watchdog"], on_stall) as sup:
@@ -97,19 +128,14 @@ def _infer(args, cfg, t_start) -> int:
             sup.beat(f"fitting (stage {info['stage']} of {info['n_stages']}, iteration {info['iteration']})",
                      eta.line(info))
 
-        def stage_log(msg):
-            sup.beat(msg, f"  {msg}")
-
         try:
             res = inf.fit(max_iter=f["max_iter"], method=f["method"], robust=f["robust"], checkpoint=ck,
-                          resume=args.resume, callback=progress, on_stage=stage_log,
+                          resume=args.resume, callback=progress, on_stage=lambda msg: sup.beat(msg, f"  {msg}"),
                           **({} if prep.piv else {"unplaced": f["unplaced"]}))
         except asj.FitError as err:
             sup.acknowledge()
             print(f"error: {prep.path}: {_name_failures(err, prep)}", file=sys.stderr)
-            if created and os.path.isdir(out) and not os.listdir(out):
-                os.rmdir(out)
-            return 1
+            return give_up(1)
         except KeyboardInterrupt:
             sup.acknowledge()
             if os.path.exists(ck):  # between stages (e.g. compiling stage 2): the last checkpoint
@@ -117,15 +143,13 @@ def _infer(args, cfg, t_start) -> int:
                       file=sys.stderr)
                 return 130
             print("error: interrupted before the first iteration; nothing to write", file=sys.stderr)
-            if created and os.path.isdir(out) and not os.listdir(out):
-                os.rmdir(out)
-            return 130
+            return give_up(130)
         partial = bool(res.history.interrupted)
         if partial:
             sup.acknowledge()
         sup.beat("writing the results")
         try:
-            summary = _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra)
+            summary = _write_inference(out, cfg, prep, inf, res, t_start, extra)
         except KeyboardInterrupt:
             sup.acknowledge()
             print("error: interrupted while writing; " + on_stall("interrupted while writing"), file=sys.stderr)
@@ -211,21 +235,65 @@ def _name_failures(err, prep):
     return msg + "; nothing written"
 
 
-def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
-    """Step 3 of ``_infer_steps``: the data files, the summary and the figure."""
-    import equinox as eqx
-    import jax.numpy as jnp
+def _write_inference(out, cfg, prep, inf, res, t_start, extra):
+    """Step 3 of ``_infer_steps``: the data files, the summary and the figure (none for a
+    partial fit, ``res.history.interrupted``)."""
     import xarray as xr
 
-    from activesolid_jax.plotting import plot_inference, plot_velocity_inference
+    from activesolid_jax._results.atomic import atomic_path
 
+    partial = bool(res.history.interrupted)
     d = cfg["data"]
-    units, data, grid, origin = prep.units, prep.data, inf.grid, prep.origin
+    units, data = prep.units, prep.data
     lu, tu = d["length_unit"], d["time_unit"]
-    rate_unit, vu = f"1/{tu}", f"{lu}/{tu}"
+    coords, fields, attrs, times, nodes = _result_dataset(cfg, prep, inf, res, partial)
+    to_vel = units.to_length(1.0) / units.to_time(1.0)  # simulation velocity -> data units
+    summary_extra, resid_abs, draw = {}, None, None
+    unit = f"{lu}/{tu}" if prep.piv else lu
+    if not partial:
+        branch = _piv_results if prep.piv else _track_results
+        resid_abs, draw = branch(cfg, prep, inf, res, (coords, fields, summary_extra), (times, nodes))
+    if prep.outline is not None:
+        ol = np.asarray(prep.outline.vertices[0], complex)
+        coords["outline_vertex"] = ("outline_vertex", np.arange(ol.size))
+        fields["outline_x"] = (("outline_vertex",), ol.real, {"units": lu, "long_name": "first tissue outline"})
+        fields["outline_y"] = (("outline_vertex",), ol.imag, {"units": lu})
+    with atomic_path(os.path.join(out, "inference.nc"), ".nc") as tmp:
+        xr.Dataset(fields, coords=coords, attrs=attrs).to_netcdf(tmp)
+    noise_out = float(res.noise * to_vel if prep.piv else units.to_length(res.noise))
+    counts = ({"piv_vectors": data.n_obs} if prep.piv else
+              {"tracks": int(np.asarray(data.positions).shape[0]), "positions_fitted": data.n_obs})
+    if prep.shape is not None:
+        counts[f"outline_misfit_rms_{lu}"] = prep.shape.misfit_rms * units.length_scale
+        counts[f"outline_misfit_max_{lu}"] = prep.shape.misfit_max * units.length_scale
+        counts[f"centre_{lu}"] = [prep.origin.real, prep.origin.imag]
+    rms = float(np.sqrt(np.nanmean(resid_abs**2))) if resid_abs is not None else float("nan")
+    h = res.history
+    summary = {"partial": partial, **counts, "frames": int(data.times.size),
+               "coefficients": res.params.tolist(), "coefficient_std": res.std.tolist(),
+               f"noise_{unit}": noise_out, f"rms_residual_{unit}": rms, "loss": res.loss,
+               "method": cfg["fit"]["method"], "robust": cfg["fit"]["robust"], "iterations": int(h.iterations),
+               "stages": int(h.stages), "stopped": h.reason, "converged": bool(h.converged),
+               "seconds": time.perf_counter() - t_start, **extra, **summary_extra}
+    _write_json(out, "summary.json", summary)
+    _write_json(out, "config.json", _resolved_config(cfg))
+    _write_json(out, "provenance.json", _provenance())
+    if draw is not None:
+        draw(os.path.join(out, "inference.png"))
+    summary["unit"], summary["rms"], summary["noise"] = unit, rms, noise_out
+    return summary
+
+
+def _result_dataset(cfg, prep, inf, res, partial):
+    """``(coords, fields, attrs, times, nodes)`` of ``inference.nc`` that every fit has: the
+    grid, the inferred ``m`` and its coefficients, in the data's units."""
+    d = cfg["data"]
+    units, data, grid = prep.units, prep.data, inf.grid
+    lu, tu = d["length_unit"], d["time_unit"]
+    rate_unit = f"1/{tu}"
     frame0 = float(prep.piv_field.t[0]) if prep.piv else float(prep.tracks.frames[0])
     times = units.to_time(np.asarray(data.times)) + frame0
-    nodes = np.asarray(grid.xi if prep.shape is None else prep.shape.values) * units.length_scale + origin
+    nodes = np.asarray(grid.xi if prep.shape is None else prep.shape.values) * units.length_scale + prep.origin
     xi = np.asarray(grid.xi)
     comps = ["Re m_zz", "Im m_zz"] + (["tr m"] if res.params.shape[-1] == 3 else [])
     coords = {
@@ -250,116 +318,110 @@ def _write_inference(out, cfg, args, prep, inf, res, partial, t_start, extra):
         "coefficient_std": (("time_mode", "mode", "component"), res.std, {"units": f"1/({d['time_scale']:g} {tu})"})}
     attrs = {"grid": json.dumps(grid.metadata()), "length_unit": lu, "time_unit": tu, "partial": int(partial),
              "length_scale": d["length_scale"], "time_scale": d["time_scale"], "data": os.path.basename(prep.path)}
-    to_vel = units.to_length(1.0) / units.to_time(1.0)  # simulation velocity -> data units
-    summary_extra, resid_abs = {}, None
-    unit = vu if prep.piv else lu
-    if not partial:
-        if prep.piv:
-            pred, _, raw = eqx.filter_jit(lambda s, p: s.predict_and_residuals(p))(inf, jnp.asarray(res.params))
-            pred, raw, mask = np.asarray(pred), np.asarray(raw), np.asarray(data.mask)
-            obs_v = np.where(mask, np.asarray(data.velocities) * to_vel, np.nan)
-            pred_v = pred * to_vel
-            res_v = np.where(mask, raw * to_vel, np.nan)
-            pts = units.to_length(np.asarray(data.points).real) + origin.real + 1j * (
-                units.to_length(np.asarray(data.points).imag) + origin.imag)
-            for key, val in (("observed", obs_v), ("predicted", pred_v), ("residual", res_v)):
-                fields[f"{key}_u"] = (("t", "point"), val.real, {"units": vu})
-                fields[f"{key}_v"] = (("t", "point"), val.imag, {"units": vu})
-            coords["point_x"] = (("point",), pts.real, {"units": lu})
-            coords["point_y"] = (("point",), pts.imag, {"units": lu})
-            coords["point"] = ("point", np.arange(pts.size))
-            resid_abs = np.abs(res_v)
-        else:
-            predicted = res.predicted
-            if predicted is None:  # e.g. L-BFGS: one more compiled evaluation
-                predicted = eqx.filter_jit(lambda s, p: s.predict(p))(inf, jnp.asarray(res.params))
-            pred, labels, ok = (np.asarray(a) for a in predicted)
-            obs_all, mask_all = np.asarray(data.positions), np.asarray(data.mask)
-            train = ~prep.held_rows if prep.held_rows is not None else np.ones(mask_all.shape[0], bool)
-            raw = _gauge_residuals(pred, obs_all, mask_all, train)
-            obs = np.where(mask_all, obs_all, np.nan)
+    return coords, fields, attrs, times, nodes
 
-            def to_data(z):
-                return units.to_length(np.real(z)) + origin.real, units.to_length(np.imag(z)) + origin.imag
 
-            ox, oy = to_data(obs)
-            px, py = to_data(pred)
-            rx, ry = (np.where(mask_all, units.to_length(c), np.nan) for c in (raw.real, raw.imag))
-            for key, val in (("observed_x", ox), ("observed_y", oy), ("predicted_x", px), ("predicted_y", py),
-                             ("residual_x", rx), ("residual_y", ry)):
-                fields[key] = (("track", "t"), val, {"units": lu})
-            lx, ly = to_data(labels)
-            ids = np.asarray(prep.tracks.ids)
-            coords["track"] = ("track", ids, {"long_name": "track id of the data file"})
-            coords["label_track_x"] = (("track",), np.asarray(labels).real, {"long_name": "fitted label ξ_x"})
-            coords["label_track_y"] = (("track",), np.asarray(labels).imag, {"long_name": "fitted label ξ_y"})
-            coords["held_out"] = (("track",), ~train, {"long_name": "held out of the fit (predictive check)"})
-            resid_abs = np.hypot(rx, ry)[train]
-            held = grid.on_rim(labels)
-            noise_sim = res.noise if inf.noise is None else inf.noise
-            bad = inf.unplaced(labels, raw, noise_sim)
-            summary_extra["tracks_held_on_rim"] = int(held.sum())
-            summary_extra["unplaced_tracks"] = [int(ids[i]) for i in bad]
-            if res.dropped is not None:
-                summary_extra["dropped_unplaced_tracks"] = [int(ids[i]) for i in res.dropped]
-            if bad.size:
-                print(f"infer: {bad.size} track(s) lie outside the fitted tissue (held on its rim, RMS residual over "
-                      f"3 noise): {', '.join(str(int(ids[i])) for i in bad[:10])}{' ...' if bad.size > 10 else ''}"
-                      + ("" if res.dropped is not None else "; `fit.unplaced` = 'drop' refits without them"),
-                      file=sys.stderr, flush=True)
-            if prep.held_rows is not None:
-                # no drive: the tissue does not move, and each label's best prediction is the
-                # mean of its track's observations
-                n_k = np.maximum(mask_all.sum(axis=1, keepdims=True), 1)
-                base_pred = np.broadcast_to(np.sum(np.where(mask_all, obs_all, 0.0), axis=1, keepdims=True) / n_k,
-                                            obs_all.shape)
-                base_raw = _gauge_residuals(base_pred, obs_all, mask_all, train)
-                summary_extra["holdout"] = _holdout_summary(raw, base_raw, mask_all, train, units, res, lu,
-                                                            cfg["fit"]["holdout"])
-    if prep.outline is not None:
-        ol = np.asarray(prep.outline.vertices[0], complex)
-        coords["outline_vertex"] = ("outline_vertex", np.arange(ol.size))
-        fields["outline_x"] = (("outline_vertex",), ol.real, {"units": lu, "long_name": "first tissue outline"})
-        fields["outline_y"] = (("outline_vertex",), ol.imag, {"units": lu})
-    ds = xr.Dataset(fields, coords=coords, attrs=attrs)
-    from activesolid_jax._results.atomic import atomic_path
+def _piv_results(cfg, prep, inf, res, into, at):
+    """The PIV fit's observed, predicted and residual velocities, added to the dataset
+    (`into`: ``(coords, fields, summary extras)``); returns ``(|residual|, draw(png))``."""
+    import equinox as eqx
+    import jax.numpy as jnp
 
-    with atomic_path(os.path.join(out, "inference.nc"), ".nc") as tmp:
-        ds.to_netcdf(tmp)
-    noise_out = float(res.noise * to_vel if prep.piv else units.to_length(res.noise))
-    counts = ({"piv_vectors": data.n_obs} if prep.piv else
-              {"tracks": int(np.asarray(data.positions).shape[0]), "positions_fitted": data.n_obs})
-    if prep.shape is not None:
-        counts[f"outline_misfit_rms_{lu}"] = prep.shape.misfit_rms * units.length_scale
-        counts[f"outline_misfit_max_{lu}"] = prep.shape.misfit_max * units.length_scale
-        counts[f"centre_{lu}"] = [origin.real, origin.imag]
-    rms = float(np.sqrt(np.nanmean(resid_abs**2))) if resid_abs is not None else float("nan")
-    h = res.history
-    summary = {"partial": partial, **counts, "frames": int(data.times.size),
-               "coefficients": res.params.tolist(), "coefficient_std": res.std.tolist(),
-               f"noise_{unit}": noise_out, f"rms_residual_{unit}": rms, "loss": res.loss,
-               "method": cfg["fit"]["method"], "robust": cfg["fit"]["robust"], "iterations": int(h.iterations),
-               "stages": int(h.stages), "stopped": h.reason, "converged": bool(h.converged),
-               "seconds": time.perf_counter() - t_start, **extra, **summary_extra}
-    _write_json(out, "summary.json", summary)
-    _write_json(out, "config.json", _resolved_config(cfg))
-    _write_json(out, "provenance.json", _provenance())
-    if not partial:
-        png = os.path.join(out, "inference.png")
-        if prep.piv:
-            plot_velocity_inference(pts, obs_v, pred_v, np.asarray(data.mask), nodes, units.to_rate(res.m[-1]),
-                                    units.to_rate(res.m_std[-1]), times, np.abs(res_v), png, length_unit=lu,
-                                    velocity_unit=vu, rate_unit=rate_unit)
-        else:
-            outline = None
-            if prep.outline is not None:
-                outline = np.asarray(prep.outline.vertices[0], complex)
-            plot_inference(ox + 1j * oy, px + 1j * py, mask_all, nodes, units.to_rate(res.m[-1]),
-                           units.to_rate(res.m_std[-1]), times, np.hypot(rx, ry), png, length_unit=lu,
-                           rate_unit=rate_unit, time_unit=tu, outline=outline, held_out=~train,
-                           holdout=summary_extra.get("holdout"))
-    summary["unit"], summary["rms"], summary["noise"] = unit, rms, noise_out
-    return summary
+    from activesolid_jax.plotting import plot_velocity_inference
+
+    coords, fields, _ = into
+    times, nodes = at
+    d, units, data, origin = cfg["data"], prep.units, prep.data, prep.origin
+    lu, vu = d["length_unit"], f"{d['length_unit']}/{d['time_unit']}"
+    to_vel = units.to_length(1.0) / units.to_time(1.0)
+    pred, _, raw = eqx.filter_jit(lambda s, p: s.predict_and_residuals(p))(inf, jnp.asarray(res.params))
+    pred, raw, mask = np.asarray(pred), np.asarray(raw), np.asarray(data.mask)
+    obs_v = np.where(mask, np.asarray(data.velocities) * to_vel, np.nan)
+    pred_v = pred * to_vel
+    res_v = np.where(mask, raw * to_vel, np.nan)
+    pts = units.to_length(np.asarray(data.points).real) + origin.real + 1j * (
+        units.to_length(np.asarray(data.points).imag) + origin.imag)
+    for key, val in (("observed", obs_v), ("predicted", pred_v), ("residual", res_v)):
+        fields[f"{key}_u"] = (("t", "point"), val.real, {"units": vu})
+        fields[f"{key}_v"] = (("t", "point"), val.imag, {"units": vu})
+    coords["point_x"] = (("point",), pts.real, {"units": lu})
+    coords["point_y"] = (("point",), pts.imag, {"units": lu})
+    coords["point"] = ("point", np.arange(pts.size))
+
+    def draw(png):
+        plot_velocity_inference(pts, obs_v, pred_v, mask, nodes, units.to_rate(res.m[-1]),
+                                units.to_rate(res.m_std[-1]), times, np.abs(res_v), png, length_unit=lu,
+                                velocity_unit=vu, rate_unit=f"1/{d['time_unit']}")
+
+    return np.abs(res_v), draw
+
+
+def _track_results(cfg, prep, inf, res, into, at):
+    """The track fit's observed, predicted and residual positions and fitted labels, added to
+    the dataset, with the tracks it could not place and the held-out check in the summary
+    extras (`into`: ``(coords, fields, summary extras)``); returns ``(|residual|, draw(png))``."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from activesolid_jax.plotting import plot_inference
+
+    coords, fields, summary_extra = into
+    times, nodes = at
+    d, units, data, origin, grid = cfg["data"], prep.units, prep.data, prep.origin, inf.grid
+    lu = d["length_unit"]
+    predicted = res.predicted
+    if predicted is None:  # e.g. L-BFGS: one more compiled evaluation
+        predicted = eqx.filter_jit(lambda s, p: s.predict(p))(inf, jnp.asarray(res.params))
+    pred, labels, ok = (np.asarray(a) for a in predicted)
+    obs_all, mask_all = np.asarray(data.positions), np.asarray(data.mask)
+    train = ~prep.held_rows if prep.held_rows is not None else np.ones(mask_all.shape[0], bool)
+    raw = _gauge_residuals(pred, obs_all, mask_all, train)
+    obs = np.where(mask_all, obs_all, np.nan)
+
+    def to_data(z):
+        return units.to_length(np.real(z)) + origin.real, units.to_length(np.imag(z)) + origin.imag
+
+    ox, oy = to_data(obs)
+    px, py = to_data(pred)
+    rx, ry = (np.where(mask_all, units.to_length(c), np.nan) for c in (raw.real, raw.imag))
+    for key, val in (("observed_x", ox), ("observed_y", oy), ("predicted_x", px), ("predicted_y", py),
+                     ("residual_x", rx), ("residual_y", ry)):
+        fields[key] = (("track", "t"), val, {"units": lu})
+    ids = np.asarray(prep.tracks.ids)
+    coords["track"] = ("track", ids, {"long_name": "track id of the data file"})
+    coords["label_track_x"] = (("track",), np.asarray(labels).real, {"long_name": "fitted label ξ_x"})
+    coords["label_track_y"] = (("track",), np.asarray(labels).imag, {"long_name": "fitted label ξ_y"})
+    coords["held_out"] = (("track",), ~train, {"long_name": "held out of the fit (predictive check)"})
+    held = grid.on_rim(labels)
+    noise_sim = res.noise if inf.noise is None else inf.noise
+    bad = inf.unplaced(labels, raw, noise_sim)
+    summary_extra["tracks_held_on_rim"] = int(held.sum())
+    summary_extra["unplaced_tracks"] = [int(ids[i]) for i in bad]
+    if res.dropped is not None:
+        summary_extra["dropped_unplaced_tracks"] = [int(ids[i]) for i in res.dropped]
+    if bad.size:
+        print(f"infer: {bad.size} track(s) lie outside the fitted tissue (held on its rim, RMS residual over "
+              f"3 noise): {', '.join(str(int(ids[i])) for i in bad[:10])}{' ...' if bad.size > 10 else ''}"
+              + ("" if res.dropped is not None else "; `fit.unplaced` = 'drop' refits without them"),
+              file=sys.stderr, flush=True)
+    if prep.held_rows is not None:
+        # no drive: the tissue does not move, and each label's best prediction is the
+        # mean of its track's observations
+        n_k = np.maximum(mask_all.sum(axis=1, keepdims=True), 1)
+        base_pred = np.broadcast_to(np.sum(np.where(mask_all, obs_all, 0.0), axis=1, keepdims=True) / n_k,
+                                    obs_all.shape)
+        base_raw = _gauge_residuals(base_pred, obs_all, mask_all, train)
+        summary_extra["holdout"] = _holdout_summary(raw, base_raw, mask_all, train, units, res, lu,
+                                                    cfg["fit"]["holdout"])
+
+    def draw(png):
+        outline = None if prep.outline is None else np.asarray(prep.outline.vertices[0], complex)
+        plot_inference(ox + 1j * oy, px + 1j * py, mask_all, nodes, units.to_rate(res.m[-1]),
+                       units.to_rate(res.m_std[-1]), times, np.hypot(rx, ry), png, length_unit=lu,
+                       rate_unit=f"1/{d['time_unit']}", time_unit=d["time_unit"], outline=outline, held_out=~train,
+                       holdout=summary_extra.get("holdout"))
+
+    return np.hypot(rx, ry)[train], draw
 
 
 def _partial_dataset(cfg, prep, inf, flat):

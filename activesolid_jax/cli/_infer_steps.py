@@ -88,102 +88,134 @@ def _file_units(cfg, tracks, path):
 def load_data(cfg, config_path, grid, *, drop_outliers: bool = False) -> Prepared:
     """Step 1 (module docs). Raises :class:`CommandError` with a one-line message."""
     import activesolid_jax as asj
-    from activesolid_jax._inference.screening import screen_tracks
 
     d = cfg["data"]
     piv_mode = d["piv"] is not None
     base = os.path.dirname(os.path.abspath(config_path))
     name = d["piv"] if piv_mode else d["tracks"]
     path = name if os.path.isabs(name) else os.path.join(base, name)
-    origin = complex(d["origin_x"], d["origin_y"])
     try:
         units = asj.Units(d["length_unit"], d["time_unit"], d["length_scale"], d["time_scale"])
-        shape = outline = opath = verts = None
-        if d["outline"] is not None:
-            opath = d["outline"] if os.path.isabs(d["outline"]) else os.path.join(base, d["outline"])
-            outline = asj.read_outline(opath)
-            verts = np.asarray(outline.vertices[0], complex)
-            try:
-                shape = asj.riemann_map(grid, (verts - origin) / units.length_scale, n_modes=d["outline_modes"])
-            except asj.DataError as err:
-                raise asj.DataError(f"{opath}: {err}") from None
-            origin = origin + shape.centre * units.length_scale  # positions about the outline's centre
+        shape, outline, verts, origin = _outline(d, base, grid, units)
         prep = Prepared(piv_mode, path, units, origin, shape, outline)
         if piv_mode:
-            piv = asj.read_piv(path, frame_interval=d["frame_interval"])
-            if np.size(piv.t) < 2:
-                raise CommandError(f"{path}: a single PIV frame (t = {float(np.ravel(piv.t)[0]):g}); the fit needs at "
-                                   "least two frames (the drive is integrated between them): give the whole movie")
-            data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
-            data, n_out, where = _screen_piv_window(data, grid, shape, verts, units, origin, d)
-            prep.screening = {"piv_vectors": int(np.asarray(piv.mask).sum()), "outside_window": n_out}
-            if n_out:
-                prep.notes.append(f"screening: {n_out} of {prep.screening['piv_vectors']} valid PIV vectors lie "
-                                  f"outside {where} and were dropped")
-            prep.piv_field, prep.data = piv, data
-            return prep
-        tracks = asj.read_tracks(path, columns=d["columns"])
-        tracks, notes = _file_units(cfg, tracks, path)
-        prep.notes += notes
-        if tracks.split:
-            prep.notes.append(f"{tracks.split} branched track(s) (divisions or merges) were cut into unbranched "
-                              "segments, each fitted as a track of its own")
-        if tracks.skipped:
-            prep.notes.append(f"{tracks.skipped} spots that belong to no track (or to a one-spot segment of a "
-                              "branched track) were skipped")
-        # the domain's view for the screening (a tube's pull-back unwrapped around); the fit
-        # takes the positions as they are
-        from activesolid_jax._core.domain import domain_of
-
-        wrapped = tracks
-        tracks = domain_of(grid).tracks_for_screening(tracks, grid, d)
-        max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
-        margin = d["outline_margin"] * d["length_scale"]
-        centre = radius = None
-        if grid.n_rims == 1:  # observations must lie inside the tissue's outline
-            centre, radius = complex(d["origin_x"], d["origin_y"]), d["length_scale"]
-            if shape is not None:
-                centre = origin
-                radius = float(np.max(np.abs(verts - origin)))
-        report = screen_tracks(tracks, max_speed=max_speed, length_unit=d["length_unit"], time_unit=d["time_unit"],
-                               outline=outline, centre=centre, radius=radius, margin=margin, max_jump=d["max_jump"])
-        prep.screening = {"checked": report.checked, "refused" if not drop_outliers else "dropped":
-                          len(report.offences), f"max_speed_{d['length_unit']}_per_{d['time_unit']}": max_speed,
-                          f"max_jump_{d['length_unit']}": report.max_jump,
-                          f"outline_margin_{d['length_unit']}": margin, "spots_without_track": int(tracks.skipped),
-                          "branched_tracks_split": int(tracks.split)}
-        if not report.ok:
-            if not drop_outliers:
-                raise CommandError(report.message() + "; refused (fix the tracks, raise `data.max_speed`, or pass "
-                                   "--drop-outliers)")
-            prep.notes.append(f"dropped {len(report.offences)} observations that failed screening "
-                              f"({report.message(at_most=2)})")
-            prep.screening["dropped_rows"] = [o.where for o in report.offences]
-            n_before = np.unique(tracks.track_id).size
-            keep = report.keep(report.checked)
-            tracks, wrapped = tracks.subset(keep), wrapped.subset(keep)
-            prep.screening["tracks_dropped"] = int(n_before - np.unique(tracks.track_id).size)
-        tracks = wrapped
-        prep.tracks = tracks
-        full = asj.ObservedTracks.from_tracks(tracks, units, origin=origin)
-        h = cfg["fit"]["holdout"]
-        if h > 0:
-            n = full.positions.shape[0]
-            rng = np.random.default_rng(cfg["fit"]["seed"])
-            n_hold = max(1, int(round(h * n)))
-            held = np.zeros(n, bool)
-            held[rng.choice(n, n_hold, replace=False)] = True
-            prep.held_rows = held
-            # every track is in the data (labels and predictions), the held-out ones with no weight
-            prep.data = asj.ObservedTracks.from_arrays(np.asarray(full.times), np.asarray(full.positions),
-                                                       np.asarray(full.mask), fitted=~held)
-        else:
-            prep.data = full
-        return prep
+            return _load_piv(prep, d, grid, verts)
+        return _load_tracks(prep, cfg, grid, verts, drop_outliers)
     except asj.DataError as err:
         raise CommandError(str(err)) from None
     except RuntimeError as err:  # the Riemann map did not converge or is not resolved
         raise CommandError(str(err)) from None
+
+
+def _outline(d, base, grid, units):
+    """``(shape, outline, its vertices, origin)`` of the data's tissue outline (all None but
+    the configured origin when there is none): the Riemann map of the first outline, and the
+    positions' origin moved to its centre."""
+    import activesolid_jax as asj
+
+    origin = complex(d["origin_x"], d["origin_y"])
+    if d["outline"] is None:
+        return None, None, None, origin
+    opath = d["outline"] if os.path.isabs(d["outline"]) else os.path.join(base, d["outline"])
+    outline = asj.read_outline(opath)
+    verts = np.asarray(outline.vertices[0], complex)
+    try:
+        shape = asj.riemann_map(grid, (verts - origin) / units.length_scale, n_modes=d["outline_modes"])
+    except asj.DataError as err:
+        raise asj.DataError(f"{opath}: {err}") from None
+    return shape, outline, verts, origin + shape.centre * units.length_scale  # about the outline's centre
+
+
+def _load_piv(prep, d, grid, verts) -> Prepared:
+    """The PIV field of `prep`, at least two frames, screened to the modelled window."""
+    import activesolid_jax as asj
+
+    path, units, origin = prep.path, prep.units, prep.origin
+    piv = asj.read_piv(path, frame_interval=d["frame_interval"])
+    if np.size(piv.t) < 2:
+        raise CommandError(f"{path}: a single PIV frame (t = {float(np.ravel(piv.t)[0]):g}); the fit needs at "
+                           "least two frames (the drive is integrated between them): give the whole movie")
+    data = asj.ObservedVelocities.from_piv(piv, units, origin=origin)
+    data, n_out, where = _screen_piv_window(data, grid, prep.shape, verts, units, origin, d)
+    prep.screening = {"piv_vectors": int(np.asarray(piv.mask).sum()), "outside_window": n_out}
+    if n_out:
+        prep.notes.append(f"screening: {n_out} of {prep.screening['piv_vectors']} valid PIV vectors lie "
+                          f"outside {where} and were dropped")
+    prep.piv_field, prep.data = piv, data
+    return prep
+
+
+def _load_tracks(prep, cfg, grid, verts, drop_outliers) -> Prepared:
+    """The tracks of `prep`, in the configured units, screened, with the held-out tracks of
+    the predictive check (``fit.holdout``)."""
+    import activesolid_jax as asj
+
+    d = cfg["data"]
+    tracks = asj.read_tracks(prep.path, columns=d["columns"])
+    tracks, notes = _file_units(cfg, tracks, prep.path)
+    prep.notes += notes
+    if tracks.split:
+        prep.notes.append(f"{tracks.split} branched track(s) (divisions or merges) were cut into unbranched "
+                          "segments, each fitted as a track of its own")
+    if tracks.skipped:
+        prep.notes.append(f"{tracks.skipped} spots that belong to no track (or to a one-spot segment of a "
+                          "branched track) were skipped")
+    prep.tracks = tracks = _screened(prep, d, tracks, grid, verts, drop_outliers)
+    full = asj.ObservedTracks.from_tracks(tracks, prep.units, origin=prep.origin)
+    h = cfg["fit"]["holdout"]
+    if h > 0:
+        n = full.positions.shape[0]
+        rng = np.random.default_rng(cfg["fit"]["seed"])
+        n_hold = max(1, int(round(h * n)))
+        held = np.zeros(n, bool)
+        held[rng.choice(n, n_hold, replace=False)] = True
+        prep.held_rows = held
+        # every track is in the data (labels and predictions), the held-out ones with no weight
+        prep.data = asj.ObservedTracks.from_arrays(np.asarray(full.times), np.asarray(full.positions),
+                                                   np.asarray(full.mask), fitted=~held)
+    else:
+        prep.data = full
+    return prep
+
+
+def _screened(prep, d, tracks, grid, verts, drop_outliers):
+    """`tracks` after the screening (speeds, jumps, the outline): refused with the report, or
+    with `drop_outliers` the offending observations dropped and counted in ``prep.screening``."""
+    from activesolid_jax._core.domain import domain_of
+    from activesolid_jax._inference.screening import screen_tracks
+
+    # the domain's view for the screening (a tube's pull-back unwrapped around); the fit
+    # takes the positions as they are
+    wrapped = tracks
+    tracks = domain_of(grid).tracks_for_screening(tracks, grid, d)
+    max_speed = d["max_speed"] if d["max_speed"] is not None else d["length_scale"] / d["time_scale"]
+    margin = d["outline_margin"] * d["length_scale"]
+    centre = radius = None
+    if grid.n_rims == 1:  # observations must lie inside the tissue's outline
+        centre, radius = complex(d["origin_x"], d["origin_y"]), d["length_scale"]
+        if prep.shape is not None:
+            centre = prep.origin
+            radius = float(np.max(np.abs(verts - prep.origin)))
+    report = screen_tracks(tracks, max_speed=max_speed, length_unit=d["length_unit"], time_unit=d["time_unit"],
+                           outline=prep.outline, centre=centre, radius=radius, margin=margin, max_jump=d["max_jump"])
+    prep.screening = {"checked": report.checked, "refused" if not drop_outliers else "dropped":
+                      len(report.offences), f"max_speed_{d['length_unit']}_per_{d['time_unit']}": max_speed,
+                      f"max_jump_{d['length_unit']}": report.max_jump,
+                      f"outline_margin_{d['length_unit']}": margin, "spots_without_track": int(tracks.skipped),
+                      "branched_tracks_split": int(tracks.split)}
+    if report.ok:
+        return wrapped
+    if not drop_outliers:
+        raise CommandError(report.message() + "; refused (fix the tracks, raise `data.max_speed`, or pass "
+                           "--drop-outliers)")
+    prep.notes.append(f"dropped {len(report.offences)} observations that failed screening "
+                      f"({report.message(at_most=2)})")
+    prep.screening["dropped_rows"] = [o.where for o in report.offences]
+    n_before = np.unique(tracks.track_id).size
+    keep = report.keep(report.checked)
+    tracks, wrapped = tracks.subset(keep), wrapped.subset(keep)
+    prep.screening["tracks_dropped"] = int(n_before - np.unique(tracks.track_id).size)
+    return wrapped
 
 
 def _screen_piv_window(data, grid, shape, verts, units, origin, d):

@@ -239,12 +239,9 @@ class _RimData(eqx.Module):
 def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budget, mode="cond"):
     """The jitted solve: `stability` ``(B_eff, n̄)``, `budget` ``(rtol, max_steps,
     resolution_tol, tol_scale)``."""
-    B_eff, nbar = stability
-    rtol, max_steps, resolution_tol, tol_scale = budget
-    dtype = mat.g.dtype
+    (B_eff, nbar), (rtol, max_steps, resolution_tol, tol_scale), dtype = stability, budget, mat.g.dtype
     mask, wb, follower, tparams, free, gamma = rim.mask, rim.wb, rim.follower, rim.tparams, rim.free, rim.gamma
-    descend = rim.descend
-    pre = None
+    descend, pre = rim.descend, None
     if not solver.is_dense():
         p_ref = lax.stop_gradient(mat.eos(nbar))
         B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * mat.p0 / p_ref)
@@ -360,11 +357,10 @@ def disk_equilibrium(
 ) -> DiskEquilibriumSolution:
     """Nonlinear force balance of a disk tissue. See :func:`equilibrium`.
 
-    `material`: the :class:`Material`; `controls`: the solver keywords
-    (:class:`SolveControls`); `initial`: a start map (default the isothermal reference).
-    `options` (:class:`DiskOptions`): `boundary`, `solver` — :class:`KrylovCollocation`
-    (default; Newton–Krylov preconditioned by the per-mode Navier blocks) or
-    :class:`DenseCollocation` (Newton with dense LU) — and `refine`, `max_grid`.
+    `material`: the :class:`Material`; `controls`: the solver keywords (:class:`SolveControls`);
+    `initial`: a start map (default the isothermal reference). `options` (:class:`DiskOptions`):
+    `boundary`, `solver` (:class:`KrylovCollocation`, default, or :class:`DenseCollocation`),
+    `refine`, `max_grid`.
     `g` and ``material.density`` may be callables of the complex labels ξ (evaluated on the grid).
 
     `refine=True` (eager calls): solve, and while the result is converged but not resolved,
@@ -373,9 +369,9 @@ def disk_equilibrium(
     a factor 2 per doubling), or the diagnosis says that refinement cannot converge (a
     creased free rim, a loss of ellipticity; a crease verdict without a self-overlapping rim
     is confirmed on the next doubling, where the estimate must have fallen by less than 10×).
-    A grid on which Newton does not converge is
-    followed by the next one, solved from its own isothermal start. Array inputs are interpolated spectrally onto
-    the finer grids (callables are evaluated there). The returned solution lives on the last
+    A grid on which Newton does not converge is followed by the next one, solved from its own
+    isothermal start. Arrays are interpolated spectrally onto the finer grids (callables are
+    evaluated there). The returned solution lives on the last
     grid (``solution.w.grid``); ``solution.refinement`` lists each step as
     ``(n_r, n_theta, resolution, converged)`` and ``solution.refinement_stop`` says why it
     stopped ("resolved", "not converged", "cannot converge", "stalled" or "grid limit").
@@ -384,8 +380,7 @@ def disk_equilibrium(
     if options.refine:
         return _refine_disk(grid, g, material, options, controls, initial)
     boundary, solver = options.boundary, options.solver
-    rtol, max_steps, throw, fallback = controls.rtol, controls.max_steps, controls.throw, controls.fallback
-    resolution_tol = controls.resolution_tol
+    rtol, max_steps, fallback = controls.rtol, controls.max_steps, controls.fallback
     if callable(g):
         g = g(grid.xi)
     if callable(material.density):
@@ -405,24 +400,13 @@ def disk_equilibrium(
     B_eff = mat.stability(nbar, free, "with a free (or traction) boundary, clamp part of the rim instead")
     if rtol is None:
         rtol = tolerance("disk_newton_rtol", dtype)  # Newton step size; acceptance is the residual check
-    if resolution_tol is None:
-        resolution_tol = default_resolution_tol(dtype)
-    if initial is None:
-        w0 = _initial_guess(grid, mat, solver, *_cable_means(gamma))
-        w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
-        if not free:  # move the clamped part of the guess onto its prescribed positions
-            from ._beltrami import harmonic_extension
-
-            wbc = wb[:, 0] + 1j * wb[:, 1]
-            w0 = w0 + harmonic_extension(grid, jnp.asarray(mask) * (wbc - w0[0]))
-    else:
-        w0 = jnp.asarray(initial.values if isinstance(initial, DiskMap) else initial).astype(jnp.result_type(dtype, 1j))
-        grid.check_field(w0, "initial")
+    resolution_tol = controls.resolution(dtype)
     # the load enters the jitted core as data: a dead load array, or σ̄ for a follower load
     follower = bc.follower
     tparams = jnp.asarray(bc.stress, dtype) if follower else tfn(None)
     kind = bc.descent_kind() if bc.descent_kind() in _CONSERVATIVE else ""
     rim = _RimData(jnp.asarray(mask), wb, tparams, gamma, follower, free, _mean_clamp(mask), kind)
+    w0 = _start_map(grid, mat, solver, rim, initial)
 
     def core(mode, rim_=rim, w0_=w0, solver_=solver):
         return _disk_equilibrium_core(grid, mat, rim_, w0_, solver_, (B_eff, nbar),
@@ -442,16 +426,41 @@ def disk_equilibrium(
             out = eqx.tree_at(lambda o: o.num_steps, out, out.num_steps + first_steps)
     else:
         out, ok, lam_rel, tol = core("cond" if fallback else "newton")
-    loaded = bc.loaded
-    # a failed solve is diagnosed on its last iterate: a rim that crossed itself (a crease
-    # into itself) has no equilibrium in this model, and no grid or step count will find one
+    return _verdict(grid, mat, (out, ok, tol), (rim, bc.loaded), controls, resolution_tol)
+
+
+def _start_map(grid, mat, solver, rim, initial):
+    """The start of the Newton solve: `initial` (checked), or the isothermal reference scaled
+    to mean pressure balance with its clamped part moved onto the prescribed rim positions."""
+    if initial is not None:
+        w0 = jnp.asarray(initial.values if isinstance(initial, DiskMap) else initial)
+        w0 = w0.astype(jnp.result_type(mat.g.dtype, 1j))
+        grid.check_field(w0, "initial")
+        return w0
+    w0 = _initial_guess(grid, mat, solver, *_cable_means(rim.gamma))
+    w0 = _check_reference(w0, jnp.all(jnp.isfinite(w0)))
+    if not rim.free:  # move the clamped part of the guess onto its prescribed positions
+        from ._beltrami import harmonic_extension
+
+        wbc = rim.wb[:, 0] + 1j * rim.wb[:, 1]
+        w0 = w0 + harmonic_extension(grid, rim.mask * (wbc - w0[0]))
+    return w0
+
+
+def _verdict(grid, mat, solved, rim_of, controls, resolution_tol):
+    """The solve's diagnosis, its error (`controls.throw`) and its resolution report.
+    `solved` is ``(solution, ok, tolerance)``, `rim_of` ``(_RimData, loaded)``. A failed
+    solve is diagnosed on its last iterate: a rim that crossed itself (a crease into itself)
+    has no equilibrium in this model, and no grid or step count will find one."""
+    (out, ok, tol), (rim, loaded) = solved, rim_of
+    g, gamma, free = mat.g, rim.gamma, rim.free
     if is_concrete(ok) and is_concrete(out.w.values) and not bool(ok) and bool(jnp.all(jnp.isfinite(out.w.values))):
         try:
             failed = diagnose_disk(grid, g, mat, out, gamma, free, loaded, converged=False)
         except (np.linalg.LinAlgError, ValueError, FloatingPointError):  # a folded iterate's moduli can be NaN
             failed = None
         out = dataclasses.replace(out, diagnosis=failed)
-    if throw:
+    if controls.throw:
         creased = out.diagnosis is not None and out.diagnosis.creased
         msg = ("equilibrium: Newton force balance on the disk did not converge (residual above "
                f"{tol:.0e}, or det Dw <= 0: the configuration folds); "

@@ -224,19 +224,7 @@ def _equilibrium_core(grid, mat, Fm, start, B_eff, nbar, budget, mode="cond"):
 
     y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
     args = (mat, None if free else Fm)
-    # globalised (line-searched) inexact Newton: each step's GMRES aims at a relative residual
-    # of 1e-7 (relative to max|R|, FloorGMRES) and is used if it reached 1e-2
-    lin_rtol = tolerance("torus_newton_step_rtol", dtype)
-    newton = DampedNewton(rtol, rtol, FloorGMRES(rtol=lin_rtol, restart=gmres_restart, max_steps=50,
-                                                 accept=_NEWTON_STEP_ACCEPT))
-    # The implicit adjoint solves with the transposed Jacobian of the *preconditioned*
-    # residual, matrix-free by GMRES (optimistix's default would materialise the dense
-    # Jacobian and LU-factor it: 45x the forward solve at n = 64, 8.6 GB at n = 128).
-    adj_rtol = tolerance("torus_adjoint_rtol", dtype)
-    adjoint = optx.ImplicitAdjoint(
-        linear_solver=lx.GMRES(rtol=adj_rtol, atol=adj_rtol * grid.length, restart=gmres_restart,
-                               max_steps=50 * gmres_restart)
-    )
+    newton, adjoint = _newton_and_adjoint(grid, dtype, rtol, gmres_restart)
     res_tol = tolerance("torus_force_tol", dtype)
     kmin = 2 * jnp.pi / grid.length
 
@@ -275,11 +263,34 @@ def _equilibrium_core(grid, mat, Fm, start, B_eff, nbar, budget, mode="cond"):
         else:
             y, ok_newton, steps, descent_steps = lax.cond(ok1, lambda: none, lambda: fallback(steps1))
     u, Fbar = unpack(y)
+    res, _ = force_residual(u, Fbar)
+    return _torus_solution(grid, mat, (u, Fbar), (ok_newton, res, res_tol), (steps, descent_steps))
 
-    # ---- diagnostics
+
+def _newton_and_adjoint(grid, dtype, rtol, gmres_restart):
+    """The torus solve's globalised (line-searched) inexact Newton, whose GMRES per step aims
+    at a relative residual of 1e-7 (relative to max|R|, FloorGMRES) and is used if it reached
+    1e-2; and its implicit adjoint, which solves with the transposed Jacobian of the
+    *preconditioned* residual, matrix-free by GMRES (optimistix's default would materialise
+    the dense Jacobian and LU-factor it: 45x the forward solve at n = 64, 8.6 GB at n = 128)."""
+    lin_rtol = tolerance("torus_newton_step_rtol", dtype)
+    newton = DampedNewton(rtol, rtol, FloorGMRES(rtol=lin_rtol, restart=gmres_restart, max_steps=50,
+                                                 accept=_NEWTON_STEP_ACCEPT))
+    adj_rtol = tolerance("torus_adjoint_rtol", dtype)
+    adjoint = optx.ImplicitAdjoint(
+        linear_solver=lx.GMRES(rtol=adj_rtol, atol=adj_rtol * grid.length, restart=gmres_restart,
+                               max_steps=50 * gmres_restart)
+    )
+    return newton, adjoint
+
+
+def _torus_solution(grid, mat, root, verdict, counts) -> tuple[TorusEquilibriumSolution, Array]:
+    """The solution at the root ``(u, F̄)`` with its stresses, mean stress and resolution;
+    `verdict` ``(Newton ok, force residual, its tolerance)``, `counts` ``(Newton steps, descent
+    steps)``. Returns ``(solution, ok)``."""
+    (u, Fbar), (ok_newton, res, res_tol) = root, verdict
     F = _deformation(grid, u, Fbar)
     J = det2(F)
-    res, _ = force_residual(u, Fbar)
     sigma, p, sig_tot, n_phys = mat.stresses(F)
     # mean Cauchy stress over the physical cell: (1/|Ω|) ∫ σ_tot J dξ
     mean_stress = jnp.sum(sig_tot * J[..., None, None], axis=(0, 1)) / jnp.sum(J)
@@ -287,8 +298,8 @@ def _equilibrium_core(grid, mat, Fm, start, B_eff, nbar, budget, mode="cond"):
     result = optx.RESULTS.where(ok, optx.RESULTS.successful, optx.RESULTS.nonlinear_divergence)
     w = PeriodicMap.from_displacement(grid, Fbar, u)
     resolution = spectral_tail(grid, u[..., 0] + 1j * u[..., 1], jnp.max(jnp.abs(w.values - jnp.mean(w.values))))
-    sol = TorusEquilibriumSolution(w, sigma, p, sig_tot, n_phys, res, result, steps, descent_steps, resolution,
-                                   default_resolution_tol(dtype), res_tol, mean_stress)
+    sol = TorusEquilibriumSolution(w, sigma, p, sig_tot, n_phys, res, result, *counts, resolution,
+                                   default_resolution_tol(mat.g.dtype), res_tol, mean_stress)
     return sol, ok
 
 

@@ -25,18 +25,31 @@ def _check_refinable_rims(rims):
                                  "that it can be evaluated on the finer grids (got an array of one grid's nodes)")
 
 
+def _solve_on(grid, g, material, how, init):
+    """One grid of the refinement (`how`: its options and quiet controls): from `init`, the
+    interpolated coarse solution, and from the grid's own start if there is no root near it
+    (on strongly anisotropic patterns the coarse root can be an artefact of the coarse grid)."""
+    import warnings
+
+    from .._core.resolution import ResolutionWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ResolutionWarning)
+        sol = tube_equilibrium(grid, g, material, *how, initial=init)
+        if init is not None and not bool(sol.converged):
+            sol = tube_equilibrium(grid, g, material, *how)
+    return sol
+
+
 def tube_refine(grid: TubeGrid, g, material, options, controls) -> TubeEquilibriumSolution:
     """``TubeOptions(refine=True)`` (its docstring): the force balance on doubled grids, with
     the :class:`Material` `material` and the solver keywords `controls`."""
     import dataclasses
-    import warnings
 
     density, throw = material.density, controls.throw
     resolution_tol, require_resolved = controls.resolution_tol, controls.require_resolved
     one_grid = dataclasses.replace(options, refine=False)
     quiet = dataclasses.replace(controls, throw=False, require_resolved=False)
-
-    from .._core.resolution import ResolutionWarning
 
     if not all_concrete(*(x for x in (g, density) if not callable(x))):
         raise TypeError("`refine=True` needs concrete inputs (an eager call, not under jit/grad/vmap)")
@@ -55,19 +68,12 @@ def tube_refine(grid: TubeGrid, g, material, options, controls) -> TubeEquilibri
         last = 2 * current.n_s > max_ns or 2 * current.n_theta > max_nt
         fine = None if last else TubeGrid(2 * current.n_s, 2 * current.n_theta, current.circumference,
                                           current.length)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ResolutionWarning)
-            try:
-                mat_cur = dataclasses.replace(material, density=d_cur)
-                sol = tube_equilibrium(current, g_cur, mat_cur, one_grid, quiet, initial=init)
-                if init is not None and not bool(sol.converged):
-                    # no root near the interpolated coarse one (on strongly anisotropic patterns the
-                    # coarse root can be an artefact of the coarse grid): this grid's own start
-                    sol = tube_equilibrium(current, g_cur, mat_cur, one_grid, quiet)
-            except ConvergenceError:  # the reference folds on this grid: a finer one may resolve it
-                if last and best is None:
-                    raise
-                sol = None
+        try:
+            sol = _solve_on(current, g_cur, dataclasses.replace(material, density=d_cur), (one_grid, quiet), init)
+        except ConvergenceError:  # the reference folds on this grid: a finer one may resolve it
+            if last and best is None:
+                raise
+            sol = None
         conv = sol is not None and bool(sol.converged)
         res = float(sol.resolution) if sol is not None else float("inf")
         d = sol.diagnosis if sol is not None else None
