@@ -215,13 +215,14 @@ def plot_trajectory(traj, path):
     fig.savefig(path, dpi=110)
 
 
-def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = "", m=None,
-                nodes=None, rate_unit: str = "1/time"):
+def plot_design(boundary, target, path, *, rigid: bool = False, losses=None, title: str = "", drive=None,
+                rate_unit: str = "1/time"):
     """Designed boundary against the target (aligned by the best rigid motion when `rigid`,
     as in ``boundary_loss(..., rigid=True)``), or the loss history when `boundary` is None;
-    with `m` (``(*grid, 2, 2)``, the designed drive) and `nodes` (complex labels), a second
-    panel maps the drive: its trace-free part as a nematic, coloured by its magnitude, over
-    the Lagrangian labels."""
+    with `drive` ``(m, nodes)`` (``m`` ``(*grid, 2, 2)`` the designed drive, `nodes` the
+    complex labels), a second panel maps the drive: its trace-free part as a nematic,
+    coloured by its magnitude, over the Lagrangian labels."""
+    m, nodes = (None, None) if drive is None else drive
     if m is not None:
         fig, (ax, ax_m) = _subplots(1, 2, figsize=(10.4, 4.6))
         mm = np.asarray(m)
@@ -341,8 +342,7 @@ def plot_state(traj, path, *, index: int = -1, p0: float = 1.0):
     fig.savefig(path, dpi=100)
 
 
-def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, path, *, length_unit="",
-                   rate_unit="", time_unit="", outline=None, held_out=None, holdout=None):
+def plot_inference(tracks, field, path, *, units=("", "", ""), outline=None, held_out=None, holdout=None):
     """Three panels of an ``activesolid infer`` result, in the data's units.
 
     1. The tracks as displacement arrows from each track's first observation to its last,
@@ -354,9 +354,12 @@ def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, 
     3. The residual magnitude against time (median and 90th percentile of the fitted
        tracks; the held-out tracks' median when there are any, with the `holdout` summary).
 
-    `observed`, `predicted`, `mask`, `residual`: ``(n_tracks, n_frames)``; `nodes`: complex
-    node positions of the grid in the data's frame; `m`, `m_std`: ``(*grid, 2, 2)`` at one
-    time; `held_out`: ``(n_tracks,)`` bool or None."""
+    `tracks`: ``(observed, predicted, mask, residual)``, each ``(n_tracks, n_frames)``;
+    `field`: ``(nodes, m, m_std, times)``: the complex node positions of the grid in the data's
+    frame, `m` and `m_std` ``(*grid, 2, 2)`` at one time, and the frame times; `units`:
+    ``(length, rate, time)`` unit labels; `held_out`: ``(n_tracks,)`` bool or None."""
+    (observed, predicted, mask, residual), (nodes, m, m_std, times) = tracks, field
+    length_unit, rate_unit, time_unit = units
     fig, axes = _subplots(1, 3, figsize=(16, 5.0))
     ax = axes[0]
     obs, pred, mask = np.asarray(observed), np.asarray(predicted), np.asarray(mask, bool)
@@ -409,15 +412,17 @@ def plot_inference(observed, predicted, mask, nodes, m, m_std, times, residual, 
     fig.savefig(path, dpi=110)
 
 
-def plot_velocity_inference(points, observed, predicted, mask, nodes, m, m_std, times, residual, path, *,
-                            length_unit="", velocity_unit="", rate_unit=""):
+def plot_velocity_inference(points, vectors, field, path, *, units=("", "", "")):
     """Three panels of an ``activesolid infer`` result on PIV data, in the data's units: the
     observed (black) and predicted (blue) velocity vectors at the last observed frame; the
     inferred tension-rate nematic coloured by its standard deviation (as
     :func:`plot_inference`); and the residual magnitude against time.
 
-    `points`: ``(n_points,)`` complex; `observed`, `predicted`, `mask`, `residual`:
-    ``(n_frames, n_points)``; `nodes`, `m`, `m_std` as :func:`plot_inference`."""
+    `points`: ``(n_points,)`` complex; `vectors`: ``(observed, predicted, mask, residual)``,
+    each ``(n_frames, n_points)``; `field` ``(nodes, m, m_std, times)`` as :func:`plot_inference`;
+    `units`: ``(length, velocity, rate)`` unit labels."""
+    (observed, predicted, mask, residual), (nodes, m, m_std, times) = vectors, field
+    length_unit, velocity_unit, rate_unit = units
     fig, axes = _subplots(1, 3, figsize=(15, 4.6))
     ax = axes[0]
     mask = np.asarray(mask, bool)

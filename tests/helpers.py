@@ -276,7 +276,8 @@ def disk_tracking_rate_against_fd(grid, g, bc, t=0.4, h=1e-5):
     y = solve(t)
     kw = dict(bulk_modulus=2.0, p0=1.0, boundary=bc)
     pre = _tracking_preconditioner(grid, n, dtype=g.dtype, **kw)
-    dy, ok = _tracking_rate(grid, g, n, y, 0 * g, 0 * n, relax=0.0, pre=pre, t=t, **kw)
+    dy, ok = _tracking_rate(grid, (g, n, y), (0 * g, 0 * n), material=asj.Material(2.0, 1.0), boundary=bc, relax=0.0,
+                            pre=pre, t=t)
     fd = (solve(t + h)[0] - solve(t - h)[0]) / (2 * h)
     return dy[0], fd, ok
 

@@ -121,7 +121,7 @@ def test_navier_blocks_with_a_bending_cable_invert_the_linear_collocation_operat
     u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
     u = u - grid.nyquist(u)
     lam = jnp.asarray(rng.standard_normal(3)) if free else jnp.zeros(3)
-    res, gauge, _, _ = de._collocation_residual(grid, P_fn, xi + u, lam, mask, xi[0], tfn, free, p0, lin_cable)
+    res, gauge, _, _ = de._collocation_residual(grid, P_fn, (xi + u, lam), (mask, xi[0], tfn, lin_cable), free, p0)
     resp = de_cable_force.cable_pair_response(grid, gam, K, jnp.float64)
     pre = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64,
                                      rim_response=resp)

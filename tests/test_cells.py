@@ -575,7 +575,7 @@ def test_each_flips_energy_change_is_the_tilings_with_its_two_vertices_relaxed()
     pairs = np.asarray(til.edges)[batch]
     kick = r.copy()
     kick[pairs] += 0.02 * np.random.default_rng(3).standard_normal((len(batch), 2, 2))
-    y, e_old, force = _t1.relax_pairs(til, kick, box, tau, eos, n0, core, pairs, cl)
+    y, e_old, force = _t1.relax_pairs(til, (kick, box), (tau, eos, n0, core), (pairs, cl))
     np.testing.assert_allclose(y, r[pairs], atol=1e-10)
     assert np.all(force < 1e-10)
     # flip them, each pair placed across the old interface's midpoint along the p-q centroid line
@@ -597,7 +597,7 @@ def test_each_flips_energy_change_is_the_tilings_with_its_two_vertices_relaxed()
                                                   map(tuple, np.asarray(new.edge_cell_shift)))) if k in key]
     tau2 = tau2.at[jnp.array([a for a, _ in same])].set(tau[jnp.array([b for _, b in same])])
     assert len(same) == til.n_edges - len(batch)
-    y2, e_new, _ = _t1.relax_pairs(new, r2, box, tau2, eos, n0, core, pairs, cl)
+    y2, e_new, _ = _t1.relax_pairs(new, (r2, box), (tau2, eos, n0, core), (pairs, cl))
     total = 0.0
     for i in range(len(batch)):
         one, _ = cells.flip_interfaces(til, [batch[i]])

@@ -70,7 +70,7 @@ def test_navier_pair_blocks_invert_the_linear_collocation_operator(shape, clamp,
     rng = np.random.default_rng(1)
     u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
     lam = jnp.asarray(rng.standard_normal(3)) if free else jnp.zeros(3)
-    res, gauge, _, _ = de._collocation_residual(grid, P_fn, xi + u, lam, mask, xi[0], tfn, free, p0)
+    res, gauge, _, _ = de._collocation_residual(grid, P_fn, (xi + u, lam), (mask, xi[0], tfn, None), free, p0)
     pre = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64)
     u2, lam2 = pre.apply(res, gauge)
     assert float(jnp.max(jnp.abs(u2 - u))) < 1e-10
@@ -96,7 +96,7 @@ def test_navier_blocks_with_a_rim_cable_invert_the_linear_collocation_operator(c
     u = jnp.asarray(rng.standard_normal(grid.shape + (2,)))
     u = u - grid.nyquist(u)  # the θ-Nyquist mode of the rim has no θ-derivative: the cable cannot see it
     lam = jnp.asarray(rng.standard_normal(3)) if free else jnp.zeros(3)
-    res, gauge, _, _ = de._collocation_residual(grid, P_fn, xi + u, lam, mask, xi[0], tfn, free, p0, lin_cable)
+    res, gauge, _, _ = de._collocation_residual(grid, P_fn, (xi + u, lam), (mask, xi[0], tfn, lin_cable), free, p0)
     pre = NavierPreconditioner.build(grid, jnp.asarray(B), jnp.asarray(p0), clamp, free, jnp.float64, cable=gam)
     u2, lam2 = pre.apply(res, gauge)
     assert float(jnp.max(jnp.abs(u2 - u))) < 1e-10

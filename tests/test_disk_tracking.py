@@ -43,7 +43,8 @@ def test_tracking_rate_is_the_derivative_of_the_equilibrium(boundary):
 
     y = solve(0.0)
     pre = _tracking_preconditioner(GRID, n, dtype=g.dtype, **kw)
-    dy, ok = _tracking_rate(GRID, g, n, y, dg, dn, relax=0.0, pre=pre, **kw)
+    mat = asj.Material(bulk_modulus=2.0, p0=1.0)
+    dy, ok = _tracking_rate(GRID, (g, n, y), (dg, dn), material=mat, boundary=boundary, relax=0.0, pre=pre)
     assert bool(ok)
     h = 1e-5
     fd = (solve(h)[0] - solve(-h)[0]) / (2 * h)
@@ -53,7 +54,8 @@ def test_tracking_rate_is_the_derivative_of_the_equilibrium(boundary):
     shifted = (y[0] + 1e-4 * jnp.stack([GRID.xi.real * GRID.xi.imag, 0 * GRID.xi.real], -1), y[1])
     if isinstance(boundary, asj.Clamped):
         shifted = (shifted[0].at[0].set(y[0][0]), y[1])
-    back, ok = _tracking_rate(GRID, g, n, shifted, 0 * dg, 0 * dn, relax=1.0, pre=pre, **kw)
+    back, ok = _tracking_rate(GRID, (g, n, shifted), (0 * dg, 0 * dn), material=mat, boundary=boundary, relax=1.0,
+                              pre=pre)
     assert bool(ok)
     err = jnp.max(jnp.abs(shifted[0] + back[0] - y[0]))
     assert float(err) <= 1e-2 * float(jnp.max(jnp.abs(shifted[0] - y[0])))  # a Newton step: O(δ²) left

@@ -221,13 +221,13 @@ def test_a_killed_worker_loses_and_duplicates_no_row(tmp_path):
                 os.kill(pids[0], signal.SIGKILL)
                 killed.append(pids[0])
 
-        from activesolid_jax._distributed.distributed import distributed_sweep
+        from activesolid_jax._distributed.distributed import SweepOptions, distributed_sweep
         from activesolid_jax._distributed.sweep import parameter_table
 
         seen = []
-        ds = distributed_sweep(observables, PARAMS, client=c, store=str(tmp_path / "k.zarr"), chunk_size=2,
-                               local_sweep=asj.sweep, table=parameter_table,
-                               progress=False, on_chunk=lambda ch, d, t: (seen.append(ch), kill_one(ch, d, t)))
+        ds = distributed_sweep(observables, PARAMS, client=c, store=str(tmp_path / "k.zarr"),
+                               local=(asj.sweep, parameter_table), options=SweepOptions(chunk_size=2, progress=False),
+                               on_chunk=lambda ch, d, t: (seen.append(ch), kill_one(ch, d, t)))
     finally:
         cluster = c.cluster
         c.close()
@@ -267,12 +267,12 @@ def test_a_worker_killed_between_its_rows_and_its_mark_leaves_every_row_once(tmp
     c = asj.connect("local:2")
     try:
         c.run(_die_before_the_first_mark, str(flag))
-        from activesolid_jax._distributed.distributed import distributed_sweep
+        from activesolid_jax._distributed.distributed import SweepOptions, distributed_sweep
         from activesolid_jax._distributed.sweep import parameter_table
 
         seen = []
-        ds = distributed_sweep(quick_observables, PARAMS, client=c, store=str(tmp_path / "m.zarr"), chunk_size=3,
-                               local_sweep=asj.sweep, table=parameter_table, progress=False,
+        ds = distributed_sweep(quick_observables, PARAMS, client=c, store=str(tmp_path / "m.zarr"),
+                               local=(asj.sweep, parameter_table), options=SweepOptions(chunk_size=3, progress=False),
                                on_chunk=lambda ch, d, t: seen.append(ch))
     finally:
         cluster = c.cluster

@@ -94,7 +94,7 @@ def test_piv_arrows_are_decimated_to_a_readable_density(tmp_path):
     obs = np.stack([0.01 * pts, 0.02 * pts])
     nodes = np.linspace(0, 300, 4)[:, None] + 1j * np.linspace(0, 200, 4)[None, :]
     m = np.broadcast_to(np.diag([0.1, -0.1]), nodes.shape + (2, 2))
-    plot_velocity_inference(pts, obs, 0.9 * obs, np.ones((2, n), bool), nodes, m, 0.1 * np.abs(m), [0.0, 1.0],
-                            np.abs(0.1 * obs), tmp_path / "piv.png", length_unit="um", velocity_unit="um/min",
-                            rate_unit="1/min")
+    plot_velocity_inference(pts, (obs, 0.9 * obs, np.ones((2, n), bool), np.abs(0.1 * obs)),
+                            (nodes, m, 0.1 * np.abs(m), [0.0, 1.0]), tmp_path / "piv.png",
+                            units=("um", "um/min", "1/min"))
     assert (tmp_path / "piv.png").stat().st_size > 10_000

@@ -350,8 +350,9 @@ class AbstractTracker(eqx.Module):
         """``(w map, Dw, stress, pressure, total stress, physical density)`` of a tracked state."""
 
     @abc.abstractmethod
-    def rate(self, grid, g, density, state, dg, dn, model, relax, pre, t=None):
-        """``(d state/dt, ok)`` along the metric rates ``(ġ, ṅ)``."""
+    def rate(self, grid, model, at, along, relax, pre, t=None):
+        """``(d state/dt, ok)`` at `at` ``(g, density, state)`` along the metric rates `along`
+        ``(ġ, ṅ)``, with the stabilisation rate `relax` and the preconditioner `pre`."""
 
     @abc.abstractmethod
     def warm_start(self, state):

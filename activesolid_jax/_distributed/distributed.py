@@ -326,17 +326,29 @@ def _mark_done(store: str, c: int):
         store, region={"chunk": slice(c, c + 1)}, consolidated=False)
 
 
-def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local_sweep: Callable, table: Callable,
-                      product: bool = True,
-                      chunk_size: int | None = None, inner: str = "vmap", key: str = "", progress: bool = True,
-                      compilation_cache: str | None = None, on_chunk: Callable | None = None):
+class SweepOptions(NamedTuple):
+    """The options of :func:`activesolid_jax.sweep` that a distributed sweep takes (their
+    meaning is that function's)."""
+
+    product: bool = True
+    chunk_size: int | None = None
+    inner: str = "vmap"
+    key: str = ""
+    progress: bool = True
+    compilation_cache: str | None = None
+
+
+def distributed_sweep(fn: Callable, params: Mapping, *, client, store, local: tuple,
+                      options: SweepOptions = SweepOptions(), on_chunk: Callable | None = None):
     """:func:`activesolid_jax.sweep` with ``client=``: module docs. Returns the same labelled
     ``xarray.Dataset`` as the single-process sweep (read back from the store), with the
     variables ``failed`` and ``error`` per row and ``attrs`` ``n_chunks``, ``chunks_run``
     (this call), ``failed_rows`` and ``seconds``. `on_chunk(c, done, total)` is called on the
-    driver as each chunk finishes (a progress hook). `local_sweep` is the single-process sweep
-    that each task runs and `table` its parameter table (passed in, so that this module does
-    not import the one that calls it)."""
+    driver as each chunk finishes (a progress hook). `local` is ``(local_sweep, table)``: the
+    single-process sweep that each task runs and its parameter table (passed in, so that this
+    module does not import the one that calls it)."""
+    local_sweep, table = local
+    product, chunk_size, inner, key, progress, compilation_cache = options
     _need_extra()
     import jax
     import xarray as xr

@@ -151,10 +151,10 @@ def sweep(
                              "local devices")
         if store is None:
             raise ValueError("`client` needs `store`: the zarr store the results are written to (and resumed from)")
-        return distributed_sweep(fn, params, client=client, store=store, local_sweep=sweep, table=parameter_table,
-                                 product=product,
-                                 chunk_size=chunk_size, inner=inner, key=key, progress=progress,
-                                 compilation_cache=compilation_cache)
+        from .distributed import SweepOptions
+
+        return distributed_sweep(fn, params, client=client, store=store, local=(sweep, parameter_table),
+                                 options=SweepOptions(product, chunk_size, inner, key, progress, compilation_cache))
     if store is not None:
         raise ValueError("`store` applies to a sweep on a Dask cluster: pass `client` too (activesolid_jax.connect)")
     return _single_process(fn, params, product, devices, chunk_size, progress, inner)

@@ -428,7 +428,7 @@ def _vector_field(grid, model, tracked: bool | None = None):
         # stabilisation rate: the current rate of change of the metrics, so the correction
         # never makes the ODE stiffer than the dynamics it follows
         relax = jax.lax.stop_gradient(_rate_scale(g, dg) + _rate_scale(a, da))
-        dwy, ok_w = _tracker(grid, model).rate(grid, g, _n(a), wy, dg, dn, model, relax, args, t=t)
+        dwy, ok_w = _tracker(grid, model).rate(grid, model, (g, _n(a), wy), (dg, dn), relax, args, t=t)
         bad = bad | ~ok_w
         dwy = jax.tree_util.tree_map(lambda x: jnp.where(bad, nan, x), dwy)
         return State(jnp.where(bad, nan, dg), jnp.where(bad, nan, da), dwy)

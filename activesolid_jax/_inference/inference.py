@@ -114,6 +114,23 @@ class FitHistory:
     stages: int
 
 
+def _lm_start(flat, saved):
+    """``(coefficients, stage, LMState)`` a fit starts from: `flat` at stage 0, or with `saved`
+    ``(checkpoint, True)`` the state in the checkpoint (it must hold as many coefficients)."""
+    from .lsq import LMState
+
+    checkpoint, resume = saved
+    if not resume:
+        return flat, 0, None
+    if checkpoint is None or not os.path.exists(checkpoint):
+        raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
+    state, extra = LMState.load(checkpoint)
+    if state.params.size != flat.size:
+        raise ValueError(f"`checkpoint` {checkpoint} holds {state.params.size} coefficients, the basis has "
+                         f"{flat.size}: it belongs to another fit")
+    return state.params, int(extra.get("stage", 0)), state
+
+
 class _AbstractInference(eqx.Module):
     """What the track and the PIV fits share: the model, the forward integration, the
     regulariser, the L-BFGS fit and the Laplace covariance (module docs). A subclass gives
@@ -275,7 +292,7 @@ class _AbstractInference(eqx.Module):
         if max_step is None:
             span = float(self.basis.t_span[1] - self.basis.t_span[0])
             max_step = 2.0 / span if span > 0 else None
-        out = self._fit_lm(stages, params0, max_iter, log, checkpoint, resume, callback, on_stage, max_step)
+        out = self._fit_lm(stages, params0, max_iter, (log, callback, on_stage), (checkpoint, resume), max_step)
         if unplaced == "drop" and not out.history.interrupted:
             out = self._drop_unplaced(out, max_iter, log, checkpoint, callback, on_stage, robust, max_step)
         return out
@@ -300,27 +317,20 @@ class _AbstractInference(eqx.Module):
                                           fitted=fitted)
         inf = eqx.tree_at(lambda s: s.data, self, data)
         again = inf._fit_lm([(inf, None if robust is None else float(robust))], jnp.asarray(out.params), max_iter,
-                            log, checkpoint, False, callback, on_stage, max_step)
+                            (log, callback, on_stage), (checkpoint, False), max_step)
         h0, h1 = out.history, again.history
         history = dataclasses.replace(h1, losses=h0.losses + h1.losses, iterations=h0.iterations + h1.iterations,
                                       stages=h0.stages + 1)
         return dataclasses.replace(again, history=history, dropped=np.asarray(drop))
 
-    def _fit_lm(self, stages, params0, max_iter, log, checkpoint, resume, callback, on_stage, max_step=None):
-        from .lsq import FitError, LMState, levenberg_marquardt
+    def _fit_lm(self, stages, params0, max_iter, hooks, saved, max_step=None):
+        """The Levenberg–Marquardt stages of :meth:`fit`: `hooks` ``(log, callback, on_stage)``,
+        `saved` ``(checkpoint, resume)``."""
+        from .lsq import FitError, levenberg_marquardt
 
+        (log, callback, on_stage), checkpoint = hooks, saved[0]
         shape = self.basis.shape
-        flat = np.asarray(jnp.ravel(params0), float)
-        k0, state = 0, None
-        if resume:
-            if checkpoint is None or not os.path.exists(checkpoint):
-                raise FileNotFoundError(f"`resume=True` needs an existing `checkpoint`, got {checkpoint!r}")
-            state, extra = LMState.load(checkpoint)
-            k0 = int(extra.get("stage", 0))
-            if state.params.size != flat.size:
-                raise ValueError(f"`checkpoint` {checkpoint} holds {state.params.size} coefficients, the basis has "
-                                 f"{flat.size}: it belongs to another fit")
-            flat = state.params
+        flat, k0, state = _lm_start(np.asarray(jnp.ravel(params0), float), saved)
         losses, total, reason, converged, interrupted = [], 0, "", False, False
         hessian, resid, predicted = None, None, None
         for k in range(k0, len(stages)):

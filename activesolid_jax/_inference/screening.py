@@ -85,15 +85,16 @@ def _distance_to_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
 
 def screen_tracks(tracks: Tracks, *, max_speed: float, length_unit: str = "", time_unit: str = "",
-                  outline: Outline | None = None, centre: complex | None = None, radius: float | None = None,
+                  outline: Outline | None = None, disk: tuple[complex, float] | None = None,
                   margin: float = 0.0, max_jump: float | None = None) -> ScreeningReport:
     """Screen every observation of `tracks` (data units; module docs).
 
     `max_speed`: the largest allowed speed (length/time); `max_jump`: the allowance for the
     localisation noise of a step (length; None: ten times the median step); `outline`: tissue outlines (data
-    units) or None; `centre`, `radius`: the tissue disk when there is no outline (None on a
-    periodic domain: no position test); `margin`: the dilation, a length.
+    units) or None; `disk`: ``(centre, radius)`` of the tissue disk when there is no outline
+    (None on a periodic domain: no position test); `margin`: the dilation, a length.
     """
+    centre, radius = (None, None) if disk is None else disk
     if not (np.isfinite(max_speed) and max_speed > 0):
         raise ValueError(f"`max_speed` must be a positive number, got {max_speed!r}")
     tid = np.asarray(tracks.track_id)

@@ -338,9 +338,11 @@ _COARSE_DEGREE = 6
 
 
 @eqx.filter_jit
-def _solve_disk(tiling, tensions, eos, r0, n0, movable, force_tol, max_steps, use_pre, edge_core):
+def _solve_disk(tiling, energy_of, r0, movable, budget, use_pre):
     """The compiled core of :func:`disk_cell_equilibrium`: the unknowns are the `movable`
-    vertices (all of them on a free rim, with a translation and a rotation pinned)."""
+    vertices (all of them on a free rim, with a translation and a rotation pinned);
+    `energy_of` ``(tensions, eos, n0, edge_core)``, `budget` ``(force_tol, max_steps)``."""
+    (tensions, eos, n0, edge_core), (force_tol, max_steps) = energy_of, budget
     from ._mechanics import _minimise, cell_pressure_energy, energy, interface_vectors, _corners
     from ._precondition import _CoarseSpace, two_level_preconditioner, vertex_diagonal_blocks
 
@@ -414,12 +416,13 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, material=None, *, n0: fl
     movable = jnp.arange(V if rim == "free" else T, dtype=jnp.int32)
     use_pre = (V >= 1500) if preconditioner is None else bool(preconditioner)
     n0 = jnp.asarray(n0, r0.dtype)
-    r, E, force, ok, qsteps, nsteps = _solve_disk(tiling, tensions, eos, r0, n0, movable, float(force_tol),
-                                                  max(1, min(int(descent_steps), int(max_steps))), use_pre,
-                                                  float(edge_core))
+    energy_of = (tensions, eos, n0, float(edge_core))
+    r, E, force, ok, qsteps, nsteps = _solve_disk(tiling, energy_of, r0, movable,
+                                                  (float(force_tol), max(1, min(int(descent_steps), int(max_steps)))),
+                                                  use_pre)
     if int(max_steps) > int(descent_steps) and not _known_true(ok):
-        r, E, force, ok, q2, nsteps = _solve_disk(tiling, tensions, eos, jax.lax.stop_gradient(r), n0, movable,
-                                                  float(force_tol), int(max_steps), use_pre, float(edge_core))
+        r, E, force, ok, q2, nsteps = _solve_disk(tiling, energy_of, jax.lax.stop_gradient(r), movable,
+                                                  (float(force_tol), int(max_steps)), use_pre)
         qsteps = qsteps + q2
     if throw and not bool(ok):
         raise ConvergenceError(f"disk_cell_equilibrium: not converged: largest force {float(force):.1e} (relative to "

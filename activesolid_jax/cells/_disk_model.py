@@ -77,8 +77,8 @@ class DiskCells(AbstractCellModel):
     def default_edge_core(self, t1, statics):
         return _DISK_EDGE_CORE
 
-    def equilibrium(self, tissue, material, *, box, start, force_tol, max_steps, edge_core, rim, rim_position,
-                    throw):
+    def equilibrium(self, tissue, material, how):
+        box, start, force_tol, max_steps, edge_core, rim, rim_position, throw = how
         from .. import disk as _disk_domain
         from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium

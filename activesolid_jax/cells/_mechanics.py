@@ -280,9 +280,12 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
 
 
 @eqx.filter_jit
-def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, coarse=None, block_jacobi=True,
-           edge_core=0.0):
-    """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape)."""
+def _solve(tiling, energy_of, start, free_box, budget, pre=(None, True)):
+    """The compiled core of :func:`periodic_equilibrium` (one program per tiling shape):
+    `energy_of` ``(tensions, eos, n0, edge_core)``, `start` ``(box, vertices)``, `budget`
+    ``(force_tol, max_steps)``, `pre` ``(coarse degree, block Jacobi)``."""
+    (tensions, eos, n0, edge_core), (b0, r0), (force_tol, max_steps), (coarse, block_jacobi) = (
+        energy_of, start, budget, pre)
     tens_scale = jax.lax.stop_gradient(jnp.mean(tensions))
     r_mean = jax.lax.stop_gradient(jnp.mean(r0, axis=0))
 
@@ -318,6 +321,10 @@ def _solve(tiling, tensions, eos, b0, r0, n0, free_box, force_tol, max_steps, co
     E = energy(tiling, r, bx, tensions, eos, n0, edge_core)
     ok = take & (force <= force_tol)
     return r, bx, E, force, ok, qsteps, nsteps
+
+
+def _stop_gradient(tree):
+    return jax.tree_util.tree_map(jax.lax.stop_gradient, tree)
 
 
 def _periodic_start(tiling, n0, initial, box, dtype):
@@ -412,22 +419,22 @@ def periodic_equilibrium(
         return jnp.asarray(c, dtype) if c > 0 else 0.0
 
     first = max(1, min(int(descent_steps), int(max_steps)))
-    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, tensions, eos, b0, r0, n0, free_box, float(force_tol), first,
-                                                 preconditioner_degree, True, core(edge_core))
+    pre = (preconditioner_degree, True)
+    r, bx, E, force, ok, qsteps, nsteps = _solve(tiling, (tensions, eos, n0, core(edge_core)), (b0, r0), free_box,
+                                                 (float(force_tol), first), pre)
     if edge_core > 0 and not _known_true(ok):
         # Near a T1 the cored interface is stiff (τ/ε) within ε of zero length, and Newton
         # from further away takes many short steps, one after another for each such interface.
         # Continuation: the same start with a 10× core (smooth), then the core itself from there.
         r, bx = r0, b0
         for c in (min(10 * edge_core, 0.49), edge_core):
-            r, bx, E, force, ok, q2, n2 = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
-                                                 jax.lax.stop_gradient(r), n0, free_box, float(force_tol), first,
-                                                 preconditioner_degree, True, core(c))
+            r, bx, E, force, ok, q2, n2 = _solve(tiling, (tensions, eos, n0, core(c)),
+                                                 _stop_gradient((bx, r)), free_box, (float(force_tol), first), pre)
             qsteps, nsteps = qsteps + q2, nsteps + n2
     if int(max_steps) > int(descent_steps) and not _known_true(ok):  # under jit: one attempt only
-        r, bx, E, force, ok, q2, nsteps = _solve(tiling, tensions, eos, jax.lax.stop_gradient(bx),
-                                                 jax.lax.stop_gradient(r), n0, free_box, float(force_tol),
-                                                 int(max_steps), preconditioner_degree, True, core(edge_core))
+        r, bx, E, force, ok, q2, nsteps = _solve(tiling, (tensions, eos, n0, core(edge_core)),
+                                                 _stop_gradient((bx, r)), free_box, (float(force_tol), int(max_steps)),
+                                                 pre)
         qsteps = qsteps + q2
     if throw:
         from .._errors import ConvergenceError

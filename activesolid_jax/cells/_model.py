@@ -12,9 +12,23 @@ tube) is refused by name (:func:`cell_model`), as the domain interface refuses a
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
+
+
+class CellSolve(NamedTuple):
+    """The settings of one :func:`activesolid_jax.cells.equilibrium` call, as the domain's
+    cell model receives them (the front door's keywords)."""
+
+    box: object
+    start: str
+    force_tol: float
+    max_steps: int
+    edge_core: float
+    rim: str
+    rim_position: object
+    throw: bool
 
 
 class AbstractCellModel(abc.ABC):
@@ -49,8 +63,7 @@ class AbstractCellModel(abc.ABC):
         """The interface core of :func:`energy` when the caller gives none."""
 
     @abc.abstractmethod
-    def equilibrium(self, tissue, material, *, box, start, force_tol, max_steps, edge_core, rim, rim_position,
-                    throw):
+    def equilibrium(self, tissue, material, how: CellSolve):
         """:func:`activesolid_jax.cells.equilibrium` on this domain (a :class:`TissueEquilibrium`)."""
 
     @abc.abstractmethod

@@ -50,8 +50,8 @@ class PeriodicCells(AbstractCellModel):
     def default_edge_core(self, t1, statics):
         return 0.0 if statics else (1e-3 if t1 else 0.0)
 
-    def equilibrium(self, tissue, material, *, box, start, force_tol, max_steps, edge_core, rim, rim_position,
-                    throw):
+    def equilibrium(self, tissue, material, how):
+        box, start, force_tol, max_steps, edge_core, rim, rim_position, throw = how
         from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium
 

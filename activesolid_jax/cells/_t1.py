@@ -46,13 +46,16 @@ def cell_energies(tiling, r, box, tensions, eos, n0, edge_core):
 
 
 @eqx.filter_jit
-def _relax_pairs(tiling, r, box, tensions, eos, n0, edge_core, pairs, cells):
+def _relax_pairs(tiling, layout, energy_of, flips):
     """Minimise each flip's local energy over its two vertices, the others held (module docs).
 
+    `layout` ``(r, box)``; `energy_of` ``(tensions, eos, n0, edge_core)`` of
+    :func:`~activesolid_jax.cells.energy`; `flips` ``(pairs, cells)``:
     `pairs` ``(M, 2)`` the vertices (``V``: a padding row), `cells` ``(M, 4)`` the cells whose
     parts they enter (``C``: padding). Returns ``(positions (M, 2, 2), energies (M,), largest
     force (M,))``; Newton with the exact 4×4 Hessian blocks (their eigenvalues' magnitudes, so
     a saddle is left downhill) and a backtracking search for each flip on its own energy."""
+    (r, box), (tensions, eos, n0, edge_core), (pairs, cells) = layout, energy_of, flips
     V = r.shape[0]
     r_ext = jnp.concatenate([r, jnp.zeros((1, 2), r.dtype)])
     M = pairs.shape[0]
@@ -102,16 +105,19 @@ def _bucket(m: int) -> int:
     return M
 
 
-def relax_pairs(tiling, r, box, tensions, eos, n0, edge_core, pairs, cells):
-    """:func:`_relax_pairs` on NumPy lists of flips, padded to a bucket size; returns NumPy arrays."""
+def relax_pairs(tiling, layout, energy_of, flips):
+    """:func:`_relax_pairs` on NumPy lists of flips (`flips` ``(pairs, cells)``), padded to a
+    bucket size; returns NumPy arrays."""
+    (r, box), (tensions, eos, n0, edge_core), (pairs, cells) = layout, energy_of, flips
     m = len(pairs)
     M = _bucket(m)
     P = np.full((M, 2), tiling.n_vertices, np.int32)
     Cc = np.full((M, 4), tiling.n_cells, np.int32)
     P[:m], Cc[:m] = pairs, cells
     dtype = jnp.asarray(r).dtype
-    y, e, f = _relax_pairs(tiling, jnp.asarray(r), jnp.asarray(box, dtype), jnp.asarray(tensions), eos,
-                           jnp.asarray(n0, dtype), jnp.asarray(edge_core, dtype), jnp.asarray(P), jnp.asarray(Cc))
+    y, e, f = _relax_pairs(tiling, (jnp.asarray(r), jnp.asarray(box, dtype)),
+                           (jnp.asarray(tensions), eos, jnp.asarray(n0, dtype), jnp.asarray(edge_core, dtype)),
+                           (jnp.asarray(P), jnp.asarray(Cc)))
     return np.asarray(y)[:m], np.asarray(e)[:m], np.asarray(f)[:m]
 
 
@@ -128,17 +134,19 @@ class _State(eqx.Module):
     box: jax.Array
 
 
-def local_t1s(tis, vertices, box, lengths, flip, metric_t, threshold, new_length, eos, edge_core,
-              rounds: int = 12):
+def local_t1s(tis, layout, ops, metric_t, flip_to, energy_of, rounds: int = 12):
     """Flip the interfaces of `tis` shorter than `threshold` (relative lengths from
     ``lengths(tissue, state)``) that lower the energy one by one (module docs), in rounds of
-    flips with disjoint cells. `flip(tissue, state, interfaces, metric_t, new_length)` makes
-    the flips (and places their vertices); `eos` the resolved equation of state, `edge_core`
-    the interfaces' core (:func:`~activesolid_jax.cells.energy`).
+    flips with disjoint cells. `layout` is ``(vertices, box)``, `ops` ``(lengths, flip)``,
+    `flip_to` ``(threshold, new_length)`` and `energy_of` ``(eos, edge_core)``:
+    `flip(tissue, state, interfaces, metric_t, new_length)` makes the flips (and places their
+    vertices); `eos` the resolved equation of state, `edge_core` the interfaces' core
+    (:func:`~activesolid_jax.cells.energy`).
 
     Returns ``(tissue, vertices, flipped)``: the new topology with each kept flip's vertices at
     their local minimum (the rest where they were), and the kept flips as ``(interface, (p, q),
     (k, l))`` (interface numbers of the tiling they were flipped in)."""
+    (vertices, box), (lengths, flip), (threshold, new_length), (eos, edge_core) = layout, ops, flip_to, energy_of
     r = np.array(vertices)
     kept, skip = [], set()
     for _ in range(rounds):
@@ -163,8 +171,8 @@ def local_t1s(tis, vertices, box, lengths, flip, metric_t, threshold, new_length
         ends = np.asarray(tis.tiling.edges)
         pairs = np.array([ends[e] for e, _, _ in flipped], np.int32)
         cl = np.array([by_edge[e] for e, _, _ in flipped], np.int32)
-        _, e_old, _ = relax_pairs(tis.tiling, r, box, tis.tensions, eos, tis.n0, edge_core, pairs, cl)
-        y_new, e_new, _ = relax_pairs(tis2.tiling, init2[0], box, tis2.tensions, eos, tis.n0, edge_core, pairs, cl)
+        _, e_old, _ = relax_pairs(tis.tiling, (r, box), (tis.tensions, eos, tis.n0, edge_core), (pairs, cl))
+        y_new, e_new, _ = relax_pairs(tis2.tiling, (init2[0], box), (tis2.tensions, eos, tis.n0, edge_core), (pairs, cl))
         good = np.isfinite(e_new) & (e_new < e_old - 1e-12 * np.abs(e_old))
         for (e, pq, kl), ok in zip(flipped, good):
             skip.add(frozenset(kl) if ok else frozenset(pq))  # a new interface is not flipped back this step

@@ -23,7 +23,7 @@ from jaxtyping import Array, Float
 
 from .._core.stress import Material, gather_material
 from ._mechanics import CellEquilibrium, cell_centroids, cell_eos
-from ._model import cell_model, cell_model_named, cell_model_of_tiling
+from ._model import CellSolve, cell_model, cell_model_named, cell_model_of_tiling
 from ._t1 import local_t1s
 from ._tiling import Tiling
 
@@ -247,8 +247,8 @@ def equilibrium(tissue: Tissue, material: Material | None = None, *, box=None, s
         raise ValueError(f"cells.equilibrium: `start` must be 'continuum' or 'reference', got {start!r}")
     model = cell_model_of_tiling(tissue.tiling)
     edge_core = model.default_edge_core(False, True) if edge_core is None else float(edge_core)
-    return model.equilibrium(tissue, material, box=box, start=start, force_tol=force_tol, max_steps=max_steps,
-                             edge_core=edge_core, rim=rim, rim_position=rim_position, throw=throw)
+    return model.equilibrium(tissue, material, CellSolve(box, start, force_tol, max_steps, edge_core, rim,
+                                                         rim_position, throw))
 
 
 def _tissue_material(tissue, material, keywords: dict, who: str) -> Material:
@@ -360,10 +360,9 @@ def simulate(tissue: Tissue, metric: Callable, times, material: Material | None 
     model = cell_model_of_tiling(tissue.tiling)
     model.check_rim("cells.simulate", rim, rim_position)
     times = _checked_times(times, metric, t1_threshold)
-    run = _CellRun(model, _tissue_material(tissue, material, keywords, "cells.simulate"), rim=rim,
-                   rim_position=rim_position, force_tol=force_tol, max_steps=max_steps,
-                   core=model.default_edge_core(t1, False) if edge_core is None else float(edge_core),
-                   threshold=t1_threshold, k_pad=int(tissue.tiling.cell_vertices.shape[1]) + 2)
+    run = _CellRun(model, _tissue_material(tissue, material, keywords, "cells.simulate"), (rim, rim_position),
+                   (force_tol, max_steps, model.default_edge_core(t1, False) if edge_core is None else float(edge_core)),
+                   t1_threshold, int(tissue.tiling.cell_vertices.shape[1]) + 2)
     rec = _CellRecord(tissue)
     stop, due, initial, prev = "t_end", (), None, None
     tis = tissue
@@ -416,9 +415,10 @@ class _CellRun:
     model, the material, the solver settings, and the corner padding of the tiling (room for
     T1s without a new program shape)."""
 
-    def __init__(self, model, material, *, rim, rim_position, force_tol, max_steps, core, threshold, k_pad):
-        self.model, self.material, self.rim, self.rim_position = model, material, rim, rim_position
-        self.force_tol, self.max_steps, self.core, self.threshold = force_tol, max_steps, core, threshold
+    def __init__(self, model, material, rim_of, solve, threshold, k_pad):
+        """`rim_of`: ``(rim, rim_position)``; `solve`: ``(force_tol, max_steps, edge core)``."""
+        self.model, self.material, (self.rim, self.rim_position) = model, material, rim_of
+        (self.force_tol, self.max_steps, self.core), self.threshold = solve, threshold
         self.k_pad, self.eos = k_pad, material.resolved_eos()
 
     def relax(self, tis, init, fallback=True):
@@ -470,8 +470,8 @@ class _CellRun:
         for _ in range(rounds):
             if not np.any(short < self.threshold):
                 break
-            tis2, r2, flipped = local_t1s(tis, eq.vertices, eq.box, self.lengths, self.flip, metric_t,
-                                          self.threshold, 1.5 * self.threshold * mean, self.eos, self.core)
+            tis2, r2, flipped = local_t1s(tis, (eq.vertices, eq.box), (self.lengths, self.flip), metric_t,
+                                          (self.threshold, 1.5 * self.threshold * mean), (self.eos, self.core))
             if not flipped:
                 break
             eq2 = self.relax(tis2, (jnp.asarray(r2), eq.box), fallback=False)

@@ -45,7 +45,7 @@ def _design_cmd(args) -> int:
                    "aspect_ratio": asj.shape_aspect_ratio(boundary)}
         plot_design(boundary, np.asarray(target), os.path.join(out, "design.png"), rigid=d["rigid"],
                     title=f"{d['target']}: Hausdorff error {100 * err:.2f}% of the diameter",
-                    m=_designed_m(prob, res.params), nodes=grid.xi)
+                    drive=(_designed_m(prob, res.params), grid.xi))
     else:
         basis = asj.FourierRate(grid, d["max_order"])
         p_true = _twin_truth(basis)
@@ -58,7 +58,7 @@ def _design_cmd(args) -> int:
         summary = {"problem": "flow_inference", "relative_error_m": m_err, "relative_error_flow": u_err}
         plot_design(None, None, os.path.join(out, "design.png"), losses=res.losses,
                     title=f"flow inference: |m - m*|/|m*| = {100 * m_err:.1f}%",
-                    m=np.asarray(basis(res.params, 0.0)), nodes=grid.xi)
+                    drive=(np.asarray(basis(res.params, 0.0)), grid.xi))
     np.save(os.path.join(out, "params.npy"), np.asarray(res.params))
     summary.update({"partial": res.reason.startswith("interrupted"), "loss": res.loss,
                     "losses": [float(v) for v in np.asarray(res.losses)],

@@ -349,9 +349,9 @@ def _piv_results(cfg, prep, inf, res, into, at):
     coords["point"] = ("point", np.arange(pts.size))
 
     def draw(png):
-        plot_velocity_inference(pts, obs_v, pred_v, mask, nodes, units.to_rate(res.m[-1]),
-                                units.to_rate(res.m_std[-1]), times, np.abs(res_v), png, length_unit=lu,
-                                velocity_unit=vu, rate_unit=f"1/{d['time_unit']}")
+        plot_velocity_inference(pts, (obs_v, pred_v, mask, np.abs(res_v)),
+                                (nodes, units.to_rate(res.m[-1]), units.to_rate(res.m_std[-1]), times), png,
+                                units=(lu, vu, f"1/{d['time_unit']}"))
 
     return np.abs(res_v), draw
 
@@ -416,9 +416,9 @@ def _track_results(cfg, prep, inf, res, into, at):
 
     def draw(png):
         outline = None if prep.outline is None else np.asarray(prep.outline.vertices[0], complex)
-        plot_inference(ox + 1j * oy, px + 1j * py, mask_all, nodes, units.to_rate(res.m[-1]),
-                       units.to_rate(res.m_std[-1]), times, np.hypot(rx, ry), png, length_unit=lu,
-                       rate_unit=f"1/{d['time_unit']}", time_unit=d["time_unit"], outline=outline, held_out=~train,
+        plot_inference((ox + 1j * oy, px + 1j * py, mask_all, np.hypot(rx, ry)),
+                       (nodes, units.to_rate(res.m[-1]), units.to_rate(res.m_std[-1]), times), png,
+                       units=(lu, f"1/{d['time_unit']}", d["time_unit"]), outline=outline, held_out=~train,
                        holdout=summary_extra.get("holdout"))
 
     return np.hypot(rx, ry)[train], draw

@@ -197,7 +197,8 @@ def _screened(prep, d, tracks, grid, verts, drop_outliers):
             centre = prep.origin
             radius = float(np.max(np.abs(verts - prep.origin)))
     report = screen_tracks(tracks, max_speed=max_speed, length_unit=d["length_unit"], time_unit=d["time_unit"],
-                           outline=prep.outline, centre=centre, radius=radius, margin=margin, max_jump=d["max_jump"])
+                           outline=prep.outline, disk=None if centre is None else (centre, radius), margin=margin,
+                           max_jump=d["max_jump"])
     prep.screening = {"checked": report.checked, "refused" if not drop_outliers else "dropped":
                       len(report.offences), f"max_speed_{d['length_unit']}_per_{d['time_unit']}": max_speed,
                       f"max_jump_{d['length_unit']}": report.max_jump,

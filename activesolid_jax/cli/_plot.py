@@ -170,7 +170,7 @@ def _plot_design_dir(src, out):
         asj.bean_curve(d["dent"], d["elongation"])
     prob = asj.ShapeDesign(grid, target, max_order=d["max_order"], T=d["T"], n_steps=d["n_steps"], rigid=d["rigid"])
     boundary = np.asarray(asj.upsample_closed_curve(eqx.filter_jit(prob.boundary)(jnp.asarray(params)), 256))
-    plot_design(boundary, np.asarray(target), png, rigid=d["rigid"], m=_designed_m(prob, params), nodes=grid.xi)
+    plot_design(boundary, np.asarray(target), png, rigid=d["rigid"], drive=(_designed_m(prob, params), grid.xi))
     print(f"wrote {png}")
     return 0
 
@@ -201,16 +201,16 @@ def _plot_inference_file(path, out):
         res = np.hypot(ds["residual_x"].values, ds["residual_y"].values)
         outline = (ds["outline_x"].values + 1j * ds["outline_y"].values) if "outline_x" in ds else None
         held = ds["held_out"].values if "held_out" in ds.coords else None
-        plot_inference(obs, pred, np.isfinite(obs), nodes, ds["m"].values[-1], ds["m_std"].values[-1], times, res,
-                       png, length_unit=lu, rate_unit=f"1/{tu}", time_unit=tu, outline=outline, held_out=held,
-                       holdout=holdout)
+        plot_inference((obs, pred, np.isfinite(obs), res), (nodes, ds["m"].values[-1], ds["m_std"].values[-1], times),
+                       png, units=(lu, f"1/{tu}", tu), outline=outline, held_out=held, holdout=holdout)
     else:
         pts = ds["point_x"].values + 1j * ds["point_y"].values
         obs = ds["observed_u"].values + 1j * ds["observed_v"].values
         pred = ds["predicted_u"].values + 1j * ds["predicted_v"].values
         res = np.hypot(ds["residual_u"].values, ds["residual_v"].values)
-        plot_velocity_inference(pts, obs, pred, np.isfinite(obs), nodes, ds["m"].values[-1], ds["m_std"].values[-1],
-                                times, res, png, length_unit=lu, velocity_unit=f"{lu}/{tu}", rate_unit=f"1/{tu}")
+        plot_velocity_inference(pts, (obs, pred, np.isfinite(obs), res),
+                                (nodes, ds["m"].values[-1], ds["m_std"].values[-1], times), png,
+                                units=(lu, f"{lu}/{tu}", f"1/{tu}"))
     print(f"wrote {png}")
     return 0
 

@@ -108,9 +108,8 @@ class DiskDomain(AbstractDomain):
 
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options: DiskOptions, *,
                            resolution_tol=None, require_resolved=False):
-        return linear_disk_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0=p0, boundary=options.boundary,
-                                       solver=options.solver, resolution_tol=resolution_tol,
-                                       require_resolved=require_resolved)
+        return linear_disk_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0=p0, options=options,
+                                       resolution_tol=resolution_tol, require_resolved=require_resolved)
 
     def rate_basis(self, grid, order: int, **kwargs):
         from ._bases import ZernikeRate
@@ -172,8 +171,8 @@ class DiskTracker(AbstractTracker):
         Jw, stress, p, tot, n_phys = _fields_from_w(grid, g, density, model.bulk_modulus, model.p0, wv)
         return DiskMap(grid, wv), Jw, stress, p, tot, n_phys
 
-    def rate(self, grid, g, density, state, dg, dn, model, relax, pre, t=None):
-        return _tracking_rate(grid, g, density, state, dg, dn, bulk_modulus=model.bulk_modulus, p0=model.p0,
+    def rate(self, grid, model, at, along, relax, pre, t=None):
+        return _tracking_rate(grid, at, along, material=model.constitutive,
                               boundary=DISK.check_options(model.options, "model.options").boundary, relax=relax,
                               pre=pre, t=t)
 

@@ -104,15 +104,17 @@ def _rigid_modes(grid: DiskGrid, dtype):
     return t1, t2, rot
 
 
-def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale, cable_fn=None):
-    """Interior ``Div P`` (+ rigid-mode multipliers), boundary rows, gauge rows.
+def _collocation_residual(grid, P_fn, y, rim, free, scale):
+    """Interior ``Div P`` (+ rigid-mode multipliers), boundary rows, gauge rows, at the unknowns
+    `y` ``(w, λ)``; `rim` is ``(mask, clamped positions, traction_fn, cable_fn)``.
 
     The θ-Nyquist checkerboard ``(-1)^k`` is invisible to first derivatives, so on
     the interior rings its component of the force balance is replaced by the
     condition that the checkerboard component of ``w`` vanish there (spectrally
     small for a resolved solution). The boundary rows are imposed in full;
-    ``cable_fn(w_b)`` (optional) is the rim cable's force, added to the load.
+    ``cable_fn(w_b)`` (None: no cable) is the rim cable's force, added to the load.
     """
+    (w, lam), (mask, wb, traction_fn, cable_fn) = y, rim
     F = grid.jacobian(w)
     P = P_fn(F)
     div = grid.tensor_divergence(P)
@@ -137,9 +139,11 @@ def _collocation_residual(grid, P_fn, w, lam, mask, wb, traction_fn, free, scale
     return res, gauge, div, rb
 
 
-def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, solver, pre=None):
+def _newton_solve(grid, residual_of, y0, args, free, budget, solver, pre=None):
     """Newton on the collocation residual, globalised by a backtracking line search on
-    ``½‖R‖²`` (:class:`~activesolid_jax._core.newton.DampedNewton`).
+    ``½‖R‖²`` (:class:`~activesolid_jax._core.newton.DampedNewton`). `residual_of` is
+    ``(P_fn_args, scale_fn)`` (the residual's data and its force scale, functions of `args`),
+    `budget` ``(rtol, max_steps)``.
 
     Krylov backend: Newton–Krylov on the residual left-preconditioned by the Navier pair
     blocks `pre` (the exact inverse of the flat linearised operator), so each Newton step
@@ -148,12 +152,14 @@ def _newton_solve(grid, P_fn_args, y0, args, free, rtol, max_steps, scale_fn, so
     solve of the adjoint is preconditioned too. Dense backend: Newton with an LU of the
     assembled Jacobian (the small-grid reference).
     """
+    (P_fn_args, scale_fn), (rtol, max_steps) = residual_of, budget
+
     def fn(y, a):
         a, pre_ = a
         w, lam = y
         P_fn, mask, wb, tfn, *cfn = P_fn_args(a)
-        res, gauge, _, _ = _collocation_residual(grid, P_fn, w, lam, mask, wb, tfn, free, scale_fn(a),
-                                                 cfn[0] if cfn else None)
+        res, gauge, _, _ = _collocation_residual(grid, P_fn, (w, lam), (mask, wb, tfn, cfn[0] if cfn else None),
+                                                 free, scale_fn(a))
         if pre_ is None:
             return res, gauge
         return pre_.apply(res, gauge)
@@ -265,8 +271,9 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
     def diagnose(w, lam):
         F = grid.jacobian(w)
         scale = jnp.max(jnp.abs(mat.tension_piola(F)))
-        _, _, div, rb = _collocation_residual(grid, mat.piola, w, lam, mask, wb,
-                                              lambda F_: _load(grid, follower, tparams, F_), free, mat.p0, cable_fn)
+        _, _, div, rb = _collocation_residual(
+            grid, mat.piola, (w, lam), (mask, wb, lambda F_: _load(grid, follower, tparams, F_), cable_fn), free,
+            mat.p0)
         res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
         # what it does not solve: the θ-Nyquist part of Div P on the interior rings, and Div P
         # at the rim nodes (where the boundary condition stands instead); small when resolved
@@ -275,7 +282,7 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
         return F, scale, trunc, res_coll, bres
 
     def solve(y_start, solver_):
-        sol = _newton_solve(grid, P_args, y_start, args, free, rtol, max_steps, lambda a: a[0].p0, solver_, pre)
+        sol = _newton_solve(grid, (P_args, lambda a: a[0].p0), y_start, args, free, (rtol, max_steps), solver_, pre)
         F, _, _, res_coll, bres = diagnose(*lax.stop_gradient(sol.value))
         ok = ((sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res_coll <= tol) & (bres <= tol))
         return sol.value, ok, sol.stats["num_steps"]

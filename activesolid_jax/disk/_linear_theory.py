@@ -28,6 +28,7 @@ from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim reso
 from .._core.tolerances import tolerance
 from ._cable_force import cable_force
 from ._solutions import DiskLinearSolution
+from ._options import DiskOptions
 from ._equilibrium import AbstractBoundary, _mean_clamp, _newton_solve, _preconditioner, _resolve_boundary
 
 
@@ -57,7 +58,10 @@ _linear_stress_from_grad = linear_stress_from_gradient
 
 
 @eqx.filter_jit
-def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free, solver, cbar):
+def _linear_core(grid, sources, rim, solver):
+    """The jitted linear solve: `sources` ``(log λ_g, δn, B, p0)``, `rim` ``(mask, clamped
+    positions, load, free, mean clamp)``."""
+    (ll, dn, B, p0), (mask, wb, tdata, free, cbar) = sources, rim
     dtype = ll.dtype
     pre = None if solver.is_dense() else _preconditioner(grid, cbar, free, lax.stop_gradient(B),
                                                          lax.stop_gradient(p0), dtype)
@@ -71,8 +75,8 @@ def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free, solver, cbar):
     xi = grid.xi
     args = (ll, dn, B, p0, wb, tdata)
     y0 = (_vec(xi).astype(dtype), jnp.zeros(3, dtype))
-    sol = _newton_solve(grid, P_args, y0, args, free, tolerance("disk_linear_rtol", dtype), 6,
-                        lambda a: a[3], solver, pre)
+    sol = _newton_solve(grid, (P_args, lambda a: a[3]), y0, args, free, (tolerance("disk_linear_rtol", dtype), 6),
+                        solver, pre)
     w, lam = sol.value
     u = w - _vec(xi).astype(dtype)
     sig = linear_stress(grid, u, ll, dn, B, p0)
@@ -82,8 +86,7 @@ def _linear_core(grid, ll, dn, B, p0, mask, wb, tdata, free, solver, cbar):
 
 
 def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *, p0=1.0,
-                            boundary: AbstractBoundary | str = "free",
-                            solver: AbstractDiskSolver | None = None, resolution_tol: float | None = None,
+                            options: DiskOptions | None = None, resolution_tol: float | None = None,
                             require_resolved: bool = False) -> DiskLinearSolution:
     """Linearised equilibrium on the disk: the Navier form (corrected eq. navier)
 
@@ -93,9 +96,11 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     :func:`linear_stress`; clamped rows ``u = w_b - ξ``). Sources are functions of the
     reference coordinates, taken equal to ξ (the linear theory's ``z ≈ ξ``). The Airy
     function is the isogonal potential of ``u`` (:func:`conformal_isogonal_decomposition`),
-    so ``σ^tot = p0(∂α∂βθ - Δθ δαβ)`` up to a uniform isotropic stress.
+    so ``σ^tot = p0(∂α∂βθ - Δθ δαβ)`` up to a uniform isotropic stress. `options`: the
+    :class:`DiskOptions` (its `boundary` and `solver`).
     """
-    solver = check_disk_solver(solver)
+    options = DiskOptions() if options is None else options
+    boundary, solver = options.boundary, check_disk_solver(options.solver)
     ll = check_scalar_field(grid, log_lambda, "log_lambda")
     dtype = ll.dtype
     dn = check_scalar_field(grid, jnp.asarray(delta_n, dtype), "delta_n")
@@ -107,8 +112,8 @@ def linear_disk_equilibrium(grid: DiskGrid, log_lambda, delta_n, bulk_modulus, *
     B = _fail(B, ~(B > (0.5 if free else 0.0)), "`bulk_modulus` must be > 1/2 for a free or traction boundary "
               "(> 0 with clamping)")
     tdata = _reference_load(grid, data, dtype)
-    u, sig, res, result = _linear_core(grid, ll, dn, B, jnp.asarray(p0, dtype), mask, wb, tdata, free, solver,
-                                       _mean_clamp(mask))
+    u, sig, res, result = _linear_core(grid, (ll, dn, B, jnp.asarray(p0, dtype)),
+                                       (mask, wb, tdata, free, _mean_clamp(mask)), solver)
     theta, nu, _ = conformal_isogonal_decomposition(grid, u, solver=solver)
     tol = default_resolution_tol(dtype) if resolution_tol is None else float(resolution_tol)
     uc = u[..., 0] + 1j * u[..., 1]

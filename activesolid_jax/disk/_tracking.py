@@ -41,7 +41,7 @@ def _tracking_preconditioner(grid, density, *, bulk_modulus, p0, boundary, dtype
     return lax.stop_gradient(_preconditioner(grid, _mean_clamp(mask), free, B_ref, p_ref, dtype, data.cable))
 
 
-def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, boundary, relax, pre, t=None):
+def _tracking_rate(grid, at, along, *, material, boundary, relax, pre, t=None):
     """Rate ``ẏ`` of a force-balanced state ``y = (w, multipliers)`` as ``g`` and the density move:
     the time derivative of the force balance (paper eq. div_sigma_tot with its boundary
     conditions) along the adiabatic dynamics.
@@ -58,11 +58,13 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     the integration drift from it; on the exact solution it vanishes. ``∂_t R`` is the
     explicit time dependence of a time-dependent `boundary` (a callable ``t ↦ boundary`` of
     :func:`boundary_at`, e.g. a rim line tension ``Γ(θ, t)``), evaluated at time `t`.
-    Returns ``(ẏ, ok)``.
+    `at` is ``(g, density, y)``, `along` the rates ``(ġ, ṅ)``, `material` the linear
+    :class:`Material` of the run. Returns ``(ẏ, ok)``.
     """
+    (g, density, y), (dg, ddensity) = at, along
     dtype = g.dtype
-    p0 = jnp.asarray(p0, dtype)
-    eos = resolve_eos(None, bulk_modulus, p0)
+    p0 = jnp.asarray(material.p0, dtype)
+    eos = resolve_eos(None, material.bulk_modulus, p0)
     t = jnp.zeros((), dtype) if t is None else jnp.asarray(t, dtype)
     pre = lax.stop_gradient(pre)
 
@@ -82,8 +84,8 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
         w, lam = y_
         _, wb_, _, tp_, gam_ = data(t_) if callable(boundary) else (mask, wb, follower, tparams, gamma)
         cfn = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
-        res, gauge, _, _ = _collocation_residual(grid, lambda F: first_piola(F, g_, d_, eos, p0), w, lam, mask, wb_,
-                                                 lambda F: _load(grid, follower, tp_, F), free, p0, cfn)
+        res, gauge, _, _ = _collocation_residual(grid, lambda F: first_piola(F, g_, d_, eos, p0), (w, lam),
+                                                 (mask, wb_, lambda F: _load(grid, follower, tp_, F), cfn), free, p0)
         return pre.apply(res, gauge)
 
     r, rdot = jax.jvp(lambda g_, d_, t_: fn(y, g_, d_, t_), (g, density, t), (dg, ddensity, jnp.ones_like(t)))
@@ -100,8 +102,8 @@ def _tracking_rate(grid, g, density, y, dg, ddensity, *, bulk_modulus, p0, bound
     def lin(dy):
         dw, dlam = dy
         res, gauge, _, _ = _collocation_residual(
-            grid, lambda dF: jnp.einsum("...abcd,...cd->...ab", C, dF), dw, dlam, mask, zero_b,
-            lambda dF: jnp.einsum("...acd,...cd->...a", Ct, dF), free, p0, dcable)
+            grid, lambda dF: jnp.einsum("...abcd,...cd->...ab", C, dF), (dw, dlam),
+            (mask, zero_b, lambda dF: jnp.einsum("...acd,...cd->...a", Ct, dF), dcable), free, p0)
         return pre.apply(res, gauge)
 
     op = lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y))

@@ -83,9 +83,8 @@ class TubeDomain(AbstractDomain):
 
     def linear_equilibrium(self, grid, log_lambda, delta_n, bulk_modulus, p0, options, *, resolution_tol=None,
                            require_resolved=False):
-        return tube_linear_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0, rims=options.rims,
-                                       dense=options.solver == "dense", resolution_tol=resolution_tol,
-                                       require_resolved=require_resolved)
+        return tube_linear_equilibrium(grid, log_lambda, delta_n, bulk_modulus, p0, options=options,
+                                       resolution_tol=resolution_tol, require_resolved=require_resolved)
 
     def rate_basis(self, grid, order: int, **kwargs):
         from ._bases import TubeRate

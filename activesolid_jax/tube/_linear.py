@@ -113,9 +113,11 @@ def _linear_core(grid, lin, rim, dense):
     return disp, sig, res, p, sol.result
 
 
-def tube_linear_equilibrium(grid: TubeGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *, rims=None,
-                            dense: bool = False, resolution_tol=None, require_resolved: bool = False):
-    """Linearised equilibrium of the tube (module docs). See :func:`linear_equilibrium`."""
+def tube_linear_equilibrium(grid: TubeGrid, log_lambda, delta_n, bulk_modulus, p0=1.0, *, options=None,
+                            resolution_tol=None, require_resolved: bool = False):
+    """Linearised equilibrium of the tube (module docs), with the rims and the solver of
+    `options` (:class:`TubeOptions`). See :func:`linear_equilibrium`."""
+    rims, dense = (None, False) if options is None else (options.rims, options.solver == "dense")
     ll = check_scalar_field(grid, jnp.asarray(log_lambda), "log_lambda")
     dtype = ll.dtype
     dn = check_scalar_field(grid, jnp.asarray(delta_n, dtype), "delta_n")
