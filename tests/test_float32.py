@@ -86,3 +86,51 @@ def test_statics_float32_on_both_domains(domain, tmp_path):
         w64 = np.asarray(asj.equilibrium(grid, g, bulk_modulus=2.0).w.values)
     assert np.max(np.abs(f32["z"] - z64)) < 1e-4 * np.max(np.abs(z64))
     assert np.max(np.abs(f32["w"] - w64)) < 1e-3 * np.max(np.abs(w64))
+
+
+TOUR_SCRIPT = textwrap.dedent(
+    """
+    import sys, warnings
+    import jax.numpy as jnp
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    import activesolid_jax as asj
+    from helpers import manufactured_metric, map_with_max_mu
+    warnings.simplefilter("ignore", asj.ResolutionWarning)
+    grid = asj.PeriodicGrid(64)
+    g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.4), lam_amp=0.15)
+    assert g.dtype == jnp.float32, g.dtype
+    eq = asj.equilibrium(grid, g, asj.Material(bulk_modulus=2.0))
+    np.savez({out!r}, w=np.asarray(eq.w.values), p=np.asarray(eq.pressure), res=float(eq.residual),
+             tol=float(eq.residual_tol))
+    """
+)
+
+
+@pytest.mark.slow  # ~30 s: a float32 and a float64 64² torus force balance
+def test_the_64_torus_force_balance_converges_in_float32_at_its_roundoff_floor(tmp_path):
+    """The curved metric of the benchmarks (max|μ| 0.4) on 64²: float32 stalled at a relative
+    force residual of 1.6e-4 above the fixed 1e-4 (issue 43); the acceptance is now the larger
+    of that and the spectral residual's roundoff floor ``10 eps (n/2)²``. The map agrees with
+    float64 to float32 accuracy."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax.torus._equilibrium import force_tolerance
+    from helpers import manufactured_metric, map_with_max_mu
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    out = tmp_path / "f32.npz"
+    res = subprocess.run([sys.executable, "-c", TOUR_SCRIPT.format(tests=os.path.dirname(__file__), out=str(out))],
+                         capture_output=True, text=True, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]  # no ConvergenceError
+    f32 = np.load(out)
+    grid = asj.PeriodicGrid(64)
+    assert float(f32["tol"]) == force_tolerance(grid, jnp.float32) == pytest.approx(10 * 2.0**-23 * 32**2)
+    assert float(f32["res"]) <= float(f32["tol"])
+    g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.4), lam_amp=0.15)
+    eq = asj.equilibrium(grid, g, asj.Material(bulk_modulus=2.0))
+    w64 = np.asarray(eq.w.values)
+    assert np.max(np.abs(f32["w"] - w64)) < 1e-4 * np.max(np.abs(w64))
+    assert np.max(np.abs(f32["p"] - np.asarray(eq.pressure))) < 1e-4 * np.max(np.abs(np.asarray(eq.pressure)))

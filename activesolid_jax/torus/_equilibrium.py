@@ -225,7 +225,7 @@ def _equilibrium_core(grid, mat, Fm, start, B_eff, nbar, budget, mode="cond"):
     y0 = (u0, jnp.array([F0[0, 0], 0.5 * (F0[0, 1] + F0[1, 0]), F0[1, 1]])) if free else u0
     args = (mat, None if free else Fm)
     newton, adjoint = _newton_and_adjoint(grid, dtype, rtol, gmres_restart)
-    res_tol = tolerance("torus_force_tol", dtype)
+    res_tol = force_tolerance(grid, dtype)
     kmin = 2 * jnp.pi / grid.length
 
     def unpack(y):
@@ -265,6 +265,18 @@ def _equilibrium_core(grid, mat, Fm, start, B_eff, nbar, budget, mode="cond"):
     u, Fbar = unpack(y)
     res, _ = force_residual(u, Fbar)
     return _torus_solution(grid, mat, (u, Fbar), (ok_newton, res, res_tol), (steps, descent_steps))
+
+
+def force_tolerance(grid, dtype) -> float:
+    """The acceptance of the torus force balance on its relative force residual
+    ``max|Div P| / (k_min max|P_t|)``: ``torus_force_tol`` (1e-9 in float64, 1e-4 in float32)
+    or the roundoff floor of the spectral residual, ``10 eps (n/2)²`` (a second derivative of
+    the map: an error ``eps |u|`` in the unknowns is amplified by up to ``(n/2)²`` relative
+    to ``k_min``), whichever is larger. The floor decides in float32 from 32² on (3.1e-4 at
+    32², 1.2e-3 at 64², where the residual stalls at 1.6e-4); in float64 it stays below 1e-9
+    up to about 1300²."""
+    eps = float(jnp.finfo(dtype).eps)
+    return max(tolerance("torus_force_tol", dtype), 10 * eps * (grid.n // 2) ** 2)
 
 
 def _newton_and_adjoint(grid, dtype, rtol, gmres_restart):

@@ -1,0 +1,152 @@
+"""What a GPU should show (issue 43): the disk map and force balance on fine grids, a batched
+sweep of torus equilibria, and a large cell equilibrium, in float32 and float64, each against
+the same run's CPU figure where it fits.
+
+Run from the repository root:
+
+    python benchmarks/gpu.py            # the sizes for the machine's default backend
+    python benchmarks/gpu.py --small    # the CPU sizes anywhere (under 2 minutes on 2 cores)
+
+On an accelerator the cases are the disk 128×256 and 256×512 (map and equilibrium), a sweep
+of 64 torus 32² equilibria (one vmapped program) and 10⁵ cells; on a CPU backend (or with
+``--small``) they shrink to 64×128 and 128×256 disks, 8 torus equilibria and 1152 cells, so
+that the script runs in under 2 minutes. Each case runs in a fresh subprocess per precision
+(x64 is a process-wide switch): the first (compiling) call and the median of 3 warm calls, on
+the default device and, when that is not the CPU and the case is small enough, on the CPU in
+the same subprocess. The float32 error is the largest difference to the float64 result over
+its scale. Prints one table (Markdown).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+CASES = {
+    "disk map": """
+grid = asj.DiskGrid(*SIZE)
+g = disk_metric_with_max_mu(grid, 0.3)
+def run():
+    return jax.block_until_ready(asj.isothermal_coordinates(grid, g).values)
+""",
+    "disk equilibrium": """
+grid = asj.DiskGrid(*SIZE)
+g = disk_metric_with_max_mu(grid, 0.3)
+def run():
+    return jax.block_until_ready(asj.equilibrium(grid, g, asj.Material(bulk_modulus=2.0), throw=False).pressure)
+""",
+    "torus sweep": """
+grid = asj.PeriodicGrid(32)
+g0, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.3), lam_amp=0.1)
+def fn(p):
+    sol = asj.equilibrium(grid, g0 * (1 + p["a"]), bulk_modulus=p["B"], throw=False)
+    return {"pressure": jnp.mean(sol.pressure), "w": jnp.abs(sol.w.periodic).max()}
+B = jnp.linspace(1.5, 3.0, SIZE[0])
+def run():
+    ds = asj.sweep(fn, {"a": jnp.zeros(1), "B": B})
+    return np.stack([ds["pressure"].values.ravel(), ds["w"].values.ravel()])
+""",
+    "cells equilibrium": """
+from activesolid_jax import cells
+grid = asj.PeriodicGrid(16)
+g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.3), lam_amp=0.1)
+tis = cells.Tissue.from_metric(grid, g, n_cells=SIZE[0])
+def run():
+    return jax.block_until_ready(cells.equilibrium(tis, bulk_modulus=2.0, start="reference").centroids)
+""",
+}
+
+SIZES = {  # (accelerator sizes, CPU sizes); the CPU comparison runs where its size is in the second list
+    "disk map": ([(128, 256), (256, 512)], [(64, 128), (128, 256)]),
+    "disk equilibrium": ([(128, 256), (256, 512)], [(32, 64), (64, 128)]),
+    "torus sweep": ([(64,)], [(8,)]),
+    "cells equilibrium": ([(100_000,)], [(1152,)]),
+}
+
+PRELUDE = """
+import json, statistics, sys, time, warnings
+import jax
+jax.config.update("jax_enable_x64", {x64})
+import jax.numpy as jnp
+import numpy as np
+sys.path.insert(0, {tests!r})
+import activesolid_jax as asj
+from helpers import disk_metric_with_max_mu, manufactured_metric, map_with_max_mu
+warnings.simplefilter("ignore")
+SIZE = {size!r}
+"""
+
+TAIL = """
+def timed(device):
+    with jax.default_device(device):
+        t = time.perf_counter()
+        out = run()
+        first = time.perf_counter() - t
+        warm = []
+        for _ in range(3):
+            t = time.perf_counter()
+            out = run()
+            warm.append(time.perf_counter() - t)
+    return out, first, statistics.median(warm)
+
+out, first, warm = timed(jax.devices()[0])
+res = {{"device": jax.devices()[0].platform, "first": first, "warm": warm}}
+if {cpu_too} and jax.devices()[0].platform != "cpu":
+    _, res["cpu_first"], res["cpu_warm"] = timed(jax.devices("cpu")[0])
+np.save({out!r}, np.asarray(out))
+print("RESULT", json.dumps(res))
+"""
+
+
+def measure(case, size, x64, cpu_too, out):
+    here = os.path.dirname(os.path.abspath(__file__))
+    code = (PRELUDE.format(x64=x64, tests=os.path.join(here, "..", "tests"), size=size) + CASES[case]
+            + TAIL.format(cpu_too=cpu_too, out=out))
+    env = dict(os.environ)
+    env.pop("JAX_ENABLE_X64", None)
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    for line in p.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise SystemExit(f"{case} {size} (x64={x64}) failed:\n{p.stderr[-3000:]}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--small", action="store_true", help="the CPU sizes on any backend")
+    ap.add_argument("--case", action="append", default=None, help="run only this case (repeatable)")
+    a = ap.parse_args()
+    import jax
+
+    accel = jax.devices()[0].platform != "cpu" and not a.small
+    import numpy as np
+
+    print(f"backend: {jax.devices()[0].platform} ({jax.devices()[0].device_kind}); "
+          f"{'accelerator' if accel else 'CPU'} sizes\n")
+    print("| case | size | dtype | device first [s] | device warm [s] | CPU warm [s] | CPU / device | "
+          "float32 error |")
+    print("|---|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in a.case or CASES:
+            big, small = SIZES[case]
+            for size in (big if accel else small):
+                paths, rows = {}, {}
+                for x64 in (True, False):
+                    paths[x64] = os.path.join(tmp, f"{len(rows)}-{x64}.npy")
+                    rows[x64] = measure(case, size, x64, accel and size in small, paths[x64])
+                ref, f32 = np.load(paths[True]), np.load(paths[False])
+                err = float(np.max(np.abs(f32 - ref)) / max(float(np.max(np.abs(ref))), 1e-300))
+                for x64, r in rows.items():
+                    cpu = r.get("cpu_warm")
+                    cpu_s = "" if cpu is None else f"{cpu:.4f}"
+                    ratio = "" if cpu is None else f"{cpu / r['warm']:.1f}"
+                    err_s = "" if x64 else f"{err:.1e}"
+                    dtype = "float64" if x64 else "float32"
+                    print(f"| {case} | {'×'.join(map(str, size))} | {dtype} | {r['first']:.2f} | {r['warm']:.4f} | "
+                          f"{cpu_s} | {ratio} | {err_s} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
