@@ -23,6 +23,10 @@ the domain interface, b34a9bd):
 
     git worktree add ../base b34a9bd
     python benchmarks/bench_cost.py --baseline ../base
+
+`--cpu-time` times each call by the process's CPU time (all threads) instead of the wall
+clock: on a shared machine the wall clock of the same tree varies by 1.5× between rounds,
+while the CPU time counts the work done.
 """
 
 import argparse
@@ -120,20 +124,20 @@ warnings.simplefilter("ignore")
 """
 
 TAIL = """
-t = time.perf_counter()
+t = time.{clock}()
 run()
-first = time.perf_counter() - t
+first = time.{clock}() - t
 ts = []
 for _ in range({repeat}):
-    t = time.perf_counter()
+    t = time.{clock}()
     run()
-    ts.append(time.perf_counter() - t)
+    ts.append(time.{clock}() - t)
 print("RESULT", json.dumps([first, statistics.median(ts)]))
 """
 
 
-def measure(tree, case, repeat):
-    code = PRELUDE.format(tests=os.path.join(tree, "tests")) + CASES[case] + TAIL.format(repeat=repeat)
+def measure(tree, case, repeat, clock="perf_counter"):
+    code = PRELUDE.format(tests=os.path.join(tree, "tests")) + CASES[case] + TAIL.format(repeat=repeat, clock=clock)
     env = dict(os.environ, PYTHONPATH=tree)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tree)
     for line in out.stdout.splitlines():
@@ -149,18 +153,22 @@ def main():
     ap.add_argument("--case", action="append", default=None, help="run only this case (repeatable)")
     ap.add_argument("--rounds", type=int, default=1, help="fresh subprocesses per tree and case, alternating; "
                     "the fastest round is reported (machine drift and other load hit a round, not a tree)")
+    ap.add_argument("--cpu-time", action="store_true", help="time by the process's CPU time (all its threads) "
+                    "instead of the wall clock: the work done, insensitive to what else the machine runs")
     a = ap.parse_args()
+    clock = "process_time" if a.cpu_time else "perf_counter"
     here = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
-    print("| case | baseline first call [s] | current first call [s] | ratio | baseline warm [s] | "
-          "current warm [s] | current / baseline |")
+    unit = "CPU s" if a.cpu_time else "s"
+    print(f"| case | baseline first call [{unit}] | current first call [{unit}] | ratio | baseline warm [{unit}] | "
+          f"current warm [{unit}] | current / baseline |")
     print("|---|---|---|---|---|---|---|")
     for case in a.case or CASES:
         if case not in CASES:
             raise SystemExit(f"unknown case {case!r}; cases: {', '.join(CASES)}")
         runs = {"base": [], "cur": []}
         for _ in range(a.rounds):
-            runs["base"].append(measure(os.path.abspath(a.baseline), case, a.repeat))
-            runs["cur"].append(measure(here, case, a.repeat))
+            runs["base"].append(measure(os.path.abspath(a.baseline), case, a.repeat, clock))
+            runs["cur"].append(measure(here, case, a.repeat, clock))
         base = [min(r[0] for r in runs["base"]), min(r[1] for r in runs["base"])]
         cur = [min(r[0] for r in runs["cur"]), min(r[1] for r in runs["cur"])]
         print(f"| {case} | {base[0]:.2f} | {cur[0]:.2f} | {cur[0] / base[0]:.2f} | {base[1]:.3f} | {cur[1]:.3f} | "
