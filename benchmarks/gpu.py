@@ -9,9 +9,9 @@ Run from the repository root:
 
 On an accelerator the cases are the disk 128×256 and 256×512 (map and equilibrium), a sweep
 of 64 torus 32² equilibria (one vmapped program) and 10⁵ cells; on a CPU backend (or with
-``--small``) they shrink to 64×128 and 128×256 disks, 8 torus equilibria and 1152 cells, so
-that the script runs in under 2 minutes. Each case runs in a fresh subprocess per precision
-(x64 is a process-wide switch): the first (compiling) call and the median of 3 warm calls, on
+``--small``) they shrink to a 32×64 map, a 16×32 equilibrium, 4 torus equilibria and 432
+cells, so that the script runs in under 2 minutes on 2 cores. Each case runs in a fresh subprocess per precision
+(x64 is a process-wide switch): the first (compiling) call and the median of 2 warm calls, on
 the default device and, when that is not the CPU and the case is small enough, on the CPU in
 the same subprocess. The float32 error is the largest difference to the float64 result over
 its scale. Prints one table (Markdown).
@@ -53,16 +53,16 @@ from activesolid_jax import cells
 grid = asj.PeriodicGrid(16)
 g, _ = manufactured_metric(grid, map_with_max_mu(grid, 0.3), lam_amp=0.1)
 tis = cells.Tissue.from_metric(grid, g, n_cells=SIZE[0])
-def run():
-    return jax.block_until_ready(cells.equilibrium(tis, bulk_modulus=2.0, start="reference").centroids)
+def run():  # float32: the largest force stalls near 1e-3 of the mean tension (issue 43), so no throw
+    return jax.block_until_ready(cells.equilibrium(tis, bulk_modulus=2.0, start="reference", throw=False).centroids)
 """,
 }
 
 SIZES = {  # (accelerator sizes, CPU sizes); the CPU comparison runs where its size is in the second list
-    "disk map": ([(128, 256), (256, 512)], [(64, 128), (128, 256)]),
-    "disk equilibrium": ([(128, 256), (256, 512)], [(32, 64), (64, 128)]),
-    "torus sweep": ([(64,)], [(8,)]),
-    "cells equilibrium": ([(100_000,)], [(1152,)]),
+    "disk map": ([(128, 256), (256, 512)], [(32, 64)]),
+    "disk equilibrium": ([(128, 256), (256, 512)], [(16, 32)]),
+    "torus sweep": ([(64,)], [(4,)]),
+    "cells equilibrium": ([(100_000,)], [(432,)]),
 }
 
 PRELUDE = """
@@ -85,7 +85,7 @@ def timed(device):
         out = run()
         first = time.perf_counter() - t
         warm = []
-        for _ in range(3):
+        for _ in range(2):
             t = time.perf_counter()
             out = run()
             warm.append(time.perf_counter() - t)
