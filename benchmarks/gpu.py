@@ -10,8 +10,8 @@ Run from the repository root:
 On an accelerator the cases are the disk 128×256 and 256×512 (map and equilibrium), a sweep
 of 64 torus 32² equilibria (one vmapped program) and 10⁵ cells; on a CPU backend (or with
 ``--small``) they shrink to a 32×64 map, a 16×32 equilibrium, 4 torus equilibria and 432
-cells, so that the script runs in under 2 minutes on 2 cores. Each case runs in a fresh subprocess per precision
-(x64 is a process-wide switch): the first (compiling) call and the median of 2 warm calls, on
+cells, so that the script runs in under 2 minutes on 2 cores. The cases run in one subprocess per
+precision (x64 is a process-wide switch): the first (compiling) call and the median of 2 warm calls, on
 the default device and, when that is not the CPU and the case is small enough, on the CPU in
 the same subprocess. The float32 error is the largest difference to the float64 result over
 its scale. Prints one table (Markdown).
@@ -75,11 +75,12 @@ sys.path.insert(0, {tests!r})
 import activesolid_jax as asj
 from helpers import disk_metric_with_max_mu, manufactured_metric, map_with_max_mu
 warnings.simplefilter("ignore")
-SIZE = {size!r}
+JOBS = {jobs!r}
+CASES = {cases!r}
 """
 
-TAIL = """
-def timed(device):
+RUNNER = """
+def timed(run, device):
     with jax.default_device(device):
         t = time.perf_counter()
         out = run()
@@ -91,26 +92,35 @@ def timed(device):
             warm.append(time.perf_counter() - t)
     return out, first, statistics.median(warm)
 
-out, first, warm = timed(jax.devices()[0])
-res = {{"device": jax.devices()[0].platform, "first": first, "warm": warm}}
-if {cpu_too} and jax.devices()[0].platform != "cpu":
-    _, res["cpu_first"], res["cpu_warm"] = timed(jax.devices("cpu")[0])
-np.save({out!r}, np.asarray(out))
-print("RESULT", json.dumps(res))
+for k, (case, size, cpu_too, path) in enumerate(JOBS):
+    ns = dict(globals(), SIZE=tuple(size))
+    exec(CASES[case], ns)
+    out, first, warm = timed(ns["run"], jax.devices()[0])
+    res = {"device": jax.devices()[0].platform, "first": first, "warm": warm}
+    if cpu_too and jax.devices()[0].platform != "cpu":
+        _, res["cpu_first"], res["cpu_warm"] = timed(ns["run"], jax.devices("cpu")[0])
+    np.save(path, np.asarray(out))
+    print("RESULT", k, json.dumps(res), flush=True)
 """
 
 
-def measure(case, size, x64, cpu_too, out):
+def measure(jobs, x64):
+    """Run `jobs` ``[(case, size, cpu_too, output path)]`` in one subprocess in the precision
+    `x64` (one import for all the cases); their results in order."""
     here = os.path.dirname(os.path.abspath(__file__))
-    code = (PRELUDE.format(x64=x64, tests=os.path.join(here, "..", "tests"), size=size) + CASES[case]
-            + TAIL.format(cpu_too=cpu_too, out=out))
+    code = PRELUDE.format(x64=x64, tests=os.path.join(here, "..", "tests"), jobs=jobs, cases=CASES) + RUNNER
     env = dict(os.environ)
     env.pop("JAX_ENABLE_X64", None)
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    out = {}
     for line in p.stdout.splitlines():
         if line.startswith("RESULT "):
-            return json.loads(line[7:])
-    raise SystemExit(f"{case} {size} (x64={x64}) failed:\n{p.stderr[-3000:]}")
+            _, k, rest = line.split(" ", 2)
+            out[int(k)] = json.loads(rest)
+    if len(out) != len(jobs):
+        failed = jobs[len(out)]
+        raise SystemExit(f"{failed[0]} {failed[1]} (x64={x64}) failed:\n{p.stderr[-3000:]}")
+    return [out[k] for k in range(len(jobs))]
 
 
 def main():
@@ -129,23 +139,24 @@ def main():
           "float32 error |")
     print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for case in a.case or CASES:
-            big, small = SIZES[case]
-            for size in (big if accel else small):
-                paths, rows = {}, {}
-                for x64 in (True, False):
-                    paths[x64] = os.path.join(tmp, f"{len(rows)}-{x64}.npy")
-                    rows[x64] = measure(case, size, x64, accel and size in small, paths[x64])
-                ref, f32 = np.load(paths[True]), np.load(paths[False])
-                err = float(np.max(np.abs(f32 - ref)) / max(float(np.max(np.abs(ref))), 1e-300))
-                for x64, r in rows.items():
-                    cpu = r.get("cpu_warm")
-                    cpu_s = "" if cpu is None else f"{cpu:.4f}"
-                    ratio = "" if cpu is None else f"{cpu / r['warm']:.1f}"
-                    err_s = "" if x64 else f"{err:.1e}"
-                    dtype = "float64" if x64 else "float32"
-                    print(f"| {case} | {'×'.join(map(str, size))} | {dtype} | {r['first']:.2f} | {r['warm']:.4f} | "
-                          f"{cpu_s} | {ratio} | {err_s} |", flush=True)
+        todo = [(case, size) for case in (a.case or CASES) for size in SIZES[case][0 if accel else 1]]
+        results = {}
+        for x64 in (True, False):
+            jobs = [(case, list(size), accel and size in SIZES[case][1], os.path.join(tmp, f"{k}-{x64}.npy"))
+                    for k, (case, size) in enumerate(todo)]
+            results[x64] = measure(jobs, x64)
+        for k, (case, size) in enumerate(todo):
+            ref, f32 = (np.load(os.path.join(tmp, f"{k}-{x64}.npy")) for x64 in (True, False))
+            err = float(np.max(np.abs(f32 - ref)) / max(float(np.max(np.abs(ref))), 1e-300))
+            for x64 in (True, False):
+                r = results[x64][k]
+                cpu = r.get("cpu_warm")
+                cpu_s = "" if cpu is None else f"{cpu:.4f}"
+                ratio = "" if cpu is None else f"{cpu / r['warm']:.1f}"
+                err_s = "" if x64 else f"{err:.1e}"
+                dtype = "float64" if x64 else "float32"
+                print(f"| {case} | {'×'.join(map(str, size))} | {dtype} | {r['first']:.2f} | {r['warm']:.4f} | "
+                      f"{cpu_s} | {ratio} | {err_s} |", flush=True)
 
 
 if __name__ == "__main__":
