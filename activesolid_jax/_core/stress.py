@@ -215,7 +215,7 @@ class Material(eqx.Module):
       ``(*grid.shape)`` (statics; the dynamics evolve their own, the cells have their tiling's).
 
     Its fields may be traced (``jax.grad`` with respect to `bulk_modulus`, `p0` or
-    `density`); concrete values are checked at construction.
+    `density`); concrete numbers are checked at construction, fields on their grid.
     """
 
     bulk_modulus: float | Array | None = None
@@ -230,15 +230,17 @@ class Material(eqx.Module):
             raise TypeError(f"Material: `eos` must be callable n -> P(n), got {type(self.eos).__name__}")
         for name, positive in (("p0", True), ("bulk_modulus", False), ("density", True)):
             v = getattr(self, name)
-            x = None if callable(v) else _concrete(v)  # a callable density of ξ: checked on the grid
+            # numbers here; a field (or a callable density of ξ) is checked on its grid by `at`,
+            # so a device array is not copied to the host at every construction
+            x = None if callable(v) or np.ndim(v) > 0 else _concrete(v)
             if x is None or (v is None and name == "bulk_modulus"):
                 continue
             if x.dtype.kind not in "biuf":
                 raise TypeError(f"Material: `{name}` must be a number or a real array, got {type(v).__name__}")
             if not np.all(np.isfinite(x)):
-                raise ValueError(f"Material: `{name}` must be finite, got {x if x.ndim == 0 else 'a non-finite value'}")
+                raise ValueError(f"Material: `{name}` must be finite, got {x}")
             if positive and not np.all(x > 0):
-                raise ValueError(f"Material: `{name}` must be positive, got {x if x.ndim == 0 else 'a value <= 0'}")
+                raise ValueError(f"Material: `{name}` must be positive, got {x}")
 
     def resolved_eos(self, dtype=None) -> Callable:
         """The equation of state: `eos`, or ``LinearEOS(B, p0)``; an error names the missing
