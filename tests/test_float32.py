@@ -134,3 +134,96 @@ def test_the_64_torus_force_balance_converges_in_float32_at_its_roundoff_floor(t
     w64 = np.asarray(eq.w.values)
     assert np.max(np.abs(f32["w"] - w64)) < 1e-4 * np.max(np.abs(w64))
     assert np.max(np.abs(f32["p"] - np.asarray(eq.pressure))) < 1e-4 * np.max(np.abs(np.asarray(eq.pressure)))
+
+
+def _run_float32(script, tmp_path, **fmt):
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    out = tmp_path / "f32.npz"
+    res = subprocess.run([sys.executable, "-c", script.format(out=str(out), **fmt)], capture_output=True, text=True,
+                         env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    import numpy as np
+
+    return np.load(out)
+
+
+FLOW_SCRIPT = textwrap.dedent(
+    """
+    import jax.numpy as jnp
+    import numpy as np
+    import activesolid_jax as asj
+    disk = asj.DiskGrid(16, 32)
+    xi = disk.xi
+    zeta = jnp.stack([xi.real, xi.imag], -1)
+    gd = jnp.eye(2) + zeta[..., :, None] * zeta[..., None, :] / (2.25 - abs(xi)[..., None, None] ** 2)
+    assert gd.dtype == jnp.float32, gd.dtype
+    zd = asj.isothermal_coordinates(disk, gd)
+    flow = asj.beltrami_flow(disk, zd.map, 0.1 + 0j * xi)
+    np.savez({out!r}, zdot=np.asarray(flow.map.values), res=float(flow.residual))
+    """
+)
+
+
+def test_the_disk_beltrami_flow_runs_in_float32(tmp_path):
+    """The README tour's quasiconformal flow on the 16×32 disk in float32: its tangent GMRES
+    solve stalls at a relative residual of 6e-4 (2e-2 on 32×64), above the fixed 1e-4 it had
+    to reach, and the run raised (issue 43). The accepted floor is now ``0.25 eps n_r⁴``
+    (``collocation_floor``), and the flow agrees with float64 to float32 accuracy."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax._core.tolerances import collocation_floor
+
+    assert collocation_floor("disk_integrate_accept", jnp.float32, 16) == pytest.approx(0.25 * 2.0**-23 * 16**4)
+    assert collocation_floor("disk_integrate_accept", jnp.float64, 32) == 1e-9  # float64 as before on the test grids
+    f32 = _run_float32(FLOW_SCRIPT, tmp_path)
+    disk = asj.DiskGrid(16, 32)
+    xi = disk.xi
+    zeta = jnp.stack([xi.real, xi.imag], -1)
+    gd = jnp.eye(2) + zeta[..., :, None] * zeta[..., None, :] / (2.25 - abs(xi)[..., None, None] ** 2)
+    zdot = np.asarray(asj.beltrami_flow(disk, asj.isothermal_coordinates(disk, gd).map, 0.1 + 0j * xi).map.values)
+    assert np.max(np.abs(f32["zdot"] - zdot)) < 1e-4 * np.max(np.abs(zdot))  # measured 6e-5
+    assert float(f32["res"]) < 1e-3
+
+
+CELLS_SCRIPT = textwrap.dedent(
+    """
+    import jax.numpy as jnp
+    import numpy as np
+    import activesolid_jax as asj
+    from activesolid_jax import cells
+    from activesolid_jax.cells._mechanics import default_force_tol
+    grid = asj.PeriodicGrid(32, length=2 * jnp.pi)
+    gfun = lambda xi: asj.metric_from_beltrami(0.3 * jnp.exp(1j * jnp.sin(xi.real)),
+                                               jnp.exp(0.1 * jnp.cos(xi.real) * jnp.sin(xi.imag)))
+    tissue = cells.Tissue.from_metric(grid, gfun, n_cells=400)
+    assert tissue.tensions.dtype == jnp.float32
+    sol = cells.equilibrium(tissue, bulk_modulus=2.0)  # raises if not converged
+    np.savez({out!r}, c=np.asarray(sol.centroids), force=float(sol.cells.force),
+             tol=default_force_tol(tissue.n_cells, jnp.float32), n=tissue.n_cells)
+    """
+)
+
+
+@pytest.mark.slow  # ~40 s: a 400-cell torus equilibrium in float32 and in float64
+def test_the_cells_equilibrium_converges_in_float32(tmp_path):
+    """The README tour's 400 cells in float32: the equilibrium stalled at a force of 1.2e-4 of
+    the mean tension against the fixed 1e-9 (issue 43). The minimiser's tolerances are now
+    multiples of eps in float32, and the default acceptance is ``100 eps √C``; the centroids
+    agree with float64 to float32 accuracy."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import activesolid_jax as asj
+    from activesolid_jax import cells
+    from activesolid_jax.cells._mechanics import default_force_tol
+
+    f32 = _run_float32(CELLS_SCRIPT, tmp_path)
+    assert float(f32["force"]) <= float(f32["tol"]) == pytest.approx(100 * 2.0**-23 * float(f32["n"]) ** 0.5)
+    assert default_force_tol(400, jnp.float64) == 1e-9  # float64 as before
+    grid = asj.PeriodicGrid(32, length=2 * jnp.pi)
+    gfun = lambda xi: asj.metric_from_beltrami(0.3 * jnp.exp(1j * jnp.sin(xi.real)),  # noqa: E731
+                                               jnp.exp(0.1 * jnp.cos(xi.real) * jnp.sin(xi.imag)))
+    c64 = np.asarray(cells.equilibrium(cells.Tissue.from_metric(grid, gfun, n_cells=400), bulk_modulus=2.0).centroids)
+    assert np.max(np.abs(f32["c"] - c64)) < 3e-5 * np.max(np.abs(c64))  # measured 7e-6

@@ -34,6 +34,10 @@ TOLERANCES: dict[str, tuple[float, float, str]] = {
     "disk_force_tol": (1e-9, 1e-4, "disk acceptance: relative collocation residual (or 10 eps n_r^4)"),
     "disk_linear_rtol": (1e-10, 1e-5, "disk linearised equilibrium (Newton on a linear problem)"),
     "disk_tracking_tol": (1e-8, 1e-4, "disk tracked force balance (GMRES per ODE evaluation)"),
+    # dynamics: the default PIDController of simulate/integrate (float32: above the noise of
+    # the static solves inside each evaluation, which a tighter controller cannot resolve)
+    "dynamics_rtol": (1e-8, 1e-5, "default PIDController rtol of simulate/integrate"),
+    "dynamics_atol": (1e-10, 1e-6, "default PIDController atol of simulate/integrate"),
     # energy-descent fallback (both grids)
     "descent_tol": (1e-8, 1e-5, "L-BFGS energy descent (rtol = atol)"),
 }
@@ -48,6 +52,18 @@ def tolerance(name: str, dtype) -> float:
     """The default tolerance `name` (a key of :data:`TOLERANCES`) for `dtype`."""
     f64, f32, _ = TOLERANCES[name]
     return f64 if is_double(dtype) else f32
+
+
+def collocation_floor(name: str, dtype, n: int, factor: float = 0.25) -> float:
+    """The tolerance `name` for `dtype`, or the roundoff floor of a collocated operator with
+    `n` Chebyshev nodes, ``factor · eps · n⁴`` (second derivatives near the end of a
+    Chebyshev grid amplify roundoff by ``~n⁴``), whichever is larger. Used where a Krylov
+    solve accepts the floor it stagnates at: in float32 the disk map's tangent solves stall at
+    a relative residual of 6e-4 on 16×32 and 2e-2 on 32×64 (``0.07`` and ``0.2 × eps n_r⁴``),
+    while the tangent itself is within 3e-4 of float64. In float64 this is the table's entry
+    up to ``n ≈ 80``."""
+    eps = float(jnp.finfo(dtype).eps)
+    return max(tolerance(name, dtype), factor * eps * float(n) ** 4)
 
 
 class SolveControls(eqx.Module):

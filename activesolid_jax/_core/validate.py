@@ -118,7 +118,11 @@ def sanitize_metric(g: Array) -> tuple[Array, Array]:
     """
     good = jnp.all(jnp.isfinite(g)) & jnp.all(g[..., 0, 0] > 0)
     good = good & jnp.all(g[..., 0, 0] * g[..., 1, 1] - g[..., 0, 1] * g[..., 1, 0] > 0)
-    good = good & jnp.all(jnp.abs(g[..., 0, 1] - g[..., 1, 0]) <= 1e-8 * jnp.max(jnp.abs(g)))
+    # symmetric to 1e-8, or to 1000 eps where that is larger: an ODE stage's roundoff leaves
+    # an asymmetry of a few eps, which in float32 is above 1e-8 (every trial state was
+    # rejected and the step size collapsed)
+    sym_tol = max(1e-8, 1e3 * float(jnp.finfo(g.dtype).eps))
+    good = good & jnp.all(jnp.abs(g[..., 0, 1] - g[..., 1, 0]) <= sym_tol * jnp.max(jnp.abs(g)))
     eye = jnp.broadcast_to(jnp.eye(2, dtype=g.dtype), g.shape)
     return jnp.where(good, g, eye), good
 

@@ -66,6 +66,7 @@ from .._core.geometry import (
 )
 from .._core.statics import isothermal_coordinates
 from .._core.stress import Material
+from .._core.tolerances import tolerance
 from .._core.validate import sanitize_metric as _sanitize, trusted_inputs
 from .._core.validate import front_door
 
@@ -459,12 +460,13 @@ def _rate_scale(g, dg):
 
 
 @front_door("integrate")
-def step_controller(stepsize_controller, keywords: dict, who: str) -> diffrax.AbstractStepSizeController:
+def step_controller(stepsize_controller, keywords: dict, who: str, dtype=None) -> diffrax.AbstractStepSizeController:
     """The step-size controller of a dynamics front door: `stepsize_controller` (any diffrax
     controller), or ``diffrax.PIDController(rtol, atol)`` from the shorthand keywords
-    ``rtol=`` (default 1e-8) and ``atol=`` (default 1e-10) removed from `keywords`; any other
-    keyword, both forms at once, or a tolerance that is not a positive number is an error
-    naming `who`."""
+    ``rtol=`` and ``atol=`` removed from `keywords` (defaults for the state's `dtype`: 1e-8 and
+    1e-10 in float64, 1e-5 and 1e-6 in float32, where 1e-8 lies below the roundoff and the
+    step size collapses); any other keyword, both forms at once, or a tolerance that is not a
+    positive number is an error naming `who`."""
     tols = {k: keywords.pop(k) for k in ("rtol", "atol") if k in keywords}
     if keywords:
         raise TypeError(f"{who}() got an unexpected keyword argument {sorted(keywords)[0]!r}")
@@ -479,7 +481,9 @@ def step_controller(stepsize_controller, keywords: dict, who: str) -> diffrax.Ab
     for k, v in tols.items():
         if not isinstance(v, jax.core.Tracer) and not (np.ndim(v) == 0 and np.isfinite(v) and float(v) > 0):
             raise ValueError(f"{who}: `{k}` must be a positive number, got {v!r}")
-    return diffrax.PIDController(rtol=tols.get("rtol", 1e-8), atol=tols.get("atol", 1e-10))
+    dtype = jnp.float64 if dtype is None else dtype
+    return diffrax.PIDController(rtol=tols.get("rtol", tolerance("dynamics_rtol", dtype)),
+                                 atol=tols.get("atol", tolerance("dynamics_atol", dtype)))
 
 
 def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_controller=None,
@@ -507,11 +511,11 @@ def integrate(grid, g0, a0, *, model: ActiveSolid, ts, solver=None, stepsize_con
     ``max_steps`` to the number of steps so the checkpoint schedule fits it.
 
     `solver`, `stepsize_controller`: diffrax objects (default ``Tsit5()`` and
-    ``PIDController(rtol=1e-8, atol=1e-10)``); ``rtol=``/``atol=`` are a shorthand for that
+    ``PIDController(rtol=1e-8, atol=1e-10)`` in float64, ``(1e-5, 1e-6)`` in float32); ``rtol=``/``atol=`` are a shorthand for that
     controller's tolerances.
     """
     solver = diffrax.Tsit5() if solver is None else solver
-    controller = step_controller(stepsize_controller, keywords, "integrate")
+    controller = step_controller(stepsize_controller, keywords, "integrate", jnp.asarray(g0).dtype)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     ts = jnp.asarray(ts)
     term = diffrax.ODETerm(_vector_field(grid, model))

@@ -183,7 +183,7 @@ def simulate(
       (only its `ts` is used; the fields saved are always those of :class:`Fields`).
     - `solver`, `stepsize_controller`: any diffrax solver and step-size controller, the
       integration's options as objects (default ``Tsit5()`` with
-      ``PIDController(rtol=1e-8, atol=1e-10)``). ``rtol=`` and ``atol=`` are a shorthand for
+      ``PIDController(rtol=1e-8, atol=1e-10)`` in float64, ``(1e-5, 1e-6)`` in float32). ``rtol=`` and ``atol=`` are a shorthand for
       that controller's tolerances (not with a `stepsize_controller`).
     - `progress`: an :class:`AbstractProgressMeter` (diffrax-style, ``init``/``step``/``close``
       between the saved segments), or ``False`` (default in library calls: quiet,
@@ -213,7 +213,7 @@ def simulate(
     ts = _saved_times(ts, saveat)
     meter = progress_meter(progress)
     solver = diffrax.Tsit5() if solver is None else solver
-    controller = step_controller(stepsize_controller, keywords, "simulate")
+    controller = step_controller(stepsize_controller, keywords, "simulate", g0.dtype)
     start, rec = _first_states(grid, model, (g0, a0), ts, (checkpoint, resume))
     y = rec.states[-1]
     t_wall = _time.perf_counter()

@@ -388,7 +388,7 @@ def _solve_disk(tiling, energy_of, r0, movable, budget, use_pre):
 
 
 def disk_cell_equilibrium(tiling: DiskTiling, tensions, material=None, *, n0: float, initial, rim: str = "free",
-                          force_tol: float = 1e-9, max_steps: int = 20000, descent_steps: int = 20,
+                          force_tol: float | None = None, max_steps: int = 20000, descent_steps: int = 20,
                           preconditioner: bool | None = None, edge_core: float = 0.0, throw: bool = True,
                           **keywords):
     """Vertex positions minimising the ATN energy of a disk tiling (module docs).
@@ -402,13 +402,15 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, material=None, *, n0: fl
     are those of :func:`periodic_equilibrium`. Returns a :class:`CellEquilibrium` whose `box`
     is the identity (no periods)."""
     from .._errors import ConvergenceError
-    from ._mechanics import CellEquilibrium, _checked_inputs, _known_true, cell_eos, check_unfolded_start
+    from ._mechanics import (CellEquilibrium, _checked_inputs, _known_true, cell_eos, check_unfolded_start,
+                             default_force_tol)
 
     if rim not in ("free", "clamped"):
         raise ValueError(f"disk_cell_equilibrium: `rim` must be 'free' or 'clamped', got {rim!r}")
     tensions = _checked_inputs("disk_cell_equilibrium", tiling, tensions, n0, edge_core)
     eos = cell_eos(material, keywords, "disk_cell_equilibrium")
     r0 = jnp.asarray(initial, tensions.dtype)
+    force_tol = default_force_tol(tiling.n_cells, r0.dtype) if force_tol is None else force_tol
     if r0.shape != (tiling.n_vertices, 2):
         raise ValueError(f"disk_cell_equilibrium: `initial` must have shape ({tiling.n_vertices}, 2), got {r0.shape}")
     check_unfolded_start("disk_cell_equilibrium", "`initial`", tiling, r0, jnp.eye(2, dtype=r0.dtype))

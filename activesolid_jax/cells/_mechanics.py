@@ -192,6 +192,23 @@ def _silent(**kwargs):
     del kwargs
 
 
+def _tolerances(dtype, n_dof: int) -> dict:
+    """The minimiser's tolerances: the float64 constants above, and in float32 multiples of
+    eps where those lie below its roundoff (L-BFGS: 100 eps; the hand-over to plain Newton:
+    1000 eps; plain Newton: a step of 100 eps and a force change of ``50 eps √n_dof`` of the
+    mean tension, the forces' roundoff floor (:func:`default_force_tol`); its CG: 10⁴ eps,
+    truncated at 300 steps, since near that floor the Hessian-vector products are noise to
+    the right-hand side and a float32 CG stalls; the energy's acceptance: 100 eps)."""
+    tol = {"lbfgs": 1e-8, "cg": _CG_RTOL, "adjoint": 1e-8, "armijo": _ARMIJO_GTOL, "newton": 1e-10,
+           "newton_atol": 1e-10, "energy": 1e-9}
+    if jnp.finfo(dtype).bits == 64:
+        return tol
+    eps = float(jnp.finfo(dtype).eps)
+    floor = {"lbfgs": 100, "cg": 1e4, "adjoint": 1e3, "armijo": 1000, "newton": 100,
+             "newton_atol": 50 * float(n_dof) ** 0.5, "energy": 100}
+    return {k: max(v, floor[k] * eps) for k, v in tol.items()}
+
+
 class _ArmijoNewton(optx.AbstractQuasiNewton):
     """Newton's method for the minimum of the ATN energy: the exact Hessian (matrix-free, each
     step one preconditioned CG solve) and a backtracking Armijo search on the energy itself.
@@ -225,6 +242,14 @@ class _ArmijoNewton(optx.AbstractQuasiNewton):
         return optx.FunctionInfo.EvalGradHessian(f_eval_info.f, f_eval_info.grad, self._hessian(y_eval)), None
 
 
+def default_force_tol(n_cells: int, dtype) -> float:
+    """The default acceptance of the cell equilibria, a largest force relative to the mean
+    tension: 1e-9, or ``100 eps √C`` where that is larger (float32). The vertex positions
+    are absolute, so an interface vector carries a roundoff of ``eps L`` with the tissue's
+    size ``L ~ √C`` cell spacings: in float32 a 400-cell torus stops at a force of 4e-5 to 1.5e-4."""
+    return max(1e-9, 100 * float(jnp.finfo(dtype).eps) * float(n_cells) ** 0.5)
+
+
 def _box_from(params):
     a, b, c = params
     return jnp.array([[a, b], [jnp.zeros_like(a), c]])
@@ -242,14 +267,17 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     gradient component over `tens_scale`, `take` whether plain Newton succeeded."""
     energy_of = objective if energy_of is None else energy_of
     sargs = jax.lax.stop_gradient(args)
-    qn = optx.minimise(objective, optx.LBFGS(rtol=1e-8, atol=1e-8, history_length=20), y0, sargs,
+    dtype = jax.tree.leaves(y0)[0].dtype
+    double = jnp.finfo(dtype).bits == 64
+    tol = _tolerances(dtype, sum(leaf.size for leaf in jax.tree.leaves(y0)))
+    qn = optx.minimise(objective, optx.LBFGS(rtol=tol["lbfgs"], atol=tol["lbfgs"], history_length=20), y0, sargs,
                        max_steps=max_steps, throw=False)
     yq = jax.lax.stop_gradient(qn.value)
     grad = jax.grad(objective)
     n_dof = sum(leaf.size for leaf in jax.tree.leaves(y0))
-    cg = lx.CG(rtol=_CG_RTOL, atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _NEWTON_CG_STEPS))
+    cg = lx.CG(rtol=tol["cg"], atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _NEWTON_CG_STEPS))
     cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _ARMIJO_CG_STEPS))
-    cg_adjoint = lx.CG(rtol=1e-8, atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
+    cg_adjoint = lx.CG(rtol=tol["adjoint"], atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     if make_preconditioner is not None:
         hvp = lambda v: jax.jvp(lambda y_: grad(y_, sargs), (yq,), (v,))[1]  # noqa: E731
         pre = make_preconditioner(hvp, yq, sargs)
@@ -260,12 +288,15 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
                            descent=optx.NewtonDescent(linear_solver=TruncatedCG(cg_loose)),
                            search=optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4), verbose=_silent,
                            hessian=lx.JacobianLinearOperator(grad, yq, sargs, tags=tags),
-                           gtol=_ARMIJO_GTOL * tens_scale)
+                           gtol=tol["armijo"] * tens_scale)
     dm = optx.minimise(objective, damped, yq, sargs, max_steps=40, throw=False, tags=tags)
     yq = jax.lax.stop_gradient(jax.tree.map(lambda a, b: jnp.where(jnp.isfinite(a), a, b), dm.value, yq))
     # ... then plain Newton on the force to the roundoff floor (the energy's line search
     # cannot resolve the last digits), which is also the implicit adjoint's root condition
-    nt = optx.root_find(grad, optx.Newton(rtol=1e-10, atol=1e-10 * tens_scale, linear_solver=cg), yq, args,
+    cg_newton = cg if double else TruncatedCG(eqx.tree_at(lambda c: c.max_steps, cg, min(cg.max_steps, _ARMIJO_CG_STEPS))
+                                               if isinstance(cg, lx.CG) else cg)
+    nt = optx.root_find(grad, optx.Newton(rtol=tol["newton"], atol=tol["newton_atol"] * tens_scale,
+                                          linear_solver=cg_newton), yq, args,
                         max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint), tags=tags)
 
     def force(y):
@@ -274,7 +305,7 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     # plain Newton is kept only where it lands on a root of lower energy; otherwise the iterate
     # of the globalised stage is returned, not converged
     En, Eq = energy_of(nt.value, args), energy_of(yq, args)
-    take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + 1e-9 * jnp.abs(Eq))
+    take = (nt.result == optx.RESULTS.successful) & jnp.isfinite(En) & (En <= Eq + tol["energy"] * jnp.abs(Eq))
     y = jax.tree.map(lambda a, b: jnp.where(take, a, b), nt.value, yq)
     return y, force(y), take, qn.stats["num_steps"], dm.stats["num_steps"] + nt.stats["num_steps"]
 
@@ -374,7 +405,7 @@ def periodic_equilibrium(
     n0: float,
     box: Float[Array, "2 2"] | None = None,
     initial: tuple | None = None,
-    force_tol: float = 1e-9,
+    force_tol: float | None = None,
     max_steps: int = 20000,
     descent_steps: int = 500,
     preconditioner_degree: int | None = None,
@@ -401,7 +432,8 @@ def periodic_equilibrium(
     the solve is repeated from the same start with a 10× core and then with the core itself
     from there (a continuation); then up to `max_steps` more L-BFGS steps),
     then Newton-CG with an Armijo search on the energy brings the largest force below 1e-6 of
-    the mean tension, and plain Newton converges until it is below `force_tol` (conjugate
+    the mean tension (1000 eps in float32), and plain Newton converges until it is below
+    `force_tol` (default :func:`default_force_tol`: 1e-9 in float64, ``100 eps √C`` in float32; conjugate
     gradients on the Hessian-vector product, preconditioned by a coarse space of trigonometric
     degree `preconditioner_degree` in the labels and the vertices' Hessian blocks, 4×4 for the
     two ends of a short interface; None: 3 from 1500 vertices on, else none). Gradients with respect to the tensions and
@@ -411,6 +443,7 @@ def periodic_equilibrium(
     tensions = _checked_inputs("periodic_equilibrium", tiling, tensions, n0, edge_core)
     eos = cell_eos(material, keywords, "periodic_equilibrium")
     dtype = tensions.dtype
+    force_tol = default_force_tol(tiling.n_cells, dtype) if force_tol is None else force_tol
     free_box = box is None
     r0, b0 = _periodic_start(tiling, n0, initial, box, dtype)
     n0 = jnp.asarray(n0, dtype)

@@ -23,7 +23,7 @@ class CellSolve(NamedTuple):
 
     box: object
     start: str
-    force_tol: float
+    force_tol: float | None
     max_steps: int
     edge_core: float
     rim: str

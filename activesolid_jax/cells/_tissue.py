@@ -211,14 +211,15 @@ def _check_rim_tension(where: str, rim_tension) -> None:
 
 
 def equilibrium(tissue: Tissue, material: Material | None = None, *, box=None, start: str = "continuum",
-                force_tol: float = 1e-9, max_steps: int = 20000, edge_core: float | None = None, rim: str = "free",
+                force_tol: float | None = None, max_steps: int = 20000, edge_core: float | None = None, rim: str = "free",
                 rim_position=None, throw: bool = True, **keywords) -> TissueEquilibrium:
     """The ATN equilibrium of `tissue` (paper, "Discrete theory: 2d tension networks"):
     vertex positions and periods minimising ``Σ τ_ij ℓ_ij + Σ_i W(A_i)``, with the continuum's
     equation of state: that of `material` (a :class:`~activesolid_jax.Material`, whose `p0`
     must be the tissue's; the keywords ``bulk_modulus=`` or ``eos=`` are a shorthand for
     ``Material(bulk_modulus=..., p0=tissue.p0)``). See
-    :func:`periodic_equilibrium` for `box`, `force_tol`, `max_steps`, `edge_core`, `throw`.
+    :func:`periodic_equilibrium` for `box`, `force_tol` (default :func:`default_force_tol`), `max_steps`,
+    `edge_core`, `throw`.
 
     `start`: ``"continuum"`` (default) solves the continuum equilibrium of the same metric and
     density first (:func:`activesolid_jax.equilibrium`) and starts the cells from its map at
@@ -321,7 +322,7 @@ class CellTrajectory:
 
 
 def simulate(tissue: Tissue, metric: Callable, times, material: Material | None = None, *, t1: bool = True,
-             t1_threshold: float = 0.05, edge_core: float | None = None, force_tol: float = 1e-9,
+             t1_threshold: float = 0.05, edge_core: float | None = None, force_tol: float | None = None,
              max_steps: int = 20000, rim: str = "free", rim_position=None,
              progress: bool = False, **keywords) -> CellTrajectory:
     """Quasi-static tension dynamics of the cells: at each of `times` the tensions follow the

@@ -65,7 +65,7 @@ from .._core.domain import as_map
 from .._core.validate import check_metric
 from .._errors import ConvergenceError, check_converged  # noqa: F401
 from .._core.solutions import BeltramiSolution
-from .._core.tolerances import tolerance
+from .._core.tolerances import collocation_floor
 
 _KRYLOV = KrylovCollocation()
 
@@ -102,7 +102,7 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: Abstract
 
     rt = solver.resolved_rtol(rhs_int.dtype)
     lin = FloorGMRES(rtol=rt, atol=rt, restart=solver.restart, max_steps=solver.max_restarts,
-                     accept=tolerance("disk_integrate_accept", rhs_int.dtype))
+                     accept=collocation_floor("disk_integrate_accept", rhs_int.dtype, grid.n_r))
     sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: pre(op(u)), struct), pre(b), lin, throw=False)
     return sol.value, sol.result
 
