@@ -227,3 +227,22 @@ def test_the_cells_equilibrium_converges_in_float32(tmp_path):
                                                jnp.exp(0.1 * jnp.cos(xi.real) * jnp.sin(xi.imag)))
     c64 = np.asarray(cells.equilibrium(cells.Tissue.from_metric(grid, gfun, n_cells=400), bulk_modulus=2.0).centroids)
     assert np.max(np.abs(f32["c"] - c64)) < 3e-5 * np.max(np.abs(c64))  # measured 7e-6
+
+
+def test_an_ode_stages_float32_roundoff_asymmetry_is_not_a_bad_metric():
+    """Inside ``simulate`` every trial state passes ``sanitize_metric``; its symmetry check at
+    1e-8 × max|g| rejected the float32 stages of the README tour's torus run (a roundoff
+    asymmetry of a few eps), and the step size collapsed (4096 steps, 2401 rejected). The
+    threshold is now ``max(1e-8, 1000 eps)``, and the default controller's tolerances follow
+    the dtype."""
+    import jax.numpy as jnp
+
+    from activesolid_jax._core.validate import sanitize_metric
+    from activesolid_jax._dynamics.dynamics import step_controller
+
+    g = jnp.broadcast_to(jnp.array([[2.0, 0.3], [0.3 + 4e-7, 1.0]], jnp.float32), (4, 4, 2, 2))
+    assert bool(sanitize_metric(g)[1])  # float32: 2e-7 of max|g| is roundoff
+    assert not bool(sanitize_metric(g.astype(jnp.float64))[1])  # float64: still refused
+    assert not bool(sanitize_metric(g.at[..., 1, 0].add(1e-3))[1])  # a real asymmetry, refused in both
+    c32, c64 = step_controller(None, {}, "simulate", jnp.float32), step_controller(None, {}, "simulate", jnp.float64)
+    assert (c32.rtol, c32.atol) == (1e-5, 1e-6) and (c64.rtol, c64.atol) == (1e-8, 1e-10)
