@@ -269,13 +269,14 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     sargs = jax.lax.stop_gradient(args)
     dtype = jax.tree.leaves(y0)[0].dtype
     double = jnp.finfo(dtype).bits == 64
-    tol = _tolerances(dtype, sum(leaf.size for leaf in jax.tree.leaves(y0)))
+    n_dof = sum(leaf.size for leaf in jax.tree.leaves(y0))
+    tol = _tolerances(dtype, n_dof)
     qn = optx.minimise(objective, optx.LBFGS(rtol=tol["lbfgs"], atol=tol["lbfgs"], history_length=20), y0, sargs,
                        max_steps=max_steps, throw=False)
     yq = jax.lax.stop_gradient(qn.value)
     grad = jax.grad(objective)
-    n_dof = sum(leaf.size for leaf in jax.tree.leaves(y0))
-    cg = lx.CG(rtol=tol["cg"], atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _NEWTON_CG_STEPS))
+    cg_cap = _NEWTON_CG_STEPS if double else _ARMIJO_CG_STEPS  # float32: truncated below (see _tolerances)
+    cg = lx.CG(rtol=tol["cg"], atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, cg_cap))
     cg_loose = lx.CG(rtol=_ARMIJO_CG_RTOL, atol=1e-16 * tens_scale, max_steps=min(20 * n_dof, _ARMIJO_CG_STEPS))
     cg_adjoint = lx.CG(rtol=tol["adjoint"], atol=1e-14, max_steps=20 * n_dof)  # the gradient's one Hessian solve, matrix-free
     if make_preconditioner is not None:
@@ -293,8 +294,7 @@ def _minimise(objective, y0, args, tens_scale, max_steps, make_preconditioner=No
     yq = jax.lax.stop_gradient(jax.tree.map(lambda a, b: jnp.where(jnp.isfinite(a), a, b), dm.value, yq))
     # ... then plain Newton on the force to the roundoff floor (the energy's line search
     # cannot resolve the last digits), which is also the implicit adjoint's root condition
-    cg_newton = cg if double else TruncatedCG(eqx.tree_at(lambda c: c.max_steps, cg, min(cg.max_steps, _ARMIJO_CG_STEPS))
-                                               if isinstance(cg, lx.CG) else cg)
+    cg_newton = cg if double else TruncatedCG(cg)
     nt = optx.root_find(grad, optx.Newton(rtol=tol["newton"], atol=tol["newton_atol"] * tens_scale,
                                           linear_solver=cg_newton), yq, args,
                         max_steps=30, throw=False, adjoint=optx.ImplicitAdjoint(linear_solver=cg_adjoint), tags=tags)
