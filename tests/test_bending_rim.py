@@ -103,6 +103,36 @@ def test_gradient_in_bending_and_line_tension_matches_central_differences():
         assert_grad_matches_central_fd(loss, jnp.array([0.02, 0.005, 0.1]), h=1e-6, rtol=1e-6)
 
 
+@pytest.mark.slow  # 2 min: two compiles of the whole fallback program (forward, gradient)
+def test_the_bending_continuation_runs_under_jit_and_its_gradient_matches_central_differences():
+    """Newton from the reference fails with K = 0.01 on this 8×16 metric (max|μ| 0.6), so the
+    eager solve climbs the K ladder. Under ``jit`` with ``fallback=True`` the same ladder runs
+    as one traced loop: the same equilibrium, and d/d(amplitude of μ) through the final solve's
+    implicit adjoint matches central differences (ShapeDesign(rim=Free(bending=K)) relies on it)."""
+    grid = asj.DiskGrid(8, 16)
+    mu = asj.beltrami_coefficient(disk_metric_with_max_mu(grid, 1.0))
+    lam = jnp.exp(0.1 * grid.xi.real * grid.xi.imag)
+    opts = asj.DiskOptions(boundary=asj.Free(bending=0.01))
+
+    def solve(a, **kw):
+        return asj.equilibrium(grid, asj.metric_from_beltrami(a * mu, lam), bulk_modulus=2.0, throw=False,
+                               options=opts, **kw)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", asj.ResolutionWarning)
+        eager = solve(0.6)
+        traced = jax.jit(lambda a: solve(a, fallback=True))
+        t = traced(0.6)
+        assert bool(eager.converged) and bool(t.converged)
+        assert int(t.num_steps) > 50  # more than one Newton solve's max_steps: it climbed the ladder
+        assert float(jnp.max(jnp.abs(t.w.values - eager.w.values))) < 1e-12
+
+        def loss(p):
+            return jnp.mean(jnp.abs(traced(p[0]).w.values[0]) ** 4)
+
+        assert_grad_matches_central_fd(loss, jnp.array([0.6]), h=1e-5, rtol=1e-6)
+
+
 @pytest.mark.parametrize("clamp,free", [(0.0, True), (0.4, False)])
 def test_navier_blocks_with_a_bending_cable_invert_the_linear_collocation_operator(clamp, free):
     """The bending cable's force linearised at w = ξ, measured per mode (cable_pair_response),

@@ -190,8 +190,12 @@ def equilibrium(
     adjoint at the root either way. On the disk it applies to the rims whose load has a
     potential: free, clamped, dead-load traction, and isotropic follower loads (a blended
     clamp or an anisotropic follower load keeps the damped Newton solve alone).
-    `fallback`: ``None`` (default) uses it in eager calls only; ``True`` also under ``jit``/
-    ``grad``/``vmap`` (both branches compiled into a ``lax.cond``: a larger program); ``False`` never.
+    With a bending cable on a rim (``Free(bending=K)``) a failed Newton solve first follows the
+    equilibrium in K (``K → sK``, ``s`` from 1/256 up by factors of 4), then descends.
+    `fallback`: ``None`` (default) uses them in eager calls only; ``True`` also under ``jit``/
+    ``grad``/``vmap`` (compiled into a ``lax.cond``: a larger program; on the disk the bending
+    continuation is then one traced loop on stopped data, followed by one differentiable Newton
+    solve, so the gradient is the implicit adjoint at the root as in eager calls); ``False`` never.
 
     **Returns** the domain's :class:`TorusEquilibriumSolution` (with `mean_stress`),
     :class:`DiskEquilibriumSolution` (the rim's `boundary_residual`, `multipliers`,

@@ -28,6 +28,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 from jaxtyping import Array, Complex, Float
 
 #: the bending energy is evaluated on the rim interpolated spectrally onto this many times the
@@ -144,6 +145,50 @@ def bending_ladder(solve, solve_bare=None):
             ratio = max(ratio**0.5, 1.1)
             s = min(1.0, done * ratio)
     return None, False
+
+
+def traced_bending_ladder(solve, start):
+    """:func:`bending_ladder` as one traced loop (``lax.while_loop``), for callers under
+    ``jit``/``grad``/``vmap``: ``solve(s, start) -> (start', ok, steps)`` is a pure function
+    (its inputs under ``stop_gradient``) that solves with the stiffness scaled by `s` (a traced
+    scalar) from `start`. The same rungs as the eager ladder: ``s`` from
+    :data:`BENDING_LADDER`'s first fraction up by its ratio, the ratio's square root after a
+    failed rung (at least 1.1); when the first rung fails from `start` (not an equilibrium), the
+    bare rim ``s = 0`` is solved first and the ladder restarts from it. Returns ``(start', reached,
+    steps)``: the last converged iterate, whether it is at ``s = 1``, and the Newton steps of all
+    rungs. The caller's own final (differentiable) solve at ``s = 1`` starts from it."""
+    first, ratio0, budget = BENDING_LADDER
+    dtype = jnp.result_type(float)
+
+    def cond(st):
+        k, s_done, _, _, _, _, _, failed, _ = st
+        return (k < budget) & (s_done < 1.0) & ~failed
+
+    def body(st):
+        k, s_done, s_try, ratio, y, bare_mode, bare_tried, failed, steps = st
+        y_new, ok, n = solve(jnp.where(bare_mode, 0.0, s_try), y)
+        y = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), y_new, y)
+        have = s_done >= 0.0
+        # success: the bare rung gives the first start; a rung s advances by the ratio
+        s_done_ok = jnp.where(bare_mode, 0.0, s_try)
+        s_try_ok = jnp.where(bare_mode, s_try, jnp.minimum(1.0, s_try * ratio))
+        # failure: from a converged start, a smaller step; from the domain's start, the bare rim once
+        ratio_f = jnp.where(have, jnp.maximum(jnp.sqrt(ratio), 1.1), ratio)
+        s_try_f = jnp.where(s_done > 0.0, jnp.minimum(1.0, s_done * ratio_f), s_try / 16.0)
+        return (k + 1,
+                jnp.where(ok, s_done_ok, s_done),
+                jnp.where(ok, s_try_ok, jnp.where(have, s_try_f, s_try)),
+                jnp.where(ok, ratio, ratio_f),
+                y,
+                jnp.where(ok, False, ~have & ~bare_tried),
+                bare_tried | (~ok & ~have),
+                failed | (~ok & ~have & bare_tried),
+                steps + jnp.asarray(n, steps.dtype))
+
+    st0 = (jnp.asarray(0), jnp.asarray(-1.0, dtype), jnp.asarray(first, dtype), jnp.asarray(ratio0, dtype), start,
+           jnp.asarray(False), jnp.asarray(False), jnp.asarray(False), jnp.zeros((), jnp.int32))
+    st = lax.while_loop(cond, body, st0)
+    return st[4], st[1] >= 1.0, st[8]
 
 
 def scale_bending(cable, scale):

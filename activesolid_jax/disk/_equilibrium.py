@@ -61,7 +61,7 @@ from .._core.resolution import default_resolution_tol, interpolate_field, report
 from .._rims.diagnosis import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._core.validate import all_concrete, is_concrete
 from .._errors import check_converged
-from .._rims.cable import RimCable, bending_ladder, scale_bending
+from .._rims.cable import RimCable, bending_ladder, scale_bending, traced_bending_ladder
 from .._rims.conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
 from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
 from .._core.tolerances import tolerance
@@ -268,12 +268,14 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
     eps = float(jnp.finfo(dtype).eps)
     tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_r**4) * tol_scale
 
-    def diagnose(w, lam):
+    def diagnose(w, lam, data=None):
+        mat_, wb_, tp_, gam_ = args if data is None else data
+        cfn_ = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
         F = grid.jacobian(w)
-        scale = jnp.max(jnp.abs(mat.tension_piola(F)))
+        scale = jnp.max(jnp.abs(mat_.tension_piola(F)))
         _, _, div, rb = _collocation_residual(
-            grid, mat.piola, (w, lam), (mask, wb, lambda F_: _load(grid, follower, tparams, F_), cable_fn), free,
-            mat.p0)
+            grid, mat_.piola, (w, lam), (mask, wb_, lambda F_: _load(grid, follower, tp_, F_), cfn_), free,
+            mat_.p0)
         res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
         # what it does not solve: the θ-Nyquist part of Div P on the interior rings, and Div P
         # at the rim nodes (where the boundary condition stands instead); small when resolved
@@ -281,9 +283,10 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
         bres = jnp.max(jnp.abs(rb)) / scale
         return F, scale, trunc, res_coll, bres
 
-    def solve(y_start, solver_):
-        sol = _newton_solve(grid, (P_args, lambda a: a[0].p0), y_start, args, free, (rtol, max_steps), solver_, pre)
-        F, _, _, res_coll, bres = diagnose(*lax.stop_gradient(sol.value))
+    def solve(y_start, solver_, data=None, pre_=pre):
+        data = args if data is None else data
+        sol = _newton_solve(grid, (P_args, lambda a: a[0].p0), y_start, data, free, (rtol, max_steps), solver_, pre_)
+        F, _, _, res_coll, bres = diagnose(*lax.stop_gradient(sol.value), data)
         ok = ((sol.result == optx.RESULTS.successful) & jnp.all(det2(F) > 0) & (res_coll <= tol) & (bres <= tol))
         return sol.value, ok, sol.stats["num_steps"]
 
@@ -300,8 +303,43 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
         y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
         return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
 
+    bending = gamma is not None and gamma.bending is not None
+
+    def recover(steps1, data_s):
+        """Under tracing, with a bending cable, after a failed first Newton solve: the bending
+        continuation (traced_bending_ladder) on stopped data, then the energy descent from the
+        reference when it does not reach the full K (conservative rims). Returns the start of
+        the final solve, the steps so far and the descent steps."""
+        def rung(s, y):
+            gam_s = scale_bending(data_s[3], s)
+            pre_s = None if solver.is_dense() else _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gam_s,
+                                                                  radius)
+            return solve(y, solver2, (*data_s[:3], gam_s), pre_s)
+
+        start, reached, lsteps = traced_bending_ladder(rung, _stop(y0))
+        n = steps1 + jnp.asarray(lsteps, steps1.dtype)
+        if not descend:
+            return start, n, jnp.zeros_like(n)
+
+        def descent():
+            w_d, dsteps = _energy_descent(grid, data_s[0], _stop(y0[0]), 50 * max_steps, descend, data_s[2],
+                                          data_s[3])
+            return (w_d, y0[1]), n, jnp.asarray(dsteps, n.dtype)
+
+        return lax.cond(reached, lambda: (start, n, jnp.zeros_like(n)), descent)
+
     if descend and mode == "fallback":
         y, ok_newton, steps, descent_steps = fallback(0)
+    elif bending and mode == "cond":
+        # every branch on stopped data, then one differentiable Newton solve from its end: the
+        # implicit adjoint is compiled once, outside the conditionals (a converged first solve
+        # costs the final one a single step)
+        data_s = (mat.stop_gradient(), _stop(wb), _stop(tparams), _stop(gamma))
+        y1, ok1, steps1 = solve(_stop(y0), solver, data_s)
+        start, n1, descent_steps = lax.cond(ok1, lambda: (y1, steps1, jnp.zeros_like(steps1)),
+                                            lambda: recover(steps1, data_s))
+        y, ok_newton, steps2 = solve(lax.stop_gradient(start), solver2)
+        steps = n1 + jnp.asarray(steps2, n1.dtype)
     else:
         y1, ok1, steps1 = solve(y0, solver)
         none = (y1, ok1, steps1, jnp.zeros_like(steps1))

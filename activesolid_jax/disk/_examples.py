@@ -13,14 +13,22 @@ from .._core.statics import isothermal_coordinates
 from ._domain import DYNAMICS_RESIDUAL_TOL
 from ._options import DiskOptions
 from ._grid import DiskGrid
+from .._core.stress import Material
+from .._core.tolerances import SolveControls
+from .._rims.conditions import AbstractRim
 
 
 class ShapeDesign(eqx.Module):
     """Inverse design of a tissue shape: the drive ``m(ξ)`` that turns the unit disk into a
     target shape by time `T` (paper Sect. "Active tension dynamics"; issue demo (a)).
 
-    The tissue is free and follows its stress-free reference (``mechanics=False``, so the
-    boundary is ``z(∂D)`` of the final tension metric, natural boundary conditions);
+    By default the tissue is free and follows its stress-free reference (``mechanics=False``,
+    so the boundary is ``z(∂D)`` of the final tension metric, natural boundary conditions).
+    With a rim condition `rim` (e.g. ``Free(bending=0.01)``, the bending cable of docs/theory.md
+    "The bending cable") the designed shape is the force-balanced one instead: the rim of the
+    nonlinear equilibrium ``w`` of the final metric under `material` (default
+    ``Material(bulk_modulus=2.0)``; paper eq. div_sigma_tot), differentiated implicitly, with
+    the solver's fallbacks (the bending continuation, the energy descent) compiled in.
     ``m`` is a :class:`ZernikeRate` (shear and trace, squashed to ``|m_zz| < bound``)
     integrated with `n_steps` fixed Tsit5 steps. ``loss(params)`` is
     :func:`boundary_loss` (optionally modulo rigid motion) plus `smoothness` times
@@ -35,9 +43,12 @@ class ShapeDesign(eqx.Module):
     n_steps: int
     rigid: bool
     smoothness: float
+    rim: AbstractRim | None
+    material: Material | None
 
     def __init__(self, grid: DiskGrid, target, *, basis=None, T: float = 1.0, n_steps: int = 10,
-                 rigid: bool = False, smoothness: float = 1e-6, max_order: int = 4, bound: float = 4.0):
+                 rigid: bool = False, smoothness: float = 1e-6, max_order: int = 4, bound: float = 4.0,
+                 rim: AbstractRim | None = None, material: Material | None = None):
         from ._bases import ZernikeRate
 
         if not isinstance(grid, DiskGrid):
@@ -49,6 +60,15 @@ class ShapeDesign(eqx.Module):
                                  t_span=(0.0, T)) if basis is None else basis
         self.target = jnp.asarray(target)
         self.T, self.n_steps, self.rigid, self.smoothness = float(T), int(n_steps), bool(rigid), float(smoothness)
+        if rim is not None and not isinstance(rim, AbstractRim):
+            raise TypeError(f"ShapeDesign: `rim` must be a rim condition such as Free(bending=0.01), got {rim!r}")
+        if material is not None and not isinstance(material, Material):
+            raise TypeError(f"ShapeDesign: `material` must be a Material, got {type(material).__name__}")
+        if material is not None and rim is None:
+            raise ValueError("ShapeDesign: `material` needs a `rim` (the force-balanced shape); without one the "
+                             "design follows the stress-free reference")
+        self.rim = rim
+        self.material = Material(bulk_modulus=2.0) if (rim is not None and material is None) else material
 
     def final_metric(self, params):
         g0 = jnp.broadcast_to(jnp.eye(2, dtype=jnp.asarray(params).dtype), self.grid.shape + (2, 2))
@@ -60,6 +80,12 @@ class ShapeDesign(eqx.Module):
 
     def boundary(self, params):
         """The tissue boundary at time `T` (complex, at the rim nodes)."""
+        if self.rim is not None:
+            from ._equilibrium import disk_equilibrium
+
+            sol = disk_equilibrium(self.grid, self.final_metric(params), self.material,
+                                   DiskOptions(boundary=self.rim), SolveControls(throw=False, fallback=True))
+            return sol.w.boundary()
         sol = isothermal_coordinates(self.grid, self.final_metric(params), throw=False,
                                      options=DiskOptions(residual_tol=DYNAMICS_RESIDUAL_TOL))
         return sol.map.boundary()
