@@ -526,6 +526,22 @@ def test_bending_keys_build_a_bending_cable(tmp_path):
         cli._make_model(cfg, grid)
 
 
+def test_a_shape_design_with_mechanics_designs_the_force_balanced_shape(tmp_path):
+    """`model.mechanics = true` in a shape design: the rim from the model's cable keys and its
+    material; without it the stress-free reference (rim None)."""
+    from activesolid_jax.cli._design import _shape_problem
+
+    grid = asj.DiskGrid(8, 16)
+    base = "[grid]\nkind = 'disk'\nn_r = 8\nn_theta = 16\n[design]\nproblem = 'shape'\ntarget = 'bean'\n"
+    prob = _shape_problem(load_config(_write(tmp_path, base), "design"), grid)
+    assert prob.rim is None and prob.material is None
+    cfg = load_config(_write(tmp_path, base + "[model]\nmechanics = true\nbending = 0.01\nbulk_modulus = 3.0\n"),
+                      "design")
+    prob = _shape_problem(cfg, grid)
+    assert isinstance(prob.rim, asj.Free) and float(prob.rim.bending) == 0.01
+    assert float(prob.material.bulk_modulus) == 3.0
+
+
 @pytest.mark.slow
 def test_the_germband_tube_config_runs(tmp_path):
     """The shipped germband-on-a-tube config: a band around the circumference lengthens the

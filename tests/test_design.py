@@ -43,6 +43,14 @@ def test_rate_bases_shapes_values_and_errors():
         asj.ZernikeRate(TORUS, 2)
     with pytest.raises(ValueError, match="bound"):
         asj.ZernikeRate(DISK, 2, bound=-1.0)
+    # the force-balanced shape design: a rim condition, and a material only with one
+    with pytest.raises(TypeError, match="`rim`"):
+        asj.ShapeDesign(DISK, asj.bean_curve(), rim="free")
+    with pytest.raises(TypeError, match="`material`"):
+        asj.ShapeDesign(DISK, asj.bean_curve(), rim=asj.Free(), material=2.0)
+    with pytest.raises(ValueError, match="`material` needs a `rim`"):
+        asj.ShapeDesign(DISK, asj.bean_curve(), material=asj.Material(bulk_modulus=2.0))
+    assert asj.ShapeDesign(DISK, asj.bean_curve(), rim=asj.Free(bending=0.01)).material == asj.Material(bulk_modulus=2.0)
 
 
 def test_squashed_basis_keeps_anisotropy_below_the_documented_bound():

@@ -143,7 +143,7 @@ def bending_ladder(solve, solve_bare=None):
                 start = nxt0
                 continue  # the first stiffness again, from the bare equilibrium
             ratio = max(ratio**0.5, 1.1)
-            s = min(1.0, done * ratio)
+            s = min(1.0, done * ratio) if done > 0 else s / 16  # from the bare rim: a smaller first rung
     return None, False
 
 

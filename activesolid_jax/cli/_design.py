@@ -32,10 +32,8 @@ def _design_cmd(args) -> int:
               gtol=d["gtol"], checkpoint=os.path.join(out, "design_state.eqx"), log=True, log_every=5,
               resume=bool(args.resume) and os.path.exists(os.path.join(out, "design_state.eqx")))
     if d["problem"] == "shape":
-        target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
-            asj.bean_curve(d["dent"], d["elongation"])
-        prob = asj.ShapeDesign(grid, target, max_order=d["max_order"], T=d["T"], n_steps=d["n_steps"],
-                               rigid=d["rigid"])
+        prob = _shape_problem(cfg, grid)
+        target = prob.target
         print(f"design: disk {grid.shape} -> {d['target']} by T = {d['T']}, {prob.basis.shape} coefficients ...",
               flush=True)
         res = asj.design(prob.loss, prob.basis.zeros(), **kw)
@@ -70,6 +68,26 @@ def _design_cmd(args) -> int:
     print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
                                for k, v in summary.items() if k != "losses"))
     return 0
+
+
+def _shape_problem(cfg, grid):
+    """The shape design of `cfg`: with ``model.mechanics = true`` the force-balanced shape, under
+    the model's rim (its `line_tension` and `bending` keys; a ramp at time `T`) and material;
+    otherwise the stress-free reference."""
+    import activesolid_jax as asj
+
+    d, m = cfg["design"], cfg["model"]
+    target = asj.ellipse_curve(d["aspect_ratio"]) if d["target"] == "ellipse" else \
+        asj.bean_curve(d["dent"], d["elongation"])
+    rim = None
+    if m["mechanics"]:
+        from activesolid_jax._core.domain import domain_of
+        from activesolid_jax.disk._equilibrium import boundary_at
+
+        rim = boundary_at(domain_of(grid).options_from_config(m, grid).boundary, d["T"])
+        rim = asj.Free() if isinstance(rim, str) else rim
+    return asj.ShapeDesign(grid, target, max_order=d["max_order"], T=d["T"], n_steps=d["n_steps"],
+                           rigid=d["rigid"], rim=rim, material=_material(cfg) if rim is not None else None)
 
 
 def _twin_truth(basis):
