@@ -260,7 +260,6 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
         return mat_.piola, mask, wb_, (lambda F: _load(grid, follower, tp_, F)), cfn
 
     args = (mat, wb, tparams, gamma)
-    cable_fn = None if gamma is None else (lambda w_b: cable_force(grid, w_b, gamma))
     y0 = (_vec(w0), jnp.zeros(3, dtype))
     # acceptance: 1e-9 (1e-4 in float32), or the roundoff floor of the collocated residual,
     # which grows like eps·n_r⁴ (second derivatives with 1/r² at the innermost ring
