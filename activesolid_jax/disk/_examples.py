@@ -28,7 +28,9 @@ class ShapeDesign(eqx.Module):
     "The bending cable") the designed shape is the force-balanced one instead: the rim of the
     nonlinear equilibrium ``w`` of the final metric under `material` (default
     ``Material(bulk_modulus=2.0)``; paper eq. div_sigma_tot), differentiated implicitly, with
-    the solver's fallbacks (the bending continuation, the energy descent) compiled in.
+    the solver's fallbacks (the bending continuation, the energy descent) compiled in. A trial
+    drive whose final metric is not finite and positive definite gives a NaN boundary (and
+    loss), which :func:`design` reports, as on the stress-free path.
     ``m`` is a :class:`ZernikeRate` (shear and trace, squashed to ``|m_zz| < bound``)
     integrated with `n_steps` fixed Tsit5 steps. ``loss(params)`` is
     :func:`boundary_loss` (optionally modulo rigid motion) plus `smoothness` times
@@ -83,9 +85,15 @@ class ShapeDesign(eqx.Module):
         if self.rim is not None:
             from ._equilibrium import disk_equilibrium
 
-            sol = disk_equilibrium(self.grid, self.final_metric(params), self.material,
+            g = self.final_metric(params)
+            # an optimiser's trial drive can blow the metric up; the loss is then NaN (as on
+            # the stress-free path), not an error from the equilibrium's input check
+            det = g[..., 0, 0] * g[..., 1, 1] - g[..., 0, 1] * g[..., 1, 0]
+            valid = jnp.all(jnp.isfinite(g)) & jnp.all(det > 0) & jnp.all(g[..., 0, 0] > 0)
+            g = jnp.where(valid, g, jnp.broadcast_to(jnp.eye(2, dtype=g.dtype), g.shape))
+            sol = disk_equilibrium(self.grid, g, self.material,
                                    DiskOptions(boundary=self.rim), SolveControls(throw=False, fallback=True))
-            return sol.w.boundary()
+            return jnp.where(valid, sol.w.boundary(), jnp.nan)
         sol = isothermal_coordinates(self.grid, self.final_metric(params), throw=False,
                                      options=DiskOptions(residual_tol=DYNAMICS_RESIDUAL_TOL))
         return sol.map.boundary()
