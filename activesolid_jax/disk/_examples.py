@@ -29,8 +29,9 @@ class ShapeDesign(eqx.Module):
     nonlinear equilibrium ``w`` of the final metric under `material` (default
     ``Material(bulk_modulus=2.0)``; paper eq. div_sigma_tot), differentiated implicitly, with
     the solver's fallbacks (the bending continuation, the energy descent) compiled in. A trial
-    drive whose final metric is not finite and positive definite gives a NaN boundary (and
-    loss), which :func:`design` reports, as on the stress-free path.
+    drive whose final metric is not finite and positive definite, or whose equilibrium does not
+    converge, gives a NaN boundary (and loss): the optimiser's line search backs off, and
+    :func:`design` reports it when an accepted iterate has one.
     ``m`` is a :class:`ZernikeRate` (shear and trace, squashed to ``|m_zz| < bound``)
     integrated with `n_steps` fixed Tsit5 steps. ``loss(params)`` is
     :func:`boundary_loss` (optionally modulo rigid motion) plus `smoothness` times
@@ -93,7 +94,9 @@ class ShapeDesign(eqx.Module):
             g = jnp.where(valid, g, jnp.broadcast_to(jnp.eye(2, dtype=g.dtype), g.shape))
             sol = disk_equilibrium(self.grid, g, self.material,
                                    DiskOptions(boundary=self.rim), SolveControls(throw=False, fallback=True))
-            return jnp.where(valid, sol.w.boundary(), jnp.nan)
+            # a solve that did not converge gives NaN too: its implicit adjoint (at a point that
+            # is not a root) then gets a zero cotangent instead of a right-hand side it cannot solve
+            return jnp.where(valid & sol.converged, sol.w.boundary(), jnp.nan)
         sol = isothermal_coordinates(self.grid, self.final_metric(params), throw=False,
                                      options=DiskOptions(residual_tol=DYNAMICS_RESIDUAL_TOL))
         return sol.map.boundary()
