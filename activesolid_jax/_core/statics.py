@@ -188,14 +188,10 @@ def equilibrium(
     energy by L-BFGS in flat-Navier-preconditioned variables and runs Newton again from
     there (`descent_steps` counts the L-BFGS steps); the gradient is the same implicit
     adjoint at the root either way. On the disk it applies to the rims whose load has a
-    potential: free, clamped, dead-load traction, and isotropic follower loads (a blended
-    clamp or an anisotropic follower load keeps the damped Newton solve alone).
-    With a bending cable on a rim (``Free(bending=K)``) a failed Newton solve first follows the
-    equilibrium in K (``K → sK``, ``s`` from 1/256 up by factors of 4), then descends.
-    `fallback`: ``None`` (default) uses them in eager calls only; ``True`` also under ``jit``/
-    ``grad``/``vmap`` (compiled into a ``lax.cond``: a larger program; on the disk the bending
-    continuation is then one traced loop on stopped data, followed by one differentiable Newton
-    solve, so the gradient is the implicit adjoint at the root as in eager calls); ``False`` never.
+    potential: free, clamped, dead-load traction, isotropic follower loads. With a bending
+    cable a failed Newton first follows the equilibrium in K. `fallback`: ``None``
+    (default) uses them in eager calls only; ``True`` also under ``jit``/``grad``/``vmap`` (a larger
+    program; on the disk the K continuation is a traced loop); ``False`` never.
 
     **Returns** the domain's :class:`TorusEquilibriumSolution` (with `mean_stress`),
     :class:`DiskEquilibriumSolution` (the rim's `boundary_residual`, `multipliers`,

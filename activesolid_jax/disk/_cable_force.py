@@ -6,6 +6,7 @@ mode (for the Navier preconditioner), and the roundoff floor a bending cable rai
 from __future__ import annotations
 
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,7 +14,7 @@ import numpy as np
 from .._errors import ConvergenceError  # noqa: F401
 from ._modes import (_vec)
 from .._core.validate import is_concrete
-from .._rims.cable import RimCable, periodic_rim_energy
+from .._rims.cable import RimCable, bending_ladder, periodic_rim_energy, scale_bending
 from .._rims.conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
 from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
 
@@ -104,3 +105,34 @@ def _bending_tol_scale(grid, cable, p0) -> float:
         return 1.0
     k = float(np.max(np.asarray(cable.bending))) * (grid.n_theta / 2) ** 2 / float(p0)
     return float(2.0 ** np.ceil(np.log2(1.0 + k)))
+
+
+def _bending_continuation(core, rim, out, ok, lam_rel, tol):
+    """Follow the equilibrium in the bending stiffness when Newton from the isothermal start
+    fails with a bending cable (:func:`~activesolid_jax._rims.cable.bending_ladder`: ``K → sK``,
+    each a Newton solve from the last on the same compiled core). Near a rim point of high
+    curvature a small K already moves the rim far (K = 0.001 moved a 16×32 rim by 2% of its
+    radius), beyond the basin of Newton's method from the bare start; each step of the
+    ladder stays inside it. Returns the first solve's results when the ladder does not
+    reach K."""
+    steps = [out.num_steps]
+
+    def solve(scale, start):
+        rim_s = eqx.tree_at(lambda r: r.gamma, rim, scale_bending(rim.gamma, scale))
+        res = core("newton", rim_s) if start is None else core("newton", rim_s, start)
+        steps[0] = steps[0] + res[0].num_steps
+        return res, bool(res[1]), res[0].w.values
+
+    def solve_bare():
+        rim_0 = eqx.tree_at(lambda r: r.gamma, rim, scale_bending(rim.gamma, 0.0))
+        res = core("newton", rim_0)
+        if not bool(res[1]) and rim.descend:
+            res = core("fallback", rim_0)
+        steps[0] = steps[0] + res[0].num_steps
+        return res, bool(res[1]), res[0].w.values
+
+    res, reached = bending_ladder(solve, solve_bare)
+    if not reached:
+        return out, ok, lam_rel, tol
+    o, k, lr, t = res
+    return eqx.tree_at(lambda x: x.num_steps, o, steps[0]), k, lr, t

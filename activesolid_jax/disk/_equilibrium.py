@@ -61,11 +61,12 @@ from .._core.resolution import default_resolution_tol, interpolate_field, report
 from .._rims.diagnosis import CREASE_CALIBRATED_N_R, diagnose_disk
 from .._core.validate import all_concrete, is_concrete
 from .._errors import check_converged
-from .._rims.cable import RimCable, bending_ladder, scale_bending, traced_bending_ladder
+from .._rims.cable import RimCable, scale_bending, traced_bending_ladder
 from .._rims.conditions import AbstractRim, Clamped, Free, Mixed, StressTraction, Traction  # noqa: F401
 from ._rims import _boundary_field  # noqa: F401  (registers the disk's rim resolvers)
 from .._core.tolerances import tolerance
-from ._cable_force import _as_cable, _bending_tol_scale, _cable_means, cable_force, cable_pair_response
+from ._cable_force import (_as_cable, _bending_continuation, _bending_tol_scale, _cable_means, cable_force,
+                           cable_pair_response)
 from ._solutions import DiskEquilibriumSolution
 from ._descent import _CONSERVATIVE, _check_balanced_traction, _energy_descent
 
@@ -241,6 +242,57 @@ class _RimData(eqx.Module):
     descend: str = eqx.field(static=True)
 
 
+def _diagnose(grid, data, static, w, lam):
+    """The solve's residuals at ``(w, λ)`` under `data` ``(material, wb, load, cable)``: ``F``, the
+    tension scale, the truncation, the collocated residual and the boundary residual."""
+    (mat_, wb_, tp_, gam_), (mask, follower, free) = data, static
+    cfn_ = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
+    F = grid.jacobian(w)
+    scale = jnp.max(jnp.abs(mat_.tension_piola(F)))
+    _, _, div, rb = _collocation_residual(
+        grid, mat_.piola, (w, lam), (mask, wb_, lambda F_: _load(grid, follower, tp_, F_), cfn_), free, mat_.p0)
+    res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
+    # what it does not solve: the θ-Nyquist part of Div P on the interior rings, and Div P
+    # at the rim nodes (where the boundary condition stands instead); small when resolved
+    trunc = jnp.maximum(jnp.max(jnp.abs(grid.nyquist(div)[1:])), jnp.max(jnp.abs(div[0]))) / scale
+    bres = jnp.max(jnp.abs(rb)) / scale
+    return F, scale, trunc, res_coll, bres
+
+
+def _traced_bending_solve(grid, solvers_of, y0, data, max_steps, solvers, descend):
+    """The "cond" mode of the core with a bending cable: every branch on stopped data, then one
+    differentiable Newton solve from its end, so that the implicit adjoint is compiled once,
+    outside the conditionals (a converged first solve costs the final one a single step).
+    After a failed first Newton solve: the bending continuation
+    (:func:`~activesolid_jax._rims.cable.traced_bending_ladder`), then the energy descent from the
+    reference when it does not reach the full K (conservative rims). `solvers_of` is ``(solve,
+    pre_of)`` of the core, `solvers` ``(first, wide)``."""
+    (solve, pre_of), (solver, solver2) = solvers_of, solvers
+    data_s = (data[0].stop_gradient(), _stop(data[1]), _stop(data[2]), _stop(data[3]))
+    y1, ok1, steps1 = solve(_stop(y0), solver, data_s)
+
+    def recover():
+        def rung(s, y):
+            gam_s = scale_bending(data_s[3], s)
+            return solve(y, solver2, (*data_s[:3], gam_s), pre_of(gam_s))
+
+        start, reached, lsteps = traced_bending_ladder(rung, _stop(y0))
+        n = steps1 + jnp.asarray(lsteps, steps1.dtype)
+        if not descend:
+            return start, n, jnp.zeros_like(n)
+
+        def descent():
+            w_d, dsteps = _energy_descent(grid, data_s[0], _stop(y0[0]), 50 * max_steps, descend, data_s[2],
+                                          data_s[3])
+            return (w_d, y0[1]), n, jnp.asarray(dsteps, n.dtype)
+
+        return lax.cond(reached, lambda: (start, n, jnp.zeros_like(n)), descent)
+
+    start, n1, descent_steps = lax.cond(ok1, lambda: (y1, steps1, jnp.zeros_like(steps1)), recover)
+    y, ok, steps2 = solve(lax.stop_gradient(start), solver2)
+    return y, ok, n1 + jnp.asarray(steps2, n1.dtype), descent_steps
+
+
 @eqx.filter_jit
 def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budget, mode="cond"):
     """The jitted solve: `stability` ``(B_eff, n̄)``, `budget` ``(rtol, max_steps,
@@ -268,19 +320,7 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
     tol = max(tolerance("disk_force_tol", dtype), 10 * eps * grid.n_r**4) * tol_scale
 
     def diagnose(w, lam, data=None):
-        mat_, wb_, tp_, gam_ = args if data is None else data
-        cfn_ = None if gam_ is None else (lambda w_b: cable_force(grid, w_b, gam_))
-        F = grid.jacobian(w)
-        scale = jnp.max(jnp.abs(mat_.tension_piola(F)))
-        _, _, div, rb = _collocation_residual(
-            grid, mat_.piola, (w, lam), (mask, wb_, lambda F_: _load(grid, follower, tp_, F_), cfn_), free,
-            mat_.p0)
-        res_coll = jnp.max(jnp.abs((div - grid.nyquist(div))[1:])) / scale  # what the collocation solves
-        # what it does not solve: the θ-Nyquist part of Div P on the interior rings, and Div P
-        # at the rim nodes (where the boundary condition stands instead); small when resolved
-        trunc = jnp.maximum(jnp.max(jnp.abs(grid.nyquist(div)[1:])), jnp.max(jnp.abs(div[0]))) / scale
-        bres = jnp.max(jnp.abs(rb)) / scale
-        return F, scale, trunc, res_coll, bres
+        return _diagnose(grid, args if data is None else data, (mask, follower, free), w, lam)
 
     def solve(y_start, solver_, data=None, pre_=pre):
         data = args if data is None else data
@@ -302,43 +342,14 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
         y2, ok2, steps2 = solve((lax.stop_gradient(start), y0[1]), solver2)
         return y2, ok2, steps1 + steps2, jnp.asarray(dsteps, steps2.dtype)
 
-    bending = gamma is not None and gamma.bending is not None
-
-    def recover(steps1, data_s):
-        """Under tracing, with a bending cable, after a failed first Newton solve: the bending
-        continuation (traced_bending_ladder) on stopped data, then the energy descent from the
-        reference when it does not reach the full K (conservative rims). Returns the start of
-        the final solve, the steps so far and the descent steps."""
-        def rung(s, y):
-            gam_s = scale_bending(data_s[3], s)
-            pre_s = None if solver.is_dense() else _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gam_s,
-                                                                  radius)
-            return solve(y, solver2, (*data_s[:3], gam_s), pre_s)
-
-        start, reached, lsteps = traced_bending_ladder(rung, _stop(y0))
-        n = steps1 + jnp.asarray(lsteps, steps1.dtype)
-        if not descend:
-            return start, n, jnp.zeros_like(n)
-
-        def descent():
-            w_d, dsteps = _energy_descent(grid, data_s[0], _stop(y0[0]), 50 * max_steps, descend, data_s[2],
-                                          data_s[3])
-            return (w_d, y0[1]), n, jnp.asarray(dsteps, n.dtype)
-
-        return lax.cond(reached, lambda: (start, n, jnp.zeros_like(n)), descent)
+    def pre_of(gam_s):  # the preconditioner of a rung of the bending continuation
+        return None if solver.is_dense() else _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gam_s, radius)
 
     if descend and mode == "fallback":
         y, ok_newton, steps, descent_steps = fallback(0)
-    elif bending and mode == "cond":
-        # every branch on stopped data, then one differentiable Newton solve from its end: the
-        # implicit adjoint is compiled once, outside the conditionals (a converged first solve
-        # costs the final one a single step)
-        data_s = (mat.stop_gradient(), _stop(wb), _stop(tparams), _stop(gamma))
-        y1, ok1, steps1 = solve(_stop(y0), solver, data_s)
-        start, n1, descent_steps = lax.cond(ok1, lambda: (y1, steps1, jnp.zeros_like(steps1)),
-                                            lambda: recover(steps1, data_s))
-        y, ok_newton, steps2 = solve(lax.stop_gradient(start), solver2)
-        steps = n1 + jnp.asarray(steps2, n1.dtype)
+    elif gamma is not None and gamma.bending is not None and mode == "cond":
+        y, ok_newton, steps, descent_steps = _traced_bending_solve(grid, (solve, pre_of), y0, args, max_steps,
+                                                                   (solver, solver2), descend)
     else:
         y1, ok1, steps1 = solve(y0, solver)
         none = (y1, ok1, steps1, jnp.zeros_like(steps1))
@@ -358,37 +369,6 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
                                   jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol, tol,
                                   bres, lam, trunc)
     return out, ok, lam_rel, tol
-
-
-def _bending_continuation(core, rim, out, ok, lam_rel, tol):
-    """Follow the equilibrium in the bending stiffness when Newton from the isothermal start
-    fails with a bending cable (:func:`~activesolid_jax._rims.cable.bending_ladder`: ``K → sK``,
-    each a Newton solve from the last on the same compiled core). Near a rim point of high
-    curvature a small K already moves the rim far (K = 0.001 moved a 16×32 rim by 2% of its
-    radius), beyond the basin of Newton's method from the bare start; each step of the
-    ladder stays inside it. Returns the first solve's results when the ladder does not
-    reach K."""
-    steps = [out.num_steps]
-
-    def solve(scale, start):
-        rim_s = eqx.tree_at(lambda r: r.gamma, rim, scale_bending(rim.gamma, scale))
-        res = core("newton", rim_s) if start is None else core("newton", rim_s, start)
-        steps[0] = steps[0] + res[0].num_steps
-        return res, bool(res[1]), res[0].w.values
-
-    def solve_bare():
-        rim_0 = eqx.tree_at(lambda r: r.gamma, rim, scale_bending(rim.gamma, 0.0))
-        res = core("newton", rim_0)
-        if not bool(res[1]) and rim.descend:
-            res = core("fallback", rim_0)
-        steps[0] = steps[0] + res[0].num_steps
-        return res, bool(res[1]), res[0].w.values
-
-    res, reached = bending_ladder(solve, solve_bare)
-    if not reached:
-        return out, ok, lam_rel, tol
-    o, k, lr, t = res
-    return eqx.tree_at(lambda x: x.num_steps, o, steps[0]), k, lr, t
 
 
 def disk_equilibrium(
