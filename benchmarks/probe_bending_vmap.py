@@ -15,21 +15,12 @@ import jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
-import activesolid_jax as asj  # noqa: E402
-from helpers import disk_metric_with_max_mu  # noqa: E402
+from helpers import bending_amplitude_solve  # noqa: E402
 
 
 def main():
     warnings.simplefilter("ignore")
-    grid = asj.DiskGrid(8, 16)
-    mu = asj.beltrami_coefficient(disk_metric_with_max_mu(grid, 1.0))
-    lam = jnp.exp(0.1 * grid.xi.real * grid.xi.imag)
-    opts = asj.DiskOptions(boundary=asj.Free(bending=0.01))
-
-    def solve(a, **kw):
-        return asj.equilibrium(grid, asj.metric_from_beltrami(a * mu, lam), bulk_modulus=2.0, throw=False,
-                               options=opts, **kw)
-
+    _, solve = bending_amplitude_solve(0.01)
     amps = [0.45, 0.6]
     v = jax.jit(jax.vmap(lambda a: solve(a, fallback=True)))(jnp.array(amps))
     for i, a in enumerate(amps):

@@ -317,3 +317,22 @@ def extending_disk_twin(fine, basis_fine, p_true, *, n_tracks, n_frames, noise_l
     obs = pos + noise * (rng.standard_normal(pos.shape) + 1j * rng.standard_normal(pos.shape))
     extension = float(np.abs(np.asarray(traj.w[-1][0])).max() / np.abs(np.asarray(traj.w[0][0])).max())
     return ObservedTracks.from_arrays(times, obs, mask), noise, extension
+
+
+def bending_amplitude_solve(bending=0.01, n_r=8):
+    """``(grid, solve)``: the free disk `n_r`×`2 n_r` with ``Free(bending=…)`` and the metric of
+    :func:`disk_metric_with_max_mu` at max|μ| = `a`; ``solve(a, **keywords)`` is its equilibrium
+    (``bulk_modulus=2``, ``throw=False``; the keywords go to :func:`equilibrium`). Newton alone
+    fails at a = 0.6 with K = 0.01 on 8×16, so the solve needs the K continuation there."""
+    import activesolid_jax as asj
+
+    grid = asj.DiskGrid(n_r, 2 * n_r)
+    mu = asj.beltrami_coefficient(disk_metric_with_max_mu(grid, 1.0))
+    lam = jnp.exp(0.1 * grid.xi.real * grid.xi.imag)
+    opts = asj.DiskOptions(boundary=asj.Free(bending=bending))
+
+    def solve(a, **keywords):
+        return asj.equilibrium(grid, asj.metric_from_beltrami(a * mu, lam), bulk_modulus=2.0, throw=False,
+                               options=opts, **keywords)
+
+    return grid, solve

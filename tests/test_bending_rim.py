@@ -109,15 +109,9 @@ def test_the_bending_continuation_runs_under_jit_and_its_gradient_matches_centra
     eager solve climbs the K ladder. Under ``jit`` with ``fallback=True`` the same ladder runs
     as one traced loop: the same equilibrium, and d/d(amplitude of μ) through the final solve's
     implicit adjoint matches central differences (ShapeDesign(rim=Free(bending=K)) relies on it)."""
-    grid = asj.DiskGrid(8, 16)
-    mu = asj.beltrami_coefficient(disk_metric_with_max_mu(grid, 1.0))
-    lam = jnp.exp(0.1 * grid.xi.real * grid.xi.imag)
-    opts = asj.DiskOptions(boundary=asj.Free(bending=0.01))
+    from helpers import bending_amplitude_solve
 
-    def solve(a, **kw):
-        return asj.equilibrium(grid, asj.metric_from_beltrami(a * mu, lam), bulk_modulus=2.0, throw=False,
-                               options=opts, **kw)
-
+    _, solve = bending_amplitude_solve(0.01)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", asj.ResolutionWarning)
         eager = solve(0.6)
