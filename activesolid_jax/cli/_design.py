@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 
@@ -36,7 +37,7 @@ def _design_cmd(args) -> int:
         target = prob.target
         print(f"design: disk {grid.shape} -> {d['target']} by T = {d['T']}, {prob.basis.shape} coefficients ...",
               flush=True)
-        res = asj.design(prob.loss, prob.basis.zeros(), **kw)
+        res = _supervised_design(prob.loss, prob.basis.zeros(), kw)
         err = prob.error(res.params)
         boundary = np.asarray(asj.upsample_closed_curve(eqx.filter_jit(prob.boundary)(res.params), 256))
         summary = {"problem": "shape", "target": d["target"], "boundary_error_over_diameter": err,
@@ -51,7 +52,7 @@ def _design_cmd(args) -> int:
                                  material=_material(cfg), n_steps=d["n_steps"])
         prob = prob.with_twin_data(p_true, noise=d["noise"], seed=d["seed"])
         print(f"flow inference: torus {grid.shape}, {basis.shape} coefficients, noise {d['noise']} ...", flush=True)
-        res = asj.design(prob.loss, basis.zeros(), **kw)
+        res = _supervised_design(prob.loss, basis.zeros(), kw)
         m_err, u_err = prob.errors(res.params, p_true)
         summary = {"problem": "flow_inference", "relative_error_m": m_err, "relative_error_flow": u_err}
         plot_design(None, None, os.path.join(out, "design.png"), losses=res.losses,
@@ -68,6 +69,40 @@ def _design_cmd(args) -> int:
     print("done: " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
                                for k, v in summary.items() if k != "losses"))
     return 0
+
+
+def _supervised_design(loss, params, kw):
+    """:func:`activesolid_jax.design` under the CLI's :class:`Supervisor`: a Ctrl-C during a
+    compile (minutes for a force-balanced design) stops the command within seconds with a
+    one-line error that names the checkpoint, instead of waiting for XLA; between iterations
+    the design itself stops and returns its partial result."""
+    import activesolid_jax as asj
+
+    from ._infer_steps import Supervisor
+
+    ck = kw["checkpoint"]
+
+    def on_stall(message):
+        return f"the last checkpoint is {ck}; continue with --resume" if os.path.exists(ck) else "nothing written"
+
+    old_hook = sys.unraisablehook  # a Ctrl-C that lands in a garbage-collection callback of XLA's
+
+    def hook(unraisable):
+        if not issubclass(unraisable.exc_type, KeyboardInterrupt):
+            old_hook(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        with Supervisor(0, on_stall, heartbeat=0) as sup:
+            sup.beat("compiling the design (first run only)")
+            res = asj.design(loss, params, **kw)
+            sup.acknowledge()
+    finally:
+        sys.unraisablehook = old_hook
+    if sup.interrupted.is_set() and len(res.losses) == 0:  # before the first iteration: nothing to write
+        print(f"error: interrupted while compiling the design; {on_stall('')}", file=sys.stderr, flush=True)
+        raise SystemExit(130)
+    return res
 
 
 def _shape_problem(cfg, grid):
