@@ -59,8 +59,7 @@ from jaxtyping import Array, Complex, Float
 
 from ._grid import DiskGrid, DiskMap
 from .._core.geometry import beltrami_coefficient, det2, gaussian_curvature, inv2, tensor_from_complex
-from ._modes import (AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve,
-                          neumann_solve)
+from ._modes import AbstractDiskSolver, FloorGMRES, KrylovCollocation, check_disk_solver, dirichlet_solve
 from .._core.domain import as_map
 from .._core.validate import check_metric
 from .._errors import ConvergenceError, check_converged  # noqa: F401
@@ -107,12 +106,22 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: Abstract
     return sol.value, sol.result
 
 
-def _integrate_gradient(grid: DiskGrid, v1, v2, solver: AbstractDiskSolver = _KRYLOV):
-    """Find ``f`` with ``∇f = (v1, v2)`` (Neumann problem, bordered for the constant).
+def _rim_antiderivative(grid: DiskGrid, vt):
+    """``F(θ)`` on the rim with ``∂_θ F = vt`` and zero mean (Fourier; the Nyquist mode is 0)."""
+    k = jnp.asarray(grid._t["kd"][: grid.n_theta // 2 + 1], vt.dtype)
+    fh = jnp.fft.rfft(vt) / jnp.where(k == 0, 1.0, 1j * k)
+    return jnp.fft.irfft(jnp.where(k == 0, 0.0, fh), n=grid.n_theta)
 
-    Rows: ``Δf = ∂1v1 + ∂2v2`` inside, ``∂_r f = v·e_r`` on the boundary; a Lagrange
-    multiplier on a constant column absorbs the incompatibility of a not-quite
-    gradient field, and the gauge row sets the quadrature mean of ``f`` to zero.
+
+def _integrate_gradient(grid: DiskGrid, v1, v2, solver: AbstractDiskSolver = _KRYLOV):
+    """Find ``f`` with ``∇f = (v1, v2)`` and quadrature mean zero.
+
+    Rows: ``Δf = ∂1v1 + ∂2v2`` inside and, on the rim, the value ``f = F`` with
+    ``∂_θ F = v·e_θ`` (the rim antiderivative of the tangential component, exact in
+    Fourier), a flat Dirichlet problem; then the mean is removed. For a gradient field this
+    is the same ``f`` as the Neumann problem (``∂_r f = v·e_r`` on the rim), but it uses no
+    derivative row on the rim: the Chebyshev derivative there carries ``eps·n_r²`` roundoff,
+    which set a relative scale error of 2e-10 on the 256×512 map (docs/theory.md §3.1).
     Real fields; complex fields are handled as two real solves.
     """
     if jnp.iscomplexobj(v1) or jnp.iscomplexobj(v2):
@@ -122,24 +131,25 @@ def _integrate_gradient(grid: DiskGrid, v1, v2, solver: AbstractDiskSolver = _KR
     th = grid.theta
     c, s = jnp.cos(th).astype(v1.dtype), jnp.sin(th).astype(v1.dtype)
     w = grid.weights.astype(v1.dtype)
-
-    def op(x):
-        f, lam = x
-        fn = grid.nyquist(f)
-        f = f - fn
-        out = grid.laplacian(f)
-        out = out.at[0].set(c * grid.partial(f, 0)[0] + s * grid.partial(f, 1)[0]) + lam
-        return out - grid.nyquist(out) + fn, jnp.sum(w * f)
-
     rhs = grid.partial(v1, 0) + grid.partial(v2, 1)
-    rhs = rhs.at[0].set(c * v1[0] + s * v2[0])
+    rhs = rhs.at[0].set(_rim_antiderivative(grid, c * v2[0] - s * v1[0]))
     rhs = rhs - grid.nyquist(rhs)
-    if not solver.is_dense():  # exact per-mode solve of the same collocation system
-        f, _ = neumann_solve(grid, rhs, jnp.zeros((), v1.dtype))
-        return f, lx.RESULTS.successful
-    struct = (jax.ShapeDtypeStruct(grid.shape, v1.dtype), jax.ShapeDtypeStruct((), v1.dtype))
-    sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), (rhs, jnp.zeros((), v1.dtype)), lx.LU(), throw=False)
-    return sol.value[0], sol.result
+    if solver.is_dense():
+        struct = jax.ShapeDtypeStruct(grid.shape, v1.dtype)
+        sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: _flat_dirichlet(grid, u), struct), rhs, lx.LU(),
+                              throw=False)
+        f, result = sol.value, sol.result
+    else:  # exact per-mode solve of the same collocation system
+        f, result = dirichlet_solve(grid, rhs), lx.RESULTS.successful
+    return f - jnp.sum(w * f) / jnp.sum(w), result
+
+
+def _flat_dirichlet(grid: DiskGrid, u):
+    """The flat Dirichlet collocation operator: ``Δu`` inside, ``u`` on the rim, Nyquist pinned."""
+    un = grid.nyquist(u)
+    v = u - un
+    out = grid.laplacian(v).at[0].set(v[0])
+    return out - grid.nyquist(out) + un
 
 
 def _value_at_origin(grid: DiskGrid, f):

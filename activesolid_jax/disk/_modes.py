@@ -75,39 +75,134 @@ def _rmodes(n_theta):
     return np.arange(n_theta // 2 + 1)
 
 
+def _special_blocks(M: np.ndarray, ks: np.ndarray):
+    """``(M_k, M_k⁻¹)`` of the few modes solved densely (near the Nyquist mode, and mode 0 of
+    the Neumann system): small constants, ``O(n_r²)`` each."""
+    return M[ks], np.linalg.inv(M[ks])
+
+
 @functools.lru_cache(maxsize=16)
-def _dirichlet_inverse(n_r: int, n_theta: int) -> np.ndarray:
-    """Blocks and inverse blocks of the flat Dirichlet system (interior Δ, boundary ring = value)."""
-    ks = _rmodes(n_theta)
+def _laplacian_diagonalisation(n_r: int, n_theta: int):
+    """The flat Laplacian's mode blocks, diagonalised once for all modes (per parity).
+
+    Away from the Nyquist mode the mode-``k`` block of ``DiskGrid.laplacian`` is
+    ``L_k = A_p - k² R⁻²`` with ``A_p = D_{1-p} D_p + R⁻¹ D_p`` (``p = k mod 2``, ``R`` the
+    radii). With the boundary value eliminated, ``R_I² L_{k,II} = C_p - k² I`` on the interior
+    rings, and ``C_p = R_I² A_{p,II} = V Λ V⁻¹`` does not depend on ``k``: every mode's
+    Dirichlet solve is two products with ``V``, ``V⁻¹`` and a division by ``Λ - k²``. ``Λ`` is
+    real and negative and ``cond V`` is small (17 at ``n_r = 256``), so this is as accurate as
+    a per-mode LU, and it needs ``O(n_r²)`` constants instead of ``O(n_θ n_r²)``.
+
+    Returns, per parity: ``(A_p, V, V⁻¹, Λ)`` (numpy)."""
+    Dp, rinv, _, _ = _radial(n_r, n_theta)
+    out = []
+    for p in (0, 1):
+        A = Dp[1 - p] @ Dp[p] + rinv[:, None] * Dp[p]
+        lam, V = np.linalg.eig(A[1:, 1:] / rinv[1:, None] ** 2)
+        if np.max(np.abs(lam.imag)) > 1e-8 * np.max(np.abs(lam)) or np.max(lam.real) >= 0:
+            raise AssertionError(f"flat Laplacian blocks not diagonalisable as expected (n_r={n_r})")
+        lam, V = lam.real, V.real
+        out.append((A, V, np.linalg.inv(V), lam))
+    return out
+
+
+def _generic_modes(n_theta: int):
+    """The rfft modes solved by the diagonalisation, per parity (all but the last two)."""
+    ks = np.arange(n_theta // 2 - 1)
+    return [ks[ks % 2 == p] for p in (0, 1)]
+
+
+def _rmat(M, X):
+    """A real matrix times a complex array as two real products (no complex constant)."""
+    return M @ jnp.real(X) + 1j * (M @ jnp.imag(X))
+
+
+def _generic_parts(grid: DiskGrid, dtype):
+    """Per parity: the mode list, its column slice, and the constants of the diagonalised solve."""
+    n_r = grid.n_r
+    rinv = _radial(n_r, grid.n_theta)[1]
+    modes = _generic_modes(grid.n_theta)
+    cols = np.cumsum([0, modes[0].size, modes[1].size])
+    for p, ((A, V, Vi, lam), ks) in enumerate(zip(_laplacian_diagonalisation(n_r, grid.n_theta), modes)):
+        yield (slice(cols[p], cols[p + 1]), ks, *(jnp.asarray(x, dtype) for x in (A, V, Vi)),
+               jnp.asarray(lam[:, None] - (ks**2)[None, :], dtype), jnp.asarray((ks**2)[None, :], dtype),
+               jnp.asarray(rinv[1:, None] ** 2, dtype))
+
+
+def _generic_apply(grid: DiskGrid, x, dtype):
+    """The exact flat Dirichlet blocks on the generic modes: rim row ``x_0``, interior rows
+    ``A_p x - k² R⁻² x``."""
+    outs = []
+    for cs, ks, A, V, Vi, den, k2, rinv2 in _generic_parts(grid, dtype):
+        xk = x[:, cs]
+        outs.append(jnp.concatenate([xk[:1], _rmat(A[1:], xk) - k2 * rinv2 * xk[1:]], axis=0))
+    return jnp.concatenate(outs, axis=1)
+
+
+def _refines(dtype) -> bool:
+    """Whether the diagonalised solves take a step of iterative refinement: in float64 only.
+
+    The refinement's residual ``b - L x`` carries the collocation roundoff ``eps·n_r⁴|x|``.
+    In float64 that is far below the solve's own error and the step gains up to a digit; in
+    float32 it is not, and the step made the Neumann solve 5-30× less accurate (32×64 to
+    128×256), so float32 solves are not refined."""
+    return jnp.dtype(dtype) == jnp.float64
+
+
+def _dirichlet_generic(grid: DiskGrid, b, dtype, refine: bool = True):
+    """Dirichlet solves of the generic modes ``_generic_modes(n_theta)``: `b` holds their
+    rfft coefficients in that order (parity 0 first; row 0 the boundary values, the others
+    ``Δu``), and so does the result. `refine`: one step of iterative refinement against the
+    exact blocks (where :func:`_refines`)."""
+
+    def solve(c):
+        outs = []
+        for cs, ks, A, V, Vi, den, k2, rinv2 in _generic_parts(grid, dtype):
+            ck = c[:, cs]
+            xi = _rmat(V, _rmat(Vi, (ck[1:] - A[1:, :1] * ck[:1]) / rinv2) / den)
+            outs.append(jnp.concatenate([ck[:1], xi], axis=0))
+        return jnp.concatenate(outs, axis=1)
+
+    x = solve(b)
+    if refine and _refines(dtype):
+        x = x + solve(b - _generic_apply(grid, x, dtype))
+    return x
+
+
+def _in_fft_order(n_theta: int, special):
+    """The static gather that puts ``[generic parity 0, generic parity 1, special…]`` in mode order."""
+    return np.argsort(np.concatenate(_generic_modes(n_theta) + [np.asarray(special)]))
+
+
+@functools.lru_cache(maxsize=16)
+def _dirichlet_special(n_r: int, n_theta: int):
+    ks = np.arange(n_theta // 2 - 1, n_theta // 2 + 1)
     L = _laplacian_blocks(n_r, n_theta, ks)
     L[:, 0, :] = 0.0
     L[:, 0, 0] = 1.0
     L[-1] = np.eye(n_r)  # Nyquist: pinned (identity on its coefficient)
-    return L, np.linalg.inv(L)
+    return ks, (L, np.linalg.inv(L))
 
 
 @functools.lru_cache(maxsize=16)
-def _neumann_inverse(n_r: int, n_theta: int) -> np.ndarray:
-    """Blocks and inverse blocks of the bordered Neumann system: interior Δf + λ, boundary ∂_r f + λ,
-    gauge ``Σ w f = 0`` (mode 0 only; other modes have λ pinned by an identity row)."""
-    ks = _rmodes(n_theta)
-    Dp, _, _, wr = _radial(n_r, n_theta)
-    L = _laplacian_blocks(n_r, n_theta, ks)
-    L[:, 0, :] = Dp[ks % 2][:, 0, :]
-    M = np.zeros((ks.size, n_r + 1, n_r + 1))
-    M[:, :n_r, :n_r] = L
-    M[:, n_r, n_r] = 1.0
-    M[0, :n_r, n_r] = n_theta  # λ enters every row of mode 0 (rfft of a constant)
-    M[0, n_r, n_r] = 0.0
-    M[0, n_r, :n_r] = wr  # Σ_{r,θ} w f = Σ_r w_r f̂_0(r)
-    M[-1, :n_r, :n_r] = np.eye(n_r)
-    return M, np.linalg.inv(M)
+def _harmonic_modes(n_r: int, n_theta: int):
+    """Per generic mode ``k``: ``h_k``, the flat-harmonic mode with boundary value 1
+    (``L_k h = 0`` inside, ``h_0 = 1``), ``(n_r, K)`` in generic order. The Airy system's
+    ``∂_rθ`` row is met by adding the multiple of ``h_k`` that corrects it (a capacitance
+    correction)."""
+    rinv = _radial(n_r, n_theta)[1]
+    hs = []
+    for (A, V, Vi, lam), ks in zip(_laplacian_diagonalisation(n_r, n_theta), _generic_modes(n_theta)):
+        hi = V @ ((Vi @ (-A[1:, 0] / rinv[1:] ** 2))[:, None] / (lam[:, None] - (ks**2)[None, :]))
+        hs.append(np.concatenate([np.ones((1, ks.size)), hi], axis=0))
+    return np.concatenate(hs, axis=1)
 
 
 @functools.lru_cache(maxsize=16)
-def _airy_inverse(n_r: int, n_theta: int) -> np.ndarray:
-    """Blocks and inverse blocks of ``Δθ = ψ``, ``Δψ = s`` with ``θ`` and ``∂_rθ`` on the rim (``2 n_r`` per mode)."""
-    ks = _rmodes(n_theta)
+def _airy_special(n_r: int, n_theta: int):
+    """Blocks and inverse blocks of ``Δθ = ψ``, ``Δψ = s`` with ``θ`` and ``∂_rθ`` on the rim
+    (``2 n_r`` per mode), for the two modes next to and at the Nyquist."""
+    ks = np.arange(n_theta // 2 - 1, n_theta // 2 + 1)
     Dp, _, _, _ = _radial(n_r, n_theta)
     L = _laplacian_blocks(n_r, n_theta, ks)
     K = ks.size
@@ -120,7 +215,7 @@ def _airy_inverse(n_r: int, n_theta: int) -> np.ndarray:
     M[:, n_r, :] = 0.0
     M[:, n_r, :n_r] = Dp[ks % 2][:, 0, :]
     M[-1] = np.eye(2 * n_r)
-    return M, np.linalg.inv(M)
+    return ks, (M, np.linalg.inv(M))
 
 
 @functools.lru_cache(maxsize=16)
@@ -165,30 +260,49 @@ def _solve_modes(blocks, rhs_hat):
 
 def dirichlet_solve(grid: DiskGrid, rhs: Float[Array, "n_r n_theta"]) -> Float[Array, "n_r n_theta"]:
     """Inverse of the flat Dirichlet collocation operator of ``_disk_beltrami`` (``A = I``):
-    ring 0 holds the boundary values, the other rings ``Δu``, the θ-Nyquist mode is pinned."""
-    Minv = _dirichlet_inverse(grid.n_r, grid.n_theta)
-    bh = jnp.fft.rfft(rhs, axis=1)
-    return jnp.fft.irfft(_solve_modes(Minv, bh), n=grid.n_theta, axis=1)
+    ring 0 holds the boundary values, the other rings ``Δu``, the θ-Nyquist mode is pinned.
 
-
-def neumann_solve(grid: DiskGrid, rhs: Float[Array, "n_r n_theta"], gauge) -> tuple[Array, Array]:
-    """Inverse of the bordered flat Neumann operator of ``_integrate_gradient``: returns ``(f, λ)``."""
-    n_r, n = grid.n_r, grid.n_theta
-    Minv = _neumann_inverse(n_r, n)
+    Per Fourier mode, by the diagonalisation of :func:`_laplacian_diagonalisation` (the two
+    modes at the Nyquist densely): ``O(n_θ n_r²)`` work in matrix products and ``O(n_r²)``
+    compiled constants."""
+    n = grid.n_theta
     bh = jnp.fft.rfft(rhs, axis=1)
-    extra = jnp.zeros((1, bh.shape[1]), bh.dtype).at[0, 0].set(gauge)
-    xh = _solve_modes(Minv, jnp.concatenate([bh, extra], axis=0))
-    f = jnp.fft.irfft(xh[:n_r], n=n, axis=1)
-    return f, jnp.real(xh[n_r, 0])
+    dt = jnp.real(bh).dtype
+    ks, blocks = _dirichlet_special(grid.n_r, n)
+    gen = np.concatenate(_generic_modes(n))
+    xh = jnp.concatenate([_dirichlet_generic(grid, bh[:, gen], dt), _solve_modes(blocks, bh[:, ks])], axis=1)
+    return jnp.fft.irfft(xh[:, _in_fft_order(n, ks)], n=n, axis=1)
 
 
 def airy_solve(grid: DiskGrid, b1, b2) -> tuple[Array, Array]:
-    """Inverse of the coupled flat biharmonic operator of ``_airy_core``: returns ``(θ, ψ)``."""
+    """Inverse of the coupled flat biharmonic operator of ``_airy_core``: returns ``(θ, ψ)``.
+
+    Generic modes: ``ψ = ψ_p + c h`` and ``θ = θ_p + c θ_h`` by Dirichlet solves (``ψ_p`` with
+    zero rim value, ``θ_h`` the Dirichlet solve of ``h``), with ``c`` from the ``∂_rθ`` row."""
     n_r, n = grid.n_r, grid.n_theta
-    Minv = _airy_inverse(n_r, n)
-    bh = jnp.concatenate([jnp.fft.rfft(b1, axis=1), jnp.fft.rfft(b2, axis=1)], axis=0)
-    xh = _solve_modes(Minv, bh)
-    return jnp.fft.irfft(xh[:n_r], n=n, axis=1), jnp.fft.irfft(xh[n_r:], n=n, axis=1)
+    h1, h2 = jnp.fft.rfft(b1, axis=1), jnp.fft.rfft(b2, axis=1)
+    dt = jnp.real(h1).dtype
+    gen = np.concatenate(_generic_modes(n))
+    psi = _dirichlet_generic(grid, h2[:, gen].at[0].set(0.0), dt)
+    h = jnp.asarray(_harmonic_modes(n_r, n), dt)
+    # θ_p: Δθ = b1 + ψ_p inside, θ = b1 on the rim; θ_h: Δθ = h inside, θ = 0 on the rim
+    theta_p = _dirichlet_generic(grid, h1[:, gen].at[1:].add(psi[1:]), dt)
+    theta_h = _dirichlet_generic(grid, h.at[0].set(0.0), dt)
+    Dp = _radial(n_r, n)[0]
+    sizes = [k.size for k in _generic_modes(n)]
+
+    def rim_derivative(x):
+        parts = jnp.split(x, [sizes[0]], axis=1)
+        return jnp.concatenate([_rmat(jnp.asarray(Dp[p][:1], dt), parts[p]) for p in (0, 1)], axis=1)[0]
+
+    c = (h2[0, gen] - rim_derivative(theta_p)) / rim_derivative(theta_h)
+    theta, psi = theta_p + c[None, :] * theta_h, psi + c[None, :] * h
+    ks, blocks = _airy_special(n_r, n)
+    xs = _solve_modes(blocks, jnp.concatenate([h1[:, ks], h2[:, ks]], axis=0))
+    order = _in_fft_order(n, ks)
+    th = jnp.concatenate([theta, xs[:n_r]], axis=1)[:, order]
+    ps = jnp.concatenate([psi, xs[n_r:]], axis=1)[:, order]
+    return jnp.fft.irfft(th, n=n, axis=1), jnp.fft.irfft(ps, n=n, axis=1)
 
 
 # ---------------------------------------------------------------- solver objects
