@@ -22,8 +22,9 @@ class BeltramiSolution(eqx.Module):
       or a :class:`DiskMap` on the disk.
     - `result`: a ``lineax.RESULTS`` status; ``successful`` when the relative
       residual of the linear system is below ``max(100·rtol, 1e-12)``.
-    - `num_steps`: iterations on the finest grid (each one FFT pair), after the
-      nested coarse-grid start.
+    - `num_steps`: on the torus, iterations on the finest grid (each one FFT pair), after
+      the nested coarse-grid start; on the disk, GMRES cycles (of ``restart`` Krylov
+      vectors) of the ``Δ_g`` solves (1 with ``DenseCollocation``).
     - `residual`: relative residual ``‖(I - μS₀)ω - r‖/‖r‖``.
     """
 

@@ -92,7 +92,7 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: Abstract
     struct = jax.ShapeDtypeStruct(grid.shape, rhs_int.dtype)
     if solver.is_dense():
         sol = lx.linear_solve(lx.FunctionLinearOperator(op, struct), b, lx.LU(), throw=False)
-        return sol.value, sol.result
+        return sol.value, sol.result, jnp.asarray(1)
     c = lax.stop_gradient(jnp.mean(0.5 * (A[..., 0, 0] + A[..., 1, 1])))
     row_scale = jnp.ones(grid.n_r, rhs_int.dtype).at[1:].set(1.0 / c)[:, None]
 
@@ -103,7 +103,7 @@ def _laplace_beltrami_dirichlet(grid: DiskGrid, g, rhs_int, bc, solver: Abstract
     lin = FloorGMRES(rtol=rt, atol=rt, restart=solver.restart, max_steps=solver.max_restarts,
                      accept=collocation_floor("disk_integrate_accept", rhs_int.dtype, grid.n_r))
     sol = lx.linear_solve(lx.FunctionLinearOperator(lambda u: pre(op(u)), struct), pre(b), lin, throw=False)
-    return sol.value, sol.result
+    return sol.value, sol.result, sol.stats["num_steps"]
 
 
 def _rim_antiderivative(grid: DiskGrid, vt):
@@ -176,7 +176,7 @@ def _natural_core(grid: DiskGrid, g, solver: AbstractDiskSolver = _KRYLOV):
     trs = jnp.sqrt(g[..., 0, 0] + g[..., 1, 1] + 2 * jnp.sqrt(det2(g))) / 2  # Tr √g / 2
     K = gaussian_curvature(grid, g)
     sq = jnp.sqrt(det2(g))
-    u, r1 = _laplace_beltrami_dirichlet(grid, g, -K * sq, jnp.zeros(grid.n_theta, g.dtype), solver)
+    u, r1, steps = _laplace_beltrami_dirichlet(grid, g, -K * sq, jnp.zeros(grid.n_theta, g.dtype), solver)
     rho = jnp.log(trs) - u
     phi, r2 = _mu_analytic_completion(grid, mu, rho, grid.d(mu), solver)
     phi = phi - jnp.real(_value_at_origin(grid, phi))
@@ -184,16 +184,16 @@ def _natural_core(grid: DiskGrid, g, solver: AbstractDiskSolver = _KRYLOV):
     dzb = mu * dz
     z, r3 = _integrate_gradient(grid, dz + dzb, 1j * (dz - dzb), solver)
     z = z - _value_at_origin(grid, z)
-    return z, u, _worst(r1, r2, r3)
+    return z, u, _worst(r1, r2, r3), steps
 
 
 def _disk_core(grid: DiskGrid, g, z, solver: AbstractDiskSolver = _KRYLOV):
     mu = beltrami_coefficient(g).astype(jnp.result_type(g.dtype, 1j))
-    reG, r1 = _laplace_beltrami_dirichlet(grid, g, jnp.zeros(grid.shape, g.dtype), -jnp.log(jnp.abs(z[0])), solver)
+    reG, r1, steps = _laplace_beltrami_dirichlet(grid, g, jnp.zeros(grid.shape, g.dtype), -jnp.log(jnp.abs(z[0])), solver)
     imG, r2 = _mu_analytic_completion(grid, mu, reG, jnp.zeros_like(mu), solver)
     imG = imG - jnp.real(_value_at_origin(grid, imG))
     zhat = z * jnp.exp(reG + 1j * imG)
-    return zhat, _worst(r1, r2)
+    return zhat, _worst(r1, r2), steps
 
 
 def _diagnostics(grid, g, zvals):
@@ -206,11 +206,11 @@ def _diagnostics(grid, g, zvals):
     return zm, res, lam, jz
 
 
-def _finish(grid, g, zvals, result, throw, name, tol):
+def _finish(grid, g, zvals, result, throw, name, tol, steps):
     zm, res, lam, jz = _diagnostics(grid, g, zvals)
     ok = (result == lx.RESULTS.successful) & (res <= tol) & jnp.all(jz > 0) & jnp.all(jnp.isfinite(zvals))
     result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
-    sol = BeltramiSolution(zm, result, jnp.asarray(3), res)
+    sol = BeltramiSolution(zm, result, jnp.asarray(steps), res)
     if throw:
         msg = (f"{name}: the disk isothermal map failed (Beltrami residual above {tol:.0e}, a singular "
                "collocation system, or a folded map); refine the grid or check that g is smooth")
@@ -244,9 +244,9 @@ def _natural_jit(grid, g, solver: AbstractDiskSolver = _KRYLOV):
 
 @eqx.filter_jit
 def _disk_jit(grid, g, solver: AbstractDiskSolver = _KRYLOV):
-    z, _, r1 = _natural_core(grid, g, solver)
-    zhat, r2 = _disk_core(grid, g, z, solver)
-    return z, zhat, _worst(r1, r2)
+    z, _, r1, s1 = _natural_core(grid, g, solver)
+    zhat, r2, s2 = _disk_core(grid, g, z, solver)
+    return z, zhat, _worst(r1, r2), s1 + s2
 
 
 def disk_isothermal_coordinates(
@@ -258,11 +258,11 @@ def disk_isothermal_coordinates(
     g = check_metric(grid, jnp.asarray(g), "g")
     tol = _tol(g.dtype) if residual_tol is None else float(residual_tol)
     if normalization == "natural":
-        z, _, result = _natural_jit(grid, g, solver)
-        return _finish(grid, g, z, result, throw, "isothermal_coordinates", tol)
+        z, _, result, steps = _natural_jit(grid, g, solver)
+        return _finish(grid, g, z, result, throw, "isothermal_coordinates", tol, steps)
     if normalization == "disk":
-        z, zhat, result = _disk_jit(grid, g, solver)
-        return _finish(grid, g, zhat, result, throw, "isothermal_coordinates", tol)
+        z, zhat, result, steps = _disk_jit(grid, g, solver)
+        return _finish(grid, g, zhat, result, throw, "isothermal_coordinates", tol, steps)
     raise ValueError(f"`normalization` must be 'natural' or 'disk', got {normalization!r}")
 
 
@@ -374,9 +374,9 @@ class DiskNormalization(eqx.Module):
 def disk_normalization(grid: DiskGrid, g, *, throw: bool = True) -> DiskNormalization:
     """Disk-normalised isothermal coordinates and the conformal map to the natural domain."""
     g = check_metric(grid, jnp.asarray(g), "g")
-    z, zhat, result = _disk_jit(grid, g)
-    s1 = _finish(grid, g, z, result, throw, "disk_normalization", _tol(g.dtype))
-    s2 = _finish(grid, g, zhat, result, throw, "disk_normalization", _tol(g.dtype))
+    z, zhat, result, steps = _disk_jit(grid, g)
+    s1 = _finish(grid, g, z, result, throw, "disk_normalization", _tol(g.dtype), steps)
+    s2 = _finish(grid, g, zhat, result, throw, "disk_normalization", _tol(g.dtype), steps)
     return DiskNormalization(s2.map, s1.map, s2.result)
 
 

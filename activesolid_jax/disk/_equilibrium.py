@@ -215,7 +215,7 @@ def _initial_guess(grid, mat, solver, gamma_bar=0.0, bending_bar=0.0):
     ``R P(n/R²) = p0 + Γ - K/(2R²)``)."""
     mat, gamma_bar, bending_bar = mat.stop_gradient(), lax.stop_gradient(gamma_bar), lax.stop_gradient(bending_bar)
     g, density, eos, p0 = mat.g, mat.density, mat.eos, mat.p0
-    z, u, _ = _natural_jit(grid, g, solver)
+    z, u, _, _ = _natural_jit(grid, g, solver)
     zm = DiskMap(grid, z)
     zz, zzb = zm.wirtinger()
     Jz = jnp.abs(zz) ** 2 - jnp.abs(zzb) ** 2
