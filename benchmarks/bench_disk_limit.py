@@ -12,7 +12,11 @@ For each grid, the manufactured natural-BC problem of ``tests/test_disk_beltrami
 - ``largest constant``: the largest array constant in the lowered program, in MB.
 
 Run: ``python benchmarks/bench_disk_limit.py`` (``--grids 32x64,64x128`` to choose the grids,
-``--no-f32`` to skip the float32 column). Each precision runs in its own subprocess
+``--no-f32`` to skip the float32 column). ``--equilibrium`` times the free equilibrium of the
+spherical cap (R = 1.5, the density gradient of ``bench_disk.py``, B = 2) instead: Newton steps,
+the reported residual, the first and warm calls of a jitted loss on ``w``, with ``--grad``
+``jax.grad`` of it over the forward call, and the float32 residual and relative mean-pressure
+error against float64. Each precision runs in its own subprocess
 (x64 is a process-wide switch). Prints a Markdown table and the cost growth ``N^a`` between
 the second and the last grid.
 """
@@ -67,6 +71,44 @@ def _walk(op):
                 yield from _walk(inner)
 
 
+def equilibrium_rows():
+    from test_disk_equilibrium import cap_metric, density_field
+    rows = []
+    for nr, nt in GRIDS:
+        grid = asj.DiskGrid(nr, nt)
+        dt = jnp.float64 if X64 else jnp.float32
+        gc, rho = cap_metric(grid).astype(dt), density_field(grid).astype(dt)
+        X = grid.xi.real.astype(dt)
+
+        def sol_of(g):
+            return asj.equilibrium(grid, g, density=rho, bulk_modulus=2.0, throw=False)
+
+        def loss(g):
+            return jnp.sum(X * sol_of(g).w.values.real)
+
+        fwd = jax.jit(loss)
+        t0 = time.perf_counter()
+        jax.block_until_ready(fwd(gc))
+        first = time.perf_counter() - t0
+        warm = best(lambda: fwd(gc))
+        sol = sol_of(gc)
+        row = dict(grid=[nr, nt], first=first, warm=warm, steps=int(sol.num_steps), residual=float(sol.residual),
+                   converged=bool(sol.converged), pressure=float(jnp.mean(sol.pressure)),
+                   const=largest_constant_mb(fwd.lower(gc)))
+        if GRAD:
+            grad = jax.jit(jax.grad(loss))
+            t0 = time.perf_counter()
+            jax.block_until_ready(grad(gc))
+            row["grad_first"] = time.perf_counter() - t0
+            row["grad"] = best(lambda: grad(gc))
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+    return rows
+
+
+if PART == "equilibrium":
+    print("RESULT" + json.dumps(equilibrium_rows()))
+    sys.exit(0)
 out = []
 for nr, nt in GRIDS:
     grid = asj.DiskGrid(nr, nt)
@@ -94,10 +136,10 @@ print("RESULT" + json.dumps(out))
 """
 
 
-def child(grids, x64):
+def child(grids, x64, part="map", grad=False):
     here = os.path.dirname(os.path.abspath(__file__))
     src = (CHILD.replace("X64", repr(x64)).replace("TESTS", repr(os.path.join(here, "..", "tests")))
-           .replace("GRIDS", repr(grids)))
+           .replace("GRIDS", repr(grids)).replace("PART", repr(part)).replace("GRAD", repr(grad)))
     p = subprocess.run([sys.executable, "-c", src], capture_output=True, text=True)
     if p.returncode:
         sys.exit(p.stderr)
@@ -111,8 +153,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--grids", default="32x64,64x128,128x256,256x512")
     ap.add_argument("--no-f32", action="store_true")
+    ap.add_argument("--equilibrium", action="store_true", help="the free equilibrium instead of the map")
+    ap.add_argument("--grad", action="store_true", help="with --equilibrium: also time jax.grad of a loss on w")
     args = ap.parse_args()
     grids = [tuple(int(v) for v in s.split("x")) for s in args.grids.split(",")]
+    if args.equilibrium:
+        return equilibrium_table(grids, args)
     r64 = child(grids, True)
     r32 = None if args.no_f32 else child(grids, False)
     print("| grid | N | error | converged | first [s] | warm [s] | FFT [ms] | warm / FFT | cycles | largest constant [MB] "
@@ -128,6 +174,31 @@ def main():
             f32 = " | "
         print(f"| {nr}x{nt} | {nr * nt} | {r['err']:.1e} | {r['converged']} | {r['first']:.1f} | {r['warm']:.4f} | "
               f"{r['fft'] * 1e3:.3f} | {r['warm'] / r['fft']:.0f} | {r['cycles']} | {r['const']:.2f} |{f32} |")
+    if len(r64) >= 3:
+        a, b = r64[1], r64[-1]
+        na, nb = np.prod(a["grid"]), np.prod(b["grid"])
+        print(f"\ncost growth from {a['grid'][0]}x{a['grid'][1]} to {b['grid'][0]}x{b['grid'][1]}: "
+              f"N^{np.log(b['warm'] / a['warm']) / np.log(nb / na):.2f} (float64)")
+
+
+def equilibrium_table(grids, args):
+    import numpy as np
+
+    r64 = child(grids, True, "equilibrium", args.grad)
+    r32 = None if args.no_f32 else child(grids, False, "equilibrium")
+    print("| grid | N | Newton steps | residual | converged | first [s] | warm [s] | grad / forward | grad first [s] "
+          "| largest constant [MB] | f32 residual | f32 pressure error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for i, r in enumerate(r64):
+        nr, nt = r["grid"]
+        g = f"{r['grad'] / r['warm']:.2f} | {r['grad_first']:.1f}" if "grad" in r else " | "
+        f32 = " | "
+        if r32 is not None:
+            s = r32[i]
+            f32 = (f"{s['residual']:.1e}{'' if s['converged'] else ' (not converged)'} | "
+                   f"{abs(s['pressure'] - r['pressure']) / abs(r['pressure']):.1e}")
+        print(f"| {nr}x{nt} | {nr * nt} | {r['steps']} | {r['residual']:.1e} | {r['converged']} | {r['first']:.1f} | "
+              f"{r['warm']:.3f} | {g} | {r['const']:.2f} | {f32} |")
     if len(r64) >= 3:
         a, b = r64[1], r64[-1]
         na, nb = np.prod(a["grid"]), np.prod(b["grid"])

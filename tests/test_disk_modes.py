@@ -29,11 +29,11 @@ def test_per_mode_flat_solves_reproduce_the_dense_collocation_solves(shape):
     rng = np.random.default_rng(0)
     v1, v2, rhs = (jnp.asarray(rng.standard_normal(grid.shape)) for _ in range(3))
     bc = jnp.asarray(rng.standard_normal(grid.n_theta))
-    # Neumann (gradient integration, bordered for the constant)
+    # gradient integration (Dirichlet data from the rim antiderivative)
     assert _rel(db._integrate_gradient(grid, v1, v2, K)[0], db._integrate_gradient(grid, v1, v2, D)[0]) < 1e-12
     # flat Dirichlet: the g = I case of the Laplace–Beltrami operator, solved densely
     eye = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2))
-    ud, _ = db._laplace_beltrami_dirichlet(grid, eye, rhs, bc, D)
+    ud, _, _ = db._laplace_beltrami_dirichlet(grid, eye, rhs, bc, D)
     b = rhs.at[0].set(bc)
     # both are direct solves of a collocation operator whose condition grows like n_r⁴: on
     # 16×32 they agree to ~1e-12, the last digits depending on the BLAS and XLA build

@@ -195,6 +195,33 @@ def test_levenberg_marquardt_converges_resumes_and_survives_failed_trials(tmp_pa
         levenberg_marquardt(fragile, [1.0, 2.0, 0.0])
 
 
+def test_levenberg_marquardt_converges_where_the_loss_is_flat_to_its_noise():
+    """A loss with a kink 1e-8 from the smooth minimum that the Jacobian does not see (as an
+    adaptive ODE solve's step changes make one): every step from the kink is refused, the
+    gradient stays far above 1e-6 Φ, but the undamped Gauss-Newton step predicts a relative
+    decrease below ftol: converged, with that reason."""
+    t = np.linspace(0.0, 2.0, 30)
+    s = 1e4
+    y = 2.0 * np.exp(-1.3 * t) + 0.3 + 0.01 * np.sin(7.0 * t)  # phi_min ~ 1e5 at this weight
+
+    def smooth(c):
+        a, k, b = c
+        e = np.exp(-k * t)
+        return s * (a * e + b - y), s * np.stack([e, -a * t * e, np.ones_like(t)], axis=1)
+
+    best = levenberg_marquardt(smooth, [1.0, 0.5, 0.0], ftol=1e-14).params
+    kink_at = best + 1e-8
+
+    def rj(c):
+        r, J = smooth(c)
+        kink = np.sqrt(1e4 * np.sum(np.abs(c - kink_at)))  # adds 5e3 |c - c*|₁ to the loss, invisible to J
+        return np.concatenate([r, [kink]]), np.concatenate([J, np.zeros((1, 3))])
+
+    res = levenberg_marquardt(rj, kink_at, max_iter=200)
+    assert res.converged and "flat to its evaluation noise" in res.reason, res.reason
+    assert np.allclose(res.params, best, atol=1e-7)
+
+
 def test_levenberg_marquardt_interrupt_and_huber():
     rj = _exp_fit_problem(outlier=True)
     calls = []
