@@ -336,3 +336,21 @@ def bending_amplitude_solve(bending=0.01, n_r=8):
                                options=opts, **keywords)
 
     return grid, solve
+
+
+def largest_constant_bytes(lowered) -> int:
+    """The largest array constant in a lowered (``jax.jit(f).lower(...)``) program, in bytes."""
+    def walk(op):
+        yield op
+        for region in op.operation.regions:
+            for block in region.blocks:
+                for inner in block.operations:
+                    yield from walk(inner)
+
+    big = 0
+    for top in lowered.compiler_ir("stablehlo").body.operations:
+        for op in walk(top):
+            if op.operation.name == "stablehlo.constant":
+                t = op.result.type
+                big = max(big, int(np.prod(t.shape)) * t.element_type.width // 8 if t.shape else 0)
+    return big

@@ -173,3 +173,37 @@ def test_dealias_is_an_idempotent_projection_that_keeps_resolved_fields():
     assert float(jnp.max(jnp.abs(grid.dealias(smooth) - smooth))) < 1e-13
     t = jnp.broadcast_to(jnp.eye(2), grid.shape + (2, 2)) * smooth[..., None, None]  # tensor fields too
     assert float(jnp.max(jnp.abs(grid.dealias(t) - t))) < 1e-13
+
+
+def test_the_flat_disk_solves_carry_no_per_mode_constants_and_integrate_gradients_to_roundoff():
+    """Issue 43: the natural-BC map compiles with O(n_r²) constants (the per-parity
+    diagonalisation), not the O(n_θ n_r²) per-mode inverse blocks (9 MB on 96×192 before; 271 MB
+    on 256×512); the gradient integration uses no rim-derivative row, whose eps·n_r² roundoff
+    was a relative scale error of 9e-12 on 128×256 (2e-10 on 256×512)."""
+    from helpers import largest_constant_bytes
+
+    grid = asj.DiskGrid(96, 192)
+    g = disk_metric_with_max_mu(grid, 0.3)
+    lowered = jax.jit(lambda g: asj.isothermal_coordinates(grid, g, throw=False).values).lower(g)
+    assert largest_constant_bytes(lowered) <= 96 * 96 * 16  # one n_r × n_r complex matrix
+    grid = asj.DiskGrid(128, 256)
+    X, Y = grid.xi.real, grid.xi.imag
+    f = X + 0.15 * (X * X - Y * Y) + 0.05 * jnp.exp(X) * jnp.cos(Y)
+    v1, v2 = 1 + 0.3 * X + 0.05 * jnp.exp(X) * jnp.cos(Y), -0.3 * Y - 0.05 * jnp.exp(X) * jnp.sin(Y)
+    w = grid.weights
+    F = jax.jit(lambda a, b: db._integrate_gradient(grid, a, b)[0])(v1, v2)
+    assert float(jnp.max(jnp.abs(F - (f - jnp.sum(w * f) / jnp.sum(w))))) < 5e-13
+
+
+def test_the_diagonalised_dirichlet_solve_is_accurate_in_float32():
+    """The flat Dirichlet solve in float32 (no iterative refinement there): a manufactured
+    solution to 20 eps on 64×128 (the per-mode inverse blocks with refinement gave 80 eps)."""
+    grid = asj.DiskGrid(64, 128)
+    X, Y = grid.xi.real, grid.xi.imag
+    u = jnp.exp(0.7 * X - Y**2) * jnp.cos(3 * Y + 2 * X) + 0.1 * jnp.sin(7 * X * Y)
+    u = u - grid.nyquist(u)
+    b = grid.laplacian(u).at[0].set(u[0])
+    b = b - grid.nyquist(b)
+    u32 = dirichlet_solve(grid, b.astype(jnp.float32))
+    assert u32.dtype == jnp.float32
+    assert _rel(u32.astype(jnp.float64), u) < 20 * float(jnp.finfo(jnp.float32).eps)
