@@ -13,8 +13,9 @@ Then ``|∂_ξ z| = (Tr √g / 2) e^{-u}`` and ``L = log ∂_ξ z = ρ + iφ`` o
 ``∂̄L - μ∂L = ∂μ``. For a real unknown ``φ`` this equation is *algebraic* in
 ``∂φ``: with ``q = -i(∂μ - ∂̄ρ + μ∂ρ)``, ``∂φ = (q̄ + μ̄ q)/(1 - |μ|²)``. Both
 ``φ`` and finally ``z`` (from ``∂z = e^L``, ``∂̄z = μ e^L``) are recovered by
-integrating a gradient field (a Neumann problem for the flat Laplacian). The
-flat solves are exact per-Fourier-mode block solves (``_disk_modes``); the ``Δ_g``
+integrating a gradient field (a flat Dirichlet problem with the rim values from the
+tangential component, docs/theory.md §3.1). The flat solves are exact per-Fourier-mode
+solves (``_disk_modes``, one diagonalisation per parity); the ``Δ_g``
 Dirichlet problem is solved by GMRES preconditioned by the flat per-mode Dirichlet
 solve (:class:`KrylovCollocation`, the default), or, with
 ``solver=DenseCollocation()``, every system by a dense LU (the small-grid
@@ -121,7 +122,8 @@ def _integrate_gradient(grid: DiskGrid, v1, v2, solver: AbstractDiskSolver = _KR
     Fourier), a flat Dirichlet problem; then the mean is removed. For a gradient field this
     is the same ``f`` as the Neumann problem (``∂_r f = v·e_r`` on the rim), but it uses no
     derivative row on the rim: the Chebyshev derivative there carries ``eps·n_r²`` roundoff,
-    which set a relative scale error of 2e-10 on the 256×512 map (docs/theory.md §3.1).
+    which set a relative scale error of 2e-10 on the 256×512 map (docs/theory.md §3.1,
+    "Numerics").
     Real fields; complex fields are handled as two real solves.
     """
     if jnp.iscomplexobj(v1) or jnp.iscomplexobj(v2):

@@ -14,20 +14,22 @@ Multiplying by ``e^{±iθ}`` is an exact cyclic shift of the discrete Fourier in
 the discrete identities ``∂1 = ∂ + ∂̄``, ``∂2 = i(∂ - ∂̄)`` hold exactly and:
 
 - the flat Laplacian ``4∂∂̄`` (discretely ``2(∂∂̄ + ∂̄∂)``) maps mode ``k`` to mode ``k``:
-  an ``n_r × n_r`` real block per mode; the Dirichlet, Neumann (bordered for the
-  constant) and biharmonic (Airy) systems are block diagonal;
+  an ``n_r × n_r`` real block per mode, ``A_p - k² R⁻²`` away from the Nyquist mode, so the
+  Dirichlet and biharmonic (Airy) systems are block diagonal and one diagonalisation per
+  parity solves every mode (:func:`_laplacian_diagonalisation`);
 - the Navier operator of a displacement ``U = u1 + i u2``,
   ``p0[2∂∂̄U + (2B-1)(∂̄∂U + ∂̄∂̄Ū)]`` (the linearised force balance, paper eq. navier),
   and its traction ``p0[e^{-iθ}∂̄U + (B-½)e^{iθ}(∂U + ∂̄Ū)]`` couple mode ``m`` of
   ``U`` with mode ``2 - m`` of ``Ū``: a real ``2 n_r`` block per pair ``{m, 2 - m}``,
   bordered by the rigid-motion multipliers in the pairs ``{0, 2}`` and ``{1}``.
 
-The blocks are assembled from a few ``n_r × n_r`` matrices (``O(n_θ n_r²)``), never by
-probing the dense operator; the scalar ones are inverted once per grid, the Navier
-blocks (which depend on the bulk modulus) are inverted at run time, once per solve and
-outside every loop. Applying a solve costs one FFT in θ and a batched ``n_r × n_r``
-matrix product per mode; JAX transposes it exactly (FFTs and matrix products), so
-adjoint solves reuse the same blocks.
+The blocks are assembled from a few ``n_r × n_r`` matrices, never by probing the dense
+operator. The scalar solves need only the per-parity diagonalisation (``O(n_r²)`` compiled
+constants) and dense blocks for the two modes at the Nyquist; a solve is one FFT in θ and
+four ``n_r × n_r`` matrix products over all modes at once. The Navier blocks (which depend
+on the bulk modulus) are inverted at run time, once per solve and outside every loop, and
+applied as a batched ``n_r × n_r`` product per mode. JAX transposes all of it exactly
+(FFTs, gathers and matrix products), so adjoint solves reuse the same operators.
 """
 
 from __future__ import annotations
