@@ -14,7 +14,7 @@ For each grid, the manufactured natural-BC problem of ``tests/test_disk_beltrami
 Run: ``python benchmarks/bench_disk_limit.py`` (``--grids 32x64,64x128`` to choose the grids,
 ``--no-f32`` to skip the float32 column). ``--equilibrium`` times the free equilibrium of the
 spherical cap (R = 1.5, the density gradient of ``bench_disk.py``, B = 2) instead: Newton steps,
-the reported residual, the first and warm calls of a jitted loss on ``w``, with ``--grad``
+the reported residual and integrated residual (``DiskEquilibriumSolution.integrated_residual``), the first and warm calls of a jitted loss on ``w``, with ``--grad``
 ``jax.grad`` of it over the forward call, and the float32 residual and relative mean-pressure
 error against float64. Each precision runs in its own subprocess
 (x64 is a process-wide switch). Prints a Markdown table and the cost growth ``N^a`` between
@@ -93,6 +93,7 @@ def equilibrium_rows():
         warm = best(lambda: fwd(gc))
         sol = sol_of(gc)
         row = dict(grid=[nr, nt], first=first, warm=warm, steps=int(sol.num_steps), residual=float(sol.residual),
+                   integrated=float(sol.integrated_residual),
                    converged=bool(sol.converged), pressure=float(jnp.mean(sol.pressure)),
                    const=largest_constant_mb(fwd.lower(gc)))
         if GRAD:
@@ -186,18 +187,19 @@ def equilibrium_table(grids, args):
 
     r64 = child(grids, True, "equilibrium", args.grad)
     r32 = None if args.no_f32 else child(grids, False, "equilibrium")
-    print("| grid | N | Newton steps | residual | converged | first [s] | warm [s] | grad / forward | grad first [s] "
-          "| largest constant [MB] | f32 residual | f32 pressure error |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| grid | N | Newton steps | residual | integrated residual | converged | first [s] | warm [s] | grad / forward "
+          "| grad first [s] | largest constant [MB] | f32 residual | f32 integrated | f32 pressure error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for i, r in enumerate(r64):
         nr, nt = r["grid"]
         g = f"{r['grad'] / r['warm']:.2f} | {r['grad_first']:.1f}" if "grad" in r else " | "
-        f32 = " | "
+        f32 = " |  | "
         if r32 is not None:
             s = r32[i]
-            f32 = (f"{s['residual']:.1e}{'' if s['converged'] else ' (not converged)'} | "
+            f32 = (f"{s['residual']:.1e}{'' if s['converged'] else ' (not converged)'} | {s['integrated']:.1e} | "
                    f"{abs(s['pressure'] - r['pressure']) / abs(r['pressure']):.1e}")
-        print(f"| {nr}x{nt} | {nr * nt} | {r['steps']} | {r['residual']:.1e} | {r['converged']} | {r['first']:.1f} | "
+        print(f"| {nr}x{nt} | {nr * nt} | {r['steps']} | {r['residual']:.1e} | {r['integrated']:.1e} | {r['converged']} | "
+              f"{r['first']:.1f} | "
               f"{r['warm']:.3f} | {g} | {r['const']:.2f} | {f32} |")
     if len(r64) >= 3:
         a, b = r64[1], r64[-1]

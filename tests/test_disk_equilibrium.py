@@ -51,6 +51,13 @@ def test_free_curved_disk_force_balance_and_residual_stress():
     tangent, normal, _, _ = sol.w.boundary_geometry()
     n = jnp.stack([normal.real, normal.imag], -1)
     assert float(jnp.max(jnp.abs(jnp.einsum("kab,kb->ka", sol.total_stress[0], n)))) < 1e-9
+    # the integration-preconditioned residual (issue 43): near eps at the root, and, on a solve
+    # stopped after 4 Newton steps, within 3x of the true relative error of w
+    assert float(sol.integrated_residual) < 1e-14
+    early = asj.equilibrium(GRID, g, density=density_field(GRID), bulk_modulus=B, max_steps=4, fallback=False,
+                            throw=False)
+    err = float(jnp.max(jnp.abs(early.w.values - sol.w.values)) / jnp.max(jnp.abs(sol.w.values)))
+    assert 1e-12 < err and err / 3 < float(early.integrated_residual) < 3 * err, (err, early.integrated_residual)
 
 
 @pytest.mark.slow  # long: runs in CI's slow phase (the map's spectral convergence stays in the default suite)

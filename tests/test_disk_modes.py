@@ -140,6 +140,8 @@ def test_newton_krylov_equilibrium_matches_the_dense_path(shape, max_mu):
     assert bool(ek.converged) and bool(ed.converged)
     assert float(jnp.max(jnp.abs(ek.w.values - ed.w.values))) < 1e-10
     assert float(jnp.max(jnp.abs(ek.stress - ed.stress))) < 1e-9
+    # the integration-preconditioned residual is near eps on both backends (issue 43)
+    assert max(float(ek.integrated_residual), float(ed.integrated_residual)) < 1e-13
 
 
 @pytest.mark.slow

@@ -259,6 +259,19 @@ def _diagnose(grid, data, static, w, lam):
     return F, scale, trunc, res_coll, bres
 
 
+def _integrated_residual(grid, P_args, args, y, free, flat):
+    """The residual of the integration-preconditioned equations ``P₀⁻¹ R(w, λ)``: the flat
+    Navier inverse `flat` applied to the whole collocation residual (interior, rim and gauge
+    rows), a displacement, over ``max|w|``. ``P₀⁻¹`` undoes the second derivatives, so the
+    roundoff floor of this residual stays near eps on every grid, where the collocated
+    `residual`'s grows like ``eps n_r⁴`` (docs/theory.md "The disk's residual floor")."""
+    P_fn, mask, wb, tfn, *cfn = P_args(args)
+    res, gauge, _, _ = _collocation_residual(grid, P_fn, y, (mask, wb, tfn, cfn[0] if cfn else None), free,
+                                             args[0].p0)
+    dw, _ = flat.apply(res, gauge)
+    return jnp.max(jnp.abs(dw)) / jnp.max(jnp.abs(y[0]))
+
+
 def _traced_bending_solve(grid, solvers_of, y0, data, max_steps, solvers, descend):
     """The "cond" mode of the core with a bending cable: every branch on stopped data, then one
     differentiable Newton solve from its end, so that the implicit adjoint is compiled once,
@@ -299,12 +312,14 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
     resolution_tol, tol_scale)``."""
     (B_eff, nbar), (rtol, max_steps, resolution_tol, tol_scale), dtype = stability, budget, mat.g.dtype
     mask, wb, follower, tparams, free, gamma = rim.mask, rim.wb, rim.follower, rim.tparams, rim.free, rim.gamma
-    descend, pre = rim.descend, None
-    if not solver.is_dense():
-        p_ref = lax.stop_gradient(mat.eos(nbar))
-        B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * mat.p0 / p_ref)
-        radius = None if gamma is None else lax.stop_gradient(jnp.mean(jnp.abs(grid.partial_theta(w0[:1])[0])))
-        pre = _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gamma, radius)
+    descend = rim.descend
+    p_ref = lax.stop_gradient(mat.eos(nbar))
+    B_ref = lax.stop_gradient(jnp.maximum(B_eff, 0.51 if free else 1e-3) * mat.p0 / p_ref)
+    radius = None if gamma is None else lax.stop_gradient(jnp.mean(jnp.abs(grid.partial_theta(w0[:1])[0])))
+    # the flat Navier inverse: the Krylov solves' preconditioner, and on every backend the
+    # integration preconditioning of the reported `integrated_residual`
+    flat = _preconditioner(grid, rim.cbar, free, B_ref, p_ref, dtype, gamma, radius)
+    pre = None if solver.is_dense() else flat
 
     def P_args(a):
         mat_, wb_, tp_, gam_ = a
@@ -359,6 +374,7 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
             y, ok_newton, steps, descent_steps = none
     w, lam = y
     F, scale, trunc, res_coll, bres = diagnose(w, lam)
+    res_int = _integrated_residual(grid, P_args, args, lax.stop_gradient(y), free, flat)
     J = det2(F)
     sigma, p, sig_tot, n_phys = mat.stresses(F)
     lam_rel = jnp.max(jnp.abs(lam)) / scale
@@ -367,7 +383,7 @@ def _disk_equilibrium_core(grid, mat, rim: _RimData, w0, solver, stability, budg
     wmap = DiskMap(grid, w[..., 0] + 1j * w[..., 1])
     out = DiskEquilibriumSolution(wmap, sigma, p, sig_tot, n_phys, res_coll, result, steps, descent_steps,
                                   jnp.maximum(spectral_tail(grid, wmap.values), lam_rel), resolution_tol, tol,
-                                  bres, lam, trunc)
+                                  bres, lam, trunc, integrated_residual=res_int)
     return out, ok, lam_rel, tol
 
 
