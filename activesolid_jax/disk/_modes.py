@@ -370,32 +370,50 @@ def _pairs(n_theta: int):
 
 @functools.lru_cache(maxsize=16)
 def _navier_pieces(n_r: int, n_theta: int):
-    """Constant pieces of the Navier pair blocks: for each representative ``m`` and its
-    partner ``m'``, the interior and boundary-row blocks as ``c0 + B c1`` (real, ``p0 = 1``).
+    """Constant pieces of the Navier pair blocks, as per-parity matrices and per-mode
+    coefficients (``O(n_r²)`` constants; the ``(K, n_r, n_r)`` blocks are assembled at run time).
 
-    Returns numpy arrays ``(K, n_r, n_r)`` for ``A_m``, ``B_m``, ``A_{m'}``, ``B_{m'}``: each
-    split into interior-shear, interior-bulk (coefficient of ``2B - 1``), boundary traction
-    shear-part and bulk-part (coefficient of ``B - ½``) rows.
-    """
+    With ``D̄_k = ½(D_p - k̃ R⁻¹)`` and ``D_k = ½(D_p + k̃ R⁻¹)`` (``p = k mod 2``), every block
+    of the interior rows is ``Σ_j c_j(k) M_j^{(p)}`` over the four matrices
+    ``M = (D_{1-p} D_p, D_{1-p} R⁻¹, R⁻¹ D_p, R⁻²)``:
+
+    - ``2∂∂̄U``: ``2 D_{k+1} D̄_k = ½[M1 - k̃ M2 + k̃₊ M3 - k̃₊ k̃ M4]``;
+    - ``(2B-1)∂̄∂U``: ``D̄_{k-1} D_k = ¼[M1 + k̃ M2 - k̃₋ M3 - k̃₋ k̃ M4]``;
+    - ``(2B-1)∂̄∂̄Ū``: ``D̄_{k-1} D̄_{k-2} = ¼[M1 - k̃₋₋ M2 - k̃₋ M3 + k̃₋ k̃₋₋ M4]``
+
+    (``k̃₊, k̃₋, k̃₋₋`` the signed wavenumbers of ``k+1, k-1, k-2``, zero at the Nyquist). The
+    traction rows are ``½(D_p[0] ∓ k̃ e_0 / r_0)``. Interior Nyquist rows pin the
+    checkerboard of ``w`` (identity, no bulk part).
+
+    Returns ``reps, parts`` and, for the representatives ``"m"`` and the partners ``"p"``, a
+    dict of numpy arrays: ``M`` ``(2, 4, n_r, n_r)``, the coefficients ``(K, 4)`` of the three
+    interior blocks, the parities ``(K,)``, the traction-row coefficients ``(K,)`` and the
+    Nyquist flags."""
     reps, parts = _pairs(n_theta)
+    Dp, rinv, kd, _ = _radial(n_r, n_theta)
+    M = np.stack([np.stack([Dp[1 - p] @ Dp[p], Dp[1 - p] * rinv[None, :], rinv[:, None] * Dp[p], np.diag(rinv**2)])
+                  for p in (0, 1)])
     out = {}
     for name, ks in (("m", reps), ("p", parts)):
-        dbar, dd = _wirtinger_blocks(n_r, n_theta, ks)
-        dbar_m1, _ = _wirtinger_blocks(n_r, n_theta, ks - 1)
-        dbar_m2, _ = _wirtinger_blocks(n_r, n_theta, ks - 2)
-        _, dd_p1 = _wirtinger_blocks(n_r, n_theta, ks + 1)
-        nyq = (ks % n_theta) == n_theta // 2
-        a_shear = 2.0 * dd_p1 @ dbar  # 2∂∂̄U
-        a_bulk = dbar_m1 @ dd  # (2B-1) ∂̄∂U
-        b_bulk = dbar_m1 @ dbar_m2  # (2B-1) ∂̄∂̄Ū
-        a_shear[nyq] = np.eye(n_r)  # interior Nyquist rows pin the checkerboard of w
-        a_bulk[nyq] = 0.0
-        b_bulk[nyq] = 0.0
+        k0, kp, km, kmm = (kd[(ks + s) % n_theta] for s in (0, 1, -1, -2))
+        one = np.ones_like(k0)
         out[name] = dict(
-            a_shear=a_shear, a_bulk=a_bulk, b_bulk=b_bulk,
-            ta_shear=dbar[:, 0, :], ta_bulk=dd[:, 0, :], tb_bulk=dbar_m2[:, 0, :],  # traction rows
-        )
-    return reps, parts, out
+            shear=0.5 * np.stack([one, -k0, kp, -kp * k0], 1),
+            bulk=0.25 * np.stack([one, k0, -km, -km * k0], 1),
+            bbulk=0.25 * np.stack([one, -kmm, -km, km * kmm], 1),
+            parity=ks % 2, k0=k0, kmm=kmm, nyq=(ks % n_theta) == n_theta // 2)
+    return reps, parts, M, Dp, rinv[0], out
+
+
+def _assemble(M, coef, parity, dtype):
+    """``Σ_j coef[k, j] M[parity[k], j]`` for every mode ``k`` (one product per parity, then a
+    static gather back to mode order)."""
+    parts, idx = [], []
+    for p in (0, 1):
+        ks = np.flatnonzero(parity == p)
+        parts.append(jnp.einsum("kj,jab->kab", jnp.asarray(coef[ks], dtype), jnp.asarray(M[p], dtype)))
+        idx.append(ks)
+    return jnp.concatenate(parts)[np.argsort(np.concatenate(idx))]
 
 
 def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype, cable=0.0, rim_response=None):
@@ -416,16 +434,25 @@ def navier_blocks(grid: DiskGrid, B, p0, clamp_weight: float, free: bool, dtype,
     circle (docs/theory.md "The bending cable"; away from the grid's shortest waves it is the
     line tension ``-K/2`` plus ``-½K m² (2-m)²`` on both coefficients, a stiffness ``K m⁴/2``)."""
     n_r, n = grid.n_r, grid.n_theta
-    reps, parts, pc = _navier_pieces(n_r, n)
+    reps, parts, Mb, Dp, rinv0, pc = _navier_pieces(n_r, n)
     K = reps.size
     Bm = B - 0.5
 
     def side(d):
-        A = p0 * (jnp.asarray(d["a_shear"], dtype) + (2 * B - 1) * jnp.asarray(d["a_bulk"], dtype))
-        Bb = p0 * (2 * B - 1) * jnp.asarray(d["b_bulk"], dtype)
-        ta = p0 * (jnp.asarray(d["ta_shear"], dtype) + Bm * jnp.asarray(d["ta_bulk"], dtype))
-        tb = p0 * Bm * jnp.asarray(d["tb_bulk"], dtype)
+        nyq = jnp.asarray(d["nyq"])[:, None, None]
+        eye = jnp.eye(n_r, dtype=dtype)
+        shear = jnp.where(nyq, eye, _assemble(Mb, d["shear"], d["parity"], dtype))
+        bulk = jnp.where(nyq, 0.0, _assemble(Mb, d["bulk"], d["parity"], dtype))
+        bbulk = jnp.where(nyq, 0.0, _assemble(Mb, d["bbulk"], d["parity"], dtype))
+        A = p0 * (shear + (2 * B - 1) * bulk)
+        Bb = p0 * (2 * B - 1) * bbulk
+        # traction rows: ½(D_p[0] - k̃ e0/r0) (shear), ½(D_p[0] + k̃ e0/r0) (bulk), ½(D_p[0] - k̃₋₋ e0/r0)
+        d0 = jnp.asarray(Dp[d["parity"]][:, 0, :], dtype)
         e0 = jnp.zeros((n_r,), dtype).at[0].set(1.0)
+        k0 = jnp.asarray(0.5 * d["k0"] * rinv0, dtype)[:, None]
+        kmm = jnp.asarray(0.5 * d["kmm"] * rinv0, dtype)[:, None]
+        ta = p0 * ((0.5 * d0 - k0 * e0) + Bm * (0.5 * d0 + k0 * e0))
+        tb = p0 * Bm * (0.5 * d0 - kmm * e0)
         A = A.at[:, 0, :].set(clamp_weight * p0 * e0 + (1 - clamp_weight) * ta)
         Bb = Bb.at[:, 0, :].set((1 - clamp_weight) * tb)
         return A, Bb
