@@ -260,11 +260,8 @@ def _diagnose(grid, data, static, w, lam):
 
 
 def _integrated_residual(grid, P_args, args, y, free, flat):
-    """The residual of the integration-preconditioned equations ``P₀⁻¹ R(w, λ)``: the flat
-    Navier inverse `flat` applied to the whole collocation residual (interior, rim and gauge
-    rows), a displacement, over ``max|w|``. ``P₀⁻¹`` undoes the second derivatives, so the
-    roundoff floor of this residual stays near eps on every grid, where the collocated
-    `residual`'s grows like ``eps n_r⁴`` (docs/theory.md "The disk's residual floor")."""
+    """``max|P₀⁻¹ R(w, λ)| / max|w|``: the flat Navier inverse `flat` on the whole collocation
+    residual, a floor near eps on every grid (docs/theory.md "The disk's residual floor")."""
     P_fn, mask, wb, tfn, *cfn = P_args(args)
     res, gauge, _, _ = _collocation_residual(grid, P_fn, y, (mask, wb, tfn, cfn[0] if cfn else None), free,
                                              args[0].p0)
