@@ -178,13 +178,20 @@ def _trial(evaluate, c, delta, model):
     return rho > 0, rho, trial
 
 
-def _undamped_decrease(A, g) -> float:
-    """The decrease ``½ gᵀ A⁺ g`` that the undamped Gauss–Newton step predicts (inf if not finite)."""
+def _stalled(A, g, phi, ftol) -> tuple[str, bool]:
+    """``(reason, converged)`` of a fit whose damping grew past 1e16 (no step decreases Φ):
+    converged if the gradient is below ``1e-6 max(Φ, 1)``, or if the undamped Gauss–Newton step
+    predicts a relative decrease ``½ gᵀ A⁺ g / Φ`` below `ftol` (Φ flat to its noise)."""
+    if np.max(np.abs(g)) <= 1e-6 * max(abs(phi), 1.0):
+        return "no decrease found (the damping grew without bound)", True
     try:
         pred = 0.5 * float(g @ np.linalg.lstsq(A, g, rcond=1e-12)[0])
     except np.linalg.LinAlgError:
-        return float("inf")
-    return pred if np.isfinite(pred) else float("inf")
+        pred = float("inf")
+    if np.isfinite(pred) and pred <= ftol * max(abs(phi), 1e-300):
+        return ("no decrease found, and the Gauss-Newton model predicts a relative decrease below "
+                f"ftol = {ftol:g}: the loss is flat to its evaluation noise"), True
+    return "no decrease found (the damping grew without bound)", False
 
 
 def _converged_step(losses, step_of, A, tols) -> str | None:
@@ -224,10 +231,7 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
     - Stops when the relative decrease of Φ over an accepted step is below `ftol`, the step
       is below ``xtol (|c| + xtol)``, or the scaled gradient is below `gtol`; after
       `max_iter` iterations (accepted or rejected) in this call otherwise. When no step
-      decreases Φ (the damping grew past 1e16), the fit has converged if the gradient is
-      below ``1e-6 max(Φ, 1)`` or the undamped Gauss–Newton step predicts a relative
-      decrease below `ftol`: Φ is then flat to its evaluation noise (an adaptive ODE
-      solve's, for instance), so no step can show a decrease.
+      decreases Φ, it has converged if Φ is flat to its evaluation noise (:func:`_stalled`).
     - `max_step`: a trust radius, the largest Euclidean norm of a step (a longer one is
       shortened to it): a model whose cost grows with the step (an integration through a
       huge deformation) is never tried far from the current point. None: no bound.
@@ -278,12 +282,7 @@ def levenberg_marquardt(residual_and_jacobian: Callable, params0, *, prior: Call
                     reason, converged = stop, True
                     break
             elif st.lam > 1e16:
-                reason = "no decrease found (the damping grew without bound)"
-                converged = bool(np.max(np.abs(g)) <= 1e-6 * max(abs(phi), 1.0))
-                if not converged and _undamped_decrease(A, g) <= ftol * max(abs(phi), 1e-300):
-                    reason = ("no decrease found, and the Gauss-Newton model predicts a relative decrease "
-                              f"below ftol = {ftol:g}: the loss is flat to its evaluation noise")
-                    converged = True
+                reason, converged = _stalled(A, g, phi, ftol)
                 break
     except KeyboardInterrupt:
         reason, interrupted = f"interrupted at iteration {st.iteration} (the best iterate so far)", True
