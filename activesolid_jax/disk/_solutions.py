@@ -33,9 +33,9 @@ class DiskEquilibriumSolution(EquilibriumSolution):
     - `integrated_residual`: the residual of the integration-preconditioned equations: the
       flat Navier inverse ``P₀⁻¹`` (the linearised collocation operator of a flat, uniform
       disk, inverted exactly per Fourier pair) applied to the whole collocation residual, a
-      displacement, over ``max|w|``. It is the correction to ``w`` that the residual still
-      asks for, to first order. Its roundoff floor stays near eps on every grid (1e-15 to
-      1e-14 from 32×64 to 256×512), where `residual`'s grows like ``eps n_r⁴`` (2e-10 to
+      displacement, over ``max|w|``: an estimate of the relative correction to ``w`` that the
+      residual still asks for (it tracked the true error within 1.3× on stopped solves). Its roundoff floor stays near eps on every grid (1e-15 to
+      4e-15 from 32×64 to 256×512), where `residual`'s grows like ``eps n_r⁴`` (2e-10 to
       9e-7); docs/theory.md "The disk's residual floor";
     - `diagnosis`: a :class:`RimDiagnosis` of the rim and the interior (what limits the
       resolution; docs/theory.md "The free rim"), computed when a converged solve is not
