@@ -223,7 +223,7 @@ def test_a_failed_solve_whose_rim_crosses_itself_is_diagnosed_and_the_error_says
     diagnosis (converged=False) and the eager error names the cause instead of "raise
     `max_steps`"."""
     grid = asj.DiskGrid(16, 32)
-    g = plane_wave_disk_metric(grid, 3, 0.85, 0.1)
+    g = plane_wave_disk_metric(grid, 4, 0.85, 0.1)  # seed 3 no longer crosses (session 29)
     e = asj.equilibrium(grid, g, bulk_modulus=2.0, throw=False)
     d = e.diagnosis
     assert not bool(e.converged) and d is not None and not d.converged
