@@ -1,5 +1,7 @@
 """Manufactured solutions shared by the tests."""
 
+import re
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -352,5 +354,7 @@ def largest_constant_bytes(lowered) -> int:
         for op in walk(top):
             if op.operation.name == "stablehlo.constant":
                 t = op.result.type
-                big = max(big, int(np.prod(t.shape)) * t.element_type.width // 8 if t.shape else 0)
+                elt = str(t.element_type)  # "f64", "complex<f32>", "i1", …
+                bits = int(re.findall(r"\d+", elt)[-1]) * (2 if elt.startswith("complex") else 1)
+                big = max(big, int(np.prod(t.shape)) * max(bits // 8, 1) if t.shape else 0)
     return big
