@@ -36,6 +36,7 @@ import numpy as np
 sys.path.insert(0, TESTS)
 import activesolid_jax as asj
 from test_disk_beltrami import _manufactured
+from helpers import largest_constant_bytes
 warnings.simplefilter("ignore")
 
 
@@ -49,26 +50,7 @@ def best(f, k=3):
 
 
 def largest_constant_mb(lowered):
-    big = 0
-    for op in lowered.compiler_ir("stablehlo").body.operations:
-        for region_op in _walk(op):
-            if region_op.operation.name == "stablehlo.constant":
-                t = region_op.result.type
-                try:
-                    n = int(np.prod(t.shape)) if t.shape else 1
-                    width = t.element_type.width if hasattr(t.element_type, "width") else 128
-                except Exception:
-                    continue
-                big = max(big, n * width // 8)
-    return big / 1e6
-
-
-def _walk(op):
-    yield op
-    for region in op.operation.regions:
-        for block in region.blocks:
-            for inner in block.operations:
-                yield from _walk(inner)
+    return largest_constant_bytes(lowered) / 1e6
 
 
 def equilibrium_rows():
