@@ -30,7 +30,6 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import activesolid_jax as asj  # noqa: E402
 from activesolid_jax import cells  # noqa: E402
 from activesolid_jax.disk import DiskGrid  # noqa: E402
-from bench_cells_disk import rigid_align  # noqa: E402
 
 ap = argparse.ArgumentParser()
 ap.add_argument("cells")

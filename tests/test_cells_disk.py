@@ -127,8 +127,8 @@ def test_disk_cells_converge_to_the_continuum(rim, least_order):
 
 @pytest.mark.slow  # ~30 s (the implicit adjoint through the Newton root)
 def test_disk_equilibrium_gradient_matches_finite_differences(grid):
-    """d(energy + Σ centroid·v)/d(tension scale) by the implicit adjoint, against central
-    differences, on a free and a clamped rim."""
+    """d(Σ centroid·v)/d(tension scale) by the implicit adjoint, against central
+    differences, on a free and a clamped rim, and d/dK of a free rim's bending stiffness."""
     tis = cells.Tissue.from_metric(grid, _metric, n_cells=30)
     til = tis.tiling
     eq0 = cells.equilibrium(tis, bulk_modulus=2.0, rim="clamped")
@@ -147,6 +147,17 @@ def test_disk_equilibrium_gradient_matches_finite_differences(grid):
         fd = (loss(h) - loss(-h)) / (2 * h)
         ad = jax.grad(loss)(0.0)
         np.testing.assert_allclose(float(ad), float(fd), rtol=1e-5, atol=1e-8)
+
+    def loss_k(s):  # in the free rim's bending stiffness K (one value per rim vertex)
+        K = 0.1 * (1 + s * jnp.linspace(0.5, 1.5, til.n_rim))
+        eq = cells.disk_cell_equilibrium(til, tis.tensions, n0=tis.n0, initial=r0, rim="free", bending=K,
+                                         bulk_modulus=2.0, force_tol=1e-8, throw=False)
+        c = cells.cell_centroids(til, eq.vertices, eq.box)
+        return jnp.sum((c - jnp.mean(c, axis=0)) * v)
+
+    h = 1e-5
+    np.testing.assert_allclose(float(jax.grad(loss_k)(0.0)), float((loss_k(h) - loss_k(-h)) / (2 * h)),
+                               rtol=1e-5, atol=1e-8)
 
 
 def test_disk_cells_bad_input(grid, tissue):
@@ -210,3 +221,76 @@ def test_disk_cells_run_through_t1s_and_follow_the_continuum(tmp_path, rim, boun
     assert isinstance(back.tiling, cells.DiskTiling) and back.t1_events == tr.t1_events
     np.testing.assert_array_equal(back.vertices, tr.vertices)
     np.testing.assert_array_equal(np.asarray(back.tiling.cell_vertices), np.asarray(tr.tiling.cell_vertices))
+
+
+def test_the_rim_bending_energy_of_a_regular_polygon_converges_at_second_order():
+    """The cells' rim bending energy (rim_bending_energy) of a regular B-gon of radius R is the
+    continuum cable's ∮ ½Kκ² ds = πK/R up to O(B⁻²) (the leading term (5/6)(π/B)²), and its
+    gradient is the central difference."""
+    from activesolid_jax.cells._disk import rim_bending_energy
+
+    K, R = 0.3, 0.7
+    errs = []
+    for B in (16, 32, 64, 128):
+        th = 2 * np.pi * np.arange(B) / B
+        rim = jnp.asarray(R * np.stack([np.cos(th), np.sin(th)], -1))
+        e = float(rim_bending_energy(rim, jnp.full(B, K))) / (np.pi * K / R) - 1
+        np.testing.assert_allclose(e, (5 / 6) * (np.pi / B) ** 2, rtol=0.05)
+        errs.append(e)
+    assert all(np.log2(a / b) > 1.95 for a, b in zip(errs, errs[1:])), errs
+    rng = np.random.default_rng(0)
+    rim = rim + 0.002 * rng.standard_normal(rim.shape)
+    Kv = jnp.asarray(rng.uniform(0.1, 0.5, 128))
+    d = jnp.asarray(rng.standard_normal(rim.shape))
+    h = 1e-6
+    fd = (rim_bending_energy(rim + h * d, Kv) - rim_bending_energy(rim - h * d, Kv)) / (2 * h)
+    ad = jnp.sum(jax.grad(rim_bending_energy)(rim, Kv) * d)
+    np.testing.assert_allclose(float(ad), float(fd), rtol=1e-6)
+
+
+def _rim_area(z):
+    return 0.5 * float(np.sum(z.real * np.roll(z.imag, -1) - np.roll(z.real, -1) * z.imag))
+
+
+def _bending_areas(tissue, K, start):
+    eq = cells.equilibrium(tissue, bulk_modulus=2.0, rim=asj.Free(bending=K), start=start)
+    assert bool(eq.converged)
+    rv = np.asarray(eq.cells.vertices)[eq.tiling.n_triangles:]
+    cont = None if eq.continuum is None else _rim_area(np.asarray(eq.continuum.w.boundary_curve(512)))
+    return _rim_area(rv[:, 0] + 1j * rv[:, 1]), cont
+
+
+def test_a_bending_rim_on_the_cells(tissue):
+    """``cells.equilibrium(rim=asj.Free(bending=K))`` puts the discrete ∮ ½Kκ² ds on the rim
+    vertices: a bending cable lowers a convex rim's effective line tension (Γ - K/(2R²) on a
+    circle), so the tissue grows (measured at 60 cells, K = 0.3: +10.2%); ``asj.Free()`` is the
+    plain free rim; bad rim data name the argument before any solve."""
+    bare = _bending_areas(tissue, 0.0, "reference")[0]
+    np.testing.assert_allclose(bare, _rim_area(np.asarray(
+        (lambda r: r[:, 0] + 1j * r[:, 1])(np.asarray(cells.equilibrium(tissue, bulk_modulus=2.0, rim="free",
+                                                                         start="reference").cells.vertices)
+                                          [tissue.tiling.n_triangles:]))), rtol=1e-12)
+    grow = _bending_areas(tissue, 0.3, "reference")[0] / bare - 1
+    assert 0.05 < grow < 0.2, grow
+    for rim, match in [(asj.Free(bending=-1.0), "`rim.bending` must be finite and ≥ 0"),
+                       (asj.Free(line_tension=-0.1), "`rim.line_tension` must be finite and > 0"),
+                       (asj.Free(bending=jnp.ones(5)), "`rim.bending` must be a number, one value per rim node"),
+                       (asj.Traction(jnp.zeros(24, complex)), "Traction has no cell counterpart")]:
+        with pytest.raises(ValueError, match=match):
+            cells.equilibrium(tissue, bulk_modulus=2.0, rim=rim)
+    with pytest.raises(ValueError, match="a rim condition carries its own"):
+        cells.equilibrium(tissue, bulk_modulus=2.0, rim=asj.Clamped(jnp.exp(1j * tissue.grid.theta)),
+                          rim_position=jnp.exp(1j * tissue.grid.theta))
+    with pytest.raises(TypeError, match="`rim` must be 'free', 'clamped' or a rim condition"):
+        cells.equilibrium(tissue, bulk_modulus=2.0, rim=3.0)
+
+
+@pytest.mark.slow  # ~60 s: the continuum with and without bending (two compiles)
+def test_a_bending_rim_on_the_cells_matches_the_continuums(tissue):
+    """The same bending cable on the cells' rim and on the continuum's (the matching solve
+    ``Free(line_tension=Γ_cells, bending=K)``) enlarges the tissue alike. Measured at 60 cells,
+    K = 0.3: the enclosed area grows by 10.2% (cells) and 10.8% (continuum)."""
+    (c0, w0), (c1, w1) = _bending_areas(tissue, 0.0, "continuum"), _bending_areas(tissue, 0.3, "continuum")
+    grow_cells, grow_cont = c1 / c0 - 1, w1 / w0 - 1
+    assert grow_cells > 0.05 and grow_cont > 0.05, (grow_cells, grow_cont)
+    np.testing.assert_allclose(grow_cells, grow_cont, rtol=0.1)

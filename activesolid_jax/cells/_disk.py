@@ -337,12 +337,29 @@ def _chebyshev_coarse(labels_v, degree: int, dtype):
 _COARSE_DEGREE = 6
 
 
+def rim_bending_energy(rim, bending) -> Float[Array, ""]:
+    """The bending energy of the rim polygon `rim` ``(B, 2)`` (the rim vertices, counter-clockwise;
+    rim edge k joins vertices k-1 and k), the discrete ``∮ ½ K κ² ds`` of the continuum's cable
+    (docs/theory.md "The bending cable"), with `bending` ``K`` ``(B,)`` at the vertices:
+    ``Σ_k ½ K_k (κb_k)² / ℓ̄_k``, where ``κb_k = 2 tan(φ_k/2)`` for the turning angle ``φ_k``
+    at vertex k and ``ℓ̄_k`` is the mean length of its two edges (the discrete elastic rods of
+    Bergou et al. 2008). It converges to the continuum's at second order in the edge length on
+    a smooth rim (a regular B-gon of radius R: ``πK/R (1 + O(B⁻²))``) and grows without bound
+    as a vertex folds back (``φ → π``)."""
+    a = rim - jnp.roll(rim, 1, axis=0)  # edge k: vertex k-1 -> k
+    b = jnp.roll(a, -1, axis=0)  # edge k+1: vertex k -> k+1
+    la, lb = jnp.linalg.norm(a, axis=-1), jnp.linalg.norm(b, axis=-1)
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    kb = 2 * cross / (la * lb + jnp.sum(a * b, axis=-1))
+    return jnp.sum(bending * kb ** 2 / (la + lb))
+
+
 @eqx.filter_jit
 def _solve_disk(tiling, energy_of, r0, movable, budget, use_pre):
     """The compiled core of :func:`disk_cell_equilibrium`: the unknowns are the `movable`
     vertices (all of them on a free rim, with a translation and a rotation pinned);
     `energy_of` ``(tensions, eos, n0, edge_core)``, `budget` ``(force_tol, max_steps)``."""
-    (tensions, eos, n0, edge_core), (force_tol, max_steps) = energy_of, budget
+    (tensions, eos, n0, edge_core, bending), (force_tol, max_steps) = energy_of, budget
     from ._mechanics import _minimise, cell_pressure_energy, energy, interface_vectors, _corners
     from ._precondition import _CoarseSpace, two_level_preconditioner, vertex_diagonal_blocks
 
@@ -355,9 +372,12 @@ def _solve_disk(tiling, energy_of, r0, movable, budget, use_pre):
     def place(y):
         return y if free else r0.at[movable].set(y)
 
+    T = tiling.n_triangles
+
     def bare(y, args):
-        tau, e = args
-        return energy(tiling, place(y), eye, tau, e, n0, edge_core)
+        r = place(y)
+        E = energy(tiling, r, eye, args[0], args[1], n0, edge_core)
+        return E if bending is None else E + rim_bending_energy(r[T:], args[2])
 
     def objective(y, args):
         if not free:
@@ -373,35 +393,38 @@ def _solve_disk(tiling, energy_of, r0, movable, budget, use_pre):
             lab = tiling.vertex_labels().astype(r0.dtype)[movable]
             space = _CoarseSpace(_chebyshev_coarse(lab, _COARSE_DEGREE, r0.dtype), False)
             r = place(yq)
-            tau_s, eos_s = sargs
+            tau_s, eos_s = sargs[:2]
             partner, B = vertex_diagonal_blocks(tiling, interface_vectors(tiling, r, eye), _corners(tiling, r, eye),
                                                 tau_s, lambda A: cell_pressure_energy(A, eos_s, n0), n0, edge_core,
                                                 pair_below=0.0)
             del partner
             return two_level_preconditioner(hvp, yq, space, blocks=(jnp.arange(movable.shape[0]), B[movable]))
 
-    args = (tensions, eos)
+    args = (tensions, eos) if bending is None else (tensions, eos, bending)
     y, force, take, qsteps, nsteps = _minimise(objective, r0[movable], args, tens_scale, max_steps, make_pre, bare)
     r = place(y)
-    E = energy(tiling, r, eye, tensions, eos, n0, edge_core)
+    E = bare(y, args)
     return r, E, force, take & (force <= force_tol), qsteps, nsteps
 
 
 def disk_cell_equilibrium(tiling: DiskTiling, tensions, material=None, *, n0: float, initial, rim: str = "free",
                           force_tol: float | None = None, max_steps: int = 20000, descent_steps: int = 20,
                           preconditioner: bool | None = None, edge_core: float = 0.0, throw: bool = True,
-                          **keywords):
+                          bending=None, **keywords):
     """Vertex positions minimising the ATN energy of a disk tiling (module docs).
 
     **Arguments:** `tiling`, `tensions` ``(E,)`` positive (the rim edges' last); `n0` the
     reference cell density; `initial` ``(V, 2)`` the starting vertices (on a clamped rim the
-    rim vertices stay where `initial` puts them); `rim` ``"free"`` or ``"clamped"``; the
+    rim vertices stay where `initial` puts them); `rim` ``"free"`` or ``"clamped"``;
+    `bending` ``(B,)`` (or None) a free rim's bending stiffness ``K ≥ 0`` at the rim vertices
+    (:func:`rim_bending_energy`, units ``p0 × length³``); the
     `material` (or its keyword shorthand) as in :func:`periodic_equilibrium`; `preconditioner`: the two-level
     one (polynomials of degree 6 in the labels and the vertex blocks), default from 1500
     vertices on. The solver stages, the retry after `descent_steps` and the implicit gradients
     are those of :func:`periodic_equilibrium`. Returns a :class:`CellEquilibrium` whose `box`
     is the identity (no periods)."""
     from .._errors import ConvergenceError
+    from .._core.validate import is_concrete
     from ._mechanics import (CellEquilibrium, _checked_inputs, _known_true, cell_eos, check_unfolded_start,
                              default_force_tol)
 
@@ -418,7 +441,14 @@ def disk_cell_equilibrium(tiling: DiskTiling, tensions, material=None, *, n0: fl
     movable = jnp.arange(V if rim == "free" else T, dtype=jnp.int32)
     use_pre = (V >= 1500) if preconditioner is None else bool(preconditioner)
     n0 = jnp.asarray(n0, r0.dtype)
-    energy_of = (tensions, eos, n0, float(edge_core))
+    if bending is not None:
+        if rim != "free":
+            raise ValueError("disk_cell_equilibrium: `bending` applies to a free rim (rim='free')")
+        bending = jnp.broadcast_to(jnp.asarray(bending, r0.dtype), (tiling.n_rim,))
+        if is_concrete(bending) and not bool(jnp.all(jnp.isfinite(bending) & (bending >= 0))):
+            raise ValueError(f"disk_cell_equilibrium: `bending` must be finite and ≥ 0 (a rim's bending stiffness), "
+                             f"got min {float(jnp.min(bending)):g}")
+    energy_of = (tensions, eos, n0, float(edge_core), bending)
     r, E, force, ok, qsteps, nsteps = _solve_disk(tiling, energy_of, r0, movable,
                                                   (float(force_tol), max(1, min(int(descent_steps), int(max_steps)))),
                                                   use_pre)

@@ -5,6 +5,7 @@ continuum rim condition that matches it (docs/theory.md §4, "Cells and continuu
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -35,6 +36,38 @@ def rim_line_tension(tissue) -> np.ndarray:
     mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))  # rim edge k joins rim vertices k-1, k
     o = np.argsort(mid)
     return np.interp(np.asarray(tissue.grid.theta), mid[o], tau[o], period=2 * np.pi)
+
+
+class CellRim(NamedTuple):
+    """A disk tissue's rim, resolved (:meth:`DiskCells.resolve_rim`): `kind` ``"free"`` or
+    ``"clamped"``, the clamped `position` (or None), the free rim's `bending` stiffness at the
+    rim vertices ``(B,)`` and at the grid's rim nodes (for the continuum), or None."""
+
+    kind: str
+    position: object = None
+    bending: object = None
+    bending_grid: object = None
+
+
+def _at_angles(caller, name, value, theta, grid, positive=False):
+    """A rim datum (a number, one value per rim node of the grid ``(n_theta,)``, or a callable of
+    θ) at the angles `theta`, checked finite and ≥ 0 (> 0 with `positive`)."""
+    if callable(value):
+        v = jnp.asarray(value(jnp.asarray(theta)))
+    else:
+        v = jnp.asarray(value)
+        if v.ndim == 1:
+            if v.shape != (grid.n_theta,):
+                raise ValueError(f"{caller}: `rim.{name}` must be a number, one value per rim node of the grid "
+                                 f"({grid.n_theta},) or a callable of θ, got shape {v.shape}")
+            v = jnp.interp(jnp.asarray(theta), grid.theta, v, period=2 * np.pi)
+    v = jnp.broadcast_to(v, np.shape(theta)).astype(jnp.result_type(float))
+    if is_concrete(v):
+        bad = ~np.isfinite(np.asarray(v)) | (np.asarray(v) <= 0 if positive else np.asarray(v) < 0)
+        if np.any(bad):
+            raise ValueError(f"{caller}: `rim.{name}` must be finite and {'> 0' if positive else '≥ 0'}, got "
+                             f"{np.asarray(v)[bad][0]:g}")
+    return v
 
 
 def _image_area(tissue):
@@ -69,10 +102,54 @@ class DiskCells(AbstractCellModel):
         return disk_tensions_from_metric(tiling, metric_at, p0, rim_tension)
 
     def check_rim(self, caller, rim, rim_position):
+        if isinstance(rim, CellRim):
+            return
+        if not isinstance(rim, str):
+            if not hasattr(type(rim), "clamps"):
+                raise TypeError(f"{caller}: `rim` must be 'free', 'clamped' or a rim condition (asj.Free, "
+                                f"asj.Clamped), got {type(rim).__name__}")
+            if rim_position is not None:
+                raise ValueError(f"{caller}: `rim_position` applies to rim='clamped'; a rim condition carries its own "
+                                 "(asj.Clamped(position))")
+            return
         if rim not in ("free", "clamped"):
             raise ValueError(f"{caller}: `rim` must be 'free' or 'clamped', got {rim!r}")
         if rim_position is not None and rim != "clamped":
             raise ValueError(f"{caller}: `rim_position` applies to rim='clamped'")
+
+    def prepare_rim(self, caller, tissue, rim, rim_position):
+        return self.resolve_rim(caller, tissue, rim, rim_position)[1]
+
+    def resolve_rim(self, caller, tissue, rim, rim_position, tensions=True):
+        """``(CellRim, tissue)``: `rim` ``"free"``, ``"clamped"`` or a condition of the rim family
+        read by its capabilities (a held rim, ``Clamped(position)``, or a free one,
+        ``Free(line_tension, bending)``; docs/theory.md "Cells on the disk"). A free rim's
+        positive `line_tension` ``Γ`` becomes the rim edges' tension (at their midpoints' angles;
+        0, the default, keeps the tissue's own), and its `bending` ``K`` the rim vertices'
+        bending stiffness (:func:`rim_bending_energy`)."""
+        self.check_rim(caller, rim, rim_position)
+        if isinstance(rim, CellRim):
+            return rim, tissue
+        if isinstance(rim, str):
+            return CellRim(rim, rim_position), tissue
+        if rim.clamps and rim.energy == "clamped":
+            return CellRim("clamped", rim.position), tissue
+        if rim.clamps or rim.loaded:
+            raise ValueError(f"{caller}: the rim condition {type(rim).__name__} has no cell counterpart (a free rim, "
+                             "asj.Free(line_tension, bending), or a clamped one, asj.Clamped(position))")
+        til, grid = tissue.tiling, tissue.grid
+        gam = rim.line_tension
+        if tensions and not (is_concrete(gam) and np.all(np.asarray(gam) == 0)):
+            th = np.asarray(til.rim_theta)
+            mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))
+            tau = np.asarray(_at_angles(caller, "line_tension", gam, mid, grid, positive=True))
+            tissue = dataclasses.replace(tissue, rim_tension=tau).with_metric(tissue.metric)
+        K = rim.bending
+        if is_concrete(K) and not callable(K) and np.all(np.asarray(K) == 0):
+            return CellRim("free"), tissue
+        Kv = _at_angles(caller, "bending", K, np.asarray(til.rim_theta), grid)
+        Kg = _at_angles(caller, "bending", K, np.asarray(grid.theta), grid) if jnp.ndim(K) or callable(K) else K
+        return CellRim("free", None, Kv, Kg), tissue
 
     def default_edge_core(self, t1, statics):
         return _DISK_EDGE_CORE
@@ -83,7 +160,8 @@ class DiskCells(AbstractCellModel):
         from .._core.statics import equilibrium as continuum_equilibrium
         from ._tissue import _NEAR_START_DESCENT, TissueEquilibrium
 
-        self.check_rim("cells.equilibrium", rim, rim_position)
+        cell_rim, tissue = self.resolve_rim("cells.equilibrium", tissue, rim, rim_position)
+        rim, rim_position = cell_rim.kind, cell_rim.position
         grid, til = tissue.grid, tissue.tiling
         if rim == "clamped":
             pos = _reference_rim(tissue) if rim_position is None else rim_position
@@ -95,7 +173,8 @@ class DiskCells(AbstractCellModel):
                                  f"node ({grid.n_theta},), got shape {pos.shape}")
             boundary = _disk_domain.Clamped(position=pos)
         else:
-            boundary = _disk_domain.Free(line_tension=jnp.asarray(rim_line_tension(tissue)))
+            boundary = _disk_domain.Free(line_tension=jnp.asarray(rim_line_tension(tissue)),
+                                         bending=0.0 if cell_rim.bending is None else cell_rim.bending_grid)
         vl = til.vertex_labels()
         cont = None
         if start == "continuum" or rim == "clamped":
@@ -111,7 +190,7 @@ class DiskCells(AbstractCellModel):
         r0 = jnp.stack([jnp.real(z), jnp.imag(z)], -1)
 
         def solve(tis_, init, steps):
-            return self.relax(tis_, (init, None), material, rim=rim, force_tol=force_tol,
+            return self.relax(tis_, (init, None), material, rim=cell_rim, force_tol=force_tol,
                               max_steps=steps, descent_steps=_NEAR_START_DESCENT, edge_core=edge_core)
 
         tis, events = tissue, []
@@ -147,8 +226,9 @@ class DiskCells(AbstractCellModel):
 
     def relax(self, tissue, initial, material, *, rim, force_tol, max_steps, descent_steps, edge_core):
         # on a clamped rim the rim vertices stay where `initial` puts them
+        cell_rim = self.resolve_rim("cells.simulate", tissue, rim, None, tensions=False)[0]
         return disk_cell_equilibrium(tissue.tiling, tissue.tensions, material, n0=tissue.n0, initial=initial[0],
-                                     rim=rim, force_tol=force_tol,
+                                     rim=cell_rim.kind, bending=cell_rim.bending, force_tol=force_tol,
                                      max_steps=max_steps, descent_steps=descent_steps, edge_core=edge_core,
                                      throw=False)
 
@@ -190,14 +270,13 @@ class DiskCells(AbstractCellModel):
             return {"rim": "free"}, None
         if b.clamps and b.energy == "clamped":  # a fully held rim
             return {"rim": "clamped", "rim_position": b.position}, None
-        if not b.clamps and not b.loaded:  # a free rim
-            if not (is_concrete(b.bending) and np.all(np.asarray(b.bending) == 0)):
-                raise ValueError("cells: the run's rim carries a bending cable (`bending`), which the cells' rim has "
-                                 "not yet; give the cells a line tension alone")
+        if not b.clamps and not b.loaded:  # a free rim, with its bending cable
             gam = np.asarray(b.line_tension, float)
+            rim = "free" if is_concrete(b.bending) and np.all(np.asarray(b.bending) == 0) else \
+                type(b)(line_tension=0.0, bending=b.bending)
             if gam.ndim == 0 and float(gam) > 0:
-                return {"rim": "free"}, float(gam)
-            return {"rim": "free"}, None
+                return {"rim": rim}, float(gam)
+            return {"rim": rim}, None
         raise ValueError(f"cells: the run's rim condition {b!r} has no cell counterpart (a free rim with a constant "
                          "cable, or a clamped rim)")
 

@@ -53,10 +53,20 @@ class AbstractCellModel(abc.ABC):
 
     def check_rim(self, caller: str, rim: str, rim_position) -> None:
         """Refuse a rim condition this tissue cannot carry (by default: any but a free rim)."""
+        if not isinstance(rim, str):
+            raise ValueError(f"{caller}: `rim` applies to a tissue with a rim (on a DiskGrid)")
         if rim not in ("free", "clamped"):
             raise ValueError(f"{caller}: `rim` must be 'free' or 'clamped', got {rim!r}")
         if rim != "free" or rim_position is not None:
             raise ValueError(f"{caller}: `rim` and `rim_position` apply to a tissue with a rim (on a DiskGrid)")
+
+    def prepare_rim(self, caller: str, tissue, rim, rim_position):
+        """`tissue` ready for a run with `rim` (checked; on the disk a free rim's line tension
+        becomes the rim edges' tension)."""
+        if not isinstance(rim, str):
+            raise ValueError(f"{caller}: `rim` applies to a tissue with a rim (on a DiskGrid)")
+        self.check_rim(caller, rim, rim_position)
+        return tissue
 
     @abc.abstractmethod
     def default_edge_core(self, t1: bool, statics: bool) -> float:

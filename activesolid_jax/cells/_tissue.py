@@ -359,7 +359,7 @@ def simulate(tissue: Tissue, metric: Callable, times, material: Material | None 
     interfaces between two non-rim vertices flip. The saved `boxes` are the identity."""
     _check_tissue("cells.simulate", tissue)
     model = cell_model_of_tiling(tissue.tiling)
-    model.check_rim("cells.simulate", rim, rim_position)
+    tissue = model.prepare_rim("cells.simulate", tissue, rim, rim_position)
     times = _checked_times(times, metric, t1_threshold)
     run = _CellRun(model, _tissue_material(tissue, material, keywords, "cells.simulate"), (rim, rim_position),
                    (force_tol, max_steps, model.default_edge_core(t1, False) if edge_core is None else float(edge_core)),
