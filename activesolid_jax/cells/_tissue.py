@@ -241,6 +241,9 @@ def equilibrium(tissue: Tissue, material: Material | None = None, *, box=None, s
       the grid, ``(n_theta,)``, or a callable of the Lagrangian angle θ; default the rim of
       the isothermal reference scaled to the reference area ``π``), and the continuum solve
       has ``Clamped(rim_position)``.
+    - a condition of the rim family: ``asj.Free(line_tension=Γ, bending=K)`` (a positive Γ is
+      the rim edges' tension; K a bending cable on the rim vertices, docs/theory.md "Cells on
+      the disk") or ``asj.Clamped(position)``.
     """
     _check_tissue("cells.equilibrium", tissue)
     material = _tissue_material(tissue, material, keywords, "cells.equilibrium")
