@@ -9,7 +9,8 @@ The metric has a conformal factor and a shear that vary across the disk (curvatu
 density gradient): ``λ = exp(0.2 x + 0.1 sin 2y)``, ``μ = 0.15 e^{iy/2}``; ``B = 2``. The
 error is the largest distance between a cell's centroid and the continuum ``w(ξ_i)``, over
 the tissue's diameter (free rim: after the least-squares rigid alignment, since the two fix
-the rigid motions differently).
+the rigid motions differently). The smooth part of the error is its fit by polynomials of
+degree 6 in the labels (:func:`smooth_part`), the part that a continuum describes.
 """
 
 import argparse
@@ -75,23 +76,34 @@ def main():
             outline = np.asarray(cont.w.boundary_curve(512))
             diam = np.max(np.abs(outline[:, None] - outline[None, :]))
             err = np.linalg.norm(c - w, axis=1)
+            sm = np.linalg.norm(smooth_part(lab, c - w), axis=1)
             rows.append((tis.n_cells, err.max() / diam, np.sqrt(np.mean(err ** 2)) / diam, t_total, t_cont,
-                         eq.cells.steps, float(eq.cells.force), t_build, float(cont.resolution)))
+                         eq.cells.steps, float(eq.cells.force), t_build, float(cont.resolution),
+                         sm.max() / diam, np.sqrt(np.mean(sm ** 2)) / diam))
             print(f"{rim}: {tis.n_cells} cells: max error {err.max() / diam:.3e} of the diameter, rms "
-                  f"{np.sqrt(np.mean(err ** 2)) / diam:.3e}; cells.equilibrium {t_total:.1f} s (first call, with "
+                  f"{np.sqrt(np.mean(err ** 2)) / diam:.3e} (smooth part: max {sm.max() / diam:.3e}, rms "
+                  f"{np.sqrt(np.mean(sm ** 2)) / diam:.3e}); cells.equilibrium {t_total:.1f} s (first call, with "
                   f"its continuum solve), warm continuum {t_cont:.2f} s, steps {tuple(int(s) for s in eq.cells.steps)}"
                   f", force {float(eq.cells.force):.1e}, {len(eq.t1_events)} T1s; tiling {t_build:.1f} s; continuum resolution "
                   f"{float(cont.resolution):.1e}", flush=True)
-        print(f"\n{rim} rim: | cells | max error / diameter | order | rms / diameter | order | "
-              "cells.equilibrium [s] | ÷ warm continuum |")
+        print(f"\n{rim} rim: | cells | max error / diameter | order | rms / diameter | order | smooth part: max "
+              "| order | rms | order | cells.equilibrium [s] | ÷ warm continuum |")
         for k, r in enumerate(rows):
-            om = orr = ""
+            o = [""] * 4
             if k:
                 h = 0.5 * np.log(rows[k - 1][0] / r[0])  # log of the spacing ratio
-                om = f"{np.log(r[1] / rows[k - 1][1]) / h:.2f}"
-                orr = f"{np.log(r[2] / rows[k - 1][2]) / h:.2f}"
-            print(f"| {r[0]} | {r[1]:.3e} | {om} | {r[2]:.3e} | {orr} | {r[3]:.1f} | {r[3] / r[4]:.0f}× |")
+                o = [f"{np.log(r[i] / rows[k - 1][i]) / h:.2f}" for i in (1, 2, 9, 10)]
+            print(f"| {r[0]} | {r[1]:.3e} | {o[0]} | {r[2]:.3e} | {o[1]} | {r[9]:.3e} | {o[2]} | {r[10]:.3e} | {o[3]} "
+                  f"| {r[3]:.1f} | {r[3] / r[4]:.0f}× |")
         print(flush=True)
+
+
+def smooth_part(lab, err, degree: int = 6):
+    """The smooth part of the per-cell errors `err` ``(C, 2)``: their least-squares fit by the
+    polynomials of total degree `degree` in the labels `lab` (what a continuum can describe;
+    the rest is each cell's own offset, from the irregular label areas next to the rim)."""
+    X = np.stack([lab[:, 0] ** i * lab[:, 1] ** j for i in range(degree + 1) for j in range(degree + 1 - i)], 1)
+    return X @ np.linalg.lstsq(X, err, rcond=None)[0]
 
 
 def _boundary(tis, rim):

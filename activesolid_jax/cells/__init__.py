@@ -15,6 +15,7 @@ from ._coarse import (
 from ._disk import (
     DiskTiling as DiskTiling,
     disk_cell_equilibrium as disk_cell_equilibrium,
+    disk_label_density as disk_label_density,
     disk_lattice_density as disk_lattice_density,
     disk_lattice_labels as disk_lattice_labels,
     disk_tensions_from_metric as disk_tensions_from_metric,

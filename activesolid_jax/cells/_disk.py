@@ -553,6 +553,39 @@ def _smooth_interior(ring_z, lat, spacing, rim_z, iters: int = _RELAX_ITERATIONS
     return xy[:, 0] + 1j * xy[:, 1]
 
 
+def disk_label_density(tiling: DiskTiling, grid, degree: int | None = None):
+    """The cells' own density per unit ξ-area on the disk `grid`, in units of ``n0 = C/π``:
+    one over the label area of each cell (its polygon of :meth:`DiskTiling.vertex_labels`;
+    these polygons tile the unit disk), fitted by area-weighted least squares with the
+    polynomials of total degree `degree` in the labels (default ``√C/5`` rounded, between 2
+    and 8), and scaled to ``C`` cells in all (docs/theory.md "Cells on the disk").
+
+    A lattice that is regular in the isothermal frame has the density ``∝ det ∂z/∂ξ``
+    (:func:`disk_lattice_density`) in its interior, but not in the rows next to the rim, where
+    it was clipped and relaxed: their label areas differ from the lattice's by a few per cent.
+    The cells' pressures equalise their physical areas, so a continuum given the lattice's
+    density sees a rim layer of the wrong mass, an error of first order in the spacing."""
+    lab = np.asarray(tiling.labels, float)
+    Q = np.asarray(tiling.vertex_labels(), float)[np.asarray(tiling.cell_vertices)]
+    x, y = Q[..., 0], Q[..., 1]
+    area = 0.5 * np.sum(x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y, axis=-1)
+    C = lab.shape[0]
+    if not np.all(area > 0):
+        raise ValueError("disk_label_density: a cell's label polygon is not counter-clockwise (a folded tiling)")
+    xg, yg = np.asarray(jnp.real(grid.xi), float), np.asarray(jnp.imag(grid.xi), float)
+    top = int(np.clip(round(np.sqrt(C) / 5), 2, 8)) if degree is None else int(degree)
+    for deg in range(top, -1, -1):  # a lower degree where the fit is not positive (a few cells)
+        powers = [(i, j) for i in range(deg + 1) for j in range(deg + 1 - i)]
+        X = np.stack([lab[:, 0] ** i * lab[:, 1] ** j for i, j in powers], 1)
+        w = np.sqrt(area)
+        coef = np.linalg.lstsq(X * w[:, None], (np.pi / (C * area)) * w, rcond=None)[0]
+        dn = sum(c * xg ** i * yg ** j for c, (i, j) in zip(coef, powers))
+        dn = jnp.asarray(dn / float(grid.mean(jnp.asarray(dn))), grid.xi.real.dtype)
+        if float(jnp.min(dn)) > 0.5:
+            return dn
+    return jnp.ones(grid.shape, grid.xi.real.dtype)
+
+
 def disk_lattice_density(embedding, spacing: float, n_cells: int):
     """The cell density per unit ξ-area, in units of ``n0 = C/π`` (`n_cells` ``= C``), of a
     lattice of spacing `spacing` in the disk map `embedding` (:func:`disk_lattice_labels`):

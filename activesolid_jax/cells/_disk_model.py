@@ -13,7 +13,7 @@ import numpy as np
 from .._core.validate import is_concrete
 
 from ..disk._grid import DiskGrid
-from ._disk import (DiskTiling, disk_cell_equilibrium, disk_flip_interfaces, disk_lattice_density, disk_lattice_labels,
+from ._disk import (DiskTiling, disk_cell_equilibrium, disk_flip_interfaces, disk_label_density, disk_lattice_labels,
                     disk_tensions_from_metric, disk_tiling)
 from ._mechanics import cell_centroids, interface_vectors
 from ._model import AbstractCellModel, register_cell_model
@@ -25,14 +25,31 @@ _TILING_ARRAYS = ("labels", "ring", "edges", "edge_cells", "cell_vertices", "ver
 
 
 def rim_line_tension(tissue) -> np.ndarray:
-    """The rim edges' tension of a disk tissue as a line tension ``Γ(θ)`` at the grid's rim
-    nodes (periodic linear interpolation in the angle of each rim edge's midpoint): the
-    continuum's rim cable that matches the cells' free rim."""
+    """The continuum's rim cable ``Γ(θ)`` that matches a disk tissue's free rim, at the grid's
+    rim nodes (periodic linear interpolation in the angle of each rim edge's midpoint):
+    ``Γ = τ_rim - τ_m/2``, the rim edges' tension less half the metric's tension across the
+    rim ``τ_m = p0 |2(ξ_m - ξ_i)|_g`` (the rim edges' default tension, so that the default
+    rim is the cable ``τ_m/2``).
+
+    Why half (docs/theory.md "Cells on the disk"): the interfaces of the label tiling are
+    normal to the label edges ``d = ξ_j - ξ_i``, and its cells tile the disk, so
+    ``Σ_interfaces ℓ |d| n̂⊗n̂ + Σ_rim edges ℓ (|d_m|/2) n̂⊗n̂ = A I`` (the divergence theorem
+    on each cell, ``|d_m|/2`` the distance from a ring cell's label to its rim edge). With
+    ``τ = p0 |d|``, the tension network's stress is the continuum's, ``p0`` over the area
+    ``A``, plus ``(τ_rim - p0|d_m|/2) ℓ t̂⊗t̂`` along the rim: a cable of that tension."""
     til = tissue.tiling
     if not isinstance(til, DiskTiling):
         raise ValueError("cells.rim_line_tension: `tissue` has no rim (a tissue on a DiskGrid has one)")
     th = np.asarray(til.rim_theta)
-    tau = np.asarray(tissue.tensions[til.interior_edges():])
+    E_in = til.interior_edges()
+    tau = np.asarray(tissue.tensions[E_in:])
+    mirror = tau if tissue.rim_tension is None else \
+        np.asarray(dataclasses.replace(tissue, rim_tension=None).with_metric(tissue.metric).tensions[E_in:])
+    tau = tau - 0.5 * mirror
+    if not np.all(tau > 0):
+        raise ValueError(f"cells.rim_line_tension: the rim edges' tension is below half the metric's tension across "
+                         f"the rim (by {float(-tau.min()):.3g} at worst): the matching continuum cable would push; "
+                         "give the tissue a larger `rim_tension`")
     mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))  # rim edge k joins rim vertices k-1, k
     o = np.argsort(mid)
     return np.interp(np.asarray(tissue.grid.theta), mid[o], tau[o], period=2 * np.pi)
@@ -91,12 +108,13 @@ class DiskCells(AbstractCellModel):
 
     def tile(self, grid, g, iso, metric_at, n_cells, p0, rim_tension):
         """A ring of cells lines the rim and the rim edges close the ring cells
-        (:func:`disk_lattice_labels`, :class:`DiskTiling`); ``n0 = C/π``."""
-        labels, ring, spacing = disk_lattice_labels(iso, int(n_cells))
+        (:func:`disk_lattice_labels`, :class:`DiskTiling`); ``n0 = C/π``; the continuum's
+        density is the cells' own (:func:`disk_label_density`)."""
+        labels, ring, _ = disk_lattice_labels(iso, int(n_cells))
         tiling = disk_tiling(labels, ring, embedding=iso)
         tau = disk_tensions_from_metric(tiling, metric_at, p0, rim_tension)
         C = tiling.n_cells
-        return tiling, tau, C / np.pi, disk_lattice_density(iso, spacing, C)
+        return tiling, tau, C / np.pi, disk_label_density(tiling, grid)
 
     def tensions(self, tiling, metric_at, p0, rim_tension):
         return disk_tensions_from_metric(tiling, metric_at, p0, rim_tension)
