@@ -103,14 +103,22 @@ def _rigid_align(a, b):
     return ac @ (U @ Vt) + b.mean(0)
 
 
-@pytest.mark.slow  # ~60 s: four tilings and solves
-@pytest.mark.parametrize("rim, least_order", [("clamped", 1.0), ("free", 0.35)])
-def test_disk_cells_converge_to_the_continuum(rim, least_order):
-    """From ~100 to ~400 cells the RMS centroid error falls with the spacing (measured orders
-    1.45 clamped, 0.51 free here; about first order on to 10⁴ cells, where it is 3.5e-4 and
-    1.1e-3 of the diameter: benchmarks/bench_cells_disk.py and RESULTS.md)."""
+def _smooth_part(lab, err, degree=6):
+    """The per-cell errors' least-squares fit by polynomials of degree 6 in the labels (the
+    part a continuum describes; benchmarks/bench_cells_disk.py)."""
+    X = np.stack([lab[:, 0] ** i * lab[:, 1] ** j for i in range(degree + 1) for j in range(degree + 1 - i)], 1)
+    return X @ np.linalg.lstsq(X, err, rcond=None)[0]
+
+
+@pytest.mark.slow  # ~70 s: four tilings and solves
+@pytest.mark.parametrize("rim, least_order, least_smooth", [("clamped", 1.5, 2.0), ("free", 1.5, 2.0)])
+def test_disk_cells_converge_to_the_continuum(rim, least_order, least_smooth):
+    """From ~100 to ~400 cells the RMS centroid error falls with the spacing, and its smooth
+    part (what a continuum describes) at second order. Measured orders here: RMS 2.17 (clamped) and 1.96
+    (free); smooth part 2.75 and 2.48. From 1600 cells on the RMS falls at first order. The rest is each cell's own offset, from the irregular label areas of the rows
+    next to the rim (first order; benchmarks/RESULTS.md, "Cells on the disk at second order")."""
     grid = DiskGrid(16, 32)
-    errs, ns = [], []
+    errs, smooth, ns = [], [], []
     for n in (100, 400):
         tis = cells.Tissue.from_metric(grid, _metric, n_cells=n)
         eq = cells.equilibrium(tis, bulk_modulus=2.0, rim=rim)
@@ -120,9 +128,11 @@ def test_disk_cells_converge_to_the_continuum(rim, least_order):
         c = np.asarray(eq.centroids)
         c = _rigid_align(c, w) if rim == "free" else c
         errs.append(np.sqrt(np.mean(np.sum((c - w) ** 2, axis=1))))
+        smooth.append(np.sqrt(np.mean(np.sum(_smooth_part(lab, c - w) ** 2, axis=1))))
         ns.append(tis.n_cells)
-    order = np.log(errs[0] / errs[1]) / (0.5 * np.log(ns[1] / ns[0]))
-    assert order > least_order, (errs, ns)
+    h = 0.5 * np.log(ns[1] / ns[0])
+    order, order_smooth = np.log(errs[0] / errs[1]) / h, np.log(smooth[0] / smooth[1]) / h
+    assert order > least_order and order_smooth > least_smooth, (errs, smooth, ns)
 
 
 @pytest.mark.slow  # ~30 s (the implicit adjoint through the Newton root)
