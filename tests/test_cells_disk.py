@@ -273,17 +273,21 @@ def _bending_areas(tissue, K, start):
 def test_a_bending_rim_on_the_cells(tissue):
     """``cells.equilibrium(rim=asj.Free(bending=K))`` puts the discrete ∮ ½Kκ² ds on the rim
     vertices: a bending cable lowers a convex rim's effective line tension (Γ - K/(2R²) on a
-    circle), so the tissue grows (measured at 60 cells, K = 0.3: +10.2%); ``asj.Free()`` is the
-    plain free rim; bad rim data name the argument before any solve."""
+    circle), so the tissue grows (measured at 60 cells, K = 0.3: +9.6%). ``asj.Free(line_tension=Γ)``
+    is the continuum's cable Γ (the rim edges pull with τ_m/2 + Γ); bad rim data name the argument
+    before any solve."""
+    from activesolid_jax.cells._disk_model import DISK_CELLS
+
+    # the same condition means the same cable on the cells: rim edges of tension τ_m/2 + Γ
+    for gam in (0.0, 0.05, lambda th: 0.05 + 0.02 * np.cos(th)):
+        tis = DISK_CELLS.resolve_rim("test", tissue, asj.Free(line_tension=gam), None)[1]
+        want = gam(np.asarray(tissue.grid.theta)) if callable(gam) else gam
+        np.testing.assert_allclose(cells.rim_line_tension(tis), want, atol=2e-3 if callable(gam) else 1e-12)
     bare = _bending_areas(tissue, 0.0, "reference")[0]
-    np.testing.assert_allclose(bare, _rim_area(np.asarray(
-        (lambda r: r[:, 0] + 1j * r[:, 1])(np.asarray(cells.equilibrium(tissue, bulk_modulus=2.0, rim="free",
-                                                                         start="reference").cells.vertices)
-                                          [tissue.tiling.n_triangles:]))), rtol=1e-12)
     grow = _bending_areas(tissue, 0.3, "reference")[0] / bare - 1
     assert 0.05 < grow < 0.2, grow
     for rim, match in [(asj.Free(bending=-1.0), "`rim.bending` must be finite and ≥ 0"),
-                       (asj.Free(line_tension=-0.1), "`rim.line_tension` must be finite and > 0"),
+                       (asj.Free(line_tension=-0.1), "`rim.line_tension` must be finite and ≥ 0"),
                        (asj.Free(bending=jnp.ones(5)), "`rim.bending` must be a number, one value per rim node"),
                        (asj.Traction(jnp.zeros(24, complex)), "Traction has no cell counterpart")]:
         with pytest.raises(ValueError, match=match):
@@ -299,8 +303,8 @@ def test_a_bending_rim_on_the_cells(tissue):
 def test_a_bending_rim_on_the_cells_matches_the_continuums(tissue):
     """The same bending cable on the cells' rim and on the continuum's (the matching solve
     ``Free(line_tension=Γ_cells, bending=K)``) enlarges the tissue alike. Measured at 60 cells,
-    K = 0.3: the enclosed area grows by 10.2% (cells) and 10.8% (continuum)."""
+    K = 0.3: the enclosed area grows by 9.58% (cells) and 9.54% (continuum)."""
     (c0, w0), (c1, w1) = _bending_areas(tissue, 0.0, "continuum"), _bending_areas(tissue, 0.3, "continuum")
     grow_cells, grow_cont = c1 / c0 - 1, w1 / w0 - 1
     assert grow_cells > 0.05 and grow_cont > 0.05, (grow_cells, grow_cont)
-    np.testing.assert_allclose(grow_cells, grow_cont, rtol=0.1)
+    np.testing.assert_allclose(grow_cells, grow_cont, rtol=0.02)

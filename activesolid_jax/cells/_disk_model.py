@@ -46,10 +46,11 @@ def rim_line_tension(tissue) -> np.ndarray:
     mirror = tau if tissue.rim_tension is None else \
         np.asarray(dataclasses.replace(tissue, rim_tension=None).with_metric(tissue.metric).tensions[E_in:])
     tau = tau - 0.5 * mirror
-    if not np.all(tau > 0):
+    if np.any(tau < -1e-12 * mirror.max()):
         raise ValueError(f"cells.rim_line_tension: the rim edges' tension is below half the metric's tension across "
                          f"the rim (by {float(-tau.min()):.3g} at worst): the matching continuum cable would push; "
                          "give the tissue a larger `rim_tension`")
+    tau = np.maximum(tau, 0.0)
     mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))  # rim edge k joins rim vertices k-1, k
     o = np.argsort(mid)
     return np.interp(np.asarray(tissue.grid.theta), mid[o], tau[o], period=2 * np.pi)
@@ -141,10 +142,13 @@ class DiskCells(AbstractCellModel):
     def resolve_rim(self, caller, tissue, rim, rim_position, tensions=True):
         """``(CellRim, tissue)``: `rim` ``"free"``, ``"clamped"`` or a condition of the rim family
         read by its capabilities (a held rim, ``Clamped(position)``, or a free one,
-        ``Free(line_tension, bending)``; docs/theory.md "Cells on the disk"). A free rim's
-        positive `line_tension` ``Γ`` becomes the rim edges' tension (at their midpoints' angles;
-        0, the default, keeps the tissue's own), and its `bending` ``K`` the rim vertices'
-        bending stiffness (:func:`rim_bending_energy`)."""
+        ``Free(line_tension, bending)``; docs/theory.md "Cells on the disk"). A free rim means
+        what it means on the continuum: its cable ``Γ ≥ 0`` is carried by rim edges of tension
+        ``τ_m/2 + Γ`` (at their midpoints' angles; ``τ_m`` the metric's tension across the rim,
+        half of which the cut network carries itself, :func:`rim_line_tension`), and its
+        `bending` ``K`` is the rim vertices' bending stiffness (:func:`rim_bending_energy`).
+        The string ``"free"`` keeps the tissue's own rim tension (default ``τ_m``: the cable
+        ``τ_m/2``)."""
         self.check_rim(caller, rim, rim_position)
         if isinstance(rim, CellRim):
             return rim, tissue
@@ -156,11 +160,12 @@ class DiskCells(AbstractCellModel):
             raise ValueError(f"{caller}: the rim condition {type(rim).__name__} has no cell counterpart (a free rim, "
                              "asj.Free(line_tension, bending), or a clamped one, asj.Clamped(position))")
         til, grid = tissue.tiling, tissue.grid
-        gam = rim.line_tension
-        if tensions and not (is_concrete(gam) and np.all(np.asarray(gam) == 0)):
+        if tensions:
             th = np.asarray(til.rim_theta)
             mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))
-            tau = np.asarray(_at_angles(caller, "line_tension", gam, mid, grid, positive=True))
+            gam = np.asarray(_at_angles(caller, "line_tension", rim.line_tension, mid, grid))
+            bare = dataclasses.replace(tissue, rim_tension=None).with_metric(tissue.metric)
+            tau = 0.5 * np.asarray(bare.tensions[til.interior_edges():]) + gam
             tissue = dataclasses.replace(tissue, rim_tension=tau).with_metric(tissue.metric)
         K = rim.bending
         if is_concrete(K) and not callable(K) and np.all(np.asarray(K) == 0):
@@ -281,20 +286,17 @@ class DiskCells(AbstractCellModel):
 
     def rim_from_options(self, grid, options):
         """A clamped rim holds the rim vertices where the continuum's ``Clamped`` does; a free rim
-        with a constant cable ``Γ > 0`` gives the cells that rim tension (else the default, the
-        tension the metric gives across the rim). Other conditions are refused."""
+        is the run's own condition, its cable and bending included (:meth:`resolve_rim`: the rim
+        edges pull with ``τ_m/2 + Γ``). Other conditions are refused."""
         b = "free" if options is None else options.boundary
         if isinstance(b, str) and b == "free":
-            return {"rim": "free"}, None
+            from .._rims.conditions import Free
+
+            return {"rim": Free()}, None
         if b.clamps and b.energy == "clamped":  # a fully held rim
             return {"rim": "clamped", "rim_position": b.position}, None
-        if not b.clamps and not b.loaded:  # a free rim, with its bending cable
-            gam = np.asarray(b.line_tension, float)
-            rim = "free" if is_concrete(b.bending) and np.all(np.asarray(b.bending) == 0) else \
-                type(b)(line_tension=0.0, bending=b.bending)
-            if gam.ndim == 0 and float(gam) > 0:
-                return {"rim": rim}, float(gam)
-            return {"rim": rim}, None
+        if not b.clamps and not b.loaded:  # a free rim, with its cable
+            return {"rim": b}, None
         raise ValueError(f"cells: the run's rim condition {b!r} has no cell counterpart (a free rim with a constant "
                          "cable, or a clamped rim)")
 

@@ -104,8 +104,8 @@ def _run_cells(cfg, grid, traj, out, files) -> dict:
     c = cfg["cells"]
     ts = np.asarray(traj.ts)
     drive = cells.metric_path(grid, ts, traj.g)
-    # where the domain has a rim: the run's. A free rim's cable Γ is the cells' rim tension (none:
-    # the default, the tension the metric gives across the rim, which vanishes like the cell size);
+    # where the domain has a rim: the run's. A free rim is the run's condition, its cable Γ and
+    # bending K included (the rim edges pull with half the metric's tension across the rim plus Γ);
     # a clamped rim holds the rim vertices where the continuum's Clamped does
     rim, rim_tension = cells.rim_from_options(grid, _make_model(cfg, grid).options)
     material = _material(cfg)

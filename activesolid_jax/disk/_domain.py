@@ -79,10 +79,9 @@ class DiskDomain(AbstractDomain):
                 if t_end is not None and m[key] + m[f"{key}_rate"] * t_end < 0:
                     raise ValueError(f"`model.{key}_rate` = {m[f'{key}_rate']} makes the {what.split(' (')[0]} "
                                      f"negative before `time.t_end` = {t_end} ({what.split('(')[1]}")
-        if config.get("cells", {}).get("n_cells") and (m["line_tension_rate"] or m["bending"] or m["bending_rate"]):
-            raise ValueError("`cells.n_cells` with `model.line_tension_rate` ≠ 0 or a `model.bending` cable: the "
-                             "cells' rim has a fixed line tension and no bending yet; use a constant "
-                             "`model.line_tension`")
+        if config.get("cells", {}).get("n_cells") and (m["line_tension_rate"] or m["bending_rate"]):
+            raise ValueError("`cells.n_cells` with `model.line_tension_rate` or `model.bending_rate` ≠ 0: the "
+                             "cells' rim cable is fixed in time; use a constant `model.line_tension` and `model.bending`")
 
     def grid_from_metadata(self, meta: dict) -> DiskGrid:
         return DiskGrid(int(meta["n_r"]), int(meta["n_theta"]))
