@@ -65,7 +65,7 @@ def test_the_disk_tiling_is_a_closed_cell_complex(tissue):
 @pytest.mark.parametrize("rim", ["clamped", pytest.param("free", marks=pytest.mark.slow)])
 def test_disk_cells_follow_the_continuum(tissue, rim):
     """60 cells: the centroids lie within 4% of the diameter of the continuum map at their
-    labels (measured 1.0% clamped and 2.1% free at 99 cells, falling with N: the slow test and
+    labels (measured 0.70% clamped and 0.80% free at 99 cells, falling with N: the slow test and
     benchmarks/bench_cells_disk.py); a clamped rim stays where it was put."""
     eq = cells.equilibrium(tissue, bulk_modulus=2.0, rim=rim)
     assert bool(eq.converged) and float(eq.cells.force) < 1e-9
