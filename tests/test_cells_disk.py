@@ -283,6 +283,9 @@ def test_a_bending_rim_on_the_cells(tissue):
         tis = DISK_CELLS.resolve_rim("test", tissue, asj.Free(line_tension=gam), None)[1]
         want = gam(np.asarray(tissue.grid.theta)) if callable(gam) else gam
         np.testing.assert_allclose(cells.rim_line_tension(tis), want, atol=2e-3 if callable(gam) else 1e-12)
+    # a continuum run's free rim, its cable and bending, is the cells' rim (cells.rim_from_options)
+    run_rim = asj.Free(line_tension=0.1, bending=0.01)
+    assert cells.rim_from_options(tissue.grid, asj.DiskOptions(boundary=run_rim)) == ({"rim": run_rim}, None)
     bare = _bending_areas(tissue, 1e-12, "reference")[0]  # the program of K = 0.3 (one compile)
     grow = _bending_areas(tissue, 0.3, "reference")[0] / bare - 1
     assert 0.05 < grow < 0.2, grow
