@@ -17,7 +17,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import Voronoi  # noqa: E402
 
-import activesolid_jax as asj  # noqa: E402
 from activesolid_jax import cells  # noqa: E402
 from activesolid_jax.cells._disk import disk_label_density, disk_tiling  # noqa: E402
 from activesolid_jax.disk import DiskGrid  # noqa: E402
