@@ -17,6 +17,7 @@ each as max / rms over the ring cells and over the others, and the affine scale 
 import argparse
 import os
 import sys
+import tempfile
 import warnings
 
 warnings.simplefilter("ignore")
@@ -36,7 +37,7 @@ ap.add_argument("cells")
 ap.add_argument("f")
 ap.add_argument("--mode", default="none")
 ap.add_argument("--norm", action="store_true")
-ap.add_argument("--cache", default="/tmp/cells_disk_cache")
+ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "cells_disk_cache"))
 ap.add_argument("--grid", default="16,32")
 ap.add_argument("--bulk", type=float, default=2.0)
 ap.add_argument("--depth", action="store_true", help="the error against the depth below the rim")
