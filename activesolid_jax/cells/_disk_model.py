@@ -24,6 +24,15 @@ _DISK_T1_THRESHOLD = 0.05  # interior interfaces shorter than this × the mean a
 _TILING_ARRAYS = ("labels", "ring", "edges", "edge_cells", "cell_vertices", "vertex_cells", "rim_theta")
 
 
+def _mirror_tension(tissue) -> np.ndarray:
+    """The metric's tension across the rim at each rim edge, ``τ_m = p0 |2(ξ_m - ξ_i)|_g`` (the
+    rim edges' default tension, whatever `rim_tension` the tissue was given)."""
+    E_in = tissue.tiling.interior_edges()
+    if tissue.rim_tension is None:
+        return np.asarray(tissue.tensions[E_in:])
+    return np.asarray(dataclasses.replace(tissue, rim_tension=None).with_metric(tissue.metric).tensions[E_in:])
+
+
 def rim_line_tension(tissue) -> np.ndarray:
     """The continuum's rim cable ``Γ(θ)`` that matches a disk tissue's free rim, at the grid's
     rim nodes (periodic linear interpolation in the angle of each rim edge's midpoint):
@@ -41,11 +50,8 @@ def rim_line_tension(tissue) -> np.ndarray:
     if not isinstance(til, DiskTiling):
         raise ValueError("cells.rim_line_tension: `tissue` has no rim (a tissue on a DiskGrid has one)")
     th = np.asarray(til.rim_theta)
-    E_in = til.interior_edges()
-    tau = np.asarray(tissue.tensions[E_in:])
-    mirror = tau if tissue.rim_tension is None else \
-        np.asarray(dataclasses.replace(tissue, rim_tension=None).with_metric(tissue.metric).tensions[E_in:])
-    tau = tau - 0.5 * mirror
+    mirror = _mirror_tension(tissue)
+    tau = np.asarray(tissue.tensions[til.interior_edges():]) - 0.5 * mirror
     if np.any(tau < -1e-12 * mirror.max()):
         raise ValueError(f"cells.rim_line_tension: the rim edges' tension is below half the metric's tension across "
                          f"the rim (by {float(-tau.min()):.3g} at worst): the matching continuum cable would push; "
@@ -67,9 +73,9 @@ class CellRim(NamedTuple):
     bending_grid: object = None
 
 
-def _at_angles(caller, name, value, theta, grid, positive=False):
+def _at_angles(caller, name, value, theta, grid):
     """A rim datum (a number, one value per rim node of the grid ``(n_theta,)``, or a callable of
-    θ) at the angles `theta`, checked finite and ≥ 0 (> 0 with `positive`)."""
+    θ) at the angles `theta`, checked finite and ≥ 0."""
     if callable(value):
         v = jnp.asarray(value(jnp.asarray(theta)))
     else:
@@ -81,10 +87,9 @@ def _at_angles(caller, name, value, theta, grid, positive=False):
             v = jnp.interp(jnp.asarray(theta), grid.theta, v, period=2 * np.pi)
     v = jnp.broadcast_to(v, np.shape(theta)).astype(jnp.result_type(float))
     if is_concrete(v):
-        bad = ~np.isfinite(np.asarray(v)) | (np.asarray(v) <= 0 if positive else np.asarray(v) < 0)
+        bad = ~np.isfinite(np.asarray(v)) | (np.asarray(v) < 0)
         if np.any(bad):
-            raise ValueError(f"{caller}: `rim.{name}` must be finite and {'> 0' if positive else '≥ 0'}, got "
-                             f"{np.asarray(v)[bad][0]:g}")
+            raise ValueError(f"{caller}: `rim.{name}` must be finite and ≥ 0, got {np.asarray(v)[bad][0]:g}")
     return v
 
 
@@ -164,14 +169,13 @@ class DiskCells(AbstractCellModel):
             th = np.asarray(til.rim_theta)
             mid = np.angle(np.exp(1j * th) + np.exp(1j * np.roll(th, 1)))
             gam = np.asarray(_at_angles(caller, "line_tension", rim.line_tension, mid, grid))
-            bare = dataclasses.replace(tissue, rim_tension=None).with_metric(tissue.metric)
-            tau = 0.5 * np.asarray(bare.tensions[til.interior_edges():]) + gam
+            tau = 0.5 * _mirror_tension(tissue) + gam
             tissue = dataclasses.replace(tissue, rim_tension=tau).with_metric(tissue.metric)
         K = rim.bending
         if is_concrete(K) and not callable(K) and np.all(np.asarray(K) == 0):
             return CellRim("free"), tissue
         Kv = _at_angles(caller, "bending", K, np.asarray(til.rim_theta), grid)
-        Kg = _at_angles(caller, "bending", K, np.asarray(grid.theta), grid) if jnp.ndim(K) or callable(K) else K
+        Kg = _at_angles(caller, "bending", K, np.asarray(grid.theta), grid) if callable(K) or jnp.ndim(K) else K
         return CellRim("free", None, Kv, Kg), tissue
 
     def default_edge_core(self, t1, statics):
